@@ -9,7 +9,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
-MODES = ("auto", "parallel", "serial", "chunked")
+from complexndm_core.recurrence import MODES
 
 
 @dataclass(frozen=True)

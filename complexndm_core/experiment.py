@@ -1,0 +1,48 @@
+"""Glue used by the CLI and the app: data from a source name, and a run's evaluation."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from complexndm_core.config import Config
+from complexndm_core.data import Dataset, build_dataset, load_frame
+
+DEFAULT_BENCH_HOURS = 20.0
+
+
+def data_info_for(source: str, bench_seed: int = 0, bench_hours: float = DEFAULT_BENCH_HOURS) -> dict:
+    """What a run records about its data so that it can be rebuilt exactly."""
+    if source in ("synthetic", "bench"):
+        return {"source": "synthetic", "bench_seed": int(bench_seed), "bench_hours": float(bench_hours)}
+    return {"source": str(Path(source).expanduser().resolve())}
+
+
+def frame_from_info(info: dict):
+    """The raw Kaggle-format frame described by ``data_info_for``'s record."""
+    if info["source"] == "synthetic":
+        from complexndm_core.pmsm_bench import simulate_bench
+
+        return simulate_bench(seed=info.get("bench_seed", 0), hours=info.get("bench_hours", DEFAULT_BENCH_HOURS))
+    return load_frame(info["source"])
+
+
+def prepare_data(config: Config, info: dict, scales: dict | None = None, frame=None) -> Dataset:
+    """Build the windows of ``config`` over the data that ``info`` names (``scales`` re-uses saved factors)."""
+    df = frame_from_info(info) if frame is None else frame
+    return build_dataset(df, prediction_length=config.prediction_length,
+                         estimation_length=config.estimation_length, downsample=config.downsample,
+                         val_profiles=config.val_profiles, test_profiles=config.test_profiles,
+                         num_samples=config.num_samples, seed=config.seed, scales=scales)
+
+
+def evaluate_run(run_dir, which: str = "best", source: str | None = None) -> dict:
+    """Recompute a run's test metrics from its saved parameters and data record (or another CSV)."""
+    from complexndm_core.runs import Run
+    from complexndm_core.train import evaluate_split
+
+    run = Run(run_dir)
+    config = run.config()
+    info = run.data_info()
+    if source is not None:
+        info = {**info, **data_info_for(source)}
+    dataset = prepare_data(config.replace(num_samples=1), info, scales=info.get("scales"))
+    return evaluate_split(run.params(which), dataset.test, config)

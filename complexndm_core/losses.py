@@ -1,0 +1,35 @@
+"""Losses of complexNDM (paper section III-D and IV-C)."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def smooth_l1(x: jax.Array, beta: float = 1.0) -> jax.Array:
+    """Elementwise SmoothL1 (Huber) of ``x`` against 0: ``0.5 x^2/beta`` if ``|x| < beta``, else ``|x| - beta/2``."""
+    ax = jnp.abs(x)
+    return jnp.where(ax < beta, 0.5 * x * x / beta, ax - 0.5 * beta)
+
+
+def inference_loss(y_hat: jax.Array, y: jax.Array) -> jax.Array:
+    """SmoothL1 between estimates and truth ``(..., L, T)``, summed over targets, averaged over batch and time."""
+    return jnp.mean(jnp.sum(smooth_l1(y_hat - y), axis=-1))
+
+
+def smoothness_loss(states: jax.Array) -> jax.Array:
+    """``mean SmoothL1(|x_t - x_{t-1}|, 0)`` over batch, time and state, for complex ``(..., L+1, N)`` states.
+
+    Written on ``|d|^2`` so its gradient is finite where consecutive states coincide (``|d|`` is not
+    differentiable at 0): ``0.5 |d|^2`` below 1, ``|d| - 0.5`` above, the same function as SmoothL1(|d|).
+    """
+    d = states[..., 1:, :] - states[..., :-1, :]
+    sq = jnp.real(d) ** 2 + jnp.imag(d) ** 2
+    return jnp.mean(jnp.where(sq < 1.0, 0.5 * sq, jnp.sqrt(jnp.maximum(sq, 1.0)) - 0.5))
+
+
+def total_loss(l_inf: jax.Array, l_smth: jax.Array, q: float) -> jax.Array:
+    """``l_inf + Q * stopgrad(l_inf / l_smth) * l_smth`` (paper eq. 12); ``Q = 0`` gives ``l_inf``."""
+    if q == 0:
+        return l_inf
+    scale = jax.lax.stop_gradient(l_inf / jnp.maximum(l_smth, jnp.finfo(l_smth.dtype).tiny))
+    return l_inf + q * scale * l_smth

@@ -1,0 +1,101 @@
+"""The complexNDM model (paper eq. 11, Fig. 2): MLP encoders with complex output layers,
+a diagonal complex recurrence and a real read-out.
+
+    x_0 = f0([y_{1-P}, ..., y_0])            complex (..., N)
+    x_t = lambda * x_{t-1} + fu(u_t)         complex (..., N), t = 1..L
+    y_t = Re(C x_t)                          real    (..., 4)
+
+Every trainable leaf is real (``v_log``, ``theta_log``, the real and imaginary kernels and
+biases), so Adam's second moments are right (see STYLE.md's pitfalls).
+"""
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+from complexndm_core.config import Config
+from complexndm_core.eigen import eigenvalues, init_eigen_params
+from complexndm_core.recurrence import linear_recurrence
+
+
+def _glorot(key, n_in: int, n_out: int) -> jax.Array:
+    """Glorot-uniform kernel ``(n_in, n_out)`` (Keras' default, as in the paper's code)."""
+    limit = math.sqrt(6.0 / (n_in + n_out))
+    return jax.random.uniform(key, (n_in, n_out), jnp.float32, -limit, limit)
+
+
+def init_mlp(key, n_in: int, n_hidden: int, n_layers: int, n_out: int) -> dict:
+    """A Swish MLP ``n_in -> n_hidden (x n_layers) -> complex n_out``."""
+    keys = jax.random.split(key, n_layers + 2)
+    hidden, width = [], n_in
+    for i in range(n_layers):
+        hidden.append({"w": _glorot(keys[i], width, n_hidden), "b": jnp.zeros((n_hidden,), jnp.float32)})
+        width = n_hidden
+    out = {
+        "w_re": _glorot(keys[-2], width, n_out),
+        "w_im": _glorot(keys[-1], width, n_out),
+        "b_re": jnp.zeros((n_out,), jnp.float32),
+        "b_im": jnp.zeros((n_out,), jnp.float32),
+    }
+    return {"hidden": hidden, "out": out}
+
+
+def apply_mlp(p: dict, x: jax.Array) -> jax.Array:
+    """Real ``(M, n_in)`` -> complex ``(M, n_out)``; 2-D so every layer is one matmul."""
+    for layer in p["hidden"]:
+        x = jax.nn.swish(x @ layer["w"] + layer["b"][None, :])
+    o = p["out"]
+    return jax.lax.complex(x @ o["w_re"] + o["b_re"][None, :], x @ o["w_im"] + o["b_im"][None, :])
+
+
+def init_params(key: jax.Array, config: Config) -> dict:
+    """All parameters of a complexNDM, real leaves only (8,032 at ``Config()``)."""
+    k_eig, k_f0, k_fu, k_cr, k_ci = jax.random.split(key, 5)
+    v_log, theta_log = init_eigen_params(k_eig, config.n_unique, config.r_min, config.r_max, config.max_phase)
+    n = config.n_state
+    return {
+        "v_log": v_log,        # (n_state/2,) log of -ln|lambda|
+        "theta_log": theta_log,  # (n_state/2,) log of the phase
+        "f0": init_mlp(k_f0, config.prediction_length * config.n_targets, config.hidden_size,
+                       config.hidden_layers, n),
+        "fu": init_mlp(k_fu, config.n_inputs, config.hidden_size, config.hidden_layers, n),
+        "C": {"w_re": _glorot(k_cr, n, config.n_targets), "w_im": _glorot(k_ci, n, config.n_targets)},
+    }
+
+
+def count_params(params) -> int:
+    """Number of real scalars in ``params``."""
+    return int(sum(x.size for x in jax.tree_util.tree_leaves(params)))
+
+
+def encode(params: dict, y_past: jax.Array, u: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``x0 = f0(y_past)`` complex ``(..., N)`` and ``fu(u)`` complex ``(..., L, N)``."""
+    batch = y_past.shape[:-1]
+    x0 = apply_mlp(params["f0"], y_past.reshape((-1, y_past.shape[-1])))
+    bu = apply_mlp(params["fu"], u.reshape((-1, u.shape[-1])))
+    return x0.reshape(batch + x0.shape[-1:]), bu.reshape(u.shape[:-1] + bu.shape[-1:])
+
+
+def readout(params: dict, states: jax.Array) -> jax.Array:
+    """``Re(C x)``: complex ``(..., N)`` -> real ``(..., n_targets)``."""
+    flat = states.reshape((-1, states.shape[-1]))
+    y = jnp.real(flat) @ params["C"]["w_re"] - jnp.imag(flat) @ params["C"]["w_im"]
+    return y.reshape(states.shape[:-1] + y.shape[-1:])
+
+
+def apply_model(params: dict, y_past: jax.Array, u: jax.Array, config: Config, mode: str | None = None):
+    """Run a complexNDM.
+
+    Args:
+      y_past: ``(..., prediction_length * n_targets)`` past normalised temperatures, time-major.
+      u:      ``(..., L, n_inputs)`` normalised control inputs.
+      mode:   recurrence mode; defaults to ``config.mode``.
+    Returns:
+      ``(y, states)``: ``y (..., L, n_targets)`` and all hidden states ``(..., L+1, n_state)``.
+    """
+    x0, bu = encode(params, y_past, u)
+    lam = eigenvalues(params["v_log"], params["theta_log"])
+    states = linear_recurrence(lam, bu, x0, mode=mode or config.mode)
+    return readout(params, states[..., 1:, :]), states

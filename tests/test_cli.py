@@ -1,0 +1,101 @@
+import dataclasses
+import json
+import subprocess
+import sys
+
+import pytest
+
+from complexndm_core import Config
+
+
+def cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "complexndm_core.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def csv_and_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    csv = d / "bench.csv"
+    r = cli("synth", "--out", str(csv), "--hours", "12")
+    assert r.returncode == 0, r.stderr
+    run = d / "run"
+    r = cli("train", "--data", str(csv), "--epochs", "1", "--num-samples", "600", "--batch-size", "128",
+            "--estimation-length", "32", "--peak-lr", "3e-3", "--max-phase", "0.2", "--out", str(run),
+            "--no-progress")
+    assert r.returncode == 0, r.stderr
+    return csv, run, r.stdout
+
+
+def test_train_reports_table_iii_metrics_and_writes_summary(csv_and_run):
+    csv, run, out = csv_and_run
+    for name in ("pm", "stator_yoke", "stator_tooth", "stator_winding", "RMSE (K)", "MSE (K^2)", "l_inf (K)"):
+        assert name in out
+    s = json.loads((run / "summary.json").read_text())
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["max_phase"] == 0.2 and cfg["estimation_length"] == 32
+    assert s["n_params"] > 0 and s["device"] and s["wall_s"] > 0
+    assert f"{s['test_rmse_K']:.3f}" in out
+
+
+def test_evaluate_reproduces_the_numbers(csv_and_run):
+    csv, run, out = csv_and_run
+    r = cli("evaluate", str(run))
+    assert r.returncode == 0, r.stderr
+    s = json.loads((run / "summary.json").read_text())
+    last = r.stdout.strip().splitlines()[-1].split()
+    assert last[0] == "all"
+    assert float(last[1]) == pytest.approx(s["test_rmse_K"], abs=1e-3)
+    assert float(last[3]) == pytest.approx(s["test_linf_K"], abs=1e-3)
+
+
+def test_synth_writes_the_kaggle_columns(csv_and_run):
+    csv, _, _ = csv_and_run
+    header = csv.read_text().splitlines()[0].split(",")
+    assert header == ["u_q", "coolant", "stator_winding", "u_d", "stator_tooth", "motor_speed", "i_d", "i_q",
+                      "pm", "stator_yoke", "ambient", "torque", "profile_id"]
+
+
+def test_help_documents_every_config_flag_with_default():
+    r = cli("train", "--help")
+    assert r.returncode == 0
+    text = " ".join(r.stdout.split())
+    for f in dataclasses.fields(Config):
+        assert "--" + f.name.replace("_", "-") in text
+    assert "(default: 0.314159 rad)" in text and "(default: 1024)" in text
+
+
+@pytest.mark.parametrize("args,needle", [
+    (("train", "--r-min", "0.95", "--r-max", "0.9"), "r_min"),
+    (("train", "--n-state", "7"), "n_state"),
+    (("train", "--max-phase", "0"), "max_phase"),
+    (("train", "--epochs", "many"), "--epochs"),
+    (("train", "--data", "/nonexistent/measures_v2.csv"), "does not exist"),
+    (("evaluate", "/nonexistent/run"), "does not exist"),
+    (("frobnicate",), "invalid choice"),
+])
+def test_bad_input_exits_2_with_one_line(args, needle):
+    r = cli(*args)
+    assert r.returncode == 2
+    lines = [l for l in r.stderr.splitlines() if l.strip() and not l.startswith("loading data")]
+    assert len(lines) == 1, r.stderr
+    assert needle in lines[0] and "Traceback" not in r.stderr
+
+
+def test_bad_csv_exits_2_naming_the_column(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("u_q,coolant\n1,2\n")
+    r = cli("train", "--data", str(bad))
+    assert r.returncode == 2
+    assert "stator_winding" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_corrupt_checkpoint_exits_2(csv_and_run, tmp_path):
+    import shutil
+
+    _, run, _ = csv_and_run
+    broken = tmp_path / "broken"
+    shutil.copytree(run, broken)
+    (broken / "best.npz").write_bytes(b"\x00garbage")
+    r = cli("evaluate", str(broken))
+    assert r.returncode == 2 and "corrupt" in r.stderr and "Traceback" not in r.stderr

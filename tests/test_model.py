@@ -1,0 +1,138 @@
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from complexndm_core import Config
+from complexndm_core.losses import inference_loss, smooth_l1, smoothness_loss, total_loss
+from complexndm_core.model import apply_model, count_params, init_params
+
+TINY = Config(n_state=6, prediction_length=3, estimation_length=11, hidden_size=5, n_inputs=10)
+
+
+def test_paper_model_has_8032_parameters():
+    assert count_params(init_params(jax.random.key(0), Config())) == 8032
+
+
+def test_every_trainable_leaf_is_real():
+    for leaf in jax.tree_util.tree_leaves(init_params(jax.random.key(0), Config())):
+        assert not jnp.iscomplexobj(leaf)
+
+
+def numpy_model(p, y_past, u):
+    """float64 NumPy forward pass written from the paper's equations."""
+    p = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), p)
+
+    def mlp(q, x):
+        for layer in q["hidden"]:
+            z = x @ layer["w"] + layer["b"]
+            x = z / (1 + np.exp(-z))
+        o = q["out"]
+        return x @ o["w_re"] + o["b_re"] + 1j * (x @ o["w_im"] + o["b_im"])
+
+    lam = np.exp(-np.exp(p["v_log"]) + 1j * np.exp(p["theta_log"]))
+    lam = np.concatenate([lam, np.conj(lam)])
+    x = mlp(p["f0"], y_past)
+    bu = mlp(p["fu"], u)
+    states = [x]
+    for t in range(u.shape[-2]):
+        x = lam * x + bu[..., t, :]
+        states.append(x)
+    states = np.stack(states, axis=-2)
+    c = p["C"]["w_re"] + 1j * p["C"]["w_im"]
+    return np.real(states[..., 1:, :] @ c), states
+
+
+@pytest.mark.parametrize("mode", ["serial", "parallel"])
+def test_forward_matches_numpy(x64, mode):
+    rng = np.random.default_rng(0)
+    p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init_params(jax.random.key(3), TINY))
+    y_past = rng.normal(size=(4, 12))
+    u = rng.normal(size=(4, 11, 10))
+    y, states = apply_model(p, jnp.asarray(y_past), jnp.asarray(u), TINY, mode=mode)
+    y_ref, s_ref = numpy_model(p, y_past, u)
+    assert y.shape == (4, 11, 4) and states.shape == (4, 12, 6)
+    np.testing.assert_allclose(np.asarray(y), y_ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(states), s_ref, rtol=1e-10, atol=1e-12)
+
+
+def test_smooth_l1_matches_definition():
+    x = np.linspace(-3, 3, 61)
+    want = np.where(np.abs(x) < 1, 0.5 * x ** 2, np.abs(x) - 0.5)
+    np.testing.assert_allclose(np.asarray(smooth_l1(jnp.asarray(x, jnp.float32))), want, atol=1e-6)
+
+
+def test_inference_loss_sums_targets_and_averages_batch_and_time():
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(size=(3, 5, 4)), rng.normal(size=(3, 5, 4))
+    d = a - b
+    want = np.mean(np.sum(np.where(np.abs(d) < 1, 0.5 * d ** 2, np.abs(d) - 0.5), axis=-1))
+    assert float(inference_loss(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32))) == pytest.approx(want, rel=1e-5)
+
+
+def test_smoothness_loss_matches_definition_and_has_finite_gradient(x64):
+    rng = np.random.default_rng(2)
+    s = rng.normal(size=(2, 7, 3)) * 2 + 1j * rng.normal(size=(2, 7, 3)) * 2
+    s[:, 3] = s[:, 2]                       # coinciding states: |d| = 0
+    d = np.abs(np.diff(s, axis=1))
+    want = np.mean(np.where(d < 1, 0.5 * d ** 2, d - 0.5))
+    assert float(smoothness_loss(jnp.asarray(s))) == pytest.approx(want, rel=1e-12)
+    g = jax.grad(lambda z: smoothness_loss(z))(jnp.asarray(s))
+    assert np.all(np.isfinite(np.asarray(g)))
+
+
+@pytest.mark.parametrize("q", [0.0, 0.1, 0.7])
+def test_total_loss_gradient_is_the_papers_combination(x64, q):
+    """grad(l_total) = grad(l_inf) + Q * (l_inf / l_smth) * grad(l_smth): the ratio is detached."""
+    rng = np.random.default_rng(3)
+    cfg = TINY.replace(smooth_q=q)
+    p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init_params(jax.random.key(4), cfg))
+    y_past, u, y = (jnp.asarray(rng.normal(size=s)) for s in [(5, 12), (5, 11, 10), (5, 11, 4)])
+
+    def parts(p):
+        y_hat, states = apply_model(p, y_past, u, cfg, mode="serial")
+        return inference_loss(y_hat, y), smoothness_loss(states)
+
+    def total(p):
+        return total_loss(*parts(p), cfg.smooth_q)
+
+    l_inf, l_smth = parts(p)
+    g_tot = jax.grad(total)(p)
+    g_inf = jax.grad(lambda p: parts(p)[0])(p)
+    g_smth = jax.grad(lambda p: parts(p)[1])(p)
+    want = jax.tree_util.tree_map(lambda a, b: a + q * (l_inf / l_smth) * b, g_inf, g_smth)
+    for a, b in zip(jax.tree_util.tree_leaves(g_tot), jax.tree_util.tree_leaves(want)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-10, atol=1e-12)
+    assert float(total(p)) == pytest.approx(float(l_inf * (1 + q)), rel=1e-12)
+
+
+def test_config_defaults_are_table_iv():
+    c = Config()
+    assert (c.estimation_length, c.prediction_length, c.hidden_size, c.hidden_layers) == (128, 8, 32, 2)
+    assert (c.batch_size, c.epochs, c.r_min, c.r_max, c.smooth_q) == (1024, 300, 0.9, 1.0, 0.1)
+    assert c.max_phase == pytest.approx(0.1 * math.pi)
+    assert (c.init_lr, c.peak_lr, c.end_lr, c.warmup_frac) == (1e-7, 2e-4, 1e-7, 0.1)
+    assert c.dt_s == 4.0
+
+
+def test_config_round_trips_through_json():
+    c = Config(r_min=0.5, max_phase=1.0, test_profiles=(65,))
+    assert Config.from_dict(json.loads(json.dumps(c.to_dict()))) == c
+
+
+@pytest.mark.parametrize("kw,name", [
+    (dict(n_state=31), "n_state"), (dict(n_state=0), "n_state"), (dict(r_min=0.9, r_max=0.9), "r_min"),
+    (dict(r_max=1.5), "r_max"), (dict(max_phase=0.0), "max_phase"), (dict(smooth_q=-1.0), "smooth_q"),
+    (dict(batch_size=0), "batch_size"), (dict(mode="fast"), "mode"), (dict(peak_lr=0.0), "peak_lr"),
+    (dict(warmup_frac=1.0), "warmup_frac"), (dict(val_profiles=(65,)), "val_profiles")])
+def test_config_rejects_bad_values_naming_the_field(kw, name):
+    with pytest.raises(ValueError, match=name):
+        Config(**kw)
+
+
+def test_config_from_dict_rejects_unknown_fields():
+    with pytest.raises(ValueError, match="unknown config field"):
+        Config.from_dict({"n_stat": 4})

@@ -1,0 +1,88 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from complexndm_core import linear_recurrence, resolve_mode
+
+MODES = ["serial", "parallel"]
+
+
+def numpy_loop(lam, u, x0):
+    """float64 reference: x_t = lam * x_{t-1} + u_t."""
+    lam, u, x0 = (np.asarray(a, np.complex128) for a in (lam, u, x0))
+    out = np.empty(u.shape[:-2] + (u.shape[-2] + 1, u.shape[-1]), np.complex128)
+    out[..., 0, :] = x0
+    for t in range(u.shape[-2]):
+        out[..., t + 1, :] = lam * out[..., t, :] + u[..., t, :]
+    return out
+
+
+def random_problem(rng, batch, length, n, r=(0.5, 1.0)):
+    lam = rng.uniform(*r, n) * np.exp(1j * rng.uniform(-np.pi, np.pi, n))
+    u = rng.normal(size=batch + (length, n)) + 1j * rng.normal(size=batch + (length, n))
+    x0 = rng.normal(size=batch + (n,)) + 1j * rng.normal(size=batch + (n,))
+    return lam, u, x0
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("batch,length", [((), 1), ((3,), 37), ((2, 3), 129), ((2,), 2048)])
+def test_matches_float64_numpy_loop(x64, mode, batch, length):
+    rng = np.random.default_rng(length)
+    lam, u, x0 = random_problem(rng, batch, length, 6, r=(0.9, 0.999))
+    got = np.asarray(linear_recurrence(jnp.asarray(lam), jnp.asarray(u), jnp.asarray(x0), mode=mode))
+    want = numpy_loop(lam, u, x0)
+    assert got.shape == batch + (length + 1, 6)
+    assert np.array_equal(got[..., 0, :], x0)
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10 * np.abs(want).max())
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_float32_close_to_reference(mode):
+    rng = np.random.default_rng(1)
+    lam, u, x0 = random_problem(rng, (4,), 300, 8, r=(0.9, 0.99))
+    got = linear_recurrence(jnp.asarray(lam, jnp.complex64), jnp.asarray(u, jnp.complex64),
+                            jnp.asarray(x0, jnp.complex64), mode=mode)
+    assert got.dtype == jnp.complex64
+    want = numpy_loop(lam, u, x0)
+    np.testing.assert_allclose(np.asarray(got), want, atol=2e-4 * np.abs(want).max())
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_gradient_matches_autodiff_of_reference(x64, mode):
+    """The custom adjoint (reverse-time recurrence) equals differentiating the plain loop."""
+    rng = np.random.default_rng(2)
+    lam, u, x0 = (jnp.asarray(a) for a in random_problem(rng, (3,), 23, 5))
+    w = jnp.asarray(rng.normal(size=(3, 24, 5)) + 1j * rng.normal(size=(3, 24, 5)))
+
+    def loop(lam, u, x0):
+        xs = [x0]
+        for t in range(u.shape[-2]):
+            xs.append(lam[None, :] * xs[-1] + u[:, t])
+        return jnp.stack(xs, axis=1)
+
+    def loss(fn):
+        return lambda lam, u, x0: jnp.sum(jnp.real(w * fn(lam, u, x0))) + jnp.sum(jnp.abs(fn(lam, u, x0)) ** 2)
+
+    want = jax.grad(loss(loop), argnums=(0, 1, 2))(lam, u, x0)
+    got = jax.grad(loss(lambda *a: linear_recurrence(*a, mode=mode)), argnums=(0, 1, 2))(lam, u, x0)
+    for g, w_ in zip(got, want):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(w_), rtol=1e-9, atol=1e-9)
+
+
+def test_modes_agree_and_auto_is_serial_on_cpu():
+    rng = np.random.default_rng(3)
+    lam, u, x0 = (jnp.asarray(a, jnp.complex64) for a in random_problem(rng, (2,), 64, 4))
+    a = linear_recurrence(lam, u, x0, mode="serial")
+    b = linear_recurrence(lam, u, x0, mode="parallel")
+    c = linear_recurrence(lam, u, x0, mode="auto")
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-4)
+    assert resolve_mode("auto", platform="cpu") == "serial"
+    assert resolve_mode("auto", platform="gpu") == "parallel"
+    if jax.default_backend() == "cpu":
+        np.testing.assert_array_equal(np.asarray(c), np.asarray(a))
+
+
+def test_bad_mode_is_rejected():
+    with pytest.raises(ValueError, match="mode"):
+        resolve_mode("fast")

@@ -1,0 +1,164 @@
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from complexndm_core import Config
+from complexndm_core.experiment import data_info_for, evaluate_run, prepare_data
+from complexndm_core.model import init_params
+from complexndm_core.runs import CheckpointError, Run, load_params, save_params
+from complexndm_core.train import Callback, TrainingError, make_schedule, train
+
+FAST = Config(epochs=3, batch_size=128, num_samples=3000, peak_lr=3e-3, estimation_length=32,
+              snapshot_every=5)
+INFO = data_info_for("synthetic", bench_seed=0, bench_hours=12.0)
+
+
+@pytest.fixture(scope="module")
+def bench_frame():
+    from complexndm_core.experiment import frame_from_info
+
+    return frame_from_info(INFO)
+
+
+@pytest.fixture(scope="module")
+def dataset(bench_frame):
+    return prepare_data(FAST, INFO, frame=bench_frame)
+
+
+@pytest.fixture(scope="module")
+def fast_run(tmp_path_factory, dataset):
+    out = tmp_path_factory.mktemp("runs") / "fast"
+
+    class Rec(Callback):
+        def __init__(self):
+            self.steps, self.epochs, self.snaps, self.phases = [], [], [], []
+
+        def on_step(self, r): self.steps.append(r)
+        def on_epoch(self, r): self.epochs.append(r)
+        def on_snapshot(self, s): self.snaps.append(s)
+        def on_phase(self, p, info): self.phases.append(p)
+
+    rec = Rec()
+    result = train(FAST, dataset, run_dir=out, callbacks=[rec], progress=False, data_info=INFO)
+    return out, result, rec
+
+
+def test_short_training_lowers_validation_rmse_clearly(fast_run, dataset):
+    out, result, rec = fast_run
+    from complexndm_core.train import evaluate_split
+
+    init = Run(out).params("init")
+    before = evaluate_split(init, dataset.val, FAST)["test_rmse_K"]
+    after = result.history[-1]["val_rmse_K"]
+    assert after < 0.5 * before, (before, after)
+
+
+def test_callbacks_receive_every_step_epoch_and_snapshots(fast_run, dataset):
+    out, result, rec = fast_run
+    n_steps = result.summary["steps"]
+    assert [r["step"] for r in rec.steps] == list(range(1, n_steps + 1))
+    assert [r["epoch"] for r in rec.epochs] == [1, 2, 3]
+    assert rec.snaps[0]["step"] == 0 and rec.snaps[-1]["step"] == n_steps
+    assert rec.phases[:2] == ["compiling", "training"]
+    assert all(set(r) >= {"loss", "l_inf", "l_smth", "lr"} for r in rec.steps)
+
+
+def test_run_folder_contents(fast_run):
+    out, result, _ = fast_run
+    run = Run(out)
+    assert run.config() == FAST
+    s = run.summary()
+    for k in ("test_rmse_K", "test_mse_K2", "test_linf_K", "per_target", "n_params", "device", "wall_s"):
+        assert k in s
+    assert set(s["per_target"]) == {"pm", "stator_yoke", "stator_tooth", "stator_winding"}
+    assert s["test_mse_K2"] == pytest.approx(s["test_rmse_K"] ** 2)
+    assert run.status()["state"] == "finished"
+    assert len([m for m in run.metrics() if m["kind"] == "epoch"]) == 3
+    assert json.loads((out / "data.json").read_text())["scales"]["pm"] == 100.0
+
+
+def test_learning_rate_follows_warmup_then_cosine(fast_run):
+    _, result, rec = fast_run
+    total = result.summary["steps"]
+    sched = make_schedule(FAST, total)
+    lrs = np.array([r["lr"] for r in rec.steps])
+    with jax.numpy_dtype_promotion("standard"):
+        want = [float(sched(i)) for i in range(total)]
+    np.testing.assert_allclose(lrs, want, rtol=1e-6)
+    warm = int(round(0.1 * total))
+    assert lrs[0] == pytest.approx(FAST.init_lr, rel=1e-2) and lrs[warm] == pytest.approx(FAST.peak_lr, rel=1e-3)
+    assert np.all(np.diff(lrs[warm:]) <= 0)
+
+
+def test_evaluate_reproduces_summary(fast_run):
+    out, result, _ = fast_run
+    again = evaluate_run(out)
+    for k in ("test_rmse_K", "test_mse_K2", "test_linf_K"):
+        assert again[k] == pytest.approx(result.summary[k], rel=1e-5)
+
+
+def test_same_seed_same_run(tmp_path, dataset):
+    cfg = FAST.replace(epochs=1)
+    a = train(cfg, dataset, progress=False)
+    b = train(cfg, dataset, progress=False)
+    for x, y in zip(jax.tree_util.tree_leaves(a.params), jax.tree_util.tree_leaves(b.params)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    c = train(cfg.replace(seed=1), prepare_data(cfg.replace(seed=1), INFO), progress=False)
+    assert not np.array_equal(np.asarray(a.params["v_log"]), np.asarray(c.params["v_log"]))
+
+
+def test_nan_loss_stops_with_clear_message_and_keeps_last_good(tmp_path, dataset):
+    u = np.array(dataset.train.u_all)
+    u[:, 4] = np.nan                              # every window now has NaN inputs
+    bad = type(dataset)(**{**dataset.__dict__, "train": type(dataset.train)(**{**dataset.train.__dict__, "u_all": u})})
+    with pytest.raises(TrainingError, match="NaN at step 1"):
+        train(FAST, bad, run_dir=tmp_path / "nan", progress=False)
+    run = Run(tmp_path / "nan")
+    assert run.status()["state"] == "failed" and "NaN" in run.status()["message"]
+    last = run.params("last")                      # loads: finite, equals the initial parameters
+    init = run.params("init")
+    for x, y in zip(jax.tree_util.tree_leaves(last), jax.tree_util.tree_leaves(init)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_stop_callback_ends_cleanly(tmp_path, dataset):
+    class StopAt(Callback):
+        def __init__(self): self.n = 0
+        def on_step(self, r): self.n = r["step"]
+        def should_stop(self): return self.n >= 4
+
+    result = train(FAST, dataset, run_dir=tmp_path / "stop", callbacks=[StopAt()], progress=False)
+    assert result.summary["steps"] == 4 and result.summary["stopped"]
+    assert Run(tmp_path / "stop").status()["state"] == "stopped"
+    Run(tmp_path / "stop").params("last")
+
+
+def test_checkpoint_round_trip_is_bit_exact(tmp_path):
+    p = init_params(jax.random.key(7), Config())
+    save_params(tmp_path / "p.npz", p)
+    q = load_params(tmp_path / "p.npz", p)
+    assert jax.tree_util.tree_structure(p) == jax.tree_util.tree_structure(q)
+    for x, y in zip(jax.tree_util.tree_leaves(p), jax.tree_util.tree_leaves(q)):
+        assert np.asarray(x).tobytes() == np.asarray(y).tobytes()
+
+
+def test_corrupt_and_mismatched_checkpoints_give_clear_errors(tmp_path):
+    p = init_params(jax.random.key(7), Config())
+    (tmp_path / "junk.npz").write_bytes(b"not a zip file at all")
+    with pytest.raises(CheckpointError, match="corrupt"):
+        load_params(tmp_path / "junk.npz", p)
+    save_params(tmp_path / "small.npz", init_params(jax.random.key(7), Config(n_state=8)))
+    with pytest.raises(CheckpointError, match="shape"):
+        load_params(tmp_path / "small.npz", p)
+    np.savez(tmp_path / "other.npz", a=np.zeros(3))
+    with pytest.raises(CheckpointError, match="does not match"):
+        load_params(tmp_path / "other.npz", p)
+    np.savez(tmp_path / "obj.npz", **{"v_log": np.array([object()], dtype=object)})
+    with pytest.raises(CheckpointError):
+        load_params(tmp_path / "obj.npz", p)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_params(tmp_path / "missing.npz", p)
