@@ -16,15 +16,26 @@ def inference_loss(y_hat: jax.Array, y: jax.Array) -> jax.Array:
     return jnp.mean(jnp.sum(smooth_l1(y_hat - y), axis=-1))
 
 
-def smoothness_loss(states: jax.Array) -> jax.Array:
-    """``mean SmoothL1(|x_t - x_{t-1}|, 0)`` over batch, time and state, for complex ``(..., L+1, N)`` states.
+def _smooth_l1_of_modulus(dr: jax.Array, di: jax.Array) -> jax.Array:
+    """``SmoothL1(|d|, 0)`` written on ``|d|^2``, so its gradient is finite where ``d = 0`` (``|d|`` is
+    not differentiable there): ``0.5 |d|^2`` below 1, ``|d| - 0.5`` above, the same function."""
+    sq = dr * dr + di * di
+    return jnp.where(sq < 1.0, 0.5 * sq, jnp.sqrt(jnp.maximum(sq, 1.0)) - 0.5)
 
-    Written on ``|d|^2`` so its gradient is finite where consecutive states coincide (``|d|`` is not
-    differentiable at 0): ``0.5 |d|^2`` below 1, ``|d| - 0.5`` above, the same function as SmoothL1(|d|).
-    """
+
+def smoothness_loss(states: jax.Array) -> jax.Array:
+    """``mean SmoothL1(|x_t - x_{t-1}|, 0)`` over batch, time and state, for complex ``(..., L+1, N)`` states."""
     d = states[..., 1:, :] - states[..., :-1, :]
-    sq = jnp.real(d) ** 2 + jnp.imag(d) ** 2
-    return jnp.mean(jnp.where(sq < 1.0, 0.5 * sq, jnp.sqrt(jnp.maximum(sq, 1.0)) - 0.5))
+    return jnp.mean(_smooth_l1_of_modulus(jnp.real(d), jnp.imag(d)))
+
+
+def smoothness_loss_pairs(x0: tuple, xs: tuple) -> jax.Array:
+    """:func:`smoothness_loss` for the model's time-major pairs: ``x0`` each ``(..., N)``, ``xs`` each
+    ``(L, ..., N)``. The first step and the rest are summed apart, so no shifted copy is made."""
+    (x0r, x0i), (xr, xi) = x0, xs
+    first = jnp.sum(_smooth_l1_of_modulus(xr[0] - x0r, xi[0] - x0i))
+    rest = jnp.sum(_smooth_l1_of_modulus(xr[1:] - xr[:-1], xi[1:] - xi[:-1]))
+    return (first + rest) / xr.size
 
 
 def total_loss(l_inf: jax.Array, l_smth: jax.Array, q: float) -> jax.Array:

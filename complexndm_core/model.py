@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from complexndm_core.config import Config
 from complexndm_core.eigen import eigenvalues, init_eigen_params
-from complexndm_core.recurrence import linear_recurrence
+from complexndm_core.recurrence import lam_pairs, resolve_mode, scan_pairs
 
 
 def _glorot(key, n_in: int, n_out: int) -> jax.Array:
@@ -42,12 +42,21 @@ def init_mlp(key, n_in: int, n_hidden: int, n_layers: int, n_out: int) -> dict:
     return {"hidden": hidden, "out": out}
 
 
-def apply_mlp(p: dict, x: jax.Array) -> jax.Array:
-    """Real ``(M, n_in)`` -> complex ``(M, n_out)``; 2-D so every layer is one matmul."""
+def mlp_features(p: dict, x: jax.Array) -> jax.Array:
+    """The Swish hidden layers: real ``(M, n_in)`` -> real ``(M, n_hidden)``; 2-D so each layer is one matmul."""
     for layer in p["hidden"]:
         x = jax.nn.swish(x @ layer["w"] + layer["b"][None, :])
-    o = p["out"]
-    return jax.lax.complex(x @ o["w_re"] + o["b_re"][None, :], x @ o["w_im"] + o["b_im"][None, :])
+    return x
+
+
+def complex_dense(o: dict, h: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The complex output layer on real features ``(M, n_hidden)``: ``(re, im)``, each ``(M, n_out)``."""
+    return h @ o["w_re"] + o["b_re"][None, :], h @ o["w_im"] + o["b_im"][None, :]
+
+
+def apply_mlp(p: dict, x: jax.Array) -> jax.Array:
+    """Real ``(M, n_in)`` -> complex ``(M, n_out)``."""
+    return jax.lax.complex(*complex_dense(p["out"], mlp_features(p, x)))
 
 
 def init_params(key: jax.Array, config: Config) -> dict:
@@ -78,11 +87,32 @@ def encode(params: dict, y_past: jax.Array, u: jax.Array) -> tuple[jax.Array, ja
     return x0.reshape(batch + x0.shape[-1:]), bu.reshape(u.shape[:-1] + bu.shape[-1:])
 
 
-def readout(params: dict, states: jax.Array) -> jax.Array:
-    """``Re(C x)``: complex ``(..., N)`` -> real ``(..., n_targets)``."""
-    flat = states.reshape((-1, states.shape[-1]))
-    y = jnp.real(flat) @ params["C"]["w_re"] - jnp.imag(flat) @ params["C"]["w_im"]
-    return y.reshape(states.shape[:-1] + y.shape[-1:])
+def readout_pairs(params: dict, xr: jax.Array, xi: jax.Array) -> jax.Array:
+    """``Re(C x) = xr Cr - xi Ci``: ``(..., N)`` pairs -> real ``(..., n_targets)``."""
+    n = xr.shape[-1]
+    y = xr.reshape((-1, n)) @ params["C"]["w_re"] - xi.reshape((-1, n)) @ params["C"]["w_im"]
+    return y.reshape(xr.shape[:-1] + y.shape[-1:])
+
+
+def forward_pairs(params: dict, y_past: jax.Array, u: jax.Array, mode: str):
+    """The model on (re, im) pairs, time-major inside: what training runs.
+
+    Args: ``y_past (..., P*n_targets)``, ``u (..., L, n_inputs)``.
+    Returns ``(y, x0, xs)``: ``y (..., L, n_targets)``, ``x0 = (re, im)`` each ``(..., N)`` and
+    ``xs = (re, im)`` each ``(L, ..., N)`` (time-major states ``x_1..x_L``).
+    """
+    batch = y_past.shape[:-1]
+    n_state = params["C"]["w_re"].shape[0]
+    x0r, x0i = complex_dense(params["f0"]["out"],
+                             mlp_features(params["f0"], y_past.reshape((-1, y_past.shape[-1]))))
+    x0r, x0i = x0r.reshape(batch + (n_state,)), x0i.reshape(batch + (n_state,))
+    ut = jnp.moveaxis(u, -2, 0)                                    # (L, ..., n_inputs): small
+    ur, ui = complex_dense(params["fu"]["out"], mlp_features(params["fu"], ut.reshape((-1, ut.shape[-1]))))
+    ur, ui = ur.reshape(ut.shape[:-1] + (n_state,)), ui.reshape(ut.shape[:-1] + (n_state,))
+    lr, li = lam_pairs(eigenvalues(params["v_log"], params["theta_log"]), len(batch))
+    xr, xi = scan_pairs(resolve_mode(mode), lr, li, ur, ui, x0r, x0i)
+    y = jnp.moveaxis(readout_pairs(params, xr, xi), 0, -2)
+    return y, (x0r, x0i), (xr, xi)
 
 
 def apply_model(params: dict, y_past: jax.Array, u: jax.Array, config: Config, mode: str | None = None):
@@ -93,9 +123,9 @@ def apply_model(params: dict, y_past: jax.Array, u: jax.Array, config: Config, m
       u:      ``(..., L, n_inputs)`` normalised control inputs.
       mode:   recurrence mode; defaults to ``config.mode``.
     Returns:
-      ``(y, states)``: ``y (..., L, n_targets)`` and all hidden states ``(..., L+1, n_state)``.
+      ``(y, states)``: ``y (..., L, n_targets)`` and all hidden states ``(..., L+1, n_state)``, complex.
     """
-    x0, bu = encode(params, y_past, u)
-    lam = eigenvalues(params["v_log"], params["theta_log"])
-    states = linear_recurrence(lam, bu, x0, mode=mode or config.mode)
-    return readout(params, states[..., 1:, :]), states
+    y, (x0r, x0i), (xr, xi) = forward_pairs(params, y_past, u, mode or config.mode)
+    x0 = jax.lax.complex(x0r, x0i)[..., None, :]
+    xs = jnp.moveaxis(jax.lax.complex(xr, xi), 0, -2)
+    return y, jnp.concatenate([x0, xs], axis=-2)

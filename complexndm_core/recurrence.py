@@ -2,10 +2,15 @@
 
 Every mode returns all hidden states ``x_0..x_L`` and agrees with the others to float tolerance:
 
-* ``serial``:   ``jax.lax.scan`` over time on real and imaginary parts (fastest on a CPU).
+* ``serial``:   ``jax.lax.scan`` over time (fastest on a CPU).
 * ``parallel``: ``jax.lax.associative_scan`` with the diagonal binary operator (paper IV-F);
   lambda is broadcast over the batch, never tiled to ``(..., L, N)``.
 * ``auto``:     serial on a CPU, parallel on an accelerator.
+
+Internally the recurrence runs on real and imaginary parts kept apart, time-major
+(``(L, ..., N)``), which is what the model's training step uses: no complex array and no large
+transpose is ever made there. Its gradient is the adjoint recurrence, the same recurrence run
+backwards in time with ``conj(lambda)`` (a ``jax.custom_vjp``), rather than autodiff through the scan.
 """
 from __future__ import annotations
 
@@ -28,67 +33,78 @@ def resolve_mode(mode: str, length: int | None = None, platform: str | None = No
 
 
 def binary_operator_diag(left, right):
-    """Compose two affine maps ``x -> a x + b`` of a diagonal recurrence: first ``left``, then ``right``."""
-    a_l, b_l = left
-    a_r, b_r = right
-    return a_r * a_l, a_r * b_l + b_r
+    """Compose two affine maps ``x -> a x + b`` of a diagonal recurrence, first ``left`` then
+    ``right``, on (re, im) pairs: ``(a_r a_l, a_r b_l + b_r)``."""
+    (alr, ali, blr, bli), (arr, ari, brr, bri) = left, right
+    return (arr * alr - ari * ali, arr * ali + ari * alr,
+            arr * blr - ari * bli + brr, arr * bli + ari * blr + bri)
 
 
-def _time_major(u: jax.Array) -> jax.Array:
-    return jnp.moveaxis(u, -2, 0)                      # (..., L, N) -> (L, ..., N)
-
-
-def _serial(lam: jax.Array, us: jax.Array, x0: jax.Array) -> jax.Array:
-    lam = lam.reshape((1,) * (x0.ndim - 1) + lam.shape)   # broadcast over batch dims
-    lr, li = jnp.real(lam), jnp.imag(lam)
-
+def _serial(lr, li, ur, ui, x0r, x0i, reverse=False):
     def step(carry, u_t):
         xr, xi = carry
-        xr, xi = lr * xr - li * xi + jnp.real(u_t), lr * xi + li * xr + jnp.imag(u_t)
+        xr, xi = lr * xr - li * xi + u_t[0], lr * xi + li * xr + u_t[1]
         return (xr, xi), (xr, xi)
 
-    _, (xr, xi) = jax.lax.scan(step, (jnp.real(x0), jnp.imag(x0)), us)
-    return jax.lax.complex(xr, xi)                      # (L, ..., N)
+    _, (xr, xi) = jax.lax.scan(step, (x0r, x0i), (ur, ui), reverse=reverse)
+    return xr, xi
 
 
-def _parallel(lam: jax.Array, us: jax.Array, x0: jax.Array) -> jax.Array:
-    lam_b = lam.reshape((1,) * (x0.ndim - 1) + lam.shape)
-    us = us.at[0].add(lam_b * x0)                       # fold x0 into the first input
-    length = us.shape[0]
-    a = jnp.broadcast_to(lam, (length,) + (1,) * (us.ndim - 2) + lam.shape)   # (L, 1.., N)
-    _, xs = jax.lax.associative_scan(binary_operator_diag, (a, us), axis=0)
-    return xs                                            # (L, ..., N)
+def _parallel(lr, li, ur, ui, x0r, x0i, reverse=False):
+    first = -1 if reverse else 0
+    ur = ur.at[first].add(lr * x0r - li * x0i)          # fold x0 into the first input
+    ui = ui.at[first].add(lr * x0i + li * x0r)
+    shape = (ur.shape[0],) + lr.shape
+    a = (jnp.broadcast_to(lr, shape), jnp.broadcast_to(li, shape))   # (L, 1.., N): never tiled over batch
+    _, _, xr, xi = jax.lax.associative_scan(binary_operator_diag, (*a, ur, ui), reverse=reverse, axis=0)
+    return xr, xi
 
 
-def _scan(mode: str, lam, us, x0):
-    return _serial(lam, us, x0) if mode == "serial" else _parallel(lam, us, x0)
+def _run(mode, *args, reverse=False):
+    return (_serial if mode == "serial" else _parallel)(*args, reverse=reverse)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
-def _states(mode: str, lam: jax.Array, us: jax.Array, x0: jax.Array) -> jax.Array:
-    """Time-major states ``x_1..x_L`` ``(L, ..., N)`` for time-major inputs ``us (L, ..., N)``."""
-    return _scan(mode, lam, us, x0)
+def scan_pairs(mode: str, lr, li, ur, ui, x0r, x0i):
+    """States ``x_1..x_L`` of the recurrence on (re, im) pairs, time-major.
+
+    Args:
+      lr, li: ``(1.., N)`` real and imaginary part of lambda, with a 1 for every batch axis.
+      ur, ui: ``(L, ..., N)`` inputs.  x0r, x0i: ``(..., N)`` initial states.
+    Returns ``(xr, xi)``, each ``(L, ..., N)``.
+    """
+    return _run(mode, lr, li, ur, ui, x0r, x0i)
 
 
-def _states_fwd(mode, lam, us, x0):
-    xs = _scan(mode, lam, us, x0)
-    return xs, (lam, xs, x0)
+def _scan_pairs_fwd(mode, lr, li, ur, ui, x0r, x0i):
+    xr, xi = _run(mode, lr, li, ur, ui, x0r, x0i)
+    return (xr, xi), (lr, li, x0r, x0i, xr, xi)
 
 
-def _states_bwd(mode, res, g):
-    """The adjoint of a diagonal recurrence is the same recurrence run backwards in time:
-    ``a_t = g_t + lam a_{t+1}``, and then ``du_t = a_t``, ``dx0 = lam a_1``,
-    ``dlam = sum_t x_{t-1} a_t`` (JAX's convention: cotangents are not conjugated)."""
-    lam, xs, x0 = res
-    a = _scan(mode, lam, g[::-1], jnp.zeros_like(x0))[::-1]          # (L, ..., N)
-    lam_b = lam.reshape((1,) * (x0.ndim - 1) + lam.shape)
-    d_x0 = lam_b * a[0]
-    x_prev = jnp.concatenate([x0[None], xs[:-1]], axis=0)
-    d_lam = jnp.sum((x_prev * a).reshape((-1, lam.shape[-1])), axis=0)
-    return d_lam, a, d_x0
+def _scan_pairs_bwd(mode, res, g):
+    """Adjoint: ``a_t = g_t + conj(lam) a_{t+1}``; then ``du_t = a_t``, ``dx0 = conj(lam) a_1`` and
+    ``dlam = sum_t conj-pairing of x_{t-1} with a_t`` (real parts: ``sum xr' ar + xi' ai``,
+    imaginary: ``sum xr' ai - xi' ar``)."""
+    lr, li, x0r, x0i, xr, xi = res
+    gr, gi = g
+    zeros = jnp.zeros_like(x0r)
+    ar, ai = _run(mode, lr, -li, gr, gi, zeros, zeros, reverse=True)
+    d_x0r = lr * ar[0] + li * ai[0]
+    d_x0i = lr * ai[0] - li * ar[0]
+    # x_{t-1} for t = 1..L is x0 then xs[:-1]; split the sums so no shifted copy is made
+    red = tuple(range(ar.ndim - 1))
+    s_r = jnp.sum(xr[:-1] * ar[1:] + xi[:-1] * ai[1:], axis=red) + jnp.sum(x0r * ar[0] + x0i * ai[0], axis=red[:-1])
+    s_i = jnp.sum(xr[:-1] * ai[1:] - xi[:-1] * ar[1:], axis=red) + jnp.sum(x0r * ai[0] - x0i * ar[0], axis=red[:-1])
+    return s_r.reshape(lr.shape), s_i.reshape(li.shape), ar, ai, d_x0r, d_x0i
 
 
-_states.defvjp(_states_fwd, _states_bwd)
+scan_pairs.defvjp(_scan_pairs_fwd, _scan_pairs_bwd)
+
+
+def lam_pairs(lam: jax.Array, batch_ndim: int) -> tuple[jax.Array, jax.Array]:
+    """``(re, im)`` of lambda ``(N,)`` reshaped to ``(1,)*batch_ndim + (N,)`` for broadcasting."""
+    shape = (1,) * batch_ndim + lam.shape
+    return jnp.real(lam).reshape(shape), jnp.imag(lam).reshape(shape)
 
 
 def linear_recurrence(lam: jax.Array, u: jax.Array, x0: jax.Array, mode: str = "parallel") -> jax.Array:
@@ -104,8 +120,12 @@ def linear_recurrence(lam: jax.Array, u: jax.Array, x0: jax.Array, mode: str = "
     """
     mode = resolve_mode(mode, u.shape[-2])
     dtype = jnp.result_type(lam, u, x0)
-    lam, u, x0 = lam.astype(dtype), u.astype(dtype), jnp.broadcast_to(x0, u.shape[:-2] + u.shape[-1:]).astype(dtype)
+    lam, u = lam.astype(dtype), u.astype(dtype)
+    x0 = jnp.broadcast_to(x0, u.shape[:-2] + u.shape[-1:]).astype(dtype)
     if u.shape[-2] == 0:
         return x0[..., None, :]
-    xs = _states(mode, lam, _time_major(u), x0)
-    return jnp.concatenate([x0[..., None, :], jnp.moveaxis(xs, 0, -2)], axis=-2)
+    lr, li = lam_pairs(lam, x0.ndim - 1)
+    us = jnp.moveaxis(u, -2, 0)
+    xr, xi = scan_pairs(mode, lr, li, jnp.real(us), jnp.imag(us), jnp.real(x0), jnp.imag(x0))
+    xs = jnp.moveaxis(jax.lax.complex(xr, xi), 0, -2)
+    return jnp.concatenate([x0[..., None, :], xs], axis=-2)

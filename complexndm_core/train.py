@@ -15,9 +15,9 @@ import optax
 
 from complexndm_core.config import Config
 from complexndm_core.data import TARGET_COLS, Dataset, Split, gather_windows
-from complexndm_core.losses import inference_loss, smoothness_loss, total_loss
+from complexndm_core.losses import inference_loss, smoothness_loss_pairs, total_loss
 from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics
-from complexndm_core.model import apply_model, count_params, init_params
+from complexndm_core.model import apply_model, count_params, forward_pairs, init_params
 from complexndm_core.recurrence import resolve_mode
 from complexndm_core import runs
 
@@ -78,9 +78,9 @@ def make_optimizer(config: Config, total_steps: int) -> optax.GradientTransforma
 
 def loss_and_aux(params, y_past, u, y, config: Config, mode: str):
     """Total loss and its parts for one batch."""
-    y_hat, states = apply_model(params, y_past, u, config, mode=mode)
+    y_hat, x0, xs = forward_pairs(params, y_past, u, mode)
     l_inf = inference_loss(y_hat, y)
-    l_smth = smoothness_loss(states)
+    l_smth = smoothness_loss_pairs(x0, xs)
     return total_loss(l_inf, l_smth, config.smooth_q), {"l_inf": l_inf, "l_smth": l_smth}
 
 

@@ -136,3 +136,14 @@ def test_config_rejects_bad_values_naming_the_field(kw, name):
 def test_config_from_dict_rejects_unknown_fields():
     with pytest.raises(ValueError, match="unknown config field"):
         Config.from_dict({"n_stat": 4})
+
+
+def test_pairs_smoothness_equals_complex_smoothness(x64):
+    from complexndm_core.losses import smoothness_loss_pairs
+
+    rng = np.random.default_rng(5)
+    s = rng.normal(size=(3, 9, 4)) * 1.5 + 1j * rng.normal(size=(3, 9, 4)) * 1.5
+    x0 = (jnp.asarray(s[:, 0].real), jnp.asarray(s[:, 0].imag))
+    xs_tm = np.moveaxis(s[:, 1:], 1, 0)
+    xs = (jnp.asarray(xs_tm.real), jnp.asarray(xs_tm.imag))
+    assert float(smoothness_loss_pairs(x0, xs)) == pytest.approx(float(smoothness_loss(jnp.asarray(s))), rel=1e-12)
