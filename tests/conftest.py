@@ -14,3 +14,7 @@ def x64():
         yield
     finally:
         jax.config.update("jax_enable_x64", False)
+
+
+# Real-browser fixtures (tests/browser.py): app_server, chromium, browser_page.
+from browser import app_server, browser_page, chromium  # noqa: E402,F401

@@ -1,0 +1,31 @@
+"""complexNDM Explorer: ``streamlit run explorer/app.py`` (or ``make app``).
+
+The entry file: page config, navigation over the page files in the top-level ``pages/`` folder,
+and the sidebar widgets every page shares (model step, JAX device). A new page is one line in PAGES.
+"""
+from pathlib import Path
+
+import streamlit as st
+
+from explorer import state
+
+PAGES_DIR = Path(__file__).resolve().parent.parent / "pages"
+
+# (file in pages/, title, icon, one line on what it shows: the nav's tooltip and the home page's list)
+PAGES = [
+    ("home.py", "Home", ":material/home:", "What complexNDM is, and what each page shows."),
+    ("rings.py", "Eigenvalue rings", ":material/donut_large:",
+     "Sample the initial eigenvalue ring (Fig. 3, Tables II and IV): the complex plane, |λ|² and phase "
+     "against their uniform densities, time constants and periods."),
+    ("phase.py", "Phase and trajectories", ":material/cyclone:",
+     "Fig. 5: zero-input and step trajectories x_t = λ^t x_0 for several phase bounds, their step sizes "
+     "and step responses: why a small phase means smooth evolution."),
+]
+
+st.set_page_config(page_title="complexNDM Explorer", page_icon=":material/blur_circular:", layout="wide")
+pages = [st.Page(PAGES_DIR / file, title=title, icon=icon, help=blurb, default=(i == 0))
+         for i, (file, title, icon, blurb) in enumerate(PAGES)]
+state.remember_pages(pages)
+page = st.navigation(pages)
+state.sidebar()
+page.run()

@@ -1,0 +1,88 @@
+"""Phase and trajectories: the paper's Fig. 5 and the link from a small phase to smooth evolution."""
+import math
+
+import streamlit as st
+
+from explorer import compute, plots, state
+
+PHASE_OPTIONS = (1.0, 0.75, 0.5, 0.25, 0.1, 0.05)   # phase bounds Phi offered, units of pi
+
+st.title("Phase and trajectories")
+st.markdown(
+    r"Each step multiplies a state by its eigenvalue, $(r_1 e^{i\theta_1})(r_2 e^{i\theta_2}) = "
+    r"r_1 r_2\, e^{i(\theta_1+\theta_2)}$ (section IV): the magnitude shrinks it, the phase rotates it. "
+    r"Below, rings that differ only in their phase bound $\Phi$ (same magnitudes, same phase fractions, "
+    r"same initial states) run $x_t = \lambda x_{t-1} + u_t$, as in Fig. 5. A large $\Phi$ makes the "
+    r"state jump around the plane; a small $\Phi$ gives the smooth evolution that the loss on "
+    r"$|x_t - x_{t-1}|$ (section III-D) rewards.")
+
+state.set_defaults({"phase_phis": [1.0, 0.1], "phase_input": "zero input", "phase_r_min": 0.9,
+                    "phase_r_max": 1.0, "phase_n": 6, "phase_steps": 60, "phase_seed": 0,
+                    "phase_responses": False})
+keep = {"persist_state": "session"}
+with st.container(border=True):
+    c1, c2, c3 = st.columns([2, 2, 3])
+    with c1:
+        phis = st.multiselect("Phase bounds Φ, side by side", PHASE_OPTIONS, format_func=state.phase_label,
+                              key="phase_phis", **keep)
+        step_input = st.radio("Input u_t", ["zero input", "unit step"], key="phase_input", horizontal=True,
+                              **keep) == "unit step"
+    with c2:
+        r_min = st.number_input("r_min", min_value=0.0, max_value=2.0, step=0.05, format="%.3f",
+                                key="phase_r_min", **keep)
+        r_max = st.number_input("r_max", min_value=0.0, max_value=2.0, step=0.05, format="%.3f",
+                                key="phase_r_max", **keep)
+    with c3:
+        n_states = st.slider("States (one eigenvalue each)", 1, 16, key="phase_n", **keep)
+        n_steps = st.slider("Steps", 10, 200, key="phase_steps", **keep)
+        s1, s2 = st.columns(2)
+        seed = s1.number_input("Seed", min_value=0, max_value=2 ** 31 - 1, step=1, key="phase_seed", **keep)
+        responses = s2.toggle("Step responses of Re x_t", key="phase_responses", **keep)
+
+if not phis:
+    st.info("Pick at least one phase bound Φ.")
+    st.stop()
+
+settings = {"n_states": int(n_states), "r_min": float(r_min), "r_max": float(r_max), "n_steps": int(n_steps),
+            "seed": int(seed), "step_input": step_input}
+study = state.valid_or_last(
+    "phase", lambda: compute.phase_study(tuple(p * math.pi for p in phis), dt_s=state.dt_s(), **settings),
+    what="trajectories")
+if study is None:
+    st.stop()
+labels = [f"Φ = {state.phase_label(run.max_phase / math.pi)}" for run in study.runs]
+
+st.plotly_chart(
+    plots.spiral_figure([(lab, run.states, run.eig) for lab, run in zip(labels, study.runs)],
+                        r_min=study.r_min, r_max=study.r_max, max_phases=[run.max_phase for run in study.runs]),
+    key="phase_spirals", config=plots.CHART_CONFIG)
+st.caption(("Unit step input" if study.step_input else "Zero input") + ": faint lines are whole trajectories "
+           "x_0..x_L, black tails the last steps; press Play or drag t. Hover a point for its eigenvalue.")
+
+left, right = st.columns(2)
+with left:
+    t = list(range(1, study.runs[0].steps.shape[0] + 1))
+    st.plotly_chart(plots.line_chart(
+        t, {lab: run.mean_step_t for lab, run in zip(labels, study.runs)},
+        title="Step size |x_t - x_{t-1}| (mean over states)", x_title="step t", y_title="|x_t - x_{t-1}|",
+        uirevision="steps"), key="phase_steps_chart", config=plots.CHART_CONFIG)
+with right:
+    grid, means = compute.step_curve(**study.curve_settings())     # the shown study's (valid) settings
+    st.plotly_chart(plots.line_chart(
+        grid, {"mean step size": means},
+        points={lab: (run.max_phase / math.pi, run.mean_step) for lab, run in zip(labels, study.runs)},
+        title="Mean step size against the phase bound", x_title="Φ / π", y_title="mean |x_t - x_{t-1}|",
+        colors=[plots.GUIDE], point_colors=plots.COLORS, uirevision="curve"),
+        key="phase_curve_chart", config=plots.CHART_CONFIG)
+
+if responses:
+    st.subheader("Step responses of the real part")
+    st.markdown(r"From rest ($x_0 = 0$) with $u_t = 1$: $\mathrm{Re}\, x_t$ normalised by its steady state "
+                r"$\mathrm{Re}\, 1/(1-\lambda)$. The ringing frequency grows with the phase; the overshoot "
+                r"grows with the phase against the damping $\nu = -\ln|\lambda|$, so modes with $|\lambda|$ "
+                r"close to 1 overshoot even at a small phase (try $r_{max} = 0.9$).")
+    st.plotly_chart(plots.response_figure([(lab, run.response, run.eig) for lab, run in zip(labels, study.runs)],
+                                          dt_s=state.dt_s()), key="phase_responses_chart", config=plots.CHART_CONFIG)
+    for col, lab, run in zip(st.columns(len(study.runs)), labels, study.runs):
+        col.metric(f"Mean overshoot, {lab}", f"{100 * run.mean_overshoot:.1f} %",
+                   help="max_t Re x_t / Re x_∞ - 1, averaged over the states")

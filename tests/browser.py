@@ -1,0 +1,189 @@
+"""Real-browser fixtures for the explorer: a Streamlit server and a Chromium page driven by Playwright.
+
+``tests/conftest.py`` exposes ``app_server`` (session: the URL of ``streamlit run explorer/app.py``)
+and ``browser_page`` (a fresh page on that app). A new explorer page joins the browser test with one
+line in :data:`PAGES`. Chromium is Debian's ``/usr/bin/chromium`` (never ``playwright install``); when
+it is missing the tests skip, unless ``COMPLEXNDM_REQUIRE_BROWSER=1`` (set by CI) makes them fail.
+"""
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+APP = ROOT / "explorer" / "app.py"
+OUTPUT = ROOT / "test-output" / "browser"          # screenshots; git ignores test-output/
+CHROMIUM = os.environ.get("COMPLEXNDM_CHROMIUM", "/usr/bin/chromium")
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--no-first-run", "--disable-sync",
+                 "--disable-dev-shm-usage"]
+REQUIRE = os.environ.get("COMPLEXNDM_REQUIRE_BROWSER") == "1"
+START_TIMEOUT_S = 90        # streamlit start, on a slow 2-core machine
+RENDER_TIMEOUT_MS = 60_000  # first render of a page's main chart (JAX compiles on first use)
+
+# Every page of the explorer: (title in the sidebar navigation, CSS selector of its main chart or
+# None). A chart selector names the st.plotly_chart key: ``.st-key-<key>``.
+PAGES: list[tuple[str, str | None]] = [
+    ("Home", None),
+    ("Eigenvalue rings", ".st-key-rings_plane_a"),
+    ("Phase and trajectories", ".st-key-phase_spirals"),
+]
+
+
+def _unavailable(reason: str):
+    if REQUIRE:
+        pytest.fail(f"COMPLEXNDM_REQUIRE_BROWSER=1 but {reason}")
+    pytest.skip(reason)
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_healthy(url: str, proc: subprocess.Popen, log: Path) -> None:
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"streamlit exited with {proc.returncode}:\n{log.read_text()[-4000:]}")
+        try:
+            with urllib.request.urlopen(f"{url}/_stcore/health", timeout=2) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            pass
+        time.sleep(0.25)
+    raise RuntimeError(f"streamlit did not answer within {START_TIMEOUT_S} s:\n{log.read_text()[-4000:]}")
+
+
+@pytest.fixture(scope="session")
+def app_server():
+    """``streamlit run explorer/app.py`` on a free 127.0.0.1 port; yields its base URL."""
+    OUTPUT.mkdir(parents=True, exist_ok=True)
+    port = _free_port()
+    log = OUTPUT / "streamlit.log"
+    cmd = [sys.executable, "-m", "streamlit", "run", str(APP), "--server.headless", "true",
+           "--server.address", "127.0.0.1", "--server.port", str(port),
+           "--browser.gatherUsageStats", "false", "--server.fileWatcherType", "none",
+           "--server.runOnSave", "false"]
+    with open(log, "w") as out:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        _wait_healthy(url, proc, log)
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=15)
+
+
+@pytest.fixture(scope="session")
+def chromium():
+    """A headless Debian Chromium under Playwright, shared by the session."""
+    if not (Path(CHROMIUM).exists() or shutil.which(CHROMIUM)):
+        _unavailable(f"no Chromium at {CHROMIUM} (install Debian's chromium package)")
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        _unavailable("the playwright Python package is not installed")
+    pw = sync_playwright().start()
+    try:
+        try:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        except Exception as err:  # a broken or incompatible browser: skip with its reason
+            _unavailable(f"Chromium at {CHROMIUM} did not start: {err}")
+        yield browser
+        browser.close()
+    finally:
+        pw.stop()
+
+
+@pytest.fixture
+def browser_page(chromium, app_server):
+    """A fresh page with the app loaded and the home page rendered."""
+    context = chromium.new_context(viewport={"width": 1440, "height": 1000})
+    context.set_default_timeout(RENDER_TIMEOUT_MS)
+    page = context.new_page()
+    page.goto(app_server, wait_until="domcontentloaded")
+    page.wait_for_selector('[data-testid="stSidebarNav"]', state="visible")
+    wait_idle(page)
+    try:
+        yield page
+    finally:
+        context.close()
+
+
+# --------------------------------------------------------------------------- helpers for tests
+
+def wait_idle(page, timeout_ms: int = RENDER_TIMEOUT_MS) -> None:
+    """Wait until the script run is over: the app container stops being marked stale/running."""
+    page.wait_for_selector('[data-testid="stApp"][data-test-script-state="notRunning"]',
+                           state="attached", timeout=timeout_ms)
+    page.wait_for_timeout(300)
+
+
+def visit(page, title: str) -> None:
+    """Open a page through the sidebar navigation and wait for its script run to finish."""
+    link = page.locator(f'[data-testid="stSidebarNavLink"]:has(span[label="{title}"])')
+    link.click()
+    page.wait_for_selector(f'[data-testid="stSidebarNavLink"][aria-current="page"]:has(span[label="{title}"])',
+                           timeout=RENDER_TIMEOUT_MS)
+    wait_idle(page)
+
+
+def wait_chart(page, selector: str) -> None:
+    """Wait until the Plotly chart under ``selector`` has drawn its SVG."""
+    page.wait_for_selector(f"{selector} .js-plotly-plot .main-svg", state="visible", timeout=RENDER_TIMEOUT_MS)
+
+
+def assert_healthy(page) -> None:
+    """No Streamlit exception element and no traceback text on the page."""
+    assert page.locator('[data-testid="stException"]').count() == 0, "the page shows an exception"
+    text = page.locator('[data-testid="stMain"]').inner_text()
+    assert "Traceback" not in text, text[:2000]
+
+
+def screenshot(page, name: str) -> Path:
+    """Save the whole page under test-output/browser/. Streamlit scrolls inside its main block, not
+    the document, so the viewport is stretched to the content's height for the shot."""
+    path = OUTPUT / f"{re.sub(r'[^A-Za-z0-9_.-]+', '-', name).strip('-').lower()}.png"
+    size = page.viewport_size
+    height = page.evaluate("() => document.querySelector('[data-testid=\"stMain\"]').scrollHeight")
+    page.set_viewport_size({"width": size["width"], "height": int(min(max(height, size["height"]), 8000))})
+    page.wait_for_timeout(800)                       # let Plotly redraw at the new size
+    page.screenshot(path=str(path), full_page=True)
+    page.set_viewport_size(size)
+    return path
+
+
+# Plotly keeps base64 ("bdata") arrays encoded in gd.data; gd._fullData holds the decoded ones.
+_TRACE_POINTS_JS = """([sel, name]) => {
+    const gd = document.querySelector(sel + ' .js-plotly-plot');
+    const tr = gd && gd._fullData ? gd._fullData.find(t => t.name === name) : null;
+    return tr && tr.x ? tr.x.length : -1;
+}"""
+
+
+def trace_points(page, selector: str, trace_name: str) -> int:
+    """Number of points of the named trace in the Plotly chart under ``selector`` (-1 if absent)."""
+    return page.evaluate(_TRACE_POINTS_JS, [selector, trace_name])
+
+
+def wait_trace_points(page, selector: str, trace_name: str, n: int, timeout_ms: int = RENDER_TIMEOUT_MS) -> None:
+    """Wait until the named trace of the chart under ``selector`` has ``n`` points."""
+    page.wait_for_function(f"args => ({_TRACE_POINTS_JS})(args) === {int(n)}", arg=[selector, trace_name],
+                           timeout=timeout_ms)
