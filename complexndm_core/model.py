@@ -110,9 +110,57 @@ def forward_pairs(params: dict, y_past: jax.Array, u: jax.Array, mode: str):
     ur, ui = complex_dense(params["fu"]["out"], mlp_features(params["fu"], ut.reshape((-1, ut.shape[-1]))))
     ur, ui = ur.reshape(ut.shape[:-1] + (n_state,)), ui.reshape(ut.shape[:-1] + (n_state,))
     lr, li = lam_pairs(eigenvalues(params["v_log"], params["theta_log"]), len(batch))
-    xr, xi = scan_pairs(resolve_mode(mode), lr, li, ur, ui, x0r, x0i)
+    xr, xi = scan_pairs(resolve_mode(mode, ut.shape[0]), lr, li, ur, ui, x0r, x0i)
     y = jnp.moveaxis(readout_pairs(params, xr, xi), 0, -2)
     return y, (x0r, x0i), (xr, xi)
+
+
+def _block(length: int) -> int:
+    """Steps per block of the fused scan: the largest of 4, 2, 1 that divides ``length``."""
+    return next(t for t in (4, 2, 1) if length % t == 0)
+
+
+def fused_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(l_inf, l_smth)`` of :func:`losses.inference_loss` and :func:`losses.smoothness_loss` in one
+    serial scan that also runs ``fu``, the read-out and both losses inside each block of steps.
+
+    Nothing of size ``(B, L, ...)`` is ever stored: the scan body is rematerialised
+    (``jax.checkpoint``) in the backward pass, so each block's work stays in cache. It is the
+    fastest training step on a CPU; the result equals the unfused path to float rounding.
+
+    Args: ``y_past (B, P*n_targets)``, ``u (B, L, n_inputs)``, ``y (B, L, n_targets)``; one batch axis.
+    """
+    from complexndm_core.losses import _smooth_l1_of_modulus, smooth_l1
+
+    B, L = u.shape[0], u.shape[1]
+    n = params["C"]["w_re"].shape[0]
+    T = _block(L)
+    x0r, x0i = complex_dense(params["f0"]["out"], mlp_features(params["f0"], y_past))
+    lr, li = lam_pairs(eigenvalues(params["v_log"], params["theta_log"]), 1)
+    ub = jnp.moveaxis(u, 1, 0).reshape((L // T, T * B, u.shape[-1]))
+    yb = jnp.moveaxis(y, 1, 0).reshape((L // T, T * B, y.shape[-1]))
+
+    @jax.checkpoint
+    def block(carry, inp):
+        xr, xi, s_inf, s_smth = carry
+        u_b, y_b = inp
+        br, bi = complex_dense(params["fu"]["out"], mlp_features(params["fu"], u_b))
+        br, bi = br.reshape((T, B, n)), bi.reshape((T, B, n))
+        outs_r, outs_i = [], []
+        for k in range(T):                       # x_t = x_{t-1} + d_t, d_t = (lam - 1) x_{t-1} + fu(u_t)
+            dr = (lr - 1.0) * xr - li * xi + br[k]
+            di = (lr - 1.0) * xi + li * xr + bi[k]
+            xr, xi = xr + dr, xi + di
+            s_smth = s_smth + jnp.sum(_smooth_l1_of_modulus(dr, di))
+            outs_r.append(xr)
+            outs_i.append(xi)
+        y_hat = readout_pairs(params, jnp.concatenate(outs_r), jnp.concatenate(outs_i))
+        s_inf = s_inf + jnp.sum(smooth_l1(y_hat - y_b))
+        return (xr, xi, s_inf, s_smth), None
+
+    zero = jnp.zeros((), x0r.dtype)
+    (_, _, s_inf, s_smth), _ = jax.lax.scan(block, (x0r, x0i, zero, zero), (ub, yb))
+    return s_inf / (B * L), s_smth / (B * L * n)
 
 
 def apply_model(params: dict, y_past: jax.Array, u: jax.Array, config: Config, mode: str | None = None):

@@ -5,7 +5,11 @@ Every mode returns all hidden states ``x_0..x_L`` and agrees with the others to 
 * ``serial``:   ``jax.lax.scan`` over time (fastest on a CPU).
 * ``parallel``: ``jax.lax.associative_scan`` with the diagonal binary operator (paper IV-F);
   lambda is broadcast over the batch, never tiled to ``(..., L, N)``.
-* ``auto``:     serial on a CPU, parallel on an accelerator.
+* ``fused``:    for the bare recurrence the same as ``serial``; in the model's training step it
+  also runs the input encoder, the read-out and the losses inside each step of the scan
+  (``model.fused_losses``), so no ``(B, L, ...)`` array is stored: the fastest mode on a CPU.
+* ``auto``:     the fastest mode for the platform and length, from ``mode_table.json`` (measured by
+  ``complexndm bench --write-table``); without an entry, fused on a CPU and parallel on an accelerator.
 
 Internally the recurrence runs on real and imaginary parts kept apart, time-major
 (``(L, ..., N)``), which is what the model's training step uses: no complex array and no large
@@ -15,21 +19,40 @@ backwards in time with ``conj(lambda)`` (a ``jax.custom_vjp``), rather than auto
 from __future__ import annotations
 
 import functools
+import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 
-MODES = ("auto", "parallel", "serial")
+MODES = ("auto", "parallel", "serial", "fused")
+_TABLE_FILE = Path(__file__).with_name("mode_table.json")
+
+
+@functools.lru_cache(maxsize=1)
+def mode_table() -> dict:
+    """``{platform: {length: mode}}`` measured by the benchmark (empty when absent or unreadable)."""
+    try:
+        raw = json.loads(_TABLE_FILE.read_text())
+        return {plat: {int(k): v for k, v in row.items() if v in MODES[1:]} for plat, row in raw.items()}
+    except (OSError, ValueError, AttributeError):
+        return {}
 
 
 def resolve_mode(mode: str, length: int | None = None, platform: str | None = None) -> str:
-    """Turn ``auto`` into a concrete mode for the default (or given) JAX platform."""
+    """Turn ``auto`` into a concrete mode for the default (or given) JAX platform and length:
+    the table's entry for the largest measured length not above ``length``, else fused on a CPU
+    and parallel elsewhere."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)} (got {mode!r})")
     if mode != "auto":
         return mode
     platform = platform or jax.default_backend()
-    return "serial" if platform == "cpu" else "parallel"
+    row = mode_table().get(platform, {})
+    if row and length is not None:
+        fits = [n for n in row if n <= length] or [min(row)]
+        return row[max(fits)]
+    return "fused" if platform == "cpu" else "parallel"
 
 
 def binary_operator_diag(left, right):
@@ -61,7 +84,7 @@ def _parallel(lr, li, ur, ui, x0r, x0i, reverse=False):
 
 
 def _run(mode, *args, reverse=False):
-    return (_serial if mode == "serial" else _parallel)(*args, reverse=reverse)
+    return (_parallel if mode == "parallel" else _serial)(*args, reverse=reverse)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))

@@ -17,7 +17,7 @@ from complexndm_core.config import Config
 from complexndm_core.data import TARGET_COLS, Dataset, Split, gather_windows
 from complexndm_core.losses import inference_loss, smoothness_loss_pairs, total_loss
 from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics
-from complexndm_core.model import apply_model, count_params, forward_pairs, init_params
+from complexndm_core.model import apply_model, count_params, forward_pairs, fused_losses, init_params
 from complexndm_core.recurrence import resolve_mode
 from complexndm_core import runs
 
@@ -78,9 +78,11 @@ def make_optimizer(config: Config, total_steps: int) -> optax.GradientTransforma
 
 def loss_and_aux(params, y_past, u, y, config: Config, mode: str):
     """Total loss and its parts for one batch."""
-    y_hat, x0, xs = forward_pairs(params, y_past, u, mode)
-    l_inf = inference_loss(y_hat, y)
-    l_smth = smoothness_loss_pairs(x0, xs)
+    if mode == "fused":
+        l_inf, l_smth = fused_losses(params, y_past, u, y)
+    else:
+        y_hat, x0, xs = forward_pairs(params, y_past, u, mode)
+        l_inf, l_smth = inference_loss(y_hat, y), smoothness_loss_pairs(x0, xs)
     return total_loss(l_inf, l_smth, config.smooth_q), {"l_inf": l_inf, "l_smth": l_smth}
 
 
@@ -113,7 +115,7 @@ def make_predict(config: Config, mode: str):
 def predict_split(params, split: Split, config: Config, mode: str | None = None, chunk: int = 1024,
                   predict=None) -> tuple[np.ndarray, np.ndarray]:
     """Estimates and truth for every window of ``split``: two ``(n, L, n_targets)`` arrays, normalised."""
-    mode = resolve_mode(mode or config.mode)
+    mode = resolve_mode(mode or config.mode, config.estimation_length)
     predict = predict or make_predict(config, mode)
     u_all, y_all = jnp.asarray(split.u_all), jnp.asarray(split.y_all)
     n = len(split.starts)

@@ -147,3 +147,25 @@ def test_pairs_smoothness_equals_complex_smoothness(x64):
     xs_tm = np.moveaxis(s[:, 1:], 1, 0)
     xs = (jnp.asarray(xs_tm.real), jnp.asarray(xs_tm.imag))
     assert float(smoothness_loss_pairs(x0, xs)) == pytest.approx(float(smoothness_loss(jnp.asarray(s))), rel=1e-12)
+
+
+@pytest.mark.parametrize("length", [12, 11])   # blocks of 4, and of 1 for an odd length
+def test_fused_losses_equal_the_unfused_path(x64, length):
+    from complexndm_core.losses import smoothness_loss_pairs
+    from complexndm_core.model import forward_pairs, fused_losses
+
+    rng = np.random.default_rng(6)
+    cfg = TINY.replace(estimation_length=length)
+    p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init_params(jax.random.key(8), cfg))
+    y_past, u, y = (jnp.asarray(rng.normal(size=s)) for s in [(5, 12), (5, length, 10), (5, length, 4)])
+
+    def unfused(p):
+        y_hat, x0, xs = forward_pairs(p, y_past, u, "serial")
+        return inference_loss(y_hat, y), smoothness_loss_pairs(x0, xs)
+
+    a, b = unfused(p), fused_losses(p, y_past, u, y)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12)
+    ga = jax.grad(lambda p: total_loss(*unfused(p), 0.1))(p)
+    gb = jax.grad(lambda p: total_loss(*fused_losses(p, y_past, u, y), 0.1))(p)
+    for x, z in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(z), rtol=1e-9, atol=1e-12)

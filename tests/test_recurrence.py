@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from complexndm_core import linear_recurrence, resolve_mode
+from complexndm_core.recurrence import mode_table
 
-MODES = ["serial", "parallel"]
+MODES = ["serial", "parallel", "fused"]
 
 
 def numpy_loop(lam, u, x0):
@@ -70,16 +71,18 @@ def test_gradient_matches_autodiff_of_reference(x64, mode):
         np.testing.assert_allclose(np.asarray(g), np.asarray(w_), rtol=1e-9, atol=1e-9)
 
 
-def test_modes_agree_and_auto_is_serial_on_cpu():
+def test_modes_agree_and_auto_picks_by_platform():
     rng = np.random.default_rng(3)
     lam, u, x0 = (jnp.asarray(a, jnp.complex64) for a in random_problem(rng, (2,), 64, 4))
     a = linear_recurrence(lam, u, x0, mode="serial")
     b = linear_recurrence(lam, u, x0, mode="parallel")
     c = linear_recurrence(lam, u, x0, mode="auto")
     np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-4)
-    assert resolve_mode("auto", platform="cpu") == "serial"
-    assert resolve_mode("auto", platform="gpu") == "parallel"
-    if jax.default_backend() == "cpu":
+    assert resolve_mode("auto", platform="no-such-platform") == "parallel"
+    table = mode_table()
+    want_cpu = table["cpu"][max(n for n in table["cpu"] if n <= 128)] if "cpu" in table else "fused"
+    assert resolve_mode("auto", 128, platform="cpu") == want_cpu
+    if jax.default_backend() == "cpu" and want_cpu in ("serial", "fused"):
         np.testing.assert_array_equal(np.asarray(c), np.asarray(a))
 
 
