@@ -80,6 +80,27 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="CSV file to write")
     s.add_argument("--hours", type=float, default=20.0, help="hours of 2 Hz data (default: 20 h)")
     s.add_argument("--seed", type=int, default=0, help="seed of the drive cycles (default: 0)")
+
+    r = sub.add_parser("rerun", help="stream a model's hidden states over a profile to Rerun (.rrd file or a viewer)",
+                       description="Log a model's hidden-state trajectories (complex plane, Re/Im/|x|), its "
+                                   "temperature estimates against the measurements and the inputs over one "
+                                   "profile to Rerun: an .rrd file (--save) or a running viewer (--connect).")
+    r.add_argument("run", help="run folder, or the word 'fresh' for a freshly initialised model "
+                               "(write ./fresh for a folder of that name)")
+    r.add_argument("--profile", type=int, default=65, help="profile id (default: 65, a test profile)")
+    r.add_argument("--which", choices=["best", "last", "init"], default="best",
+                   help="parameters of the run to use (default: best)")
+    r.add_argument("--seed", type=int, default=0, help="PRNG seed of a fresh model's initialisation (default: 0)")
+    r.add_argument("--bench-hours", type=float, default=20.0,
+                   help="hours of bench data a fresh model is run on (default: 20 h)")
+    r.add_argument("--bench-seed", type=int, default=0, help="seed of a fresh model's bench data (default: 0)")
+    r.add_argument("--save", metavar="PATH", default=None, help="write the recording to this .rrd file")
+    r.add_argument("--connect", metavar="URL", default=None,
+                   help="send the recording to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    r.add_argument("--training", action="store_true",
+                   help="include the run's training log (losses, learning rate, eigenvalues; timeline train_step)")
+    r.add_argument("--inputs", choices=["normalised", "physical"], default="normalised",
+                   help="units of the logged inputs (default: normalised)")
     return p
 
 
@@ -140,7 +161,43 @@ def cmd_synth(args) -> int:
     return 0
 
 
-COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "synth": cmd_synth}
+def cmd_rerun(args) -> int:
+    import time
+
+    import numpy as np
+
+    if (args.save is None) == (args.connect is None):
+        raise ValueError("give exactly one of --save PATH and --connect URL")
+    fresh = args.run == "fresh"
+    if fresh and args.training:
+        raise ValueError("--training needs a run folder: a fresh model has no training log")
+    if fresh and not (math.isfinite(args.bench_hours) and args.bench_hours > 0):
+        raise ValueError(f"--bench-hours must be > 0 (got {args.bench_hours})")
+    from complexndm_core import rerun_stream as rs
+
+    if args.connect is not None:
+        rs.check_viewer_url(args.connect, reachable=True)   # fail before the model runs, not after
+    t0 = time.perf_counter()
+    bench = {"source": "synthetic", "bench_seed": args.bench_seed, "bench_hours": args.bench_hours}
+    inputs = rs.profile_recording_inputs(None if fresh else args.run, args.profile, which=args.which,
+                                         seed=args.seed, bench=bench, training=args.training)
+    content = inputs.build(training=args.training, inputs=args.inputs)
+    t1 = time.perf_counter()
+    if args.save is not None:
+        rs.save_rrd(content, args.save)
+        where = args.save
+    else:
+        rs.send_to_viewer(content, args.connect)
+        where = args.connect
+    est = content.estimate.states
+    n_est = int((~np.isnan(est.real).any(axis=1)).sum())
+    print(f"{'wrote' if args.save else 'sent'} {content.name}: {n_est} of {len(est)} steps, "
+          f"{est.shape[1]} states{', training log' if args.training else ''} -> {where} "
+          f"(model {t1 - t0:.1f} s, rerun {time.perf_counter() - t1:.2f} s)")
+    return 0
+
+
+COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "synth": cmd_synth, "rerun": cmd_rerun}
 
 
 def _sigterm(signum, frame):
