@@ -127,6 +127,18 @@ def load_params(path, template):
     return jax.tree_util.tree_unflatten(leaves_with_path[1], [jax.numpy.asarray(arrays[k]) for k in keys])
 
 
+def _alive(pid) -> bool:
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 # --- run folders --------------------------------------------------------------------------
 
 class Run:
@@ -153,10 +165,16 @@ class Run:
         return read_json(self.file("data.json"))
 
     def status(self) -> dict:
+        """The run's status; a "running" run whose process is gone reads as "interrupted"."""
         try:
-            return read_json(self.file("status.json"))
+            st = read_json(self.file("status.json"))
         except CheckpointError:
             return {"state": "unknown", "message": "no status file"}
+        if st.get("state") == "running" and not _alive(st.get("pid")):
+            st = {**st, "state": "interrupted",
+                  "message": "the training process ended before finishing (killed?); "
+                             "the last good parameters are in last.npz"}
+        return st
 
     def summary(self) -> dict | None:
         try:

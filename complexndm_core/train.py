@@ -3,6 +3,7 @@ loop with a progress bar, validation RMSE in kelvin, callbacks, checkpoints and 
 from __future__ import annotations
 
 import math
+import os
 import platform
 import time
 from dataclasses import dataclass, field
@@ -178,7 +179,7 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
     def status(state, message="", **extra):
         if run is not None:
             runs.write_json(run.file("status.json"), {"state": state, "message": message, "time": time.time(),
-                                                      **extra})
+                                                      "pid": os.getpid(), **extra})
 
     train_split = dataset.train
     n_train = len(train_split.starts)
@@ -280,6 +281,11 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
             emit("on_epoch", erec)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: end cleanly, keep the last good step
         stopped = True
+    except Exception as e:     # anything unexpected: say so in the run folder, keep the last good step
+        if run is not None:
+            runs.save_params(run.file("last.npz"), good)
+        status("failed", f"training failed at step {step}: {type(e).__name__}: {e}", step=step, **info)
+        raise
     finally:
         bar.close()
 

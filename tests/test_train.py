@@ -162,3 +162,30 @@ def test_corrupt_and_mismatched_checkpoints_give_clear_errors(tmp_path):
         load_params(tmp_path / "obj.npz", p)
     with pytest.raises(CheckpointError, match="does not exist"):
         load_params(tmp_path / "missing.npz", p)
+
+
+def test_a_killed_run_reads_as_interrupted_and_keeps_its_checkpoints(tmp_path):
+    """SIGKILL a CLI training run mid-way: no file is corrupt, the status says interrupted."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "complexndm_core.cli", "train", "--bench-hours", "12",
+                             "--epochs", "50", "--num-samples", "3000", "--batch-size", "128",
+                             "--estimation-length", "32", "--out", str(out), "--no-progress"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and not (out / "last.npz").exists():
+            time.sleep(0.2)
+        assert (out / "last.npz").exists(), "no epoch finished in time"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    run = Run(out)
+    assert run.status()["state"] == "interrupted" and "killed" in run.status()["message"]
+    run.config()
+    run.params("last")                       # loads cleanly
+    assert all(m["kind"] in ("step", "epoch") for m in run.metrics())
