@@ -42,6 +42,8 @@ def add_config_flags(p: argparse.ArgumentParser) -> None:
         shown = f"{default:.6g}" if isinstance(default, float) else default
         text = f"{helps.get(f.name, '')} (default: {shown}{' ' + unit if unit else ''})".replace("%", "%%")
         kw = {"type": typ, "default": None, "help": text, "dest": f"cfg_{f.name}"}
+        if typ is bool:
+            kw = {"action": argparse.BooleanOptionalAction, "default": None, "help": text, "dest": f"cfg_{f.name}"}
         if nargs:
             kw["nargs"] = nargs
         if f.name == "mode":
@@ -101,7 +103,62 @@ def build_parser() -> argparse.ArgumentParser:
                    help="include the run's training log (losses, learning rate, eigenvalues; timeline train_step)")
     r.add_argument("--inputs", choices=["normalised", "physical"], default="normalised",
                    help="units of the logged inputs (default: normalised)")
+    add_bench_sweep_parsers(sub)
     return p
+
+
+def add_bench_sweep_parsers(sub) -> None:
+    """The ``bench`` and ``sweep`` subcommands (complexndm_core.benchmark, complexndm_core.sweeps)."""
+    from complexndm_core.benchmark import BENCH_MODES, LENGTHS, MULTI_KS
+    from complexndm_core.sweeps import SWEEPS
+
+    b = sub.add_parser("bench", help="time the training step of every recurrence mode against estimation length",
+                       description="Time one full training step (median after compilation), its compile time, "
+                                   "the forward pass and the memory of every recurrence mode at Table IV's shape, "
+                                   "on whatever device JAX sees, against the device's matmul rate (Fig. 10).")
+    b.add_argument("--lengths", type=int, nargs="+", default=list(LENGTHS),
+                   help=f"estimation lengths (default: {' '.join(map(str, LENGTHS))})")
+    b.add_argument("--modes", nargs="+", choices=list(BENCH_MODES), default=list(BENCH_MODES),
+                   help=f"recurrence modes (default: {' '.join(BENCH_MODES)})")
+    b.add_argument("--batch-size", type=int, default=1024, help="windows per step (default: 1024, Table IV)")
+    b.add_argument("--repeats", type=int, default=None,
+                   help="timed steps per case after 2 warm-up steps (default: 10; 5 with --budget-s)")
+    b.add_argument("--budget-s", type=float, default=None,
+                   help="wall-clock budget in seconds: cases that would overrun it are skipped (default: none)")
+    b.add_argument("--multi", type=int, nargs="*", default=None, metavar="K",
+                   help=f"also time K models in one vmapped step against K single steps "
+                        f"(no values: {' '.join(map(str, MULTI_KS))})")
+    b.add_argument("--multi-batch-size", type=int, default=None, help="batch of the K-models timing (default: --batch-size)")
+    b.add_argument("--no-forward", action="store_true", help="skip timing the forward pass alone")
+    b.add_argument("--seed", type=int, default=0, help="PRNG seed of parameters and random windows (default: 0)")
+    b.add_argument("--out", default="results/bench", help="folder for bench.json and the figure (default: results/bench)")
+    b.add_argument("--write-table", action="store_true",
+                   help="save the fastest mode per length to complexndm_core/mode_table.json ({platform: {L: mode}})")
+    b.add_argument("--table-path", default=None, help="where --write-table writes (default: complexndm_core/mode_table.json)")
+    b.add_argument("--no-progress", action="store_true", help="print nothing but the final table")
+
+    w = sub.add_parser("sweep", help="the paper's experiments: Table II (ring grid) or Fig. 9 (Q = 0 against 0.1)",
+                       description="Train many models together (vmapped) over seeds: 'table2' is the 3 x 4 grid of "
+                                   "max phase by magnitude range (test RMSE mean ± std), 'smooth-q' compares Q = 0 "
+                                   "and Q = 0.1 (test MSE distributions and their KDE). The default budget fits a "
+                                   "2-core CPU; --paper-budget is the paper's (300 epochs, batch 1024, 200k windows).")
+    w.add_argument("sweep", choices=list(SWEEPS), help="which experiment")
+    w.add_argument("--seeds", type=int, default=None, help="number of seeds (default: 3 for table2, 6 for smooth-q)")
+    w.add_argument("--first-seed", type=int, default=0, help="first seed; seeds are consecutive (default: 0)")
+    w.add_argument("--data", default="synthetic",
+                   help="'synthetic' (the built-in bench) or a Kaggle-format measures_v2.csv (default: synthetic)")
+    w.add_argument("--bench-hours", type=float, default=20.0, help="hours of bench data (default: 20 h)")
+    w.add_argument("--bench-seed", type=int, default=0, help="seed of the bench's drive cycles (default: 0)")
+    w.add_argument("--out", default=None, help="run folder (default: runs/sweep-<sweep>-<time>)")
+    budget = w.add_mutually_exclusive_group()
+    budget.add_argument("--paper-budget", action="store_true",
+                        help="the paper's budget: 300 epochs, batch 1024, 200k windows, peak lr 2e-4 (for a GPU)")
+    budget.add_argument("--tiny", action="store_true", help="a seconds-long smoke run (tiny model, 1 epoch)")
+    w.add_argument("--chunk", type=int, default=None, help="models per vmapped step (default: 12)")
+    w.add_argument("--order", choices=["per_model", "shared"], default="per_model",
+                   help="batch order: each model its own seed's (as separate runs) or all the first's (default: per_model)")
+    w.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_config_flags(w)
 
 
 def format_metrics(m: dict) -> str:
@@ -197,7 +254,75 @@ def cmd_rerun(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from pathlib import Path
+
+    from complexndm_core import benchmark as bm
+
+    if args.budget_s is not None and not (math.isfinite(args.budget_s) and args.budget_s > 0):
+        raise ValueError(f"--budget-s must be > 0 (got {args.budget_s})")
+    if args.repeats is not None and args.repeats < 1:
+        raise ValueError(f"--repeats must be >= 1 (got {args.repeats})")
+    for name, v in (("--batch-size", args.batch_size), ("--multi-batch-size", args.multi_batch_size)):
+        if v is not None and v < 1:
+            raise ValueError(f"{name} must be >= 1 (got {v})")
+    if any(length < 1 for length in args.lengths):
+        raise ValueError(f"--lengths must be positive (got {' '.join(map(str, args.lengths))})")
+    if args.multi is not None and any(k < 1 for k in args.multi):
+        raise ValueError(f"--multi values must be >= 1 (got {' '.join(map(str, args.multi))})")
+    say = (lambda msg: None) if args.no_progress else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    multi = None if args.multi is None else (args.multi or list(bm.MULTI_KS))
+    res = bm.run_bench(args.lengths, args.modes, batch_size=args.batch_size, repeats=args.repeats,
+                       budget_s=args.budget_s, seed=args.seed, forward=not args.no_forward, multi_ks=multi or (),
+                       multi_batch_size=args.multi_batch_size, progress=say)
+    paths = bm.write_results(res, args.out)
+    print(f"device: {res['device']['name']} ({res['device']['platform']})  batch: {res['batch_size']}  "
+          f"repeats: {res['repeats']}  wall: {res['wall_s']:.0f} s")
+    print(bm.format_table(res))
+    print("targets: " + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
+                                  for k, v in res["targets"].items()))
+    if args.write_table:
+        table_path = Path(args.table_path) if args.table_path else Path(bm.__file__).with_name("mode_table.json")
+        bm.write_mode_table(bm.best_mode_table(res), table_path)
+        print(f"mode table: {table_path}")
+    print(f"wrote {paths['json']}, {paths['html']}")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    import time
+
+    from complexndm_core import sweeps
+    from complexndm_core.experiment import data_info_for
+
+    varied = {"table2": ("seed", "r_min", "r_max", "max_phase"), "smooth-q": ("seed", "smooth_q")}[args.sweep]
+    for name in varied:
+        if getattr(args, f"cfg_{name}") is not None:
+            raise ValueError(f"--{name.replace('_', '-')} is set by the {args.sweep} sweep itself")
+    if not (math.isfinite(args.bench_hours) and args.bench_hours > 0):
+        raise ValueError(f"--bench-hours must be > 0 (got {args.bench_hours})")
+    budget = "paper" if args.paper_budget else "tiny" if args.tiny else "default"
+    changes = {k[4:]: v for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
+    base = sweeps.budget_config(budget, **changes)
+    seeds = sweeps.seed_list(args.seeds if args.seeds is not None else sweeps.DEFAULT_SEEDS[args.sweep],
+                             args.first_seed)
+    chunk = args.chunk if args.chunk is not None else sweeps.DEFAULT_CHUNK
+    if chunk < 1:
+        raise ValueError(f"--chunk must be a positive integer (got {chunk})")
+    out = args.out or f"runs/sweep-{args.sweep}-{time.strftime('%Y%m%d-%H%M%S')}"
+    info = data_info_for(args.data, args.bench_seed, args.bench_hours)
+    print(f"loading data: {info['source']}", file=sys.stderr)
+    res = sweeps.run_sweep(args.sweep, base, seeds, info, out=out, chunk=chunk, order=args.order,
+                           progress=not args.no_progress, budget=budget)
+    print(f"run: {out}")
+    print(f"device: {res['device']['name']}  budget: {budget}  models: {res['n_models']}  "
+          f"epochs: {base.epochs}  batch: {base.batch_size}  L: {base.estimation_length}")
+    print(sweeps.format_summary(res))
+    return 0
+
+
 COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "synth": cmd_synth, "rerun": cmd_rerun}
+COMMANDS.update({"bench": cmd_bench, "sweep": cmd_sweep})
 
 
 def _sigterm(signum, frame):

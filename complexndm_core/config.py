@@ -26,6 +26,7 @@ class Config:
     r_min: float = 0.9                # inner radius of the initial eigenvalue ring
     r_max: float = 1.0                # outer radius of the initial eigenvalue ring
     max_phase: float = 0.1 * math.pi  # phase upper bound Phi, radians
+    scale_fu_init: bool = False       # scale fu's output-layer init by sqrt(1-|lambda|^2) per state (faster start; forward unchanged)
     # --- loss (section III-D) ---
     smooth_q: float = 0.1             # Q, weight of the smoothness term; 0 switches it off
     # --- optimisation (section IV-C, Table IV) ---
@@ -70,6 +71,7 @@ class Config:
                self.eigen_lr_scale)
         _check(isinstance(self.num_samples, int) and self.num_samples >= 0, "num_samples", "must be >= 0",
                self.num_samples)
+        _check(isinstance(self.scale_fu_init, bool), "scale_fu_init", "must be true or false", self.scale_fu_init)
         _check(self.sample_period_s > 0, "sample_period_s", "must be > 0", self.sample_period_s)
         _check(self.mode in MODES, "mode", f"must be one of {', '.join(MODES)}", self.mode)
         overlap = set(self.val_profiles) & set(self.test_profiles)

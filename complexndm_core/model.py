@@ -64,12 +64,18 @@ def init_params(key: jax.Array, config: Config) -> dict:
     k_eig, k_f0, k_fu, k_cr, k_ci = jax.random.split(key, 5)
     v_log, theta_log = init_eigen_params(k_eig, config.n_unique, config.r_min, config.r_max, config.max_phase)
     n = config.n_state
+    fu = init_mlp(k_fu, config.n_inputs, config.hidden_size, config.hidden_layers, n)
+    if config.scale_fu_init:
+        # LRU-style: a state with |lambda| near 1 sums ~1/(1-|lambda|^2) inputs, so start its input
+        # term smaller by sqrt(1-|lambda|^2) and every state starts with a comparable size.
+        gamma = jnp.sqrt(1.0 - jnp.abs(eigenvalues(v_log, theta_log)) ** 2)
+        fu["out"] = {k: v * (gamma[None, :] if v.ndim == 2 else gamma) for k, v in fu["out"].items()}
     return {
         "v_log": v_log,        # (n_state/2,) log of -ln|lambda|
         "theta_log": theta_log,  # (n_state/2,) log of the phase
         "f0": init_mlp(k_f0, config.prediction_length * config.n_targets, config.hidden_size,
                        config.hidden_layers, n),
-        "fu": init_mlp(k_fu, config.n_inputs, config.hidden_size, config.hidden_layers, n),
+        "fu": fu,
         "C": {"w_re": _glorot(k_cr, n, config.n_targets), "w_im": _glorot(k_ci, n, config.n_targets)},
     }
 

@@ -169,3 +169,14 @@ def test_fused_losses_equal_the_unfused_path(x64, length):
     gb = jax.grad(lambda p: total_loss(*fused_losses(p, y_past, u, y), 0.1))(p)
     for x, z in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(z), rtol=1e-9, atol=1e-12)
+
+
+def test_scaled_fu_init_divides_each_state_by_its_ring_factor():
+    a = init_params(jax.random.key(9), Config())
+    b = init_params(jax.random.key(9), Config(scale_fu_init=True))
+    lam = np.exp(-np.exp(np.float64(a["v_log"])) + 1j * np.exp(np.float64(a["theta_log"])))
+    gamma = np.sqrt(1 - np.abs(np.concatenate([lam, lam.conj()])) ** 2)
+    np.testing.assert_allclose(np.asarray(b["fu"]["out"]["w_re"]), np.asarray(a["fu"]["out"]["w_re"]) * gamma,
+                               rtol=2e-4, atol=1e-7)
+    np.testing.assert_array_equal(np.asarray(b["f0"]["out"]["w_re"]), np.asarray(a["f0"]["out"]["w_re"]))
+    assert count_params(b) == 8032
