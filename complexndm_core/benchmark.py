@@ -1,0 +1,521 @@
+"""Training-speed benchmark of the recurrence modes (paper section IV-F, Fig. 10).
+
+For each estimation length ``L`` at Table IV's shape (batch 1024, 32 states, 2 x 32 Swish MLPs)
+and each concrete recurrence mode, :func:`bench_case` compiles the real training step
+(:func:`complexndm_core.train.make_train_step`) and measures
+
+* ``compile_s``: lowering plus XLA compilation, seconds;
+* ``step_ms``: the median wall time of at least ``repeats`` steps after two warm-up steps;
+* ``forward_ms``: the median of the forward pass alone (``train.loss_and_aux``: model and loss,
+  no gradient);
+* ``flops``: the step's floating-point operations from ``compiled.cost_analysis()['flops']``
+  (``flops_source: "xla"``), or counted analytically (:func:`analytic_step_flops`,
+  ``flops_source: "analytic"``) where XLA gives none; the analytic count is always reported too;
+* ``memory``: XLA's ``memory_analysis()`` of the compiled step (argument + output + temporary
+  bytes, minus donated aliases: ``xla_bytes``), the device's ``peak_bytes_in_use`` where the backend
+  reports it (GPU; a process-lifetime peak) and the process's peak resident set size
+  (``resource.getrusage``; also a process-lifetime peak, so it only grows across cases).
+
+The device's own float32 matmul rate (:func:`matmul_gflops`, an ``n x n`` matmul, default 2048)
+is measured in the same run; each case reports its achieved FLOP/s as a fraction of it.
+
+The data are random windows of the right shape, not the bench: timings do not depend on values.
+Nothing here is a test; the numbers depend on the machine and on what else runs on it.
+"""
+from __future__ import annotations
+
+import math
+import resource
+import statistics
+import sys
+import time
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from complexndm_core.config import Config
+from complexndm_core.model import init_params
+from complexndm_core.recurrence import MODES, resolve_mode
+
+LENGTHS = (128, 256, 512, 768, 1024, 2048)        # estimation lengths of the full benchmark
+BENCH_MODES = tuple(m for m in MODES if m != "auto")  # concrete modes: every mode but auto
+DEFAULT_REPEATS = 10                              # timed steps per case (after 2 warm-up steps)
+BUDGET_REPEATS = 5                                # timed steps per case under --budget-s
+WARMUP = 2                                        # untimed steps after compilation
+MULTI_KS = (1, 2, 4, 8)                           # model counts of the K-models benchmark
+SCHEMA = 1                                        # version of the results JSON
+
+# Paper Fig. 10 / section IV-F, NVIDIA A800 + Xeon Gold 6348, Table IV shape: ms per training batch.
+PAPER_A800 = {"device": "NVIDIA A800 (paper, Fig. 10)",
+              "step_ms": {128: {"parallel": 13.0, "serial": 14.0}, 768: {"parallel": 33.0, "serial": 72.0}}}
+
+
+@dataclass(frozen=True)
+class Case:
+    length: int                  # estimation length L
+    mode: str                    # concrete recurrence mode
+    batch_size: int              # windows per step
+    repeats: int                 # timed steps
+
+
+@dataclass
+class Budget:
+    """Wall-clock budget of a run: ``seconds`` (``None``: no limit) counted from ``start``."""
+    seconds: float | None
+    start: float = field(default_factory=time.perf_counter)
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.start
+
+    def allows(self, estimate_s: float) -> bool:
+        """Whether a piece of work estimated at ``estimate_s`` seconds still fits."""
+        return self.seconds is None or self.elapsed() + estimate_s <= self.seconds
+
+
+# --------------------------------------------------------------------------- small measurements
+
+def bench_config(length: int, batch_size: int = 1024, base: Config | None = None) -> Config:
+    """Table IV's model (``Config()``) at estimation length ``length`` and ``batch_size``."""
+    return (base or Config()).replace(estimation_length=int(length), batch_size=int(batch_size))
+
+
+def random_series(key: jax.Array, config: Config, n_windows: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Random normalised series and window starts of the right shape for ``config``.
+
+    Returns ``u_all (T, n_inputs)``, ``y_all (T, n_targets)`` uniform in [0, 1) (the range of the
+    normalised bench data) and ``starts (n_windows,)`` int32, with ``T = 2 (P + L) + n_windows``.
+    """
+    k_u, k_y, k_s = jax.random.split(key, 3)
+    span = config.prediction_length + config.estimation_length
+    t = 2 * span + n_windows
+    u_all = jax.random.uniform(k_u, (t, config.n_inputs), jnp.float32)
+    y_all = jax.random.uniform(k_y, (t, config.n_targets), jnp.float32)
+    starts = jax.random.randint(k_s, (n_windows,), 0, t - span, jnp.int32)
+    return u_all, y_all, starts
+
+
+def time_calls(call, n: int) -> list[float]:
+    """Wall times (s) of ``n`` calls of ``call()``, each waited for with ``jax.block_until_ready``."""
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        jax.block_until_ready(call())
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def matmul_gflops(n: int = 2048, repeats: int = 10, key: jax.Array | None = None) -> dict:
+    """The device's float32 matmul rate: median time of a jitted ``(n, n) @ (n, n)``, as GFLOP/s
+    (``2 n^3`` operations per matmul)."""
+    key = jax.random.key(0) if key is None else key
+    ka, kb = jax.random.split(key)
+    a = jax.random.normal(ka, (n, n), jnp.float32)
+    b = jax.random.normal(kb, (n, n), jnp.float32)
+    f = jax.jit(lambda x, y: x @ y)
+    jax.block_until_ready(f(a, b))
+    med = statistics.median(time_calls(lambda: f(a, b), repeats))
+    return {"n": n, "median_ms": 1e3 * med, "gflops": 2.0 * n ** 3 / med / 1e9}
+
+
+def analytic_step_flops(config: Config, batch_size: int) -> float:
+    """FLOPs of one training step, counted by hand: the MLPs, the read-out and the recurrence.
+
+    Forward: ``2 m k n`` per ``(m, k) @ (k, n)`` matmul, Swish as 4 per element, the complex
+    recurrence 8 per state and step (one complex multiply-add). The backward pass is counted as
+    twice the forward (two matmuls per matmul; the adjoint recurrence and lambda's gradient).
+    The optimizer (about 20 per parameter) and the losses (about 10 per output) are added.
+    """
+    b, l, n, h, k = batch_size, config.estimation_length, config.n_state, config.hidden_size, config.hidden_layers
+
+    def mlp(rows, n_in):
+        dims = [n_in] + [h] * k
+        mm = sum(2 * rows * a * c for a, c in zip(dims[:-1], dims[1:])) + 2 * rows * h * 2 * n
+        return mm + 4 * rows * h * k
+
+    fwd = (mlp(b * l, config.n_inputs) + mlp(b, config.prediction_length * config.n_targets)
+           + 2 * 2 * b * l * n * config.n_targets + 8 * b * l * n + 10 * b * l * (config.n_targets + n))
+    n_params = sum(x.size for x in jax.tree_util.tree_leaves(jax.eval_shape(
+        lambda: init_params(jax.random.key(0), config))))
+    return float(3 * fwd + 20 * n_params)
+
+
+def xla_flops(compiled) -> float | None:
+    """``compiled.cost_analysis()['flops']``, or ``None`` where the backend does not report it."""
+    try:
+        cost = compiled.cost_analysis()
+    except Exception:  # some backends raise instead of returning nothing
+        return None
+    if isinstance(cost, (list, tuple)):
+        cost = cost[0] if cost else None
+    flops = (cost or {}).get("flops")
+    return float(flops) if flops is not None and flops > 0 else None
+
+
+def peak_rss_bytes() -> int:
+    """Peak resident set size of this process so far, bytes (``ru_maxrss`` is KiB on Linux, B on macOS)."""
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return int(rss if sys.platform == "darwin" else rss * 1024)
+
+
+def memory_report(compiled, device=None) -> dict:
+    """Memory of a compiled step: XLA's static analysis, the device's peak (where reported) and the
+    process's peak RSS. ``xla_bytes = argument + output + temp - alias`` (donated buffers counted once)."""
+    out: dict = {}
+    try:
+        ma = compiled.memory_analysis()
+    except Exception:
+        ma = None
+    if ma is not None:
+        parts = {k: int(getattr(ma, f"{k}_size_in_bytes", 0) or 0) for k in ("argument", "output", "temp", "alias")}
+        out.update({f"xla_{k}_bytes": v for k, v in parts.items()})
+        out["xla_bytes"] = parts["argument"] + parts["output"] + parts["temp"] - parts["alias"]
+    device = device or jax.devices()[0]
+    stats = None
+    try:
+        stats = device.memory_stats()
+    except Exception:
+        pass
+    if stats and "peak_bytes_in_use" in stats:
+        out["device_peak_bytes"] = int(stats["peak_bytes_in_use"])   # process-lifetime peak
+    out["process_peak_rss_bytes"] = peak_rss_bytes()                   # process-lifetime peak
+    return out
+
+
+# --------------------------------------------------------------------------- one case
+
+def bench_case(case: Case, *, key: jax.Array, matmul: dict | None = None, forward: bool = True,
+               base: Config | None = None) -> dict:
+    """Compile and time the real training step (and the forward pass) of one ``case``.
+
+    Returns a JSON-ready record: ``length, mode, batch_size, repeats, compile_s, step_ms`` (median),
+    ``step_ms_all`` (every timed step), ``forward_ms``, ``forward_compile_s``, ``flops``,
+    ``flops_source``, ``flops_analytic``, ``gflops_achieved``, ``matmul_fraction`` (when ``matmul``
+    is given) and ``memory`` (see :func:`memory_report`).
+    """
+    from complexndm_core.train import loss_and_aux, make_optimizer, make_train_step
+    from complexndm_core.data import gather_windows
+
+    config = bench_config(case.length, case.batch_size, base)
+    k_init, k_data = jax.random.split(key)
+    params = init_params(k_init, config)
+    optimizer = make_optimizer(config, total_steps=1000)
+    with jax.numpy_dtype_promotion("standard"):
+        opt_state = optimizer.init(params)
+    u_all, y_all, starts = random_series(k_data, config, case.batch_size)
+
+    step = make_train_step(config, optimizer, case.mode)
+    t0 = time.perf_counter()
+    compiled = step.lower(params, opt_state, u_all, y_all, starts).compile()
+    compile_s = time.perf_counter() - t0
+
+    state = {"p": params, "s": opt_state}
+
+    def one_step():
+        state["p"], state["s"], m = compiled(state["p"], state["s"], u_all, y_all, starts)
+        return m
+
+    time_calls(one_step, WARMUP)
+    times = time_calls(one_step, case.repeats)
+    step_s = statistics.median(times)
+    rec = {"length": case.length, "mode": case.mode, "batch_size": case.batch_size, "repeats": case.repeats,
+           "compile_s": compile_s, "step_ms": 1e3 * step_s, "step_ms_all": [1e3 * t for t in times],
+           "memory": memory_report(compiled)}
+
+    flops_x = xla_flops(compiled)
+    flops_a = analytic_step_flops(config, case.batch_size)
+    rec.update({"flops": flops_x if flops_x is not None else flops_a,
+                "flops_source": "xla" if flops_x is not None else "analytic", "flops_analytic": flops_a})
+    rec["gflops_achieved"] = rec["flops"] / step_s / 1e9
+    if matmul:
+        rec["matmul_fraction"] = rec["gflops_achieved"] / matmul["gflops"]
+
+    if forward:
+        P, L, mode = config.prediction_length, config.estimation_length, case.mode
+
+        def fwd(p, u_a, y_a, s):
+            y_past, u, y = gather_windows(u_a, y_a, s, P, L)
+            return loss_and_aux(p, y_past, u, y, config, mode)
+
+        t0 = time.perf_counter()
+        fwd_c = jax.jit(fwd).lower(state["p"], u_all, y_all, starts).compile()
+        rec["forward_compile_s"] = time.perf_counter() - t0
+        time_calls(lambda: fwd_c(state["p"], u_all, y_all, starts), 1)
+        rec["forward_ms"] = 1e3 * statistics.median(
+            time_calls(lambda: fwd_c(state["p"], u_all, y_all, starts), case.repeats))
+    return rec
+
+
+# --------------------------------------------------------------------------- a whole run
+
+def _estimate_case_s(done: list[dict], case: Case, repeats: int) -> float:
+    """Seconds a case will take, scaled linearly in ``L`` from the longest finished case of the same
+    mode (compile is taken as it was); 0 when there is nothing to go by (the first case always runs)."""
+    same = [r for r in done if r["mode"] == case.mode and "step_ms" in r]
+    if not same:
+        return 0.0
+    ref = max(same, key=lambda r: r["length"])
+    scale = case.length / ref["length"] * case.batch_size / ref["batch_size"]
+    per_step = ref["step_ms"] / 1e3 * scale
+    fwd = ref.get("forward_ms", 0.0) / 1e3 * scale
+    return ref["compile_s"] + ref.get("forward_compile_s", 0.0) + (WARMUP + repeats) * per_step + (repeats + 1) * fwd
+
+
+def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, repeats: int | None = None,
+              budget_s: float | None = None, seed: int = 0, forward: bool = True, multi_ks=(),
+              multi_batch_size: int | None = None, progress=None, base: Config | None = None) -> dict:
+    """Benchmark every ``(length, mode)`` in ascending length; returns the results JSON object.
+
+    With ``budget_s``, repeats default to :data:`BUDGET_REPEATS` and a case whose estimated time
+    (from the cases already run, linear in ``L``) would overrun the budget is skipped and listed under
+    ``skipped``; the first case always runs. ``progress(message)`` is called before each case.
+    ``base`` replaces Table IV's ``Config()`` as the model (e.g. a tiny one for tests).
+    """
+    from complexndm_core.train import device_info
+
+    say = progress or (lambda msg: None)
+    for m in modes:
+        if m not in BENCH_MODES:
+            raise ValueError(f"mode must be one of {', '.join(BENCH_MODES)} (got {m!r})")
+    for length in lengths:
+        if not (isinstance(length, int) and length > 0):
+            raise ValueError(f"lengths must be positive integers (got {length!r})")
+    if not (isinstance(batch_size, int) and batch_size > 0):
+        raise ValueError(f"batch size must be a positive integer (got {batch_size!r})")
+    reps = repeats if repeats is not None else (BUDGET_REPEATS if budget_s is not None else DEFAULT_REPEATS)
+    if reps < 1:
+        raise ValueError(f"repeats must be >= 1 (got {reps})")
+    budget = Budget(budget_s)
+    key = jax.random.key(seed)
+    dev = device_info()
+    say(f"device: {dev['name']} ({dev['platform']}, {dev['count']} device(s))")
+    say("matmul rate: 2048 x 2048 float32")
+    matmul = matmul_gflops(2048, repeats=max(3, min(reps, 10)))
+    results, skipped = [], []
+    cases = [Case(int(length), m, batch_size, reps) for length in sorted(set(lengths)) for m in modes]
+    for i, case in enumerate(cases):
+        est = _estimate_case_s(results, case, reps)
+        if results and not budget.allows(est):
+            skipped.append({"length": case.length, "mode": case.mode,
+                            "reason": f"estimated {est:.0f} s would overrun the {budget_s:g} s budget"})
+            say(f"[{i + 1}/{len(cases)}] L={case.length} {case.mode}: skipped (budget)")
+            continue
+        say(f"[{i + 1}/{len(cases)}] L={case.length} {case.mode}: compiling and timing")
+        rec = bench_case(case, key=jax.random.fold_in(key, i), matmul=matmul, forward=forward, base=base)
+        rec["auto_picks"] = resolve_mode("auto", case.length)
+        results.append(rec)
+        say(f"[{i + 1}/{len(cases)}] L={case.length} {case.mode}: step {rec['step_ms']:.1f} ms, "
+            f"compile {rec['compile_s']:.1f} s")
+    model = bench_config(min(lengths), batch_size, base).to_dict()
+    out = {"schema": SCHEMA, "kind": "bench", "device": dev, "model": {k: model[k] for k in (
+               "n_state", "hidden_size", "hidden_layers", "prediction_length", "n_inputs", "n_targets", "smooth_q")}, "jax_version": jax.__version__,
+           "time": time.strftime("%Y-%m-%dT%H:%M:%S"), "batch_size": batch_size, "repeats": reps,
+           "budget_s": budget_s, "lengths": sorted(set(int(x) for x in lengths)), "modes": list(modes),
+           "matmul": matmul, "results": results, "skipped": skipped,
+           "auto": {str(length): resolve_mode("auto", length) for length in sorted(set(lengths))},
+           "memory_note": ("xla_bytes: compiled.memory_analysis() argument + output + temp - alias; "
+                           "device_peak_bytes: device.memory_stats()['peak_bytes_in_use'] (GPU, process "
+                           "lifetime); process_peak_rss_bytes: resource.getrusage ru_maxrss (process lifetime)"),
+           "paper": {"device": PAPER_A800["device"],
+                     "step_ms": {str(k): v for k, v in PAPER_A800["step_ms"].items()}}}
+    if multi_ks:
+        mb = multi_batch_size or batch_size
+        est = _estimate_multi_s(results, multi_ks, mb, reps)
+        if budget.allows(est) or not results:
+            say(f"K models: K = {', '.join(map(str, multi_ks))} at batch {mb}, L = {min(lengths)}")
+            out["multi"] = bench_multi(multi_ks, length=min(lengths), batch_size=mb, repeats=reps,
+                                       key=jax.random.fold_in(key, 10_000), base=base)
+        else:
+            skipped.append({"multi": list(multi_ks), "reason": f"estimated {est:.0f} s would overrun the budget"})
+    out["wall_s"] = budget.elapsed()
+    out["targets"] = targets_report(out)
+    return out
+
+
+def _estimate_multi_s(results: list[dict], ks, batch_size: int, repeats: int) -> float:
+    serial = [r for r in results if r["mode"] == "serial"] or results
+    if not serial:
+        return 0.0
+    ref = min(serial, key=lambda r: r["length"])
+    per = ref["step_ms"] / 1e3 * batch_size / ref["batch_size"]
+    return sum((WARMUP + repeats) * per * (k + k) + 2 * ref["compile_s"] for k in ks)
+
+
+def bench_multi(ks=MULTI_KS, *, length: int = 128, batch_size: int = 1024, repeats: int = DEFAULT_REPEATS,
+                key: jax.Array, mode: str | None = None, base: Config | None = None) -> dict:
+    """Cost of ``K`` models trained in one vmapped step (:mod:`complexndm_core.multi`) against ``K``
+    single-model steps (the real ``train.make_train_step``), for each ``K`` in ``ks``, in ``mode``
+    (default: what ``auto`` picks at ``length``).
+
+    Returns ``{"length", "batch_size", "mode", "single_ms", "rows": [{"k", "vmapped_ms", "k_singles_ms",
+    "ratio_to_one", "speedup_vs_singles", "compile_s"}]}``; ``ratio_to_one`` is the vmapped step's time
+    over one model's step (the target: at most 4 at K = 8).
+    """
+    from complexndm_core import multi
+
+    mode = mode or resolve_mode("auto", length)
+    config = bench_config(length, batch_size, base).replace(mode=mode)
+    single = bench_case(Case(length, mode, batch_size, repeats), key=key, forward=False, base=base)
+    single_ms = single["step_ms"]
+    rows = []
+    for k in ks:
+        rec = multi.time_multi_step(config, int(k), repeats=repeats, key=jax.random.fold_in(key, int(k)))
+        rows.append({"k": int(k), "vmapped_ms": rec["step_ms"], "compile_s": rec["compile_s"],
+                     "k_singles_ms": k * single_ms, "ratio_to_one": rec["step_ms"] / single_ms,
+                     "speedup_vs_singles": k * single_ms / rec["step_ms"],
+                     "memory": rec.get("memory", {})})
+    return {"length": length, "batch_size": batch_size, "mode": mode, "single_ms": single_ms, "rows": rows}
+
+
+# --------------------------------------------------------------------------- reading the results
+
+def best_mode_table(results: dict | list) -> dict:
+    """``{platform: {str(length): fastest mode}}`` from one or more results objects (or their
+    ``results`` lists): the mode with the smallest median step time at each length; later results
+    objects override earlier ones for the same platform and length. This is what
+    ``complexndm bench --write-table`` saves to ``complexndm_core/mode_table.json``."""
+    objs = results if isinstance(results, list) else [results]
+    table: dict[str, dict[str, str]] = {}
+    for obj in objs:
+        platform = obj.get("device", {}).get("platform", "unknown")
+        best: dict[int, tuple[float, str]] = {}
+        for r in obj.get("results", []):
+            if "step_ms" not in r:
+                continue
+            cur = best.get(r["length"])
+            if cur is None or r["step_ms"] < cur[0]:
+                best[r["length"]] = (r["step_ms"], r["mode"])
+        if best:
+            table.setdefault(platform, {}).update({str(k): best[k][1] for k in sorted(best)})
+    return table
+
+
+def step_table(results: dict) -> dict[int, dict[str, float]]:
+    """``{length: {mode: step_ms}}`` of a results object."""
+    out: dict[int, dict[str, float]] = {}
+    for r in results.get("results", []):
+        out.setdefault(int(r["length"]), {})[r["mode"]] = float(r["step_ms"])
+    return dict(sorted(out.items()))
+
+
+def targets_report(results: dict) -> dict:
+    """The issue's benchmark targets, measured (``None`` where the run lacks the case):
+
+    * ``step_ms_L128``: the best mode's step at L = 128 (goal <= 100 ms on the CPU);
+    * ``compile_s_max``: the slowest compile (goal < 20 s);
+    * ``peak_bytes_L128``: the largest memory figure at L = 128 (goal < 2 GB);
+    * ``best_over_parallel_L2048``: associative_scan (parallel) step over the best mode's at L = 2048 (goal >= 2);
+    * ``worst_doubling_ratio``: the largest ``step(2L) / step(L)`` over the best mode (goal <= 2).
+    """
+    table = step_table(results)
+    best = {length: min(row.values()) for length, row in table.items() if row}
+    rows = results.get("results", [])
+    rep: dict = {"step_ms_L128": best.get(128),
+                 "compile_s_max": max((r["compile_s"] for r in rows if "compile_s" in r), default=None)}
+    mem128 = [max(v for k, v in r["memory"].items() if k in ("xla_bytes", "device_peak_bytes"))
+              for r in rows if r["length"] == 128 and r.get("memory", {}).get("xla_bytes")]
+    rep["peak_bytes_L128"] = max(mem128) if mem128 else None
+    row = table.get(2048, {})
+    rep["best_over_parallel_L2048"] = row["parallel"] / min(row.values()) if "parallel" in row else None
+    ratios = [best[2 * length] / best[length] for length in best if 2 * length in best]
+    rep["worst_doubling_ratio"] = max(ratios) if ratios else None
+    return rep
+
+
+def format_table(results: dict) -> str:
+    """Plain-text table: one row per length, step ms per mode, forward ms, compile s, memory MB, FLOP fraction."""
+    modes = results.get("modes") or BENCH_MODES
+    rows = [["L"] + [f"{m} ms" for m in modes] + [f"{m} fwd ms" for m in modes] + [f"{m} compile s" for m in modes]
+            + ["xla MB (max)", "matmul frac (best)", "auto"]]
+    by = {(r["length"], r["mode"]): r for r in results.get("results", [])}
+    for length in sorted({r["length"] for r in results.get("results", [])}):
+        recs = [by.get((length, m)) for m in modes]
+        got = [r for r in recs if r]
+        best = min(got, key=lambda r: r["step_ms"])
+        mem = max(r["memory"].get("xla_bytes", 0) for r in got) / 2 ** 20
+        rows.append([str(length)] + [f"{r['step_ms']:.1f}" if r else "-" for r in recs]
+                    + [f"{r['forward_ms']:.1f}" if r and "forward_ms" in r else "-" for r in recs]
+                    + [f"{r['compile_s']:.1f}" if r else "-" for r in recs]
+                    + [f"{mem:.0f}", f"{best.get('matmul_fraction', math.nan):.3f}", best.get("auto_picks", "-")])
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
+    mm = results.get("matmul")
+    if mm:
+        lines.append(f"matmul {mm['n']}x{mm['n']} float32: {mm['gflops']:.1f} GFLOP/s")
+    for s in results.get("skipped", []):
+        lines.append(f"skipped: {s}")
+    multi = results.get("multi")
+    if multi:
+        lines.append(f"K models (L={multi['length']}, batch {multi['batch_size']}, {multi['mode']}): "
+                     f"one model {multi['single_ms']:.1f} ms")
+        for r in multi["rows"]:
+            lines.append(f"  K={r['k']}: vmapped {r['vmapped_ms']:.1f} ms = {r['ratio_to_one']:.2f} x one model; "
+                         f"{r['speedup_vs_singles']:.2f} x faster than {r['k']} single steps")
+    return "\n".join(lines)
+
+
+def bench_figure(results: dict, *, paper: bool = True):
+    """Plotly figure of step time against estimation length, one line per mode, log-log axes;
+    the paper's A800 points as labelled open markers when ``paper``."""
+    import plotly.graph_objects as go
+
+    dev = results.get("device", {}).get("name", "?")
+    fig = go.Figure()
+    dashes = {"serial": "solid", "parallel": "dash"}
+    by_mode: dict[str, list[dict]] = {}
+    for r in results.get("results", []):
+        by_mode.setdefault(r["mode"], []).append(r)
+    for mode, recs in sorted(by_mode.items()):
+        recs = sorted(recs, key=lambda r: r["length"])
+        fig.add_trace(go.Scatter(
+            x=[r["length"] for r in recs], y=[r["step_ms"] for r in recs], mode="lines+markers",
+            name=f"{mode} ({dev})", line={"dash": dashes.get(mode, "dot")},
+            customdata=[[r["compile_s"], r.get("forward_ms", math.nan)] for r in recs],
+            hovertemplate="L = %{x}<br>step %{y:.1f} ms<br>forward %{customdata[1]:.1f} ms"
+                          "<br>compile %{customdata[0]:.1f} s<extra>" + mode + "</extra>"))
+    if paper:
+        pts = PAPER_A800["step_ms"]
+        for mode in ("serial", "parallel"):
+            xs = sorted(pts)
+            fig.add_trace(go.Scatter(
+                x=xs, y=[pts[x][mode] for x in xs], mode="markers+text", name=f"{mode} (paper, A800)",
+                marker={"symbol": "circle-open" if mode == "serial" else "diamond-open", "size": 11},
+                text=[f"{pts[x][mode]:g} ms" for x in xs], textposition="top center",
+                hovertemplate="paper, A800<br>L = %{x}<br>%{y} ms<extra>" + mode + "</extra>"))
+    fig.update_xaxes(type="log", title="estimation length L", tickvals=list(LENGTHS))
+    fig.update_yaxes(type="log", title="training step (ms, median)")
+    fig.update_layout(title=f"Training step against estimation length, batch {results.get('batch_size')}",
+                      legend={"orientation": "h", "y": -0.2}, height=460, margin={"t": 60})
+    return fig
+
+
+def write_results(results: dict, out_dir) -> dict:
+    """Write ``bench.json``, ``bench_figure.json`` and ``bench_figure.html`` under ``out_dir``; returns
+    the paths written."""
+    from pathlib import Path
+
+    from complexndm_core.runs import atomic_write_bytes, write_json
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    fig = bench_figure(results)
+    paths = {"json": out / "bench.json", "figure_json": out / "bench_figure.json", "html": out / "bench_figure.html"}
+    write_json(paths["json"], results)
+    atomic_write_bytes(paths["figure_json"], fig.to_json().encode())
+    atomic_write_bytes(paths["html"], fig.to_html(include_plotlyjs=True, full_html=True).encode())
+    return {k: str(v) for k, v in paths.items()}
+
+
+def write_mode_table(table: dict, path) -> None:
+    """Merge ``table`` into the JSON mode table at ``path`` (other platforms are kept)."""
+    import json
+    from pathlib import Path
+
+    from complexndm_core.runs import write_json
+
+    path = Path(path)
+    old = json.loads(path.read_text()) if path.exists() else {}
+    for platform, rows in table.items():
+        old.setdefault(platform, {}).update(rows)
+    write_json(path, old)

@@ -1,0 +1,369 @@
+"""Many complexNDMs at once: ``K`` models trained in one jitted, ``vmap``-ed step.
+
+Every model has its own initialisation (``seed``), eigenvalue prior (``r_min``, ``r_max``,
+``max_phase``) and smoothness weight ``smooth_q``; everything else (shapes, learning-rate schedule,
+epochs, batch size, recurrence mode) is shared, and :func:`check_compatible` says which field
+differs when it is not. Parameters and AdamW states are stacked pytrees with a leading axis ``K``;
+``Q`` is a ``(K,)`` array argument of the step, not a static config field, so one compilation
+serves every ``Q``.
+
+Batch order (``order``):
+
+* ``"per_model"`` (the default): model ``k`` draws its batches from
+  ``np.random.default_rng(configs[k].seed)`` exactly as ``train.train`` does, so each model's loss
+  trajectory is the one it would have trained alone (up to float rounding): independent seeds
+  differ in initialisation *and* batch order, as independent runs do.
+* ``"shared"``: every model sees the batches of ``configs[0].seed``; the window gather and the first
+  layer of each MLP are then shared, which is a little cheaper; seeds differ in initialisation only.
+
+The data set is shared, so a ``num_samples`` subset of the training windows is the one the caller
+built (``experiment.prepare_data`` draws it from one config's seed).
+
+A model whose loss turns NaN or inf is frozen at its last good parameters (the update is masked
+out inside the step) and reported as failed; the others go on.
+"""
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from complexndm_core.config import Config
+from complexndm_core.data import Dataset, Split, gather_windows
+from complexndm_core.losses import inference_loss, smoothness_loss_pairs
+from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics
+from complexndm_core.model import apply_model, count_params, forward_pairs, init_params
+from complexndm_core.recurrence import resolve_mode
+
+PER_MODEL_FIELDS = ("seed", "r_min", "r_max", "max_phase", "smooth_q")   # may differ between models
+ORDERS = ("per_model", "shared")
+
+
+# --------------------------------------------------------------------------- configs and init
+
+def check_compatible(configs) -> Config:
+    """Raise ``ValueError`` unless the configs differ only in :data:`PER_MODEL_FIELDS`; return the
+    first (whose shared fields everyone uses)."""
+    configs = list(configs)
+    if not configs:
+        raise ValueError("need at least one config")
+    ref = configs[0].to_dict()
+    for i, c in enumerate(configs[1:], 1):
+        d = c.to_dict()
+        diff = sorted(k for k in ref if k not in PER_MODEL_FIELDS and d[k] != ref[k])
+        if diff:
+            raise ValueError(f"config {i} differs from config 0 in {', '.join(diff)}; only "
+                             f"{', '.join(PER_MODEL_FIELDS)} may differ between models trained together")
+    return configs[0]
+
+
+def stack_trees(trees):
+    """Stack a list of identical pytrees along a new leading axis ``K``."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def unstack_tree(tree, k: int):
+    """Model ``k`` of a stacked pytree, as numpy arrays."""
+    return jax.tree_util.tree_map(lambda x: np.asarray(x[k]), tree)
+
+
+def init_many(keys, configs) -> dict:
+    """Stacked parameters of ``len(configs)`` models: model ``k`` is ``init_params(keys[k], configs[k])``
+    (its own ring ``r_min, r_max, max_phase``), every leaf ``(K, ...)``."""
+    configs = list(configs)
+    if len(keys) != len(configs):
+        raise ValueError(f"need one key per config (got {len(keys)} keys for {len(configs)} configs)")
+    check_compatible(configs)
+    return stack_trees([init_params(k, c) for k, c in zip(keys, configs)])
+
+
+def smooth_qs(configs) -> jax.Array:
+    """``(K,)`` float32 smoothness weights ``Q`` of the models."""
+    return jnp.asarray([c.smooth_q for c in configs], jnp.float32)
+
+
+# --------------------------------------------------------------------------- the step
+
+def loss_parts(params, y_past, u, y, mode: str) -> tuple[jax.Array, jax.Array]:
+    """``(l_inf, l_smth)`` of one batch, as ``train.loss_and_aux`` computes them: the fused scan
+    (``model.fused_losses``) in mode ``fused``, else ``forward_pairs`` and the two losses."""
+    if mode == "fused":
+        from complexndm_core.model import fused_losses
+
+        return fused_losses(params, y_past, u, y)
+    y_hat, x0, xs = forward_pairs(params, y_past, u, mode)
+    return inference_loss(y_hat, y), smoothness_loss_pairs(x0, xs)
+
+
+def loss_with_q(params, y_past, u, y, q, mode: str):
+    """One model's loss with ``Q`` a traced scalar: ``l_inf + Q stopgrad(l_inf / l_smth) l_smth``
+    (paper eq. 12, as ``losses.total_loss``). The scale is zeroed where ``Q = 0`` so a vanishing
+    ``l_smth`` cannot turn ``0 * inf`` into NaN there."""
+    l_inf, l_smth = loss_parts(params, y_past, u, y, mode)
+    scale = jax.lax.stop_gradient(l_inf / jnp.maximum(l_smth, jnp.finfo(l_smth.dtype).tiny))
+    scale = jnp.where(q > 0, scale, jnp.zeros_like(scale))
+    return l_inf + q * scale * l_smth, {"l_inf": l_inf, "l_smth": l_smth}
+
+
+def _expand_to(mask: jax.Array, x: jax.Array) -> jax.Array:
+    """``(K,)`` -> ``(K, 1, ..., 1)`` of ``x.ndim`` dims (explicit: rank promotion may be off)."""
+    return mask.reshape(mask.shape + (1,) * (x.ndim - 1))
+
+
+def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mode: str, order: str = "per_model"):
+    """Jitted ``step(params, opt_state, u_all, y_all, starts, q, active) -> (params, opt_state, metrics, ok)``.
+
+    ``params``, ``opt_state``: stacked ``(K, ...)``; ``u_all (T, n_in)``, ``y_all (T, n_out)``
+    shared; ``starts`` ``(K, B)`` int32 for ``order="per_model"`` or ``(B,)`` for ``"shared"``;
+    ``q (K,)`` float32; ``active (K,)`` bool. ``metrics`` are ``(K,)`` arrays (loss, l_inf, l_smth,
+    grad_norm); ``ok = active & isfinite(loss)``, and a model that is not ``ok`` keeps its parameters
+    and optimizer state.
+    """
+    if order not in ORDERS:
+        raise ValueError(f"order must be one of {', '.join(ORDERS)} (got {order!r})")
+    P, L = config.prediction_length, config.estimation_length
+
+    def one(params, opt_state, y_past, u, y, q):
+        (loss, aux), grads = jax.value_and_grad(loss_with_q, has_aux=True)(params, y_past, u, y, q, mode)
+        with jax.numpy_dtype_promotion("standard"):   # optax mixes Python ints and int32 counts
+            updates, opt_state = optimizer.update(grads, opt_state, params)
+            params = optax.apply_updates(params, updates)
+        return params, opt_state, {"loss": loss, **aux, "grad_norm": optax.tree.norm(grads)}
+
+    def step(params, opt_state, u_all, y_all, starts, q, active):
+        if order == "shared":
+            y_past, u, y = gather_windows(u_all, y_all, starts, P, L)
+            data_axes = None
+        else:
+            y_past, u, y = jax.vmap(lambda s: gather_windows(u_all, y_all, s, P, L))(starts)
+            data_axes = 0
+        new_p, new_s, m = jax.vmap(one, in_axes=(0, 0, data_axes, data_axes, data_axes, 0))(
+            params, opt_state, y_past, u, y, q)
+        ok = jnp.logical_and(active, jnp.isfinite(m["loss"]))
+        keep = lambda n, o: jnp.where(_expand_to(ok, n), n, o)
+        return (jax.tree_util.tree_map(keep, new_p, params), jax.tree_util.tree_map(keep, new_s, opt_state), m, ok)
+
+    return jax.jit(step, donate_argnums=(0, 1))
+
+
+def make_multi_predict(config: Config, mode: str):
+    """Jitted ``predict(params, u_all, y_all, starts) -> (y_hat (K, n, L, T), y (n, L, T))`` of stacked models."""
+    P, L = config.prediction_length, config.estimation_length
+
+    def predict(params, u_all, y_all, starts):
+        y_past, u, y = gather_windows(u_all, y_all, starts, P, L)
+        y_hat = jax.vmap(lambda p: apply_model(p, y_past, u, config, mode=mode)[0])(params)
+        return y_hat, y
+
+    return jax.jit(predict)
+
+
+def evaluate_many(params, split: Split, config: Config, mode: str, predict=None, chunk: int = 1024) -> list[dict]:
+    """Table III metrics of every stacked model over a split's windows (as ``train.evaluate_split``)."""
+    from complexndm_core.data import TARGET_COLS
+
+    predict = predict or make_multi_predict(config, mode)
+    u_all, y_all = jnp.asarray(split.u_all), jnp.asarray(split.y_all)
+    n = len(split.starts)
+    chunk = min(chunk, max(n, 1))
+    outs, trues = [], []
+    for i in range(0, n, chunk):
+        s = np.asarray(split.starts[i:i + chunk])
+        pad = chunk - len(s)
+        s = np.concatenate([s, np.full(pad, s[-1])]) if pad else s   # one shape, one compile
+        y_hat, y = predict(params, u_all, y_all, jnp.asarray(s, jnp.int32))
+        outs.append(np.asarray(y_hat)[:, :chunk - pad])
+        trues.append(np.asarray(y)[:chunk - pad])
+    y_hat, y = np.concatenate(outs, axis=1), np.concatenate(trues)
+    return [error_metrics(y_hat[k] * TEMPERATURE_SCALE, y * TEMPERATURE_SCALE, TARGET_COLS)
+            for k in range(y_hat.shape[0])]
+
+
+# --------------------------------------------------------------------------- the loop
+
+@dataclass
+class ModelResult:
+    config: Config                     # this model's config
+    params: dict                       # parameters after the last good step (numpy)
+    best_params: dict                  # parameters with the best validation RMSE (numpy)
+    test: dict                         # Table III metrics of best_params on the test split
+    history: list = field(default_factory=list)   # per epoch: {"epoch", "step", "val_rmse_K"}
+    losses: list = field(default_factory=list)    # per step: total loss
+    failed_step: int | None = None     # step whose loss was NaN/inf (training stopped there), or None
+
+    def summary(self) -> dict:
+        """JSON-ready record: the per-model config fields, test metrics, best validation RMSE, failure."""
+        best = min((h["val_rmse_K"] for h in self.history), default=None)
+        return {**{k: getattr(self.config, k) for k in PER_MODEL_FIELDS}, **self.test,
+                "best_val_rmse_K": best, "val_rmse_K": [h["val_rmse_K"] for h in self.history],
+                "final_loss": self.losses[-1] if self.losses else None, "failed_step": self.failed_step}
+
+
+def _batch_starts(split: Split, rngs, batch: int, steps_per_epoch: int, order: str):
+    """One epoch of window starts: ``(steps, K, B)`` (per model) or ``(steps, B)`` (shared), int32."""
+    n = len(split.starts)
+    perms = [r.permutation(n) for r in rngs]
+    per = np.stack([split.starts[p[:steps_per_epoch * batch]].reshape(steps_per_epoch, batch) for p in perms], axis=1)
+    return (per[:, 0] if order == "shared" else per).astype(np.int32)
+
+
+def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks=(), progress: bool = True,
+               keys=None, desc: str = "train") -> list[ModelResult]:
+    """Train ``len(configs)`` models together on ``dataset`` (see the module docstring).
+
+    The loop is ``train.train``'s: ``min(batch_size, n_train)`` windows per step,
+    ``n_train // batch`` steps per epoch, AdamW with warm-up and cosine decay over all steps,
+    validation RMSE after each epoch, test metrics of the parameters with the best validation RMSE.
+    ``keys[k]`` defaults to ``jax.random.key(configs[k].seed)``. ``callbacks`` are
+    ``train.Callback`` objects: ``on_phase``, ``on_step`` (record with ``(K,)`` lists),
+    ``on_epoch`` (``val_rmse_K`` a list), ``on_end`` and ``should_stop``.
+
+    Returns one :class:`ModelResult` per config, in order.
+    """
+    from tqdm.auto import tqdm
+
+    from complexndm_core.train import make_optimizer
+
+    configs = list(configs)
+    config = check_compatible(configs)
+    if order not in ORDERS:
+        raise ValueError(f"order must be one of {', '.join(ORDERS)} (got {order!r})")
+    k_models = len(configs)
+    mode = resolve_mode(config.mode, config.estimation_length)
+    keys = [jax.random.key(c.seed) for c in configs] if keys is None else list(keys)
+    callbacks = list(callbacks)
+
+    def emit(name, *args):
+        for cb in callbacks:
+            getattr(cb, name)(*args)
+
+    train_split = dataset.train
+    n_train = len(train_split.starts)
+    batch = min(config.batch_size, n_train)
+    steps_per_epoch = max(1, n_train // batch)
+    total_steps = steps_per_epoch * config.epochs
+
+    params = init_many(keys, configs)
+    optimizer = make_optimizer(config, total_steps)
+    opt_state = jax.vmap(optimizer.init)(params)
+    q = smooth_qs(configs)
+    u_all, y_all = jnp.asarray(train_split.u_all), jnp.asarray(train_split.y_all)
+    step_fn = make_multi_step(config, optimizer, mode, order)
+    predict = make_multi_predict(config, mode)
+    rngs = [np.random.default_rng(c.seed) for c in configs]
+    if order == "shared":
+        rngs = rngs[:1]
+
+    info = {"models": k_models, "total_steps": total_steps, "steps_per_epoch": steps_per_epoch,
+            "batch_size": batch, "mode": mode, "order": order}
+    emit("on_phase", "compiling", info)
+    active = jnp.ones((k_models,), bool)
+    best = jax.tree_util.tree_map(np.array, params)
+    best_val = np.full(k_models, np.inf)
+    histories = [[] for _ in configs]
+    losses = [[] for _ in configs]
+    failed: list[int | None] = [None] * k_models
+    step, stopped = 0, False
+    ok_np = np.ones(k_models, bool)
+    bar = tqdm(total=total_steps, disable=not progress, desc=desc, unit="step", dynamic_ncols=True)
+    t0 = time.perf_counter()
+    try:
+        for epoch in range(1, config.epochs + 1):
+            epoch_starts = _batch_starts(train_split, rngs, batch, steps_per_epoch, order)
+            for i in range(steps_per_epoch):
+                if any(cb.should_stop() for cb in callbacks):
+                    stopped = True
+                    break
+                params, opt_state, m, ok = step_fn(params, opt_state, u_all, y_all, jnp.asarray(epoch_starts[i]),
+                                                   q, active)
+                if step == 0:
+                    info["compile_and_first_step_s"] = time.perf_counter() - t0
+                    emit("on_phase", "training", info)
+                m = {k: np.asarray(v) for k, v in m.items()}
+                ok_np = np.asarray(ok)
+                step += 1
+                for k in range(k_models):
+                    if failed[k] is None:
+                        if ok_np[k]:
+                            losses[k].append(float(m["loss"][k]))
+                        else:
+                            failed[k] = step
+                active = ok
+                emit("on_step", {"kind": "step", "step": step, "epoch": epoch,
+                                 **{k: v.tolist() for k, v in m.items()}, "ok": ok_np.tolist()})
+                bar.update(1)
+                live = m["loss"][ok_np]
+                bar.set_postfix(epoch=epoch, loss=f"{float(np.mean(live)) if live.size else math.nan:.4g}",
+                                failed=int((~ok_np).sum()), refresh=False)
+            if stopped or not bool(np.any(ok_np)):
+                break
+            val = evaluate_many(params, dataset.val, config, mode, predict=predict)
+            vals = np.array([v["test_rmse_K"] for v in val])
+            better = (vals < best_val) & ok_np
+            if better.any():
+                best = jax.tree_util.tree_map(
+                    lambda b, p: np.where(_expand_np(better, b), np.asarray(p), b), best, params)
+                best_val = np.where(better, vals, best_val)
+            for k in range(k_models):
+                if failed[k] is None:
+                    histories[k].append({"epoch": epoch, "step": step, "val_rmse_K": float(vals[k])})
+            emit("on_epoch", {"kind": "epoch", "epoch": epoch, "step": step, "val_rmse_K": vals.tolist(),
+                              "elapsed_s": time.perf_counter() - t0})
+            bar.set_postfix(epoch=epoch, val_K=f"{float(np.nanmedian(vals)):.3f}", refresh=False)
+    except KeyboardInterrupt:
+        stopped = True
+    finally:
+        bar.close()
+
+    emit("on_phase", "evaluating", info)
+    last = jax.tree_util.tree_map(np.array, params)
+    use = jax.tree_util.tree_map(lambda b, p: np.where(_expand_np(np.isfinite(best_val), b), b, p), best, last)
+    tests = evaluate_many(jax.tree_util.tree_map(jnp.asarray, use), dataset.test, config, mode, predict=predict)
+    results = [ModelResult(config=c, params=unstack_tree(last, k), best_params=unstack_tree(use, k), test=tests[k],
+                           history=histories[k], losses=losses[k], failed_step=failed[k])
+               for k, c in enumerate(configs)]
+    emit("on_end", {"models": k_models, "steps": step, "stopped": stopped, "train_s": time.perf_counter() - t0,
+                    "n_params": count_params(results[0].params)})
+    return results
+
+
+def _expand_np(mask: np.ndarray, x: np.ndarray) -> np.ndarray:
+    return mask.reshape(mask.shape + (1,) * (np.ndim(x) - 1))
+
+
+# --------------------------------------------------------------------------- timing
+
+def time_multi_step(config: Config, k: int, *, repeats: int = 10, key: jax.Array, order: str = "per_model") -> dict:
+    """Compile and time the vmapped step of ``k`` copies of ``config`` (different seeds) on random
+    windows: ``{"k", "compile_s", "step_ms" (median of ``repeats``), "step_ms_all", "memory"}``."""
+    from complexndm_core.benchmark import WARMUP, memory_report, random_series, time_calls
+    from complexndm_core.train import make_optimizer
+
+    mode = resolve_mode(config.mode, config.estimation_length)
+    configs = [config.replace(seed=config.seed + i) for i in range(k)]
+    params = init_many([jax.random.fold_in(key, i) for i in range(k)], configs)
+    optimizer = make_optimizer(config, total_steps=1000)
+    opt_state = jax.vmap(optimizer.init)(params)
+    u_all, y_all, starts = random_series(jax.random.fold_in(key, 99_999), config, k * config.batch_size)
+    starts = starts.reshape(k, config.batch_size) if order == "per_model" else starts[:config.batch_size]
+    q, active = smooth_qs(configs), jnp.ones((k,), bool)
+    t0 = time.perf_counter()
+    compiled = make_multi_step(config, optimizer, mode, order).lower(
+        params, opt_state, u_all, y_all, starts, q, active).compile()
+    compile_s = time.perf_counter() - t0
+    st = {"p": params, "s": opt_state}
+
+    def one():
+        st["p"], st["s"], m, ok = compiled(st["p"], st["s"], u_all, y_all, starts, q, active)
+        return m
+
+    time_calls(one, WARMUP)
+    times = time_calls(one, repeats)
+    return {"k": k, "compile_s": compile_s, "step_ms": 1e3 * statistics.median(times),
+            "step_ms_all": [1e3 * t for t in times], "memory": memory_report(compiled)}

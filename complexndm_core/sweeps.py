@@ -1,0 +1,325 @@
+"""The paper's experiments, each as many models trained together (:func:`multi.train_many`).
+
+* ``table2``: Table II, the initial eigenvalue ring: max phase ``Phi`` in (0.1 pi, 0.5 pi, pi) by
+  magnitude range ``[r_min, r_max]`` in ([0, 0.5], [0, 1], [0.5, 1], [0.9, 1]), test RMSE (K) mean
+  and standard deviation over seeds.
+* ``smooth-q``: Fig. 9, the smoothness ablation: ``Q = 0`` against ``Q = 0.1`` over seeds, the test
+  MSE (K^2) of each model, their mean and variance, and Gaussian KDE curves (Scott's bandwidth).
+
+Spread is the sample standard deviation / variance (``ddof = 1``); the paper does not say which it used.
+
+Budgets (:data:`BUDGETS`): ``default`` is sized for a 2-core CPU, about 20 minutes for Table II
+at 3 seeds and 10 for Fig. 9 at 6 (batch 64, 15 epochs over all of the bench's ~9,600 training
+windows: ~2,250 steps; peak learning rate 2e-2, since the paper's 2e-4 needs its ~58,000 steps:
+at 2e-3 a model is still worse than persistence after 450 steps); ``paper`` is the paper's (300
+epochs, batch 1024, 200k windows, peak lr 2e-4), for a GPU; ``tiny`` is for tests. Every other
+setting is the paper's ``Config()``; the recurrence mode is ``auto``.
+
+A sweep writes its run folder: ``results.json`` (kind, budget, base config, data record, device,
+every model's per-model fields and Table III test metrics and validation curve, the grid or the Q
+distributions, the paper's numbers, the orderings checked, wall time), rewritten after each chunk
+of models so a long sweep can be watched, and ``status.json``.
+"""
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from complexndm_core.config import Config
+
+SWEEPS = ("table2", "smooth-q")
+PHASES_PI = (0.1, 0.5, 1.0)                                   # Table II rows: max phase / pi
+RINGS = ((0.0, 0.5), (0.0, 1.0), (0.5, 1.0), (0.9, 1.0))      # Table II columns: [r_min, r_max]
+QS = (0.0, 0.1)                                               # Fig. 9: smoothness weights compared
+SCHEMA = 1
+
+# Paper Table II: test RMSE (K), mean and std over seeds; rows PHASES_PI, columns RINGS.
+PAPER_TABLE2 = {
+    0.1: ((5.69, 0.21), (1.77, 0.21), (1.28, 0.13), (1.03, 0.04)),
+    0.5: ((6.16, 0.49), (3.89, 1.30), (3.68, 1.43), (2.37, 0.95)),
+    1.0: ((6.79, 1.07), (4.82, 1.63), (4.31, 1.69), (3.25, 1.48)),
+}
+# Paper Fig. 9 / section IV-C: test MSE (K^2) over 6 seeds.
+PAPER_FIG9 = {0.1: {"mean": 1.07, "var": 0.0064}, 0.0: {"mean": 1.18, "var": 0.0081}}
+DEFAULT_SEEDS = {"table2": 3, "smooth-q": 6}
+
+# Config overrides of each budget (on top of Config(), the paper's Table IV).
+BUDGETS = {
+    "default": {"epochs": 15, "batch_size": 64, "num_samples": 0, "peak_lr": 2e-2},
+    "paper": {"epochs": 300, "batch_size": 1024, "num_samples": 200_000, "peak_lr": 2e-4},
+    "tiny": {"epochs": 1, "batch_size": 16, "num_samples": 48, "estimation_length": 16, "hidden_size": 8,
+             "n_state": 8, "peak_lr": 3e-3},
+}
+DEFAULT_CHUNK = 12   # models per vmapped step (one seed of Table II)
+
+
+# --------------------------------------------------------------------------- configs
+
+def budget_config(budget: str = "default", **changes) -> Config:
+    """``Config()`` with a budget's overrides, then ``changes`` (explicit flags win)."""
+    if budget not in BUDGETS:
+        raise ValueError(f"budget must be one of {', '.join(BUDGETS)} (got {budget!r})")
+    return Config().replace(**{**BUDGETS[budget], **changes})
+
+
+def _seeds(seeds) -> list[int]:
+    seeds = [int(seeds)] if isinstance(seeds, (int, np.integer)) else [int(s) for s in seeds]
+    if not seeds:
+        raise ValueError("need at least one seed")
+    return seeds
+
+
+def seed_list(n: int, first: int = 0) -> list[int]:
+    """``n`` seeds ``first, first + 1, ...``; ``n`` must be at least 1."""
+    if not (isinstance(n, int) and n >= 1):
+        raise ValueError(f"--seeds must be a positive integer (got {n!r})")
+    return list(range(first, first + n))
+
+
+def table2_configs(base: Config, seeds) -> list[tuple[Config, dict]]:
+    """One config per seed, phase and ring, seed-major, with its labels ``{seed, phase_pi, r_min, r_max}``."""
+    out = []
+    for seed in _seeds(seeds):
+        for phase in PHASES_PI:
+            for lo, hi in RINGS:
+                out.append((base.replace(seed=seed, max_phase=phase * math.pi, r_min=lo, r_max=hi),
+                            {"seed": seed, "phase_pi": phase, "r_min": lo, "r_max": hi}))
+    return out
+
+
+def smooth_q_configs(base: Config, seeds, qs=QS) -> list[tuple[Config, dict]]:
+    """One config per seed and ``Q`` (the ring stays the base's, Table IV), labels ``{seed, smooth_q}``."""
+    return [(base.replace(seed=seed, smooth_q=float(q)), {"seed": seed, "smooth_q": float(q)})
+            for seed in _seeds(seeds) for q in qs]
+
+
+def sweep_configs(name: str, base: Config, seeds) -> list[tuple[Config, dict]]:
+    if name == "table2":
+        return table2_configs(base, seeds)
+    if name == "smooth-q":
+        return smooth_q_configs(base, seeds)
+    raise ValueError(f"sweep must be one of {', '.join(SWEEPS)} (got {name!r})")
+
+
+# --------------------------------------------------------------------------- statistics
+
+def scott_bandwidth(samples) -> float:
+    """Scott's rule for a 1-D Gaussian KDE: ``std(samples, ddof=1) * n^(-1/5)``."""
+    x = np.asarray(samples, np.float64).ravel()
+    if x.size < 2:
+        raise ValueError("Scott's bandwidth needs at least two samples")
+    return float(np.std(x, ddof=1) * x.size ** (-0.2))
+
+
+def gaussian_kde(samples, grid, bandwidth: float | None = None) -> np.ndarray:
+    """Gaussian kernel density estimate of 1-D ``samples (n,)`` at ``grid (m,)``:
+    ``mean_i N(grid; samples_i, h^2)``, ``h`` = ``bandwidth`` or :func:`scott_bandwidth`. Returns ``(m,)``."""
+    x = np.asarray(samples, np.float64).ravel()
+    g = np.asarray(grid, np.float64)
+    h = scott_bandwidth(x) if bandwidth is None else float(bandwidth)
+    if not (math.isfinite(h) and h > 0):
+        raise ValueError(f"the KDE bandwidth must be > 0 (got {h!r}; are all samples equal?)")
+    z = (g[..., None] - x) / h
+    return np.mean(np.exp(-0.5 * z * z), axis=-1) / (h * math.sqrt(2.0 * math.pi))
+
+
+def kde_curve(samples, n_points: int = 200, pad: float = 3.0) -> dict:
+    """``{"x", "y", "bandwidth"}``: the KDE on ``n_points`` points spanning the samples +- ``pad`` bandwidths
+    (empty lists when fewer than two distinct finite samples)."""
+    x = np.asarray(samples, np.float64)
+    x = x[np.isfinite(x)]
+    if x.size < 2 or np.ptp(x) == 0:
+        return {"x": [], "y": [], "bandwidth": None}
+    h = scott_bandwidth(x)
+    grid = np.linspace(x.min() - pad * h, x.max() + pad * h, n_points)
+    return {"x": grid.tolist(), "y": gaussian_kde(x, grid, h).tolist(), "bandwidth": h}
+
+
+def _mean_std(values) -> dict:
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], np.float64)
+    return {"mean": float(v.mean()) if v.size else None, "std": float(v.std(ddof=1)) if v.size > 1 else None,
+            "n": int(v.size)}
+
+
+def table2_grid(models: list[dict]) -> dict:
+    """Mean and std of test RMSE (K) over seeds in each Table II cell.
+
+    Returns ``{"phases_pi", "rings", "mean", "std", "n"}``; ``mean``/``std``/``n`` are
+    ``(3, 4)`` nested lists (rows phases, columns rings; ``None`` where a cell has no finite model)."""
+    mean, std, n = [], [], []
+    for phase in PHASES_PI:
+        rm, rs, rn = [], [], []
+        for lo, hi in RINGS:
+            cell = [m["test_rmse_K"] for m in models
+                    if m["phase_pi"] == phase and m["r_min"] == lo and m["r_max"] == hi and m.get("failed_step") is None]
+            s = _mean_std(cell)
+            rm.append(s["mean"]), rs.append(s["std"]), rn.append(s["n"])
+        mean.append(rm), std.append(rs), n.append(rn)
+    return {"phases_pi": list(PHASES_PI), "rings": [list(r) for r in RINGS], "mean": mean, "std": std, "n": n}
+
+
+def smooth_q_summary(models: list[dict]) -> dict:
+    """Per ``Q``: every model's test MSE (K^2), their mean and variance (``ddof = 1``) and the KDE curve."""
+    out = {}
+    for q in sorted({m["smooth_q"] for m in models}):
+        mses = [m["test_mse_K2"] for m in models if m["smooth_q"] == q and m.get("failed_step") is None]
+        v = np.asarray([x for x in mses if math.isfinite(x)], np.float64)
+        out[f"{q:g}"] = {"smooth_q": q, "mse_K2": mses, "mean": float(v.mean()) if v.size else None,
+                         "var": float(v.var(ddof=1)) if v.size > 1 else None, "kde": kde_curve(v)}
+    return out
+
+
+def _le_chain(values) -> bool | None:
+    vals = [v for v in values]
+    if any(v is None for v in vals):
+        return None
+    return all(a <= b for a, b in zip(vals, vals[1:]))
+
+
+def table2_orderings(grid: dict) -> dict:
+    """The paper's readings of Table II, checked on a grid (``None`` where a cell is missing):
+
+    * ``best_is_small_phase_high_ring``: the lowest mean RMSE is at 0.1 pi, [0.9, 1];
+    * ``phase_worse_mean_rings`` / ``phase_worse_std_rings``: for how many of the 4 rings mean / std
+      grow with the phase (0.1 pi <= 0.5 pi <= pi);
+    * ``r_max_half_worst_phases``: for how many of the 3 phases [0, 0.5] has the highest mean;
+    * ``r_min_better_phases``: for how many phases the mean falls as r_min rises with r_max = 1
+      ([0, 1] >= [0.5, 1] >= [0.9, 1]).
+    """
+    mean, std = grid["mean"], grid["std"]
+    flat = [(mean[i][j], i, j) for i in range(len(PHASES_PI)) for j in range(len(RINGS)) if mean[i][j] is not None]
+    best = min(flat)[1:] if flat else None
+    cols = range(len(RINGS))
+    phase_mean = [_le_chain([mean[i][j] for i in range(len(PHASES_PI))]) for j in cols]
+    phase_std = [_le_chain([std[i][j] for i in range(len(PHASES_PI))]) for j in cols]
+    half_worst = [None if any(v is None for v in row) else row[0] == max(row) for row in mean]
+    r_min_better = [_le_chain([row[3], row[2], row[1]]) for row in mean]
+    return {"best_cell": None if best is None else {"phase_pi": PHASES_PI[best[0]], "ring": list(RINGS[best[1]])},
+            "best_is_small_phase_high_ring": None if best is None else best == (0, 3),
+            "phase_worse_mean_rings": sum(bool(x) for x in phase_mean), "phase_worse_std_rings": sum(bool(x) for x in phase_std),
+            "r_max_half_worst_phases": sum(bool(x) for x in half_worst),
+            "r_min_better_phases": sum(bool(x) for x in r_min_better), "of_rings": len(RINGS), "of_phases": len(PHASES_PI)}
+
+
+def smooth_q_orderings(summary: dict) -> dict:
+    """Whether ``Q = 0.1`` beats ``Q = 0`` in mean and in variance of the test MSE (``None`` if missing)."""
+    a, b = summary.get("0.1"), summary.get("0")
+    if not a or not b:
+        return {"q01_lower_mean": None, "q01_lower_var": None}
+    lower = lambda x, y: None if x is None or y is None else x < y
+    return {"q01_lower_mean": lower(a["mean"], b["mean"]), "q01_lower_var": lower(a["var"], b["var"])}
+
+
+def summarise(kind: str, models: list[dict]) -> dict:
+    """The grid (table2) or the Q distributions (smooth-q), the paper's numbers and the orderings."""
+    if kind == "table2":
+        grid = table2_grid(models)
+        return {"grid": grid, "orderings": table2_orderings(grid),
+                "paper": {"phases_pi": list(PHASES_PI), "rings": [list(r) for r in RINGS],
+                          "mean": [[c[0] for c in PAPER_TABLE2[p]] for p in PHASES_PI],
+                          "std": [[c[1] for c in PAPER_TABLE2[p]] for p in PHASES_PI]}}
+    summary = smooth_q_summary(models)
+    return {"q": summary, "orderings": smooth_q_orderings(summary),
+            "paper": {f"{q:g}": v for q, v in PAPER_FIG9.items()}}
+
+
+# --------------------------------------------------------------------------- running
+
+def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int = DEFAULT_CHUNK,
+              order: str = "per_model", progress: bool = True, frame=None, budget: str = "custom",
+              dataset=None) -> dict:
+    """Train every model of sweep ``name`` in vmapped chunks of ``chunk`` models and write ``out``.
+
+    ``info`` is :func:`experiment.data_info_for`'s record (``frame``/``dataset`` skip rebuilding the
+    data). Returns the results object that ``out/results.json`` holds.
+    """
+    from complexndm_core import multi, runs
+    from complexndm_core.experiment import prepare_data
+    from complexndm_core.train import device_info
+
+    if not (isinstance(chunk, int) and chunk >= 1):
+        raise ValueError(f"--chunk must be a positive integer (got {chunk!r})")
+    items = sweep_configs(name, base, seeds)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    dataset = prepare_data(base, info, frame=frame) if dataset is None else dataset
+    dev = device_info()
+    res = {"schema": SCHEMA, "kind": name, "budget": budget, "config": base.to_dict(), "seeds": _seeds(seeds),
+           "data": {**info, "n_train_windows": int(dataset.train.num_windows),
+                    "n_val_windows": int(dataset.val.num_windows), "n_test_windows": int(dataset.test.num_windows)},
+           "device": dev, "order": order, "chunk": chunk, "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
+           "n_models": len(items), "models": [], "chunks": [], "spread": "sample std / variance (ddof=1)"}
+
+    def write(state: str, message: str = ""):
+        res.update(summarise(name, res["models"]) if res["models"] else {})
+        res["wall_s"] = time.perf_counter() - t0
+        runs.write_json(out / "results.json", res)
+        runs.write_json(out / "status.json", {"state": state, "message": message, "done": len(res["models"]),
+                                              "total": len(items), "time": time.time()})
+
+    write("running", "starting")
+    n_chunks = math.ceil(len(items) / chunk)
+    for c in range(n_chunks):
+        part = items[c * chunk:(c + 1) * chunk]
+        tc = time.perf_counter()
+        results = multi.train_many([cfg for cfg, _ in part], dataset, order=order, progress=progress,
+                                   desc=f"{name} {c + 1}/{n_chunks}")
+        for (cfg, labels), r in zip(part, results):
+            s = r.summary()
+            res["models"].append({**labels, **{k: v for k, v in s.items() if k not in labels}})
+        res["chunks"].append({"models": len(part), "wall_s": time.perf_counter() - tc})
+        write("running" if c + 1 < n_chunks else "finished", f"{len(res['models'])} of {len(items)} models")
+    return res
+
+
+def format_summary(res: dict) -> str:
+    """Plain-text table of a sweep's results with the paper's numbers, and the orderings."""
+    lines = []
+    if res["kind"] == "table2":
+        g, p = res["grid"], res["paper"]
+        head = ["phase"] + [f"[{lo:g}, {hi:g}]" for lo, hi in RINGS]
+        rows = [head]
+        for i, ph in enumerate(PHASES_PI):
+            cells = []
+            for j in range(len(RINGS)):
+                m, s = g["mean"][i][j], g["std"][i][j]
+                ours = "-" if m is None else f"{m:.2f}" + ("" if s is None else f"±{s:.2f}")
+                cells.append(f"{ours} (paper {p['mean'][i][j]:.2f}±{p['std'][i][j]:.2f})")
+            rows.append([f"{ph:g}π"] + cells)
+        widths = [max(len(r[k]) for r in rows) for k in range(len(head))]
+        lines += ["test RMSE (K), mean ± std over seeds:"]
+        lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+    else:
+        lines.append("test MSE (K^2) over seeds:")
+        for key, v in res["q"].items():
+            pap = res["paper"].get(key, {})
+            var = "-" if v["var"] is None else f"{v['var']:.4f}"
+            mean = "-" if v["mean"] is None else f"{v['mean']:.3f}"
+            lines.append(f"  Q = {key}: mean {mean}, var {var} over {len(v['mse_K2'])} models "
+                         f"(paper mean {pap.get('mean')}, var {pap.get('var')}); "
+                         f"MSEs {', '.join(f'{x:.3f}' for x in v['mse_K2'])}")
+    lines.append("orderings: " + ", ".join(f"{k}={v}" for k, v in res.get("orderings", {}).items()))
+    lines.append(f"{res['n_models']} models, wall {res.get('wall_s', 0):.0f} s")
+    return "\n".join(lines)
+
+
+def find_results(roots, kind: str) -> list[Path]:
+    """``results.json`` files of sweep ``kind`` under ``roots`` (recursively), newest first."""
+    import json
+
+    found = []
+    for root in roots:
+        root = Path(root)
+        if not root.is_dir():
+            continue
+        for p in root.rglob("results.json"):
+            try:
+                if json.loads(p.read_text()).get("kind") == kind:
+                    found.append(p)
+            except (OSError, ValueError):
+                continue
+    return sorted(found, key=lambda p: p.stat().st_mtime, reverse=True)
