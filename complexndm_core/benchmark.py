@@ -10,7 +10,9 @@ and each concrete recurrence mode, :func:`bench_case` compiles the real training
   no gradient);
 * ``flops``: the step's floating-point operations from ``compiled.cost_analysis()['flops']``
   (``flops_source: "xla"``), or counted analytically (:func:`analytic_step_flops`,
-  ``flops_source: "analytic"``) where XLA gives none; the analytic count is always reported too;
+  ``flops_source: "analytic..."``) where XLA gives none or counts a loop body only once
+  (:func:`choose_flops`); both counts are always reported. The analytic count is the model's own
+  work: recomputation (the ``fused`` mode rematerialises its scan) is not counted;
 * ``memory``: XLA's ``memory_analysis()`` of the compiled step (argument + output + temporary
   bytes, minus donated aliases: ``xla_bytes``), the device's ``peak_bytes_in_use`` where the backend
   reports it (GPU; a process-lifetime peak) and the process's peak resident set size
@@ -33,7 +35,6 @@ from dataclasses import dataclass, field
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from complexndm_core.config import Config
 from complexndm_core.model import init_params
@@ -153,6 +154,19 @@ def xla_flops(compiled) -> float | None:
     return float(flops) if flops is not None and flops > 0 else None
 
 
+def choose_flops(flops_xla: float | None, flops_analytic: float) -> dict:
+    """The FLOP count a case reports: XLA's ``cost_analysis`` where it has one that is at least half
+    the analytic count, else the analytic one. XLA's analysis counts the body of a ``while`` loop
+    once, not once per trip, so a step whose matmuls run inside a scan (mode ``fused``) would read as
+    a few hundred times too few FLOPs. Returns ``flops``, ``flops_source``, ``flops_xla``,
+    ``flops_analytic``."""
+    use_xla = flops_xla is not None and flops_xla >= 0.5 * flops_analytic
+    source = "xla" if use_xla else ("analytic" if flops_xla is None else
+                                    "analytic (XLA's cost analysis counts a loop body once)")
+    return {"flops": flops_xla if use_xla else flops_analytic, "flops_source": source,
+            "flops_xla": flops_xla, "flops_analytic": flops_analytic}
+
+
 def peak_rss_bytes() -> int:
     """Peak resident set size of this process so far, bytes (``ru_maxrss`` is KiB on Linux, B on macOS)."""
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -225,8 +239,7 @@ def bench_case(case: Case, *, key: jax.Array, matmul: dict | None = None, forwar
 
     flops_x = xla_flops(compiled)
     flops_a = analytic_step_flops(config, case.batch_size)
-    rec.update({"flops": flops_x if flops_x is not None else flops_a,
-                "flops_source": "xla" if flops_x is not None else "analytic", "flops_analytic": flops_a})
+    rec.update(choose_flops(flops_x, flops_a))
     rec["gflops_achieved"] = rec["flops"] / step_s / 1e9
     if matmul:
         rec["matmul_fraction"] = rec["gflops_achieved"] / matmul["gflops"]
@@ -463,6 +476,7 @@ def bench_figure(results: dict, *, paper: bool = True):
     dev = results.get("device", {}).get("name", "?")
     fig = go.Figure()
     dashes = {"serial": "solid", "parallel": "dash"}
+    colours = {"serial": "#EF553B", "parallel": "#636EFA", "fused": "#00CC96"}
     by_mode: dict[str, list[dict]] = {}
     for r in results.get("results", []):
         by_mode.setdefault(r["mode"], []).append(r)
@@ -470,7 +484,7 @@ def bench_figure(results: dict, *, paper: bool = True):
         recs = sorted(recs, key=lambda r: r["length"])
         fig.add_trace(go.Scatter(
             x=[r["length"] for r in recs], y=[r["step_ms"] for r in recs], mode="lines+markers",
-            name=f"{mode} ({dev})", line={"dash": dashes.get(mode, "dot")},
+            name=f"{mode} ({dev})", line={"dash": dashes.get(mode, "dot"), "color": colours.get(mode)},
             customdata=[[r["compile_s"], r.get("forward_ms", math.nan)] for r in recs],
             hovertemplate="L = %{x}<br>step %{y:.1f} ms<br>forward %{customdata[1]:.1f} ms"
                           "<br>compile %{customdata[0]:.1f} s<extra>" + mode + "</extra>"))
@@ -480,8 +494,10 @@ def bench_figure(results: dict, *, paper: bool = True):
             xs = sorted(pts)
             fig.add_trace(go.Scatter(
                 x=xs, y=[pts[x][mode] for x in xs], mode="markers+text", name=f"{mode} (paper, A800)",
-                marker={"symbol": "circle-open" if mode == "serial" else "diamond-open", "size": 11},
-                text=[f"{pts[x][mode]:g} ms" for x in xs], textposition="top center",
+                marker={"symbol": "circle-open" if mode == "serial" else "diamond-open", "size": 11,
+                        "color": colours[mode], "line": {"width": 2}},
+                text=[f"A800 {mode} {pts[x][mode]:g} ms" for x in xs],
+                textposition="top center" if mode == "serial" else "bottom center",
                 hovertemplate="paper, A800<br>L = %{x}<br>%{y} ms<extra>" + mode + "</extra>"))
     fig.update_xaxes(type="log", title="estimation length L", tickvals=list(LENGTHS))
     fig.update_yaxes(type="log", title="training step (ms, median)")

@@ -40,6 +40,7 @@ from complexndm_core.losses import inference_loss, smoothness_loss_pairs
 from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics
 from complexndm_core.model import apply_model, count_params, forward_pairs, init_params
 from complexndm_core.recurrence import resolve_mode
+from complexndm_core.train import chunked_starts
 
 PER_MODEL_FIELDS = ("seed", "r_min", "r_max", "max_phase", "smooth_q")   # may differ between models
 ORDERS = ("per_model", "shared")
@@ -170,16 +171,11 @@ def evaluate_many(params, split: Split, config: Config, mode: str, predict=None,
 
     predict = predict or make_multi_predict(config, mode)
     u_all, y_all = jnp.asarray(split.u_all), jnp.asarray(split.y_all)
-    n = len(split.starts)
-    chunk = min(chunk, max(n, 1))
     outs, trues = [], []
-    for i in range(0, n, chunk):
-        s = np.asarray(split.starts[i:i + chunk])
-        pad = chunk - len(s)
-        s = np.concatenate([s, np.full(pad, s[-1])]) if pad else s   # one shape, one compile
-        y_hat, y = predict(params, u_all, y_all, jnp.asarray(s, jnp.int32))
-        outs.append(np.asarray(y_hat)[:, :chunk - pad])
-        trues.append(np.asarray(y)[:chunk - pad])
+    for starts, n in chunked_starts(split.starts, chunk):
+        y_hat, y = predict(params, u_all, y_all, starts)
+        outs.append(np.asarray(y_hat)[:, :n])
+        trues.append(np.asarray(y)[:n])
     y_hat, y = np.concatenate(outs, axis=1), np.concatenate(trues)
     return [error_metrics(y_hat[k] * TEMPERATURE_SCALE, y * TEMPERATURE_SCALE, TARGET_COLS)
             for k in range(y_hat.shape[0])]

@@ -29,13 +29,21 @@ class CheckpointError(ValueError):
     """A checkpoint or run file that is missing, malformed, or does not fit the config."""
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+def atomic_write_stream(path: str | os.PathLike, source, chunk: int = 1 << 20) -> Path:
+    """Copy a readable binary file-like ``source`` (or ``bytes``) to ``path`` atomically: a temporary
+    name in the same folder, fsync, then rename; nothing is left behind on failure."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            if isinstance(source, (bytes, bytearray, memoryview)):
+                f.write(source)
+            else:
+                if hasattr(source, "seek"):
+                    source.seek(0)
+                while block := source.read(chunk):
+                    f.write(block)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -43,6 +51,11 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+    return path
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    atomic_write_stream(path, data)
 
 
 def write_json(path, obj) -> None:

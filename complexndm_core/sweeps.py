@@ -213,17 +213,25 @@ def smooth_q_orderings(summary: dict) -> dict:
     return {"q01_lower_mean": lower(a["mean"], b["mean"]), "q01_lower_var": lower(a["var"], b["var"])}
 
 
+def paper_reference(kind: str) -> dict:
+    """The paper's numbers of a sweep: Table II ``{"phases_pi", "rings", "mean", "std"}`` or Fig. 9
+    ``{"0.1": {"mean", "var"}, "0": {...}}``."""
+    if kind == "table2":
+        return {"phases_pi": list(PHASES_PI), "rings": [list(r) for r in RINGS],
+                "mean": [[c[0] for c in PAPER_TABLE2[p]] for p in PHASES_PI],
+                "std": [[c[1] for c in PAPER_TABLE2[p]] for p in PHASES_PI]}
+    if kind == "smooth-q":
+        return {f"{q:g}": dict(v) for q, v in PAPER_FIG9.items()}
+    raise ValueError(f"sweep must be one of {', '.join(SWEEPS)} (got {kind!r})")
+
+
 def summarise(kind: str, models: list[dict]) -> dict:
     """The grid (table2) or the Q distributions (smooth-q), the paper's numbers and the orderings."""
     if kind == "table2":
         grid = table2_grid(models)
-        return {"grid": grid, "orderings": table2_orderings(grid),
-                "paper": {"phases_pi": list(PHASES_PI), "rings": [list(r) for r in RINGS],
-                          "mean": [[c[0] for c in PAPER_TABLE2[p]] for p in PHASES_PI],
-                          "std": [[c[1] for c in PAPER_TABLE2[p]] for p in PHASES_PI]}}
+        return {"grid": grid, "orderings": table2_orderings(grid), "paper": paper_reference(kind)}
     summary = smooth_q_summary(models)
-    return {"q": summary, "orderings": smooth_q_orderings(summary),
-            "paper": {f"{q:g}": v for q, v in PAPER_FIG9.items()}}
+    return {"q": summary, "orderings": smooth_q_orderings(summary), "paper": paper_reference(kind)}
 
 
 # --------------------------------------------------------------------------- running

@@ -113,22 +113,30 @@ def make_predict(config: Config, mode: str):
     return jax.jit(predict)
 
 
+def chunked_starts(starts: np.ndarray, chunk: int = 1024):
+    """Yield ``(starts_chunk (chunk,) int32, n_valid)`` over window starts, the last chunk padded by
+    repeating its last start, so that every call has one shape and compiles once."""
+    n = len(starts)
+    chunk = min(chunk, max(n, 1))
+    for i in range(0, n, chunk):
+        s = np.asarray(starts[i:i + chunk])
+        pad = chunk - len(s)
+        if pad:
+            s = np.concatenate([s, np.full(pad, s[-1])])
+        yield jnp.asarray(s, jnp.int32), chunk - pad
+
+
 def predict_split(params, split: Split, config: Config, mode: str | None = None, chunk: int = 1024,
                   predict=None) -> tuple[np.ndarray, np.ndarray]:
     """Estimates and truth for every window of ``split``: two ``(n, L, n_targets)`` arrays, normalised."""
     mode = resolve_mode(mode or config.mode, config.estimation_length)
     predict = predict or make_predict(config, mode)
     u_all, y_all = jnp.asarray(split.u_all), jnp.asarray(split.y_all)
-    n = len(split.starts)
-    chunk = min(chunk, max(n, 1))
     outs, trues = [], []
-    for i in range(0, n, chunk):
-        s = np.asarray(split.starts[i:i + chunk])
-        pad = chunk - len(s)
-        s = np.concatenate([s, np.full(pad, s[-1])]) if pad else s   # one shape, one compile
-        y_hat, y = predict(params, u_all, y_all, jnp.asarray(s, jnp.int32))
-        outs.append(np.asarray(y_hat)[:chunk - pad])
-        trues.append(np.asarray(y)[:chunk - pad])
+    for starts, n in chunked_starts(split.starts, chunk):
+        y_hat, y = predict(params, u_all, y_all, starts)
+        outs.append(np.asarray(y_hat)[:n])
+        trues.append(np.asarray(y)[:n])
     return np.concatenate(outs), np.concatenate(trues)
 
 

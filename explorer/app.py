@@ -20,9 +20,23 @@ PAGES = [
     ("phase.py", "Phase and trajectories", ":material/cyclone:",
      "Fig. 5: zero-input and step trajectories x_t = λ^t x_0 for several phase bounds, their step sizes "
      "and step responses: why a small phase means smooth evolution."),
+    ("train.py", "Train", ":material/model_training:",
+     "Train a complexNDM on the bench or a CSV in the background: every config field, presets, live loss "
+     "curves, validation RMSE and the eigenvalues moving."),
+    ("eigen.py", "Learned eigenvalues", ":material/scatter_plot:",
+     "A run's initial against learned eigenvalues (Fig. 7): movement, time constants, periods, each mode's "
+     "share and contribution in each temperature, stability."),
+    ("predictions.py", "Predictions", ":material/monitoring:",
+     "A run's estimates against the measured temperatures over a whole test profile (Fig. 8), the error "
+     "and the Table III metrics."),
+    ("rerun.py", "Rerun", ":material/view_in_ar:",
+     "A run's (or a fresh model's) hidden-state trajectories over a profile in the Rerun viewer: embedded, "
+     "sent to your viewer, or downloaded as .rrd."),
+    ("speed.py", "Speed", ":material/speed:", "Fig. 10: training step time against estimation length in every recurrence mode, beside the paper's A800 numbers; run a quick benchmark."),
+    ("paper.py", "Paper experiments", ":material/table_chart:", "Table II (initial ring grid) and Fig. 9 (smoothness ablation) rerun on the bench over seeds, beside the paper's numbers."),
 ]
 
-st.set_page_config(page_title="complexNDM Explorer", page_icon=":material/blur_circular:", layout="wide")
+st.set_page_config(page_title="complexNDM Explorer", page_icon="🌀", layout="wide")
 pages = [st.Page(PAGES_DIR / file, title=title, icon=icon, help=blurb, default=(i == 0))
          for i, (file, title, icon, blurb) in enumerate(PAGES)]
 state.remember_pages(pages)

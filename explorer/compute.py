@@ -117,3 +117,122 @@ def step_curve(n_states: int, r_min: float, r_max: float, n_steps: int, seed: in
     means = analysis.mean_step_size_by_phase(k_ring, [p * math.pi for p in PHASE_GRID_PI], n_states,
                                              r_min, r_max, x0, n_steps, step_input=step_input)
     return np.asarray(PHASE_GRID_PI), np.asarray(means)
+
+
+# --------------------------------------------------------------------------- runs
+
+@st.cache_resource(max_entries=4, show_spinner="Loading the data…")
+def frame(info_json: str):
+    """The raw frame a run's data record names (the bench is simulated again, a CSV read again).
+    Shared and read-only: ``info_json`` is ``json.dumps(data_info, sort_keys=True)`` without scales."""
+    import json
+
+    from complexndm_core.experiment import frame_from_info
+
+    return frame_from_info(json.loads(info_json))
+
+
+def info_key(info: dict) -> str:
+    """The cache key of :func:`frame`: the data record without its scales and window counts."""
+    import json
+
+    keep = {k: v for k, v in info.items() if k in ("source", "bench_seed", "bench_hours")}
+    return json.dumps(keep, sort_keys=True)
+
+
+def profile_ids(info: dict) -> list[int]:
+    df = frame(info_key(info))
+    return sorted(int(p) for p in np.unique(df["profile_id"].to_numpy()))
+
+
+@dataclass(frozen=True)
+class RunEigen:
+    """A run's eigenvalues: initial and learned, per-eigenvalue rows, and the training snapshots."""
+    config: dict               # the run's Config as a dict
+    lam_init: np.ndarray       # complex (n_state,) at initialisation, [lambda, conj(lambda)]
+    lam: np.ndarray            # complex (n_state,) of the chosen checkpoint
+    rows: dict                 # report.eigen_rows (with shares when a profile was given)
+    snap_steps: np.ndarray     # (S,) training steps of the snapshots (thinned)
+    snap_lam: np.ndarray       # complex (S, n_state)
+    spectral_radius: float
+
+
+@st.cache_data(max_entries=16, show_spinner="Reading the run's eigenvalues…")
+def run_eigen(run_dir: str, which: str, stamp: float, dt_s: float, profile_id: int | None = None,
+              max_snapshots: int = 150) -> RunEigen:
+    """Eigenvalues of a run folder's ``which`` checkpoint against ``init.npz`` (``stamp``: its mtime)."""
+    from complexndm_core import report
+    from complexndm_core.diagnostics import snapshot_eigenvalues
+    from complexndm_core.runs import Run
+
+    run = Run(run_dir)
+    p0, p = run.params("init"), run.params(which)
+    states = run_profile(run_dir, which, stamp, profile_id).states if profile_id is not None else None
+    rows = report.eigen_rows(p0, p, dt_s, states)
+    snaps = run.snapshots()
+    if len(snaps) > max_snapshots:
+        keep = np.unique(np.linspace(0, len(snaps) - 1, max_snapshots).round().astype(int))
+        snaps = [snaps[i] for i in keep]
+    steps, lam_s = snapshot_eigenvalues(snaps) if snaps else (np.zeros(0, np.int64), np.zeros((0, 0), complex))
+    lam = rows["re"] + 1j * rows["im"]
+    lam0 = rows["magnitude_init"] * np.exp(1j * math.pi * rows["phase_pi_init"])
+    return RunEigen(config=run.config().to_dict(), lam_init=lam0, lam=lam, rows=rows, snap_steps=np.asarray(steps),
+                    snap_lam=np.asarray(lam_s), spectral_radius=float(np.max(rows["magnitude"])))
+
+
+@dataclass(frozen=True)
+class RunProfile:
+    """A run's whole-profile estimate (the paper's sliding windows, Fig. 8), in °C and K."""
+    profile_id: int
+    dt_s: float
+    hours: np.ndarray          # (T,) time of each model step, h
+    y_hat_c: np.ndarray        # (T, 4) estimates, °C (NaN over the first P steps)
+    y_c: np.ndarray            # (T, 4) measurements, °C
+    states: np.ndarray         # complex (T, n_state)
+    contrib_K: np.ndarray      # (T, n_state, 4) Re(C[n, k] x_n(t)) in K
+    window_starts: np.ndarray  # (W,) first estimated step of each window
+    tail_start: int | None
+    metrics: dict              # report.profile_metrics (tiled windows)
+
+
+@st.cache_data(max_entries=8, show_spinner="Running the model over the whole profile…")
+def run_profile(run_dir: str, which: str, stamp: float, profile_id: int) -> RunProfile:
+    """The run's estimate of one whole profile with its ``which`` parameters (``stamp``: the
+    checkpoint's mtime, for the cache)."""
+    from complexndm_core import report
+    from complexndm_core.data import fit_scales, profile_arrays, to_celsius
+    from complexndm_core.diagnostics import estimate_profile
+    from complexndm_core.runs import Run
+
+    run = Run(run_dir)
+    config, info = run.config(), run.data_info()
+    df = frame(info_key(info))
+    scales = info.get("scales") or fit_scales(df)
+    params = run.params(which)
+    u, y = profile_arrays(df, int(profile_id), scales, config.downsample)
+    est = estimate_profile(params, config, u, y)
+    T = len(u)
+    return RunProfile(
+        profile_id=int(profile_id), dt_s=config.dt_s, hours=np.arange(T) * config.dt_s / 3600.0,
+        y_hat_c=np.asarray(to_celsius(np.asarray(est.y_hat, np.float64), scales)),
+        y_c=np.asarray(to_celsius(np.asarray(est.y, np.float64), scales)),
+        states=est.states, contrib_K=report.contributions_kelvin(params, est.states, scales),
+        window_starts=est.window_starts, tail_start=est.tail_start, metrics=report.profile_metrics(est, scales))
+
+
+@st.cache_resource(max_entries=6, show_spinner="Building the Rerun recording…")
+def recording(run_dir: str | None, which: str, stamp: float, profile_id: int, *, seed: int = 0,
+              training: bool = False, inputs: str = "normalised", trail_steps: int = 200):
+    """The content of a Rerun profile recording (``rerun_stream.ProfileRecording``) of a run folder,
+    or of a freshly initialised model (``run_dir=None``: ``Config()`` on the default bench)."""
+    from complexndm_core import rerun_stream as rs
+    from complexndm_core.runs import Run
+
+    if run_dir is None:
+        df = frame(info_key(rs.FRESH_BENCH))
+        ins = rs.profile_recording_inputs(None, profile_id, seed=seed, bench=rs.FRESH_BENCH, frame=df)
+    else:
+        info = Run(run_dir).data_info()
+        ins = rs.profile_recording_inputs(run_dir, profile_id, which=which, frame=frame(info_key(info)),
+                                          training=training)
+    return ins.build(training=training, inputs=inputs, trail_steps=trail_steps)

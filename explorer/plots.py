@@ -296,3 +296,454 @@ def response_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, dt_s: flo
     fig.update_yaxes(title_text="Re x_t / Re x_∞", row=1, col=1)
     fig.update_layout(height=height, margin={"l": 40, "r": 10, "t": 40, "b": 40}, uirevision="responses")
     return fig
+
+
+# --------------------------------------------------------------------------- runs: shared helpers
+
+TARGET_TITLES = {"pm": "Permanent magnet", "stator_yoke": "Stator yoke", "stator_tooth": "Stator tooth",
+                 "stator_winding": "Stator winding"}
+MEASURED = "rgba(90, 90, 90, 0.9)"     # measured temperatures
+INITIAL = "rgba(130, 130, 130, 0.9)"   # eigenvalues at initialisation
+SELECTED = "#d62728"                   # the selected eigenvalue
+
+
+def thin_index(n: int, limit: int) -> np.ndarray:
+    """At most ``limit`` evenly spread indices of ``range(n)``, always with the first and the last."""
+    if n <= limit:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, limit).round().astype(int))
+
+
+def fit_plane(points: np.ndarray, *, pad: float = 0.12, min_half: float = 0.05) -> tuple[list, list]:
+    """Square axis ranges ``([x0, x1], [y0, y1])`` around complex ``points`` (NaN ignored)."""
+    z = np.asarray(points).reshape(-1)
+    z = z[np.isfinite(z.real) & np.isfinite(z.imag)]
+    if z.size == 0:
+        return [-1.1, 1.1], [-1.1, 1.1]
+    cx, cy = (z.real.min() + z.real.max()) / 2, (z.imag.min() + z.imag.max()) / 2
+    half = max(z.real.max() - z.real.min(), z.imag.max() - z.imag.min()) / 2
+    half = max(half * (1 + 2 * pad), min_half)
+    return [cx - half, cx + half], [cy - half, cy + half]
+
+
+def _plane(points: np.ndarray, *, config: dict | None, title: str | None, height: int, uirevision: str,
+           zoom: bool = True) -> go.Figure:
+    ring = {} if config is None else {"r_min": config["r_min"], "r_max": config["r_max"],
+                                      "max_phase": config["max_phase"]}
+    fig = complex_plane(**ring, title=title, height=height, uirevision=uirevision)
+    for tr in fig.data:                       # the guides stay, without legend entries of their own
+        tr.showlegend = False
+    if zoom:
+        xr, yr = fit_plane(points)
+        fig.update_xaxes(range=xr)
+        fig.update_yaxes(range=yr)
+    return fig
+
+
+def eigen_rows_customdata(rows: dict) -> np.ndarray:
+    """The eigenvalue's index (column 0), the hover columns of ``eigen_hover(1)`` and how far it moved (6)."""
+    return np.stack([rows["index"].astype(np.float64), rows["magnitude"], rows["phase_deg"], rows["phase_pi"],
+                     rows["tau_s"], rows["period_s"], rows["moved"]], axis=-1)
+
+
+def selected_index(selection) -> int | None:
+    """The eigenvalue a plot selection names: ``customdata[0]`` of its first point (None when empty)."""
+    for point in (selection or {}).get("points", []):
+        cd = point.get("customdata")
+        if isinstance(cd, dict):          # a typed-array row arrives as {"0": ..., "1": ...}
+            cd = [cd[k] for k in sorted(cd, key=int)] if all(str(k).isdigit() for k in cd) else None
+        if isinstance(cd, (list, tuple)) and cd:
+            return int(round(float(cd[0])))
+        if isinstance(cd, (int, float)):
+            return int(round(float(cd)))
+    return None
+
+
+# --------------------------------------------------------------------------- Train page
+
+def training_curves(steps: dict, val: dict, *, height: int = 330, uirevision: str = "train-curves") -> go.Figure:
+    """Loss curves of a run: the total loss, the inference loss and the smoothness term (log scale),
+    the learning rate, and the validation RMSE in K after each epoch.
+
+    ``steps``: numpy columns ``step``, ``loss``, ``l_inf``, ``l_smth``, ``lr`` (already thinned);
+    ``val``: ``epoch``, ``step``, ``val_rmse_K``.
+    """
+    fig = make_subplots(rows=1, cols=3, horizontal_spacing=0.07,
+                        subplot_titles=("Loss (total, inference, smoothness)", "Learning rate",
+                                        "Validation RMSE (K)"))
+    x = steps.get("step", np.zeros(0))
+    for j, (key, name) in enumerate((("loss", "total loss"), ("l_inf", "inference loss L_inf"),
+                                     ("l_smth", "smoothness term L_smth"))):
+        y = steps.get(key, np.zeros(0))
+        fig.add_trace(go.Scatter(x=x, y=y, mode="lines", name=name, line={"color": COLORS[j], "width": 1.6},
+                                 hovertemplate=f"step %{{x}}<br>{name} = %{{y:.4g}}<extra></extra>"), row=1, col=1)
+    fig.add_trace(go.Scatter(x=x, y=steps.get("lr", np.zeros(0)), mode="lines", name="learning rate",
+                             line={"color": COLORS[3], "width": 1.6},
+                             hovertemplate="step %{x}<br>lr = %{y:.3e}<extra></extra>"), row=1, col=2)
+    fig.add_trace(go.Scatter(x=val.get("epoch", np.zeros(0)), y=val.get("val_rmse_K", np.zeros(0)),
+                             mode="lines+markers", name="validation RMSE (K)",
+                             line={"color": COLORS[4], "width": 1.8}, marker={"size": 6},
+                             hovertemplate="epoch %{x}<br>val RMSE = %{y:.3f} K<extra></extra>"), row=1, col=3)
+    fig.update_yaxes(type="log", dtick=1, exponentformat="power", row=1, col=1)
+    fig.update_yaxes(exponentformat="e", row=1, col=2)
+    fig.update_xaxes(title_text="training step", row=1, col=1)
+    fig.update_xaxes(title_text="training step", row=1, col=2)
+    fig.update_xaxes(title_text="epoch", row=1, col=3, rangemode="tozero")
+    fig.update_layout(height=height, margin={"l": 50, "r": 10, "t": 40, "b": 40}, uirevision=uirevision,
+                      legend={"orientation": "h", "y": -0.25})
+    return fig
+
+
+def _trail_xy(trail: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Snapshots ``(S, n)`` as one line per eigenvalue, joined by NaN gaps: flat x and y."""
+    gap = np.full((1, trail.shape[1]), np.nan + 0j)
+    flat = np.concatenate([trail, gap], axis=0).T.reshape(-1)
+    return flat.real, flat.imag
+
+
+def live_eigen_figure(lam_init: np.ndarray | None, lam: np.ndarray | None, trail: np.ndarray | None, *,
+                      step: int = 0, config: dict | None = None, height: int = 420,
+                      uirevision: str = "train-eigs") -> go.Figure:
+    """The eigenvalues during training: initial (open), paths through the snapshots, latest (filled)."""
+    pts = [a for a in (lam_init, lam, trail) if a is not None]
+    fig = _plane(np.concatenate([np.ravel(a) for a in pts]) if pts else np.zeros(0), config=config,
+                 title=f"Eigenvalues at step {step}", height=height, uirevision=uirevision)
+    if trail is not None and len(trail) > 1:
+        tx, ty = _trail_xy(trail)
+        fig.add_trace(go.Scatter(x=tx, y=ty, mode="lines", name="path over the snapshots",
+                                 line={"color": "rgba(99, 110, 250, 0.35)", "width": 1}, hoverinfo="skip"))
+    if lam_init is not None:
+        fig.add_trace(go.Scatter(x=lam_init.real, y=lam_init.imag, mode="markers", name="initial λ",
+                                 marker={"symbol": "circle-open", "size": 8, "color": INITIAL},
+                                 hovertemplate="initial λ = %{x:.4f} %{y:+.4f}i<extra></extra>"))
+    if lam is not None:
+        fig.add_trace(go.Scatter(x=lam.real, y=lam.imag, mode="markers", name=f"λ at step {step}",
+                                 marker={"size": 8, "color": COLORS[0]},
+                                 customdata=np.abs(lam),
+                                 hovertemplate="λ = %{x:.4f} %{y:+.4f}i<br>|λ| = %{customdata:.4f}<extra></extra>"))
+    return fig
+
+
+# --------------------------------------------------------------------------- Learned eigenvalues page
+
+def eigen_movement_figure(rows: dict, lam_init: np.ndarray, *, config: dict | None = None,
+                          selected: int | None = None, title: str | None = None, height: int = 560,
+                          uirevision: str = "eigen-movement") -> go.Figure:
+    """Initial against learned eigenvalues with an arrow from each initial one to where it went.
+
+    Both traces carry the eigenvalue's index in ``customdata[0]`` (:func:`selected_index` reads a
+    selection back); ``selected`` is drawn with a red ring and a red arrow.
+    """
+    lam = rows["re"] + 1j * rows["im"]
+    fig = _plane(np.concatenate([lam, lam_init]), config=config, title=title, height=height, uirevision=uirevision)
+    n = lam.shape[0]
+    init_cd = np.stack([np.arange(n, dtype=np.float64), np.abs(lam_init), np.degrees(np.angle(lam_init)),
+                        np.angle(lam_init) / math.pi], axis=-1)
+    fig.add_trace(go.Scatter(
+        x=lam_init.real, y=lam_init.imag, mode="markers", name="initial λ",
+        marker={"symbol": "circle-open", "size": 9, "color": INITIAL, "line": {"width": 1.5}}, customdata=init_cd,
+        hovertemplate="initial λ%{customdata[0]} = %{x:.4f} %{y:+.4f}i<br>|λ| = %{customdata[1]:.4f}<br>"
+                      "phase = %{customdata[2]:.2f}° = %{customdata[3]:.4f} π<extra>initial</extra>"))
+    fig.add_trace(go.Scatter(
+        x=rows["re"], y=rows["im"], mode="markers", name="learned λ",
+        marker={"size": 9, "color": COLORS[0], "line": {"width": 1, "color": "white"}},
+        customdata=eigen_rows_customdata(rows),
+        hovertemplate="λ%{customdata[0]} = %{x:.4f} %{y:+.4f}i<br>" + eigen_hover(1)
+                      + "<br>moved |Δλ| = %{customdata[6]:.4f}<extra>learned</extra>"))
+    if selected is not None and 0 <= selected < n:
+        fig.add_trace(go.Scatter(
+            x=[lam_init[selected].real, lam[selected].real], y=[lam_init[selected].imag, lam[selected].imag],
+            mode="markers", name=f"selected: λ{selected}", hoverinfo="skip",
+            marker={"size": 18, "symbol": "circle-open", "color": SELECTED, "line": {"width": 2.5}}))
+    fig.update_layout(annotations=[
+        {"x": float(lam[i].real), "y": float(lam[i].imag), "ax": float(lam_init[i].real),
+         "ay": float(lam_init[i].imag), "xref": "x", "yref": "y", "axref": "x", "ayref": "y", "text": "",
+         "showarrow": True, "arrowhead": 2, "arrowsize": 1, "arrowwidth": 2.2 if i == selected else 1.1,
+         "arrowcolor": SELECTED if i == selected else "rgba(60, 60, 60, 0.55)", "standoff": 4}
+        for i in range(n) if abs(lam[i] - lam_init[i]) > 1e-9], clickmode="event+select", dragmode="pan")
+    return fig
+
+
+def snapshot_figure(steps: np.ndarray, lam_s: np.ndarray, lam_init: np.ndarray, *, config: dict | None = None,
+                    frame_ms: int = 150, height: int = 520) -> go.Figure:
+    """The eigenvalues at every (thinned) training snapshot: a slider over the steps and Play."""
+    S = len(steps)
+    fig = _plane(np.concatenate([lam_s.reshape(-1), lam_init]), config=config, title="Eigenvalues during training",
+                 height=height, uirevision="eigen-snapshots")
+    fig.add_trace(go.Scatter(x=lam_init.real, y=lam_init.imag, mode="markers", name="initial λ",
+                             marker={"symbol": "circle-open", "size": 8, "color": INITIAL}, hoverinfo="skip"))
+    tx, ty = _trail_xy(lam_s)
+    fig.add_trace(go.Scatter(x=tx, y=ty, mode="lines", name="paths", hoverinfo="skip",
+                             line={"color": "rgba(99, 110, 250, 0.3)", "width": 1}))
+    idx = np.arange(lam_s.shape[1])
+    fig.add_trace(go.Scatter(x=lam_s[-1].real, y=lam_s[-1].imag, mode="markers", name="λ at the snapshot",
+                             marker={"size": 9, "color": COLORS[0]}, customdata=idx,
+                             hovertemplate="λ%{customdata} = %{x:.4f} %{y:+.4f}i<extra></extra>"))
+    moving = len(fig.data) - 1
+    fig.frames = [go.Frame(data=[go.Scatter(x=lam_s[k].real, y=lam_s[k].imag)], traces=[moving], name=str(k))
+                  for k in range(S)]
+    anim = {"mode": "immediate", "frame": {"duration": 0, "redraw": False}, "transition": {"duration": 0}}
+    fig.update_layout(
+        margin={"l": 40, "r": 10, "t": 50, "b": 10}, legend={"orientation": "h", "y": 1.0, "yanchor": "bottom",
+                                                           "x": 1.0, "xanchor": "right"},
+        updatemenus=[{"type": "buttons", "direction": "left", "x": 0.0, "y": -0.1, "xanchor": "left",
+                      "yanchor": "top", "showactive": False, "pad": {"t": 0, "r": 10},
+                      "buttons": [
+                          {"label": "▶ Play", "method": "animate",
+                           "args": [None, {"frame": {"duration": frame_ms, "redraw": False},
+                                           "transition": {"duration": 0}, "fromcurrent": True, "mode": "immediate"}]},
+                          {"label": "❚❚ Pause", "method": "animate", "args": [[None], anim]}]}],
+        sliders=[{"active": S - 1, "x": 0.2, "len": 0.8, "y": -0.1, "yanchor": "top", "pad": {"t": 0},
+                  "currentvalue": {"prefix": "training step ", "visible": True, "xanchor": "left"},
+                  "font": {"color": "rgba(0,0,0,0)"}, "ticklen": 2,
+                  "steps": [{"label": str(int(s)), "method": "animate", "args": [[str(k)], anim]}
+                            for k, s in enumerate(steps)]}])
+    return fig
+
+
+def before_after_histogram(before: np.ndarray, after: np.ndarray, low: float, high: float, *, title: str,
+                           x_title: str, height: int = 300) -> go.Figure:
+    """Two histograms side by side on the same bins: at initialisation and after training; the prior's
+    range ``[low, high]`` dashed."""
+    both = np.concatenate([before, after])
+    lo, hi = min(low, float(both.min())), max(high, float(both.max()))
+    bins = int(np.clip(round(math.sqrt(len(before))) * 2, 8, 40))
+    size = (hi - lo) / bins if hi > lo else 1.0
+    fig = go.Figure()
+    for data, name, color in ((before, "initial", INITIAL), (after, "learned", COLORS[0])):
+        fig.add_trace(go.Histogram(x=data, name=name, xbins={"start": lo, "end": hi + size * 1e-6, "size": size},
+                                   marker={"color": color, "opacity": 0.85},
+                                   hovertemplate=f"{name}<br>%{{x}}: %{{y}} eigenvalues<extra></extra>"))
+    for x in (low, high):
+        fig.add_vline(x=x, line={"color": COLORS[1], "dash": "dash", "width": 1.5})
+    fig.update_layout(title=title, height=height, barmode="group", bargap=0.08, xaxis_title=x_title,
+                      yaxis_title="eigenvalues", margin={"l": 40, "r": 10, "t": 50, "b": 40},
+                      legend={"orientation": "h", "y": -0.3})
+    return fig
+
+
+def eigen_run_table(rows: dict, targets: Sequence[str]) -> pd.DataFrame:
+    """One row per eigenvalue of a run: |λ|, phase, τ, period, movement and its share in each target."""
+    n = len(rows["index"])
+    df = pd.DataFrame({
+        "λ": [f"λ{i}" for i in rows["index"]],
+        "conjugate of": [f"λ{p}" if i >= n // 2 else "" for i, p in zip(rows["index"], rows["pair"])],
+        "|λ|": rows["magnitude"], "phase (°)": rows["phase_deg"], "phase (π)": rows["phase_pi"],
+        "τ (s)": rows["tau_s"], "period (s)": rows["period_s"], "moved |Δλ|": rows["moved"],
+        "Δ|λ|": rows["d_magnitude"], "Δphase (π)": rows["d_phase_pi"]})
+    for t in targets:
+        if f"share_{t}" in rows:
+            df[f"share {t} (%)"] = 100.0 * rows[f"share_{t}"]
+    return df
+
+
+def eigen_run_table_config(targets: Sequence[str]) -> dict:
+    num = st.column_config.NumberColumn
+    cfg = {"|λ|": num(format="%.4f"), "phase (°)": num(format="%.2f"), "phase (π)": num(format="%.4f"),
+           "τ (s)": num(format="%.4g", help="time constant -dt / ln|λ|"),
+           "period (s)": num(format="%.4g", help="2π dt / θ"),
+           "moved |Δλ|": num(format="%.4f", help="distance from the initial eigenvalue"),
+           "Δ|λ|": num(format="%+.4f"), "Δphase (π)": num(format="%+.4f")}
+    for t in targets:
+        cfg[f"share {t} (%)"] = num(format="%.1f", help=f"|C[n, {t}]| × rms|x_n| over the profile, as a share "
+                                                        f"of the sum over the states")
+    return cfg
+
+
+def highlight_row(df: pd.DataFrame, row: int | None):
+    """A Styler that paints row ``row`` (the selected eigenvalue); the frame itself when none is."""
+    if row is None or not (0 <= row < len(df)):
+        return df
+    color = "background-color: rgba(214, 39, 40, 0.18)"
+    return df.style.apply(lambda r: [color if r.name == row else ""] * len(r), axis=1)
+
+
+def contribution_figure(hours: np.ndarray, contrib_K: np.ndarray, targets: Sequence[str], *, title: str,
+                        max_points: int = 3000, height: int = 420) -> go.Figure:
+    """One mode's term ``Re(C[n, k] x_n(t))`` in each temperature (K), over a profile: ``contrib_K (T, 4)``."""
+    idx = thin_index(len(hours), max_points)
+    fig = make_subplots(rows=1, cols=len(targets), subplot_titles=[TARGET_TITLES.get(t, t) for t in targets],
+                        shared_yaxes=True, horizontal_spacing=0.03)
+    for k, t in enumerate(targets, start=1):
+        fig.add_trace(go.Scatter(x=hours[idx], y=contrib_K[idx, k - 1], mode="lines", name=t, showlegend=False,
+                                 line={"color": COLORS[k - 1], "width": 1.5},
+                                 hovertemplate="%{x:.2f} h<br>%{y:.3f} K<extra>" + t + "</extra>"), row=1, col=k)
+        fig.update_xaxes(title_text="time (h)", row=1, col=k)
+    fig.update_yaxes(title_text="contribution (K)", row=1, col=1)
+    fig.update_layout(title=title, height=height, margin={"l": 50, "r": 10, "t": 70, "b": 40},
+                      uirevision="contribution")
+    return fig
+
+
+# --------------------------------------------------------------------------- Predictions page
+
+def predictions_figure(hours: np.ndarray, y_hat_c: np.ndarray, y_c: np.ndarray, targets: Sequence[str], *,
+                       window_starts: np.ndarray | None = None, title: str | None = None,
+                       max_points: int = 4000, height: int = 760) -> go.Figure:
+    """Estimated against measured temperatures (°C) of every target over a whole profile (Fig. 8)."""
+    idx = thin_index(len(hours), max_points)
+    fig = make_subplots(rows=len(targets), cols=1, shared_xaxes=True, vertical_spacing=0.04,
+                        subplot_titles=[TARGET_TITLES.get(t, t) for t in targets])
+    for k, t in enumerate(targets, start=1):
+        fig.add_trace(go.Scatter(x=hours[idx], y=y_c[idx, k - 1], mode="lines", name="measured",
+                                 legendgroup="measured", showlegend=k == 1, line={"color": MEASURED, "width": 2},
+                                 hovertemplate="%{x:.2f} h<br>measured %{y:.2f} °C<extra>" + t + "</extra>"),
+                      row=k, col=1)
+        fig.add_trace(go.Scatter(x=hours[idx], y=y_hat_c[idx, k - 1], mode="lines", name="estimated",
+                                 legendgroup="estimated", showlegend=k == 1,
+                                 line={"color": COLORS[k - 1], "width": 1.6, "dash": "dot"},
+                                 hovertemplate="%{x:.2f} h<br>estimated %{y:.2f} °C<extra>" + t + "</extra>"),
+                      row=k, col=1)
+        fig.update_yaxes(title_text="°C", row=k, col=1)
+    fig.update_xaxes(title_text="time (h)", row=len(targets), col=1)
+    fig.update_layout(title=title, height=height, margin={"l": 50, "r": 10, "t": 60, "b": 40},
+                      uirevision="predictions", legend={"orientation": "h", "y": 1.06, "x": 1, "xanchor": "right"})
+    return fig
+
+
+def error_figure(hours: np.ndarray, y_hat_c: np.ndarray, y_c: np.ndarray, targets: Sequence[str], *,
+                 max_points: int = 4000, height: int = 340) -> go.Figure:
+    """The estimation error (estimated - measured, K) of every target over the profile."""
+    idx = thin_index(len(hours), max_points)
+    err = y_hat_c - y_c
+    fig = go.Figure()
+    for k, t in enumerate(targets):
+        fig.add_trace(go.Scatter(x=hours[idx], y=err[idx, k], mode="lines", name=t,
+                                 line={"color": COLORS[k], "width": 1.3},
+                                 hovertemplate="%{x:.2f} h<br>error %{y:+.2f} K<extra>" + t + "</extra>"))
+    fig.add_hline(y=0.0, line={"color": GUIDE, "width": 1})
+    fig.update_layout(title="Error: estimated − measured (K)", height=height, xaxis_title="time (h)",
+                      yaxis_title="K", margin={"l": 50, "r": 10, "t": 50, "b": 40}, uirevision="errors",
+                      legend={"orientation": "h", "y": -0.25})
+    return fig
+
+
+def metrics_table(metrics: dict, targets: Sequence[str]) -> pd.DataFrame:
+    """Per-target RMSE (K), MSE (K²) and l_inf (K) of :func:`report.profile_metrics`, plus all targets."""
+    rows = [{"target": t, "RMSE (K)": metrics["per_target"][t]["rmse_K"], "MSE (K²)": metrics["per_target"][t]["mse_K2"],
+             "l_inf (K)": metrics["per_target"][t]["linf_K"]} for t in targets]
+    rows.append({"target": "all four", "RMSE (K)": metrics["test_rmse_K"], "MSE (K²)": metrics["test_mse_K2"],
+                 "l_inf (K)": metrics["test_linf_K"]})
+    return pd.DataFrame(rows)
+
+
+def table_iii_frame(references) -> pd.DataFrame:
+    """The paper's Table III (``report.TABLE_III``), with complexNDM's ± as printed."""
+    def pm(v, sd, fmt):
+        return f"{v:{fmt}} ± {sd:{fmt}}" if sd is not None else f"{v:{fmt}}"
+    return pd.DataFrame([{"method": r.method, "RMSE (K)": pm(r.rmse_K, r.rmse_sd, ".2f"),
+                          "MSE (K²)": pm(r.mse_K2, r.mse_sd, ".2f"), "l_inf (K)": pm(r.linf_K, r.linf_sd, ".2f"),
+                          "parameters": r.params} for r in references])
+
+
+# --------------------------------------------------------------------------- speed and the paper's experiments
+# (Speed and Paper pages; inputs are the results objects of complexndm_core.benchmark and .sweeps)
+
+def speed_figure(results: dict | None, *, height: int = 480) -> go.Figure:
+    """Step time against estimation length per recurrence mode (log axes) of a ``complexndm bench``
+    results object, with the paper's A800 points (Fig. 10) as labelled open markers; the paper's
+    points alone when ``results`` is ``None``."""
+    from complexndm_core.benchmark import bench_figure
+
+    fig = bench_figure(results or {"results": [], "batch_size": 1024})
+    fig.update_layout(height=height, uirevision="speed")
+    return fig
+
+
+def speed_table(results: dict) -> pd.DataFrame:
+    """One row per (length, mode): step, forward and compile times, memory, FLOP/s against the matmul rate."""
+    rows = []
+    for r in sorted(results.get("results", []), key=lambda r: (r["length"], r["mode"])):
+        mem = r.get("memory", {})
+        rows.append({"L": r["length"], "mode": r["mode"], "step (ms)": r["step_ms"],
+                     "forward (ms)": r.get("forward_ms"), "compile (s)": r["compile_s"],
+                     "XLA memory (MB)": mem.get("xla_bytes", 0) / 2 ** 20,
+                     "GFLOP/s": r.get("gflops_achieved"), "of matmul rate": r.get("matmul_fraction"),
+                     "auto picks": r.get("auto_picks")})
+    return pd.DataFrame(rows)
+
+
+def _cell_text(mean, std) -> list:
+    return [[("–" if m is None else f"{m:.2f}" + ("" if s is None else f" ± {s:.2f}")) for m, s in zip(rm, rs)]
+            for rm, rs in zip(mean, std)]
+
+
+def table2_heatmaps(grid: dict | None, paper: dict, *, n_seeds: int | None = None, height: int = 380) -> go.Figure:
+    """Table II as heatmaps, test RMSE (K) mean ± std in each cell: this bench's ``grid``
+    (:func:`sweeps.table2_grid`) beside the paper's numbers (``paper`` with ``mean``/``std``), each
+    with its own colour scale; the paper's alone when ``grid`` is ``None``."""
+    from complexndm_core.sweeps import PHASES_PI, RINGS
+
+    xs = [f"[{lo:g}, {hi:g}]" for lo, hi in RINGS]
+    ys = [f"Φ = {p:g}π" for p in PHASES_PI]
+    seeds = f" ({n_seeds} seed{'' if n_seeds == 1 else 's'})" if n_seeds else ""
+    panels = ([("bench" + seeds, grid)] if grid else []) + [("paper, Table II", paper)]
+    fig = make_subplots(rows=1, cols=len(panels), subplot_titles=[t for t, _ in panels], horizontal_spacing=0.14)
+    for c, (title, g) in enumerate(panels, 1):
+        z = [[np.nan if v is None else v for v in row] for row in g["mean"]]
+        fig.add_trace(go.Heatmap(
+            z=z, x=xs, y=ys, text=_cell_text(g["mean"], g["std"]), texttemplate="%{text}", colorscale="Viridis",
+            reversescale=True, name=title, coloraxis=None, showscale=True,
+            colorbar={"title": "RMSE K", "x": (c / len(panels)) - 0.02 if len(panels) > 1 else 1.0, "len": 0.9},
+            hovertemplate="%{y}, |λ| ∈ %{x}<br>RMSE %{text} K<extra>" + title + "</extra>"), row=1, col=c)
+        fig.update_yaxes(autorange="reversed", row=1, col=c)
+        fig.update_xaxes(title_text="magnitude [r_min, r_max]", row=1, col=c)
+    fig.update_layout(height=height, margin={"t": 60, "l": 70, "r": 20, "b": 50}, uirevision="table2")
+    return fig
+
+
+def kde_figure(q_summary: dict | None, paper: dict, *, height: int = 380) -> go.Figure:
+    """Fig. 9: the KDE (Gaussian, Scott's bandwidth) of the test MSE over seeds for each ``Q``, with
+    every seed's MSE as a rug, beside the paper's ``mean``/``var`` drawn as Gaussians (the paper gives
+    only those two numbers, not its curves); the paper's alone when ``q_summary`` is ``None``."""
+    panels = (["bench: KDE of test MSE"] if q_summary else []) + ["paper: normal with its mean and variance"]
+    fig = make_subplots(rows=1, cols=len(panels), subplot_titles=panels, horizontal_spacing=0.1)
+    colour = {"0": COLORS[1], "0.1": COLORS[0]}
+    if q_summary:
+        for key, v in sorted(q_summary.items()):
+            c = colour.get(key, COLORS[2])
+            kde = v.get("kde") or {}
+            if kde.get("x"):
+                fig.add_trace(go.Scatter(x=kde["x"], y=kde["y"], mode="lines", name=f"Q = {key} (bench)",
+                                         line={"color": c, "width": 2},
+                                         hovertemplate="MSE %{x:.3f} K²<br>density %{y:.3f}<extra>Q = " + key + "</extra>"),
+                              row=1, col=1)
+            mses = [m for m in v.get("mse_K2", []) if m is not None and math.isfinite(m)]
+            fig.add_trace(go.Scatter(x=mses, y=[0.0] * len(mses), mode="markers", name=f"Q = {key}: each seed",
+                                     marker={"symbol": "line-ns-open", "size": 14, "color": c},
+                                     hovertemplate="MSE %{x:.3f} K²<extra>Q = " + key + "</extra>"), row=1, col=1)
+        fig.update_xaxes(title_text="test MSE (K²)", row=1, col=1)
+        fig.update_yaxes(title_text="density", row=1, col=1)
+    col = len(panels)
+    for key, v in sorted(paper.items()):
+        m, var = v["mean"], v["var"]
+        sd = math.sqrt(var)
+        x = np.linspace(m - 4 * sd, m + 4 * sd, 200)
+        y = np.exp(-0.5 * ((x - m) / sd) ** 2) / (sd * math.sqrt(2 * math.pi))
+        fig.add_trace(go.Scatter(x=x, y=y, mode="lines", name=f"Q = {key} (paper: mean {m:g}, var {var:g})",
+                                 line={"color": colour.get(key, COLORS[2]), "dash": "dash"},
+                                 hovertemplate="MSE %{x:.3f} K²<extra>paper Q = " + key + "</extra>"), row=1, col=col)
+    fig.update_xaxes(title_text="test MSE (K²)", row=1, col=col)
+    fig.update_layout(height=height, margin={"t": 60, "l": 60, "r": 20, "b": 50},
+                      legend={"orientation": "h", "y": -0.25}, uirevision="fig9")
+    return fig
+
+
+def ordering_rows(kind: str, orderings: dict) -> pd.DataFrame:
+    """The paper's claims next to whether they hold on the bench (from :mod:`sweeps` orderings)."""
+    if kind == "table2":
+        o = orderings
+        rows = [("small phase and [0.9, 1] best (0.1π, [0.9, 1] has the lowest mean)",
+                 o.get("best_is_small_phase_high_ring"), f"best cell: {o.get('best_cell')}"),
+                ("larger phase worse in mean (rings where 0.1π ≤ 0.5π ≤ π)", o.get("phase_worse_mean_rings") == 4,
+                 f"{o.get('phase_worse_mean_rings')} of 4 rings"),
+                ("larger phase worse in spread (std)", o.get("phase_worse_std_rings") == 4,
+                 f"{o.get('phase_worse_std_rings')} of 4 rings"),
+                ("r_max = 0.5 worst", o.get("r_max_half_worst_phases") == 3, f"{o.get('r_max_half_worst_phases')} of 3 phases"),
+                ("with r_max = 1, larger r_min better", o.get("r_min_better_phases") == 3,
+                 f"{o.get('r_min_better_phases')} of 3 phases")]
+    else:
+        rows = [("Q = 0.1 lower mean MSE than Q = 0", orderings.get("q01_lower_mean"), ""),
+                ("Q = 0.1 lower variance than Q = 0", orderings.get("q01_lower_var"), "")]
+    return pd.DataFrame([{"paper's claim": c, "holds on the bench": ("–" if h is None else "yes" if h else "no"),
+                          "detail": d} for c, h, d in rows])

@@ -1,8 +1,10 @@
 """Real-browser fixtures for the explorer: a Streamlit server and a Chromium page driven by Playwright.
 
-``tests/conftest.py`` exposes ``app_server`` (session: the URL of ``streamlit run explorer/app.py``)
+``tests/conftest.py`` exposes ``app_server`` (session: the URL of ``streamlit run explorer/app.py``,
+whose runs folder ``browser_runs`` is test-output/browser/runs, emptied and seeded with one tiny run)
 and ``browser_page`` (a fresh page on that app). A new explorer page joins the browser test with one
-line in :data:`PAGES`. Chromium is Debian's ``/usr/bin/chromium`` (never ``playwright install``); when
+line in :data:`PAGES`; ``choose``, ``toggle``, ``wait_text``, ``selectbox_value`` and ``click_point``
+drive widgets and charts. Chromium is Debian's ``/usr/bin/chromium`` (never ``playwright install``); when
 it is missing the tests skip, unless ``COMPLEXNDM_REQUIRE_BROWSER=1`` (set by CI) makes them fail.
 """
 from __future__ import annotations
@@ -36,7 +38,14 @@ PAGES: list[tuple[str, str | None]] = [
     ("Home", None),
     ("Eigenvalue rings", ".st-key-rings_plane_a"),
     ("Phase and trajectories", ".st-key-phase_spirals"),
+    ("Train", None),
+    ("Learned eigenvalues", ".st-key-eig_plane"),
+    ("Predictions", ".st-key-pred_chart"),
+    ("Rerun", None),
+    ("Speed", ".st-key-speed_chart"),
+    ("Paper experiments", ".st-key-paper_table2"),
 ]
+RUNS = OUTPUT / "runs"      # the server's runs folder (COMPLEXNDM_RUNS_DIR), emptied and seeded per session
 
 
 def _unavailable(reason: str):
@@ -67,8 +76,26 @@ def _wait_healthy(url: str, proc: subprocess.Popen, log: Path) -> None:
 
 
 @pytest.fixture(scope="session")
-def app_server():
-    """``streamlit run explorer/app.py`` on a free 127.0.0.1 port; yields its base URL."""
+def browser_runs() -> Path:
+    """The app server's runs folder, emptied and holding one tiny run trained by the core (so the run
+    pages have something to show before a test trains its own)."""
+    from complexndm_core.config import Config
+    from complexndm_core.experiment import data_info_for, prepare_data
+    from complexndm_core.train import train
+
+    shutil.rmtree(RUNS, ignore_errors=True)
+    RUNS.mkdir(parents=True)
+    cfg = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
+                 snapshot_every=2)
+    info = data_info_for("synthetic", 0, 12.0)
+    train(cfg, prepare_data(cfg, info), run_dir=RUNS / "seeded-tiny", progress=False, data_info=info)
+    return RUNS
+
+
+@pytest.fixture(scope="session")
+def app_server(browser_runs):
+    """``streamlit run explorer/app.py`` on a free 127.0.0.1 port, its runs folder :func:`browser_runs`;
+    yields its base URL."""
     OUTPUT.mkdir(parents=True, exist_ok=True)
     port = _free_port()
     log = OUTPUT / "streamlit.log"
@@ -76,8 +103,9 @@ def app_server():
            "--server.address", "127.0.0.1", "--server.port", str(port),
            "--browser.gatherUsageStats", "false", "--server.fileWatcherType", "none",
            "--server.runOnSave", "false"]
+    env = {**os.environ, "COMPLEXNDM_RUNS_DIR": str(browser_runs)}
     with open(log, "w") as out:
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, env=env)
     url = f"http://127.0.0.1:{port}"
     try:
         _wait_healthy(url, proc, log)
@@ -187,3 +215,50 @@ def wait_trace_points(page, selector: str, trace_name: str, n: int, timeout_ms: 
     """Wait until the named trace of the chart under ``selector`` has ``n`` points."""
     page.wait_for_function(f"args => ({_TRACE_POINTS_JS})(args) === {int(n)}", arg=[selector, trace_name],
                            timeout=timeout_ms)
+
+
+def choose(page, label: str, option: str) -> None:
+    """Pick ``option`` in the selectbox labelled ``label`` and wait for the rerun."""
+    page.locator('[data-testid="stSelectbox"]').filter(has_text=label).first.click()
+    page.get_by_role("option", name=option).click()
+    wait_idle(page)
+
+
+def toggle(page, label: str) -> None:
+    """Flip the toggle (or checkbox) labelled ``label`` and wait for the rerun."""
+    page.locator('[data-testid="stCheckbox"]').filter(has_text=label).locator("label").first.click()
+    wait_idle(page)
+
+
+def wait_text(page, text: str, timeout_ms: int = RENDER_TIMEOUT_MS) -> None:
+    """Wait until the main area shows ``text``."""
+    page.wait_for_function("t => document.querySelector('[data-testid=\"stMain\"]').innerText.includes(t)",
+                           arg=text, timeout=timeout_ms)
+
+
+_PIXELS_JS = """([sel, name]) => {
+    const gd = document.querySelector(sel + ' .js-plotly-plot');
+    const tr = gd._fullData.find(t => t.name === name);
+    const xa = gd._fullLayout.xaxis, ya = gd._fullLayout.yaxis, box = gd.getBoundingClientRect();
+    return Array.from(tr.x, (x, i) => [box.left + xa._offset + xa.l2p(x), box.top + ya._offset + ya.l2p(tr.y[i])]);
+}"""
+
+
+def trace_pixels(page, selector: str, trace_name: str) -> list[tuple[float, float]]:
+    """Viewport pixel positions of the named trace's points in the Plotly chart under ``selector``."""
+    page.locator(selector).scroll_into_view_if_needed()
+    page.wait_for_timeout(300)
+    return [tuple(p) for p in page.evaluate(_PIXELS_JS, [selector, trace_name])]
+
+
+def click_point(page, selector: str, trace_name: str, index: int) -> None:
+    """Click point ``index`` of the named trace of the Plotly chart under ``selector``."""
+    x, y = trace_pixels(page, selector, trace_name)[index]
+    page.mouse.move(x, y)
+    page.wait_for_timeout(200)
+    page.mouse.click(x, y)
+
+
+def selectbox_value(page, key: str) -> str:
+    """The shown value of the selectbox with ``key``."""
+    return page.locator(f".st-key-{key} input").first.input_value()

@@ -16,5 +16,5 @@ def x64():
         jax.config.update("jax_enable_x64", False)
 
 
-# Real-browser fixtures (tests/browser.py): app_server, chromium, browser_page.
-from browser import app_server, browser_page, chromium  # noqa: E402,F401
+# Real-browser fixtures (tests/browser.py): app_server (and its runs folder browser_runs), chromium, browser_page.
+from browser import app_server, browser_page, browser_runs, chromium  # noqa: E402,F401

@@ -1,6 +1,5 @@
 """The explorer through streamlit.testing.v1.AppTest: the entry and every page render, follow their
 controls and answer invalid settings with an error element, never an exception."""
-import base64
 import json
 import math
 import time
@@ -9,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from streamlit.testing.v1 import AppTest
+
+from apptest_helpers import array as _array, chart as _chart, healthy as _healthy, trace as _trace
 
 APP = str(Path(__file__).resolve().parent.parent / "explorer" / "app.py")
 TIMEOUT = 120          # first runs import JAX and compile, on a slow machine
@@ -22,27 +23,15 @@ def _app(page: str | None = None) -> AppTest:
     return at
 
 
-def _healthy(at: AppTest) -> None:
-    assert not at.exception, [e.value for e in at.exception]
+def _n_pages() -> int:
+    """Entries of app.py's PAGES list (read without running the app)."""
+    import ast
+
+    tree = ast.parse(Path(APP).read_text())
+    (node,) = [n for n in tree.body if isinstance(n, ast.Assign) and getattr(n.targets[0], "id", "") == "PAGES"]
+    return len(node.value.elts)
 
 
-def _chart(at: AppTest, key: str) -> dict:
-    """The Plotly figure (as a dict) of the st.plotly_chart with ``key``."""
-    charts = [c for c in at.get("plotly_chart") if c.key == key]
-    assert len(charts) == 1, f"{key}: {[c.key for c in at.get('plotly_chart')]}"
-    return json.loads(charts[0].proto.spec)
-
-
-def _array(v) -> np.ndarray:
-    """A Plotly data array: a list, or a base64 typed array {"dtype", "bdata"}."""
-    if isinstance(v, dict) and "bdata" in v:
-        return np.frombuffer(base64.b64decode(v["bdata"]), dtype=np.dtype(v["dtype"]))
-    return np.asarray(v, dtype=np.float64)
-
-
-def _trace(fig: dict, name: str) -> dict:
-    (tr,) = [t for t in fig["data"] if t.get("name") == name]
-    return tr
 
 
 def _n_points(fig: dict, name: str) -> int:
@@ -54,7 +43,7 @@ def _n_points(fig: dict, name: str) -> int:
 def test_entry_renders_home_and_sidebar():
     at = _app()
     assert at.title[0].value == "complexNDM Explorer"
-    assert len(at.get("page_link")) == 2
+    assert len(at.get("page_link")) == _n_pages() - 1          # every page but home itself
     dt = at.sidebar.number_input(key="dt_s")
     assert dt.value == pytest.approx(4.0)
     assert any("JAX device" in c.value and ("CPU" in c.value or "NVIDIA" in c.value) for c in at.sidebar.caption)

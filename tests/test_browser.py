@@ -36,3 +36,60 @@ def test_rings_slider_changes_the_plot(browser_page):
     assert trace_points(page, chart, "conj(λ)") == 1024
     assert_healthy(page)
     screenshot(page, "eigenvalue rings at 1024")
+
+
+def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
+    """From the Train page to a finished run, then its eigenvalues, predictions and Rerun recording."""
+    import math
+    from urllib.parse import parse_qs, urlsplit
+
+    from browser import choose, click_point, selectbox_value, toggle, trace_pixels, wait_text
+
+    page = browser_page
+    visit(page, "Train")
+    choose(page, "Preset", "Tiny (test, seconds)")
+    page.get_by_role("button", name="Start training").click()
+    wait_text(page, "Epoch ", timeout_ms=90_000)                  # the live fragment reports progress
+    wait_text(page, "Training finished", timeout_ms=120_000)
+    wait_chart(page, ".st-key-train_curves")
+    wait_idle(page)
+    run_id = parse_qs(urlsplit(page.url).query)["run"][0]          # a reload would find the run
+    assert run_id != "seeded-tiny" and run_id in page.locator('[data-testid="stMain"]').inner_text()
+    assert_healthy(page)
+    screenshot(page, "run train finished")
+
+    # Learned eigenvalues, through the finished run's link; click an eigenvalue to select it
+    page.get_by_role("link", name="Learned eigenvalues of this run").click()
+    wait_chart(page, ".st-key-eig_plane")
+    wait_idle(page)
+    assert selectbox_value(page, "eig_run").startswith(run_id)
+    chart = ".st-key-eig_plane"
+    n = trace_points(page, chart, "learned λ")
+    assert n == 8
+    before = selectbox_value(page, "eig_selected")
+    px = trace_pixels(page, chart, "learned λ")                # the point farthest from the others
+    apart = [min(math.dist(p, q) for j, q in enumerate(px) if j != i) for i, p in enumerate(px)]
+    target = max((i for i in range(n) if not before.startswith(f"λ{i}:")), key=lambda i: apart[i])
+    click_point(page, chart, "learned λ", target)
+    page.wait_for_function(
+        "t => document.querySelector('.st-key-eig_selected input').value.startsWith(t)", arg=f"λ{target}:",
+        timeout=30_000)
+    wait_idle(page)
+    wait_trace_points(page, chart, f"selected: λ{target}", 2)
+    assert_healthy(page)
+    screenshot(page, "run learned eigenvalues")
+
+    visit(page, "Predictions")
+    wait_chart(page, ".st-key-pred_chart")
+    assert selectbox_value(page, "pred_run").startswith(run_id)
+    assert_healthy(page)
+    screenshot(page, "run predictions")
+
+    visit(page, "Rerun")
+    assert selectbox_value(page, "rr_run").startswith(run_id)
+    toggle(page, "Show the embedded viewer")
+    frame = page.wait_for_selector('iframe[src^="http://127.0.0.1:"]', timeout=60_000)
+    assert "rerun%2Bhttp%3A%2F%2F127.0.0.1" in frame.get_attribute("src")
+    page.wait_for_timeout(5000)                                    # let the viewer draw what it can
+    assert_healthy(page)
+    screenshot(page, "run rerun")

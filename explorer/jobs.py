@@ -1,0 +1,453 @@
+"""Long work of the explorer, off the script thread: training jobs and served Rerun recordings.
+
+Nothing here calls Streamlit. A :class:`TrainJob` owns a thread that loads the data and calls
+``complexndm_core.train.train`` with a callback that keeps the latest progress under a lock; the
+page's ``st.fragment(run_every=...)`` draws from :meth:`TrainJob.snapshot`. The Train page keeps
+jobs in a :class:`JobRegistry` (held by ``st.cache_resource``), keyed by run folder, so a browser
+reload, another page or another session finds a run again. A run folder without a job in this
+process (the server restarted, or the CLI trained it) is read back by :func:`snapshot_from_run`.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+import secrets
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from complexndm_core import runs
+from complexndm_core.config import Config
+
+ROOT = Path(__file__).resolve().parent.parent
+RUNS_ENV = "COMPLEXNDM_RUNS_DIR"
+MAX_UPLOAD_MB = 512                        # also server.maxUploadSize in .streamlit/config.toml
+MAX_UPLOAD_BYTES = MAX_UPLOAD_MB << 20
+UPLOAD_NAME = "data.csv"                   # an uploaded CSV is saved in its run folder under this name
+TERMINAL = ("finished", "stopped", "failed", "interrupted")
+MAX_TRAIL = 120                            # snapshots kept for the eigenvalue trails
+_RUN_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
+
+
+def runs_dir() -> Path:
+    """The runs folder: ``$COMPLEXNDM_RUNS_DIR`` or ``runs/`` under the repository root."""
+    env = os.environ.get(RUNS_ENV)
+    return Path(env).expanduser() if env else ROOT / "runs"
+
+
+def new_run_id() -> str:
+    """A fresh run folder name: local time and a short random id, e.g. ``20250101-120000-a1b2c3``."""
+    return f"{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(3)}"
+
+
+def run_path(run_id: str, root: Path | None = None) -> Path:
+    """The folder of ``run_id`` directly under the runs folder; ``ValueError`` for a name that is not
+    a plain folder name (it may come from the URL)."""
+    if not isinstance(run_id, str) or not _RUN_ID.match(run_id) or run_id in (".", ".."):
+        raise ValueError(f"{run_id!r} is not a run name")
+    return (root or runs_dir()) / run_id
+
+
+def save_upload(source, dest: Path, chunk: int = 1 << 20) -> Path:
+    """Copy a file-like upload to ``dest`` atomically (a temporary name in the same folder, then renamed)."""
+    return runs.atomic_write_stream(dest, source, chunk)
+
+
+def one_line(err: BaseException) -> str:
+    """An exception as one line: its message's first line (the type name when it has none)."""
+    text = str(err).strip().splitlines()
+    return text[0] if text else type(err).__name__
+
+
+# --------------------------------------------------------------------------- presets
+
+BENCH_DEFAULT = {"bench_seed": 0, "bench_hours": 20.0}
+# name -> (config fields that differ from Config(), bench settings). Quick: 1,560 steps of batch 256,
+# L = 64 on the whole 20 h bench with fu's scaled start (scale_fu_init): about a minute on 2 CPU cores.
+PRESETS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
+    "Table IV (the paper's setup)": ({}, BENCH_DEFAULT),
+    "Quick (CPU-sized, about a minute)": (
+        {"epochs": 40, "num_samples": 10_000, "batch_size": 256, "peak_lr": 3e-3, "estimation_length": 64,
+         "scale_fu_init": True},
+        {"bench_seed": 0, "bench_hours": 20.0}),
+    "Tiny (test, seconds)": (
+        {"epochs": 1, "batch_size": 64, "num_samples": 256, "estimation_length": 16, "n_state": 8,
+         "hidden_size": 8, "snapshot_every": 2},
+        {"bench_seed": 0, "bench_hours": 12.0}),
+}
+DEFAULT_PRESET = "Table IV (the paper's setup)"
+QUICK_PRESET = "Quick (CPU-sized, about a minute)"
+TINY_PRESET = "Tiny (test, seconds)"
+
+
+def preset_config(name: str) -> Config:
+    return Config().replace(**PRESETS[name][0])
+
+
+# --------------------------------------------------------------------------- what a page draws
+
+@dataclass(frozen=True)
+class JobSnapshot:
+    """The state of a training run at one moment, for drawing (copies, never shared with the thread)."""
+    run_id: str
+    run_dir: str
+    state: str                          # queued | loading | compiling | training | evaluating | finished | stopped | failed | interrupted
+    message: str = ""                   # what is happening, or the one-line cause of a failure
+    epoch: int = 0                      # epochs done (the one in progress while training)
+    epochs: int = 0                     # epochs asked for
+    step: int = 0                       # training steps done
+    total_steps: int = 0
+    elapsed_s: float = 0.0              # since the job started
+    train_elapsed_s: float = 0.0        # since the first training step could run (after the compile)
+    eta_s: float | None = None          # remaining training time, from the mean step rate so far
+    info: dict = field(default_factory=dict)          # mode, device, batch_size, n_params, compile_s, ...
+    steps: dict = field(default_factory=dict)         # "step", "loss", "l_inf", "l_smth", "lr": numpy (k,)
+    val: dict = field(default_factory=dict)           # "epoch", "step", "val_rmse_K": numpy (e,)
+    eig_init: np.ndarray | None = None                # complex (n_state,) at step 0
+    eig_latest: np.ndarray | None = None              # complex (n_state,) at the last snapshot
+    eig_step: int = 0                                 # its step
+    eig_trail: np.ndarray | None = None               # complex (S, n_state) snapshots (thinned)
+    summary: dict | None = None
+    stop_requested: bool = False
+    live: bool = False                                # a thread of this process is working on it
+
+    @property
+    def done(self) -> bool:
+        return self.state in TERMINAL
+
+    @property
+    def fraction(self) -> float:
+        if self.state == "finished":
+            return 1.0
+        return min(1.0, self.step / self.total_steps) if self.total_steps else 0.0
+
+
+STEP_KEYS = ("loss", "l_inf", "l_smth", "lr")
+
+
+def _eig(snap: dict) -> np.ndarray:
+    from complexndm_core.eigen import eigenvalues
+    import jax.numpy as jnp
+
+    return np.asarray(eigenvalues(jnp.asarray(snap["v_log"], jnp.float32), jnp.asarray(snap["theta_log"], jnp.float32)))
+
+
+def _thin_rows(rows: list, limit: int) -> list:
+    if len(rows) <= limit:
+        return list(rows)
+    idx = np.unique(np.linspace(0, len(rows) - 1, limit).round().astype(int))
+    return [rows[i] for i in idx]
+
+
+class _Progress:
+    """What the callback collects; guarded by the job's lock."""
+
+    def __init__(self):
+        self.state, self.message = "queued", "waiting to start"
+        self.info: dict = {}
+        self.epoch = self.step = 0
+        self.t_train: float | None = None
+        self.steps: dict[str, list] = {k: [] for k in ("step",) + STEP_KEYS}
+        self.val: dict[str, list] = {"epoch": [], "step": [], "val_rmse_K": []}
+        self.eig_init = self.eig_latest = None
+        self.eig_step = 0
+        self.trail: list[np.ndarray] = []
+        self.summary = None
+
+
+class TrainJob:
+    """One training run in a background thread. Never calls Streamlit; every method is thread-safe.
+
+    ``data_info`` is what ``experiment.data_info_for`` returns (the bench, or a CSV path).
+    """
+
+    def __init__(self, run_dir: Path, config: Config, data_info: dict, *,
+                 prepare: Callable | None = None, train_fn: Callable | None = None):
+        self.run_dir = Path(run_dir)
+        self.run_id = self.run_dir.name
+        self.config = config
+        self.data_info = dict(data_info)
+        self._prepare, self._train = prepare, train_fn          # for tests: stand-ins of the core calls
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._p = _Progress()
+        self._t0 = time.monotonic()
+        self._thread = threading.Thread(target=self._main, name=f"train-{self.run_id}", daemon=True)
+
+    # ---- control
+    def start(self) -> "TrainJob":
+        self._t0 = time.monotonic()
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Ask the run to end cleanly: the core finishes the current step, keeps the last checkpoint
+        and writes status 'stopped'."""
+        self._stop.set()
+
+    def is_alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def join(self, timeout: float | None = None) -> bool:
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    # ---- the thread
+    def _set(self, **kw) -> None:
+        with self._lock:
+            for k, v in kw.items():
+                setattr(self._p, k, v)
+
+    def _main(self) -> None:
+        from complexndm_core.data import DataError
+        from complexndm_core.train import TrainingError
+
+        try:
+            self._set(state="loading", message=("simulating the bench" if self.data_info.get("source") == "synthetic"
+                                                else "reading the CSV"))
+            prepare = self._prepare or _prepare_data
+            dataset = prepare(self.config, self.data_info)
+            if self._stop.is_set():
+                self._fail_early("stopped", "stopped by the user before training started")
+                return
+            train_fn = self._train or _train
+            train_fn(self.config, dataset, run_dir=self.run_dir, callbacks=[_JobCallback(self)], progress=False,
+                     data_info=self.data_info)
+            del dataset
+            status = runs.Run(self.run_dir).status()
+            state = status.get("state") if status.get("state") in TERMINAL else "finished"
+            with self._lock:
+                self._p.state = state
+                self._p.message = status.get("message") or state
+        except TrainingError as e:                # NaN / inf loss: train() wrote status 'failed'
+            self._set(state="failed", message=one_line(e))
+        except (DataError, ValueError, runs.CheckpointError, OSError) as e:
+            self._fail_early("failed", one_line(e))
+        except Exception as e:  # noqa: BLE001 - a job never dies silently
+            self._fail_early("failed", f"{type(e).__name__}: {one_line(e)}")
+
+    def _fail_early(self, state: str, message: str) -> None:
+        """End the job with ``state``; write status.json unless train() already did."""
+        with self._lock:
+            self._p.state, self._p.message = state, message
+        run = runs.Run(self.run_dir)
+        if run.status().get("state") not in TERMINAL:
+            try:
+                runs.write_json(run.file("status.json"), {"state": state, "message": message, "time": time.time()})
+            except OSError:
+                pass
+
+    # ---- what pages read
+    def snapshot(self, max_points: int = 600) -> JobSnapshot:
+        """A copy of the progress; step series thinned to at most ``max_points`` points."""
+        now = time.monotonic()
+        with self._lock:
+            p = self._p
+            n = len(p.steps["step"])
+            idx = (np.arange(n) if n <= max_points
+                   else np.unique(np.linspace(0, n - 1, max_points).round().astype(int)))
+            steps = {k: np.asarray(v, np.float64)[idx] if n else np.zeros(0) for k, v in p.steps.items()}
+            val = {k: np.asarray(v, np.float64) for k, v in p.val.items()}
+            total = int(p.info.get("total_steps", 0))
+            train_elapsed = (now - p.t_train) if p.t_train is not None else 0.0
+            eta = None
+            if p.state == "training" and p.step > 0 and total:
+                eta = train_elapsed / p.step * max(total - p.step, 0)
+            trail = np.stack(_thin_rows(p.trail, MAX_TRAIL)) if p.trail else None
+            return JobSnapshot(
+                run_id=self.run_id, run_dir=str(self.run_dir), state=p.state, message=p.message,
+                epoch=p.epoch, epochs=self.config.epochs, step=p.step, total_steps=total,
+                elapsed_s=now - self._t0, train_elapsed_s=train_elapsed, eta_s=eta, info=dict(p.info),
+                steps=steps, val=val, eig_init=p.eig_init, eig_latest=p.eig_latest, eig_step=p.eig_step,
+                eig_trail=trail, summary=dict(p.summary) if p.summary else None,
+                stop_requested=self._stop.is_set(), live=self._thread.is_alive())
+
+
+def _prepare_data(config, info):
+    from complexndm_core.experiment import prepare_data
+
+    return prepare_data(config, info)
+
+
+def _train(*args, **kwargs):
+    from complexndm_core.train import train
+
+    return train(*args, **kwargs)
+
+
+class _JobCallback:
+    """The core's training callback (duck-typed ``train.Callback``): stores progress in its job."""
+
+    def __init__(self, job: TrainJob):
+        self.job = job
+
+    def on_phase(self, phase: str, info: dict) -> None:
+        cfg = self.job.config
+        text = {"compiling": f"JIT-compiling the training step (batch {info.get('batch_size')}, "
+                             f"{cfg.estimation_length} steps, mode {info.get('mode')}) on "
+                             f"{info.get('device', {}).get('name', 'the device')}",
+                "training": "training", "evaluating": "evaluating the test profiles"}.get(phase, phase)
+        with self.job._lock:
+            p = self.job._p
+            p.state, p.message = phase, text
+            p.info.update({k: v for k, v in info.items() if k != "device"})
+            if "device" in info:
+                p.info["device"] = info["device"].get("name")
+                p.info["platform"] = info["device"].get("platform")
+            if phase == "training":
+                p.t_train = time.monotonic()
+
+    def on_step(self, record: dict) -> None:
+        with self.job._lock:
+            p = self.job._p
+            p.step, p.epoch = int(record["step"]), int(record["epoch"])
+            p.steps["step"].append(float(record["step"]))
+            for k in STEP_KEYS:
+                p.steps[k].append(float(record.get(k, math.nan)))
+
+    def on_epoch(self, record: dict) -> None:
+        with self.job._lock:
+            p = self.job._p
+            for k in ("epoch", "step", "val_rmse_K"):
+                p.val[k].append(float(record[k]))
+
+    def on_snapshot(self, snap: dict) -> None:
+        lam = _eig(snap)
+        with self.job._lock:
+            p = self.job._p
+            if p.eig_init is None:
+                p.eig_init = lam
+            p.eig_latest, p.eig_step = lam, int(snap["step"])
+            p.trail.append(lam)
+
+    def on_end(self, summary: dict) -> None:
+        with self.job._lock:
+            self.job._p.summary = dict(summary)
+
+    def should_stop(self) -> bool:
+        return self.job._stop.is_set()
+
+
+def snapshot_from_run(run_dir: Path, max_points: int = 600) -> JobSnapshot | None:
+    """A run folder's progress read from its files (no job of this process): status.json,
+    metrics.jsonl, snapshots.jsonl and summary.json. ``None`` when the folder does not exist."""
+    run = runs.Run(run_dir)
+    if not run.path.is_dir():
+        return None
+    status = run.status()                  # a "running" run whose process is gone reads "interrupted"
+    state = status.get("state", "unknown")
+    message = status.get("message", "")
+    if state == "running":
+        state = str(status.get("message") or "training")
+        message = f"running in another process (pid {status.get('pid', '?')})"
+    metrics = run.metrics()
+    steps = _thin_rows([r for r in metrics if r.get("kind") == "step"], max_points)
+    vals = [r for r in metrics if r.get("kind") == "epoch"]
+    snaps = run.snapshots()
+    lams = [_eig(s) for s in _thin_rows(snaps, MAX_TRAIL)] if snaps else []
+    try:
+        epochs = run.config().epochs if run.exists() else 0
+    except runs.CheckpointError:
+        epochs = 0
+    return JobSnapshot(
+        run_id=run.path.name, run_dir=str(run.path), state=state, message=message,
+        epoch=int(status.get("epoch", vals[-1]["epoch"] if vals else 0)), epochs=epochs,
+        step=int(status.get("step", steps[-1]["step"] if steps else 0)),
+        total_steps=int(status.get("total_steps", 0)),
+        info={k: status[k] for k in ("mode", "batch_size", "n_params", "compile_s", "total_steps") if k in status},
+        steps={k: np.asarray([r.get(k, math.nan) for r in steps], np.float64) for k in ("step",) + STEP_KEYS},
+        val={k: np.asarray([r[k] for r in vals], np.float64) for k in ("epoch", "step", "val_rmse_K")},
+        eig_init=lams[0] if lams else None, eig_latest=lams[-1] if lams else None,
+        eig_step=int(snaps[-1]["step"]) if snaps else 0, eig_trail=np.stack(lams) if lams else None,
+        summary=run.summary(), live=False)
+
+
+class JobRegistry:
+    """Training jobs of this server process, keyed by run folder (held in ``st.cache_resource``)."""
+
+    def __init__(self):
+        self._jobs: dict[str, TrainJob] = {}
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def _key(run_dir) -> str:
+        return str(Path(run_dir).resolve())
+
+    def start(self, run_dir: Path, config: Config, data_info: dict, **kw) -> TrainJob:
+        """Start a job on a new run folder; ``ValueError`` when a job already owns that folder."""
+        key = self._key(run_dir)
+        with self._lock:
+            if key in self._jobs:
+                raise ValueError(f"run {Path(run_dir).name} already has a job")
+            job = TrainJob(Path(run_dir), config, data_info, **kw)
+            self._jobs[key] = job
+        return job.start()
+
+    def get(self, run_dir) -> TrainJob | None:
+        with self._lock:
+            return self._jobs.get(self._key(run_dir))
+
+    def live(self) -> list[TrainJob]:
+        with self._lock:
+            return [j for j in self._jobs.values() if j.is_alive()]
+
+    def snapshot(self, run_dir, max_points: int = 600) -> JobSnapshot | None:
+        """The job's snapshot, or the run folder's when this process has no job for it."""
+        job = self.get(run_dir)
+        return job.snapshot(max_points) if job is not None else snapshot_from_run(Path(run_dir), max_points)
+
+
+# --------------------------------------------------------------------------- served Rerun recordings
+
+class ViewerRegistry:
+    """Recordings served to an embedded Rerun web viewer, kept alive across Streamlit reruns.
+
+    ``rerun_stream.serve_recording`` starts a gRPC server and a web-viewer process on 127.0.0.1 that
+    live as long as their ``RecordingStream``; this holds the streams (at most ``limit``, the least
+    recently used one is stopped first), keyed by what the recording shows.
+    """
+
+    def __init__(self, limit: int = 3):
+        self.limit = limit
+        self._served: "OrderedDict[str, tuple[Any, str]]" = OrderedDict()
+        self._lock = threading.Lock()
+
+    def url(self, key: str) -> str | None:
+        with self._lock:
+            if key in self._served:
+                self._served.move_to_end(key)
+                return self._served[key][1]
+            return None
+
+    def serve(self, key: str, build: Callable[[], Any]) -> str:
+        """The viewer URL for ``key``, serving ``build()`` (the recording content) the first time."""
+        from complexndm_core import rerun_stream as rs
+
+        with self._lock:
+            if key in self._served:
+                self._served.move_to_end(key)
+                return self._served[key][1]
+            rec, url = rs.serve_recording(build())
+            self._served[key] = (rec, url)
+            while len(self._served) > self.limit:
+                _, (old, _) = self._served.popitem(last=False)
+                rs.stop_serving(old)
+            return url
+
+    def stop(self, key: str) -> None:
+        from complexndm_core import rerun_stream as rs
+
+        with self._lock:
+            item = self._served.pop(key, None)
+        if item is not None:
+            rs.stop_serving(item[0])
+
+    def stop_all(self) -> None:
+        for key in list(self._served):
+            self.stop(key)

@@ -1,0 +1,122 @@
+"""What the run pages share: the job and viewer registries (``st.cache_resource``), the current run
+(session state and the URL's ``?run=``), the run picker, and the checkpoint and profile pickers."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import streamlit as st
+
+from complexndm_core import runs
+from explorer import jobs
+
+RUN_PARAM = "run"                  # URL query parameter naming the current run
+CURRENT_KEY = "explorer_run"       # session state: the run the run pages show (a folder name)
+TRAIN_KEY = "train_run"            # session state: the run this session's Train page started
+CHECKPOINTS = {"best": "best validation RMSE", "last": "last good step", "init": "initialisation"}
+
+
+@st.cache_resource(show_spinner=False)
+def job_registry() -> jobs.JobRegistry:
+    """The training jobs of this server process, shared by every session."""
+    return jobs.JobRegistry()
+
+
+@st.cache_resource(show_spinner=False)
+def viewer_registry() -> jobs.ViewerRegistry:
+    """The recordings served to embedded Rerun viewers (their streams must outlive a rerun)."""
+    return jobs.ViewerRegistry(limit=3)
+
+
+def runs_dir() -> Path:
+    return jobs.runs_dir()
+
+
+def url_run() -> str | None:
+    """The run named in the URL, when it is a plain folder name."""
+    value = st.query_params.get(RUN_PARAM)
+    try:
+        jobs.run_path(value)
+    except ValueError:
+        return None
+    return value
+
+
+def set_current(run_id: str) -> None:
+    """Make ``run_id`` the run the pages show, in session state and in the URL."""
+    st.session_state[CURRENT_KEY] = run_id
+    if st.query_params.get(RUN_PARAM) != run_id:
+        st.query_params[RUN_PARAM] = run_id
+
+
+def run_label(run: runs.Run) -> str:
+    status = run.status()
+    summary = run.summary()
+    text = f"{run.path.name} · {status.get('state', '?')}"
+    if summary and summary.get("test_rmse_K") is not None:
+        text += f" · test RMSE {summary['test_rmse_K']:.2f} K"
+    return text
+
+
+def _on_pick(key: str) -> None:
+    set_current(st.session_state[key])
+
+
+def pick_run(key: str, *, label: str = "Run", container=None) -> runs.Run | None:
+    """A selectbox over the runs folder (newest first) that follows and sets the current run.
+
+    Shows an info box and returns ``None`` when the folder holds no run.
+    """
+    where = container or st
+    found = [r for r in runs.list_runs(runs_dir()) if r.file("init.npz").exists()]
+    if not found:
+        where.info(f"No runs in {runs_dir()} yet. Start one on the Train page.", icon=":material/info:")
+        return None
+    by_name = {r.path.name: r for r in found}
+    want = url_run() or st.session_state.get(CURRENT_KEY)
+    if want not in by_name:
+        want = st.session_state.get(key) if st.session_state.get(key) in by_name else found[0].path.name
+    st.session_state[key] = want
+    set_current(want)
+    where.selectbox(label, list(by_name), key=key, format_func=lambda n: run_label(by_name[n]),
+                    on_change=_on_pick, args=(key,),
+                    help=f"Run folders under {runs_dir()} (set COMPLEXNDM_RUNS_DIR to use another).")
+    return by_name[st.session_state[key]]
+
+
+def pick_checkpoint(run: runs.Run, key: str, container=None) -> str:
+    """Radio over the run's checkpoints that exist (best, last, init)."""
+    where = container or st
+    have = [w for w in CHECKPOINTS if run.file(f"{w}.npz").exists()]
+    if st.session_state.get(key) not in have:
+        st.session_state[key] = have[0]
+    return where.radio("Parameters", have, key=key, horizontal=True, format_func=lambda w: f"{w} ({CHECKPOINTS[w]})",
+                       help="best.npz: the epoch with the lowest validation RMSE; last.npz: the last good "
+                            "step; init.npz: before training.")
+
+
+def profile_label(config, pid: int) -> str:
+    if pid in config.test_profiles:
+        return f"{pid} (test)"
+    if pid in config.val_profiles:
+        return f"{pid} (validation)"
+    return f"{pid} (training)"
+
+
+def pick_profile(config, profile_ids, key: str, container=None) -> int:
+    """Selectbox over a data set's profiles, test profiles first (the first one by default)."""
+    where = container or st
+    ids = [int(p) for p in profile_ids]
+    order = ([p for p in config.test_profiles if p in ids] + [p for p in config.val_profiles if p in ids]
+             + [p for p in ids if p not in config.test_profiles and p not in config.val_profiles])
+    if st.session_state.get(key) not in order:
+        st.session_state[key] = order[0]
+    return int(where.selectbox("Profile", order, key=key, format_func=lambda p: profile_label(config, p),
+                               help="Test profiles are held out from training (Fig. 8 shows profile 65)."))
+
+
+def stamp(run: runs.Run, which: str) -> float:
+    """Modification time of a checkpoint: a cache key that changes when a running run rewrites it."""
+    try:
+        return run.file(f"{which}.npz").stat().st_mtime
+    except OSError:
+        return 0.0

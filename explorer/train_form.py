@@ -1,0 +1,230 @@
+"""The Train page's form: one widget per ``Config`` field (help from ``config.field_help()``),
+presets, and the data-source widgets. Widget values live in session state under ``cfg_<field>``."""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import streamlit as st
+
+from complexndm_core.config import Config, field_help
+from complexndm_core.recurrence import MODES, resolve_mode
+from explorer import jobs, state
+
+PRESET_KEY = "train_preset"
+SOURCE_KEY = "train_source"
+SOURCES = ("Built-in bench", "CSV path", "Upload a CSV")
+BENCH_KEYS = {"bench_seed": "train_bench_seed", "bench_hours": "train_bench_hours"}
+PATH_KEY = "train_csv_path"
+UPLOAD_KEY = "train_upload"
+
+# Sections of the form, in Config's order; a field missing here lands in "Other" (so none is lost).
+GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("Structure (Table IV)", ("n_state", "prediction_length", "estimation_length", "hidden_size", "hidden_layers",
+                              "n_inputs", "n_targets")),
+    ("Eigenvalue prior (III-B/C)", ("r_min", "r_max", "max_phase", "scale_fu_init")),
+    ("Loss (III-D)", ("smooth_q",)),
+    ("Optimisation (IV-C)", ("batch_size", "epochs", "init_lr", "peak_lr", "end_lr", "warmup_frac", "weight_decay",
+                             "eigen_lr_scale")),
+    ("Data (IV-B)", ("num_samples", "downsample", "sample_period_s", "val_profiles", "test_profiles")),
+    ("Run", ("seed", "mode", "snapshot_every")),
+)
+FIXED = {"n_inputs": "fixed by the data: 10 inputs per step", "n_targets": "fixed by the data: 4 temperatures"}
+LR_FIELDS = ("init_lr", "peak_lr", "end_lr", "weight_decay")
+PROFILE_FIELDS = ("val_profiles", "test_profiles")
+MODE_TEXT = {"auto": "auto (the fastest mode on this device)", "parallel": "parallel (associative scan)",
+             "serial": "serial (lax.scan)", "fused": "fused (encoder, scan, read-out and losses in one scan)"}
+
+
+def key(name: str) -> str:
+    return f"cfg_{name}"
+
+
+def groups() -> list[tuple[str, list[str]]]:
+    names = [f.name for f in dataclasses.fields(Config)]
+    listed = [n for _, g in GROUPS for n in g]
+    out = [(title, [n for n in g if n in names]) for title, g in GROUPS]
+    other = [n for n in names if n not in listed]
+    return out + ([("Other", other)] if other else [])
+
+
+def to_widget(name: str, value: Any) -> Any:
+    """A Config value as its widget shows it (max_phase in units of pi, profile lists as text)."""
+    if name == "max_phase":
+        return round(float(value) / math.pi, 6)
+    if name in PROFILE_FIELDS:
+        return ", ".join(str(int(p)) for p in value)
+    return value
+
+
+def from_widget(name: str, value: Any) -> Any:
+    if name == "max_phase":
+        return float(value) * math.pi
+    if name in PROFILE_FIELDS:
+        parts = [p.strip() for p in str(value).replace(";", ",").split(",") if p.strip()]
+        try:
+            return tuple(int(p) for p in parts)
+        except ValueError:
+            raise ValueError(f"{name} must be comma-separated integer profile ids (got {value!r})") from None
+    return value
+
+
+def preset_values(name: str) -> dict[str, Any]:
+    cfg_changes, bench = jobs.PRESETS[name]
+    cfg = Config().replace(**cfg_changes)
+    values = {key(f.name): to_widget(f.name, getattr(cfg, f.name)) for f in dataclasses.fields(Config)}
+    values.update({BENCH_KEYS[k]: v for k, v in bench.items()})
+    return values
+
+
+def set_defaults() -> None:
+    state.set_defaults({PRESET_KEY: jobs.DEFAULT_PRESET, SOURCE_KEY: SOURCES[0], PATH_KEY: "",
+                        **preset_values(jobs.DEFAULT_PRESET)})
+
+
+def on_preset() -> None:
+    state.apply(preset_values(st.session_state[PRESET_KEY]))
+
+
+def field_widget(name: str, default: Any, helps: dict[str, str], disabled: bool) -> None:
+    k = key(name)
+    help_text = helps.get(name, "")
+    common = {"key": k, "help": help_text, "disabled": disabled or name in FIXED, "persist_state": "session"}
+    if name in FIXED:
+        common["help"] = f"{help_text} ({FIXED[name]})"
+    if name == "mode":
+        st.selectbox(name, MODES, format_func=lambda m: MODE_TEXT.get(m, m), **common)
+    elif name in PROFILE_FIELDS:
+        st.text_input(name, **common)
+    elif name == "max_phase":
+        st.number_input("max_phase Φ (× π)", min_value=0.0, max_value=2.0, step=0.05, format="%.4f", **common)
+    elif name in LR_FIELDS:
+        st.number_input(name, min_value=0.0, step=1e-5 if name != "weight_decay" else 1e-5, format="%.2e", **common)
+    elif isinstance(default, bool):
+        st.toggle(name, **common)
+    elif isinstance(default, int):
+        lo = 0 if name in ("num_samples", "seed") else (2 if name == "n_state" else 1)
+        st.number_input(name, min_value=lo, step=2 if name == "n_state" else 1, **common)
+    elif isinstance(default, float):
+        st.number_input(name, min_value=0.0, step=0.05 if default < 10 else 1.0, format="%.4g", **common)
+    else:
+        st.text_input(name, **common)
+
+
+def form_fields(disabled: bool) -> None:
+    """Every Config field, by section, three per row."""
+    helps = field_help()
+    defaults = Config()
+    for title, names in groups():
+        with st.expander(title, expanded=title.startswith(("Structure", "Optimisation"))):
+            cols = st.columns(3)
+            for i, name in enumerate(names):
+                with cols[i % 3]:
+                    field_widget(name, getattr(defaults, name), helps, disabled)
+
+
+def config_from_state() -> Config:
+    """The Config the form describes; ``ValueError`` naming the field when a value is invalid."""
+    values = {}
+    for f in dataclasses.fields(Config):
+        v = from_widget(f.name, st.session_state[key(f.name)])
+        if isinstance(getattr(Config(), f.name), int) and not isinstance(v, bool) and isinstance(v, float):
+            if v != int(v):
+                raise ValueError(f"{f.name} must be an integer (got {v!r})")
+            v = int(v)
+        values[f.name] = v
+    return Config(**values)
+
+
+def mode_caption() -> str:
+    """Which mode the form's mode becomes here, for its estimation length."""
+    try:
+        L = int(st.session_state.get(key("estimation_length"), Config().estimation_length))
+    except (TypeError, ValueError):
+        L = Config().estimation_length
+    mode = st.session_state.get(key("mode"), "auto")
+    try:
+        concrete = resolve_mode(mode, L)
+    except ValueError:
+        return ""
+    return f"mode **{mode}** runs as **{concrete}** here (L = {L})" if mode == "auto" else f"mode **{mode}**"
+
+
+# --------------------------------------------------------------------------- the data source
+
+def data_source(disabled: bool) -> tuple[str, str | None, Any]:
+    """The data-source widgets; ``(source, problem, upload)``. ``problem`` is why Start would be refused
+    (shown here: an error for bad data, a hint when nothing is chosen yet); an upload is size-checked and
+    its header validated before any work starts."""
+    from pathlib import Path
+
+    from complexndm_core.data import DataError, validate_csv_header
+
+    source = st.radio("Data source", SOURCES, key=SOURCE_KEY, horizontal=True, disabled=disabled,
+                      persist_state="session")
+    problem, upload = None, None
+    if source == SOURCES[0]:
+        c1, c2 = st.columns(2)
+        c1.number_input("Bench seed", min_value=0, max_value=2 ** 31 - 1, step=1, key=BENCH_KEYS["bench_seed"],
+                        disabled=disabled, persist_state="session",
+                        help="Seed of the simulated test bench (pmsm_bench): the same seed gives the same profiles.")
+        c2.number_input("Bench hours", min_value=9.0, max_value=200.0, step=1.0, key=BENCH_KEYS["bench_hours"],
+                        disabled=disabled, persist_state="session",
+                        help="Total simulated hours; profiles 58 (2 h), 65 (4 h) and 72 (2.5 h) are always held out.")
+    elif source == SOURCES[1]:
+        path = st.text_input("CSV path (Kaggle column names)", key=PATH_KEY, disabled=disabled,
+                             persist_state="session", placeholder="/data/measures_v2.csv")
+        if not path.strip():
+            problem = "Enter the path of a CSV file."
+        else:
+            try:
+                validate_csv_header(Path(path.strip()).expanduser(), max_bytes=None)
+            except DataError as err:
+                problem = str(err)
+    else:
+        upload = st.file_uploader("CSV file (Kaggle column names)", type=["csv"], key=UPLOAD_KEY,
+                                  max_upload_size=jobs.MAX_UPLOAD_MB, disabled=disabled,
+                                  help=f"At most {jobs.MAX_UPLOAD_MB} MB; the header is checked before anything runs.")
+        if upload is None:
+            problem = "Choose a CSV file to upload."
+        elif upload.size > jobs.MAX_UPLOAD_BYTES:
+            problem = (f"File '{upload.name}' is {upload.size / 2 ** 20:.1f} MiB, above the limit of "
+                       f"{jobs.MAX_UPLOAD_MB} MiB.")
+        else:
+            try:
+                validate_csv_header(upload, max_bytes=jobs.MAX_UPLOAD_BYTES)
+            except DataError as err:
+                problem = str(err)
+    if problem and problem.startswith(("Enter", "Choose")):
+        st.info(problem, icon=":material/info:")
+    elif problem:
+        st.error(problem, icon=":material/error:")
+    return source, problem, upload
+
+
+def start_run(registry: jobs.JobRegistry, source: str, problem: str | None, upload) -> str | None:
+    """Check the form, make a fresh run folder and start its job; returns the run id, or raises
+    ``ValueError`` with the reason when Start is refused (nothing is made then)."""
+    from pathlib import Path
+
+    from complexndm_core.experiment import data_info_for
+
+    try:
+        config = config_from_state()
+    except ValueError as err:
+        raise ValueError(f"Invalid setting: {err}") from None
+    if problem:
+        raise ValueError(problem)
+    ss = st.session_state
+    run_id = jobs.new_run_id()
+    folder = jobs.run_path(run_id)
+    folder.mkdir(parents=True, exist_ok=False)
+    if source == SOURCES[0]:
+        info = data_info_for("synthetic", int(ss[BENCH_KEYS["bench_seed"]]), float(ss[BENCH_KEYS["bench_hours"]]))
+    elif source == SOURCES[1]:
+        info = data_info_for(str(Path(ss[PATH_KEY].strip()).expanduser()))
+    else:
+        info = data_info_for(str(jobs.save_upload(upload, folder / jobs.UPLOAD_NAME)))
+    registry.start(folder, config, info)
+    return run_id

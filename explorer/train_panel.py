@@ -1,0 +1,116 @@
+"""The Train page's progress panel, drawn from a job's latest snapshot (or the run folder's files).
+
+``panel`` runs inside the page's ``st.fragment(run_every=1.0)`` while the run is live, and once
+more (without the timer) when it has ended."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import streamlit as st
+
+from explorer import jobs, plots, runs_ui, state
+
+
+def clock(seconds: float | None) -> str:
+    """``75 -> '1:15'``, ``3700 -> '1:01:40'``, ``None -> '–'``."""
+    if seconds is None:
+        return "–"
+    s = int(round(seconds))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
+
+
+def links(run_name: str) -> None:
+    """Links that open ``run_name`` on the run pages."""
+    cols = st.columns(3)
+    for col, title in zip(cols, ("Learned eigenvalues", "Predictions", "Rerun")):
+        page = next((p for p in state.pages() if p.title == title), None)
+        if page is not None:
+            col.page_link(page, label=f"{title} of this run", icon=page.icon,
+                          query_params={runs_ui.RUN_PARAM: run_name})
+
+
+# A spinner that keeps turning across the fragment's redraws (st.spinner only lives while a script
+# runs, and st.status shows a tick between runs): the same HTML every second keeps its DOM node.
+_BUSY_CSS = ("<style>.cndm-busy{display:flex;align-items:center;gap:.7rem;padding:.55rem .9rem;"
+             "border:1px solid rgba(49,51,63,.2);border-radius:.5rem}"
+             ".cndm-spin{width:1.1rem;height:1.1rem;flex:none;border:.18rem solid rgba(49,51,63,.2);"
+             "border-top-color:#ff4b4b;border-radius:50%;animation:cndm-spin .8s linear infinite}"
+             "@keyframes cndm-spin{to{transform:rotate(360deg)}}</style>")
+
+
+def busy(text: str) -> None:
+    """A turning spinner with ``text`` beside it."""
+    from html import escape
+
+    st.html(f'<div class="cndm-busy" data-testid="cndm-busy"><span class="cndm-spin"></span>'
+            f'<span>{escape(text)}</span></div>{_BUSY_CSS}')
+
+
+def _status(snap: jobs.JobSnapshot) -> None:
+    if snap.state in ("queued", "loading", "compiling", "evaluating"):
+        busy(snap.message[:1].upper() + snap.message[1:] + "…")
+        if snap.state == "compiling":
+            st.caption("JAX compiles the jitted training step once per run (for its shapes and mode); on a CPU "
+                       "this takes a few seconds, then the steps run at full speed.")
+    if snap.stop_requested and not snap.done:
+        st.caption("Stopping after the current step…")
+    if snap.state == "failed":
+        st.error(f"The run failed: {snap.message}", icon=":material/error:")
+    elif snap.state == "stopped":
+        st.warning(f"Stopped ({snap.message}); the last checkpoint is kept.", icon=":material/stop_circle:")
+    elif snap.state == "interrupted":
+        st.warning(f"Interrupted: {snap.message}.", icon=":material/warning:")
+    elif snap.state == "finished":
+        s = snap.summary or {}
+        st.success(f"Training finished: test RMSE {s.get('test_rmse_K', float('nan')):.3f} K over the test "
+                   f"profiles, {s.get('steps', snap.step)} steps in {clock(s.get('wall_s'))}.",
+                   icon=":material/check_circle:")
+
+
+def _charts(snap: jobs.JobSnapshot, folder: Path) -> None:
+    steps, val = snap.steps, snap.val
+    m = st.columns(4)
+    m[0].metric("Loss", f"{steps['loss'][-1]:.4g}" if len(steps["loss"]) else "–")
+    m[1].metric("Validation RMSE", f"{val['val_rmse_K'][-1]:.3f} K" if len(val["val_rmse_K"]) else "–")
+    m[2].metric("Elapsed", clock(snap.elapsed_s if snap.live else (snap.summary or {}).get("wall_s")))
+    m[3].metric("Learning rate", f"{steps['lr'][-1]:.2e}" if len(steps["lr"]) else "–")
+    left, right = st.columns([3, 2])
+    with left:
+        st.plotly_chart(plots.training_curves(steps, val), key="train_curves", config=plots.CHART_CONFIG)
+    with right:
+        try:
+            from complexndm_core.runs import Run
+
+            cfg = Run(folder).config().to_dict()
+        except Exception:  # noqa: BLE001 - no config yet: the plane without the prior's ring
+            cfg = None
+        st.plotly_chart(plots.live_eigen_figure(snap.eig_init, snap.eig_latest, snap.eig_trail, step=snap.eig_step,
+                                                config=cfg, height=380), key="train_eigs", config=plots.CHART_CONFIG)
+
+
+def panel(registry: jobs.JobRegistry, folder: Path, live: bool) -> None:
+    """Status, progress bar with epoch, step and ETA, loss curves and the eigenvalues of the run in ``folder``."""
+    snap = registry.snapshot(folder)
+    if snap is None:
+        st.warning(f"The run folder {folder} no longer exists.")
+        return
+    if live and (snap.done or not snap.live):
+        st.rerun()                             # the page redraws without the timer, Start enabled again
+    job = registry.get(folder)
+    head = st.columns([5, 1])
+    head[0].markdown(f"**Run** `{snap.run_id}` · **{snap.state}**"
+                     + (f" · {snap.info['n_params']:,} parameters" if snap.info.get("n_params") else "")
+                     + (f" · mode {snap.info['mode']}" if snap.info.get("mode") else ""))
+    if job is not None and live and not snap.done:
+        head[1].button("Stop", key="train_stop", icon=":material/stop:", on_click=job.stop,
+                       disabled=snap.stop_requested, help="End after the current step; the last checkpoint is kept.")
+    _status(snap)
+    if snap.total_steps:
+        text = f"Epoch {snap.epoch}/{snap.epochs} · step {snap.step}/{snap.total_steps}"
+        if snap.state == "training":
+            text += f" · ETA {clock(snap.eta_s)}"
+        st.progress(snap.fraction, text=text)
+    if len(snap.steps.get("step", [])) or len(snap.val.get("epoch", [])):
+        _charts(snap, folder)
+    if snap.done and snap.state != "failed":
+        links(snap.run_id)

@@ -1,0 +1,102 @@
+"""Learned eigenvalues: where training moved a run's eigenvalues (Fig. 7, section IV-E)."""
+import math
+
+import numpy as np
+import streamlit as st
+
+from complexndm_core.data import TARGET_COLS, DataError
+from complexndm_core.report import stability_statement
+from complexndm_core.runs import CheckpointError
+from explorer import compute, plots, runs_ui, state
+
+SELECTED_KEY = "eig_selected"
+
+st.title("Learned eigenvalues")
+st.markdown(
+    r"Each unique eigenvalue $\lambda_n = e^{-e^{\bar v_n} + i\theta_n}$ starts on the ring of Table IV and moves "
+    r"during training; the other half are its conjugates. The paper finds (Fig. 7) that the learned magnitudes stay "
+    r"below but close to 1 with phases near 0: a stable model whose modes each carry a slow dynamic. An arrow runs "
+    r"from each initial eigenvalue to the learned one. **Click an eigenvalue** to highlight its row and see its "
+    r"mode's contribution to each temperature.")
+
+top = st.columns([3, 2, 1])
+run = runs_ui.pick_run("eig_run", container=top[0])
+if run is None:
+    st.stop()
+try:
+    which = runs_ui.pick_checkpoint(run, "eig_which", container=top[1])
+    config = run.config()
+    pid = runs_ui.pick_profile(config, compute.profile_ids(run.data_info()), "eig_profile", container=top[2])
+    stamp = runs_ui.stamp(run, which)
+    eig = compute.run_eigen(str(run.path), which, stamp, state.dt_s(), pid)
+    prof = compute.run_profile(str(run.path), which, stamp, pid)
+except (CheckpointError, DataError, ValueError, OSError) as err:
+    st.error(f"Cannot read run {run.path.name}: {err}", icon=":material/error:")
+    st.stop()
+
+rows, n = eig.rows, len(eig.rows["index"])
+targets = [t for t in TARGET_COLS if f"share_{t}" in rows]
+if not isinstance(st.session_state.get(SELECTED_KEY), int) or not 0 <= st.session_state[SELECTED_KEY] < n:
+    # start with the mode that carries most of the temperatures
+    st.session_state[SELECTED_KEY] = int(np.argmax(sum(rows[f"share_{t}"] for t in targets))) if targets else 0
+
+
+def _on_select() -> None:
+    picked = plots.selected_index(st.session_state["eig_plane"].selection)
+    if picked is not None and 0 <= picked < n:
+        st.session_state[SELECTED_KEY] = picked
+
+
+selected = int(st.session_state[SELECTED_KEY])
+left, right = st.columns([3, 2])
+with left:
+    st.plotly_chart(
+        plots.eigen_movement_figure(rows, eig.lam_init, config=eig.config, selected=selected,
+                                    title=f"{run.path.name} ({which}): initial → learned"),
+        key="eig_plane", on_select=_on_select, selection_mode="points", config=plots.CHART_CONFIG)
+    st.caption("Open circles: initialisation; filled: learned; the shaded wedge is the prior's ring "
+               f"[{eig.config['r_min']:g}, {eig.config['r_max']:g}] × |θ| ≤ "
+               f"{state.phase_label(eig.config['max_phase'] / math.pi)}. Scroll to zoom, double-click to reset.")
+with right:
+    m = st.columns(3)
+    m[0].metric("Spectral radius ρ", f"{eig.spectral_radius:.4f}", help="max |λ|")
+    m[1].metric("Largest move", f"{rows['moved'].max():.4f}", help="max |λ_learned - λ_init|")
+    m[2].metric("Mean |λ|", f"{rows['magnitude'].mean():.4f}")
+    (st.success if eig.spectral_radius < 1 else st.error)(stability_statement(eig.spectral_radius))
+    half = n // 2
+    cfg = eig.config
+    st.plotly_chart(plots.before_after_histogram(
+        np.abs(eig.lam_init[:half]), rows["magnitude"][:half], cfg["r_min"], cfg["r_max"],
+        title="|λ| before and after training", x_title="|λ|"), key="eig_hist_mag", config=plots.CHART_CONFIG)
+    st.plotly_chart(plots.before_after_histogram(
+        np.angle(eig.lam_init[:half]) / math.pi, rows["phase_pi"][:half], 0.0, cfg["max_phase"] / math.pi,
+        title="Phase θ / π before and after training", x_title="θ / π"), key="eig_hist_phase",
+        config=plots.CHART_CONFIG)
+
+st.subheader("One row per eigenvalue")
+pick = st.columns([2, 5])
+pick[0].selectbox("Selected eigenvalue", list(range(n)), key=SELECTED_KEY,
+                  format_func=lambda i: f"λ{i}: |λ| = {rows['magnitude'][i]:.4f}, θ = {rows['phase_pi'][i]:+.4f} π",
+                  help="Also set by clicking an eigenvalue on the plane.")
+pick[1].caption(f"dt = {state.dt_s():g} s (sidebar). Shares over profile {pid}: |C[n, k]| times the RMS of "
+                "|x_n(t)|, normalised per temperature (diagnostics.mode_shares). The selected row is "
+                "highlighted; click a header to sort.")
+table = plots.eigen_run_table(rows, targets)
+st.dataframe(plots.highlight_row(table, selected), column_config=plots.eigen_run_table_config(targets),
+             hide_index=True, height=min(36 * (n + 1) + 3, 1200), key="eig_table")
+
+st.subheader(f"Mode λ{selected} in each temperature over profile {pid}")
+st.plotly_chart(plots.contribution_figure(
+    prof.hours, prof.contrib_K[:, selected, :], TARGET_COLS,
+    title=f"Re(C[{selected}, k] x_{selected}(t)): the term of λ{selected} in each estimate (K)"),
+    key="eig_contribution", config=plots.CHART_CONFIG)
+partner = int(rows["pair"][selected])
+st.caption(f"The conjugate λ{partner} has its own column of C, so its term is drawn when it is selected. "
+           "The terms of all states sum to the estimate (in °C).")
+
+if len(eig.snap_steps) > 1:
+    st.subheader("During training")
+    st.plotly_chart(plots.snapshot_figure(eig.snap_steps, eig.snap_lam, eig.lam_init, config=eig.config),
+                    key="eig_snapshots", config=plots.CHART_CONFIG)
+    st.caption(f"{len(eig.snap_steps)} snapshots (every {config.snapshot_every} steps, thinned); "
+               "drag the slider or press Play.")

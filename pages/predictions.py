@@ -1,0 +1,60 @@
+"""Predictions: a run's estimates over a whole profile against the measurements (Fig. 8, Table III)."""
+import streamlit as st
+
+from complexndm_core.data import TARGET_COLS, DataError
+from complexndm_core.report import TABLE_III
+from complexndm_core.runs import CheckpointError
+from explorer import compute, plots, runs_ui
+
+st.title("Predictions")
+st.markdown(
+    "The paper's test protocol (section IV-D): a window of the estimation length L slides along the profile in "
+    "steps of L; each window starts from the P measured temperatures before it and then estimates from the inputs "
+    "alone. Below, estimates against measurements for the four temperatures over the whole profile (as Fig. 8 for "
+    "profile 65), the error, and the metrics of Table III.")
+
+top = st.columns([3, 2, 1])
+run = runs_ui.pick_run("pred_run", container=top[0])
+if run is None:
+    st.stop()
+try:
+    which = runs_ui.pick_checkpoint(run, "pred_which", container=top[1])
+    config = run.config()
+    pid = runs_ui.pick_profile(config, compute.profile_ids(run.data_info()), "pred_profile", container=top[2])
+    prof = compute.run_profile(str(run.path), which, runs_ui.stamp(run, which), pid)
+except (CheckpointError, DataError, ValueError, OSError) as err:
+    st.error(f"Cannot estimate with run {run.path.name}: {err}", icon=":material/error:")
+    st.stop()
+
+T = len(prof.hours)
+st.plotly_chart(plots.predictions_figure(
+    prof.hours, prof.y_hat_c, prof.y_c, TARGET_COLS,
+    title=f"Profile {pid}: {T} steps of {prof.dt_s:g} s ({T * prof.dt_s / 3600:.2f} h), "
+          f"{len(prof.window_starts)} windows of L = {config.estimation_length}"),
+    key="pred_chart", config=plots.CHART_CONFIG)
+st.caption(f"The first P = {config.prediction_length} steps are measurements the first window starts from. "
+           + (f"The last {T - prof.tail_start} steps come from one extra window aligned with the end; the metrics "
+              "leave them out, as the test split does." if prof.tail_start is not None else ""))
+st.plotly_chart(plots.error_figure(prof.hours, prof.y_hat_c, prof.y_c, TARGET_COLS), key="pred_error",
+                config=plots.CHART_CONFIG)
+
+num = st.column_config.NumberColumn
+left, right = st.columns([2, 3])
+with left:
+    st.subheader(f"This run on profile {pid}")
+    st.dataframe(plots.metrics_table(prof.metrics, TARGET_COLS), hide_index=True, key="pred_metrics",
+                 column_config={"RMSE (K)": num(format="%.3f"), "MSE (K²)": num(format="%.3f"),
+                                "l_inf (K)": num(format="%.3f")})
+    summary = run.summary()
+    if summary:
+        st.caption(f"Over all test profiles {', '.join(map(str, config.test_profiles))} (summary.json, best "
+                   f"checkpoint): RMSE {summary['test_rmse_K']:.3f} K, MSE {summary['test_mse_K2']:.3f} K², "
+                   f"l_inf {summary['test_linf_K']:.3f} K, {summary['n_params']:,} parameters.")
+    source = run.data_info().get("source")
+    st.caption("Data: " + ("the simulated bench (pmsm_bench), not the real motor." if source == "synthetic"
+                           else f"{source}."))
+with right:
+    st.subheader("Reference: the paper's Table III")
+    st.dataframe(plots.table_iii_frame(TABLE_III), hide_index=True, key="pred_table3")
+    st.caption("Measured on the real Kaggle PMSM data set (test profiles 65 and 72; complexNDM: mean ± std over "
+               "six seeds, 8,032 parameters), not on this run's data: a reference, not a like-for-like comparison.")

@@ -1,0 +1,75 @@
+"""Speed: the training step against estimation length in every recurrence mode (paper IV-F, Fig. 10)."""
+import streamlit as st
+
+from complexndm_core.benchmark import PAPER_A800
+from explorer import bench_jobs, plots
+
+st.title("Speed")
+st.markdown(
+    "The paper's second claim is speed (section IV-F, Fig. 10): on an NVIDIA A800 the parallel scan "
+    "(`jax.lax.associative_scan`) trains as fast as the serial one at estimation length 128 and 2.2× faster at "
+    "768. `complexndm bench` times one full training step (the median after compilation) in every recurrence "
+    "mode at Table IV's shape (batch 1024, 32 states, 2 × 32 Swish MLPs) on whatever device JAX sees. "
+    "Timings are the machine's, and of everything else running on it.")
+
+
+@st.cache_resource(show_spinner=False)
+def bench_slot() -> bench_jobs.BenchSlot:
+    """The one background benchmark of this server process."""
+    return bench_jobs.BenchSlot()
+
+
+saved = bench_jobs.bench_results()
+if saved:
+    labels = [f"{p.parent.name}/{p.name}: {r['device']['name']}, {r.get('time', '?')}" for p, r in saved]
+    pick = st.selectbox("Results", range(len(saved)), format_func=lambda i: labels[i], key="speed_pick") if len(saved) > 1 else 0
+    path, res = saved[pick]
+    mm = res.get("matmul", {})
+    st.caption(f"{path}: device **{res['device']['name']}** ({res['device']['platform']}), batch {res['batch_size']}, "
+               f"median of {res['repeats']} steps, JAX {res.get('jax_version', '?')}, {res.get('time', '')}.")
+    st.plotly_chart(plots.speed_figure(res), key="speed_chart", config=plots.CHART_CONFIG)
+    c1, c2, c3 = st.columns(3)
+    t = res.get("targets", {})
+    c1.metric("matmul rate (2048², float32)", f"{mm.get('gflops', float('nan')):.0f} GFLOP/s")
+    if t.get("step_ms_L128") is not None:
+        c2.metric("best step at L = 128", f"{t['step_ms_L128']:.0f} ms")
+    if t.get("compile_s_max") is not None:
+        c3.metric("slowest compile", f"{t['compile_s_max']:.1f} s")
+    st.dataframe(plots.speed_table(res), hide_index=True, key="speed_table",
+                 column_config={c: st.column_config.NumberColumn(format=f) for c, f in (
+                     ("step (ms)", "%.1f"), ("forward (ms)", "%.1f"), ("compile (s)", "%.1f"),
+                     ("XLA memory (MB)", "%.0f"), ("GFLOP/s", "%.1f"), ("of matmul rate", "%.3f"))})
+else:
+    st.info("No benchmark results yet: `complexndm bench` writes `results/bench/bench.json`, or start a quick "
+            "benchmark below. The chart shows the paper's A800 points alone.", icon=":material/info:")
+    st.plotly_chart(plots.speed_figure(None), key="speed_chart", config=plots.CHART_CONFIG)
+
+st.caption("Paper (NVIDIA A800, Fig. 10), ms per training batch: " + "; ".join(
+    f"L = {n}: parallel {v['parallel']:g}, serial {v['serial']:g}" for n, v in PAPER_A800["step_ms"].items()) + ".")
+
+st.subheader("Quick benchmark on this machine")
+slot = bench_slot()
+job = slot.current()
+running = job is not None and job.snapshot().state == "running"
+if st.button(f"Run a {bench_jobs.QUICK_BUDGET_S:.0f}-second benchmark", key="speed_run", disabled=running,
+             help="Starts `complexndm bench --budget-s 60` in the background; the lengths that fit the budget run."):
+    slot.start()
+    st.rerun()                       # draw the button disabled and the progress from the start
+
+
+@st.fragment(run_every=1.0 if running else None)
+def progress() -> None:
+    snap = job.snapshot()
+    if snap.state == "running":
+        st.progress(snap.fraction, text=f"{snap.last} ({snap.elapsed_s:.0f} s)")
+        return
+    if snap.state == "failed":
+        st.error(f"The benchmark failed (exit {snap.returncode}): " + (snap.lines[-1] if snap.lines else "no output"),
+                 icon=":material/error:")
+        return
+    st.success(f"Finished in {snap.elapsed_s:.0f} s; results in `{snap.out}`.", icon=":material/check:")
+    st.plotly_chart(plots.speed_figure(snap.results), key="speed_quick_chart", config=plots.CHART_CONFIG)
+
+
+if job is not None:
+    progress()

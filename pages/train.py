@@ -1,0 +1,73 @@
+"""Train: every config field, a data source, Start and Stop, and live progress from a background job."""
+import streamlit as st
+
+from complexndm_core.train import device_info
+from explorer import jobs, runs_ui, train_form as tf, train_panel
+
+st.title("Train")
+st.markdown(
+    "Train a complexNDM with the paper's recipe (section IV-C): AdamW with linear warm-up and cosine decay, "
+    "the inference loss plus Q times the smoothness term, eigenvalues initialised on the ring of Table IV. "
+    "The form starts at Table IV's values; the **Quick** preset fits a 2-core CPU in about a minute. "
+    "Training runs in the background: this page redraws about once a second, and a reload or another page "
+    "finds the run again. **Stop** ends it cleanly and keeps its last checkpoint.")
+
+registry = runs_ui.job_registry()
+tf.set_defaults()
+
+# This session's run: the one it started, or (after a browser reload) the one the URL names.
+run_id = st.session_state.get(runs_ui.TRAIN_KEY)
+if run_id is None and runs_ui.url_run() and jobs.run_path(runs_ui.url_run()).is_dir():
+    run_id = st.session_state[runs_ui.TRAIN_KEY] = runs_ui.url_run()
+run_dir = jobs.run_path(run_id) if run_id else None
+snap = registry.snapshot(run_dir) if run_dir else None
+running = bool(snap and snap.live and not snap.done)
+if run_id:
+    runs_ui.set_current(run_id)
+
+progress_area = st.container()          # this session's run, above the settings (filled at the end)
+
+
+@st.cache_resource(show_spinner=False)
+def _device() -> dict:
+    return device_info()
+
+
+st.subheader("New run")
+top = st.columns([2, 3])
+top[0].selectbox("Preset", list(jobs.PRESETS), key=tf.PRESET_KEY, on_change=tf.on_preset, disabled=running,
+                 help="Loads every field below. Quick: CPU-sized (it also turns on scale_fu_init); "
+                      "Tiny: for tests and a first look.")
+dev = _device()
+top[1].markdown(f"Device: **{dev['name']}** ({dev['platform']}, {dev['count']} device(s)); {tf.mode_caption()}.")
+source, problem, upload = tf.data_source(disabled=running)
+with st.form("train_form", border=False):
+    tf.form_fields(disabled=running)
+    start = st.form_submit_button("Start training", key="train_start", type="primary", icon=":material/play_arrow:",
+                                  disabled=running)
+if start and not running:
+    try:
+        new_id = tf.start_run(registry, source, problem, upload)
+    except ValueError as err:
+        st.error(str(err), icon=":material/error:")
+    else:
+        st.session_state[runs_ui.TRAIN_KEY] = new_id
+        runs_ui.set_current(new_id)
+        st.rerun()
+
+
+@st.fragment(run_every=1.0)
+def live_panel(folder) -> None:
+    train_panel.panel(registry, folder, live=True)
+
+
+@st.fragment
+def still_panel(folder) -> None:
+    train_panel.panel(registry, folder, live=False)
+
+
+with progress_area:
+    if run_dir is not None:
+        st.subheader("This session's run")
+        (live_panel if running else still_panel)(run_dir)
+        st.divider()

@@ -1,0 +1,154 @@
+"""The Speed and Paper pages through AppTest, with and without results, on tiny but real result files
+made by complexndm_core.benchmark and complexndm_core.sweeps; and the background benchmark job."""
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from streamlit.testing.v1 import AppTest
+
+from complexndm_core import benchmark as bm
+from complexndm_core import sweeps
+from complexndm_core.config import Config
+from complexndm_core.data import Dataset, Split
+from explorer import bench_jobs
+
+PAGES = Path(__file__).resolve().parent.parent / "pages"
+TIMEOUT = 120
+
+
+def _split(rng, t: int, p: int, l: int, stride: int) -> Split:
+    u = rng.uniform(size=(t, 10)).astype(np.float32)
+    y = rng.uniform(0.3, 0.9, size=(t, 4)).astype(np.float32)
+    starts = np.arange(0, t - p - l + 1, stride, dtype=np.int64)
+    return Split(u, y, starts, np.zeros_like(starts), {0: (0, t)})
+
+
+@pytest.fixture(scope="module")
+def results_root(tmp_path_factory):
+    """results/bench/bench.json and results/sweeps/{table2,smooth-q}/results.json, at a tiny size."""
+    root = tmp_path_factory.mktemp("results")
+    tiny = Config(n_state=4, hidden_size=8)
+    bm.write_results(bm.run_bench((8, 16), ("serial",), batch_size=8, repeats=1, base=tiny, forward=False),
+                     root / "bench")
+    base = sweeps.budget_config("tiny", estimation_length=8, prediction_length=4)
+    rng = np.random.default_rng(0)
+    ds = Dataset(_split(rng, 120, 4, 8, 1), _split(rng, 60, 4, 8, 8), _split(rng, 60, 4, 8, 8), {}, 4, 8, ())
+    info = {"source": "synthetic", "bench_seed": 0, "bench_hours": 0.0}
+    sweeps.run_sweep("table2", base, [0], info, out=root / "sweeps" / "table2", dataset=ds, progress=False,
+                     budget="tiny")
+    sweeps.run_sweep("smooth-q", base, [0, 1], info, out=root / "sweeps" / "smooth-q", dataset=ds, progress=False,
+                     budget="tiny")
+    return root
+
+
+@pytest.fixture
+def with_results(results_root, monkeypatch, tmp_path):
+    monkeypatch.setenv(bench_jobs.RESULTS_ENV, str(results_root))
+    monkeypatch.setenv(bench_jobs.RUNS_ENV, str(tmp_path / "runs"))
+    return results_root
+
+
+@pytest.fixture
+def without_results(monkeypatch, tmp_path):
+    monkeypatch.setenv(bench_jobs.RESULTS_ENV, str(tmp_path / "results"))
+    monkeypatch.setenv(bench_jobs.RUNS_ENV, str(tmp_path / "runs"))
+
+
+def _page(name: str) -> AppTest:
+    at = AppTest.from_file(str(PAGES / name), default_timeout=TIMEOUT).run()
+    assert not at.exception, [e.value for e in at.exception]
+    return at
+
+
+def _chart(at: AppTest, key: str) -> dict:
+    (chart,) = [c for c in at.get("plotly_chart") if c.key == key]
+    return json.loads(chart.proto.spec)
+
+
+def _names(fig: dict) -> set:
+    return {t.get("name") for t in fig["data"]}
+
+
+# --------------------------------------------------------------------------- Speed
+
+def test_speed_without_results_shows_the_papers_points(without_results):
+    at = _page("speed.py")
+    assert at.info and "complexndm bench" in at.info[0].value
+    assert _names(_chart(at, "speed_chart")) == {"serial (paper, A800)", "parallel (paper, A800)"}
+    assert any("L = 768: parallel 33, serial 72" in c.value for c in at.caption)
+
+
+def test_speed_with_results_shows_every_mode_and_the_table(with_results):
+    at = _page("speed.py")
+    fig = _chart(at, "speed_chart")
+    assert {"serial (CPU)", "serial (paper, A800)"} <= _names(fig)
+    assert fig["layout"]["xaxis"]["type"] == "log" and fig["layout"]["yaxis"]["type"] == "log"
+    table = at.dataframe[0].value
+    assert table["L"].tolist() == [8, 16] and (table["step (ms)"] > 0).all()
+    assert any("GFLOP/s" in m.label or "matmul" in m.label for m in at.metric)
+
+
+def test_speed_button_runs_a_benchmark_in_the_background(with_results, monkeypatch, tmp_path):
+    import streamlit as st
+
+    saved = with_results / "bench" / "bench.json"
+    fake = ("import shutil, sys, time; print('device: CPU (cpu, 1 device(s))', flush=True); "
+            "print('[1/1] L=8 serial: compiling and timing', flush=True); time.sleep(3); "
+            f"shutil.copy({str(saved)!r}, sys.argv[1] + '/bench.json'); "
+            "print('[1/1] L=8 serial: step 1.0 ms, compile 1.0 s', flush=True)")
+    monkeypatch.setattr(bench_jobs, "bench_argv", lambda out, budget_s=60.0: [sys.executable, "-c", fake, str(out)])
+    st.cache_resource.clear()
+    try:
+        at = _page("speed.py")
+        at.button(key="speed_run").click().run()
+        assert not at.exception
+        assert at.button(key="speed_run").disabled          # one benchmark at a time
+        assert at.get("progress")                            # drawn from the job's snapshot
+        for _ in range(300):                                # the script never waits: poll by rerunning
+            at.run()
+            if at.success:
+                break
+            __import__("time").sleep(0.1)
+        assert at.success and "Finished" in at.success[0].value
+        assert {"serial (CPU)"} <= _names(_chart(at, "speed_quick_chart"))
+        assert not at.button(key="speed_run").disabled
+    finally:
+        st.cache_resource.clear()
+
+
+def test_bench_job_reports_progress_and_failure(tmp_path):
+    ok = bench_jobs.BenchJob(out=tmp_path, argv=[sys.executable, "-c", "print('[2/5] L=256 serial: step 3 ms')"]).start()
+    assert ok.join(30)
+    snap = ok.snapshot()
+    assert (snap.done, snap.total, snap.state) == (2, 5, "failed")      # no bench.json written
+    assert snap.returncode == 0 and "L=256" in snap.last
+    bad = bench_jobs.BenchJob(out=tmp_path, argv=[sys.executable, "-c", "import sys; print('boom'); sys.exit(3)"]).start()
+    assert bad.join(30)
+    assert bad.snapshot().state == "failed" and bad.snapshot().returncode == 3 and bad.snapshot().lines == ("boom",)
+    assert bench_jobs.bench_argv(tmp_path)[-4:] == ["--budget-s", "60", "--out", str(tmp_path)]
+
+
+# --------------------------------------------------------------------------- Paper
+
+def test_paper_without_results_shows_the_papers_numbers(without_results):
+    at = _page("paper.py")
+    assert len(at.info) == 2
+    heat = _chart(at, "paper_table2")
+    assert [t["name"] for t in heat["data"]] == ["paper, Table II"]
+    assert heat["data"][0]["text"][0][3] == "1.03 ± 0.04"
+    kde = _chart(at, "paper_fig9")
+    assert {"Q = 0.1 (paper: mean 1.07, var 0.0064)", "Q = 0 (paper: mean 1.18, var 0.0081)"} == _names(kde)
+
+
+def test_paper_with_results_shows_the_bench_beside_the_paper(with_results):
+    at = _page("paper.py")
+    assert not at.info
+    heat = _chart(at, "paper_table2")
+    assert [t["name"] for t in heat["data"]] == ["bench (1 seed)", "paper, Table II"]
+    assert all(c != "–" for row in heat["data"][0]["text"] for c in row)       # every cell has its model
+    kde = _chart(at, "paper_fig9")
+    assert {"Q = 0 (bench)", "Q = 0.1 (bench)", "Q = 0: each seed", "Q = 0.1 (paper: mean 1.07, var 0.0064)"} <= _names(kde)
+    claims = [df.value for df in at.dataframe if "paper's claim" in df.value.columns]
+    assert len(claims) == 2 and set(claims[0]["holds on the bench"]) <= {"yes", "no", "–"}

@@ -1,0 +1,86 @@
+"""Data-parallel training over two virtual CPU devices gives the one-device step's losses and params.
+
+XLA_FLAGS must be set before JAX is imported, so the two-device run lives in a subprocess."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+SCRIPT = r"""
+import json, sys
+import jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_numpy_dtype_promotion", "strict")
+jax.config.update("jax_numpy_rank_promotion", "raise")
+from complexndm_core import sharding
+from complexndm_core.benchmark import random_series
+from complexndm_core.config import Config
+from complexndm_core.model import init_params
+from complexndm_core.train import make_optimizer, make_train_step
+
+out = {"devices": jax.device_count()}
+mesh = sharding.data_mesh()
+for q, mode in ((0.1, "fused"), (0.0, "serial")):
+    c = Config(n_state=8, hidden_size=16, estimation_length=16, batch_size=32, mode=mode, smooth_q=q,
+               peak_lr=1e-2, warmup_frac=0.0)
+    opt = make_optimizer(c, 10)
+    u_all, y_all, starts = random_series(jax.random.key(1), c, 4 * c.batch_size)
+    starts = starts.reshape(4, c.batch_size)
+
+    def run(step, put_rep, put_batch):
+        p = init_params(jax.random.key(0), c)
+        p, s = put_rep(p), put_rep(opt.init(p))
+        u, y = put_rep(u_all), put_rep(y_all)
+        losses = []
+        for i in range(4):
+            p, s, m = step(p, s, u, y, put_batch(starts[i]))
+            losses.append(float(m["loss"]))
+        return losses, p
+
+    l1, p1 = run(make_train_step(c, opt, mode), lambda x: x, lambda x: x)
+    l2, p2 = run(sharding.make_sharded_train_step(c, opt, mode, mesh),
+                 lambda x: sharding.replicate(x, mesh), lambda x: sharding.shard_batch(x, mesh))
+    moved = max(float(jnp.max(jnp.abs(a - b))) for a, b in
+                zip(jax.tree_util.tree_leaves(p1), jax.tree_util.tree_leaves(init_params(jax.random.key(0), c))))
+    diff = max(float(jnp.max(jnp.abs(a - b))) for a, b in
+               zip(jax.tree_util.tree_leaves(p1), jax.tree_util.tree_leaves(p2)))
+    out[str(q)] = {"one": l1, "sharded": l2, "param_diff": diff, "param_moved": moved,
+                   "param_sharding": str(jax.tree_util.tree_leaves(p2)[0].sharding.spec)}
+try:
+    sharding.shard_batch(jnp.zeros((33,), jnp.int32), mesh)
+    out["odd_batch"] = "accepted"
+except ValueError as e:
+    out["odd_batch"] = str(e)
+print(json.dumps(out))
+"""
+
+
+@pytest.fixture(scope="module")
+def two_devices():
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    r = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, cwd=ROOT, env=env,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_the_subprocess_sees_two_devices(two_devices):
+    assert two_devices["devices"] == 2
+
+
+@pytest.mark.parametrize("q", ["0.1", "0.0"])
+def test_sharded_step_matches_one_device(two_devices, q):
+    res = two_devices[q]
+    assert len(res["one"]) == 4
+    assert res["one"] == pytest.approx(res["sharded"], rel=1e-5, abs=1e-6)
+    assert res["param_moved"] > 1e-3                 # the steps really trained
+    assert res["param_diff"] < 1e-5                  # ... to the same parameters
+    assert res["param_sharding"] in ("P()", "PartitionSpec()")   # replicated
+
+
+def test_a_batch_that_does_not_split_is_refused(two_devices):
+    assert "does not split evenly over 2 devices" in two_devices["odd_batch"]
