@@ -499,8 +499,10 @@ def bench_figure(results: dict, *, paper: bool = True):
                 text=[f"A800 {mode} {pts[x][mode]:g} ms" for x in xs],
                 textposition="top center" if mode == "serial" else "bottom center",
                 hovertemplate="paper, A800<br>L = %{x}<br>%{y} ms<extra>" + mode + "</extra>"))
+    ys = [y for tr in fig.data for y in tr.y if y and y > 0]
     fig.update_xaxes(type="log", title="estimation length L", tickvals=list(LENGTHS))
-    fig.update_yaxes(type="log", title="training step (ms, median)")
+    fig.update_yaxes(type="log", title="training step (ms, median)",
+                     range=[math.log10(min(ys) / 1.8), math.log10(max(ys) * 1.8)] if ys else None)
     fig.update_layout(title=f"Training step against estimation length, batch {results.get('batch_size')}",
                       legend={"orientation": "h", "y": -0.2}, height=460, margin={"t": 60})
     return fig

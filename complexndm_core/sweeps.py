@@ -185,6 +185,7 @@ def table2_orderings(grid: dict) -> dict:
     * ``best_is_small_phase_high_ring``: the lowest mean RMSE is at 0.1 pi, [0.9, 1];
     * ``phase_worse_mean_rings`` / ``phase_worse_std_rings``: for how many of the 4 rings mean / std
       grow with the phase (0.1 pi <= 0.5 pi <= pi);
+    * ``small_phase_best_rings``: for how many rings 0.1 pi has a lower mean than both larger phases;
     * ``r_max_half_worst_phases``: for how many of the 3 phases [0, 0.5] has the highest mean;
     * ``r_min_better_phases``: for how many phases the mean falls as r_min rises with r_max = 1
       ([0, 1] >= [0.5, 1] >= [0.9, 1]).
@@ -195,22 +196,41 @@ def table2_orderings(grid: dict) -> dict:
     cols = range(len(RINGS))
     phase_mean = [_le_chain([mean[i][j] for i in range(len(PHASES_PI))]) for j in cols]
     phase_std = [_le_chain([std[i][j] for i in range(len(PHASES_PI))]) for j in cols]
+    small_best = [None if any(mean[i][j] is None for i in range(len(PHASES_PI)))
+                  else mean[0][j] < min(mean[i][j] for i in range(1, len(PHASES_PI))) for j in cols]
     half_worst = [None if any(v is None for v in row) else row[0] == max(row) for row in mean]
     r_min_better = [_le_chain([row[3], row[2], row[1]]) for row in mean]
     return {"best_cell": None if best is None else {"phase_pi": PHASES_PI[best[0]], "ring": list(RINGS[best[1]])},
             "best_is_small_phase_high_ring": None if best is None else best == (0, 3),
             "phase_worse_mean_rings": sum(bool(x) for x in phase_mean), "phase_worse_std_rings": sum(bool(x) for x in phase_std),
+            "small_phase_best_rings": sum(bool(x) for x in small_best),
             "r_max_half_worst_phases": sum(bool(x) for x in half_worst),
             "r_min_better_phases": sum(bool(x) for x in r_min_better), "of_rings": len(RINGS), "of_phases": len(PHASES_PI)}
 
 
-def smooth_q_orderings(summary: dict) -> dict:
-    """Whether ``Q = 0.1`` beats ``Q = 0`` in mean and in variance of the test MSE (``None`` if missing)."""
+def smooth_q_pairs(models: list[dict]) -> dict:
+    """The paired comparison: a seed's ``Q = 0`` and ``Q = 0.1`` models share initialisation and batch
+    order, so ``Q``'s effect per seed is the difference of their test MSEs. Returns ``pairs`` (seeds
+    with both), ``q01_better_pairs`` (seeds where ``Q = 0.1`` has the lower MSE) and
+    ``mean_diff_mse_K2`` (mean of ``MSE(Q=0.1) - MSE(Q=0)``; ``None`` without pairs)."""
+    by = {}
+    for m in models:
+        if m.get("failed_step") is None and math.isfinite(m["test_mse_K2"]):
+            by.setdefault(m["seed"], {})[m["smooth_q"]] = m["test_mse_K2"]
+    diffs = [v[0.1] - v[0.0] for v in by.values() if 0.1 in v and 0.0 in v]
+    return {"pairs": len(diffs), "q01_better_pairs": sum(d < 0 for d in diffs),
+            "mean_diff_mse_K2": float(np.mean(diffs)) if diffs else None}
+
+
+def smooth_q_orderings(summary: dict, models: list[dict] | None = None) -> dict:
+    """Whether ``Q = 0.1`` beats ``Q = 0`` in mean and in variance of the test MSE (``None`` if
+    missing), and with ``models`` the paired comparison of :func:`smooth_q_pairs`."""
     a, b = summary.get("0.1"), summary.get("0")
+    pairs = smooth_q_pairs(models) if models is not None else {}
     if not a or not b:
-        return {"q01_lower_mean": None, "q01_lower_var": None}
+        return {"q01_lower_mean": None, "q01_lower_var": None, **pairs}
     lower = lambda x, y: None if x is None or y is None else x < y
-    return {"q01_lower_mean": lower(a["mean"], b["mean"]), "q01_lower_var": lower(a["var"], b["var"])}
+    return {"q01_lower_mean": lower(a["mean"], b["mean"]), "q01_lower_var": lower(a["var"], b["var"]), **pairs}
 
 
 def paper_reference(kind: str) -> dict:
@@ -231,7 +251,7 @@ def summarise(kind: str, models: list[dict]) -> dict:
         grid = table2_grid(models)
         return {"grid": grid, "orderings": table2_orderings(grid), "paper": paper_reference(kind)}
     summary = smooth_q_summary(models)
-    return {"q": summary, "orderings": smooth_q_orderings(summary), "paper": paper_reference(kind)}
+    return {"q": summary, "orderings": smooth_q_orderings(summary, models), "paper": paper_reference(kind)}
 
 
 # --------------------------------------------------------------------------- running

@@ -49,7 +49,7 @@ def _read(path: Path) -> dict | None:
 
 def bench_results(root: Path | None = None) -> list[tuple[Path, dict]]:
     """Every benchmark results object (``kind == "bench"``) in ``results/bench/*.json`` (and one
-    folder below), newest first."""
+    folder below), the most complete first (most cases measured), then the newest."""
     root = (root or results_dir()) / "bench"
     if not root.is_dir():
         return []
@@ -58,7 +58,7 @@ def bench_results(root: Path | None = None) -> list[tuple[Path, dict]]:
         obj = _read(p)
         if obj and obj.get("kind") == "bench" and obj.get("results"):
             found.append((p, obj))
-    return sorted(found, key=lambda t: t[0].stat().st_mtime, reverse=True)
+    return sorted(found, key=lambda t: (len(t[1]["results"]), t[0].stat().st_mtime), reverse=True)
 
 
 def newest_sweep(kind: str, roots=None) -> tuple[Path, dict] | None:

@@ -670,8 +670,8 @@ def _cell_text(mean, std) -> list:
 
 def table2_heatmaps(grid: dict | None, paper: dict, *, n_seeds: int | None = None, height: int = 380) -> go.Figure:
     """Table II as heatmaps, test RMSE (K) mean ± std in each cell: this bench's ``grid``
-    (:func:`sweeps.table2_grid`) beside the paper's numbers (``paper`` with ``mean``/``std``), each
-    with its own colour scale; the paper's alone when ``grid`` is ``None``."""
+    (:func:`sweeps.table2_grid`) beside the paper's numbers (``paper`` with ``mean``/``std``), on one
+    shared colour scale; the paper's alone when ``grid`` is ``None``."""
     from complexndm_core.sweeps import PHASES_PI, RINGS
 
     xs = [f"[{lo:g}, {hi:g}]" for lo, hi in RINGS]
@@ -682,13 +682,14 @@ def table2_heatmaps(grid: dict | None, paper: dict, *, n_seeds: int | None = Non
     for c, (title, g) in enumerate(panels, 1):
         z = [[np.nan if v is None else v for v in row] for row in g["mean"]]
         fig.add_trace(go.Heatmap(
-            z=z, x=xs, y=ys, text=_cell_text(g["mean"], g["std"]), texttemplate="%{text}", colorscale="Viridis",
-            reversescale=True, name=title, coloraxis=None, showscale=True,
-            colorbar={"title": "RMSE K", "x": (c / len(panels)) - 0.02 if len(panels) > 1 else 1.0, "len": 0.9},
-            hovertemplate="%{y}, |λ| ∈ %{x}<br>RMSE %{text} K<extra>" + title + "</extra>"), row=1, col=c)
+            z=z, x=xs, y=ys, text=_cell_text(g["mean"], g["std"]), texttemplate="%{text}", name=title,
+            coloraxis="coloraxis", hovertemplate="%{y}, |λ| ∈ %{x}<br>RMSE %{text} K<extra>" + title + "</extra>"),
+            row=1, col=c)
         fig.update_yaxes(autorange="reversed", row=1, col=c)
         fig.update_xaxes(title_text="magnitude [r_min, r_max]", row=1, col=c)
-    fig.update_layout(height=height, margin={"t": 60, "l": 70, "r": 20, "b": 50}, uirevision="table2")
+    fig.update_layout(height=height, margin={"t": 60, "l": 70, "r": 20, "b": 50}, uirevision="table2",
+                      coloraxis={"colorscale": "Viridis", "reversescale": True,
+                                 "colorbar": {"title": {"text": "RMSE (K)"}}})
     return fig
 
 
@@ -737,6 +738,8 @@ def ordering_rows(kind: str, orderings: dict) -> pd.DataFrame:
                  o.get("best_is_small_phase_high_ring"), f"best cell: {o.get('best_cell')}"),
                 ("larger phase worse in mean (rings where 0.1π ≤ 0.5π ≤ π)", o.get("phase_worse_mean_rings") == 4,
                  f"{o.get('phase_worse_mean_rings')} of 4 rings"),
+                ("0.1π better than both larger phases (mean)", o.get("small_phase_best_rings") == 4,
+                 f"{o.get('small_phase_best_rings')} of 4 rings"),
                 ("larger phase worse in spread (std)", o.get("phase_worse_std_rings") == 4,
                  f"{o.get('phase_worse_std_rings')} of 4 rings"),
                 ("r_max = 0.5 worst", o.get("r_max_half_worst_phases") == 3, f"{o.get('r_max_half_worst_phases')} of 3 phases"),
@@ -745,5 +748,9 @@ def ordering_rows(kind: str, orderings: dict) -> pd.DataFrame:
     else:
         rows = [("Q = 0.1 lower mean MSE than Q = 0", orderings.get("q01_lower_mean"), ""),
                 ("Q = 0.1 lower variance than Q = 0", orderings.get("q01_lower_var"), "")]
+        if orderings.get("pairs"):
+            k, n, d = orderings["q01_better_pairs"], orderings["pairs"], orderings.get("mean_diff_mse_K2")
+            rows.append(("per seed (same init and batches), Q = 0.1 lower MSE", k > n / 2,
+                         f"{k} of {n} seeds; mean difference {d:+.3f} K²" if d is not None else f"{k} of {n} seeds"))
     return pd.DataFrame([{"paper's claim": c, "holds on the bench": ("–" if h is None else "yes" if h else "no"),
                           "detail": d} for c, h, d in rows])

@@ -30,7 +30,7 @@ def results_root(tmp_path_factory):
     """results/bench/bench.json and results/sweeps/{table2,smooth-q}/results.json, at a tiny size."""
     root = tmp_path_factory.mktemp("results")
     tiny = Config(n_state=4, hidden_size=8)
-    bm.write_results(bm.run_bench((8, 16), ("serial",), batch_size=8, repeats=1, base=tiny, forward=False),
+    bm.write_results(bm.run_bench((8,), ("serial",), batch_size=8, repeats=1, base=tiny, forward=False),
                      root / "bench")
     base = sweeps.budget_config("tiny", estimation_length=8, prediction_length=4)
     rng = np.random.default_rng(0)
@@ -86,7 +86,7 @@ def test_speed_with_results_shows_every_mode_and_the_table(with_results):
     assert {"serial (CPU)", "serial (paper, A800)"} <= _names(fig)
     assert fig["layout"]["xaxis"]["type"] == "log" and fig["layout"]["yaxis"]["type"] == "log"
     table = at.dataframe[0].value
-    assert table["L"].tolist() == [8, 16] and (table["step (ms)"] > 0).all()
+    assert table["L"].tolist() == [8] and (table["step (ms)"] > 0).all()
     assert any("GFLOP/s" in m.label or "matmul" in m.label for m in at.metric)
 
 

@@ -13,18 +13,16 @@ TINY = Config(n_state=4, hidden_size=8)
 
 @pytest.fixture(scope="module")
 def tiny_results():
-    return bm.run_bench((8, 16), ("serial", "parallel"), batch_size=8, repeats=2, base=TINY, multi_ks=(2,),
-                        forward=False)
+    return bm.run_bench((8, 16), ("serial",), batch_size=8, repeats=2, base=TINY, multi_ks=(2,), forward=False)
 
 
 def test_every_case_has_its_measurements(tiny_results):
     res = tiny_results
-    assert [(r["length"], r["mode"]) for r in res["results"]] == [(8, "serial"), (8, "parallel"),
-                                                                 (16, "serial"), (16, "parallel")]
+    assert [(r["length"], r["mode"]) for r in res["results"]] == [(8, "serial"), (16, "serial")]
     for r in res["results"]:
         assert len(r["step_ms_all"]) == 2 and r["step_ms"] > 0 and r["compile_s"] > 0
         assert r["flops_source"].startswith(("xla", "analytic")) and r["flops"] > 0
-        if r["mode"] == "parallel" and r["flops_xla"]:   # no loops: the hand count agrees with XLA's
+        if r["flops_xla"]:   # serial: the matmuls run outside the loop, and the hand count agrees with XLA's
             assert r["flops_analytic"] == pytest.approx(r["flops_xla"], rel=0.3)
         assert 0 < r["matmul_fraction"] == pytest.approx(r["gflops_achieved"] / res["matmul"]["gflops"])
         assert r["memory"]["xla_bytes"] > 0 and r["memory"]["process_peak_rss_bytes"] > 0

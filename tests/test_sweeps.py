@@ -59,7 +59,7 @@ def test_the_papers_own_table_ii_satisfies_the_papers_orderings():
     np.testing.assert_allclose(grid["std"], [[c[1] for c in sweeps.PAPER_TABLE2[p]] for p in sweeps.PHASES_PI])
     o = sweeps.table2_orderings(grid)
     assert o["best_is_small_phase_high_ring"] is True
-    assert o["phase_worse_mean_rings"] == o["phase_worse_std_rings"] == 4
+    assert o["phase_worse_mean_rings"] == o["phase_worse_std_rings"] == o["small_phase_best_rings"] == 4
     assert o["r_max_half_worst_phases"] == o["r_min_better_phases"] == 3
 
 
@@ -70,16 +70,20 @@ def test_orderings_notice_a_broken_claim():
             m["test_rmse_K"] -= 3.0
     o = sweeps.table2_orderings(sweeps.table2_grid(models))
     assert o["best_is_small_phase_high_ring"] is False and o["phase_worse_mean_rings"] == 3
+    assert o["small_phase_best_rings"] == 3
 
 
 def test_smooth_q_summary_mean_variance_and_orderings():
-    models = [{"smooth_q": 0.1, "test_mse_K2": v} for v in (1.0, 1.1, 1.2)] + \
-             [{"smooth_q": 0.0, "test_mse_K2": v} for v in (1.0, 1.4, 1.8)]
+    models = [{"seed": i, "smooth_q": 0.1, "test_mse_K2": v} for i, v in enumerate((1.0, 1.1, 1.2))] + \
+             [{"seed": i, "smooth_q": 0.0, "test_mse_K2": v} for i, v in enumerate((1.0, 1.4, 1.8))]
     s = sweeps.smooth_q_summary(models)
     assert s["0.1"]["mean"] == pytest.approx(1.1) and s["0.1"]["var"] == pytest.approx(0.01)
     assert s["0"]["mean"] == pytest.approx(1.4) and s["0"]["var"] == pytest.approx(0.16)
     assert len(s["0"]["kde"]["x"]) == 200
     assert sweeps.smooth_q_orderings(s) == {"q01_lower_mean": True, "q01_lower_var": True}
+    pairs = sweeps.smooth_q_pairs(models)     # seed 0 ties, seeds 1 and 2 favour Q = 0.1
+    assert (pairs["pairs"], pairs["q01_better_pairs"]) == (3, 2)
+    assert pairs["mean_diff_mse_K2"] == pytest.approx((0.0 - 0.3 - 0.6) / 3)
 
 
 def test_sweep_configs_cover_the_grid():
