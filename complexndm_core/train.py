@@ -20,6 +20,7 @@ from complexndm_core.losses import inference_loss, smoothness_loss_pairs, total_
 from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics
 from complexndm_core.model import apply_model, count_params, forward_pairs, fused_losses, init_params
 from complexndm_core.recurrence import resolve_mode
+from complexndm_core.sharding import auto_train_step
 from complexndm_core import runs
 
 
@@ -214,7 +215,8 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
     status("running", "compiling", **info)
 
     u_all, y_all = jnp.asarray(train_split.u_all), jnp.asarray(train_split.y_all)
-    step_fn = make_train_step(config, optimizer, mode)
+    step_fn, mesh = auto_train_step(config, optimizer, mode, batch)   # data-parallel over local devices
+    info["devices"] = 1 if mesh is None else mesh.size
     predict = make_predict(config, mode)
     rng = np.random.default_rng(config.seed)
 

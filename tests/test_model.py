@@ -52,7 +52,7 @@ def test_forward_matches_numpy(x64, mode):
     p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init_params(jax.random.key(3), TINY))
     y_past = rng.normal(size=(4, 12))
     u = rng.normal(size=(4, 11, 10))
-    y, states = apply_model(p, jnp.asarray(y_past), jnp.asarray(u), TINY, mode=mode)
+    y, states = jax.jit(lambda *a: apply_model(*a, TINY, mode=mode))(p, jnp.asarray(y_past), jnp.asarray(u))
     y_ref, s_ref = numpy_model(p, y_past, u)
     assert y.shape == (4, 11, 4) and states.shape == (4, 12, 6)
     np.testing.assert_allclose(np.asarray(y), y_ref, rtol=1e-10, atol=1e-12)
@@ -99,10 +99,10 @@ def test_total_loss_gradient_is_the_papers_combination(x64, q):
     def total(p):
         return total_loss(*parts(p), cfg.smooth_q)
 
-    l_inf, l_smth = parts(p)
-    g_tot = jax.grad(total)(p)
-    g_inf = jax.grad(lambda p: parts(p)[0])(p)
-    g_smth = jax.grad(lambda p: parts(p)[1])(p)
+    l_inf, l_smth = jax.jit(parts)(p)
+    g_tot = jax.jit(jax.grad(total))(p)
+    g_inf = jax.jit(jax.grad(lambda p: parts(p)[0]))(p)
+    g_smth = jax.jit(jax.grad(lambda p: parts(p)[1]))(p)
     want = jax.tree_util.tree_map(lambda a, b: a + q * (l_inf / l_smth) * b, g_inf, g_smth)
     for a, b in zip(jax.tree_util.tree_leaves(g_tot), jax.tree_util.tree_leaves(want)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-10, atol=1e-12)
@@ -163,10 +163,10 @@ def test_fused_losses_equal_the_unfused_path(x64, length):
         y_hat, x0, xs = forward_pairs(p, y_past, u, "serial")
         return inference_loss(y_hat, y), smoothness_loss_pairs(x0, xs)
 
-    a, b = unfused(p), fused_losses(p, y_past, u, y)
+    a, b = jax.jit(unfused)(p), jax.jit(fused_losses)(p, y_past, u, y)
     np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12)
-    ga = jax.grad(lambda p: total_loss(*unfused(p), 0.1))(p)
-    gb = jax.grad(lambda p: total_loss(*fused_losses(p, y_past, u, y), 0.1))(p)
+    ga = jax.jit(jax.grad(lambda p: total_loss(*unfused(p), 0.1)))(p)
+    gb = jax.jit(jax.grad(lambda p: total_loss(*fused_losses(p, y_past, u, y), 0.1)))(p)
     for x, z in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(z), rtol=1e-9, atol=1e-12)
 

@@ -7,6 +7,8 @@ from complexndm_core import linear_recurrence, resolve_mode
 from complexndm_core.recurrence import mode_table
 
 MODES = ["serial", "parallel", "fused"]
+# jitted, so each test compiles once instead of dispatching every scan level eagerly
+recurrence = jax.jit(linear_recurrence, static_argnames=("mode",))
 
 
 def numpy_loop(lam, u, x0):
@@ -31,7 +33,7 @@ def random_problem(rng, batch, length, n, r=(0.5, 1.0)):
 def test_matches_float64_numpy_loop(x64, mode, batch, length):
     rng = np.random.default_rng(length)
     lam, u, x0 = random_problem(rng, batch, length, 6, r=(0.9, 0.999))
-    got = np.asarray(linear_recurrence(jnp.asarray(lam), jnp.asarray(u), jnp.asarray(x0), mode=mode))
+    got = np.asarray(recurrence(jnp.asarray(lam), jnp.asarray(u), jnp.asarray(x0), mode=mode))
     want = numpy_loop(lam, u, x0)
     assert got.shape == batch + (length + 1, 6)
     assert np.array_equal(got[..., 0, :], x0)
@@ -42,7 +44,7 @@ def test_matches_float64_numpy_loop(x64, mode, batch, length):
 def test_float32_close_to_reference(mode):
     rng = np.random.default_rng(1)
     lam, u, x0 = random_problem(rng, (4,), 300, 8, r=(0.9, 0.99))
-    got = linear_recurrence(jnp.asarray(lam, jnp.complex64), jnp.asarray(u, jnp.complex64),
+    got = recurrence(jnp.asarray(lam, jnp.complex64), jnp.asarray(u, jnp.complex64),
                             jnp.asarray(x0, jnp.complex64), mode=mode)
     assert got.dtype == jnp.complex64
     want = numpy_loop(lam, u, x0)
@@ -65,8 +67,8 @@ def test_gradient_matches_autodiff_of_reference(x64, mode):
     def loss(fn):
         return lambda lam, u, x0: jnp.sum(jnp.real(w * fn(lam, u, x0))) + jnp.sum(jnp.abs(fn(lam, u, x0)) ** 2)
 
-    want = jax.grad(loss(loop), argnums=(0, 1, 2))(lam, u, x0)
-    got = jax.grad(loss(lambda *a: linear_recurrence(*a, mode=mode)), argnums=(0, 1, 2))(lam, u, x0)
+    want = jax.jit(jax.grad(loss(loop), argnums=(0, 1, 2)))(lam, u, x0)
+    got = jax.jit(jax.grad(loss(lambda *a: linear_recurrence(*a, mode=mode)), argnums=(0, 1, 2)))(lam, u, x0)
     for g, w_ in zip(got, want):
         np.testing.assert_allclose(np.asarray(g), np.asarray(w_), rtol=1e-9, atol=1e-9)
 
@@ -74,9 +76,9 @@ def test_gradient_matches_autodiff_of_reference(x64, mode):
 def test_modes_agree_and_auto_picks_by_platform():
     rng = np.random.default_rng(3)
     lam, u, x0 = (jnp.asarray(a, jnp.complex64) for a in random_problem(rng, (2,), 64, 4))
-    a = linear_recurrence(lam, u, x0, mode="serial")
-    b = linear_recurrence(lam, u, x0, mode="parallel")
-    c = linear_recurrence(lam, u, x0, mode="auto")
+    a = recurrence(lam, u, x0, mode="serial")
+    b = recurrence(lam, u, x0, mode="parallel")
+    c = recurrence(lam, u, x0, mode="auto")
     np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-4)
     assert resolve_mode("auto", platform="no-such-platform") == "parallel"
     table = mode_table()
