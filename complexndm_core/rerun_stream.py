@@ -29,7 +29,7 @@ button), :func:`send_to_viewer` (a viewer the user runs), :func:`serve_recording
 the web viewer on 127.0.0.1, for an iframe). The sink is attached before anything is logged.
 
 Loopback only: the SDK's gRPC server is a ``rr.GrpcServerSink(bind_ip="127.0.0.1")``. The SDK's
-``serve_web_viewer`` (0.41) has no bind address and listens on 0.0.0.0, so the web viewer is served by
+``serve_web_viewer`` (0.41) has no bind address and listens on every interface, so the web viewer is served by
 the ``rerun`` binary shipped in the same wheel, ``rerun --serve-web --bind 127.0.0.1`` given the gRPC
 URL (it then hosts the viewer's files only, no second server). That process lives as long as the
 returned ``RecordingStream`` (a ``weakref.finalize`` ends it), or until :func:`stop_serving`.

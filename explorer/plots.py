@@ -170,6 +170,17 @@ def eigen_table_config() -> dict:
 
 # --------------------------------------------------------------------------- trajectories
 
+def play_buttons(frame_ms: int, *, y: float) -> list[dict]:
+    """Play / Pause buttons for a figure with animation frames (Plotly ``updatemenus``)."""
+    pause = {"mode": "immediate", "frame": {"duration": 0, "redraw": False}, "transition": {"duration": 0}}
+    play = {"frame": {"duration": frame_ms, "redraw": False}, "transition": {"duration": 0},
+            "fromcurrent": True, "mode": "immediate"}
+    return [{"type": "buttons", "direction": "left", "x": 0.0, "y": y, "xanchor": "left", "yanchor": "top",
+             "showactive": False, "pad": {"t": 0, "r": 10},
+             "buttons": [{"label": "▶ Play", "method": "animate", "args": [None, play]},
+                         {"label": "❚❚ Pause", "method": "animate", "args": [[None], pause]}]}]
+
+
 def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: float | None = None,
                   r_max: float | None = None, max_phases: Sequence[float] | None = None, trail: int = 6,
                   frame_ms: int = 120, height: int = 480) -> go.Figure:
@@ -224,13 +235,7 @@ def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: floa
     anim = {"mode": "immediate", "frame": {"duration": 0, "redraw": False}, "transition": {"duration": 0}}
     fig.update_layout(
         height=height, margin={"l": 40, "r": 10, "t": 40, "b": 10}, uirevision="spirals",
-        updatemenus=[{"type": "buttons", "direction": "left", "x": 0.0, "y": -0.08, "xanchor": "left",
-                      "yanchor": "top", "showactive": False, "pad": {"t": 0, "r": 10},
-                      "buttons": [
-                          {"label": "▶ Play", "method": "animate",
-                           "args": [None, {"frame": {"duration": frame_ms, "redraw": False},
-                                           "transition": {"duration": 0}, "fromcurrent": True, "mode": "immediate"}]},
-                          {"label": "❚❚ Pause", "method": "animate", "args": [[None], anim]}]}],
+        updatemenus=play_buttons(frame_ms, y=-0.08),
         sliders=[{"active": 0, "x": 0.16, "len": 0.84, "y": -0.08, "yanchor": "top", "pad": {"t": 0},
                   "currentvalue": {"prefix": "t = ", "visible": True, "xanchor": "left",
                                    "font": {"color": "#444", "size": 13}},
@@ -486,13 +491,7 @@ def snapshot_figure(steps: np.ndarray, lam_s: np.ndarray, lam_init: np.ndarray, 
     fig.update_layout(
         margin={"l": 40, "r": 10, "t": 50, "b": 10}, legend={"orientation": "h", "y": 1.0, "yanchor": "bottom",
                                                            "x": 1.0, "xanchor": "right"},
-        updatemenus=[{"type": "buttons", "direction": "left", "x": 0.0, "y": -0.1, "xanchor": "left",
-                      "yanchor": "top", "showactive": False, "pad": {"t": 0, "r": 10},
-                      "buttons": [
-                          {"label": "▶ Play", "method": "animate",
-                           "args": [None, {"frame": {"duration": frame_ms, "redraw": False},
-                                           "transition": {"duration": 0}, "fromcurrent": True, "mode": "immediate"}]},
-                          {"label": "❚❚ Pause", "method": "animate", "args": [[None], anim]}]}],
+        updatemenus=play_buttons(frame_ms, y=-0.1),
         sliders=[{"active": S - 1, "x": 0.2, "len": 0.8, "y": -0.1, "yanchor": "top", "pad": {"t": 0},
                   "currentvalue": {"prefix": "training step ", "visible": True, "xanchor": "left"},
                   "font": {"color": "rgba(0,0,0,0)"}, "ticklen": 2,

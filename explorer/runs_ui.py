@@ -7,7 +7,7 @@ from pathlib import Path
 import streamlit as st
 
 from complexndm_core import runs
-from explorer import jobs
+from explorer import compute, jobs
 
 RUN_PARAM = "run"                  # URL query parameter naming the current run
 CURRENT_KEY = "explorer_run"       # session state: the run the run pages show (a folder name)
@@ -81,6 +81,22 @@ def pick_run(key: str, *, label: str = "Run", container=None) -> runs.Run | None
                     on_change=_on_pick, args=(key,),
                     help=f"Run folders under {runs_dir()} (set COMPLEXNDM_RUNS_DIR to use another).")
     return by_name[st.session_state[key]]
+
+
+def pick_run_checkpoint_profile(prefix: str):
+    """The row of pickers the run pages share: run, checkpoint and profile, in three columns.
+
+    Stops the script (with an info box) when there is no run. Returns ``(run, which, config,
+    profile_id)``; reading the run may raise ``CheckpointError``, ``DataError``, ``ValueError`` or
+    ``OSError``, which the page turns into an error box."""
+    top = st.columns([3, 2, 1])
+    run = pick_run(f"{prefix}_run", container=top[0])
+    if run is None:
+        st.stop()
+    which = pick_checkpoint(run, f"{prefix}_which", container=top[1])
+    config = run.config()
+    pid = pick_profile(config, compute.profile_ids(run.data_info()), f"{prefix}_profile", container=top[2])
+    return run, which, config, pid
 
 
 def pick_checkpoint(run: runs.Run, key: str, container=None) -> str:

@@ -19,19 +19,13 @@ st.markdown(
     r"from each initial eigenvalue to the learned one. **Click an eigenvalue** to highlight its row and see its "
     r"mode's contribution to each temperature.")
 
-top = st.columns([3, 2, 1])
-run = runs_ui.pick_run("eig_run", container=top[0])
-if run is None:
-    st.stop()
 try:
-    which = runs_ui.pick_checkpoint(run, "eig_which", container=top[1])
-    config = run.config()
-    pid = runs_ui.pick_profile(config, compute.profile_ids(run.data_info()), "eig_profile", container=top[2])
+    run, which, config, pid = runs_ui.pick_run_checkpoint_profile("eig")
     stamp = runs_ui.stamp(run, which)
     eig = compute.run_eigen(str(run.path), which, stamp, state.dt_s(), pid)
     prof = compute.run_profile(str(run.path), which, stamp, pid)
 except (CheckpointError, DataError, ValueError, OSError) as err:
-    st.error(f"Cannot read run {run.path.name}: {err}", icon=":material/error:")
+    st.error(f"Cannot read the selected run: {err}", icon=":material/error:")
     st.stop()
 
 rows, n = eig.rows, len(eig.rows["index"])

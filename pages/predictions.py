@@ -13,17 +13,11 @@ st.markdown(
     "alone. Below, estimates against measurements for the four temperatures over the whole profile (as Fig. 8 for "
     "profile 65), the error, and the metrics of Table III.")
 
-top = st.columns([3, 2, 1])
-run = runs_ui.pick_run("pred_run", container=top[0])
-if run is None:
-    st.stop()
 try:
-    which = runs_ui.pick_checkpoint(run, "pred_which", container=top[1])
-    config = run.config()
-    pid = runs_ui.pick_profile(config, compute.profile_ids(run.data_info()), "pred_profile", container=top[2])
+    run, which, config, pid = runs_ui.pick_run_checkpoint_profile("pred")
     prof = compute.run_profile(str(run.path), which, runs_ui.stamp(run, which), pid)
 except (CheckpointError, DataError, ValueError, OSError) as err:
-    st.error(f"Cannot estimate with run {run.path.name}: {err}", icon=":material/error:")
+    st.error(f"Cannot estimate with the selected run: {err}", icon=":material/error:")
     st.stop()
 
 T = len(prof.hours)

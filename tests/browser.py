@@ -4,7 +4,7 @@
 whose runs folder ``browser_runs`` is test-output/browser/runs, emptied and seeded with one tiny run)
 and ``browser_page`` (a fresh page on that app). A new explorer page joins the browser test with one
 line in :data:`PAGES`; ``choose``, ``toggle``, ``wait_text``, ``selectbox_value`` and ``click_point``
-drive widgets and charts. Chromium is Debian's ``/usr/bin/chromium`` (never ``playwright install``); when
+drive widgets and charts. Chromium is Debian's ``/usr/bin/chromium`` (Playwright never downloads a browser of its own here); when
 it is missing the tests skip, unless ``COMPLEXNDM_REQUIRE_BROWSER=1`` (set by CI) makes them fail.
 """
 from __future__ import annotations

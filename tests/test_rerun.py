@@ -1,5 +1,6 @@
 """Rerun recordings: what the CLI writes is read back (entities, one row per model step, values),
 the fresh-model path, the training logger, the loopback-only served viewer, a running viewer."""
+import ipaddress
 import socket
 import subprocess
 import time
@@ -289,7 +290,7 @@ def _non_loopback_ipv4() -> str | None:
             ip = s.getsockname()[0]
     except OSError:
         return None
-    return None if ip.startswith("127.") or ip == "0.0.0.0" else ip
+    return None if ipaddress.ip_address(ip).is_loopback or ipaddress.ip_address(ip).is_unspecified else ip
 
 
 def _refused(host: str, port: int) -> bool:
@@ -346,7 +347,7 @@ def test_served_viewer_is_on_loopback_only_and_serves_the_recording(tmp_path):
         with urllib.request.urlopen(url, timeout=5) as r:                       # the web viewer's page
             assert r.status == 200 and b"<html" in r.read(4096).lower()
         ip = _non_loopback_ipv4()
-        if ip is not None:                                                       # not bound to 0.0.0.0
+        if ip is not None:                                                       # not bound to every interface
             assert _refused(ip, page.port) and _refused(ip, g.port)
         # the gRPC server holds the recording: pull it with a second client
         pulled = tmp_path / "pulled.rrd"
