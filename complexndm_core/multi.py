@@ -40,7 +40,7 @@ from complexndm_core.losses import inference_loss, smoothness_loss_pairs
 from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics
 from complexndm_core.model import apply_model, count_params, forward_pairs, init_params
 from complexndm_core.recurrence import resolve_mode
-from complexndm_core.train import chunked_starts
+from complexndm_core.train import chunked_starts, epoch_plan
 
 PER_MODEL_FIELDS = ("seed", "r_min", "r_max", "max_phase", "smooth_q")   # may differ between models
 ORDERS = ("per_model", "shared")
@@ -241,9 +241,7 @@ def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks
 
     train_split = dataset.train
     n_train = len(train_split.starts)
-    batch = min(config.batch_size, n_train)
-    steps_per_epoch = max(1, n_train // batch)
-    total_steps = steps_per_epoch * config.epochs
+    batch, steps_per_epoch, total_steps = epoch_plan(n_train, config.batch_size, config.epochs)
 
     params = init_many(keys, configs)
     optimizer = make_optimizer(config, total_steps)

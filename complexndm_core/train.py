@@ -58,6 +58,14 @@ def device_info() -> dict:
             "host": platform.processor() or platform.machine()}
 
 
+def epoch_plan(n_windows: int, batch_size: int, epochs: int) -> tuple[int, int, int]:
+    """``(batch, steps_per_epoch, total_steps)``: full batches only (a split smaller than one batch
+    is one batch), so every step has one shape."""
+    batch = min(batch_size, n_windows)
+    steps_per_epoch = max(1, n_windows // batch)
+    return batch, steps_per_epoch, steps_per_epoch * epochs
+
+
 def make_schedule(config: Config, total_steps: int) -> optax.Schedule:
     """Linear warm-up from ``init_lr`` to ``peak_lr`` over ``warmup_frac`` of the steps, then cosine to ``end_lr``."""
     warmup = int(round(config.warmup_frac * total_steps))
@@ -192,9 +200,7 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
 
     train_split = dataset.train
     n_train = len(train_split.starts)
-    batch = min(config.batch_size, n_train)
-    steps_per_epoch = max(1, n_train // batch)
-    total_steps = steps_per_epoch * config.epochs
+    batch, steps_per_epoch, total_steps = epoch_plan(n_train, config.batch_size, config.epochs)
 
     params = init_params(key, config)
     schedule = make_schedule(config, total_steps)
