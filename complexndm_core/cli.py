@@ -126,7 +126,7 @@ def add_bench_sweep_parsers(sub) -> None:
     b.add_argument("--budget-s", type=float, default=None,
                    help="wall-clock budget in seconds: cases that would overrun it are skipped (default: none)")
     b.add_argument("--multi", type=int, nargs="*", default=None, metavar="K",
-                   help=f"also time K models in one vmapped step against K single steps "
+                   help=f"also time K models in one step against K single steps "
                         f"(no values: {' '.join(map(str, MULTI_KS))})")
     b.add_argument("--multi-batch-size", type=int, default=None, help="batch of the K-models timing (default: --batch-size)")
     b.add_argument("--no-forward", action="store_true", help="skip timing the forward pass alone")
@@ -138,7 +138,7 @@ def add_bench_sweep_parsers(sub) -> None:
     b.add_argument("--no-progress", action="store_true", help="print nothing but the final table")
 
     w = sub.add_parser("sweep", help="the paper's experiments: Table II (ring grid) or Fig. 9 (Q = 0 against 0.1)",
-                       description="Train many models together (vmapped) over seeds: 'table2' is the 3 x 4 grid of "
+                       description="Train many models together (one step for all) over seeds: 'table2' is the 3 x 4 grid of "
                                    "max phase by magnitude range (test RMSE mean ± std), 'smooth-q' compares Q = 0 "
                                    "and Q = 0.1 (test MSE distributions and their KDE). The default budget fits a "
                                    "2-core CPU; --paper-budget is the paper's (300 epochs, batch 1024, 200k windows).")
@@ -154,7 +154,7 @@ def add_bench_sweep_parsers(sub) -> None:
     budget.add_argument("--paper-budget", action="store_true",
                         help="the paper's budget: 300 epochs, batch 1024, 200k windows, peak lr 2e-4 (for a GPU)")
     budget.add_argument("--tiny", action="store_true", help="a seconds-long smoke run (tiny model, 1 epoch)")
-    w.add_argument("--chunk", type=int, default=None, help="models per vmapped step (default: 12)")
+    w.add_argument("--chunk", type=int, default=None, help="models per step (default: 12)")
     w.add_argument("--order", choices=["per_model", "shared"], default="per_model",
                    help="batch order: each model its own seed's (as separate runs) or all the first's (default: per_model)")
     w.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -334,6 +334,9 @@ def main(argv=None) -> int:
     from complexndm_core.runs import CheckpointError
 
     args = build_parser().parse_args(argv)
+    from complexndm_core.sharding import use_cpu_cores
+
+    use_cpu_cores()   # one JAX device per CPU core (JAX_NUM_CPU_DEVICES=1 keeps one)
     signal.signal(signal.SIGTERM, _sigterm)
     try:
         return COMMANDS[args.command](args)

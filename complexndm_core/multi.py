@@ -1,4 +1,9 @@
-"""Many complexNDMs at once: ``K`` models trained in one jitted, ``vmap``-ed step.
+"""Many complexNDMs at once: ``K`` models trained in one jitted step.
+
+The step runs the models as one ``vmap``-ed computation, or one after another inside the step
+(``lax.map``), whichever is faster on the device (:func:`resolve_batching`), and splits them over
+the local devices when there are several (:func:`model_mesh`): on a CPU with one JAX device per
+core (``sharding.use_cpu_cores``) each core trains ``K / n`` of them.
 
 Every model has its own initialisation (``seed``), eigenvalue prior (``r_min``, ``r_max``,
 ``max_phase``) and smoothness weight ``smooth_q``; everything else (shapes, learning-rate schedule,
@@ -44,6 +49,8 @@ from complexndm_core.train import chunked_starts, epoch_plan
 
 PER_MODEL_FIELDS = ("seed", "r_min", "r_max", "max_phase", "smooth_q")   # may differ between models
 ORDERS = ("per_model", "shared")
+BATCHINGS = ("auto", "vmap", "map")
+MAP_MIN_BATCH = 256   # windows per model from which models run one after another on a CPU (measured)
 
 
 # --------------------------------------------------------------------------- configs and init
@@ -117,7 +124,35 @@ def _expand_to(mask: jax.Array, x: jax.Array) -> jax.Array:
     return mask.reshape(mask.shape + (1,) * (x.ndim - 1))
 
 
-def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mode: str, order: str = "per_model"):
+def resolve_batching(batching: str, batch_size: int, platform: str | None = None) -> str:
+    """``auto`` -> ``map`` on a CPU for batches of :data:`MAP_MIN_BATCH` windows or more, else ``vmap``.
+
+    On a CPU a ``vmap``-ed model's batched kernels run slower than the plain ones when each model's
+    batch is large (batch 1024, L = 128, one core: 223 ms a step against 127 ms mapped and 125 ms
+    alone; 8 models on 2 per-core devices: 800-850 ms against 740-800 ms; batch 256: 260-290 ms
+    against 215-270 ms); at small batches one batched kernel beats many small ones (batch 64,
+    12 models on 2 devices: 68-88 ms against 99-124 ms). On a GPU one wide ``vmap`` kernel fills the
+    device where one model's does not.
+    """
+    if batching not in BATCHINGS:
+        raise ValueError(f"batching must be one of {', '.join(BATCHINGS)} (got {batching!r})")
+    if batching != "auto":
+        return batching
+    cpu = (platform or jax.default_backend()) == "cpu"
+    return "map" if cpu and batch_size >= MAP_MIN_BATCH else "vmap"
+
+
+def model_mesh(k_models: int):
+    """A one-axis mesh over the local devices to split ``k_models`` over, or ``None`` where there
+    is one device or the models do not split evenly."""
+    from complexndm_core.sharding import data_mesh
+
+    n = jax.local_device_count()
+    return data_mesh(jax.local_devices()) if n > 1 and k_models % n == 0 else None
+
+
+def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mode: str, order: str = "per_model",
+                    batching: str = "auto", mesh=None):
     """Jitted ``step(params, opt_state, u_all, y_all, starts, q, active) -> (params, opt_state, metrics, ok)``.
 
     ``params``, ``opt_state``: stacked ``(K, ...)``; ``u_all (T, n_in)``, ``y_all (T, n_out)``
@@ -125,6 +160,12 @@ def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mod
     ``q (K,)`` float32; ``active (K,)`` bool. ``metrics`` are ``(K,)`` arrays (loss, l_inf, l_smth,
     grad_norm); ``ok = active & isfinite(loss)``, and a model that is not ``ok`` keeps its parameters
     and optimizer state.
+
+    ``batching``: ``vmap`` runs the K models as one batched computation, ``map`` one after another
+    inside the step (``lax.map``), ``auto`` picks by device and batch size (:func:`resolve_batching`); the results
+    are the same. ``mesh`` (see :func:`model_mesh`): the models are split over its devices
+    (``jax.shard_map`` over the leading axis, ``K`` a multiple of the device count), each device
+    training its own ``K / n``.
     """
     if order not in ORDERS:
         raise ValueError(f"order must be one of {', '.join(ORDERS)} (got {order!r})")
@@ -137,19 +178,32 @@ def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mod
             params = optax.apply_updates(params, updates)
         return params, opt_state, {"loss": loss, **aux, "grad_norm": optax.tree.norm(grads)}
 
+    def models(params, opt_state, y_past, u, y, q, shared: bool):
+        if resolve_batching(batching, u.shape[-3]) == "vmap":      # u: ([K,] B, L, n_inputs)
+            d = None if shared else 0
+            return jax.vmap(one, in_axes=(0, 0, d, d, d, 0))(params, opt_state, y_past, u, y, q)
+        if shared:
+            return jax.lax.map(lambda a: one(a[0], a[1], y_past, u, y, a[2]), (params, opt_state, q))
+        return jax.lax.map(lambda a: one(*a), (params, opt_state, y_past, u, y, q))
+
     def step(params, opt_state, u_all, y_all, starts, q, active):
         if order == "shared":
             y_past, u, y = gather_windows(u_all, y_all, starts, P, L)
-            data_axes = None
         else:
             y_past, u, y = jax.vmap(lambda s: gather_windows(u_all, y_all, s, P, L))(starts)
-            data_axes = 0
-        new_p, new_s, m = jax.vmap(one, in_axes=(0, 0, data_axes, data_axes, data_axes, 0))(
-            params, opt_state, y_past, u, y, q)
+        new_p, new_s, m = models(params, opt_state, y_past, u, y, q, order == "shared")
         ok = jnp.logical_and(active, jnp.isfinite(m["loss"]))
         keep = lambda n, o: jnp.where(_expand_to(ok, n), n, o)
         return (jax.tree_util.tree_map(keep, new_p, params), jax.tree_util.tree_map(keep, new_s, opt_state), m, ok)
 
+    if mesh is not None:
+        from jax.sharding import PartitionSpec
+
+        from complexndm_core.sharding import AXIS
+
+        k, rep = PartitionSpec(AXIS), PartitionSpec()
+        step = jax.shard_map(step, mesh=mesh, in_specs=(k, k, rep, rep, rep if order == "shared" else k, k, k),
+                             out_specs=(k, k, k, k), check_vma=False)
     return jax.jit(step, donate_argnums=(0, 1))
 
 
@@ -210,7 +264,7 @@ def _batch_starts(split: Split, rngs, batch: int, steps_per_epoch: int, order: s
 
 
 def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks=(), progress: bool = True,
-               keys=None, desc: str = "train") -> list[ModelResult]:
+               keys=None, desc: str = "train", batching: str = "auto") -> list[ModelResult]:
     """Train ``len(configs)`` models together on ``dataset`` (see the module docstring).
 
     The loop is ``train.train``'s: ``min(batch_size, n_train)`` windows per step,
@@ -218,7 +272,8 @@ def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks
     validation RMSE after each epoch, test metrics of the parameters with the best validation RMSE.
     ``keys[k]`` defaults to ``jax.random.key(configs[k].seed)``. ``callbacks`` are
     ``train.Callback`` objects: ``on_phase``, ``on_step`` (record with ``(K,)`` lists),
-    ``on_epoch`` (``val_rmse_K`` a list), ``on_end`` and ``should_stop``.
+    ``on_epoch`` (``val_rmse_K`` a list), ``on_end`` and ``should_stop``. ``batching``: see
+    :func:`make_multi_step`; the models are split over the local devices where they split evenly.
 
     Returns one :class:`ModelResult` per config, in order.
     """
@@ -243,21 +298,25 @@ def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks
     n_train = len(train_split.starts)
     batch, steps_per_epoch, total_steps = epoch_plan(n_train, config.batch_size, config.epochs)
 
+    mesh = model_mesh(k_models)
+    put = _placer(mesh)
     params = init_many(keys, configs)
     optimizer = make_optimizer(config, total_steps)
     opt_state = jax.vmap(optimizer.init)(params)
-    q = smooth_qs(configs)
+    params, opt_state = put(params), put(opt_state)
+    q = put(smooth_qs(configs))
     u_all, y_all = jnp.asarray(train_split.u_all), jnp.asarray(train_split.y_all)
-    step_fn = make_multi_step(config, optimizer, mode, order)
+    step_fn = make_multi_step(config, optimizer, mode, order, batching, mesh)
     predict = make_multi_predict(config, mode)
     rngs = [np.random.default_rng(c.seed) for c in configs]
     if order == "shared":
         rngs = rngs[:1]
 
     info = {"models": k_models, "total_steps": total_steps, "steps_per_epoch": steps_per_epoch,
-            "batch_size": batch, "mode": mode, "order": order}
+            "batch_size": batch, "mode": mode, "order": order, "batching": resolve_batching(batching, batch),
+            "devices": 1 if mesh is None else mesh.devices.size}
     emit("on_phase", "compiling", info)
-    active = jnp.ones((k_models,), bool)
+    active = put(jnp.ones((k_models,), bool))
     best = jax.tree_util.tree_map(np.array, params)
     best_val = np.full(k_models, np.inf)
     histories = [[] for _ in configs]
@@ -274,8 +333,9 @@ def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks
                 if any(cb.should_stop() for cb in callbacks):
                     stopped = True
                     break
-                params, opt_state, m, ok = step_fn(params, opt_state, u_all, y_all, jnp.asarray(epoch_starts[i]),
-                                                   q, active)
+                starts = jnp.asarray(epoch_starts[i])
+                params, opt_state, m, ok = step_fn(params, opt_state, u_all, y_all,
+                                                   starts if order == "shared" else put(starts), q, active)
                 if step == 0:
                     info["compile_and_first_step_s"] = time.perf_counter() - t0
                     emit("on_phase", "training", info)
@@ -327,15 +387,29 @@ def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks
     return results
 
 
+def _placer(mesh):
+    """``put(tree)``: every leaf split over ``mesh`` along its leading (model) axis; identity without a mesh."""
+    if mesh is None:
+        return lambda tree: tree
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    from complexndm_core.sharding import AXIS
+
+    sharding = NamedSharding(mesh, PartitionSpec(AXIS))
+    return lambda tree: jax.device_put(tree, sharding)
+
+
 def _expand_np(mask: np.ndarray, x: np.ndarray) -> np.ndarray:
     return mask.reshape(mask.shape + (1,) * (np.ndim(x) - 1))
 
 
 # --------------------------------------------------------------------------- timing
 
-def time_multi_step(config: Config, k: int, *, repeats: int = 10, key: jax.Array, order: str = "per_model") -> dict:
-    """Compile and time the vmapped step of ``k`` copies of ``config`` (different seeds) on random
-    windows: ``{"k", "compile_s", "step_ms" (median of ``repeats``), "step_ms_all", "memory"}``."""
+def time_multi_step(config: Config, k: int, *, repeats: int = 10, key: jax.Array, order: str = "per_model",
+                    batching: str = "auto") -> dict:
+    """Compile and time the step of ``k`` copies of ``config`` (different seeds) on random windows, as
+    :func:`train_many` runs it (models split over the local devices where they split evenly):
+    ``{"k", "batching", "devices", "compile_s", "step_ms" (median of ``repeats``), "step_ms_all", "memory"}``."""
     from complexndm_core.benchmark import WARMUP, memory_report, random_series, time_calls
     from complexndm_core.train import make_optimizer
 
@@ -346,9 +420,14 @@ def time_multi_step(config: Config, k: int, *, repeats: int = 10, key: jax.Array
     opt_state = jax.vmap(optimizer.init)(params)
     u_all, y_all, starts = random_series(jax.random.fold_in(key, 99_999), config, k * config.batch_size)
     starts = starts.reshape(k, config.batch_size) if order == "per_model" else starts[:config.batch_size]
-    q, active = smooth_qs(configs), jnp.ones((k,), bool)
+    mesh = model_mesh(k)
+    put = _placer(mesh)
+    params, opt_state = put(params), put(opt_state)
+    q, active = put(smooth_qs(configs)), put(jnp.ones((k,), bool))
+    if order == "per_model":
+        starts = put(starts)
     t0 = time.perf_counter()
-    compiled = make_multi_step(config, optimizer, mode, order).lower(
+    compiled = make_multi_step(config, optimizer, mode, order, batching, mesh).lower(
         params, opt_state, u_all, y_all, starts, q, active).compile()
     compile_s = time.perf_counter() - t0
     st = {"p": params, "s": opt_state}
@@ -359,5 +438,7 @@ def time_multi_step(config: Config, k: int, *, repeats: int = 10, key: jax.Array
 
     time_calls(one, WARMUP)
     times = time_calls(one, repeats)
-    return {"k": k, "compile_s": compile_s, "step_ms": 1e3 * statistics.median(times),
+    return {"k": k, "batching": resolve_batching(batching, config.batch_size),
+            "devices": 1 if mesh is None else mesh.devices.size,
+            "compile_s": compile_s, "step_ms": 1e3 * statistics.median(times),
             "step_ms_all": [1e3 * t for t in times], "memory": memory_report(compiled)}

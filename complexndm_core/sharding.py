@@ -14,9 +14,14 @@ them spans the cluster and each process feeds its own slice of the batch
 (``jax.make_array_from_process_local_data``). Nothing else changes.
 
 On a CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (set before JAX is imported) gives
-``N`` virtual devices, which is how the tests check this module.
+``N`` virtual devices, which is how the tests check this module. The CLI and the app call
+:func:`use_cpu_cores` first, so a CPU host has one device per core: a step split over per-core devices
+runs faster than one device whose every small kernel is split over the cores' threads (measured in
+the benchmark's notes; on 2 cores, batch 1024: about 115 ms against 150-250 ms per step).
 """
 from __future__ import annotations
+
+import os
 
 import jax
 import numpy as np
@@ -25,6 +30,38 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from complexndm_core.config import Config
 
 AXIS = "data"   # name of the mesh axis the batch is split over
+MIN_DEVICE_BATCH = 128   # windows per device below which one device is faster than a split batch (2-core CPU)
+
+
+def cpu_cores() -> int:
+    """The number of CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def use_cpu_cores(n: int | None = None) -> int | None:
+    """Give JAX ``n`` CPU devices (default: one per core), so that training on a CPU splits each
+    batch over the cores (:func:`auto_train_step`) and the K-model trainer splits its models.
+
+    Only an entry point calls this (the CLI, the app, the benchmark scripts), before JAX's first
+    computation. It changes nothing, and returns ``None``, where the user already chose a count
+    (``--xla_force_host_platform_device_count`` in ``XLA_FLAGS``, or ``JAX_NUM_CPU_DEVICES``), where
+    there is one core, or where JAX has already started (its device count is fixed from then on).
+    Returns the count it set. A GPU, when JAX has one, stays the default device either way.
+    """
+    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "") \
+            or os.environ.get("JAX_NUM_CPU_DEVICES") or jax.config.jax_num_cpu_devices > 0:
+        return None
+    n = cpu_cores() if n is None else int(n)
+    if n <= 1:
+        return None
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:      # JAX already ran something: its devices are fixed
+        return None
+    return n
 
 
 def data_mesh(devices=None) -> Mesh:
@@ -124,15 +161,22 @@ def make_sharded_train_step(config: Config, optimizer, mode: str, mesh: Mesh):
     return jax.jit(sharded, donate_argnums=(0, 1))
 
 
+def split_batch(batch: int, n_devices: int | None = None) -> bool:
+    """Whether a batch of ``batch`` windows is split over the local devices: there are several, it
+    splits evenly, and each device gets at least :data:`MIN_DEVICE_BATCH` windows (below that the
+    split costs more than it saves: batch 64 on 2 CPU devices took 35 ms against 25 ms on one)."""
+    n = jax.local_device_count() if n_devices is None else n_devices
+    return n > 1 and batch % n == 0 and batch // n >= MIN_DEVICE_BATCH
+
+
 def auto_train_step(config: Config, optimizer, mode: str, batch_size: int | None = None):
-    """What a trainer should call: the sharded step over every local device when there are several
-    and the batch splits evenly over them, else the one-device ``train.make_train_step``.
+    """What a trainer should call: the sharded step over every local device where
+    :func:`split_batch` says so, else the one-device ``train.make_train_step``.
     Returns ``(step, mesh or None)``."""
     from complexndm_core.train import make_train_step
 
     batch = config.batch_size if batch_size is None else batch_size
-    n = jax.local_device_count()
-    if n > 1 and batch % n == 0:
+    if split_batch(batch):
         mesh = data_mesh(jax.local_devices())
         return make_sharded_train_step(config, optimizer, mode, mesh), mesh
     return make_train_step(config, optimizer, mode), None

@@ -53,7 +53,7 @@ BUDGETS = {
     "tiny": {"epochs": 1, "batch_size": 16, "num_samples": 48, "estimation_length": 16, "hidden_size": 8,
              "n_state": 8, "peak_lr": 3e-3},
 }
-DEFAULT_CHUNK = 12   # models per vmapped step (one seed of Table II)
+DEFAULT_CHUNK = 12   # models per step (one seed of Table II)
 
 
 # --------------------------------------------------------------------------- configs
@@ -259,7 +259,7 @@ def summarise(kind: str, models: list[dict]) -> dict:
 def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int = DEFAULT_CHUNK,
               order: str = "per_model", progress: bool = True, frame=None, budget: str = "custom",
               dataset=None) -> dict:
-    """Train every model of sweep ``name`` in vmapped chunks of ``chunk`` models and write ``out``.
+    """Train every model of sweep ``name`` in chunks of ``chunk`` models trained together and write ``out``.
 
     ``info`` is :func:`experiment.data_info_for`'s record (``frame``/``dataset`` skip rebuilding the
     data). Returns the results object that ``out/results.json`` holds.

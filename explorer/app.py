@@ -5,9 +5,13 @@ and the sidebar widgets every page shares (model step, JAX device). A new page i
 """
 from pathlib import Path
 
-import streamlit as st
+from complexndm_core.sharding import use_cpu_cores
 
-from explorer import state
+use_cpu_cores()   # before any JAX computation: one device per CPU core for training (a no-op on reruns)
+
+import streamlit as st  # noqa: E402
+
+from explorer import state  # noqa: E402
 
 PAGES_DIR = Path(__file__).resolve().parent.parent / "pages"
 

@@ -38,7 +38,9 @@ def dt_s() -> float:
 def device_label() -> str:
     """The device JAX computes on: the accelerator's name (e.g. ``NVIDIA H100 80GB HBM3``) or ``CPU``."""
     dev = jax.devices()[0]
-    return "CPU" if dev.platform == "cpu" else str(dev.device_kind)
+    name = "CPU" if dev.platform == "cpu" else str(dev.device_kind)
+    n = jax.local_device_count()
+    return f"{name} × {n}" if n > 1 else name
 
 
 # --------------------------------------------------------------------------- pages

@@ -4,6 +4,9 @@ import pytest
 # Catch a complex value silently turning real, and accidental broadcasting.
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 jax.config.update("jax_numpy_rank_promotion", "raise")
+# Start JAX now, so the device count of this process is its default whichever test runs first (the CLI
+# and the app ask for one device per core before JAX starts); two-device runs live in subprocesses.
+jax.devices()
 
 
 @pytest.fixture

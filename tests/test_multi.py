@@ -1,4 +1,4 @@
-"""K models in one vmapped step (complexndm_core.multi) against training each alone with train.train."""
+"""K models in one step (complexndm_core.multi, vmapped or mapped) against training each alone with train.train."""
 import math
 
 import jax
@@ -107,7 +107,8 @@ def test_loss_with_a_traced_q_is_the_training_loss(q, mode, dataset):
     assert float(aux["l_smth"]) == pytest.approx(float(ref_aux["l_smth"]), rel=1e-6)
 
 
-def test_a_model_whose_loss_is_nan_keeps_its_parameters_and_the_others_train(dataset):
+@pytest.mark.parametrize("batching", ["vmap", "map"])
+def test_a_model_whose_loss_is_nan_keeps_its_parameters_and_the_others_train(dataset, batching):
     from complexndm_core.train import make_optimizer
 
     configs = [TINY.replace(seed=0), TINY.replace(seed=1)]
@@ -116,7 +117,7 @@ def test_a_model_whose_loss_is_nan_keeps_its_parameters_and_the_others_train(dat
     before = jax.tree_util.tree_map(np.array, params)
     optimizer = make_optimizer(TINY, 10)
     opt_state = jax.vmap(optimizer.init)(params)
-    step = multi.make_multi_step(TINY, optimizer, "serial", "shared")
+    step = multi.make_multi_step(TINY, optimizer, "serial", "shared", batching)
     starts = jnp.asarray(dataset.train.starts[:TINY.batch_size], jnp.int32)
     params, opt_state, m, ok = step(params, opt_state, jnp.asarray(dataset.train.u_all),
                                     jnp.asarray(dataset.train.y_all), starts, multi.smooth_qs(configs),
@@ -125,3 +126,39 @@ def test_a_model_whose_loss_is_nan_keeps_its_parameters_and_the_others_train(dat
     assert np.isfinite(float(m["loss"][0])) and not np.isfinite(float(m["loss"][1]))
     np.testing.assert_array_equal(np.asarray(params["fu"]["out"]["w_re"][1]), before["fu"]["out"]["w_re"][1])
     assert not np.array_equal(np.asarray(params["fu"]["out"]["w_re"][0]), before["fu"]["out"]["w_re"][0])
+
+
+@pytest.mark.parametrize("order", ["per_model", "shared"])
+def test_vmap_and_map_batching_give_the_same_steps(order, dataset):
+    from complexndm_core.train import make_optimizer
+
+    configs = [TINY.replace(seed=0, smooth_q=0.2), TINY.replace(seed=1, smooth_q=0.0, max_phase=2.0)]
+    optimizer = make_optimizer(TINY, 10)
+    u_all, y_all = jnp.asarray(dataset.train.u_all), jnp.asarray(dataset.train.y_all)
+    starts = np.asarray(dataset.train.starts[:3 * 2 * TINY.batch_size], np.int32).reshape(3, 2, TINY.batch_size)
+    got = {}
+    for batching in ("vmap", "map"):
+        params = multi.init_many([jax.random.key(0), jax.random.key(1)], configs)
+        opt_state = jax.vmap(optimizer.init)(params)
+        step = multi.make_multi_step(TINY, optimizer, "fused", order, batching)
+        losses = []
+        for s in starts:
+            params, opt_state, m, ok = step(params, opt_state, u_all, y_all,
+                                            jnp.asarray(s[0] if order == "shared" else s),
+                                            multi.smooth_qs(configs), jnp.ones((2,), bool))
+            losses.append(np.asarray(m["loss"]))
+        got[batching] = (np.stack(losses), params)
+    np.testing.assert_allclose(got["vmap"][0], got["map"][0], rtol=1e-5, atol=1e-7)
+    assert not np.allclose(got["map"][0][:, 0], got["map"][0][:, 1])
+    for a, b in zip(jax.tree_util.tree_leaves(got["vmap"][1]), jax.tree_util.tree_leaves(got["map"][1])):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
+
+
+def test_batching_is_map_for_large_batches_on_a_cpu_and_vmap_otherwise():
+    big, small = multi.MAP_MIN_BATCH, multi.MAP_MIN_BATCH - 1
+    assert multi.resolve_batching("auto", big, "cpu") == "map"
+    assert multi.resolve_batching("auto", small, "cpu") == "vmap"
+    assert multi.resolve_batching("auto", big, "gpu") == "vmap"
+    assert multi.resolve_batching("vmap", big, "cpu") == "vmap"
+    with pytest.raises(ValueError, match="batching must be one of"):
+        multi.resolve_batching("pmap", big)

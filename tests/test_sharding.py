@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -50,6 +51,33 @@ for q, mode in ((0.1, "fused"), (0.0, "serial")):
                zip(jax.tree_util.tree_leaves(p1), jax.tree_util.tree_leaves(p2)))
     out[str(q)] = {"one": l1, "sharded": l2, "param_diff": diff, "param_moved": moved,
                    "param_sharding": str(jax.tree_util.tree_leaves(p2)[0].sharding.spec)}
+# K models split over the two devices (one model each) against the same step on one device
+from complexndm_core import multi
+c = Config(n_state=8, hidden_size=16, estimation_length=16, batch_size=32, mode="fused", peak_lr=1e-2,
+           warmup_frac=0.0)
+configs = [c.replace(seed=1, smooth_q=0.1), c.replace(seed=2, smooth_q=0.0, r_min=0.2)]
+opt = make_optimizer(c, 10)
+u_all, y_all, starts = random_series(jax.random.key(2), c, 3 * 2 * c.batch_size)
+starts = starts.reshape(3, 2, c.batch_size)
+out["model_mesh"] = multi.model_mesh(2) is not None
+out["odd_models_mesh"] = multi.model_mesh(3) is not None
+runs = {}
+for name, mesh_k in (("one", None), ("split", multi.model_mesh(2))):
+    put = multi._placer(mesh_k)
+    p = put(multi.init_many([jax.random.key(1), jax.random.key(2)], configs))
+    s = put(jax.vmap(opt.init)(p))
+    q, active = put(multi.smooth_qs(configs)), put(jnp.ones((2,), bool))
+    step = multi.make_multi_step(c, opt, "fused", "per_model", "map", mesh_k)
+    losses = []
+    for i in range(3):
+        p, s, m, ok = step(p, s, u_all, y_all, put(jnp.asarray(starts[i])), q, active)
+        losses.append(np.asarray(m["loss"]).tolist())
+    runs[name] = (losses, p)
+out["models"] = {"one": runs["one"][0], "split": runs["split"][0],
+                 "param_diff": max(float(jnp.max(jnp.abs(a - b))) for a, b in
+                                   zip(jax.tree_util.tree_leaves(runs["one"][1]),
+                                       jax.tree_util.tree_leaves(runs["split"][1]))),
+                 "devices_used": len(jax.tree_util.tree_leaves(runs["split"][1])[0].sharding.device_set)}
 try:
     sharding.shard_batch(jnp.zeros((33,), jnp.int32), mesh)
     out["odd_batch"] = "accepted"
@@ -80,6 +108,51 @@ def test_sharded_step_matches_one_device(two_devices, q):
     assert res["param_moved"] > 1e-3                 # the steps really trained
     assert res["param_diff"] < 1e-5                  # ... to the same parameters
     assert res["param_sharding"] in ("P()", "PartitionSpec()")   # replicated
+
+
+def test_models_split_over_devices_train_as_on_one_device(two_devices):
+    res = two_devices["models"]
+    assert two_devices["model_mesh"] and not two_devices["odd_models_mesh"]   # 3 models do not split over 2
+    assert res["devices_used"] == 2
+    assert np.asarray(res["one"]).shape == (3, 2)
+    np.testing.assert_allclose(res["split"], res["one"], rtol=1e-5, atol=1e-6)
+    assert res["param_diff"] < 1e-5
+
+
+CORES_SCRIPT = r"""
+import json
+from complexndm_core.sharding import use_cpu_cores
+first = use_cpu_cores(2)
+import jax
+n = jax.local_device_count()
+print(json.dumps({"first": first, "devices": n, "again": use_cpu_cores(3), "after": jax.local_device_count()}))
+"""
+
+
+def _run_cores(extra_env):
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
+    env.update({"JAX_PLATFORMS": "cpu", **extra_env})
+    r = subprocess.run([sys.executable, "-c", CORES_SCRIPT], capture_output=True, text=True, cwd=ROOT, env=env,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_use_cpu_cores_gives_one_device_per_core_before_jax_starts_and_nothing_after():
+    assert _run_cores({}) == {"first": 2, "devices": 2, "again": None, "after": 2}
+
+
+def test_use_cpu_cores_leaves_a_users_own_device_count_alone():
+    got = _run_cores({"XLA_FLAGS": "--xla_force_host_platform_device_count=3"})
+    assert got["first"] is None and got["devices"] == 3
+
+
+def test_a_small_batch_stays_on_one_device():
+    from complexndm_core.sharding import MIN_DEVICE_BATCH, split_batch
+
+    assert split_batch(1024, 2) and split_batch(2 * MIN_DEVICE_BATCH, 2)
+    assert not split_batch(2 * MIN_DEVICE_BATCH - 2, 2)    # 127 windows per device: one device is faster
+    assert not split_batch(1023, 2) and not split_batch(1024, 1)
 
 
 def test_a_batch_that_does_not_split_is_refused(two_devices):
