@@ -7,7 +7,9 @@ and each concrete recurrence mode, :func:`bench_case` compiles the real training
 * ``compile_s``: lowering plus XLA compilation, seconds;
 * ``step_ms``: the median wall time of at least ``repeats`` steps after two warm-up steps;
 * ``forward_ms``: the median of the forward pass alone (``train.loss_and_aux``: model and loss,
-  no gradient);
+  no gradient), split over the devices as the step is;
+* ``devices``: how many devices the step is split over (``sharding.auto_train_step``: what
+  ``train.train`` runs; on a CPU the CLI gives JAX one device per core);
 * ``flops``: the step's floating-point operations from ``compiled.cost_analysis()['flops']``
   (``flops_source: "xla"``), or counted analytically (:func:`analytic_step_flops`,
   ``flops_source: "analytic..."``) where XLA gives none or counts a loop body only once
@@ -208,7 +210,8 @@ def bench_case(case: Case, *, key: jax.Array, matmul: dict | None = None, forwar
     ``flops_source``, ``flops_analytic``, ``gflops_achieved``, ``matmul_fraction`` (when ``matmul``
     is given) and ``memory`` (see :func:`memory_report`).
     """
-    from complexndm_core.train import loss_and_aux, make_optimizer, make_train_step
+    from complexndm_core import sharding
+    from complexndm_core.train import loss_and_aux, make_optimizer
     from complexndm_core.data import gather_windows
 
     config = bench_config(case.length, case.batch_size, base)
@@ -219,7 +222,11 @@ def bench_case(case: Case, *, key: jax.Array, matmul: dict | None = None, forwar
         opt_state = optimizer.init(params)
     u_all, y_all, starts = random_series(k_data, config, case.batch_size)
 
-    step = make_train_step(config, optimizer, case.mode)
+    step, mesh = sharding.auto_train_step(config, optimizer, case.mode, case.batch_size)  # what train() runs
+    if mesh is not None:
+        params, opt_state = sharding.replicate(params, mesh), sharding.replicate(opt_state, mesh)
+        u_all, y_all = sharding.replicate(u_all, mesh), sharding.replicate(y_all, mesh)
+        starts = sharding.shard_batch(starts, mesh)
     t0 = time.perf_counter()
     compiled = step.lower(params, opt_state, u_all, y_all, starts).compile()
     compile_s = time.perf_counter() - t0
@@ -234,7 +241,7 @@ def bench_case(case: Case, *, key: jax.Array, matmul: dict | None = None, forwar
     times = time_calls(one_step, case.repeats)
     step_s = statistics.median(times)
     rec = {"length": case.length, "mode": case.mode, "batch_size": case.batch_size, "repeats": case.repeats,
-           "compile_s": compile_s, "step_ms": 1e3 * step_s, "step_ms_all": [1e3 * t for t in times],
+           "devices": 1 if mesh is None else mesh.devices.size, "compile_s": compile_s, "step_ms": 1e3 * step_s, "step_ms_all": [1e3 * t for t in times],
            "memory": memory_report(compiled)}
 
     flops_x = xla_flops(compiled)
@@ -251,6 +258,13 @@ def bench_case(case: Case, *, key: jax.Array, matmul: dict | None = None, forwar
             y_past, u, y = gather_windows(u_a, y_a, s, P, L)
             return loss_and_aux(p, y_past, u, y, config, mode)
 
+        if mesh is not None:     # split as the step is: each device its part of the batch, losses averaged
+            from jax.sharding import PartitionSpec
+
+            rep, data = PartitionSpec(), PartitionSpec(sharding.AXIS)
+            local = fwd
+            fwd = jax.shard_map(lambda *a: jax.lax.pmean(local(*a), sharding.AXIS), mesh=mesh,
+                                in_specs=(rep, rep, rep, data), out_specs=rep, check_vma=False)
         t0 = time.perf_counter()
         fwd_c = jax.jit(fwd).lower(state["p"], u_all, y_all, starts).compile()
         rec["forward_compile_s"] = time.perf_counter() - t0
@@ -357,12 +371,12 @@ def _estimate_multi_s(results: list[dict], ks, batch_size: int, repeats: int) ->
 
 def bench_multi(ks=MULTI_KS, *, length: int = 128, batch_size: int = 1024, repeats: int = DEFAULT_REPEATS,
                 key: jax.Array, mode: str | None = None, base: Config | None = None) -> dict:
-    """Cost of ``K`` models trained in one vmapped step (:mod:`complexndm_core.multi`) against ``K``
-    single-model steps (the real ``train.make_train_step``), for each ``K`` in ``ks``, in ``mode``
-    (default: what ``auto`` picks at ``length``).
+    """Cost of ``K`` models trained in one step (:mod:`complexndm_core.multi`, as ``train_many`` runs
+    it) against ``K`` single-model steps (the step ``train.train`` runs), for each ``K`` in ``ks``, in
+    ``mode`` (default: what ``auto`` picks at ``length``).
 
-    Returns ``{"length", "batch_size", "mode", "single_ms", "rows": [{"k", "vmapped_ms", "k_singles_ms",
-    "ratio_to_one", "speedup_vs_singles", "compile_s"}]}``; ``ratio_to_one`` is the vmapped step's time
+    Returns ``{"length", "batch_size", "mode", "single_ms", "rows": [{"k", "k_models_ms", "k_singles_ms",
+    "ratio_to_one", "speedup_vs_singles", "compile_s", "batching", "devices"}]}``; ``ratio_to_one`` is the K-model step's time
     over one model's step (the target: at most 4 at K = 8).
     """
     from complexndm_core import multi
@@ -374,10 +388,10 @@ def bench_multi(ks=MULTI_KS, *, length: int = 128, batch_size: int = 1024, repea
     rows = []
     for k in ks:
         rec = multi.time_multi_step(config, int(k), repeats=repeats, key=jax.random.fold_in(key, int(k)))
-        rows.append({"k": int(k), "vmapped_ms": rec["step_ms"], "compile_s": rec["compile_s"],
+        rows.append({"k": int(k), "k_models_ms": rec["step_ms"], "compile_s": rec["compile_s"],
                      "k_singles_ms": k * single_ms, "ratio_to_one": rec["step_ms"] / single_ms,
                      "speedup_vs_singles": k * single_ms / rec["step_ms"],
-                     "memory": rec.get("memory", {})})
+                     "batching": rec["batching"], "devices": rec["devices"], "memory": rec.get("memory", {})})
     return {"length": length, "batch_size": batch_size, "mode": mode, "single_ms": single_ms, "rows": rows}
 
 
@@ -463,7 +477,8 @@ def format_table(results: dict) -> str:
         lines.append(f"K models (L={multi['length']}, batch {multi['batch_size']}, {multi['mode']}): "
                      f"one model {multi['single_ms']:.1f} ms")
         for r in multi["rows"]:
-            lines.append(f"  K={r['k']}: vmapped {r['vmapped_ms']:.1f} ms = {r['ratio_to_one']:.2f} x one model; "
+            how = f"{r.get('batching', 'vmap')}, {r.get('devices', 1)} device(s)"
+            lines.append(f"  K={r['k']} ({how}): {r['k_models_ms']:.1f} ms = {r['ratio_to_one']:.2f} x one model; "
                          f"{r['speedup_vs_singles']:.2f} x faster than {r['k']} single steps")
     return "\n".join(lines)
 

@@ -662,6 +662,29 @@ def speed_table(results: dict) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def multi_figure(multi: dict, *, height: int = 360) -> go.Figure:
+    """Step time of K models trained together (``complexndm bench --multi``) against K single-model
+    steps, with the issue's target (8 models at most 4 x one model) as a marker."""
+    rows = sorted(multi["rows"], key=lambda r: r["k"])
+    ks = [r["k"] for r in rows]
+    how = [f"{r.get('batching', 'vmap')}, {r.get('devices', 1)} device(s)" for r in rows]
+    fig = go.Figure()
+    fig.add_scatter(x=ks, y=[r["k_models_ms"] for r in rows], mode="lines+markers", name="K models in one step",
+                    customdata=np.array([[r["ratio_to_one"], h] for r, h in zip(rows, how)], dtype=object),
+                    hovertemplate="K = %{x}: %{y:.0f} ms = %{customdata[0]:.2f} × one model (%{customdata[1]})"
+                                  "<extra></extra>")
+    fig.add_scatter(x=ks, y=[r["k_singles_ms"] for r in rows], mode="lines+markers", name="K single-model steps",
+                    line={"dash": "dash"}, hovertemplate="K = %{x}: %{y:.0f} ms<extra></extra>")
+    fig.add_scatter(x=[8], y=[4 * multi["single_ms"]], mode="markers", name="target: 8 models ≤ 4 × one",
+                    marker={"symbol": "line-ew-open", "size": 18, "line": {"width": 3}},
+                    hovertemplate="target at K = 8: %{y:.0f} ms<extra></extra>")
+    fig.update_layout(height=height, uirevision="speed-multi", xaxis_title="models K", yaxis_title="ms per step",
+                      title=f"K models at L = {multi['length']}, batch {multi['batch_size']} ({multi['mode']})",
+                      legend={"orientation": "h", "y": -0.25})
+    fig.update_xaxes(tickvals=ks)
+    return fig
+
+
 def _cell_text(mean, std) -> list:
     return [[("–" if m is None else f"{m:.2f}" + ("" if s is None else f" ± {s:.2f}")) for m, s in zip(rm, rs)]
             for rm, rs in zip(mean, std)]

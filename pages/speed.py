@@ -39,6 +39,11 @@ if saved:
                  column_config={c: st.column_config.NumberColumn(format=f) for c, f in (
                      ("step (ms)", "%.1f"), ("forward (ms)", "%.1f"), ("compile (s)", "%.1f"),
                      ("XLA memory (MB)", "%.0f"), ("GFLOP/s", "%.1f"), ("of matmul rate", "%.3f"))})
+    if res.get("multi"):
+        st.subheader("Many models at once")
+        st.markdown("Sweeps train K models in one jitted step (`complexndm_core.multi`), split over the devices "
+                    "where there are several. The line is that step against K separate single-model steps.")
+        st.plotly_chart(plots.multi_figure(res["multi"]), key="speed_multi_chart", config=plots.CHART_CONFIG)
 else:
     st.info("No benchmark results yet: `complexndm bench` writes `results/bench/bench.json`, or start a quick "
             "benchmark below. The chart shows the paper's A800 points alone.", icon=":material/info:")

@@ -30,8 +30,8 @@ def results_root(tmp_path_factory):
     """results/bench/bench.json and results/sweeps/{table2,smooth-q}/results.json, at a tiny size."""
     root = tmp_path_factory.mktemp("results")
     tiny = Config(n_state=4, hidden_size=8)
-    bm.write_results(bm.run_bench((8,), ("serial",), batch_size=8, repeats=1, base=tiny, forward=False),
-                     root / "bench")
+    bm.write_results(bm.run_bench((8,), ("serial",), batch_size=8, repeats=1, base=tiny, forward=False,
+                                  multi_ks=(1, 2)), root / "bench")
     base = sweeps.budget_config("tiny", estimation_length=8, prediction_length=4)
     rng = np.random.default_rng(0)
     ds = Dataset(_split(rng, 120, 4, 8, 1), _split(rng, 60, 4, 8, 8), _split(rng, 60, 4, 8, 8), {}, 4, 8, ())
@@ -88,6 +88,16 @@ def test_speed_with_results_shows_every_mode_and_the_table(with_results):
     table = at.dataframe[0].value
     assert table["L"].tolist() == [8] and (table["step (ms)"] > 0).all()
     assert any("GFLOP/s" in m.label or "matmul" in m.label for m in at.metric)
+
+
+def test_speed_shows_k_models_against_k_single_steps(with_results):
+    res = json.loads((with_results / "bench" / "bench.json").read_text())["multi"]
+    fig = _chart(_page("speed.py"), "speed_multi_chart")
+    traces = {t["name"]: t for t in fig["data"]}
+    assert traces["K models in one step"]["x"] == [1, 2]
+    assert traces["K models in one step"]["y"] == pytest.approx([r["k_models_ms"] for r in res["rows"]])
+    assert traces["K single-model steps"]["y"] == pytest.approx([k * res["single_ms"] for k in (1, 2)])
+    assert traces["target: 8 models ≤ 4 × one"]["y"] == pytest.approx([4 * res["single_ms"]])
 
 
 def test_speed_button_runs_a_benchmark_in_the_background(with_results, monkeypatch, tmp_path):

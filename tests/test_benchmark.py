@@ -31,7 +31,7 @@ def test_every_case_has_its_measurements(tiny_results):
     assert res["model"]["n_state"] == 4
     assert [row["k"] for row in res["multi"]["rows"]] == [2]
     row = res["multi"]["rows"][0]
-    assert row["ratio_to_one"] == pytest.approx(row["vmapped_ms"] / res["multi"]["single_ms"])
+    assert row["ratio_to_one"] == pytest.approx(row["k_models_ms"] / res["multi"]["single_ms"])
     assert set(res["targets"]) == {"step_ms_L128", "compile_s_max", "peak_bytes_L128",
                                    "best_over_parallel_L2048", "worst_doubling_ratio"}
     assert res["targets"]["worst_doubling_ratio"] > 0 and res["targets"]["step_ms_L128"] is None
