@@ -241,7 +241,8 @@ def bench_case(case: Case, *, key: jax.Array, matmul: dict | None = None, forwar
     times = time_calls(one_step, case.repeats)
     step_s = statistics.median(times)
     rec = {"length": case.length, "mode": case.mode, "batch_size": case.batch_size, "repeats": case.repeats,
-           "devices": 1 if mesh is None else mesh.devices.size, "compile_s": compile_s, "step_ms": 1e3 * step_s, "step_ms_all": [1e3 * t for t in times],
+           "devices": 1 if mesh is None else mesh.devices.size, "compile_s": compile_s,
+           "step_ms": 1e3 * step_s, "step_ms_all": [1e3 * t for t in times],
            "memory": memory_report(compiled)}
 
     flops_x = xla_flops(compiled)
@@ -376,8 +377,8 @@ def bench_multi(ks=MULTI_KS, *, length: int = 128, batch_size: int = 1024, repea
     ``mode`` (default: what ``auto`` picks at ``length``).
 
     Returns ``{"length", "batch_size", "mode", "single_ms", "rows": [{"k", "k_models_ms", "k_singles_ms",
-    "ratio_to_one", "speedup_vs_singles", "compile_s", "batching", "devices"}]}``; ``ratio_to_one`` is the K-model step's time
-    over one model's step (the target: at most 4 at K = 8).
+    "ratio_to_one", "speedup_vs_singles", "compile_s", "batching", "devices"}]}``; ``ratio_to_one`` is
+    the K-model step's time over one model's step (the target: at most 4 at K = 8).
     """
     from complexndm_core import multi
 

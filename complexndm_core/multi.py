@@ -162,8 +162,8 @@ def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mod
     and optimizer state.
 
     ``batching``: ``vmap`` runs the K models as one batched computation, ``map`` one after another
-    inside the step (``lax.map``), ``auto`` picks by device and batch size (:func:`resolve_batching`); the results
-    are the same. ``mesh`` (see :func:`model_mesh`): the models are split over its devices
+    inside the step (``lax.map``), ``auto`` picks by device and batch size (:func:`resolve_batching`);
+    the results are the same. ``mesh`` (see :func:`model_mesh`): the models are split over its devices
     (``jax.shard_map`` over the leading axis, ``K`` a multiple of the device count), each device
     training its own ``K / n``.
     """
