@@ -38,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.sharding import NamedSharding, PartitionSpec
 
 from complexndm_core.config import Config
 from complexndm_core.data import Dataset, Split, gather_windows
@@ -45,6 +46,7 @@ from complexndm_core.losses import inference_loss, smoothness_loss_pairs
 from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics
 from complexndm_core.model import apply_model, count_params, forward_pairs, init_params
 from complexndm_core.recurrence import resolve_mode
+from complexndm_core.sharding import AXIS, data_mesh
 from complexndm_core.train import chunked_starts, epoch_plan
 
 PER_MODEL_FIELDS = ("seed", "r_min", "r_max", "max_phase", "smooth_q")   # may differ between models
@@ -145,8 +147,6 @@ def resolve_batching(batching: str, batch_size: int, platform: str | None = None
 def model_mesh(k_models: int):
     """A one-axis mesh over the local devices to split ``k_models`` over, or ``None`` where there
     is one device or the models do not split evenly."""
-    from complexndm_core.sharding import data_mesh
-
     n = jax.local_device_count()
     return data_mesh(jax.local_devices()) if n > 1 and k_models % n == 0 else None
 
@@ -197,10 +197,6 @@ def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mod
         return (jax.tree_util.tree_map(keep, new_p, params), jax.tree_util.tree_map(keep, new_s, opt_state), m, ok)
 
     if mesh is not None:
-        from jax.sharding import PartitionSpec
-
-        from complexndm_core.sharding import AXIS
-
         k, rep = PartitionSpec(AXIS), PartitionSpec()
         step = jax.shard_map(step, mesh=mesh, in_specs=(k, k, rep, rep, rep if order == "shared" else k, k, k),
                              out_specs=(k, k, k, k), check_vma=False)
@@ -391,10 +387,6 @@ def _placer(mesh):
     """``put(tree)``: every leaf split over ``mesh`` along its leading (model) axis; identity without a mesh."""
     if mesh is None:
         return lambda tree: tree
-    from jax.sharding import NamedSharding, PartitionSpec
-
-    from complexndm_core.sharding import AXIS
-
     sharding = NamedSharding(mesh, PartitionSpec(AXIS))
     return lambda tree: jax.device_put(tree, sharding)
 

@@ -16,8 +16,8 @@ them spans the cluster and each process feeds its own slice of the batch
 On a CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (set before JAX is imported) gives
 ``N`` virtual devices, which is how the tests check this module. The CLI and the app call
 :func:`use_cpu_cores` first, so a CPU host has one device per core: a step split over per-core devices
-runs faster than one device whose every small kernel is split over the cores' threads (measured in
-the benchmark's notes; on 2 cores, batch 1024: about 115 ms against 150-250 ms per step).
+runs faster than one device whose every small kernel is split over the cores' threads
+(``benchmarks/bench_devices.py``; on 2 cores, batch 1024: 115-135 ms against 190-300 ms per step).
 """
 from __future__ import annotations
 
