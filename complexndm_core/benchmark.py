@@ -241,7 +241,7 @@ def bench_case(case: Case, *, key: jax.Array, matmul: dict | None = None, forwar
     times = time_calls(one_step, case.repeats)
     step_s = statistics.median(times)
     rec = {"length": case.length, "mode": case.mode, "batch_size": case.batch_size, "repeats": case.repeats,
-           "devices": 1 if mesh is None else mesh.devices.size, "compile_s": compile_s,
+           "devices": sharding.mesh_devices(mesh), "compile_s": compile_s,
            "step_ms": 1e3 * step_s, "step_ms_all": [1e3 * t for t in times],
            "memory": memory_report(compiled)}
 

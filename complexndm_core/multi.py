@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from jax.sharding import NamedSharding, PartitionSpec
+from jax.sharding import PartitionSpec
 
 from complexndm_core.config import Config
 from complexndm_core.data import Dataset, Split, gather_windows
@@ -46,7 +46,7 @@ from complexndm_core.losses import inference_loss, smoothness_loss_pairs
 from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics
 from complexndm_core.model import apply_model, count_params, forward_pairs, init_params
 from complexndm_core.recurrence import resolve_mode
-from complexndm_core.sharding import AXIS, data_mesh
+from complexndm_core.sharding import AXIS, data_mesh, mesh_devices, split_leading
 from complexndm_core.train import chunked_starts, epoch_plan
 
 PER_MODEL_FIELDS = ("seed", "r_min", "r_max", "max_phase", "smooth_q")   # may differ between models
@@ -295,7 +295,7 @@ def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks
     batch, steps_per_epoch, total_steps = epoch_plan(n_train, config.batch_size, config.epochs)
 
     mesh = model_mesh(k_models)
-    put = _placer(mesh)
+    put = lambda tree: split_leading(tree, mesh)
     params = init_many(keys, configs)
     optimizer = make_optimizer(config, total_steps)
     opt_state = jax.vmap(optimizer.init)(params)
@@ -310,7 +310,7 @@ def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks
 
     info = {"models": k_models, "total_steps": total_steps, "steps_per_epoch": steps_per_epoch,
             "batch_size": batch, "mode": mode, "order": order, "batching": resolve_batching(batching, batch),
-            "devices": 1 if mesh is None else mesh.devices.size}
+            "devices": mesh_devices(mesh)}
     emit("on_phase", "compiling", info)
     active = put(jnp.ones((k_models,), bool))
     best = jax.tree_util.tree_map(np.array, params)
@@ -383,14 +383,6 @@ def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks
     return results
 
 
-def _placer(mesh):
-    """``put(tree)``: every leaf split over ``mesh`` along its leading (model) axis; identity without a mesh."""
-    if mesh is None:
-        return lambda tree: tree
-    sharding = NamedSharding(mesh, PartitionSpec(AXIS))
-    return lambda tree: jax.device_put(tree, sharding)
-
-
 def _expand_np(mask: np.ndarray, x: np.ndarray) -> np.ndarray:
     return mask.reshape(mask.shape + (1,) * (np.ndim(x) - 1))
 
@@ -413,7 +405,7 @@ def time_multi_step(config: Config, k: int, *, repeats: int = 10, key: jax.Array
     u_all, y_all, starts = random_series(jax.random.fold_in(key, 99_999), config, k * config.batch_size)
     starts = starts.reshape(k, config.batch_size) if order == "per_model" else starts[:config.batch_size]
     mesh = model_mesh(k)
-    put = _placer(mesh)
+    put = lambda tree: split_leading(tree, mesh)
     params, opt_state = put(params), put(opt_state)
     q, active = put(smooth_qs(configs)), put(jnp.ones((k,), bool))
     if order == "per_model":
@@ -431,6 +423,6 @@ def time_multi_step(config: Config, k: int, *, repeats: int = 10, key: jax.Array
     time_calls(one, WARMUP)
     times = time_calls(one, repeats)
     return {"k": k, "batching": resolve_batching(batching, config.batch_size),
-            "devices": 1 if mesh is None else mesh.devices.size,
+            "devices": mesh_devices(mesh),
             "compile_s": compile_s, "step_ms": 1e3 * statistics.median(times),
             "step_ms_all": [1e3 * t for t in times], "memory": memory_report(compiled)}

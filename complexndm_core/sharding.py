@@ -99,6 +99,19 @@ def shard_batch(x, mesh: Mesh, axis: int = 0) -> jax.Array:
     return jax.device_put(x, batch_sharding(mesh, x.ndim, axis))
 
 
+def split_leading(tree, mesh: Mesh | None):
+    """Put every leaf of ``tree`` on ``mesh`` with its leading axis (e.g. the model axis of stacked
+    parameters) split over ``"data"``; ``tree`` itself where ``mesh`` is ``None``."""
+    if mesh is None:
+        return tree
+    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec(AXIS)))
+
+
+def mesh_devices(mesh: Mesh | None) -> int:
+    """How many devices a step built on ``mesh`` runs on (1 without a mesh)."""
+    return 1 if mesh is None else mesh.devices.size
+
+
 def replicate(tree, mesh: Mesh):
     """Put every leaf of ``tree`` on every device of ``mesh``."""
     return jax.device_put(tree, replicated(mesh))

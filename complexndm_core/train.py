@@ -20,7 +20,7 @@ from complexndm_core.losses import inference_loss, smoothness_loss_pairs, total_
 from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics
 from complexndm_core.model import apply_model, count_params, forward_pairs, fused_losses, init_params
 from complexndm_core.recurrence import resolve_mode
-from complexndm_core.sharding import auto_train_step
+from complexndm_core.sharding import auto_train_step, mesh_devices
 from complexndm_core import runs
 
 
@@ -222,7 +222,7 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
 
     u_all, y_all = jnp.asarray(train_split.u_all), jnp.asarray(train_split.y_all)
     step_fn, mesh = auto_train_step(config, optimizer, mode, batch)   # data-parallel over local devices
-    info["devices"] = 1 if mesh is None else mesh.size
+    info["devices"] = mesh_devices(mesh)
     predict = make_predict(config, mode)
     rng = np.random.default_rng(config.seed)
 

@@ -63,7 +63,7 @@ out["model_mesh"] = multi.model_mesh(2) is not None
 out["odd_models_mesh"] = multi.model_mesh(3) is not None
 runs = {}
 for name, mesh_k in (("one", None), ("split", multi.model_mesh(2))):
-    put = multi._placer(mesh_k)
+    put = lambda tree, m=mesh_k: sharding.split_leading(tree, m)
     p = put(multi.init_many([jax.random.key(1), jax.random.key(2)], configs))
     s = put(jax.vmap(opt.init)(p))
     q, active = put(multi.smooth_qs(configs)), put(jnp.ones((2,), bool))
