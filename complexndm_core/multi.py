@@ -1,9 +1,10 @@
 """Many complexNDMs at once: ``K`` models trained in one jitted step.
 
 The step runs the models as one ``vmap``-ed computation, or one after another inside the step
-(``lax.map``), whichever is faster on the device (:func:`resolve_batching`), and splits them over
-the local devices when there are several (:func:`model_mesh`): on a CPU with one JAX device per
-core (``sharding.use_cpu_cores``) each core trains ``K / n`` of them.
+(``lax.map``), whichever is faster on the device (:func:`resolve_batching`), and uses every local
+device when there are several (:func:`multi_mesh`): on a CPU with one JAX device per core
+(``sharding.use_cpu_cores``) each core trains ``K / n`` of the models where they split evenly, and
+otherwise (one model, or 3 on 2 cores) every core runs all of them on its share of each batch.
 
 Every model has its own initialisation (``seed``), eigenvalue prior (``r_min``, ``r_max``,
 ``max_phase``) and smoothness weight ``smooth_q``; everything else (shapes, learning-rate schedule,
@@ -46,12 +47,14 @@ from complexndm_core.losses import inference_loss, smoothness_loss_pairs
 from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics
 from complexndm_core.model import apply_model, count_params, forward_pairs, init_params
 from complexndm_core.recurrence import resolve_mode
-from complexndm_core.sharding import AXIS, data_mesh, mesh_devices, split_leading
+from complexndm_core.sharding import (AXIS, data_mesh, mesh_devices, replicate, shard_batch, split_batch,
+                                      split_leading)
 from complexndm_core.train import chunked_starts, epoch_plan
 
 PER_MODEL_FIELDS = ("seed", "r_min", "r_max", "max_phase", "smooth_q")   # may differ between models
 ORDERS = ("per_model", "shared")
 BATCHINGS = ("auto", "vmap", "map")
+SPLITS = ("models", "batch")    # what make_multi_step splits over a mesh's devices
 MAP_MIN_BATCH = 256   # windows per model from which models run one after another on a CPU (measured)
 
 
@@ -111,14 +114,30 @@ def loss_parts(params, y_past, u, y, mode: str) -> tuple[jax.Array, jax.Array]:
     return inference_loss(y_hat, y), smoothness_loss_pairs(x0, xs)
 
 
+def _q_scale(l_inf, l_smth, q):
+    """``stopgrad(l_inf / l_smth)`` of paper eq. 12, zeroed where ``Q = 0`` so that a vanishing
+    ``l_smth`` cannot turn ``0 * inf`` into NaN there."""
+    scale = jax.lax.stop_gradient(l_inf / jnp.maximum(l_smth, jnp.finfo(l_smth.dtype).tiny))
+    return jnp.where(q > 0, scale, jnp.zeros_like(scale))
+
+
 def loss_with_q(params, y_past, u, y, q, mode: str):
     """One model's loss with ``Q`` a traced scalar: ``l_inf + Q stopgrad(l_inf / l_smth) l_smth``
-    (paper eq. 12, as ``losses.total_loss``). The scale is zeroed where ``Q = 0`` so a vanishing
-    ``l_smth`` cannot turn ``0 * inf`` into NaN there."""
+    (paper eq. 12, as ``losses.total_loss``)."""
     l_inf, l_smth = loss_parts(params, y_past, u, y, mode)
-    scale = jax.lax.stop_gradient(l_inf / jnp.maximum(l_smth, jnp.finfo(l_smth.dtype).tiny))
-    scale = jnp.where(q > 0, scale, jnp.zeros_like(scale))
-    return l_inf + q * scale * l_smth, {"l_inf": l_inf, "l_smth": l_smth}
+    return l_inf + q * _q_scale(l_inf, l_smth, q) * l_smth, {"l_inf": l_inf, "l_smth": l_smth}
+
+
+def split_loss_and_grad(params, y_past, u, y, q, mode: str):
+    """:func:`loss_with_q` and its gradient for one model whose batch is split over the mesh axis
+    ``"data"`` (inside ``shard_map``; this device has its share of the windows): the loss parts are
+    averaged over the devices before the scale is formed and the gradient after, as
+    ``sharding.make_sharded_train_step`` does, so the result is the whole batch's."""
+    (li, ls), vjp = jax.vjp(lambda p: loss_parts(p, y_past, u, y, mode), params)
+    l_inf, l_smth = jax.lax.pmean((li, ls), AXIS)
+    scale = _q_scale(l_inf, l_smth, q)
+    (grads,) = vjp((jnp.ones_like(li), q * scale))
+    return (l_inf + q * scale * l_smth, {"l_inf": l_inf, "l_smth": l_smth}), jax.lax.pmean(grads, AXIS)
 
 
 def _expand_to(mask: jax.Array, x: jax.Array) -> jax.Array:
@@ -144,15 +163,38 @@ def resolve_batching(batching: str, batch_size: int, platform: str | None = None
     return "map" if cpu and batch_size >= MAP_MIN_BATCH else "vmap"
 
 
-def model_mesh(k_models: int):
-    """A one-axis mesh over the local devices to split ``k_models`` over, or ``None`` where there
-    is one device or the models do not split evenly."""
+def multi_mesh(k_models: int, batch: int):
+    """``(mesh, split)`` for ``k_models`` models of ``batch`` windows each: a one-axis mesh over the
+    local devices with ``split="models"`` where the models split evenly over them, else with
+    ``split="batch"`` where each model's batch does (``sharding.split_batch``: at least
+    ``MIN_DEVICE_BATCH`` windows a device), else ``(None, None)`` (one device does it all)."""
     n = jax.local_device_count()
-    return data_mesh(jax.local_devices()) if n > 1 and k_models % n == 0 else None
+    if n > 1 and k_models % n == 0:
+        return data_mesh(jax.local_devices()), "models"
+    if split_batch(batch, n):
+        return data_mesh(jax.local_devices()), "batch"
+    return None, None
+
+
+def place(tree, mesh, split: str | None):
+    """Put stacked ``(K, ...)`` leaves where the step of :func:`make_multi_step` takes them: split over
+    the devices by model, or replicated for a batch split; ``tree`` itself without a mesh."""
+    if mesh is None:
+        return tree
+    return split_leading(tree, mesh) if split == "models" else replicate(tree, mesh)
+
+
+def place_starts(starts, mesh, split: str | None):
+    """Put window starts, ``(K, B)`` (order ``per_model``) or ``(B,)`` (``shared``), where the step
+    takes them: split by model, or along the batch axis for a batch split. Shared starts under a
+    model split stay as they are (every device reads them all)."""
+    if mesh is None or (split == "models" and starts.ndim == 1):
+        return starts
+    return split_leading(starts, mesh) if split == "models" else shard_batch(starts, mesh, starts.ndim - 1)
 
 
 def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mode: str, order: str = "per_model",
-                    batching: str = "auto", mesh=None):
+                    batching: str = "auto", mesh=None, split: str | None = "models"):
     """Jitted ``step(params, opt_state, u_all, y_all, starts, q, active) -> (params, opt_state, metrics, ok)``.
 
     ``params``, ``opt_state``: stacked ``(K, ...)``; ``u_all (T, n_in)``, ``y_all (T, n_out)``
@@ -163,16 +205,24 @@ def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mod
 
     ``batching``: ``vmap`` runs the K models as one batched computation, ``map`` one after another
     inside the step (``lax.map``), ``auto`` picks by device and batch size (:func:`resolve_batching`);
-    the results are the same. ``mesh`` (see :func:`model_mesh`): the models are split over its devices
-    (``jax.shard_map`` over the leading axis, ``K`` a multiple of the device count), each device
-    training its own ``K / n``.
+    the results are the same. ``mesh`` (see :func:`multi_mesh`) with ``split="models"``: the models are
+    split over its devices (``jax.shard_map`` over the leading axis, ``K`` a multiple of the device
+    count), each device training its own ``K / n``; with ``split="batch"``: everything but the
+    starts is replicated, the starts' batch axis is split, and each device runs every model on its
+    share of the windows (:func:`split_loss_and_grad`). :func:`place` puts the arguments.
     """
     if order not in ORDERS:
         raise ValueError(f"order must be one of {', '.join(ORDERS)} (got {order!r})")
+    if mesh is not None and split not in SPLITS:
+        raise ValueError(f"split must be one of {', '.join(SPLITS)} (got {split!r})")
     P, L = config.prediction_length, config.estimation_length
+    by_batch = mesh is not None and split == "batch"
 
     def one(params, opt_state, y_past, u, y, q):
-        (loss, aux), grads = jax.value_and_grad(loss_with_q, has_aux=True)(params, y_past, u, y, q, mode)
+        if by_batch:
+            (loss, aux), grads = split_loss_and_grad(params, y_past, u, y, q, mode)
+        else:
+            (loss, aux), grads = jax.value_and_grad(loss_with_q, has_aux=True)(params, y_past, u, y, q, mode)
         with jax.numpy_dtype_promotion("standard"):   # optax mixes Python ints and int32 counts
             updates, opt_state = optimizer.update(grads, opt_state, params)
             params = optax.apply_updates(params, updates)
@@ -196,8 +246,12 @@ def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mod
         keep = lambda n, o: jnp.where(_expand_to(ok, n), n, o)
         return (jax.tree_util.tree_map(keep, new_p, params), jax.tree_util.tree_map(keep, new_s, opt_state), m, ok)
 
-    if mesh is not None:
-        k, rep = PartitionSpec(AXIS), PartitionSpec()
+    k, rep = PartitionSpec(AXIS), PartitionSpec()
+    if by_batch:
+        windows = k if order == "shared" else PartitionSpec(None, AXIS)     # starts (B,) or (K, B)
+        step = jax.shard_map(step, mesh=mesh, in_specs=(rep, rep, rep, rep, windows, rep, rep),
+                             out_specs=(rep, rep, rep, rep), check_vma=False)
+    elif mesh is not None:
         step = jax.shard_map(step, mesh=mesh, in_specs=(k, k, rep, rep, rep if order == "shared" else k, k, k),
                              out_specs=(k, k, k, k), check_vma=False)
     return jax.jit(step, donate_argnums=(0, 1))
@@ -269,7 +323,7 @@ def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks
     ``keys[k]`` defaults to ``jax.random.key(configs[k].seed)``. ``callbacks`` are
     ``train.Callback`` objects: ``on_phase``, ``on_step`` (record with ``(K,)`` lists),
     ``on_epoch`` (``val_rmse_K`` a list), ``on_end`` and ``should_stop``. ``batching``: see
-    :func:`make_multi_step`; the models are split over the local devices where they split evenly.
+    :func:`make_multi_step`; the work is split over the local devices as :func:`multi_mesh` says.
 
     Returns one :class:`ModelResult` per config, in order.
     """
@@ -294,23 +348,24 @@ def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks
     n_train = len(train_split.starts)
     batch, steps_per_epoch, total_steps = epoch_plan(n_train, config.batch_size, config.epochs)
 
-    mesh = model_mesh(k_models)
-    put = lambda tree: split_leading(tree, mesh)
+    mesh, split = multi_mesh(k_models, batch)
+    put = lambda tree: place(tree, mesh, split)
     params = init_many(keys, configs)
     optimizer = make_optimizer(config, total_steps)
     opt_state = jax.vmap(optimizer.init)(params)
     params, opt_state = put(params), put(opt_state)
     q = put(smooth_qs(configs))
     u_all, y_all = jnp.asarray(train_split.u_all), jnp.asarray(train_split.y_all)
-    step_fn = make_multi_step(config, optimizer, mode, order, batching, mesh)
+    step_fn = make_multi_step(config, optimizer, mode, order, batching, mesh, split)
     predict = make_multi_predict(config, mode)
     rngs = [np.random.default_rng(c.seed) for c in configs]
     if order == "shared":
         rngs = rngs[:1]
 
     info = {"models": k_models, "total_steps": total_steps, "steps_per_epoch": steps_per_epoch,
-            "batch_size": batch, "mode": mode, "order": order, "batching": resolve_batching(batching, batch),
-            "devices": mesh_devices(mesh)}
+            "batch_size": batch, "mode": mode, "order": order,
+            "batching": resolve_batching(batching, batch // mesh_devices(mesh) if split == "batch" else batch),
+            "devices": mesh_devices(mesh), "split": split}
     emit("on_phase", "compiling", info)
     active = put(jnp.ones((k_models,), bool))
     best = jax.tree_util.tree_map(np.array, params)
@@ -331,7 +386,7 @@ def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks
                     break
                 starts = jnp.asarray(epoch_starts[i])
                 params, opt_state, m, ok = step_fn(params, opt_state, u_all, y_all,
-                                                   starts if order == "shared" else put(starts), q, active)
+                                                   place_starts(starts, mesh, split), q, active)
                 if step == 0:
                     info["compile_and_first_step_s"] = time.perf_counter() - t0
                     emit("on_phase", "training", info)
@@ -392,8 +447,9 @@ def _expand_np(mask: np.ndarray, x: np.ndarray) -> np.ndarray:
 def time_multi_step(config: Config, k: int, *, repeats: int = 10, key: jax.Array, order: str = "per_model",
                     batching: str = "auto") -> dict:
     """Compile and time the step of ``k`` copies of ``config`` (different seeds) on random windows, as
-    :func:`train_many` runs it (models split over the local devices where they split evenly):
-    ``{"k", "batching", "devices", "compile_s", "step_ms" (median of ``repeats``), "step_ms_all", "memory"}``."""
+    :func:`train_many` runs it (split over the local devices as :func:`multi_mesh` says):
+    ``{"k", "batching", "devices", "split", "compile_s", "step_ms" (median of ``repeats``), "step_ms_all",
+    "memory"}``."""
     from complexndm_core.benchmark import WARMUP, memory_report, random_series, time_calls
     from complexndm_core.train import make_optimizer
 
@@ -404,14 +460,13 @@ def time_multi_step(config: Config, k: int, *, repeats: int = 10, key: jax.Array
     opt_state = jax.vmap(optimizer.init)(params)
     u_all, y_all, starts = random_series(jax.random.fold_in(key, 99_999), config, k * config.batch_size)
     starts = starts.reshape(k, config.batch_size) if order == "per_model" else starts[:config.batch_size]
-    mesh = model_mesh(k)
-    put = lambda tree: split_leading(tree, mesh)
+    mesh, split = multi_mesh(k, config.batch_size)
+    put = lambda tree: place(tree, mesh, split)
     params, opt_state = put(params), put(opt_state)
     q, active = put(smooth_qs(configs)), put(jnp.ones((k,), bool))
-    if order == "per_model":
-        starts = put(starts)
+    starts = place_starts(starts, mesh, split)
     t0 = time.perf_counter()
-    compiled = make_multi_step(config, optimizer, mode, order, batching, mesh).lower(
+    compiled = make_multi_step(config, optimizer, mode, order, batching, mesh, split).lower(
         params, opt_state, u_all, y_all, starts, q, active).compile()
     compile_s = time.perf_counter() - t0
     st = {"p": params, "s": opt_state}
@@ -422,7 +477,7 @@ def time_multi_step(config: Config, k: int, *, repeats: int = 10, key: jax.Array
 
     time_calls(one, WARMUP)
     times = time_calls(one, repeats)
-    return {"k": k, "batching": resolve_batching(batching, config.batch_size),
-            "devices": mesh_devices(mesh),
+    local = config.batch_size // mesh_devices(mesh) if split == "batch" else config.batch_size
+    return {"k": k, "batching": resolve_batching(batching, local), "devices": mesh_devices(mesh), "split": split,
             "compile_s": compile_s, "step_ms": 1e3 * statistics.median(times),
             "step_ms_all": [1e3 * t for t in times], "memory": memory_report(compiled)}

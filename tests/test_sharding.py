@@ -59,25 +59,39 @@ configs = [c.replace(seed=1, smooth_q=0.1), c.replace(seed=2, smooth_q=0.0, r_mi
 opt = make_optimizer(c, 10)
 u_all, y_all, starts = random_series(jax.random.key(2), c, 3 * 2 * c.batch_size)
 starts = starts.reshape(3, 2, c.batch_size)
-out["model_mesh"] = multi.model_mesh(2) is not None
-out["odd_models_mesh"] = multi.model_mesh(3) is not None
-runs = {}
-for name, mesh_k in (("one", None), ("split", multi.model_mesh(2))):
-    put = lambda tree, m=mesh_k: sharding.split_leading(tree, m)
-    p = put(multi.init_many([jax.random.key(1), jax.random.key(2)], configs))
+out["multi_mesh"] = {f"{k}x{b}": multi.multi_mesh(k, b)[1] for k, b in ((2, 32), (3, 32), (3, 256), (1, 1024))}
+mesh2 = sharding.data_mesh()
+
+
+def train_k(configs, starts, mesh_k, split, batching, order="per_model"):
+    put = lambda tree: multi.place(tree, mesh_k, split)
+    p = put(multi.init_many([jax.random.key(10 + i) for i in range(len(configs))], configs))
     s = put(jax.vmap(opt.init)(p))
-    q, active = put(multi.smooth_qs(configs)), put(jnp.ones((2,), bool))
-    step = multi.make_multi_step(c, opt, "fused", "per_model", "map", mesh_k)
+    q, active = put(multi.smooth_qs(configs)), put(jnp.ones((len(configs),), bool))
+    step = multi.make_multi_step(c, opt, "fused", order, batching, mesh_k, split)
     losses = []
     for i in range(3):
-        p, s, m, ok = step(p, s, u_all, y_all, put(jnp.asarray(starts[i])), q, active)
+        p, s, m, ok = step(p, s, u_all, y_all, multi.place_starts(jnp.asarray(starts[i]), mesh_k, split), q, active)
         losses.append(np.asarray(m["loss"]).tolist())
-    runs[name] = (losses, p)
-out["models"] = {"one": runs["one"][0], "split": runs["split"][0],
-                 "param_diff": max(float(jnp.max(jnp.abs(a - b))) for a, b in
-                                   zip(jax.tree_util.tree_leaves(runs["one"][1]),
-                                       jax.tree_util.tree_leaves(runs["split"][1]))),
-                 "devices_used": len(jax.tree_util.tree_leaves(runs["split"][1])[0].sharding.device_set)}
+    return losses, p
+
+
+def compare(one, split):
+    return {"one": one[0], "split": split[0],
+            "param_diff": max(float(jnp.max(jnp.abs(a - b))) for a, b in
+                              zip(jax.tree_util.tree_leaves(one[1]), jax.tree_util.tree_leaves(split[1]))),
+            "devices_used": len(jax.tree_util.tree_leaves(split[1])[0].sharding.device_set)}
+
+
+out["models"] = compare(train_k(configs, starts, None, None, "map"), train_k(configs, starts, mesh2, "models", "map"))
+# 3 models do not split over 2 devices: each device runs all 3 on half of every batch
+three = configs + [c.replace(seed=3, smooth_q=0.7, max_phase=1.0)]
+starts3 = random_series(jax.random.key(3), c, 3 * 3 * c.batch_size)[2].reshape(3, 3, c.batch_size)
+for batching in ("vmap", "map"):
+    out[f"batch_{batching}"] = compare(train_k(three, starts3, None, None, batching),
+                                       train_k(three, starts3, mesh2, "batch", batching))
+out["batch_shared"] = compare(train_k(three, starts3[:, 0], None, None, "vmap", "shared"),
+                              train_k(three, starts3[:, 0], mesh2, "batch", "vmap", "shared"))
 try:
     sharding.shard_batch(jnp.zeros((33,), jnp.int32), mesh)
     out["odd_batch"] = "accepted"
@@ -110,11 +124,17 @@ def test_sharded_step_matches_one_device(two_devices, q):
     assert res["param_sharding"] in ("P()", "PartitionSpec()")   # replicated
 
 
-def test_models_split_over_devices_train_as_on_one_device(two_devices):
-    res = two_devices["models"]
-    assert two_devices["model_mesh"] and not two_devices["odd_models_mesh"]   # 3 models do not split over 2
+def test_multi_mesh_splits_models_where_they_divide_else_large_batches(two_devices):
+    # 2 models: one a device; 3 models at batch 32: too few windows to split (MIN_DEVICE_BATCH);
+    # 3 models at batch 256 and 1 model at 1024: each device runs every model on half of each batch
+    assert two_devices["multi_mesh"] == {"2x32": "models", "3x32": None, "3x256": "batch", "1x1024": "batch"}
+
+
+@pytest.mark.parametrize("name, k", [("models", 2), ("batch_vmap", 3), ("batch_map", 3), ("batch_shared", 3)])
+def test_models_split_over_devices_train_as_on_one_device(two_devices, name, k):
+    res = two_devices[name]
     assert res["devices_used"] == 2
-    assert np.asarray(res["one"]).shape == (3, 2)
+    assert np.asarray(res["one"]).shape == (3, k)
     np.testing.assert_allclose(res["split"], res["one"], rtol=1e-5, atol=1e-6)
     assert res["param_diff"] < 1e-5
 
