@@ -109,6 +109,25 @@ def time_calls(call, n: int) -> list[float]:
     return times
 
 
+def time_alternately(calls: dict, repeats: int) -> dict[str, list[float]]:
+    """Wall times (ms) of ``repeats`` rounds of every call in ``calls`` (``{name: call}``), one of
+    each per round after ``WARMUP`` untimed calls each, so that a change in the machine's load falls
+    on all of them alike: ``{name: [ms, ...]}``."""
+    for call in calls.values():
+        time_calls(call, WARMUP)
+    out: dict[str, list[float]] = {name: [] for name in calls}
+    for _ in range(repeats):
+        for name, call in calls.items():
+            out[name].append(1e3 * time_calls(call, 1)[0])
+    return out
+
+
+def ratio_stats(num: list[float], den: list[float]) -> dict:
+    """``{"ratio": median(num) / median(den), "ratio_paired": median of num[i] / den[i]}``."""
+    return {"ratio": statistics.median(num) / statistics.median(den),
+            "ratio_paired": statistics.median(a / b for a, b in zip(num, den))}
+
+
 def matmul_gflops(n: int = 2048, repeats: int = 10, key: jax.Array | None = None) -> dict:
     """The device's float32 matmul rate: median time of a jitted ``(n, n) @ (n, n)``, as GFLOP/s
     (``2 n^3`` operations per matmul)."""
@@ -201,6 +220,40 @@ def memory_report(compiled, device=None) -> dict:
 
 # --------------------------------------------------------------------------- one case
 
+def compiled_step(config: Config, mode: str, key: jax.Array, losses=None) -> dict:
+    """The training step ``train.train`` runs (``sharding.auto_train_step``: split over the devices
+    where it would be), compiled on random windows, ready to call: ``{"call"`` (one step, updating
+    ``state``), ``"compiled", "compile_s", "mesh", "state" {"p", "s"}, "data" (u_all, y_all, starts)}``.
+    ``losses`` replaces the model's loss (:func:`reference_losses`); that step runs on one device."""
+    from complexndm_core import sharding
+    from complexndm_core.train import make_optimizer, make_train_step
+
+    k_init, k_data = jax.random.split(key)
+    params = init_params(k_init, config)
+    optimizer = make_optimizer(config, total_steps=1000)
+    with jax.numpy_dtype_promotion("standard"):
+        opt_state = optimizer.init(params)
+    data = random_series(k_data, config, config.batch_size)
+    if losses is None:
+        step, mesh = sharding.auto_train_step(config, optimizer, mode, config.batch_size)
+    else:
+        step, mesh = make_train_step(config, optimizer, mode, losses=losses), None
+    if mesh is not None:
+        params, opt_state = sharding.replicate(params, mesh), sharding.replicate(opt_state, mesh)
+        u_all, y_all, starts = data
+        data = sharding.replicate(u_all, mesh), sharding.replicate(y_all, mesh), sharding.shard_batch(starts, mesh)
+    t0 = time.perf_counter()
+    compiled = step.lower(params, opt_state, *data).compile()
+    compile_s = time.perf_counter() - t0
+    state = {"p": params, "s": opt_state}
+
+    def call():
+        state["p"], state["s"], m = compiled(state["p"], state["s"], *data)
+        return m
+
+    return {"call": call, "compiled": compiled, "compile_s": compile_s, "mesh": mesh, "state": state, "data": data}
+
+
 def bench_case(case: Case, *, key: jax.Array, matmul: dict | None = None, forward: bool = True,
                base: Config | None = None) -> dict:
     """Compile and time the real training step (and the forward pass) of one ``case``.
@@ -211,37 +264,18 @@ def bench_case(case: Case, *, key: jax.Array, matmul: dict | None = None, forwar
     is given) and ``memory`` (see :func:`memory_report`).
     """
     from complexndm_core import sharding
-    from complexndm_core.train import loss_and_aux, make_optimizer
+    from complexndm_core.train import loss_and_aux
     from complexndm_core.data import gather_windows
 
     config = bench_config(case.length, case.batch_size, base)
-    k_init, k_data = jax.random.split(key)
-    params = init_params(k_init, config)
-    optimizer = make_optimizer(config, total_steps=1000)
-    with jax.numpy_dtype_promotion("standard"):
-        opt_state = optimizer.init(params)
-    u_all, y_all, starts = random_series(k_data, config, case.batch_size)
-
-    step, mesh = sharding.auto_train_step(config, optimizer, case.mode, case.batch_size)  # what train() runs
-    if mesh is not None:
-        params, opt_state = sharding.replicate(params, mesh), sharding.replicate(opt_state, mesh)
-        u_all, y_all = sharding.replicate(u_all, mesh), sharding.replicate(y_all, mesh)
-        starts = sharding.shard_batch(starts, mesh)
-    t0 = time.perf_counter()
-    compiled = step.lower(params, opt_state, u_all, y_all, starts).compile()
-    compile_s = time.perf_counter() - t0
-
-    state = {"p": params, "s": opt_state}
-
-    def one_step():
-        state["p"], state["s"], m = compiled(state["p"], state["s"], u_all, y_all, starts)
-        return m
-
-    time_calls(one_step, WARMUP)
-    times = time_calls(one_step, case.repeats)
+    ready = compiled_step(config, case.mode, key)
+    compiled, mesh, state = ready["compiled"], ready["mesh"], ready["state"]
+    u_all, y_all, starts = ready["data"]
+    time_calls(ready["call"], WARMUP)
+    times = time_calls(ready["call"], case.repeats)
     step_s = statistics.median(times)
     rec = {"length": case.length, "mode": case.mode, "batch_size": case.batch_size, "repeats": case.repeats,
-           "devices": sharding.mesh_devices(mesh), "compile_s": compile_s,
+           "devices": sharding.mesh_devices(mesh), "compile_s": ready["compile_s"],
            "step_ms": 1e3 * step_s, "step_ms_all": [1e3 * t for t in times],
            "memory": memory_report(compiled)}
 
@@ -275,6 +309,63 @@ def bench_case(case: Case, *, key: jax.Array, matmul: dict | None = None, forwar
     return rec
 
 
+# --------------------------------------------------------------------------- the reference port
+
+def _reference_mlp(p: dict, x: jax.Array) -> jax.Array:
+    """A Flax-style MLP on an array of any rank: real ``(..., n_in)`` -> complex ``(..., n_out)``."""
+    lead = (1,) * (x.ndim - 1)                                  # a bias broadcast over the leading axes
+    for layer in p["hidden"]:
+        x = jax.nn.swish(jnp.dot(x, layer["w"]) + layer["b"].reshape(lead + (-1,)))
+    o = p["out"]
+    w = jax.lax.complex(o["w_re"], o["w_im"])
+    return jnp.dot(x.astype(w.dtype), w) + jax.lax.complex(o["b_re"], o["b_im"]).reshape(lead + (-1,))
+
+
+def reference_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(l_inf, l_smth)`` as a straightforward port of the paper's model computes them: the issue's
+    baseline for the step-time target, on the same parameters.
+
+    Complex arrays throughout, the MLPs applied to 3-D ``(B, L, F)`` arrays, lambda tiled to
+    ``(B, L, N)`` and ``jax.lax.associative_scan`` over time, all states stored, autodiff for the
+    gradient. Args as :func:`complexndm_core.model.fused_losses`; equal to it to float rounding.
+    """
+    from complexndm_core.eigen import eigenvalues
+    from complexndm_core.losses import inference_loss, smoothness_loss
+
+    B, L = u.shape[0], u.shape[1]
+    x0 = _reference_mlp(params["f0"], y_past)                                  # (B, N)
+    bu = _reference_mlp(params["fu"], u)                                       # (B, L, N)
+    lam = eigenvalues(params["v_log"], params["theta_log"])
+    lam_t = jnp.tile(lam, (B, L, 1))                                           # (B, L, N)
+    bu = bu.at[:, 0].add(lam[None, :] * x0)
+    _, xs = jax.lax.associative_scan(lambda a, b: (a[0] * b[0], b[0] * a[1] + b[1]), (lam_t, bu), axis=1)
+    y_hat = jnp.real(jnp.dot(xs, jax.lax.complex(params["C"]["w_re"], params["C"]["w_im"])))
+    return inference_loss(y_hat, y), smoothness_loss(jnp.concatenate([x0[:, None], xs], axis=1))
+
+
+def bench_reference(length: int = 128, *, batch_size: int = 1024, repeats: int = DEFAULT_REPEATS, key: jax.Array,
+                    mode: str | None = None, base: Config | None = None) -> dict:
+    """The training step ``train.train`` runs (in ``mode``, default what ``auto`` picks) against the
+    same step with :func:`reference_losses`, timed alternately (:func:`time_alternately`).
+
+    Returns ``{"length", "batch_size", "mode", "devices", "reference_ms", "best_ms"`` (medians),
+    ``"speedup"`` (the ratio of the medians), ``"speedup_paired"`` (the median of the per-round
+    ratios), ``"reference_compile_s", "reference_ms_all", "best_ms_all"}``.
+    """
+    from complexndm_core import sharding
+
+    mode = mode or resolve_mode("auto", length)
+    config = bench_config(length, batch_size, base)
+    best = compiled_step(config, mode, key)
+    ref = compiled_step(config, mode, key, losses=reference_losses)
+    ms = time_alternately({"reference": ref["call"], "best": best["call"]}, repeats)
+    r = ratio_stats(ms["reference"], ms["best"])
+    return {"length": length, "batch_size": batch_size, "mode": mode, "devices": sharding.mesh_devices(best["mesh"]),
+            "reference_ms": statistics.median(ms["reference"]), "best_ms": statistics.median(ms["best"]),
+            "speedup": r["ratio"], "speedup_paired": r["ratio_paired"], "reference_compile_s": ref["compile_s"],
+            "reference_ms_all": ms["reference"], "best_ms_all": ms["best"]}
+
+
 # --------------------------------------------------------------------------- a whole run
 
 def _estimate_case_s(done: list[dict], case: Case, repeats: int) -> float:
@@ -292,13 +383,16 @@ def _estimate_case_s(done: list[dict], case: Case, repeats: int) -> float:
 
 def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, repeats: int | None = None,
               budget_s: float | None = None, seed: int = 0, forward: bool = True, multi_ks=(),
-              multi_batch_size: int | None = None, progress=None, base: Config | None = None) -> dict:
+              multi_batch_size: int | None = None, reference: bool = True, progress=None,
+              base: Config | None = None) -> dict:
     """Benchmark every ``(length, mode)`` in ascending length; returns the results JSON object.
 
     With ``budget_s``, repeats default to :data:`BUDGET_REPEATS` and a case whose estimated time
     (from the cases already run, linear in ``L``) would overrun the budget is skipped and listed under
     ``skipped``; the first case always runs. ``progress(message)`` is called before each case.
-    ``base`` replaces Table IV's ``Config()`` as the model (e.g. a tiny one for tests).
+    ``base`` replaces Table IV's ``Config()`` as the model (e.g. a tiny one for tests). With
+    ``reference``, the shortest length's ``auto`` step is also timed against the straightforward
+    port (:func:`bench_reference`, under ``"reference"``).
     """
     from complexndm_core.train import device_info
 
@@ -347,6 +441,15 @@ def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, rep
                            "lifetime); process_peak_rss_bytes: resource.getrusage ru_maxrss (process lifetime)"),
            "paper": {"device": PAPER_A800["device"],
                      "step_ms": {str(k): v for k, v in PAPER_A800["step_ms"].items()}}}
+    if reference and results:
+        short = min(lengths)
+        est = _estimate_reference_s(results, short, reps)
+        if budget.allows(est):
+            say(f"reference port: L = {short}, against the {resolve_mode('auto', short)} step")
+            out["reference"] = bench_reference(short, batch_size=batch_size, repeats=reps,
+                                               key=jax.random.fold_in(key, 20_000), base=base)
+        else:
+            skipped.append({"reference": short, "reason": f"estimated {est:.0f} s would overrun the budget"})
     if multi_ks:
         mb = multi_batch_size or batch_size
         est = _estimate_multi_s(results, multi_ks, mb, reps)
@@ -361,6 +464,14 @@ def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, rep
     return out
 
 
+def _estimate_reference_s(results: list[dict], length: int, repeats: int) -> float:
+    """Seconds :func:`bench_reference` will take: the port taken as 8 times the best step at ``length``
+    (it was 4 to 8 times on the CPUs measured), two compiles as the slowest there."""
+    here = [r for r in results if r["length"] == length] or results
+    best = min(r["step_ms"] for r in here) / 1e3
+    return 2 * max(r["compile_s"] for r in here) + (WARMUP + repeats) * 9 * best
+
+
 def _estimate_multi_s(results: list[dict], ks, batch_size: int, repeats: int) -> float:
     serial = [r for r in results if r["mode"] == "serial"] or results
     if not serial:
@@ -373,27 +484,35 @@ def _estimate_multi_s(results: list[dict], ks, batch_size: int, repeats: int) ->
 def bench_multi(ks=MULTI_KS, *, length: int = 128, batch_size: int = 1024, repeats: int = DEFAULT_REPEATS,
                 key: jax.Array, mode: str | None = None, base: Config | None = None) -> dict:
     """Cost of ``K`` models trained in one step (:mod:`complexndm_core.multi`, as ``train_many`` runs
-    it) against ``K`` single-model steps (the step ``train.train`` runs), for each ``K`` in ``ks``, in
-    ``mode`` (default: what ``auto`` picks at ``length``).
+    it) against one model's step (the step ``train.train`` runs), for each ``K`` in ``ks``, in ``mode``
+    (default: what ``auto`` picks at ``length``). For each ``K`` the two are timed alternately
+    (:func:`time_alternately`), so each row's ratio is measured under one load.
 
-    Returns ``{"length", "batch_size", "mode", "single_ms", "rows": [{"k", "k_models_ms", "k_singles_ms",
-    "ratio_to_one", "speedup_vs_singles", "compile_s", "batching", "devices"}]}``; ``ratio_to_one`` is
-    the K-model step's time over one model's step (the target: at most 4 at K = 8).
+    Returns ``{"length", "batch_size", "mode", "single_ms"`` (median of every single step timed),
+    ``"rows": [{"k", "k_models_ms", "single_ms", "k_singles_ms", "ratio_to_one", "ratio_paired",
+    "speedup_vs_singles", "compile_s", "batching", "devices", "split"}]}``; ``ratio_to_one`` is the
+    K-model step's median over the single step's in the same rounds (the target: at most 4 at K = 8).
     """
     from complexndm_core import multi
 
     mode = mode or resolve_mode("auto", length)
     config = bench_config(length, batch_size, base).replace(mode=mode)
-    single = bench_case(Case(length, mode, batch_size, repeats), key=key, forward=False, base=base)
-    single_ms = single["step_ms"]
-    rows = []
+    single = compiled_step(config, mode, key)
+    rows, all_single = [], []
     for k in ks:
-        rec = multi.time_multi_step(config, int(k), repeats=repeats, key=jax.random.fold_in(key, int(k)))
-        rows.append({"k": int(k), "k_models_ms": rec["step_ms"], "compile_s": rec["compile_s"],
-                     "k_singles_ms": k * single_ms, "ratio_to_one": rec["step_ms"] / single_ms,
-                     "speedup_vs_singles": k * single_ms / rec["step_ms"],
-                     "batching": rec["batching"], "devices": rec["devices"], "memory": rec.get("memory", {})})
-    return {"length": length, "batch_size": batch_size, "mode": mode, "single_ms": single_ms, "rows": rows}
+        ready = multi.compiled_multi_step(config, int(k), key=jax.random.fold_in(key, int(k)))
+        ms = time_alternately({"one": single["call"], "k": ready["call"]}, repeats)
+        one_ms, k_ms = statistics.median(ms["one"]), statistics.median(ms["k"])
+        r = ratio_stats(ms["k"], ms["one"])
+        all_single += ms["one"]
+        rows.append({"k": int(k), "k_models_ms": k_ms, "single_ms": one_ms, "k_singles_ms": k * one_ms,
+                     "ratio_to_one": r["ratio"], "ratio_paired": r["ratio_paired"],
+                     "speedup_vs_singles": k * one_ms / k_ms, "compile_s": ready["compile_s"],
+                     **{n: ready[n] for n in ("batching", "devices", "split")},
+                     "memory": memory_report(ready["compiled"])})
+        del ready
+    return {"length": length, "batch_size": batch_size, "mode": mode, "single_ms": statistics.median(all_single),
+            "rows": rows}
 
 
 # --------------------------------------------------------------------------- reading the results
@@ -434,7 +553,9 @@ def targets_report(results: dict) -> dict:
     * ``compile_s_max``: the slowest compile (goal < 20 s);
     * ``peak_bytes_L128``: the largest memory figure at L = 128 (goal < 2 GB);
     * ``best_over_parallel_L2048``: associative_scan (parallel) step over the best mode's at L = 2048 (goal >= 2);
-    * ``worst_doubling_ratio``: the largest ``step(2L) / step(L)`` over the best mode (goal <= 2).
+    * ``worst_doubling_ratio``: the largest ``step(2L) / step(L)`` over the best mode (goal <= 2);
+    * ``speedup_vs_reference_L128``: the straightforward port's step over ``auto``'s at L = 128,
+      timed alternately (goal >= 10; :func:`bench_reference`).
     """
     table = step_table(results)
     best = {length: min(row.values()) for length, row in table.items() if row}
@@ -448,7 +569,15 @@ def targets_report(results: dict) -> dict:
     rep["best_over_parallel_L2048"] = row["parallel"] / min(row.values()) if "parallel" in row else None
     ratios = [best[2 * length] / best[length] for length in best if 2 * length in best]
     rep["worst_doubling_ratio"] = max(ratios) if ratios else None
+    ref = results.get("reference") or {}
+    rep["speedup_vs_reference_L128"] = ref.get("speedup") if ref.get("length") == 128 else None
     return rep
+
+
+def multi_row_label(row: dict) -> str:
+    """How a K-models row ran, e.g. ``"map, 2 device(s) split by batch"``."""
+    return (f"{row.get('batching', 'vmap')}, {row.get('devices', 1)} device(s)"
+            + (f" split by {row['split']}" if row.get("split") else ""))
 
 
 def format_table(results: dict) -> str:
@@ -473,13 +602,19 @@ def format_table(results: dict) -> str:
         lines.append(f"matmul {mm['n']}x{mm['n']} float32: {mm['gflops']:.1f} GFLOP/s")
     for s in results.get("skipped", []):
         lines.append(f"skipped: {s}")
+    ref = results.get("reference")
+    if ref:
+        lines.append(f"reference port (L={ref['length']}, batch {ref['batch_size']}, timed alternately): "
+                     f"{ref['reference_ms']:.1f} ms against {ref['mode']} {ref['best_ms']:.1f} ms = "
+                     f"{ref['speedup']:.2f} x faster (median of per-round ratios {ref['speedup_paired']:.2f} x)")
     multi = results.get("multi")
     if multi:
-        lines.append(f"K models (L={multi['length']}, batch {multi['batch_size']}, {multi['mode']}): "
-                     f"one model {multi['single_ms']:.1f} ms")
+        lines.append(f"K models (L={multi['length']}, batch {multi['batch_size']}, {multi['mode']}), each K timed "
+                     f"alternately with one model (median {multi['single_ms']:.1f} ms):")
         for r in multi["rows"]:
-            how = f"{r.get('batching', 'vmap')}, {r.get('devices', 1)} device(s)"
-            lines.append(f"  K={r['k']} ({how}): {r['k_models_ms']:.1f} ms = {r['ratio_to_one']:.2f} x one model; "
+            how = multi_row_label(r)
+            lines.append(f"  K={r['k']} ({how}): {r['k_models_ms']:.1f} ms = {r['ratio_to_one']:.2f} x one model "
+                         f"({r.get('single_ms', multi['single_ms']):.1f} ms); "
                          f"{r['speedup_vs_singles']:.2f} x faster than {r['k']} single steps")
     return "\n".join(lines)
 

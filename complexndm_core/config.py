@@ -46,7 +46,7 @@ class Config:
     test_profiles: tuple[int, ...] = (65, 72) # profile ids held out for testing
     # --- run ---
     seed: int = 0                     # PRNG seed of initialisation, window subset and batch order
-    mode: str = "auto"                # recurrence: auto | parallel | serial | chunked
+    mode: str = "auto"                # recurrence: auto | parallel | serial | fused
     snapshot_every: int = 50          # train steps between eigenvalue snapshots
 
     def __post_init__(self):

@@ -444,13 +444,12 @@ def _expand_np(mask: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 # --------------------------------------------------------------------------- timing
 
-def time_multi_step(config: Config, k: int, *, repeats: int = 10, key: jax.Array, order: str = "per_model",
-                    batching: str = "auto") -> dict:
-    """Compile and time the step of ``k`` copies of ``config`` (different seeds) on random windows, as
-    :func:`train_many` runs it (split over the local devices as :func:`multi_mesh` says):
-    ``{"k", "batching", "devices", "split", "compile_s", "step_ms" (median of ``repeats``), "step_ms_all",
-    "memory"}``."""
-    from complexndm_core.benchmark import WARMUP, memory_report, random_series, time_calls
+def compiled_multi_step(config: Config, k: int, *, key: jax.Array, order: str = "per_model",
+                        batching: str = "auto") -> dict:
+    """The step of ``k`` copies of ``config`` (different seeds) on random windows, placed and compiled
+    as :func:`train_many` runs it (split over the local devices as :func:`multi_mesh` says), ready to
+    call: ``{"call"`` (one step), ``"compiled", "compile_s", "k", "batching", "devices", "split"}``."""
+    from complexndm_core.benchmark import random_series
     from complexndm_core.train import make_optimizer
 
     mode = resolve_mode(config.mode, config.estimation_length)
@@ -471,13 +470,24 @@ def time_multi_step(config: Config, k: int, *, repeats: int = 10, key: jax.Array
     compile_s = time.perf_counter() - t0
     st = {"p": params, "s": opt_state}
 
-    def one():
+    def call():
         st["p"], st["s"], m, ok = compiled(st["p"], st["s"], u_all, y_all, starts, q, active)
         return m
 
-    time_calls(one, WARMUP)
-    times = time_calls(one, repeats)
     local = config.batch_size // mesh_devices(mesh) if split == "batch" else config.batch_size
-    return {"k": k, "batching": resolve_batching(batching, local), "devices": mesh_devices(mesh), "split": split,
-            "compile_s": compile_s, "step_ms": 1e3 * statistics.median(times),
-            "step_ms_all": [1e3 * t for t in times], "memory": memory_report(compiled)}
+    return {"call": call, "compiled": compiled, "compile_s": compile_s, "k": k,
+            "batching": resolve_batching(batching, local), "devices": mesh_devices(mesh), "split": split}
+
+
+def time_multi_step(config: Config, k: int, *, repeats: int = 10, key: jax.Array, order: str = "per_model",
+                    batching: str = "auto") -> dict:
+    """Time :func:`compiled_multi_step`: ``{"k", "batching", "devices", "split", "compile_s", "step_ms"
+    (median of ``repeats``), "step_ms_all", "memory"}``."""
+    from complexndm_core.benchmark import WARMUP, memory_report, time_calls
+
+    ready = compiled_multi_step(config, k, key=key, order=order, batching=batching)
+    time_calls(ready["call"], WARMUP)
+    times = time_calls(ready["call"], repeats)
+    return {**{n: ready[n] for n in ("k", "batching", "devices", "split", "compile_s")},
+            "step_ms": 1e3 * statistics.median(times), "step_ms_all": [1e3 * t for t in times],
+            "memory": memory_report(ready["compiled"])}

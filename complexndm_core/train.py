@@ -86,9 +86,12 @@ def make_optimizer(config: Config, total_steps: int) -> optax.GradientTransforma
     return optax.multi_transform({"main": main, "eigen": eigen}, labels)
 
 
-def loss_and_aux(params, y_past, u, y, config: Config, mode: str):
-    """Total loss and its parts for one batch."""
-    if mode == "fused":
+def loss_and_aux(params, y_past, u, y, config: Config, mode: str, losses=None):
+    """Total loss and its parts for one batch; ``losses(params, y_past, u, y) -> (l_inf, l_smth)``
+    replaces the model's own (the benchmark's reference port uses it)."""
+    if losses is not None:
+        l_inf, l_smth = losses(params, y_past, u, y)
+    elif mode == "fused":
         l_inf, l_smth = fused_losses(params, y_past, u, y)
     else:
         y_hat, x0, xs = forward_pairs(params, y_past, u, mode)
@@ -96,13 +99,14 @@ def loss_and_aux(params, y_past, u, y, config: Config, mode: str):
     return total_loss(l_inf, l_smth, config.smooth_q), {"l_inf": l_inf, "l_smth": l_smth}
 
 
-def make_train_step(config: Config, optimizer: optax.GradientTransformation, mode: str):
-    """``step(params, opt_state, u_all, y_all, starts) -> (params, opt_state, metrics)``, jitted."""
+def make_train_step(config: Config, optimizer: optax.GradientTransformation, mode: str, losses=None):
+    """``step(params, opt_state, u_all, y_all, starts) -> (params, opt_state, metrics)``, jitted
+    (``losses``: see :func:`loss_and_aux`)."""
     P, L = config.prediction_length, config.estimation_length
 
     def step(params, opt_state, u_all, y_all, starts):
         y_past, u, y = gather_windows(u_all, y_all, starts, P, L)
-        (loss, aux), grads = jax.value_and_grad(loss_and_aux, has_aux=True)(params, y_past, u, y, config, mode)
+        (loss, aux), grads = jax.value_and_grad(loss_and_aux, has_aux=True)(params, y_past, u, y, config, mode, losses)
         with jax.numpy_dtype_promotion("standard"):   # optax mixes Python ints and int32 counts
             updates, opt_state = optimizer.update(grads, opt_state, params)
             params = optax.apply_updates(params, updates)

@@ -667,7 +667,9 @@ def multi_figure(multi: dict, *, height: int = 360) -> go.Figure:
     steps, with the issue's target (8 models at most 4 x one model) as a marker."""
     rows = sorted(multi["rows"], key=lambda r: r["k"])
     ks = [r["k"] for r in rows]
-    how = [f"{r.get('batching', 'vmap')}, {r.get('devices', 1)} device(s)" for r in rows]
+    from complexndm_core.benchmark import multi_row_label
+
+    how = [multi_row_label(r) for r in rows]
     fig = go.Figure()
     fig.add_scatter(x=ks, y=[r["k_models_ms"] for r in rows], mode="lines+markers", name="K models in one step",
                     customdata=np.array([[r["ratio_to_one"], h] for r, h in zip(rows, how)], dtype=object),

@@ -28,13 +28,18 @@ if saved:
     st.caption(f"{path}: device **{res['device']['name']}** ({res['device']['platform']}), batch {res['batch_size']}, "
                f"median of {res['repeats']} steps, JAX {res.get('jax_version', '?')}, {res.get('time', '')}.")
     st.plotly_chart(plots.speed_figure(res), key="speed_chart", config=plots.CHART_CONFIG)
-    c1, c2, c3 = st.columns(3)
-    t = res.get("targets", {})
+    c1, c2, c3, c4 = st.columns(4)
+    t, ref = res.get("targets", {}), res.get("reference")
     c1.metric("matmul rate (2048², float32)", f"{mm.get('gflops', float('nan')):.0f} GFLOP/s")
     if t.get("step_ms_L128") is not None:
         c2.metric("best step at L = 128", f"{t['step_ms_L128']:.0f} ms")
     if t.get("compile_s_max") is not None:
         c3.metric("slowest compile", f"{t['compile_s_max']:.1f} s")
+    if ref:
+        c4.metric(f"against a straightforward port (L = {ref['length']})", f"{ref['speedup']:.1f}× faster",
+                  help=f"The port (complex arrays, lambda tiled over batch and time, associative_scan) took "
+                       f"{ref['reference_ms']:.0f} ms a step, the {ref['mode']} step {ref['best_ms']:.0f} ms, "
+                       f"timed alternately. The target is 10×.")
     st.dataframe(plots.speed_table(res), hide_index=True, key="speed_table",
                  column_config={c: st.column_config.NumberColumn(format=f) for c, f in (
                      ("step (ms)", "%.1f"), ("forward (ms)", "%.1f"), ("compile (s)", "%.1f"),

@@ -88,6 +88,9 @@ def test_speed_with_results_shows_every_mode_and_the_table(with_results):
     table = at.dataframe[0].value
     assert table["L"].tolist() == [8] and (table["step (ms)"] > 0).all()
     assert any("GFLOP/s" in m.label or "matmul" in m.label for m in at.metric)
+    ref = json.loads((with_results / "bench" / "bench.json").read_text())["reference"]
+    [port] = [m for m in at.metric if "straightforward port" in m.label]
+    assert port.value == f"{ref['speedup']:.1f}× faster" and "L = 8" in port.label
 
 
 def test_speed_shows_k_models_against_k_single_steps(with_results):
@@ -96,7 +99,7 @@ def test_speed_shows_k_models_against_k_single_steps(with_results):
     traces = {t["name"]: t for t in fig["data"]}
     assert traces["K models in one step"]["x"] == [1, 2]
     assert traces["K models in one step"]["y"] == pytest.approx([r["k_models_ms"] for r in res["rows"]])
-    assert traces["K single-model steps"]["y"] == pytest.approx([k * res["single_ms"] for k in (1, 2)])
+    assert traces["K single-model steps"]["y"] == pytest.approx([r["k_singles_ms"] for r in res["rows"]])
     assert traces["target: 8 models ≤ 4 × one"]["y"] == pytest.approx([4 * res["single_ms"]])
 
 

@@ -2,6 +2,9 @@
 Nothing here asserts a timing: only that the numbers are there, consistent and written."""
 import json
 
+import jax
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from complexndm_core import benchmark as bm
@@ -31,10 +34,44 @@ def test_every_case_has_its_measurements(tiny_results):
     assert res["model"]["n_state"] == 4
     assert [row["k"] for row in res["multi"]["rows"]] == [2]
     row = res["multi"]["rows"][0]
-    assert row["ratio_to_one"] == pytest.approx(row["k_models_ms"] / res["multi"]["single_ms"])
-    assert set(res["targets"]) == {"step_ms_L128", "compile_s_max", "peak_bytes_L128",
-                                   "best_over_parallel_L2048", "worst_doubling_ratio"}
+    assert row["ratio_to_one"] == pytest.approx(row["k_models_ms"] / row["single_ms"])   # timed in the same rounds
+    assert row["k_singles_ms"] == pytest.approx(2 * row["single_ms"]) and row["ratio_paired"] > 0
+    assert set(res["targets"]) == {"step_ms_L128", "compile_s_max", "peak_bytes_L128", "best_over_parallel_L2048",
+                                   "worst_doubling_ratio", "speedup_vs_reference_L128"}
     assert res["targets"]["worst_doubling_ratio"] > 0 and res["targets"]["step_ms_L128"] is None
+    ref = res["reference"]        # timed at the shortest length, alternating with the auto step
+    assert (ref["length"], ref["batch_size"], ref["mode"]) == (8, 8, bm.resolve_mode("auto", 8))
+    assert len(ref["reference_ms_all"]) == len(ref["best_ms_all"]) == 2 and ref["reference_compile_s"] > 0
+    assert ref["speedup"] == pytest.approx(ref["reference_ms"] / ref["best_ms"])
+    assert ref["speedup_paired"] == pytest.approx(
+        float(np.median(np.array(ref["reference_ms_all"]) / np.array(ref["best_ms_all"]))))
+    assert res["targets"]["speedup_vs_reference_L128"] is None      # no L = 128 case here
+
+
+def test_targets_report_the_speedup_over_the_reference_port_at_128_only():
+    res = {"results": [], "reference": {"length": 128, "speedup": 7.5}}
+    assert bm.targets_report(res)["speedup_vs_reference_L128"] == 7.5
+    assert bm.targets_report({"results": [], "reference": {"length": 64, "speedup": 7.5}})[
+        "speedup_vs_reference_L128"] is None
+
+
+@pytest.mark.parametrize("length", [12, 11])
+def test_reference_port_computes_the_models_losses_and_gradients(x64, length):
+    """The straightforward port (complex arrays, tiled lambda, associative_scan) and the fused step
+    are two independent implementations of the same loss: equal in float64, values and gradients."""
+    from complexndm_core.losses import total_loss
+    from complexndm_core.model import fused_losses, init_params
+
+    rng = np.random.default_rng(11)
+    cfg = TINY.replace(estimation_length=length)
+    p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init_params(jax.random.key(12), cfg))
+    y_past, u, y = (jnp.asarray(rng.normal(size=s)) for s in [(5, 32), (5, length, 10), (5, length, 4)])
+    a, b = jax.jit(bm.reference_losses)(p, y_past, u, y), jax.jit(fused_losses)(p, y_past, u, y)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12)
+    ga = jax.jit(jax.grad(lambda p: total_loss(*bm.reference_losses(p, y_past, u, y), 0.1)))(p)
+    gb = jax.jit(jax.grad(lambda p: total_loss(*fused_losses(p, y_past, u, y), 0.1)))(p)
+    for x, z in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(z), rtol=1e-9, atol=1e-12)
 
 
 def test_best_mode_table_picks_the_fastest_per_platform_and_length():
@@ -58,6 +95,7 @@ def test_budget_skips_cases_that_would_overrun():
     done = [{"length": 8, "mode": "serial", "batch_size": 8, "step_ms": 1000.0, "compile_s": 1.0}]
     assert bm._estimate_case_s(done, bm.Case(16, "serial", 8, 5), 5) == pytest.approx(1.0 + 7 * 2.0)
     assert bm._estimate_case_s(done, bm.Case(16, "parallel", 8, 5), 5) == 0.0     # nothing to go by: run it
+    assert bm._estimate_reference_s(done, 8, 5) == pytest.approx(2 * 1.0 + 7 * 9 * 1.0)
     assert not bm.Budget(10.0).allows(15.0) and bm.Budget(None).allows(1e9)
 
 
@@ -68,7 +106,7 @@ def test_bench_command_writes_json_figure_and_mode_table(tmp_path, capsys):
                    "--out", str(out), "--write-table", "--table-path", str(table), "--no-progress"])
     assert rc == 0
     text = capsys.readouterr().out
-    assert "device: CPU" in text and "matmul 2048x2048" in text
+    assert "device: CPU" in text and "matmul 2048x2048" in text and "reference port (L=8, batch 8" in text
     res = json.loads((out / "bench.json").read_text())
     assert res["results"][0]["length"] == 8 and res["budget_s"] is None and res["results"][0]["forward_ms"] > 0
     fig = json.loads((out / "bench_figure.json").read_text())

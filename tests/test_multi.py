@@ -162,3 +162,11 @@ def test_batching_is_map_for_large_batches_on_a_cpu_and_vmap_otherwise():
     assert multi.resolve_batching("vmap", big, "cpu") == "vmap"
     with pytest.raises(ValueError, match="batching must be one of"):
         multi.resolve_batching("pmap", big)
+
+
+def test_time_multi_step_reports_how_the_step_ran():
+    rec = multi.time_multi_step(TINY.replace(mode="serial"), 3, repeats=2, key=jax.random.key(0))
+    assert rec["k"] == 3 and len(rec["step_ms_all"]) == 2 and rec["step_ms"] > 0 and rec["compile_s"] > 0
+    # one device here (the suite's): nothing split, and a batch of 32 is vmapped
+    assert (rec["devices"], rec["split"], rec["batching"]) == (1, None, "vmap")
+    assert rec["memory"]["xla_bytes"] > 0
