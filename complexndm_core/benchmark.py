@@ -23,6 +23,11 @@ and each concrete recurrence mode, :func:`bench_case` compiles the real training
 The device's own float32 matmul rate (:func:`matmul_gflops`, an ``n x n`` matmul, default 2048)
 is measured in the same run; each case reports its achieved FLOP/s as a fraction of it.
 
+Ratios are timed alternately (:func:`time_alternately`: one step of each per round), so that a
+change in the machine's load falls on both: the step against a straightforward port of the model
+(:func:`reference_losses`, :func:`bench_reference`; the issue's baseline) and K models in one step
+against one model (:func:`bench_multi`).
+
 The data are random windows of the right shape, not the bench: timings do not depend on values.
 Nothing here is a test; the numbers depend on the machine and on what else runs on it.
 """
