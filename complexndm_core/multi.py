@@ -176,6 +176,11 @@ def multi_mesh(k_models: int, batch: int):
     return None, None
 
 
+def step_batching(batching: str, batch: int, mesh, split: str | None) -> str:
+    """What ``batching`` resolves to inside the step: by each device's share of a batch split."""
+    return resolve_batching(batching, batch // mesh_devices(mesh) if split == "batch" else batch)
+
+
 def place(tree, mesh, split: str | None):
     """Put stacked ``(K, ...)`` leaves where the step of :func:`make_multi_step` takes them: split over
     the devices by model, or replicated for a batch split; ``tree`` itself without a mesh."""
@@ -364,7 +369,7 @@ def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks
 
     info = {"models": k_models, "total_steps": total_steps, "steps_per_epoch": steps_per_epoch,
             "batch_size": batch, "mode": mode, "order": order,
-            "batching": resolve_batching(batching, batch // mesh_devices(mesh) if split == "batch" else batch),
+            "batching": step_batching(batching, batch, mesh, split),
             "devices": mesh_devices(mesh), "split": split}
     emit("on_phase", "compiling", info)
     active = put(jnp.ones((k_models,), bool))
@@ -474,9 +479,9 @@ def compiled_multi_step(config: Config, k: int, *, key: jax.Array, order: str = 
         st["p"], st["s"], m, ok = compiled(st["p"], st["s"], u_all, y_all, starts, q, active)
         return m
 
-    local = config.batch_size // mesh_devices(mesh) if split == "batch" else config.batch_size
     return {"call": call, "compiled": compiled, "compile_s": compile_s, "k": k,
-            "batching": resolve_batching(batching, local), "devices": mesh_devices(mesh), "split": split}
+            "batching": step_batching(batching, config.batch_size, mesh, split), "devices": mesh_devices(mesh),
+            "split": split}
 
 
 def time_multi_step(config: Config, k: int, *, repeats: int = 10, key: jax.Array, order: str = "per_model",
