@@ -36,10 +36,10 @@ if saved:
     if t.get("compile_s_max") is not None:
         c3.metric("slowest compile", f"{t['compile_s_max']:.1f} s")
     if ref:
-        c4.metric(f"against a straightforward port (L = {ref['length']})", f"{ref['speedup']:.1f}× faster",
-                  help=f"The port (complex arrays, lambda tiled over batch and time, associative_scan) took "
-                       f"{ref['reference_ms']:.0f} ms a step, the {ref['mode']} step {ref['best_ms']:.0f} ms, "
-                       f"timed alternately. The target is 10×.")
+        c4.metric("over a straightforward port", f"{ref['speedup']:.1f}× faster",
+                  help=f"At L = {ref['length']}, the port (complex arrays, lambda tiled over batch and time, "
+                       f"associative_scan) took {ref['reference_ms']:.0f} ms a step and the {ref['mode']} step "
+                       f"{ref['best_ms']:.0f} ms, timed alternately. The target is 10×.")
     st.dataframe(plots.speed_table(res), hide_index=True, key="speed_table",
                  column_config={c: st.column_config.NumberColumn(format=f) for c, f in (
                      ("step (ms)", "%.1f"), ("forward (ms)", "%.1f"), ("compile (s)", "%.1f"),

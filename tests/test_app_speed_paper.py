@@ -90,7 +90,7 @@ def test_speed_with_results_shows_every_mode_and_the_table(with_results):
     assert any("GFLOP/s" in m.label or "matmul" in m.label for m in at.metric)
     ref = json.loads((with_results / "bench" / "bench.json").read_text())["reference"]
     [port] = [m for m in at.metric if "straightforward port" in m.label]
-    assert port.value == f"{ref['speedup']:.1f}× faster" and "L = 8" in port.label
+    assert port.value == f"{ref['speedup']:.1f}× faster" and "At L = 8" in port.help
 
 
 def test_speed_shows_k_models_against_k_single_steps(with_results):
