@@ -25,8 +25,9 @@ is measured in the same run; each case reports its achieved FLOP/s as a fraction
 
 Ratios are timed alternately (:func:`time_alternately`: one step of each per round), so that a
 change in the machine's load falls on both: the step against a straightforward port of the model
-(:func:`reference_losses`, :func:`bench_reference`; the issue's baseline) and K models in one step
-against one model (:func:`bench_multi`).
+(:func:`reference_losses`, :func:`bench_reference`; the issue's baseline), K models in one step
+against one model (:func:`bench_multi`), and the step at ``2L`` against the step at ``L``
+(:func:`bench_doubling`).
 
 The data are random windows of the right shape, not the bench: timings do not depend on values.
 Nothing here is a test; the numbers depend on the machine and on what else runs on it.
@@ -371,6 +372,35 @@ def bench_reference(length: int = 128, *, batch_size: int = 1024, repeats: int =
             "reference_ms_all": ms["reference"], "best_ms_all": ms["best"]}
 
 
+def doubling_lengths(lengths) -> list[int]:
+    """The lengths of ``lengths`` that belong to a doubling pair ``(L, 2L)``, ascending."""
+    have = set(int(n) for n in lengths)
+    return sorted(n for n in have if 2 * n in have or (n % 2 == 0 and n // 2 in have))
+
+
+def bench_doubling(lengths, *, batch_size: int = 1024, repeats: int = DEFAULT_REPEATS, key: jax.Array,
+                   base: Config | None = None) -> dict:
+    """Step time against estimation length with all of ``lengths`` timed alternately (one step of each
+    length per round, :func:`time_alternately`), each in the mode ``auto`` picks there, so that the
+    doubling ratios ``step(2L) / step(L)`` are measured under one load: a drift in the machine's speed
+    during a sweep over lengths falls on both sides of each ratio alike.
+
+    Returns ``{"batch_size", "lengths", "modes" {L: mode}, "step_ms" {L: median}, "step_ms_all"
+    {L: [ms, ...]}, "pairs": [{"length", "doubled", "ratio", "ratio_paired"}]}`` (keys ``str(L)``),
+    one pair for every ``L`` whose double is in ``lengths``; ``ratio`` is the ratio of the medians.
+    """
+    lengths = doubling_lengths(lengths)
+    steps = {n: compiled_step(bench_config(n, batch_size, base), resolve_mode("auto", n), jax.random.fold_in(key, n))
+             for n in lengths}
+    ms = time_alternately({n: s["call"] for n, s in steps.items()}, repeats)
+    del steps
+    pairs = [{"length": n, "doubled": 2 * n, **ratio_stats(ms[2 * n], ms[n])} for n in lengths if 2 * n in ms]
+    return {"batch_size": batch_size, "lengths": lengths,
+            "modes": {str(n): resolve_mode("auto", n) for n in lengths},
+            "step_ms": {str(n): statistics.median(ms[n]) for n in lengths},
+            "step_ms_all": {str(n): ms[n] for n in lengths}, "pairs": pairs}
+
+
 # --------------------------------------------------------------------------- a whole run
 
 def _estimate_case_s(done: list[dict], case: Case, repeats: int) -> float:
@@ -388,8 +418,8 @@ def _estimate_case_s(done: list[dict], case: Case, repeats: int) -> float:
 
 def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, repeats: int | None = None,
               budget_s: float | None = None, seed: int = 0, forward: bool = True, multi_ks=(),
-              multi_batch_size: int | None = None, reference: bool = True, progress=None,
-              base: Config | None = None) -> dict:
+              multi_batch_size: int | None = None, reference: bool = True, doubling: bool = True,
+              progress=None, base: Config | None = None) -> dict:
     """Benchmark every ``(length, mode)`` in ascending length; returns the results JSON object.
 
     With ``budget_s``, repeats default to :data:`BUDGET_REPEATS` and a case whose estimated time
@@ -397,7 +427,8 @@ def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, rep
     ``skipped``; the first case always runs. ``progress(message)`` is called before each case.
     ``base`` replaces Table IV's ``Config()`` as the model (e.g. a tiny one for tests). With
     ``reference``, the shortest length's ``auto`` step is also timed against the straightforward
-    port (:func:`bench_reference`, under ``"reference"``).
+    port (:func:`bench_reference`, under ``"reference"``). With ``doubling``, the measured lengths that
+    form doubling pairs are timed once more, alternately (:func:`bench_doubling`, under ``"doubling"``).
     """
     from complexndm_core.train import device_info
 
@@ -446,24 +477,33 @@ def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, rep
                            "lifetime); process_peak_rss_bytes: resource.getrusage ru_maxrss (process lifetime)"),
            "paper": {"device": PAPER_A800["device"],
                      "step_ms": {str(k): v for k, v in PAPER_A800["step_ms"].items()}}}
-    if reference and results:
-        short = min(lengths)
-        est = _estimate_reference_s(results, short, reps)
-        if budget.allows(est):
-            say(f"reference port: L = {short}, against the {resolve_mode('auto', short)} step")
-            out["reference"] = bench_reference(short, batch_size=batch_size, repeats=reps,
-                                               key=jax.random.fold_in(key, 20_000), base=base)
+
+    def extra(name: str, what, est: float, message: str, run) -> None:
+        """Run one of the alternated comparisons into ``out[name]`` if its estimate fits the budget."""
+        if budget.allows(est) or not results:
+            say(message)
+            out[name] = run()
         else:
-            skipped.append({"reference": short, "reason": f"estimated {est:.0f} s would overrun the budget"})
+            skipped.append({name: what, "reason": f"estimated {est:.0f} s would overrun the budget"})
+
+    short = min(lengths)
+    if reference and results:
+        extra("reference", short, _estimate_reference_s(results, short, reps),
+              f"reference port: L = {short}, against the {resolve_mode('auto', short)} step",
+              lambda: bench_reference(short, batch_size=batch_size, repeats=reps,
+                                      key=jax.random.fold_in(key, 20_000), base=base))
+    pair_lengths = doubling_lengths(r["length"] for r in results)
+    if doubling and pair_lengths:
+        extra("doubling", pair_lengths, _estimate_doubling_s(results, pair_lengths, reps),
+              f"doubling: L = {', '.join(map(str, pair_lengths))} timed alternately",
+              lambda: bench_doubling(pair_lengths, batch_size=batch_size, repeats=reps,
+                                     key=jax.random.fold_in(key, 30_000), base=base))
     if multi_ks:
         mb = multi_batch_size or batch_size
-        est = _estimate_multi_s(results, multi_ks, mb, reps)
-        if budget.allows(est) or not results:
-            say(f"K models: K = {', '.join(map(str, multi_ks))} at batch {mb}, L = {min(lengths)}")
-            out["multi"] = bench_multi(multi_ks, length=min(lengths), batch_size=mb, repeats=reps,
-                                       key=jax.random.fold_in(key, 10_000), base=base)
-        else:
-            skipped.append({"multi": list(multi_ks), "reason": f"estimated {est:.0f} s would overrun the budget"})
+        extra("multi", list(multi_ks), _estimate_multi_s(results, multi_ks, mb, reps),
+              f"K models: K = {', '.join(map(str, multi_ks))} at batch {mb}, L = {short}",
+              lambda: bench_multi(multi_ks, length=short, batch_size=mb, repeats=reps,
+                                  key=jax.random.fold_in(key, 10_000), base=base))
     out["wall_s"] = budget.elapsed()
     out["targets"] = targets_report(out)
     return out
@@ -475,6 +515,16 @@ def _estimate_reference_s(results: list[dict], length: int, repeats: int) -> flo
     here = [r for r in results if r["length"] == length] or results
     best = min(r["step_ms"] for r in here) / 1e3
     return 2 * max(r["compile_s"] for r in here) + (WARMUP + repeats) * 9 * best
+
+
+def _estimate_doubling_s(results: list[dict], lengths, repeats: int) -> float:
+    """Seconds :func:`bench_doubling` will take: every length's best step and slowest compile as measured."""
+    by = {}
+    for r in results:
+        if r["length"] in lengths:
+            best, comp = by.get(r["length"], (math.inf, 0.0))
+            by[r["length"]] = (min(best, r["step_ms"] / 1e3), max(comp, r["compile_s"]))
+    return sum(comp + (WARMUP + repeats) * step for step, comp in by.values())
 
 
 def _estimate_multi_s(results: list[dict], ks, batch_size: int, repeats: int) -> float:
@@ -558,7 +608,8 @@ def targets_report(results: dict) -> dict:
     * ``compile_s_max``: the slowest compile (goal < 20 s);
     * ``peak_bytes_L128``: the largest memory figure at L = 128 (goal < 2 GB);
     * ``best_over_parallel_L2048``: associative_scan (parallel) step over the best mode's at L = 2048 (goal >= 2);
-    * ``worst_doubling_ratio``: the largest ``step(2L) / step(L)`` over the best mode (goal <= 2);
+    * ``worst_doubling_ratio``: the largest ``step(2L) / step(L)`` (goal <= 2): from the lengths timed
+      alternately (:func:`bench_doubling`) where the run has them, else from the best mode's medians;
     * ``speedup_vs_reference_L128``: the straightforward port's step over ``auto``'s at L = 128,
       timed alternately (goal >= 10; :func:`bench_reference`).
     """
@@ -572,7 +623,9 @@ def targets_report(results: dict) -> dict:
     rep["peak_bytes_L128"] = max(mem128) if mem128 else None
     row = table.get(2048, {})
     rep["best_over_parallel_L2048"] = row["parallel"] / min(row.values()) if "parallel" in row else None
-    ratios = [best[2 * length] / best[length] for length in best if 2 * length in best]
+    pairs = (results.get("doubling") or {}).get("pairs")
+    ratios = ([p["ratio"] for p in pairs] if pairs else
+              [best[2 * length] / best[length] for length in best if 2 * length in best])
     rep["worst_doubling_ratio"] = max(ratios) if ratios else None
     ref = results.get("reference") or {}
     rep["speedup_vs_reference_L128"] = ref.get("speedup") if ref.get("length") == 128 else None
@@ -583,6 +636,12 @@ def multi_row_label(row: dict) -> str:
     """How a K-models row ran, e.g. ``"map, 2 device(s) split by batch"``."""
     return (f"{row.get('batching', 'vmap')}, {row.get('devices', 1)} device(s)"
             + (f" split by {row['split']}" if row.get("split") else ""))
+
+
+def doubling_summary(doubling: dict, arrow: str = "->", times: str = " x") -> str:
+    """One line of :func:`bench_doubling`'s ratios, e.g. ``"... 128 -> 256: 1.35 x, 256 -> 512: 1.98 x"``."""
+    return "Doubling the length (all lengths timed alternately): " + ", ".join(
+        f"{p['length']} {arrow} {p['doubled']}: {p['ratio']:.2f}{times}" for p in doubling["pairs"])
 
 
 def format_table(results: dict) -> str:
@@ -612,6 +671,8 @@ def format_table(results: dict) -> str:
         lines.append(f"reference port (L={ref['length']}, batch {ref['batch_size']}, timed alternately): "
                      f"{ref['reference_ms']:.1f} ms against {ref['mode']} {ref['best_ms']:.1f} ms = "
                      f"{ref['speedup']:.2f} x faster (median of per-round ratios {ref['speedup_paired']:.2f} x)")
+    if results.get("doubling"):
+        lines.append(doubling_summary(results["doubling"]))
     multi = results.get("multi")
     if multi:
         lines.append(f"K models (L={multi['length']}, batch {multi['batch_size']}, {multi['mode']}), each K timed "

@@ -133,6 +133,9 @@ def add_bench_sweep_parsers(sub) -> None:
     b.add_argument("--no-reference", action="store_true",
                    help="skip timing the straightforward port (complex arrays, lambda tiled over batch and "
                         "time, associative_scan) against the auto step at the shortest length")
+    b.add_argument("--no-doubling", action="store_true",
+                   help="skip timing the lengths that form doubling pairs (L, 2L) once more, alternately, "
+                        "for the doubling ratios")
     b.add_argument("--seed", type=int, default=0, help="PRNG seed of parameters and random windows (default: 0)")
     b.add_argument("--out", default="results/bench", help="folder for bench.json and the figure (default: results/bench)")
     b.add_argument("--write-table", action="store_true",
@@ -278,7 +281,7 @@ def cmd_bench(args) -> int:
     res = bm.run_bench(args.lengths, args.modes, batch_size=args.batch_size, repeats=args.repeats,
                        budget_s=args.budget_s, seed=args.seed, forward=not args.no_forward, multi_ks=multi or (),
                        multi_batch_size=args.multi_batch_size,
-                       reference=not args.no_reference, progress=say)
+                       reference=not args.no_reference, doubling=not args.no_doubling, progress=say)
     paths = bm.write_results(res, args.out)
     print(f"device: {res['device']['name']} ({res['device']['platform']})  batch: {res['batch_size']}  "
           f"repeats: {res['repeats']}  wall: {res['wall_s']:.0f} s")

@@ -1,7 +1,7 @@
 """Speed: the training step against estimation length in every recurrence mode (paper IV-F, Fig. 10)."""
 import streamlit as st
 
-from complexndm_core.benchmark import PAPER_A800
+from complexndm_core.benchmark import PAPER_A800, doubling_summary
 from explorer import bench_jobs, plots
 
 st.title("Speed")
@@ -44,6 +44,8 @@ if saved:
                  column_config={c: st.column_config.NumberColumn(format=f) for c, f in (
                      ("step (ms)", "%.1f"), ("forward (ms)", "%.1f"), ("compile (s)", "%.1f"),
                      ("XLA memory (MB)", "%.0f"), ("GFLOP/s", "%.1f"), ("of matmul rate", "%.3f"))})
+    if res.get("doubling"):
+        st.caption(doubling_summary(res["doubling"], arrow="→", times="×") + ". The target is at most 2× each.")
     if res.get("multi"):
         st.subheader("Many models at once")
         st.markdown("Sweeps train K models in one jitted step (`complexndm_core.multi`), split over the devices "

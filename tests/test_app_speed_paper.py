@@ -30,7 +30,7 @@ def results_root(tmp_path_factory):
     """results/bench/bench.json and results/sweeps/{table2,smooth-q}/results.json, at a tiny size."""
     root = tmp_path_factory.mktemp("results")
     tiny = Config(n_state=4, hidden_size=8)
-    bm.write_results(bm.run_bench((8,), ("serial",), batch_size=8, repeats=1, base=tiny, forward=False,
+    bm.write_results(bm.run_bench((8, 16), ("serial",), batch_size=8, repeats=1, base=tiny, forward=False,
                                   multi_ks=(1, 2)), root / "bench")
     base = sweeps.budget_config("tiny", estimation_length=8, prediction_length=4)
     rng = np.random.default_rng(0)
@@ -86,11 +86,13 @@ def test_speed_with_results_shows_every_mode_and_the_table(with_results):
     assert {"serial (CPU)", "serial (paper, A800)"} <= _names(fig)
     assert fig["layout"]["xaxis"]["type"] == "log" and fig["layout"]["yaxis"]["type"] == "log"
     table = at.dataframe[0].value
-    assert table["L"].tolist() == [8] and (table["step (ms)"] > 0).all()
+    assert table["L"].tolist() == [8, 16] and (table["step (ms)"] > 0).all()
     assert any("GFLOP/s" in m.label or "matmul" in m.label for m in at.metric)
     ref = json.loads((with_results / "bench" / "bench.json").read_text())["reference"]
     [port] = [m for m in at.metric if "straightforward port" in m.label]
     assert port.value == f"{ref['speedup']:.1f}× faster" and "At L = 8" in port.help
+    (pair,) = json.loads((with_results / "bench" / "bench.json").read_text())["doubling"]["pairs"]
+    assert any(f"8 → 16: {pair['ratio']:.2f}×" in c.value for c in at.caption)
 
 
 def test_speed_shows_k_models_against_k_single_steps(with_results):

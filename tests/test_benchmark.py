@@ -46,6 +46,14 @@ def test_every_case_has_its_measurements(tiny_results):
     assert ref["speedup_paired"] == pytest.approx(
         float(np.median(np.array(ref["reference_ms_all"]) / np.array(ref["best_ms_all"]))))
     assert res["targets"]["speedup_vs_reference_L128"] is None      # no L = 128 case here
+    dbl = res["doubling"]         # both lengths timed once more, in the same rounds
+    assert dbl["lengths"] == [8, 16] and [len(dbl["step_ms_all"][k]) for k in ("8", "16")] == [2, 2]
+    (pair,) = dbl["pairs"]
+    assert (pair["length"], pair["doubled"]) == (8, 16)
+    assert pair["ratio"] == pytest.approx(dbl["step_ms"]["16"] / dbl["step_ms"]["8"])
+    assert pair["ratio_paired"] == pytest.approx(
+        float(np.median(np.array(dbl["step_ms_all"]["16"]) / np.array(dbl["step_ms_all"]["8"]))))
+    assert res["targets"]["worst_doubling_ratio"] == pair["ratio"]
 
 
 def test_targets_report_the_speedup_over_the_reference_port_at_128_only():
@@ -53,6 +61,18 @@ def test_targets_report_the_speedup_over_the_reference_port_at_128_only():
     assert bm.targets_report(res)["speedup_vs_reference_L128"] == 7.5
     assert bm.targets_report({"results": [], "reference": {"length": 64, "speedup": 7.5}})[
         "speedup_vs_reference_L128"] is None
+
+
+def test_doubling_ratio_comes_from_the_alternated_timing_where_there_is_one():
+    rows = [{"length": n, "mode": "serial", "step_ms": ms} for n, ms in ((128, 10.0), (256, 30.0), (512, 50.0))]
+    assert bm.targets_report({"results": rows})["worst_doubling_ratio"] == 3.0          # the medians' 30 / 10
+    dbl = {"pairs": [{"length": 128, "doubled": 256, "ratio": 1.9}, {"length": 256, "doubled": 512, "ratio": 2.1}]}
+    assert bm.targets_report({"results": rows, "doubling": dbl})["worst_doubling_ratio"] == 2.1
+
+
+def test_doubling_lengths_keep_only_lengths_in_a_pair():
+    assert bm.doubling_lengths(bm.LENGTHS) == [128, 256, 512, 1024, 2048]       # 768 has neither half nor double
+    assert bm.doubling_lengths([100, 300]) == [] and bm.doubling_lengths([7, 14, 28]) == [7, 14, 28]
 
 
 @pytest.mark.parametrize("length", [12, 11])
