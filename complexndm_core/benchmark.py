@@ -390,13 +390,12 @@ def bench_doubling(lengths, *, batch_size: int = 1024, repeats: int = DEFAULT_RE
     one pair for every ``L`` whose double is in ``lengths``; ``ratio`` is the ratio of the medians.
     """
     lengths = doubling_lengths(lengths)
-    steps = {n: compiled_step(bench_config(n, batch_size, base), resolve_mode("auto", n), jax.random.fold_in(key, n))
-             for n in lengths}
+    modes = {n: resolve_mode("auto", n) for n in lengths}
+    steps = {n: compiled_step(bench_config(n, batch_size, base), modes[n], jax.random.fold_in(key, n)) for n in lengths}
     ms = time_alternately({n: s["call"] for n, s in steps.items()}, repeats)
     del steps
     pairs = [{"length": n, "doubled": 2 * n, **ratio_stats(ms[2 * n], ms[n])} for n in lengths if 2 * n in ms]
-    return {"batch_size": batch_size, "lengths": lengths,
-            "modes": {str(n): resolve_mode("auto", n) for n in lengths},
+    return {"batch_size": batch_size, "lengths": lengths, "modes": {str(n): m for n, m in modes.items()},
             "step_ms": {str(n): statistics.median(ms[n]) for n in lengths},
             "step_ms_all": {str(n): ms[n] for n in lengths}, "pairs": pairs}
 
