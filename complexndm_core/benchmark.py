@@ -2,14 +2,14 @@
 
 For each estimation length ``L`` at Table IV's shape (batch 1024, 32 states, 2 x 32 Swish MLPs)
 and each concrete recurrence mode, :func:`bench_case` compiles the real training step
-(:func:`complexndm_core.train.make_train_step`) and measures
+(``step.auto_train_step``) and measures
 
 * ``compile_s``: lowering plus XLA compilation, seconds;
 * ``step_ms``: the median wall time of at least ``repeats`` steps after two warm-up steps;
-* ``forward_ms``: the median of the forward pass alone (``train.loss_and_aux``: model and loss,
+* ``forward_ms``: the median of the forward pass alone (``step.objective``: model and loss,
   no gradient), split over the devices as the step is;
-* ``devices``: how many devices the step is split over (``sharding.auto_train_step``: what
-  ``train.train`` runs; on a CPU the CLI gives JAX one device per core);
+* ``devices``: how many devices the step is split over (``step.auto_train_step``, as
+  ``train.train`` splits it; on a CPU the CLI gives JAX one device per core);
 * ``flops``: the step's floating-point operations from ``compiled.cost_analysis()['flops']``
   (``flops_source: "xla"``), or counted analytically (:func:`analytic_step_flops`,
   ``flops_source: "analytic..."``) where XLA gives none or counts a loop body only once
@@ -41,12 +41,24 @@ import sys
 import time
 from dataclasses import dataclass, field
 
+import json
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
+from jax.sharding import PartitionSpec
 
+from complexndm_core import sharding
 from complexndm_core.config import Config
-from complexndm_core.model import init_params
+from complexndm_core.data import gather_windows
+from complexndm_core.eigen import eigenvalues
+from complexndm_core.losses import inference_loss, smoothness_loss, total_loss
+from complexndm_core.model import complex_mlp, init_params, readout
 from complexndm_core.recurrence import MODES, resolve_mode
+from complexndm_core.runs import atomic_write_bytes, write_json
+from complexndm_core.step import (auto_train_step, guarded_update, make_multi_step, make_optimizer, objective,
+                                  step_batching)
+from complexndm_core.train import init_many, smooth_qs
 
 LENGTHS = (128, 256, 512, 768, 1024, 2048)        # estimation lengths of the full benchmark
 BENCH_MODES = tuple(m for m in MODES if m != "auto")  # concrete modes: every mode but auto
@@ -226,24 +238,22 @@ def memory_report(compiled, device=None) -> dict:
 
 # --------------------------------------------------------------------------- one case
 
-def compiled_step(config: Config, mode: str, key: jax.Array, losses=None) -> dict:
-    """The training step ``train.train`` runs (``sharding.auto_train_step``: split over the devices
-    where it would be), compiled on random windows, ready to call: ``{"call"`` (one step, updating
-    ``state``), ``"compiled", "compile_s", "mesh", "state" {"p", "s"}, "data" (u_all, y_all, starts)}``.
-    ``losses`` replaces the model's loss (:func:`reference_losses`); that step runs on one device."""
-    from complexndm_core import sharding
-    from complexndm_core.train import make_optimizer, make_train_step
-
+def compiled_step(config: Config, mode: str, key: jax.Array, reference: bool = False) -> dict:
+    """The one-model training step (``step.auto_train_step``: split over the devices where
+    ``train.train`` would split it), compiled on random windows, ready to call: ``{"call"`` (one
+    step, updating ``state``), ``"compiled", "compile_s", "mesh", "state" {"p", "s"}, "data" (u_all,
+    y_all, starts)}``. ``reference``: the straightforward port's step instead (:func:`reference_step`,
+    one device)."""
     k_init, k_data = jax.random.split(key)
     params = init_params(k_init, config)
     optimizer = make_optimizer(config, total_steps=1000)
     with jax.numpy_dtype_promotion("standard"):
         opt_state = optimizer.init(params)
     data = random_series(k_data, config, config.batch_size)
-    if losses is None:
-        step, mesh = sharding.auto_train_step(config, optimizer, mode, config.batch_size)
+    if reference:
+        step, mesh = reference_step(config, optimizer), None
     else:
-        step, mesh = make_train_step(config, optimizer, mode, losses=losses), None
+        step, mesh = auto_train_step(config, optimizer, mode, config.batch_size)
     if mesh is not None:
         params, opt_state = sharding.replicate(params, mesh), sharding.replicate(opt_state, mesh)
         u_all, y_all, starts = data
@@ -269,10 +279,6 @@ def bench_case(case: Case, *, key: jax.Array, matmul: dict | None = None, forwar
     ``flops_source``, ``flops_analytic``, ``gflops_achieved``, ``matmul_fraction`` (when ``matmul``
     is given) and ``memory`` (see :func:`memory_report`).
     """
-    from complexndm_core import sharding
-    from complexndm_core.train import loss_and_aux
-    from complexndm_core.data import gather_windows
-
     config = bench_config(case.length, case.batch_size, base)
     ready = compiled_step(config, case.mode, key)
     compiled, mesh, state = ready["compiled"], ready["mesh"], ready["state"]
@@ -297,11 +303,9 @@ def bench_case(case: Case, *, key: jax.Array, matmul: dict | None = None, forwar
 
         def fwd(p, u_a, y_a, s):
             y_past, u, y = gather_windows(u_a, y_a, s, P, L)
-            return loss_and_aux(p, y_past, u, y, config, mode)
+            return objective(p, y_past, u, y, config.smooth_q, mode)
 
         if mesh is not None:     # split as the step is: each device its part of the batch, losses averaged
-            from jax.sharding import PartitionSpec
-
             rep, data = PartitionSpec(), PartitionSpec(sharding.AXIS)
             local = fwd
             fwd = jax.shard_map(lambda *a: jax.lax.pmean(local(*a), sharding.AXIS), mesh=mesh,
@@ -317,36 +321,38 @@ def bench_case(case: Case, *, key: jax.Array, matmul: dict | None = None, forwar
 
 # --------------------------------------------------------------------------- the reference port
 
-def _reference_mlp(p: dict, x: jax.Array) -> jax.Array:
-    """A Flax-style MLP on an array of any rank: real ``(..., n_in)`` -> complex ``(..., n_out)``."""
-    lead = (1,) * (x.ndim - 1)                                  # a bias broadcast over the leading axes
-    for layer in p["hidden"]:
-        x = jax.nn.swish(jnp.dot(x, layer["w"]) + layer["b"].reshape(lead + (-1,)))
-    o = p["out"]
-    w = jax.lax.complex(o["w_re"], o["w_im"])
-    return jnp.dot(x.astype(w.dtype), w) + jax.lax.complex(o["b_re"], o["b_im"]).reshape(lead + (-1,))
-
-
 def reference_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:
     """``(l_inf, l_smth)`` as a straightforward port of the paper's model computes them: the issue's
     baseline for the step-time target, on the same parameters.
 
-    Complex arrays throughout, the MLPs applied to 3-D ``(B, L, F)`` arrays, lambda tiled to
-    ``(B, L, N)`` and ``jax.lax.associative_scan`` over time, all states stored, autodiff for the
-    gradient. Args as :func:`complexndm_core.model.fused_losses`; equal to it to float rounding.
+    Complex arrays throughout, the model's literal MLPs and read-out (``model.complex_mlp``,
+    ``model.readout``) on 3-D ``(B, L, F)`` arrays, lambda tiled to ``(B, L, N)`` and
+    ``jax.lax.associative_scan`` over time, all states stored, autodiff for the gradient. Args as
+    :func:`complexndm_core.model.fused_losses`; equal to it to float rounding.
     """
-    from complexndm_core.eigen import eigenvalues
-    from complexndm_core.losses import inference_loss, smoothness_loss
-
     B, L = u.shape[0], u.shape[1]
-    x0 = _reference_mlp(params["f0"], y_past)                                  # (B, N)
-    bu = _reference_mlp(params["fu"], u)                                       # (B, L, N)
+    x0 = complex_mlp(params["f0"], y_past)                                     # (B, N)
+    bu = complex_mlp(params["fu"], u)                                          # (B, L, N)
     lam = eigenvalues(params["v_log"], params["theta_log"])
     lam_t = jnp.tile(lam, (B, L, 1))                                           # (B, L, N)
     bu = bu.at[:, 0].add(lam[None, :] * x0)
     _, xs = jax.lax.associative_scan(lambda a, b: (a[0] * b[0], b[0] * a[1] + b[1]), (lam_t, bu), axis=1)
-    y_hat = jnp.real(jnp.dot(xs, jax.lax.complex(params["C"]["w_re"], params["C"]["w_im"])))
-    return inference_loss(y_hat, y), smoothness_loss(jnp.concatenate([x0[:, None], xs], axis=1))
+    return inference_loss(readout(params, xs), y), smoothness_loss(jnp.concatenate([x0[:, None], xs], axis=1))
+
+
+def reference_step(config: Config, optimizer):
+    """Jitted ``step(params, opt_state, u_all, y_all, starts) -> (params, opt_state, metrics)`` of the
+    straightforward port: eq. 12 (``losses.total_loss``) on :func:`reference_losses`, its gradient by
+    autodiff, and the trainer's own update (``step.guarded_update``), on one device."""
+    P, L, q = config.prediction_length, config.estimation_length, config.smooth_q
+
+    def step(params, opt_state, u_all, y_all, starts):
+        y_past, u, y = gather_windows(u_all, y_all, starts, P, L)
+        loss, grads = jax.value_and_grad(lambda p: total_loss(*reference_losses(p, y_past, u, y), q))(params)
+        params, opt_state, grad_norm, finite, _ = guarded_update(optimizer, params, opt_state, grads, loss)
+        return params, opt_state, {"loss": loss, "grad_norm": grad_norm, "finite": finite}
+
+    return jax.jit(step, donate_argnums=(0, 1))
 
 
 def bench_reference(length: int = 128, *, batch_size: int = 1024, repeats: int = DEFAULT_REPEATS, key: jax.Array,
@@ -358,12 +364,10 @@ def bench_reference(length: int = 128, *, batch_size: int = 1024, repeats: int =
     ``"speedup"`` (the ratio of the medians), ``"speedup_paired"`` (the median of the per-round
     ratios), ``"reference_compile_s", "reference_ms_all", "best_ms_all"}``.
     """
-    from complexndm_core import sharding
-
     mode = mode or resolve_mode("auto", length)
     config = bench_config(length, batch_size, base)
     best = compiled_step(config, mode, key)
-    ref = compiled_step(config, mode, key, losses=reference_losses)
+    ref = compiled_step(config, mode, key, reference=True)
     ms = time_alternately({"reference": ref["call"], "best": best["call"]}, repeats)
     r = ratio_stats(ms["reference"], ms["best"])
     return {"length": length, "batch_size": batch_size, "mode": mode, "devices": sharding.mesh_devices(best["mesh"]),
@@ -429,8 +433,6 @@ def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, rep
     port (:func:`bench_reference`, under ``"reference"``). With ``doubling``, the measured lengths that
     form doubling pairs are timed once more, alternately (:func:`bench_doubling`, under ``"doubling"``).
     """
-    from complexndm_core.train import device_info
-
     say = progress or (lambda msg: None)
     for m in modes:
         if m not in BENCH_MODES:
@@ -445,7 +447,7 @@ def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, rep
         raise ValueError(f"repeats must be >= 1 (got {reps})")
     budget = Budget(budget_s)
     key = jax.random.key(seed)
-    dev = device_info()
+    dev = sharding.device_info()
     say(f"device: {dev['name']} ({dev['platform']}, {dev['count']} device(s))")
     say("matmul rate: 2048 x 2048 float32")
     matmul = matmul_gflops(2048, repeats=max(3, min(reps, 10)))
@@ -537,7 +539,7 @@ def _estimate_multi_s(results: list[dict], ks, batch_size: int, repeats: int) ->
 
 def bench_multi(ks=MULTI_KS, *, length: int = 128, batch_size: int = 1024, repeats: int = DEFAULT_REPEATS,
                 key: jax.Array, mode: str | None = None, base: Config | None = None) -> dict:
-    """Cost of ``K`` models trained in one step (:mod:`complexndm_core.multi`, as ``train_many`` runs
+    """Cost of ``K`` models trained in one step (:func:`compiled_multi_step`, as ``train_many`` runs
     it) against one model's step (the step ``train.train`` runs), for each ``K`` in ``ks``, in ``mode``
     (default: what ``auto`` picks at ``length``). For each ``K`` the two are timed alternately
     (:func:`time_alternately`), so each row's ratio is measured under one load.
@@ -547,14 +549,12 @@ def bench_multi(ks=MULTI_KS, *, length: int = 128, batch_size: int = 1024, repea
     "speedup_vs_singles", "compile_s", "batching", "devices", "split"}]}``; ``ratio_to_one`` is the
     K-model step's median over the single step's in the same rounds (the target: at most 4 at K = 8).
     """
-    from complexndm_core import multi
-
     mode = mode or resolve_mode("auto", length)
     config = bench_config(length, batch_size, base).replace(mode=mode)
     single = compiled_step(config, mode, key)
     rows, all_single = [], []
     for k in ks:
-        ready = multi.compiled_multi_step(config, int(k), key=jax.random.fold_in(key, int(k)))
+        ready = compiled_multi_step(config, int(k), key=jax.random.fold_in(key, int(k)))
         ms = time_alternately({"one": single["call"], "k": ready["call"]}, repeats)
         one_ms, k_ms = statistics.median(ms["one"]), statistics.median(ms["k"])
         r = ratio_stats(ms["k"], ms["one"])
@@ -567,6 +567,49 @@ def bench_multi(ks=MULTI_KS, *, length: int = 128, batch_size: int = 1024, repea
         del ready
     return {"length": length, "batch_size": batch_size, "mode": mode, "single_ms": statistics.median(all_single),
             "rows": rows}
+
+
+def compiled_multi_step(config: Config, k: int, *, key: jax.Array, order: str = "per_model",
+                        batching: str = "auto") -> dict:
+    """The step of ``k`` copies of ``config`` (different seeds) on random windows, placed and compiled
+    as ``train.train_many`` runs it (split over the local devices as ``sharding.multi_mesh`` says),
+    ready to call: ``{"call"`` (one step), ``"compiled", "compile_s", "k", "batching", "devices", "split"}``."""
+    configs = [config.replace(seed=config.seed + i) for i in range(k)]
+    params = init_many([jax.random.fold_in(key, i) for i in range(k)], configs)
+    optimizer = make_optimizer(config, total_steps=1000)
+    opt_state = jax.vmap(optimizer.init)(params)
+    u_all, y_all, starts = random_series(jax.random.fold_in(key, 99_999), config, k * config.batch_size)
+    starts = starts.reshape(k, config.batch_size) if order == "per_model" else starts[:config.batch_size]
+    mesh, split = sharding.multi_mesh(k, config.batch_size)
+    put = lambda tree: sharding.place(tree, mesh, split)
+    params, opt_state = put(params), put(opt_state)
+    q, active = put(smooth_qs(configs)), put(jnp.ones((k,), bool))
+    starts = sharding.place_starts(starts, mesh, split)
+    t0 = time.perf_counter()
+    compiled = make_multi_step(config, optimizer, config.mode, order, batching, mesh, split).lower(
+        params, opt_state, u_all, y_all, starts, q, active).compile()
+    compile_s = time.perf_counter() - t0
+    st = {"p": params, "s": opt_state}
+
+    def call():
+        st["p"], st["s"], m, ok = compiled(st["p"], st["s"], u_all, y_all, starts, q, active)
+        return m
+
+    return {"call": call, "compiled": compiled, "compile_s": compile_s, "k": k,
+            "batching": step_batching(batching, config.batch_size, mesh, split),
+            "devices": sharding.mesh_devices(mesh), "split": split}
+
+
+def time_multi_step(config: Config, k: int, *, repeats: int = 10, key: jax.Array, order: str = "per_model",
+                    batching: str = "auto") -> dict:
+    """Time :func:`compiled_multi_step`: ``{"k", "batching", "devices", "split", "compile_s", "step_ms"
+    (median of ``repeats``), "step_ms_all", "memory"}``."""
+    ready = compiled_multi_step(config, k, key=key, order=order, batching=batching)
+    time_calls(ready["call"], WARMUP)
+    times = time_calls(ready["call"], repeats)
+    return {**{n: ready[n] for n in ("k", "batching", "devices", "split", "compile_s")},
+            "step_ms": 1e3 * statistics.median(times), "step_ms_all": [1e3 * t for t in times],
+            "memory": memory_report(ready["compiled"])}
 
 
 # --------------------------------------------------------------------------- reading the results
@@ -684,70 +727,23 @@ def format_table(results: dict) -> str:
     return "\n".join(lines)
 
 
-def bench_figure(results: dict, *, paper: bool = True):
-    """Plotly figure of step time against estimation length, one line per mode, log-log axes;
-    the paper's A800 points as labelled open markers when ``paper``."""
-    import plotly.graph_objects as go
-
-    dev = results.get("device", {}).get("name", "?")
-    fig = go.Figure()
-    dashes = {"serial": "solid", "parallel": "dash"}
-    colours = {"serial": "#EF553B", "parallel": "#636EFA", "fused": "#00CC96"}
-    by_mode: dict[str, list[dict]] = {}
-    for r in results.get("results", []):
-        by_mode.setdefault(r["mode"], []).append(r)
-    for mode, recs in sorted(by_mode.items()):
-        recs = sorted(recs, key=lambda r: r["length"])
-        fig.add_trace(go.Scatter(
-            x=[r["length"] for r in recs], y=[r["step_ms"] for r in recs], mode="lines+markers",
-            name=f"{mode} ({dev})", line={"dash": dashes.get(mode, "dot"), "color": colours.get(mode)},
-            customdata=[[r["compile_s"], r.get("forward_ms", math.nan)] for r in recs],
-            hovertemplate="L = %{x}<br>step %{y:.1f} ms<br>forward %{customdata[1]:.1f} ms"
-                          "<br>compile %{customdata[0]:.1f} s<extra>" + mode + "</extra>"))
-    if paper:
-        pts = PAPER_A800["step_ms"]
-        for mode in ("serial", "parallel"):
-            xs = sorted(pts)
-            fig.add_trace(go.Scatter(
-                x=xs, y=[pts[x][mode] for x in xs], mode="markers+text", name=f"{mode} (paper, A800)",
-                marker={"symbol": "circle-open" if mode == "serial" else "diamond-open", "size": 11,
-                        "color": colours[mode], "line": {"width": 2}},
-                text=[f"A800 {mode} {pts[x][mode]:g} ms" for x in xs],
-                textposition="top center" if mode == "serial" else "bottom center",
-                hovertemplate="paper, A800<br>L = %{x}<br>%{y} ms<extra>" + mode + "</extra>"))
-    ys = [y for tr in fig.data for y in tr.y if y and y > 0]
-    fig.update_xaxes(type="log", title="estimation length L", tickvals=list(LENGTHS))
-    fig.update_yaxes(type="log", title="training step (ms, median)",
-                     range=[math.log10(min(ys) / 1.8), math.log10(max(ys) * 1.8)] if ys else None)
-    fig.update_layout(title=f"Training step against estimation length, batch {results.get('batch_size')}",
-                      legend={"orientation": "h", "y": -0.2}, height=460, margin={"t": 60})
-    return fig
-
-
-def write_results(results: dict, out_dir) -> dict:
-    """Write ``bench.json``, ``bench_figure.json`` and ``bench_figure.html`` under ``out_dir``; returns
-    the paths written."""
-    from pathlib import Path
-
-    from complexndm_core.runs import atomic_write_bytes, write_json
-
+def write_results(results: dict, out_dir, figure=None) -> dict:
+    """Write ``bench.json`` under ``out_dir``, and ``figure`` (a Plotly figure of the results, e.g.
+    ``explorer.plots.speed_figure``) as ``bench_figure.json`` and ``bench_figure.html`` when given;
+    returns the paths written."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    fig = bench_figure(results)
-    paths = {"json": out / "bench.json", "figure_json": out / "bench_figure.json", "html": out / "bench_figure.html"}
+    paths = {"json": out / "bench.json"}
     write_json(paths["json"], results)
-    atomic_write_bytes(paths["figure_json"], fig.to_json().encode())
-    atomic_write_bytes(paths["html"], fig.to_html(include_plotlyjs=True, full_html=True).encode())
+    if figure is not None:
+        paths.update(figure_json=out / "bench_figure.json", html=out / "bench_figure.html")
+        atomic_write_bytes(paths["figure_json"], figure.to_json().encode())
+        atomic_write_bytes(paths["html"], figure.to_html(include_plotlyjs=True, full_html=True).encode())
     return {k: str(v) for k, v in paths.items()}
 
 
 def write_mode_table(table: dict, path) -> None:
     """Merge ``table`` into the JSON mode table at ``path`` (other platforms are kept)."""
-    import json
-    from pathlib import Path
-
-    from complexndm_core.runs import write_json
-
     path = Path(path)
     old = json.loads(path.read_text()) if path.exists() else {}
     for platform, rows in table.items():

@@ -282,7 +282,9 @@ def cmd_bench(args) -> int:
                        budget_s=args.budget_s, seed=args.seed, forward=not args.no_forward, multi_ks=multi or (),
                        multi_batch_size=args.multi_batch_size,
                        reference=not args.no_reference, doubling=not args.no_doubling, progress=say)
-    paths = bm.write_results(res, args.out)
+    from explorer.plots import speed_figure  # the app's plotting module draws the figure; only bench needs it
+
+    paths = bm.write_results(res, args.out, figure=speed_figure(res))
     print(f"device: {res['device']['name']} ({res['device']['platform']})  batch: {res['batch_size']}  "
           f"repeats: {res['repeats']}  wall: {res['wall_s']:.0f} s")
     print(bm.format_table(res))

@@ -5,6 +5,8 @@ from pathlib import Path
 
 from complexndm_core.config import Config
 from complexndm_core.data import Dataset, build_dataset, load_frame
+from complexndm_core.runs import Run
+from complexndm_core.step import evaluate_split
 
 DEFAULT_BENCH_HOURS = 20.0
 
@@ -19,7 +21,7 @@ def data_info_for(source: str, bench_seed: int = 0, bench_hours: float = DEFAULT
 def frame_from_info(info: dict):
     """The raw Kaggle-format frame described by ``data_info_for``'s record."""
     if info["source"] == "synthetic":
-        from complexndm_core.pmsm_bench import simulate_bench
+        from complexndm_core.pmsm_bench import simulate_bench  # lazy: only synthetic data needs the simulator
 
         return simulate_bench(seed=info.get("bench_seed", 0), hours=info.get("bench_hours", DEFAULT_BENCH_HOURS))
     return load_frame(info["source"])
@@ -36,9 +38,6 @@ def prepare_data(config: Config, info: dict, scales: dict | None = None, frame=N
 
 def evaluate_run(run_dir, which: str = "best", source: str | None = None) -> dict:
     """Recompute a run's test metrics from its saved parameters and data record (or another CSV)."""
-    from complexndm_core.runs import Run
-    from complexndm_core.train import evaluate_split
-
     run = Run(run_dir)
     config = run.config()
     info = run.data_info()

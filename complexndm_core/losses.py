@@ -16,7 +16,7 @@ def inference_loss(y_hat: jax.Array, y: jax.Array) -> jax.Array:
     return jnp.mean(jnp.sum(smooth_l1(y_hat - y), axis=-1))
 
 
-def _smooth_l1_of_modulus(dr: jax.Array, di: jax.Array) -> jax.Array:
+def smooth_l1_of_modulus(dr: jax.Array, di: jax.Array) -> jax.Array:
     """``SmoothL1(|d|, 0)`` written on ``|d|^2``, so its gradient is finite where ``d = 0`` (``|d|`` is
     not differentiable there): ``0.5 |d|^2`` below 1, ``|d| - 0.5`` above, the same function."""
     sq = dr * dr + di * di
@@ -26,21 +26,29 @@ def _smooth_l1_of_modulus(dr: jax.Array, di: jax.Array) -> jax.Array:
 def smoothness_loss(states: jax.Array) -> jax.Array:
     """``mean SmoothL1(|x_t - x_{t-1}|, 0)`` over batch, time and state, for complex ``(..., L+1, N)`` states."""
     d = states[..., 1:, :] - states[..., :-1, :]
-    return jnp.mean(_smooth_l1_of_modulus(jnp.real(d), jnp.imag(d)))
+    return jnp.mean(smooth_l1_of_modulus(jnp.real(d), jnp.imag(d)))
 
 
 def smoothness_loss_pairs(x0: tuple, xs: tuple) -> jax.Array:
     """:func:`smoothness_loss` for the model's time-major pairs: ``x0`` each ``(..., N)``, ``xs`` each
     ``(L, ..., N)``. The first step and the rest are summed apart, so no shifted copy is made."""
     (x0r, x0i), (xr, xi) = x0, xs
-    first = jnp.sum(_smooth_l1_of_modulus(xr[0] - x0r, xi[0] - x0i))
-    rest = jnp.sum(_smooth_l1_of_modulus(xr[1:] - xr[:-1], xi[1:] - xi[:-1]))
+    first = jnp.sum(smooth_l1_of_modulus(xr[0] - x0r, xi[0] - x0i))
+    rest = jnp.sum(smooth_l1_of_modulus(xr[1:] - xr[:-1], xi[1:] - xi[:-1]))
     return (first + rest) / xr.size
 
 
-def total_loss(l_inf: jax.Array, l_smth: jax.Array, q: float) -> jax.Array:
-    """``l_inf + Q * stopgrad(l_inf / l_smth) * l_smth`` (paper eq. 12); ``Q = 0`` gives ``l_inf``."""
-    if q == 0:
-        return l_inf
+def smoothness_weight(l_inf: jax.Array, l_smth: jax.Array, q) -> jax.Array:
+    """``Q stopgrad(l_inf / l_smth)``, the weight of ``l_smth`` in paper eq. 12; zero where ``Q = 0``
+    (so that a vanishing ``l_smth`` cannot turn ``0 * inf`` into NaN). ``q`` may be traced."""
     scale = jax.lax.stop_gradient(l_inf / jnp.maximum(l_smth, jnp.finfo(l_smth.dtype).tiny))
-    return l_inf + q * scale * l_smth
+    return jnp.where(q > 0, q * scale, jnp.zeros_like(scale))
+
+
+def total_loss(l_inf: jax.Array, l_smth: jax.Array, q) -> jax.Array:
+    """``l_inf + Q * stopgrad(l_inf / l_smth) * l_smth`` (paper eq. 12), the only eq. 12: ``q`` a
+    Python float or a traced scalar (one compilation serves every ``Q``); a Python ``Q = 0`` gives
+    ``l_inf`` without tracing the smoothness term's gradient."""
+    if isinstance(q, (int, float)) and q == 0:
+        return l_inf
+    return l_inf + smoothness_weight(l_inf, l_smth, q) * l_smth

@@ -5,6 +5,10 @@ a diagonal complex recurrence and a real read-out.
     x_t = lambda * x_{t-1} + fu(u_t)         complex (..., N), t = 1..L
     y_t = Re(C x_t)                          real    (..., 4)
 
+Two forms: :func:`literal_forward` is eq. 11 as the paper writes it, in complex arithmetic, one
+function per line of the equation (the readable reference, which the tests compare against);
+:func:`forward_pairs` and :func:`fused_losses` are what training runs, on (re, im) pairs.
+
 Every trainable leaf is real (``v_log``, ``theta_log``, the real and imaginary kernels and
 biases), so Adam's second moments are right (see STYLE.md's pitfalls).
 """
@@ -17,6 +21,7 @@ import jax.numpy as jnp
 
 from complexndm_core.config import Config
 from complexndm_core.eigen import eigenvalues, init_eigen_params
+from complexndm_core.losses import smooth_l1, smooth_l1_of_modulus
 from complexndm_core.recurrence import lam_pairs, resolve_mode, scan_pairs
 
 
@@ -136,8 +141,6 @@ def fused_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array) ->
 
     Args: ``y_past (B, P*n_targets)``, ``u (B, L, n_inputs)``, ``y (B, L, n_targets)``; one batch axis.
     """
-    from complexndm_core.losses import _smooth_l1_of_modulus, smooth_l1
-
     B, L = u.shape[0], u.shape[1]
     n = params["C"]["w_re"].shape[0]
     T = _block(L)
@@ -157,7 +160,7 @@ def fused_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array) ->
             dr = (lr - 1.0) * xr - li * xi + br[k]
             di = (lr - 1.0) * xi + li * xr + bi[k]
             xr, xi = xr + dr, xi + di
-            s_smth = s_smth + jnp.sum(_smooth_l1_of_modulus(dr, di))
+            s_smth = s_smth + jnp.sum(smooth_l1_of_modulus(dr, di))
             outs_r.append(xr)
             outs_i.append(xi)
         y_hat = readout_pairs(params, jnp.concatenate(outs_r), jnp.concatenate(outs_i))
@@ -183,3 +186,53 @@ def apply_model(params: dict, y_past: jax.Array, u: jax.Array, config: Config, m
     x0 = jax.lax.complex(x0r, x0i)[..., None, :]
     xs = jnp.moveaxis(jax.lax.complex(xr, xi), 0, -2)
     return y, jnp.concatenate([x0, xs], axis=-2)
+
+
+# --------------------------------------------------------------------------- eq. 11 as written
+
+# f(x) = W_out swish(W_k ... swish(W_1 x + b_1) ... + b_k) + b_out,  W_out, b_out complex
+def complex_mlp(p: dict, x: jax.Array) -> jax.Array:
+    """An encoder MLP (``f0`` or ``fu``) on an array of any rank: real ``(..., n_in)`` -> complex
+    ``(..., n_out)``, its output layer one complex matrix ``W_re + i W_im``."""
+    for layer in p["hidden"]:
+        x = jax.nn.swish(x @ layer["w"] + _row(layer["b"], x.ndim))
+    o = p["out"]
+    w = jax.lax.complex(o["w_re"], o["w_im"])
+    return x.astype(w.dtype) @ w + _row(jax.lax.complex(o["b_re"], o["b_im"]), x.ndim)
+
+
+def _row(v: jax.Array, ndim: int) -> jax.Array:
+    """``(n,)`` -> ``(1, ..., 1, n)`` of ``ndim`` dims (explicit: rank promotion may be off)."""
+    return v.reshape((1,) * (ndim - 1) + v.shape)
+
+
+# y_t = Re(C x_t)
+def readout(params: dict, x: jax.Array) -> jax.Array:
+    """Complex states ``(..., N)`` -> real estimates ``(..., n_targets)``."""
+    return jnp.real(x @ jax.lax.complex(params["C"]["w_re"], params["C"]["w_im"]))
+
+
+# x_0 = f0(y_{1-P}, ..., y_0);  x_t = lambda x_{t-1} + fu(u_t), t = 1..L
+def literal_states(params: dict, y_past: jax.Array, u: jax.Array) -> jax.Array:
+    """Every hidden state ``x_0..x_L``, complex ``(..., L+1, N)``, by a loop over time.
+
+    Args: ``y_past (..., P*n_targets)``, ``u (..., L, n_inputs)``."""
+    lam = eigenvalues(params["v_log"], params["theta_log"])           # (N,) complex
+    x0 = complex_mlp(params["f0"], y_past)                             # (..., N)
+    fu = jnp.moveaxis(complex_mlp(params["fu"], u), -2, 0)             # (L, ..., N)
+
+    lam = _row(lam, x0.ndim)
+
+    def step(x_prev, fu_t):
+        x_t = lam * x_prev + fu_t
+        return x_t, x_t
+
+    _, xs = jax.lax.scan(step, x0, fu)
+    return jnp.concatenate([x0[..., None, :], jnp.moveaxis(xs, 0, -2)], axis=-2)
+
+
+def literal_forward(params: dict, y_past: jax.Array, u: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Eq. 11 as written: ``(y (..., L, n_targets), states (..., L+1, N))``, what :func:`apply_model`
+    returns in every mode, to float rounding."""
+    states = literal_states(params, y_past, u)
+    return readout(params, states[..., 1:, :]), states

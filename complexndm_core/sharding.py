@@ -1,4 +1,4 @@
-"""Data parallelism with JAX's own sharding: one training step over every local device.
+"""Where arrays live: JAX device meshes and the placement of a training step's arguments.
 
 The batch of window starts is split over a one-axis device mesh (``Mesh(devices, ("data",))``,
 ``NamedSharding(mesh, PartitionSpec("data"))``); parameters, optimizer state and the (small)
@@ -24,12 +24,11 @@ the slower one setting the pace (78-91 ms on 2 cores), which the split step come
 from __future__ import annotations
 
 import os
+import platform
 
 import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-from complexndm_core.config import Config
 
 AXIS = "data"   # name of the mesh axis the batch is split over
 MIN_DEVICE_BATCH = 128   # windows per device below which one device is faster than a split batch (2-core CPU)
@@ -45,7 +44,7 @@ def cpu_cores() -> int:
 
 def use_cpu_cores(n: int | None = None) -> int | None:
     """Give JAX ``n`` CPU devices (default: one per core), so that training on a CPU splits each
-    batch over the cores (:func:`auto_train_step`) and the K-model trainer splits its models.
+    batch over the cores (``step.auto_train_step``) and the K-model trainer splits its models.
 
     Only an entry point calls this (the CLI, the app, the benchmark scripts), before JAX's first
     computation. It changes nothing, and returns ``None``, where the user already chose a count
@@ -119,47 +118,6 @@ def replicate(tree, mesh: Mesh):
     return jax.device_put(tree, replicated(mesh))
 
 
-def make_sharded_train_step(config: Config, optimizer, mode: str, mesh: Mesh):
-    """The training step of ``train.make_train_step``, data-parallel over ``mesh`` (``jax.shard_map``).
-
-    ``step(params, opt_state, u_all, y_all, starts) -> (params, opt_state, metrics)``, as the
-    one-device step: ``starts (B,)`` is split over ``"data"`` (``B`` a multiple of the device count),
-    everything else and every output is replicated; params and opt_state are donated.
-
-    Each device gathers its ``B / n`` windows and runs the model on them; the loss parts ``l_inf``,
-    ``l_smth`` (means over the batch) are averaged over devices *before* they are combined, so the
-    smoothness scale ``stopgrad(l_inf / l_smth)`` is the global one, and the gradient is
-    ``pmean(d l_inf) + Q scale pmean(d l_smth)``: the one-device step's, to float rounding. The
-    optimizer then runs identically on every device.
-
-    Why not simply ``jax.jit`` the one-device step with these shardings: the model flattens its
-    time-major ``(L, B, n_in)`` inputs to ``(L * B, n_in)`` for one matmul per layer, and a flat axis
-    whose inner factor is split cannot stay split, so XLA replicates the whole ``fu`` MLP on every
-    device (correct, but no faster). Inside ``shard_map`` each device flattens its own ``(L, B / n)``.
-    """
-    from complexndm_core.data import gather_windows
-    from complexndm_core.multi import split_loss_and_grad
-
-    import optax
-
-    P, L, q = config.prediction_length, config.estimation_length, float(config.smooth_q)
-
-    def local_step(params, opt_state, u_all, y_all, starts):
-        y_past, u, y = gather_windows(u_all, y_all, starts, P, L)
-        (loss, aux), grads = split_loss_and_grad(params, y_past, u, y, q, mode)
-        l_inf, l_smth = aux["l_inf"], aux["l_smth"]
-        with jax.numpy_dtype_promotion("standard"):   # optax mixes Python ints and int32 counts
-            updates, opt_state = optimizer.update(grads, opt_state, params)
-            params = optax.apply_updates(params, updates)
-        return params, opt_state, {"loss": loss, "l_inf": l_inf, "l_smth": l_smth,
-                                   "grad_norm": optax.tree.norm(grads)}
-
-    rep, data = PartitionSpec(), PartitionSpec(AXIS)
-    sharded = jax.shard_map(local_step, mesh=mesh, in_specs=(rep, rep, rep, rep, data),
-                            out_specs=(rep, rep, rep), check_vma=False)
-    return jax.jit(sharded, donate_argnums=(0, 1))
-
-
 def split_batch(batch: int, n_devices: int | None = None) -> bool:
     """Whether a batch of ``batch`` windows is split over the local devices: there are several, it
     splits evenly, and each device gets at least :data:`MIN_DEVICE_BATCH` windows (below that the
@@ -168,14 +126,39 @@ def split_batch(batch: int, n_devices: int | None = None) -> bool:
     return n > 1 and batch % n == 0 and batch // n >= MIN_DEVICE_BATCH
 
 
-def auto_train_step(config: Config, optimizer, mode: str, batch_size: int | None = None):
-    """What a trainer should call: the sharded step over every local device where
-    :func:`split_batch` says so, else the one-device ``train.make_train_step``.
-    Returns ``(step, mesh or None)``."""
-    from complexndm_core.train import make_train_step
+def multi_mesh(k_models: int, batch: int):
+    """``(mesh, split)`` for ``k_models`` models of ``batch`` windows each: a one-axis mesh over the
+    local devices with ``split="models"`` where the models split evenly over them, else with
+    ``split="batch"`` where each model's batch does (:func:`split_batch`: at least
+    :data:`MIN_DEVICE_BATCH` windows a device), else ``(None, None)`` (one device does it all)."""
+    n = jax.local_device_count()
+    if n > 1 and k_models % n == 0:
+        return data_mesh(jax.local_devices()), "models"
+    if split_batch(batch, n):
+        return data_mesh(jax.local_devices()), "batch"
+    return None, None
 
-    batch = config.batch_size if batch_size is None else batch_size
-    if split_batch(batch):
-        mesh = data_mesh(jax.local_devices())
-        return make_sharded_train_step(config, optimizer, mode, mesh), mesh
-    return make_train_step(config, optimizer, mode), None
+
+def place(tree, mesh: Mesh | None, split: str | None):
+    """Put stacked ``(K, ...)`` leaves where the K-model step (``step.make_multi_step``) takes them:
+    split over the devices by model, or replicated for a batch split; ``tree`` itself without a mesh."""
+    if mesh is None:
+        return tree
+    return split_leading(tree, mesh) if split == "models" else replicate(tree, mesh)
+
+
+def place_starts(starts, mesh: Mesh | None, split: str | None):
+    """Put window starts, ``(K, B)`` (order ``per_model``) or ``(B,)`` (``shared``), where the step
+    takes them: split by model, or along the batch axis for a batch split. Shared starts under a
+    model split stay as they are (every device reads them all)."""
+    if mesh is None or (split == "models" and starts.ndim == 1):
+        return starts
+    return split_leading(starts, mesh) if split == "models" else shard_batch(starts, mesh, starts.ndim - 1)
+
+
+def device_info() -> dict:
+    """The device JAX will use: platform and a human name ("CPU" or the GPU's name), and counts."""
+    d = jax.devices()[0]
+    name = "CPU" if d.platform == "cpu" else getattr(d, "device_kind", d.platform)
+    return {"platform": d.platform, "name": name, "count": jax.device_count(),
+            "host": platform.processor() or platform.machine()}

@@ -266,7 +266,7 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int = D
     """
     from complexndm_core import multi, runs
     from complexndm_core.experiment import prepare_data
-    from complexndm_core.train import device_info
+    from complexndm_core.sharding import device_info
 
     if not (isinstance(chunk, int) and chunk >= 1):
         raise ValueError(f"--chunk must be a positive integer (got {chunk!r})")

@@ -1,10 +1,37 @@
-"""Training (paper section IV-C): one jitted AdamW step with warm-up + cosine decay, an epoch
-loop with a progress bar, validation RMSE in kelvin, callbacks, checkpoints and a NaN guard."""
+"""The training loop (paper section IV-C): ``K`` complexNDMs trained together, one of them with a run folder.
+
+:func:`train_many` trains ``K`` models in one jitted step (``step.make_multi_step``), split over the
+local devices as ``sharding.multi_mesh`` says; :func:`train` is ``train_many`` with ``K = 1`` plus
+the run folder (config, data record, metrics, snapshots, status and checkpoints, see ``runs``). The
+loop (:func:`_fit`) holds, once: the epoch plan, the callbacks, the progress bar, the stop check,
+the NaN guard's bookkeeping, validation after each epoch and the best checkpoint.
+
+Every model has its own initialisation (``seed``), eigenvalue prior (``r_min``, ``r_max``,
+``max_phase``) and smoothness weight ``smooth_q``; everything else (shapes, learning-rate schedule,
+epochs, batch size, recurrence mode) is shared, and :func:`check_compatible` says which field
+differs when it is not. Parameters and AdamW states are stacked pytrees with a leading axis ``K``;
+``Q`` is a ``(K,)`` array argument of the step, so one compilation serves every ``Q``.
+
+Batch order (``order``):
+
+* ``"per_model"`` (the default): model ``k`` draws its batches from
+  ``np.random.default_rng(configs[k].seed)``, so each model's loss trajectory is the one it would
+  have trained alone (up to float rounding): independent seeds differ in initialisation *and* batch
+  order, as independent runs do.
+* ``"shared"``: every model sees the batches of ``configs[0].seed``; the window gather and the first
+  layer of each MLP are then shared, which is a little cheaper; seeds differ in initialisation only.
+
+The data set is shared, so a ``num_samples`` subset of the training windows is the one the caller
+built (``experiment.prepare_data`` draws it from one config's seed).
+
+A step whose loss, gradient or new parameters are not finite changes nothing
+(``step.guarded_update``): that model keeps its last good parameters and is reported as failed; the
+others go on. :func:`train` (one model) then stops and raises :class:`TrainingError`.
+"""
 from __future__ import annotations
 
 import math
 import os
-import platform
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,16 +39,18 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
+from tqdm.auto import tqdm
 
-from complexndm_core.config import Config
-from complexndm_core.data import TARGET_COLS, Dataset, Split, gather_windows
-from complexndm_core.losses import inference_loss, smoothness_loss_pairs, total_loss
-from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics
-from complexndm_core.model import apply_model, count_params, forward_pairs, fused_losses, init_params
-from complexndm_core.recurrence import resolve_mode
-from complexndm_core.sharding import auto_train_step, mesh_devices
 from complexndm_core import runs
+from complexndm_core.config import Config
+from complexndm_core.data import Dataset, Split
+from complexndm_core.model import count_params, init_params
+from complexndm_core.recurrence import resolve_mode
+from complexndm_core.sharding import device_info, mesh_devices, multi_mesh, place, place_starts
+from complexndm_core.step import (ORDERS, epoch_plan, evaluate_many, make_multi_step, make_optimizer,
+                                  make_predict, make_schedule, step_batching)
+
+PER_MODEL_FIELDS = ("seed", "r_min", "r_max", "max_phase", "smooth_q")   # may differ between models
 
 
 class TrainingError(RuntimeError):
@@ -29,9 +58,13 @@ class TrainingError(RuntimeError):
 
 
 class Callback:
-    """Receives what the training loop logs; override what you need. Called on the training thread."""
+    """Receives what the training loop logs; override what you need. Called on the training thread.
 
-    def on_phase(self, phase: str, info: dict) -> None:  # "loading", "compiling", "training", "evaluating"
+    From :func:`train` every value is one model's; from :func:`train_many` the per-model values
+    (``loss``, ``l_inf``, ``l_smth``, ``grad_norm``, ``ok``, ``val_rmse_K``, ``v_log``, ``theta_log``)
+    are lists over the ``K`` models."""
+
+    def on_phase(self, phase: str, info: dict) -> None:  # "compiling", "training", "evaluating"
         pass
 
     def on_step(self, record: dict) -> None:             # every step: step, epoch, loss, l_inf, l_smth, lr
@@ -50,114 +83,269 @@ class Callback:
         return False
 
 
-def device_info() -> dict:
-    """The device JAX will use: platform and a human name ("CPU" or the GPU's name)."""
-    d = jax.devices()[0]
-    name = "CPU" if d.platform == "cpu" else getattr(d, "device_kind", d.platform)
-    return {"platform": d.platform, "name": name, "count": jax.device_count(),
-            "host": platform.processor() or platform.machine()}
+# --------------------------------------------------------------------------- configs and init
+
+def check_compatible(configs) -> Config:
+    """Raise ``ValueError`` unless the configs differ only in :data:`PER_MODEL_FIELDS`; return the
+    first (whose shared fields everyone uses)."""
+    configs = list(configs)
+    if not configs:
+        raise ValueError("need at least one config")
+    ref = configs[0].to_dict()
+    for i, c in enumerate(configs[1:], 1):
+        d = c.to_dict()
+        diff = sorted(k for k in ref if k not in PER_MODEL_FIELDS and d[k] != ref[k])
+        if diff:
+            raise ValueError(f"config {i} differs from config 0 in {', '.join(diff)}; only "
+                             f"{', '.join(PER_MODEL_FIELDS)} may differ between models trained together")
+    return configs[0]
 
 
-def epoch_plan(n_windows: int, batch_size: int, epochs: int) -> tuple[int, int, int]:
-    """``(batch, steps_per_epoch, total_steps)``: full batches only (a split smaller than one batch
-    is one batch), so every step has one shape."""
-    batch = min(batch_size, n_windows)
-    steps_per_epoch = max(1, n_windows // batch)
-    return batch, steps_per_epoch, steps_per_epoch * epochs
+def stack_trees(trees):
+    """Stack a list of identical pytrees along a new leading axis ``K``."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
 
 
-def make_schedule(config: Config, total_steps: int) -> optax.Schedule:
-    """Linear warm-up from ``init_lr`` to ``peak_lr`` over ``warmup_frac`` of the steps, then cosine to ``end_lr``."""
-    warmup = int(round(config.warmup_frac * total_steps))
-    return optax.warmup_cosine_decay_schedule(
-        init_value=config.init_lr, peak_value=config.peak_lr, warmup_steps=warmup,
-        decay_steps=max(total_steps, warmup + 1), end_value=config.end_lr)
+def unstack_tree(tree, k: int):
+    """Model ``k`` of a stacked pytree, as numpy arrays."""
+    return jax.tree_util.tree_map(lambda x: np.asarray(x[k]), tree)
 
 
-def make_optimizer(config: Config, total_steps: int) -> optax.GradientTransformation:
-    """The paper's single AdamW, or (``eigen_lr_scale != 1``) a separate group for the eigenvalue
-    parameters with a scaled learning rate and no weight decay (as minimal-LRU does)."""
+def init_many(keys, configs) -> dict:
+    """Stacked parameters of ``len(configs)`` models: model ``k`` is ``init_params(keys[k], configs[k])``
+    (its own ring ``r_min, r_max, max_phase``), every leaf ``(K, ...)``."""
+    configs = list(configs)
+    if len(keys) != len(configs):
+        raise ValueError(f"need one key per config (got {len(keys)} keys for {len(configs)} configs)")
+    check_compatible(configs)
+    return stack_trees([init_params(k, c) for k, c in zip(keys, configs)])
+
+
+def smooth_qs(configs) -> jax.Array:
+    """``(K,)`` float32 smoothness weights ``Q`` of the models."""
+    return jnp.asarray([c.smooth_q for c in configs], jnp.float32)
+
+
+# --------------------------------------------------------------------------- the loop
+
+@dataclass
+class _Fitted:
+    """What the loop leaves: stacked numpy parameters (last good, best), per-model records."""
+    params: dict                       # (K, ...) parameters after each model's last good step
+    best: dict                         # (K, ...) parameters with each model's best validation RMSE
+    best_val: np.ndarray               # (K,) best validation RMSE, inf where none
+    histories: list                    # per model: [{"epoch", "step", "val_rmse_K"}]
+    losses: list                       # per model: total loss of every good step
+    failed: list                       # per model: the first step that was not finite, or None
+    failed_loss: list                  # per model: that step's loss
+    step: int
+    epoch: int
+    stopped: bool
+    info: dict                         # mode, devices, compile_s, ...
+    predict: object                    # jitted stacked predict
+    train_s: float
+
+
+def _batch_starts(split: Split, rngs, batch: int, steps_per_epoch: int, order: str):
+    """One epoch of window starts: ``(steps, K, B)`` (per model) or ``(steps, B)`` (shared), int32."""
+    n = len(split.starts)
+    perms = [r.permutation(n) for r in rngs]
+    per = np.stack([split.starts[p[:steps_per_epoch * batch]].reshape(steps_per_epoch, batch) for p in perms], axis=1)
+    return (per[:, 0] if order == "shared" else per).astype(np.int32)
+
+
+def _expand(mask: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``(K,)`` -> ``(K, 1, ..., 1)`` of ``x``'s rank."""
+    return mask.reshape(mask.shape + (1,) * (np.ndim(x) - 1))
+
+
+def _snapshot(params, step: int, epoch: int) -> dict:
+    return {"step": step, "epoch": epoch,
+            "v_log": np.asarray(params["v_log"]).tolist(), "theta_log": np.asarray(params["theta_log"]).tolist()}
+
+
+def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, keys, desc: str, batching: str,
+         on_epoch_params=None, on_init=None, on_error=None) -> _Fitted:
+    """Train stacked models until the last epoch, a stop request, or every model has failed.
+
+    ``on_init(params (K, ...), info)`` is called before compiling; ``on_epoch_params(params, best,
+    better (K,) bool)`` after each epoch's validation, with numpy stacked parameters;
+    ``on_error(params, step, error)`` with the last good parameters when an exception ends the loop."""
+    configs = list(configs)
+    config = check_compatible(configs)
+    if order not in ORDERS:
+        raise ValueError(f"order must be one of {', '.join(ORDERS)} (got {order!r})")
+    k_models = len(configs)
+    mode = resolve_mode(config.mode, config.estimation_length)
+    keys = [jax.random.key(c.seed) for c in configs] if keys is None else list(keys)
+    callbacks = list(callbacks)
+
+    def emit(name, *args):
+        for cb in callbacks:
+            getattr(cb, name)(*args)
+
+    train_split = dataset.train
+    n_train = len(train_split.starts)
+    batch, steps_per_epoch, total_steps = epoch_plan(n_train, config.batch_size, config.epochs)
+    mesh, split = multi_mesh(k_models, batch)
+    put = lambda tree: place(tree, mesh, split)
+    params = init_many(keys, configs)
     schedule = make_schedule(config, total_steps)
-    main = optax.adamw(schedule, weight_decay=config.weight_decay)
-    if config.eigen_lr_scale == 1.0:
-        return main
-    eigen = optax.adam(lambda s: config.eigen_lr_scale * schedule(s))
-    labels = lambda params: {k: ("eigen" if k in ("v_log", "theta_log") else "main") for k in params}
-    return optax.multi_transform({"main": main, "eigen": eigen}, labels)
+    optimizer = make_optimizer(config, total_steps)
+    opt_state = jax.vmap(optimizer.init)(params)
+    info = {"models": k_models, "total_steps": total_steps, "steps_per_epoch": steps_per_epoch,
+            "batch_size": batch, "mode": mode, "order": order, "batching": step_batching(batching, batch, mesh, split),
+            "devices": mesh_devices(mesh), "split": split, "device": device_info(),
+            "n_params": count_params(params) // k_models}
+    if on_init is not None:
+        on_init(params, info)
+    params, opt_state = put(params), put(opt_state)
+    q, active = put(smooth_qs(configs)), put(jnp.ones((k_models,), bool))
+    u_all, y_all = jnp.asarray(train_split.u_all), jnp.asarray(train_split.y_all)
+    rngs = [np.random.default_rng(c.seed) for c in configs][:1 if order == "shared" else k_models]
+    predict = make_predict(config, mode, stacked=True)
+
+    emit("on_phase", "compiling", info)
+    t0 = time.perf_counter()
+    first = np.zeros((batch,) if order == "shared" else (k_models, batch), np.int32)   # the starts' shape
+    step_fn = make_multi_step(config, optimizer, mode, order, batching, mesh, split).lower(
+        params, opt_state, u_all, y_all, place_starts(jnp.asarray(first), mesh, split), q, active).compile()
+    info["compile_s"] = time.perf_counter() - t0
+    emit("on_phase", "training", info)
+
+    def snapshot(p, step, epoch):
+        emit("on_snapshot", _snapshot(p, step, epoch))
+
+    snapshot(params, 0, 0)
+    best = jax.tree_util.tree_map(np.array, params)
+    best_val = np.full(k_models, np.inf)
+    histories, losses = [[] for _ in configs], [[] for _ in configs]
+    failed: list[int | None] = [None] * k_models
+    failed_loss = [math.nan] * k_models
+    step, epoch, stopped = 0, 0, False
+    ok_np = np.ones(k_models, bool)
+    bar = tqdm(total=total_steps, disable=not progress, desc=desc, unit="step", dynamic_ncols=True)
+    t_train = time.perf_counter()
+    try:
+        for epoch in range(1, config.epochs + 1):
+            epoch_starts = _batch_starts(train_split, rngs, batch, steps_per_epoch, order)
+            for i in range(steps_per_epoch):
+                if any(cb.should_stop() for cb in callbacks):
+                    stopped = True
+                    break
+                starts = place_starts(jnp.asarray(epoch_starts[i]), mesh, split)
+                params, opt_state, m, ok = step_fn(params, opt_state, u_all, y_all, starts, q, active)
+                m = {k: np.asarray(v) for k, v in m.items()}
+                ok_np = np.asarray(ok)
+                with jax.numpy_dtype_promotion("standard"):
+                    lr = float(schedule(step))
+                step += 1
+                for k in range(k_models):
+                    if failed[k] is None:
+                        if ok_np[k]:
+                            losses[k].append(float(m["loss"][k]))
+                        else:
+                            failed[k], failed_loss[k] = step, float(m["loss"][k])
+                active = ok
+                emit("on_step", {"kind": "step", "step": step, "epoch": epoch,
+                                 **{k: v.tolist() for k, v in m.items()}, "ok": ok_np.tolist(), "lr": lr})
+                if not ok_np.any():
+                    break
+                if step % config.snapshot_every == 0:
+                    snapshot(params, step, epoch)
+                bar.update(1)
+                live = m["loss"][ok_np]
+                bar.set_postfix(epoch=epoch, loss=f"{float(np.mean(live)):.4g}", lr=f"{lr:.2e}",
+                                failed=int((~ok_np).sum()), refresh=False)
+            if stopped or not ok_np.any():
+                break
+            val = evaluate_many(params, dataset.val, config, mode, predict=predict)
+            vals = np.array([v["test_rmse_K"] for v in val])
+            better = (vals < best_val) & ok_np
+            last = jax.tree_util.tree_map(np.array, params)
+            if better.any():
+                best = jax.tree_util.tree_map(lambda b, p: np.where(_expand(better, b), p, b), best, last)
+                best_val = np.where(better, vals, best_val)
+            for k in range(k_models):
+                if failed[k] is None:
+                    histories[k].append({"epoch": epoch, "step": step, "val_rmse_K": float(vals[k])})
+            if on_epoch_params is not None:
+                on_epoch_params(last, best, better)
+            emit("on_epoch", {"kind": "epoch", "epoch": epoch, "step": step, "val_rmse_K": vals.tolist(),
+                              "elapsed_s": time.perf_counter() - t_train})
+            bar.set_postfix(epoch=epoch, val_K=f"{float(np.nanmedian(vals)):.3f}", refresh=False)
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: end cleanly, keep the last good step
+        stopped = True
+    except Exception as e:     # anything unexpected: hand the last good step over, then raise
+        if on_error is not None:
+            on_error(jax.tree_util.tree_map(np.array, params), step, e)
+        raise
+    finally:
+        bar.close()
+    last = jax.tree_util.tree_map(np.array, params)
+    if step % config.snapshot_every:
+        snapshot(last, step, epoch)
+    return _Fitted(params=last, best=best, best_val=best_val, histories=histories, losses=losses, failed=failed,
+                   failed_loss=failed_loss, step=step, epoch=epoch, stopped=stopped, info=info, predict=predict,
+                   train_s=time.perf_counter() - t_train)
 
 
-def loss_and_aux(params, y_past, u, y, config: Config, mode: str, losses=None):
-    """Total loss and its parts for one batch; ``losses(params, y_past, u, y) -> (l_inf, l_smth)``
-    replaces the model's own (the benchmark's reference port uses it)."""
-    if losses is not None:
-        l_inf, l_smth = losses(params, y_past, u, y)
-    elif mode == "fused":
-        l_inf, l_smth = fused_losses(params, y_past, u, y)
-    else:
-        y_hat, x0, xs = forward_pairs(params, y_past, u, mode)
-        l_inf, l_smth = inference_loss(y_hat, y), smoothness_loss_pairs(x0, xs)
-    return total_loss(l_inf, l_smth, config.smooth_q), {"l_inf": l_inf, "l_smth": l_smth}
+def _best_or_last(fit: _Fitted) -> dict:
+    """Stacked parameters to test: each model's best by validation, its last good where it has none."""
+    return jax.tree_util.tree_map(lambda b, p: np.where(_expand(np.isfinite(fit.best_val), b), b, p),
+                                  fit.best, fit.params)
 
 
-def make_train_step(config: Config, optimizer: optax.GradientTransformation, mode: str, losses=None):
-    """``step(params, opt_state, u_all, y_all, starts) -> (params, opt_state, metrics)``, jitted
-    (``losses``: see :func:`loss_and_aux`)."""
-    P, L = config.prediction_length, config.estimation_length
+# --------------------------------------------------------------------------- K models
 
-    def step(params, opt_state, u_all, y_all, starts):
-        y_past, u, y = gather_windows(u_all, y_all, starts, P, L)
-        (loss, aux), grads = jax.value_and_grad(loss_and_aux, has_aux=True)(params, y_past, u, y, config, mode, losses)
-        with jax.numpy_dtype_promotion("standard"):   # optax mixes Python ints and int32 counts
-            updates, opt_state = optimizer.update(grads, opt_state, params)
-            params = optax.apply_updates(params, updates)
-        return params, opt_state, {"loss": loss, **aux, "grad_norm": optax.tree.norm(grads)}
+@dataclass
+class ModelResult:
+    config: Config                     # this model's config
+    params: dict                       # parameters after the last good step (numpy)
+    best_params: dict                  # parameters with the best validation RMSE (numpy)
+    test: dict                         # Table III metrics of best_params on the test split
+    history: list = field(default_factory=list)   # per epoch: {"epoch", "step", "val_rmse_K"}
+    losses: list = field(default_factory=list)    # per step: total loss
+    failed_step: int | None = None     # step whose loss was NaN/inf (training stopped there), or None
 
-    return jax.jit(step, donate_argnums=(0, 1))
-
-
-def make_predict(config: Config, mode: str):
-    """Jitted ``predict(params, u_all, y_all, starts) -> (y_hat, y)`` over windows, normalised units."""
-    P, L = config.prediction_length, config.estimation_length
-
-    def predict(params, u_all, y_all, starts):
-        y_past, u, y = gather_windows(u_all, y_all, starts, P, L)
-        return apply_model(params, y_past, u, config, mode=mode)[0], y
-
-    return jax.jit(predict)
+    def summary(self) -> dict:
+        """JSON-ready record: the per-model config fields, test metrics, best validation RMSE, failure."""
+        best = min((h["val_rmse_K"] for h in self.history), default=None)
+        return {**{k: getattr(self.config, k) for k in PER_MODEL_FIELDS}, **self.test,
+                "best_val_rmse_K": best, "val_rmse_K": [h["val_rmse_K"] for h in self.history],
+                "final_loss": self.losses[-1] if self.losses else None, "failed_step": self.failed_step}
 
 
-def chunked_starts(starts: np.ndarray, chunk: int = 1024):
-    """Yield ``(starts_chunk (chunk,) int32, n_valid)`` over window starts, the last chunk padded by
-    repeating its last start, so that every call has one shape and compiles once."""
-    n = len(starts)
-    chunk = min(chunk, max(n, 1))
-    for i in range(0, n, chunk):
-        s = np.asarray(starts[i:i + chunk])
-        pad = chunk - len(s)
-        if pad:
-            s = np.concatenate([s, np.full(pad, s[-1])])
-        yield jnp.asarray(s, jnp.int32), chunk - pad
+def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks=(), progress: bool = True,
+               keys=None, desc: str = "train", batching: str = "auto") -> list[ModelResult]:
+    """Train ``len(configs)`` models together on ``dataset`` (see the module docstring).
+
+    ``min(batch_size, n_train)`` windows per step, ``n_train // batch`` steps per epoch, AdamW with
+    warm-up and cosine decay over all steps, validation RMSE after each epoch, test metrics of the
+    parameters with the best validation RMSE. ``keys[k]`` defaults to ``jax.random.key(configs[k].seed)``.
+    ``callbacks``: :class:`Callback` objects, given per-model values as ``(K,)`` lists. ``batching``:
+    see ``step.make_multi_step``; the work is split over the local devices as ``sharding.multi_mesh`` says.
+
+    Returns one :class:`ModelResult` per config, in order.
+    """
+    configs = list(configs)
+    fit = _fit(configs, dataset, order=order, callbacks=callbacks, progress=progress, keys=keys, desc=desc,
+               batching=batching)
+    for cb in callbacks:
+        cb.on_phase("evaluating", fit.info)
+    use = _best_or_last(fit)
+    tests = evaluate_many(jax.tree_util.tree_map(jnp.asarray, use), dataset.test, configs[0], fit.info["mode"],
+                          predict=fit.predict)
+    results = [ModelResult(config=c, params=unstack_tree(fit.params, k), best_params=unstack_tree(use, k),
+                           test=tests[k], history=fit.histories[k], losses=fit.losses[k], failed_step=fit.failed[k])
+               for k, c in enumerate(configs)]
+    for cb in callbacks:
+        cb.on_end({"models": len(configs), "steps": fit.step, "stopped": fit.stopped, "train_s": fit.train_s,
+                   "n_params": fit.info["n_params"]})
+    return results
 
 
-def predict_split(params, split: Split, config: Config, mode: str | None = None, chunk: int = 1024,
-                  predict=None) -> tuple[np.ndarray, np.ndarray]:
-    """Estimates and truth for every window of ``split``: two ``(n, L, n_targets)`` arrays, normalised."""
-    mode = resolve_mode(mode or config.mode, config.estimation_length)
-    predict = predict or make_predict(config, mode)
-    u_all, y_all = jnp.asarray(split.u_all), jnp.asarray(split.y_all)
-    outs, trues = [], []
-    for starts, n in chunked_starts(split.starts, chunk):
-        y_hat, y = predict(params, u_all, y_all, starts)
-        outs.append(np.asarray(y_hat)[:n])
-        trues.append(np.asarray(y)[:n])
-    return np.concatenate(outs), np.concatenate(trues)
-
-
-def evaluate_split(params, split: Split, config: Config, mode: str | None = None, predict=None) -> dict:
-    """Table III metrics (RMSE K, MSE K^2, l_inf K; overall and per target) over a split's windows."""
-    y_hat, y = predict_split(params, split, config, mode, predict=predict)
-    return error_metrics(y_hat * TEMPERATURE_SCALE, y * TEMPERATURE_SCALE, TARGET_COLS)
-
+# --------------------------------------------------------------------------- one model and its run folder
 
 @dataclass
 class TrainResult:
@@ -168,170 +356,146 @@ class TrainResult:
     run_dir: Path | None = None
 
 
-def _snapshot(params, step: int, epoch: int) -> dict:
-    return {"step": step, "epoch": epoch,
-            "v_log": np.asarray(params["v_log"]).tolist(), "theta_log": np.asarray(params["theta_log"]).tolist()}
+class _One(Callback):
+    """A one-model :class:`Callback` fed by the K-model loop: each per-model list becomes its only
+    value; the step that failed is not passed on (training stops there)."""
+
+    def __init__(self, inner: Callback):
+        self.inner = inner
+
+    @staticmethod
+    def _first(record: dict) -> dict:
+        return {k: (v[0] if isinstance(v, list) else v) for k, v in record.items()}
+
+    def on_phase(self, phase, info):
+        self.inner.on_phase(phase, info)
+
+    def on_step(self, record):
+        if record["ok"][0]:
+            rec = self._first(record)
+            self.inner.on_step({k: rec[k] for k in ("kind", "step", "epoch", "loss", "l_inf", "l_smth",
+                                                     "grad_norm", "lr")})
+
+    def on_epoch(self, record):
+        self.inner.on_epoch(self._first(record))
+
+    def on_snapshot(self, snapshot):
+        self.inner.on_snapshot(self._first(snapshot))
+
+    def on_end(self, summary):
+        self.inner.on_end(summary)
+
+    def should_stop(self):
+        return self.inner.should_stop()
 
 
-def _tree_copy(tree):
-    return jax.tree_util.tree_map(lambda x: np.array(x), tree)
+class _RunFolder(Callback):
+    """Writes a one-model run's folder as the loop goes: metrics.jsonl, snapshots.jsonl, status.json
+    (at most once a second while training), best.npz and last.npz after each epoch."""
+
+    def __init__(self, run: runs.Run):
+        self.run, self.info, self.last_status = run, {}, 0.0
+
+    def status(self, state: str, message: str = "", **extra) -> None:
+        runs.write_json(self.run.file("status.json"), {"state": state, "message": message, "time": time.time(),
+                                                       "pid": os.getpid(), **self.info, **extra})
+
+    def start(self, params, info, config: Config, data: dict) -> None:
+        self.info = {k: info[k] for k in ("total_steps", "steps_per_epoch", "batch_size", "mode", "device",
+                                          "n_params")}
+        self.run.path.mkdir(parents=True, exist_ok=True)
+        for name in ("metrics.jsonl", "snapshots.jsonl"):
+            self.run.file(name).unlink(missing_ok=True)
+        runs.write_json(self.run.file("config.json"), config.to_dict())
+        runs.write_json(self.run.file("data.json"), data)
+        runs.save_params(self.run.file("init.npz"), unstack_tree(params, 0))
+        self.status("running", "compiling")
+
+    def on_phase(self, phase, info):
+        if phase == "training":
+            self.info.update(devices=info["devices"], compile_s=info["compile_s"])
+
+    def on_step(self, record):
+        runs.append_jsonl(self.run.file("metrics.jsonl"), record)
+        now = time.perf_counter()
+        if now - self.last_status > 1.0:
+            self.last_status = now
+            self.status("running", "training", epoch=record["epoch"], step=record["step"])
+
+    def on_epoch(self, record):
+        runs.append_jsonl(self.run.file("metrics.jsonl"), record)
+
+    def on_snapshot(self, snapshot):
+        runs.append_jsonl(self.run.file("snapshots.jsonl"), snapshot)
+
+    def save_epoch(self, last, best, better) -> None:
+        if better[0]:
+            runs.save_params(self.run.file("best.npz"), unstack_tree(best, 0))
+        runs.save_params(self.run.file("last.npz"), unstack_tree(last, 0))
+
+    def failed(self, params, step: int, error: Exception) -> None:
+        runs.save_params(self.run.file("last.npz"), unstack_tree(params, 0))
+        self.status("failed", f"training failed at step {step}: {type(error).__name__}: {error}", step=step)
+
+    def save_end(self, good: dict) -> None:
+        runs.save_params(self.run.file("last.npz"), good)
+        if not self.run.file("best.npz").exists():
+            runs.save_params(self.run.file("best.npz"), good)
+
+
+def _failure_message(fit: _Fitted, kept: str) -> str:
+    loss = fit.failed_loss[0]
+    what = ("the loss became NaN" if math.isnan(loss) else "the loss became infinite" if math.isinf(loss)
+            else "the gradient or the updated parameters became NaN or infinite")
+    return (f"training stopped because {what} at step {fit.failed[0]} (epoch {fit.epoch}); "
+            f"the last good parameters are kept{kept}")
 
 
 def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progress: bool = True,
           data_info: dict | None = None, key: jax.Array | None = None) -> TrainResult:
-    """Train a complexNDM on ``dataset``; write the run folder ``run_dir`` when given.
+    """Train a complexNDM on ``dataset`` (:func:`train_many` with one model); write the run folder
+    ``run_dir`` when given.
 
-    Raises ``TrainingError`` when the loss becomes NaN or inf; the last good parameters are then in
-    ``last.npz`` and ``status.json`` names the step.
+    Raises ``TrainingError`` when a step's loss (or gradient) becomes NaN or inf; the last good
+    parameters are then in ``last.npz`` and ``status.json`` names the step.
     """
-    from tqdm.auto import tqdm
-
     t_start = time.perf_counter()
-    mode = resolve_mode(config.mode, config.estimation_length)
-    key = jax.random.key(config.seed) if key is None else key
     run = runs.Run(run_dir) if run_dir is not None else None
-    callbacks = list(callbacks)
-    dev = device_info()
+    folder = _RunFolder(run) if run is not None else None
+    data = {**(data_info or {}), "scales": dataset.scales, "n_train_windows": len(dataset.train.starts),
+            "n_val_windows": len(dataset.val.starts), "n_test_windows": len(dataset.test.starts)}
+    ones = [_One(cb) for cb in callbacks]
+    loop_callbacks = ([_One(folder)] if folder is not None else []) + ones
+    fit = _fit([config], dataset, order="per_model", callbacks=loop_callbacks, progress=progress,
+               keys=None if key is None else [key], desc="train", batching="auto",
+               on_init=None if folder is None else lambda p, info: folder.start(p, info, config, data),
+               on_epoch_params=None if folder is None else folder.save_epoch,
+               on_error=None if folder is None else folder.failed)
+    info, good = fit.info, unstack_tree(fit.params, 0)
+    history = fit.histories[0]
+    if folder is not None:
+        folder.save_end(good)
+    if fit.failed[0] is not None:
+        message = _failure_message(fit, f" in {run.file('last.npz')}" if run is not None else "")
+        if folder is not None:
+            folder.status("failed", message, epoch=fit.epoch, step=fit.step)
+        raise TrainingError(message)
 
-    def emit(name, *args):
-        for cb in callbacks:
-            getattr(cb, name)(*args)
-
-    def status(state, message="", **extra):
-        if run is not None:
-            runs.write_json(run.file("status.json"), {"state": state, "message": message, "time": time.time(),
-                                                      "pid": os.getpid(), **extra})
-
-    train_split = dataset.train
-    n_train = len(train_split.starts)
-    batch, steps_per_epoch, total_steps = epoch_plan(n_train, config.batch_size, config.epochs)
-
-    params = init_params(key, config)
-    schedule = make_schedule(config, total_steps)
-    optimizer = make_optimizer(config, total_steps)
-    opt_state = optimizer.init(params)
-    if run is not None:
-        run.path.mkdir(parents=True, exist_ok=True)
-        for name in ("metrics.jsonl", "snapshots.jsonl"):
-            run.file(name).unlink(missing_ok=True)
-        runs.write_json(run.file("config.json"), config.to_dict())
-        runs.write_json(run.file("data.json"), {**(data_info or {}), "scales": dataset.scales,
-                                                "n_train_windows": n_train,
-                                                "n_val_windows": len(dataset.val.starts),
-                                                "n_test_windows": len(dataset.test.starts)})
-        runs.save_params(run.file("init.npz"), params)
-    info = {"total_steps": total_steps, "steps_per_epoch": steps_per_epoch, "batch_size": batch,
-            "mode": mode, "device": dev, "n_params": count_params(params)}
-    status("running", "compiling", **info)
-
-    u_all, y_all = jnp.asarray(train_split.u_all), jnp.asarray(train_split.y_all)
-    step_fn, mesh = auto_train_step(config, optimizer, mode, batch)   # data-parallel over local devices
-    info["devices"] = mesh_devices(mesh)
-    predict = make_predict(config, mode)
-    rng = np.random.default_rng(config.seed)
-
-    emit("on_phase", "compiling", info)
-    t0 = time.perf_counter()
-    starts0 = jnp.asarray(train_split.starts[:batch], jnp.int32)
-    step_c = step_fn.lower(params, opt_state, u_all, y_all, starts0).compile()
-    compile_s = time.perf_counter() - t0
-    info["compile_s"] = compile_s
-    emit("on_phase", "training", info)
-
-    def log_snapshot(p, step, epoch):
-        snap = _snapshot(p, step, epoch)
-        if run is not None:
-            runs.append_jsonl(run.file("snapshots.jsonl"), snap)
-        emit("on_snapshot", snap)
-
-    log_snapshot(params, 0, 0)
-    good = _tree_copy(params)
-    best, best_val = _tree_copy(params), math.inf
-    history, step, stopped, failure = [], 0, False, None
-    bar = tqdm(total=total_steps, disable=not progress, desc="train", unit="step", dynamic_ncols=True)
-    t_train = time.perf_counter()
-    last_status = 0.0
-    try:
-        for epoch in range(1, config.epochs + 1):
-            perm = rng.permutation(n_train)
-            for i in range(steps_per_epoch):
-                if any(cb.should_stop() for cb in callbacks):
-                    stopped = True
-                    break
-                starts = jnp.asarray(train_split.starts[perm[i * batch:(i + 1) * batch]], jnp.int32)
-                params, opt_state, m = step_c(params, opt_state, u_all, y_all, starts)
-                m = {k: float(v) for k, v in m.items()}
-                with jax.numpy_dtype_promotion("standard"):
-                    m["lr"] = float(schedule(step))
-                step += 1
-                if not math.isfinite(m["loss"]):
-                    what = "NaN" if math.isnan(m["loss"]) else "infinite"
-                    kept = f" in {run.file('last.npz')}" if run is not None else ""
-                    failure = (f"training stopped because the loss became {what} at step {step} (epoch {epoch}); "
-                               f"the last good parameters are kept{kept}")
-                    params = good
-                    break
-                good = _tree_copy(params)
-                rec = {"kind": "step", "step": step, "epoch": epoch, **m}
-                if run is not None:
-                    runs.append_jsonl(run.file("metrics.jsonl"), rec)
-                emit("on_step", rec)
-                if step % config.snapshot_every == 0:
-                    log_snapshot(params, step, epoch)
-                bar.update(1)
-                bar.set_postfix(epoch=epoch, loss=f"{m['loss']:.4g}", lr=f"{m['lr']:.2e}", refresh=False)
-                now = time.perf_counter()
-                if now - last_status > 1.0:
-                    last_status = now
-                    status("running", "training", epoch=epoch, step=step, **info)
-            if stopped or failure:
-                break
-            val = evaluate_split(params, dataset.val, config, mode, predict=predict)
-            erec = {"kind": "epoch", "epoch": epoch, "step": step, "val_rmse_K": val["test_rmse_K"],
-                    "elapsed_s": time.perf_counter() - t_train}
-            history.append(erec)
-            bar.set_postfix(epoch=epoch, loss=f"{m['loss']:.4g}", val_K=f"{val['test_rmse_K']:.3f}")
-            if val["test_rmse_K"] < best_val:
-                best_val, best = val["test_rmse_K"], _tree_copy(params)
-                if run is not None:
-                    runs.save_params(run.file("best.npz"), best)
-            if run is not None:
-                runs.append_jsonl(run.file("metrics.jsonl"), erec)
-                runs.save_params(run.file("last.npz"), params)
-            emit("on_epoch", erec)
-    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: end cleanly, keep the last good step
-        stopped = True
-    except Exception as e:     # anything unexpected: say so in the run folder, keep the last good step
-        if run is not None:
-            runs.save_params(run.file("last.npz"), good)
-        status("failed", f"training failed at step {step}: {type(e).__name__}: {e}", step=step, **info)
-        raise
-    finally:
-        bar.close()
-
-    if run is not None:
-        runs.save_params(run.file("last.npz"), good)
-        if not run.file("best.npz").exists():
-            runs.save_params(run.file("best.npz"), good)
-    if step % config.snapshot_every:
-        log_snapshot(good, step, history[-1]["epoch"] if history else 0)
-    if failure:
-        status("failed", failure, epoch=epoch, step=step, **info)
-        raise TrainingError(failure)
-
-    emit("on_phase", "evaluating", info)
-    use = best if history else good
-    test = evaluate_split(use, dataset.test, config, mode, predict=predict)
-    train_s = time.perf_counter() - t_train
-    summary = {**test, "n_params": count_params(use), "device": dev["name"], "platform": dev["platform"],
-               "mode": mode, "wall_s": time.perf_counter() - t_start, "compile_s": compile_s,
-               "train_s": train_s, "steps": step, "epochs_done": len(history),
-               "step_ms": 1000 * train_s / max(step, 1), "best_val_rmse_K": best_val if history else None,
-               "stopped": stopped}
-    if run is not None:
+    for cb in ones:
+        cb.on_phase("evaluating", info)
+    use = unstack_tree(_best_or_last(fit), 0)
+    test = evaluate_many(jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], use), dataset.test, config,
+                         info["mode"], predict=fit.predict)[0]
+    summary = {**test, "n_params": count_params(use), "device": info["device"]["name"],
+               "platform": info["device"]["platform"], "mode": info["mode"],
+               "wall_s": time.perf_counter() - t_start, "compile_s": info["compile_s"], "train_s": fit.train_s,
+               "steps": fit.step, "epochs_done": len(history), "step_ms": 1000 * fit.train_s / max(fit.step, 1),
+               "best_val_rmse_K": float(fit.best_val[0]) if history else None, "stopped": fit.stopped}
+    if folder is not None:
         runs.write_json(run.file("summary.json"), summary)
-        status("stopped" if stopped else "finished",
-               "stopped by the user" if stopped else "finished", epoch=len(history), step=step, **info)
-    emit("on_end", summary)
+        folder.status("stopped" if fit.stopped else "finished", "stopped by the user" if fit.stopped else "finished",
+                      epoch=len(history), step=fit.step)
+    for cb in ones:
+        cb.on_end(summary)
     return TrainResult(params=good, best_params=use, summary=summary, history=history,
                        run_dir=run.path if run else None)

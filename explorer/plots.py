@@ -16,6 +16,8 @@ import streamlit as st
 from plotly.colors import qualitative
 from plotly.subplots import make_subplots
 
+from complexndm_core.benchmark import LENGTHS, PAPER_A800, multi_row_label
+
 COLORS = qualitative.Plotly            # one colour per setting or state
 RING_FILL = "rgba(99, 110, 250, 0.10)"  # the phase wedge inside the ring
 GUIDE = "rgba(120, 120, 120, 0.8)"     # unit circle
@@ -638,14 +640,43 @@ def table_iii_frame(references) -> pd.DataFrame:
 # --------------------------------------------------------------------------- speed and the paper's experiments
 # (Speed and Paper pages; inputs are the results objects of complexndm_core.benchmark and .sweeps)
 
-def speed_figure(results: dict | None, *, height: int = 480) -> go.Figure:
-    """Step time against estimation length per recurrence mode (log axes) of a ``complexndm bench``
-    results object, with the paper's A800 points (Fig. 10) as labelled open markers; the paper's
-    points alone when ``results`` is ``None``."""
-    from complexndm_core.benchmark import bench_figure
-
-    fig = bench_figure(results or {"results": [], "batch_size": 1024})
-    fig.update_layout(height=height, uirevision="speed")
+def speed_figure(results: dict | None, *, paper: bool = True, height: int = 480) -> go.Figure:
+    """Step time against estimation length, one line per recurrence mode (log-log axes), of a
+    ``complexndm bench`` results object, with the paper's A800 points (Fig. 10) as labelled open
+    markers when ``paper``; the paper's points alone when ``results`` is ``None``."""
+    results = results or {"results": [], "batch_size": 1024}
+    dev = results.get("device", {}).get("name", "?")
+    fig = go.Figure()
+    dashes = {"serial": "solid", "parallel": "dash"}
+    colours = {"serial": "#EF553B", "parallel": "#636EFA", "fused": "#00CC96"}
+    by_mode: dict[str, list[dict]] = {}
+    for r in results.get("results", []):
+        by_mode.setdefault(r["mode"], []).append(r)
+    for mode, recs in sorted(by_mode.items()):
+        recs = sorted(recs, key=lambda r: r["length"])
+        fig.add_trace(go.Scatter(
+            x=[r["length"] for r in recs], y=[r["step_ms"] for r in recs], mode="lines+markers",
+            name=f"{mode} ({dev})", line={"dash": dashes.get(mode, "dot"), "color": colours.get(mode)},
+            customdata=[[r["compile_s"], r.get("forward_ms", math.nan)] for r in recs],
+            hovertemplate="L = %{x}<br>step %{y:.1f} ms<br>forward %{customdata[1]:.1f} ms"
+                          "<br>compile %{customdata[0]:.1f} s<extra>" + mode + "</extra>"))
+    if paper:
+        pts = PAPER_A800["step_ms"]
+        for mode in ("serial", "parallel"):
+            xs = sorted(pts)
+            fig.add_trace(go.Scatter(
+                x=xs, y=[pts[x][mode] for x in xs], mode="markers+text", name=f"{mode} (paper, A800)",
+                marker={"symbol": "circle-open" if mode == "serial" else "diamond-open", "size": 11,
+                        "color": colours[mode], "line": {"width": 2}},
+                text=[f"A800 {mode} {pts[x][mode]:g} ms" for x in xs],
+                textposition="top center" if mode == "serial" else "bottom center",
+                hovertemplate="paper, A800<br>L = %{x}<br>%{y} ms<extra>" + mode + "</extra>"))
+    ys = [y for tr in fig.data for y in tr.y if y and y > 0]
+    fig.update_xaxes(type="log", title="estimation length L", tickvals=list(LENGTHS))
+    fig.update_yaxes(type="log", title="training step (ms, median)",
+                     range=[math.log10(min(ys) / 1.8), math.log10(max(ys) * 1.8)] if ys else None)
+    fig.update_layout(title=f"Training step against estimation length, batch {results.get('batch_size')}",
+                      legend={"orientation": "h", "y": -0.2}, height=height, margin={"t": 60}, uirevision="speed")
     return fig
 
 
@@ -667,8 +698,6 @@ def multi_figure(multi: dict, *, height: int = 360) -> go.Figure:
     steps, with the issue's target (8 models at most 4 x one model) as a marker."""
     rows = sorted(multi["rows"], key=lambda r: r["k"])
     ks = [r["k"] for r in rows]
-    from complexndm_core.benchmark import multi_row_label
-
     how = [multi_row_label(r) for r in rows]
     fig = go.Figure()
     fig.add_scatter(x=ks, y=[r["k_models_ms"] for r in rows], mode="lines+markers", name="K models in one step",

@@ -1,7 +1,7 @@
 """Train: every config field, a data source, Start and Stop, and live progress from a background job."""
 import streamlit as st
 
-from complexndm_core.train import device_info
+from complexndm_core.sharding import device_info
 from explorer import jobs, runs_ui, train_form as tf, train_panel
 
 st.title("Train")

@@ -6,10 +6,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from complexndm_core import multi, train
+from complexndm_core import benchmark as bm, multi, train
 from complexndm_core.config import Config
 from complexndm_core.data import Dataset, Split
 from complexndm_core.model import init_params
+from complexndm_core.step import objective
 
 P, L = 4, 8
 TINY = Config(n_state=4, hidden_size=8, prediction_length=P, estimation_length=L, batch_size=32, epochs=2,
@@ -101,15 +102,15 @@ def test_loss_with_a_traced_q_is_the_training_loss(q, mode, dataset):
     config = TINY.replace(smooth_q=q)
     params = init_params(jax.random.key(0), config)
     y_past, u, y = gather_windows(dataset.train.u_all, dataset.train.y_all, dataset.train.starts[:16], P, L)
-    ref, ref_aux = train.loss_and_aux(params, y_past, u, y, config, mode)
-    got, aux = multi.loss_with_q(params, y_past, u, y, jnp.float32(q), mode)
+    ref, ref_aux = objective(params, y_past, u, y, config.smooth_q, mode)
+    got, aux = objective(params, y_past, u, y, jnp.float32(q), mode)
     assert float(got) == pytest.approx(float(ref), rel=1e-6)
     assert float(aux["l_smth"]) == pytest.approx(float(ref_aux["l_smth"]), rel=1e-6)
 
 
 @pytest.mark.parametrize("batching", ["vmap", "map"])
 def test_a_model_whose_loss_is_nan_keeps_its_parameters_and_the_others_train(dataset, batching):
-    from complexndm_core.train import make_optimizer
+    from complexndm_core.step import make_optimizer
 
     configs = [TINY.replace(seed=0), TINY.replace(seed=1)]
     params = multi.init_many([jax.random.key(0), jax.random.key(1)], configs)
@@ -130,7 +131,7 @@ def test_a_model_whose_loss_is_nan_keeps_its_parameters_and_the_others_train(dat
 
 @pytest.mark.parametrize("order", ["per_model", "shared"])
 def test_vmap_and_map_batching_give_the_same_steps(order, dataset):
-    from complexndm_core.train import make_optimizer
+    from complexndm_core.step import make_optimizer
 
     configs = [TINY.replace(seed=0, smooth_q=0.2), TINY.replace(seed=1, smooth_q=0.0, max_phase=2.0)]
     optimizer = make_optimizer(TINY, 10)
@@ -165,7 +166,7 @@ def test_batching_is_map_for_large_batches_on_a_cpu_and_vmap_otherwise():
 
 
 def test_time_multi_step_reports_how_the_step_ran():
-    rec = multi.time_multi_step(TINY.replace(mode="serial"), 3, repeats=2, key=jax.random.key(0))
+    rec = bm.time_multi_step(TINY.replace(mode="serial"), 3, repeats=2, key=jax.random.key(0))
     assert rec["k"] == 3 and len(rec["step_ms_all"]) == 2 and rec["step_ms"] > 0 and rec["compile_s"] > 0
     # one device here (the suite's): nothing split, and a batch of 32 is vmapped
     assert (rec["devices"], rec["split"], rec["batching"]) == (1, None, "vmap")

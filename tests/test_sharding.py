@@ -21,7 +21,7 @@ from complexndm_core import sharding
 from complexndm_core.benchmark import random_series
 from complexndm_core.config import Config
 from complexndm_core.model import init_params
-from complexndm_core.train import make_optimizer, make_train_step
+from complexndm_core.step import make_optimizer, make_sharded_train_step, make_train_step
 
 out = {"devices": jax.device_count()}
 mesh = sharding.data_mesh()
@@ -43,7 +43,7 @@ for q, mode in ((0.1, "fused"), (0.0, "serial")):
         return losses, p
 
     l1, p1 = run(make_train_step(c, opt, mode), lambda x: x, lambda x: x)
-    l2, p2 = run(sharding.make_sharded_train_step(c, opt, mode, mesh),
+    l2, p2 = run(make_sharded_train_step(c, opt, mode, mesh),
                  lambda x: sharding.replicate(x, mesh), lambda x: sharding.shard_batch(x, mesh))
     moved = max(float(jnp.max(jnp.abs(a - b))) for a, b in
                 zip(jax.tree_util.tree_leaves(p1), jax.tree_util.tree_leaves(init_params(jax.random.key(0), c))))
@@ -52,7 +52,7 @@ for q, mode in ((0.1, "fused"), (0.0, "serial")):
     out[str(q)] = {"one": l1, "sharded": l2, "param_diff": diff, "param_moved": moved,
                    "param_sharding": str(jax.tree_util.tree_leaves(p2)[0].sharding.spec)}
 # K models split over the two devices (one model each) against the same step on one device
-from complexndm_core import multi
+from complexndm_core import multi, step as steps
 c = Config(n_state=8, hidden_size=16, estimation_length=16, batch_size=32, mode="fused", peak_lr=1e-2,
            warmup_frac=0.0)
 configs = [c.replace(seed=1, smooth_q=0.1), c.replace(seed=2, smooth_q=0.0, r_min=0.2)]

@@ -10,7 +10,8 @@ from complexndm_core import Config
 from complexndm_core.experiment import data_info_for, evaluate_run, prepare_data
 from complexndm_core.model import init_params
 from complexndm_core.runs import CheckpointError, Run, load_params, save_params
-from complexndm_core.train import Callback, TrainingError, make_schedule, train
+from complexndm_core.step import make_schedule
+from complexndm_core.train import Callback, TrainingError, train
 
 FAST = Config(epochs=3, batch_size=128, num_samples=3000, peak_lr=3e-3, estimation_length=32,
               snapshot_every=5)
@@ -49,7 +50,7 @@ def fast_run(tmp_path_factory, dataset):
 
 def test_short_training_lowers_validation_rmse_clearly(fast_run, dataset):
     out, result, rec = fast_run
-    from complexndm_core.train import evaluate_split
+    from complexndm_core.step import evaluate_split
 
     init = Run(out).params("init")
     before = evaluate_split(init, dataset.val, FAST)["test_rmse_K"]
