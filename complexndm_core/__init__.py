@@ -1,6 +1,38 @@
 """complexNDM: parallelizable complex neural dynamics models for PMSM temperature estimation.
 
-The public API other code relies on; everything else is importable from its module.
+The modules, in layers; a module imports only from its own layer or those above it in this list
+(``tests/test_architecture.py`` checks it, imports inside functions included):
+
+maths
+    ``config``      one typed ``Config`` (Table IV's defaults), validated
+    ``eigen``       eigenvalues in the ring (eq. 13-14) and their parameters
+    ``recurrence``  the diagonal linear recurrence: serial, parallel (associative scan), the mode table
+    ``losses``      SmoothL1, the inference and smoothness losses, eq. 12 (``total_loss``)
+    ``model``       eq. 11: the literal complex form and the (re, im) pair forms training runs
+    ``metrics``     Table III's metrics in kelvin
+data and run files
+    ``pmsm_bench``  the simulated test bench (Kaggle columns)
+    ``data``        frames, normalisation, profiles, windows, splits
+    ``runs``        a run folder's files: atomic writes, checkpoints, status (the trainer writes them)
+training
+    ``sharding``    device meshes and where a step's arrays go; ``device_info``
+    ``step``        the objective, the optimizer, the one guarded update, every step builder, evaluation
+    ``train``       the one loop: ``train_many`` (K models) and ``train`` (one model and its run folder)
+    ``multi``       the K-model names gathered for callers
+read-outs
+    ``experiment``  data from a source name, a run with its data, a run's evaluation
+    ``diagnostics`` whole-profile estimates, mode contributions, eigenvalue movement
+    ``analysis``    eigenvalue statistics of the ring prior
+    ``report``      tables and statements of a run
+    ``rerun_stream`` Rerun recordings of a profile or a training run
+experiments
+    ``sweeps``      the paper's experiments as many models trained together
+    ``benchmark``   training-step speed (Fig. 10), outside the training path
+entry
+    ``cli``         the ``complexndm`` command
+
+``runs`` sits below training because ``train`` writes run folders. The public API other code relies
+on is below; everything else is importable from its module.
 """
 from complexndm_core.config import Config
 from complexndm_core.eigen import eigenvalues, init_eigen_params, unique_eigenvalues

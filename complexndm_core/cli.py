@@ -12,7 +12,10 @@ import signal
 import sys
 import typing
 
+# Imports inside functions: each command loads only what it runs (benchmark, sweeps, training, Rerun),
+# so that building the parser and answering --help stay quick.
 from complexndm_core.config import Config, field_help
+from complexndm_core.pmsm_bench import DEFAULT_BENCH_HOURS
 from complexndm_core.recurrence import MODES
 
 UNITS = {"max_phase": "rad", "sample_period_s": "s", "init_lr": "", "peak_lr": "", "end_lr": ""}
@@ -66,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--data", default="synthetic",
                    help="'synthetic' (the built-in PMSM thermal bench) or the path of a Kaggle-format "
                         "measures_v2.csv (default: synthetic)")
-    t.add_argument("--bench-hours", type=float, default=20.0,
+    t.add_argument("--bench-hours", type=float, default=DEFAULT_BENCH_HOURS,
                    help="hours of 2 Hz bench data to simulate when --data is synthetic (default: 20 h)")
     t.add_argument("--bench-seed", type=int, default=0, help="seed of the bench's drive cycles (default: 0)")
     t.add_argument("--out", default=None, help="run folder to write (default: runs/<timestamp>)")
@@ -80,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("synth", help="write the built-in PMSM bench data as a Kaggle-format CSV")
     s.add_argument("--out", required=True, help="CSV file to write")
-    s.add_argument("--hours", type=float, default=20.0, help="hours of 2 Hz data (default: 20 h)")
+    s.add_argument("--hours", type=float, default=DEFAULT_BENCH_HOURS, help="hours of 2 Hz data (default: 20 h)")
     s.add_argument("--seed", type=int, default=0, help="seed of the drive cycles (default: 0)")
 
     r = sub.add_parser("rerun", help="stream a model's hidden states over a profile to Rerun (.rrd file or a viewer)",
@@ -93,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--which", choices=["best", "last", "init"], default="best",
                    help="parameters of the run to use (default: best)")
     r.add_argument("--seed", type=int, default=0, help="PRNG seed of a fresh model's initialisation (default: 0)")
-    r.add_argument("--bench-hours", type=float, default=20.0,
+    r.add_argument("--bench-hours", type=float, default=DEFAULT_BENCH_HOURS,
                    help="hours of bench data a fresh model is run on (default: 20 h)")
     r.add_argument("--bench-seed", type=int, default=0, help="seed of a fresh model's bench data (default: 0)")
     r.add_argument("--save", metavar="PATH", default=None, help="write the recording to this .rrd file")
@@ -153,7 +156,7 @@ def add_bench_sweep_parsers(sub) -> None:
     w.add_argument("--first-seed", type=int, default=0, help="first seed; seeds are consecutive (default: 0)")
     w.add_argument("--data", default="synthetic",
                    help="'synthetic' (the built-in bench) or a Kaggle-format measures_v2.csv (default: synthetic)")
-    w.add_argument("--bench-hours", type=float, default=20.0, help="hours of bench data (default: 20 h)")
+    w.add_argument("--bench-hours", type=float, default=DEFAULT_BENCH_HOURS, help="hours of bench data (default: 20 h)")
     w.add_argument("--bench-seed", type=int, default=0, help="seed of the bench's drive cycles (default: 0)")
     w.add_argument("--out", default=None, help="run folder (default: runs/sweep-<sweep>-<time>)")
     budget = w.add_mutually_exclusive_group()

@@ -39,6 +39,8 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from complexndm_core.metrics import TEMPERATURE_SCALE
+
 INPUT_COLS = ("ambient", "coolant", "u_d", "u_q", "motor_speed", "torque", "i_d", "i_q", "i_s", "u_s")
 TARGET_COLS = ("pm", "stator_yoke", "stator_tooth", "stator_winding")
 TEMPERATURE_COLS = ("pm", "stator_yoke", "stator_tooth", "stator_winding", "ambient", "coolant")
@@ -46,7 +48,6 @@ KAGGLE_COLS = ("u_q", "coolant", "stator_winding", "u_d", "stator_tooth", "motor
                "pm", "stator_yoke", "ambient", "torque", "profile_id")
 DERIVED_COLS = ("i_s", "u_s")
 SCALE_COLS = INPUT_COLS + TARGET_COLS          # every column that has a divisor
-TEMPERATURE_SCALE = 100.0                      # °C per normalised unit of a temperature
 MAX_CSV_BYTES = 1 << 30                        # default upload limit of validate_csv_header (1 GiB)
 _HEADER_BYTES = 1 << 16                        # the header line must fit in the first 64 KiB
 _NAN_TEXT = frozenset({"", "nan", "na", "n/a", "null", "none"})  # text counted as missing, not non-numeric

@@ -89,9 +89,26 @@ def eigen_movement(init_params, learned_params) -> np.ndarray:
     return np.abs(b - a)
 
 
+def eigenvalues_np(v_log, theta_log) -> np.ndarray:
+    """All eigenvalues ``[lambda, conj(lambda)]`` of ``eigen.eigenvalues`` for saved or snapshot
+    parameters (lists or arrays), complex128 numpy ``(n_state,)``."""
+    lam = eigenvalues(jnp.asarray(v_log, jnp.float32), jnp.asarray(theta_log, jnp.float32))
+    return np.asarray(lam).astype(np.complex128)
+
+
 def snapshot_eigenvalues(snapshots: list[dict]) -> tuple[np.ndarray, np.ndarray]:
     """Steps ``(S,)`` and all eigenvalues ``(S, n_state)`` of a run's snapshot log."""
     steps = np.array([s["step"] for s in snapshots], np.int64)
-    lam = np.stack([np.asarray(eigenvalues(jnp.asarray(s["v_log"], jnp.float32),
-                                           jnp.asarray(s["theta_log"], jnp.float32))) for s in snapshots])
-    return steps, lam
+    return steps, np.stack([eigenvalues_np(s["v_log"], s["theta_log"]) for s in snapshots])
+
+
+def thin_index(n: int, limit: int) -> np.ndarray:
+    """At most ``limit`` evenly spread indices of ``range(n)``, always with the first and the last."""
+    if n <= limit:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, limit).round().astype(int))
+
+
+def thin(rows, limit: int) -> list:
+    """At most ``limit`` evenly spread items of ``rows`` (:func:`thin_index`)."""
+    return [rows[i] for i in thin_index(len(rows), limit)]

@@ -1,14 +1,16 @@
 """Glue used by the CLI and the app: data from a source name, and a run's evaluation."""
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from complexndm_core.config import Config
-from complexndm_core.data import Dataset, build_dataset, load_frame
+from complexndm_core.data import Dataset, build_dataset, fit_scales, load_frame, profile_arrays
+from complexndm_core.pmsm_bench import DEFAULT_BENCH_HOURS, simulate_bench
 from complexndm_core.runs import Run
 from complexndm_core.step import evaluate_split
-
-DEFAULT_BENCH_HOURS = 20.0
 
 
 def data_info_for(source: str, bench_seed: int = 0, bench_hours: float = DEFAULT_BENCH_HOURS) -> dict:
@@ -21,8 +23,6 @@ def data_info_for(source: str, bench_seed: int = 0, bench_hours: float = DEFAULT
 def frame_from_info(info: dict):
     """The raw Kaggle-format frame described by ``data_info_for``'s record."""
     if info["source"] == "synthetic":
-        from complexndm_core.pmsm_bench import simulate_bench  # lazy: only synthetic data needs the simulator
-
         return simulate_bench(seed=info.get("bench_seed", 0), hours=info.get("bench_hours", DEFAULT_BENCH_HOURS))
     return load_frame(info["source"])
 
@@ -34,6 +34,30 @@ def prepare_data(config: Config, info: dict, scales: dict | None = None, frame=N
                          estimation_length=config.estimation_length, downsample=config.downsample,
                          val_profiles=config.val_profiles, test_profiles=config.test_profiles,
                          num_samples=config.num_samples, seed=config.seed, scales=scales)
+
+
+@dataclass(frozen=True)
+class RunData:
+    """A run folder's model with the data it was trained on."""
+    config: Config
+    params: dict                      # the chosen checkpoint's parameters
+    info: dict                        # the run's data record (data.json)
+    frame: object                     # the raw Kaggle-format frame
+    scales: dict                      # the run's saved normalisation factors (fitted where it has none)
+
+    def profile(self, profile_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised ``u (T, n_inputs)`` and ``y (T, n_targets)`` of one whole profile."""
+        return profile_arrays(self.frame, int(profile_id), self.scales, self.config.downsample)
+
+
+def load_run(run, which: str = "best", frame=None) -> RunData:
+    """A run folder (path or ``runs.Run``) with its ``which`` parameters, its data (``frame``
+    re-uses an already loaded raw frame) and its scales."""
+    run = run if isinstance(run, Run) else Run(run)
+    config, info = run.config(), run.data_info()
+    df = frame_from_info(info) if frame is None else frame
+    return RunData(config=config, params=run.params(which), info=info, frame=df,
+                   scales=dict(info.get("scales") or fit_scales(df)))
 
 
 def evaluate_run(run_dir, which: str = "best", source: str | None = None) -> dict:

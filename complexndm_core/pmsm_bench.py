@@ -40,6 +40,7 @@ PM, YOKE, TOOTH, WINDING = range(4)
 SAMPLE_PERIOD_S = 0.5                                 # 2 Hz, as the Kaggle file
 HELD_OUT_HOURS = {58: 2.0, 65: 4.0, 72: 2.5}          # validation 58, test 65 and 72: fixed lengths, h
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
+DEFAULT_BENCH_HOURS = 20.0                            # hours simulated unless asked otherwise
 
 
 @dataclass(frozen=True)
@@ -565,7 +566,7 @@ def _profile_styles(pid: int, rng: np.random.Generator, n_samples: int) -> list[
     return stretches
 
 
-def simulate_bench(seed: int = 0, hours: float = 20.0, params: BenchParams | None = None) -> pd.DataFrame:
+def simulate_bench(seed: int = 0, hours: float = DEFAULT_BENCH_HOURS, params: BenchParams | None = None) -> pd.DataFrame:
     """Simulated bench measurements with the Kaggle columns :data:`COLUMNS`, one row per 0.5 s.
 
     Deterministic in ``seed``: the profile plan comes from ``np.random.default_rng(seed)``, each
@@ -623,9 +624,9 @@ def _simulate_profile(pid: int, n_samples: int, seed: int, params: BenchParams, 
 
 if __name__ == "__main__":
     start = time.perf_counter()
-    frame = simulate_bench(seed=0, hours=20.0)
+    frame = simulate_bench(seed=0)
     elapsed = time.perf_counter() - start
-    print(f"simulate_bench(hours=20): {len(frame)} rows, {frame.profile_id.nunique()} profiles, "
+    print(f"simulate_bench(hours={DEFAULT_BENCH_HOURS:g}): {len(frame)} rows, {frame.profile_id.nunique()} profiles, "
           f"{elapsed:.2f} s")
     for rpm in (0.0, 3000.0, 6000.0):
         print(f"time constants at {rpm:4.0f} rpm, min:", np.round(time_constants(rpm, BenchParams()) / 60, 2))

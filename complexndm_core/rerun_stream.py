@@ -52,13 +52,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
 
+import jax
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
 from complexndm_core.config import Config
-from complexndm_core.data import INPUT_COLS, TARGET_COLS, DataError, profile_arrays, to_celsius, validate_scales
-from complexndm_core.diagnostics import ProfileEstimate, estimate_profile
+from complexndm_core.data import (INPUT_COLS, TARGET_COLS, DataError, fit_scales, profile_arrays, to_celsius,
+                                  validate_scales)
+from complexndm_core.diagnostics import ProfileEstimate, eigenvalues_np, estimate_profile
+from complexndm_core.experiment import frame_from_info, load_run
+from complexndm_core.model import init_params
+from complexndm_core.pmsm_bench import DEFAULT_BENCH_HOURS
+from complexndm_core.runs import CheckpointError, Run, atomic_write_bytes
 from complexndm_core.train import Callback
 
 APPLICATION_ID = "complexndm"
@@ -67,7 +73,7 @@ TIME = "time"                     # duration timeline: step * dt_s
 TRAIN_STEP = "train_step"         # training steps, when a training log shares a recording with a profile
 EPOCH = "epoch"                   # sequence timeline of a training log
 LOOPBACK = "127.0.0.1"
-FRESH_BENCH = {"source": "synthetic", "bench_seed": 0, "bench_hours": 20.0}  # data of a fresh model
+FRESH_BENCH = {"source": "synthetic", "bench_seed": 0, "bench_hours": DEFAULT_BENCH_HOURS}  # data of a fresh model
 LOSS_KEYS = ("loss", "l_inf", "l_smth", "lr")
 UNITS = {"ambient": "°C", "coolant": "°C", "u_d": "V", "u_q": "V", "motor_speed": "rpm", "torque": "Nm",
          "i_d": "A", "i_q": "A", "i_s": "A", "u_s": "V"}
@@ -194,13 +200,6 @@ def profile_recording_inputs(run, profile_id: int, *, which: str = "best", seed:
     ``training`` also loads the run's metrics.jsonl and snapshots.jsonl.
     Raises ``CheckpointError`` (missing or broken run) or ``DataError`` (unknown profile id).
     """
-    import jax
-
-    from complexndm_core.data import fit_scales
-    from complexndm_core.experiment import frame_from_info
-    from complexndm_core.model import init_params
-    from complexndm_core.runs import CheckpointError, Run
-
     if run is None:
         if training:
             raise ValueError("a fresh model has no training log")
@@ -219,11 +218,8 @@ def profile_recording_inputs(run, profile_id: int, *, which: str = "best", seed:
             raise CheckpointError(f"{run.path} is not a run folder (it has no config.json)")
         if which not in ("best", "last", "init"):
             raise ValueError(f"which must be 'best', 'last' or 'init' (got {which!r})")
-        config = run.config()
-        info = run.data_info()
-        df = frame_from_info(info) if frame is None else frame
-        scales = info.get("scales") or fit_scales(df)
-        params = run.params(which)
+        loaded = load_run(run, which, frame)
+        config, df, scales, params = loaded.config, loaded.frame, loaded.scales, loaded.params
         label = f"{run.path.name} ({which})"
         log = TrainingLog(tuple(run.metrics()), tuple(run.snapshots())) if training else None
     _check_profile(df, profile_id)
@@ -244,8 +240,6 @@ def _check_profile(df, profile_id) -> None:
 
 def training_recording(run, *, label: str | None = None) -> TrainingRecording:
     """A run folder's metrics.jsonl and snapshots.jsonl as a recording (timeline ``step`` = training steps)."""
-    from complexndm_core.runs import CheckpointError, Run
-
     run = run if isinstance(run, Run) else Run(run)
     if not run.exists():
         raise CheckpointError(f"{run.path} is not a run folder (it has no config.json)")
@@ -341,7 +335,7 @@ def log_profile(rec: rr.RecordingStream, estimate: ProfileEstimate, u: np.ndarra
 
     # the model: eigenvalues, unit circle, description
     if params is not None:
-        lam = _eigenvalues(params["v_log"], params["theta_log"])
+        lam = eigenvalues_np(params["v_log"], params["theta_log"])
         rec.log("model/unit_circle", rr.LineStrips2D([_unit_circle()], colors=[(160, 160, 160)],
                                                      radii=rr.Radius.ui_points(0.5)), static=True)
         rec.log("model/eigenvalues", rr.Points2D(np.stack([lam.real, lam.imag], axis=1), colors=colors,
@@ -355,16 +349,6 @@ def log_profile(rec: rr.RecordingStream, estimate: ProfileEstimate, u: np.ndarra
              f"- {n_state} complex hidden states; inputs {inputs}",
              "- RMSE over the estimated steps (K): " + ", ".join(f"{n} {v:.2f}" for n, v in zip(TARGET_COLS, rmse))]
     rec.log("info", rr.TextDocument("\n".join(s for s in lines if s), media_type=rr.MediaType.MARKDOWN), static=True)
-
-
-def _eigenvalues(v_log, theta_log) -> np.ndarray:
-    """All eigenvalues ``[lambda, conj(lambda)]`` of ``eigen.eigenvalues``, complex128 numpy ``(n_state,)``."""
-    import jax.numpy as jnp
-
-    from complexndm_core.eigen import eigenvalues
-
-    lam = eigenvalues(jnp.asarray(v_log, jnp.float32), jnp.asarray(theta_log, jnp.float32))
-    return np.asarray(lam).astype(np.complex128)
 
 
 def _log_training_statics(rec: rr.RecordingStream) -> None:
@@ -399,7 +383,7 @@ def _send_epochs(rec, records: Sequence[dict], timeline: str) -> None:
 def _send_snapshots(rec, snapshots: Sequence[dict], timeline: str) -> None:
     if not snapshots:
         return
-    lam = np.stack([_eigenvalues(s["v_log"], s["theta_log"]) for s in snapshots])      # (S, n_state)
+    lam = np.stack([eigenvalues_np(s["v_log"], s["theta_log"]) for s in snapshots])      # (S, n_state)
     S, n = lam.shape
     idx = [rr.TimeColumn(timeline, sequence=np.asarray([s["step"] for s in snapshots], np.int64)),
            rr.TimeColumn(EPOCH, sequence=np.asarray([s.get("epoch", 0) for s in snapshots], np.int64))]
@@ -531,8 +515,6 @@ def recording_bytes(content, *, recording_id: str | None = None, application_id:
 
 def save_rrd(content, path, *, recording_id: str | None = None, application_id: str = APPLICATION_ID) -> Path:
     """Write the recording to the .rrd file ``path`` (atomically: a temporary name, then renamed)."""
-    from complexndm_core.runs import atomic_write_bytes
-
     path = Path(path)
     if path.is_dir():
         raise IsADirectoryError(f"{path} is a directory, not an .rrd file name")

@@ -23,6 +23,7 @@ import jax
 import numpy as np
 
 from complexndm_core.config import Config
+from complexndm_core.model import init_params
 
 
 class CheckpointError(ValueError):
@@ -202,8 +203,6 @@ class Run:
         return read_jsonl(self.file("snapshots.jsonl"))
 
     def params(self, which: str = "best"):
-        from complexndm_core.model import init_params
-
         cfg = self.config()
         template = jax.eval_shape(lambda: init_params(jax.random.key(0), cfg))
         template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)

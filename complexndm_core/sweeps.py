@@ -28,7 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
+from complexndm_core import multi, runs
 from complexndm_core.config import Config
+from complexndm_core.experiment import prepare_data
+from complexndm_core.sharding import device_info
 
 SWEEPS = ("table2", "smooth-q")
 PHASES_PI = (0.1, 0.5, 1.0)                                   # Table II rows: max phase / pi
@@ -264,10 +267,6 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int = D
     ``info`` is :func:`experiment.data_info_for`'s record (``frame``/``dataset`` skip rebuilding the
     data). Returns the results object that ``out/results.json`` holds.
     """
-    from complexndm_core import multi, runs
-    from complexndm_core.experiment import prepare_data
-    from complexndm_core.sharding import device_info
-
     if not (isinstance(chunk, int) and chunk >= 1):
         raise ValueError(f"--chunk must be a positive integer (got {chunk!r})")
     items = sweep_configs(name, base, seeds)

@@ -22,9 +22,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from complexndm_core.sweeps import find_results
+from explorer.jobs import RUNS_ENV, runs_dir  # noqa: F401 (RUNS_ENV: callers set the runs folder through either module)
+
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS_ENV = "COMPLEXNDM_RESULTS_DIR"
-RUNS_ENV = "COMPLEXNDM_RUNS_DIR"
 QUICK_BUDGET_S = 60.0                    # the Speed page's background benchmark
 _PROGRESS = re.compile(r"^\[(\d+)/(\d+)\]\s*(.*)$")
 
@@ -34,9 +36,6 @@ def results_dir() -> Path:
     return Path(env).expanduser() if env else ROOT / "results"
 
 
-def runs_dir() -> Path:
-    env = os.environ.get(RUNS_ENV)
-    return Path(env).expanduser() if env else ROOT / "runs"
 
 
 def _read(path: Path) -> dict | None:
@@ -64,8 +63,6 @@ def bench_results(root: Path | None = None) -> list[tuple[Path, dict]]:
 def newest_sweep(kind: str, roots=None) -> tuple[Path, dict] | None:
     """The newest sweep results (``results.json`` of ``kind``) under ``results/sweeps`` and the runs
     folder, with at least one model; ``None`` when there is none."""
-    from complexndm_core.sweeps import find_results
-
     roots = roots if roots is not None else [results_dir() / "sweeps", runs_dir()]
     for p in find_results(roots, kind):
         obj = _read(p)

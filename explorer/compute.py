@@ -5,6 +5,7 @@ changes nothing but the view is fast. Invalid settings raise the core's ``ValueE
 """
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 
@@ -13,8 +14,13 @@ import jax.numpy as jnp
 import numpy as np
 import streamlit as st
 
-from complexndm_core import analysis
+from complexndm_core import analysis, report
+from complexndm_core import rerun_stream as rs
+from complexndm_core.data import to_celsius
+from complexndm_core.diagnostics import estimate_profile, snapshot_eigenvalues, thin
 from complexndm_core.eigen import check_ring
+from complexndm_core.experiment import frame_from_info, load_run
+from complexndm_core.runs import Run
 
 
 @dataclass(frozen=True)
@@ -125,17 +131,11 @@ def step_curve(n_states: int, r_min: float, r_max: float, n_steps: int, seed: in
 def frame(info_json: str):
     """The raw frame a run's data record names (the bench is simulated again, a CSV read again).
     Shared and read-only: ``info_json`` is ``json.dumps(data_info, sort_keys=True)`` without scales."""
-    import json
-
-    from complexndm_core.experiment import frame_from_info
-
     return frame_from_info(json.loads(info_json))
 
 
 def info_key(info: dict) -> str:
     """The cache key of :func:`frame`: the data record without its scales and window counts."""
-    import json
-
     keep = {k: v for k, v in info.items() if k in ("source", "bench_seed", "bench_hours")}
     return json.dumps(keep, sort_keys=True)
 
@@ -161,18 +161,11 @@ class RunEigen:
 def run_eigen(run_dir: str, which: str, stamp: float, dt_s: float, profile_id: int | None = None,
               max_snapshots: int = 150) -> RunEigen:
     """Eigenvalues of a run folder's ``which`` checkpoint against ``init.npz`` (``stamp``: its mtime)."""
-    from complexndm_core import report
-    from complexndm_core.diagnostics import snapshot_eigenvalues
-    from complexndm_core.runs import Run
-
     run = Run(run_dir)
     p0, p = run.params("init"), run.params(which)
     states = run_profile(run_dir, which, stamp, profile_id).states if profile_id is not None else None
     rows = report.eigen_rows(p0, p, dt_s, states)
-    snaps = run.snapshots()
-    if len(snaps) > max_snapshots:
-        keep = np.unique(np.linspace(0, len(snaps) - 1, max_snapshots).round().astype(int))
-        snaps = [snaps[i] for i in keep]
+    snaps = thin(run.snapshots(), max_snapshots)
     steps, lam_s = snapshot_eigenvalues(snaps) if snaps else (np.zeros(0, np.int64), np.zeros((0, 0), complex))
     lam = rows["re"] + 1j * rows["im"]
     lam0 = rows["magnitude_init"] * np.exp(1j * math.pi * rows["phase_pi_init"])
@@ -199,17 +192,10 @@ class RunProfile:
 def run_profile(run_dir: str, which: str, stamp: float, profile_id: int) -> RunProfile:
     """The run's estimate of one whole profile with its ``which`` parameters (``stamp``: the
     checkpoint's mtime, for the cache)."""
-    from complexndm_core import report
-    from complexndm_core.data import fit_scales, profile_arrays, to_celsius
-    from complexndm_core.diagnostics import estimate_profile
-    from complexndm_core.runs import Run
-
     run = Run(run_dir)
-    config, info = run.config(), run.data_info()
-    df = frame(info_key(info))
-    scales = info.get("scales") or fit_scales(df)
-    params = run.params(which)
-    u, y = profile_arrays(df, int(profile_id), scales, config.downsample)
+    loaded = load_run(run, which, frame(info_key(run.data_info())))
+    config, scales, params = loaded.config, loaded.scales, loaded.params
+    u, y = loaded.profile(profile_id)
     est = estimate_profile(params, config, u, y)
     T = len(u)
     return RunProfile(
@@ -225,9 +211,6 @@ def recording(run_dir: str | None, which: str, stamp: float, profile_id: int, *,
               training: bool = False, inputs: str = "normalised", trail_steps: int = 200):
     """The content of a Rerun profile recording (``rerun_stream.ProfileRecording``) of a run folder,
     or of a freshly initialised model (``run_dir=None``: ``Config()`` on the default bench)."""
-    from complexndm_core import rerun_stream as rs
-    from complexndm_core.runs import Run
-
     if run_dir is None:
         df = frame(info_key(rs.FRESH_BENCH))
         ins = rs.profile_recording_inputs(None, profile_id, seed=seed, bench=rs.FRESH_BENCH, frame=df)

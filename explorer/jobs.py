@@ -22,8 +22,14 @@ from typing import Any, Callable
 
 import numpy as np
 
+from complexndm_core import rerun_stream as rs
 from complexndm_core import runs
 from complexndm_core.config import Config
+from complexndm_core.data import DataError
+from complexndm_core.diagnostics import eigenvalues_np, thin
+from complexndm_core.experiment import prepare_data
+from complexndm_core.pmsm_bench import DEFAULT_BENCH_HOURS
+from complexndm_core.train import TrainingError, train
 
 ROOT = Path(__file__).resolve().parent.parent
 RUNS_ENV = "COMPLEXNDM_RUNS_DIR"
@@ -67,7 +73,7 @@ def one_line(err: BaseException) -> str:
 
 # --------------------------------------------------------------------------- presets
 
-BENCH_DEFAULT = {"bench_seed": 0, "bench_hours": 20.0}
+BENCH_DEFAULT = {"bench_seed": 0, "bench_hours": DEFAULT_BENCH_HOURS}
 # name -> (config fields that differ from Config(), bench settings). Quick: 1,560 steps of batch 256,
 # L = 64 on the whole 20 h bench with fu's scaled start (scale_fu_init): about a minute on 2 CPU cores.
 PRESETS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
@@ -75,7 +81,7 @@ PRESETS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "Quick (CPU-sized, about a minute)": (
         {"epochs": 40, "num_samples": 10_000, "batch_size": 256, "peak_lr": 3e-3, "estimation_length": 64,
          "scale_fu_init": True},
-        {"bench_seed": 0, "bench_hours": 20.0}),
+        BENCH_DEFAULT),
     "Tiny (test, seconds)": (
         {"epochs": 1, "batch_size": 64, "num_samples": 256, "estimation_length": 16, "n_state": 8,
          "hidden_size": 8, "snapshot_every": 2},
@@ -129,20 +135,6 @@ class JobSnapshot:
 
 
 STEP_KEYS = ("loss", "l_inf", "l_smth", "lr")
-
-
-def _eig(snap: dict) -> np.ndarray:
-    from complexndm_core.eigen import eigenvalues
-    import jax.numpy as jnp
-
-    return np.asarray(eigenvalues(jnp.asarray(snap["v_log"], jnp.float32), jnp.asarray(snap["theta_log"], jnp.float32)))
-
-
-def _thin_rows(rows: list, limit: int) -> list:
-    if len(rows) <= limit:
-        return list(rows)
-    idx = np.unique(np.linspace(0, len(rows) - 1, limit).round().astype(int))
-    return [rows[i] for i in idx]
 
 
 class _Progress:
@@ -205,9 +197,6 @@ class TrainJob:
                 setattr(self._p, k, v)
 
     def _main(self) -> None:
-        from complexndm_core.data import DataError
-        from complexndm_core.train import TrainingError
-
         try:
             self._set(state="loading", message=("simulating the bench" if self.data_info.get("source") == "synthetic"
                                                 else "reading the CSV"))
@@ -259,7 +248,7 @@ class TrainJob:
             eta = None
             if p.state == "training" and p.step > 0 and total:
                 eta = train_elapsed / p.step * max(total - p.step, 0)
-            trail = np.stack(_thin_rows(p.trail, MAX_TRAIL)) if p.trail else None
+            trail = np.stack(thin(p.trail, MAX_TRAIL)) if p.trail else None
             return JobSnapshot(
                 run_id=self.run_id, run_dir=str(self.run_dir), state=p.state, message=p.message,
                 epoch=p.epoch, epochs=self.config.epochs, step=p.step, total_steps=total,
@@ -270,14 +259,10 @@ class TrainJob:
 
 
 def _prepare_data(config, info):
-    from complexndm_core.experiment import prepare_data
-
     return prepare_data(config, info)
 
 
 def _train(*args, **kwargs):
-    from complexndm_core.train import train
-
     return train(*args, **kwargs)
 
 
@@ -318,7 +303,7 @@ class _JobCallback:
                 p.val[k].append(float(record[k]))
 
     def on_snapshot(self, snap: dict) -> None:
-        lam = _eig(snap)
+        lam = eigenvalues_np(snap["v_log"], snap["theta_log"])
         with self.job._lock:
             p = self.job._p
             if p.eig_init is None:
@@ -347,10 +332,10 @@ def snapshot_from_run(run_dir: Path, max_points: int = 600) -> JobSnapshot | Non
         state = str(status.get("message") or "training")
         message = f"running in another process (pid {status.get('pid', '?')})"
     metrics = run.metrics()
-    steps = _thin_rows([r for r in metrics if r.get("kind") == "step"], max_points)
+    steps = thin([r for r in metrics if r.get("kind") == "step"], max_points)
     vals = [r for r in metrics if r.get("kind") == "epoch"]
     snaps = run.snapshots()
-    lams = [_eig(s) for s in _thin_rows(snaps, MAX_TRAIL)] if snaps else []
+    lams = [eigenvalues_np(s["v_log"], s["theta_log"]) for s in thin(snaps, MAX_TRAIL)] if snaps else []
     try:
         epochs = run.config().epochs if run.exists() else 0
     except runs.CheckpointError:
@@ -427,8 +412,6 @@ class ViewerRegistry:
 
     def serve(self, key: str, build: Callable[[], Any]) -> str:
         """The viewer URL for ``key``, serving ``build()`` (the recording content) the first time."""
-        from complexndm_core import rerun_stream as rs
-
         with self._lock:
             if key in self._served:
                 self._served.move_to_end(key)
@@ -441,8 +424,6 @@ class ViewerRegistry:
             return url
 
     def stop(self, key: str) -> None:
-        from complexndm_core import rerun_stream as rs
-
         with self._lock:
             item = self._served.pop(key, None)
         if item is not None:

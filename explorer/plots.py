@@ -17,6 +17,8 @@ from plotly.colors import qualitative
 from plotly.subplots import make_subplots
 
 from complexndm_core.benchmark import LENGTHS, PAPER_A800, multi_row_label
+from complexndm_core.diagnostics import thin_index
+from complexndm_core.sweeps import PHASES_PI, RINGS
 
 COLORS = qualitative.Plotly            # one colour per setting or state
 RING_FILL = "rgba(99, 110, 250, 0.10)"  # the phase wedge inside the ring
@@ -312,13 +314,6 @@ TARGET_TITLES = {"pm": "Permanent magnet", "stator_yoke": "Stator yoke", "stator
 MEASURED = "rgba(90, 90, 90, 0.9)"     # measured temperatures
 INITIAL = "rgba(130, 130, 130, 0.9)"   # eigenvalues at initialisation
 SELECTED = "#d62728"                   # the selected eigenvalue
-
-
-def thin_index(n: int, limit: int) -> np.ndarray:
-    """At most ``limit`` evenly spread indices of ``range(n)``, always with the first and the last."""
-    if n <= limit:
-        return np.arange(n)
-    return np.unique(np.linspace(0, n - 1, limit).round().astype(int))
 
 
 def fit_plane(points: np.ndarray, *, pad: float = 0.12, min_half: float = 0.05) -> tuple[list, list]:
@@ -725,7 +720,6 @@ def table2_heatmaps(grid: dict | None, paper: dict, *, n_seeds: int | None = Non
     """Table II as heatmaps, test RMSE (K) mean ± std in each cell: this bench's ``grid``
     (:func:`sweeps.table2_grid`) beside the paper's numbers (``paper`` with ``mean``/``std``), on one
     shared colour scale; the paper's alone when ``grid`` is ``None``."""
-    from complexndm_core.sweeps import PHASES_PI, RINGS
 
     xs = [f"[{lo:g}, {hi:g}]" for lo, hi in RINGS]
     ys = [f"Φ = {p:g}π" for p in PHASES_PI]

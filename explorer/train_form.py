@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 from typing import Any
 
 import streamlit as st
 
 from complexndm_core.config import Config, field_help
+from complexndm_core.data import DataError, validate_csv_header
+from complexndm_core.experiment import data_info_for
 from complexndm_core.recurrence import MODES, resolve_mode
 from explorer import jobs, state
 
@@ -157,10 +160,6 @@ def data_source(disabled: bool) -> tuple[str, str | None, Any]:
     """The data-source widgets; ``(source, problem, upload)``. ``problem`` is why Start would be refused
     (shown here: an error for bad data, a hint when nothing is chosen yet); an upload is size-checked and
     its header validated before any work starts."""
-    from pathlib import Path
-
-    from complexndm_core.data import DataError, validate_csv_header
-
     source = st.radio("Data source", SOURCES, key=SOURCE_KEY, horizontal=True, disabled=disabled,
                       persist_state="session")
     problem, upload = None, None
@@ -206,10 +205,6 @@ def data_source(disabled: bool) -> tuple[str, str | None, Any]:
 def start_run(registry: jobs.JobRegistry, source: str, problem: str | None, upload) -> str | None:
     """Check the form, make a fresh run folder and start its job; returns the run id, or raises
     ``ValueError`` with the reason when Start is refused (nothing is made then)."""
-    from pathlib import Path
-
-    from complexndm_core.experiment import data_info_for
-
     try:
         config = config_from_state()
     except ValueError as err:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import streamlit as st
 
+from complexndm_core.runs import Run
 from explorer import jobs, plots, runs_ui, state
 
 
@@ -79,8 +80,6 @@ def _charts(snap: jobs.JobSnapshot, folder: Path) -> None:
         st.plotly_chart(plots.training_curves(steps, val), key="train_curves", config=plots.CHART_CONFIG)
     with right:
         try:
-            from complexndm_core.runs import Run
-
             cfg = Run(folder).config().to_dict()
         except Exception:  # noqa: BLE001 - no config yet: the plane without the prior's ring
             cfg = None

@@ -1,0 +1,102 @@
+"""The package's import graph, read from the source (ast): no cycles, arrows only down the layers of
+``complexndm_core/__init__.py``, and no project import inside a function without a comment saying why."""
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGES = ("complexndm_core", "explorer")
+# complexndm_core's layers, lowest first (the package docstring lists them); a module imports only
+# from its own layer or a lower one.
+LAYERS = (
+    ("maths", ("config", "eigen", "recurrence", "losses", "model", "metrics")),
+    ("data and run files", ("pmsm_bench", "data", "runs")),
+    ("training", ("sharding", "step", "train", "multi")),
+    ("read-outs", ("experiment", "diagnostics", "analysis", "report", "rerun_stream")),
+    ("experiments", ("sweeps", "benchmark")),
+    ("entry", ("cli",)),
+)
+MODULE_NOTE = "# Imports inside functions:"   # a module-level comment that gives the reason for all of them
+
+
+def _modules() -> dict[str, Path]:
+    return {f"{pkg}.{f.stem}": f for pkg in PACKAGES for f in sorted((ROOT / pkg).glob("*.py"))
+            if f.stem != "__init__"}
+
+
+def _targets(node: ast.AST, names: set[str]) -> list[str]:
+    """The project modules an import statement names (``from pkg import mod`` counts as ``pkg.mod``)."""
+    if isinstance(node, ast.Import):
+        return [a.name for a in node.names if a.name in names]
+    if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+        if node.module in names:
+            return [node.module]
+        return [f"{node.module}.{a.name}" for a in node.names if f"{node.module}.{a.name}" in names]
+    return []
+
+
+def _imports(path: Path, names: set[str]):
+    """``[(target, lineno, inside_function)]`` of one module."""
+    tree = ast.parse(path.read_text())
+    inner = {id(n) for f in ast.walk(tree) if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))
+             for n in ast.walk(f)}
+    return [(t, n.lineno, id(n) in inner) for n in ast.walk(tree) for t in _targets(n, names)]
+
+
+@pytest.fixture(scope="module")
+def graph() -> dict[str, list]:
+    mods = _modules()
+    return {name: _imports(path, set(mods)) for name, path in mods.items()}
+
+
+def test_no_import_cycles_counting_imports_inside_functions(graph):
+    state: dict[str, int] = {}        # 1: on the current path, 2: done
+
+    def visit(m, path):
+        state[m] = 1
+        for t, _, _ in graph[m]:
+            if state.get(t) == 1:
+                cycle = path[path.index(t):] + [t]
+                pytest.fail("import cycle: " + " -> ".join(cycle))
+            if t not in state:
+                visit(t, path + [t])
+        state[m] = 2
+
+    for m in graph:
+        if m not in state:
+            visit(m, [m])
+
+
+def test_core_imports_run_only_down_the_layers(graph):
+    level = {f"complexndm_core.{m}": i for i, (_, mods) in enumerate(LAYERS) for m in mods}
+    assert set(level) == {m for m in graph if m.startswith("complexndm_core.")}, "every module has a layer"
+    up = [f"{m} -> {t}" for m in level for t, _, _ in graph[m] if t in level and level[t] > level[m]]
+    assert not up, "imports up the layers: " + ", ".join(up)
+    core = [f"{m} -> {t}" for m in graph if m.startswith("complexndm_core.") and m != "complexndm_core.cli"
+            for t, _, _ in graph[m] if t.startswith("explorer.")]
+    assert not core, "the library imports the app: " + ", ".join(core)
+
+
+def test_no_project_import_inside_a_function_without_a_reason(graph):
+    mods = _modules()
+    bare = []
+    for m, imports in graph.items():
+        lines = mods[m].read_text().splitlines()
+        if any(line.startswith(MODULE_NOTE) for line in lines):
+            continue
+        for _, lineno, inside in imports:
+            if inside and "#" not in lines[lineno - 1] and not lines[lineno - 2].strip().startswith("#"):
+                bare.append(f"{mods[m].relative_to(ROOT)}:{lineno}: {lines[lineno - 1].strip()}")
+    assert not bare, "imports inside functions without a comment:\n" + "\n".join(bare)
+
+
+def test_the_benchmark_is_outside_the_library_below_it(graph):
+    users = [m for m, imports in graph.items() for t, _, _ in imports if t == "complexndm_core.benchmark"]
+    assert set(users) <= {"complexndm_core.cli", "explorer.plots"}
+
+
+def test_one_place_applies_an_optimizer_update():
+    hits = [f"{f.relative_to(ROOT)}" for pkg in PACKAGES for f in (ROOT / pkg).glob("*.py")
+            if ".update(grads" in f.read_text() or "apply_updates(" in f.read_text()]
+    assert hits == ["complexndm_core/step.py"]

@@ -1,0 +1,89 @@
+"""The one guarded update: a step that is not finite changes nothing, and training keeps the last good step."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from complexndm_core.config import Config
+from complexndm_core.data import Dataset, Split
+from complexndm_core.model import init_params
+from complexndm_core.runs import Run
+from complexndm_core.step import make_optimizer, make_train_step
+from complexndm_core.train import Callback, TrainingError, train
+
+P, L, B = 4, 8, 16
+TINY = Config(n_state=4, hidden_size=8, prediction_length=P, estimation_length=L, batch_size=B, epochs=2,
+              peak_lr=3e-3, num_samples=0, mode="fused", snapshot_every=1)
+
+
+def _split(rng, n_windows: int) -> Split:
+    """Windows that do not overlap: window ``i`` covers rows ``i (P + L)`` to ``(i + 1) (P + L) - 1``."""
+    t = n_windows * (P + L)
+    u = rng.uniform(size=(t, 10)).astype(np.float32)
+    y = rng.uniform(size=(t, 4)).astype(np.float32)
+    starts = np.arange(0, t - P - L + 1, P + L, dtype=np.int64)
+    return Split(u, y, starts, np.zeros_like(starts), {0: (0, t)})
+
+
+@pytest.fixture(scope="module")
+def dataset() -> Dataset:
+    rng = np.random.default_rng(0)
+    return Dataset(_split(rng, 4 * B), _split(rng, 8), _split(rng, 8), {}, P, L, ())
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+
+
+def test_a_step_that_is_not_finite_returns_the_old_parameters_and_state(dataset):
+    params = init_params(jax.random.key(0), TINY)
+    optimizer = make_optimizer(TINY, 10)
+    opt_state = optimizer.init(params)
+    step = make_train_step(TINY, optimizer)
+    u = np.array(dataset.train.u_all)
+    u[dataset.train.starts[B] + P] = np.nan                  # poisons one window of the second batch
+    u_all, y_all = jnp.asarray(u), jnp.asarray(dataset.train.y_all)
+    first, second = (jnp.asarray(dataset.train.starts[i * B:(i + 1) * B], jnp.int32) for i in (0, 1))
+    params, opt_state, m1 = step(params, opt_state, u_all, y_all, first)
+    kept_p, kept_s = _leaves(params), _leaves(opt_state)
+    params, opt_state, m2 = step(params, opt_state, u_all, y_all, second)
+    assert bool(m1["finite"]) and not bool(m2["finite"]) and np.isnan(float(m2["loss"]))
+    for a, b in zip(_leaves(params), kept_p):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(_leaves(opt_state), kept_s):
+        np.testing.assert_array_equal(a, b)
+    params, opt_state, m3 = step(params, opt_state, u_all, y_all, first)    # and it trains on from there
+    assert bool(m3["finite"]) and not all(np.array_equal(a, b) for a, b in zip(_leaves(params), kept_p))
+
+
+class _StopAfter(Callback):
+    def __init__(self, n):
+        self.n, self.step = n, 0
+
+    def on_step(self, record):
+        self.step = record["step"]
+
+    def should_stop(self):
+        return self.step >= self.n
+
+
+def test_a_nan_at_step_k_keeps_the_parameters_of_step_k_minus_1(tmp_path, dataset):
+    # the batches train() draws: np.random.default_rng(seed).permutation of the windows, B per step
+    perm = np.random.default_rng(TINY.seed).permutation(len(dataset.train.starts))
+    k = 3
+    bad_window = dataset.train.starts[perm[(k - 1) * B]]
+    u = np.array(dataset.train.u_all)
+    u[bad_window + P] = np.nan                                # only step k sees it
+    bad = dataclasses.replace(dataset, train=dataclasses.replace(dataset.train, u_all=u))
+    with pytest.raises(TrainingError, match=f"NaN at step {k} "):
+        train(TINY, bad, run_dir=tmp_path / "nan", progress=False)
+    good = train(TINY, dataset, callbacks=[_StopAfter(k - 1)], progress=False)
+    assert good.summary["steps"] == k - 1
+    run = Run(tmp_path / "nan")
+    assert run.status()["state"] == "failed"
+    for which in ("last", "best"):
+        assert all(np.isfinite(x).all() for x in _leaves(run.params(which)))
+    for a, b in zip(_leaves(run.params("last")), _leaves(good.params)):
+        np.testing.assert_array_equal(a, b)
