@@ -7,7 +7,7 @@ prints the median step time of each round:
 
 * the single-model training step as ``train.train`` runs it, in ``auto`` mode, on one device
   (``JAX_NUM_CPU_DEVICES=1``) and on one device per core (``sharding.use_cpu_cores``);
-* the K-model step of ``multi.train_many`` for each K, with ``vmap`` and with ``map`` batching,
+* the K-model step of ``train.train_many`` for each K, with ``vmap`` and with ``map`` batching,
   on the same two device settings;
 * the floor of the split step: one process per core, each pinned to its core before JAX starts (so
   one device, whose kernels XLA does not split over threads), training on its share of the batch
@@ -33,8 +33,7 @@ import json, sys
 from complexndm_core.sharding import use_cpu_cores
 use_cpu_cores()
 import jax
-from complexndm_core import multi
-from complexndm_core.benchmark import Case, bench_case, bench_config
+from complexndm_core.benchmark import Case, bench_case, bench_config, time_multi_step
 from complexndm_core.recurrence import resolve_mode
 a = json.loads(sys.argv[1])
 key = jax.random.key(0)
@@ -44,7 +43,7 @@ if a["what"] == "single":
     out = {"step_ms": rec["step_ms"], "devices": rec["devices"]}
 else:
     cfg = bench_config(a["length"], a["batch"]).replace(mode=mode)
-    rec = multi.time_multi_step(cfg, a["k"], repeats=a["repeats"], key=key, batching=a["batching"])
+    rec = time_multi_step(cfg, a["k"], repeats=a["repeats"], key=key, batching=a["batching"])
     out = {"step_ms": rec["step_ms"], "devices": rec["devices"]}
 print(json.dumps(out))
 """

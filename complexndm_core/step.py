@@ -250,11 +250,6 @@ def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mod
     shared = order == "shared"
 
     def models(params, opt_state, y_past, u, y, q, active):
-        if jax.tree_util.tree_leaves(params)[0].shape[0] == 1:      # one model: no batching at all
-            first = lambda t: jax.tree_util.tree_map(lambda x: x[0], t)
-            data = (y_past, u, y) if shared else first((y_past, u, y))
-            out = one(*first((params, opt_state)), *data, q[0], active[0])
-            return jax.tree_util.tree_map(lambda x: x[None], out)
         if resolve_batching(batching, u.shape[-3]) == "vmap":      # u: ([K,] B, L, n_inputs)
             d = None if shared else 0
             return jax.vmap(one, in_axes=(0, 0, d, d, d, 0, 0))(params, opt_state, y_past, u, y, q, active)
@@ -262,7 +257,16 @@ def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mod
             return jax.lax.map(lambda a: one(a[0], a[1], y_past, u, y, a[2], a[3]), (params, opt_state, q, active))
         return jax.lax.map(lambda a: one(*a), (params, opt_state, y_past, u, y, q, active))
 
+    def single(params, opt_state, u_all, y_all, starts, q, active):
+        """One model (``K = 1``) runs as itself: no batching over models, one plain gather."""
+        first = lambda t: jax.tree_util.tree_map(lambda x: x[0], t)
+        data = gather_windows(u_all, y_all, starts if shared else starts[0], P, L)
+        out = one(*first((params, opt_state)), *data, q[0], active[0])
+        return jax.tree_util.tree_map(lambda x: x[None], out)
+
     def step(params, opt_state, u_all, y_all, starts, q, active):
+        if jax.tree_util.tree_leaves(params)[0].shape[0] == 1:
+            return single(params, opt_state, u_all, y_all, starts, q, active)
         if shared:
             y_past, u, y = gather_windows(u_all, y_all, starts, P, L)
         else:

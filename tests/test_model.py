@@ -149,6 +149,43 @@ def test_pairs_smoothness_equals_complex_smoothness(x64):
     assert float(smoothness_loss_pairs(x0, xs)) == pytest.approx(float(smoothness_loss(jnp.asarray(s))), rel=1e-12)
 
 
+def test_literal_forward_matches_numpy_and_every_mode(x64):
+    from complexndm_core.model import literal_forward
+
+    rng = np.random.default_rng(1)
+    p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init_params(jax.random.key(4), TINY))
+    y_past, u = jnp.asarray(rng.normal(size=(3, 12))), jnp.asarray(rng.normal(size=(3, 11, 10)))
+    y, states = jax.jit(literal_forward)(p, y_past, u)
+    y_ref, s_ref = numpy_model(p, np.asarray(y_past), np.asarray(u))
+    np.testing.assert_allclose(np.asarray(y), y_ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(states), s_ref, rtol=1e-10, atol=1e-12)
+    for mode in ("serial", "parallel"):
+        y_m, s_m = jax.jit(lambda *a: apply_model(*a, TINY, mode=mode))(p, y_past, u)
+        np.testing.assert_allclose(np.asarray(y_m), np.asarray(y), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(s_m), np.asarray(states), rtol=1e-10, atol=1e-12)
+
+
+def test_fused_losses_equal_the_literal_models(x64):
+    from complexndm_core.model import fused_losses, literal_forward
+
+    rng = np.random.default_rng(2)
+    p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init_params(jax.random.key(5), TINY))
+    y_past, u, y = (jnp.asarray(rng.normal(size=s)) for s in [(5, 12), (5, 11, 10), (5, 11, 4)])
+    y_hat, states = literal_forward(p, y_past, u)
+    want = (inference_loss(y_hat, y), smoothness_loss(states))
+    got = jax.jit(fused_losses)(p, y_past, u, y)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-12)
+
+
+@pytest.mark.parametrize("q", [0.0, 0.3])
+def test_eq12_with_a_traced_q_is_the_python_q_loss_and_gradient(x64, q):
+    l_inf, l_smth = jnp.float64(0.7), jnp.float64(0.2)
+    for f in (lambda a, b: total_loss(a, b, q), lambda a, b: total_loss(a, b, jnp.float64(q))):
+        assert float(jax.jit(f)(l_inf, l_smth)) == pytest.approx(0.7 + q * 0.7)
+        ga, gb = jax.grad(f, argnums=(0, 1))(l_inf, l_smth)
+        assert (float(ga), float(gb)) == pytest.approx((1.0, q * 0.7 / 0.2))
+
+
 @pytest.mark.parametrize("length", [12, 11])   # blocks of 4, and of 1 for an odd length
 def test_fused_losses_equal_the_unfused_path(x64, length):
     from complexndm_core.losses import smoothness_loss_pairs
