@@ -13,6 +13,7 @@ import sys
 import typing
 
 from complexndm_core.config import Config, field_help
+from complexndm_core.recipe import RECIPES
 from complexndm_core.recurrence import MODES
 
 UNITS = {"max_phase": "rad", "sample_period_s": "s", "init_lr": "", "peak_lr": "", "end_lr": ""}
@@ -71,6 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--bench-seed", type=int, default=0, help="seed of the bench's drive cycles (default: 0)")
     t.add_argument("--out", default=None, help="run folder to write (default: runs/<timestamp>)")
     t.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    t.add_argument("--recipe", choices=list(RECIPES), default="learn",
+                   help="'learn' (default): epochs, batch size, peak lr and scale_fu_init that you do not set "
+                        "follow complexndm_core.recipe's rule, sized so that the run learns; 'paper': "
+                        "Config()'s values, the paper's Table IV, exactly")
     add_config_flags(t)
 
     e = sub.add_parser("evaluate", help="test metrics of a saved run, per target (as Table III)")
@@ -168,23 +173,40 @@ def add_bench_sweep_parsers(sub) -> None:
 
 
 def format_metrics(m: dict) -> str:
-    """The per-target table of Table III: RMSE (K), MSE (K^2), l_inf (K)."""
-    rows = [("target", "RMSE (K)", "MSE (K^2)", "l_inf (K)")]
+    """The per-target table of Table III: RMSE (K), MSE (K^2), l_inf (K), and beside it the RMSE of
+    the baselines on the same windows (when ``m`` has ``baselines``) and the skill."""
+    base = m.get("baselines") or {}
+    rows = [("target", "RMSE (K)", "MSE (K^2)", "l_inf (K)", *(f"{b} RMSE (K)" for b in base))]
     for name, v in m["per_target"].items():
-        rows.append((name, f"{v['rmse_K']:.3f}", f"{v['mse_K2']:.3f}", f"{v['linf_K']:.3f}"))
-    rows.append(("all", f"{m['test_rmse_K']:.3f}", f"{m['test_mse_K2']:.3f}", f"{m['test_linf_K']:.3f}"))
-    widths = [max(len(r[i]) for r in rows) for i in range(4)]
-    return "\n".join("  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+        rows.append((name, f"{v['rmse_K']:.3f}", f"{v['mse_K2']:.3f}", f"{v['linf_K']:.3f}",
+                     *(f"{b['per_target'][name]['rmse_K']:.3f}" for b in base.values())))
+    rows.append(("all", f"{m['test_rmse_K']:.3f}", f"{m['test_mse_K2']:.3f}", f"{m['test_linf_K']:.3f}",
+                 *(f"{b['test_rmse_K']:.3f}" for b in base.values())))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    text = "\n".join("  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
                      for r in rows)
+    if base:
+        text += "\n" + format_skill(m)
+    return text
+
+
+def format_skill(m: dict) -> str:
+    """One line: the skill against persistence and how the model stands against each baseline."""
+    parts = [f"skill {m['skill']:.2f} (1 - RMSE / persistence RMSE; 0 = persistence, 1 = perfect)"]
+    for name, b in m["baselines"].items():
+        parts.append(f"{m['test_rmse_K'] / b['test_rmse_K']:.2f}x {name}")
+    return "; ".join(parts)
 
 
 def cmd_train(args) -> int:
     import time
 
+    from complexndm_core import recipe
     from complexndm_core.experiment import data_info_for, prepare_data
     from complexndm_core.train import train
 
     config = config_from_args(args)
+    user_set = {k[4:] for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
     if not (math.isfinite(args.bench_hours) and args.bench_hours > 0):
         raise ValueError(f"--bench-hours must be > 0 (got {args.bench_hours})")
     out = args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}"
@@ -193,7 +215,10 @@ def cmd_train(args) -> int:
     dataset = prepare_data(config, info)
     for w in dataset.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    result = train(config, dataset, run_dir=out, data_info=info, progress=not args.no_progress)
+    plan = recipe.plan(config, dataset.train.num_windows, args.recipe, user_set)
+    print(plan.describe(), file=sys.stderr, flush=True)
+    result = train(plan.config, dataset, run_dir=out, data_info=info, progress=not args.no_progress,
+                   callbacks=[recipe.StepTimer(lambda ms: print(plan.describe(ms), file=sys.stderr, flush=True))])
     s = result.summary
     print(f"run: {out}")
     print(f"device: {s['device']}  mode: {s['mode']}  params: {s['n_params']}  steps: {s['steps']}  "

@@ -21,7 +21,7 @@ from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics
 from complexndm_core.model import apply_model, count_params, forward_pairs, fused_losses, init_params
 from complexndm_core.recurrence import resolve_mode
 from complexndm_core.sharding import auto_train_step, mesh_devices
-from complexndm_core import runs
+from complexndm_core import baselines, runs
 
 
 class TrainingError(RuntimeError):
@@ -328,7 +328,12 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
                "train_s": train_s, "steps": step, "epochs_done": len(history),
                "step_ms": 1000 * train_s / max(step, 1), "best_val_rmse_K": best_val if history else None,
                "stopped": stopped}
+    # Baselines on the same test windows (persistence, linear on EWMAs fitted on the training split).
+    summary["baselines"], linear = baselines.baseline_metrics(dataset.train, dataset.test, config.prediction_length,
+                                                              config.estimation_length)
+    summary["skill"] = baselines.skill(test["test_rmse_K"], summary["baselines"]["persistence"]["test_rmse_K"])
     if run is not None:
+        baselines.save_linear(run.file(baselines.LINEAR_FILE), linear)
         runs.write_json(run.file("summary.json"), summary)
         status("stopped" if stopped else "finished",
                "stopped by the user" if stopped else "finished", epoch=len(history), step=step, **info)

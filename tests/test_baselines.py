@@ -27,3 +27,65 @@ def test_persistence_holds_the_last_past_temperature_by_hand():
     np.testing.assert_allclose(m["test_linf_K"], 12.0, rtol=1e-5)
     for name in ("pm", "stator_yoke", "stator_tooth", "stator_winding"):
         np.testing.assert_allclose(m["per_target"][name]["rmse_K"], np.sqrt(np.mean(errs ** 2)), rtol=1e-5)
+
+
+# --------------------------------------------------------------------------- linear model on EWMAs
+
+from complexndm_core import baselines as bl  # noqa: E402
+
+
+def _linear_system_split(rng, lengths, spans, w, c):
+    """Profiles of random inputs whose targets are exactly ``W^T ewma(u) + c`` (a noise-free linear system)."""
+    us, ys, slices, offset = [], [], {}, 0
+    for pid, n in enumerate(lengths):
+        u = rng.uniform(-1, 1, (n, 10)).cumsum(axis=0) / 10.0     # slow, as the bench's inputs
+        us.append(u)
+        ys.append(bl.ewma(u, spans) @ w + c)
+        slices[pid] = (offset, offset + n)
+        offset += n
+    u_all, y_all = np.concatenate(us), np.concatenate(ys)
+    starts = np.concatenate([np.arange(a, b - 2 - 6 + 1) for a, b in slices.values()])
+    return Split(u_all=u_all, y_all=y_all, starts=starts, profile_ids=np.zeros(len(starts), np.int64),
+                 profile_slices=slices)
+
+
+def test_ewma_is_the_causal_recursion():
+    rng = np.random.default_rng(1)
+    u = rng.normal(size=(50, 3))
+    got = bl.ewma(u, (1, 4))
+    a = 2.0 / 5.0
+    e = u[0].copy()
+    ref = [e.copy()]
+    for t in range(1, 50):
+        e = (1 - a) * e + a * u[t]
+        ref.append(e.copy())
+    np.testing.assert_allclose(got[:, :3], u, rtol=1e-12)          # span 1 is the raw input
+    np.testing.assert_allclose(got[:, 3:], np.array(ref), rtol=1e-12)
+
+
+def test_ols_on_ewma_features_recovers_a_noise_free_linear_system_exactly():
+    rng = np.random.default_rng(0)
+    spans = (1, 4, 16)
+    w = rng.normal(size=(10 * len(spans), 4))
+    c = rng.normal(size=4)
+    train = _linear_system_split(rng, (300, 200), spans, w, c)
+    test = _linear_system_split(rng, (150,), spans, w, c)
+    # Kirchgaessner's OLS on EWMAs alone: the coefficients themselves come back
+    m = bl.fit_linear(train, 2, 6, spans=spans, window_terms=False, ridge=0.0)
+    np.testing.assert_allclose(m.coef[:-1], w, atol=1e-7)
+    np.testing.assert_allclose(m.coef[-1], c, atol=1e-7)
+    # with the window terms (y_0 is then collinear with the start EWMAs): exact estimates on new profiles
+    m = bl.fit_linear(train, 2, 6, spans=spans, ridge=0.0)
+    y_hat, y = bl.predict_linear(m, test, 2, 6)
+    np.testing.assert_allclose(y_hat, y, atol=1e-7)
+    # a saved model reads back the same
+    assert bl.LinearModel.from_arrays(m.to_arrays()).coef.tolist() == m.coef.tolist()
+
+
+def test_linear_features_at_a_window_step_by_hand():
+    e_all = np.arange(20.0).reshape(10, 2)
+    y_all = np.arange(10.0).reshape(10, 1) * 10
+    x = bl.linear_features(e_all, y_all, np.array([1]), 2, 3, decays=(2.0,))
+    # window starting at row 1, P = 2: y_0 is row 2, steps k = 1..3 are rows 3..5
+    k = 2
+    np.testing.assert_allclose(x[0, k - 1], [*e_all[4], *e_all[2], 20.0, 20.0 * np.exp(-k / 2.0), 1.0])

@@ -101,6 +101,27 @@ def test_evaluate_reproduces_summary(fast_run):
         assert again[k] == pytest.approx(result.summary[k], rel=1e-5)
 
 
+def test_baselines_are_scored_on_the_models_own_test_windows(fast_run, dataset):
+    from complexndm_core import baselines as bl
+    from complexndm_core.train import predict_split
+
+    out, result, _ = fast_run
+    s = result.summary
+    y_hat, y = predict_split(result.best_params, dataset.test, FAST)
+    est = bl.baseline_estimates(bl.load_linear(out / bl.LINEAR_FILE), dataset.test, FAST.prediction_length,
+                                FAST.estimation_length)
+    assert set(s["baselines"]) == {"persistence", "linear"}
+    for name, (b_hat, b_y) in est.items():
+        assert b_hat.shape == y_hat.shape
+        np.testing.assert_allclose(b_y, y, rtol=0, atol=1e-6)          # the same windows, step by step
+        m = bl.metrics_of(b_hat, b_y)
+        assert s["baselines"][name]["test_rmse_K"] == pytest.approx(m["test_rmse_K"], rel=1e-9)
+        assert set(s["baselines"][name]["per_target"]) == set(s["per_target"])
+    assert s["baselines"]["persistence"]["test_rmse_K"] == pytest.approx(
+        bl.persistence_metrics(dataset.test, FAST.prediction_length, FAST.estimation_length)["test_rmse_K"])
+    assert s["skill"] == pytest.approx(1 - s["test_rmse_K"] / s["baselines"]["persistence"]["test_rmse_K"])
+
+
 def test_same_seed_same_run(tmp_path, dataset):
     cfg = FAST.replace(epochs=1)
     a = train(cfg, dataset, progress=False)

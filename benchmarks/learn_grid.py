@@ -1,0 +1,55 @@
+"""Test RMSE of short trainings over a grid of (epochs, batch, peak lr) on one bench: the
+measurements that complexndm_core.recipe's rule is fitted to. Prints one JSON line per run.
+
+    python benchmarks/learn_grid.py --runs "3,64,1e-2" "3,64,3e-2" --bench-seed 0 [--other-motor]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from complexndm_core.baselines import persistence_metrics
+from complexndm_core.config import Config
+from complexndm_core.experiment import prepare_data
+from complexndm_core.pmsm_bench import BenchParams, simulate_bench
+from complexndm_core.train import train
+
+# A second motor for checking a rule off the bench it was fitted on: other capacities,
+# conductances, losses and more sensor noise.
+OTHER_MOTOR = dict(c_pm=9_000.0, c_yoke=24_000.0, c_tooth=6_000.0, c_winding=3_500.0, g_yoke_coolant=30.0,
+                   g_tooth_winding=30.0, g_tooth_pm_0=3.0, k_rotor_harm=9.0, r20=0.016, noise_temp=0.3)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser()
+    p.add_argument("--runs", nargs="+", required=True,
+                   help="comma-separated Config fields, e.g. epochs=3,batch_size=64,peak_lr=1e-2")
+    p.add_argument("--bench-seed", type=int, default=0)
+    p.add_argument("--other-motor", action="store_true")
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    params = BenchParams(**OTHER_MOTOR) if a.other_motor else BenchParams()
+    frame = simulate_bench(seed=a.bench_seed, hours=20.0, params=params)
+    info = {"source": "synthetic", "bench_seed": a.bench_seed, "bench_hours": 20.0}
+    for spec in a.runs:
+        cfg = Config(estimation_length=128, scale_fu_init=True, num_samples=0, seed=a.seed).replace(
+            **{k: type(getattr(Config(), k))(v) if k != "scale_fu_init" else v == "1"
+               for k, v in (kv.split("=") for kv in spec.split(","))})
+        L = cfg.estimation_length
+        ds = prepare_data(cfg, info, frame=frame)
+        t0 = time.perf_counter()
+        res = train(cfg, ds, progress=False)
+        pers = persistence_metrics(ds.test, cfg.prediction_length, L)["test_rmse_K"]
+        s = res.summary
+        print(json.dumps({"spec": spec, "bench_seed": a.bench_seed, "other": a.other_motor, "seed": a.seed,
+                          "steps": s["steps"], "wall_s": round(time.perf_counter() - t0, 1),
+                          "step_ms": round(s["step_ms"], 2), "test": round(s["test_rmse_K"], 3),
+                          "pers": round(pers, 3), "ratio": round(s["test_rmse_K"] / pers, 3),
+                          "val": [round(h["val_rmse_K"], 3) for h in res.history]}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

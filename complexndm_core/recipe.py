@@ -1,0 +1,156 @@
+"""Training recipes: which batch size, epochs and learning rate a run gets for what its user set.
+
+``Config()`` is the paper's recipe (Table IV: batch 1024, 300 epochs, peak lr 2e-4). Its learning
+rate is sized for the paper's ~58,000 steps (200k windows of 185 h, 300 epochs). On a data set the
+size of the 20 h bench (~9,600 training windows at L = 128) batch 1024 makes 9 steps an epoch, and
+a short run learns nothing: the README's old example (3 epochs, 27 steps) ended at 77.9 K test RMSE
+against 6.15 K for persistence. What a run needs is *steps*, not epochs.
+
+The ``learn`` recipe (the CLI's and the app's default) fills in every optimisation field the user
+did not set:
+
+* ``epochs``: :data:`LEARN_EPOCHS` (5);
+* ``batch_size``: the largest power of two in ``[MIN_BATCH, MAX_BATCH]`` = [16, 1024] that still
+  gives at least :data:`MIN_STEPS` (1,800) steps over the run, ``n_windows * epochs / batch >= 1800``
+  (16 when no batch reaches it);
+* ``peak_lr``: ``LR_16 * sqrt(batch / 16)`` with ``LR_16 = 1e-2``, at most :data:`MAX_LR`
+  (square-root scaling of Adam's rate with the batch);
+* ``scale_fu_init``: on (the LRU's scaled input start).
+
+Everything the user set is kept as given (a run with both epochs and batch set can still be
+short: :func:`plan` then says so in its ``warning``).
+
+Measured on the bench (20 h, seed 0, test profiles 65 and 72, L = 128, persistence 6.15 K,
+linear baseline 2.43 K; ``benchmarks/learn_grid.py``, 2 shared CPU cores), 3 epochs:
+
+==========  =====  =======  ==========  ====================
+batch       steps  peak lr  test RMSE   against persistence
+==========  =====  =======  ==========  ====================
+1024        27     2e-4     77.9 K      12.7x (the paper's)
+64          450    3e-3     6.53 K      1.06x
+64          450    1e-2     6.13 K      1.00x
+64          450    3e-2     5.43 K      0.88x
+64          450    1e-1     8.17 K      1.33x
+16          1,803  1e-2     1.30 K      0.21x
+==========  =====  =======  ==========  ====================
+
+At a fixed number of epochs the step count, not the rate, decides: no rate makes 450 steps learn,
+and 1,800 steps of batch 16 do (a batch-16 step costs about as much as a batch-64 one on a CPU,
+~15-25 ms alone at L = 128, so the smaller batch buys steps almost for free).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from complexndm_core.config import Config
+from complexndm_core.train import Callback, epoch_plan
+
+RECIPES = ("learn", "paper")
+LEARN_EPOCHS = 5          # epochs of a learn-recipe run when the user sets none
+MIN_STEPS = 1_800         # steps a run needs to learn on the bench (measured, see the module docstring)
+MIN_BATCH, MAX_BATCH = 16, 1024
+LR_16 = 1e-2              # peak learning rate at batch 16 (measured best of 3e-3, 1e-2, 3e-2 at 1,800 steps)
+MAX_LR = 3e-2             # above it the loss jumps (1e-1 at batch 64: 1.33x persistence)
+RECIPE_FIELDS = ("epochs", "batch_size", "peak_lr", "scale_fu_init")   # what the learn recipe may choose
+
+
+def learn_batch(n_windows: int, epochs: int) -> int:
+    """The largest power of two in ``[MIN_BATCH, MAX_BATCH]`` with ``n_windows * epochs / batch >=
+    MIN_STEPS`` (``MIN_BATCH`` when none has), never more than ``n_windows``."""
+    want = n_windows * epochs / MIN_STEPS
+    batch = MIN_BATCH
+    while batch * 2 <= min(want, MAX_BATCH):
+        batch *= 2
+    return max(1, min(batch, n_windows))
+
+
+def learn_lr(batch: int) -> float:
+    """``LR_16 * sqrt(batch / 16)``, at most ``MAX_LR``."""
+    return min(MAX_LR, LR_16 * math.sqrt(batch / MIN_BATCH))
+
+
+@dataclass(frozen=True)
+class Plan:
+    config: Config            # the configuration the run trains with
+    recipe: str               # "learn" or "paper"
+    chosen: dict              # field -> the rule that chose it (fields the user set are absent)
+    n_windows: int            # training windows
+    batch: int                # windows per step
+    steps_per_epoch: int
+    total_steps: int
+    warning: str | None = None  # why this plan may not learn, or None
+
+    def describe(self, step_ms: float | None = None) -> str:
+        """One paragraph: steps, epochs, batch, learning rate, which rule chose them, the expected
+        duration from ``step_ms`` (milliseconds per step) when given."""
+        c = self.config
+        text = (f"plan ({self.recipe} recipe): {self.total_steps:,} steps = {c.epochs} epochs x "
+                f"{self.steps_per_epoch} steps of batch {self.batch} over {self.n_windows:,} windows, "
+                f"peak lr {c.peak_lr:.3g}")
+        if self.chosen:
+            text += "; " + "; ".join(f"{k} {v}" for k, v in self.chosen.items())
+        if step_ms is not None:
+            text += f"; expected {duration(self.total_steps * step_ms / 1000.0)} at {step_ms:.1f} ms a step"
+        if self.warning:
+            text += f"; warning: {self.warning}"
+        return text
+
+
+def duration(seconds: float) -> str:
+    """``75 -> '1 min 15 s'``, ``42 -> '42 s'``."""
+    s = int(round(seconds))
+    return f"{s // 60} min {s % 60:02d} s" if s >= 60 else f"{s} s"
+
+
+def plan(config: Config, n_windows: int, recipe: str = "learn", user_set=()) -> Plan:
+    """The run's plan under ``recipe`` for ``n_windows`` training windows. ``user_set``: the fields
+    the user gave (kept as they are); ``paper`` keeps ``config`` as it is."""
+    if recipe not in RECIPES:
+        raise ValueError(f"recipe must be one of {', '.join(RECIPES)} (got {recipe!r})")
+    if not (isinstance(n_windows, int) and n_windows > 0):
+        raise ValueError(f"a plan needs at least one training window (got {n_windows!r})")
+    chosen, changes = {}, {}
+    if recipe == "learn":
+        user_set = set(user_set)
+        epochs = config.epochs if "epochs" in user_set else LEARN_EPOCHS
+        if "epochs" not in user_set:
+            changes["epochs"] = epochs
+            chosen["epochs"] = f"{epochs} (the learn recipe's default)"
+        batch = config.batch_size
+        if "batch_size" not in user_set:
+            batch = changes["batch_size"] = learn_batch(n_windows, epochs)
+            chosen["batch_size"] = f"{batch} (largest power of two in [{MIN_BATCH}, {MAX_BATCH}] with >= {MIN_STEPS:,} steps)"
+        if "peak_lr" not in user_set:
+            lr = changes["peak_lr"] = learn_lr(min(batch, n_windows))
+            chosen["peak_lr"] = f"{lr:.3g} ({LR_16:g} x sqrt(batch / {MIN_BATCH}), at most {MAX_LR:g})"
+        if "scale_fu_init" not in user_set:
+            changes["scale_fu_init"] = True
+            chosen["scale_fu_init"] = "on (LRU-style scaled start)"
+    config = config.replace(**changes)
+    batch, per_epoch, total = epoch_plan(n_windows, config.batch_size, config.epochs)
+    warning = None
+    if total < MIN_STEPS:
+        warning = (f"{total:,} steps are fewer than the {MIN_STEPS:,} a run needed to learn on the bench; "
+                   f"a smaller batch or more epochs gives more")
+    return Plan(config=config, recipe=recipe, chosen=chosen, n_windows=n_windows, batch=batch,
+                steps_per_epoch=per_epoch, total_steps=total, warning=warning)
+
+
+class StepTimer(Callback):
+    """Times the ``timed`` steps after the first one (the first may still warm up) and calls
+    ``report(step_ms)`` once with their mean, in milliseconds."""
+
+    def __init__(self, report, timed: int = 3):
+        self.report, self.timed, self.t_first, self.done = report, timed, None, False
+
+    def on_step(self, record: dict) -> None:
+        import time
+
+        if self.done:
+            return
+        if record["step"] == 1:
+            self.t_first = time.perf_counter()
+        elif self.t_first is not None and record["step"] == 1 + self.timed:
+            self.done = True
+            self.report(1000.0 * (time.perf_counter() - self.t_first) / self.timed)
