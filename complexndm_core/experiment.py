@@ -45,4 +45,26 @@ def evaluate_run(run_dir, which: str = "best", source: str | None = None) -> dic
     if source is not None:
         info = {**info, **data_info_for(source)}
     dataset = prepare_data(config.replace(num_samples=1), info, scales=info.get("scales"))
-    return evaluate_split(run.params(which), dataset.test, config)
+    metrics = evaluate_split(run.params(which), dataset.test, config)
+    return {**metrics, **run_baselines(run, config, info, dataset.test, metrics["test_rmse_K"])}
+
+
+def run_linear(run, config: Config, info: dict, frame=None):
+    """The run's linear baseline: its ``linear.npz``, or (a run written before it existed) fitted
+    again on the run's training split (of ``frame`` when given)."""
+    from complexndm_core import baselines
+
+    path = run.file(baselines.LINEAR_FILE)
+    if path.exists():
+        return baselines.load_linear(path)
+    train = prepare_data(config, info, scales=info.get("scales"), frame=frame).train
+    return baselines.fit_linear(train, config.prediction_length, config.estimation_length)
+
+
+def run_baselines(run, config: Config, info: dict, test, rmse_K: float) -> dict:
+    """``{"baselines": ..., "skill": ...}`` of a run on ``test``'s windows (as in summary.json)."""
+    from complexndm_core import baselines
+
+    base, _ = baselines.baseline_metrics(None, test, config.prediction_length, config.estimation_length,
+                                         model=run_linear(run, config, info))
+    return {"baselines": base, "skill": baselines.skill(rmse_K, base["persistence"]["test_rmse_K"])}

@@ -81,15 +81,16 @@ class Plan:
     total_steps: int
     warning: str | None = None  # why this plan may not learn, or None
 
-    def describe(self, step_ms: float | None = None) -> str:
-        """One paragraph: steps, epochs, batch, learning rate, which rule chose them, the expected
-        duration from ``step_ms`` (milliseconds per step) when given."""
+    def describe(self, step_ms: float | None = None, rule: str | None = None) -> str:
+        """One line: steps, epochs, batch, learning rate, which rule chose them (``rule`` replaces
+        the recipe's own words), and the expected duration from ``step_ms`` (ms a step) when given."""
         c = self.config
-        text = (f"plan ({self.recipe} recipe): {self.total_steps:,} steps = {c.epochs} epochs x "
-                f"{self.steps_per_epoch} steps of batch {self.batch} over {self.n_windows:,} windows, "
-                f"peak lr {c.peak_lr:.3g}")
-        if self.chosen:
-            text += "; " + "; ".join(f"{k} {v}" for k, v in self.chosen.items())
+        text = (f"plan: {self.total_steps:,} steps = {c.epochs} epochs x {self.steps_per_epoch:,} steps of batch "
+                f"{self.batch} over {self.n_windows:,} training windows, peak lr {c.peak_lr:.3g}")
+        if rule is None and self.recipe == "learn":
+            rule = "the learn recipe chose " + ("; ".join(f"{k} {v}" for k, v in self.chosen.items())
+                                                if self.chosen else "nothing: every value as given")
+        text += f"; {rule or 'the paper recipe: every value as given (Table IV unless set)'}"
         if step_ms is not None:
             text += f"; expected {duration(self.total_steps * step_ms / 1000.0)} at {step_ms:.1f} ms a step"
         if self.warning:

@@ -220,6 +220,57 @@ def run_profile(run_dir: str, which: str, stamp: float, profile_id: int) -> RunP
         window_starts=est.window_starts, tail_start=est.tail_start, metrics=report.profile_metrics(est, scales))
 
 
+@st.cache_data(max_entries=16, show_spinner="Counting the training windows…")
+def train_window_count(info_json: str, config_json: str) -> int:
+    """How many training windows the config (``Config.to_dict`` as JSON) gets from the data
+    :func:`info_key` names: what a plan's steps are counted from."""
+    import json
+
+    from complexndm_core.config import Config
+    from complexndm_core.experiment import prepare_data
+
+    config = Config.from_dict(json.loads(config_json))
+    return prepare_data(config, json.loads(info_json), frame=frame(info_json)).train.num_windows
+
+
+@dataclass(frozen=True)
+class ProfileBaselines:
+    """Persistence and the linear model over a whole profile, in the model's windows (Fig. 8 layout)."""
+    y_hat_c: dict              # name -> (T, 4) estimates, °C (NaN where no window estimates)
+    metrics: dict              # name -> Table III metrics over the steps the model's metrics use
+
+
+@st.cache_data(max_entries=8, show_spinner="Running the baselines over the whole profile…")
+def run_profile_baselines(run_dir: str, which: str, stamp: float, profile_id: int) -> ProfileBaselines:
+    """Both baselines (``complexndm_core.baselines``) over the profile :func:`run_profile` estimates,
+    the linear model the run's own (its ``linear.npz``, or fitted again on its training split)."""
+    from complexndm_core import baselines
+    from complexndm_core.data import TARGET_COLS, fit_scales, profile_arrays, to_celsius
+    from complexndm_core.diagnostics import profile_window_starts
+    from complexndm_core.experiment import run_linear
+    from complexndm_core.metrics import error_metrics
+    from complexndm_core.runs import Run
+
+    run = Run(run_dir)
+    config, info = run.config(), run.data_info()
+    df = frame(info_key(info))
+    scales = info.get("scales") or fit_scales(df)
+    P, L = config.prediction_length, config.estimation_length
+    u, y = profile_arrays(df, int(profile_id), scales, config.downsample)
+    starts, tail = profile_window_starts(len(u), P, L)
+    est = baselines.profile_baselines(run_linear(run, config, {**info, "scales": scales}, frame=df), u, y, P, L,
+                                      starts)
+    y_c = np.asarray(to_celsius(np.asarray(y, np.float64), scales))
+    out, metrics = {}, {}
+    for name, y_hat in est.items():
+        out[name] = np.asarray(to_celsius(y_hat, scales))
+        keep = np.isfinite(out[name]).all(axis=1)
+        if tail is not None:
+            keep[tail:] = False
+        metrics[name] = error_metrics(out[name][keep], y_c[keep], TARGET_COLS)
+    return ProfileBaselines(y_hat_c=out, metrics=metrics)
+
+
 @st.cache_resource(max_entries=6, show_spinner="Building the Rerun recording…")
 def recording(run_dir: str | None, which: str, stamp: float, profile_id: int, *, seed: int = 0,
               training: bool = False, inputs: str = "normalised", trail_steps: int = 200):

@@ -68,12 +68,16 @@ def one_line(err: BaseException) -> str:
 # --------------------------------------------------------------------------- presets
 
 BENCH_DEFAULT = {"bench_seed": 0, "bench_hours": 20.0}
-# name -> (config fields that differ from Config(), bench settings). Quick: 1,560 steps of batch 256,
-# L = 64 on the whole 20 h bench with fu's scaled start (scale_fu_init): about a minute on 2 CPU cores.
+# name -> (config fields that differ from Config(), bench settings). Learn and Quick are what
+# complexndm_core.recipe's learn rule plans on the 20 h bench (batch: the largest power of two that
+# gives >= 1,800 steps; peak lr 1e-2 x sqrt(batch / 16)): Learn is the CLI's default run (5 epochs,
+# 3,005 steps of batch 16 at L = 128), Quick 3 epochs over 10,000 windows at L = 64 (1,875 steps).
 PRESETS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
+    "Learn (the learn recipe, 5 epochs)": (
+        {"epochs": 5, "batch_size": 16, "peak_lr": 1e-2, "scale_fu_init": True}, BENCH_DEFAULT),
     "Table IV (the paper's setup)": ({}, BENCH_DEFAULT),
     "Quick (CPU-sized, about a minute)": (
-        {"epochs": 40, "num_samples": 10_000, "batch_size": 256, "peak_lr": 3e-3, "estimation_length": 64,
+        {"epochs": 3, "num_samples": 10_000, "batch_size": 16, "peak_lr": 1e-2, "estimation_length": 64,
          "scale_fu_init": True},
         {"bench_seed": 0, "bench_hours": 20.0}),
     "Tiny (test, seconds)": (
@@ -81,7 +85,10 @@ PRESETS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
          "hidden_size": 8, "snapshot_every": 2},
         {"bench_seed": 0, "bench_hours": 12.0}),
 }
-DEFAULT_PRESET = "Table IV (the paper's setup)"
+LEARN_PRESET = "Learn (the learn recipe, 5 epochs)"
+DEFAULT_PRESET = LEARN_PRESET
+LEARN_PRESETS = ("Learn (the learn recipe, 5 epochs)", "Quick (CPU-sized, about a minute)")   # planned by the rule
+TABLE_IV_PRESET = "Table IV (the paper's setup)"
 QUICK_PRESET = "Quick (CPU-sized, about a minute)"
 TINY_PRESET = "Tiny (test, seconds)"
 

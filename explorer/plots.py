@@ -308,6 +308,7 @@ def response_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, dt_s: flo
 TARGET_TITLES = {"pm": "Permanent magnet", "stator_yoke": "Stator yoke", "stator_tooth": "Stator tooth",
                  "stator_winding": "Stator winding"}
 MEASURED = "rgba(90, 90, 90, 0.9)"     # measured temperatures
+BASELINE_COLORS = ("rgba(160, 120, 40, 0.8)", "rgba(60, 140, 90, 0.8)")   # persistence, linear
 INITIAL = "rgba(130, 130, 130, 0.9)"   # eigenvalues at initialisation
 SELECTED = "#d62728"                   # the selected eigenvalue
 
@@ -578,8 +579,9 @@ def contribution_figure(hours: np.ndarray, contrib_K: np.ndarray, targets: Seque
 
 def predictions_figure(hours: np.ndarray, y_hat_c: np.ndarray, y_c: np.ndarray, targets: Sequence[str], *,
                        window_starts: np.ndarray | None = None, title: str | None = None,
-                       max_points: int = 4000, height: int = 760) -> go.Figure:
-    """Estimated against measured temperatures (°C) of every target over a whole profile (Fig. 8)."""
+                       max_points: int = 4000, height: int = 760, baselines: dict | None = None) -> go.Figure:
+    """Estimated against measured temperatures (°C) of every target over a whole profile (Fig. 8);
+    ``baselines`` (name -> ``(T, 4)`` °C) are drawn as thin grey lines beside the estimate."""
     idx = thin_index(len(hours), max_points)
     fig = make_subplots(rows=len(targets), cols=1, shared_xaxes=True, vertical_spacing=0.04,
                         subplot_titles=[TARGET_TITLES.get(t, t) for t in targets])
@@ -593,6 +595,12 @@ def predictions_figure(hours: np.ndarray, y_hat_c: np.ndarray, y_c: np.ndarray, 
                                  line={"color": COLORS[k - 1], "width": 1.6, "dash": "dot"},
                                  hovertemplate="%{x:.2f} h<br>estimated %{y:.2f} °C<extra>" + t + "</extra>"),
                       row=k, col=1)
+        for j, (name, b) in enumerate((baselines or {}).items()):
+            fig.add_trace(go.Scatter(x=hours[idx], y=b[idx, k - 1], mode="lines", name=name, legendgroup=name,
+                                     showlegend=k == 1, line={"color": BASELINE_COLORS[j % len(BASELINE_COLORS)],
+                                                              "width": 1.0, "dash": "dash"},
+                                     hovertemplate="%{x:.2f} h<br>" + name + " %{y:.2f} °C<extra>" + t + "</extra>"),
+                          row=k, col=1)
         fig.update_yaxes(title_text="°C", row=k, col=1)
     fig.update_xaxes(title_text="time (h)", row=len(targets), col=1)
     fig.update_layout(title=title, height=height, margin={"l": 50, "r": 10, "t": 60, "b": 40},
@@ -617,12 +625,15 @@ def error_figure(hours: np.ndarray, y_hat_c: np.ndarray, y_c: np.ndarray, target
     return fig
 
 
-def metrics_table(metrics: dict, targets: Sequence[str]) -> pd.DataFrame:
-    """Per-target RMSE (K), MSE (K²) and l_inf (K) of :func:`report.profile_metrics`, plus all targets."""
+def metrics_table(metrics: dict, targets: Sequence[str], baselines: dict | None = None) -> pd.DataFrame:
+    """Per-target RMSE (K), MSE (K²) and l_inf (K) of :func:`report.profile_metrics`, plus all targets;
+    ``baselines`` (name -> metrics on the same steps) add a "<name> RMSE (K)" column each."""
+    base = baselines or {}
     rows = [{"target": t, "RMSE (K)": metrics["per_target"][t]["rmse_K"], "MSE (K²)": metrics["per_target"][t]["mse_K2"],
-             "l_inf (K)": metrics["per_target"][t]["linf_K"]} for t in targets]
+             "l_inf (K)": metrics["per_target"][t]["linf_K"],
+             **{f"{n} RMSE (K)": b["per_target"][t]["rmse_K"] for n, b in base.items()}} for t in targets]
     rows.append({"target": "all four", "RMSE (K)": metrics["test_rmse_K"], "MSE (K²)": metrics["test_mse_K2"],
-                 "l_inf (K)": metrics["test_linf_K"]})
+                 "l_inf (K)": metrics["test_linf_K"], **{f"{n} RMSE (K)": b["test_rmse_K"] for n, b in base.items()}})
     return pd.DataFrame(rows)
 
 

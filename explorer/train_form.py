@@ -137,6 +137,31 @@ def config_from_state() -> Config:
     return Config(**values)
 
 
+def plan_caption(source: str, problem: str | None) -> str:
+    """The plan of the form's values (``complexndm_core.recipe``): steps, epochs, batch, learning rate
+    and which rule chose them; empty while the data or a value is not usable yet."""
+    import json
+
+    from complexndm_core import recipe
+    from complexndm_core.experiment import data_info_for
+    from explorer import compute
+
+    if problem or source != SOURCES[0]:
+        return ""                               # a CSV is counted when its run starts
+    try:
+        config = config_from_state()
+        ss = st.session_state
+        info = data_info_for("synthetic", int(ss[BENCH_KEYS["bench_seed"]]), float(ss[BENCH_KEYS["bench_hours"]]))
+        n = compute.train_window_count(compute.info_key(info), json.dumps(config.to_dict(), sort_keys=True))
+    except ValueError:
+        return ""
+    preset = st.session_state.get(PRESET_KEY, "")
+    rule = (f"values of the preset '{preset}'" + (" (the learn recipe's rule)" if preset in jobs.LEARN_PRESETS
+                                                   else "") + " and any field changed")
+    return (recipe.plan(config, n, "paper").describe(rule=rule)
+            + ". The expected duration follows from the first timed steps (the ETA below once it runs).")
+
+
 def mode_caption() -> str:
     """Which mode the form's mode becomes here, for its estimation length."""
     try:

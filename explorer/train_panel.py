@@ -46,6 +46,15 @@ def busy(text: str) -> None:
             f'<span>{escape(text)}</span></div>{_BUSY_CSS}')
 
 
+def skill_text(summary: dict) -> str:
+    """The skill and both baselines of a finished run's summary, in one sentence."""
+    b = summary["baselines"]
+    verdict = ("better than both baselines" if summary["test_rmse_K"] < min(v["test_rmse_K"] for v in b.values())
+               else "better than persistence only" if summary["skill"] > 0 else "no better than persistence")
+    return (f"Skill {summary['skill']:.2f} against persistence ({b['persistence']['test_rmse_K']:.3f} K; "
+            f"linear model {b['linear']['test_rmse_K']:.3f} K on the same windows): {verdict}.")
+
+
 def _status(snap: jobs.JobSnapshot) -> None:
     if snap.state in ("queued", "loading", "compiling", "evaluating"):
         busy(snap.message[:1].upper() + snap.message[1:] + "…")
@@ -63,8 +72,8 @@ def _status(snap: jobs.JobSnapshot) -> None:
     elif snap.state == "finished":
         s = snap.summary or {}
         st.success(f"Training finished: test RMSE {s.get('test_rmse_K', float('nan')):.3f} K over the test "
-                   f"profiles, {s.get('steps', snap.step)} steps in {clock(s.get('wall_s'))}.",
-                   icon=":material/check_circle:")
+                   f"profiles, {s.get('steps', snap.step)} steps in {clock(s.get('wall_s'))}."
+                   + (" " + skill_text(s) if "baselines" in s else ""), icon=":material/check_circle:")
 
 
 def _charts(snap: jobs.JobSnapshot, folder: Path) -> None:

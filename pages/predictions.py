@@ -20,9 +20,13 @@ except (CheckpointError, DataError, ValueError, OSError) as err:
     st.error(f"Cannot estimate with the selected run: {err}", icon=":material/error:")
     st.stop()
 
+overlay = st.toggle("Overlay the baselines", value=True, key="pred_baselines",
+                    help="Persistence (hold the last measured temperature over each window) and the linear model "
+                         "on EWMAs of the inputs (fitted on the run's training profiles), on the model's windows.")
+base = compute.run_profile_baselines(str(run.path), which, runs_ui.stamp(run, which), pid)
 T = len(prof.hours)
 st.plotly_chart(plots.predictions_figure(
-    prof.hours, prof.y_hat_c, prof.y_c, TARGET_COLS,
+    prof.hours, prof.y_hat_c, prof.y_c, TARGET_COLS, baselines=base.y_hat_c if overlay else None,
     title=f"Profile {pid}: {T} steps of {prof.dt_s:g} s ({T * prof.dt_s / 3600:.2f} h), "
           f"{len(prof.window_starts)} windows of L = {config.estimation_length}"),
     key="pred_chart", config=plots.CHART_CONFIG)
@@ -36,14 +40,17 @@ num = st.column_config.NumberColumn
 left, right = st.columns([2, 3])
 with left:
     st.subheader(f"This run on profile {pid}")
-    st.dataframe(plots.metrics_table(prof.metrics, TARGET_COLS), hide_index=True, key="pred_metrics",
-                 column_config={"RMSE (K)": num(format="%.3f"), "MSE (K²)": num(format="%.3f"),
-                                "l_inf (K)": num(format="%.3f")})
+    table = plots.metrics_table(prof.metrics, TARGET_COLS, base.metrics)
+    st.dataframe(table, hide_index=True, key="pred_metrics",
+                 column_config={c: num(format="%.3f") for c in table.columns if c != "target"})
     summary = run.summary()
     if summary:
         st.caption(f"Over all test profiles {', '.join(map(str, config.test_profiles))} (summary.json, best "
                    f"checkpoint): RMSE {summary['test_rmse_K']:.3f} K, MSE {summary['test_mse_K2']:.3f} K², "
-                   f"l_inf {summary['test_linf_K']:.3f} K, {summary['n_params']:,} parameters.")
+                   f"l_inf {summary['test_linf_K']:.3f} K, {summary['n_params']:,} parameters."
+                   + (f" Persistence {summary['baselines']['persistence']['test_rmse_K']:.3f} K, linear "
+                      f"{summary['baselines']['linear']['test_rmse_K']:.3f} K on the same windows: skill "
+                      f"{summary['skill']:.2f}." if "baselines" in summary else ""))
     source = run.data_info().get("source")
     st.caption("Data: " + ("the simulated bench (pmsm_bench), not the real motor." if source == "synthetic"
                            else f"{source}."))

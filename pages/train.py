@@ -8,7 +8,9 @@ st.title("Train")
 st.markdown(
     "Train a complexNDM with the paper's recipe (section IV-C): AdamW with linear warm-up and cosine decay, "
     "the inference loss plus Q times the smoothness term, eigenvalues initialised on the ring of Table IV. "
-    "The form starts at Table IV's values; the **Quick** preset fits a 2-core CPU in about a minute. "
+    "The form starts at the **Learn** preset, the plan of the learn recipe for the bench (enough steps to learn: "
+    "batch 16, peak lr 1e-2); **Table IV** is the paper's exact setup, sized for 185 h of data and a GPU, and "
+    "learns next to nothing on the 20 h bench; **Quick** fits a 2-core CPU in about a minute. "
     "Training runs in the background: this page redraws about once a second, and a reload or another page "
     "finds the run again. **Stop** ends it cleanly and keeps its last checkpoint.")
 
@@ -43,6 +45,7 @@ top[1].markdown(f"Device: **{dev['name']}** ({dev['platform']}, {dev['count']} d
 source, problem, upload = tf.data_source(disabled=running)
 with st.form("train_form", border=False):
     tf.form_fields(disabled=running)
+    st.caption(tf.plan_caption(source, problem) or " ")
     start = st.form_submit_button("Start training", key="train_start", type="primary", icon=":material/play_arrow:",
                                   disabled=running)
 if start and not running:

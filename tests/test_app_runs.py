@@ -283,13 +283,17 @@ def test_train_form_has_every_config_field_at_table_iv(empty_runs):
     assert not any(e.label == "Other" for e in at.expander)                 # every field has its section
     for f in dataclasses.fields(Config):
         assert f"cfg_{f.name}" in keys, f.name
-    assert at.selectbox(key="train_preset").value == jobs.DEFAULT_PRESET
+    assert at.selectbox(key="train_preset").value == jobs.DEFAULT_PRESET == jobs.LEARN_PRESET
+    assert at.number_input(key="cfg_batch_size").value == 16 and at.number_input(key="cfg_epochs").value == 5
+    assert any("plan: 3,005 steps = 5 epochs x 601 steps of batch 16" in c.value for c in at.caption), \
+        [c.value for c in at.caption]
+    at.selectbox(key="train_preset").set_value(jobs.TABLE_IV_PRESET).run()
     assert at.number_input(key="cfg_batch_size").value == 1024 and at.number_input(key="cfg_epochs").value == 300
     assert at.number_input(key="cfg_max_phase").value == pytest.approx(0.1)
     assert at.text_input(key="cfg_test_profiles").value == "65, 72"
     assert len(at.selectbox(key="cfg_mode").options) == len(MODES) and at.selectbox(key="cfg_mode").value == "auto"
     at.selectbox(key="train_preset").set_value(jobs.QUICK_PRESET).run()
-    assert at.number_input(key="cfg_batch_size").value == 256 and at.number_input(key="cfg_estimation_length").value == 64
+    assert at.number_input(key="cfg_batch_size").value == 16 and at.number_input(key="cfg_estimation_length").value == 64
     assert any("Device:" in m.value and ("CPU" in m.value or "NVIDIA" in m.value) for m in at.markdown)
 
 
@@ -299,6 +303,7 @@ def test_train_page_trains_a_tiny_run_to_finished(empty_runs):
     seen = _wait_done(at)
     assert any("Epoch" in s and "step" in s for s in seen), seen[-1]          # the fragment reported progress
     assert "Training finished: test RMSE" in seen[-1]
+    assert "Skill " in seen[-1] and "against persistence" in seen[-1] and "linear model" in seen[-1]
     run = runs.Run(empty_runs / run_id)
     compiling = [s for s in seen if "JIT-compiling the training step" in s and 'class="cndm-spin"' in s]
     assert compiling or run.summary()["compile_s"] < 1.0                     # the compile showed its spinner

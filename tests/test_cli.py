@@ -24,11 +24,11 @@ def csv_and_run(tmp_path_factory):
             "--estimation-length", "32", "--peak-lr", "3e-3", "--max-phase", "0.2", "--out", str(run),
             "--no-progress")
     assert r.returncode == 0, r.stderr
-    return csv, run, r.stdout
+    return csv, run, r.stdout, r.stderr
 
 
 def test_train_reports_table_iii_metrics_and_writes_summary(csv_and_run):
-    csv, run, out = csv_and_run
+    csv, run, out, _ = csv_and_run
     for name in ("pm", "stator_yoke", "stator_tooth", "stator_winding", "RMSE (K)", "MSE (K^2)", "l_inf (K)"):
         assert name in out
     s = json.loads((run / "summary.json").read_text())
@@ -39,18 +39,33 @@ def test_train_reports_table_iii_metrics_and_writes_summary(csv_and_run):
 
 
 def test_evaluate_reproduces_the_numbers(csv_and_run):
-    csv, run, out = csv_and_run
+    csv, run, out, _ = csv_and_run
     r = cli("evaluate", str(run))
     assert r.returncode == 0, r.stderr
     s = json.loads((run / "summary.json").read_text())
-    last = r.stdout.strip().splitlines()[-1].split()
-    assert last[0] == "all"
+    last = next(line.split() for line in r.stdout.splitlines() if line.startswith("all"))
     assert float(last[1]) == pytest.approx(s["test_rmse_K"], abs=1e-3)
     assert float(last[3]) == pytest.approx(s["test_linf_K"], abs=1e-3)
+    assert float(last[4]) == pytest.approx(s["baselines"]["persistence"]["test_rmse_K"], abs=1e-3)
+    assert float(last[5]) == pytest.approx(s["baselines"]["linear"]["test_rmse_K"], abs=1e-3)
+    assert f"skill {s['skill']:.2f}" in r.stdout
+
+
+def test_train_prints_the_plan_and_the_baselines(csv_and_run):
+    csv, run, out, err = csv_and_run
+    assert "persistence RMSE (K)" in out and "linear RMSE (K)" in out and "skill" in out
+    plans = [line for line in err.splitlines() if line.startswith("plan: ")]
+    assert len(plans) == 2, err                     # before training, then with the measured step time
+    assert "4 steps = 1 epochs x 4 steps of batch 128" in plans[0] and "peak lr 0.003" in plans[0]
+    assert "the learn recipe chose scale_fu_init on" in plans[0]
+    assert "expected" in plans[1] and "ms a step" in plans[1]
+    # the flags given are kept; the learn recipe chose only what was not given
+    cfg = json.loads((run / "config.json").read_text())
+    assert (cfg["epochs"], cfg["batch_size"], cfg["peak_lr"], cfg["scale_fu_init"]) == (1, 128, 3e-3, True)
 
 
 def test_synth_writes_the_kaggle_columns(csv_and_run):
-    csv, _, _ = csv_and_run
+    csv, _, _, _ = csv_and_run
     header = csv.read_text().splitlines()[0].split(",")
     assert header == ["u_q", "coolant", "stator_winding", "u_d", "stator_tooth", "motor_speed", "i_d", "i_q",
                       "pm", "stator_yoke", "ambient", "torque", "profile_id"]
@@ -93,7 +108,7 @@ def test_bad_csv_exits_2_naming_the_column(tmp_path):
 def test_corrupt_checkpoint_exits_2(csv_and_run, tmp_path):
     import shutil
 
-    _, run, _ = csv_and_run
+    _, run, _, _ = csv_and_run
     broken = tmp_path / "broken"
     shutil.copytree(run, broken)
     (broken / "best.npz").write_bytes(b"\x00garbage")

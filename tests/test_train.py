@@ -99,6 +99,10 @@ def test_evaluate_reproduces_summary(fast_run):
     again = evaluate_run(out)
     for k in ("test_rmse_K", "test_mse_K2", "test_linf_K"):
         assert again[k] == pytest.approx(result.summary[k], rel=1e-5)
+    for name in ("persistence", "linear"):
+        assert again["baselines"][name]["test_rmse_K"] == pytest.approx(
+            result.summary["baselines"][name]["test_rmse_K"], rel=1e-9)
+    assert again["skill"] == pytest.approx(result.summary["skill"], rel=1e-5)
 
 
 def test_baselines_are_scored_on_the_models_own_test_windows(fast_run, dataset):

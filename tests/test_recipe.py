@@ -1,0 +1,51 @@
+import pytest
+
+from complexndm_core import Config
+from complexndm_core import recipe
+from complexndm_core.baselines import persistence_metrics
+from complexndm_core.experiment import data_info_for, prepare_data
+from complexndm_core.train import epoch_plan, train
+
+
+def test_learn_recipe_chooses_only_what_the_user_did_not_set():
+    cfg = Config(epochs=3, batch_size=1024)
+    p = recipe.plan(cfg, 9_626, "learn", user_set={"epochs"})
+    assert p.config.epochs == 3 and p.batch == 16 and p.total_steps == 3 * (9_626 // 16) >= recipe.MIN_STEPS
+    assert p.config.peak_lr == pytest.approx(recipe.LR_16) and p.config.scale_fu_init is True
+    assert set(p.chosen) == {"batch_size", "peak_lr", "scale_fu_init"} and p.warning is None
+    kept = recipe.plan(cfg.replace(peak_lr=5e-3), 9_626, "learn", user_set={"epochs", "batch_size", "peak_lr"})
+    assert (kept.config.batch_size, kept.config.peak_lr) == (1024, 5e-3) and kept.total_steps == 27
+    assert "fewer than" in kept.warning
+    paper = recipe.plan(cfg, 9_626, "paper")
+    assert paper.config == cfg and paper.chosen == {}
+    assert (paper.batch, paper.steps_per_epoch, paper.total_steps) == epoch_plan(9_626, 1024, 3)
+
+
+@pytest.mark.parametrize("n, epochs", [(9_626, 3), (9_626, 10), (9_626, 300), (200_000, 300), (500, 1)])
+def test_learn_batch_is_the_largest_power_of_two_with_enough_steps(n, epochs):
+    b = recipe.learn_batch(n, epochs)
+    assert b & (b - 1) == 0 and recipe.MIN_BATCH <= b <= recipe.MAX_BATCH
+    enough = lambda batch: n * epochs / batch >= recipe.MIN_STEPS
+    assert enough(b) or b == recipe.MIN_BATCH
+    assert b == recipe.MAX_BATCH or not enough(2 * b)
+    assert recipe.learn_lr(b) <= recipe.MAX_LR and recipe.learn_lr(4 * recipe.MIN_BATCH) == pytest.approx(2 * recipe.LR_16)
+
+
+def test_bad_recipe_is_one_clear_error():
+    with pytest.raises(ValueError, match="recipe must be one of learn, paper"):
+        recipe.plan(Config(), 100, "fast")
+
+
+def test_a_short_learn_budget_lowers_validation_rmse_within_its_first_epochs():
+    # Two epochs over 3,000 windows of L = 32: the learn recipe plans 374 steps of batch 16 (measured:
+    # 5.2 K, then 3.9 K), the paper's recipe (batch 1024, lr 2e-4) 4 steps that stay near 81 K.
+    info = data_info_for("synthetic", bench_seed=0, bench_hours=12.0)
+    base = Config(epochs=2, num_samples=3000, estimation_length=32, snapshot_every=1000)
+    ds = prepare_data(base, info)
+    pers = persistence_metrics(ds.val, base.prediction_length, base.estimation_length)["test_rmse_K"]
+    val = {}
+    for name in recipe.RECIPES:
+        p = recipe.plan(base, ds.train.num_windows, name, user_set={"epochs"})
+        val[name] = [h["val_rmse_K"] for h in train(p.config, ds, progress=False).history]
+    assert val["learn"][-1] < 0.1 * val["paper"][-1], (val, pers)
+    assert val["learn"][-1] < 0.85 * val["learn"][0] and val["learn"][-1] < 4 * pers, (val, pers)
