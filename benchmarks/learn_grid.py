@@ -10,7 +10,6 @@ import json
 import sys
 import time
 
-from complexndm_core.baselines import persistence_metrics
 from complexndm_core.config import Config
 from complexndm_core.experiment import prepare_data
 from complexndm_core.pmsm_bench import BenchParams, simulate_bench
@@ -41,12 +40,13 @@ def main(argv=None) -> int:
         ds = prepare_data(cfg, info, frame=frame)
         t0 = time.perf_counter()
         res = train(cfg, ds, progress=False)
-        pers = persistence_metrics(ds.test, cfg.prediction_length, L)["test_rmse_K"]
         s = res.summary
+        pers = s["baselines"]["persistence"]["test_rmse_K"]
         print(json.dumps({"spec": spec, "bench_seed": a.bench_seed, "other": a.other_motor, "seed": a.seed,
                           "steps": s["steps"], "wall_s": round(time.perf_counter() - t0, 1),
                           "step_ms": round(s["step_ms"], 2), "test": round(s["test_rmse_K"], 3),
                           "pers": round(pers, 3), "ratio": round(s["test_rmse_K"] / pers, 3),
+                          "linear": round(s["baselines"]["linear"]["test_rmse_K"], 3),
                           "val": [round(h["val_rmse_K"], 3) for h in res.history]}), flush=True)
     return 0
 

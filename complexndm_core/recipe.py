@@ -20,23 +20,32 @@ did not set:
 Everything the user set is kept as given (a run with both epochs and batch set can still be
 short: :func:`plan` then says so in its ``warning``).
 
-Measured on the bench (20 h, seed 0, test profiles 65 and 72, L = 128, persistence 6.15 K,
-linear baseline 2.43 K; ``benchmarks/learn_grid.py``, 2 shared CPU cores), 3 epochs:
+Measured with ``benchmarks/learn_grid.py`` (2 shared CPU cores, L = 128, test profiles 65 and 72),
+3 epochs. Bench: 20 h, seed 0, persistence 6.15 K, linear baseline 2.43 K. Other motor:
+``learn_grid.OTHER_MOTOR``'s parameters (other capacities, conductances, losses, 3x the sensor
+noise), bench seed 1, persistence 5.39 K.
 
-==========  =====  =======  ==========  ====================
-batch       steps  peak lr  test RMSE   against persistence
-==========  =====  =======  ==========  ====================
-1024        27     2e-4     77.9 K      12.7x (the paper's)
-64          450    3e-3     6.53 K      1.06x
-64          450    1e-2     6.13 K      1.00x
-64          450    3e-2     5.43 K      0.88x
-64          450    1e-1     8.17 K      1.33x
-16          1,803  1e-2     1.30 K      0.21x
-==========  =====  =======  ==========  ====================
+=====  ======  =====  =======  =============  ==========  ====================
+bench  batch   steps  peak lr  scale_fu_init  test RMSE   against persistence
+=====  ======  =====  =======  =============  ==========  ====================
+bench  1024    27     2e-4     off            77.9 K      12.7x (the paper's)
+bench  64      450    3e-3     on             6.53 K      1.06x
+bench  64      450    1e-2     on             6.13 K      1.00x
+bench  64      450    3e-2     on             5.43 K      0.88x
+bench  64      450    1e-1     on             8.17 K      1.33x
+bench  16      1,803  3e-3     on             3.97 K      0.65x
+bench  16      1,803  1e-2     on             1.30 K      0.21x
+bench  16      1,803  3e-2     on             1.03 K      0.17x
+other  16      2,151  1e-2     on             1.13 K      0.21x
+other  16      2,151  1e-2     off            3.65 K      0.68x
+=====  ======  =====  =======  =============  ==========  ====================
 
-At a fixed number of epochs the step count, not the rate, decides: no rate makes 450 steps learn,
-and 1,800 steps of batch 16 do (a batch-16 step costs about as much as a batch-64 one on a CPU,
-~15-25 ms alone at L = 128, so the smaller batch buys steps almost for free).
+* At a fixed number of epochs the step count decides, not the rate: no rate makes 450 steps learn,
+  and 1,800 steps of batch 16 do. A batch-16 step costs about as much as a batch-64 one on a CPU
+  (~20-25 ms alone at L = 128), so the smaller batch buys steps almost for free.
+* ``LR_16`` = 1e-2 is a factor 3 below the best rate measured at batch 16 (3e-2, 0.17x), for
+  margin: the rate that was best at 450 steps of batch 64 (3e-2) got worse at 1e-1.
+* The scaled start of fu (``scale_fu_init``) is worth 0.21x against 0.68x on the other motor.
 """
 from __future__ import annotations
 
@@ -50,7 +59,7 @@ RECIPES = ("learn", "paper")
 LEARN_EPOCHS = 5          # epochs of a learn-recipe run when the user sets none
 MIN_STEPS = 1_800         # steps a run needs to learn on the bench (measured, see the module docstring)
 MIN_BATCH, MAX_BATCH = 16, 1024
-LR_16 = 1e-2              # peak learning rate at batch 16 (measured best of 3e-3, 1e-2, 3e-2 at 1,800 steps)
+LR_16 = 1e-2              # peak learning rate at batch 16 (a factor 3 below the best measured, see above)
 MAX_LR = 3e-2             # above it the loss jumps (1e-1 at batch 64: 1.33x persistence)
 RECIPE_FIELDS = ("epochs", "batch_size", "peak_lr", "scale_fu_init")   # what the learn recipe may choose
 
