@@ -196,9 +196,17 @@ def test_predictions_page_estimates_the_whole_profile(with_run):
     est = _array([t for t in fig["data"] if t["name"] == "estimated"][0]["y"])
     P = TINY.prediction_length
     assert np.all(np.isnan(est[:P])) and not np.any(np.isnan(est[P:]))
+    # the baselines beside it: persistence holds each window's start temperature
+    assert names.count("persistence") == 4 and names.count("linear") == 4
+    first = {n: _array([t for t in fig["data"] if t["name"] == n][0]["y"]) for n in ("measured", "persistence", "linear")}
+    L = TINY.estimation_length
+    np.testing.assert_allclose(first["persistence"][P:P + L], first["measured"][P - 1], rtol=1e-5)
+    np.testing.assert_allclose(first["persistence"][P + L:P + 2 * L], first["measured"][P + L - 1], rtol=1e-5)
+    assert np.all(np.isnan(first["linear"][:P])) and not np.any(np.isnan(first["linear"][P:]))
     assert len(_chart(at, "pred_error")["data"]) == 4
     metrics, table3 = at.dataframe[0].value, at.dataframe[1].value
     assert list(metrics["target"]) == [*TARGET_COLS, "all four"]
+    assert np.all(metrics["persistence RMSE (K)"] > 0) and np.all(metrics["linear RMSE (K)"] > 0)
     np.testing.assert_allclose(metrics["RMSE (K)"] ** 2, metrics["MSE (K²)"], rtol=1e-9)
     assert np.all(metrics["l_inf (K)"] >= metrics["RMSE (K)"])
     row = table3[table3["method"].str.startswith("complexNDM")].iloc[0]
@@ -209,6 +217,9 @@ def test_predictions_page_estimates_the_whole_profile(with_run):
     at.selectbox(key="pred_profile").set_value(72).run()
     _healthy(at)
     assert at.dataframe[0].value["RMSE (K)"].iloc[-1] != pytest.approx(metrics["RMSE (K)"].iloc[-1])
+    at.toggle(key="pred_baselines").set_value(False).run()
+    _healthy(at)
+    assert {t["name"] for t in _chart(at, "pred_chart")["data"]} == {"measured", "estimated"}
 
 
 def test_rerun_page_offers_three_ways_out(with_run):
