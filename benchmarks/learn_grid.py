@@ -1,7 +1,9 @@
-"""Test RMSE of short trainings over a grid of (epochs, batch, peak lr) on one bench: the
-measurements that complexndm_core.recipe's rule is fitted to. Prints one JSON line per run.
+"""Test RMSE of short trainings against persistence and the linear baseline, one run per spec:
+the measurements that complexndm_core.recipe's rule is fitted to. Prints one JSON line per run.
+Unless a spec sets them: L = 128, every training window, scale_fu_init on.
 
-    python benchmarks/learn_grid.py --runs "3,64,1e-2" "3,64,3e-2" --bench-seed 0 [--other-motor]
+    PYTHONPATH=. python benchmarks/learn_grid.py --runs epochs=3,batch_size=16,peak_lr=1e-2 \
+        epochs=3,batch_size=64,peak_lr=3e-2 [--bench-seed 1 --other-motor]
 """
 from __future__ import annotations
 
