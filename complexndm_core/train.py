@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from complexndm_core import runs
+from complexndm_core import baselines, runs
 from complexndm_core.config import Config
 from complexndm_core.data import Dataset, Split
 from complexndm_core.model import count_params, init_params
@@ -491,6 +491,12 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
                "wall_s": time.perf_counter() - t_start, "compile_s": info["compile_s"], "train_s": fit.train_s,
                "steps": fit.step, "epochs_done": len(history), "step_ms": 1000 * fit.train_s / max(fit.step, 1),
                "best_val_rmse_K": float(fit.best_val[0]) if history else None, "stopped": fit.stopped}
+    # Baselines on the same test windows (persistence, linear on EWMAs fitted on the training split).
+    summary["baselines"], linear = baselines.baseline_metrics(dataset.train, dataset.test, config.prediction_length,
+                                                              config.estimation_length)
+    summary["skill"] = baselines.skill(test["test_rmse_K"], summary["baselines"]["persistence"]["test_rmse_K"])
+    if run is not None:
+        baselines.save_linear(run.file(baselines.LINEAR_FILE), linear)
     if folder is not None:
         runs.write_json(run.file("summary.json"), summary)
         folder.status("stopped" if fit.stopped else "finished", "stopped by the user" if fit.stopped else "finished",

@@ -196,9 +196,17 @@ def test_predictions_page_estimates_the_whole_profile(with_run):
     est = _array([t for t in fig["data"] if t["name"] == "estimated"][0]["y"])
     P = TINY.prediction_length
     assert np.all(np.isnan(est[:P])) and not np.any(np.isnan(est[P:]))
+    # the baselines beside it: persistence holds each window's start temperature
+    assert names.count("persistence") == 4 and names.count("linear") == 4
+    first = {n: _array([t for t in fig["data"] if t["name"] == n][0]["y"]) for n in ("measured", "persistence", "linear")}
+    L = TINY.estimation_length
+    np.testing.assert_allclose(first["persistence"][P:P + L], first["measured"][P - 1], rtol=1e-5)
+    np.testing.assert_allclose(first["persistence"][P + L:P + 2 * L], first["measured"][P + L - 1], rtol=1e-5)
+    assert np.all(np.isnan(first["linear"][:P])) and not np.any(np.isnan(first["linear"][P:]))
     assert len(_chart(at, "pred_error")["data"]) == 4
     metrics, table3 = at.dataframe[0].value, at.dataframe[1].value
     assert list(metrics["target"]) == [*TARGET_COLS, "all four"]
+    assert np.all(metrics["persistence RMSE (K)"] > 0) and np.all(metrics["linear RMSE (K)"] > 0)
     np.testing.assert_allclose(metrics["RMSE (K)"] ** 2, metrics["MSE (K²)"], rtol=1e-9)
     assert np.all(metrics["l_inf (K)"] >= metrics["RMSE (K)"])
     row = table3[table3["method"].str.startswith("complexNDM")].iloc[0]
@@ -209,6 +217,9 @@ def test_predictions_page_estimates_the_whole_profile(with_run):
     at.selectbox(key="pred_profile").set_value(72).run()
     _healthy(at)
     assert at.dataframe[0].value["RMSE (K)"].iloc[-1] != pytest.approx(metrics["RMSE (K)"].iloc[-1])
+    at.toggle(key="pred_baselines").set_value(False).run()
+    _healthy(at)
+    assert {t["name"] for t in _chart(at, "pred_chart")["data"]} == {"measured", "estimated"}
 
 
 def test_rerun_page_offers_three_ways_out(with_run):
@@ -283,13 +294,17 @@ def test_train_form_has_every_config_field_at_table_iv(empty_runs):
     assert not any(e.label == "Other" for e in at.expander)                 # every field has its section
     for f in dataclasses.fields(Config):
         assert f"cfg_{f.name}" in keys, f.name
-    assert at.selectbox(key="train_preset").value == jobs.DEFAULT_PRESET
+    assert at.selectbox(key="train_preset").value == jobs.DEFAULT_PRESET == jobs.LEARN_PRESET
+    assert at.number_input(key="cfg_batch_size").value == 16 and at.number_input(key="cfg_epochs").value == 5
+    assert any("plan: 3,005 steps = 5 epochs x 601 steps of batch 16" in c.value for c in at.caption), \
+        [c.value for c in at.caption]
+    at.selectbox(key="train_preset").set_value(jobs.TABLE_IV_PRESET).run()
     assert at.number_input(key="cfg_batch_size").value == 1024 and at.number_input(key="cfg_epochs").value == 300
     assert at.number_input(key="cfg_max_phase").value == pytest.approx(0.1)
     assert at.text_input(key="cfg_test_profiles").value == "65, 72"
     assert len(at.selectbox(key="cfg_mode").options) == len(MODES) and at.selectbox(key="cfg_mode").value == "auto"
     at.selectbox(key="train_preset").set_value(jobs.QUICK_PRESET).run()
-    assert at.number_input(key="cfg_batch_size").value == 256 and at.number_input(key="cfg_estimation_length").value == 64
+    assert at.number_input(key="cfg_batch_size").value == 16 and at.number_input(key="cfg_estimation_length").value == 64
     assert any("Device:" in m.value and ("CPU" in m.value or "NVIDIA" in m.value) for m in at.markdown)
 
 
@@ -299,6 +314,7 @@ def test_train_page_trains_a_tiny_run_to_finished(empty_runs):
     seen = _wait_done(at)
     assert any("Epoch" in s and "step" in s for s in seen), seen[-1]          # the fragment reported progress
     assert "Training finished: test RMSE" in seen[-1]
+    assert "Skill " in seen[-1] and "against persistence" in seen[-1] and "linear model" in seen[-1]
     run = runs.Run(empty_runs / run_id)
     compiling = [s for s in seen if "JIT-compiling the training step" in s and 'class="cndm-spin"' in s]
     assert compiling or run.summary()["compile_s"] < 1.0                     # the compile showed its spinner
