@@ -1,21 +1,28 @@
 """complexNDM: parallelizable complex neural dynamics models for PMSM temperature estimation.
 
-The public API other code relies on; everything else is importable from its module.
+The public API other code relies on; everything else is importable from its module. The names are
+loaded on first use (PEP 562), so that importing a submodule such as ``complexndm_core.cli`` does
+not import JAX first: the command line installs its signal handlers before JAX starts.
 """
-from complexndm_core.config import Config
-from complexndm_core.eigen import eigenvalues, init_eigen_params, unique_eigenvalues
-from complexndm_core.model import apply_model, count_params, init_params
-from complexndm_core.recurrence import MODES, linear_recurrence, resolve_mode
+import importlib
 
-__all__ = [
-    "MODES",
-    "Config",
-    "apply_model",
-    "count_params",
-    "eigenvalues",
-    "init_eigen_params",
-    "init_params",
-    "linear_recurrence",
-    "resolve_mode",
-    "unique_eigenvalues",
-]
+_HOME = {
+    "Config": "config",
+    "eigenvalues": "eigen", "init_eigen_params": "eigen", "unique_eigenvalues": "eigen",
+    "apply_model": "model", "count_params": "model", "init_params": "model",
+    "MODES": "recurrence", "linear_recurrence": "recurrence", "resolve_mode": "recurrence",
+}
+
+__all__ = sorted(_HOME)
+
+
+def __getattr__(name):
+    if name not in _HOME:
+        raise AttributeError(f"module 'complexndm_core' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"complexndm_core.{_HOME[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_HOME))

@@ -1,21 +1,100 @@
-"""The ``complexndm`` command line: train, evaluate, synth (and more subcommands as they are added).
+"""The ``complexndm`` command line: train, evaluate, synth, rerun, bench, sweep and app.
 
-Every error a user can cause (bad flags, bad data, a corrupt run) ends with exit code 2 and one
-line on stderr; a run whose loss turns NaN ends with exit code 1 and one line.
+Every error a user can cause (bad flags, bad data, a corrupt run, a busy run folder) ends with exit
+code 2 and one line on stderr; a run whose loss turns NaN, or an evaluation that gives non-finite
+metrics, ends with exit code 1 and one line. SIGINT and SIGTERM end a command with 130 and 143.
+
+Signals: the handlers only record the signal (:class:`Signals`). Raising from a handler is unsafe
+here: Python runs a handler at whatever bytecode comes next, which may be inside JAX's garbage
+collection callback (the exception is then swallowed) or inside Python code that XLA calls back
+while it compiles; the exception then unwinds through the compiler, and JAX's exit-time clean-up
+of the half-built backend segfaults. Training polls the recorded signal at its safe points (after
+loading, after compiling, before every step) and ends there. A second signal exits at once.
+
+This module imports no JAX at load time, so that its handlers are in place before JAX starts.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import math
+import os
+import re
 import signal
 import sys
 import typing
-
-from complexndm_core.config import Config, field_help
-from complexndm_core.recurrence import MODES
+from pathlib import Path
 
 UNITS = {"max_phase": "rad", "sample_period_s": "s", "init_lr": "", "peak_lr": "", "end_lr": ""}
+DATA_FIELDS = ("n_inputs", "n_targets")    # fixed by the data's columns: no flags
+SEED_LIMIT = 2 ** 32                       # as config.SEED_LIMIT (kept here so that this module loads without JAX)
+# The explorer's server options (as .streamlit/config.toml, which Streamlit reads only from the current
+# folder): `complexndm app` passes them as flags, so they hold wherever it starts.
+APP_OPTIONS = {"server.address": "127.0.0.1", "server.maxUploadSize": 512,
+               "browser.gatherUsageStats": False, "client.toolbarMode": "viewer"}
+HOST_ENV = "COMPLEXNDM_APP_HOST"           # the address `complexndm app --host` asked for (the app reads it)
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM was received; raised at a safe point, never from the handler."""
+
+    def __init__(self, signum: int, where: str, verb: str = "interrupted"):
+        self.signum, self.where = signum, where
+        super().__init__(f"{verb} by {signal.Signals(signum).name} {where}")
+
+
+class Signals:
+    """Records SIGINT and SIGTERM instead of raising (see the module docstring); a second one exits
+    at once with 128 + its number."""
+
+    def __init__(self):
+        self.received: int | None = None
+        self._old = {}
+
+    def install(self) -> None:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            self._old[s] = signal.signal(s, self._on_signal)
+
+    def restore(self) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        self._old = {}
+
+    def _on_signal(self, signum, frame) -> None:   # only os.write and os._exit: safe at any bytecode
+        name = signal.Signals(signum).name
+        if self.received is not None:
+            os.write(2, f"complexndm: {name} again: exiting now\n".encode())
+            os._exit(128 + signum)
+        self.received = signum
+        os.write(2, f"complexndm: {name} received: stopping at the next safe point "
+                    f"(send it again to exit at once)\n".encode())
+
+    def check(self, where: str) -> None:
+        """Raise :class:`Interrupted` if a signal has been received (``where``: 'while loading the data')."""
+        if self.received is not None:
+            raise Interrupted(self.received, where)
+
+
+class StopOnSignal:
+    """A ``train.Callback`` (duck-typed, so that this module loads without JAX) that ends training at
+    the next step once a signal is recorded, and before the first step when one came while setting
+    up or compiling."""
+
+    def __init__(self, signals: Signals):
+        self.signals = signals
+
+    def should_stop(self) -> bool:
+        return self.signals.received is not None
+
+    def on_phase(self, phase: str, info: dict) -> None:
+        where = {"compiling": "while setting up the run", "training": "while compiling"}.get(phase)
+        if where:
+            self.signals.check(where + ", before the first training step")
+
+    def on_step(self, record: dict) -> None:
+        pass
+
+    on_epoch = on_snapshot = on_end = on_step
 
 
 class _Parser(argparse.ArgumentParser):
@@ -24,6 +103,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _field_type(f: dataclasses.Field):
+    from complexndm_core.config import Config
+
     hint = typing.get_type_hints(Config)[f.name]
     origin = typing.get_origin(hint)
     if origin is tuple:
@@ -32,10 +113,15 @@ def _field_type(f: dataclasses.Field):
 
 
 def add_config_flags(p: argparse.ArgumentParser) -> None:
-    """One flag per Config field, its default and unit in the help."""
+    """One flag per Config field (but those the data decides), its default and unit in the help."""
+    from complexndm_core.config import Config, field_help
+    from complexndm_core.recurrence import MODES
+
     helps = field_help()
     g = p.add_argument_group("model and training (defaults: the paper's Table IV)")
     for f in dataclasses.fields(Config):
+        if f.name in DATA_FIELDS:
+            continue
         typ, nargs = _field_type(f)
         default = f.default
         unit = UNITS.get(f.name, "")
@@ -51,9 +137,57 @@ def add_config_flags(p: argparse.ArgumentParser) -> None:
         g.add_argument("--" + f.name.replace("_", "-"), **kw)
 
 
-def config_from_args(args) -> Config:
+def flag_name(field: str) -> str:
+    return "--" + field.replace("_", "-")
+
+
+def config_from_args(args):
+    """The ``Config`` of the flags; a ``ValueError`` names the flag (``--max-phase must be ...``)."""
+    from complexndm_core.config import Config
+
     changes = {k[4:]: v for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
-    return Config(**changes)
+    try:
+        return Config(**changes)
+    except ValueError as e:
+        raise ValueError(flag_message(str(e))) from None
+
+
+def flag_message(message: str) -> str:
+    """A Config message with its leading field names as flags: ``r_min/r_max must ...`` ->
+    ``--r-min/--r-max must ...``."""
+    m = re.match(r"([a-z0-9_]+(?:/[a-z0-9_]+)*) ", message)
+    if not m:
+        return message
+    return "/".join(flag_name(n) for n in m.group(1).split("/")) + message[m.end(1):]
+
+
+def bounded_int(lo: int, hi: int | None = None):
+    """An argparse type: an integer in ``[lo, hi)``; argparse names the flag in the message."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer (got {text!r})") from None
+        if v < lo or (hi is not None and v >= hi):
+            rng = f"in [{lo}, {hi - 1}]" if hi is not None else f">= {lo}"
+            raise argparse.ArgumentTypeError(f"must be an integer {rng} (got {text})")
+        return v
+    parse.__name__ = "integer"
+    return parse
+
+
+def positive_float(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number (got {text!r})") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0 (got {text})")
+    return v
+
+
+SEED = bounded_int(0, SEED_LIMIT)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -66,10 +200,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--data", default="synthetic",
                    help="'synthetic' (the built-in PMSM thermal bench) or the path of a Kaggle-format "
                         "measures_v2.csv (default: synthetic)")
-    t.add_argument("--bench-hours", type=float, default=20.0,
+    t.add_argument("--bench-hours", type=positive_float, default=20.0,
                    help="hours of 2 Hz bench data to simulate when --data is synthetic (default: 20 h)")
-    t.add_argument("--bench-seed", type=int, default=0, help="seed of the bench's drive cycles (default: 0)")
-    t.add_argument("--out", default=None, help="run folder to write (default: runs/<timestamp>)")
+    t.add_argument("--bench-seed", type=SEED, default=0, help="seed of the bench's drive cycles (default: 0)")
+    t.add_argument("--out", default=None,
+                   help="run folder to write; it must be empty or new (default: $COMPLEXNDM_RUNS_DIR or runs/, "
+                        "then <time>-<random suffix>)")
+    t.add_argument("--overwrite", action="store_true",
+                   help="empty the --out folder first when it already holds files (never while another run uses it)")
     t.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     add_config_flags(t)
 
@@ -80,8 +218,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("synth", help="write the built-in PMSM bench data as a Kaggle-format CSV")
     s.add_argument("--out", required=True, help="CSV file to write")
-    s.add_argument("--hours", type=float, default=20.0, help="hours of 2 Hz data (default: 20 h)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the drive cycles (default: 0)")
+    s.add_argument("--hours", type=positive_float, default=20.0, help="hours of 2 Hz data (default: 20 h)")
+    s.add_argument("--seed", type=SEED, default=0, help="seed of the drive cycles (default: 0)")
 
     r = sub.add_parser("rerun", help="stream a model's hidden states over a profile to Rerun (.rrd file or a viewer)",
                        description="Log a model's hidden-state trajectories (complex plane, Re/Im/|x|), its "
@@ -89,13 +227,13 @@ def build_parser() -> argparse.ArgumentParser:
                                    "profile to Rerun: an .rrd file (--save) or a running viewer (--connect).")
     r.add_argument("run", help="run folder, or the word 'fresh' for a freshly initialised model "
                                "(write ./fresh for a folder of that name)")
-    r.add_argument("--profile", type=int, default=65, help="profile id (default: 65, a test profile)")
+    r.add_argument("--profile", type=bounded_int(0), default=65, help="profile id (default: 65, a test profile)")
     r.add_argument("--which", choices=["best", "last", "init"], default="best",
                    help="parameters of the run to use (default: best)")
-    r.add_argument("--seed", type=int, default=0, help="PRNG seed of a fresh model's initialisation (default: 0)")
-    r.add_argument("--bench-hours", type=float, default=20.0,
+    r.add_argument("--seed", type=SEED, default=0, help="PRNG seed of a fresh model's initialisation (default: 0)")
+    r.add_argument("--bench-hours", type=positive_float, default=20.0,
                    help="hours of bench data a fresh model is run on (default: 20 h)")
-    r.add_argument("--bench-seed", type=int, default=0, help="seed of a fresh model's bench data (default: 0)")
+    r.add_argument("--bench-seed", type=SEED, default=0, help="seed of a fresh model's bench data (default: 0)")
     r.add_argument("--save", metavar="PATH", default=None, help="write the recording to this .rrd file")
     r.add_argument("--connect", metavar="URL", default=None,
                    help="send the recording to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
@@ -104,6 +242,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--inputs", choices=["normalised", "physical"], default="normalised",
                    help="units of the logged inputs (default: normalised)")
     add_bench_sweep_parsers(sub)
+
+    a = sub.add_parser("app", help="start the explorer (Streamlit) on 127.0.0.1, from any folder",
+                       description="Start the complexNDM Explorer with the project's server options: bound to "
+                                   "127.0.0.1, usage statistics off, whichever folder it starts from.")
+    a.add_argument("--host", default=None, metavar="ADDR",
+                   help="serve on ADDR instead of 127.0.0.1 (e.g. 0.0.0.0: every interface); anyone who can "
+                        "reach it can read server paths and start training jobs")
+    a.add_argument("--port", type=bounded_int(1, 65536), default=8501, help="port (default: 8501)")
     return p
 
 
@@ -136,7 +282,7 @@ def add_bench_sweep_parsers(sub) -> None:
     b.add_argument("--no-doubling", action="store_true",
                    help="skip timing the lengths that form doubling pairs (L, 2L) once more, alternately, "
                         "for the doubling ratios")
-    b.add_argument("--seed", type=int, default=0, help="PRNG seed of parameters and random windows (default: 0)")
+    b.add_argument("--seed", type=SEED, default=0, help="PRNG seed of parameters and random windows (default: 0)")
     b.add_argument("--out", default="results/bench", help="folder for bench.json and the figure (default: results/bench)")
     b.add_argument("--write-table", action="store_true",
                    help="save the fastest mode per length to complexndm_core/mode_table.json ({platform: {L: mode}})")
@@ -149,18 +295,19 @@ def add_bench_sweep_parsers(sub) -> None:
                                    "and Q = 0.1 (test MSE distributions and their KDE). The default budget fits a "
                                    "2-core CPU; --paper-budget is the paper's (300 epochs, batch 1024, 200k windows).")
     w.add_argument("sweep", choices=list(SWEEPS), help="which experiment")
-    w.add_argument("--seeds", type=int, default=None, help="number of seeds (default: 3 for table2, 6 for smooth-q)")
-    w.add_argument("--first-seed", type=int, default=0, help="first seed; seeds are consecutive (default: 0)")
+    w.add_argument("--seeds", type=bounded_int(1), default=None,
+                   help="number of seeds (default: 3 for table2, 6 for smooth-q)")
+    w.add_argument("--first-seed", type=SEED, default=0, help="first seed; seeds are consecutive (default: 0)")
     w.add_argument("--data", default="synthetic",
                    help="'synthetic' (the built-in bench) or a Kaggle-format measures_v2.csv (default: synthetic)")
-    w.add_argument("--bench-hours", type=float, default=20.0, help="hours of bench data (default: 20 h)")
-    w.add_argument("--bench-seed", type=int, default=0, help="seed of the bench's drive cycles (default: 0)")
+    w.add_argument("--bench-hours", type=positive_float, default=20.0, help="hours of bench data (default: 20 h)")
+    w.add_argument("--bench-seed", type=SEED, default=0, help="seed of the bench's drive cycles (default: 0)")
     w.add_argument("--out", default=None, help="run folder (default: runs/sweep-<sweep>-<time>)")
     budget = w.add_mutually_exclusive_group()
     budget.add_argument("--paper-budget", action="store_true",
                         help="the paper's budget: 300 epochs, batch 1024, 200k windows, peak lr 2e-4 (for a GPU)")
     budget.add_argument("--tiny", action="store_true", help="a seconds-long smoke run (tiny model, 1 epoch)")
-    w.add_argument("--chunk", type=int, default=None, help="models per step (default: 12)")
+    w.add_argument("--chunk", type=bounded_int(1), default=None, help="models per step (default: 12)")
     w.add_argument("--order", choices=["per_model", "shared"], default="per_model",
                    help="batch order: each model its own seed's (as separate runs) or all the first's (default: per_model)")
     w.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -178,53 +325,105 @@ def format_metrics(m: dict) -> str:
                      for r in rows)
 
 
-def cmd_train(args) -> int:
-    import time
+def cmd_train(args, signals: Signals) -> int:
+    import warnings
 
+    from complexndm_core import runs
     from complexndm_core.experiment import data_info_for, prepare_data
     from complexndm_core.train import train
 
     config = config_from_args(args)
-    if not (math.isfinite(args.bench_hours) and args.bench_hours > 0):
-        raise ValueError(f"--bench-hours must be > 0 (got {args.bench_hours})")
-    out = args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}"
-    info = data_info_for(args.data, args.bench_seed, args.bench_hours)
-    print(f"loading data: {info['source']}", file=sys.stderr)
-    dataset = prepare_data(config, info)
-    for w in dataset.warnings:
-        print(f"warning: {w}", file=sys.stderr)
-    result = train(config, dataset, run_dir=out, data_info=info, progress=not args.no_progress)
+    out = Path(args.out) if args.out else runs.runs_root() / runs.new_run_name()
+    signals.check("before the run started")
+    runs.claim_run(out, overwrite=args.overwrite)
+    try:
+        info = data_info_for(args.data, args.bench_seed, args.bench_hours)
+        print(f"loading data: {info['source']}", file=sys.stderr)
+        with warnings.catch_warnings():     # Dataset.warnings says each once, below
+            warnings.simplefilter("ignore")
+            dataset = prepare_data(config, info)
+        for w in dataset.warnings:
+            print(f"warning: {w}", file=sys.stderr)
+        print(f"profiles: test {_used(dataset.test)}; validation {_used(dataset.val)}; "
+              f"training {len(dataset.train.profile_slices)} profile(s)", file=sys.stderr)
+        signals.check("while loading the data, before the first training step")
+        result = train(config, dataset, run_dir=out, data_info=info, progress=not args.no_progress,
+                       callbacks=[StopOnSignal(signals)])
+    except Interrupted as e:
+        _mark_stopped(runs.Run(out), "interrupted", str(e))
+        raise
+    except BaseException:
+        runs.release_run(out)
+        raise
+    stop = None
+    if signals.received is not None:
+        where = (f"at step {result.summary['steps']} of {runs.Run(out).status().get('total_steps', '?')}"
+                 if result.summary["stopped"] else "during the final evaluation (which completed)")
+        stop = Interrupted(signals.received, where, verb="stopped")
+        _mark_stopped(runs.Run(out), "stopped", str(stop))
+    runs.release_run(out)
     s = result.summary
     print(f"run: {out}")
     print(f"device: {s['device']}  mode: {s['mode']}  params: {s['n_params']}  steps: {s['steps']}  "
           f"step: {s['step_ms']:.1f} ms  compile: {s['compile_s']:.1f} s  wall: {s['wall_s']:.1f} s")
     print(format_metrics(s))
+    if stop is not None:
+        raise stop
     return 0
 
 
-def cmd_evaluate(args) -> int:
+def _used(split) -> str:
+    return ", ".join(map(str, split.profile_slices)) or "none"
+
+
+def _mark_stopped(run, state: str, message: str) -> None:
+    """Write the run's final ``state`` and a true message (it names last.npz and summary.json only
+    when they exist); keeps the other fields of status.json, releases the run's lock."""
+    import time
+
+    from complexndm_core import runs
+
+    kept = [f"the last good parameters are in {run.file('last.npz')}"] if run.file("last.npz").exists() else \
+        ["no trained parameters were saved"]
+    if run.file("summary.json").exists():
+        kept.append("test metrics in summary.json")
+    try:
+        old = runs.read_json(run.file("status.json"))
+    except runs.CheckpointError:
+        old = {}
+    old = old if isinstance(old, dict) else {}
+    runs.write_json(run.file("status.json"), {**old, "state": state, "message": f"{message}; {'; '.join(kept)}",
+                                              "time": time.time(), "pid": os.getpid()})
+    runs.release_run(run.path)
+
+
+def cmd_evaluate(args, signals: Signals) -> int:
     from complexndm_core.experiment import evaluate_run
 
     m = evaluate_run(args.run, which=args.which, source=args.data)
+    bad = [k for k in ("test_rmse_K", "test_mse_K2", "test_linf_K") if not math.isfinite(m[k])]
+    if bad:
+        raise EvaluationError(f"the {args.which} parameters of {args.run} give non-finite test metrics "
+                              f"({', '.join(bad)}): the model diverges on this data")
     print(format_metrics(m))
     return 0
 
 
-def cmd_synth(args) -> int:
-    from pathlib import Path
+class EvaluationError(RuntimeError):
+    """The saved parameters give NaN or infinite metrics."""
 
+
+def cmd_synth(args, signals: Signals) -> int:
     from complexndm_core.pmsm_bench import simulate_bench
     from complexndm_core.runs import atomic_write_bytes
 
-    if not (math.isfinite(args.hours) and args.hours > 0):
-        raise ValueError(f"--hours must be > 0 (got {args.hours})")
     df = simulate_bench(seed=args.seed, hours=args.hours)
     atomic_write_bytes(Path(args.out), df.to_csv(index=False).encode())
     print(f"wrote {len(df)} rows ({df.profile_id.nunique()} profiles) to {args.out}")
     return 0
 
 
-def cmd_rerun(args) -> int:
+def cmd_rerun(args, signals: Signals) -> int:
     import time
 
     import numpy as np
@@ -234,8 +433,6 @@ def cmd_rerun(args) -> int:
     fresh = args.run == "fresh"
     if fresh and args.training:
         raise ValueError("--training needs a run folder: a fresh model has no training log")
-    if fresh and not (math.isfinite(args.bench_hours) and args.bench_hours > 0):
-        raise ValueError(f"--bench-hours must be > 0 (got {args.bench_hours})")
     from complexndm_core import rerun_stream as rs
 
     if args.connect is not None:
@@ -260,9 +457,7 @@ def cmd_rerun(args) -> int:
     return 0
 
 
-def cmd_bench(args) -> int:
-    from pathlib import Path
-
+def cmd_bench(args, signals: Signals) -> int:
     from complexndm_core import benchmark as bm
 
     if args.budget_s is not None and not (math.isfinite(args.budget_s) and args.budget_s > 0):
@@ -296,11 +491,12 @@ def cmd_bench(args) -> int:
     return 0
 
 
-def cmd_sweep(args) -> int:
+def cmd_sweep(args, signals: Signals) -> int:
     import time
 
     from complexndm_core import sweeps
     from complexndm_core.experiment import data_info_for
+    from complexndm_core.runs import new_run_name, runs_root
 
     varied = {"table2": ("seed", "r_min", "r_max", "max_phase"), "smooth-q": ("seed", "smooth_q")}[args.sweep]
     for name in varied:
@@ -316,7 +512,7 @@ def cmd_sweep(args) -> int:
     chunk = args.chunk if args.chunk is not None else sweeps.DEFAULT_CHUNK
     if chunk < 1:
         raise ValueError(f"--chunk must be a positive integer (got {chunk})")
-    out = args.out or f"runs/sweep-{args.sweep}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = args.out or str(runs_root() / new_run_name(f"sweep-{args.sweep}-"))
     info = data_info_for(args.data, args.bench_seed, args.bench_hours)
     print(f"loading data: {info['source']}", file=sys.stderr)
     res = sweeps.run_sweep(args.sweep, base, seeds, info, out=out, chunk=chunk, order=args.order,
@@ -328,33 +524,84 @@ def cmd_sweep(args) -> int:
     return 0
 
 
-COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "synth": cmd_synth, "rerun": cmd_rerun}
-COMMANDS.update({"bench": cmd_bench, "sweep": cmd_sweep})
+def app_command(host: str | None, port: int) -> tuple[list[str], dict[str, str], str | None]:
+    """``(argv, environment additions, warning)`` of ``complexndm app``: Streamlit on the explorer's
+    entry file with :data:`APP_OPTIONS` as flags, on ``host`` (default 127.0.0.1)."""
+    import explorer
+
+    options = {**APP_OPTIONS, "server.port": port}
+    env, warning = {}, None
+    if host is not None:
+        options["server.address"] = host
+        env[HOST_ENV] = host
+        if not _loopback(host):
+            warning = (f"complexndm: warning: serving on {host}, not 127.0.0.1: anyone who can reach this "
+                       "machine can read server paths and start training jobs")
+    flags = [f"--{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in options.items()]
+    app = Path(explorer.__file__).resolve().parent / "app.py"
+    return [sys.executable, "-m", "streamlit", "run", str(app), *flags], env, warning
 
 
-def _sigterm(signum, frame):
-    raise KeyboardInterrupt
+def _loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def cmd_app(args, signals: Signals) -> int:
+    argv, env, warning = app_command(args.host, args.port)
+    if warning:
+        print(warning, file=sys.stderr)
+    signals.check("before the app started")
+    signals.restore()
+    os.execve(argv[0], argv, {**os.environ, **env})   # Streamlit takes this process (and its signals)
+
+
+COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "synth": cmd_synth, "rerun": cmd_rerun,
+            "bench": cmd_bench, "sweep": cmd_sweep, "app": cmd_app}
 
 
 def main(argv=None) -> int:
-    from complexndm_core.data import DataError
-    from complexndm_core.runs import CheckpointError
+    """Run one subcommand; returns its exit code (0, 1: failed, 2: bad input, 130/143: signal)."""
+    signals = Signals()
+    signals.install()                  # first, so that a signal while JAX starts is recorded too
+    try:
+        return _run(argv, signals)
+    finally:
+        signals.restore()
 
+
+def _run(argv, signals: Signals) -> int:
     args = build_parser().parse_args(argv)
+    from complexndm_core.data import DataError
+    from complexndm_core.runs import CheckpointError, RunFolderError
     from complexndm_core.sharding import use_cpu_cores
 
     use_cpu_cores()   # one JAX device per CPU core (JAX_NUM_CPU_DEVICES=1 keeps one)
-    signal.signal(signal.SIGTERM, _sigterm)
     try:
-        return COMMANDS[args.command](args)
-    except (DataError, CheckpointError, ValueError, OSError) as e:
+        signals.check("before the command started")
+        code = COMMANDS[args.command](args, signals)
+        signals.check("while the command ran")
+        return code
+    except Interrupted as e:
+        print(f"complexndm: {e}", file=sys.stderr)
+        return 128 + e.signum
+    except BrokenPipeError:            # the reader of stdout went away (`| head`): nothing more to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
+    except (DataError, CheckpointError, RunFolderError, ValueError, OSError) as e:
         print(f"complexndm: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("complexndm: interrupted", file=sys.stderr)
-        return 130
-    except RuntimeError as e:  # TrainingError and friends
+    except RuntimeError as e:  # TrainingError, EvaluationError and friends
         print(f"complexndm: error: {e}", file=sys.stderr)
+        return 1
+    except Exception as e:     # a bug: one line still, with its type
+        print(f"complexndm: internal error: {type(e).__name__}: {e}", file=sys.stderr)
         return 1
 
 

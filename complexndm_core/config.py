@@ -11,6 +11,9 @@ from dataclasses import dataclass, field
 
 from complexndm_core.recurrence import MODES
 
+FLOAT32_MAX = 3.4028234663852886e38   # the largest finite float32: parameters and learning rates are float32
+SEED_LIMIT = 2 ** 32                  # seeds are unsigned 32-bit (jax.random.key and NumPy both take them)
+
 
 @dataclass(frozen=True)
 class Config:
@@ -57,12 +60,13 @@ class Config:
             _check(isinstance(v, int) and not isinstance(v, bool) and v > 0, name, "must be a positive integer", v)
         _check(0.0 <= self.r_min < self.r_max <= 1.0, "r_min/r_max", "must satisfy 0 <= r_min < r_max <= 1",
                (self.r_min, self.r_max))
-        _check(math.isfinite(self.max_phase) and self.max_phase > 0, "max_phase",
-               "must be > 0 (the phase is stored as a log)", self.max_phase)
+        _check(math.isfinite(self.max_phase) and 0 < self.max_phase <= 2 * math.pi, "max_phase",
+               "must be in (0, 2π] rad (the phase is stored as a log)", self.max_phase)
         _check(math.isfinite(self.smooth_q) and self.smooth_q >= 0, "smooth_q", "must be >= 0", self.smooth_q)
         for name in ("init_lr", "peak_lr", "end_lr"):
             v = getattr(self, name)
-            _check(math.isfinite(v) and v >= 0, name, "must be a finite learning rate >= 0", v)
+            _check(math.isfinite(v) and 0 <= v <= FLOAT32_MAX, name,
+                   f"must be a learning rate >= 0 that is finite in float32 (<= {FLOAT32_MAX:.4g})", v)
         _check(self.peak_lr > 0, "peak_lr", "must be > 0", self.peak_lr)
         _check(0.0 <= self.warmup_frac < 1.0, "warmup_frac", "must be in [0, 1)", self.warmup_frac)
         _check(math.isfinite(self.weight_decay) and self.weight_decay >= 0, "weight_decay", "must be >= 0",
@@ -72,7 +76,10 @@ class Config:
         _check(isinstance(self.num_samples, int) and self.num_samples >= 0, "num_samples", "must be >= 0",
                self.num_samples)
         _check(isinstance(self.scale_fu_init, bool), "scale_fu_init", "must be true or false", self.scale_fu_init)
-        _check(self.sample_period_s > 0, "sample_period_s", "must be > 0", self.sample_period_s)
+        _check(math.isfinite(self.sample_period_s) and self.sample_period_s > 0, "sample_period_s",
+               "must be a finite number > 0", self.sample_period_s)
+        _check(isinstance(self.seed, int) and not isinstance(self.seed, bool) and 0 <= self.seed < SEED_LIMIT,
+               "seed", f"must be an integer in [0, {SEED_LIMIT - 1}]", self.seed)
         _check(self.mode in MODES, "mode", f"must be one of {', '.join(MODES)}", self.mode)
         overlap = set(self.val_profiles) & set(self.test_profiles)
         _check(not overlap, "val_profiles/test_profiles", "must not share profiles", sorted(overlap))

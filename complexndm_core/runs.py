@@ -8,15 +8,21 @@ A run folder holds
   snapshots.jsonl   eigenvalue parameters (v_log, theta_log) at regular steps
   init.npz, last.npz, best.npz   parameters at initialisation, the last good step, best validation
   summary.json      test metrics, parameter count, device, wall time
+  run.lock          while a process writes the folder: that process's pid (see :func:`claim_run`)
 Whole files are written to a temporary name and renamed, so a killed run never leaves a corrupt
 one; readers of the append-only logs skip an incomplete last line.
 """
 from __future__ import annotations
 
+import fcntl
 import io
 import json
+import math
 import os
+import secrets
+import shutil
 import tempfile
+import time
 from pathlib import Path
 
 import jax
@@ -25,8 +31,16 @@ import numpy as np
 from complexndm_core.config import Config
 
 
+LOCK_NAME = "run.lock"
+RUNS_ENV = "COMPLEXNDM_RUNS_DIR"
+
+
 class CheckpointError(ValueError):
     """A checkpoint or run file that is missing, malformed, or does not fit the config."""
+
+
+class RunFolderError(ValueError):
+    """A run folder that is in use by another process, or that already holds a run."""
 
 
 def atomic_write_stream(path: str | os.PathLike, source, chunk: int = 1 << 20) -> Path:
@@ -78,17 +92,40 @@ def append_jsonl(path, obj) -> None:
 
 
 def read_jsonl(path) -> list[dict]:
-    """Every complete record of an append-only log (a truncated last line is skipped)."""
+    """Every record of an append-only log, each a JSON object. An incomplete last line (a writer
+    caught mid-line) is skipped; any other line that is not a JSON object raises ``CheckpointError``."""
     path = Path(path)
     if not path.exists():
         return []
+    try:
+        lines = path.read_text().splitlines()
+    except UnicodeDecodeError:
+        raise CheckpointError(f"{path} is not a text file") from None
     out = []
-    for line in path.read_text().splitlines():
+    for i, line in enumerate(lines):
         try:
-            out.append(json.loads(line))
+            rec = json.loads(line)
         except json.JSONDecodeError:
-            continue
+            if i == len(lines) - 1:
+                continue
+            raise CheckpointError(f"{path} line {i + 1} is not valid JSON") from None
+        if not isinstance(rec, dict):
+            raise CheckpointError(f"{path} line {i + 1} is not a JSON object")
+        out.append(rec)
     return out
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _check_records(path, records: list[dict], fields: dict[str, tuple[type, ...]]) -> list[dict]:
+    """``records`` after checking that each has ``fields`` (name -> allowed types)."""
+    for i, rec in enumerate(records):
+        for name, types in fields.items():
+            if not isinstance(rec.get(name), types) or isinstance(rec.get(name), bool):
+                raise CheckpointError(f"{path} record {i + 1} has no valid {name!r}")
+    return records
 
 
 # --- parameters -----------------------------------------------------------------------
@@ -140,6 +177,9 @@ def load_params(path, template):
     return jax.tree_util.tree_unflatten(leaves_with_path[1], [jax.numpy.asarray(arrays[k]) for k in keys])
 
 
+SUMMARY_KEYS = ("test_rmse_K", "test_mse_K2", "test_linf_K", "n_params")   # what readers of summary.json use
+
+
 def _alive(pid) -> bool:
     if not isinstance(pid, int) or pid <= 0:
         return False
@@ -167,39 +207,94 @@ class Run:
         return self.file("config.json").exists()
 
     def config(self) -> Config:
+        d = read_json(self.file("config.json"))
+        if not isinstance(d, dict):
+            raise CheckpointError(f"{self.file('config.json')} is malformed: it is not a JSON object")
         try:
-            return Config.from_dict(read_json(self.file("config.json")))
+            return Config.from_dict(d)
         except (TypeError, ValueError) as e:
             if isinstance(e, CheckpointError):
                 raise
             raise CheckpointError(f"{self.file('config.json')} holds an invalid config: {e}") from None
 
     def data_info(self) -> dict:
-        return read_json(self.file("data.json"))
+        """data.json: ``source`` ("synthetic" with ``bench_seed``/``bench_hours``, or a CSV path) and
+        the scale factors; ``CheckpointError`` when it is missing or malformed."""
+        path = self.file("data.json")
+        info = read_json(path)
+        if not isinstance(info, dict) or not isinstance(info.get("source"), str) or not info["source"]:
+            raise CheckpointError(f"{path} is malformed: it needs an object with a 'source' string")
+        if info["source"] == "synthetic":
+            seed, hours = info.get("bench_seed", 0), info.get("bench_hours", 20.0)
+            if not (isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0):
+                raise CheckpointError(f"{path} is malformed: bench_seed must be an integer >= 0 (got {seed!r})")
+            if not (_number(hours) and math.isfinite(hours) and hours > 0):
+                raise CheckpointError(f"{path} is malformed: bench_hours must be > 0 (got {hours!r})")
+        scales = info.get("scales")
+        if scales is not None and not (isinstance(scales, dict) and all(
+                _number(v) and math.isfinite(v) and v > 0 for v in scales.values())):
+            raise CheckpointError(f"{path} is malformed: scales must map column names to positive numbers")
+        return info
 
     def status(self) -> dict:
-        """The run's status; a "running" run whose process is gone reads as "interrupted"."""
-        try:
-            st = read_json(self.file("status.json"))
-        except CheckpointError:
+        """The run's status; a "running" run whose process is gone reads as "interrupted". A missing
+        status file reads as state "unknown"; a malformed one raises ``CheckpointError``."""
+        path = self.file("status.json")
+        if not path.exists():
             return {"state": "unknown", "message": "no status file"}
-        if st.get("state") == "running" and not _alive(st.get("pid")):
+        st = read_json(path)
+        if not isinstance(st, dict) or not isinstance(st.get("state"), str) \
+                or not isinstance(st.get("message", ""), str):
+            raise CheckpointError(f"{path} is malformed: it needs an object with a 'state' string")
+        if st["state"] == "running" and not _alive(st.get("pid")):
+            kept = ("; the last good parameters are in last.npz" if self.file("last.npz").exists()
+                    else "; no trained parameters were saved")
             st = {**st, "state": "interrupted",
-                  "message": "the training process ended before finishing (killed?); "
-                             "the last good parameters are in last.npz"}
+                  "message": f"the training process ended before finishing (killed?){kept}"}
         return st
 
     def summary(self) -> dict | None:
-        try:
-            return read_json(self.file("summary.json"))
-        except CheckpointError:
+        """summary.json (``None`` while the run has none); ``CheckpointError`` when it is malformed."""
+        path = self.file("summary.json")
+        if not path.exists():
             return None
+        s = read_json(path)
+        if not isinstance(s, dict):
+            raise CheckpointError(f"{path} is malformed: it is not a JSON object")
+        for k in SUMMARY_KEYS:
+            if not _number(s.get(k)):
+                raise CheckpointError(f"{path} is malformed: {k!r} is not a number")
+        return s
 
     def metrics(self) -> list[dict]:
-        return read_jsonl(self.file("metrics.jsonl"))
+        """metrics.jsonl: step and epoch records; ``CheckpointError`` for a malformed line."""
+        path = self.file("metrics.jsonl")
+        recs = read_jsonl(path)
+        for i, rec in enumerate(recs):
+            if rec.get("kind") not in ("step", "epoch"):
+                raise CheckpointError(f"{path} record {i + 1} has no valid 'kind' (step or epoch)")
+        _check_records(path, [r for r in recs if r["kind"] == "step"], {"loss": (int, float)})
+        _check_records(path, [r for r in recs if r["kind"] == "epoch"], {"val_rmse_K": (int, float)})
+        return _check_records(path, recs, {"step": (int,), "epoch": (int,)})
 
     def snapshots(self) -> list[dict]:
-        return read_jsonl(self.file("snapshots.jsonl"))
+        """snapshots.jsonl: eigenvalue parameters by step; ``CheckpointError`` for a malformed line."""
+        path = self.file("snapshots.jsonl")
+        recs = _check_records(path, read_jsonl(path), {"step": (int,), "v_log": (list,), "theta_log": (list,)})
+        for i, rec in enumerate(recs):
+            if len(rec["v_log"]) != len(rec["theta_log"]) or not all(map(_number, rec["v_log"] + rec["theta_log"])):
+                raise CheckpointError(f"{path} record {i + 1}: v_log and theta_log must be equal-length number lists")
+        return recs
+
+    def check(self) -> None:
+        """Read every file of the run once; ``CheckpointError`` names the first malformed one (the
+        npz files are checked when loaded, by :func:`load_params`)."""
+        self.config()
+        self.data_info()
+        self.status()
+        self.summary()
+        self.metrics()
+        self.snapshots()
 
     def params(self, which: str = "best"):
         from complexndm_core.model import init_params
@@ -217,3 +312,67 @@ def list_runs(root) -> list[Run]:
         return []
     runs = [Run(p) for p in root.iterdir() if (p / "config.json").exists()]
     return sorted(runs, key=lambda r: r.file("config.json").stat().st_mtime, reverse=True)
+
+
+# --- claiming a run folder -------------------------------------------------------------------
+
+def runs_root() -> Path:
+    """The runs folder: ``$COMPLEXNDM_RUNS_DIR``, or ``runs`` in the current folder."""
+    env = os.environ.get(RUNS_ENV)
+    return Path(env).expanduser() if env else Path("runs")
+
+
+def new_run_name(prefix: str = "") -> str:
+    """A fresh run folder name: local time and a random suffix, e.g. ``20250101-120000-a1b2c3``."""
+    return f"{prefix}{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(3)}"
+
+
+def lock_owner(path) -> int | None:
+    """The pid in ``path``/run.lock, or ``None`` when there is no lock (an unreadable lock reads as pid 0)."""
+    try:
+        text = (Path(path) / LOCK_NAME).read_text().strip()
+    except FileNotFoundError:
+        return None
+    except OSError:
+        return 0
+    return int(text) if text.isdigit() else 0
+
+
+def claim_run(path, overwrite: bool = False) -> Path:
+    """Claim the run folder ``path`` for this process: create it and ``run.lock`` (holding this pid)
+    with an exclusive create.
+
+    Raises ``RunFolderError`` when a live process holds the lock, or when the folder is not empty and
+    ``overwrite`` is false; ``overwrite`` empties it first. A lock whose process is gone is stale and
+    is replaced. Claims of one folder are serialised by an ``flock`` on the folder itself, so two
+    processes never both see a stale lock and both take it.
+    """
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        owner = lock_owner(path)
+        if owner is not None and owner != os.getpid() and _alive(owner):
+            raise RunFolderError(f"run folder {path} is in use by process {owner} (its {LOCK_NAME})")
+        if owner is not None:
+            (path / LOCK_NAME).unlink()      # stale: its process is gone
+        entries = sorted(p.name for p in path.iterdir())
+        if entries and not overwrite:
+            raise RunFolderError(f"run folder {path} already holds files ({', '.join(entries[:3])}"
+                                 f"{', ...' if len(entries) > 3 else ''}); give --overwrite to replace them "
+                                 "or another --out")
+        for p in path.iterdir():
+            shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+        lock = os.open(path / LOCK_NAME, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        with os.fdopen(lock, "w") as f:
+            f.write(f"{os.getpid()}\n")
+    finally:
+        os.close(fd)                          # releases the flock
+    return path
+
+
+def release_run(path) -> None:
+    """Remove ``path``/run.lock if this process holds it."""
+    if lock_owner(path) == os.getpid():
+        (Path(path) / LOCK_NAME).unlink(missing_ok=True)
