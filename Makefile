@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 app: $(STAMP)
-	$(BIN)/streamlit run explorer/app.py --server.address 127.0.0.1
+	$(BIN)/complexndm app
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

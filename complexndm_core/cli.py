@@ -399,7 +399,9 @@ def _mark_stopped(run, state: str, message: str) -> None:
 
 def cmd_evaluate(args, signals: Signals) -> int:
     from complexndm_core.experiment import evaluate_run
+    from complexndm_core.runs import Run
 
+    Run(args.run).check()              # every run file, so that a malformed one is one line here
     m = evaluate_run(args.run, which=args.which, source=args.data)
     bad = [k for k in ("test_rmse_K", "test_mse_K2", "test_linf_K") if not math.isfinite(m[k])]
     if bad:
@@ -435,6 +437,10 @@ def cmd_rerun(args, signals: Signals) -> int:
         raise ValueError("--training needs a run folder: a fresh model has no training log")
     from complexndm_core import rerun_stream as rs
 
+    if not fresh:
+        from complexndm_core.runs import Run
+
+        Run(args.run).check()
     if args.connect is not None:
         rs.check_viewer_url(args.connect, reachable=True)   # fail before the model runs, not after
     t0 = time.perf_counter()

@@ -108,11 +108,31 @@ def read_csv(path) -> pd.DataFrame:
     name = _describe(path)
     try:
         # No ``usecols``: with it pandas silently truncates ragged rows instead of reporting them.
-        df = pd.read_csv(path)
+        with warnings.catch_warnings():   # mixed types in a column: validate_frame names the bad values
+            warnings.simplefilter("ignore", pd.errors.DtypeWarning)
+            df = pd.read_csv(path)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError, ValueError) as exc:
         detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise DataError(f"File {name} could not be parsed as CSV ({detail.rstrip('.')}).") from exc
+    _check_short_rows(df, name)
     return validate_frame(df)
+
+
+def _check_short_rows(df: pd.DataFrame, name: str) -> None:
+    """``DataError`` for rows with fewer fields than the header: pandas fills their missing trailing
+    fields with NaN, which would otherwise read as missing values in many columns. A row counts as
+    short when its NaNs are exactly its last two or more fields."""
+    na = df.isna().to_numpy()
+    rows = np.flatnonzero(na[:, -1]) if na.size else np.zeros(0, np.int64)
+    short = []
+    for r in rows:
+        n_missing = int(np.argmin(na[r, ::-1])) if not na[r].all() else na.shape[1]
+        if n_missing >= 2 and na[r].sum() == n_missing:
+            short.append((int(r), na.shape[1] - n_missing))
+    if short:
+        (r, have), more = short[0], len(short) - 1
+        raise DataError(f"File {name}: line {r + 2} has {have} of the header's {na.shape[1]} fields"
+                        + (f" ({more} more short line(s))" if more else "") + ".")
 
 
 def validate_frame(df: pd.DataFrame) -> pd.DataFrame:

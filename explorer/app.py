@@ -1,8 +1,10 @@
-"""complexNDM Explorer: ``streamlit run explorer/app.py`` (or ``make app``).
+"""complexNDM Explorer: ``complexndm app`` (or ``make app``; ``streamlit run explorer/app.py`` from the
+repository root, where .streamlit/config.toml is read).
 
 The entry file: page config, navigation over the page files in the top-level ``pages/`` folder,
 and the sidebar widgets every page shares (model step, JAX device). A new page is one line in PAGES.
 """
+import os
 from pathlib import Path
 
 from complexndm_core.sharding import use_cpu_cores
@@ -41,6 +43,9 @@ PAGES = [
 ]
 
 st.set_page_config(page_title="complexNDM Explorer", page_icon="🌀", layout="wide")
+exposed = state.exposure_warning(st.get_option("server.address"), os.environ.get("COMPLEXNDM_APP_HOST"))
+if exposed:
+    st.warning(exposed, icon=":material/warning:")
 pages = [st.Page(PAGES_DIR / file, title=title, icon=icon, help=blurb, default=(i == 0))
          for i, (file, title, icon, blurb) in enumerate(PAGES)]
 state.remember_pages(pages)

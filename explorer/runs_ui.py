@@ -49,10 +49,12 @@ def set_current(run_id: str) -> None:
 
 
 def run_label(run: runs.Run) -> str:
-    status = run.status()
-    summary = run.summary()
+    try:
+        status, summary = run.status(), run.summary()
+    except runs.CheckpointError:
+        return f"{run.path.name} · malformed run files"
     text = f"{run.path.name} · {status.get('state', '?')}"
-    if summary and summary.get("test_rmse_K") is not None:
+    if summary:
         text += f" · test RMSE {summary['test_rmse_K']:.2f} K"
     return text
 
@@ -64,7 +66,8 @@ def _on_pick(key: str) -> None:
 def pick_run(key: str, *, label: str = "Run", container=None) -> runs.Run | None:
     """A selectbox over the runs folder (newest first) that follows and sets the current run.
 
-    Shows an info box and returns ``None`` when the folder holds no run.
+    Shows an info box and returns ``None`` when the folder holds no run. When a file of the picked
+    run is malformed (``runs.Run.check``), shows the error under the picker and stops the script.
     """
     where = container or st
     found = [r for r in runs.list_runs(runs_dir()) if r.file("init.npz").exists()]
@@ -80,7 +83,13 @@ def pick_run(key: str, *, label: str = "Run", container=None) -> runs.Run | None
     where.selectbox(label, list(by_name), key=key, format_func=lambda n: run_label(by_name[n]),
                     on_change=_on_pick, args=(key,),
                     help=f"Run folders under {runs_dir()} (set COMPLEXNDM_RUNS_DIR to use another).")
-    return by_name[st.session_state[key]]
+    run = by_name[st.session_state[key]]
+    try:
+        run.check()
+    except (runs.CheckpointError, OSError) as err:
+        st.error(f"Cannot read the selected run: {err}", icon=":material/error:")
+        st.stop()
+    return run
 
 
 def pick_run_checkpoint_profile(prefix: str):

@@ -2,6 +2,7 @@
 presets, and the last valid result of a computation whose settings may be invalid."""
 from __future__ import annotations
 
+import ipaddress
 import math
 from typing import Any, Callable, Sequence
 
@@ -41,6 +42,27 @@ def device_label() -> str:
     name = "CPU" if dev.platform == "cpu" else str(dev.device_kind)
     n = jax.local_device_count()
     return f"{name} × {n}" if n > 1 else name
+
+
+def exposure_warning(address: str | None, asked: str | None) -> str | None:
+    """The banner's text when the server listens beyond this machine (``address``: Streamlit's
+    ``server.address``; empty means every interface) and ``complexndm app --host`` did not ask for
+    that address (``asked``); ``None`` on a loopback address or the one asked for."""
+    if address and (address == "localhost" or _is_loopback(address)):
+        return None
+    if asked and address == asked:
+        return None
+    where = address or "every network interface"
+    return (f"This explorer is served on {where}, not 127.0.0.1: anyone who can reach this machine can read "
+            "server paths and start training jobs. Start it with `complexndm app` to serve on 127.0.0.1 only, "
+            "or `complexndm app --host ADDR` to serve elsewhere on purpose.")
+
+
+def _is_loopback(address: str) -> bool:
+    try:
+        return ipaddress.ip_address(address).is_loopback
+    except ValueError:
+        return False
 
 
 # --------------------------------------------------------------------------- pages
