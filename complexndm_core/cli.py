@@ -295,8 +295,7 @@ def add_bench_sweep_parsers(sub) -> None:
                                    "and Q = 0.1 (test MSE distributions and their KDE). The default budget fits a "
                                    "2-core CPU; --paper-budget is the paper's (300 epochs, batch 1024, 200k windows).")
     w.add_argument("sweep", choices=list(SWEEPS), help="which experiment")
-    w.add_argument("--seeds", type=bounded_int(1), default=None,
-                   help="number of seeds (default: 3 for table2, 6 for smooth-q)")
+    w.add_argument("--seeds", type=int, default=None, help="number of seeds (default: 3 for table2, 6 for smooth-q)")
     w.add_argument("--first-seed", type=SEED, default=0, help="first seed; seeds are consecutive (default: 0)")
     w.add_argument("--data", default="synthetic",
                    help="'synthetic' (the built-in bench) or a Kaggle-format measures_v2.csv (default: synthetic)")
@@ -307,7 +306,7 @@ def add_bench_sweep_parsers(sub) -> None:
     budget.add_argument("--paper-budget", action="store_true",
                         help="the paper's budget: 300 epochs, batch 1024, 200k windows, peak lr 2e-4 (for a GPU)")
     budget.add_argument("--tiny", action="store_true", help="a seconds-long smoke run (tiny model, 1 epoch)")
-    w.add_argument("--chunk", type=bounded_int(1), default=None, help="models per step (default: 12)")
+    w.add_argument("--chunk", type=int, default=None, help="models per step (default: 12)")
     w.add_argument("--order", choices=["per_model", "shared"], default="per_model",
                    help="batch order: each model its own seed's (as separate runs) or all the first's (default: per_model)")
     w.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -357,10 +356,11 @@ def cmd_train(args, signals: Signals) -> int:
         raise
     stop = None
     if signals.received is not None:
-        where = (f"at step {result.summary['steps']} of {runs.Run(out).status().get('total_steps', '?')}"
-                 if result.summary["stopped"] else "during the final evaluation (which completed)")
-        stop = Interrupted(signals.received, where, verb="stopped")
-        _mark_stopped(runs.Run(out), "stopped", str(stop))
+        step = result.summary["steps"]
+        where = (f"at step {step} of {runs.Run(out).status().get('total_steps', '?')}" if result.summary["stopped"]
+                 else "during the final evaluation (which completed)")
+        stop = Interrupted(signals.received, where, verb="stopped" if step else "interrupted")
+        _mark_stopped(runs.Run(out), "stopped" if step else "interrupted", str(stop))
     runs.release_run(out)
     s = result.summary
     print(f"run: {out}")

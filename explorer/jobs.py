@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import secrets
 import threading
 import time
 from collections import OrderedDict
@@ -32,7 +31,7 @@ MAX_UPLOAD_BYTES = MAX_UPLOAD_MB << 20
 UPLOAD_NAME = "data.csv"                   # an uploaded CSV is saved in its run folder under this name
 TERMINAL = ("finished", "stopped", "failed", "interrupted")
 MAX_TRAIL = 120                            # snapshots kept for the eigenvalue trails
-_RUN_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
+_RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,127}")       # fullmatch: "$" would allow a newline
 
 
 def runs_dir() -> Path:
@@ -43,13 +42,13 @@ def runs_dir() -> Path:
 
 def new_run_id() -> str:
     """A fresh run folder name: local time and a short random id, e.g. ``20250101-120000-a1b2c3``."""
-    return f"{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(3)}"
+    return runs.new_run_name()
 
 
 def run_path(run_id: str, root: Path | None = None) -> Path:
     """The folder of ``run_id`` directly under the runs folder; ``ValueError`` for a name that is not
     a plain folder name (it may come from the URL)."""
-    if not isinstance(run_id, str) or not _RUN_ID.match(run_id) or run_id in (".", ".."):
+    if not isinstance(run_id, str) or not _RUN_ID.fullmatch(run_id) or run_id in (".", ".."):
         raise ValueError(f"{run_id!r} is not a run name")
     return (root or runs_dir()) / run_id
 

@@ -31,6 +31,17 @@ def runs_dir() -> Path:
     return jobs.runs_dir()
 
 
+def run_snapshot(folder: Path, error=True) -> jobs.JobSnapshot | None:
+    """The progress of the run in ``folder`` (its job's, or read from its files); ``None`` when the
+    folder is gone, or (with an ``st.error`` when ``error``) when one of its files is malformed."""
+    try:
+        return job_registry().snapshot(folder)
+    except (runs.CheckpointError, OSError) as err:
+        if error:
+            st.error(f"Cannot read the run {folder.name}: {err}", icon=":material/error:")
+        return None
+
+
 def url_run() -> str | None:
     """The run named in the URL, when it is a plain folder name."""
     value = st.query_params.get(RUN_PARAM)

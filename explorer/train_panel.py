@@ -90,9 +90,10 @@ def _charts(snap: jobs.JobSnapshot, folder: Path) -> None:
 
 def panel(registry: jobs.JobRegistry, folder: Path, live: bool) -> None:
     """Status, progress bar with epoch, step and ETA, loss curves and the eigenvalues of the run in ``folder``."""
-    snap = registry.snapshot(folder)
+    snap = runs_ui.run_snapshot(folder)
     if snap is None:
-        st.warning(f"The run folder {folder} no longer exists.")
+        if not folder.is_dir():
+            st.warning(f"The run folder {folder} no longer exists.")
         return
     if live and (snap.done or not snap.live):
         st.rerun()                             # the page redraws without the timer, Start enabled again

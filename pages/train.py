@@ -20,7 +20,7 @@ run_id = st.session_state.get(runs_ui.TRAIN_KEY)
 if run_id is None and runs_ui.url_run() and jobs.run_path(runs_ui.url_run()).is_dir():
     run_id = st.session_state[runs_ui.TRAIN_KEY] = runs_ui.url_run()
 run_dir = jobs.run_path(run_id) if run_id else None
-snap = registry.snapshot(run_dir) if run_dir else None
+snap = runs_ui.run_snapshot(run_dir, error=False) if run_dir else None   # the panel shows errors
 running = bool(snap and snap.live and not snap.done)
 if run_id:
     runs_ui.set_current(run_id)

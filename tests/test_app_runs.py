@@ -429,6 +429,7 @@ def test_a_run_whose_process_died_reads_as_interrupted(tmp_path, monkeypatch):
     folder.mkdir(parents=True)
     runs.write_json(folder / "status.json", {"state": "running", "message": "training", "pid": dead.pid,
                                              "time": time.time(), "step": 7, "total_steps": 20})
+    (folder / "last.npz").write_bytes(b"")     # the message names last.npz only when it exists
     snap = jobs.snapshot_from_run(folder)
     assert snap.state == "interrupted" and snap.done and snap.step == 7
     monkeypatch.setenv(jobs.RUNS_ENV, str(tmp_path / "runs"))

@@ -150,8 +150,9 @@ def test_sigint_while_compiling_and_a_short_test_profile_said_once(csv, tmp_path
     assert rc == 130, lines
     assert lines[-1] == "complexndm: interrupted by SIGINT while compiling, before the first training step"
     warned = [line for line in lines if "99" in line]
-    assert len(warned) == 2 and warned[0].startswith("warning: Profile 99 (test split) is skipped"), lines
-    assert warned[1].startswith("profiles: test 65; validation 58; training 1 profile(s)")
+    assert len(warned) == 1 and warned[0].startswith("warning: Profile 99 (test split) is skipped"), lines
+    assert [line for line in lines if line.startswith("profiles:")] == [
+        "profiles: test 65; validation 58; training 1 profile(s)"]
     st = status_of(out)
     assert st["state"] == "interrupted" and st["message"].endswith("no trained parameters were saved")
     assert "last.npz" not in st["message"] and not (out / "last.npz").exists()
@@ -401,7 +402,7 @@ def test_bad_csv_one_line(csv, tmp_path, capsys, case):
      "complexndm synth: error: argument --seed: must be an integer in [0, 4294967295] (got -1)"),
     (("rerun", "fresh", "--save", "x.rrd", "--bench-seed", "-3"),
      "complexndm rerun: error: argument --bench-seed: must be an integer in [0, 4294967295] (got -3)"),
-    (("sweep", "table2", "--seeds", "0"), "complexndm sweep: error: argument --seeds: must be an integer >= 1 (got 0)"),
+    (("sweep", "table2", "--seeds", "0"), "complexndm: error: --seeds must be a positive integer (got 0)"),
     (("app", "--port", "70000"), "complexndm app: error: argument --port: must be an integer in [1, 65535] (got 70000)"),
 ])
 def test_bad_flag_one_line_naming_it(capsys, tmp_path, monkeypatch, args, line):
@@ -477,3 +478,25 @@ def test_app_options_are_the_streamlit_config():
     conf = tomllib.loads((ROOT / ".streamlit" / "config.toml").read_text())
     flat = {f"{section}.{k}": v for section, opts in conf.items() for k, v in opts.items()}
     assert flat == cli.APP_OPTIONS
+
+
+def test_a_run_name_with_a_trailing_newline_is_refused():
+    from explorer import jobs
+
+    with pytest.raises(ValueError, match="not a run name"):
+        jobs.run_path("run\n")
+    assert jobs.run_path("run-1").name == "run-1"
+
+
+@pytest.mark.parametrize("name,text,needle", [MALFORMED[8], MALFORMED[10]], ids=["status", "metrics"])
+def test_malformed_run_file_st_error_on_the_train_page(run_copy, name, text, needle):
+    from streamlit.testing.v1 import AppTest
+
+    (run_copy / name).write_text(text)
+    at = AppTest.from_file(str(ROOT / "explorer" / "app.py"), default_timeout=120)
+    at.query_params["run"] = run_copy.name
+    at.run()
+    at.switch_page("../pages/train.py").run()
+    assert not at.exception, [e.value for e in at.exception]
+    errors = [e.value for e in at.error]
+    assert len(errors) == 1 and needle in errors[0], errors
