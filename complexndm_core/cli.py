@@ -334,6 +334,7 @@ def cmd_train(args, signals: Signals) -> int:
     config = config_from_args(args)
     out = Path(args.out) if args.out else runs.runs_root() / runs.new_run_name()
     signals.check("before the run started")
+    created = not out.exists()
     runs.claim_run(out, overwrite=args.overwrite)
     try:
         info = data_info_for(args.data, args.bench_seed, args.bench_hours)
@@ -353,6 +354,8 @@ def cmd_train(args, signals: Signals) -> int:
         raise
     except BaseException:
         runs.release_run(out)
+        if created and not any(out.iterdir()):
+            out.rmdir()                  # bad data, say: leave no empty folder behind
         raise
     stop = None
     if signals.received is not None:
@@ -574,12 +577,20 @@ COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "synth": cmd_synth, "r
 
 def main(argv=None) -> int:
     """Run one subcommand; returns its exit code (0, 1: failed, 2: bad input, 130/143: signal)."""
+    import warnings
+
     signals = Signals()
     signals.install()                  # first, so that a signal while JAX starts is recorded too
+    formatwarning, warnings.formatwarning = warnings.formatwarning, _one_line_warning   # one line, no source
     try:
         return _run(argv, signals)
     finally:
         signals.restore()
+        warnings.formatwarning = formatwarning
+
+
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    return f"warning: {message}\n"
 
 
 def _run(argv, signals: Signals) -> int:

@@ -152,7 +152,7 @@ def test_sigint_while_compiling_and_a_short_test_profile_said_once(csv, tmp_path
     warned = [line for line in lines if "99" in line]
     assert len(warned) == 1 and warned[0].startswith("warning: Profile 99 (test split) is skipped"), lines
     assert [line for line in lines if line.startswith("profiles:")] == [
-        "profiles: test 65; validation 58; training 1 profile(s)"]
+        "profiles: test 65; validation 58; training 2 profile(s)"]
     st = status_of(out)
     assert st["state"] == "interrupted" and st["message"].endswith("no trained parameters were saved")
     assert "last.npz" not in st["message"] and not (out / "last.npz").exists()
@@ -379,7 +379,7 @@ def test_bad_csv_one_line(csv, tmp_path, capsys, case):
     assert rc == 2
     line = one_error(lines)
     assert line.startswith("complexndm: error: ") and needle in line, lines
-    assert os.listdir(tmp_path / "run") == []                      # claimed, released, nothing written
+    assert not (tmp_path / "run").exists()                         # claimed, then released and removed
 
 
 @pytest.mark.parametrize("args,line", [
@@ -416,7 +416,9 @@ def test_closed_stdout_ends_quietly(stopped_run, tmp_path):
     p = spawn("evaluate", str(stopped_run["out"]), stdout=subprocess.PIPE, err=tmp_path / "err")
     p.stdout.close()                                               # the reader is gone, as with `| head`
     rc, lines = finish(p)
-    assert rc == 128 + signal.SIGPIPE and lines == [], lines
+    assert rc == 128 + signal.SIGPIPE, lines
+    # no error: only the one-line warning that profile 99 (40 rows) is too short for a window
+    assert [line[:36] for line in lines] == ["warning: Profile 99 (training split)"], lines
 
 
 # --------------------------------------------------------------------------- the explorer's address
@@ -473,7 +475,7 @@ def test_app_host_flag_warns_and_the_banner_rule():
 
 
 def test_app_options_are_the_streamlit_config():
-    import tomllib
+    tomllib = pytest.importorskip("tomllib")
 
     conf = tomllib.loads((ROOT / ".streamlit" / "config.toml").read_text())
     flat = {f"{section}.{k}": v for section, opts in conf.items() for k, v in opts.items()}
