@@ -412,13 +412,13 @@ def test_bad_flag_one_line_naming_it(capsys, tmp_path, monkeypatch, args, line):
     assert os.listdir(tmp_path) == []
 
 
-def test_closed_stdout_ends_quietly(stopped_run, tmp_path):
-    p = spawn("evaluate", str(stopped_run["out"]), stdout=subprocess.PIPE, err=tmp_path / "err")
+def test_closed_stdout_ends_quietly(tmp_path):
+    p = spawn("synth", "--hours", "0.05", "--out", str(tmp_path / "x.csv"), stdout=subprocess.PIPE,
+              err=tmp_path / "err")
     p.stdout.close()                                               # the reader is gone, as with `| head`
     rc, lines = finish(p)
-    assert rc == 128 + signal.SIGPIPE, lines
-    # no error: only the one-line warning that profile 99 (40 rows) is too short for a window
-    assert [line[:36] for line in lines] == ["warning: Profile 99 (training split)"], lines
+    assert rc == 128 + signal.SIGPIPE and lines == [], lines
+    assert (tmp_path / "x.csv").exists()                           # the work was done
 
 
 # --------------------------------------------------------------------------- the explorer's address
