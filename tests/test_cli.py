@@ -68,9 +68,9 @@ def test_help_documents_every_config_flag_with_default():
 
 
 @pytest.mark.parametrize("args,needle", [
-    (("train", "--r-min", "0.95", "--r-max", "0.9"), "r_min"),
-    (("train", "--n-state", "7"), "n_state"),
-    (("train", "--max-phase", "0"), "max_phase"),
+    (("train", "--r-min", "0.95", "--r-max", "0.9"), "--r-min/--r-max must"),   # config errors name the flag
+    (("train", "--n-state", "7"), "--n-state must"),
+    (("train", "--max-phase", "0"), "--max-phase must"),
     (("train", "--epochs", "many"), "--epochs"),
     (("train", "--data", "/nonexistent/measures_v2.csv"), "does not exist"),
     (("evaluate", "/nonexistent/run"), "does not exist"),
