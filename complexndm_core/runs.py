@@ -3,7 +3,7 @@
 A run folder holds
   config.json       the Config of the run
   data.json         where the data came from, and its scale factors
-  status.json       state (running / finished / stopped / failed), message, progress
+  status.json       state (running / finished / stopped / interrupted / failed), message, progress
   metrics.jsonl     one JSON object per logged step or epoch, appended as training goes
   snapshots.jsonl   eigenvalue parameters (v_log, theta_log) at regular steps
   init.npz, last.npz, best.npz   parameters at initialisation, the last good step, best validation

@@ -7,6 +7,7 @@ and the sidebar widgets every page shares (model step, JAX device). A new page i
 import os
 from pathlib import Path
 
+from complexndm_core.cli import HOST_ENV
 from complexndm_core.sharding import use_cpu_cores
 
 use_cpu_cores()   # before any JAX computation: one device per CPU core for training (a no-op on reruns)
@@ -43,7 +44,7 @@ PAGES = [
 ]
 
 st.set_page_config(page_title="complexNDM Explorer", page_icon="🌀", layout="wide")
-exposed = state.exposure_warning(st.get_option("server.address"), os.environ.get("COMPLEXNDM_APP_HOST"))
+exposed = state.exposure_warning(st.get_option("server.address"), os.environ.get(HOST_ENV))
 if exposed:
     st.warning(exposed, icon=":material/warning:")
 pages = [st.Page(PAGES_DIR / file, title=title, icon=icon, help=blurb, default=(i == 0))

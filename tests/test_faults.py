@@ -502,3 +502,28 @@ def test_malformed_run_file_st_error_on_the_train_page(run_copy, name, text, nee
     assert not at.exception, [e.value for e in at.exception]
     errors = [e.value for e in at.error]
     assert len(errors) == 1 and needle in errors[0], errors
+
+
+@pytest.mark.parametrize("address,asked,banner", [("0.0.0.0", None, True), ("0.0.0.0", "0.0.0.0", False),
+                                                  ("127.0.0.1", None, False)])
+def test_app_banner_when_served_beyond_loopback_unasked(monkeypatch, tmp_path, address, asked, banner):
+    from streamlit import config as st_config
+    from streamlit.testing.v1 import AppTest
+
+    monkeypatch.setenv(runs.RUNS_ENV, str(tmp_path))
+    if asked:
+        monkeypatch.setenv(cli.HOST_ENV, asked)
+    else:
+        monkeypatch.delenv(cli.HOST_ENV, raising=False)
+    old = st_config.get_option("server.address")
+    st_config.set_option("server.address", address)
+    try:
+        at = AppTest.from_file(str(ROOT / "explorer" / "app.py"), default_timeout=120).run()
+    finally:
+        st_config.set_option("server.address", old)
+    assert not at.exception
+    shown = [w.value for w in at.warning if "not 127.0.0.1" in w.value]
+    assert shown == ([f"This explorer is served on {address}, not 127.0.0.1: anyone who can reach this machine "
+                      "can read server paths and start training jobs. Start it with `complexndm app` to serve on "
+                      "127.0.0.1 only, or `complexndm app --host ADDR` to serve elsewhere on purpose."]
+                     if banner else [])
