@@ -13,12 +13,14 @@ maths
 data and run files
     ``pmsm_bench``  the simulated test bench (Kaggle columns)
     ``data``        frames, normalisation, profiles, windows, splits
+    ``baselines``   persistence and the linear model on EWMAs, on the model's own windows
     ``runs``        a run folder's files: atomic writes, checkpoints, status (the trainer writes them)
 training
     ``sharding``    device meshes and where a step's arrays go; ``device_info``
     ``step``        the objective, the optimizer, the one guarded update, every step builder, evaluation
     ``train``       the one loop: ``train_many`` (K models) and ``train`` (one model and its run folder)
     ``multi``       the K-model names gathered for callers
+    ``recipe``      the learn recipe: epochs, batch and learning rate sized to the data, the plan
 read-outs
     ``experiment``  data from a source name, a run with its data, a run's evaluation
     ``diagnostics`` whole-profile estimates, mode contributions, eigenvalue movement
@@ -27,27 +29,35 @@ read-outs
     ``rerun_stream`` Rerun recordings of a profile or a training run
 experiments
     ``sweeps``      the paper's experiments as many models trained together
+    ``claims``      the paper's orderings put to scipy.stats tests over seeds
     ``benchmark``   training-step speed (Fig. 10), outside the training path
 entry
     ``cli``         the ``complexndm`` command
 
 ``runs`` sits below training because ``train`` writes run folders. The public API other code relies
-on is below; everything else is importable from its module.
+on is below; everything else is importable from its module. The names are loaded on first use
+(PEP 562), so that importing a submodule such as ``complexndm_core.cli`` does not import JAX first:
+the command line installs its signal handlers before JAX starts.
 """
-from complexndm_core.config import Config
-from complexndm_core.eigen import eigenvalues, init_eigen_params, unique_eigenvalues
-from complexndm_core.model import apply_model, count_params, init_params
-from complexndm_core.recurrence import MODES, linear_recurrence, resolve_mode
+import importlib
 
-__all__ = [
-    "MODES",
-    "Config",
-    "apply_model",
-    "count_params",
-    "eigenvalues",
-    "init_eigen_params",
-    "init_params",
-    "linear_recurrence",
-    "resolve_mode",
-    "unique_eigenvalues",
-]
+_HOME = {
+    "Config": "config",
+    "eigenvalues": "eigen", "init_eigen_params": "eigen", "unique_eigenvalues": "eigen",
+    "apply_model": "model", "count_params": "model", "init_params": "model",
+    "MODES": "recurrence", "linear_recurrence": "recurrence", "resolve_mode": "recurrence",
+}
+
+__all__ = sorted(_HOME)
+
+
+def __getattr__(name):
+    if name not in _HOME:
+        raise AttributeError(f"module 'complexndm_core' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"complexndm_core.{_HOME[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_HOME))

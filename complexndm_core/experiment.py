@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from complexndm_core import baselines
 from complexndm_core.config import Config
 from complexndm_core.data import Dataset, build_dataset, fit_scales, load_frame, profile_arrays
 from complexndm_core.pmsm_bench import DEFAULT_BENCH_HOURS, simulate_bench
@@ -75,8 +76,6 @@ def evaluate_run(run_dir, which: str = "best", source: str | None = None) -> dic
 def run_linear(run, config: Config, info: dict, frame=None):
     """The run's linear baseline: its ``linear.npz``, or (a run written before it existed) fitted
     again on the run's training split (of ``frame`` when given)."""
-    from complexndm_core import baselines
-
     path = run.file(baselines.LINEAR_FILE)
     if path.exists():
         return baselines.load_linear(path)
@@ -86,8 +85,6 @@ def run_linear(run, config: Config, info: dict, frame=None):
 
 def run_baselines(run, config: Config, info: dict, test, rmse_K: float) -> dict:
     """``{"baselines": ..., "skill": ...}`` of a run on ``test``'s windows (as in summary.json)."""
-    from complexndm_core import baselines
-
     base, _ = baselines.baseline_metrics(None, test, config.prediction_length, config.estimation_length,
                                          model=run_linear(run, config, info))
     return {"baselines": base, "skill": baselines.skill(rmse_K, base["persistence"]["test_rmse_K"])}

@@ -53,7 +53,8 @@ import math
 from dataclasses import dataclass
 
 from complexndm_core.config import Config
-from complexndm_core.train import Callback, epoch_plan
+from complexndm_core.step import epoch_plan
+from complexndm_core.train import Callback
 
 RECIPES = ("learn", "paper")
 LEARN_EPOCHS = 5          # epochs of a learn-recipe run when the user sets none

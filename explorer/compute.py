@@ -14,12 +14,14 @@ import jax.numpy as jnp
 import numpy as np
 import streamlit as st
 
-from complexndm_core import analysis, report
+from complexndm_core import analysis, baselines, report
 from complexndm_core import rerun_stream as rs
-from complexndm_core.data import to_celsius
-from complexndm_core.diagnostics import estimate_profile, snapshot_eigenvalues, thin
+from complexndm_core.config import Config
+from complexndm_core.data import TARGET_COLS, fit_scales, profile_arrays, to_celsius
+from complexndm_core.diagnostics import estimate_profile, profile_window_starts, snapshot_eigenvalues, thin
 from complexndm_core.eigen import check_ring
-from complexndm_core.experiment import frame_from_info, load_run
+from complexndm_core.experiment import frame_from_info, load_run, prepare_data, run_linear
+from complexndm_core.metrics import error_metrics
 from complexndm_core.runs import Run
 
 
@@ -210,11 +212,6 @@ def run_profile(run_dir: str, which: str, stamp: float, profile_id: int) -> RunP
 def train_window_count(info_json: str, config_json: str) -> int:
     """How many training windows the config (``Config.to_dict`` as JSON) gets from the data
     :func:`info_key` names: what a plan's steps are counted from."""
-    import json
-
-    from complexndm_core.config import Config
-    from complexndm_core.experiment import prepare_data
-
     config = Config.from_dict(json.loads(config_json))
     return prepare_data(config, json.loads(info_json), frame=frame(info_json)).train.num_windows
 
@@ -230,13 +227,6 @@ class ProfileBaselines:
 def run_profile_baselines(run_dir: str, which: str, stamp: float, profile_id: int) -> ProfileBaselines:
     """Both baselines (``complexndm_core.baselines``) over the profile :func:`run_profile` estimates,
     the linear model the run's own (its ``linear.npz``, or fitted again on its training split)."""
-    from complexndm_core import baselines
-    from complexndm_core.data import TARGET_COLS, fit_scales, profile_arrays, to_celsius
-    from complexndm_core.diagnostics import profile_window_starts
-    from complexndm_core.experiment import run_linear
-    from complexndm_core.metrics import error_metrics
-    from complexndm_core.runs import Run
-
     run = Run(run_dir)
     config, info = run.config(), run.data_info()
     df = frame(info_key(info))

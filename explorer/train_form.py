@@ -3,17 +3,19 @@ presets, and the data-source widgets. Widget values live in session state under 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from pathlib import Path
 from typing import Any
 
 import streamlit as st
 
+from complexndm_core import recipe
 from complexndm_core.config import Config, field_help
 from complexndm_core.data import DataError, validate_csv_header
 from complexndm_core.experiment import data_info_for
 from complexndm_core.recurrence import MODES, resolve_mode
-from explorer import jobs, state
+from explorer import compute, jobs, state
 
 PRESET_KEY = "train_preset"
 SOURCE_KEY = "train_source"
@@ -143,12 +145,6 @@ def config_from_state() -> Config:
 def plan_caption(source: str, problem: str | None) -> str:
     """The plan of the form's values (``complexndm_core.recipe``): steps, epochs, batch, learning rate
     and which rule chose them; empty while the data or a value is not usable yet."""
-    import json
-
-    from complexndm_core import recipe
-    from complexndm_core.experiment import data_info_for
-    from explorer import compute
-
     if problem or source != SOURCES[0]:
         return ""                               # a CSV is counted when its run starts
     try:

@@ -11,10 +11,10 @@ PACKAGES = ("complexndm_core", "explorer")
 # from its own layer or a lower one.
 LAYERS = (
     ("maths", ("config", "eigen", "recurrence", "losses", "model", "metrics")),
-    ("data and run files", ("pmsm_bench", "data", "runs")),
-    ("training", ("sharding", "step", "train", "multi")),
+    ("data and run files", ("pmsm_bench", "data", "baselines", "runs")),
+    ("training", ("sharding", "step", "train", "multi", "recipe")),
     ("read-outs", ("experiment", "diagnostics", "analysis", "report", "rerun_stream")),
-    ("experiments", ("sweeps", "benchmark")),
+    ("experiments", ("sweeps", "claims", "benchmark")),
     ("entry", ("cli",)),
 )
 MODULE_NOTE = "# Imports inside functions:"   # a module-level comment that gives the reason for all of them

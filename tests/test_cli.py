@@ -76,14 +76,16 @@ def test_help_documents_every_config_flag_with_default():
     assert r.returncode == 0
     text = " ".join(r.stdout.split())
     for f in dataclasses.fields(Config):
-        assert "--" + f.name.replace("_", "-") in text
+        flag = "--" + f.name.replace("_", "-")
+        # the data's columns fix n_inputs and n_targets: no flags for them
+        assert (flag in text) == (f.name not in ("n_inputs", "n_targets")), flag
     assert "(default: 0.314159 rad)" in text and "(default: 1024)" in text
 
 
 @pytest.mark.parametrize("args,needle", [
-    (("train", "--r-min", "0.95", "--r-max", "0.9"), "r_min"),
-    (("train", "--n-state", "7"), "n_state"),
-    (("train", "--max-phase", "0"), "max_phase"),
+    (("train", "--r-min", "0.95", "--r-max", "0.9"), "--r-min/--r-max must"),   # config errors name the flag
+    (("train", "--n-state", "7"), "--n-state must"),
+    (("train", "--max-phase", "0"), "--max-phase must"),
     (("train", "--epochs", "many"), "--epochs"),
     (("train", "--data", "/nonexistent/measures_v2.csv"), "does not exist"),
     (("evaluate", "/nonexistent/run"), "does not exist"),
