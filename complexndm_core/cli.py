@@ -149,7 +149,7 @@ def add_bench_sweep_parsers(sub) -> None:
                                    "and Q = 0.1 (test MSE distributions and their KDE). The default budget fits a "
                                    "2-core CPU; --paper-budget is the paper's (300 epochs, batch 1024, 200k windows).")
     w.add_argument("sweep", choices=list(SWEEPS), help="which experiment")
-    w.add_argument("--seeds", type=int, default=None, help="number of seeds (default: 3 for table2, 6 for smooth-q)")
+    w.add_argument("--seeds", type=int, default=None, help="number of seeds (default: 5 for table2, 16 for smooth-q)")
     w.add_argument("--first-seed", type=int, default=0, help="first seed; seeds are consecutive (default: 0)")
     w.add_argument("--data", default="synthetic",
                    help="'synthetic' (the built-in bench) or a Kaggle-format measures_v2.csv (default: synthetic)")
@@ -160,7 +160,7 @@ def add_bench_sweep_parsers(sub) -> None:
     budget.add_argument("--paper-budget", action="store_true",
                         help="the paper's budget: 300 epochs, batch 1024, 200k windows, peak lr 2e-4 (for a GPU)")
     budget.add_argument("--tiny", action="store_true", help="a seconds-long smoke run (tiny model, 1 epoch)")
-    w.add_argument("--chunk", type=int, default=None, help="models per step (default: 12)")
+    w.add_argument("--chunk", type=int, default=None, help="models per step (default: 12 for table2, 16 for smooth-q)")
     w.add_argument("--order", choices=["per_model", "shared"], default="per_model",
                    help="batch order: each model its own seed's (as separate runs) or all the first's (default: per_model)")
     w.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -313,7 +313,7 @@ def cmd_sweep(args) -> int:
     base = sweeps.budget_config(budget, **changes)
     seeds = sweeps.seed_list(args.seeds if args.seeds is not None else sweeps.DEFAULT_SEEDS[args.sweep],
                              args.first_seed)
-    chunk = args.chunk if args.chunk is not None else sweeps.DEFAULT_CHUNK
+    chunk = args.chunk if args.chunk is not None else sweeps.DEFAULT_CHUNKS[args.sweep]
     if chunk < 1:
         raise ValueError(f"--chunk must be a positive integer (got {chunk})")
     out = args.out or f"runs/sweep-{args.sweep}-{time.strftime('%Y%m%d-%H%M%S')}"

@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from complexndm_core import claims
+from complexndm_core.baselines import persistence_metrics
 from complexndm_core.config import Config
 
 SWEEPS = ("table2", "smooth-q")
@@ -44,7 +46,7 @@ PAPER_TABLE2 = {
 }
 # Paper Fig. 9 / section IV-C: test MSE (K^2) over 6 seeds.
 PAPER_FIG9 = {0.1: {"mean": 1.07, "var": 0.0064}, 0.0: {"mean": 1.18, "var": 0.0081}}
-DEFAULT_SEEDS = {"table2": 3, "smooth-q": 6}
+DEFAULT_SEEDS = {"table2": 5, "smooth-q": 16}   # enough seeds to decide a one-sided test at 5 %
 
 # Config overrides of each budget (on top of Config(), the paper's Table IV).
 BUDGETS = {
@@ -54,6 +56,8 @@ BUDGETS = {
              "n_state": 8, "peak_lr": 3e-3},
 }
 DEFAULT_CHUNK = 12   # models per step (one seed of Table II)
+DEFAULT_CHUNKS = {"table2": 12, "smooth-q": 16}   # per sweep: one seed of Table II, 8 seeds' Q pairs
+LOSS_POINTS = 200    # points of each model's stored loss curve
 
 
 # --------------------------------------------------------------------------- configs
@@ -126,16 +130,28 @@ def gaussian_kde(samples, grid, bandwidth: float | None = None) -> np.ndarray:
     return np.mean(np.exp(-0.5 * z * z), axis=-1) / (h * math.sqrt(2.0 * math.pi))
 
 
-def kde_curve(samples, n_points: int = 200, pad: float = 3.0) -> dict:
-    """``{"x", "y", "bandwidth"}``: the KDE on ``n_points`` points spanning the samples +- ``pad`` bandwidths
-    (empty lists when fewer than two distinct finite samples)."""
+def kde_curve(samples, n_points: int = 200, pad: float = 3.0, log: bool = False) -> dict:
+    """``{"x", "y", "bandwidth", "log"}``: the KDE on ``n_points`` points spanning the samples +- ``pad``
+    bandwidths (empty lists when fewer than two distinct finite samples).
+
+    ``log=True`` (for positive samples such as an MSE) estimates the density of ``z = ln x`` and
+    returns that of ``x``, ``f(x) = g(ln x) / x`` on ``x = exp(z)``: it is zero at ``x <= 0`` and
+    integrates to one over ``x > 0``; ``bandwidth`` is then ``z``'s."""
     x = np.asarray(samples, np.float64)
     x = x[np.isfinite(x)]
+    if log:
+        if np.any(x <= 0):
+            raise ValueError("a log-scale KDE needs positive samples")
+        x = np.log(x)
     if x.size < 2 or np.ptp(x) == 0:
-        return {"x": [], "y": [], "bandwidth": None}
+        return {"x": [], "y": [], "bandwidth": None, "log": log}
     h = scott_bandwidth(x)
     grid = np.linspace(x.min() - pad * h, x.max() + pad * h, n_points)
-    return {"x": grid.tolist(), "y": gaussian_kde(x, grid, h).tolist(), "bandwidth": h}
+    y = gaussian_kde(x, grid, h)
+    if log:
+        grid = np.exp(grid)
+        y = y / grid
+    return {"x": grid.tolist(), "y": y.tolist(), "bandwidth": h, "log": log}
 
 
 def _mean_std(values) -> dict:
@@ -147,18 +163,20 @@ def _mean_std(values) -> dict:
 def table2_grid(models: list[dict]) -> dict:
     """Mean and std of test RMSE (K) over seeds in each Table II cell.
 
-    Returns ``{"phases_pi", "rings", "mean", "std", "n"}``; ``mean``/``std``/``n`` are
-    ``(3, 4)`` nested lists (rows phases, columns rings; ``None`` where a cell has no finite model)."""
-    mean, std, n = [], [], []
+    Returns ``{"phases_pi", "rings", "mean", "std", "n", "beat"}``; ``mean``/``std``/``n``/``beat`` are
+    ``(3, 4)`` nested lists (rows phases, columns rings; ``None`` where a cell has no finite model);
+    ``beat`` counts the cell's models that beat persistence (0 where models lack ``persistence_ratio``)."""
+    mean, std, n, beat = [], [], [], []
     for phase in PHASES_PI:
-        rm, rs, rn = [], [], []
-        for lo, hi in RINGS:
-            cell = [m["test_rmse_K"] for m in models
-                    if m["phase_pi"] == phase and m["r_min"] == lo and m["r_max"] == hi and m.get("failed_step") is None]
-            s = _mean_std(cell)
-            rm.append(s["mean"]), rs.append(s["std"]), rn.append(s["n"])
-        mean.append(rm), std.append(rs), n.append(rn)
-    return {"phases_pi": list(PHASES_PI), "rings": [list(r) for r in RINGS], "mean": mean, "std": std, "n": n}
+        rm, rs, rn, rb = [], [], [], []
+        for ring in RINGS:
+            s = _mean_std(cell_values(models, phase, ring))
+            ratios = cell_values(models, phase, ring, "persistence_ratio") if all(
+                "persistence_ratio" in m for m in models) else []
+            rm.append(s["mean"]), rs.append(s["std"]), rn.append(s["n"]), rb.append(sum(r < 1 for r in ratios))
+        mean.append(rm), std.append(rs), n.append(rn), beat.append(rb)
+    return {"phases_pi": list(PHASES_PI), "rings": [list(r) for r in RINGS], "mean": mean, "std": std, "n": n,
+            "beat": beat}
 
 
 def smooth_q_summary(models: list[dict]) -> dict:
@@ -168,7 +186,7 @@ def smooth_q_summary(models: list[dict]) -> dict:
         mses = [m["test_mse_K2"] for m in models if m["smooth_q"] == q and m.get("failed_step") is None]
         v = np.asarray([x for x in mses if math.isfinite(x)], np.float64)
         out[f"{q:g}"] = {"smooth_q": q, "mse_K2": mses, "mean": float(v.mean()) if v.size else None,
-                         "var": float(v.var(ddof=1)) if v.size > 1 else None, "kde": kde_curve(v)}
+                         "var": float(v.var(ddof=1)) if v.size > 1 else None, "kde": kde_curve(v, log=True)}
     return out
 
 
@@ -208,18 +226,26 @@ def table2_orderings(grid: dict) -> dict:
             "r_min_better_phases": sum(bool(x) for x in r_min_better), "of_rings": len(RINGS), "of_phases": len(PHASES_PI)}
 
 
-def smooth_q_pairs(models: list[dict]) -> dict:
-    """The paired comparison: a seed's ``Q = 0`` and ``Q = 0.1`` models share initialisation and batch
-    order, so ``Q``'s effect per seed is the difference of their test MSEs. Returns ``pairs`` (seeds
-    with both), ``q01_better_pairs`` (seeds where ``Q = 0.1`` has the lower MSE) and
-    ``mean_diff_mse_K2`` (mean of ``MSE(Q=0.1) - MSE(Q=0)``; ``None`` without pairs)."""
+def smooth_q_paired(models: list[dict]) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """``(seeds, mse_q01 (n,), mse_q0 (n,))``: the test MSEs (K^2) of the seeds that have a finished
+    ``Q = 0.1`` and ``Q = 0`` model. A seed's two models share initialisation and batch order
+    (:func:`smooth_q_configs` gives both the seed's ``seed``), so they are pairs."""
     by = {}
     for m in models:
         if m.get("failed_step") is None and math.isfinite(m["test_mse_K2"]):
             by.setdefault(m["seed"], {})[m["smooth_q"]] = m["test_mse_K2"]
-    diffs = [v[0.1] - v[0.0] for v in by.values() if 0.1 in v and 0.0 in v]
-    return {"pairs": len(diffs), "q01_better_pairs": sum(d < 0 for d in diffs),
-            "mean_diff_mse_K2": float(np.mean(diffs)) if diffs else None}
+    seeds = sorted(s for s, v in by.items() if 0.1 in v and 0.0 in v)
+    return seeds, np.asarray([by[s][0.1] for s in seeds]), np.asarray([by[s][0.0] for s in seeds])
+
+
+def smooth_q_pairs(models: list[dict]) -> dict:
+    """The paired comparison in counts: ``pairs`` (seeds with both ``Q``), ``q01_better_pairs`` (seeds
+    where ``Q = 0.1`` has the lower MSE) and ``mean_diff_mse_K2`` (mean of ``MSE(Q=0.1) - MSE(Q=0)``;
+    ``None`` without pairs)."""
+    _, a, b = smooth_q_paired(models)
+    diffs = a - b
+    return {"pairs": int(diffs.size), "q01_better_pairs": int(np.sum(diffs < 0)),
+            "mean_diff_mse_K2": float(np.mean(diffs)) if diffs.size else None}
 
 
 def smooth_q_orderings(summary: dict, models: list[dict] | None = None) -> dict:
@@ -231,6 +257,80 @@ def smooth_q_orderings(summary: dict, models: list[dict] | None = None) -> dict:
         return {"q01_lower_mean": None, "q01_lower_var": None, **pairs}
     lower = lambda x, y: None if x is None or y is None else x < y
     return {"q01_lower_mean": lower(a["mean"], b["mean"]), "q01_lower_var": lower(a["var"], b["var"]), **pairs}
+
+
+# --------------------------------------------------------------------------- the paper's claims, tested
+
+# Table II's readings (paper section IV-B), each "the first beats the second" in test RMSE:
+# r_max = 0.5 is the poorest ring; with r_max = 1 a larger r_min is better; a larger phase is worse.
+RING_CLAIMS = (((0.0, 1.0), (0.0, 0.5)), ((0.5, 1.0), (0.0, 1.0)), ((0.9, 1.0), (0.5, 1.0)), ((0.9, 1.0), (0.0, 1.0)))
+PHASE_CLAIMS = ((0.1, 0.5), (0.5, 1.0))
+
+
+def _ring_label(ring) -> str:
+    return f"[{ring[0]:g}, {ring[1]:g}]"
+
+
+def cell_values(models: list[dict], phase_pi: float, ring, key: str = "test_rmse_K") -> list[float]:
+    """``key`` of every finished model of one Table II cell (its seeds)."""
+    return [m[key] for m in models if m.get("failed_step") is None and m["phase_pi"] == phase_pi
+            and (m["r_min"], m["r_max"]) == tuple(ring)]
+
+
+def _with_readings(rows: list[dict]) -> list[dict]:
+    """Add each row's ``reading`` ("holds (p = ...)", ...) and ``p_bh`` (Benjamini-Hochberg over the rows)."""
+    for r, q in zip(rows, claims.adjusted([r["result"]["p"] if r["result"] else None for r in rows])):
+        r["p_bh"] = q
+        r["reading"] = claims.reading(r["result"])
+    return rows
+
+
+def table2_claims(models: list[dict]) -> list[dict]:
+    """Every ordering the paper reads off Table II, tested over seeds (one-sided Mann-Whitney U on test
+    RMSE, :func:`claims.compare_independent`): per phase, the :data:`RING_CLAIMS`; per ring, the
+    :data:`PHASE_CLAIMS`. Rows ``{"claim", "family", "better", "worse", "result", "reading", "p_bh"}``."""
+    rows = []
+    for phase in PHASES_PI:
+        for better, worse in RING_CLAIMS:
+            rows.append({"claim": f"{_ring_label(better)} beats {_ring_label(worse)} at Φ = {phase:g}π",
+                         "family": "ring", "better": {"phase_pi": phase, "ring": list(better)},
+                         "worse": {"phase_pi": phase, "ring": list(worse)},
+                         "result": claims.compare_independent(cell_values(models, phase, better),
+                                                              cell_values(models, phase, worse))})
+    for ring in RINGS:
+        for better, worse in PHASE_CLAIMS:
+            rows.append({"claim": f"Φ = {better:g}π beats Φ = {worse:g}π on {_ring_label(ring)}",
+                         "family": "phase", "better": {"phase_pi": better, "ring": list(ring)},
+                         "worse": {"phase_pi": worse, "ring": list(ring)},
+                         "result": claims.compare_independent(cell_values(models, better, ring),
+                                                              cell_values(models, worse, ring))})
+    return _with_readings(rows)
+
+
+def smooth_q_claims(models: list[dict]) -> list[dict]:
+    """Fig. 9's two claims over paired seeds: ``Q = 0.1`` gives a lower test MSE (one-sided Wilcoxon
+    signed-rank, :func:`claims.compare_paired`) and a smaller variance of it (Pitman-Morgan,
+    :func:`claims.compare_paired_variance`). Rows as :func:`table2_claims`'."""
+    seeds, a, b = smooth_q_paired(models)
+    pair = {"smooth_q": 0.1, "seeds": seeds}, {"smooth_q": 0.0, "seeds": seeds}
+    return _with_readings([
+        {"claim": "Q = 0.1 gives a lower test MSE than Q = 0 (paired by seed)", "family": "mean",
+         "better": pair[0], "worse": pair[1], "result": claims.compare_paired(a, b)},
+        {"claim": "Q = 0.1 gives a smaller variance of the test MSE than Q = 0", "family": "variance",
+         "better": pair[0], "worse": pair[1], "result": claims.compare_paired_variance(a, b)}])
+
+
+LABELS = ("seed", "phase_pi", "r_min", "r_max", "smooth_q")
+
+
+def convergence(models: list[dict]) -> dict:
+    """Which models beat persistence on the test windows (``persistence_ratio < 1``): ``{"n", "beat",
+    "rate", "failed"}``, ``failed`` listing each other model's labels, ratio and ``failed_step``."""
+    failed = [{**{k: m[k] for k in LABELS if k in m}, "persistence_ratio": m.get("persistence_ratio"),
+               "test_rmse_K": m.get("test_rmse_K"), "failed_step": m.get("failed_step")}
+              for m in models if not (m.get("failed_step") is None and (m.get("persistence_ratio") or math.inf) < 1)]
+    n = len(models)
+    return {"n": n, "beat": n - len(failed), "rate": (n - len(failed)) / n if n else None, "failed": failed}
 
 
 def paper_reference(kind: str) -> dict:
@@ -249,12 +349,33 @@ def summarise(kind: str, models: list[dict]) -> dict:
     """The grid (table2) or the Q distributions (smooth-q), the paper's numbers and the orderings."""
     if kind == "table2":
         grid = table2_grid(models)
-        return {"grid": grid, "orderings": table2_orderings(grid), "paper": paper_reference(kind)}
+        return {"grid": grid, "orderings": table2_orderings(grid), "claims": table2_claims(models),
+                "convergence": convergence(models), "paper": paper_reference(kind)}
     summary = smooth_q_summary(models)
-    return {"q": summary, "orderings": smooth_q_orderings(summary, models), "paper": paper_reference(kind)}
+    return {"q": summary, "orderings": smooth_q_orderings(summary, models), "claims": smooth_q_claims(models),
+            "convergence": convergence(models), "paper": paper_reference(kind)}
 
 
 # --------------------------------------------------------------------------- running
+
+def thin_curve(values, n_points: int = LOSS_POINTS) -> dict:
+    """``{"step", "loss"}``: a per-step series ``(n,)`` as the means of at most ``n_points`` consecutive
+    runs of steps, each at its runs' mean step (steps count from 1)."""
+    v = np.asarray(values, np.float64)
+    if v.size == 0:
+        return {"step": [], "loss": []}
+    parts = np.array_split(np.arange(1, v.size + 1), min(n_points, v.size))
+    return {"step": [float(p.mean()) for p in parts], "loss": [float(v[p - 1].mean()) for p in parts]}
+
+
+def model_record(labels: dict, summary: dict, losses, persistence_rmse_K: float) -> dict:
+    """One model's row of ``results.json``: its labels, ``ModelResult.summary()``, its loss curve
+    (:func:`thin_curve`) and its test RMSE against persistence on the same windows:
+    ``persistence_ratio = RMSE / RMSE_persistence`` and ``skill = 1 - persistence_ratio``."""
+    ratio = summary["test_rmse_K"] / persistence_rmse_K
+    return {**labels, **{k: v for k, v in summary.items() if k not in labels}, "loss_curve": thin_curve(losses),
+            "persistence_rmse_K": persistence_rmse_K, "persistence_ratio": ratio, "skill": 1.0 - ratio}
+
 
 def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int = DEFAULT_CHUNK,
               order: str = "per_model", progress: bool = True, frame=None, budget: str = "custom",
@@ -266,7 +387,7 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int = D
     """
     from complexndm_core import multi, runs
     from complexndm_core.experiment import prepare_data
-    from complexndm_core.train import device_info
+    from complexndm_core.train import device_info, epoch_plan
 
     if not (isinstance(chunk, int) and chunk >= 1):
         raise ValueError(f"--chunk must be a positive integer (got {chunk!r})")
@@ -276,11 +397,14 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int = D
     t0 = time.perf_counter()
     dataset = prepare_data(base, info, frame=frame) if dataset is None else dataset
     dev = device_info()
+    persistence = persistence_metrics(dataset.test, base.prediction_length, base.estimation_length)
+    steps = epoch_plan(len(dataset.train.starts), base.batch_size, base.epochs)[2]
     res = {"schema": SCHEMA, "kind": name, "budget": budget, "config": base.to_dict(), "seeds": _seeds(seeds),
            "data": {**info, "n_train_windows": int(dataset.train.num_windows),
                     "n_val_windows": int(dataset.val.num_windows), "n_test_windows": int(dataset.test.num_windows)},
            "device": dev, "order": order, "chunk": chunk, "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
-           "n_models": len(items), "models": [], "chunks": [], "spread": "sample std / variance (ddof=1)"}
+           "n_models": len(items), "models": [], "chunks": [], "spread": "sample std / variance (ddof=1)",
+           "baselines": {"persistence": persistence}, "steps_per_model": steps}
 
     def write(state: str, message: str = ""):
         res.update(summarise(name, res["models"]) if res["models"] else {})
@@ -297,9 +421,9 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int = D
         results = multi.train_many([cfg for cfg, _ in part], dataset, order=order, progress=progress,
                                    desc=f"{name} {c + 1}/{n_chunks}")
         for (cfg, labels), r in zip(part, results):
-            s = r.summary()
-            res["models"].append({**labels, **{k: v for k, v in s.items() if k not in labels}})
-        res["chunks"].append({"models": len(part), "wall_s": time.perf_counter() - tc})
+            res["models"].append(model_record(labels, r.summary(), r.losses, persistence["test_rmse_K"]))
+        wall = time.perf_counter() - tc
+        res["chunks"].append({"models": len(part), "wall_s": wall, "s_per_step": wall / steps})
         write("running" if c + 1 < n_chunks else "finished", f"{len(res['models'])} of {len(items)} models")
     return res
 

@@ -687,9 +687,13 @@ def multi_figure(multi: dict, *, height: int = 360) -> go.Figure:
     return fig
 
 
-def _cell_text(mean, std) -> list:
-    return [[("–" if m is None else f"{m:.2f}" + ("" if s is None else f" ± {s:.2f}")) for m, s in zip(rm, rs)]
+def _cell_text(mean, std, n=None, beat=None) -> list:
+    """``"mean ± std"`` per cell, with ``"<br>k/n beat persistence"`` where ``n`` and ``beat`` are given."""
+    text = [[("–" if m is None else f"{m:.2f}" + ("" if s is None else f" ± {s:.2f}")) for m, s in zip(rm, rs)]
             for rm, rs in zip(mean, std)]
+    if n is None or beat is None:
+        return text
+    return [[t + f"<br>{b}/{k} beat persistence" for t, k, b in zip(rt, rn, rb)] for rt, rn, rb in zip(text, n, beat)]
 
 
 def table2_heatmaps(grid: dict | None, paper: dict, *, n_seeds: int | None = None, height: int = 380) -> go.Figure:
@@ -706,8 +710,8 @@ def table2_heatmaps(grid: dict | None, paper: dict, *, n_seeds: int | None = Non
     for c, (title, g) in enumerate(panels, 1):
         z = [[np.nan if v is None else v for v in row] for row in g["mean"]]
         fig.add_trace(go.Heatmap(
-            z=z, x=xs, y=ys, text=_cell_text(g["mean"], g["std"]), texttemplate="%{text}", name=title,
-            coloraxis="coloraxis", hovertemplate="%{y}, |λ| ∈ %{x}<br>RMSE %{text} K<extra>" + title + "</extra>"),
+            z=z, x=xs, y=ys, text=_cell_text(g["mean"], g["std"], g.get("n"), g.get("beat")), texttemplate="%{text}", name=title,
+            coloraxis="coloraxis", hovertemplate="%{y}, |λ| ∈ %{x}<br>RMSE (K) %{text}<extra>" + title + "</extra>"),
             row=1, col=c)
         fig.update_yaxes(autorange="reversed", row=1, col=c)
         fig.update_xaxes(title_text="magnitude [r_min, r_max]", row=1, col=c)
@@ -718,10 +722,13 @@ def table2_heatmaps(grid: dict | None, paper: dict, *, n_seeds: int | None = Non
 
 
 def kde_figure(q_summary: dict | None, paper: dict, *, height: int = 380) -> go.Figure:
-    """Fig. 9: the KDE (Gaussian, Scott's bandwidth) of the test MSE over seeds for each ``Q``, with
+    """Fig. 9: the KDE (Gaussian, Scott's bandwidth; on log MSE, so none of it falls below zero MSE,
+    ``sweeps.kde_curve``) of the test MSE over seeds for each ``Q``, with
     every seed's MSE as a rug, beside the paper's ``mean``/``var`` drawn as Gaussians (the paper gives
     only those two numbers, not its curves); the paper's alone when ``q_summary`` is ``None``."""
-    panels = (["bench: KDE of test MSE"] if q_summary else []) + ["paper: normal with its mean and variance"]
+    log = bool(q_summary) and all((v.get("kde") or {}).get("log") for v in q_summary.values())
+    bench = "bench: KDE of test MSE" + (" (estimated on log MSE)" if log else "")
+    panels = ([bench] if q_summary else []) + ["paper: normal with its mean and variance"]
     fig = make_subplots(rows=1, cols=len(panels), subplot_titles=panels, horizontal_spacing=0.1)
     colour = {"0": COLORS[1], "0.1": COLORS[0]}
     if q_summary:
@@ -737,8 +744,8 @@ def kde_figure(q_summary: dict | None, paper: dict, *, height: int = 380) -> go.
             fig.add_trace(go.Scatter(x=mses, y=[0.0] * len(mses), mode="markers", name=f"Q = {key}: each seed",
                                      marker={"symbol": "line-ns-open", "size": 14, "color": c},
                                      hovertemplate="MSE %{x:.3f} K²<extra>Q = " + key + "</extra>"), row=1, col=1)
-        fig.update_xaxes(title_text="test MSE (K²)", row=1, col=1)
-        fig.update_yaxes(title_text="density", row=1, col=1)
+        fig.update_xaxes(title_text="test MSE (K²)", rangemode="nonnegative", row=1, col=1)
+        fig.update_yaxes(title_text="density (1/K²)", row=1, col=1)
     col = len(panels)
     for key, v in sorted(paper.items()):
         m, var = v["mean"], v["var"]
@@ -754,27 +761,51 @@ def kde_figure(q_summary: dict | None, paper: dict, *, height: int = 380) -> go.
     return fig
 
 
-def ordering_rows(kind: str, orderings: dict) -> pd.DataFrame:
-    """The paper's claims next to whether they hold on the bench (from :mod:`sweeps` orderings)."""
-    if kind == "table2":
-        o = orderings
-        rows = [("small phase and [0.9, 1] best (0.1π, [0.9, 1] has the lowest mean)",
-                 o.get("best_is_small_phase_high_ring"), f"best cell: {o.get('best_cell')}"),
-                ("larger phase worse in mean (rings where 0.1π ≤ 0.5π ≤ π)", o.get("phase_worse_mean_rings") == 4,
-                 f"{o.get('phase_worse_mean_rings')} of 4 rings"),
-                ("0.1π better than both larger phases (mean)", o.get("small_phase_best_rings") == 4,
-                 f"{o.get('small_phase_best_rings')} of 4 rings"),
-                ("larger phase worse in spread (std)", o.get("phase_worse_std_rings") == 4,
-                 f"{o.get('phase_worse_std_rings')} of 4 rings"),
-                ("r_max = 0.5 worst", o.get("r_max_half_worst_phases") == 3, f"{o.get('r_max_half_worst_phases')} of 3 phases"),
-                ("with r_max = 1, larger r_min better", o.get("r_min_better_phases") == 3,
-                 f"{o.get('r_min_better_phases')} of 3 phases")]
-    else:
-        rows = [("Q = 0.1 lower mean MSE than Q = 0", orderings.get("q01_lower_mean"), ""),
-                ("Q = 0.1 lower variance than Q = 0", orderings.get("q01_lower_var"), "")]
-        if orderings.get("pairs"):
-            k, n, d = orderings["q01_better_pairs"], orderings["pairs"], orderings.get("mean_diff_mse_K2")
-            rows.append(("per seed (same init and batches), Q = 0.1 lower MSE", k > n / 2,
-                         f"{k} of {n} seeds; mean difference {d:+.3f} K²" if d is not None else f"{k} of {n} seeds"))
-    return pd.DataFrame([{"paper's claim": c, "holds on the bench": ("–" if h is None else "yes" if h else "no"),
-                          "detail": d} for c, h, d in rows])
+def _claim_effect(row: dict) -> str:
+    """A claim's effect size and interval in words (``row`` from ``sweeps.table2_claims`` /
+    ``sweeps.smooth_q_claims``)."""
+    r = row["result"]
+    if not r:
+        return "too few finished models to test"
+    lo, hi = r["ci95"]
+    if row["family"] == "variance":
+        return (f"variance of Q = 0 is {r['effect']:.2f}x that of Q = 0.1 (95 % CI {lo:.2f} to {hi:.2f}); "
+                f"{r['n']} seed pairs")
+    unit = "K²" if row["family"] == "mean" else "K"
+    what = "test MSE" if row["family"] == "mean" else "mean test RMSE"
+    text = f"{what} {abs(r['effect']):.2f} {unit} {'lower' if r['effect'] >= 0 else 'higher'} (95 % CI {lo:+.2f} to {hi:+.2f} {unit})"
+    if "prob_superiority" in r:
+        return text + f"; P(a model of the first is better) = {r['prob_superiority']:.2f}; {r['n'][0]} + {r['n'][1]} seeds"
+    return text + f"; lower in {r['better_pairs']} of {r['n']} seed pairs"
+
+
+def claim_rows(rows: list[dict]) -> pd.DataFrame:
+    """The paper's claims, each with its test's reading ("holds (p = ...)", "not significant",
+    "reversed"), its effect in words, the test and the Benjamini-Hochberg adjusted p over the table."""
+    return pd.DataFrame([{"paper's claim": r["claim"], "on the bench": r["reading"], "effect": _claim_effect(r),
+                          "test": (r["result"] or {}).get("test", "–"),
+                          "p (BH-adjusted)": "–" if r.get("p_bh") is None else f"{r['p_bh']:.2g}"} for r in rows])
+
+
+def loss_curves_figure(models: list[dict], *, title: str = "training loss", height: int = 340) -> go.Figure:
+    """Each model's stored loss curve (``loss_curve`` of a sweep's model record), named by its labels,
+    on a log axis; a model's validation RMSE per epoch beside it."""
+    fig = make_subplots(rows=1, cols=2, subplot_titles=[title, "validation RMSE (K) per epoch"],
+                        horizontal_spacing=0.1)
+    for i, m in enumerate(models):
+        name = m.get("name") or ", ".join(f"{k} {m[k]:g}" for k in ("seed", "phase_pi", "r_min", "r_max", "smooth_q")
+                                          if m.get(k) is not None)
+        c = COLORS[i % len(COLORS)]
+        curve = m.get("loss_curve") or {}
+        fig.add_trace(go.Scatter(x=curve.get("step", []), y=curve.get("loss", []), mode="lines", name=name,
+                                 line={"color": c}, legendgroup=name), row=1, col=1)
+        val = m.get("val_rmse_K") or []
+        fig.add_trace(go.Scatter(x=list(range(1, len(val) + 1)), y=val, mode="lines+markers", name=name,
+                                 line={"color": c}, legendgroup=name, showlegend=False), row=1, col=2)
+    fig.update_yaxes(type="log", title_text="loss", row=1, col=1)
+    fig.update_xaxes(title_text="step", row=1, col=1)
+    fig.update_xaxes(title_text="epoch", row=1, col=2)
+    fig.update_layout(height=height, margin={"t": 60, "l": 60, "r": 20, "b": 50},
+                      legend={"orientation": "h", "y": -0.3})
+    return fig
+

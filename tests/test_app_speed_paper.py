@@ -166,4 +166,7 @@ def test_paper_with_results_shows_the_bench_beside_the_paper(with_results):
     kde = _chart(at, "paper_fig9")
     assert {"Q = 0 (bench)", "Q = 0.1 (bench)", "Q = 0: each seed", "Q = 0.1 (paper: mean 1.07, var 0.0064)"} <= _names(kde)
     claims = [df.value for df in at.dataframe if "paper's claim" in df.value.columns]
-    assert len(claims) == 2 and set(claims[0]["holds on the bench"]) <= {"yes", "no", "–"}
+    assert len(claims) == 2 and len(claims[0]) == len(sweeps.table2_claims([]))
+    readings = {r.split(" (")[0] for df in claims for r in df["on the bench"]}
+    assert readings <= {"holds", "not significant", "reversed", "not tested"}
+    assert all(isinstance(e, str) and "{" not in e for df in claims for e in df["effect"])   # words, not a dict

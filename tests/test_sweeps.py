@@ -39,6 +39,23 @@ def test_kde_integrates_to_one_and_its_expectation_is_the_smoothed_density():
     assert sweeps.kde_curve([1.0, 1.0])["x"] == []          # no spread: no curve
 
 
+def test_log_kde_stays_above_zero_and_is_the_log_density_transformed():
+    rng = np.random.default_rng(1)
+    x = np.exp(rng.normal(0.5, 0.4, size=4000))               # log-normal, like MSEs near zero
+    curve = sweeps.kde_curve(x, n_points=4001, pad=6.0, log=True)
+    gx, gy = np.asarray(curve["x"]), np.asarray(curve["y"])
+    assert gx.min() > 0 and curve["log"] is True
+    assert np.trapezoid(gy, gx) == pytest.approx(1.0, abs=2e-3)
+    z = sweeps.kde_curve(np.log(x), n_points=4001, pad=6.0)   # the density of ln x, by change of variable
+    np.testing.assert_allclose(gy * gx, z["y"], rtol=1e-10)
+    np.testing.assert_allclose(np.log(gx), z["x"], rtol=1e-10, atol=1e-12)
+    with pytest.raises(ValueError, match="positive"):
+        sweeps.kde_curve([1.0, 0.0], log=True)
+    # a plain KDE of the same kind of samples reaches below zero; the log one cannot
+    small = [0.05, 0.1, 0.3, 0.8]
+    assert min(sweeps.kde_curve(small)["x"]) < 0 < min(sweeps.kde_curve(small, log=True)["x"])
+
+
 # --------------------------------------------------------------------------- summaries
 
 def _paper_models():
@@ -86,6 +103,118 @@ def test_smooth_q_summary_mean_variance_and_orderings():
     assert pairs["mean_diff_mse_K2"] == pytest.approx((0.0 - 0.3 - 0.6) / 3)
 
 
+def _seeded_cells(n_seeds: int, shift=None):
+    """``n_seeds`` models per Table II cell, the paper's mean plus its std times fixed offsets in
+    (-1, 1), with a ``persistence_ratio``; ``shift(phase, ring)`` is added to a cell's values."""
+    offsets = np.linspace(-1, 1, n_seeds + 2)[1:-1]
+    models = []
+    for ph in sweeps.PHASES_PI:
+        for j, ring in enumerate(sweeps.RINGS):
+            m, s = sweeps.PAPER_TABLE2[ph][j]
+            for seed, z in enumerate(offsets):
+                v = m + s * z + (shift(ph, ring) if shift else 0.0)
+                models.append({"seed": seed, "phase_pi": ph, "r_min": ring[0], "r_max": ring[1], "test_rmse_K": v,
+                               "failed_step": None, "persistence_ratio": v / 10.0})
+    return models
+
+
+def test_table2_claims_on_the_papers_table_and_on_a_reversed_one():
+    rows = {r["claim"]: r for r in sweeps.table2_claims(_seeded_cells(5))}
+    assert len(rows) == 3 * len(sweeps.RING_CLAIMS) + 4 * len(sweeps.PHASE_CLAIMS)
+    # [0, 0.5] at 5.69 ± 0.21 against [0, 1] at 1.77 ± 0.21: every pair in order, p = 1 / C(10, 5)
+    r = rows["[0, 1] beats [0, 0.5] at Φ = 0.1π"]
+    assert r["reading"].startswith("holds") and r["result"]["p"] == pytest.approx(1 / 252)
+    assert r["result"]["effect"] == pytest.approx(5.69 - 1.77) and r["result"]["n"] == [5, 5]
+    # at 0.5π, [0.5, 1] (3.68 ± 1.43) against [0, 1] (3.89 ± 1.30) overlap at 5 seeds
+    assert rows["[0.5, 1] beats [0, 1] at Φ = 0.5π"]["reading"] == "not significant (p = 0.35)"
+    assert all(r["p_bh"] >= r["result"]["p"] for r in rows.values())
+    # make pi far better than 0.1 pi on every ring: the phase claims against it read "reversed"
+    flipped = {r["claim"]: r for r in sweeps.table2_claims(_seeded_cells(5, lambda ph, ring: -4.0 * (ph == 1.0)))}
+    assert flipped["Φ = 0.5π beats Φ = 1π on [0, 1]"]["reading"].startswith("reversed")
+    assert sweeps.table2_claims(_seeded_cells(1))[0]["reading"] == "not tested"
+
+
+def test_smooth_q_claims_pair_by_seed():
+    q0 = [1.30, 1.12, 1.25, 1.40, 1.18, 1.22, 1.35, 1.28]
+    q1 = [1.20, 1.10, 1.21, 1.28, 1.17, 1.15, 1.30, 1.22]          # lower in every pair
+    models = [{"seed": s, "smooth_q": q, "test_mse_K2": v, "failed_step": None}
+              for q, vals in ((0.0, q0), (0.1, q1)) for s, v in enumerate(vals)]
+    models.append({"seed": 99, "smooth_q": 0.0, "test_mse_K2": 9.0, "failed_step": None})   # no partner
+    seeds, a, b = sweeps.smooth_q_paired(models)
+    assert seeds == list(range(8)) and a.tolist() == q1 and b.tolist() == q0
+    mean, var = sweeps.smooth_q_claims(models)
+    assert mean["reading"] == "holds (p = 0.0039)" and mean["result"]["better_pairs"] == 8   # 1 / 2^8
+    assert var["result"]["effect"] == pytest.approx(np.var(q0, ddof=1) / np.var(q1, ddof=1))
+
+
+def test_convergence_names_the_models_worse_than_persistence():
+    models = _seeded_cells(2)
+    models[3]["persistence_ratio"] = 1.2
+    models[5]["failed_step"] = 17
+    c = sweeps.convergence(models)
+    assert (c["n"], c["beat"]) == (24, 22) and c["rate"] == pytest.approx(22 / 24)
+    assert [(f["seed"], f["r_min"], f["failed_step"]) for f in c["failed"]] == [(1, 0.0, None), (1, 0.5, 17)]
+    grid = sweeps.table2_grid(models)
+    assert grid["beat"][0] == [2, 1, 1, 2]
+
+
+def test_model_record_and_thin_curve():
+    curve = sweeps.thin_curve([4.0, 2.0, 3.0, 1.0, 5.0], n_points=2)
+    assert curve == {"step": [2.0, 4.5], "loss": [3.0, 3.0]}
+    assert sweeps.thin_curve(range(1000))["loss"][:2] == [2.0, 7.0]           # bins of 5 steps
+    rec = sweeps.model_record({"seed": 3}, {"seed": 3, "test_rmse_K": 1.5}, [1.0, 0.5], 6.0)
+    assert rec["persistence_ratio"] == 0.25 and rec["skill"] == 0.75 and rec["loss_curve"]["loss"] == [1.0, 0.5]
+
+
+def test_smooth_q_pairs_share_initialisation_and_batch_order():
+    """The paired design: train a seed's Q = 0 and Q = 0.1 models at a learning rate of 1e-12, so
+    that the parameters barely move and each step's l_inf depends on the initial parameters and the
+    batch only. Equal l_inf at every step means the same initial parameters and the same batches;
+    another seed's differ by far more."""
+    from complexndm_core import multi
+    from complexndm_core.train import Callback
+
+    base = sweeps.budget_config("tiny", epochs=2, init_lr=0.0, peak_lr=1e-12, end_lr=0.0, estimation_length=8,
+                                prediction_length=4)
+    items = sweeps.smooth_q_configs(base, [0, 1])
+    assert [(c.seed, c.smooth_q) for c, _ in items] == [(0, 0.0), (0, 0.1), (1, 0.0), (1, 0.1)]
+
+    class Record(Callback):
+        def __init__(self):
+            self.l_inf = []
+
+        def on_step(self, record):
+            self.l_inf.append(record["l_inf"])
+
+    rng = np.random.default_rng(0)
+    ds = _dataset(rng)
+    rec = Record()
+    res = multi.train_many([c for c, _ in items], ds, callbacks=[rec], progress=False)
+    l_inf = np.asarray(rec.l_inf)                                       # (steps, 4)
+    assert l_inf.shape[0] == 2 * (len(ds.train.starts) // base.batch_size) > 4
+    np.testing.assert_allclose(l_inf[:, 0], l_inf[:, 1], rtol=1e-6)     # seed 0: Q = 0 and Q = 0.1
+    np.testing.assert_allclose(l_inf[:, 2], l_inf[:, 3], rtol=1e-6)     # seed 1
+    assert np.min(np.abs(l_inf[:, 0] - l_inf[:, 2]) / l_inf[:, 0]) > 1e-3
+    assert np.std(l_inf[:, 0]) > 1e-3 * np.mean(l_inf[:, 0])            # the batches do change
+    import jax
+
+    for a, b in ((0, 1), (2, 3)):
+        for x, y in zip(jax.tree_util.tree_leaves(res[a].params), jax.tree_util.tree_leaves(res[b].params)):
+            np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-9)
+
+
+def _dataset(rng):
+    from complexndm_core.data import Dataset, Split
+
+    def split(t, stride):
+        u = rng.uniform(size=(t, 10)).astype(np.float32)
+        y = rng.uniform(0.3, 0.9, size=(t, 4)).astype(np.float32)
+        starts = np.arange(0, t - 12 + 1, stride, dtype=np.int64)
+        return Split(u, y, starts, np.zeros_like(starts), {0: (0, t)})
+
+    return Dataset(split(200, 1), split(60, 8), split(60, 8), {}, 4, 8, ())
+
+
 def test_sweep_configs_cover_the_grid():
     items = sweeps.table2_configs(sweeps.budget_config("tiny"), [0, 1])
     assert len(items) == 24
@@ -122,6 +251,10 @@ def test_table2_tiny_writes_every_model_and_the_grid(tiny_runs, capsys):
     assert res["config"]["epochs"] == 1 and res["device"]["platform"] == "cpu"
     assert set(res["orderings"]) >= {"best_is_small_phase_high_ring", "phase_worse_mean_rings"}
     assert res["paper"]["mean"][0][3] == 1.03
+    pers = res["baselines"]["persistence"]["test_rmse_K"]
+    assert pers > 0 and all(m["persistence_ratio"] == pytest.approx(m["test_rmse_K"] / pers) for m in res["models"])
+    assert res["convergence"]["n"] == 12 and len(res["claims"]) == 20
+    assert all(len(m["loss_curve"]["loss"]) == len(m["loss_curve"]["step"]) > 0 for m in res["models"])
 
 
 def test_smooth_q_tiny_writes_both_distributions(tiny_runs):
