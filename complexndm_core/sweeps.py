@@ -8,16 +8,26 @@
 
 Spread is the sample standard deviation / variance (``ddof = 1``); the paper does not say which it used.
 
-Budgets (:data:`BUDGETS`): ``default`` is sized for a 2-core CPU, about 20 minutes for Table II
-at 3 seeds and 10 for Fig. 9 at 6 (batch 64, 15 epochs over all of the bench's ~9,600 training
-windows: ~2,250 steps; peak learning rate 2e-2, since the paper's 2e-4 needs its ~58,000 steps:
-at 2e-3 a model is still worse than persistence after 450 steps); ``paper`` is the paper's (300
-epochs, batch 1024, 200k windows, peak lr 2e-4), for a GPU; ``tiny`` is for tests. Every other
-setting is the paper's ``Config()``; the recurrence mode is ``auto``.
+Budgets (:data:`BUDGETS`): ``default`` is sized for a 2-core CPU: batch 64, 11 epochs over all of
+the bench's ~9,600 training windows (1,650 steps), peak learning rate 2e-2 (the paper's 2e-4 needs
+its ~58,000 steps: at 2e-3 a model is still worse than persistence after 450 steps). At the ~89 ms
+a step that 12 models take together on an otherwise idle 2-core CPU, Table II's 5 seeds (5 chunks
+of 12) take about 12 minutes and Fig. 9's 16 seed pairs (2 chunks of 16) about 6. At this budget
+not every model beats persistence: seeds whose validation RMSE stays on the plateau of a
+prediction that ignores the state (about 1.2x persistence) from the first epoch do not leave it,
+and lower peak rates (5e-3), a separate eigenvalue rate (0.1x) or ``scale_fu_init`` did not move
+them in 6 epochs; the results name them (:func:`convergence`) and keep their loss curves.
+``paper`` is the paper's (300 epochs, batch 1024, 200k windows, peak lr 2e-4), for a GPU; ``tiny``
+is for tests. Every other setting is the paper's ``Config()``; the recurrence mode is ``auto``.
+
+Seeds (:data:`DEFAULT_SEEDS`): 5 for Table II (the smallest one-sided Mann-Whitney p of 5 against 5
+is 1/252) and 16 for Fig. 9, paired: a seed's ``Q = 0`` and ``Q = 0.1`` models have the same
+initialisation and batch order (``multi.train_many`` draws both from the model's ``seed``).
 
 A sweep writes its run folder: ``results.json`` (kind, budget, base config, data record, device,
-every model's per-model fields and Table III test metrics and validation curve, the grid or the Q
-distributions, the paper's numbers, the orderings checked, wall time), rewritten after each chunk
+every model's per-model fields, Table III test metrics, validation and loss curves and its ratio to
+persistence on the same test windows, the grid or the Q distributions, the paper's numbers, the
+orderings, the paper's claims tested (:mod:`claims`), the convergence, wall and step times), rewritten after each chunk
 of models so a long sweep can be watched, and ``status.json``.
 """
 from __future__ import annotations
@@ -50,7 +60,7 @@ DEFAULT_SEEDS = {"table2": 5, "smooth-q": 16}   # enough seeds to decide a one-s
 
 # Config overrides of each budget (on top of Config(), the paper's Table IV).
 BUDGETS = {
-    "default": {"epochs": 15, "batch_size": 64, "num_samples": 0, "peak_lr": 2e-2},
+    "default": {"epochs": 11, "batch_size": 64, "num_samples": 0, "peak_lr": 2e-2},
     "paper": {"epochs": 300, "batch_size": 1024, "num_samples": 200_000, "peak_lr": 2e-4},
     "tiny": {"epochs": 1, "batch_size": 16, "num_samples": 48, "estimation_length": 16, "hidden_size": 8,
              "n_state": 8, "peak_lr": 3e-3},
@@ -346,7 +356,8 @@ def paper_reference(kind: str) -> dict:
 
 
 def summarise(kind: str, models: list[dict]) -> dict:
-    """The grid (table2) or the Q distributions (smooth-q), the paper's numbers and the orderings."""
+    """The grid (table2) or the Q distributions (smooth-q), the paper's numbers, the orderings, the
+    paper's claims tested (:func:`table2_claims`, :func:`smooth_q_claims`) and the convergence."""
     if kind == "table2":
         grid = table2_grid(models)
         return {"grid": grid, "orderings": table2_orderings(grid), "claims": table2_claims(models),
@@ -454,8 +465,24 @@ def format_summary(res: dict) -> str:
             lines.append(f"  Q = {key}: mean {mean}, var {var} over {len(v['mse_K2'])} models "
                          f"(paper mean {pap.get('mean')}, var {pap.get('var')}); "
                          f"MSEs {', '.join(f'{x:.3f}' for x in v['mse_K2'])}")
+    conv, pers = res.get("convergence"), res.get("baselines", {}).get("persistence")
+    if conv and pers:
+        lines.append(f"beat persistence ({pers['test_rmse_K']:.3f} K on the same test windows): "
+                     f"{conv['beat']} of {conv['n']} models")
+        for f in conv["failed"]:
+            lines.append("  not converged: " + ", ".join(f"{k} {f[k]:g}" for k in LABELS if f.get(k) is not None)
+                         + f": {f['test_rmse_K']:.3f} K ({f['persistence_ratio']:.2f}x persistence)")
+    if res.get("claims"):
+        lines.append("the paper's claims (one-sided tests at 5 %; p_BH: Benjamini-Hochberg over the list):")
+        for c in res["claims"]:
+            r = c["result"]
+            extra = "" if not r else (f"  [{r['test']}, effect {r['effect']:+.3f} "
+                                      f"(95 % CI {r['ci95'][0]:+.3f} to {r['ci95'][1]:+.3f}), p_BH {c['p_bh']:.2g}]")
+            lines.append(f"  {c['claim']}: {c['reading']}{extra}")
     lines.append("orderings: " + ", ".join(f"{k}={v}" for k, v in res.get("orderings", {}).items()))
-    lines.append(f"{res['n_models']} models, wall {res.get('wall_s', 0):.0f} s")
+    steps = [ch["s_per_step"] for ch in res.get("chunks", []) if "s_per_step" in ch]
+    per_step = f", {1e3 * float(np.median(steps)):.0f} ms a step (median over chunks of {res['chunk']})" if steps else ""
+    lines.append(f"{res['n_models']} models, wall {res.get('wall_s', 0):.0f} s{per_step}")
     return "\n".join(lines)
 
 

@@ -3,6 +3,7 @@
 import json
 import math
 
+import jax
 import numpy as np
 import pytest
 
@@ -196,8 +197,6 @@ def test_smooth_q_pairs_share_initialisation_and_batch_order():
     np.testing.assert_allclose(l_inf[:, 2], l_inf[:, 3], rtol=1e-6)     # seed 1
     assert np.min(np.abs(l_inf[:, 0] - l_inf[:, 2]) / l_inf[:, 0]) > 1e-3
     assert np.std(l_inf[:, 0]) > 1e-3 * np.mean(l_inf[:, 0])            # the batches do change
-    import jax
-
     for a, b in ((0, 1), (2, 3)):
         for x, y in zip(jax.tree_util.tree_leaves(res[a].params), jax.tree_util.tree_leaves(res[b].params)):
             np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-9)
