@@ -22,7 +22,9 @@ def about(path, res) -> str:
     c = res["config"]
     per_step = [ch["s_per_step"] for ch in res.get("chunks", []) if "s_per_step" in ch]
     step = f", {1e3 * max(per_step):.0f} ms a step for {res['chunk']} models" if per_step else ""
-    return (f"{path.parent.name}: {res['n_models']} models, {len(res['seeds'])} seeds, budget {res['budget']} "
+    done = len(res["models"])
+    models = f"{res['n_models']} models" if done == res["n_models"] else f"{done} of {res['n_models']} models (unfinished)"
+    return (f"{path.parent.name}: {models}, {len(res['seeds'])} seeds, budget {res['budget']} "
             f"({c['epochs']} epochs, batch {c['batch_size']}, L {c['estimation_length']}, peak lr {c['peak_lr']:g}), "
             f"{res['device']['name']}, {res.get('wall_s', 0) / 60:.0f} min{step}, {res.get('time', '')}.")
 
