@@ -10,9 +10,10 @@ Spread is the sample standard deviation / variance (``ddof = 1``); the paper doe
 
 Budgets (:data:`BUDGETS`): ``default`` is sized for a 2-core CPU: batch 64, 11 epochs over all of
 the bench's ~9,600 training windows (1,650 steps), peak learning rate 2e-2 (the paper's 2e-4 needs
-its ~58,000 steps: at 2e-3 a model is still worse than persistence after 450 steps). At the ~89 ms
-a step that 12 models take together on an otherwise idle 2-core CPU, Table II's 5 seeds (5 chunks
-of 12) take about 12 minutes and Fig. 9's 16 seed pairs (2 chunks of 16) about 6. At this budget
+its ~58,000 steps: at 2e-3 a model is still worse than persistence after 450 steps). By the ~89 ms
+a step that 12 models took together at this batch on a 2-core CPU (15-epoch sweeps: 201-210 s per
+chunk of 2,250 steps), Table II's 5 seeds (5 chunks of 12) take about 5 x 1,650 x 89 ms = 12 minutes
+plus compilation and evaluation, and Fig. 9's 16 seed pairs (2 chunks of 16) about 6. At this budget
 not every model beats persistence: seeds whose validation RMSE stays on the plateau of a
 prediction that ignores the state (about 1.2x persistence) from the first epoch do not leave it,
 and lower peak rates (5e-3), a separate eigenvalue rate (0.1x) or ``scale_fu_init`` did not move
