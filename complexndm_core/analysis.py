@@ -196,8 +196,29 @@ def step_response(lam: jax.Array, n_steps: int, mode: str = "auto") -> jax.Array
 
 
 def overshoot(response: jax.Array) -> jax.Array:
-    """``max_t y_t - 1`` of normalised step responses ``(..., L+1, N)``: ``(..., N)``, 0 if none."""
+    """``max_t y_t - 1`` of normalised step responses ``(..., L+1, N)``: ``(..., N)``, 0 if none.
+
+    The peak height against the steady state: for a mode with ``|lambda|`` near 1 it is about
+    ``|lambda|^(pi / theta) |1 - lambda| / (1 - |lambda| cos theta) - 1``, which rises with the phase
+    ``theta`` and then falls again (at ``theta = pi`` the response alternates around its steady state
+    ``1 / (1 + |lambda|)``, so its peak ``y_1`` is only ``1 + |lambda|``). It is not a smoothness
+    measure; :func:`excess_travel` is.
+    """
     return jnp.maximum(jnp.max(response, axis=-2) - 1.0, 0.0)
+
+
+def excess_travel(response: jax.Array) -> jax.Array:
+    """``sum_t |y_t - y_{t-1}| - 1`` of normalised step responses ``(..., L+1, N)``: ``(..., N)``.
+
+    The distance a response travels beyond the direct path from 0 to its steady state 1, in units
+    of that path: 0 for a monotone response, growing with every swing. The increments are
+    ``Re lambda^(t-1)`` normalised (from rest, ``x_t - x_{t-1} = lambda^(t-1)``), so this is the
+    step-response form of the step size ``|x_t - x_{t-1}|`` that the smoothness loss penalises, and
+    it grows with the phase up to its largest value at ``theta = pi`` (unlike :func:`overshoot`,
+    up to small wiggles as whole swings fit the window). Negative only when the
+    response has not yet reached its steady state within the ``L`` steps.
+    """
+    return jnp.sum(jnp.abs(jnp.diff(response, axis=-2)), axis=-2) - 1.0
 
 
 def ring_eigenvalues(key: jax.Array, n_unique: int, r_min: float, r_max: float,

@@ -8,6 +8,7 @@ import pytest
 
 from complexndm_core.analysis import (
     describe_eigenvalues,
+    excess_travel,
     initial_states,
     kolmogorov_sf,
     ks_uniform,
@@ -222,3 +223,37 @@ def test_step_response_overshoot_grows_with_phase(x64):
     np.testing.assert_allclose(np.asarray(yl), expect, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(np.asarray(ys[-1]), 1.0, atol=1e-3)
     assert float(jnp.mean(overshoot(yl))) > 10 * float(jnp.mean(overshoot(ys))) + 1e-3
+
+
+def test_excess_travel_matches_reference_and_analytic(x64):
+    # float64 NumPy reference on a random ring, and the closed form of a negative real mode:
+    # lambda = -r gives y_t = 1 - (-r)^t, so sum_{t=1..L} |y_t - y_{t-1}| = (1 + r)(1 - r^L) / (1 - r).
+    lam = ring_eigenvalues(jax.random.PRNGKey(3), 8, 0.5, 0.99, math.pi, dtype=jnp.float64)
+    y = step_response(lam, 150)
+    ref = np.abs(np.diff(np.asarray(y), axis=0)).sum(0) - 1.0
+    np.testing.assert_allclose(np.asarray(excess_travel(y)), ref, rtol=1e-12)
+    r, n = 0.9, 80
+    got = float(excess_travel(step_response(jnp.asarray([-r + 0j]), n))[0])
+    assert got == pytest.approx((1 + r) * (1 - r ** n) / (1 - r) - 1.0, rel=1e-10)
+    # a real positive mode rises monotonically: no overshoot, no excess travel
+    mono = step_response(jnp.asarray([0.8 + 0j, 0.99 + 0j]), 3000)
+    np.testing.assert_allclose(np.asarray(excess_travel(mono)), 0.0, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(overshoot(mono)), 0.0, atol=1e-12)
+
+
+def test_overshoot_peaks_at_a_middle_phase_excess_travel_keeps_growing(x64):
+    # Why the Phase page's mean overshoot is larger at pi/4 than at pi: the peak height against the
+    # steady state is not monotone in the phase for |lambda| near 1, while the travel grows.
+    theta = np.linspace(0.02, 1.0, 50) * math.pi
+    over = np.asarray(overshoot(step_response(jnp.asarray(0.97 * np.exp(1j * theta)), 400)))
+    peak = int(np.argmax(over))
+    assert 0 < peak < len(theta) // 2 and over[-1] < 0.5 * over[peak]
+    assert over[-1] == pytest.approx(0.97, rel=1e-3)      # theta = pi: y_1 = 1 + |lambda|
+    # over a ring (the page's rings: same magnitudes and phase fractions for every bound)
+    key = jax.random.PRNGKey(0)
+    phis = (0.05, 0.1, 0.25, 0.5, 0.75, 1.0)
+    ys = [step_response(ring_eigenvalues(key, 16, 0.9, 1.0, p * math.pi, dtype=jnp.float64), 200) for p in phis]
+    mean_over = np.array([float(jnp.mean(overshoot(y))) for y in ys])
+    mean_travel = np.array([float(jnp.mean(excess_travel(y))) for y in ys])
+    assert np.all(np.diff(mean_travel) > 0)
+    assert mean_over[-1] < mean_over[1]          # pi overshoots less than pi/10, as the page showed
