@@ -99,6 +99,7 @@ class ProfileRecording:
     training: TrainingLog | None = None   # also log this training log (timeline train_step)
     inputs: str = "normalised"    # "normalised" or "physical" units for inputs/*
     trail_steps: int = 200        # steps of trail the plane view shows behind the time cursor
+    embedded: bool = False        # the compact layout of a viewer embedded in a page (embedded_blueprint)
 
     @property
     def name(self) -> str:
@@ -106,6 +107,8 @@ class ProfileRecording:
         return " · ".join(s for s in (pid, self.label) if s) or "complexNDM profile"
 
     def blueprint(self) -> rrb.Blueprint:
+        if self.embedded:
+            return embedded_blueprint(self.config.n_state, trail_steps=self.trail_steps)
         return profile_blueprint(self.config.n_state, trail_steps=self.trail_steps,
                                  training=self.training is not None, eigenvalues=self.params is not None)
 
@@ -497,6 +500,24 @@ def profile_blueprint(n_state: int, *, trail_steps: int = 200, training: bool = 
     if training:
         main = rrb.Tabs(main, _training_container(TRAIN_STEP))
     return rrb.Blueprint(main, rrb.TimePanel(timeline=STEP), collapse_panels=False)
+
+
+def embedded_blueprint(n_state: int, *, trail_steps: int = 200) -> rrb.Blueprint:
+    """The compact layout of a viewer embedded in a page: three views (the complex plane with its
+    trail, the temperatures, the states' |x_n|), legends off, and every time series showing the whole
+    profile (not a window around the cursor); the time panel collapsed to its timeline bar."""
+    trail = rrb.VisibleTimeRange(STEP, start=rrb.TimeRangeBoundary.cursor_relative(seq=-int(trail_steps)),
+                                 end=rrb.TimeRangeBoundary.cursor_relative())
+    whole = rrb.VisibleTimeRange(STEP, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite())
+    no_legend = rrb.PlotLegend(visible=False)
+    series = [rrb.TimeSeriesView(name="Temperatures (°C): estimate vs measured", origin="temperatures",
+                                 plot_legend=no_legend, time_ranges=whole),
+              rrb.TimeSeriesView(name="States |x_n|", origin="states", contents=[f"states/x{n}/abs" for n in range(n_state)],
+                                 plot_legend=no_legend, time_ranges=whole)]
+    main = rrb.Horizontal(rrb.Spatial2DView(name="Complex plane: hidden states", origin="states/plane",
+                                            time_ranges=trail),
+                          rrb.Vertical(*series), column_shares=[2, 3], name="Profile")
+    return rrb.Blueprint(main, rrb.TimePanel(timeline=STEP, state="collapsed"), collapse_panels=True)
 
 
 def _training_container(timeline: str) -> rrb.Container:

@@ -37,6 +37,12 @@ PAGES = [
      "A run's (or a fresh model's) hidden-state trajectories over a profile in the Rerun viewer: embedded, "
      "sent to your viewer, or downloaded as .rrd."),
     ("speed.py", "Speed", ":material/speed:", "Fig. 10: training step time against estimation length in every recurrence mode, beside the paper's A800 numbers; run a quick benchmark."),
+    ("compare.py", "Compare runs", ":material/compare:",
+     "2 to 8 runs side by side: validation and loss curves, learned eigenvalues on the same axes, test "
+     "metrics, step times and the configuration fields in which they differ."),
+    ("grid.py", "Train a grid", ":material/grid_view:",
+     "Train a grid of initial rings (Table II) and smoothness weights (Fig. 9) over seeds, many models at "
+     "once in the background: live curves, the heatmap filling in cell by cell, Stop keeps what finished."),
     ("paper.py", "Paper experiments", ":material/table_chart:", "Table II (initial ring grid) and Fig. 9 (smoothness ablation) rerun on the bench over seeds, beside the paper's numbers."),
 ]
 

@@ -100,11 +100,19 @@ class BenchSnapshot:
         return min(1.0, self.done / self.total) if self.total else 0.0
 
 
+def quick_folder(root: Path | None = None) -> Path:
+    """A fresh folder for a quick benchmark, ``results/bench/quick-<time>``, where the Speed page's
+    results picker (:func:`bench_results`) finds it afterwards."""
+    base = (root or results_dir()) / "bench"
+    base.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(prefix=f"quick-{time.strftime('%Y%m%d-%H%M%S')}-", dir=base))
+
+
 class BenchJob:
     """One benchmark subprocess and the thread that follows its output. Thread-safe; no Streamlit."""
 
     def __init__(self, out: Path | None = None, argv: list[str] | None = None, budget_s: float = QUICK_BUDGET_S):
-        self.out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="complexndm-bench-"))
+        self.out = Path(out) if out is not None else quick_folder()
         self.argv = list(argv) if argv is not None else bench_argv(self.out, budget_s)
         self._lock = threading.Lock()
         self._state, self._done, self._total, self._last = "running", 0, 0, "starting"

@@ -56,6 +56,8 @@ class PhaseRun:
     response: np.ndarray       # real (L+1, N) normalised real step response from rest
     overshoot: np.ndarray      # real (N,) max_t response - 1
     mean_overshoot: float      # mean of overshoot over the states
+    travel: np.ndarray         # real (N,) excess travel sum_t |response_t - response_{t-1}| - 1
+    mean_travel: float         # mean of travel over the states
 
 
 @dataclass(frozen=True)
@@ -95,11 +97,13 @@ def phase_study(max_phases: tuple[float, ...], n_states: int, r_min: float, r_ma
         steps = analysis.step_sizes(states)
         response = analysis.step_response(lam, n_steps)
         over = analysis.overshoot(response)
+        travel = analysis.excess_travel(response)
         runs.append(PhaseRun(
             max_phase=phi, eig=analysis.describe_eigenvalues(lam, dt_s), states=np.asarray(states),
             steps=np.asarray(steps), mean_step_t=np.asarray(jnp.mean(steps, axis=-1)),
             mean_step=float(jnp.mean(steps)), response=np.asarray(response),
-            overshoot=np.asarray(over), mean_overshoot=float(jnp.mean(over))))
+            overshoot=np.asarray(over), mean_overshoot=float(jnp.mean(over)),
+            travel=np.asarray(travel), mean_travel=float(jnp.mean(travel))))
     return PhaseStudy(n_states=n_states, r_min=r_min, r_max=r_max, n_steps=n_steps, seed=seed,
                       step_input=step_input, x0=np.asarray(x0), runs=tuple(runs))
 

@@ -19,7 +19,11 @@ from plotly.subplots import make_subplots
 COLORS = qualitative.Plotly            # one colour per setting or state
 RING_FILL = "rgba(99, 110, 250, 0.10)"  # the phase wedge inside the ring
 GUIDE = "rgba(120, 120, 120, 0.8)"     # unit circle
-CHART_CONFIG = {"displaylogo": False}  # passed to st.plotly_chart(config=...)
+SLIDE_EXPORT = {"format": "png", "width": 1600, "height": 900, "scale": 2, "filename": "complexndm-figure"}
+# passed to st.plotly_chart(config=...) by every chart: the toolbar's camera saves the chart as a
+# 3200 x 1800 PNG laid out at 1600 x 900 (16:9 slide size). Plotly's toolbar saves one format; SVG
+# would need kaleido (not installed) or a change of "format" here.
+CHART_CONFIG = {"displaylogo": False, "toImageButtonOptions": SLIDE_EXPORT}
 
 def eigen_hover(offset: int = 0) -> str:
     """Hover template of an eigenvalue whose :func:`eigen_customdata` starts at column ``offset``."""
@@ -76,13 +80,15 @@ def add_plane_guides(fig: go.Figure, *, r_min: float | None = None, r_max: float
                              hoverinfo="skip", name="unit circle", showlegend=legend), **where)
 
 
-def _square_axes(fig: go.Figure, extents: Sequence[float]) -> None:
-    """Equal-aspect axes ``[-e, e]`` for subplot i with extent ``extents[i]``."""
+def _square_axes(fig: go.Figure, extents: Sequence[float], cols: int | None = None) -> None:
+    """Equal-aspect axes ``[-e, e]`` for subplot i with extent ``extents[i]`` (``cols`` panels a row:
+    "Im" on the first of each row)."""
+    cols = cols or len(extents)
     for i, extent in enumerate(extents, start=1):
         sfx = "" if i == 1 else str(i)
         fig.layout[f"xaxis{sfx}"].update(range=[-extent, extent], title="Re", zeroline=True,
                                         constrain="domain")
-        fig.layout[f"yaxis{sfx}"].update(range=[-extent, extent], title="Im" if i == 1 else None,
+        fig.layout[f"yaxis{sfx}"].update(range=[-extent, extent], title="Im" if (i - 1) % cols == 0 else None,
                                         zeroline=True, scaleanchor=f"x{sfx}", scaleratio=1)
 
 
@@ -183,8 +189,10 @@ def play_buttons(frame_ms: int, *, y: float) -> list[dict]:
 
 def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: float | None = None,
                   r_max: float | None = None, max_phases: Sequence[float] | None = None, trail: int = 6,
-                  frame_ms: int = 120, height: int = 480) -> go.Figure:
+                  frame_ms: int = 120, height: int = 480, max_cols: int = 3) -> go.Figure:
     """Trajectories in the complex plane, one panel per setting, with a time slider and Play.
+
+    At most ``max_cols`` panels a row (``height`` a row), every panel on the same axes.
 
     Args:
       panels: ``(title, states, eig)``: complex ``(L+1, N)`` states of N eigenvalues described by
@@ -196,29 +204,33 @@ def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: floa
     k = len(panels)
     length = panels[0][1].shape[0] - 1
     n = panels[0][1].shape[1]
-    fig = make_subplots(rows=1, cols=k, subplot_titles=[p[0] for p in panels], horizontal_spacing=0.06)
-    extents = [max(1.1, 1.05 * float(np.nanmax(np.abs(p[1])))) for p in panels]   # each panel its own
+    cols = min(k, max_cols)
+    n_rows = math.ceil(k / cols)
+    fig = make_subplots(rows=n_rows, cols=cols, subplot_titles=[p[0] for p in panels], horizontal_spacing=0.06,
+                        vertical_spacing=0.12 / n_rows)
+    extent = max(max(1.1, 1.05 * float(np.nanmax(np.abs(p[1])))) for p in panels)   # one for all panels
     animated = []   # indices of the tail and head traces of every panel: what the frames update
     for c, (_, states, eig) in enumerate(panels, start=1):
         phi = None if max_phases is None else max_phases[c - 1]
-        add_plane_guides(fig, r_min=r_min, r_max=r_max, max_phase=phi, row=1, col=c, legend=False)
+        at = {"row": (c - 1) // cols + 1, "col": (c - 1) % cols + 1}
+        add_plane_guides(fig, r_min=r_min, r_max=r_max, max_phase=phi, legend=False, **at)
         for i in range(n):
             fig.add_trace(go.Scatter(
                 x=states[:, i].real, y=states[:, i].imag, mode="lines+markers", opacity=0.35,
                 line={"color": COLORS[i % len(COLORS)], "width": 1}, marker={"size": 3},
                 name=f"state {i}", showlegend=False,
                 hovertemplate=f"state {i}, t = %{{pointNumber}}<br>x = %{{x:.3f}} %{{y:+.3f}}i<br>"
-                              + eigen_hover_text(eig, i) + "<extra></extra>"), row=1, col=c)
+                              + eigen_hover_text(eig, i) + "<extra></extra>"), **at)
         tail_x, tail_y = _tails(states, 0, trail)
         fig.add_trace(go.Scatter(x=tail_x, y=tail_y, mode="lines", line={"color": "black", "width": 2},
-                                 hoverinfo="skip", showlegend=False, name="tail"), row=1, col=c)
+                                 hoverinfo="skip", showlegend=False, name="tail"), **at)
         animated.append(len(fig.data) - 1)
         fig.add_trace(go.Scatter(
             x=states[0].real, y=states[0].imag, mode="markers", name="x_t", showlegend=False,
             marker={"size": 10, "color": [COLORS[i % len(COLORS)] for i in range(n)],
                     "line": {"width": 1.5, "color": "black"}},
             customdata=np.concatenate([np.abs(states[0])[:, None], eigen_customdata(eig)], axis=-1),
-            hovertemplate="|x_t| = %{customdata[0]:.3f}<br>" + eigen_hover(1) + "<extra>x_t</extra>"), row=1, col=c)
+            hovertemplate="|x_t| = %{customdata[0]:.3f}<br>" + eigen_hover(1) + "<extra>x_t</extra>"), **at)
         animated.append(len(fig.data) - 1)
 
     frames = []
@@ -234,16 +246,24 @@ def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: floa
 
     anim = {"mode": "immediate", "frame": {"duration": 0, "redraw": False}, "transition": {"duration": 0}}
     fig.update_layout(
-        height=height, margin={"l": 40, "r": 10, "t": 40, "b": 10}, uirevision="spirals",
-        updatemenus=play_buttons(frame_ms, y=-0.08),
-        sliders=[{"active": 0, "x": 0.16, "len": 0.84, "y": -0.08, "yanchor": "top", "pad": {"t": 0},
+        height=height * n_rows, margin={"l": 40, "r": 10, "t": 40, "b": 10}, uirevision="spirals",
+        updatemenus=play_buttons(frame_ms, y=-0.08 / n_rows),
+        sliders=[{"active": 0, "x": 0.16, "len": 0.84, "y": -0.08 / n_rows, "yanchor": "top", "pad": {"t": 0},
                   "currentvalue": {"prefix": "t = ", "visible": True, "xanchor": "left",
                                    "font": {"color": "#444", "size": 13}},
                   "font": {"color": "rgba(0,0,0,0)"}, "ticklen": 2,
                   "steps": [{"label": str(t), "method": "animate", "args": [[str(t)], anim]}
                             for t in range(length + 1)]}])
-    _square_axes(fig, extents)
+    _square_axes(fig, [extent] * k, cols)
+    _hide_unused_axes(fig, k, n_rows * cols)
     return fig
+
+
+def _hide_unused_axes(fig: go.Figure, used: int, cells: int) -> None:
+    """Hide the axes of the empty subplots ``used + 1 .. cells`` of a wrapped grid."""
+    for i in range(used + 1, cells + 1):
+        fig.layout[f"xaxis{i}"].visible = False
+        fig.layout[f"yaxis{i}"].visible = False
 
 
 def _tails(states: np.ndarray, t: int, trail: int) -> tuple[np.ndarray, np.ndarray]:
@@ -257,8 +277,11 @@ def _tails(states: np.ndarray, t: int, trail: int) -> tuple[np.ndarray, np.ndarr
 def line_chart(x: np.ndarray, series: dict[str, np.ndarray], *, title: str, x_title: str, y_title: str,
                points: dict[str, tuple[float, float]] | None = None, log_y: bool = False,
                hover: str = "%{y:.4g}", height: int = 320, colors: Sequence[str] = COLORS,
-               point_colors: Sequence[str] | None = None, uirevision: str | None = None) -> go.Figure:
+               point_colors: Sequence[str] | None = None, uirevision: str | None = None,
+               y_from_zero: bool = False) -> go.Figure:
     """Lines ``series[name]`` over ``x``; ``points`` marks named single points (e.g. chosen settings).
+
+    ``y_from_zero``: the y axis starts at 0 (for sizes, which are never negative).
 
     Lines take ``colors`` in order; points take ``point_colors`` (default: the colours after the lines').
     """
@@ -277,29 +300,38 @@ def line_chart(x: np.ndarray, series: dict[str, np.ndarray], *, title: str, x_ti
                       legend={"orientation": "h", "y": -0.25})
     if log_y:
         fig.update_yaxes(type="log")
+    elif y_from_zero:
+        fig.update_yaxes(rangemode="tozero")
     return fig
 
 
-def response_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, dt_s: float, height: int = 340) -> go.Figure:
-    """Normalised real step responses, one panel per setting and one line per eigenvalue.
+def response_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, dt_s: float, height: int = 340,
+                    max_cols: int = 3) -> go.Figure:
+    """Normalised real step responses, one panel per setting (``max_cols`` a row, one y axis for all)
+    and one line per eigenvalue.
 
     ``panels``: ``(title, response, eig)`` with real ``(L+1, N)`` responses (1 = steady state).
     """
     k = len(panels)
-    fig = make_subplots(rows=1, cols=k, subplot_titles=[p[0] for p in panels], shared_yaxes=True,
-                        horizontal_spacing=0.04)
+    cols = min(k, max_cols)
+    n_rows = math.ceil(k / cols)
+    fig = make_subplots(rows=n_rows, cols=cols, subplot_titles=[p[0] for p in panels], shared_yaxes="all",
+                        horizontal_spacing=0.04, vertical_spacing=0.2 / n_rows)
     for c, (_, resp, eig) in enumerate(panels, start=1):
+        at = {"row": (c - 1) // cols + 1, "col": (c - 1) % cols + 1}
         t = np.arange(resp.shape[0])
         for i in range(resp.shape[1]):
             fig.add_trace(go.Scatter(
                 x=t, y=resp[:, i], mode="lines", line={"color": COLORS[i % len(COLORS)], "width": 1.5},
                 showlegend=False, name=f"state {i}",
-                hovertemplate=f"state {i}, t = %{{x}} ({dt_s:g} s/step)<br>Re x_t / Re x_∞ = %{{y:.3f}}<br>"
-                              + eigen_hover_text(eig, i) + "<extra></extra>"), row=1, col=c)
-        fig.add_hline(y=1.0, line={"color": GUIDE, "dash": "dash", "width": 1}, row=1, col=c)
-        fig.update_xaxes(title_text="step t", row=1, col=c)
-    fig.update_yaxes(title_text="Re x_t / Re x_∞", row=1, col=1)
-    fig.update_layout(height=height, margin={"l": 40, "r": 10, "t": 40, "b": 40}, uirevision="responses")
+                hovertemplate=f"state {i}, t = %{{x}} ({dt_s:g} s/step)<br>Re xₜ / Re x∞ = %{{y:.3f}}<br>"
+                              + eigen_hover_text(eig, i) + "<extra></extra>"), **at)
+        fig.add_hline(y=1.0, line={"color": GUIDE, "dash": "dash", "width": 1}, **at)
+        fig.update_xaxes(title_text="step t", **at)
+        if at["col"] == 1:
+            fig.update_yaxes(title_text="Re xₜ / Re x∞", **at)
+    _hide_unused_axes(fig, k, n_rows * cols)
+    fig.update_layout(height=height * n_rows, margin={"l": 40, "r": 10, "t": 40, "b": 40}, uirevision="responses")
     return fig
 
 
@@ -778,3 +810,126 @@ def ordering_rows(kind: str, orderings: dict) -> pd.DataFrame:
                          f"{k} of {n} seeds; mean difference {d:+.3f} K²" if d is not None else f"{k} of {n} seeds"))
     return pd.DataFrame([{"paper's claim": c, "holds on the bench": ("–" if h is None else "yes" if h else "no"),
                           "detail": d} for c, h, d in rows])
+
+
+# --------------------------------------------------------------------------- Compare runs page
+
+def compare_curves(records, *, height: int = 360) -> go.Figure:
+    """Validation RMSE (K) per epoch and total loss per step (log scale) of several runs, one colour
+    each (``records``: :class:`explorer.compare.RunRecord`)."""
+    fig = make_subplots(rows=1, cols=2, horizontal_spacing=0.08,
+                        subplot_titles=("Validation RMSE (K) after each epoch", "Total loss (log scale)"))
+    for j, rec in enumerate(records):
+        color = COLORS[j % len(COLORS)]
+        fig.add_trace(go.Scatter(x=rec.val_epoch, y=rec.val_rmse_K, mode="lines+markers", name=rec.name,
+                                 legendgroup=rec.name, line={"color": color, "width": 1.8}, marker={"size": 5},
+                                 hovertemplate=f"{rec.name}<br>epoch %{{x}}<br>val RMSE = %{{y:.3f}} K<extra></extra>"),
+                      row=1, col=1)
+        fig.add_trace(go.Scatter(x=rec.loss_step, y=rec.loss, mode="lines", name=rec.name, legendgroup=rec.name,
+                                 showlegend=False, line={"color": color, "width": 1.3},
+                                 hovertemplate=f"{rec.name}<br>step %{{x}}<br>loss = %{{y:.4g}}<extra></extra>"),
+                      row=1, col=2)
+    fig.update_xaxes(title_text="epoch", row=1, col=1)
+    fig.update_yaxes(title_text="K", rangemode="tozero", row=1, col=1)
+    fig.update_xaxes(title_text="training step", row=1, col=2)
+    fig.update_yaxes(type="log", exponentformat="power", row=1, col=2)
+    fig.update_layout(height=height, margin={"l": 50, "r": 10, "t": 60, "b": 40}, uirevision="compare-curves",
+                      legend={"orientation": "h", "y": -0.2})
+    return fig
+
+
+def compare_eigen_figure(records, *, cols: int = 4, height: int = 300) -> go.Figure:
+    """Small multiples of the complex plane, one per run, on the same axes (fitted to every run's
+    initial and learned eigenvalues): each run's initial ring and wedge, initial eigenvalues (open)
+    and learned ones (filled)."""
+    k = len(records)
+    cols = min(cols, k)
+    n_rows = math.ceil(k / cols)
+    fig = make_subplots(rows=n_rows, cols=cols, subplot_titles=[r.name for r in records],
+                        horizontal_spacing=0.05, vertical_spacing=0.15 / n_rows)
+    for c, rec in enumerate(records, start=1):
+        at = {"row": (c - 1) // cols + 1, "col": (c - 1) % cols + 1}
+        cfg = rec.config
+        add_plane_guides(fig, r_min=cfg.r_min, r_max=cfg.r_max, max_phase=cfg.max_phase, legend=False, **at)
+        fig.add_trace(go.Scatter(x=rec.lam_init.real, y=rec.lam_init.imag, mode="markers", name="initial λ",
+                                 legendgroup="init", showlegend=c == 1,
+                                 marker={"symbol": "circle-open", "size": 7, "color": INITIAL},
+                                 hovertemplate="initial λ = %{x:.4f} %{y:+.4f}i<extra></extra>"), **at)
+        fig.add_trace(go.Scatter(x=rec.lam.real, y=rec.lam.imag, mode="markers", name="learned λ",
+                                 legendgroup="learned", showlegend=c == 1,
+                                 marker={"size": 7, "color": COLORS[(c - 1) % len(COLORS)]},
+                                 hovertemplate="learned λ = %{x:.4f} %{y:+.4f}i<extra></extra>"), **at)
+    xr, yr = fit_plane(np.concatenate([np.concatenate([r.lam_init, r.lam]) for r in records]))
+    for i in range(1, k + 1):
+        sfx = "" if i == 1 else str(i)
+        fig.layout[f"xaxis{sfx}"].update(range=xr, title="Re", constrain="domain")
+        fig.layout[f"yaxis{sfx}"].update(range=yr, title="Im" if (i - 1) % cols == 0 else None,
+                                        scaleanchor=f"x{sfx}", scaleratio=1)
+    _hide_unused_axes(fig, k, n_rows * cols)
+    fig.update_layout(height=height * n_rows + 60, margin={"l": 40, "r": 10, "t": 40, "b": 40},
+                      uirevision="compare-eigs", legend={"orientation": "h", "y": -0.08})
+    return fig
+
+
+# --------------------------------------------------------------------------- Train a grid page
+
+def grid_live_curves(loss_step: np.ndarray | None, loss: np.ndarray | None, val: np.ndarray | None,
+                     labels: Sequence[str], *, height: int = 340) -> go.Figure:
+    """The chunk in progress, one colour per model: total loss per step ``loss (S, K)`` at
+    ``loss_step (S,)`` (log scale) and validation RMSE (K) per epoch ``val (E, K)``."""
+    fig = make_subplots(rows=1, cols=2, horizontal_spacing=0.08,
+                        subplot_titles=("Total loss (log scale)", "Validation RMSE (K) after each epoch"))
+    for k, name in enumerate(labels):
+        color = COLORS[k % len(COLORS)]
+        if loss is not None and k < loss.shape[1]:
+            fig.add_trace(go.Scatter(x=loss_step, y=loss[:, k], mode="lines", name=name, legendgroup=name,
+                                     line={"color": color, "width": 1.3},
+                                     hovertemplate=f"{name}<br>step %{{x}}<br>loss = %{{y:.4g}}<extra></extra>"),
+                          row=1, col=1)
+        if val is not None and k < val.shape[1]:
+            fig.add_trace(go.Scatter(x=np.arange(1, val.shape[0] + 1), y=val[:, k], mode="lines+markers", name=name,
+                                     legendgroup=name, showlegend=loss is None, line={"color": color, "width": 1.6},
+                                     hovertemplate=f"{name}<br>epoch %{{x}}<br>val RMSE = %{{y:.3f}} K<extra></extra>"),
+                          row=1, col=2)
+    fig.update_xaxes(title_text="training step", row=1, col=1)
+    fig.update_yaxes(type="log", exponentformat="power", row=1, col=1)
+    fig.update_xaxes(title_text="epoch", rangemode="tozero", row=1, col=2)
+    fig.update_yaxes(title_text="K", rangemode="tozero", row=1, col=2)
+    fig.update_layout(height=height, margin={"l": 50, "r": 10, "t": 60, "b": 40}, uirevision="grid-live",
+                      legend={"orientation": "h", "y": -0.22})
+    return fig
+
+
+# --------------------------------------------------------------------------- Speed page
+
+def time_ticks(low_ms: float, high_ms: float) -> tuple[list[float], list[str]]:
+    """Ticks for a log axis of milliseconds: 1, 2, 5 per decade over ``[low_ms, high_ms]``, labelled
+    with their unit (``"500 ms"``, ``"2 s"``, ``"1 min"``)."""
+    if not (low_ms > 0 and high_ms >= low_ms):
+        return [], []
+    vals = [m * 10.0 ** e for e in range(math.floor(math.log10(low_ms)), math.ceil(math.log10(high_ms)) + 1)
+            for m in (1, 2, 5)]
+    vals = [v for v in vals if low_ms <= v <= high_ms]
+
+    def label(v: float) -> str:
+        if v >= 60_000:
+            return f"{v / 60_000:g} min"
+        if v >= 1000:
+            return f"{v / 1000:g} s"
+        return f"{v:g} ms"
+
+    return vals, [label(v) for v in vals]
+
+
+def readable_time_axis(fig: go.Figure) -> go.Figure:
+    """Give a figure's log y axis of milliseconds the ticks of :func:`time_ticks` (over its range,
+    or its data when it has none)."""
+    rng = fig.layout.yaxis.range
+    if rng:
+        low, high = 10 ** rng[0], 10 ** rng[1]
+    else:
+        ys = [y for tr in fig.data for y in (tr.y or ()) if y and y > 0]
+        low, high = (min(ys), max(ys)) if ys else (1.0, 1.0)
+    vals, text = time_ticks(low, high)
+    fig.update_yaxes(tickvals=vals, ticktext=text, title="training step (median)")
+    return fig

@@ -7,7 +7,7 @@ from pathlib import Path
 import streamlit as st
 
 from complexndm_core import runs
-from explorer import compute, jobs
+from explorer import compute, grid_jobs, jobs, state
 
 RUN_PARAM = "run"                  # URL query parameter naming the current run
 CURRENT_KEY = "explorer_run"       # session state: the run the run pages show (a folder name)
@@ -19,6 +19,12 @@ CHECKPOINTS = {"best": "best validation RMSE", "last": "last good step", "init":
 def job_registry() -> jobs.JobRegistry:
     """The training jobs of this server process, shared by every session."""
     return jobs.JobRegistry()
+
+
+@st.cache_resource(show_spinner=False)
+def grid_registry() -> grid_jobs.GridRegistry:
+    """The grid jobs of this server process, shared by every session."""
+    return grid_jobs.GridRegistry()
 
 
 @st.cache_resource(show_spinner=False)
@@ -96,7 +102,16 @@ def pick_run_checkpoint_profile(prefix: str):
     which = pick_checkpoint(run, f"{prefix}_which", container=top[1])
     config = run.config()
     pid = pick_profile(config, compute.profile_ids(run.data_info()), f"{prefix}_profile", container=top[2])
+    compare_link()
     return run, which, config, pid
+
+
+def compare_link() -> None:
+    """A link to the Compare runs page, which opens with the current run selected (nothing when the
+    page runs outside the app's navigation)."""
+    page = next((p for p in state.pages() if p.title == "Compare runs"), None)
+    if page is not None:
+        st.page_link(page, label="Compare this run with others", icon=":material/compare:")
 
 
 def pick_checkpoint(run: runs.Run, key: str, container=None) -> str:

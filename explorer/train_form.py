@@ -13,6 +13,7 @@ from complexndm_core.recurrence import MODES, resolve_mode
 from explorer import jobs, state
 
 PRESET_KEY = "train_preset"
+CUSTOM = "Custom"                 # the preset label when the fields match no preset
 SOURCE_KEY = "train_source"
 SOURCES = ("Built-in bench", "CSV path", "Upload a CSV")
 BENCH_KEYS = {"bench_seed": "train_bench_seed", "bench_hours": "train_bench_hours"}
@@ -33,6 +34,21 @@ GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
 FIXED = {"n_inputs": "fixed by the data: 10 inputs per step", "n_targets": "fixed by the data: 4 temperatures"}
 LR_FIELDS = ("init_lr", "peak_lr", "end_lr", "weight_decay")
 PROFILE_FIELDS = ("val_profiles", "test_profiles")
+# The form's labels: words with units (the config name leads the help).
+LABELS = {
+    "n_state": "Hidden states", "prediction_length": "Past samples fed to f0 (steps)",
+    "estimation_length": "Window length L (steps)", "hidden_size": "Neurons per hidden layer",
+    "hidden_layers": "Hidden layers", "n_inputs": "Inputs per step", "n_targets": "Temperatures estimated",
+    "r_min": "Ring inner radius |λ| min", "r_max": "Ring outer radius |λ| max", "max_phase": "Phase bound Φ (× π)",
+    "scale_fu_init": "Scale fu's start per state", "smooth_q": "Smoothness weight Q",
+    "batch_size": "Batch size (windows)", "epochs": "Epochs", "init_lr": "Start learning rate",
+    "peak_lr": "Peak learning rate", "end_lr": "End learning rate", "warmup_frac": "Warm-up (fraction of steps)",
+    "weight_decay": "Weight decay", "eigen_lr_scale": "Eigenvalue learning-rate factor",
+    "num_samples": "Training windows (0 = all)", "downsample": "Downsampling factor",
+    "sample_period_s": "Raw sample period (s)", "val_profiles": "Validation profiles (ids)",
+    "test_profiles": "Test profiles (ids)", "seed": "Seed", "mode": "Recurrence mode",
+    "snapshot_every": "Eigenvalue snapshot every (steps)",
+}
 MODE_TEXT = {"auto": "auto (the fastest mode on this device)", "parallel": "parallel (associative scan)",
              "serial": "serial (lax.scan)", "fused": "fused (encoder, scan, read-out and losses in one scan)"}
 
@@ -83,33 +99,88 @@ def set_defaults() -> None:
                         **preset_values(jobs.DEFAULT_PRESET)})
 
 
+def matching_preset() -> str:
+    """The preset whose values every field holds now, or ``CUSTOM``: what the preset label shows."""
+    ss = st.session_state
+    for name in jobs.PRESETS:
+        if all(ss.get(k) == v for k, v in preset_values(name).items()):
+            return name
+    return CUSTOM
+
+
+def sync_preset() -> None:
+    """Make the preset label match the fields (call before the selector is drawn): after an edit, or
+    after leaving the page and coming back, it reads the matching preset or ``CUSTOM``."""
+    st.session_state[PRESET_KEY] = matching_preset()
+
+
 def on_preset() -> None:
-    state.apply(preset_values(st.session_state[PRESET_KEY]))
+    name = st.session_state[PRESET_KEY]
+    if name in jobs.PRESETS:
+        state.apply(preset_values(name))
+
+
+STEP_FIELDS = ("batch_size", "estimation_length", "prediction_length", "n_state", "hidden_size", "hidden_layers")
+
+
+def measured_step_ms(config: Config, runs_root, bench: list) -> tuple[float, str] | None:
+    """A measured training step time for ``config``'s shape on this machine and where it comes from:
+    the newest finished run under ``runs_root`` with the same ``STEP_FIELDS`` and mode, else the Speed
+    benchmark (``bench``: ``bench_jobs.bench_results()``) at the same batch, length and resolved mode."""
+    from complexndm_core import runs
+
+    mode = resolve_mode(config.mode, config.estimation_length)
+    for run in runs.list_runs(runs_root):
+        summary = run.summary()
+        if not summary or not summary.get("step_ms") or summary.get("mode") != mode:
+            continue
+        try:
+            other = run.config()
+        except runs.CheckpointError:
+            continue
+        if all(getattr(other, f) == getattr(config, f) for f in STEP_FIELDS):
+            return float(summary["step_ms"]), f"run {run.path.name}"
+    for path, res in bench:
+        if res.get("batch_size") != config.batch_size or res.get("model", {}).get("n_state") != config.n_state:
+            continue
+        for r in res["results"]:
+            if r.get("length") == config.estimation_length and r.get("mode") == mode and r.get("step_ms"):
+                return float(r["step_ms"]), f"the speed benchmark {path.name}"
+    return None
+
+
+def expected_duration(config: Config, n_train: int, step_ms: float) -> float:
+    """Seconds of training for ``config`` on ``n_train`` windows at ``step_ms`` per step."""
+    from complexndm_core.train import epoch_plan
+
+    _, _, total = epoch_plan(n_train, config.batch_size, config.epochs)
+    return total * step_ms / 1000.0
 
 
 def field_widget(name: str, default: Any, helps: dict[str, str], disabled: bool) -> None:
     k = key(name)
-    help_text = helps.get(name, "")
+    help_text = f"`{name}`: {helps.get(name, '')}"
+    label = LABELS.get(name, name)
     common = {"key": k, "help": help_text, "disabled": disabled or name in FIXED, "persist_state": "session"}
     if name in FIXED:
         common["help"] = f"{help_text} ({FIXED[name]})"
     if name == "mode":
-        st.selectbox(name, MODES, format_func=lambda m: MODE_TEXT.get(m, m), **common)
+        st.selectbox(label, MODES, format_func=lambda m: MODE_TEXT.get(m, m), **common)
     elif name in PROFILE_FIELDS:
-        st.text_input(name, **common)
+        st.text_input(label, **common)
     elif name == "max_phase":
-        st.number_input("max_phase Φ (× π)", min_value=0.0, max_value=2.0, step=0.05, format="%.4f", **common)
+        st.number_input(label, min_value=0.0, max_value=2.0, step=0.05, format="%.4f", **common)
     elif name in LR_FIELDS:
-        st.number_input(name, min_value=0.0, step=1e-5 if name != "weight_decay" else 1e-5, format="%.2e", **common)
+        st.number_input(label, min_value=0.0, step=1e-5 if name != "weight_decay" else 1e-5, format="%.2e", **common)
     elif isinstance(default, bool):
-        st.toggle(name, **common)
+        st.toggle(label, **common)
     elif isinstance(default, int):
         lo = 0 if name in ("num_samples", "seed") else (2 if name == "n_state" else 1)
-        st.number_input(name, min_value=lo, step=2 if name == "n_state" else 1, **common)
+        st.number_input(label, min_value=lo, step=2 if name == "n_state" else 1, **common)
     elif isinstance(default, float):
-        st.number_input(name, min_value=0.0, step=0.05 if default < 10 else 1.0, format="%.4g", **common)
+        st.number_input(label, min_value=0.0, step=0.05 if default < 10 else 1.0, format="%.4g", **common)
     else:
-        st.text_input(name, **common)
+        st.text_input(label, **common)
 
 
 def form_fields(disabled: bool) -> None:
@@ -149,6 +220,31 @@ def mode_caption() -> str:
     except ValueError:
         return ""
     return f"mode **{mode}** runs as **{concrete}** here (L = {L})" if mode == "auto" else f"mode **{mode}**"
+
+
+def duration_caption(runs_root) -> None:
+    """The expected training time of the fields' config, from a measured step time (a caption)."""
+    from explorer import bench_jobs
+
+    try:
+        config = config_from_state()
+    except ValueError:
+        return
+    found = measured_step_ms(config, runs_root, bench_jobs.bench_results())
+    if found is None:
+        st.caption("Expected duration: no step time measured here yet for this batch size, length and model "
+                   "size (train once, or run the Speed page's benchmark).")
+        return
+    step_ms, source = found
+    if config.num_samples > 0:
+        secs = expected_duration(config, config.num_samples, step_ms)
+        hours = f"{secs / 3600:.1f} h" if secs >= 5400 else f"{secs / 60:.0f} min" if secs >= 90 else f"{secs:.0f} s"
+        st.caption(f"Expected duration: about **{hours}** of training ({config.epochs} epochs of at most "
+                   f"{config.num_samples:,} windows in batches of {config.batch_size} at {step_ms:.0f} ms a step, "
+                   f"measured by {source}), plus the compile and the evaluations.")
+    else:
+        st.caption(f"Expected duration: {step_ms:.0f} ms a step (measured by {source}) × {config.epochs} epochs of "
+                   f"(training windows / {config.batch_size}) steps, plus the compile and the evaluations.")
 
 
 # --------------------------------------------------------------------------- the data source

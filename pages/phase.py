@@ -64,25 +64,35 @@ with left:
     t = list(range(1, study.runs[0].steps.shape[0] + 1))
     st.plotly_chart(plots.line_chart(
         t, {lab: run.mean_step_t for lab, run in zip(labels, study.runs)},
-        title="Step size |x_t - x_{t-1}| (mean over states)", x_title="step t", y_title="|x_t - x_{t-1}|",
-        uirevision="steps"), key="phase_steps_chart", config=plots.CHART_CONFIG)
+        title="Step size |xₜ − xₜ₋₁| (mean over states)", x_title="step t", y_title="|xₜ − xₜ₋₁|",
+        uirevision="steps", y_from_zero=True), key="phase_steps_chart", config=plots.CHART_CONFIG)
 with right:
     grid, means = compute.step_curve(**study.curve_settings())     # the shown study's (valid) settings
     st.plotly_chart(plots.line_chart(
         grid, {"mean step size": means},
         points={lab: (run.max_phase / math.pi, run.mean_step) for lab, run in zip(labels, study.runs)},
-        title="Mean step size against the phase bound", x_title="Φ / π", y_title="mean |x_t - x_{t-1}|",
-        colors=[plots.GUIDE], point_colors=plots.COLORS, uirevision="curve"),
+        title="Mean step size against the phase bound", x_title="Φ / π", y_title="mean |xₜ − xₜ₋₁|",
+        colors=[plots.GUIDE], point_colors=plots.COLORS, uirevision="curve", y_from_zero=True),
         key="phase_curve_chart", config=plots.CHART_CONFIG)
 
 if responses:
     st.subheader("Step responses of the real part")
     st.markdown(r"From rest ($x_0 = 0$) with $u_t = 1$: $\mathrm{Re}\, x_t$ normalised by its steady state "
-                r"$\mathrm{Re}\, 1/(1-\lambda)$. The ringing frequency grows with the phase; the overshoot "
-                r"grows with the phase against the damping $\nu = -\ln|\lambda|$, so modes with $|\lambda|$ "
-                r"close to 1 overshoot even at a small phase (try $r_{max} = 0.9$).")
+                r"$\mathrm{Re}\, 1/(1-\lambda)$. The ringing frequency grows with the phase. **Excess travel** "
+                r"$\sum_t |y_t - y_{t-1}| - 1$ is how far a response swings beyond the direct path to its steady "
+                r"state (0 for a monotone rise): the step-response form of the step size, and it grows with "
+                r"$\Phi$ like the step size above.")
     st.plotly_chart(plots.response_figure([(lab, run.response, run.eig) for lab, run in zip(labels, study.runs)],
                                           dt_s=state.dt_s()), key="phase_responses_chart", config=plots.CHART_CONFIG)
     for col, lab, run in zip(st.columns(len(study.runs)), labels, study.runs):
-        col.metric(f"Mean overshoot, {lab}", f"{100 * run.mean_overshoot:.1f} %",
+        col.metric(f"Mean excess travel, {lab}", f"{100 * run.mean_travel:.0f} %",
+                   help="sum_t |y_t - y_(t-1)| - 1 of the normalised response, averaged over the states")
+        col.metric(f"Mean overshoot, {lab}", f"{100 * run.mean_overshoot:.0f} %",
                    help="max_t Re x_t / Re x_∞ - 1, averaged over the states")
+    st.caption(
+        "Why the overshoot can be smaller at a large Φ: it is the peak height against the steady state, not a "
+        "measure of smoothness. For |λ| near 1 it rises with the phase and then falls again: at θ = π the "
+        "response alternates around a steady state of 1/(1 + |λ|) ≈ ½, so its highest point, y₁, is only "
+        "1 + |λ| (an overshoot under 100 %), however much it jumps. The mean is also dominated by the modes "
+        "with |λ| closest to 1. The excess travel counts every swing, and it is the one that follows the "
+        "smoothness the loss rewards.")

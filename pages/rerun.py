@@ -1,4 +1,6 @@
 """Rerun: a run's (or a fresh model's) hidden-state trajectories over a profile in the Rerun viewer."""
+import dataclasses
+
 import streamlit as st
 
 from complexndm_core import rerun_stream as rs
@@ -25,6 +27,7 @@ if source == RUN:
     if run is None:
         st.stop()
     which = runs_ui.pick_checkpoint(run, "rr_which", container=c[2])
+    runs_ui.compare_link()
 else:
     seed = int(c[1].number_input("Seed of the initialisation", min_value=0, max_value=2 ** 31 - 1, step=1,
                                  key="rr_seed", persist_state="session"))
@@ -69,12 +72,15 @@ with embed:
                           "running across reruns (the three most recent recordings are kept).")
     if show:
         try:
-            url = runs_ui.viewer_registry().serve(key, lambda: content)
+            url = runs_ui.viewer_registry().serve(key + "|embedded", lambda: dataclasses.replace(content, embedded=True))
         except (OSError, RuntimeError) as err:
             st.error(f"The embedded viewer did not start: {err}", icon=":material/error:")
         else:
-            st.iframe(url, height=760)
-            st.caption(f"Viewer: {url} (open it in a tab of its own for more room). It needs WebGL in the browser.")
+            st.link_button("Open the viewer in a new tab", url, icon=":material/open_in_new:", key="rr_open_tab",
+                           help="The same recording with room to spare; the embedded view below shows three "
+                                "views, without legends, over the whole profile.")
+            st.iframe(url, height=900)
+            st.caption("It needs WebGL in the browser. Download the .rrd for the full layout of every view.")
     else:
         st.caption("The viewer is served from this machine on 127.0.0.1, so it works where the browser runs "
                    "on the same machine as the explorer.")

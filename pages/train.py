@@ -35,11 +35,14 @@ def _device() -> dict:
 
 st.subheader("New run")
 top = st.columns([2, 3])
-top[0].selectbox("Preset", list(jobs.PRESETS), key=tf.PRESET_KEY, on_change=tf.on_preset, disabled=running,
+tf.sync_preset()
+top[0].selectbox("Preset", list(jobs.PRESETS) + [tf.CUSTOM], key=tf.PRESET_KEY, on_change=tf.on_preset,
+                 disabled=running,
                  help="Loads every field below. Quick: CPU-sized (it also turns on scale_fu_init); "
                       "Tiny: for tests and a first look.")
 dev = _device()
 top[1].markdown(f"Device: **{dev['name']}** ({dev['platform']}, {dev['count']} device(s)); {tf.mode_caption()}.")
+tf.duration_caption(runs_ui.runs_dir())
 source, problem, upload = tf.data_source(disabled=running)
 with st.form("train_form", border=False):
     tf.form_fields(disabled=running)

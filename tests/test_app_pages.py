@@ -248,13 +248,33 @@ def test_phase_step_input_and_responses():
     _healthy(at)
     resp = _chart(at, "phase_responses_chart")
     assert _panels(resp) == 2
-    assert len(at.metric) == 2
-    # A damped ring (theta large against nu = -ln|lambda|): overshoot grows with the phase bound.
+    assert len(at.metric) == 4
+    value = {m.label: float(m.value.rstrip(" %")) for m in at.metric}
+    # the page's default ring [0.9, 1]: the travel grows with the phase bound, the peak overshoot does not
+    assert value["Mean excess travel, Φ = π"] > value["Mean excess travel, Φ = π/10"]
+    assert value["Mean overshoot, Φ = π"] < value["Mean overshoot, Φ = π/10"]
+    assert "not a measure of smoothness" in " ".join(c.value for c in at.caption)
+    # A damped ring (theta large against nu = -ln|lambda|): both grow with the phase bound.
     at.number_input(key="phase_r_min").set_value(0.5).run()
     at.number_input(key="phase_r_max").set_value(0.9).run()
     _healthy(at)
-    big, small = (float(m.value.rstrip(" %")) for m in at.metric)   # Phi = pi, then pi/10
-    assert big > small
+    value = {m.label: float(m.value.rstrip(" %")) for m in at.metric}
+    assert value["Mean overshoot, Φ = π"] > value["Mean overshoot, Φ = π/10"]
+    assert value["Mean excess travel, Φ = π"] > value["Mean excess travel, Φ = π/10"]
+
+
+def test_phase_many_bounds_wrap_into_rows_on_shared_axes():
+    at = _app("phase.py")
+    at.multiselect(key="phase_phis").set_value([1.0, 0.75, 0.5, 0.25, 0.1]).run()
+    _healthy(at)
+    fig = _chart(at, "phase_spirals")
+    layout = fig["layout"]
+    shown = [k for k in layout if k.startswith("xaxis") and layout[k].get("visible", True)]
+    assert len(shown) == 5                                    # the sixth cell of the 2 x 3 grid is hidden
+    ranges = {tuple(layout[k]["range"]) for k in shown}
+    assert len(ranges) == 1                                   # one extent for every panel
+    rows = {round(layout[k]["domain"][0], 3) for k in layout if k.startswith("yaxis")}
+    assert len(rows) == 2                                     # 3 + 2 panels
 
 
 def test_phase_invalid_ring_shows_error():
