@@ -29,11 +29,14 @@ from complexndm_core.config import Config
 
 KIND = "grid"
 TERMINAL = ("finished", "stopped", "failed")
-# Measured on the 2-core CPU this project develops on (shared, loaded): Table II's three phases on the
-# [0.9, 1] ring, 3 seeds, budget "default", Q = 0.1: 9 models in 3 chunks of 3 (one per seed), the
-# estimate's fallback when no grid has finished here yet (MEASURED_TEXT is what the page states).
-MEASURED = {"models": 9, "chunks": 3, "steps": 2250, "wall_s": None}
-MEASURED_TEXT = ""
+# Measured on this project's 2-core CPU (shared with other work: load average 10 to 13), 2026-12-16:
+# Table II's three phases on the [0.9, 1] ring, 3 seeds, budget "default", Q = 0.1: 9 models in 3
+# chunks of 3 (one per seed), 2,250 steps each; the chunks took 353, 437 and 537 s, 1,330 s in all
+# with the data. The estimate's fallback until a grid finishes on the machine that runs the app.
+MEASURED = {"models": 9, "chunks": 3, "steps": 2250, "wall_s": 1327.0}
+MEASURED_TEXT = ("Measured: Table II's three phases on the [0.9, 1] ring with 3 seeds (9 models, Q = 0.1, budget "
+                 "default) took 22 min on this project's 2-core CPU while other work shared it (chunks of 353, "
+                 "437 and 537 s); expect less on an idle laptop.")
 
 
 @dataclass(frozen=True)

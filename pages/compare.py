@@ -61,6 +61,6 @@ st.caption("Test metrics of each run's best checkpoint (Table III). Step time: t
 st.subheader("Configuration fields that differ")
 table = compare.config_table(chosen, [r.config for r in records])
 if table:
-    st.dataframe(table, hide_index=True, key="compare_config")
+    st.table(table, border="horizontal", hide_index=True)
 else:
     st.info("These runs have the same configuration: they differ only in data or in chance.", icon=":material/info:")

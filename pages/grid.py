@@ -79,7 +79,9 @@ est = (f"about {eta / 60:.0f} min" if eta and eta >= 90 else f"about {eta:.0f} s
 st.markdown(f"**{n_models} models** ({len(cells)} cells × {int(seeds)} seeds, {int(seeds)} chunks of {len(cells)}), "
             f"**{steps:,} steps each**; expected time: **{est}**"
             + (f" (from grid {reference['folder']} on this machine)" if measured is reference and reference else "")
-            + ".")
+            + (f"; scaled from chunks of {measured['models'] // measured['chunks']} models, and a larger chunk costs "
+               "less per model, so this overestimates" if measured and len(cells) > measured["models"] // measured["chunks"]
+               else "") + ".")
 if grid_jobs.MEASURED_TEXT:
     st.caption(grid_jobs.MEASURED_TEXT)
 
@@ -110,7 +112,7 @@ def draw(snap: grid_jobs.GridSnapshot) -> None:
     n_seeds = len({m["seed"] for m in snap.models})
     for q, grid in snap.grids.items():
         st.markdown(f"**Test RMSE (K) by initial ring, Q = {q}**")
-        st.plotly_chart(plots.table2_heatmaps(grid, paper, n_seeds=n_seeds), key=f"grid_heatmap_{q}",
+        st.plotly_chart(plots.table2_heatmaps(grid, paper, n_seeds=n_seeds), key=f"grid_heatmap_{q.replace('.', '_')}",
                         config=plots.CHART_CONFIG)
     if snap.models:
         st.caption("Mean ± sample standard deviation over the finished seeds; the paper's Table II used Q = 0.1 "

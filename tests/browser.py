@@ -43,8 +43,11 @@ PAGES: list[tuple[str, str | None]] = [
     ("Predictions", ".st-key-pred_chart"),
     ("Rerun", None),
     ("Speed", ".st-key-speed_chart"),
+    ("Compare runs", ".st-key-compare_curves"),
+    ("Train a grid", None),
     ("Paper experiments", ".st-key-paper_table2"),
 ]
+VIEWPORT = {"width": 1600, "height": 1000}     # the screenshots' width (and the least height)
 RUNS = OUTPUT / "runs"      # the server's runs folder (COMPLEXNDM_RUNS_DIR), emptied and seeded per session
 
 
@@ -77,8 +80,9 @@ def _wait_healthy(url: str, proc: subprocess.Popen, log: Path) -> None:
 
 @pytest.fixture(scope="session")
 def browser_runs() -> Path:
-    """The app server's runs folder, emptied and holding one tiny run trained by the core (so the run
-    pages have something to show before a test trains its own)."""
+    """The app server's runs folder, emptied and holding two tiny runs trained by the core (so the run
+    pages and Compare runs have something to show before a test trains its own); the second differs
+    from the first in ``seed`` and ``smooth_q`` only."""
     from complexndm_core.config import Config
     from complexndm_core.experiment import data_info_for, prepare_data
     from complexndm_core.train import train
@@ -88,7 +92,9 @@ def browser_runs() -> Path:
     cfg = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
                  snapshot_every=2)
     info = data_info_for("synthetic", 0, 12.0)
-    train(cfg, prepare_data(cfg, info), run_dir=RUNS / "seeded-tiny", progress=False, data_info=info)
+    data = prepare_data(cfg, info)
+    train(cfg.replace(seed=1, smooth_q=0.0), data, run_dir=RUNS / "seeded-tiny-b", progress=False, data_info=info)
+    train(cfg, data, run_dir=RUNS / "seeded-tiny", progress=False, data_info=info)
     return RUNS
 
 
@@ -143,7 +149,7 @@ def chromium():
 @pytest.fixture
 def browser_page(chromium, app_server):
     """A fresh page with the app loaded and the home page rendered."""
-    context = chromium.new_context(viewport={"width": 1440, "height": 1000})
+    context = chromium.new_context(viewport=VIEWPORT, accept_downloads=True)
     context.set_default_timeout(RENDER_TIMEOUT_MS)
     page = context.new_page()
     page.goto(app_server, wait_until="domcontentloaded")

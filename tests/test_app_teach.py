@@ -41,7 +41,7 @@ def test_differing_fields_names_exactly_the_fields_that_differ():
     assert compare.differing_fields([a, a]) == []
     assert compare.differing_fields([a, b]) == ["smooth_q", "seed"]      # in Config's field order
     assert set(compare.differing_fields([a, b, c])) == {"seed", "smooth_q", "max_phase"}
-    rows = compare.config_table(["A", "C"], [a, c])
+    rows = compare.config_table(["A", "C"], [a, a.replace(max_phase=0.5 * math.pi)])
     assert [r["field"] for r in rows] == ["max_phase"]
     assert rows[0]["C"] == "0.5π" and rows[0]["A"] == f"{a.max_phase / math.pi:g}π"
 
@@ -142,15 +142,14 @@ def test_grid_page_trains_a_grid_then_compare_opens_its_models(tmp_path, monkeyp
             break
     text = at.get("progress")[0].proto.text
     assert text.startswith("finished"), text
-    heat = _chart(at, "grid_heatmap_0.1")
+    heat = _chart(at, "grid_heatmap_0_1")
     z = np.asarray(heat["data"][0]["z"], dtype=float)
     assert np.isfinite(z[0, 3]) and np.isnan(z[1:]).all() and np.isnan(z[0, :3]).all()
     at.button(key="grid_compare").click().run()
     _healthy(at)
     picked = at.multiselect(key=compare.PICK_KEY).value
     assert len(picked) == 2 and all(p.startswith("grid-") for p in picked)
-    cfg = at.dataframe[-1].value
-    assert list(cfg["field"]) == ["seed"]
+    assert list(at.table[0].value["field"]) == ["seed"]
     assert len(at.dataframe[0].value) == 2                           # one metrics row per run
     eig = _chart(at, "compare_eigs")
     assert sum(1 for k in eig["layout"] if k.startswith("xaxis")) == 2
@@ -178,7 +177,7 @@ def test_compare_page_starts_with_the_current_run(two_runs, monkeypatch):
     _healthy(at)
     assert at.multiselect(key=compare.PICK_KEY).value[0] == "a"
     assert set(at.multiselect(key=compare.PICK_KEY).value) == {"a", "b"}
-    assert list(at.dataframe[-1].value["field"]) == ["smooth_q", "seed"]
+    assert list(at.table[0].value["field"]) == ["smooth_q", "seed"]
     curves = _chart(at, "compare_curves")
     assert {t["name"] for t in curves["data"]} == {"a", "b"}
     at.multiselect(key=compare.PICK_KEY).set_value(["a"]).run()
