@@ -121,7 +121,19 @@ def ring_figure(ring, *, title: str | None = None, uirevision: str | None = None
     size = 7 if ring.n_unique <= 128 else 5
     add_eigenvalues(fig, ring.unique, name="λ (sampled)", symbol="circle", size=size)
     add_eigenvalues(fig, ring.conj, name="conj(λ)", symbol="circle-open", color=COLORS[1], size=size)
+    fit_ring(fig, ring.r_min, ring.r_max, ring.max_phase)
     return fig
+
+
+def fit_ring(fig: go.Figure, r_min: float, r_max: float, max_phase: float, *, most: float = 0.75) -> None:
+    """Zoom a one-panel plane onto the ring's wedge ``r_min <= |z| <= r_max, |theta| <= max_phase``
+    when it fills less than ``most`` of the full plane's width (Table IV's thin wedge at 1 + 0i)."""
+    a = np.linspace(-min(max_phase, math.pi), min(max_phase, math.pi), 61)
+    wedge = np.concatenate([r * np.exp(1j * a) for r in (r_min, r_max)])
+    xr, yr = fit_plane(wedge, pad=0.15)
+    if xr[1] - xr[0] < most * 2.2:
+        fig.update_xaxes(range=xr)
+        fig.update_yaxes(range=yr)
 
 
 # --------------------------------------------------------------------------- densities
@@ -374,6 +386,7 @@ def _plane(points: np.ndarray, *, config: dict | None, title: str | None, height
         xr, yr = fit_plane(points)
         fig.update_xaxes(range=xr)
         fig.update_yaxes(range=yr)
+    fig.update_layout(legend={"orientation": "h", "y": -0.2}, margin={"b": 70})   # below the "Re" title
     return fig
 
 
@@ -398,14 +411,14 @@ def selected_index(selection) -> int | None:
 
 # --------------------------------------------------------------------------- Train page
 
-def training_curves(steps: dict, val: dict, *, height: int = 330, uirevision: str = "train-curves") -> go.Figure:
+def training_curves(steps: dict, val: dict, *, height: int = 400, uirevision: str = "train-curves") -> go.Figure:
     """Loss curves of a run: the total loss, the inference loss and the smoothness term (log scale),
     the learning rate, and the validation RMSE in K after each epoch.
 
     ``steps``: numpy columns ``step``, ``loss``, ``l_inf``, ``l_smth``, ``lr`` (already thinned);
     ``val``: ``epoch``, ``step``, ``val_rmse_K``.
     """
-    fig = make_subplots(rows=1, cols=3, horizontal_spacing=0.07,
+    fig = make_subplots(rows=1, cols=3, horizontal_spacing=0.08, column_widths=[0.42, 0.26, 0.32],
                         subplot_titles=("Loss (total, inference, smoothness)", "Learning rate",
                                         "Validation RMSE (K)"))
     x = steps.get("step", np.zeros(0))
@@ -426,7 +439,8 @@ def training_curves(steps: dict, val: dict, *, height: int = 330, uirevision: st
     fig.update_xaxes(title_text="training step", row=1, col=1)
     fig.update_xaxes(title_text="training step", row=1, col=2)
     fig.update_xaxes(title_text="epoch", row=1, col=3, rangemode="tozero")
-    fig.update_layout(height=height, margin={"l": 50, "r": 10, "t": 40, "b": 40}, uirevision=uirevision,
+    # the top margin keeps the subplot titles below Plotly's toolbar, which sits in the top right corner
+    fig.update_layout(height=height, margin={"l": 50, "r": 10, "t": 80, "b": 40}, uirevision=uirevision,
                       legend={"orientation": "h", "y": -0.25})
     return fig
 
@@ -570,7 +584,9 @@ def eigen_run_table(rows: dict, targets: Sequence[str]) -> pd.DataFrame:
 
 def eigen_run_table_config(targets: Sequence[str]) -> dict:
     num = st.column_config.NumberColumn
-    cfg = {"|λ|": num(format="%.4f"), "phase (°)": num(format="%.2f"), "phase (π)": num(format="%.4f"),
+    cfg = {"λ": st.column_config.TextColumn(pinned=True, width="small"),    # stays in view while scrolling right
+           "conjugate of": st.column_config.TextColumn(width="small"),
+           "|λ|": num(format="%.4f"), "phase (°)": num(format="%.2f"), "phase (π)": num(format="%.4f"),
            "τ (s)": num(format="%.4g", help="time constant -dt / ln|λ|"),
            "period (s)": num(format="%.4g", help="2π dt / θ"),
            "moved |Δλ|": num(format="%.4f", help="distance from the initial eigenvalue"),

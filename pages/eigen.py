@@ -80,13 +80,21 @@ st.dataframe(plots.highlight_row(table, selected), column_config=plots.eigen_run
              hide_index=True, height=min(36 * (n + 1) + 3, 1200), key="eig_table")
 
 st.subheader(f"Mode λ{selected} in each temperature over profile {pid}")
-st.plotly_chart(plots.contribution_figure(
-    prof.hours, prof.contrib_K[:, selected, :], TARGET_COLS,
-    title=f"Re(C[{selected}, k] x_{selected}(t)): the term of λ{selected} in each estimate (K)"),
-    key="eig_contribution", config=plots.CHART_CONFIG)
 partner = int(rows["pair"][selected])
-st.caption(f"The conjugate λ{partner} has its own column of C, so its term is drawn when it is selected. "
-           "The terms of all states sum to the estimate (in °C).")
+pair = st.toggle(f"Add its conjugate λ{partner}", key="eig_pair_sum",
+                 help="The pair's two terms together: the real contribution of one oscillating mode.")
+contrib = prof.contrib_K[:, selected, :] + (prof.contrib_K[:, partner, :] if pair and partner != selected else 0.0)
+what = f"λ{selected} + λ{partner}" if pair else f"λ{selected}"
+st.plotly_chart(plots.contribution_figure(
+    prof.hours, contrib, TARGET_COLS,
+    title=(f"Re(C[{selected}, k] x_{selected}(t) + C[{partner}, k] x_{partner}(t))" if pair else
+           f"Re(C[{selected}, k] x_{selected}(t))") + f": the term of {what} in each estimate (K)"),
+    key="eig_contribution", config=plots.CHART_CONFIG)
+st.caption(f"A single mode's term can swing by tens of kelvin, with oscillations that cancel across modes: this "
+           f"is expected, not a fault. The estimate is the sum of every state's term (in °C), and only the sum "
+           f"has to match the temperature; the modes are a basis, free to trade large opposite terms. The "
+           f"conjugate λ{partner} has its own column of C, so its term is not simply the mirror of this one: "
+           f"switch on the pair to see the mode's real contribution.")
 
 if len(eig.snap_steps) > 1:
     st.subheader("During training")

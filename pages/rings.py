@@ -17,10 +17,11 @@ st.markdown(
 compare = st.toggle("Compare two rings side by side", key="rings_compare", persist_state="session")
 
 
-def controls(prefix: str, default_preset: str) -> dict:
-    """One ring's widgets; returns the settings of compute.ring (max_phase in radians)."""
+def controls(prefix: str, default_preset: str, seed: int = 0) -> dict:
+    """One ring's widgets (``seed``: the seed they start with); returns the settings of compute.ring
+    (max_phase in radians)."""
     k = state.ring_keys(prefix)
-    state.ring_defaults(prefix, default_preset)
+    state.ring_defaults(prefix, default_preset, seed)
     edit = {"on_change": state.on_ring_edit, "args": (prefix,), "persist_state": "session"}
     with st.container(border=True):
         st.selectbox("Preset", [state.CUSTOM, *state.RING_PRESETS], key=k["preset"],
@@ -64,9 +65,9 @@ def show(prefix: str, settings: dict, wide: bool) -> None:
 
 if compare:
     cols = st.columns(2, gap="large")
-    for col, prefix, preset in zip(cols, ("a", "b"), (state.FIG3, state.TABLE_IV)):
+    for col, prefix, preset, seed in zip(cols, ("a", "b"), (state.FIG3, state.TABLE_IV), (0, 1)):
         with col:
-            st.subheader(f"Ring {prefix.upper()}")
-            show(prefix, controls(prefix, preset), wide=False)
+            st.subheader(f"Ring {prefix.upper()}")       # ring B draws its own sample (seed 1) by default
+            show(prefix, controls(prefix, preset, seed), wide=False)
 else:
     show("a", controls("a", state.FIG3), wide=True)

@@ -215,3 +215,61 @@ def test_quick_benchmark_results_join_the_picker(tmp_path):
     assert out.parent == tmp_path / "bench" and out.name.startswith("quick-")
     (out / "bench.json").write_text(json.dumps({"kind": "bench", "results": [{"length": 128}]}))
     assert [p for p, _ in bench_jobs.bench_results(tmp_path)] == [out / "bench.json"]
+
+
+# --------------------------------------------------------------------------- walk-through fixes
+
+def test_train_preset_label_follows_the_fields(tmp_path, monkeypatch):
+    from explorer import train_form as tf
+
+    monkeypatch.setenv(jobs.RUNS_ENV, str(tmp_path))
+    at = _app("train.py")
+    assert at.selectbox(key=tf.PRESET_KEY).value == jobs.DEFAULT_PRESET
+    at.selectbox(key=tf.PRESET_KEY).set_value(jobs.QUICK_PRESET).run()
+    assert at.session_state["cfg_epochs"] == jobs.PRESETS[jobs.QUICK_PRESET][0]["epochs"]
+    at.switch_page("../pages/phase.py").run()                      # leave the page and come back
+    at.switch_page("../pages/train.py").run()
+    _healthy(at)
+    assert at.selectbox(key=tf.PRESET_KEY).value == jobs.QUICK_PRESET
+    assert at.session_state["cfg_epochs"] == jobs.PRESETS[jobs.QUICK_PRESET][0]["epochs"]
+    at.session_state["cfg_epochs"] = 7                               # a field no preset holds
+    at.run()
+    assert at.selectbox(key=tf.PRESET_KEY).value == tf.CUSTOM
+    labels = [n.label for n in at.number_input]
+    assert "Window length L (steps)" in labels and "estimation_length" not in labels
+
+
+def test_train_expected_duration_of_table_iv_from_the_speed_benchmark():
+    from explorer import bench_jobs, train_form as tf
+
+    cfg = Config()                                       # Table IV: 300 epochs of 200,000 windows, batch 1024
+    saved = [(p, r) for p, r in bench_jobs.bench_results() if r.get("batch_size") == 1024]
+    if not saved:
+        pytest.skip("no saved batch-1024 benchmark in results/bench")
+    found = tf.measured_step_ms(cfg, ROOT / "no-runs-here", saved)
+    assert found is not None and "speed benchmark" in found[1]
+    steps = 300 * (200_000 // 1024)
+    assert tf.expected_duration(cfg, cfg.num_samples, found[0]) == pytest.approx(steps * found[0] / 1000)
+
+
+def test_ring_b_has_its_own_seed_and_table_iv_is_zoomed(tmp_path):
+    at = _app("rings.py")
+    at.toggle(key="rings_compare").set_value(True).run()
+    _healthy(at)
+    assert (at.session_state["a_seed"], at.session_state["b_seed"]) == (0, 1)
+    x_range = _chart(at, "rings_plane_b")["layout"]["xaxis"]["range"]     # Table IV: [0.9, 1] x 0.1 pi
+    assert 0.5 < x_range[0] < 0.9 and 1.0 < x_range[1] < 1.4
+    assert _chart(at, "rings_plane_a")["layout"]["xaxis"]["range"][0] < -1.0  # Fig. 3's full plane
+
+
+def test_mode_contribution_of_a_conjugate_pair(two_runs, monkeypatch):
+    monkeypatch.setenv(jobs.RUNS_ENV, str(two_runs))
+    at = _app("eigen.py")
+    one = _chart(at, "eig_contribution")
+    at.toggle(key="eig_pair_sum").set_value(True).run()
+    _healthy(at)
+    both = _chart(at, "eig_contribution")
+    assert "+ C[" in both["layout"]["title"]["text"]
+    y1, y2 = _array(one["data"][0]["y"]), _array(both["data"][0]["y"])
+    assert y1.shape == y2.shape and not np.allclose(y1, y2)
+    assert any("cancel across modes" in c.value for c in at.caption)
