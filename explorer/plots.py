@@ -125,7 +125,7 @@ def ring_figure(ring, *, title: str | None = None, uirevision: str | None = None
     return fig
 
 
-def fit_ring(fig: go.Figure, r_min: float, r_max: float, max_phase: float, *, most: float = 0.75) -> None:
+def fit_ring(fig: go.Figure, r_min: float, r_max: float, max_phase: float, *, most: float = 0.5) -> None:
     """Zoom a one-panel plane onto the ring's wedge ``r_min <= |z| <= r_max, |theta| <= max_phase``
     when it fills less than ``most`` of the full plane's width (Table IV's thin wedge at 1 + 0i)."""
     a = np.linspace(-min(max_phase, math.pi), min(max_phase, math.pi), 61)
@@ -585,7 +585,6 @@ def eigen_run_table(rows: dict, targets: Sequence[str]) -> pd.DataFrame:
 def eigen_run_table_config(targets: Sequence[str]) -> dict:
     num = st.column_config.NumberColumn
     cfg = {"λ": st.column_config.TextColumn(pinned=True, width="small"),    # stays in view while scrolling right
-           "conjugate of": st.column_config.TextColumn(width="small"),
            "|λ|": num(format="%.4f"), "phase (°)": num(format="%.2f"), "phase (π)": num(format="%.4f"),
            "τ (s)": num(format="%.4g", help="time constant -dt / ln|λ|"),
            "period (s)": num(format="%.4g", help="2π dt / θ"),

@@ -51,9 +51,9 @@ if saved:
         st.markdown("Sweeps train K models in one jitted step (`complexndm_core.multi`), split over the devices "
                     "where there are several. The line is that step against K separate single-model steps.")
         st.plotly_chart(plots.multi_figure(res["multi"]), key="speed_multi_chart", config=plots.CHART_CONFIG)
-        st.caption("The short dash at K = 8 is the design target: eight models in one step should cost at most "
-                   "four single-model steps. Below it, training a grid of priors in one job (the Train a grid "
-                   "page) beats training its models one after another.")
+        st.caption("The short red dash at K = 8 is the design target: eight models in one step should cost at "
+                   "most four single-model steps. Where the solid line lies below the dashed one, training models "
+                   "together (as the Train a grid page does) beats training them one after another.")
 else:
     st.info("No benchmark results yet: `complexndm bench` writes `results/bench/bench.json`, or start a quick "
             "benchmark below. The chart shows the paper's A800 points alone.", icon=":material/info:")
