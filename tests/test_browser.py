@@ -1,4 +1,5 @@
-"""The explorer in a real browser: every page through the sidebar, its main chart, a slider."""
+"""The explorer in a real browser: every page through the sidebar, its main chart, a slider; Compare runs
+on the two seeded runs and a tiny grid started and stopped (before the Train test adds a run of its own)."""
 
 from pathlib import Path
 
@@ -38,6 +39,53 @@ def test_rings_slider_changes_the_plot(browser_page):
     assert trace_points(page, chart, "conj(λ)") == 1024
     assert_healthy(page)
     screenshot(page, "eigenvalue rings at 1024")
+
+
+def test_compare_two_seeded_runs_names_exactly_the_differing_fields(browser_page):
+    """The two seeded runs differ in seed and smooth_q only: the config table lists those two fields."""
+    from browser import wait_text
+
+    page = browser_page
+    visit(page, "Compare runs")                # before any test trains a run: the two seeded runs open
+    wait_chart(page, ".st-key-compare_eigs")
+    chips = page.locator(".st-key-compare_runs").inner_text()
+    assert "seeded-tiny ·" in chips and "seeded-tiny-b ·" in chips
+    wait_text(page, "Configuration fields that differ")
+    table = page.locator('[data-testid="stTable"] tbody tr')
+    fields = sorted(table.nth(i).locator("td, th").first.inner_text().strip() for i in range(table.count()))
+    assert fields == ["seed", "smooth_q"]
+    assert trace_points(page, ".st-key-compare_eigs", "learned λ") == 4        # 8 states: 4 unique each
+    assert_healthy(page)
+    screenshot(page, "compare two seeded runs")
+
+    # the toolbar's camera saves a slide-size PNG (3200 x 1800: 1600 x 900 at scale 2)
+    chart = page.locator(".st-key-compare_curves .js-plotly-plot")
+    chart.hover()
+    with page.expect_download(timeout=60_000) as info:
+        page.locator('.st-key-compare_curves .modebar-btn[data-title^="Download plot"]').click()
+    path = info.value.path()
+    head = Path(path).read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")) == (3200, 1800)
+
+
+def test_start_a_tiny_grid_see_a_cell_fill_in_and_stop_it(browser_page):
+    from browser import choose, wait_text
+
+    page = browser_page
+    visit(page, "Train a grid")
+    choose(page, "Budget", "tiny")
+    page.get_by_role("button", name="Class preset").click()
+    wait_idle(page)
+    wait_text(page, "3 models")
+    page.get_by_role("button", name="Start grid").click()
+    wait_chart(page, ".st-key-grid_live")
+    wait_chart(page, ".st-key-grid_heatmap_0_1")            # the first seed's cells are in
+    page.get_by_role("button", name="Stop").click()
+    wait_text(page, "stopped by the user", timeout_ms=120_000)
+    wait_idle(page)
+    assert_healthy(page)
+    screenshot(page, "train a grid stopped")
 
 
 def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
@@ -95,48 +143,3 @@ def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
     page.wait_for_timeout(5000)                                    # let the viewer draw what it can
     assert_healthy(page)
     screenshot(page, "run rerun")
-
-
-def test_compare_two_seeded_runs_names_exactly_the_differing_fields(browser_page):
-    """The two seeded runs differ in seed and smooth_q only: the config table lists those two fields."""
-    from browser import wait_text
-
-    page = browser_page
-    visit(page, "Compare runs")
-    wait_chart(page, ".st-key-compare_eigs")
-    wait_text(page, "Configuration fields that differ")
-    table = page.locator('[data-testid="stTable"] tbody tr')
-    fields = sorted(table.nth(i).locator("td, th").first.inner_text().strip() for i in range(table.count()))
-    assert fields == ["seed", "smooth_q"]
-    assert trace_points(page, ".st-key-compare_eigs", "learned λ") == 4        # 8 states: 4 unique each
-    assert_healthy(page)
-    screenshot(page, "compare two seeded runs")
-
-    # the toolbar's camera saves a slide-size PNG (3200 x 1800: 1600 x 900 at scale 2)
-    chart = page.locator(".st-key-compare_curves .js-plotly-plot")
-    chart.hover()
-    with page.expect_download(timeout=60_000) as info:
-        page.locator('.st-key-compare_curves .modebar-btn[data-title^="Download plot"]').click()
-    path = info.value.path()
-    head = Path(path).read_bytes()[:24]
-    assert head[:8] == b"\x89PNG\r\n\x1a\n"
-    assert (int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")) == (3200, 1800)
-
-
-def test_start_a_tiny_grid_see_a_cell_fill_in_and_stop_it(browser_page):
-    from browser import choose, wait_text
-
-    page = browser_page
-    visit(page, "Train a grid")
-    choose(page, "Budget", "tiny")
-    page.get_by_role("button", name="Class preset").click()
-    wait_idle(page)
-    wait_text(page, "3 models")
-    page.get_by_role("button", name="Start grid").click()
-    wait_chart(page, ".st-key-grid_live")
-    wait_chart(page, ".st-key-grid_heatmap_0_1")            # the first seed's cells are in
-    page.get_by_role("button", name="Stop").click()
-    wait_text(page, "stopped by the user", timeout_ms=120_000)
-    wait_idle(page)
-    assert_healthy(page)
-    screenshot(page, "train a grid stopped")
