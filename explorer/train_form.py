@@ -120,19 +120,22 @@ def on_preset() -> None:
         state.apply(preset_values(name))
 
 
+MIN_TIMED_STEPS = 50              # a run with fewer steps times its first steps' overhead, not a step
 STEP_FIELDS = ("batch_size", "estimation_length", "prediction_length", "n_state", "hidden_size", "hidden_layers")
 
 
 def measured_step_ms(config: Config, runs_root, bench: list) -> tuple[float, str] | None:
     """A measured training step time for ``config``'s shape on this machine and where it comes from:
-    the newest finished run under ``runs_root`` with the same ``STEP_FIELDS`` and mode, else the Speed
+    the newest finished run under ``runs_root`` of at least ``MIN_TIMED_STEPS`` steps with the same
+    ``STEP_FIELDS`` and mode, else the Speed
     benchmark (``bench``: ``bench_jobs.bench_results()``) at the same batch, length and resolved mode."""
     from complexndm_core import runs
 
     mode = resolve_mode(config.mode, config.estimation_length)
     for run in runs.list_runs(runs_root):
         summary = run.summary()
-        if not summary or not summary.get("step_ms") or summary.get("mode") != mode:
+        if (not summary or not summary.get("step_ms") or summary.get("mode") != mode
+                or summary.get("steps", 0) < MIN_TIMED_STEPS):
             continue
         try:
             other = run.config()

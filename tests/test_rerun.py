@@ -397,3 +397,16 @@ def test_serving_on_a_taken_port_fails_loudly():
         s.listen()
         with pytest.raises(OSError, match="not free"):
             rs.serve_recording(_small_content(), grpc_port=s.getsockname()[1], web_viewer=False)
+
+
+def test_embedded_layout_has_three_views_and_keeps_the_full_layout_for_downloads(tmp_path):
+    import dataclasses
+
+    content = _small_content()
+    full, embedded = tmp_path / "full.rrd", tmp_path / "embedded.rrd"
+    rs.save_rrd(content, full)
+    rs.save_rrd(dataclasses.replace(content, embedded=True), embedded)
+    names = blueprint_names(embedded)
+    assert {"Complex plane: hidden states", "Temperatures (°C): estimate vs measured", "States |x_n|"} <= names
+    assert not names & {"Inputs", "States: Re x_n", "Eigenvalues", "About"}
+    assert "Inputs" in blueprint_names(full)
