@@ -21,12 +21,13 @@ def clock(seconds: float | None) -> str:
 
 def links(run_name: str) -> None:
     """Links that open ``run_name`` on the run pages."""
-    cols = st.columns(3)
-    for col, title in zip(cols, ("Learned eigenvalues", "Predictions", "Rerun")):
+    cols = st.columns(4)
+    for col, title, label in zip(cols, ("Learned eigenvalues", "Predictions", "Rerun", "Compare runs"),
+                                 ("Learned eigenvalues of this run", "Predictions of this run", "Rerun of this run",
+                                  "Compare this run with others")):
         page = next((p for p in state.pages() if p.title == title), None)
         if page is not None:
-            col.page_link(page, label=f"{title} of this run", icon=page.icon,
-                          query_params={runs_ui.RUN_PARAM: run_name})
+            col.page_link(page, label=label, icon=page.icon, query_params={runs_ui.RUN_PARAM: run_name})
 
 
 # A spinner that keeps turning across the fragment's redraws (st.spinner only lives while a script

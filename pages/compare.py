@@ -23,7 +23,7 @@ if len(found) < compare.MIN_RUNS:
 
 names = list(found)
 picked = [n for n in st.session_state.get(PICK_KEY, []) if n in found]
-current = st.session_state.get(runs_ui.CURRENT_KEY) or runs_ui.url_run()
+current = runs_ui.url_run() or st.session_state.get(runs_ui.CURRENT_KEY)
 if not picked:                               # first visit: the current run and the newest other one
     first = current if current in found else names[0]
     picked = [first] + [n for n in names if n != first][:1]
