@@ -54,7 +54,7 @@ def test_compare_two_seeded_runs_names_exactly_the_differing_fields(browser_page
     table = page.locator('[data-testid="stTable"] tbody tr')
     fields = sorted(table.nth(i).locator("td, th").first.inner_text().strip() for i in range(table.count()))
     assert fields == ["seed", "smooth_q"]
-    assert trace_points(page, ".st-key-compare_eigs", "learned λ") == 4        # 8 states: 4 unique each
+    assert trace_points(page, ".st-key-compare_eigs", "learned λ") == 8        # 8 states, conjugates included
     assert_healthy(page)
     screenshot(page, "compare two seeded runs")
 
