@@ -501,8 +501,6 @@ def cmd_bench(args, signals: Signals) -> int:
 
 
 def cmd_sweep(args, signals: Signals) -> int:
-    import time
-
     from complexndm_core import sweeps
     from complexndm_core.experiment import data_info_for
     from complexndm_core.runs import new_run_name, runs_root
