@@ -52,8 +52,11 @@ class Signals:
         self._old = {}
 
     def install(self) -> None:
+        """Handle SIGINT and SIGTERM, but one this process was started ignoring (a background job of
+        a non-interactive shell ignores SIGINT), as Python itself does."""
         for s in (signal.SIGINT, signal.SIGTERM):
-            self._old[s] = signal.signal(s, self._on_signal)
+            if signal.getsignal(s) is not signal.SIG_IGN:
+                self._old[s] = signal.signal(s, self._on_signal)
 
     def restore(self) -> None:
         for s, h in self._old.items():
