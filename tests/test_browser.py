@@ -77,7 +77,7 @@ def test_start_a_tiny_grid_see_a_cell_fill_in_and_stop_it(browser_page):
     choose(page, "Budget", "tiny")
     page.get_by_role("button", name="Class preset").click()
     wait_idle(page)
-    wait_text(page, "3 models")
+    wait_text(page, "9 models")                                 # 3 cells x 3 seeds
     page.get_by_role("button", name="Start grid").click()
     wait_chart(page, ".st-key-grid_live")
     wait_chart(page, ".st-key-grid_heatmap_0_1")            # the first seed's cells are in
