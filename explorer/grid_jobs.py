@@ -322,9 +322,9 @@ def snapshot_from_folder(folder: Path) -> GridSnapshot | None:
                         elapsed_s=float(res.get("wall_s", 0.0)), models=models, grids=q_grids(models) if models else {})
 
 
-def reference_timing(root: Path) -> dict | None:
-    """The newest finished grid under ``root``: ``{"models", "chunks", "steps", "wall_s", "folder"}``
-    of its chunks (for :func:`estimate_s`), or ``None``."""
+def reference_timing(root: Path, budget: str) -> dict | None:
+    """The newest grid of ``budget`` under ``root`` with a finished chunk: ``{"models", "chunks",
+    "steps", "wall_s", "folder"}`` of its finished chunks (for :func:`estimate_s`), or ``None``."""
     best = None
     for p in sweeps.find_results([root], KIND):
         try:
@@ -332,6 +332,8 @@ def reference_timing(root: Path) -> dict | None:
         except runs.CheckpointError:
             continue
         chunks = res.get("chunks") or []
+        if res.get("budget") != budget:
+            continue
         if chunks and all("steps" in c for c in chunks):
             best = {"models": sum(c["models"] for c in chunks), "chunks": len(chunks),
                     "steps": int(np.mean([c["steps"] for c in chunks])),

@@ -70,15 +70,14 @@ dataset = _dataset(budget)
 base = sweeps.budget_config(budget)
 _, _, steps = epoch_plan(int(dataset.train.num_windows), base.batch_size, base.epochs)
 n_models = len(cells) * int(seeds)
-reference = grid_jobs.reference_timing(runs_ui.runs_dir())
-measured = reference if reference and reference.get("steps") and budget == "default" else (
-    grid_jobs.MEASURED if budget == "default" else None)
+reference = grid_jobs.reference_timing(runs_ui.runs_dir(), budget)
+measured = reference or (grid_jobs.MEASURED if budget == "default" else None)
 eta = grid_jobs.estimate_s(n_models, int(seeds), steps, measured)
 est = (f"about {eta / 60:.0f} min" if eta and eta >= 90 else f"about {eta:.0f} s" if eta else "unknown until one grid "
        "has finished here")
 st.markdown(f"**{n_models} models** ({len(cells)} cells × {int(seeds)} seeds, {int(seeds)} chunks of {len(cells)}), "
             f"**{steps:,} steps each**; expected time: **{est}**"
-            + (f" (from grid {reference['folder']} on this machine)" if measured is reference and reference else "")
+            + (f" (from grid {reference['folder']} on this machine)" if reference else "")
             + (f"; scaled from chunks of {measured['models'] // measured['chunks']} models, and a larger chunk costs "
                "less per model, so this overestimates" if measured and len(cells) > measured["models"] // measured["chunks"]
                else "") + ".")

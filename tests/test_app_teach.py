@@ -273,3 +273,13 @@ def test_mode_contribution_of_a_conjugate_pair(two_runs, monkeypatch):
     y1, y2 = _array(one["data"][0]["y"]), _array(both["data"][0]["y"])
     assert y1.shape == y2.shape and not np.allclose(y1, y2)
     assert any("cancel across modes" in c.value for c in at.caption)
+
+
+def test_reference_timing_is_the_newest_grid_of_the_budget(tmp_path):
+    for name, budget, wall in (("a", "tiny", 30.0), ("b", "default", 900.0)):
+        (tmp_path / name).mkdir()
+        runs.write_json(tmp_path / name / "results.json",
+                        {"kind": "grid", "budget": budget, "chunks": [{"models": 3, "wall_s": wall, "steps": 3}]})
+    ref = grid_jobs.reference_timing(tmp_path, "tiny")
+    assert ref == {"models": 3, "chunks": 1, "steps": 3, "wall_s": 30.0, "folder": "a"}
+    assert grid_jobs.reference_timing(tmp_path, "paper") is None
