@@ -22,10 +22,15 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import jax
 import numpy as np
 
-from complexndm_core import runs, sweeps
+from complexndm_core import multi, runs, sweeps
 from complexndm_core.config import Config
+from complexndm_core.data import DataError
+from complexndm_core.experiment import prepare_data
+from complexndm_core.model import init_params
+from complexndm_core.sharding import device_info
 
 KIND = "grid"
 TERMINAL = ("finished", "stopped", "failed")
@@ -188,11 +193,6 @@ class GridJob:
 
     # ---- the thread
     def _main(self) -> None:
-        from complexndm_core import multi
-        from complexndm_core.data import DataError
-        from complexndm_core.experiment import prepare_data
-        from complexndm_core.train import device_info
-
         try:
             self._set(state="loading", message="simulating the bench" if self.data_info.get("source") == "synthetic"
                       else "reading the CSV")
@@ -241,10 +241,6 @@ class GridJob:
 
     def _save_chunk(self, part, results, dataset, wall_s: float) -> None:
         """One run folder per model of a finished chunk, and its record in ``results.json``."""
-        import jax
-
-        from complexndm_core.model import init_params
-
         steps = int(self._end.get("steps", self._step))
         train_s = float(self._end.get("train_s", wall_s))
         for k, ((cfg, labels), r) in enumerate(zip(part, results)):

@@ -10,12 +10,13 @@ from typing import Any
 
 import streamlit as st
 
-from complexndm_core import recipe
+from complexndm_core import recipe, runs
 from complexndm_core.config import Config, field_help
 from complexndm_core.data import DataError, validate_csv_header
 from complexndm_core.experiment import data_info_for
 from complexndm_core.recurrence import MODES, resolve_mode
-from explorer import compute, jobs, state
+from complexndm_core.step import epoch_plan
+from explorer import bench_jobs, compute, jobs, state
 
 PRESET_KEY = "train_preset"
 CUSTOM = "Custom"                 # the preset label when the fields match no preset
@@ -134,8 +135,6 @@ def measured_step_ms(config: Config, runs_root, bench: list) -> tuple[float, str
     the newest finished run under ``runs_root`` of at least ``MIN_TIMED_STEPS`` steps with the same
     ``STEP_FIELDS`` and mode, else the Speed
     benchmark (``bench``: ``bench_jobs.bench_results()``) at the same batch, length and resolved mode."""
-    from complexndm_core import runs
-
     mode = resolve_mode(config.mode, config.estimation_length)
     for run in runs.list_runs(runs_root):
         summary = run.summary()
@@ -159,8 +158,6 @@ def measured_step_ms(config: Config, runs_root, bench: list) -> tuple[float, str
 
 def expected_duration(config: Config, n_train: int, step_ms: float) -> float:
     """Seconds of training for ``config`` on ``n_train`` windows at ``step_ms`` per step."""
-    from complexndm_core.train import epoch_plan
-
     _, _, total = epoch_plan(n_train, config.batch_size, config.epochs)
     return total * step_ms / 1000.0
 
@@ -251,8 +248,6 @@ def mode_caption() -> str:
 
 def duration_caption(runs_root) -> None:
     """The expected training time of the fields' config, from a measured step time (a caption)."""
-    from explorer import bench_jobs
-
     try:
         config = config_from_state()
     except ValueError:
