@@ -97,7 +97,9 @@ def run_record(name: str, run: runs.Run, max_points: int = 400) -> RunRecord:
 
 
 def metrics_rows(records: list[RunRecord], targets) -> list[dict]:
-    """Test RMSE (K) overall and per target, test MSE, max error and step time, one row per run."""
+    """Test RMSE (K) overall and per target, test MSE, max error, the baselines' RMSE on the same
+    windows and the skill against persistence (where the run's summary has them), and step time,
+    one row per run."""
     rows = []
     for rec in records:
         s = rec.summary or {}
@@ -106,6 +108,9 @@ def metrics_rows(records: list[RunRecord], targets) -> list[dict]:
             row[f"{t} RMSE (K)"] = (s.get("per_target") or {}).get(t, {}).get("rmse_K")
         row["test MSE (K²)"] = s.get("test_mse_K2")
         row["max error (K)"] = s.get("test_linf_K")
+        for name, b in (s.get("baselines") or {}).items():
+            row[f"{name} RMSE (K)"] = b.get("test_rmse_K")
+        row["skill"] = s.get("skill")
         row["step time (ms)"] = s.get("step_ms")
         row["steps"] = s.get("steps")
         rows.append(row)

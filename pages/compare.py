@@ -55,8 +55,10 @@ st.plotly_chart(plots.compare_eigen_figure(records), key="compare_eigs", config=
 st.subheader("Test metrics and step times")
 st.dataframe(compare.metrics_rows(records, TARGET_COLS), hide_index=True, key="compare_metrics")
 st.caption("Test metrics of each run's best checkpoint (Table III). Step time: the mean training step; models "
-           "of a grid trained together, so theirs is the step of the whole chunk. No persistence or linear "
-           "baseline is stored with a run yet, so no skill score is shown.")
+           "of a grid trained together, so theirs is the step of the whole chunk. Persistence (hold the last "
+           "measured temperature) and the linear model are scored on the same test windows; skill = "
+           "1 - RMSE / persistence RMSE (0: no better than persistence). Runs trained before baselines were "
+           "recorded leave those cells empty.")
 
 st.subheader("Configuration fields that differ")
 table = compare.config_table(chosen, [r.config for r in records])

@@ -180,6 +180,12 @@ def test_compare_page_starts_with_the_current_run(two_runs, monkeypatch):
     assert list(at.table[0].value["field"]) == ["smooth_q", "seed"]
     curves = _chart(at, "compare_curves")
     assert {t["name"] for t in curves["data"]} == {"a", "b"}
+    table = next(d.value for d in at.dataframe if "skill" in d.value.columns).set_index("run")
+    for name in ("a", "b"):
+        summary = runs.Run(two_runs / name).summary()
+        assert table.loc[name, "skill"] == pytest.approx(summary["skill"])
+        assert table.loc[name, "persistence RMSE (K)"] == pytest.approx(
+            summary["baselines"]["persistence"]["test_rmse_K"])
     at.multiselect(key=compare.PICK_KEY).set_value(["a"]).run()
     _healthy(at)
     assert any("at least two" in i.value for i in at.info)
