@@ -13,6 +13,7 @@ maths
 data and run files
     ``pmsm_bench``  the simulated test bench (Kaggle columns)
     ``data``        frames, normalisation, profiles, windows, splits
+    ``baselines``   the baselines every model error is shown beside
     ``runs``        a run folder's files: atomic writes, checkpoints, status (the trainer writes them)
 training
     ``sharding``    device meshes and where a step's arrays go; ``device_info``

@@ -11,7 +11,7 @@ PACKAGES = ("complexndm_core", "explorer")
 # from its own layer or a lower one.
 LAYERS = (
     ("maths", ("config", "eigen", "recurrence", "losses", "model", "metrics")),
-    ("data and run files", ("pmsm_bench", "data", "runs")),
+    ("data and run files", ("pmsm_bench", "data", "baselines", "runs")),
     ("training", ("sharding", "step", "train", "multi")),
     ("read-outs", ("experiment", "diagnostics", "analysis", "report", "rerun_stream")),
     ("experiments", ("sweeps", "benchmark")),
@@ -69,8 +69,11 @@ def test_no_import_cycles_counting_imports_inside_functions(graph):
 
 
 def test_core_imports_run_only_down_the_layers(graph):
-    level = {f"complexndm_core.{m}": i for i, (_, mods) in enumerate(LAYERS) for m in mods}
-    assert set(level) == {m for m in graph if m.startswith("complexndm_core.")}, "every module has a layer"
+    present = {m for m in graph if m.startswith("complexndm_core.")}
+    level = {f"complexndm_core.{m}": i for i, (_, mods) in enumerate(LAYERS) for m in mods
+             if f"complexndm_core.{m}" in present}
+    unplaced = {m for m in graph if m.startswith("complexndm_core.")} - set(level)
+    assert not unplaced, f"add {', '.join(sorted(unplaced))} to LAYERS here and to the package docstring"
     up = [f"{m} -> {t}" for m in level for t, _, _ in graph[m] if t in level and level[t] > level[m]]
     assert not up, "imports up the layers: " + ", ".join(up)
     core = [f"{m} -> {t}" for m in graph if m.startswith("complexndm_core.") and m != "complexndm_core.cli"
