@@ -771,12 +771,11 @@ def _claim_effect(row: dict) -> str:
     if row["family"] == "variance":
         return (f"variance of Q = 0 is {r['effect']:.2f}x that of Q = 0.1 (95 % CI {lo:.2f} to {hi:.2f}); "
                 f"{r['n']} seed pairs")
-    unit = "K²" if row["family"] == "mean" else "K"
-    what = "test MSE" if row["family"] == "mean" else "mean test RMSE"
-    text = f"{what} {abs(r['effect']):.2f} {unit} {'lower' if r['effect'] >= 0 else 'higher'} (95 % CI {lo:+.2f} to {hi:+.2f} {unit})"
-    if "prob_superiority" in r:
-        return text + f"; P(a model of the first is better) = {r['prob_superiority']:.2f}; {r['n'][0]} + {r['n'][1]} seeds"
-    return text + f"; lower in {r['better_pairs']} of {r['n']} seed pairs"
+    if row["family"] == "mean":
+        return (f"test MSE, Q = 0 minus Q = 0.1: {r['effect']:+.2f} K² (95 % CI {lo:+.2f} to {hi:+.2f} K²); "
+                f"Q = 0.1 lower in {r['better_pairs']} of {r['n']} seed pairs")
+    return (f"mean test RMSE, second minus first: {r['effect']:+.2f} K (95 % CI {lo:+.2f} to {hi:+.2f} K); "
+            f"P(a model of the first is better) = {r['prob_superiority']:.2f}; {r['n'][0]} + {r['n'][1]} seeds")
 
 
 def claim_rows(rows: list[dict]) -> pd.DataFrame:
