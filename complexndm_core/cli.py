@@ -556,7 +556,10 @@ def cmd_sweep(args, signals: Signals) -> int:
     info = data_info_for(args.data, args.bench_seed, args.bench_hours)
     print(f"loading data: {info['source']}", file=sys.stderr)
     res = sweeps.run_sweep(args.sweep, base, seeds, info, out=out, chunk=chunk, order=args.order,
-                           progress=not args.no_progress, budget=budget)
+                           progress=not args.no_progress, budget=budget,
+                           should_stop=lambda: signals.received is not None)
+    signals.check(f"during the sweep; {len(res['models'])} of {res['n_models']} models finished and are "
+                  f"kept in {out}")
     print(f"run: {out}")
     print(f"device: {res['device']['name']}  budget: {budget}  models: {res['n_models']}  "
           f"epochs: {base.epochs}  batch: {base.batch_size}  L: {base.estimation_length}")

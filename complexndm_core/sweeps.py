@@ -45,6 +45,7 @@ from complexndm_core.config import Config
 from complexndm_core.experiment import prepare_data
 from complexndm_core.sharding import device_info
 from complexndm_core.step import epoch_plan
+from complexndm_core.train import Callback
 
 SWEEPS = ("table2", "smooth-q")
 PHASES_PI = (0.1, 0.5, 1.0)                                   # Table II rows: max phase / pi
@@ -394,11 +395,13 @@ def model_record(labels: dict, summary: dict, losses, persistence_rmse_K: float)
 
 def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int = DEFAULT_CHUNK,
               order: str = "per_model", progress: bool = True, frame=None, budget: str = "custom",
-              dataset=None) -> dict:
+              dataset=None, should_stop=None) -> dict:
     """Train every model of sweep ``name`` in chunks of ``chunk`` models trained together and write ``out``.
 
     ``info`` is :func:`experiment.data_info_for`'s record (``frame``/``dataset`` skip rebuilding the
-    data). Returns the results object that ``out/results.json`` holds.
+    data). ``should_stop() -> bool``, polled before every step, ends the sweep: the chunk in progress
+    is dropped, the finished chunks are kept and ``status.json`` reads ``stopped``. Returns the results
+    object that ``out/results.json`` holds.
     """
     if not (isinstance(chunk, int) and chunk >= 1):
         raise ValueError(f"--chunk must be a positive integer (got {chunk!r})")
@@ -430,13 +433,28 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int = D
         part = items[c * chunk:(c + 1) * chunk]
         tc = time.perf_counter()
         results = multi.train_many([cfg for cfg, _ in part], dataset, order=order, progress=progress,
-                                   desc=f"{name} {c + 1}/{n_chunks}")
+                                   desc=f"{name} {c + 1}/{n_chunks}",
+                                   callbacks=[_StopWhen(should_stop)] if should_stop else ())
+        if should_stop and should_stop():
+            write("stopped", f"stopped by the user; {len(res['models'])} of {len(items)} models finished "
+                             f"(the chunk in progress was dropped)")
+            return res
         for (cfg, labels), r in zip(part, results):
             res["models"].append(model_record(labels, r.summary(), r.losses, persistence["test_rmse_K"]))
         wall = time.perf_counter() - tc
         res["chunks"].append({"models": len(part), "wall_s": wall, "s_per_step": wall / steps})
         write("running" if c + 1 < n_chunks else "finished", f"{len(res['models'])} of {len(items)} models")
     return res
+
+
+class _StopWhen(Callback):
+    """Ends a chunk's training at the next step once ``should_stop()`` is true."""
+
+    def __init__(self, should_stop):
+        self._should_stop = should_stop
+
+    def should_stop(self) -> bool:
+        return bool(self._should_stop())
 
 
 def format_summary(res: dict) -> str:

@@ -25,11 +25,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from complexndm_core import multi, runs, sweeps
+from complexndm_core import baselines, multi, runs, sweeps
 from complexndm_core.config import Config
 from complexndm_core.data import DataError
 from complexndm_core.experiment import prepare_data
-from complexndm_core.model import init_params
+from complexndm_core.model import count_params, init_params
 from complexndm_core.sharding import device_info
 
 KIND = "grid"
@@ -254,12 +254,17 @@ class GridJob:
             runs.save_params(run.file("init.npz"), init_params(jax.random.key(cfg.seed), cfg))
             runs.save_params(run.file("best.npz"), r.best_params)
             runs.save_params(run.file("last.npz"), r.params)
-            lines = [{"kind": "step", "step": s, "loss": loss[k]} for s, loss in zip(self._steps, self._loss)]
+            per_epoch = max(1, steps // cfg.epochs)      # epoch_plan: every epoch has the same steps
+            lines = [{"kind": "step", "step": s, "epoch": (s - 1) // per_epoch + 1, "loss": loss[k]}
+                     for s, loss in zip(self._steps, self._loss)]
             lines += [{"kind": "epoch", "epoch": h["epoch"], "step": h["step"], "val_rmse_K": h["val_rmse_K"]}
                       for h in r.history]
             runs.atomic_write_bytes(run.file("metrics.jsonl"),
                                     "".join(json.dumps(x, allow_nan=True) + "\n" for x in lines).encode())
-            summary = {**r.test, "steps": steps, "epochs_done": len(r.history),
+            pers = baselines.persistence_metrics(dataset.test, cfg.prediction_length, cfg.estimation_length)
+            summary = {**r.test, "n_params": count_params(r.best_params), "baselines": {"persistence": pers},
+                       "skill": baselines.skill(r.test["test_rmse_K"], pers["test_rmse_K"]),
+                       "steps": steps, "epochs_done": len(r.history),
                        "step_ms": 1000 * train_s / max(steps, 1), "chunk_models": len(part),
                        "best_val_rmse_K": min((h["val_rmse_K"] for h in r.history), default=None),
                        "failed_step": r.failed_step, "device": self._res["device"]["name"]}

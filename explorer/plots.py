@@ -24,10 +24,18 @@ COLORS = qualitative.Plotly            # one colour per setting or state
 RING_FILL = "rgba(99, 110, 250, 0.10)"  # the phase wedge inside the ring
 GUIDE = "rgba(120, 120, 120, 0.8)"     # unit circle
 SLIDE_EXPORT = {"format": "png", "width": 1600, "height": 900, "scale": 2, "filename": "complexndm-figure"}
-# passed to st.plotly_chart(config=...) by every chart: the toolbar's camera saves the chart as a
-# 3200 x 1800 PNG laid out at 1600 x 900 (16:9 slide size). Plotly's toolbar saves one format; SVG
-# would need kaleido (not installed) or a change of "format" here.
-CHART_CONFIG = {"displaylogo": False, "toImageButtonOptions": SLIDE_EXPORT}
+EXPORT_FORMATS = ("png", "svg")        # what the toolbar's camera can save, in the browser (no kaleido)
+EXPORT_KEY = "chart_export"            # session-state key of the sidebar's choice among EXPORT_FORMATS
+
+
+def chart_config(fmt: str | None = None) -> dict:
+    """``st.plotly_chart(config=...)`` of every chart: the toolbar's camera saves the chart laid out at
+    1600 x 900 (16:9 slide size) as a PNG at scale 2 (3200 x 1800) or an SVG, as ``fmt`` says, else
+    as the sidebar's choice (:data:`EXPORT_KEY`). Plotly.js draws both in the browser."""
+    fmt = fmt or st.session_state.get(EXPORT_KEY, EXPORT_FORMATS[0])
+    if fmt not in EXPORT_FORMATS:
+        raise ValueError(f"chart export format must be one of {', '.join(EXPORT_FORMATS)} (got {fmt!r})")
+    return {"displaylogo": False, "toImageButtonOptions": {**SLIDE_EXPORT, "format": fmt}}
 
 def eigen_hover(offset: int = 0) -> str:
     """Hover template of an eigenvalue whose :func:`eigen_customdata` starts at column ``offset``."""

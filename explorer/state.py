@@ -10,6 +10,7 @@ import jax
 import streamlit as st
 
 from complexndm_core.config import Config
+from explorer import plots
 
 DT_KEY = "dt_s"                    # session-state key of the sidebar's model step
 DEFAULT_DT_S = Config().dt_s       # 4 s: 2 Hz data downsampled by 8
@@ -27,6 +28,10 @@ def sidebar() -> None:
         help="Seconds per recurrent step; turns eigenvalues into time constants "
              "tau = -dt / ln|lambda| and periods 2 pi dt / theta. The paper's 2 Hz data "
              "downsampled by 8 gives 4 s.")
+    st.sidebar.radio(
+        "Chart downloads", plots.EXPORT_FORMATS, format_func=str.upper, key=plots.EXPORT_KEY, horizontal=True,
+        help="What the camera in each chart's toolbar saves: a PNG (3200 x 1800) or an SVG, laid out at "
+             "1600 x 900, the size of a 16:9 slide.")
     st.sidebar.caption(f"JAX device: **{device_label()}**")
 
 

@@ -45,12 +45,12 @@ except (CheckpointError, ValueError, OSError) as err:
     st.stop()
 
 st.subheader("Training curves")
-st.plotly_chart(plots.compare_curves(records), key="compare_curves", config=plots.CHART_CONFIG)
+st.plotly_chart(plots.compare_curves(records), key="compare_curves", config=plots.chart_config())
 
 st.subheader("Learned eigenvalues")
 st.caption("Open circles: initial eigenvalues; filled: learned (best checkpoint). Each plane shows its run's "
            "initial ring and phase wedge; every plane has the same axes, zoomed onto the eigenvalues.")
-st.plotly_chart(plots.compare_eigen_figure(records), key="compare_eigs", config=plots.CHART_CONFIG)
+st.plotly_chart(plots.compare_eigen_figure(records), key="compare_eigs", config=plots.chart_config())
 
 st.subheader("Test metrics and step times")
 st.dataframe(compare.metrics_rows(records, TARGET_COLS), hide_index=True, key="compare_metrics")

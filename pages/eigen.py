@@ -47,7 +47,7 @@ with left:
     st.plotly_chart(
         plots.eigen_movement_figure(rows, eig.lam_init, config=eig.config, selected=selected,
                                     title=f"{run.path.name} ({which}): initial → learned"),
-        key="eig_plane", on_select=_on_select, selection_mode="points", config=plots.CHART_CONFIG)
+        key="eig_plane", on_select=_on_select, selection_mode="points", config=plots.chart_config())
     st.caption("Open circles: initialisation; filled: learned; the shaded wedge is the prior's ring "
                f"[{eig.config['r_min']:g}, {eig.config['r_max']:g}] × |θ| ≤ "
                f"{state.phase_label(eig.config['max_phase'] / math.pi)}. Scroll to zoom, double-click to reset.")
@@ -61,11 +61,11 @@ with right:
     cfg = eig.config
     st.plotly_chart(plots.before_after_histogram(
         np.abs(eig.lam_init[:half]), rows["magnitude"][:half], cfg["r_min"], cfg["r_max"],
-        title="|λ| before and after training", x_title="|λ|"), key="eig_hist_mag", config=plots.CHART_CONFIG)
+        title="|λ| before and after training", x_title="|λ|"), key="eig_hist_mag", config=plots.chart_config())
     st.plotly_chart(plots.before_after_histogram(
         np.angle(eig.lam_init[:half]) / math.pi, rows["phase_pi"][:half], 0.0, cfg["max_phase"] / math.pi,
         title="Phase θ / π before and after training", x_title="θ / π"), key="eig_hist_phase",
-        config=plots.CHART_CONFIG)
+        config=plots.chart_config())
 
 st.subheader("One row per eigenvalue")
 pick = st.columns([2, 5])
@@ -89,7 +89,7 @@ st.plotly_chart(plots.contribution_figure(
     prof.hours, contrib, TARGET_COLS,
     title=(f"Re(C[{selected}, k] x_{selected}(t) + C[{partner}, k] x_{partner}(t))" if pair else
            f"Re(C[{selected}, k] x_{selected}(t))") + f": the term of {what} in each estimate (K)"),
-    key="eig_contribution", config=plots.CHART_CONFIG)
+    key="eig_contribution", config=plots.chart_config())
 st.caption(f"A single mode's term can swing by tens of kelvin, with oscillations that cancel across modes: this "
            f"is expected, not a fault. The estimate is the sum of every state's term (in °C), and only the sum "
            f"has to match the temperature; the modes are a basis, free to trade large opposite terms. The "
@@ -99,6 +99,6 @@ st.caption(f"A single mode's term can swing by tens of kelvin, with oscillations
 if len(eig.snap_steps) > 1:
     st.subheader("During training")
     st.plotly_chart(plots.snapshot_figure(eig.snap_steps, eig.snap_lam, eig.lam_init, config=eig.config),
-                    key="eig_snapshots", config=plots.CHART_CONFIG)
+                    key="eig_snapshots", config=plots.chart_config())
     st.caption(f"{len(eig.snap_steps)} snapshots (every {config.snapshot_every} steps, thinned); "
                "drag the slider or press Play.")

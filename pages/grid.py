@@ -106,13 +106,13 @@ def draw(snap: grid_jobs.GridSnapshot) -> None:
                      f"{snap.elapsed_s / 60:.1f} min")
     if not snap.done and snap.labels:
         st.plotly_chart(plots.grid_live_curves(snap.loss_step, snap.loss, snap.val, snap.labels),
-                        key="grid_live", config=plots.CHART_CONFIG)
+                        key="grid_live", config=plots.chart_config())
     paper = sweeps.paper_reference("table2")
     n_seeds = len({m["seed"] for m in snap.models})
     for q, grid in snap.grids.items():
         st.markdown(f"**Test RMSE (K) by initial ring, Q = {q}**")
         st.plotly_chart(plots.table2_heatmaps(grid, paper, n_seeds=n_seeds), key=f"grid_heatmap_{q.replace('.', '_')}",
-                        config=plots.CHART_CONFIG)
+                        config=plots.chart_config())
     if snap.models:
         st.caption("Mean ± sample standard deviation over the finished seeds; the paper's Table II used Q = 0.1 "
                    "and its own budget, so compare orderings, not values.")

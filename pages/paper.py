@@ -45,7 +45,7 @@ def convergence(res, key: str) -> None:
     st.warning(f"{text} Not converged: {names}. Their loss and validation curves:", icon=":material/warning:")
     failed = [m for m in res["models"] if any(all(m.get(k) == f.get(k) for k in sweeps.LABELS) for f in conv["failed"])]
     st.plotly_chart(plots.loss_curves_figure(failed, title="training loss of the models that did not beat persistence"),
-                    key=f"{key}_failed", config=plots.CHART_CONFIG)
+                    key=f"{key}_failed", config=plots.chart_config())
 
 
 st.subheader("Table II: test RMSE (K) by initial ring")
@@ -55,14 +55,14 @@ if t2:
     st.caption(about(path, res))
     convergence(res, "paper_table2")
     st.plotly_chart(plots.table2_heatmaps(res["grid"], res["paper"], n_seeds=len(res["seeds"])), key="paper_table2",
-                    config=plots.CHART_CONFIG)
+                    config=plots.chart_config())
     if res.get("claims"):
         st.dataframe(plots.claim_rows(res["claims"]), hide_index=True, key="paper_table2_claims")
 else:
     st.info("No Table II sweep yet: run `complexndm sweep table2` (under 15 minutes on a 2-core CPU). "
             "The paper's numbers alone:", icon=":material/info:")
     st.plotly_chart(plots.table2_heatmaps(None, sweeps.paper_reference("table2")), key="paper_table2",
-                    config=plots.CHART_CONFIG)
+                    config=plots.chart_config())
 
 st.subheader("Fig. 9: smoothness regulation, Q = 0 against Q = 0.1")
 sq = bench_jobs.newest_sweep("smooth-q")
@@ -71,7 +71,7 @@ if sq:
     path, res = sq
     st.caption(about(path, res) + " Spread: sample variance (n − 1).")
     convergence(res, "paper_fig9")
-    st.plotly_chart(plots.kde_figure(res["q"], res["paper"]), key="paper_fig9", config=plots.CHART_CONFIG)
+    st.plotly_chart(plots.kde_figure(res["q"], res["paper"]), key="paper_fig9", config=plots.chart_config())
     rows = [{"Q": k, "bench mean MSE (K²)": v["mean"], "bench variance": v["var"], "seeds": len(v["mse_K2"]),
              "paper mean": paper9.get(k, {}).get("mean"), "paper variance": paper9.get(k, {}).get("var")}
             for k, v in sorted(res["q"].items())]
@@ -81,4 +81,4 @@ if sq:
 else:
     st.info("No smoothness sweep yet: run `complexndm sweep smooth-q` (under 15 minutes on a 2-core CPU). "
             "The paper's numbers alone:", icon=":material/info:")
-    st.plotly_chart(plots.kde_figure(None, paper9), key="paper_fig9", config=plots.CHART_CONFIG)
+    st.plotly_chart(plots.kde_figure(None, paper9), key="paper_fig9", config=plots.chart_config())

@@ -29,12 +29,12 @@ st.plotly_chart(plots.predictions_figure(
     prof.hours, prof.y_hat_c, prof.y_c, TARGET_COLS, baselines=base.y_hat_c if overlay else None,
     title=f"Profile {pid}: {T} steps of {prof.dt_s:g} s ({T * prof.dt_s / 3600:.2f} h), "
           f"{len(prof.window_starts)} windows of L = {config.estimation_length}"),
-    key="pred_chart", config=plots.CHART_CONFIG)
+    key="pred_chart", config=plots.chart_config())
 st.caption(f"The first P = {config.prediction_length} steps are measurements the first window starts from. "
            + (f"The last {T - prof.tail_start} steps come from one extra window aligned with the end; the metrics "
               "leave them out, as the test split does." if prof.tail_start is not None else ""))
 st.plotly_chart(plots.error_figure(prof.hours, prof.y_hat_c, prof.y_c, TARGET_COLS), key="pred_error",
-                config=plots.CHART_CONFIG)
+                config=plots.chart_config())
 
 num = st.column_config.NumberColumn
 left, right = st.columns([2, 3])

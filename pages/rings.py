@@ -48,7 +48,7 @@ def show(prefix: str, settings: dict, wide: bool) -> None:
     plane = plots.ring_figure(ring, title=title, uirevision=f"ring-{prefix}")
     side = st.columns([3, 2]) if wide else (st.container(), st.container())
     with side[0]:
-        st.plotly_chart(plane, key=f"rings_plane_{prefix}", config=plots.CHART_CONFIG)
+        st.plotly_chart(plane, key=f"rings_plane_{prefix}", config=plots.chart_config())
     with side[1]:
         s = ring.stats
         m1, m2, m3 = st.columns(3)
@@ -56,8 +56,8 @@ def show(prefix: str, settings: dict, wide: bool) -> None:
                   help="Spectral radius; the model is stable when it is below 1")
         m2.metric("KS D of |λ|²", f"{s.ks_r2:.3f}", help=f"asymptotic p-value {s.p_r2:.3g}")
         m3.metric("KS D of phase", f"{s.ks_phase:.3f}", help=f"asymptotic p-value {s.p_phase:.3g}")
-        st.plotly_chart(plots.r2_histogram(ring), key=f"rings_r2_{prefix}", config=plots.CHART_CONFIG)
-        st.plotly_chart(plots.phase_histogram(ring), key=f"rings_phase_{prefix}", config=plots.CHART_CONFIG)
+        st.plotly_chart(plots.r2_histogram(ring), key=f"rings_r2_{prefix}", config=plots.chart_config())
+        st.plotly_chart(plots.phase_histogram(ring), key=f"rings_phase_{prefix}", config=plots.chart_config())
     st.caption(f"Unique eigenvalues (click a header to sort); dt = {state.dt_s():g} s.")
     st.dataframe(plots.eigen_table(ring.unique), column_config=plots.eigen_table_config(), hide_index=True,
                  height=300, key=f"rings_table_{prefix}")

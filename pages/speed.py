@@ -27,7 +27,7 @@ if saved:
     mm = res.get("matmul", {})
     st.caption(f"{path}: device **{res['device']['name']}** ({res['device']['platform']}), batch {res['batch_size']}, "
                f"median of {res['repeats']} steps, JAX {res.get('jax_version', '?')}, {res.get('time', '')}.")
-    st.plotly_chart(plots.readable_time_axis(plots.speed_figure(res)), key="speed_chart", config=plots.CHART_CONFIG)
+    st.plotly_chart(plots.readable_time_axis(plots.speed_figure(res)), key="speed_chart", config=plots.chart_config())
     c1, c2, c3, c4 = st.columns(4)
     t, ref = res.get("targets", {}), res.get("reference")
     c1.metric("matmul rate (2048², float32)", f"{mm.get('gflops', float('nan')):.0f} GFLOP/s")
@@ -50,14 +50,14 @@ if saved:
         st.subheader("Many models at once")
         st.markdown("Sweeps train K models in one jitted step (`complexndm_core.multi`), split over the devices "
                     "where there are several. The line is that step against K separate single-model steps.")
-        st.plotly_chart(plots.multi_figure(res["multi"]), key="speed_multi_chart", config=plots.CHART_CONFIG)
+        st.plotly_chart(plots.multi_figure(res["multi"]), key="speed_multi_chart", config=plots.chart_config())
         st.caption("The short red dash at K = 8 is the design target: eight models in one step should cost at "
                    "most four single-model steps. Where the solid line lies below the dashed one, training models "
                    "together (as the Train a grid page does) beats training them one after another.")
 else:
     st.info("No benchmark results yet: `complexndm bench` writes `results/bench/bench.json`, or start a quick "
             "benchmark below. The chart shows the paper's A800 points alone.", icon=":material/info:")
-    st.plotly_chart(plots.readable_time_axis(plots.speed_figure(None)), key="speed_chart", config=plots.CHART_CONFIG)
+    st.plotly_chart(plots.readable_time_axis(plots.speed_figure(None)), key="speed_chart", config=plots.chart_config())
 
 st.caption("Paper (NVIDIA A800, Fig. 10), ms per training batch: " + "; ".join(
     f"L = {n}: parallel {v['parallel']:g}, serial {v['serial']:g}" for n, v in PAPER_A800["step_ms"].items()) + ".")
@@ -83,7 +83,7 @@ def progress() -> None:
                  icon=":material/error:")
         return
     st.success(f"Finished in {snap.elapsed_s:.0f} s; results in `{snap.out}`.", icon=":material/check:")
-    st.plotly_chart(plots.readable_time_axis(plots.speed_figure(snap.results)), key="speed_quick_chart", config=plots.CHART_CONFIG)
+    st.plotly_chart(plots.readable_time_axis(plots.speed_figure(snap.results)), key="speed_quick_chart", config=plots.chart_config())
 
 
 if job is not None:

@@ -74,12 +74,18 @@ def test_q_grids_place_each_model_in_its_cell():
     assert g["0"]["mean"][0][3] == pytest.approx(5.0) and g["0"]["mean"][1][3] is None
 
 
-def test_every_chart_exports_png_at_slide_size():
-    opts = plots.CHART_CONFIG["toImageButtonOptions"]
+def test_every_chart_exports_png_or_svg_at_slide_size():
+    opts = plots.chart_config("png")["toImageButtonOptions"]
     assert opts["format"] == "png" and opts["width"] / opts["height"] == pytest.approx(16 / 9)
+    with pytest.raises(ValueError, match="png, svg"):
+        plots.chart_config("gif")
     at = _app("phase.py")
     (chart,) = [c for c in at.get("plotly_chart") if c.key == "phase_spirals"]
     assert json.loads(chart.proto.config)["toImageButtonOptions"] == opts
+    at.sidebar.radio(key=plots.EXPORT_KEY).set_value("svg").run()
+    _healthy(at)
+    (chart,) = [c for c in at.get("plotly_chart") if c.key == "phase_spirals"]
+    assert json.loads(chart.proto.config)["toImageButtonOptions"] == {**opts, "format": "svg"}
 
 
 # --------------------------------------------------------------------------- the grid job

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from complexndm_core import cli, sweeps
+from complexndm_core.experiment import data_info_for
 
 
 # --------------------------------------------------------------------------- KDE
@@ -282,3 +283,20 @@ def test_paper_budget_and_tiny_exclude_each_other(capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["sweep", "table2", "--tiny", "--paper-budget"])
     assert e.value.code == 2
+
+
+def test_a_stopped_sweep_keeps_its_finished_chunks_and_drops_the_one_in_progress(tmp_path):
+    """Stop is asked for once the first chunk's results are on disk (as Ctrl-C would be, mid-sweep)."""
+    out = tmp_path / "sweep"
+    results = out / "results.json"
+
+    def stop_after_first_chunk() -> bool:
+        return results.exists() and len(json.loads(results.read_text())["models"]) >= 6
+
+    res = sweeps.run_sweep("table2", sweeps.budget_config("tiny"), [0], data_info_for("synthetic", 0, 10.0),
+                           out=out, chunk=6, progress=False, should_stop=stop_after_first_chunk)
+    assert len(res["models"]) == 6 and len(res["chunks"]) == 1
+    on_disk = json.loads(results.read_text())
+    assert len(on_disk["models"]) == 6 and all(math.isfinite(m["test_rmse_K"]) for m in on_disk["models"])
+    status = json.loads((out / "status.json").read_text())
+    assert status["state"] == "stopped" and "6 of 12 models finished" in status["message"]

@@ -108,7 +108,7 @@ def test_evaluate_reproduces_summary(fast_run):
 
 def test_baselines_are_scored_on_the_models_own_test_windows(fast_run, dataset):
     from complexndm_core import baselines as bl
-    from complexndm_core.train import predict_split
+    from complexndm_core.step import predict_split
 
     out, result, _ = fast_run
     s = result.summary
