@@ -300,25 +300,24 @@ def _with_readings(rows: list[dict]) -> list[dict]:
     return rows
 
 
+def _cell_claim(claim: str, family: str, better: tuple, worse: tuple, models: list[dict]) -> dict:
+    """One claim that the Table II cell ``better = (phase_pi, ring)`` beats the cell ``worse``."""
+    return {"claim": claim, "family": family,
+            "better": {"phase_pi": better[0], "ring": list(better[1])},
+            "worse": {"phase_pi": worse[0], "ring": list(worse[1])},
+            "result": claims.compare_independent(cell_values(models, *better), cell_values(models, *worse))}
+
+
 def table2_claims(models: list[dict]) -> list[dict]:
     """Every ordering the paper reads off Table II, tested over seeds (one-sided Mann-Whitney U on test
     RMSE, :func:`claims.compare_independent`): per phase, the :data:`RING_CLAIMS`; per ring, the
     :data:`PHASE_CLAIMS`. Rows ``{"claim", "family", "better", "worse", "result", "reading", "p_bh"}``."""
-    rows = []
-    for phase in PHASES_PI:
-        for better, worse in RING_CLAIMS:
-            rows.append({"claim": f"{_ring_label(better)} beats {_ring_label(worse)} at Φ = {phase:g}π",
-                         "family": "ring", "better": {"phase_pi": phase, "ring": list(better)},
-                         "worse": {"phase_pi": phase, "ring": list(worse)},
-                         "result": claims.compare_independent(cell_values(models, phase, better),
-                                                              cell_values(models, phase, worse))})
-    for ring in RINGS:
-        for better, worse in PHASE_CLAIMS:
-            rows.append({"claim": f"Φ = {better:g}π beats Φ = {worse:g}π on {_ring_label(ring)}",
-                         "family": "phase", "better": {"phase_pi": better, "ring": list(ring)},
-                         "worse": {"phase_pi": worse, "ring": list(ring)},
-                         "result": claims.compare_independent(cell_values(models, better, ring),
-                                                              cell_values(models, worse, ring))})
+    rows = [_cell_claim(f"{_ring_label(better)} beats {_ring_label(worse)} at Φ = {phase:g}π", "ring",
+                        (phase, better), (phase, worse), models)
+            for phase in PHASES_PI for better, worse in RING_CLAIMS]
+    rows += [_cell_claim(f"Φ = {better:g}π beats Φ = {worse:g}π on {_ring_label(ring)}", "phase",
+                         (better, ring), (worse, ring), models)
+             for ring in RINGS for better, worse in PHASE_CLAIMS]
     return _with_readings(rows)
 
 

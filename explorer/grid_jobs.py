@@ -31,6 +31,7 @@ from complexndm_core.data import DataError
 from complexndm_core.experiment import prepare_data
 from complexndm_core.model import count_params, init_params
 from complexndm_core.sharding import device_info
+from explorer import jobs
 
 KIND = "grid"
 TERMINAL = ("finished", "stopped", "failed")
@@ -147,7 +148,7 @@ class _Callback:
         return self.job._stop.is_set()
 
 
-class GridJob:
+class GridJob(jobs.BackgroundJob):
     """A grid trained in a background thread into ``folder``. Never calls Streamlit; thread-safe."""
 
     def __init__(self, folder: Path, base: Config, cells: list[Cell], seeds, data_info: dict, *,
@@ -156,8 +157,6 @@ class GridJob:
         self.base, self.cells, self.seeds = base, list(cells), [int(s) for s in seeds]
         self.chunks = grid_items(base, self.cells, self.seeds)
         self.data_info, self.budget, self._dataset = dict(data_info), budget, dataset
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
         self._state, self._message = "queued", "waiting to start"
         self._chunk = self._step = self._total = 0
         self._steps: list[int] = []
@@ -167,24 +166,7 @@ class GridJob:
         self._end: dict = {}
         self._models: list[dict] = []
         self._res: dict = {}
-        self._t0 = time.monotonic()
-        self._thread = threading.Thread(target=self._main, name=f"grid-{self.folder.name}", daemon=True)
-
-    # ---- control
-    def start(self) -> "GridJob":
-        self._t0 = time.monotonic()
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-
-    def is_alive(self) -> bool:
-        return self._thread.is_alive()
-
-    def join(self, timeout: float | None = None) -> bool:
-        self._thread.join(timeout)
-        return not self._thread.is_alive()
+        super().__init__(f"grid-{self.folder.name}")
 
     def _set(self, **kw) -> None:
         with self._lock:

@@ -159,7 +159,37 @@ class _Progress:
         self.summary = None
 
 
-class TrainJob:
+class BackgroundJob:
+    """Work that runs ``_main`` in a daemon thread named ``name``; ``stop`` sets the flag ``_main`` polls.
+    A job never calls Streamlit; subclasses guard their shared fields with ``_lock``."""
+
+    def __init__(self, name: str):
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._t0 = time.monotonic()
+        self._thread = threading.Thread(target=self._main, name=name, daemon=True)
+
+    def start(self):
+        self._t0 = time.monotonic()
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Ask the work to end cleanly at its next check of the flag."""
+        self._stop.set()
+
+    def is_alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def join(self, timeout: float | None = None) -> bool:
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    def _main(self) -> None:
+        raise NotImplementedError
+
+
+class TrainJob(BackgroundJob):
     """One training run in a background thread. Never calls Streamlit; every method is thread-safe.
 
     ``data_info`` is what ``experiment.data_info_for`` returns (the bench, or a CSV path).
@@ -172,29 +202,13 @@ class TrainJob:
         self.config = config
         self.data_info = dict(data_info)
         self._prepare, self._train = prepare, train_fn          # for tests: stand-ins of the core calls
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
         self._p = _Progress()
-        self._t0 = time.monotonic()
-        self._thread = threading.Thread(target=self._main, name=f"train-{self.run_id}", daemon=True)
-
-    # ---- control
-    def start(self) -> "TrainJob":
-        self._t0 = time.monotonic()
-        self._thread.start()
-        return self
+        super().__init__(f"train-{self.run_id}")
 
     def stop(self) -> None:
         """Ask the run to end cleanly: the core finishes the current step, keeps the last checkpoint
         and writes status 'stopped'."""
-        self._stop.set()
-
-    def is_alive(self) -> bool:
-        return self._thread.is_alive()
-
-    def join(self, timeout: float | None = None) -> bool:
-        self._thread.join(timeout)
-        return not self._thread.is_alive()
+        super().stop()
 
     # ---- the thread
     def _set(self, **kw) -> None:
