@@ -8,16 +8,18 @@
 
 Spread is the sample standard deviation / variance (``ddof = 1``); the paper does not say which it used.
 
-Budgets (:data:`BUDGETS`): ``default`` is sized for a 2-core CPU: batch 64, 11 epochs over all of
-the bench's ~9,600 training windows (1,650 steps), peak learning rate 2e-2 (the paper's 2e-4 needs
-its ~58,000 steps: at 2e-3 a model is still worse than persistence after 450 steps). By the ~89 ms
-a step that 12 models took together at this batch on a 2-core CPU (15-epoch sweeps: 201-210 s per
-chunk of 2,250 steps), Table II's 5 seeds (5 chunks of 12) take about 5 x 1,650 x 89 ms = 12 minutes
-plus compilation and evaluation, and Fig. 9's 16 seed pairs (2 chunks of 16) about 6. At this budget
-not every model beats persistence: seeds whose validation RMSE stays on the plateau of a
-prediction that ignores the state (about 1.2x persistence) from the first epoch do not leave it,
-and lower peak rates (5e-3), a separate eigenvalue rate (0.1x) or ``scale_fu_init`` did not move
-them in 6 epochs; the results name them (:func:`convergence`) and keep their loss curves.
+Budgets (:data:`BUDGETS`): ``default`` is sized for a 2-core CPU: batch 64, 15 epochs over all of
+the bench's ~9,600 training windows (2,250 steps), peak learning rate 2e-2 (the paper's 2e-4 needs
+its ~58,000 steps: at 2e-3 a model is still worse than persistence after 450 steps). 12 models took
+201-210 s per chunk of 2,250 steps together at this batch on a 2-core CPU (about 90 ms a step), so
+Table II's 5 seeds (5 chunks of 12) take about 17 minutes plus compilation and evaluation, and
+Fig. 9's 16 seed pairs (2 chunks of 16) about 9. Fewer epochs fit 15 minutes but converge less: at
+11 epochs 3 of the first 24 Table II models beat persistence (``results/sweeps-partial``), at 15
+epochs 18 of 36 (``results/sweeps/table2``). Not every model beats persistence: seeds whose
+validation RMSE stays on the plateau of a prediction that ignores the state (about 1.2x persistence)
+from the first epoch do not leave it, and lower peak rates (5e-3), a separate eigenvalue rate (0.1x),
+``scale_fu_init`` or the learn recipe's batch 16 (3 epochs) did not move them; the results name them
+(:func:`convergence`) and keep their loss curves.
 ``paper`` is the paper's (300 epochs, batch 1024, 200k windows, peak lr 2e-4), for a GPU; ``tiny``
 is for tests. Every other setting is the paper's ``Config()``; the recurrence mode is ``auto``.
 
@@ -65,7 +67,7 @@ DEFAULT_SEEDS = {"table2": 5, "smooth-q": 16}   # enough seeds to decide a one-s
 
 # Config overrides of each budget (on top of Config(), the paper's Table IV).
 BUDGETS = {
-    "default": {"epochs": 11, "batch_size": 64, "num_samples": 0, "peak_lr": 2e-2},
+    "default": {"epochs": 15, "batch_size": 64, "num_samples": 0, "peak_lr": 2e-2},
     "paper": {"epochs": 300, "batch_size": 1024, "num_samples": 200_000, "peak_lr": 2e-4},
     "tiny": {"epochs": 1, "batch_size": 16, "num_samples": 48, "estimation_length": 16, "hidden_size": 8,
              "n_state": 8, "peak_lr": 3e-3},
