@@ -259,7 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Start the complexNDM Explorer with the project's server options: bound to "
                                    "127.0.0.1, usage statistics off, whichever folder it starts from.")
     a.add_argument("--host", default=None, metavar="ADDR",
-                   help="serve on ADDR instead of 127.0.0.1 (e.g. 0.0.0.0: every interface); anyone who can "
+                   help="serve on ADDR instead of 127.0.0.1 (a LAN address, say); anyone who can "
                         "reach it can read server paths and start training jobs")
     a.add_argument("--port", type=bounded_int(1, 65536), default=8501, help="port (default: 8501)")
     return p

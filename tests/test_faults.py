@@ -462,16 +462,16 @@ def test_app_from_another_folder_listens_on_loopback_only(tmp_path):
 def test_app_host_flag_warns_and_the_banner_rule():
     from explorer.state import exposure_warning
 
-    argv, env, warning = cli.app_command("0.0.0.0", 8600)
-    assert "--server.address=0.0.0.0" in argv and env == {cli.HOST_ENV: "0.0.0.0"}
-    assert warning.startswith("complexndm: warning: serving on 0.0.0.0, not 127.0.0.1")
+    argv, env, warning = cli.app_command("192.0.2.10", 8600)
+    assert "--server.address=192.0.2.10" in argv and env == {cli.HOST_ENV: "192.0.2.10"}
+    assert warning.startswith("complexndm: warning: serving on 192.0.2.10, not 127.0.0.1")
     argv, env, warning = cli.app_command(None, 8600)
     assert "--server.address=127.0.0.1" in argv and env == {} and warning is None
     assert Path(argv[4]) == ROOT / "explorer" / "app.py"
     assert exposure_warning("127.0.0.1", None) is None and exposure_warning("::1", None) is None
-    assert exposure_warning("0.0.0.0", "0.0.0.0") is None              # asked for with --host
+    assert exposure_warning("192.0.2.10", "192.0.2.10") is None              # asked for with --host
     assert "every network interface" in exposure_warning(None, None)   # a bare `streamlit run` elsewhere
-    assert "served on 10.1.2.3" in exposure_warning("10.1.2.3", "0.0.0.0")
+    assert "served on 10.1.2.3" in exposure_warning("10.1.2.3", "192.0.2.10")
 
 
 def test_app_options_are_the_streamlit_config():
@@ -504,7 +504,7 @@ def test_malformed_run_file_st_error_on_the_train_page(run_copy, name, text, nee
     assert len(errors) == 1 and needle in errors[0], errors
 
 
-@pytest.mark.parametrize("address,asked,banner", [("0.0.0.0", None, True), ("0.0.0.0", "0.0.0.0", False),
+@pytest.mark.parametrize("address,asked,banner", [("192.0.2.10", None, True), ("192.0.2.10", "192.0.2.10", False),
                                                   ("127.0.0.1", None, False)])
 def test_app_banner_when_served_beyond_loopback_unasked(monkeypatch, tmp_path, address, asked, banner):
     from streamlit import config as st_config
