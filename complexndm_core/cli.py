@@ -542,8 +542,6 @@ def cmd_sweep(args, signals: Signals) -> int:
     for name in varied:
         if getattr(args, f"cfg_{name}") is not None:
             raise ValueError(f"--{name.replace('_', '-')} is set by the {args.sweep} sweep itself")
-    if not (math.isfinite(args.bench_hours) and args.bench_hours > 0):
-        raise ValueError(f"--bench-hours must be > 0 (got {args.bench_hours})")
     budget = "paper" if args.paper_budget else "tiny" if args.tiny else "default"
     changes = {k[4:]: v for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
     base = sweeps.budget_config(budget, **changes)

@@ -116,3 +116,11 @@ def test_corrupt_checkpoint_exits_2(csv_and_run, tmp_path):
     (broken / "best.npz").write_bytes(b"\x00garbage")
     r = cli("evaluate", str(broken))
     assert r.returncode == 2 and "corrupt" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_the_jax_free_copies_in_cli_match_the_library():
+    """cli keeps a few constants of its own so that it loads without JAX; they must stay the library's."""
+    from complexndm_core import cli as cli_module, config, recipe
+
+    assert cli_module.RECIPES == recipe.RECIPES
+    assert cli_module.SEED_LIMIT == config.SEED_LIMIT
