@@ -2,6 +2,8 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# test processes (pytest-xdist); each file runs on one worker, in conftest's order (slowest first)
+WORKERS ?= 2
 
 .PHONY: app test install bench clean
 
@@ -17,7 +19,7 @@ app: $(STAMP)
 	$(BIN)/complexndm app
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(WORKERS) --dist loadfile --no-loadscope-reorder
 
 bench: $(STAMP)
 	$(BIN)/complexndm bench --out results/bench

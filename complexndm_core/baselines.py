@@ -22,7 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
+import pandas as pd
 
 from complexndm_core.data import TARGET_COLS, Split, gather_windows
 from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics
@@ -67,13 +67,9 @@ def ewma(u: np.ndarray, spans=SPANS) -> np.ndarray:
 
     ``e_t = (1 - a) e_{t-1} + a u_t``, ``a = 2 / (span + 1)``, started at ``e_0 = u_0``.
     """
-    u = np.asarray(u, np.float64)
-    out = []
-    for span in spans:
-        a = 2.0 / (span + 1.0)
-        zi = (1.0 - a) * u[:1]                                      # so that e_0 = u_0
-        out.append(lfilter([a], [1.0, a - 1.0], u, axis=0, zi=zi)[0])
-    return np.concatenate(out, axis=1)
+    frame = pd.DataFrame(np.asarray(u, np.float64))
+    # pandas' recursive form (adjust=False) is exactly this recurrence, from e_0 = u_0
+    return np.concatenate([frame.ewm(span=span, adjust=False).mean().to_numpy() for span in spans], axis=1)
 
 
 def split_ewma(split: Split, spans=SPANS) -> np.ndarray:

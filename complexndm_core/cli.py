@@ -25,10 +25,11 @@ import sys
 import typing
 from pathlib import Path
 
-# Imports inside functions: this module imports no JAX at load time (see the module docstring), and each
+# Imports inside functions: this module imports nothing but the standard library at load time, so its
+# signal handlers are in place within a few milliseconds of start-up (see the module docstring), and each
 # command loads only what it runs (training, benchmark, sweeps, Rerun), so --help stays quick.
-from complexndm_core.pmsm_bench import DEFAULT_BENCH_HOURS   # numpy and pandas only
 
+DEFAULT_BENCH_HOURS = 20.0               # as pmsm_bench.DEFAULT_BENCH_HOURS (kept here: no numpy at load time)
 RECIPES = ("learn", "paper")             # as recipe.RECIPES (kept here so that this module loads without JAX)
 UNITS = {"max_phase": "rad", "sample_period_s": "s", "init_lr": "", "peak_lr": "", "end_lr": ""}
 DATA_FIELDS = ("n_inputs", "n_targets")    # fixed by the data's columns: no flags
@@ -268,7 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
 def add_bench_sweep_parsers(sub) -> None:
     """The ``bench`` and ``sweep`` subcommands (complexndm_core.benchmark, complexndm_core.sweeps)."""
     from complexndm_core.benchmark import BENCH_MODES, LENGTHS, MULTI_KS
-    from complexndm_core.sweeps import SWEEPS
+    from complexndm_core.sweeps import DEFAULT_CHUNKS, SWEEPS
 
     b = sub.add_parser("bench", help="time the training step of every recurrence mode against estimation length",
                        description="Time one full training step (median after compilation), its compile time, "
@@ -318,7 +319,7 @@ def add_bench_sweep_parsers(sub) -> None:
     budget.add_argument("--paper-budget", action="store_true",
                         help="the paper's budget: 300 epochs, batch 1024, 200k windows, peak lr 2e-4 (for a GPU)")
     budget.add_argument("--tiny", action="store_true", help="a seconds-long smoke run (tiny model, 1 epoch)")
-    w.add_argument("--chunk", type=int, default=None, help="models per step (default: 12 for table2, 16 for smooth-q)")
+    w.add_argument("--chunk", type=int, default=None, help="models per step (default: " + ", ".join(f"{n} for {k}" for k, n in DEFAULT_CHUNKS.items()) + ")")
     w.add_argument("--order", choices=["per_model", "shared"], default="per_model",
                    help="batch order: each model its own seed's (as separate runs) or all the first's (default: per_model)")
     w.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -511,7 +512,11 @@ def cmd_bench(args, signals: Signals) -> int:
         raise ValueError(f"--lengths must be positive (got {' '.join(map(str, args.lengths))})")
     if args.multi is not None and any(k < 1 for k in args.multi):
         raise ValueError(f"--multi values must be >= 1 (got {' '.join(map(str, args.multi))})")
-    say = (lambda msg: None) if args.no_progress else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    def say(msg: str) -> None:                    # called before every case: the safe point of a signal
+        signals.check("during the benchmark; nothing was written")
+        if not args.no_progress:
+            print(msg, file=sys.stderr, flush=True)
+
     multi = None if args.multi is None else (args.multi or list(bm.MULTI_KS))
     res = bm.run_bench(args.lengths, args.modes, batch_size=args.batch_size, repeats=args.repeats,
                        budget_s=args.budget_s, seed=args.seed, forward=not args.no_forward, multi_ks=multi or (),

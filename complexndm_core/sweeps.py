@@ -8,18 +8,18 @@
 
 Spread is the sample standard deviation / variance (``ddof = 1``); the paper does not say which it used.
 
-Budgets (:data:`BUDGETS`): ``default`` is sized for a 2-core CPU: batch 64, 15 epochs over all of
-the bench's ~9,600 training windows (2,250 steps), peak learning rate 2e-2 (the paper's 2e-4 needs
-its ~58,000 steps: at 2e-3 a model is still worse than persistence after 450 steps). 12 models took
-201-210 s per chunk of 2,250 steps together at this batch on a 2-core CPU (about 90 ms a step), so
-Table II's 5 seeds (5 chunks of 12) take about 17 minutes plus compilation and evaluation, and
-Fig. 9's 16 seed pairs (2 chunks of 16) about 9. Fewer epochs fit 15 minutes but converge less: at
-11 epochs 3 of the first 24 Table II models beat persistence (``results/sweeps-partial``), at 15
-epochs 18 of 36 (``results/sweeps/table2``). Not every model beats persistence: seeds whose
-validation RMSE stays on the plateau of a prediction that ignores the state (about 1.2x persistence)
-from the first epoch do not leave it, and lower peak rates (5e-3), a separate eigenvalue rate (0.1x),
-``scale_fu_init`` or the learn recipe's batch 16 (3 epochs) did not move them; the results name them
-(:func:`convergence`) and keep their loss curves.
+Budgets (:data:`BUDGETS`): ``default`` is the learn recipe's plan for the bench (:mod:`recipe`:
+batch 16, peak learning rate 1e-2, the scaled start of fu) over 4 epochs of all ~9,600 training
+windows, 2,404 steps. On a 2-core CPU Table II's 60 models (5 seeds, 2 chunks of 30) and Fig. 9's
+32 (16 seed pairs, 2 chunks of 16) each fit 15 minutes (the measured times are in the README).
+At this budget the models of the paper's chosen prior ([0.9, 1], 0.1 pi) reach the paper's error
+(about 1 K), but not every model beats persistence: a ring with ``r_max = 0.5`` forgets its initial
+state within a few steps, and at a phase bound of 0.5 pi or pi no state keeps the start temperature
+over the 128 steps of a window, so those models stay on the plateau of an estimate that ignores
+the initial state (about 1.2x persistence). The old budget (15 epochs, batch 64, peak lr 2e-2)
+left half its models there, by seed rather than by cell, and its best cell at 2.4 K; lower peak
+rates (5e-3), a separate eigenvalue rate (0.1x) or a higher rate (3e-2) did not move them. The
+results name every such model (:func:`convergence`) and keep its loss curve.
 ``paper`` is the paper's (300 epochs, batch 1024, 200k windows, peak lr 2e-4), for a GPU; ``tiny``
 is for tests. Every other setting is the paper's ``Config()``; the recurrence mode is ``auto``.
 
@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from complexndm_core import claims, multi, runs
+from complexndm_core import claims, multi, recipe, runs
 from complexndm_core.baselines import persistence_metrics
 from complexndm_core.config import Config
 from complexndm_core.experiment import prepare_data
@@ -65,15 +65,19 @@ PAPER_TABLE2 = {
 PAPER_FIG9 = {0.1: {"mean": 1.07, "var": 0.0064}, 0.0: {"mean": 1.18, "var": 0.0081}}
 DEFAULT_SEEDS = {"table2": 5, "smooth-q": 16}   # enough seeds to decide a one-sided test at 5 %
 
-# Config overrides of each budget (on top of Config(), the paper's Table IV).
+# Config overrides of each budget (on top of Config(), the paper's Table IV). "default" is the learn
+# recipe's batch, rate and scaled fu start on the bench (recipe.plan), over 4 epochs: 2,404 steps.
 BUDGETS = {
-    "default": {"epochs": 15, "batch_size": 64, "num_samples": 0, "peak_lr": 2e-2},
+    "default": {"epochs": 4, "batch_size": recipe.MIN_BATCH, "num_samples": 0,
+                "peak_lr": recipe.learn_lr(recipe.MIN_BATCH), "scale_fu_init": True},
     "paper": {"epochs": 300, "batch_size": 1024, "num_samples": 200_000, "peak_lr": 2e-4},
-    "tiny": {"epochs": 1, "batch_size": 16, "num_samples": 48, "estimation_length": 16, "hidden_size": 8,
+    "tiny": {"epochs": 1, "batch_size": 16, "num_samples": 48, "estimation_length": 16, "hidden_size": 8, "mode": "serial",
              "n_state": 8, "peak_lr": 3e-3},
 }
 DEFAULT_CHUNK = 12   # models per step (one seed of Table II)
-DEFAULT_CHUNKS = {"table2": 12, "smooth-q": 16}   # per sweep: one seed of Table II, 8 seeds' Q pairs
+# models per step, per sweep: 30 (2.5 seeds) of Table II, 8 seeds' Q pairs. At batch 16 a step of 24
+# models cost what one of 12 did on 2 cores (88 ms, `complexndm bench --multi 12 24 60`).
+DEFAULT_CHUNKS = {"table2": 30, "smooth-q": 16}
 LOSS_POINTS = 200    # points of each model's stored loss curve
 
 

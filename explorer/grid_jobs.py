@@ -36,13 +36,13 @@ from explorer import jobs
 KIND = "grid"
 TERMINAL = ("finished", "stopped", "failed")
 # Measured on this project's 2-core CPU, idle, 2026-12-16: Table II's three phases on the [0.9, 1]
-# ring, 3 seeds, budget "default" (15 epochs, batch 64), Q = 0.1: 9 models in 3 chunks of 3 (one per
-# seed), 2,250 steps each; the chunks took 157, 146 and 161 s, 467 s in all with the data (test RMSE
-# at 0.1, 0.5 and 1 pi: seed 0 2.36 / 5.79 / 7.57 K, seed 1 2.97 / 4.38 / 6.03 K, seed 2 1.76 / 2.01 /
-# 2.18 K; persistence 6.14 K). The estimate's fallback until a grid finishes on the machine that runs the app.
-MEASURED = {"models": 9, "chunks": 3, "steps": 2250, "wall_s": 467.0}
+# ring, 3 seeds, budget "default" (4 epochs, batch 16), Q = 0.1: 9 models in 3 chunks of 3 (one per
+# seed), 2,404 steps each; the chunks took 98, 134 and 117 s, 353 s in all with the data (test RMSE
+# at 0.1, 0.5 and 1 pi: seed 0 1.10 / 6.91 / 7.25 K, seed 1 2.04 / 3.62 / 5.07 K, seed 2 0.91 / 1.20 /
+# 1.30 K; persistence 6.14 K). The estimate's fallback until a grid finishes on the machine that runs the app.
+MEASURED = {"models": 9, "chunks": 3, "steps": 2404, "wall_s": 353.0}
 MEASURED_TEXT = ("Measured: Table II's three phases on the [0.9, 1] ring with 3 seeds (9 models, Q = 0.1, budget "
-                 "default) took about 8 minutes on this project's 2-core CPU (chunks of 157, 146 and 161 s).")
+                 "default) took about 6 minutes on this project's 2-core CPU (chunks of 98, 134 and 117 s).")
 
 
 @dataclass(frozen=True)
@@ -166,7 +166,7 @@ class GridJob(jobs.BackgroundJob):
         self._end: dict = {}
         self._models: list[dict] = []
         self._res: dict = {}
-        super().__init__(f"grid-{self.folder.name}")
+        super().__init__(f"grid-{self.folder.name}", self.folder)
 
     def _set(self, **kw) -> None:
         with self._lock:

@@ -85,9 +85,11 @@ PRESETS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
         {"epochs": 3, "num_samples": 10_000, "batch_size": 16, "peak_lr": 1e-2, "estimation_length": 64,
          "scale_fu_init": True},
         BENCH_DEFAULT),
+    # serial: at this size lax.scan compiles in under half the fused step's time (3.0 s against 6.8 s
+    # on 2 cores) and steps as fast (3.9 against 4.4 ms), and compiling is most of a tiny run
     "Tiny (test, seconds)": (
         {"epochs": 1, "batch_size": 64, "num_samples": 256, "estimation_length": 16, "n_state": 8,
-         "hidden_size": 8, "snapshot_every": 2},
+         "hidden_size": 8, "snapshot_every": 2, "mode": "serial"},
         {"bench_seed": 0, "bench_hours": 12.0}),
 }
 LEARN_PRESET = "Learn (the learn recipe, 5 epochs)"
@@ -161,13 +163,17 @@ class _Progress:
 
 class BackgroundJob:
     """Work that runs ``_main`` in a daemon thread named ``name``; ``stop`` sets the flag ``_main`` polls.
-    A job never calls Streamlit; subclasses guard their shared fields with ``_lock``."""
+    A job never calls Streamlit; subclasses guard their shared fields with ``_lock``.
 
-    def __init__(self, name: str):
+    ``folder``: the run folder the job writes. Its caller claims it (``runs.claim_run``) before the
+    job starts; the job releases the claim when its thread ends, however it ends."""
+
+    def __init__(self, name: str, folder: Path | None = None):
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._t0 = time.monotonic()
-        self._thread = threading.Thread(target=self._main, name=name, daemon=True)
+        self._folder = folder
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     def start(self):
         self._t0 = time.monotonic()
@@ -184,6 +190,13 @@ class BackgroundJob:
     def join(self, timeout: float | None = None) -> bool:
         self._thread.join(timeout)
         return not self._thread.is_alive()
+
+    def _run(self) -> None:
+        try:
+            self._main()
+        finally:
+            if self._folder is not None:
+                runs.release_run(self._folder)
 
     def _main(self) -> None:
         raise NotImplementedError
@@ -203,7 +216,7 @@ class TrainJob(BackgroundJob):
         self.data_info = dict(data_info)
         self._prepare, self._train = prepare, train_fn          # for tests: stand-ins of the core calls
         self._p = _Progress()
-        super().__init__(f"train-{self.run_id}")
+        super().__init__(f"train-{self.run_id}", self.run_dir)
 
     def stop(self) -> None:
         """Ask the run to end cleanly: the core finishes the current step, keeps the last checkpoint

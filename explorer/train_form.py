@@ -329,7 +329,7 @@ def start_run(registry: jobs.JobRegistry, source: str, problem: str | None, uplo
     ss = st.session_state
     run_id = jobs.new_run_id()
     folder = jobs.run_path(run_id)
-    folder.mkdir(parents=True, exist_ok=False)
+    runs.claim_run(folder)             # its run.lock, released by the job when it ends
     if source == SOURCES[0]:
         info = data_info_for("synthetic", int(ss[BENCH_KEYS["bench_seed"]]), float(ss[BENCH_KEYS["bench_hours"]]))
     elif source == SOURCES[1]:

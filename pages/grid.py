@@ -6,14 +6,15 @@ import time
 
 import streamlit as st
 
-from complexndm_core import sweeps
+from complexndm_core import runs, sweeps
 from complexndm_core.experiment import data_info_for, prepare_data
 from complexndm_core.train import epoch_plan
 from explorer import compare, grid_jobs, plots, runs_ui, state
 
 GRID_KEY = "grid_folder"            # session state: the grid this session started (a folder name)
 Q_OPTIONS = (0.0, 0.01, 0.1, 1.0)
-BUDGET_HELP = {"default": "15 epochs, batch 64, every training window, peak lr 2e-2 (the CLI sweeps' default)",
+BUDGET_HELP = {"default": "4 epochs of every training window at batch 16, peak lr 1e-2, fu's scaled start: the "
+                          "learn recipe's plan (the CLI sweeps' default)",
                "tiny": "1 epoch of 3 steps on a small model: a check that everything runs, in seconds"}
 CLASS = {"grid_phases": list(sweeps.PHASES_PI), "grid_rings": [(0.9, 1.0)], "grid_qs": [0.1], "grid_seeds": 3}
 
@@ -30,9 +31,9 @@ state.set_defaults({"grid_phases": list(sweeps.PHASES_PI), "grid_rings": list(sw
                     "grid_seeds": 3, "grid_budget": "default"})
 folder_name = st.session_state.get(GRID_KEY)
 folder = runs_ui.runs_dir() / folder_name if folder_name else None
-snap = registry.snapshot(folder) if folder is not None else None
 job = registry.get(folder) if folder is not None else None
 running = bool(job is not None and job.is_alive())
+snap = registry.snapshot(folder) if folder is not None else None   # after `running`: a job ending in between reads done
 
 
 @st.cache_resource(max_entries=2, show_spinner="Simulating the bench…")
@@ -88,8 +89,9 @@ b1, b2, _ = st.columns([1, 1, 4])
 start = b1.button("Start grid", type="primary", icon=":material/play_arrow:", disabled=running, key="grid_start")
 stop = b2.button("Stop", icon=":material/stop:", disabled=not running, key="grid_stop")
 if start and not running:
-    name = f"grid-{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(3)}"
-    new = grid_jobs.GridJob(runs_ui.runs_dir() / name, base, cells, range(int(seeds)), data_info_for("synthetic"),
+    name = runs.new_run_name("grid-")
+    folder = runs.claim_run(runs_ui.runs_dir() / name)     # its run.lock, released by the job when it ends
+    new = grid_jobs.GridJob(folder, base, cells, range(int(seeds)), data_info_for("synthetic"),
                             budget=budget, dataset=dataset)
     registry.start(new)
     st.session_state[GRID_KEY] = name

@@ -90,7 +90,7 @@ def browser_runs() -> Path:
     shutil.rmtree(RUNS, ignore_errors=True)
     RUNS.mkdir(parents=True)
     cfg = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
-                 snapshot_every=2)
+                 snapshot_every=2, mode="serial")
     info = data_info_for("synthetic", 0, 12.0)
     data = prepare_data(cfg, info)
     train(cfg.replace(seed=1, smooth_q=0.0), data, run_dir=RUNS / "seeded-tiny-b", progress=False, data_info=info)

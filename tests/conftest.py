@@ -1,5 +1,16 @@
-import jax
-import pytest
+import os
+from pathlib import Path
+
+# One XLA compilation cache for the session and every CLI or app process it starts (they inherit the
+# environment): the suite compiles the same tiny steps many times. Entries are keyed by the program,
+# the flags and the JAX version, so a hit is the same executable. A user's own setting is kept.
+CACHE = Path(__file__).resolve().parent.parent / "test-output" / "jax-cache"
+for name, value in (("JAX_COMPILATION_CACHE_DIR", str(CACHE)), ("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0"),
+                    ("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")):
+    os.environ.setdefault(name, value)
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 # Catch a complex value silently turning real, and accidental broadcasting.
 jax.config.update("jax_numpy_dtype_promotion", "strict")
@@ -21,3 +32,13 @@ def x64():
 
 # Real-browser fixtures (tests/browser.py): app_server (and its runs folder browser_runs), chromium, browser_page.
 from browser import app_server, browser_page, browser_runs, chromium  # noqa: E402,F401
+
+
+# The slowest files first, so that under ``-n 2 --dist loadfile`` (``make test``) neither worker is
+# left with a long file at the end while the other idles.
+SLOW_FIRST = ("test_browser.py", "test_sharding.py", "test_faults.py", "test_app_speed_paper.py", "test_benchmark.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(SLOW_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(SLOW_FIRST)))

@@ -3,9 +3,12 @@ Stop, failures, two sessions, a reload), Learned eigenvalues, Predictions and Re
 with a tiny run made by the core. The jobs and registries behind them are tested directly."""
 import json
 import math
+import os
 import shutil
 import socket
 import subprocess
+import sys
+import threading
 import time
 from pathlib import Path
 
@@ -17,7 +20,7 @@ from apptest_helpers import array as _array, chart as _chart, healthy as _health
 
 from complexndm_core import report, runs
 from complexndm_core.config import Config
-from complexndm_core.data import KAGGLE_COLS, TARGET_COLS
+from complexndm_core.data import KAGGLE_COLS, TARGET_COLS, DataError
 from complexndm_core.experiment import data_info_for, prepare_data
 from complexndm_core.recurrence import MODES
 from complexndm_core.train import train
@@ -28,7 +31,7 @@ APP = str(ROOT / "explorer" / "app.py")
 TIMEOUT = 120
 RUN_PAGES = ("train.py", "eigen.py", "predictions.py", "rerun.py")
 TINY = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
-              snapshot_every=2)
+              snapshot_every=2, mode="serial")
 WAIT_S = 150                     # bound on a tiny run started from the page (2 shared cores)
 
 
@@ -322,6 +325,7 @@ def test_train_page_trains_a_tiny_run_to_finished(empty_runs):
     run = runs.Run(empty_runs / run_id)
     assert run.status()["state"] == "finished" and run.summary()["steps"] == 4
     assert run.config().n_state == 8 and run.file("best.npz").exists()
+    assert runs.lock_owner(run.path) is None                          # the job released its claim
     assert {c.key for c in at.get("plotly_chart")} >= {"train_curves", "train_eigs"}
     curves = _chart(at, "train_curves")
     assert {"total loss", "inference loss L_inf", "smoothness term L_smth", "learning rate",
@@ -493,6 +497,35 @@ def test_job_reports_thinned_progress_and_a_registry_refuses_a_second_job(tmp_pa
     assert snap.state == "finished" and snap.step == 1000 and snap.info["mode"] == "serial"
     assert len(snap.steps["step"]) == 100 and snap.steps["step"][0] == 1 and snap.steps["step"][-1] == 1000
     assert list(snap.val["val_rmse_K"]) == [3.0]
+
+
+CLAIM = """
+import sys
+from complexndm_core import runs
+try:
+    runs.claim_run(sys.argv[1])
+except runs.RunFolderError as e:
+    sys.exit(str(e))
+"""
+
+
+def test_a_job_holds_its_folders_claim_until_it_ends(tmp_path):
+    gate = threading.Event()
+
+    def held(config, info):
+        gate.wait(WAIT_S)
+        raise DataError("no data today")
+
+    folder = runs.claim_run(tmp_path / "r")                      # as the Train and grid pages claim
+    job = jobs.TrainJob(folder, TINY, {"source": "synthetic"}, prepare=held).start()
+    other = subprocess.run([sys.executable, "-c", CLAIM, str(folder)], capture_output=True, text=True, timeout=120)
+    assert other.returncode == 1
+    assert other.stderr.strip() == f"run folder {folder} is in use by process {os.getpid()} (its run.lock)"
+    assert runs.lock_owner(folder) == os.getpid()
+    gate.set()
+    assert job.join(30) and job.snapshot().message == "no data today"
+    assert runs.lock_owner(folder) is None                       # released when the job ended
+    assert sorted(p.name for p in folder.iterdir()) == ["status.json"]
 
 
 def test_a_crashing_job_becomes_a_one_line_failure(tmp_path):

@@ -22,7 +22,7 @@ APP = str(ROOT / "explorer" / "app.py")
 TIMEOUT = 120
 WAIT_S = 300                       # bound on a tiny grid of two chunks (two compiles, 2 shared cores)
 TINY = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
-              snapshot_every=2)
+              snapshot_every=2, mode="serial")
 
 
 def _app(page: str) -> AppTest:
@@ -148,6 +148,8 @@ def test_grid_page_trains_a_grid_then_compare_opens_its_models(tmp_path, monkeyp
             break
     text = at.get("progress")[0].proto.text
     assert text.startswith("finished"), text
+    grids = list(tmp_path.glob("grid-*"))
+    assert len(grids) == 1 and runs.lock_owner(grids[0]) is None     # claimed by the page, released by the job
     heat = _chart(at, "grid_heatmap_0_1")
     z = np.asarray(heat["data"][0]["z"], dtype=float)
     assert np.isfinite(z[0, 3]) and np.isnan(z[1:]).all() and np.isnan(z[0, :3]).all()

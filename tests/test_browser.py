@@ -81,7 +81,7 @@ def test_start_a_tiny_grid_see_a_cell_fill_in_and_stop_it(browser_page):
     page.get_by_role("button", name="Start grid").click()
     wait_chart(page, ".st-key-grid_live")
     wait_chart(page, ".st-key-grid_heatmap_0_1")            # the first seed's cells are in
-    page.get_by_role("button", name="Stop").click()
+    page.locator(".st-key-grid_stop button").click()      # not the header's Stop of a running script
     wait_text(page, "stopped by the user", timeout_ms=120_000)
     wait_idle(page)
     assert_healthy(page)

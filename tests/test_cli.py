@@ -21,7 +21,7 @@ def csv_and_run(tmp_path_factory):
     assert r.returncode == 0, r.stderr
     run = d / "run"
     r = cli("train", "--data", str(csv), "--epochs", "1", "--num-samples", "600", "--batch-size", "128",
-            "--estimation-length", "32", "--peak-lr", "3e-3", "--max-phase", "0.2", "--out", str(run),
+            "--estimation-length", "32", "--peak-lr", "3e-3", "--max-phase", "0.2", "--mode", "serial", "--out", str(run),
             "--no-progress")
     assert r.returncode == 0, r.stderr
     return csv, run, r.stdout, r.stderr
@@ -120,7 +120,18 @@ def test_corrupt_checkpoint_exits_2(csv_and_run, tmp_path):
 
 def test_the_jax_free_copies_in_cli_match_the_library():
     """cli keeps a few constants of its own so that it loads without JAX; they must stay the library's."""
-    from complexndm_core import cli as cli_module, config, recipe
+    from complexndm_core import cli as cli_module, config, pmsm_bench, recipe
 
     assert cli_module.RECIPES == recipe.RECIPES
     assert cli_module.SEED_LIMIT == config.SEED_LIMIT
+    assert cli_module.DEFAULT_BENCH_HOURS == pmsm_bench.DEFAULT_BENCH_HOURS
+
+
+def test_the_cli_loads_nothing_but_the_standard_library():
+    """So that its signal handlers are installed before any slow import (numpy, pandas, JAX)."""
+    import subprocess
+    import sys
+
+    code = "import sys, complexndm_core.cli; print(sorted(m for m in ('numpy', 'pandas', 'jax') if m in sys.modules))"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", r.stderr

@@ -26,15 +26,20 @@ from complexndm_core import cli, runs
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["--epochs", "1", "--num-samples", "2000", "--batch-size", "256", "--n-state", "8", "--hidden-size", "8",
-        "--estimation-length", "32", "--no-progress"]
+        "--estimation-length", "32", "--mode", "serial", "--no-progress"]   # serial: compiles fastest
 WAIT_S = 240                       # bound on any phase of a tiny run (2 shared cores)
 RUN_JSON = ("config.json", "data.json", "status.json", "summary.json")
 
 
 # --------------------------------------------------------------------------- helpers
 
-def _env() -> dict:
-    return {**os.environ, "PYTHONPATH": str(ROOT), "JAX_NUM_CPU_DEVICES": "1"}
+def _env(compile_cache: bool = True) -> dict:
+    """The child's environment; ``compile_cache=False`` drops the suite's XLA cache (conftest), for
+    the cases that signal a run while it compiles."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_NUM_CPU_DEVICES": "1"}
+    if not compile_cache:
+        env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    return env
 
 
 def spawn(*args, cwd=ROOT, env=None, **kw) -> subprocess.Popen:
@@ -142,7 +147,7 @@ def test_sigint_while_loading_interrupts_with_no_parameters(tmp_path):
 def test_sigint_while_compiling_and_a_short_test_profile_said_once(csv, tmp_path):
     out = tmp_path / "run"
     p = spawn("train", "--data", str(csv), "--test-profiles", "65", "99", "--out", str(out), *TINY,
-              err=tmp_path / "err")
+              err=tmp_path / "err", env=_env(compile_cache=False))
     wait_for(lambda: status_of(out).get("message") == "compiling", "compiling", p)
     time.sleep(0.5)
     p.send_signal(signal.SIGINT)
@@ -230,7 +235,8 @@ def test_sigterm_during_the_final_evaluation(csv, tmp_path):
 
 def test_sigkill_while_compiling_reads_interrupted_without_last_npz(csv, tmp_path, capsys):
     out = tmp_path / "run"
-    p = spawn("train", "--data", str(csv), "--out", str(out), *TINY, err=tmp_path / "err")
+    p = spawn("train", "--data", str(csv), "--out", str(out), *TINY, err=tmp_path / "err",
+              env=_env(compile_cache=False))
     wait_for(lambda: status_of(out).get("message") == "compiling", "compiling", p)
     p.kill()
     p.wait(timeout=WAIT_S)
@@ -419,6 +425,19 @@ def test_closed_stdout_ends_quietly(tmp_path):
     rc, lines = finish(p)
     assert rc == 128 + signal.SIGPIPE and lines == [], lines
     assert (tmp_path / "x.csv").exists()                           # the work was done
+
+
+def test_sigint_during_the_benchmark_exits_130_and_writes_nothing(tmp_path):
+    out = tmp_path / "bench"
+    p = spawn("bench", "--lengths", "8", "16", "32", "64", "--modes", "serial", "--batch-size", "8", "--repeats", "1",
+              "--no-forward", "--no-reference", "--no-doubling", "--out", str(out), err=tmp_path / "err")
+    wait_for(lambda: "[1/4] L=8 serial: compiling" in p.err.read_text(), "the first case", p)
+    p.send_signal(signal.SIGINT)
+    rc, lines = finish(p)
+    assert rc == 130, lines
+    assert lines[-1] == "complexndm: interrupted by SIGINT during the benchmark; nothing was written"
+    assert not any("Traceback" in line for line in lines)
+    assert not out.exists()
 
 
 # --------------------------------------------------------------------------- the explorer's address

@@ -40,7 +40,7 @@ def test_a_short_learn_budget_lowers_validation_rmse_within_its_first_epochs():
     # Two epochs over 3,000 windows of L = 32: the learn recipe plans 374 steps of batch 16 (measured:
     # 5.2 K, then 3.9 K), the paper's recipe (batch 1024, lr 2e-4) 4 steps that stay near 81 K.
     info = data_info_for("synthetic", bench_seed=0, bench_hours=12.0)
-    base = Config(epochs=2, num_samples=3000, estimation_length=32, snapshot_every=1000)
+    base = Config(epochs=2, num_samples=3000, estimation_length=32, snapshot_every=1000, mode="serial")
     ds = prepare_data(base, info)
     pers = persistence_metrics(ds.val, base.prediction_length, base.estimation_length)["test_rmse_K"]
     val = {}

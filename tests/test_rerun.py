@@ -23,7 +23,7 @@ from complexndm_core.train import Callback, train
 rerun_chunk = pytest.importorskip("rerun.chunk")
 
 BENCH12 = {"source": "synthetic", "bench_seed": 0, "bench_hours": 12.0}
-TINY = Config(epochs=1, batch_size=64, num_samples=200, estimation_length=16, n_state=8, hidden_size=8)
+TINY = Config(epochs=1, batch_size=64, num_samples=200, estimation_length=16, n_state=8, hidden_size=8, mode="serial")
 
 
 # --- reading an .rrd back ---------------------------------------------------------------------

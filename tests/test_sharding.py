@@ -87,9 +87,8 @@ out["models"] = compare(train_k(configs, starts, None, None, "map"), train_k(con
 # 3 models do not split over 2 devices: each device runs all 3 on half of every batch
 three = configs + [c.replace(seed=3, smooth_q=0.7, max_phase=1.0)]
 starts3 = random_series(jax.random.key(3), c, 3 * 3 * c.batch_size)[2].reshape(3, 3, c.batch_size)
-for batching in ("vmap", "map"):
-    out[f"batch_{batching}"] = compare(train_k(three, starts3, None, None, batching),
-                                       train_k(three, starts3, mesh2, "batch", batching))
+# (map batching splits the same way; test_multi checks that map and vmap batching give the same steps)
+out["batch_vmap"] = compare(train_k(three, starts3, None, None, "vmap"), train_k(three, starts3, mesh2, "batch", "vmap"))
 out["batch_shared"] = compare(train_k(three, starts3[:, 0], None, None, "vmap", "shared"),
                               train_k(three, starts3[:, 0], mesh2, "batch", "vmap", "shared"))
 try:
@@ -130,7 +129,7 @@ def test_multi_mesh_splits_models_where_they_divide_else_large_batches(two_devic
     assert two_devices["multi_mesh"] == {"2x32": "models", "3x32": None, "3x256": "batch", "1x1024": "batch"}
 
 
-@pytest.mark.parametrize("name, k", [("models", 2), ("batch_vmap", 3), ("batch_map", 3), ("batch_shared", 3)])
+@pytest.mark.parametrize("name, k", [("models", 2), ("batch_vmap", 3), ("batch_shared", 3)])
 def test_models_split_over_devices_train_as_on_one_device(two_devices, name, k):
     res = two_devices[name]
     assert res["devices_used"] == 2

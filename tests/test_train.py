@@ -14,7 +14,7 @@ from complexndm_core.step import make_schedule
 from complexndm_core.train import Callback, TrainingError, train
 
 FAST = Config(epochs=3, batch_size=128, num_samples=3000, peak_lr=3e-3, estimation_length=32,
-              snapshot_every=5)
+              snapshot_every=5, mode="serial")      # serial compiles fastest; the modes' equality is test_model's
 INFO = data_info_for("synthetic", bench_seed=0, bench_hours=12.0)
 
 
@@ -200,7 +200,8 @@ def test_a_killed_run_reads_as_interrupted_and_keeps_its_checkpoints(tmp_path):
     out = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "complexndm_core.cli", "train", "--bench-hours", "12",
                              "--epochs", "50", "--num-samples", "3000", "--batch-size", "128",
-                             "--estimation-length", "32", "--out", str(out), "--no-progress"],
+                             "--estimation-length", "32", "--n-state", "8", "--hidden-size", "8", "--mode", "serial", "--out", str(out),
+                             "--no-progress"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 120
