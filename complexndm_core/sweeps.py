@@ -353,6 +353,20 @@ def convergence(models: list[dict]) -> dict:
     return {"n": n, "beat": n - len(failed), "rate": (n - len(failed)) / n if n else None, "failed": failed}
 
 
+def failed_by_cell(failed: list[dict]) -> list[dict]:
+    """:func:`convergence`'s failed models grouped by their labels but the seed, in first-seen order:
+    ``{<labels>, "seeds": [...], "ratio": (lowest, highest persistence_ratio)}`` each."""
+    cells: dict[tuple, dict] = {}
+    for f in failed:
+        labels = {k: f[k] for k in LABELS[1:] if f.get(k) is not None}
+        cell = cells.setdefault(tuple(labels.items()), {**labels, "seeds": [], "ratios": []})
+        cell["seeds"].append(f.get("seed"))
+        if f.get("persistence_ratio") is not None:
+            cell["ratios"].append(f["persistence_ratio"])
+    return [{**{k: v for k, v in c.items() if k != "ratios"},
+             "ratio": (min(c["ratios"]), max(c["ratios"])) if c["ratios"] else None} for c in cells.values()]
+
+
 def paper_reference(kind: str) -> dict:
     """The paper's numbers of a sweep: Table II ``{"phases_pi", "rings", "mean", "std"}`` or Fig. 9
     ``{"0.1": {"mean", "var"}, "0": {...}}``."""

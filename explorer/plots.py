@@ -877,7 +877,8 @@ def claim_rows(rows: list[dict]) -> pd.DataFrame:
 
 def loss_curves_figure(models: list[dict], *, title: str = "training loss", height: int = 340) -> go.Figure:
     """Each model's stored loss curve (``loss_curve`` of a sweep's model record), named by its labels,
-    on a log axis; a model's validation RMSE per epoch beside it."""
+    on a log axis; a model's validation RMSE per epoch beside it. Beyond 12 models the names are in
+    the hover only, not in a legend."""
     fig = make_subplots(rows=1, cols=2, subplot_titles=[title, "validation RMSE (K) per epoch"],
                         horizontal_spacing=0.1)
     for i, m in enumerate(models):
@@ -894,7 +895,7 @@ def loss_curves_figure(models: list[dict], *, title: str = "training loss", heig
     fig.update_xaxes(title_text="step", row=1, col=1)
     fig.update_xaxes(title_text="epoch", row=1, col=2)
     fig.update_layout(height=height, margin={"t": 60, "l": 60, "r": 20, "b": 50},
-                      legend={"orientation": "h", "y": -0.3})
+                      legend={"orientation": "h", "y": -0.3}, showlegend=len(models) <= 12)
     return fig
 
 

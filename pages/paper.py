@@ -40,9 +40,13 @@ def convergence(res, key: str) -> None:
     if not conv["failed"]:
         st.success(text, icon=":material/check_circle:")
         return
-    names = "; ".join(", ".join(f"{k} {f[k]:g}" for k in sweeps.LABELS if f.get(k) is not None)
-                      + f" ({f['test_rmse_K']:.2f} K, {f['persistence_ratio']:.2f}x persistence)" for f in conv["failed"])
-    st.warning(f"{text} Not converged: {names}. Their loss and validation curves:", icon=":material/warning:")
+    cells = sweeps.failed_by_cell(conv["failed"])
+    names = "; ".join(", ".join(f"{k} {c[k]:g}" for k in sweeps.LABELS[1:] if k in c)
+                      + f": seed{'s' if len(c['seeds']) > 1 else ''} {', '.join(f'{s:g}' for s in c['seeds'])}"
+                      + (f" ({c['ratio'][0]:.2f}-{c['ratio'][1]:.2f}x persistence)" if c["ratio"] else "")
+                      for c in cells)
+    st.warning(f"{text} Not converged, by cell: {names}. Their loss and validation curves:",
+               icon=":material/warning:")
     failed = [m for m in res["models"] if any(all(m.get(k) == f.get(k) for k in sweeps.LABELS) for f in conv["failed"])]
     st.plotly_chart(plots.loss_curves_figure(failed, title="training loss of the models that did not beat persistence"),
                     key=f"{key}_failed", config=plots.chart_config())

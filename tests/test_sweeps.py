@@ -159,6 +159,11 @@ def test_convergence_names_the_models_worse_than_persistence():
     assert [(f["seed"], f["r_min"], f["failed_step"]) for f in c["failed"]] == [(1, 0.0, None), (1, 0.5, 17)]
     grid = sweeps.table2_grid(models)
     assert grid["beat"][0] == [2, 1, 1, 2]
+    failed = sweeps.convergence(models)["failed"] + [{**c["failed"][0], "seed": 7, "persistence_ratio": 1.1}]
+    cells = sweeps.failed_by_cell(failed)
+    first = {k: c["failed"][0][k] for k in sweeps.LABELS[1:] if c["failed"][0].get(k) is not None}
+    assert cells[0] == {**first, "seeds": [1, 7], "ratio": (1.1, 1.2)}
+    assert sorted(sum((c["seeds"] for c in cells), [])) == sorted(f["seed"] for f in failed)
 
 
 def test_model_record_and_thin_curve():
