@@ -319,7 +319,8 @@ def add_bench_sweep_parsers(sub) -> None:
     budget.add_argument("--paper-budget", action="store_true",
                         help="the paper's budget: 300 epochs, batch 1024, 200k windows, peak lr 2e-4 (for a GPU)")
     budget.add_argument("--tiny", action="store_true", help="a seconds-long smoke run (tiny model, 1 epoch)")
-    w.add_argument("--chunk", type=int, default=None, help="models per step (default: " + ", ".join(f"{n} for {k}" for k, n in DEFAULT_CHUNKS.items()) + ")")
+    chunks = ", ".join(f"{n} for {k}" for k, n in DEFAULT_CHUNKS.items())
+    w.add_argument("--chunk", type=int, default=None, help=f"models per step (default: {chunks})")
     w.add_argument("--order", choices=["per_model", "shared"], default="per_model",
                    help="batch order: each model its own seed's (as separate runs) or all the first's (default: per_model)")
     w.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -552,13 +553,12 @@ def cmd_sweep(args, signals: Signals) -> int:
     base = sweeps.budget_config(budget, **changes)
     seeds = sweeps.seed_list(args.seeds if args.seeds is not None else sweeps.DEFAULT_SEEDS[args.sweep],
                              args.first_seed)
-    chunk = args.chunk if args.chunk is not None else sweeps.DEFAULT_CHUNKS[args.sweep]
-    if chunk < 1:
-        raise ValueError(f"--chunk must be a positive integer (got {chunk})")
+    if args.chunk is not None and args.chunk < 1:        # before any output (run_sweep checks it too)
+        raise ValueError(f"--chunk must be a positive integer (got {args.chunk})")
     out = args.out or str(runs_root() / new_run_name(f"sweep-{args.sweep}-"))
     info = data_info_for(args.data, args.bench_seed, args.bench_hours)
     print(f"loading data: {info['source']}", file=sys.stderr)
-    res = sweeps.run_sweep(args.sweep, base, seeds, info, out=out, chunk=chunk, order=args.order,
+    res = sweeps.run_sweep(args.sweep, base, seeds, info, out=out, chunk=args.chunk, order=args.order,
                            progress=not args.no_progress, budget=budget,
                            should_stop=lambda: signals.received is not None)
     signals.check(f"during the sweep; {len(res['models'])} of {res['n_models']} models finished and are "

@@ -71,10 +71,9 @@ BUDGETS = {
     "default": {"epochs": 4, "batch_size": recipe.MIN_BATCH, "num_samples": 0,
                 "peak_lr": recipe.learn_lr(recipe.MIN_BATCH), "scale_fu_init": True},
     "paper": {"epochs": 300, "batch_size": 1024, "num_samples": 200_000, "peak_lr": 2e-4},
-    "tiny": {"epochs": 1, "batch_size": 16, "num_samples": 48, "estimation_length": 16, "hidden_size": 8, "mode": "serial",
-             "n_state": 8, "peak_lr": 3e-3},
+    "tiny": {"epochs": 1, "batch_size": 16, "num_samples": 48, "estimation_length": 16, "hidden_size": 8,
+             "n_state": 8, "peak_lr": 3e-3, "mode": "serial"},      # serial: compiles fastest at this size
 }
-DEFAULT_CHUNK = 12   # models per step (one seed of Table II)
 # models per step, per sweep: 30 (2.5 seeds) of Table II, 8 seeds' Q pairs. At batch 16 a step of 24
 # models cost what one of 12 did on 2 cores (88 ms, `complexndm bench --multi 12 24 60`).
 DEFAULT_CHUNKS = {"table2": 30, "smooth-q": 16}
@@ -412,16 +411,18 @@ def model_record(labels: dict, summary: dict, losses, persistence_rmse_K: float)
             "persistence_rmse_K": persistence_rmse_K, "persistence_ratio": ratio, "skill": 1.0 - ratio}
 
 
-def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int = DEFAULT_CHUNK,
+def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int | None = None,
               order: str = "per_model", progress: bool = True, frame=None, budget: str = "custom",
               dataset=None, should_stop=None) -> dict:
-    """Train every model of sweep ``name`` in chunks of ``chunk`` models trained together and write ``out``.
+    """Train every model of sweep ``name`` in chunks of ``chunk`` models trained together (default
+    :data:`DEFAULT_CHUNKS`) and write ``out``.
 
     ``info`` is :func:`experiment.data_info_for`'s record (``frame``/``dataset`` skip rebuilding the
     data). ``should_stop() -> bool``, polled before every step, ends the sweep: the chunk in progress
     is dropped, the finished chunks are kept and ``status.json`` reads ``stopped``. Returns the results
     object that ``out/results.json`` holds.
     """
+    chunk = DEFAULT_CHUNKS.get(name) if chunk is None else chunk
     if not (isinstance(chunk, int) and chunk >= 1):
         raise ValueError(f"--chunk must be a positive integer (got {chunk!r})")
     items = sweep_configs(name, base, seeds)

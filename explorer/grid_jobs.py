@@ -225,6 +225,7 @@ class GridJob(jobs.BackgroundJob):
         """One run folder per model of a finished chunk, and its record in ``results.json``."""
         steps = int(self._end.get("steps", self._step))
         train_s = float(self._end.get("train_s", wall_s))
+        pers = baselines.persistence_metrics(dataset.test, self.base.prediction_length, self.base.estimation_length)
         for k, ((cfg, labels), r) in enumerate(zip(part, results)):
             run = runs.Run(self.folder / labels["name"])
             run.path.mkdir(parents=True, exist_ok=True)
@@ -243,7 +244,6 @@ class GridJob(jobs.BackgroundJob):
                       for h in r.history]
             runs.atomic_write_bytes(run.file("metrics.jsonl"),
                                     "".join(json.dumps(x, allow_nan=True) + "\n" for x in lines).encode())
-            pers = baselines.persistence_metrics(dataset.test, cfg.prediction_length, cfg.estimation_length)
             summary = {**r.test, "n_params": count_params(r.best_params), "baselines": {"persistence": pers},
                        "skill": baselines.skill(r.test["test_rmse_K"], pers["test_rmse_K"]),
                        "steps": steps, "epochs_done": len(r.history),

@@ -1,8 +1,6 @@
 """Train a grid: Table II's initial rings and Fig. 9's smoothness weights over seeds, trained as one
 background job of many models at once; the heatmap fills in as each seed's models finish."""
 import math
-import secrets
-import time
 
 import streamlit as st
 
@@ -90,8 +88,8 @@ start = b1.button("Start grid", type="primary", icon=":material/play_arrow:", di
 stop = b2.button("Stop", icon=":material/stop:", disabled=not running, key="grid_stop")
 if start and not running:
     name = runs.new_run_name("grid-")
-    folder = runs.claim_run(runs_ui.runs_dir() / name)     # its run.lock, released by the job when it ends
-    new = grid_jobs.GridJob(folder, base, cells, range(int(seeds)), data_info_for("synthetic"),
+    claimed = runs.claim_run(runs_ui.runs_dir() / name)    # its run.lock, released by the job when it ends
+    new = grid_jobs.GridJob(claimed, base, cells, range(int(seeds)), data_info_for("synthetic"),
                             budget=budget, dataset=dataset)
     registry.start(new)
     st.session_state[GRID_KEY] = name
