@@ -58,6 +58,19 @@ def _ready(step, params, opt_state, args):
     return call, compile_s
 
 
+def _config_for(old_config, config):
+    """``config`` as the other revision's Config: fields it lacks must be at this revision's defaults."""
+    import dataclasses
+
+    known = {f.name for f in dataclasses.fields(old_config)}
+    new = {k: v for k, v in config.to_dict().items() if k not in known}
+    defaults = type(config)().to_dict()
+    changed = sorted(k for k, v in new.items() if v != defaults[k])
+    if changed:
+        raise SystemExit(f"the other revision has no {', '.join(changed)}; leave them at their defaults")
+    return old_config(**{k: v for k, v in config.to_dict().items() if k in known})
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--ref", default="main")
@@ -107,7 +120,7 @@ def main() -> None:
 
     built = {}
     for name, make in (("before: train's step", lambda: one_model(old_auto, old_opt, old_model.init_params,
-                                                                        old.Config(**config.to_dict()))),
+                                                                        _config_for(old.Config, config))),
                        ("after: train's step (K = 1)", as_train_runs),
                        ("after: step.auto_train_step", lambda: one_model(step.auto_train_step, step.make_optimizer,
                                                                          model.init_params, config))):

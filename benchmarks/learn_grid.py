@@ -1,9 +1,13 @@
 """Test RMSE of short trainings against persistence and the linear baseline, one run per spec:
 the measurements that complexndm_core.recipe's rule is fitted to. Prints one JSON line per run.
-Unless a spec sets them: L = 128, every training window, scale_fu_init on.
+Unless a spec sets them: L = 128, every training window, scale_fu_init on. With ``--learn`` a spec
+holds only what a user would set (``Config()`` for the rest) and the run trains the learn recipe's
+plan for it, exactly as ``complexndm train`` does (``epochs=3,num_samples=20000`` is the README's
+example, an empty spec ``-`` the CLI with no flags).
 
     PYTHONPATH=. python benchmarks/learn_grid.py --runs epochs=3,batch_size=16,peak_lr=1e-2 \
         epochs=3,batch_size=64,peak_lr=3e-2 [--bench-seed 1 --other-motor]
+    PYTHONPATH=. python benchmarks/learn_grid.py --learn --runs - epochs=10 epochs=3,num_samples=20000
 """
 from __future__ import annotations
 
@@ -12,6 +16,7 @@ import json
 import sys
 import time
 
+from complexndm_core import recipe
 from complexndm_core.config import Config
 from complexndm_core.experiment import prepare_data
 from complexndm_core.pmsm_bench import BenchParams, simulate_bench
@@ -30,21 +35,28 @@ def main(argv=None) -> int:
     p.add_argument("--bench-seed", type=int, default=0)
     p.add_argument("--other-motor", action="store_true")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--learn", action="store_true", help="train the learn recipe's plan for each spec")
     a = p.parse_args(argv)
     params = BenchParams(**OTHER_MOTOR) if a.other_motor else BenchParams()
     frame = simulate_bench(seed=a.bench_seed, hours=20.0, params=params)
     info = {"source": "synthetic", "bench_seed": a.bench_seed, "bench_hours": 20.0}
     for spec in a.runs:
-        cfg = Config(estimation_length=128, scale_fu_init=True, num_samples=0, seed=a.seed).replace(
-            **{k: type(getattr(Config(), k))(v) if k != "scale_fu_init" else v == "1"
-               for k, v in (kv.split("=") for kv in spec.split(","))})
-        L = cfg.estimation_length
+        fields = {k: type(getattr(Config(), k))(v) if k != "scale_fu_init" else v == "1"
+                  for k, v in (kv.split("=") for kv in spec.split(",") if spec != "-")}
+        base = Config(seed=a.seed) if a.learn else Config(estimation_length=128, scale_fu_init=True,
+                                                           num_samples=0, seed=a.seed)
+        cfg = base.replace(**fields)
         ds = prepare_data(cfg, info, frame=frame)
+        if a.learn:
+            cfg = recipe.plan(cfg, ds.train.num_windows, "learn", user_set=set(fields) | {"seed"}).config
         t0 = time.perf_counter()
         res = train(cfg, ds, progress=False)
         s = res.summary
         pers = s["baselines"]["persistence"]["test_rmse_K"]
         print(json.dumps({"spec": spec, "bench_seed": a.bench_seed, "other": a.other_motor, "seed": a.seed,
+                          "plan": {"epochs": cfg.epochs, "batch": cfg.batch_size, "peak_lr": cfg.peak_lr,
+                                   "short_epochs": cfg.short_epochs, "eigen_lr_scale": cfg.eigen_lr_scale,
+                                   "L": cfg.estimation_length},
                           "steps": s["steps"], "wall_s": round(time.perf_counter() - t0, 1),
                           "step_ms": round(s["step_ms"], 2), "test": round(s["test_rmse_K"], 3),
                           "pers": round(pers, 3), "ratio": round(s["test_rmse_K"] / pers, 3),

@@ -20,7 +20,7 @@ training
     ``step``        the objective, the optimizer, the one guarded update, every step builder, evaluation
     ``train``       the one loop: ``train_many`` (K models) and ``train`` (one model and its run folder)
     ``multi``       the K-model names gathered for callers
-    ``recipe``      the learn recipe: epochs, batch and learning rate sized to the data, the plan
+    ``recipe``      the learn recipe: epochs, batch, learning rates and short first epochs, the plan
 read-outs
     ``experiment``  data from a source name, a run with its data, a run's evaluation
     ``diagnostics`` whole-profile estimates, mode contributions, eigenvalue movement

@@ -219,7 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="empty the --out folder first when it already holds files (never while another run uses it)")
     t.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     t.add_argument("--recipe", choices=list(RECIPES), default="learn",
-                   help="'learn' (default): epochs, batch size, peak lr and scale_fu_init that you do not set "
+                   help="'learn' (default): epochs, batch size, peak lr, scale_fu_init, eigen_lr_scale and "
+                        "short_epochs that you do not set "
                         "follow complexndm_core.recipe's rule, sized so that the run learns; 'paper': "
                         "Config()'s values, the paper's Table IV, exactly")
     add_config_flags(t)
@@ -379,7 +380,8 @@ def cmd_train(args, signals: Signals) -> int:
         signals.check("while loading the data, before the first training step")
         plan = recipe.plan(config, dataset.train.num_windows, args.recipe, user_set)
         print(plan.describe(), file=sys.stderr, flush=True)
-        timer = recipe.StepTimer(lambda ms: print(plan.describe(ms), file=sys.stderr, flush=True))
+        timer = recipe.StepTimer(lambda ms: print(plan.describe(ms), file=sys.stderr, flush=True),
+                                 after=plan.whole_window_start())
         result = train(plan.config, dataset, run_dir=out, data_info=info, progress=not args.no_progress,
                        callbacks=[StopOnSignal(signals), timer])
     except Interrupted as e:

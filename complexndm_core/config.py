@@ -41,6 +41,8 @@ class Config:
     warmup_frac: float = 0.1          # fraction of all steps spent in linear warm-up
     weight_decay: float = 1e-4        # AdamW decoupled weight decay (optax's default)
     eigen_lr_scale: float = 1.0       # learning-rate factor of v_log/theta_log; != 1 gives them their own group, without weight decay
+    short_epochs: int = 0             # first epochs trained on each window's first short_length steps (0 = off, the paper)
+    short_length: int = 8             # estimation length of the short epochs, steps (at most estimation_length)
     # --- data ---
     num_samples: int = 200_000        # random subset of training windows (0 = all)
     downsample: int = 8               # mean-downsampling factor (2 Hz -> 0.25 Hz)
@@ -73,6 +75,13 @@ class Config:
                self.weight_decay)
         _check(math.isfinite(self.eigen_lr_scale) and self.eigen_lr_scale > 0, "eigen_lr_scale", "must be > 0",
                self.eigen_lr_scale)
+        _check(isinstance(self.short_epochs, int) and not isinstance(self.short_epochs, bool)
+               and 0 <= self.short_epochs < self.epochs, "short_epochs",
+               f"must be an integer in [0, epochs - 1] = [0, {self.epochs - 1}]", self.short_epochs)
+        _check(isinstance(self.short_length, int) and not isinstance(self.short_length, bool) and self.short_length > 0
+               and (self.short_epochs == 0 or self.short_length <= self.estimation_length), "short_length",
+               f"must be a positive integer, at most estimation_length ({self.estimation_length}) when "
+               f"short_epochs > 0", self.short_length)
         _check(isinstance(self.num_samples, int) and self.num_samples >= 0, "num_samples", "must be >= 0",
                self.num_samples)
         _check(isinstance(self.scale_fu_init, bool), "scale_fu_init", "must be true or false", self.scale_fu_init)

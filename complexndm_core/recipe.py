@@ -15,7 +15,13 @@ did not set:
   (16 when no batch reaches it);
 * ``peak_lr``: ``LR_16 * sqrt(batch / 16)`` with ``LR_16 = 1e-2``, at most :data:`MAX_LR`
   (square-root scaling of Adam's rate with the batch);
-* ``scale_fu_init``: on (the LRU's scaled input start).
+* ``scale_fu_init``: on (the LRU's scaled input start);
+* ``eigen_lr_scale``: :data:`EIGEN_LR_SCALE` (10): the eigenvalues' parameters ``v_log`` and
+  ``theta_log`` learn at 10x the rate of the rest, without weight decay;
+* ``short_epochs``: ``min(2, epochs // 2)`` (:func:`learn_short_epochs`) when
+  ``L >= 2 * short_length``: the first epochs train on each window's first :data:`SHORT_LENGTH` (8)
+  steps, with their own warm-up and cosine decay; the whole-window epochs then start from them with
+  a fresh AdamW state and their own warm-up and decay (``train``).
 
 Everything the user set is kept as given (a run with both epochs and batch set can still be
 short: :func:`plan` then says so in its ``warning``).
@@ -46,6 +52,41 @@ other  16      2,151  1e-2     off            3.65 K      0.68x
 * ``LR_16`` = 1e-2 is a factor 3 below the best rate measured at batch 16 (3e-2, 0.17x), for
   margin: the rate that was best at 450 steps of batch 64 (3e-2) got worse at 1e-1.
 * The scaled start of fu (``scale_fu_init``) is worth 0.21x against 0.68x on the other motor.
+
+**Why the eigenvalues need their own rate and a short first epoch.** A model that has not yet
+learned to carry the start temperature through a slow, barely rotating state settles on an estimate
+from the inputs alone, about 1.2x persistence (8 K validation RMSE on the bench), and stays there:
+at ``L = 128`` the states that could carry it either forget it (``|lambda| <= 0.5``: ``0.5^128``) or
+turn through several radians over the window (a phase of 0.054 rad is 6.9 rad), so their gradient
+is noise and Adam moves their log-parameters by far less than the ~2.4 (``theta``: 0.05 -> 0.005)
+that would help. On short windows the start temperature is most of the answer, and a phase or a
+magnitude that keeps it has a gradient of one sign. Measured on the bench (Table II's cells at the
+sweeps' budget before this rule: 4 epochs, batch 16, peak lr 1e-2, scaled fu start; persistence
+6.15 K):
+
+========================================================  ======  ===================  ==========
+variant                                                   models  beat persistence     test RMSE
+========================================================  ======  ===================  ==========
+as before (eigenvalue rate 1x, no short epoch)            8       2 of 8               3.6-7.3 K
+eigenvalue rate 10x                                       8       6 of 8 (not r<=0.5)  1.1-7.3 K
+eigenvalue rate 30x, the r_max = 0.5 cells                4       0 of 4               7.2-7.3 K
+rate 10x + 1 short epoch in one shared schedule           12      6 of 12              1.2-7.2 K
+rate 10x + 1 short epoch with its own schedule            12      12 of 12             0.70-2.18 K
+5 epochs, rate 10x, 1 short epoch (pi row, two cells)     10      9 of 10              0.62-7.51 K
+5 epochs, rate 10x, 2 short epochs (this rule), the same  10      10 of 10             0.70-1.23 K
+========================================================  ======  ===================  ==========
+
+The first five rows: seeds 0 and 1 of the cells [0, 0.5] at 0.1 pi and pi, [0, 1] at 0.5 pi and
+[0.9, 1] at 0.1 pi, 0.5 pi and pi (the first two rows lack [0, 0.5] at pi and [0.9, 1] at 0.1 pi;
+the third has the two [0, 0.5] cells). The last two: seeds 0-4 of [0, 0.5] and [0, 1] at pi, the
+hardest cells. All of Table II at this rule (5 seeds, ``complexndm sweep table2``): 60 of 60 beat
+persistence, 0.70-1.43 K a cell.
+
+With one shared schedule the short epoch ends at the peak rate and the first whole-window steps
+throw the eigenvalues inward (validation 16-38 K after the short epoch); a fresh warm-up lets them
+adapt. The eigenvalues then leave their initial ring: in the 22 models of the last two rows and the
+fifth, the largest ``|lambda|`` ended at 0.98-0.99 and the smallest phase at 0.002-0.011 rad,
+whatever the ring (``sweeps`` says what this does to Table II).
 """
 from __future__ import annotations
 
@@ -62,7 +103,11 @@ MIN_STEPS = 1_800         # steps a run needs to learn on the bench (measured, s
 MIN_BATCH, MAX_BATCH = 16, 1024
 LR_16 = 1e-2              # peak learning rate at batch 16 (a factor 3 below the best measured, see above)
 MAX_LR = 3e-2             # above it the loss jumps (1e-1 at batch 64: 1.33x persistence)
-RECIPE_FIELDS = ("epochs", "batch_size", "peak_lr", "scale_fu_init")   # what the learn recipe may choose
+EIGEN_LR_SCALE = 10.0     # the eigenvalues' learning-rate factor (see the module docstring)
+SHORT_LENGTH = 8          # estimation length of the short epochs' windows
+MAX_SHORT_EPOCHS = 2      # short epochs of a long run (at most half of its epochs)
+RECIPE_FIELDS = ("epochs", "batch_size", "peak_lr", "scale_fu_init", "eigen_lr_scale", "short_epochs")
+# what the learn recipe may choose
 
 
 def learn_batch(n_windows: int, epochs: int) -> int:
@@ -80,6 +125,11 @@ def learn_lr(batch: int) -> float:
     return min(MAX_LR, LR_16 * math.sqrt(batch / MIN_BATCH))
 
 
+def learn_short_epochs(epochs: int) -> int:
+    """``min(MAX_SHORT_EPOCHS, epochs // 2)``: 0 for one epoch, 1 for 2-3, 2 from 4 on."""
+    return min(MAX_SHORT_EPOCHS, epochs // 2)
+
+
 @dataclass(frozen=True)
 class Plan:
     config: Config            # the configuration the run trains with
@@ -91,12 +141,20 @@ class Plan:
     total_steps: int
     warning: str | None = None  # why this plan may not learn, or None
 
+    def whole_window_start(self) -> int:
+        """Steps before the first step over whole windows (those of the short epochs)."""
+        return self.config.short_epochs * self.steps_per_epoch
+
     def describe(self, step_ms: float | None = None, rule: str | None = None) -> str:
         """One line: steps, epochs, batch, learning rate, which rule chose them (``rule`` replaces
         the recipe's own words), and the expected duration from ``step_ms`` (ms a step) when given."""
         c = self.config
         text = (f"plan: {self.total_steps:,} steps = {c.epochs} epochs x {self.steps_per_epoch:,} steps of batch "
                 f"{self.batch} over {self.n_windows:,} training windows, peak lr {c.peak_lr:.3g}")
+        if c.short_epochs:
+            text += f" (the first {c.short_epochs} epoch(s) on each window's first {c.short_length} steps)"
+        if c.eigen_lr_scale != 1.0:
+            text += f", eigenvalues at {c.eigen_lr_scale:g}x"
         if rule is None and self.recipe == "learn":
             rule = "the learn recipe chose " + ("; ".join(f"{k} {v}" for k, v in self.chosen.items())
                                                 if self.chosen else "nothing: every value as given")
@@ -138,6 +196,15 @@ def plan(config: Config, n_windows: int, recipe: str = "learn", user_set=()) -> 
         if "scale_fu_init" not in user_set:
             changes["scale_fu_init"] = True
             chosen["scale_fu_init"] = "on (LRU-style scaled start)"
+        if "eigen_lr_scale" not in user_set:
+            changes["eigen_lr_scale"] = EIGEN_LR_SCALE
+            chosen["eigen_lr_scale"] = f"{EIGEN_LR_SCALE:g} (the eigenvalues learn {EIGEN_LR_SCALE:g}x faster)"
+        short_length = config.short_length if "short_length" in user_set else SHORT_LENGTH
+        short = learn_short_epochs(epochs)
+        if "short_epochs" not in user_set and short and config.estimation_length >= 2 * short_length:
+            changes["short_epochs"], changes["short_length"] = short, short_length
+            chosen["short_epochs"] = (f"{short} (min({MAX_SHORT_EPOCHS}, epochs // 2) epochs first on each "
+                                      f"window's first {short_length} steps)")
     config = config.replace(**changes)
     batch, per_epoch, total = epoch_plan(n_windows, config.batch_size, config.epochs)
     warning = None
@@ -149,19 +216,20 @@ def plan(config: Config, n_windows: int, recipe: str = "learn", user_set=()) -> 
 
 
 class StepTimer(Callback):
-    """Times the ``timed`` steps after the first one (the first may still warm up) and calls
-    ``report(step_ms)`` once with their mean, in milliseconds."""
+    """Times the ``timed`` steps after step ``after + 1`` (that one may still warm up) and calls
+    ``report(step_ms)`` once with their mean, in milliseconds. ``after``: steps not to time, such as
+    a plan's short epochs (:meth:`Plan.whole_window_start`), which are cheaper than the rest."""
 
-    def __init__(self, report, timed: int = 3):
-        self.report, self.timed, self.t_first, self.done = report, timed, None, False
+    def __init__(self, report, timed: int = 3, after: int = 0):
+        self.report, self.timed, self.after, self.t_first, self.done = report, timed, after, None, False
 
     def on_step(self, record: dict) -> None:
         import time
 
         if self.done:
             return
-        if record["step"] == 1:
+        if record["step"] == self.after + 1:
             self.t_first = time.perf_counter()
-        elif self.t_first is not None and record["step"] == 1 + self.timed:
+        elif self.t_first is not None and record["step"] == self.after + 1 + self.timed:
             self.done = True
             self.report(1000.0 * (time.perf_counter() - self.t_first) / self.timed)

@@ -8,18 +8,20 @@
 
 Spread is the sample standard deviation / variance (``ddof = 1``); the paper does not say which it used.
 
-Budgets (:data:`BUDGETS`): ``default`` is the learn recipe's plan for the bench (:mod:`recipe`:
-batch 16, peak learning rate 1e-2, the scaled start of fu) over 4 epochs of all ~9,600 training
-windows, 2,404 steps. On a 2-core CPU Table II's 60 models (5 seeds, 2 chunks of 30) and Fig. 9's
-32 (16 seed pairs, 2 chunks of 16) each fit 15 minutes (the measured times are in the README).
-At this budget the models of the paper's chosen prior ([0.9, 1], 0.1 pi) reach the paper's error
-(about 1 K), but not every model beats persistence: a ring with ``r_max = 0.5`` forgets its initial
-state within a few steps, and at a phase bound of 0.5 pi or pi no state keeps the start temperature
-over the 128 steps of a window, so those models stay on the plateau of an estimate that ignores
-the initial state (about 1.2x persistence). The old budget (15 epochs, batch 64, peak lr 2e-2)
-left half its models there, by seed rather than by cell, and its best cell at 2.4 K; lower peak
-rates (5e-3), a separate eigenvalue rate (0.1x) or a higher rate (3e-2) did not move them. The
-results name every such model (:func:`convergence`) and keep its loss curve.
+Budgets (:data:`BUDGETS`): ``default`` is the learn recipe's plan for the bench, the CLI's default
+run (:mod:`recipe`): 5 epochs of all ~9,600 training windows at batch 16, peak learning rate 1e-2,
+the scaled start of fu, the eigenvalues at 10x the rate, the first 2 epochs on each window's first
+8 steps (3,005 steps a model). On a 2-core CPU Table II's 60 models (5 seeds, 2 chunks of 30) took
+3.2 min and Fig. 9's 32 (16 seed pairs, 2 chunks of 16) 2.8 min, and every model beat persistence.
+The budget before it (4 epochs, eigenvalue rate 1x, no short epochs) left 37 of Table II's 60
+models on the plateau of an estimate that ignores the initial state (about 1.2x persistence):
+every ``r_max = 0.5`` model and most at a phase bound of 0.5 pi or pi (``recipe`` says why, with
+the measurements). Under the default the eigenvalues leave their initial ring, so the ring decides
+far less than in the paper's Table II: the paper's chosen cell is still the best, but most of
+its orderings are no longer significant. ``complexndm sweep table2 --eigen-lr-scale 1
+--short-epochs 0`` shows the ring's effect with eigenvalues that stay near their start (and
+models that do not all converge). :func:`convergence` names every model that does not beat
+persistence, and its loss curve is kept.
 ``paper`` is the paper's (300 epochs, batch 1024, 200k windows, peak lr 2e-4), for a GPU; ``tiny``
 is for tests. Every other setting is the paper's ``Config()``; the recurrence mode is ``auto``.
 
@@ -66,10 +68,12 @@ PAPER_FIG9 = {0.1: {"mean": 1.07, "var": 0.0064}, 0.0: {"mean": 1.18, "var": 0.0
 DEFAULT_SEEDS = {"table2": 5, "smooth-q": 16}   # enough seeds to decide a one-sided test at 5 %
 
 # Config overrides of each budget (on top of Config(), the paper's Table IV). "default" is the learn
-# recipe's batch, rate and scaled fu start on the bench (recipe.plan), over 4 epochs: 2,404 steps.
+# recipe's plan for the bench with no flags set (recipe.plan): 3,005 steps.
 BUDGETS = {
-    "default": {"epochs": 4, "batch_size": recipe.MIN_BATCH, "num_samples": 0,
-                "peak_lr": recipe.learn_lr(recipe.MIN_BATCH), "scale_fu_init": True},
+    "default": {"epochs": recipe.LEARN_EPOCHS, "batch_size": recipe.MIN_BATCH, "num_samples": 0,
+                "peak_lr": recipe.learn_lr(recipe.MIN_BATCH), "scale_fu_init": True,
+                "eigen_lr_scale": recipe.EIGEN_LR_SCALE, "short_epochs": recipe.learn_short_epochs(recipe.LEARN_EPOCHS),
+                "short_length": recipe.SHORT_LENGTH},
     "paper": {"epochs": 300, "batch_size": 1024, "num_samples": 200_000, "peak_lr": 2e-4},
     "tiny": {"epochs": 1, "batch_size": 16, "num_samples": 48, "estimation_length": 16, "hidden_size": 8,
              "n_state": 8, "peak_lr": 3e-3, "mode": "serial"},      # serial: compiles fastest at this size

@@ -12,6 +12,11 @@ epochs, batch size, recurrence mode) is shared, and :func:`check_compatible` say
 differs when it is not. Parameters and AdamW states are stacked pytrees with a leading axis ``K``;
 ``Q`` is a ``(K,)`` array argument of the step, so one compilation serves every ``Q``.
 
+Short epochs (``short_epochs > 0``, not in the paper, see ``recipe``): the first epochs train on
+the first ``short_length`` steps of the same windows (a second compiled step), with a warm-up and
+cosine decay of their own; the whole-window epochs then start from those parameters with a fresh
+AdamW state and their own warm-up and decay. Validation and test always run over whole windows.
+
 Batch order (``order``):
 
 * ``"per_model"`` (the default): model ``k`` draws its batches from
@@ -190,8 +195,9 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     mesh, split = multi_mesh(k_models, batch)
     put = lambda tree: place(tree, mesh, split)
     params = init_many(keys, configs)
-    schedule = make_schedule(config, total_steps)
-    optimizer = make_optimizer(config, total_steps)
+    short_steps = config.short_epochs * steps_per_epoch
+    schedule = make_schedule(config, total_steps - short_steps)
+    optimizer = make_optimizer(config, total_steps - short_steps)
     opt_state = jax.vmap(optimizer.init)(params)
     info = {"models": k_models, "total_steps": total_steps, "steps_per_epoch": steps_per_epoch,
             "batch_size": batch, "mode": mode, "order": order, "batching": step_batching(batching, batch, mesh, split),
@@ -208,8 +214,16 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     emit("on_phase", "compiling", info)
     t0 = time.perf_counter()
     first = np.zeros((batch,) if order == "shared" else (k_models, batch), np.int32)   # the starts' shape
+    first = place_starts(jnp.asarray(first), mesh, split)
     step_fn = make_multi_step(config, optimizer, mode, order, batching, mesh, split).lower(
-        params, opt_state, u_all, y_all, place_starts(jnp.asarray(first), mesh, split), q, active).compile()
+        params, opt_state, u_all, y_all, first, q, active).compile()
+    short_fn, short_schedule = step_fn, schedule
+    if short_steps:                     # the same windows' first short_length steps, with their own schedule
+        short = config.replace(estimation_length=config.short_length)
+        short_schedule = make_schedule(config, short_steps)
+        short_fn = make_multi_step(short, make_optimizer(config, short_steps),
+                                   resolve_mode(config.mode, short.estimation_length), order, batching, mesh,
+                                   split).lower(params, opt_state, u_all, y_all, first, q, active).compile()
     info["compile_s"] = time.perf_counter() - t0
     emit("on_phase", "training", info)
 
@@ -229,16 +243,20 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     try:
         for epoch in range(1, config.epochs + 1):
             epoch_starts = _batch_starts(train_split, rngs, batch, steps_per_epoch, order)
+            if short_steps and epoch == config.short_epochs + 1:      # whole windows: a fresh optimizer
+                opt_state = put(jax.vmap(optimizer.init)(params))
             for i in range(steps_per_epoch):
                 if any(cb.should_stop() for cb in callbacks):
                     stopped = True
                     break
                 starts = place_starts(jnp.asarray(epoch_starts[i]), mesh, split)
-                params, opt_state, m, ok = step_fn(params, opt_state, u_all, y_all, starts, q, active)
+                in_short = step < short_steps
+                fn = short_fn if in_short else step_fn
+                params, opt_state, m, ok = fn(params, opt_state, u_all, y_all, starts, q, active)
                 m = {k: np.asarray(v) for k, v in m.items()}
                 ok_np = np.asarray(ok)
                 with jax.numpy_dtype_promotion("standard"):
-                    lr = float(schedule(step))
+                    lr = float(short_schedule(step) if in_short else schedule(step - short_steps))
                 step += 1
                 for k in range(k_models):
                     if failed[k] is None:

@@ -35,14 +35,17 @@ from explorer import jobs
 
 KIND = "grid"
 TERMINAL = ("finished", "stopped", "failed")
-# Measured on this project's 2-core CPU, idle, 2026-12-16: Table II's three phases on the [0.9, 1]
-# ring, 3 seeds, budget "default" (4 epochs, batch 16), Q = 0.1: 9 models in 3 chunks of 3 (one per
-# seed), 2,404 steps each; the chunks took 98, 134 and 117 s, 353 s in all with the data (test RMSE
-# at 0.1, 0.5 and 1 pi: seed 0 1.10 / 6.91 / 7.25 K, seed 1 2.04 / 3.62 / 5.07 K, seed 2 0.91 / 1.20 /
-# 1.30 K; persistence 6.14 K). The estimate's fallback until a grid finishes on the machine that runs the app.
-MEASURED = {"models": 9, "chunks": 3, "steps": 2404, "wall_s": 353.0}
+# Measured on this project's 2-core CPU, idle, 2026-12-17: Table II's three phases on the [0.9, 1]
+# ring, 3 seeds, budget "default" (the learn recipe's plan: 5 epochs, batch 16, 2 short epochs), Q =
+# 0.1: 9 models in 3 chunks of 3 (one per seed), 3,005 steps each; the chunks took 53, 40 and 39 s,
+# 133 s in all with the data (test RMSE at 0.1, 0.5 and 1 pi: seed 0 0.77 / 0.87 / 1.88 K, seed 1
+# 0.73 / 0.90 / 0.92 K, seed 2 0.61 / 0.87 / 1.12 K; persistence 6.14 K). The estimate's fallback
+# until a grid finishes on the machine that runs the app.
+MEASURED = {"models": 9, "chunks": 3, "steps": 3005, "wall_s": 133.0}
 MEASURED_TEXT = ("Measured: Table II's three phases on the [0.9, 1] ring with 3 seeds (9 models, Q = 0.1, budget "
-                 "default) took about 6 minutes on this project's 2-core CPU (chunks of 98, 134 and 117 s).")
+                 "default) took about 2 minutes on this project's 2-core CPU (chunks of 53, 40 and 39 s); in "
+                 "every seed the error grew with the phase bound (0.61-0.77 K at 0.1π, 0.87-0.90 K at 0.5π, "
+                 "0.92-1.88 K at π).")
 
 
 @dataclass(frozen=True)

@@ -75,15 +75,17 @@ def one_line(err: BaseException) -> str:
 BENCH_DEFAULT = {"bench_seed": 0, "bench_hours": DEFAULT_BENCH_HOURS}
 # name -> (config fields that differ from Config(), bench settings). Learn and Quick are what
 # complexndm_core.recipe's learn rule plans on the 20 h bench (batch: the largest power of two that
-# gives >= 1,800 steps; peak lr 1e-2 x sqrt(batch / 16)): Learn is the CLI's default run (5 epochs,
+# gives >= 1,800 steps; peak lr 1e-2 x sqrt(batch / 16); the scaled fu start, eigenvalues at 10x the
+# rate, min(2, epochs // 2) first epochs on 8-step windows): Learn is the CLI's default run (5 epochs,
 # 3,005 steps of batch 16 at L = 128), Quick 3 epochs over 10,000 windows at L = 64 (1,875 steps).
 PRESETS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "Learn (the learn recipe, 5 epochs)": (
-        {"epochs": 5, "batch_size": 16, "peak_lr": 1e-2, "scale_fu_init": True}, BENCH_DEFAULT),
+        {"epochs": 5, "batch_size": 16, "peak_lr": 1e-2, "scale_fu_init": True, "eigen_lr_scale": 10.0,
+         "short_epochs": 2}, BENCH_DEFAULT),
     "Table IV (the paper's setup)": ({}, BENCH_DEFAULT),
     "Quick (CPU-sized, about a minute)": (
         {"epochs": 3, "num_samples": 10_000, "batch_size": 16, "peak_lr": 1e-2, "estimation_length": 64,
-         "scale_fu_init": True},
+         "scale_fu_init": True, "eigen_lr_scale": 10.0, "short_epochs": 1},
         BENCH_DEFAULT),
     # serial: at this size lax.scan compiles in under half the fused step's time (3.0 s against 6.8 s
     # on 2 cores) and steps as fast (3.9 against 4.4 ms), and compiling is most of a tiny run

@@ -800,7 +800,7 @@ def table2_heatmaps(grid: dict | None, paper: dict, *, n_seeds: int | None = Non
         z = [[np.nan if v is None else v for v in row] for row in g["mean"]]
         fig.add_trace(go.Heatmap(
             z=z, x=xs, y=ys, text=_cell_text(g["mean"], g["std"], g.get("n"), g.get("beat")), texttemplate="%{text}", name=title,
-            coloraxis="coloraxis", hovertemplate="%{y}, |λ| ∈ %{x}<br>RMSE (K) %{text}<extra>" + title + "</extra>"),
+            textfont={"size": 11}, coloraxis="coloraxis", hovertemplate="%{y}, |λ| ∈ %{x}<br>RMSE (K) %{text}<extra>" + title + "</extra>"),
             row=1, col=c)
         fig.update_yaxes(autorange="reversed", row=1, col=c)
         fig.update_xaxes(title_text="magnitude [r_min, r_max]", row=1, col=c)

@@ -33,7 +33,7 @@ GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("Eigenvalue prior (III-B/C)", ("r_min", "r_max", "max_phase", "scale_fu_init")),
     ("Loss (III-D)", ("smooth_q",)),
     ("Optimisation (IV-C)", ("batch_size", "epochs", "init_lr", "peak_lr", "end_lr", "warmup_frac", "weight_decay",
-                             "eigen_lr_scale")),
+                             "eigen_lr_scale", "short_epochs", "short_length")),
     ("Data (IV-B)", ("num_samples", "downsample", "sample_period_s", "val_profiles", "test_profiles")),
     ("Run", ("seed", "mode", "snapshot_every")),
 )
@@ -50,6 +50,7 @@ LABELS = {
     "batch_size": "Batch size (windows)", "epochs": "Epochs", "init_lr": "Start learning rate",
     "peak_lr": "Peak learning rate", "end_lr": "End learning rate", "warmup_frac": "Warm-up (fraction of steps)",
     "weight_decay": "Weight decay", "eigen_lr_scale": "Eigenvalue learning-rate factor",
+    "short_epochs": "Short-window epochs first", "short_length": "Short window length (steps)",
     "num_samples": "Training windows (0 = all)", "downsample": "Downsampling factor",
     "sample_period_s": "Raw sample period (s)", "val_profiles": "Validation profiles (ids)",
     "test_profiles": "Test profiles (ids)", "seed": "Seed", "mode": "Recurrence mode",
@@ -180,7 +181,7 @@ def field_widget(name: str, default: Any, helps: dict[str, str], disabled: bool)
     elif isinstance(default, bool):
         st.toggle(label, **common)
     elif isinstance(default, int):
-        lo = 0 if name in ("num_samples", "seed") else (2 if name == "n_state" else 1)
+        lo = 0 if name in ("num_samples", "seed", "short_epochs") else (2 if name == "n_state" else 1)
         st.number_input(label, min_value=lo, step=2 if name == "n_state" else 1, **common)
     elif isinstance(default, float):
         st.number_input(label, min_value=0.0, step=0.05 if default < 10 else 1.0, format="%.4g", **common)

@@ -11,8 +11,9 @@ from explorer import compare, grid_jobs, plots, runs_ui, state
 
 GRID_KEY = "grid_folder"            # session state: the grid this session started (a folder name)
 Q_OPTIONS = (0.0, 0.01, 0.1, 1.0)
-BUDGET_HELP = {"default": "4 epochs of every training window at batch 16, peak lr 1e-2, fu's scaled start: the "
-                          "learn recipe's plan (the CLI sweeps' default)",
+BUDGET_HELP = {"default": "5 epochs of every training window at batch 16, peak lr 1e-2, fu's scaled start, the "
+                          "eigenvalues at 10x the rate, the first 2 epochs on 8-step windows: the learn recipe's "
+                          "plan (the CLI's and the CLI sweeps' default)",
                "tiny": "1 epoch of 3 steps on a small model: a check that everything runs, in seconds"}
 CLASS = {"grid_phases": list(sweeps.PHASES_PI), "grid_rings": [(0.9, 1.0)], "grid_qs": [0.1], "grid_seeds": 3}
 

@@ -15,7 +15,12 @@ st.markdown(
     "and the default budget is far smaller than the paper's, so compare orderings, not values. Each ordering the "
     "paper claims is tested over the seeds with a one-sided test at 5 %: it **holds** (p below 0.05), is **not "
     "significant**, or is **reversed** (the opposite one-sided test is significant). The Benjamini-Hochberg "
-    "column adjusts for testing the whole table at once.")
+    "column adjusts for testing the whole table at once.\n\n"
+    "The default budget is the learn recipe's: the eigenvalues learn at 10x the rate of the rest and the first "
+    "epochs see 8-step windows, so that every model learns to carry the start temperature. Its eigenvalues leave "
+    "their initial ring, and the ring decides less than in the paper. To see the ring's effect with eigenvalues "
+    "that stay near their start (and models that do not all converge), run "
+    "`complexndm sweep table2 --eigen-lr-scale 1 --short-epochs 0`.")
 
 
 def about(path, res) -> str:
@@ -24,8 +29,12 @@ def about(path, res) -> str:
     step = f", {1e3 * max(per_step):.0f} ms a step for {res['chunk']} models" if per_step else ""
     done = len(res["models"])
     models = f"{res['n_models']} models" if done == res["n_models"] else f"{done} of {res['n_models']} models (unfinished)"
+    extra = "".join([f", eigenvalues at {c['eigen_lr_scale']:g}x the rate" if c.get("eigen_lr_scale", 1) != 1 else "",
+                     f", the first {c['short_epochs']} epoch(s) on {c['short_length']}-step windows"
+                     if c.get("short_epochs") else ""])
     return (f"{path.parent.name}: {models}, {len(res['seeds'])} seeds, budget {res['budget']} "
-            f"({c['epochs']} epochs, batch {c['batch_size']}, L {c['estimation_length']}, peak lr {c['peak_lr']:g}), "
+            f"({c['epochs']} epochs, batch {c['batch_size']}, L {c['estimation_length']}, peak lr {c['peak_lr']:g}"
+            f"{extra}), "
             f"{res['device']['name']}, {res.get('wall_s', 0) / 60:.0f} min{step}, {res.get('time', '')}.")
 
 

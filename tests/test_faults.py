@@ -170,7 +170,8 @@ def stopped_run(csv, tmp_path_factory):
     """A run SIGTERMed mid-training, and a second run started into its folder meanwhile."""
     d = tmp_path_factory.mktemp("concurrent")
     out = d / "run"
-    a = spawn("train", "--data", str(csv), "--out", str(out), *TINY, "--epochs", "4", err=d / "a.err")
+    # 40 epochs (280 steps): enough that the signal lands mid-training, however fast the steps are
+    a = spawn("train", "--data", str(csv), "--out", str(out), *TINY, "--epochs", "40", err=d / "a.err")
     wait_for(lambda: (out / runs.LOCK_NAME).exists(), "the lock", a)
     b = spawn("train", "--data", str(csv), "--out", str(out), *TINY, err=d / "b.err")
     b_rc, b_lines = finish(b)

@@ -116,6 +116,8 @@ def test_config_defaults_are_table_iv():
     assert c.max_phase == pytest.approx(0.1 * math.pi)
     assert (c.init_lr, c.peak_lr, c.end_lr, c.warmup_frac) == (1e-7, 2e-4, 1e-7, 0.1)
     assert c.dt_s == 4.0
+    assert c.short_epochs == 0 and c.eigen_lr_scale == 1.0 and c.scale_fu_init is False   # the paper's training
+    assert Config(estimation_length=4).short_length == 8      # unused while short_epochs is 0
 
 
 def test_config_round_trips_through_json():
@@ -127,7 +129,9 @@ def test_config_round_trips_through_json():
     (dict(n_state=31), "n_state"), (dict(n_state=0), "n_state"), (dict(r_min=0.9, r_max=0.9), "r_min"),
     (dict(r_max=1.5), "r_max"), (dict(max_phase=0.0), "max_phase"), (dict(smooth_q=-1.0), "smooth_q"),
     (dict(batch_size=0), "batch_size"), (dict(mode="fast"), "mode"), (dict(peak_lr=0.0), "peak_lr"),
-    (dict(warmup_frac=1.0), "warmup_frac"), (dict(val_profiles=(65,)), "val_profiles")])
+    (dict(warmup_frac=1.0), "warmup_frac"), (dict(val_profiles=(65,)), "val_profiles"),
+    (dict(epochs=2, short_epochs=2), "short_epochs"), (dict(short_epochs=-1), "short_epochs"),
+    (dict(short_epochs=1, short_length=129), "short_length"), (dict(short_length=0), "short_length")])
 def test_config_rejects_bad_values_naming_the_field(kw, name):
     with pytest.raises(ValueError, match=name):
         Config(**kw)

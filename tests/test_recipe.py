@@ -12,13 +12,25 @@ def test_learn_recipe_chooses_only_what_the_user_did_not_set():
     p = recipe.plan(cfg, 9_626, "learn", user_set={"epochs"})
     assert p.config.epochs == 3 and p.batch == 16 and p.total_steps == 3 * (9_626 // 16) >= recipe.MIN_STEPS
     assert p.config.peak_lr == pytest.approx(recipe.LR_16) and p.config.scale_fu_init is True
-    assert set(p.chosen) == {"batch_size", "peak_lr", "scale_fu_init"} and p.warning is None
+    assert set(p.chosen) == {"batch_size", "peak_lr", "scale_fu_init", "eigen_lr_scale", "short_epochs"}
+    assert p.warning is None and p.config.eigen_lr_scale == recipe.EIGEN_LR_SCALE
+    assert (p.config.short_epochs, p.config.short_length) == (1, recipe.SHORT_LENGTH)
     kept = recipe.plan(cfg.replace(peak_lr=5e-3), 9_626, "learn", user_set={"epochs", "batch_size", "peak_lr"})
     assert (kept.config.batch_size, kept.config.peak_lr) == (1024, 5e-3) and kept.total_steps == 27
     assert "fewer than" in kept.warning
     paper = recipe.plan(cfg, 9_626, "paper")
     assert paper.config == cfg and paper.chosen == {}
     assert (paper.batch, paper.steps_per_epoch, paper.total_steps) == epoch_plan(9_626, 1024, 3)
+
+
+def test_the_short_epoch_needs_a_second_epoch_and_a_window_twice_its_length():
+    one = recipe.plan(Config(epochs=1), 9_626, "learn", user_set={"epochs"})
+    short_window = recipe.plan(Config(estimation_length=12), 9_626, "learn", user_set={"estimation_length"})
+    kept = recipe.plan(Config(short_epochs=0), 9_626, "learn", user_set={"short_epochs"})
+    assert one.config.short_epochs == short_window.config.short_epochs == kept.config.short_epochs == 0
+    assert "short_epochs" not in one.chosen and "short_epochs" not in kept.chosen
+    own = recipe.plan(Config(short_length=16), 9_626, "learn", user_set={"short_length"})
+    assert (own.config.short_epochs, own.config.short_length) == (2, 16)     # 5 epochs: min(2, 5 // 2)
 
 
 @pytest.mark.parametrize("n, epochs", [(9_626, 3), (9_626, 10), (9_626, 300), (200_000, 300), (500, 1)])
@@ -49,3 +61,18 @@ def test_a_short_learn_budget_lowers_validation_rmse_within_its_first_epochs():
         val[name] = [h["val_rmse_K"] for h in train(p.config, ds, progress=False).history]
     assert val["learn"][-1] < 0.1 * val["paper"][-1], (val, pers)
     assert val["learn"][-1] < 0.85 * val["learn"][0] and val["learn"][-1] < 4 * pers, (val, pers)
+
+
+def test_the_step_timer_times_whole_window_steps_only(monkeypatch):
+    import time
+
+    clock = iter([10.0, 10.3])                  # perf_counter at step after + 1 and at after + 1 + timed
+    monkeypatch.setattr(time, "perf_counter", lambda: next(clock))
+    got = []
+    plan = recipe.plan(Config(epochs=2, num_samples=320), 320, "learn", user_set={"epochs"})
+    assert plan.whole_window_start() == plan.steps_per_epoch == 20 and plan.config.short_epochs == 1
+    timer = recipe.StepTimer(got.append, timed=3, after=plan.whole_window_start())
+    for step in range(1, 2 * plan.steps_per_epoch + 1):
+        timer.on_step({"step": step})
+        assert len(got) == (step >= 24)
+    assert got == [pytest.approx(100.0)]        # 0.3 s over 3 steps

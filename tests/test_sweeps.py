@@ -221,13 +221,13 @@ def _dataset(rng):
     return Dataset(split(200, 1), split(60, 8), split(60, 8), {}, 4, 8, ())
 
 
-def test_the_default_budget_is_the_learn_recipes_plan_for_the_bench_over_4_epochs():
+def test_the_default_budget_is_the_learn_recipes_plan_for_the_bench():
     from complexndm_core.experiment import prepare_data
 
     base = sweeps.budget_config("default")
     n = prepare_data(base, data_info_for("synthetic")).train.num_windows
-    plan = recipe.plan(Config(epochs=4), int(n), "learn", user_set={"epochs"})
-    fields = ("epochs", "batch_size", "peak_lr", "scale_fu_init")
+    plan = recipe.plan(Config(), int(n), "learn")
+    fields = recipe.RECIPE_FIELDS + ("short_length",)
     assert {f: getattr(base, f) for f in fields} == {f: getattr(plan.config, f) for f in fields}
     assert base.num_samples == 0 and plan.total_steps >= recipe.MIN_STEPS          # every window, >= 1,800 steps
 

@@ -127,6 +127,42 @@ def test_baselines_are_scored_on_the_models_own_test_windows(fast_run, dataset):
     assert s["skill"] == pytest.approx(1 - s["test_rmse_K"] / s["baselines"]["persistence"]["test_rmse_K"])
 
 
+def test_short_epochs_train_on_the_windows_first_steps_with_their_own_schedule(dataset):
+    from complexndm_core.data import gather_windows
+    from complexndm_core.losses import inference_loss
+    from complexndm_core.model import apply_model
+
+    cfg = FAST.replace(epochs=2, short_epochs=1, short_length=4)
+
+    class Rec(Callback):
+        def __init__(self):
+            self.steps = []
+
+        def on_step(self, r): self.steps.append(r)
+
+    rec = Rec()
+    result = train(cfg, dataset, callbacks=[rec], progress=False)
+    per_epoch = len(dataset.train.starts) // cfg.batch_size
+    # step 1 is scored on the first 4 steps of its windows (the same first batch as a run without them)
+    perm = np.random.default_rng(cfg.seed).permutation(len(dataset.train.starts))
+    starts = dataset.train.starts[perm[:cfg.batch_size]]
+    p0 = init_params(jax.random.key(cfg.seed), cfg)
+    loss_at = {}
+    for length in (cfg.short_length, cfg.estimation_length):
+        y_past, u, y = gather_windows(dataset.train.u_all, dataset.train.y_all, starts, cfg.prediction_length, length)
+        loss_at[length] = float(inference_loss(apply_model(p0, jnp.asarray(y_past), jnp.asarray(u), cfg)[0],
+                                               jnp.asarray(y)))
+    assert rec.steps[0]["l_inf"] == pytest.approx(loss_at[4], rel=1e-4)
+    assert abs(loss_at[4] - loss_at[32]) > 1e-2 * loss_at[32]
+    # each stage warms up from init_lr to peak_lr and decays on its own
+    lrs = [r["lr"] for r in rec.steps]
+    assert len(lrs) == 2 * per_epoch
+    assert lrs[0] == lrs[per_epoch] == pytest.approx(cfg.init_lr, rel=1e-2)     # float32 warm-up start
+    for stage in (lrs[:per_epoch], lrs[per_epoch:]):
+        assert max(stage) == pytest.approx(cfg.peak_lr, rel=0.2) and stage[-1] < 0.1 * cfg.peak_lr
+    assert [h["epoch"] for h in result.history] == [1, 2]     # validated over whole windows after each
+
+
 def test_same_seed_same_run(tmp_path, dataset):
     cfg = FAST.replace(epochs=1)
     a = train(cfg, dataset, progress=False)
