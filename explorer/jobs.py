@@ -21,6 +21,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from complexndm_core import recipe
 from complexndm_core import rerun_stream as rs
 from complexndm_core import runs
 from complexndm_core.config import Config
@@ -80,12 +81,12 @@ BENCH_DEFAULT = {"bench_seed": 0, "bench_hours": DEFAULT_BENCH_HOURS}
 # 3,005 steps of batch 16 at L = 128), Quick 3 epochs over 10,000 windows at L = 64 (1,875 steps).
 PRESETS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "Learn (the learn recipe, 5 epochs)": (
-        {"epochs": 5, "batch_size": 16, "peak_lr": 1e-2, "scale_fu_init": True, "eigen_lr_scale": 10.0,
-         "short_epochs": 2}, BENCH_DEFAULT),
+        {"epochs": 5, "batch_size": 16, "peak_lr": 1e-2, "scale_fu_init": True,
+         "eigen_lr_scale": recipe.EIGEN_LR_SCALE, "short_epochs": recipe.learn_short_epochs(5)}, BENCH_DEFAULT),
     "Table IV (the paper's setup)": ({}, BENCH_DEFAULT),
     "Quick (CPU-sized, about a minute)": (
         {"epochs": 3, "num_samples": 10_000, "batch_size": 16, "peak_lr": 1e-2, "estimation_length": 64,
-         "scale_fu_init": True, "eigen_lr_scale": 10.0, "short_epochs": 1},
+         "scale_fu_init": True, "eigen_lr_scale": recipe.EIGEN_LR_SCALE, "short_epochs": recipe.learn_short_epochs(3)},
         BENCH_DEFAULT),
     # serial: at this size lax.scan compiles in under half the fused step's time (3.0 s against 6.8 s
     # on 2 cores) and steps as fast (3.9 against 4.4 ms), and compiling is most of a tiny run
