@@ -41,7 +41,7 @@ tf.sync_preset()
 top[0].selectbox("Preset", list(jobs.PRESETS) + [tf.CUSTOM], key=tf.PRESET_KEY, on_change=tf.on_preset,
                  disabled=running,
                  help="Loads every field below. Learn and Quick: the learn recipe's settings (scaled fu start, "
-                      "eigenvalues at 10x the rate, a first epoch on short windows); Quick is CPU-sized; "
+                      "eigenvalues at 10x the rate, the first epochs on short windows); Quick is CPU-sized; "
                       "Tiny: for tests and a first look.")
 dev = _device()
 top[1].markdown(f"Device: **{dev['name']}** ({dev['platform']}, {dev['count']} device(s)); {tf.mode_caption()}.")
