@@ -25,3 +25,15 @@ def error_metrics(y_hat_c: np.ndarray, y_c: np.ndarray, target_names) -> dict:
         "test_linf_K": overall["linf_K"],
         "per_target": {name: three(err[:, i]) for i, name in enumerate(target_names)},
     }
+
+
+def rmse_by_step(y_hat_c: np.ndarray, y_c: np.ndarray) -> np.ndarray:
+    """RMSE (K) at each step k inside the window, per target: ``(L, n_targets)``.
+
+    Args: ``y_hat_c``, ``y_c`` of shape ``(n_windows, L, n_targets)`` in degrees C (or K); row
+    ``k - 1`` is step k of every window (k = 1 is the first estimated step after the past).
+    """
+    err = np.asarray(y_hat_c, np.float64) - np.asarray(y_c, np.float64)
+    if err.ndim != 3:
+        raise ValueError(f"rmse_by_step needs (n_windows, L, n_targets) arrays, got shape {err.shape}")
+    return np.sqrt(np.mean(err ** 2, axis=0))
