@@ -26,6 +26,8 @@ read-outs
     ``diagnostics`` whole-profile estimates, mode contributions, eigenvalue movement
     ``analysis``    eigenvalue statistics of the ring prior
     ``report``      tables and statements of a run
+    ``surgery``     edits of a trained model (remove, move, scale a mode), the mode ablation curve, an edited run
+    ``anatomy``     where a run errs: RMSE by step in the window, by operating point, the worst windows, verdicts
     ``rerun_stream`` Rerun recordings of a profile or a training run
 experiments
     ``sweeps``      the paper's experiments as many models trained together

@@ -123,13 +123,13 @@ def _field_type(f: dataclasses.Field):
 
 def add_config_flags(p: argparse.ArgumentParser) -> None:
     """One flag per Config field (but those the data decides), its default and unit in the help."""
-    from complexndm_core.config import Config, field_help
+    from complexndm_core.config import NOT_TRAINING, Config, field_help
     from complexndm_core.recurrence import MODES
 
     helps = field_help()
     g = p.add_argument_group("model and training (defaults: the paper's Table IV)")
     for f in dataclasses.fields(Config):
-        if f.name in DATA_FIELDS:
+        if f.name in DATA_FIELDS + NOT_TRAINING:
             continue
         typ, nargs = _field_type(f)
         default = f.default

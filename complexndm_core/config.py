@@ -13,6 +13,7 @@ from complexndm_core.recurrence import MODES
 
 FLOAT32_MAX = 3.4028234663852886e38   # the largest finite float32: parameters and learning rates are float32
 SEED_LIMIT = 2 ** 32                  # seeds are unsigned 32-bit (jax.random.key and NumPy both take them)
+NOT_TRAINING = ("edits",)             # fields set on a trained run (model surgery), not training settings: no flag, no form field
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,7 @@ class Config:
     seed: int = 0                     # PRNG seed of initialisation, window subset and batch order
     mode: str = "auto"                # recurrence: auto | parallel | serial | fused
     snapshot_every: int = 50          # train steps between eigenvalue snapshots
+    edits: tuple[str, ...] = ()       # model-surgery edits applied to a trained run's parameters, in order (surgery.py; not a training setting)
 
     def __post_init__(self):
         _check(self.n_state > 0 and self.n_state % 2 == 0, "n_state", "must be even and positive", self.n_state)
@@ -92,6 +94,9 @@ class Config:
         _check(self.mode in MODES, "mode", f"must be one of {', '.join(MODES)}", self.mode)
         overlap = set(self.val_profiles) & set(self.test_profiles)
         _check(not overlap, "val_profiles/test_profiles", "must not share profiles", sorted(overlap))
+        _check(isinstance(self.edits, (tuple, list)) and all(isinstance(e, str) for e in self.edits), "edits",
+               "must be a list of edit texts such as 'remove 3'", self.edits)
+        object.__setattr__(self, "edits", tuple(self.edits))
         object.__setattr__(self, "val_profiles", tuple(int(p) for p in self.val_profiles))
         object.__setattr__(self, "test_profiles", tuple(int(p) for p in self.test_profiles))
 
@@ -112,6 +117,7 @@ class Config:
         d = dataclasses.asdict(self)
         d["val_profiles"] = list(self.val_profiles)
         d["test_profiles"] = list(self.test_profiles)
+        d["edits"] = list(self.edits)
         return d
 
     @classmethod
@@ -121,7 +127,7 @@ class Config:
         if unknown:
             raise ValueError(f"unknown config field(s): {', '.join(unknown)}")
         kw = dict(d)
-        for k in ("val_profiles", "test_profiles"):
+        for k in ("val_profiles", "test_profiles", "edits"):
             if k in kw:
                 kw[k] = tuple(kw[k])
         return cls(**kw)

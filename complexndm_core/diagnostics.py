@@ -4,6 +4,7 @@ eigenvalues moved from their initialisation (section IV-E)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -43,12 +44,20 @@ def profile_window_starts(length: int, prediction_length: int, estimation_length
     return tiled, None
 
 
+@partial(jax.jit, static_argnames=("config", "mode"))
+def _profile_windows(params, u, y, starts, config: Config, mode: str | None):
+    y_past, uw, _ = gather_windows(u, y, starts, config.prediction_length, config.estimation_length)
+    return apply_model(params, y_past, uw, config, mode=mode)
+
+
 def estimate_profile(params, config: Config, u: np.ndarray, y: np.ndarray, mode: str | None = None) -> ProfileEstimate:
-    """Run a model over a whole normalised profile ``u (T, n_inputs)``, ``y (T, n_targets)``."""
+    """Run a model over a whole normalised profile ``u (T, n_inputs)``, ``y (T, n_targets)``; the
+    windows run in one call compiled once per config, mode and profile length (an edited model's
+    parameters, same shapes, re-use it)."""
     P, L = config.prediction_length, config.estimation_length
     starts, tail = profile_window_starts(len(u), P, L)
-    y_past, uw, _ = gather_windows(jnp.asarray(u), jnp.asarray(y), jnp.asarray(starts, jnp.int32), P, L)
-    y_hat_w, states_w = jax.jit(lambda p, a, b: apply_model(p, a, b, config, mode=mode))(params, y_past, uw)
+    y_hat_w, states_w = _profile_windows(params, jnp.asarray(u), jnp.asarray(y), jnp.asarray(starts, jnp.int32),
+                                         config, mode)
     y_hat_w, states_w = np.asarray(y_hat_w), np.asarray(states_w)[:, 1:]
     T = len(u)
     y_hat = np.full((T, config.n_targets), np.nan, np.float32)

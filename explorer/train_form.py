@@ -11,7 +11,7 @@ from typing import Any
 import streamlit as st
 
 from complexndm_core import recipe, runs
-from complexndm_core.config import Config, field_help
+from complexndm_core.config import NOT_TRAINING, Config, field_help
 from complexndm_core.data import DataError, validate_csv_header
 from complexndm_core.experiment import data_info_for
 from complexndm_core.recurrence import MODES, resolve_mode
@@ -60,12 +60,17 @@ MODE_TEXT = {"auto": "auto (the fastest mode on this device)", "parallel": "para
              "serial": "serial (lax.scan)", "fused": "fused (encoder, scan, read-out and losses in one scan)"}
 
 
+def form_names() -> list[str]:
+    """The Config fields the form shows: every training setting (not those model surgery sets)."""
+    return [f.name for f in dataclasses.fields(Config) if f.name not in NOT_TRAINING]
+
+
 def key(name: str) -> str:
     return f"cfg_{name}"
 
 
 def groups() -> list[tuple[str, list[str]]]:
-    names = [f.name for f in dataclasses.fields(Config)]
+    names = form_names()
     listed = [n for _, g in GROUPS for n in g]
     out = [(title, [n for n in g if n in names]) for title, g in GROUPS]
     other = [n for n in names if n not in listed]
@@ -96,7 +101,7 @@ def from_widget(name: str, value: Any) -> Any:
 def preset_values(name: str) -> dict[str, Any]:
     cfg_changes, bench = jobs.PRESETS[name]
     cfg = Config().replace(**cfg_changes)
-    values = {key(f.name): to_widget(f.name, getattr(cfg, f.name)) for f in dataclasses.fields(Config)}
+    values = {key(n): to_widget(n, getattr(cfg, n)) for n in form_names()}
     values.update({BENCH_KEYS[k]: v for k, v in bench.items()})
     return values
 
@@ -204,13 +209,13 @@ def form_fields(disabled: bool) -> None:
 def config_from_state() -> Config:
     """The Config the form describes; ``ValueError`` naming the field when a value is invalid."""
     values = {}
-    for f in dataclasses.fields(Config):
-        v = from_widget(f.name, st.session_state[key(f.name)])
-        if isinstance(getattr(Config(), f.name), int) and not isinstance(v, bool) and isinstance(v, float):
+    for name in form_names():
+        v = from_widget(name, st.session_state[key(name)])
+        if isinstance(getattr(Config(), name), int) and not isinstance(v, bool) and isinstance(v, float):
             if v != int(v):
-                raise ValueError(f"{f.name} must be an integer (got {v!r})")
+                raise ValueError(f"{name} must be an integer (got {v!r})")
             v = int(v)
-        values[f.name] = v
+        values[name] = v
     return Config(**values)
 
 

@@ -296,7 +296,7 @@ def test_train_form_has_every_config_field_at_table_iv(empty_runs):
     keys = {w.key for kind in ("number_input", "text_input", "selectbox", "toggle") for w in getattr(at, kind)}
     assert not any(e.label == "Other" for e in at.expander)                 # every field has its section
     for f in dataclasses.fields(Config):
-        assert f"cfg_{f.name}" in keys, f.name
+        assert (f"cfg_{f.name}" in keys) == (f.name != "edits"), f.name        # edits: set by model surgery
     assert at.selectbox(key="train_preset").value == jobs.DEFAULT_PRESET == jobs.LEARN_PRESET
     assert at.number_input(key="cfg_batch_size").value == 16 and at.number_input(key="cfg_epochs").value == 5
     assert any("plan: 3,005 steps = 5 epochs x 601 steps of batch 16" in c.value for c in at.caption), \

@@ -77,8 +77,8 @@ def test_help_documents_every_config_flag_with_default():
     text = " ".join(r.stdout.split())
     for f in dataclasses.fields(Config):
         flag = "--" + f.name.replace("_", "-")
-        # the data's columns fix n_inputs and n_targets: no flags for them
-        assert (flag in text) == (f.name not in ("n_inputs", "n_targets")), flag
+        # the data's columns fix n_inputs and n_targets, and model surgery sets edits: no flags for them
+        assert (flag in text) == (f.name not in ("n_inputs", "n_targets", "edits")), flag
     assert "(default: 0.314159 rad)" in text and "(default: 1024)" in text
 
 
