@@ -1,4 +1,4 @@
-"""The ``complexndm`` command line: train, evaluate, synth, rerun, bench, sweep and app.
+"""The ``complexndm`` command line: train, evaluate, diagnose, synth, rerun, bench, sweep and app.
 
 Every error a user can cause (bad flags, bad data, a corrupt run, a busy run folder) ends with exit
 code 2 and one line on stderr; a run whose loss turns NaN, or an evaluation that gives non-finite
@@ -230,6 +230,18 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--which", choices=["best", "last"], default="best", help="parameters to use (default: best)")
     e.add_argument("--data", default=None, help="evaluate on this CSV instead of the run's own data")
 
+    d = sub.add_parser("diagnose", help="where a run errs: RMSE by step in the window, by operating point, "
+                                        "the worst windows, beside persistence and the linear baseline")
+    d.add_argument("run", help="run folder")
+    d.add_argument("--which", choices=["best", "last", "init"], default="best",
+                   help="parameters to use (default: best)")
+    d.add_argument("--k", type=bounded_int(1), nargs="+", default=None,
+                   help="steps k in the window for the table (default: 1, L/4, L/2 and L)")
+    d.add_argument("--bins", type=bounded_int(1, 101), default=8, help="bins per operating axis (default: 8)")
+    d.add_argument("--worst", type=bounded_int(1, 1001), default=10, help="windows in the worst-window ranking "
+                                                                        "(default: 10)")
+    d.add_argument("--json", action="store_true", help="print every number as one JSON object")
+
     s = sub.add_parser("synth", help="write the built-in PMSM bench data as a Kaggle-format CSV")
     s.add_argument("--out", required=True, help="CSV file to write")
     s.add_argument("--hours", type=positive_float, default=DEFAULT_BENCH_HOURS, help="hours of 2 Hz data (default: 20 h)")
@@ -449,6 +461,20 @@ def cmd_evaluate(args, signals: Signals) -> int:
     return 0
 
 
+def cmd_diagnose(args, signals: Signals) -> int:
+    import json
+
+    from complexndm_core.anatomy import default_steps, run_anatomy, text_report
+    from complexndm_core.runs import Run
+
+    run = Run(args.run)
+    run.check()
+    a = run_anatomy(run, args.which, n_bins=args.bins, n_worst=args.worst)
+    ks = args.k or default_steps(run.config().estimation_length)
+    print(json.dumps(a.to_dict(ks)) if args.json else text_report(a, ks))
+    return 0
+
+
 class EvaluationError(RuntimeError):
     """The saved parameters give NaN or infinite metrics."""
 
@@ -610,7 +636,7 @@ def cmd_app(args, signals: Signals) -> int:
     os.execve(argv[0], argv, {**os.environ, **env})   # Streamlit takes this process (and its signals)
 
 
-COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "synth": cmd_synth, "rerun": cmd_rerun,
+COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "diagnose": cmd_diagnose, "synth": cmd_synth, "rerun": cmd_rerun,
             "bench": cmd_bench, "sweep": cmd_sweep, "app": cmd_app}
 
 

@@ -166,7 +166,7 @@ def _masked_windows(params, masks, u_all, y_all, starts, config: Config):
     return jax.vmap(run)(masks), y
 
 
-def test_shares(params, split: Split, config: Config) -> np.ndarray:
+def pair_shares(params, split: Split, config: Config) -> np.ndarray:
     """Each mode's share over ``split``'s windows: :func:`diagnostics.mode_shares` of both its states,
     averaged over the targets: ``(n_unique,)``, summing to 1."""
     u_all, y_all = jnp.asarray(split.u_all), jnp.asarray(split.y_all)
@@ -181,7 +181,7 @@ def ablation_curve(params, split: Split, config: Config) -> Ablation:
     """The test RMSE when only the ``k`` modes with the largest shares are kept, for every ``k``
     (the reduced-order question: how many modes does this motor need?). All ``n_unique + 1`` masked
     models run in one compiled, vmapped evaluation per chunk of windows."""
-    share = test_shares(params, split, config)
+    share = pair_shares(params, split, config)
     order = np.argsort(-share, kind="stable")
     n = config.n_unique
     masks = np.zeros((n + 1, n), np.float32)

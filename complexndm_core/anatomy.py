@@ -1,0 +1,277 @@
+"""Where a run errs, on its test windows, beside persistence and the linear baseline on the same windows:
+
+* the RMSE at each step ``k`` inside the window, per target (``metrics.rmse_by_step``);
+* the error binned by operating point: motor speed x torque, and coolant temperature, with the
+  number of test samples in each bin and the bins that the training profiles never visited;
+* the windows ranked by their largest error ``l_inf``;
+* one plain sentence per target: better or worse than each baseline, and at which steps it loses.
+
+A *sample* is one estimated step of one test window (``n_windows * L`` of them). The Explorer's
+"Where it errs" page and ``complexndm diagnose`` both show :func:`run_anatomy`'s numbers.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from complexndm_core import baselines
+from complexndm_core.data import INPUT_COLS, TARGET_COLS, Split
+from complexndm_core.experiment import load_run, prepare_data, run_linear
+from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics, rmse_by_step
+from complexndm_core.runs import Run
+from complexndm_core.step import predict_split
+
+MODEL, PERSISTENCE, LINEAR = "complexNDM", "persistence", "linear"
+METHODS = (MODEL, PERSISTENCE, LINEAR)
+OPERATING = {"speed": "motor_speed", "torque": "torque", "coolant": "coolant"}   # axis -> input column
+UNITS = {"speed": "rpm", "torque": "Nm", "coolant": "°C"}
+N_BINS = 8                     # bins per operating axis
+N_WORST = 10                   # windows in the worst-window ranking
+
+
+@dataclass(frozen=True)
+class WindowSet:
+    """Every test window's estimates and truth in °C, and the operating point of every sample."""
+    estimates: dict            # method -> (n, L, n_targets) °C
+    y: np.ndarray              # (n, L, n_targets) measured, °C
+    operating: dict            # axis -> (n, L) physical value at each estimated step
+    train_operating: dict      # axis -> (T_train,) physical value at every row of the training profiles
+    profile_ids: np.ndarray    # (n,) profile of each window
+    first_steps: np.ndarray    # (n,) the window's first estimated step, counted in its profile
+    prediction_length: int
+    dt_s: float
+
+
+def _physical(split: Split, scales: dict, rows: np.ndarray | None = None) -> dict:
+    """Each operating axis in physical units at ``rows`` of the split (every row when ``None``)."""
+    u = split.u_all if rows is None else split.u_all[rows]
+    return {axis: np.asarray(u[..., INPUT_COLS.index(col)], np.float64) * scales[col]
+            for axis, col in OPERATING.items()}
+
+
+def run_windows(run, which: str = "best", frame=None) -> WindowSet:
+    """A run's model and both baselines over its test windows (the windows of ``summary.json``)."""
+    run = run if isinstance(run, Run) else Run(run)
+    loaded = load_run(run, which, frame)
+    config, info, scales = loaded.config, {**loaded.info, "scales": loaded.scales}, loaded.scales
+    data = prepare_data(config.replace(num_samples=1), info, scales=scales, frame=loaded.frame)
+    test, P, L = data.test, config.prediction_length, config.estimation_length
+    y_hat, y = predict_split(loaded.params, test, config)
+    base = baselines.baseline_estimates(run_linear(run, config, info, frame=loaded.frame), test, P, L)
+    estimates = {MODEL: y_hat, PERSISTENCE: base[PERSISTENCE][0], LINEAR: base[LINEAR][0]}
+    rows = test.starts[:, None] + P + np.arange(L)[None, :]
+    offsets = np.asarray([test.profile_slices[int(p)][0] for p in test.profile_ids])
+    return WindowSet(
+        estimates={k: np.asarray(v, np.float64) * TEMPERATURE_SCALE for k, v in estimates.items()},
+        y=np.asarray(y, np.float64) * TEMPERATURE_SCALE, operating=_physical(test, scales, rows),
+        train_operating=_physical(data.train, scales), profile_ids=np.asarray(test.profile_ids),
+        first_steps=np.asarray(test.starts) - offsets + P, prediction_length=P, dt_s=config.dt_s)
+
+
+# --------------------------------------------------------------------------- operating-point bins
+
+def bin_edges(values: np.ndarray, train: np.ndarray, n_bins: int = N_BINS) -> np.ndarray:
+    """``n_bins + 1`` equal-width edges over the range of the test and training values together."""
+    both = np.concatenate([np.ravel(values), np.ravel(train)])
+    lo, hi = float(np.min(both)), float(np.max(both))
+    if hi <= lo:
+        hi = lo + 1.0
+    return np.linspace(lo, hi, n_bins + 1)
+
+
+def bin_index(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """The bin of each value, ``[edges[i], edges[i+1])`` with the last bin closed: every value inside
+    the edges falls in exactly one bin (values outside are clipped to the end bins)."""
+    return np.clip(np.searchsorted(edges, values, side="right") - 1, 0, len(edges) - 2)
+
+
+@dataclass(frozen=True)
+class Bins:
+    """The test samples binned by operating point (one axis, or two: speed x torque)."""
+    axes: tuple[str, ...]      # ("speed", "torque") or ("coolant",)
+    edges: tuple               # one (n_bins + 1,) array of edges per axis, physical units
+    count: np.ndarray          # (n_bins,) * len(axes) test samples in each bin
+    visited: np.ndarray        # same shape, bool: the training profiles have a row in the bin
+    rmse_K: dict               # method -> (n_bins,) * len(axes) + (n_targets,), NaN where no sample
+
+
+def operating_bins(w: WindowSet, axes: tuple[str, ...], n_bins: int = N_BINS) -> Bins:
+    """The RMSE of every method in each bin of the operating ``axes`` (speed x torque, or coolant)."""
+    edges = tuple(bin_edges(w.operating[a], w.train_operating[a], n_bins) for a in axes)
+    shape = (n_bins,) * len(axes)
+    flat = np.ravel_multi_index([bin_index(w.operating[a].ravel(), e) for a, e in zip(axes, edges)], shape)
+    train = np.ravel_multi_index([bin_index(w.train_operating[a], e) for a, e in zip(axes, edges)], shape)
+    size = int(np.prod(shape))
+    count = np.bincount(flat, minlength=size)
+    visited = np.bincount(train, minlength=size) > 0
+    n_targets = w.y.shape[-1]
+    rmse = {}
+    for method, y_hat in w.estimates.items():
+        sq = (y_hat - w.y).reshape(-1, n_targets) ** 2
+        sums = np.stack([np.bincount(flat, weights=sq[:, j], minlength=size) for j in range(n_targets)], axis=-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rmse[method] = np.where(count[:, None] > 0, np.sqrt(sums / count[:, None]), np.nan).reshape(
+                shape + (n_targets,))
+    return Bins(axes=tuple(axes), edges=edges, count=count.reshape(shape), visited=visited.reshape(shape),
+                rmse_K=rmse)
+
+
+# --------------------------------------------------------------------------- the worst windows
+
+def worst_windows(w: WindowSet, n: int = N_WORST) -> list[dict]:
+    """The ``n`` test windows with the largest model error ``l_inf`` (K), largest first; each with its
+    index, profile, first estimated step (in its profile) and time (h), the target and step ``k`` of
+    its largest error, and the ``l_inf`` of both baselines on the same window."""
+    err = np.abs(w.estimates[MODEL] - w.y)                                    # (n, L, n_targets)
+    linf = err.max(axis=(1, 2))
+    rows = []
+    for i in np.argsort(-linf, kind="stable")[:n]:
+        k, j = np.unravel_index(np.argmax(err[i]), err[i].shape)
+        rows.append({"window": int(i), "profile": int(w.profile_ids[i]), "first_step": int(w.first_steps[i]),
+                     "start_h": float(w.first_steps[i] * w.dt_s / 3600.0), "linf_K": float(linf[i]),
+                     "target": TARGET_COLS[j], "k": int(k) + 1,
+                     **{f"{m}_linf_K": float(np.abs(w.estimates[m][i] - w.y[i]).max()) for m in (PERSISTENCE, LINEAR)}})
+    return rows
+
+
+# --------------------------------------------------------------------------- verdicts
+
+def _ranges(ks: np.ndarray) -> list[tuple[int, int]]:
+    """Runs of consecutive integers: ``[1, 2, 3, 7]`` -> ``[(1, 3), (7, 7)]``."""
+    out = []
+    for k in ks:
+        if out and k == out[-1][1] + 1:
+            out[-1] = (out[-1][0], int(k))
+        else:
+            out.append((int(k), int(k)))
+    return out
+
+
+def losing_steps(model: np.ndarray, baseline: np.ndarray) -> str:
+    """The steps ``k`` (1-based) where the model's RMSE ``(L,)`` is above the baseline's, in words."""
+    ks = np.flatnonzero(model > baseline) + 1
+    L = len(model)
+    if len(ks) == 0:
+        return "at no step"
+    if len(ks) == L:
+        return "at every step"
+    runs = _ranges(ks)
+    if len(runs) > 3:
+        return f"at {len(ks)} of {L} steps, first at k = {ks[0]}"
+    return "at k = " + ", ".join(f"{a}" if a == b else f"{a}–{b}" for a, b in runs) + f" of {L}"
+
+
+def verdict(target: str, whole: dict, by_step: dict) -> str:
+    """One plain sentence on ``target``: the model against each baseline over the whole window, and
+    at which steps of the window it loses to each."""
+    m = whole[MODEL]["per_target"][target]["rmse_K"]
+    j = TARGET_COLS.index(target)
+    parts = []
+    for b, name in ((PERSISTENCE, "persistence"), (LINEAR, "the linear model")):
+        r = whole[b]["per_target"][target]["rmse_K"]
+        word = "better than" if m < r else "worse than" if m > r else "level with"
+        parts.append((f"{word} {name} ({r:.2f} K)", f"to {name} {losing_steps(by_step[MODEL][:, j], by_step[b][:, j])}"))
+    return (f"{target}: complexNDM ({m:.2f} K over the whole window) is {parts[0][0]} and {parts[1][0]}; "
+            f"it loses {parts[0][1]} and {parts[1][1]}.")
+
+
+# --------------------------------------------------------------------------- all of it
+
+@dataclass(frozen=True)
+class Anatomy:
+    targets: tuple[str, ...]
+    by_step: dict              # method -> (L, n_targets) RMSE K at step k = 1..L
+    whole: dict                # method -> Table III metrics over every test sample
+    speed_torque: Bins
+    coolant: Bins
+    worst: list                # worst_windows rows
+    verdicts: tuple[str, ...]  # one sentence per target
+    n_windows: int
+    windows: WindowSet
+
+    def table_at(self, ks) -> list[dict]:
+        """Rows ``{method, k, <target>: RMSE K}`` at each step ``k`` in ``ks``, then the whole window (k = "all")."""
+        L = self.by_step[MODEL].shape[0]
+        bad = [k for k in ks if not 1 <= int(k) <= L]
+        if bad:
+            raise ValueError(f"a step k must be in 1 .. {L} (got {bad[0]})")
+        rows = [{"method": m, "k": int(k), **{t: float(self.by_step[m][int(k) - 1, j]) for j, t in
+                                              enumerate(self.targets)}} for k in ks for m in METHODS]
+        rows += [{"method": m, "k": "all", **{t: self.whole[m]["per_target"][t]["rmse_K"] for t in self.targets}}
+                 for m in METHODS]
+        return rows
+
+    def to_dict(self, ks=()) -> dict:
+        """Plain JSON-safe numbers (what ``complexndm diagnose --json`` prints)."""
+        def bins(b: Bins) -> dict:
+            return {"axes": list(b.axes), "edges": [e.tolist() for e in b.edges], "count": b.count.tolist(),
+                    "visited": b.visited.tolist(),
+                    "rmse_K": {m: np.where(np.isnan(v), None, v).tolist() for m, v in b.rmse_K.items()}}
+        return {"targets": list(self.targets), "n_windows": self.n_windows,
+                "by_step_rmse_K": {m: v.tolist() for m, v in self.by_step.items()},
+                "whole": self.whole, "table": self.table_at(ks), "speed_torque": bins(self.speed_torque),
+                "coolant": bins(self.coolant), "worst": self.worst, "verdicts": list(self.verdicts)}
+
+
+def anatomy(w: WindowSet, n_bins: int = N_BINS, n_worst: int = N_WORST) -> Anatomy:
+    """Every read-out of the module from a run's test windows."""
+    targets = TARGET_COLS[:w.y.shape[-1]]
+    by_step = {m: rmse_by_step(v, w.y) for m, v in w.estimates.items()}
+    whole = {m: error_metrics(v, w.y, targets) for m, v in w.estimates.items()}
+    return Anatomy(targets=targets, by_step=by_step, whole=whole,
+                   speed_torque=operating_bins(w, ("speed", "torque"), n_bins),
+                   coolant=operating_bins(w, ("coolant",), n_bins), worst=worst_windows(w, n_worst),
+                   verdicts=tuple(verdict(t, whole, by_step) for t in targets), n_windows=int(w.y.shape[0]),
+                   windows=w)
+
+
+def run_anatomy(run, which: str = "best", frame=None, n_bins: int = N_BINS, n_worst: int = N_WORST) -> Anatomy:
+    """:func:`anatomy` of a run folder's ``which`` parameters on its test windows."""
+    return anatomy(run_windows(run, which, frame), n_bins, n_worst)
+
+
+def default_steps(estimation_length: int) -> tuple[int, ...]:
+    """The steps the tables show unless asked: the first, a quarter, the middle and the last."""
+    L = int(estimation_length)
+    return tuple(sorted({1, max(1, L // 4), max(1, L // 2), L}))
+
+
+def text_report(a: Anatomy, ks=None) -> str:
+    """The anatomy as plain-text tables (``complexndm diagnose``)."""
+    L = a.by_step[MODEL].shape[0]
+    ks = default_steps(L) if ks is None else ks
+    width = max(len(t) for t in a.targets) + 2
+    head = f"{'method':<13}{'k':>6}" + "".join(f"{t:>{width}}" for t in a.targets)
+    lines = [f"RMSE (K) by step k in the window, {a.n_windows} test windows of L = {L}", head]
+    for r in a.table_at(ks):
+        lines.append(f"{r['method']:<13}{str(r['k']):>6}" + "".join(f"{r[t]:>{width}.3f}" for t in a.targets))
+    lines += ["", *a.verdicts, ""]
+    st = a.speed_torque
+    seen = st.count > 0
+    unvisited = seen & ~st.visited
+    n_un = int(st.count[unvisited].sum())
+    lines.append(f"Speed x torque: {int(seen.sum())} of {st.count.size} bins hold test samples; "
+                 f"{int(unvisited.sum())} of them were never visited by the training profiles "
+                 f"({n_un} of {int(st.count.sum())} samples).")
+    for label, mask in (("visited", st.visited & seen), ("never visited", unvisited)):
+        if mask.any():
+            rm = np.sqrt(np.nansum(st.rmse_K[MODEL][mask] ** 2 * st.count[mask][:, None], axis=0)
+                         / st.count[mask].sum())
+            lines.append(f"  complexNDM RMSE (K) in the {label} bins: "
+                         + ", ".join(f"{t} {v:.3f}" for t, v in zip(a.targets, rm)))
+    c = a.coolant
+    lines += ["", "complexNDM RMSE (K) by coolant temperature:",
+              f"{'coolant (°C)':<17}{'samples':>8}  trained" + "".join(f"{t:>{width}}" for t in a.targets)]
+    e = c.edges[0]
+    for i in range(c.count.shape[0]):
+        vals = "".join(f"{v:>{width}.3f}" if np.isfinite(v) else f"{'-':>{width}}" for v in c.rmse_K[MODEL][i])
+        lines.append(f"{f'{e[i]:.1f} .. {e[i + 1]:.1f}':<17}{int(c.count[i]):>8}  "
+                     f"{'yes' if c.visited[i] else 'NO':>7}{vals}")
+    lines += ["", "Worst windows by l_inf (K):",
+              f"{'window':>7}{'profile':>8}{'step':>7}{'at h':>7}{'l_inf':>9}  {'target':<16}{'k':>4}"
+              f"{'persistence':>13}{'linear':>9}"]
+    for r in a.worst:
+        lines.append(f"{r['window']:>7}{r['profile']:>8}{r['first_step']:>7}{r['start_h']:>7.2f}{r['linf_K']:>9.3f}  "
+                     f"{r['target']:<16}{r['k']:>4}{r['persistence_linf_K']:>13.3f}{r['linear_linf_K']:>9.3f}")
+    return "\n".join(lines)
