@@ -80,6 +80,13 @@ def mode_contributions(params, states: np.ndarray) -> np.ndarray:
     return np.real(np.asarray(states, np.complex128)[:, :, None] * c[None, :, :])
 
 
+def pair_contributions(contrib: np.ndarray) -> np.ndarray:
+    """Each mode's term, its two states (``n`` and its conjugate ``n + N/2``) together:
+    ``(..., n_state, n_targets)`` -> ``(..., n_state / 2, n_targets)``."""
+    half = contrib.shape[-2] // 2
+    return contrib[..., :half, :] + contrib[..., half:, :]
+
+
 def mode_shares(params, states: np.ndarray) -> np.ndarray:
     """Each state's share in each target: ``|C[n, k]| * rms_t |x_n(t)|``, normalised to sum to 1 per
     target. Real ``(n_state, n_targets)``; NaN rows of ``states`` are ignored."""

@@ -36,6 +36,12 @@ PAGES = [
     ("predictions.py", "Predictions", ":material/monitoring:",
      "A run's estimates against the measured temperatures over a whole test profile (Fig. 8), the error "
      "and the Table III metrics."),
+    ("errors.py", "Where it errs", ":material/troubleshoot:",
+     "A run's test error by step in the window, by operating point (speed × torque, coolant) and by window, "
+     "beside persistence and the linear model, with one sentence per temperature."),
+    ("surgery.py", "Model surgery", ":material/content_cut:",
+     "Remove, move or scale a run's modes and see its estimates change at once; the mode ablation curve; "
+     "save an edited model as a run."),
     ("rerun.py", "Rerun", ":material/view_in_ar:",
      "A run's (or a fresh model's) hidden-state trajectories over a profile in the Rerun viewer: embedded, "
      "sent to your viewer, or downloaded as .rrd."),

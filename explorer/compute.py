@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from dataclasses import dataclass
 
 import jax
@@ -14,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import streamlit as st
 
-from complexndm_core import analysis, baselines, report
+from complexndm_core import analysis, anatomy, baselines, report, surgery
 from complexndm_core import rerun_stream as rs
 from complexndm_core.config import Config
 from complexndm_core.data import TARGET_COLS, fit_scales, profile_arrays, to_celsius
@@ -264,3 +265,48 @@ def recording(run_dir: str | None, which: str, stamp: float, profile_id: int, *,
         ins = rs.profile_recording_inputs(run_dir, profile_id, which=which, frame=frame(info_key(info)),
                                           training=training)
     return ins.build(training=training, inputs=inputs, trail_steps=trail_steps)
+
+
+# --------------------------------------------------------------------------- where it errs, surgery
+
+@st.cache_data(max_entries=8, show_spinner="Running the model and both baselines over the test windows…")
+def run_anatomy(run_dir: str, which: str, stamp: float, n_bins: int = anatomy.N_BINS) -> anatomy.Anatomy:
+    """``anatomy.run_anatomy`` of a run folder (what ``complexndm diagnose`` prints)."""
+    info = Run(run_dir).data_info()
+    return anatomy.run_anatomy(run_dir, which, frame=frame(info_key(info)), n_bins=n_bins)
+
+
+@st.cache_resource(max_entries=4, show_spinner="Loading the run…")
+def loaded_run(run_dir: str, which: str, stamp: float):
+    """The run's parameters with its data (``experiment.load_run``), shared and read-only."""
+    return load_run(Run(run_dir), which, frame(info_key(Run(run_dir).data_info())))
+
+
+@dataclass(frozen=True)
+class EditedProfile:
+    """An edited model's estimate of one whole profile beside the unedited one's, °C and K."""
+    y_hat_c: np.ndarray        # (T, 4) the edited model's estimates, °C
+    states: np.ndarray         # complex (T, n_state)
+    metrics: dict              # report.profile_metrics of the edited estimate
+    seconds: float             # the time to apply the edits and estimate the profile
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def edited_profile(run_dir: str, which: str, stamp: float, profile_id: int, edits: tuple[str, ...]) -> EditedProfile:
+    """The profile estimated by the run's parameters with ``edits`` applied (``surgery.apply_edits``)."""
+    loaded = loaded_run(run_dir, which, stamp)
+    u, y = loaded.profile(profile_id)
+    t0 = time.perf_counter()
+    est = estimate_profile(surgery.apply_edits(loaded.params, edits), loaded.config, u, y)
+    seconds = time.perf_counter() - t0
+    return EditedProfile(y_hat_c=np.asarray(to_celsius(np.asarray(est.y_hat, np.float64), loaded.scales)),
+                         states=est.states, metrics=report.profile_metrics(est, loaded.scales), seconds=seconds)
+
+
+@st.cache_data(max_entries=8, show_spinner="Evaluating every reduced model on the test windows…")
+def ablation(run_dir: str, which: str, stamp: float) -> surgery.Ablation:
+    """``surgery.ablation_curve`` of a run on its test windows."""
+    loaded = loaded_run(run_dir, which, stamp)
+    test = prepare_data(loaded.config.replace(num_samples=1), loaded.info, scales=loaded.scales,
+                        frame=loaded.frame).test
+    return surgery.ablation_curve(loaded.params, test, loaded.config)
