@@ -111,33 +111,51 @@ def mask_modes(params: dict, keep: jax.Array) -> dict:
             "C": {k: v * m[:, None] for k, v in params["C"].items()}}
 
 
-def move_mode(params: dict, mode: int, magnitude: float, phase: float) -> dict:
-    """``params`` with eigenvalue ``mode`` set to ``magnitude * e^{i phase}`` (and its conjugate)."""
-    dtype = params["v_log"].dtype
-    v = math.log(max(-math.log(magnitude), V_MIN))
-    return {**params, "v_log": params["v_log"].at[mode].set(jnp.asarray(v, dtype)),
-            "theta_log": params["theta_log"].at[mode].set(jnp.asarray(math.log(phase), dtype))}
+@dataclass(frozen=True)
+class EditArrays:
+    """Any list of edits as four per-mode arrays, each ``(n_unique,)``: what :func:`edit_params` applies."""
+    keep: np.ndarray           # 1 keeps the mode, 0 removes it (mask_modes)
+    v_log: np.ndarray          # the eigenvalue parameters after the moves
+    theta_log: np.ndarray
+    c_scale: np.ndarray        # the product of the mode's scale factors
 
 
-def scale_mode(params: dict, mode: int, factor: float) -> dict:
-    """``params`` with the mode's two rows of ``C`` times ``factor``."""
-    half = n_modes(params)
-    rows = jnp.asarray([mode, mode + half])
-    return {**params, "C": {k: v.at[rows].multiply(jnp.asarray(factor, v.dtype)) for k, v in params["C"].items()}}
+def edit_arrays(params: dict, edits) -> EditArrays:
+    """Reduce ``edits`` (texts or :class:`Edit`, in order) to :class:`EditArrays`: removals and scales
+    multiply, a later move of a mode replaces an earlier one; the same result as applying them one by one."""
+    n = n_modes(params)
+    dtype = np.asarray(params["v_log"]).dtype
+    keep, scale = np.ones(n, dtype), np.ones(n, dtype)
+    v_log, theta_log = np.array(params["v_log"], dtype), np.array(params["theta_log"], dtype)
+    for e in edits:
+        e = e if isinstance(e, Edit) else parse_edit(e, n)
+        if e.op == "remove":
+            keep[e.mode] = 0.0
+        elif e.op == "move":
+            magnitude, phase = e.values
+            v_log[e.mode] = math.log(max(-math.log(magnitude), V_MIN))
+            theta_log[e.mode] = math.log(phase)
+        else:
+            scale[e.mode] *= e.values[0]
+    return EditArrays(keep=keep, v_log=v_log, theta_log=theta_log, c_scale=scale)
+
+
+@jax.jit
+def edit_params(params: dict, keep, v_log, theta_log, c_scale) -> dict:
+    """``params`` with :class:`EditArrays`' fields applied: one compiled function for every edit of a
+    model's shapes, so that an edit costs no compile. Multiplying by 1 is exact, so no edit gives the
+    parameters bit for bit."""
+    edited = mask_modes(params, keep)
+    m = _state_mask(jnp.asarray(c_scale, params["C"]["w_re"].dtype))
+    return {**edited, "v_log": jnp.asarray(v_log, params["v_log"].dtype),
+            "theta_log": jnp.asarray(theta_log, params["theta_log"].dtype),
+            "C": {k: v * m[:, None] for k, v in edited["C"].items()}}
 
 
 def apply_edits(params: dict, edits) -> dict:
     """``params`` with ``edits`` (texts or :class:`Edit`) applied in order; pure."""
-    n = n_modes(params)
-    for e in edits:
-        e = e if isinstance(e, Edit) else parse_edit(e, n)
-        if e.op == "remove":
-            params = mask_modes(params, jnp.ones((n,), params["C"]["w_re"].dtype).at[e.mode].set(0.0))
-        elif e.op == "move":
-            params = move_mode(params, e.mode, *e.values)
-        else:
-            params = scale_mode(params, e.mode, e.values[0])
-    return params
+    a = edit_arrays(params, edits)
+    return edit_params(params, a.keep, a.v_log, a.theta_log, a.c_scale)
 
 
 # --------------------------------------------------------------------------- the mode ablation curve

@@ -1,0 +1,169 @@
+"""Where a run errs (complexndm_core.anatomy): the by-step RMSE against an analytic answer, the
+operating-point bins against a direct count, the verdicts, and ``complexndm diagnose`` against the page."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from streamlit.testing.v1 import AppTest
+
+from apptest_helpers import array as _array, chart as _chart, healthy as _healthy
+
+from complexndm_core import anatomy
+from complexndm_core.anatomy import LINEAR, MODEL, PERSISTENCE, WindowSet
+from complexndm_core.baselines import persistence_split
+from complexndm_core.config import Config
+from complexndm_core.data import Split
+from complexndm_core.experiment import data_info_for, evaluate_run, prepare_data
+from complexndm_core.runs import Run
+from complexndm_core.train import train
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
+              snapshot_every=2, mode="serial")
+
+
+def _windows(n=40, L=16, seed=0, n_train=500) -> WindowSet:
+    rng = np.random.default_rng(seed)
+    y = 40 + 10 * rng.normal(size=(n, L, 4))
+    est = {m: y + s * rng.normal(size=y.shape) for m, s in ((MODEL, 1.0), (PERSISTENCE, 2.0), (LINEAR, 0.5))}
+    op = {"speed": rng.uniform(0, 6000, (n, L)), "torque": rng.uniform(-100, 200, (n, L)),
+          "coolant": rng.uniform(20, 70, (n, L))}
+    train = {"speed": rng.uniform(0, 3000, n_train), "torque": rng.uniform(0, 100, n_train),
+             "coolant": rng.uniform(20, 50, n_train)}
+    return WindowSet(estimates=est, y=y, operating=op, train_operating=train, profile_ids=np.full(n, 65),
+                     first_steps=8 + L * np.arange(n), prediction_length=8, dt_s=4.0)
+
+
+def test_speed_torque_bins_partition_the_test_samples():
+    w = _windows()
+    b = anatomy.operating_bins(w, ("speed", "torque"), n_bins=6)
+    assert b.count.shape == (6, 6) and b.count.sum() == w.y.shape[0] * w.y.shape[1]
+    s, q = w.operating["speed"].ravel(), w.operating["torque"].ravel()
+    err = (w.estimates[MODEL] - w.y).reshape(-1, 4)
+    es, eq = b.edges
+    members = np.zeros(s.shape, int)
+    for i in range(6):
+        for j in range(6):
+            last_i, last_j = i == 5, j == 5
+            inside = ((s >= es[i]) & ((s <= es[i + 1]) if last_i else (s < es[i + 1]))
+                      & (q >= eq[j]) & ((q <= eq[j + 1]) if last_j else (q < eq[j + 1])))
+            members += inside
+            assert b.count[i, j] == inside.sum()
+            if inside.any():
+                np.testing.assert_allclose(b.rmse_K[MODEL][i, j], np.sqrt(np.mean(err[inside] ** 2, axis=0)))
+            else:
+                assert np.all(np.isnan(b.rmse_K[MODEL][i, j]))
+            ts, tq = w.train_operating["speed"], w.train_operating["torque"]
+            trained = ((ts >= es[i]) & ((ts <= es[i + 1]) if last_i else (ts < es[i + 1]))
+                       & (tq >= eq[j]) & ((tq <= eq[j + 1]) if last_j else (tq < eq[j + 1])))
+            assert b.visited[i, j] == trained.any()
+    assert np.all(members == 1)                                   # every sample in exactly one bin
+    assert ((b.count > 0) & ~b.visited).any()                     # speeds above 3000 rpm were never trained
+
+
+def test_coolant_bins_count_every_sample_once():
+    w = _windows(seed=1)
+    b = anatomy.operating_bins(w, ("coolant",), n_bins=5)
+    assert b.count.sum() == w.y.size // 4 and b.visited[0] and not b.visited[-1]
+
+
+def _ramp_split(slope: float, L=16, P=4, T=4 + 16 * 6) -> Split:
+    t = np.arange(T, dtype=np.float64)
+    y = (0.3 + slope * t)[:, None] * np.ones((1, 4))
+    starts = np.arange(0, T - P - L + 1, L)
+    return Split(u_all=np.zeros((T, 10), np.float32), y_all=y, starts=starts,
+                 profile_ids=np.zeros(len(starts), np.int64), profile_slices={0: (0, T)})
+
+
+@pytest.mark.parametrize("slope", [0.0, 1e-3, -2e-4])
+def test_persistence_by_step_is_the_change_since_the_start(slope):
+    """Noiseless temperatures rising by ``slope`` per step: persistence errs by exactly ``slope * k`` at
+    step k (zero at every k on constant data); in K, times 100."""
+    y_hat, y = persistence_split(_ramp_split(slope), 4, 16)
+    w = _windows(n=y.shape[0])
+    w = WindowSet(**{**w.__dict__, "y": y * 100, "estimates": {MODEL: y_hat * 100, PERSISTENCE: y_hat * 100,
+                                                               LINEAR: y * 100}})
+    a = anatomy.anatomy(w)
+    k = np.arange(1, 17, dtype=np.float64)
+    np.testing.assert_allclose(a.by_step[PERSISTENCE], 100 * abs(slope) * k[:, None] * np.ones((1, 4)),
+                               rtol=1e-9, atol=1e-12)
+    assert np.all(a.by_step[LINEAR] == 0.0)
+
+
+def test_losing_steps_and_verdicts_in_words():
+    m = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+    assert anatomy.losing_steps(m, np.array([0.5, 0.5, 2, 2, 0.5, 2])) == "at k = 1–2, 5 of 6"
+    assert anatomy.losing_steps(m, m + 1) == "at no step"
+    assert anatomy.losing_steps(m, m - 1) == "at every step"
+    assert anatomy.losing_steps(m, np.array([0, 2, 0, 2, 0, 2, 0, 2])[:6] * 1.0) == "at k = 1, 3, 5 of 6"
+    assert "at 4 of 8 steps, first at k = 1" == anatomy.losing_steps(np.ones(8), np.array([0, 2, 0, 2, 0, 2, 0, 2.]))
+    w = _windows()
+    a = anatomy.anatomy(w)
+    pm = a.verdicts[0]
+    assert pm.startswith("pm: complexNDM (") and "better than persistence" in pm and "worse than the linear model" in pm
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("anatomy_runs")
+    info = data_info_for("synthetic", 0, 12.0)
+    train(TINY, prepare_data(TINY, info), run_dir=root / "tiny", progress=False, data_info=info)
+    return root / "tiny"
+
+
+def test_whole_window_numbers_are_the_evaluations(tiny_run):
+    a = anatomy.run_anatomy(tiny_run)
+    ev = evaluate_run(tiny_run)
+    assert a.whole[MODEL]["test_rmse_K"] == pytest.approx(ev["test_rmse_K"], rel=1e-9)
+    for b in (PERSISTENCE, LINEAR):
+        assert a.whole[b]["test_rmse_K"] == pytest.approx(ev["baselines"][b]["test_rmse_K"], rel=1e-6)   # float32 x 100 there
+    w = a.windows
+    err = np.abs(w.estimates[MODEL] - w.y).max(axis=(1, 2))
+    assert [r["window"] for r in a.worst] == list(np.argsort(-err)[:len(a.worst)])
+    assert a.worst[0]["linf_K"] == pytest.approx(ev["test_linf_K"], rel=1e-6)
+    # the windows' first steps are those of the whole-profile estimate (tiled by L from P)
+    assert set(w.first_steps[w.profile_ids == 65] - 8) <= set(range(0, 10 ** 6, 16))
+
+
+def test_diagnose_prints_the_pages_numbers(tiny_run, monkeypatch):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_NUM_CPU_DEVICES": "1"}
+    r = subprocess.run([sys.executable, "-m", "complexndm_core.cli", "diagnose", str(tiny_run), "--json",
+                        "--k", "1", "4", "16"], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    cli = json.loads(r.stdout)
+    monkeypatch.setenv("COMPLEXNDM_RUNS_DIR", str(tiny_run.parent))
+    at = AppTest.from_file(str(ROOT / "explorer" / "app.py"), default_timeout=300).run()
+    at.switch_page("../pages/errors.py").run()
+    at.multiselect(key="err_ks").set_value([1, 4, 16]).run()
+    _healthy(at)
+    page = at.dataframe[0].value                  # the table at the chosen steps (the page's first)
+    assert len(page) == len(cli["table"]) == 12
+    for (_, row), want in zip(page.iterrows(), cli["table"]):
+        assert row["method"] == want["method"] and row["k"] == str(want["k"])
+        for t in cli["targets"]:
+            assert row[t] == pytest.approx(want[t], rel=1e-12)
+    assert [m.value[2:] for m in at.markdown if m.value.startswith("- ")] == cli["verdicts"]
+    heat = _chart(at, "err_heatmap")
+    zd = heat["data"][0]["z"]
+    z = _array(zd).reshape([int(n) for n in str(zd["shape"]).split(",")]) if isinstance(zd, dict) else \
+        np.asarray([[np.nan if v is None else v for v in row] for row in zd], np.float64)
+    want = np.asarray([[np.nan if v[0] is None else v[0] for v in row] for row in cli["speed_torque"]["rmse_K"][MODEL]])
+    np.testing.assert_allclose(z, want.T, rtol=1e-12)
+    by_step = _chart(at, "err_by_step")
+    np.testing.assert_allclose(_array(by_step["data"][0]["y"]), np.asarray(cli["by_step_rmse_K"][MODEL])[:, 0],
+                               rtol=1e-6)
+    worst = at.dataframe[1].value                 # the worst windows
+    assert list(worst["window"]) == [w["window"] for w in cli["worst"]]
+
+
+def test_diagnose_refuses_bad_input_with_one_line(tiny_run, tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_NUM_CPU_DEVICES": "1"}
+    for args, needle in (((str(tmp_path / "none"),), "does not exist"), ((str(tiny_run), "--k", "99"), "1 .. 16"),
+                         ((str(tiny_run), "--k", "0"), "--k")):
+        r = subprocess.run([sys.executable, "-m", "complexndm_core.cli", "diagnose", *args], capture_output=True,
+                           text=True, env=env, timeout=300)
+        assert r.returncode == 2 and needle in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
