@@ -41,6 +41,8 @@ PAGES: list[tuple[str, str | None]] = [
     ("Train", None),
     ("Learned eigenvalues", ".st-key-eig_plane"),
     ("Predictions", ".st-key-pred_chart"),
+    ("Where it errs", ".st-key-err_by_step"),
+    ("Model surgery", ".st-key-surg_chart"),
     ("Rerun", None),
     ("Speed", ".st-key-speed_chart"),
     ("Compare runs", ".st-key-compare_curves"),

@@ -29,7 +29,7 @@ from explorer import jobs
 ROOT = Path(__file__).resolve().parent.parent
 APP = str(ROOT / "explorer" / "app.py")
 TIMEOUT = 120
-RUN_PAGES = ("train.py", "eigen.py", "predictions.py", "rerun.py")
+RUN_PAGES = ("train.py", "eigen.py", "predictions.py", "errors.py", "surgery.py", "rerun.py")
 TINY = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
               snapshot_every=2, mode="serial")
 WAIT_S = 150                     # bound on a tiny run started from the page (2 shared cores)

@@ -143,3 +143,51 @@ def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
     page.wait_for_timeout(5000)                                    # let the viewer draw what it can
     assert_healthy(page)
     screenshot(page, "run rerun")
+
+
+def test_where_it_errs_opens_a_worst_window_and_its_hidden_states_in_rerun(browser_page):
+    from browser import selectbox_value, wait_text
+
+    page = browser_page
+    visit(page, "Where it errs")
+    wait_chart(page, ".st-key-err_heatmap")
+    wait_chart(page, ".st-key-err_window_fig")
+    assert "complexNDM (" in page.locator('[data-testid="stMain"]').inner_text()     # the verdicts
+    # pick the third worst window in the table (a glide-data-grid canvas: click its row)
+    grid = page.locator(".st-key-err_worst")
+    grid.scroll_into_view_if_needed()
+    box = grid.bounding_box()
+    page.mouse.click(box["x"] + 12, box["y"] + 35 * 3 + 18)         # the row-selection column of row 3
+    wait_idle(page)
+    wait_text(page, "Click a row above to pick another")
+    assert_healthy(page)
+    screenshot(page, "where it errs")
+    text = page.locator('[data-testid="stMain"]').inner_text()
+    profile = int(text.split("of profile ")[1].split(",")[0])
+    page.get_by_role("button", name="Its hidden states in Rerun").click()
+    page.wait_for_selector('[data-testid="stSidebarNavLink"][aria-current="page"]:has(span[label="Rerun"])')
+    wait_idle(page)
+    assert selectbox_value(page, "rr_profile").startswith(str(profile))
+    assert_healthy(page)
+
+
+def test_model_surgery_removes_a_mode_draws_the_ablation_curve_and_saves_a_run(browser_page):
+    from browser import toggle, wait_text
+
+    page = browser_page
+    visit(page, "Model surgery")
+    wait_chart(page, ".st-key-surg_chart")
+    wait_text(page, "none (the unedited model)")
+    page.locator(".st-key-surg_remove").click()
+    page.get_by_role("option").first.click()
+    page.keyboard.press("Escape")
+    wait_idle(page)
+    wait_text(page, "Edits: remove ")
+    toggle(page, "Compute the ablation curve")
+    wait_chart(page, ".st-key-surg_ablation_chart")
+    assert trace_points(page, ".st-key-surg_ablation_chart", "all four") == 5      # k = 0 .. 4 modes
+    page.get_by_role("button", name="Save as a run").click()
+    wait_text(page, "It is now the current run of every page")
+    wait_idle(page)
+    assert_healthy(page)
+    screenshot(page, "model surgery")
