@@ -49,11 +49,15 @@ with c[1]:
     move = st.toggle("Move one eigenvalue", key="surg_move_on")
     if move:
         mi = st.selectbox("Mode to move", list(range(n)), key="surg_move_mode", format_func=label)
-        r0, p0 = float(rows["magnitude"][mi]), float(rows["phase_pi"][mi])
-        mag = st.slider("|λ|", 0.5, 0.99999, value=min(max(r0, 0.5), 0.99999), step=1e-5, format="%.5f",
-                        key=f"surg_mag_{mi}", help="Below 1: the mode stays stable (Theorem 1).")
-        ph = st.slider("phase θ / π", 0.0001, 1.0, value=min(max(p0, 0.0001), 1.0), step=0.0001, format="%.4f",
+        start = (min(max(round(float(rows["magnitude"][mi]), 6), 0.5), 0.999999),
+                 min(max(round(float(rows["phase_pi"][mi]), 4), 0.0001), 1.0))
+        mag = st.slider("|λ|", 0.5, 0.999999, value=start[0], step=1e-6, format="%.6f", key=f"surg_mag_{mi}",
+                        help="Below 1: the mode stays stable (Theorem 1). The time constant is -dt / ln|λ|.")
+        ph = st.slider("phase θ / π", 0.0001, 1.0, value=start[1], step=0.0001, format="%.4f",
                        key=f"surg_phase_{mi}")
+        moved = (mag, ph) != start
+        st.caption(f"τ = {-config.dt_s / math.log(mag):,.0f} s" + ("" if moved else
+                   " · the sliders start at the mode's own values; move one to edit"))
 with c[2]:
     scale = st.toggle("Scale one mode's rows of C", key="surg_scale_on")
     if scale:
@@ -61,9 +65,9 @@ with c[2]:
         factor = st.slider("factor", -2.0, 3.0, value=1.0, step=0.05, key=f"surg_factor_{si}")
 
 edits = [f"remove {i}" for i in removed]
-if move:
+if move and moved:
     edits.append(surgery.Edit("move", mi, (mag, ph * math.pi)).text())
-if scale:
+if scale and factor != 1.0:
     edits.append(surgery.Edit("scale", si, (factor,)).text())
 
 try:

@@ -150,3 +150,48 @@ def test_an_edited_model_saved_as_a_run_reads_back_with_its_edits(tmp_path):
     assert s["baselines"] == Run(tmp_path / "parent").summary()["baselines"]     # the same test windows
     with pytest.raises(ValueError, match="already holds files"):
         surgery.save_edited_run(tmp_path / "parent", "best", ["remove 0"], tmp_path / "edited")
+
+
+@pytest.fixture(scope="module")
+def tiny_runs(tmp_path_factory):
+    from complexndm_core.experiment import data_info_for, prepare_data
+    from complexndm_core.train import train
+
+    root = tmp_path_factory.mktemp("surgery_runs")
+    cfg = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
+                 snapshot_every=2, mode="serial")
+    info = data_info_for("synthetic", 0, 12.0)
+    train(cfg, prepare_data(cfg, info), run_dir=root / "tiny", progress=False, data_info=info)
+    return root
+
+
+def test_the_surgery_page_shows_the_cores_numbers_and_its_saved_run_opens_on_every_page(tiny_runs, monkeypatch):
+    from pathlib import Path
+
+    from streamlit.testing.v1 import AppTest
+
+    from apptest_helpers import healthy
+    from complexndm_core.experiment import load_run
+    from complexndm_core.report import profile_metrics
+
+    monkeypatch.setenv("COMPLEXNDM_RUNS_DIR", str(tiny_runs))
+    app = str(Path(__file__).resolve().parent.parent / "explorer" / "app.py")
+    at = AppTest.from_file(app, default_timeout=300).run()
+    at.switch_page("../pages/surgery.py").run()
+    at.multiselect(key="surg_remove").set_value([1]).run()
+    healthy(at)
+    loaded = load_run(tiny_runs / "tiny")
+    u, y = loaded.profile(65)
+    want = profile_metrics(estimate_profile(surgery.apply_edits(loaded.params, ["remove 1"]), loaded.config, u, y),
+                           loaded.scales)
+    table = at.dataframe[0].value
+    assert table["edited RMSE (K)"].iloc[-1] == pytest.approx(want["test_rmse_K"], rel=1e-9)
+    assert table["edited RMSE (K)"].iloc[0] == pytest.approx(want["per_target"]["pm"]["rmse_K"], rel=1e-9)
+    at.text_input(key="surg_name").set_value("tiny-cut").run()
+    at.button(key="surg_save").click().run()
+    healthy(at)
+    assert Run(tiny_runs / "tiny-cut").config().edits == ("remove 1",)
+    for page in ("eigen.py", "predictions.py", "errors.py", "surgery.py", "compare.py", "rerun.py"):
+        at.switch_page(f"../pages/{page}").run()
+        healthy(at)
+        assert not at.error, (page, [e.value for e in at.error])
