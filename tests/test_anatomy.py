@@ -18,7 +18,6 @@ from complexndm_core.baselines import persistence_split
 from complexndm_core.config import Config
 from complexndm_core.data import Split
 from complexndm_core.experiment import data_info_for, evaluate_run, prepare_data
-from complexndm_core.runs import Run
 from complexndm_core.train import train
 
 ROOT = Path(__file__).resolve().parent.parent
