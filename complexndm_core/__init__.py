@@ -31,6 +31,7 @@ experiments
     ``sweeps``      the paper's experiments as many models trained together
     ``claims``      the paper's orderings put to scipy.stats tests over seeds
     ``benchmark``   training-step speed (Fig. 10), outside the training path
+    ``bench_figure`` the benchmark's figures (Plotly), which ``complexndm bench`` and the Speed page draw
 entry
     ``cli``         the ``complexndm`` command
 

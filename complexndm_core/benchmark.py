@@ -729,7 +729,7 @@ def format_table(results: dict) -> str:
 
 def write_results(results: dict, out_dir, figure=None) -> dict:
     """Write ``bench.json`` under ``out_dir``, and ``figure`` (a Plotly figure of the results, e.g.
-    ``explorer.plots.speed_figure``) as ``bench_figure.json`` and ``bench_figure.html`` when given;
+    ``bench_figure.speed_figure``) as ``bench_figure.json`` and ``bench_figure.html`` when given;
     returns the paths written."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -525,7 +525,7 @@ def cmd_bench(args, signals: Signals) -> int:
                        budget_s=args.budget_s, seed=args.seed, forward=not args.no_forward, multi_ks=multi or (),
                        multi_batch_size=args.multi_batch_size,
                        reference=not args.no_reference, doubling=not args.no_doubling, progress=say)
-    from explorer.plots import speed_figure  # the app's plotting module draws the figure; only bench needs it
+    from complexndm_core.bench_figure import speed_figure  # Plotly loads only for bench
 
     paths = bm.write_results(res, args.out, figure=speed_figure(res))
     print(f"device: {res['device']['name']} ({res['device']['platform']})  batch: {res['batch_size']}  "

@@ -10,12 +10,13 @@ import jax
 import streamlit as st
 
 from complexndm_core.config import Config
-from explorer import plots
+from explorer.figures import common
 
 DT_KEY = "dt_s"                    # session-state key of the sidebar's model step
 DEFAULT_DT_S = Config().dt_s       # 4 s: 2 Hz data downsampled by 8
 _PAGES_KEY = "_explorer_pages"     # the st.Page list app.py registered
 _LAST_KEY = "_explorer_last_valid_"
+EXPORT_KEY = "chart_export"       # session-state key of the sidebar's choice among EXPORT_FORMATS
 
 
 # --------------------------------------------------------------------------- sidebar
@@ -29,10 +30,16 @@ def sidebar() -> None:
              "tau = -dt / ln|lambda| and periods 2 pi dt / theta. The paper's 2 Hz data "
              "downsampled by 8 gives 4 s.")
     st.sidebar.radio(
-        "Chart downloads", plots.EXPORT_FORMATS, format_func=str.upper, key=plots.EXPORT_KEY, horizontal=True,
+        "Chart downloads", common.EXPORT_FORMATS, format_func=str.upper, key=EXPORT_KEY, horizontal=True,
         help="What the camera in each chart's toolbar saves: a PNG (3200 x 1800) or an SVG, laid out at "
              "1600 x 900, the size of a 16:9 slide.")
     st.sidebar.caption(f"JAX device: **{device_label()}**")
+
+
+def chart_config() -> dict:
+    """``st.plotly_chart(config=...)`` of every chart, saving in the sidebar's format (PNG before the
+    sidebar has run)."""
+    return common.chart_config(st.session_state.get(EXPORT_KEY, common.EXPORT_FORMATS[0]))
 
 
 def dt_s() -> float:

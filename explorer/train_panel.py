@@ -9,7 +9,8 @@ from pathlib import Path
 import streamlit as st
 
 from complexndm_core.runs import Run
-from explorer import jobs, plots, runs_ui, state
+from explorer import jobs, runs_ui, state
+from explorer.figures.training import live_eigen_figure, training_curves
 
 
 def clock(seconds: float | None) -> str:
@@ -87,14 +88,14 @@ def _charts(snap: jobs.JobSnapshot, folder: Path) -> None:
     m[3].metric("Learning rate", f"{steps['lr'][-1]:.2e}" if len(steps["lr"]) else "–")
     left, right = st.columns([3, 2])
     with left:
-        st.plotly_chart(plots.training_curves(steps, val), key="train_curves", config=plots.chart_config())
+        st.plotly_chart(training_curves(steps, val), key="train_curves", config=state.chart_config())
     with right:
         try:
             cfg = Run(folder).config().to_dict()
         except Exception:  # noqa: BLE001 - no config yet: the plane without the prior's ring
             cfg = None
-        st.plotly_chart(plots.live_eigen_figure(snap.eig_init, snap.eig_latest, snap.eig_trail, step=snap.eig_step,
-                                                config=cfg, height=380), key="train_eigs", config=plots.chart_config())
+        st.plotly_chart(live_eigen_figure(snap.eig_init, snap.eig_latest, snap.eig_trail, step=snap.eig_step,
+                                                config=cfg, height=380), key="train_eigs", config=state.chart_config())
 
 
 def panel(registry: jobs.JobRegistry, folder: Path, live: bool) -> None:

@@ -4,7 +4,8 @@ import streamlit as st
 
 from complexndm_core.data import TARGET_COLS
 from complexndm_core.runs import CheckpointError
-from explorer import compare, plots, runs_ui
+from explorer import compare, runs_ui, state
+from explorer.figures.compare import compare_curves, compare_eigen_figure
 
 PICK_KEY = compare.PICK_KEY
 
@@ -45,12 +46,12 @@ except (CheckpointError, ValueError, OSError) as err:
     st.stop()
 
 st.subheader("Training curves")
-st.plotly_chart(plots.compare_curves(records), key="compare_curves", config=plots.chart_config())
+st.plotly_chart(compare_curves(records), key="compare_curves", config=state.chart_config())
 
 st.subheader("Learned eigenvalues")
 st.caption("Open circles: initial eigenvalues; filled: learned (best checkpoint). Each plane shows its run's "
            "initial ring and phase wedge; every plane has the same axes, zoomed onto the eigenvalues.")
-st.plotly_chart(plots.compare_eigen_figure(records), key="compare_eigs", config=plots.chart_config())
+st.plotly_chart(compare_eigen_figure(records), key="compare_eigs", config=state.chart_config())
 
 st.subheader("Test metrics and step times")
 st.dataframe(compare.metrics_rows(records, TARGET_COLS), hide_index=True, key="compare_metrics")

@@ -7,7 +7,10 @@ import streamlit as st
 from complexndm_core.data import TARGET_COLS, DataError
 from complexndm_core.report import stability_statement
 from complexndm_core.runs import CheckpointError
-from explorer import compute, plots, runs_ui, state
+from explorer import compute, runs_ui, state
+from explorer.figures.eigen import (before_after_histogram, contribution_figure, eigen_movement_figure, selected_index,
+                                    snapshot_figure)
+from explorer.tables import eigen_run_table, eigen_run_table_config, highlight_row
 
 SELECTED_KEY = "eig_selected"
 
@@ -36,7 +39,7 @@ if not isinstance(st.session_state.get(SELECTED_KEY), int) or not 0 <= st.sessio
 
 
 def _on_select() -> None:
-    picked = plots.selected_index(st.session_state["eig_plane"].selection)
+    picked = selected_index(st.session_state["eig_plane"].selection)
     if picked is not None and 0 <= picked < n:
         st.session_state[SELECTED_KEY] = picked
 
@@ -45,9 +48,9 @@ selected = int(st.session_state[SELECTED_KEY])
 left, right = st.columns([3, 2])
 with left:
     st.plotly_chart(
-        plots.eigen_movement_figure(rows, eig.lam_init, config=eig.config, selected=selected,
+        eigen_movement_figure(rows, eig.lam_init, config=eig.config, selected=selected,
                                     title=f"{run.path.name} ({which}): initial → learned"),
-        key="eig_plane", on_select=_on_select, selection_mode="points", config=plots.chart_config())
+        key="eig_plane", on_select=_on_select, selection_mode="points", config=state.chart_config())
     st.caption("Open circles: initialisation; filled: learned; the shaded wedge is the prior's ring "
                f"[{eig.config['r_min']:g}, {eig.config['r_max']:g}] × |θ| ≤ "
                f"{state.phase_label(eig.config['max_phase'] / math.pi)}. Scroll to zoom, double-click to reset.")
@@ -59,13 +62,13 @@ with right:
     (st.success if eig.spectral_radius < 1 else st.error)(stability_statement(eig.spectral_radius))
     half = n // 2
     cfg = eig.config
-    st.plotly_chart(plots.before_after_histogram(
+    st.plotly_chart(before_after_histogram(
         np.abs(eig.lam_init[:half]), rows["magnitude"][:half], cfg["r_min"], cfg["r_max"],
-        title="|λ| before and after training", x_title="|λ|"), key="eig_hist_mag", config=plots.chart_config())
-    st.plotly_chart(plots.before_after_histogram(
+        title="|λ| before and after training", x_title="|λ|"), key="eig_hist_mag", config=state.chart_config())
+    st.plotly_chart(before_after_histogram(
         np.angle(eig.lam_init[:half]) / math.pi, rows["phase_pi"][:half], 0.0, cfg["max_phase"] / math.pi,
         title="Phase θ / π before and after training", x_title="θ / π"), key="eig_hist_phase",
-        config=plots.chart_config())
+        config=state.chart_config())
 
 st.subheader("One row per eigenvalue")
 pick = st.columns([2, 5])
@@ -75,8 +78,8 @@ pick[0].selectbox("Selected eigenvalue", list(range(n)), key=SELECTED_KEY,
 pick[1].caption(f"dt = {state.dt_s():g} s (sidebar). Shares over profile {pid}: |C[n, k]| times the RMS of "
                 "|x_n(t)|, normalised per temperature (diagnostics.mode_shares). The selected row is "
                 "highlighted; click a header to sort.")
-table = plots.eigen_run_table(rows, targets)
-st.dataframe(plots.highlight_row(table, selected), column_config=plots.eigen_run_table_config(targets),
+table = eigen_run_table(rows, targets)
+st.dataframe(highlight_row(table, selected), column_config=eigen_run_table_config(targets),
              hide_index=True, height=min(36 * (n + 1) + 3, 1200), key="eig_table")
 
 st.subheader(f"Mode λ{selected} in each temperature over profile {pid}")
@@ -85,11 +88,11 @@ pair = st.toggle(f"Add its conjugate λ{partner}", key="eig_pair_sum",
                  help="The pair's two terms together: the real contribution of one oscillating mode.")
 contrib = prof.contrib_K[:, selected, :] + (prof.contrib_K[:, partner, :] if pair and partner != selected else 0.0)
 what = f"λ{selected} + λ{partner}" if pair else f"λ{selected}"
-st.plotly_chart(plots.contribution_figure(
+st.plotly_chart(contribution_figure(
     prof.hours, contrib, TARGET_COLS,
     title=(f"Re(C[{selected}, k] x_{selected}(t) + C[{partner}, k] x_{partner}(t))" if pair else
            f"Re(C[{selected}, k] x_{selected}(t))") + f": the term of {what} in each estimate (K)"),
-    key="eig_contribution", config=plots.chart_config())
+    key="eig_contribution", config=state.chart_config())
 st.caption(f"A single mode's term can swing by tens of kelvin, with oscillations that cancel across modes: this "
            f"is expected, not a fault. The estimate is the sum of every state's term (in °C), and only the sum "
            f"has to match the temperature; the modes are a basis, free to trade large opposite terms. The "
@@ -98,7 +101,7 @@ st.caption(f"A single mode's term can swing by tens of kelvin, with oscillations
 
 if len(eig.snap_steps) > 1:
     st.subheader("During training")
-    st.plotly_chart(plots.snapshot_figure(eig.snap_steps, eig.snap_lam, eig.lam_init, config=eig.config),
-                    key="eig_snapshots", config=plots.chart_config())
+    st.plotly_chart(snapshot_figure(eig.snap_steps, eig.snap_lam, eig.lam_init, config=eig.config),
+                    key="eig_snapshots", config=state.chart_config())
     st.caption(f"{len(eig.snap_steps)} snapshots (every {config.snapshot_every} steps, thinned); "
                "drag the slider or press Play.")

@@ -7,7 +7,9 @@ import streamlit as st
 from complexndm_core import runs, sweeps
 from complexndm_core.experiment import data_info_for, prepare_data
 from complexndm_core.train import epoch_plan
-from explorer import compare, grid_jobs, plots, runs_ui, state
+from explorer import compare, grid_jobs, runs_ui, state
+from explorer.figures.paper import table2_heatmaps
+from explorer.figures.training import grid_live_curves
 
 GRID_KEY = "grid_folder"            # session state: the grid this session started (a folder name)
 Q_OPTIONS = (0.0, 0.01, 0.1, 1.0)
@@ -106,14 +108,14 @@ def draw(snap: grid_jobs.GridSnapshot) -> None:
                 text=f"{snap.state}: {snap.message} · {len(snap.models)} models finished · "
                      f"{snap.elapsed_s / 60:.1f} min")
     if not snap.done and snap.labels:
-        st.plotly_chart(plots.grid_live_curves(snap.loss_step, snap.loss, snap.val, snap.labels),
-                        key="grid_live", config=plots.chart_config())
+        st.plotly_chart(grid_live_curves(snap.loss_step, snap.loss, snap.val, snap.labels),
+                        key="grid_live", config=state.chart_config())
     paper = sweeps.paper_reference("table2")
     n_seeds = len({m["seed"] for m in snap.models})
     for q, grid in snap.grids.items():
         st.markdown(f"**Test RMSE (K) by initial ring, Q = {q}**")
-        st.plotly_chart(plots.table2_heatmaps(grid, paper, n_seeds=n_seeds), key=f"grid_heatmap_{q.replace('.', '_')}",
-                        config=plots.chart_config())
+        st.plotly_chart(table2_heatmaps(grid, paper, n_seeds=n_seeds), key=f"grid_heatmap_{q.replace('.', '_')}",
+                        config=state.chart_config())
     if snap.models:
         st.caption("Mean ± sample standard deviation over the finished seeds; the paper's Table II used Q = 0.1 "
                    "and its own budget, so compare orderings, not values.")

@@ -3,7 +3,10 @@ Fig. 9 (the smoothness ablation), beside the paper's own numbers, each claim put
 import streamlit as st
 
 from complexndm_core import sweeps
-from explorer import bench_jobs, plots
+from explorer import bench_jobs, state
+from explorer.figures.paper import kde_figure, table2_heatmaps
+from explorer.figures.training import loss_curves_figure
+from explorer.tables import claim_rows
 
 st.title("Paper experiments")
 st.markdown(
@@ -57,8 +60,8 @@ def convergence(res, key: str) -> None:
     st.warning(f"{text} Not converged, by cell: {names}. Their loss and validation curves:",
                icon=":material/warning:")
     failed = [m for m in res["models"] if any(all(m.get(k) == f.get(k) for k in sweeps.LABELS) for f in conv["failed"])]
-    st.plotly_chart(plots.loss_curves_figure(failed, title="training loss of the models that did not beat persistence"),
-                    key=f"{key}_failed", config=plots.chart_config())
+    st.plotly_chart(loss_curves_figure(failed, title="training loss of the models that did not beat persistence"),
+                    key=f"{key}_failed", config=state.chart_config())
 
 
 st.subheader("Table II: test RMSE (K) by initial ring")
@@ -67,15 +70,15 @@ if t2:
     path, res = t2
     st.caption(about(path, res))
     convergence(res, "paper_table2")
-    st.plotly_chart(plots.table2_heatmaps(res["grid"], res["paper"], n_seeds=len(res["seeds"])), key="paper_table2",
-                    config=plots.chart_config())
+    st.plotly_chart(table2_heatmaps(res["grid"], res["paper"], n_seeds=len(res["seeds"])), key="paper_table2",
+                    config=state.chart_config())
     if res.get("claims"):
-        st.dataframe(plots.claim_rows(res["claims"]), hide_index=True, key="paper_table2_claims")
+        st.dataframe(claim_rows(res["claims"]), hide_index=True, key="paper_table2_claims")
 else:
     st.info("No Table II sweep yet: run `complexndm sweep table2` (under 15 minutes on a 2-core CPU). "
             "The paper's numbers alone:", icon=":material/info:")
-    st.plotly_chart(plots.table2_heatmaps(None, sweeps.paper_reference("table2")), key="paper_table2",
-                    config=plots.chart_config())
+    st.plotly_chart(table2_heatmaps(None, sweeps.paper_reference("table2")), key="paper_table2",
+                    config=state.chart_config())
 
 st.subheader("Fig. 9: smoothness regulation, Q = 0 against Q = 0.1")
 sq = bench_jobs.newest_sweep("smooth-q")
@@ -84,14 +87,14 @@ if sq:
     path, res = sq
     st.caption(about(path, res) + " Spread: sample variance (n − 1).")
     convergence(res, "paper_fig9")
-    st.plotly_chart(plots.kde_figure(res["q"], res["paper"]), key="paper_fig9", config=plots.chart_config())
+    st.plotly_chart(kde_figure(res["q"], res["paper"]), key="paper_fig9", config=state.chart_config())
     rows = [{"Q": k, "bench mean MSE (K²)": v["mean"], "bench variance": v["var"], "seeds": len(v["mse_K2"]),
              "paper mean": paper9.get(k, {}).get("mean"), "paper variance": paper9.get(k, {}).get("var")}
             for k, v in sorted(res["q"].items())]
     st.dataframe(rows, hide_index=True, key="paper_fig9_table")
     if res.get("claims"):
-        st.dataframe(plots.claim_rows(res["claims"]), hide_index=True, key="paper_fig9_claims")
+        st.dataframe(claim_rows(res["claims"]), hide_index=True, key="paper_fig9_claims")
 else:
     st.info("No smoothness sweep yet: run `complexndm sweep smooth-q` (under 15 minutes on a 2-core CPU). "
             "The paper's numbers alone:", icon=":material/info:")
-    st.plotly_chart(plots.kde_figure(None, paper9), key="paper_fig9", config=plots.chart_config())
+    st.plotly_chart(kde_figure(None, paper9), key="paper_fig9", config=state.chart_config())

@@ -3,7 +3,9 @@ import math
 
 import streamlit as st
 
-from explorer import compute, plots, state
+from explorer import compute, state
+from explorer.figures.common import COLORS, GUIDE
+from explorer.figures.phase import line_chart, response_figure, spiral_figure
 
 PHASE_OPTIONS = (1.0, 0.75, 0.5, 0.25, 0.1, 0.05)   # phase bounds Phi offered, units of pi
 
@@ -53,27 +55,27 @@ if study is None:
 labels = [f"Φ = {state.phase_label(run.max_phase / math.pi)}" for run in study.runs]
 
 st.plotly_chart(
-    plots.spiral_figure([(lab, run.states, run.eig) for lab, run in zip(labels, study.runs)],
+    spiral_figure([(lab, run.states, run.eig) for lab, run in zip(labels, study.runs)],
                         r_min=study.r_min, r_max=study.r_max, max_phases=[run.max_phase for run in study.runs]),
-    key="phase_spirals", config=plots.chart_config())
+    key="phase_spirals", config=state.chart_config())
 st.caption(("Unit step input" if study.step_input else "Zero input") + ": faint lines are whole trajectories "
            "x_0..x_L, black tails the last steps; press Play or drag t. Hover a point for its eigenvalue.")
 
 left, right = st.columns(2)
 with left:
     t = list(range(1, study.runs[0].steps.shape[0] + 1))
-    st.plotly_chart(plots.line_chart(
+    st.plotly_chart(line_chart(
         t, {lab: run.mean_step_t for lab, run in zip(labels, study.runs)},
         title="Step size |xₜ − xₜ₋₁| (mean over states)", x_title="step t", y_title="|xₜ − xₜ₋₁|",
-        uirevision="steps", y_from_zero=True), key="phase_steps_chart", config=plots.chart_config())
+        uirevision="steps", y_from_zero=True), key="phase_steps_chart", config=state.chart_config())
 with right:
     grid, means = compute.step_curve(**study.curve_settings())     # the shown study's (valid) settings
-    st.plotly_chart(plots.line_chart(
+    st.plotly_chart(line_chart(
         grid, {"mean step size": means},
         points={lab: (run.max_phase / math.pi, run.mean_step) for lab, run in zip(labels, study.runs)},
         title="Mean step size against the phase bound", x_title="Φ / π", y_title="mean |xₜ − xₜ₋₁|",
-        colors=[plots.GUIDE], point_colors=plots.COLORS, uirevision="curve", y_from_zero=True),
-        key="phase_curve_chart", config=plots.chart_config())
+        colors=[GUIDE], point_colors=COLORS, uirevision="curve", y_from_zero=True),
+        key="phase_curve_chart", config=state.chart_config())
 
 if responses:
     st.subheader("Step responses of the real part")
@@ -82,8 +84,8 @@ if responses:
                 r"$\sum_t |y_t - y_{t-1}| - 1$ is how far a response swings beyond the direct path to its steady "
                 r"state (0 for a monotone rise): the step-response form of the step size, and it grows with "
                 r"$\Phi$ like the step size above.")
-    st.plotly_chart(plots.response_figure([(lab, run.response, run.eig) for lab, run in zip(labels, study.runs)],
-                                          dt_s=state.dt_s()), key="phase_responses_chart", config=plots.chart_config())
+    st.plotly_chart(response_figure([(lab, run.response, run.eig) for lab, run in zip(labels, study.runs)],
+                                          dt_s=state.dt_s()), key="phase_responses_chart", config=state.chart_config())
     for col, lab, run in zip(st.columns(len(study.runs)), labels, study.runs):
         col.metric(f"Mean excess travel, {lab}", f"{100 * run.mean_travel:.0f} %",
                    help="sum_t |y_t - y_(t-1)| - 1 of the normalised response, averaged over the states")

@@ -4,7 +4,9 @@ import streamlit as st
 from complexndm_core.data import TARGET_COLS, DataError
 from complexndm_core.report import TABLE_III
 from complexndm_core.runs import CheckpointError
-from explorer import compute, plots, runs_ui
+from explorer import compute, runs_ui, state
+from explorer.figures.predictions import error_figure, predictions_figure
+from explorer.tables import metrics_table, table_iii_frame
 
 st.title("Predictions")
 st.markdown(
@@ -25,22 +27,22 @@ overlay = st.toggle("Overlay the baselines", value=True, key="pred_baselines",
                          "on EWMAs of the inputs (fitted on the run's training profiles), on the model's windows.")
 base = compute.run_profile_baselines(str(run.path), which, runs_ui.stamp(run, which), pid)
 T = len(prof.hours)
-st.plotly_chart(plots.predictions_figure(
+st.plotly_chart(predictions_figure(
     prof.hours, prof.y_hat_c, prof.y_c, TARGET_COLS, baselines=base.y_hat_c if overlay else None,
     title=f"Profile {pid}: {T} steps of {prof.dt_s:g} s ({T * prof.dt_s / 3600:.2f} h), "
           f"{len(prof.window_starts)} windows of L = {config.estimation_length}"),
-    key="pred_chart", config=plots.chart_config())
+    key="pred_chart", config=state.chart_config())
 st.caption(f"The first P = {config.prediction_length} steps are measurements the first window starts from. "
            + (f"The last {T - prof.tail_start} steps come from one extra window aligned with the end; the metrics "
               "leave them out, as the test split does." if prof.tail_start is not None else ""))
-st.plotly_chart(plots.error_figure(prof.hours, prof.y_hat_c, prof.y_c, TARGET_COLS), key="pred_error",
-                config=plots.chart_config())
+st.plotly_chart(error_figure(prof.hours, prof.y_hat_c, prof.y_c, TARGET_COLS), key="pred_error",
+                config=state.chart_config())
 
 num = st.column_config.NumberColumn
 left, right = st.columns([2, 3])
 with left:
     st.subheader(f"This run on profile {pid}")
-    table = plots.metrics_table(prof.metrics, TARGET_COLS, base.metrics)
+    table = metrics_table(prof.metrics, TARGET_COLS, base.metrics)
     st.dataframe(table, hide_index=True, key="pred_metrics",
                  column_config={c: num(format="%.3f") for c in table.columns if c != "target"})
     summary = run.summary()
@@ -56,6 +58,6 @@ with left:
                            else f"{source}."))
 with right:
     st.subheader("Reference: the paper's Table III")
-    st.dataframe(plots.table_iii_frame(TABLE_III), hide_index=True, key="pred_table3")
+    st.dataframe(table_iii_frame(TABLE_III), hide_index=True, key="pred_table3")
     st.caption("Measured on the real Kaggle PMSM data set (test profiles 65 and 72; complexNDM: mean ± std over "
                "six seeds, 8,032 parameters), not on this run's data: a reference, not a like-for-like comparison.")

@@ -3,7 +3,9 @@ import math
 
 import streamlit as st
 
-from explorer import compute, plots, state
+from explorer import compute, state
+from explorer.figures.rings import phase_histogram, r2_histogram, ring_figure
+from explorer.tables import eigen_table, eigen_table_config
 
 st.title("Eigenvalue rings")
 st.markdown(
@@ -45,10 +47,10 @@ def show(prefix: str, settings: dict, wide: bool) -> None:
         return
     title = (f"{ring.n_unique} eigenvalues, |λ| ∈ [{ring.r_min:g}, {ring.r_max:g}], "
              f"Φ = {state.phase_label(ring.max_phase / math.pi)}")
-    plane = plots.ring_figure(ring, title=title, uirevision=f"ring-{prefix}")
+    plane = ring_figure(ring, title=title, uirevision=f"ring-{prefix}")
     side = st.columns([3, 2]) if wide else (st.container(), st.container())
     with side[0]:
-        st.plotly_chart(plane, key=f"rings_plane_{prefix}", config=plots.chart_config())
+        st.plotly_chart(plane, key=f"rings_plane_{prefix}", config=state.chart_config())
     with side[1]:
         s = ring.stats
         m1, m2, m3 = st.columns(3)
@@ -56,10 +58,10 @@ def show(prefix: str, settings: dict, wide: bool) -> None:
                   help="Spectral radius; the model is stable when it is below 1")
         m2.metric("KS D of |λ|²", f"{s.ks_r2:.3f}", help=f"asymptotic p-value {s.p_r2:.3g}")
         m3.metric("KS D of phase", f"{s.ks_phase:.3f}", help=f"asymptotic p-value {s.p_phase:.3g}")
-        st.plotly_chart(plots.r2_histogram(ring), key=f"rings_r2_{prefix}", config=plots.chart_config())
-        st.plotly_chart(plots.phase_histogram(ring), key=f"rings_phase_{prefix}", config=plots.chart_config())
+        st.plotly_chart(r2_histogram(ring), key=f"rings_r2_{prefix}", config=state.chart_config())
+        st.plotly_chart(phase_histogram(ring), key=f"rings_phase_{prefix}", config=state.chart_config())
     st.caption(f"Unique eigenvalues (click a header to sort); dt = {state.dt_s():g} s.")
-    st.dataframe(plots.eigen_table(ring.unique), column_config=plots.eigen_table_config(), hide_index=True,
+    st.dataframe(eigen_table(ring.unique), column_config=eigen_table_config(), hide_index=True,
                  height=300, key=f"rings_table_{prefix}")
 
 

@@ -1,8 +1,10 @@
 """Speed: the training step against estimation length in every recurrence mode (paper IV-F, Fig. 10)."""
 import streamlit as st
 
+from complexndm_core.bench_figure import multi_figure, speed_figure
 from complexndm_core.benchmark import PAPER_A800, doubling_summary
-from explorer import bench_jobs, plots
+from explorer import bench_jobs, state
+from explorer.tables import speed_table, speed_table_config
 
 st.title("Speed")
 st.markdown(
@@ -27,7 +29,7 @@ if saved:
     mm = res.get("matmul", {})
     st.caption(f"{path}: device **{res['device']['name']}** ({res['device']['platform']}), batch {res['batch_size']}, "
                f"median of {res['repeats']} steps, JAX {res.get('jax_version', '?')}, {res.get('time', '')}.")
-    st.plotly_chart(plots.readable_time_axis(plots.speed_figure(res)), key="speed_chart", config=plots.chart_config())
+    st.plotly_chart(speed_figure(res), key="speed_chart", config=state.chart_config())
     c1, c2, c3, c4 = st.columns(4)
     t, ref = res.get("targets", {}), res.get("reference")
     c1.metric("matmul rate (2048², float32)", f"{mm.get('gflops', float('nan')):.0f} GFLOP/s")
@@ -40,24 +42,21 @@ if saved:
                   help=f"At L = {ref['length']}, the port (complex arrays, lambda tiled over batch and time, "
                        f"associative_scan) took {ref['reference_ms']:.0f} ms a step and the {ref['mode']} step "
                        f"{ref['best_ms']:.0f} ms, timed alternately. The target is 10×.")
-    st.dataframe(plots.speed_table(res), hide_index=True, key="speed_table",
-                 column_config={c: st.column_config.NumberColumn(format=f) for c, f in (
-                     ("step (ms)", "%.1f"), ("forward (ms)", "%.1f"), ("compile (s)", "%.1f"),
-                     ("XLA memory (MB)", "%.0f"), ("GFLOP/s", "%.1f"), ("of matmul rate", "%.3f"))})
+    st.dataframe(speed_table(res), hide_index=True, key="speed_table", column_config=speed_table_config())
     if res.get("doubling"):
         st.caption(doubling_summary(res["doubling"], arrow="→", times="×") + ". The target is at most 2× each.")
     if res.get("multi"):
         st.subheader("Many models at once")
         st.markdown("Sweeps train K models in one jitted step (`complexndm_core.multi`), split over the devices "
                     "where there are several. The line is that step against K separate single-model steps.")
-        st.plotly_chart(plots.multi_figure(res["multi"]), key="speed_multi_chart", config=plots.chart_config())
+        st.plotly_chart(multi_figure(res["multi"]), key="speed_multi_chart", config=state.chart_config())
         st.caption("The short red dash at K = 8 is the design target: eight models in one step should cost at "
                    "most four single-model steps. Where the solid line lies below the dashed one, training models "
                    "together (as the Train a grid page does) beats training them one after another.")
 else:
     st.info("No benchmark results yet: `complexndm bench` writes `results/bench/bench.json`, or start a quick "
             "benchmark below. The chart shows the paper's A800 points alone.", icon=":material/info:")
-    st.plotly_chart(plots.readable_time_axis(plots.speed_figure(None)), key="speed_chart", config=plots.chart_config())
+    st.plotly_chart(speed_figure(None), key="speed_chart", config=state.chart_config())
 
 st.caption("Paper (NVIDIA A800, Fig. 10), ms per training batch: " + "; ".join(
     f"L = {n}: parallel {v['parallel']:g}, serial {v['serial']:g}" for n, v in PAPER_A800["step_ms"].items()) + ".")
@@ -83,7 +82,7 @@ def progress() -> None:
                  icon=":material/error:")
         return
     st.success(f"Finished in {snap.elapsed_s:.0f} s; results in `{snap.out}`.", icon=":material/check:")
-    st.plotly_chart(plots.readable_time_axis(plots.speed_figure(snap.results)), key="speed_quick_chart", config=plots.chart_config())
+    st.plotly_chart(speed_figure(snap.results), key="speed_quick_chart", config=state.chart_config())
 
 
 if job is not None:

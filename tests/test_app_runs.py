@@ -183,7 +183,7 @@ def test_eigen_selection_highlights_its_row_and_its_mode(with_run):
     assert "rgba(214, 39, 40" in styles and "_row3_col0" in styles and "_row2_" not in styles
     assert "λ3" in _chart(at, "eig_contribution")["layout"]["title"]["text"]
     # what the plot's on_select hands over: a point whose customdata starts with the index
-    from explorer.plots import selected_index
+    from explorer.figures.eigen import selected_index
 
     assert selected_index({"points": [{"curve_number": 5, "point_index": 6, "customdata": [6.0, 0.9, 1.0]}]}) == 6
     assert selected_index({"points": [{"customdata": {"0": 5, "1": 0.9, "10": 2.0, "2": 1.0}}]}) == 5  # as it arrives

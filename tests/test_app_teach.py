@@ -12,10 +12,12 @@ from streamlit.testing.v1 import AppTest
 from apptest_helpers import array as _array, chart as _chart, healthy as _healthy
 
 from complexndm_core import runs, sweeps
+from complexndm_core.bench_figure import speed_figure, time_ticks
 from complexndm_core.config import Config
 from complexndm_core.experiment import data_info_for, prepare_data
 from complexndm_core.train import train
-from explorer import compare, grid_jobs, jobs, plots, runs_ui
+from explorer import compare, grid_jobs, jobs, runs_ui, state
+from explorer.figures.common import chart_config
 
 ROOT = Path(__file__).resolve().parent.parent
 APP = str(ROOT / "explorer" / "app.py")
@@ -75,14 +77,14 @@ def test_q_grids_place_each_model_in_its_cell():
 
 
 def test_every_chart_exports_png_or_svg_at_slide_size():
-    opts = plots.chart_config("png")["toImageButtonOptions"]
+    opts = chart_config("png")["toImageButtonOptions"]
     assert opts["format"] == "png" and opts["width"] / opts["height"] == pytest.approx(16 / 9)
     with pytest.raises(ValueError, match="png, svg"):
-        plots.chart_config("gif")
+        chart_config("gif")
     at = _app("phase.py")
     (chart,) = [c for c in at.get("plotly_chart") if c.key == "phase_spirals"]
     assert json.loads(chart.proto.config)["toImageButtonOptions"] == opts
-    at.sidebar.radio(key=plots.EXPORT_KEY).set_value("svg").run()
+    at.sidebar.radio(key=state.EXPORT_KEY).set_value("svg").run()
     _healthy(at)
     (chart,) = [c for c in at.get("plotly_chart") if c.key == "phase_spirals"]
     assert json.loads(chart.proto.config)["toImageButtonOptions"] == {**opts, "format": "svg"}
@@ -215,10 +217,10 @@ def test_compare_page_with_fewer_than_two_runs(tmp_path, monkeypatch):
 # --------------------------------------------------------------------------- Speed page helpers
 
 def test_time_ticks_carry_their_unit():
-    vals, text = plots.time_ticks(3.0, 6000.0)
+    vals, text = time_ticks(3.0, 6000.0)
     assert vals == [5, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000]
     assert text[:2] == ["5 ms", "10 ms"] and text[-3:] == ["1 s", "2 s", "5 s"]
-    fig = plots.readable_time_axis(plots.speed_figure(None))
+    fig = speed_figure(None)       # the figure the Speed page and `complexndm bench` draw
     assert all(t.endswith(("ms", " s", "min")) for t in fig.layout.yaxis.ticktext)
 
 

@@ -1,5 +1,7 @@
-"""The package's import graph, read from the source (ast): no cycles, arrows only down the layers of
-``complexndm_core/__init__.py``, and no project import inside a function without a comment saying why."""
+"""The project's import graph, read from the source (ast): no cycles, arrows only down the layers of
+``complexndm_core/__init__.py`` and down from the library to the app's figures, the app and its pages,
+no Streamlit in the library or a figure module, and no project import inside a function without a
+comment saying why."""
 import ast
 from pathlib import Path
 
@@ -7,6 +9,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("complexndm_core", "explorer")
+SOURCES = PACKAGES + ("pages",)   # pages/ holds the app's page scripts, imported by no one
 # complexndm_core's layers, lowest first (the package docstring lists them); a module imports only
 # from its own layer or a lower one.
 LAYERS = (
@@ -14,15 +17,24 @@ LAYERS = (
     ("data and run files", ("pmsm_bench", "data", "baselines", "runs")),
     ("training", ("sharding", "step", "train", "multi", "recipe")),
     ("read-outs", ("experiment", "diagnostics", "analysis", "report", "rerun_stream")),
-    ("experiments", ("sweeps", "claims", "benchmark")),
+    ("experiments", ("sweeps", "claims", "benchmark", "bench_figure")),
     ("entry", ("cli",)),
 )
+# The whole tree's layers, lowest first, by module-name prefix: the library, the app's figures (Plotly
+# from the library's arrays), the rest of the app, the pages. A module imports only from its own tier
+# or a lower one.
+TIERS = ("complexndm_core.", "explorer.figures.", "explorer.", "pages.")
+NO_STREAMLIT = ("complexndm_core.", "explorer.figures.")   # the library and every figure module
 MODULE_NOTE = "# Imports inside functions:"   # a module-level comment that gives the reason for all of them
 
 
 def _modules() -> dict[str, Path]:
-    return {f"{pkg}.{f.stem}": f for pkg in PACKAGES for f in sorted((ROOT / pkg).glob("*.py"))
-            if f.stem != "__init__"}
+    return {".".join(f.relative_to(ROOT).with_suffix("").parts): f for src in SOURCES
+            for f in sorted((ROOT / src).rglob("*.py")) if f.stem != "__init__"}
+
+
+def _tier(module: str) -> int:
+    return next(i for i, prefix in enumerate(TIERS) if module.startswith(prefix))
 
 
 def _targets(node: ast.AST, names: set[str]) -> list[str]:
@@ -73,9 +85,34 @@ def test_core_imports_run_only_down_the_layers(graph):
     assert set(level) == {m for m in graph if m.startswith("complexndm_core.")}, "every module has a layer"
     up = [f"{m} -> {t}" for m in level for t, _, _ in graph[m] if t in level and level[t] > level[m]]
     assert not up, "imports up the layers: " + ", ".join(up)
-    core = [f"{m} -> {t}" for m in graph if m.startswith("complexndm_core.") and m != "complexndm_core.cli"
+    core = [f"{m} -> {t}" for m in graph if m.startswith("complexndm_core.")
             for t, _, _ in graph[m] if t.startswith("explorer.")]
     assert not core, "the library imports the app: " + ", ".join(core)
+
+
+def test_every_module_of_the_tree_sits_in_a_tier(graph):
+    assert {m.split(".")[0] for m in graph} == set(SOURCES)
+    assert any(m.startswith("explorer.figures.") for m in graph) and any(m.startswith("pages.") for m in graph)
+    for m in graph:
+        _tier(m)                              # raises StopIteration for a module outside every tier
+
+
+def test_the_app_imports_run_only_down_the_tiers(graph):
+    up = [f"{m} -> {t}" for m, imports in graph.items() for t, _, _ in imports if _tier(t) > _tier(m)]
+    assert not up, "imports up the tiers (library < figures < app < pages): " + ", ".join(up)
+
+
+def test_no_streamlit_in_the_library_or_a_figure_module():
+    def streamlit_imports(path: Path) -> list[int]:
+        tree = ast.parse(path.read_text())
+        return [n.lineno for n in ast.walk(tree)
+                if (isinstance(n, ast.Import) and any(a.name.split(".")[0] == "streamlit" for a in n.names))
+                or (isinstance(n, ast.ImportFrom) and (n.module or "").split(".")[0] == "streamlit")]
+
+    mods = _modules()
+    hits = [f"{mods[m].relative_to(ROOT)}:{line}" for m in mods if m.startswith(NO_STREAMLIT)
+            for line in streamlit_imports(mods[m])]
+    assert not hits, "Streamlit imported where only figures or the library are built: " + ", ".join(hits)
 
 
 def test_no_project_import_inside_a_function_without_a_reason(graph):
@@ -93,7 +130,7 @@ def test_no_project_import_inside_a_function_without_a_reason(graph):
 
 def test_the_benchmark_is_outside_the_library_below_it(graph):
     users = [m for m, imports in graph.items() for t, _, _ in imports if t == "complexndm_core.benchmark"]
-    assert set(users) <= {"complexndm_core.cli", "explorer.plots"}
+    assert set(users) <= {"complexndm_core.cli", "complexndm_core.bench_figure", "pages.speed"}
 
 
 def test_one_place_applies_an_optimizer_update():
