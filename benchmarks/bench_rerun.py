@@ -2,7 +2,7 @@
 
 A synthetic trajectory (decaying rotations, the shapes ``estimate_profile`` gives) of ``n_state``
 complex states over ``steps`` model steps, plus 4 temperatures and 10 inputs, is logged with
-``rerun_stream.log_profile``. Three times are printed, each the best of ``repeats`` (after a warm-up):
+``rerun_log.log_profile``. Three times are printed, each the best of ``repeats`` (after a warm-up):
 
 * log:    ``log_profile`` into a stream whose memory sink is attached (every ``send_columns`` call),
 * bytes:  ``recording_bytes`` end to end (new stream, blueprint, log, drain the encoded .rrd),
@@ -24,10 +24,10 @@ import numpy as np
 from complexndm_core.config import Config
 from complexndm_core.data import INPUT_COLS, SCALE_COLS, TARGET_COLS
 from complexndm_core.diagnostics import ProfileEstimate
-from complexndm_core import rerun_stream as rs
+from complexndm_core import rerun_content, rerun_log, rerun_serve
 
 
-def synthetic_recording(n_state: int = 32, steps: int = 10_000, seed: int = 0) -> rs.ProfileRecording:
+def synthetic_recording(n_state: int = 32, steps: int = 10_000, seed: int = 0) -> rerun_content.ProfileRecording:
     """A ``ProfileRecording`` of ``steps`` steps with NaN in the first ``P`` rows, as a real estimate."""
     config = Config(n_state=n_state)
     rng = np.random.default_rng(seed)
@@ -41,7 +41,7 @@ def synthetic_recording(n_state: int = 32, steps: int = 10_000, seed: int = 0) -
     u = rng.uniform(-1, 1, (steps, len(INPUT_COLS))).astype(np.float32)
     est = ProfileEstimate(y_hat=y_hat, y=y, states=states, window_starts=np.array([P]), tail_start=None)
     scales = {c: (100.0 if c in TARGET_COLS or c in ("ambient", "coolant") else 10.0) for c in SCALE_COLS}
-    return rs.build_recording(est, u, config=config, scales=scales, profile_id=0, label="benchmark")
+    return rerun_content.build_recording(est, u, config=config, scales=scales, profile_id=0, label="benchmark")
 
 
 def _best(fn, repeats: int) -> tuple[float, float]:
@@ -60,7 +60,7 @@ def main(n_state: int = 32, steps: int = 10_000, repeats: int = 5) -> dict:
     log_times = []
 
     def log_only():
-        rec = rs.new_stream()
+        rec = rerun_log.new_stream()
         mem = rec.memory_recording()
         start = time.perf_counter()
         content.log(rec)
@@ -71,35 +71,35 @@ def main(n_state: int = 32, steps: int = 10_000, repeats: int = 5) -> dict:
     sizes = {}
 
     def to_bytes():
-        sizes["bytes"] = len(rs.recording_bytes(content))
+        sizes["bytes"] = len(rerun_serve.recording_bytes(content))
 
     def serve():
-        rec, _ = rs.serve_recording(content, web_viewer=False)
-        rs.stop_serving(rec)
+        rec, _ = rerun_serve.serve_recording(content, web_viewer=False)
+        rerun_serve.stop_serving(rec)
 
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "bench.rrd"
         _best(log_only, repeats)
         results = {"log": (min(log_times[1:]), statistics.median(log_times[1:])), "bytes": _best(to_bytes, repeats),
-                   "file": _best(lambda: rs.save_rrd(content, path), repeats), "serve": _best(serve, repeats)}
-        port = rs.free_port()
-        receiver = subprocess.Popen([str(rs.viewer_binary()), "--bind", rs.LOOPBACK, "--port", str(port),
-                                     "--save", str(Path(d) / "received.rrd")],
+                   "file": _best(lambda: rerun_serve.save_rrd(content, path), repeats), "serve": _best(serve, repeats)}
+        port = rerun_serve.free_port()
+        receiver = subprocess.Popen([str(rerun_serve.viewer_binary()), "--bind", rerun_serve.LOOPBACK,
+                                     "--port", str(port), "--save", str(Path(d) / "received.rrd")],
                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             deadline = time.monotonic() + 20
             while True:
                 try:
-                    socket.create_connection((rs.LOOPBACK, port), timeout=0.5).close()
+                    socket.create_connection((rerun_serve.LOOPBACK, port), timeout=0.5).close()
                     break
                 except OSError:
                     if time.monotonic() > deadline:
                         raise
                     time.sleep(0.05)
-            url = f"rerun+http://{rs.LOOPBACK}:{port}/proxy"
-            results["send"] = _best(lambda: rs.send_to_viewer(content, url), repeats)
+            url = f"rerun+http://{rerun_serve.LOOPBACK}:{port}/proxy"
+            results["send"] = _best(lambda: rerun_serve.send_to_viewer(content, url), repeats)
         finally:
-            rs._stop_process(receiver)
+            rerun_serve.stop_process(receiver)
     print(f"rerun send_columns, {n_state} states x {steps} steps "
           f"({3 * n_state + n_state + 2 * len(TARGET_COLS) + len(INPUT_COLS)} temporal entities, "
           f".rrd {sizes['bytes'] / 2**20:.1f} MiB):")

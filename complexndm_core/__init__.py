@@ -26,7 +26,9 @@ read-outs
     ``diagnostics`` whole-profile estimates, mode contributions, eigenvalue movement
     ``analysis``    eigenvalue statistics of the ring prior
     ``report``      tables and statements of a run
-    ``rerun_stream`` Rerun recordings of a profile or a training run
+    ``rerun_log``   a profile or a training run logged into a Rerun stream; the blueprints
+    ``rerun_content`` what a recording shows, from a run folder or a fresh model
+    ``rerun_serve`` a recording to a file, to bytes, to a viewer, or served on 127.0.0.1
 experiments
     ``sweeps``      the paper's experiments as many models trained together
     ``claims``      the paper's orderings put to scipy.stats tests over seeds

@@ -473,25 +473,25 @@ def cmd_rerun(args, signals: Signals) -> int:
     fresh = args.run == "fresh"
     if fresh and args.training:
         raise ValueError("--training needs a run folder: a fresh model has no training log")
-    from complexndm_core import rerun_stream as rs
+    from complexndm_core import rerun_content, rerun_serve
 
     if not fresh:
         from complexndm_core.runs import Run
 
         Run(args.run).check()
     if args.connect is not None:
-        rs.check_viewer_url(args.connect, reachable=True)   # fail before the model runs, not after
+        rerun_serve.check_viewer_url(args.connect, reachable=True)   # fail before the model runs, not after
     t0 = time.perf_counter()
     bench = {"source": "synthetic", "bench_seed": args.bench_seed, "bench_hours": args.bench_hours}
-    inputs = rs.profile_recording_inputs(None if fresh else args.run, args.profile, which=args.which,
+    inputs = rerun_content.profile_recording_inputs(None if fresh else args.run, args.profile, which=args.which,
                                          seed=args.seed, bench=bench, training=args.training)
     content = inputs.build(training=args.training, inputs=args.inputs)
     t1 = time.perf_counter()
     if args.save is not None:
-        rs.save_rrd(content, args.save)
+        rerun_serve.save_rrd(content, args.save)
         where = args.save
     else:
-        rs.send_to_viewer(content, args.connect)
+        rerun_serve.send_to_viewer(content, args.connect)
         where = args.connect
     est = content.estimate.states
     n_est = int((~np.isnan(est.real).any(axis=1)).sum())

@@ -15,7 +15,7 @@ import numpy as np
 import streamlit as st
 
 from complexndm_core import analysis, baselines, report
-from complexndm_core import rerun_stream as rs
+from complexndm_core import rerun_content
 from complexndm_core.config import Config
 from complexndm_core.data import TARGET_COLS, fit_scales, profile_arrays, to_celsius
 from complexndm_core.diagnostics import estimate_profile, profile_window_starts, snapshot_eigenvalues, thin
@@ -254,13 +254,14 @@ def run_profile_baselines(run_dir: str, which: str, stamp: float, profile_id: in
 @st.cache_resource(max_entries=6, show_spinner="Building the Rerun recording…")
 def recording(run_dir: str | None, which: str, stamp: float, profile_id: int, *, seed: int = 0,
               training: bool = False, inputs: str = "normalised", trail_steps: int = 200):
-    """The content of a Rerun profile recording (``rerun_stream.ProfileRecording``) of a run folder,
+    """The content of a Rerun profile recording (``rerun_content.ProfileRecording``) of a run folder,
     or of a freshly initialised model (``run_dir=None``: ``Config()`` on the default bench)."""
     if run_dir is None:
-        df = frame(info_key(rs.FRESH_BENCH))
-        ins = rs.profile_recording_inputs(None, profile_id, seed=seed, bench=rs.FRESH_BENCH, frame=df)
+        df = frame(info_key(rerun_content.FRESH_BENCH))
+        ins = rerun_content.profile_recording_inputs(None, profile_id, seed=seed, bench=rerun_content.FRESH_BENCH,
+                                                     frame=df)
     else:
         info = Run(run_dir).data_info()
-        ins = rs.profile_recording_inputs(run_dir, profile_id, which=which, frame=frame(info_key(info)),
+        ins = rerun_content.profile_recording_inputs(run_dir, profile_id, which=which, frame=frame(info_key(info)),
                                           training=training)
     return ins.build(training=training, inputs=inputs, trail_steps=trail_steps)

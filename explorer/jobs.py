@@ -22,7 +22,7 @@ from typing import Any, Callable
 import numpy as np
 
 from complexndm_core import recipe
-from complexndm_core import rerun_stream as rs
+from complexndm_core import rerun_serve
 from complexndm_core import runs
 from complexndm_core.config import Config
 from complexndm_core.data import DataError
@@ -429,7 +429,7 @@ class JobRegistry:
 class ViewerRegistry:
     """Recordings served to an embedded Rerun web viewer, kept alive across Streamlit reruns.
 
-    ``rerun_stream.serve_recording`` starts a gRPC server and a web-viewer process on 127.0.0.1 that
+    ``rerun_serve.serve_recording`` starts a gRPC server and a web-viewer process on 127.0.0.1 that
     live as long as their ``RecordingStream``; this holds the streams (at most ``limit``, the least
     recently used one is stopped first), keyed by what the recording shows.
     """
@@ -452,18 +452,18 @@ class ViewerRegistry:
             if key in self._served:
                 self._served.move_to_end(key)
                 return self._served[key][1]
-            rec, url = rs.serve_recording(build())
+            rec, url = rerun_serve.serve_recording(build())
             self._served[key] = (rec, url)
             while len(self._served) > self.limit:
                 _, (old, _) = self._served.popitem(last=False)
-                rs.stop_serving(old)
+                rerun_serve.stop_serving(old)
             return url
 
     def stop(self, key: str) -> None:
         with self._lock:
             item = self._served.pop(key, None)
         if item is not None:
-            rs.stop_serving(item[0])
+            rerun_serve.stop_serving(item[0])
 
     def stop_all(self) -> None:
         for key in list(self._served):

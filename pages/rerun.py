@@ -1,9 +1,10 @@
 """Rerun: a run's (or a fresh model's) hidden-state trajectories over a profile in the Rerun viewer."""
 import dataclasses
 
+import rerun as rr
 import streamlit as st
 
-from complexndm_core import rerun_stream as rs
+from complexndm_core import rerun_content, rerun_serve
 from complexndm_core.config import Config
 from complexndm_core.data import DataError
 from complexndm_core.runs import CheckpointError
@@ -31,12 +32,12 @@ if source == RUN:
 else:
     seed = int(c[1].number_input("Seed of the initialisation", min_value=0, max_value=2 ** 31 - 1, step=1,
                                  key="rr_seed", persist_state="session"))
-    c[2].caption(f"Config() (Table IV) on the built-in bench ({rs.FRESH_BENCH['bench_hours']:g} h, seed "
-                 f"{rs.FRESH_BENCH['bench_seed']}): the model before any training.")
+    c[2].caption(f"Config() (Table IV) on the built-in bench ({rerun_content.FRESH_BENCH['bench_hours']:g} h, seed "
+                 f"{rerun_content.FRESH_BENCH['bench_seed']}): the model before any training.")
 
 try:
     config = run.config() if run is not None else Config()
-    info = run.data_info() if run is not None else rs.FRESH_BENCH
+    info = run.data_info() if run is not None else rerun_content.FRESH_BENCH
     pid = runs_ui.pick_profile(config, compute.profile_ids(info), "rr_profile", container=c[3])
 except (CheckpointError, DataError, ValueError, OSError) as err:
     st.error(f"Cannot read the data: {err}", icon=":material/error:")
@@ -90,14 +91,14 @@ with send:
     if st.button("Send", key="rr_send", icon=":material/send:"):
         try:
             with st.spinner(f"Sending to {addr}…"):
-                rs.send_to_viewer(content, addr.strip())
+                rerun_serve.send_to_viewer(content, addr.strip())
         except (ValueError, OSError) as err:
             st.error(str(err), icon=":material/error:")
         else:
             st.success(f"Sent {content.name} to {addr}.", icon=":material/check_circle:")
 with download:
     name = f"{run.path.name if run is not None else f'fresh-seed{seed}'}-profile{pid}.rrd"
-    st.download_button("Download the recording", data=lambda: rs.recording_bytes(content), file_name=name,
+    st.download_button("Download the recording", data=lambda: rerun_serve.recording_bytes(content), file_name=name,
                        mime="application/octet-stream", key="rr_download", icon=":material/download:",
                        on_click="ignore")
-    st.caption(f"{name}: open it with `rerun {name}` (rerun-sdk {rs.rr.__version__}).")
+    st.caption(f"{name}: open it with `rerun {name}` (rerun-sdk {rr.__version__}).")

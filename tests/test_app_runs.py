@@ -236,16 +236,16 @@ def test_rerun_page_offers_three_ways_out(with_run):
 
 
 def test_rerun_send_to_a_viewer_address(with_run, tmp_path):
-    from complexndm_core import rerun_stream as rs
+    from complexndm_core import rerun_serve
 
     at = _app("rerun.py")
     at.text_input(key="rr_addr").set_value("http://nowhere").run()
     at.button(key="rr_send").click().run()
     _healthy(at)
     assert at.error and "not a Rerun viewer URL" in at.error[0].value
-    port = rs.free_port()
+    port = rerun_serve.free_port()
     got = tmp_path / "got.rrd"
-    viewer = subprocess.Popen([str(rs.viewer_binary()), "--bind", "127.0.0.1", "--port", str(port), "--save",
+    viewer = subprocess.Popen([str(rerun_serve.viewer_binary()), "--bind", "127.0.0.1", "--port", str(port), "--save",
                                str(got)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 20
@@ -265,7 +265,7 @@ def test_rerun_send_to_a_viewer_address(with_run, tmp_path):
             assert time.monotonic() < deadline, "the viewer received nothing"
             time.sleep(0.2)
     finally:
-        rs._stop_process(viewer)
+        rerun_serve.stop_process(viewer)
 
 
 def test_rerun_embedded_viewer_is_served_on_loopback(with_run):
@@ -540,11 +540,12 @@ def test_a_crashing_job_becomes_a_one_line_failure(tmp_path):
 
 
 def test_viewer_registry_keeps_the_latest_and_stops_the_oldest(monkeypatch):
-    from complexndm_core import rerun_stream as rs
+    from complexndm_core import rerun_serve
 
     started, stopped = [], []
-    monkeypatch.setattr(rs, "serve_recording", lambda content: (started.append(content) or content, f"url-{content}"))
-    monkeypatch.setattr(rs, "stop_serving", lambda rec: stopped.append(rec))
+    monkeypatch.setattr(rerun_serve, "serve_recording",
+                        lambda content: (started.append(content) or content, f"url-{content}"))
+    monkeypatch.setattr(rerun_serve, "stop_serving", lambda rec: stopped.append(rec))
     reg = jobs.ViewerRegistry(limit=2)
     assert reg.serve("a", lambda: "A") == "url-A"
     assert reg.serve("a", lambda: "never") == "url-A"          # served once, kept across reruns

@@ -16,7 +16,7 @@ LAYERS = (
     ("maths", ("config", "eigen", "recurrence", "losses", "model", "metrics")),
     ("data and run files", ("pmsm_bench", "data", "baselines", "runs")),
     ("training", ("sharding", "step", "train", "multi", "recipe")),
-    ("read-outs", ("experiment", "diagnostics", "analysis", "report", "rerun_stream")),
+    ("read-outs", ("experiment", "diagnostics", "analysis", "report", "rerun_log", "rerun_content", "rerun_serve")),
     ("experiments", ("sweeps", "claims", "benchmark", "bench_figure")),
     ("entry", ("cli",)),
 )

@@ -1,5 +1,6 @@
 """Rerun recordings: what the CLI writes is read back (entities, one row per model step, values),
 the fresh-model path, the training logger, the loopback-only served viewer, a running viewer."""
+import importlib
 import ipaddress
 import socket
 import subprocess
@@ -12,7 +13,7 @@ import jax
 import numpy as np
 import pytest
 
-from complexndm_core import rerun_stream as rs
+from complexndm_core import rerun_content, rerun_log, rerun_serve
 from complexndm_core.cli import main
 from complexndm_core.config import Config
 from complexndm_core.data import INPUT_COLS, TARGET_COLS, to_celsius
@@ -20,7 +21,33 @@ from complexndm_core.diagnostics import ProfileEstimate
 from complexndm_core.eigen import eigenvalues
 from complexndm_core.train import Callback, train
 
-rerun_chunk = pytest.importorskip("rerun.chunk")
+# The parts of the Rerun SDK the recordings and these tests use. A required API that moved fails
+# test_the_rerun_api_the_recordings_use_is_there and every test that reads an .rrd back; none is skipped.
+REQUIRED_API = {
+    "rerun": ("RecordingStream", "TimeColumn", "Scalars", "SeriesLines", "Points2D", "LineStrips2D",
+              "TextDocument", "MediaType", "Radius", "GrpcServerSink"),
+    "rerun.blueprint": ("Blueprint", "Container", "Horizontal", "Vertical", "Tabs", "Spatial2DView",
+                        "TimeSeriesView", "TextDocumentView", "TimePanel", "PlotLegend", "VisibleTimeRange",
+                        "TimeRangeBoundary"),
+    "rerun.chunk": ("RrdReader",),
+}
+
+
+def test_the_rerun_api_the_recordings_use_is_there():
+    missing = []
+    for module, names in REQUIRED_API.items():
+        try:
+            mod = importlib.import_module(module)
+        except ImportError as e:
+            missing.append(f"{module} ({e})")
+            continue
+        missing += [f"{module}.{n}" for n in names if not hasattr(mod, n)]
+    assert not missing, "the Rerun SDK lacks: " + ", ".join(missing)
+
+
+def _rrd_reader(path):
+    """``rerun.chunk.RrdReader(path)``; an ImportError fails the calling test."""
+    return importlib.import_module("rerun.chunk").RrdReader(path)
 
 BENCH12 = {"source": "synthetic", "bench_seed": 0, "bench_hours": 12.0}
 TINY = Config(epochs=1, batch_size=64, num_samples=200, estimation_length=16, n_state=8, hidden_size=8, mode="serial")
@@ -32,7 +59,7 @@ def read_rrd(path) -> dict[str, list]:
     """Temporal chunks of the first recording in ``path``, as pyarrow record batches by entity path."""
     with warnings.catch_warnings():          # a streamed file (no footer) warns that it is "legacy"
         warnings.simplefilter("ignore")
-        reader = rerun_chunk.RrdReader(path)
+        reader = _rrd_reader(path)
         chunks = reader.stream().to_chunks()
     out: dict[str, list] = {}
     for c in chunks:
@@ -66,7 +93,7 @@ def series(entities, entity, component="Scalars:scalars", timeline="step"):
 
 
 def blueprint_names(path) -> set[str]:
-    reader = rerun_chunk.RrdReader(path)
+    reader = _rrd_reader(path)
     names = set()
     for store in reader.blueprints():
         for c in reader.stream(store=store).to_chunks():
@@ -99,9 +126,9 @@ def tiny_run(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("rerun")
     dataset = prepare_data(TINY, BENCH12)
-    rec = rs.new_stream()
+    rec = rerun_log.new_stream()
     mem = rec.memory_recording()
-    logger, recorder = rs.RerunTrainingLogger(rec, flush_every=2), Recorder()
+    logger, recorder = rerun_log.RerunTrainingLogger(rec, flush_every=2), Recorder()
     train(TINY, dataset, run_dir=d / "run", data_info=BENCH12, callbacks=[logger, recorder], progress=False)
     live = d / "live.rrd"
     live.write_bytes(mem.drain_as_bytes())
@@ -116,7 +143,7 @@ def test_cli_rrd_holds_every_series_one_row_per_step_with_the_logged_values(tiny
     assert main(["rerun", str(run), "--profile", "65", "--save", str(out)]) == 0
     assert "65" in capsys.readouterr().out
 
-    expected = rs.profile_recording_inputs(run, 65).build()
+    expected = rerun_content.profile_recording_inputs(run, 65).build()
     est = expected.estimate
     T, P, n = len(est.states), TINY.prediction_length, TINY.n_state
     assert T == int(np.ceil(4.0 * 7200 / TINY.downsample))          # profile 65: 4 h of 2 Hz rows
@@ -161,7 +188,7 @@ def test_cli_rrd_holds_every_series_one_row_per_step_with_the_logged_values(tiny
     names = blueprint_names(out)
     assert {"Complex plane: hidden states", "Temperatures (°C): estimate vs measured", "Inputs",
             "States: |x_n|", "States: Re x_n", "States: Im x_n"} <= names
-    verify = subprocess.run([str(rs.viewer_binary()), "rrd", "verify", str(out)], capture_output=True, text=True,
+    verify = subprocess.run([str(rerun_serve.viewer_binary()), "rrd", "verify", str(out)], capture_output=True, text=True,
                             timeout=60)
     assert verify.returncode == 0, verify.stderr
 
@@ -171,7 +198,7 @@ def test_fresh_model_recording(tmp_path, capsys):
     assert main(["rerun", "fresh", "--seed", "1", "--bench-hours", "12", "--profile", "72",
                  "--inputs", "physical", "--save", str(out)]) == 0
     capsys.readouterr()
-    inputs = rs.profile_recording_inputs(None, 72, seed=1, bench=BENCH12)
+    inputs = rerun_content.profile_recording_inputs(None, 72, seed=1, bench=BENCH12)
     assert inputs.config == Config() and inputs.label == "fresh model, seed 1"
     est = inputs.build().estimate
     mask = ~np.isnan(est.states.real).any(axis=1)
@@ -198,9 +225,9 @@ def test_fresh_model_eigenvalues_are_static_points(tmp_path):
     y_hat = np.where(np.arange(T)[:, None] >= 8, y + 0.01, np.nan).astype(np.float32)
     est = ProfileEstimate(y_hat=y_hat, y=y, states=states, window_starts=np.array([8]), tail_start=None)
     scales = {c: 100.0 for c in TARGET_COLS + INPUT_COLS}
-    content = rs.build_recording(est, np.zeros((T, 10), np.float32), config=config, scales=scales, params=params,
-                                 profile_id=7)
-    path = rs.save_rrd(content, tmp_path / "sub" / "small.rrd")
+    content = rerun_content.build_recording(est, np.zeros((T, 10), np.float32), config=config, scales=scales,
+                                            params=params, profile_id=7)
+    path = rerun_serve.save_rrd(content, tmp_path / "sub" / "small.rrd")
     ents = read_rrd(path)
     lam = np.asarray(eigenvalues(params["v_log"], params["theta_log"]))
     eig = [c for c in ents["model/eigenvalues"] if c.is_static]
@@ -210,9 +237,9 @@ def test_fresh_model_eigenvalues_are_static_points(tmp_path):
     steps, _ = series(ents, "states/x2/abs")
     np.testing.assert_array_equal(steps, np.arange(8, T))
     with pytest.raises(ValueError, match="inputs have shape"):
-        rs.build_recording(est, np.zeros((T, 9), np.float32), config=config, scales=scales)
+        rerun_content.build_recording(est, np.zeros((T, 9), np.float32), config=config, scales=scales)
     with pytest.raises(ValueError, match="states of shape"):
-        rs.build_recording(est, np.zeros((T, 10), np.float32), config=Config(n_state=8), scales=scales)
+        rerun_content.build_recording(est, np.zeros((T, 10), np.float32), config=Config(n_state=8), scales=scales)
 
 
 # --- training ------------------------------------------------------------------------------------
@@ -243,7 +270,7 @@ def test_training_logger_logs_losses_and_eigenvalues_at_their_steps(tiny_run):
 
 def test_training_recording_of_a_run_folder_and_the_cli_training_flag(tiny_run, tmp_path, capsys):
     run, _, recorder = tiny_run
-    path = rs.save_rrd(rs.training_recording(run), tmp_path / "train.rrd")
+    path = rerun_serve.save_rrd(rerun_content.training_recording(run), tmp_path / "train.rrd")
     _check_training(read_rrd(path), recorder, "step")
     assert {"Losses", "Learning rate", "Validation RMSE (K)", "Eigenvalues during training"} <= blueprint_names(path)
     out = tmp_path / "both.rrd"
@@ -267,7 +294,7 @@ def test_bad_input_exits_2_with_one_line(tiny_run, tmp_path, capsys, monkeypatch
     run, _, _ = tiny_run
     monkeypatch.chdir(tmp_path)
     argv = [a.replace("MISSING", str(tmp_path / "nope")) if a == "MISSING" else a for a in argv]
-    argv = [str(run) if a == "RUN" else a.replace("PORT", str(rs.free_port())) for a in argv]
+    argv = [str(run) if a == "RUN" else a.replace("PORT", str(rerun_serve.free_port())) for a in argv]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1, err
@@ -278,7 +305,7 @@ def test_bad_input_exits_2_with_one_line(tiny_run, tmp_path, capsys, monkeypatch
 
 def _loopback_port_or_skip() -> int:
     try:
-        return rs.free_port()
+        return rerun_serve.free_port()
     except OSError as e:
         pytest.skip(f"cannot bind a port on 127.0.0.1 here ({e})")
 
@@ -303,7 +330,7 @@ def _refused(host: str, port: int) -> bool:
 
 def _receiver(path, port):
     """The wheel's ``rerun`` binary as a headless receiver on 127.0.0.1 that saves what it gets."""
-    return subprocess.Popen([str(rs.viewer_binary()), "--bind", "127.0.0.1", "--port", str(port),
+    return subprocess.Popen([str(rerun_serve.viewer_binary()), "--bind", "127.0.0.1", "--port", str(port),
                              "--save", str(path)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
@@ -330,14 +357,14 @@ def _small_content(n_state=4, T=60):
     y_hat = np.where(np.arange(T)[:, None] >= 8, y + 0.01, np.nan).astype(np.float32)
     est = ProfileEstimate(y_hat=y_hat, y=y, states=states, window_starts=np.array([8]), tail_start=None)
     scales = {c: 100.0 for c in TARGET_COLS + INPUT_COLS}
-    return rs.build_recording(est, rng.uniform(-1, 1, (T, 10)).astype(np.float32), config=config, scales=scales,
-                              profile_id=1)
+    return rerun_content.build_recording(est, rng.uniform(-1, 1, (T, 10)).astype(np.float32), config=config,
+                                         scales=scales, profile_id=1)
 
 
 def test_served_viewer_is_on_loopback_only_and_serves_the_recording(tmp_path):
     _loopback_port_or_skip()
     content = _small_content()
-    rec, url = rs.serve_recording(content, server_memory_limit="64MiB")
+    rec, url = rerun_serve.serve_recording(content, server_memory_limit="64MiB")
     try:
         page = urllib.parse.urlsplit(url)
         assert page.scheme == "http" and page.hostname == "127.0.0.1"
@@ -351,17 +378,17 @@ def test_served_viewer_is_on_loopback_only_and_serves_the_recording(tmp_path):
             assert _refused(ip, page.port) and _refused(ip, g.port)
         # the gRPC server holds the recording: pull it with a second client
         pulled = tmp_path / "pulled.rrd"
-        client = subprocess.Popen([str(rs.viewer_binary()), "--bind", "127.0.0.1", "--port", str(rs.free_port()),
-                                   "--save", str(pulled), grpc], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        client = subprocess.Popen([str(rerun_serve.viewer_binary()), "--bind", "127.0.0.1",
+                                   "--port", str(rerun_serve.free_port()), "--save", str(pulled), grpc], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             ents = _wait_for(pulled, "states/x3/re")
         finally:
-            rs._stop_process(client)
+            rerun_serve.stop_process(client)
         steps, re = series(ents, "states/x3/re")
         np.testing.assert_array_equal(steps, np.arange(8, 60))
         np.testing.assert_array_equal(re, np.real(content.estimate.states[8:, 3]).astype(np.float64))
     finally:
-        rs.stop_serving(rec)
+        rerun_serve.stop_serving(rec)
     assert _refused("127.0.0.1", page.port)                                      # the web viewer ended with it
 
 
@@ -380,8 +407,8 @@ def test_cli_connect_sends_to_a_running_viewer(tiny_run, tmp_path, capsys):
         assert url in capsys.readouterr().out
         ents = _wait_for(got, "temperatures/pm/estimate")
     finally:
-        rs._stop_process(viewer)
-    expected = rs.profile_recording_inputs(run, 72).build().estimate
+        rerun_serve.stop_process(viewer)
+    expected = rerun_content.profile_recording_inputs(run, 72).build().estimate
     mask = ~np.isnan(expected.y_hat).any(axis=1)
     steps, v = series(ents, "temperatures/pm/estimate")
     np.testing.assert_array_equal(steps, np.flatnonzero(mask))
@@ -396,7 +423,7 @@ def test_serving_on_a_taken_port_fails_loudly():
             pytest.skip(f"cannot bind a port on 127.0.0.1 here ({e})")
         s.listen()
         with pytest.raises(OSError, match="not free"):
-            rs.serve_recording(_small_content(), grpc_port=s.getsockname()[1], web_viewer=False)
+            rerun_serve.serve_recording(_small_content(), grpc_port=s.getsockname()[1], web_viewer=False)
 
 
 def test_embedded_layout_has_three_views_and_keeps_the_full_layout_for_downloads(tmp_path):
@@ -404,8 +431,8 @@ def test_embedded_layout_has_three_views_and_keeps_the_full_layout_for_downloads
 
     content = _small_content()
     full, embedded = tmp_path / "full.rrd", tmp_path / "embedded.rrd"
-    rs.save_rrd(content, full)
-    rs.save_rrd(dataclasses.replace(content, embedded=True), embedded)
+    rerun_serve.save_rrd(content, full)
+    rerun_serve.save_rrd(dataclasses.replace(content, embedded=True), embedded)
     names = blueprint_names(embedded)
     assert {"Complex plane: hidden states", "Temperatures (°C): estimate vs measured", "States |x_n|"} <= names
     assert not names & {"Inputs", "States: Re x_n", "Eigenvalues", "About"}
