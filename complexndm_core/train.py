@@ -427,9 +427,11 @@ class _RunFolder(Callback):
         runs.write_json(self.run.file("config.json"), config.to_dict())
         runs.write_json(self.run.file("data.json"), data)
         runs.save_params(self.run.file("init.npz"), unstack_tree(params, 0))
-        self.status("running", "compiling")
+        self.status("running", "setting up")
 
     def on_phase(self, phase, info):
+        if phase == "compiling":      # the folder is the last callback: the others have seen the phase
+            self.status("running", "compiling")
         if phase == "training":
             self.info.update(devices=info["devices"], compile_s=info["compile_s"])
 
@@ -483,7 +485,7 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
     data = {**(data_info or {}), "scales": dataset.scales, "n_train_windows": len(dataset.train.starts),
             "n_val_windows": len(dataset.val.starts), "n_test_windows": len(dataset.test.starts)}
     ones = [_One(cb) for cb in callbacks]
-    loop_callbacks = ([_One(folder)] if folder is not None else []) + ones
+    loop_callbacks = ones + ([_One(folder)] if folder is not None else [])
     fit = _fit([config], dataset, order="per_model", callbacks=loop_callbacks, progress=progress,
                keys=None if key is None else [key], desc="train", batching="auto",
                on_init=None if folder is None else lambda p, info: folder.start(p, info, config, data),

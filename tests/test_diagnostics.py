@@ -68,3 +68,24 @@ def test_eigen_movement_and_snapshots():
     steps, lam = snapshot_eigenvalues([{"step": 0, "v_log": a["v_log"].tolist(), "theta_log": a["theta_log"].tolist()},
                                        {"step": 9, "v_log": b["v_log"].tolist(), "theta_log": b["theta_log"].tolist()}])
     assert list(steps) == [0, 9] and lam.shape == (2, 8)
+
+
+def test_mode_shares_weigh_each_coefficient_by_its_states_rms_size():
+    """``|C[n, k]| * rms_t |x_n(t)|`` computed here with plain loops in float64, states of very
+    different sizes (so weights of one would give 1/N each), a NaN row that must be ignored."""
+    rng = np.random.default_rng(4)
+    n, T, k = 6, 40, 4
+    params = {"C": {"w_re": rng.normal(size=(n, k)).astype(np.float32),
+                    "w_im": rng.normal(size=(n, k)).astype(np.float32)}}
+    size = np.array([0.01, 0.1, 1.0, 3.0, 10.0, 0.5])
+    states = (rng.normal(size=(T, n)) + 1j * rng.normal(size=(T, n))) * size
+    states[7] = np.nan
+    want = np.zeros((n, k))
+    for j in range(n):
+        finite = [states[t, j] for t in range(T) if t != 7]
+        rms = np.sqrt(sum(abs(x) ** 2 for x in finite) / len(finite))
+        for i in range(k):
+            want[j, i] = abs(complex(float(params["C"]["w_re"][j, i]), float(params["C"]["w_im"][j, i]))) * rms
+    want /= want.sum(axis=0, keepdims=True)
+    np.testing.assert_allclose(mode_shares(params, states), want, rtol=1e-6)
+    assert want[4].min() > 2 / n                     # the large state's share is far from the uniform 1/N

@@ -63,6 +63,19 @@ def wait_for(check, what: str, proc: subprocess.Popen | None = None, timeout: fl
     pytest.fail(f"timed out waiting for {what}")
 
 
+def handles(pid: int, signum: int) -> bool:
+    """Whether process ``pid`` has a handler installed for ``signum`` (the SigCgt mask of Linux's
+    /proc/PID/status). Python itself catches SIGINT from the start, but not SIGTERM."""
+    if not Path("/proc/self/status").exists():
+        pytest.skip("needs Linux's /proc to see a process's signal handlers")
+    try:
+        lines = Path(f"/proc/{pid}/status").read_text().splitlines()
+        mask = next(line.split()[1] for line in lines if line.startswith("SigCgt:"))
+    except (OSError, StopIteration):
+        return False
+    return bool(int(mask, 16) >> (signum - 1) & 1)
+
+
 def finish(proc: subprocess.Popen) -> tuple[int, list[str]]:
     """Exit code and the stderr lines of a finished child."""
     rc = proc.wait(timeout=WAIT_S)
@@ -120,7 +133,7 @@ def csv(tmp_path_factory) -> Path:
 def test_sigint_while_jax_starts_exits_130_before_any_folder(tmp_path):
     out = tmp_path / "run"
     p = spawn("train", "--out", str(out), *TINY, err=tmp_path / "err")
-    time.sleep(1.0)                      # python is importing JAX (the handlers are installed first)
+    wait_for(lambda: handles(p.pid, signal.SIGTERM), "the signal handlers", p)   # then it imports JAX
     p.send_signal(signal.SIGINT)
     rc, lines = finish(p)
     assert rc == 130, lines
@@ -148,8 +161,7 @@ def test_sigint_while_compiling_and_a_short_test_profile_said_once(csv, tmp_path
     out = tmp_path / "run"
     p = spawn("train", "--data", str(csv), "--test-profiles", "65", "99", "--out", str(out), *TINY,
               err=tmp_path / "err", env=_env(compile_cache=False))
-    wait_for(lambda: status_of(out).get("message") == "compiling", "compiling", p)
-    time.sleep(0.5)
+    wait_for(lambda: status_of(out).get("message") == "compiling", "compiling", p)   # written once the phase began
     p.send_signal(signal.SIGINT)
     rc, lines = finish(p)
     assert rc == 130, lines

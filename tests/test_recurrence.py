@@ -91,3 +91,19 @@ def test_modes_agree_and_auto_picks_by_platform():
 def test_bad_mode_is_rejected():
     with pytest.raises(ValueError, match="mode"):
         resolve_mode("fast")
+
+
+def test_auto_reads_the_largest_measured_length_not_above(monkeypatch):
+    """A hand-made table: below its smallest length the smallest entry, else the largest length <= L."""
+    from complexndm_core import recurrence
+
+    table = {"gpu": {128: "serial", 512: "parallel", 2048: "fused"}, "cpu": {256: "parallel"}}
+    monkeypatch.setattr(recurrence, "mode_table", lambda: table)
+    for length, want in ((8, "serial"), (128, "serial"), (511, "serial"), (512, "parallel"), (2047, "parallel"),
+                         (2048, "fused"), (10_000, "fused")):
+        assert resolve_mode("auto", length, platform="gpu") == want, length
+    assert resolve_mode("auto", 1000, platform="cpu") == "parallel"
+    assert resolve_mode("auto", None, platform="gpu") == "parallel"      # no length: the platform's default
+    assert resolve_mode("auto", 100, platform="tpu") == "parallel"       # no row: not a CPU
+    monkeypatch.setattr(recurrence, "mode_table", lambda: {})
+    assert resolve_mode("auto", 100, platform="cpu") == "fused"

@@ -87,3 +87,36 @@ def test_a_nan_at_step_k_keeps_the_parameters_of_step_k_minus_1(tmp_path, datase
         assert all(np.isfinite(x).all() for x in _leaves(run.params(which)))
     for a, b in zip(_leaves(run.params("last")), _leaves(good.params)):
         np.testing.assert_array_equal(a, b)
+
+
+def _first_update(config: Config, params: dict, grads: dict) -> dict:
+    optimizer = make_optimizer(config, 100)
+    with jax.numpy_dtype_promotion("standard"):
+        updates, _ = optimizer.update(grads, optimizer.init(params), params)
+    return {k: np.asarray(v, np.float64) for k, v in updates.items()}
+
+
+def test_the_eigenvalues_own_group_has_the_scaled_rate_and_no_weight_decay():
+    """Adam's first update is ``-lr g / (|g| + eps)`` (bias-corrected moments are ``g`` and ``g^2``);
+    AdamW adds ``-lr wd p``. At step 0 the rate is ``init_lr``; the eigenvalues' group runs at
+    ``eigen_lr_scale`` times it and without decay, the rest keeps the paper's AdamW."""
+    cfg = Config(init_lr=1e-3, peak_lr=2e-3, weight_decay=0.25, eigen_lr_scale=10.0)
+    rng = np.random.default_rng(0)
+    params = {k: jnp.asarray(rng.normal(size=(5,)), jnp.float32) for k in ("v_log", "theta_log", "w")}
+    grads = {k: jnp.asarray(rng.normal(size=(5,)), jnp.float32) for k in params}
+    lr, wd, eps = cfg.init_lr, cfg.weight_decay, 1e-8
+    adam = {k: np.asarray(g, np.float64) / (np.abs(np.asarray(g, np.float64)) + eps) for k, g in grads.items()}
+    p64 = {k: np.asarray(v, np.float64) for k, v in params.items()}
+    got = _first_update(cfg, params, grads)
+    for k in ("v_log", "theta_log"):
+        np.testing.assert_allclose(got[k], -10.0 * lr * adam[k], rtol=1e-5)
+    np.testing.assert_allclose(got["w"], -lr * (adam["w"] + wd * p64["w"]), rtol=1e-5)
+    # with no gradient only the weight decay moves a parameter: never the eigenvalues'
+    zero = {k: jnp.zeros_like(v) for k, v in params.items()}
+    still = _first_update(cfg, params, zero)
+    np.testing.assert_array_equal(still["v_log"], 0.0)
+    np.testing.assert_array_equal(still["theta_log"], 0.0)
+    np.testing.assert_allclose(still["w"], -lr * wd * p64["w"], rtol=1e-5)
+    # eigen_lr_scale = 1: the paper's single AdamW, the eigenvalues decayed like the rest
+    single = _first_update(cfg.replace(eigen_lr_scale=1.0), params, zero)
+    np.testing.assert_allclose(single["v_log"], -lr * wd * p64["v_log"], rtol=1e-5)

@@ -252,3 +252,70 @@ def test_a_killed_run_reads_as_interrupted_and_keeps_its_checkpoints(tmp_path):
     run.config()
     run.params("last")                       # loads cleanly
     assert all(m["kind"] in ("step", "epoch") for m in run.metrics())
+
+
+def test_learning_rate_is_the_warmup_cosine_formula(fast_run):
+    """Each step's recorded rate against the formula written out here: linear from init_lr to peak_lr
+    over the first round(0.1 T) steps, then ``end + (peak - end) (1 + cos(pi (s - W) / (T - W))) / 2``."""
+    _, result, rec = fast_run
+    T = result.summary["steps"]
+    W = round(FAST.warmup_frac * T)
+    lo, peak, end = FAST.init_lr, FAST.peak_lr, FAST.end_lr
+    want = [lo + (peak - lo) * s / W if s < W else end + (peak - end) * (1 + math.cos(math.pi * (s - W) / (T - W))) / 2
+            for s in range(T)]
+    np.testing.assert_allclose([r["lr"] for r in rec.steps], want, rtol=1e-5, atol=1e-9)   # float32 rates
+
+
+def test_summary_rmse_is_the_saved_best_parameters_on_the_test_windows(fast_run, dataset, x64):
+    """summary.json's test RMSE, MSE and l_inf recomputed another way: best.npz through the literal
+    complex eq. 11 (``model.literal_forward``) in float64, on test windows cut out here with NumPy."""
+    from complexndm_core.model import literal_forward
+
+    out, _, _ = fast_run
+    summary = json.loads((out / "summary.json").read_text())
+    params = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x, np.float64)), Run(out).params("best"))
+    P, L, test = FAST.prediction_length, FAST.estimation_length, dataset.test
+    u_all, y_all = np.asarray(test.u_all, np.float64), np.asarray(test.y_all, np.float64)
+    y_past = np.stack([y_all[s:s + P].reshape(-1) for s in test.starts])
+    u = np.stack([u_all[s + P:s + P + L] for s in test.starts])
+    y = np.stack([y_all[s + P:s + P + L] for s in test.starts])
+    y_hat = np.asarray(literal_forward(params, jnp.asarray(y_past), jnp.asarray(u))[0])
+    err_K = 100.0 * (y_hat - y)
+    assert summary["test_rmse_K"] == pytest.approx(float(np.sqrt(np.mean(err_K ** 2))), rel=1e-4)
+    assert summary["test_mse_K2"] == pytest.approx(float(np.mean(err_K ** 2)), rel=2e-4)
+    assert summary["test_linf_K"] == pytest.approx(float(np.max(np.abs(err_K))), rel=1e-3)
+
+
+def test_the_best_epoch_is_the_lowest_validation_rmse(tmp_path, dataset, monkeypatch):
+    """Validation RMSEs 3, 1, 2, 1.5 K over four epochs: the best epoch is the second, so best.npz,
+    the returned best parameters and the summary's best validation RMSE are those of epoch 2 (the
+    eigenvalue snapshot at its last step), not of the last epoch."""
+    from complexndm_core import train as train_module
+    from complexndm_core.step import epoch_plan
+
+    scripted = [3.0, 1.0, 2.0, 1.5]
+    real = train_module.evaluate_many
+
+    def validation(params, split, config, mode=None, predict=None):
+        if split is dataset.val:
+            return [{"test_rmse_K": scripted.pop(0)}]
+        return real(params, split, config, mode, predict=predict)
+
+    monkeypatch.setattr(train_module, "evaluate_many", validation)
+    _, per_epoch, _ = epoch_plan(len(dataset.train.starts), FAST.batch_size, 4)
+    cfg = FAST.replace(epochs=4, snapshot_every=per_epoch)
+
+    class Snaps(Callback):
+        def __init__(self): self.at = {}
+        def on_snapshot(self, s): self.at[s["step"]] = s
+
+    snaps = Snaps()
+    result = train(cfg, dataset, run_dir=tmp_path / "best", callbacks=[snaps], progress=False)
+    assert not scripted                                   # validated once after each epoch
+    epoch2 = snaps.at[2 * per_epoch]
+    assert epoch2["epoch"] == 2
+    for which in (Run(tmp_path / "best").params("best"), result.best_params):
+        for key in ("v_log", "theta_log"):
+            np.testing.assert_array_equal(np.asarray(which[key]), np.asarray(epoch2[key], np.float32))
+    assert not np.array_equal(np.asarray(result.params["v_log"]), np.asarray(epoch2["v_log"], np.float32))
+    assert result.summary["best_val_rmse_K"] == 1.0
