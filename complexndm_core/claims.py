@@ -29,7 +29,6 @@ from scipy import stats
 
 ALPHA = 0.05
 N_RESAMPLES = 2000
-VERDICTS = ("holds", "not significant", "reversed")
 
 
 def verdict(p: float, p_reverse: float, alpha: float = ALPHA) -> str:

@@ -46,7 +46,6 @@ TARGET_COLS = ("pm", "stator_yoke", "stator_tooth", "stator_winding")
 TEMPERATURE_COLS = ("pm", "stator_yoke", "stator_tooth", "stator_winding", "ambient", "coolant")
 KAGGLE_COLS = ("u_q", "coolant", "stator_winding", "u_d", "stator_tooth", "motor_speed", "i_d", "i_q",
                "pm", "stator_yoke", "ambient", "torque", "profile_id")
-DERIVED_COLS = ("i_s", "u_s")
 SCALE_COLS = INPUT_COLS + TARGET_COLS          # every column that has a divisor
 MAX_CSV_BYTES = 1 << 30                        # default upload limit of validate_csv_header (1 GiB)
 _HEADER_BYTES = 1 << 16                        # the header line must fit in the first 64 KiB

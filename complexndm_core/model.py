@@ -59,11 +59,6 @@ def complex_dense(o: dict, h: jax.Array) -> tuple[jax.Array, jax.Array]:
     return h @ o["w_re"] + o["b_re"][None, :], h @ o["w_im"] + o["b_im"][None, :]
 
 
-def apply_mlp(p: dict, x: jax.Array) -> jax.Array:
-    """Real ``(M, n_in)`` -> complex ``(M, n_out)``."""
-    return jax.lax.complex(*complex_dense(p["out"], mlp_features(p, x)))
-
-
 def init_params(key: jax.Array, config: Config) -> dict:
     """All parameters of a complexNDM, real leaves only (8,032 at ``Config()``)."""
     k_eig, k_f0, k_fu, k_cr, k_ci = jax.random.split(key, 5)
@@ -88,14 +83,6 @@ def init_params(key: jax.Array, config: Config) -> dict:
 def count_params(params) -> int:
     """Number of real scalars in ``params``."""
     return int(sum(x.size for x in jax.tree_util.tree_leaves(params)))
-
-
-def encode(params: dict, y_past: jax.Array, u: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``x0 = f0(y_past)`` complex ``(..., N)`` and ``fu(u)`` complex ``(..., L, N)``."""
-    batch = y_past.shape[:-1]
-    x0 = apply_mlp(params["f0"], y_past.reshape((-1, y_past.shape[-1])))
-    bu = apply_mlp(params["fu"], u.reshape((-1, u.shape[-1])))
-    return x0.reshape(batch + x0.shape[-1:]), bu.reshape(u.shape[:-1] + bu.shape[-1:])
 
 
 def readout_pairs(params: dict, xr: jax.Array, xi: jax.Array) -> jax.Array:

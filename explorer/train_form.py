@@ -177,7 +177,7 @@ def field_widget(name: str, default: Any, helps: dict[str, str], disabled: bool)
     elif name == "max_phase":
         st.number_input(label, min_value=0.0, max_value=2.0, step=0.05, format="%.4f", **common)
     elif name in LR_FIELDS:
-        st.number_input(label, min_value=0.0, step=1e-5 if name != "weight_decay" else 1e-5, format="%.2e", **common)
+        st.number_input(label, min_value=0.0, step=1e-5, format="%.2e", **common)
     elif isinstance(default, bool):
         st.toggle(label, **common)
     elif isinstance(default, int):

@@ -1,7 +1,5 @@
 """Train a grid: Table II's initial rings and Fig. 9's smoothness weights over seeds, trained as one
 background job of many models at once; the heatmap fills in as each seed's models finish."""
-import math
-
 import streamlit as st
 
 from complexndm_core import runs, sweeps
@@ -83,8 +81,7 @@ st.markdown(f"**{n_models} models** ({len(cells)} cells × {int(seeds)} seeds, {
             + (f"; scaled from chunks of {measured['models'] // measured['chunks']} models, and a larger chunk costs "
                "less per model, so this overestimates" if measured and len(cells) > measured["models"] // measured["chunks"]
                else "") + ".")
-if grid_jobs.MEASURED_TEXT:
-    st.caption(grid_jobs.MEASURED_TEXT)
+st.caption(grid_jobs.MEASURED_TEXT)
 
 b1, b2, _ = st.columns([1, 1, 4])
 start = b1.button("Start grid", type="primary", icon=":material/play_arrow:", disabled=running, key="grid_start")

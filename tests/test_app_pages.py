@@ -1,7 +1,5 @@
 """The explorer through streamlit.testing.v1.AppTest: the entry and every page render, follow their
 controls and answer invalid settings with an error element, never an exception."""
-import json
-import math
 import time
 from pathlib import Path
 

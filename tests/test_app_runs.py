@@ -1,10 +1,7 @@
 """The run pages through AppTest: Train (a real tiny run started from the page, its live fragment,
 Stop, failures, two sessions, a reload), Learned eigenvalues, Predictions and Rerun, with no run and
 with a tiny run made by the core. The jobs and registries behind them are tested directly."""
-import json
-import math
 import os
-import shutil
 import socket
 import subprocess
 import sys
@@ -18,7 +15,7 @@ from streamlit.testing.v1 import AppTest
 
 from apptest_helpers import array as _array, chart as _chart, healthy as _healthy, trace as _trace
 
-from complexndm_core import report, runs
+from complexndm_core import runs
 from complexndm_core.config import Config
 from complexndm_core.data import KAGGLE_COLS, TARGET_COLS, DataError
 from complexndm_core.experiment import data_info_for, prepare_data
