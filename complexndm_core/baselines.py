@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from complexndm_core.data import TARGET_COLS, Split, gather_windows
+from complexndm_core.data import TARGET_COLS, Split, gather_windows, thin_index
 from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics
 from complexndm_core.runs import CheckpointError, save_params
 
@@ -137,7 +137,7 @@ def fit_linear(split: Split, prediction_length: int, estimation_length: int, spa
     P, L = prediction_length, estimation_length
     starts = np.asarray(split.starts)
     if len(starts) > max_windows:
-        starts = starts[np.unique(np.linspace(0, len(starts) - 1, max_windows).round().astype(np.int64))]
+        starts = starts[thin_index(len(starts), max_windows)]
     e_all = split_ewma(split, spans)
     xtx = xty = None
     n = 0

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import ipaddress
 import math
 import os
 import re
@@ -34,9 +35,10 @@ RECIPES = ("learn", "paper")             # as recipe.RECIPES (kept here so that 
 UNITS = {"max_phase": "rad", "sample_period_s": "s", "init_lr": "", "peak_lr": "", "end_lr": ""}
 DATA_FIELDS = ("n_inputs", "n_targets")    # fixed by the data's columns: no flags
 SEED_LIMIT = 2 ** 32                       # as config.SEED_LIMIT (kept here so that this module loads without JAX)
+MAX_UPLOAD_MB = 512                        # the Train page's CSV upload limit
 # The explorer's server options (as .streamlit/config.toml, which Streamlit reads only from the current
 # folder): `complexndm app` passes them as flags, so they hold wherever it starts.
-APP_OPTIONS = {"server.address": "127.0.0.1", "server.maxUploadSize": 512,
+APP_OPTIONS = {"server.address": "127.0.0.1", "server.maxUploadSize": MAX_UPLOAD_MB,
                "browser.gatherUsageStats": False, "client.toolbarMode": "viewer"}
 HOST_ENV = "COMPLEXNDM_APP_HOST"           # the address `complexndm app --host` asked for (the app reads it)
 
@@ -582,7 +584,7 @@ def app_command(host: str | None, port: int) -> tuple[list[str], dict[str, str],
     if host is not None:
         options["server.address"] = host
         env[HOST_ENV] = host
-        if not _loopback(host):
+        if not is_loopback(host):
             warning = (f"complexndm: warning: serving on {host}, not 127.0.0.1: anyone who can reach this "
                        "machine can read server paths and start training jobs")
     flags = [f"--{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in options.items()]
@@ -590,9 +592,8 @@ def app_command(host: str | None, port: int) -> tuple[list[str], dict[str, str],
     return [sys.executable, "-m", "streamlit", "run", str(app), *flags], env, warning
 
 
-def _loopback(host: str) -> bool:
-    import ipaddress
-
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (a name or an address) is this machine only: ``localhost`` or a loopback IP."""
     if host == "localhost":
         return True
     try:

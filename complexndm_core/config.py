@@ -9,6 +9,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from complexndm_core.eigen import valid_max_phase
 from complexndm_core.recurrence import MODES
 
 FLOAT32_MAX = 3.4028234663852886e38   # the largest finite float32: parameters and learning rates are float32
@@ -62,7 +63,7 @@ class Config:
             _check(isinstance(v, int) and not isinstance(v, bool) and v > 0, name, "must be a positive integer", v)
         _check(0.0 <= self.r_min < self.r_max <= 1.0, "r_min/r_max", "must satisfy 0 <= r_min < r_max <= 1",
                (self.r_min, self.r_max))
-        _check(math.isfinite(self.max_phase) and 0 < self.max_phase <= 2 * math.pi, "max_phase",
+        _check(valid_max_phase(self.max_phase), "max_phase",
                "must be in (0, 2π] rad (the phase is stored as a log)", self.max_phase)
         _check(math.isfinite(self.smooth_q) and self.smooth_q >= 0, "smooth_q", "must be >= 0", self.smooth_q)
         for name in ("init_lr", "peak_lr", "end_lr"):

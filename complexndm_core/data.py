@@ -40,12 +40,12 @@ import numpy as np
 import pandas as pd
 
 from complexndm_core.metrics import TEMPERATURE_SCALE
+from complexndm_core.pmsm_bench import COLUMNS
 
 INPUT_COLS = ("ambient", "coolant", "u_d", "u_q", "motor_speed", "torque", "i_d", "i_q", "i_s", "u_s")
 TARGET_COLS = ("pm", "stator_yoke", "stator_tooth", "stator_winding")
 TEMPERATURE_COLS = ("pm", "stator_yoke", "stator_tooth", "stator_winding", "ambient", "coolant")
-KAGGLE_COLS = ("u_q", "coolant", "stator_winding", "u_d", "stator_tooth", "motor_speed", "i_d", "i_q",
-               "pm", "stator_yoke", "ambient", "torque", "profile_id")
+KAGGLE_COLS = COLUMNS        # the Kaggle data set's columns, which the simulated bench writes too
 SCALE_COLS = INPUT_COLS + TARGET_COLS          # every column that has a divisor
 MAX_CSV_BYTES = 1 << 30                        # default upload limit of validate_csv_header (1 GiB)
 _HEADER_BYTES = 1 << 16                        # the header line must fit in the first 64 KiB
@@ -54,6 +54,12 @@ _NAN_TEXT = frozenset({"", "nan", "na", "n/a", "null", "none"})  # text counted 
 
 class DataError(ValueError):
     """Bad input data; the message is one sentence naming the cause."""
+
+
+def one_line(err: BaseException) -> str:
+    """An exception as one line: its message's first line (the type name when it has none)."""
+    text = str(err).strip().splitlines()
+    return text[0] if text else type(err).__name__
 
 
 class DataWarning(UserWarning):
@@ -112,8 +118,7 @@ def read_csv(path) -> pd.DataFrame:
             warnings.simplefilter("ignore", pd.errors.DtypeWarning)
             df = pd.read_csv(path)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError, ValueError) as exc:
-        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise DataError(f"File {name} could not be parsed as CSV ({detail.rstrip('.')}).") from exc
+        raise DataError(f"File {name} could not be parsed as CSV ({one_line(exc).rstrip('.')}).") from exc
     _check_short_rows(df, name)
     return validate_frame(df)
 
@@ -299,6 +304,18 @@ def window_starts(length: int, prediction_length: int, estimation_length: int, s
     if last < 0:
         return np.zeros((0,), np.int64)
     return np.arange(0, last + 1, stride, dtype=np.int64)
+
+
+def thin_index(n: int, limit: int) -> np.ndarray:
+    """At most ``limit`` evenly spread indices of ``range(n)``, always with the first and the last."""
+    if n <= limit:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, limit).round().astype(int))
+
+
+def thin(rows, limit: int) -> list:
+    """At most ``limit`` evenly spread items of ``rows`` (:func:`thin_index`)."""
+    return [rows[i] for i in thin_index(len(rows), limit)]
 
 
 def gather_windows(u_all, y_all, starts, prediction_length: int, estimation_length: int):

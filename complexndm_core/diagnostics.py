@@ -101,14 +101,3 @@ def snapshot_eigenvalues(snapshots: list[dict]) -> tuple[np.ndarray, np.ndarray]
     steps = np.array([s["step"] for s in snapshots], np.int64)
     return steps, np.stack([eigenvalues_np(s["v_log"], s["theta_log"]) for s in snapshots])
 
-
-def thin_index(n: int, limit: int) -> np.ndarray:
-    """At most ``limit`` evenly spread indices of ``range(n)``, always with the first and the last."""
-    if n <= limit:
-        return np.arange(n)
-    return np.unique(np.linspace(0, n - 1, limit).round().astype(int))
-
-
-def thin(rows, limit: int) -> list:
-    """At most ``limit`` evenly spread items of ``rows`` (:func:`thin_index`)."""
-    return [rows[i] for i in thin_index(len(rows), limit)]

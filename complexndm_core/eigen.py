@@ -18,7 +18,14 @@ import jax
 import jax.numpy as jnp
 
 V_MIN = 2.0 ** -20
-THETA_LOG_MAX = math.log(2.0 * math.pi)
+MAX_PHASE = 2.0 * math.pi          # the largest phase bound: theta is stored as log(theta), clamped here
+THETA_LOG_MAX = math.log(MAX_PHASE)
+
+
+def valid_max_phase(max_phase: float) -> bool:
+    """The phase bound's one rule: ``0 < max_phase <= 2 pi`` (a log needs it positive; beyond a full
+    turn the clamp at :data:`THETA_LOG_MAX` would change the prior)."""
+    return math.isfinite(max_phase) and 0.0 < max_phase <= MAX_PHASE
 
 
 def check_ring(r_min: float, r_max: float, max_phase: float) -> None:
@@ -29,8 +36,8 @@ def check_ring(r_min: float, r_max: float, max_phase: float) -> None:
         raise ValueError(f"r_max must be <= 1 (got {r_max!r})")
     if not r_min < r_max:
         raise ValueError(f"r_min must be smaller than r_max (got r_min={r_min!r}, r_max={r_max!r})")
-    if not (math.isfinite(max_phase) and max_phase > 0.0):
-        raise ValueError(f"max_phase must be > 0, since the phase is stored as a log (got {max_phase!r})")
+    if not valid_max_phase(max_phase):
+        raise ValueError(f"max_phase must be in (0, 2π] rad, since the phase is stored as a log (got {max_phase!r})")
 
 
 def init_eigen_params(key: jax.Array, n_unique: int, r_min: float, r_max: float, max_phase: float,

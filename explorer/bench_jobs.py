@@ -11,7 +11,6 @@ and the runs folder (``$COMPLEXNDM_RUNS_DIR``, default ``runs/``).
 """
 from __future__ import annotations
 
-import json
 import os
 import re
 import subprocess
@@ -22,6 +21,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from complexndm_core import runs
 from complexndm_core.sweeps import find_results
 from explorer.jobs import RUNS_ENV, runs_dir  # noqa: F401 (RUNS_ENV: callers set the runs folder through either module)
 
@@ -40,8 +40,8 @@ def results_dir() -> Path:
 
 def _read(path: Path) -> dict | None:
     try:
-        obj = json.loads(Path(path).read_text())
-    except (OSError, ValueError):
+        obj = runs.read_json(path)
+    except (OSError, ValueError):        # runs.CheckpointError is a ValueError
         return None
     return obj if isinstance(obj, dict) else None
 

@@ -16,7 +16,8 @@ import numpy as np
 
 from complexndm_core import runs
 from complexndm_core.config import Config
-from complexndm_core.eigen import eigenvalues
+from complexndm_core.data import thin
+from complexndm_core.diagnostics import eigenvalues_np
 
 MIN_RUNS, MAX_RUNS = 2, 8
 PICK_KEY = "compare_runs"         # session state of the Compare page's run picker
@@ -75,17 +76,14 @@ class RunRecord:
 
 
 def _lam(params) -> np.ndarray:
-    return np.asarray(eigenvalues(params["v_log"], params["theta_log"]), np.complex128)
+    return eigenvalues_np(params["v_log"], params["theta_log"])
 
 
 def run_record(name: str, run: runs.Run, max_points: int = 400) -> RunRecord:
     """Read one run folder (may raise ``CheckpointError`` or ``OSError``)."""
     metrics = run.metrics()
     vals = [r for r in metrics if r.get("kind") == "epoch"]
-    steps = [r for r in metrics if r.get("kind") == "step"]
-    if len(steps) > max_points:
-        keep = np.unique(np.linspace(0, len(steps) - 1, max_points).round().astype(int))
-        steps = [steps[i] for i in keep]
+    steps = thin([r for r in metrics if r.get("kind") == "step"], max_points)
     which = "best" if run.file("best.npz").exists() else "last" if run.file("last.npz").exists() else "init"
     return RunRecord(
         name=name, config=run.config(), state=str(run.status().get("state", "?")),

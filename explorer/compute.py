@@ -14,11 +14,10 @@ import jax.numpy as jnp
 import numpy as np
 import streamlit as st
 
-from complexndm_core import analysis, baselines, report
-from complexndm_core import rerun_content
+from complexndm_core import analysis, baselines, report, rerun_content
 from complexndm_core.config import Config
-from complexndm_core.data import TARGET_COLS, fit_scales, profile_arrays, to_celsius
-from complexndm_core.diagnostics import estimate_profile, profile_window_starts, snapshot_eigenvalues, thin
+from complexndm_core.data import TARGET_COLS, fit_scales, profile_arrays, thin, to_celsius
+from complexndm_core.diagnostics import estimate_profile, profile_window_starts, snapshot_eigenvalues
 from complexndm_core.eigen import check_ring
 from complexndm_core.experiment import frame_from_info, load_run, prepare_data, run_linear
 from complexndm_core.metrics import error_metrics

@@ -21,19 +21,17 @@ from typing import Any, Callable
 
 import numpy as np
 
-from complexndm_core import recipe
-from complexndm_core import rerun_serve
-from complexndm_core import runs
+from complexndm_core import recipe, rerun_serve, runs
+from complexndm_core.cli import MAX_UPLOAD_MB
 from complexndm_core.config import Config
-from complexndm_core.data import DataError
-from complexndm_core.diagnostics import eigenvalues_np, thin
+from complexndm_core.data import DataError, one_line, thin, thin_index
+from complexndm_core.diagnostics import eigenvalues_np
 from complexndm_core.experiment import prepare_data
 from complexndm_core.pmsm_bench import DEFAULT_BENCH_HOURS
 from complexndm_core.train import TrainingError, train
 
 ROOT = Path(__file__).resolve().parent.parent
 RUNS_ENV = "COMPLEXNDM_RUNS_DIR"
-MAX_UPLOAD_MB = 512                        # also server.maxUploadSize in .streamlit/config.toml
 MAX_UPLOAD_BYTES = MAX_UPLOAD_MB << 20
 UPLOAD_NAME = "data.csv"                   # an uploaded CSV is saved in its run folder under this name
 TERMINAL = ("finished", "stopped", "failed", "interrupted")
@@ -63,12 +61,6 @@ def run_path(run_id: str, root: Path | None = None) -> Path:
 def save_upload(source, dest: Path, chunk: int = 1 << 20) -> Path:
     """Copy a file-like upload to ``dest`` atomically (a temporary name in the same folder, then renamed)."""
     return runs.atomic_write_stream(dest, source, chunk)
-
-
-def one_line(err: BaseException) -> str:
-    """An exception as one line: its message's first line (the type name when it has none)."""
-    text = str(err).strip().splitlines()
-    return text[0] if text else type(err).__name__
 
 
 # --------------------------------------------------------------------------- presets
@@ -275,8 +267,7 @@ class TrainJob(BackgroundJob):
         with self._lock:
             p = self._p
             n = len(p.steps["step"])
-            idx = (np.arange(n) if n <= max_points
-                   else np.unique(np.linspace(0, n - 1, max_points).round().astype(int)))
+            idx = thin_index(n, max_points)
             steps = {k: np.asarray(v, np.float64)[idx] if n else np.zeros(0) for k, v in p.steps.items()}
             val = {k: np.asarray(v, np.float64) for k, v in p.val.items()}
             total = int(p.info.get("total_steps", 0))

@@ -2,14 +2,14 @@
 presets, and the last valid result of a computation whose settings may be invalid."""
 from __future__ import annotations
 
-import ipaddress
 import math
 from typing import Any, Callable, Sequence
 
-import jax
 import streamlit as st
 
+from complexndm_core.cli import is_loopback
 from complexndm_core.config import Config
+from complexndm_core.sharding import device_info
 from explorer.figures import common
 
 DT_KEY = "dt_s"                    # session-state key of the sidebar's model step
@@ -48,19 +48,23 @@ def dt_s() -> float:
 
 
 @st.cache_resource(show_spinner=False)
+def device() -> dict:
+    """:func:`sharding.device_info`, asked once per server process."""
+    return device_info()
+
+
 def device_label() -> str:
-    """The device JAX computes on: the accelerator's name (e.g. ``NVIDIA H100 80GB HBM3``) or ``CPU``."""
-    dev = jax.devices()[0]
-    name = "CPU" if dev.platform == "cpu" else str(dev.device_kind)
-    n = jax.local_device_count()
-    return f"{name} × {n}" if n > 1 else name
+    """The device JAX computes on: the accelerator's name (e.g. ``NVIDIA H100 80GB HBM3``) or ``CPU``,
+    with the count when there are several."""
+    dev = device()
+    return f"{dev['name']} × {dev['count']}" if dev["count"] > 1 else dev["name"]
 
 
 def exposure_warning(address: str | None, asked: str | None) -> str | None:
     """The banner's text when the server listens beyond this machine (``address``: Streamlit's
     ``server.address``; empty means every interface) and ``complexndm app --host`` did not ask for
     that address (``asked``); ``None`` on a loopback address or the one asked for."""
-    if address and (address == "localhost" or _is_loopback(address)):
+    if address and is_loopback(address):
         return None
     if asked and address == asked:
         return None
@@ -68,13 +72,6 @@ def exposure_warning(address: str | None, asked: str | None) -> str | None:
     return (f"This explorer is served on {where}, not 127.0.0.1: anyone who can reach this machine can read "
             "server paths and start training jobs. Start it with `complexndm app` to serve on 127.0.0.1 only, "
             "or `complexndm app --host ADDR` to serve elsewhere on purpose.")
-
-
-def _is_loopback(address: str) -> bool:
-    try:
-        return ipaddress.ip_address(address).is_loopback
-    except ValueError:
-        return False
 
 
 # --------------------------------------------------------------------------- pages

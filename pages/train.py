@@ -1,8 +1,7 @@
 """Train: every config field, a data source, Start and Stop, and live progress from a background job."""
 import streamlit as st
 
-from complexndm_core.sharding import device_info
-from explorer import jobs, runs_ui, train_form as tf, train_panel
+from explorer import jobs, runs_ui, state, train_form as tf, train_panel
 
 st.title("Train")
 st.markdown(
@@ -30,11 +29,6 @@ if run_id:
 progress_area = st.container()          # this session's run, above the settings (filled at the end)
 
 
-@st.cache_resource(show_spinner=False)
-def _device() -> dict:
-    return device_info()
-
-
 st.subheader("New run")
 top = st.columns([2, 3])
 tf.sync_preset()
@@ -43,7 +37,7 @@ top[0].selectbox("Preset", list(jobs.PRESETS) + [tf.CUSTOM], key=tf.PRESET_KEY, 
                  help="Loads every field below. Learn and Quick: the learn recipe's settings (scaled fu start, "
                       "eigenvalues at 10x the rate, the first epochs on short windows); Quick is CPU-sized; "
                       "Tiny: for tests and a first look.")
-dev = _device()
+dev = state.device()
 top[1].markdown(f"Device: **{dev['name']}** ({dev['platform']}, {dev['count']} device(s)); {tf.mode_caption()}.")
 tf.duration_caption(runs_ui.runs_dir())
 source, problem, upload = tf.data_source(disabled=running)

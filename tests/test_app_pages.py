@@ -48,18 +48,20 @@ def test_entry_renders_home_and_sidebar():
 
 
 def test_device_label_names_the_gpu(monkeypatch):
+    import jax
+
     from explorer import state
 
     class FakeGpu:
         platform, device_kind = "gpu", "NVIDIA H100 80GB HBM3"
 
-    state.device_label.clear()
-    monkeypatch.setattr(state.jax, "devices", lambda: [FakeGpu()])
+    state.device.clear()
+    monkeypatch.setattr(jax, "devices", lambda: [FakeGpu()])
     try:
         assert state.device_label() == "NVIDIA H100 80GB HBM3"
     finally:
         monkeypatch.undo()
-        state.device_label.clear()
+        state.device.clear()
     assert state.device_label() in ("CPU", str(__import__("jax").devices()[0].device_kind))
 
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from complexndm_core import eigenvalues, init_eigen_params
-from complexndm_core.eigen import unique_eigenvalues
+from complexndm_core.config import Config
+from complexndm_core.eigen import check_ring, unique_eigenvalues
 
 
 def ks_uniform(x, lo, hi):
@@ -72,3 +73,14 @@ def test_bad_settings_name_the_parameter(kw, name):
     args = dict(n_unique=4, r_min=0.9, r_max=1.0, max_phase=0.3) | kw
     with pytest.raises(ValueError, match=name):
         init_eigen_params(jax.random.key(0), **args)
+
+
+def test_the_ring_and_the_config_share_one_phase_rule():
+    for phi in (0.0, -0.1, 2 * math.pi + 1e-9, math.inf, math.nan):
+        with pytest.raises(ValueError, match="max_phase"):
+            check_ring(0.9, 1.0, phi)
+        with pytest.raises(ValueError, match="max_phase"):
+            Config(max_phase=phi)
+    for phi in (1e-6, math.pi, 2 * math.pi):
+        check_ring(0.9, 1.0, phi)
+        assert Config(max_phase=phi).max_phase == phi
