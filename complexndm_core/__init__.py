@@ -15,6 +15,7 @@ data and run files
     ``data``        frames, normalisation, profiles, windows, splits
     ``baselines``   persistence and the linear model on EWMAs, on the model's own windows
     ``runs``        a run folder's files: atomic writes, checkpoints, status (the trainer writes them)
+    ``horizon``     error by step k inside the window: the model and both baselines, per target
 training
     ``sharding``    device meshes and where a step's arrays go; ``device_info``
     ``step``        the objective, the optimizer, the one guarded update, every step builder, evaluation

@@ -343,7 +343,21 @@ def format_metrics(m: dict) -> str:
                      for r in rows)
     if base:
         text += "\n" + format_skill(m)
+    if m.get("by_step"):
+        text += "\n" + format_by_step(m["by_step"])
     return text
+
+
+def format_by_step(block: dict) -> str:
+    """The RMSE (K) at a few steps k inside the window (``horizon.by_step_block``): one row per
+    estimator and target, one column per k."""
+    ks = block["k"]
+    rows = [("RMSE (K) at step k", "", *(f"k={k}" for k in ks))]
+    for name, per_target in block["rmse_K"].items():
+        rows += [(name, t, *(f"{v:.3f}" for v in vals)) for t, vals in per_target.items()]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+                     for r in rows)
 
 
 def format_skill(m: dict) -> str:

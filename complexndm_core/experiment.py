@@ -6,12 +6,12 @@ from pathlib import Path
 
 import numpy as np
 
-from complexndm_core import baselines
+from complexndm_core import baselines, horizon
 from complexndm_core.config import Config
 from complexndm_core.data import Dataset, build_dataset, fit_scales, load_frame, profile_arrays
 from complexndm_core.pmsm_bench import DEFAULT_BENCH_HOURS, simulate_bench
 from complexndm_core.runs import Run
-from complexndm_core.step import evaluate_split
+from complexndm_core.step import kelvin_metrics, predict_split
 
 
 def data_info_for(source: str, bench_seed: int = 0, bench_hours: float = DEFAULT_BENCH_HOURS) -> dict:
@@ -62,15 +62,21 @@ def load_run(run, which: str = "best", frame=None) -> RunData:
 
 
 def evaluate_run(run_dir, which: str = "best", source: str | None = None) -> dict:
-    """Recompute a run's test metrics from its saved parameters and data record (or another CSV)."""
+    """Recompute a run's test metrics from its saved parameters and data record (or another CSV):
+    Table III's metrics, both baselines on the same windows, the skill and the by-step block
+    (``horizon.by_step_block``), as in summary.json."""
     run = Run(run_dir)
     config = run.config()
     info = run.data_info()
     if source is not None:
         info = {**info, **data_info_for(source)}
     dataset = prepare_data(config.replace(num_samples=1), info, scales=info.get("scales"))
-    metrics = evaluate_split(run.params(which), dataset.test, config)
-    return {**metrics, **run_baselines(run, config, info, dataset.test, metrics["test_rmse_K"])}
+    y_hat, y = predict_split(run.params(which), dataset.test, config)
+    metrics = kelvin_metrics(y_hat, y)
+    compared = horizon.compare_on_windows(y_hat, y, run_linear(run, config, info), dataset.test,
+                                          config.prediction_length, config.estimation_length)
+    return {**metrics, "baselines": compared["baselines"], "by_step": compared["by_step"],
+            "skill": baselines.skill(metrics["test_rmse_K"], compared["baselines"]["persistence"]["test_rmse_K"])}
 
 
 def run_linear(run, config: Config, info: dict, frame=None):

@@ -46,14 +46,14 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from complexndm_core import baselines, runs
+from complexndm_core import baselines, horizon, runs
 from complexndm_core.config import Config
 from complexndm_core.data import Dataset, Split
 from complexndm_core.model import count_params, init_params
 from complexndm_core.recurrence import resolve_mode
 from complexndm_core.sharding import device_info, mesh_devices, multi_mesh, place, place_starts
-from complexndm_core.step import (ORDERS, epoch_plan, evaluate_many, make_multi_step, make_optimizer,
-                                  make_predict, make_schedule, step_batching)
+from complexndm_core.step import (ORDERS, epoch_plan, evaluate_many, kelvin_metrics, make_multi_step,
+                                  make_optimizer, make_predict, make_schedule, predict_split, step_batching)
 
 PER_MODEL_FIELDS = ("seed", "r_min", "r_max", "max_phase", "smooth_q")   # may differ between models
 
@@ -502,19 +502,24 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
     for cb in ones:
         cb.on_phase("evaluating", info)
     use = unstack_tree(_best_or_last(fit), 0)
-    test = evaluate_many(jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], use), dataset.test, config,
-                         info["mode"], predict=fit.predict)[0]
+    y_hat, y = predict_split(jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], use), dataset.test, config,
+                             info["mode"], predict=fit.predict, stacked=True)
+    test = kelvin_metrics(y_hat[0], y)
     summary = {**test, "n_params": count_params(use), "device": info["device"]["name"],
                "platform": info["device"]["platform"], "mode": info["mode"],
                "wall_s": time.perf_counter() - t_start, "compile_s": info["compile_s"], "train_s": fit.train_s,
                "steps": fit.step, "epochs_done": len(history), "step_ms": 1000 * fit.train_s / max(fit.step, 1),
                "best_val_rmse_K": float(fit.best_val[0]) if history else None, "stopped": fit.stopped}
-    # Baselines on the same test windows (persistence, linear on EWMAs fitted on the training split).
-    summary["baselines"], linear = baselines.baseline_metrics(dataset.train, dataset.test, config.prediction_length,
-                                                              config.estimation_length)
+    # Baselines on the same test windows (persistence, linear on EWMAs fitted on the training split),
+    # and the error of all three by step k inside the window.
+    linear = baselines.fit_linear(dataset.train, config.prediction_length, config.estimation_length)
+    compared = horizon.compare_on_windows(y_hat[0], y, linear, dataset.test, config.prediction_length,
+                                          config.estimation_length)
+    summary["baselines"], summary["by_step"] = compared["baselines"], compared["by_step"]
     summary["skill"] = baselines.skill(test["test_rmse_K"], summary["baselines"]["persistence"]["test_rmse_K"])
     if run is not None:
         baselines.save_linear(run.file(baselines.LINEAR_FILE), linear)
+        horizon.write_curves(run.file(horizon.CURVES_FILE), compared["curves"])
     if folder is not None:
         runs.write_json(run.file("summary.json"), summary)
         folder.status("stopped" if fit.stopped else "finished", "stopped by the user" if fit.stopped else "finished",

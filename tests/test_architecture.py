@@ -11,7 +11,7 @@ PACKAGES = ("complexndm_core", "explorer")
 # from its own layer or a lower one.
 LAYERS = (
     ("maths", ("config", "eigen", "recurrence", "losses", "model", "metrics")),
-    ("data and run files", ("pmsm_bench", "data", "baselines", "runs")),
+    ("data and run files", ("pmsm_bench", "data", "baselines", "runs", "horizon")),
     ("training", ("sharding", "step", "train", "multi", "recipe")),
     ("read-outs", ("experiment", "diagnostics", "analysis", "report", "rerun_stream")),
     ("experiments", ("sweeps", "claims", "benchmark")),

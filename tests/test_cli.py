@@ -49,6 +49,12 @@ def test_evaluate_reproduces_the_numbers(csv_and_run):
     assert float(last[4]) == pytest.approx(s["baselines"]["persistence"]["test_rmse_K"], abs=1e-3)
     assert float(last[5]) == pytest.approx(s["baselines"]["linear"]["test_rmse_K"], abs=1e-3)
     assert f"skill {s['skill']:.2f}" in r.stdout
+    # the by-step block: one row per estimator and target, k = 1, 8 and L = 32 (summary.json's)
+    assert s["by_step"]["k"] == [1, 8, 32]
+    assert "k=1" in r.stdout and "k=32" in r.stdout
+    for name in ("model", "persistence", "linear"):
+        row = next(line.split() for line in r.stdout.splitlines() if line.startswith(name) and "stator_yoke" in line)
+        assert [float(v) for v in row[2:]] == pytest.approx(s["by_step"]["rmse_K"][name]["stator_yoke"], abs=1e-3)
 
 
 def test_train_prints_the_plan_and_the_baselines(csv_and_run):

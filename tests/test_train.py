@@ -127,6 +127,29 @@ def test_baselines_are_scored_on_the_models_own_test_windows(fast_run, dataset):
     assert s["skill"] == pytest.approx(1 - s["test_rmse_K"] / s["baselines"]["persistence"]["test_rmse_K"])
 
 
+def test_the_by_step_block_and_curve_file_are_rmse_by_step_of_the_test_estimates(fast_run, dataset):
+    from complexndm_core import baselines as bl
+    from complexndm_core.horizon import CURVES_FILE
+    from complexndm_core.metrics import rmse_by_step
+    from complexndm_core.step import predict_split
+
+    out, result, _ = fast_run
+    P, L = FAST.prediction_length, FAST.estimation_length
+    y_hat, y = predict_split(result.best_params, dataset.test, FAST)
+    est = {"model": (y_hat, y), **bl.baseline_estimates(bl.load_linear(out / bl.LINEAR_FILE), dataset.test, P, L)}
+    block, curves = Run(out).summary()["by_step"], json.loads((out / CURVES_FILE).read_text())
+    assert block["k"] == [1, 8, L] and curves["k"] == list(range(1, L + 1))
+    for name, (e_hat, e_y) in est.items():
+        ref = rmse_by_step(np.asarray(e_hat, np.float64) * 100.0, np.asarray(e_y, np.float64) * 100.0)
+        for i, t in enumerate(result.summary["per_target"]):
+            np.testing.assert_allclose(curves["rmse_K"][name][t], ref[:, i], rtol=1e-4, atol=1e-6)
+            np.testing.assert_allclose(block["rmse_K"][name][t], ref[[0, 7, L - 1], i], rtol=1e-4, atol=1e-6)
+    again = evaluate_run(out)["by_step"]
+    assert again["k"] == block["k"]
+    np.testing.assert_allclose(again["rmse_K"]["linear"]["pm"], block["rmse_K"]["linear"]["pm"], rtol=1e-9)
+    np.testing.assert_allclose(again["rmse_K"]["model"]["pm"], block["rmse_K"]["model"]["pm"], rtol=1e-4)
+
+
 def test_short_epochs_train_on_the_windows_first_steps_with_their_own_schedule(dataset):
     from complexndm_core.data import gather_windows
     from complexndm_core.losses import inference_loss
