@@ -14,7 +14,7 @@ SOURCES = PACKAGES + ("pages",)   # pages/ holds the app's page scripts, importe
 # from its own layer or a lower one.
 LAYERS = (
     ("maths", ("config", "eigen", "recurrence", "losses", "model", "metrics")),
-    ("data and run files", ("pmsm_bench", "data", "baselines", "runs")),
+    ("data and run files", ("pmsm_bench", "data", "baselines", "runs", "horizon")),
     ("training", ("sharding", "step", "train", "multi", "recipe")),
     ("read-outs", ("experiment", "diagnostics", "analysis", "report", "rerun_log", "rerun_content", "rerun_serve")),
     ("experiments", ("sweeps", "claims", "benchmark", "bench_figure")),
