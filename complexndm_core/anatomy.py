@@ -18,7 +18,8 @@ import numpy as np
 from complexndm_core import baselines
 from complexndm_core.data import INPUT_COLS, TARGET_COLS, Split
 from complexndm_core.experiment import load_run, prepare_data, run_linear
-from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics, rmse_by_step
+from complexndm_core.horizon import errors_by_step
+from complexndm_core.metrics import TEMPERATURE_SCALE
 from complexndm_core.runs import Run
 from complexndm_core.step import predict_split
 
@@ -32,15 +33,25 @@ N_WORST = 10                   # windows in the worst-window ranking
 
 @dataclass(frozen=True)
 class WindowSet:
-    """Every test window's estimates and truth in °C, and the operating point of every sample."""
-    estimates: dict            # method -> (n, L, n_targets) °C
-    y: np.ndarray              # (n, L, n_targets) measured, °C
+    """Every test window's estimates and truth (normalised, as the core evaluates them), and the
+    operating point of every sample."""
+    estimates: dict            # method -> (n, L, n_targets) normalised (temperature / 100 °C)
+    y: np.ndarray              # (n, L, n_targets) measured, normalised
     operating: dict            # axis -> (n, L) physical value at each estimated step
     train_operating: dict      # axis -> (T_train,) physical value at every row of the training profiles
     profile_ids: np.ndarray    # (n,) profile of each window
     first_steps: np.ndarray    # (n,) the window's first estimated step, counted in its profile
     prediction_length: int
     dt_s: float
+
+    def errors_K(self, method: str) -> np.ndarray:
+        """Estimate minus measurement of ``method``, K: ``(n, L, n_targets)`` float64."""
+        return (np.asarray(self.estimates[method], np.float64) - np.asarray(self.y, np.float64)) * TEMPERATURE_SCALE
+
+    def window_c(self, i: int) -> tuple[dict, np.ndarray]:
+        """Window ``i`` in °C: ``({method: (L, n_targets)}, measured (L, n_targets))``."""
+        return ({m: np.asarray(v[i], np.float64) * TEMPERATURE_SCALE for m, v in self.estimates.items()},
+                np.asarray(self.y[i], np.float64) * TEMPERATURE_SCALE)
 
 
 def _physical(split: Split, scales: dict, rows: np.ndarray | None = None) -> dict:
@@ -63,8 +74,7 @@ def run_windows(run, which: str = "best", frame=None) -> WindowSet:
     rows = test.starts[:, None] + P + np.arange(L)[None, :]
     offsets = np.asarray([test.profile_slices[int(p)][0] for p in test.profile_ids])
     return WindowSet(
-        estimates={k: np.asarray(v, np.float64) * TEMPERATURE_SCALE for k, v in estimates.items()},
-        y=np.asarray(y, np.float64) * TEMPERATURE_SCALE, operating=_physical(test, scales, rows),
+        estimates=estimates, y=np.asarray(y), operating=_physical(test, scales, rows),
         train_operating=_physical(data.train, scales), profile_ids=np.asarray(test.profile_ids),
         first_steps=np.asarray(test.starts) - offsets + P, prediction_length=P, dt_s=config.dt_s)
 
@@ -107,8 +117,8 @@ def operating_bins(w: WindowSet, axes: tuple[str, ...], n_bins: int = N_BINS) ->
     visited = np.bincount(train, minlength=size) > 0
     n_targets = w.y.shape[-1]
     rmse = {}
-    for method, y_hat in w.estimates.items():
-        sq = (y_hat - w.y).reshape(-1, n_targets) ** 2
+    for method in w.estimates:
+        sq = w.errors_K(method).reshape(-1, n_targets) ** 2
         sums = np.stack([np.bincount(flat, weights=sq[:, j], minlength=size) for j in range(n_targets)], axis=-1)
         with np.errstate(invalid="ignore", divide="ignore"):
             rmse[method] = np.where(count[:, None] > 0, np.sqrt(sums / count[:, None]), np.nan).reshape(
@@ -123,7 +133,7 @@ def worst_windows(w: WindowSet, n: int = N_WORST) -> list[dict]:
     """The ``n`` test windows with the largest model error ``l_inf`` (K), largest first; each with its
     index, profile, first estimated step (in its profile) and time (h), the target and step ``k`` of
     its largest error, and the ``l_inf`` of both baselines on the same window."""
-    err = np.abs(w.estimates[MODEL] - w.y)                                    # (n, L, n_targets)
+    err = np.abs(w.errors_K(MODEL))                                           # (n, L, n_targets)
     linf = err.max(axis=(1, 2))
     rows = []
     for i in np.argsort(-linf, kind="stable")[:n]:
@@ -131,7 +141,7 @@ def worst_windows(w: WindowSet, n: int = N_WORST) -> list[dict]:
         rows.append({"window": int(i), "profile": int(w.profile_ids[i]), "first_step": int(w.first_steps[i]),
                      "start_h": float(w.first_steps[i] * w.dt_s / 3600.0), "linf_K": float(linf[i]),
                      "target": TARGET_COLS[j], "k": int(k) + 1,
-                     **{f"{m}_linf_K": float(np.abs(w.estimates[m][i] - w.y[i]).max()) for m in (PERSISTENCE, LINEAR)}})
+                     **{f"{m}_linf_K": float(np.abs(w.errors_K(m)[i]).max()) for m in (PERSISTENCE, LINEAR)}})
     return rows
 
 
@@ -217,8 +227,8 @@ class Anatomy:
 def anatomy(w: WindowSet, n_bins: int = N_BINS, n_worst: int = N_WORST) -> Anatomy:
     """Every read-out of the module from a run's test windows."""
     targets = TARGET_COLS[:w.y.shape[-1]]
-    by_step = {m: rmse_by_step(v, w.y) for m, v in w.estimates.items()}
-    whole = {m: error_metrics(v, w.y, targets) for m, v in w.estimates.items()}
+    by_step = errors_by_step({m: (v, w.y) for m, v in w.estimates.items()})
+    whole = {m: baselines.metrics_of(v, w.y) for m, v in w.estimates.items()}
     return Anatomy(targets=targets, by_step=by_step, whole=whole,
                    speed_torque=operating_bins(w, ("speed", "torque"), n_bins),
                    coolant=operating_bins(w, ("coolant",), n_bins), worst=worst_windows(w, n_worst),

@@ -46,14 +46,14 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from complexndm_core import baselines, runs
+from complexndm_core import baselines, horizon, runs
 from complexndm_core.config import Config
 from complexndm_core.data import Dataset, Split
 from complexndm_core.model import count_params, init_params
 from complexndm_core.recurrence import resolve_mode
 from complexndm_core.sharding import device_info, mesh_devices, multi_mesh, place, place_starts
-from complexndm_core.step import (ORDERS, epoch_plan, evaluate_many, make_multi_step, make_optimizer,
-                                  make_predict, make_schedule, step_batching)
+from complexndm_core.step import (ORDERS, epoch_plan, evaluate_many, kelvin_metrics, make_multi_step,
+                                  make_optimizer, make_predict, make_schedule, predict_split, step_batching)
 
 PER_MODEL_FIELDS = ("seed", "r_min", "r_max", "max_phase", "smooth_q")   # may differ between models
 
@@ -427,9 +427,11 @@ class _RunFolder(Callback):
         runs.write_json(self.run.file("config.json"), config.to_dict())
         runs.write_json(self.run.file("data.json"), data)
         runs.save_params(self.run.file("init.npz"), unstack_tree(params, 0))
-        self.status("running", "compiling")
+        self.status("running", "setting up")
 
     def on_phase(self, phase, info):
+        if phase == "compiling":      # the folder is the last callback: the others have seen the phase
+            self.status("running", "compiling")
         if phase == "training":
             self.info.update(devices=info["devices"], compile_s=info["compile_s"])
 
@@ -483,7 +485,7 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
     data = {**(data_info or {}), "scales": dataset.scales, "n_train_windows": len(dataset.train.starts),
             "n_val_windows": len(dataset.val.starts), "n_test_windows": len(dataset.test.starts)}
     ones = [_One(cb) for cb in callbacks]
-    loop_callbacks = ([_One(folder)] if folder is not None else []) + ones
+    loop_callbacks = ones + ([_One(folder)] if folder is not None else [])
     fit = _fit([config], dataset, order="per_model", callbacks=loop_callbacks, progress=progress,
                keys=None if key is None else [key], desc="train", batching="auto",
                on_init=None if folder is None else lambda p, info: folder.start(p, info, config, data),
@@ -502,19 +504,24 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
     for cb in ones:
         cb.on_phase("evaluating", info)
     use = unstack_tree(_best_or_last(fit), 0)
-    test = evaluate_many(jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], use), dataset.test, config,
-                         info["mode"], predict=fit.predict)[0]
+    y_hat, y = predict_split(jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], use), dataset.test, config,
+                             info["mode"], predict=fit.predict, stacked=True)
+    test = kelvin_metrics(y_hat[0], y)
     summary = {**test, "n_params": count_params(use), "device": info["device"]["name"],
                "platform": info["device"]["platform"], "mode": info["mode"],
                "wall_s": time.perf_counter() - t_start, "compile_s": info["compile_s"], "train_s": fit.train_s,
                "steps": fit.step, "epochs_done": len(history), "step_ms": 1000 * fit.train_s / max(fit.step, 1),
                "best_val_rmse_K": float(fit.best_val[0]) if history else None, "stopped": fit.stopped}
-    # Baselines on the same test windows (persistence, linear on EWMAs fitted on the training split).
-    summary["baselines"], linear = baselines.baseline_metrics(dataset.train, dataset.test, config.prediction_length,
-                                                              config.estimation_length)
+    # Baselines on the same test windows (persistence, linear on EWMAs fitted on the training split),
+    # and the error of all three by step k inside the window.
+    linear = baselines.fit_linear(dataset.train, config.prediction_length, config.estimation_length)
+    compared = horizon.compare_on_windows(y_hat[0], y, linear, dataset.test, config.prediction_length,
+                                          config.estimation_length)
+    summary["baselines"], summary["by_step"] = compared["baselines"], compared["by_step"]
     summary["skill"] = baselines.skill(test["test_rmse_K"], summary["baselines"]["persistence"]["test_rmse_K"])
     if run is not None:
         baselines.save_linear(run.file(baselines.LINEAR_FILE), linear)
+        horizon.write_curves(run.file(horizon.CURVES_FILE), compared["curves"])
     if folder is not None:
         runs.write_json(run.file("summary.json"), summary)
         folder.status("stopped" if fit.stopped else "finished", "stopped by the user" if fit.stopped else "finished",

@@ -2,20 +2,21 @@
 presets, and the last valid result of a computation whose settings may be invalid."""
 from __future__ import annotations
 
-import ipaddress
 import math
 from typing import Any, Callable, Sequence
 
-import jax
 import streamlit as st
 
+from complexndm_core.cli import is_loopback
 from complexndm_core.config import Config
-from explorer import plots
+from complexndm_core.sharding import device_info
+from explorer.figures import common
 
 DT_KEY = "dt_s"                    # session-state key of the sidebar's model step
 DEFAULT_DT_S = Config().dt_s       # 4 s: 2 Hz data downsampled by 8
 _PAGES_KEY = "_explorer_pages"     # the st.Page list app.py registered
 _LAST_KEY = "_explorer_last_valid_"
+EXPORT_KEY = "chart_export"       # session-state key of the sidebar's choice among EXPORT_FORMATS
 
 
 # --------------------------------------------------------------------------- sidebar
@@ -29,10 +30,16 @@ def sidebar() -> None:
              "tau = -dt / ln|lambda| and periods 2 pi dt / theta. The paper's 2 Hz data "
              "downsampled by 8 gives 4 s.")
     st.sidebar.radio(
-        "Chart downloads", plots.EXPORT_FORMATS, format_func=str.upper, key=plots.EXPORT_KEY, horizontal=True,
+        "Chart downloads", common.EXPORT_FORMATS, format_func=str.upper, key=EXPORT_KEY, horizontal=True,
         help="What the camera in each chart's toolbar saves: a PNG (3200 x 1800) or an SVG, laid out at "
              "1600 x 900, the size of a 16:9 slide.")
     st.sidebar.caption(f"JAX device: **{device_label()}**")
+
+
+def chart_config() -> dict:
+    """``st.plotly_chart(config=...)`` of every chart, saving in the sidebar's format (PNG before the
+    sidebar has run)."""
+    return common.chart_config(st.session_state.get(EXPORT_KEY, common.EXPORT_FORMATS[0]))
 
 
 def dt_s() -> float:
@@ -41,19 +48,23 @@ def dt_s() -> float:
 
 
 @st.cache_resource(show_spinner=False)
+def device() -> dict:
+    """:func:`sharding.device_info`, asked once per server process."""
+    return device_info()
+
+
 def device_label() -> str:
-    """The device JAX computes on: the accelerator's name (e.g. ``NVIDIA H100 80GB HBM3``) or ``CPU``."""
-    dev = jax.devices()[0]
-    name = "CPU" if dev.platform == "cpu" else str(dev.device_kind)
-    n = jax.local_device_count()
-    return f"{name} × {n}" if n > 1 else name
+    """The device JAX computes on: the accelerator's name (e.g. ``NVIDIA H100 80GB HBM3``) or ``CPU``,
+    with the count when there are several."""
+    dev = device()
+    return f"{dev['name']} × {dev['count']}" if dev["count"] > 1 else dev["name"]
 
 
 def exposure_warning(address: str | None, asked: str | None) -> str | None:
     """The banner's text when the server listens beyond this machine (``address``: Streamlit's
     ``server.address``; empty means every interface) and ``complexndm app --host`` did not ask for
     that address (``asked``); ``None`` on a loopback address or the one asked for."""
-    if address and (address == "localhost" or _is_loopback(address)):
+    if address and is_loopback(address):
         return None
     if asked and address == asked:
         return None
@@ -61,13 +72,6 @@ def exposure_warning(address: str | None, asked: str | None) -> str | None:
     return (f"This explorer is served on {where}, not 127.0.0.1: anyone who can reach this machine can read "
             "server paths and start training jobs. Start it with `complexndm app` to serve on 127.0.0.1 only, "
             "or `complexndm app --host ADDR` to serve elsewhere on purpose.")
-
-
-def _is_loopback(address: str) -> bool:
-    try:
-        return ipaddress.ip_address(address).is_loopback
-    except ValueError:
-        return False
 
 
 # --------------------------------------------------------------------------- pages

@@ -3,11 +3,11 @@ beside persistence and the linear baseline on the same windows (``complexndm dia
 import numpy as np
 import streamlit as st
 
-from complexndm_core.anatomy import LINEAR, MODEL, PERSISTENCE, UNITS, default_steps
+from complexndm_core.anatomy import LINEAR, MODEL, UNITS, default_steps
 from complexndm_core.data import DataError
 from complexndm_core.diagnostics import pair_contributions
 from complexndm_core.runs import CheckpointError
-from explorer import compute, plots, runs_ui, state
+from explorer import compute, runs_ui, state
 from explorer.figures import anatomy as fig
 
 WINDOW_KEY = "err_window"
@@ -45,7 +45,7 @@ ks = c[0].multiselect("Steps k for the table", list(range(1, L + 1)), default=li
                       key="err_ks", help="The table gives the RMSE at these steps, then over the whole window.")
 log_y = c[1].toggle("Log scale", value=True, key="err_log")
 st.plotly_chart(fig.by_step_figure(a.by_step, targets, marks=ks, log_y=log_y), key="err_by_step",
-                config=plots.chart_config())
+                config=state.chart_config())
 num = st.column_config.NumberColumn
 rows = [{**r, "k": str(r["k"])} for r in a.table_at(sorted(ks))]
 st.dataframe(rows, hide_index=True, key="err_table",
@@ -65,12 +65,12 @@ unvisited = (st_bins.count > 0) & ~st_bins.visited
 st.plotly_chart(fig.operating_heatmaps(
     st_bins, values, targets, z_title=z, diverging=div,
     title=f"{view} by motor speed × torque (the number in a bin: its test samples; ✕: never in training)"),
-    key="err_heatmap", config=plots.chart_config())
+    key="err_heatmap", config=state.chart_config())
 st.caption(f"{int((st_bins.count > 0).sum())} of {st_bins.count.size} bins hold test samples; "
            f"{int(unvisited.sum())} of them ({int(st_bins.count[unvisited].sum())} of {int(st_bins.count.sum())} "
            f"samples) lie where the training profiles never went. Bin edges span the test and training "
            f"range ({UNITS['speed']}, {UNITS['torque']}).")
-st.plotly_chart(fig.coolant_figure(cool, targets), key="err_coolant", config=plots.chart_config())
+st.plotly_chart(fig.coolant_figure(cool, targets), key="err_coolant", config=state.chart_config())
 st.caption("RMSE by coolant temperature; shaded: bins the training profiles never visited. Hover for the "
            "number of samples in a bin.")
 
@@ -92,9 +92,9 @@ st.markdown(f"**Window {r['window']}** of profile {r['profile']}, from {r['start
             f"{r['linf_K']:.2f} K ({r['target']}, k = {r['k']}). Click a row above to pick another.")
 w = a.windows
 minutes = np.arange(1, L + 1) * config.dt_s / 60.0
-st.plotly_chart(fig.window_figure(minutes, {m: w.estimates[m][r["window"]] for m in (MODEL, PERSISTENCE, LINEAR)},
-                                  w.y[r["window"]], targets, title="Its estimate against the measurements"),
-                key="err_window_fig", config=plots.chart_config())
+st.plotly_chart(fig.window_figure(minutes, *w.window_c(r["window"]), targets,
+                                  title="Its estimate against the measurements"),
+                key="err_window_fig", config=state.chart_config())
 try:
     prof = compute.run_profile(str(run.path), which, stamp, r["profile"])
 except (CheckpointError, DataError, ValueError) as err:
@@ -106,7 +106,7 @@ size = np.sqrt(np.mean(terms ** 2, axis=(0, 2)))
 top_modes = [int(n) for n in np.argsort(-size)[:6]]
 st.plotly_chart(fig.mode_terms_figure(minutes, terms[:, top_modes], top_modes, targets,
                                       title="Its six largest modes' terms (each mode with its conjugate)"),
-                key="err_terms", config=plots.chart_config())
+                key="err_terms", config=state.chart_config())
 rerun_page = next((p for p in state.pages() if p.title == "Rerun"), None)
 b = st.columns(3)
 if rerun_page is not None and b[0].button("Its hidden states in Rerun", key="err_to_rerun",

@@ -8,7 +8,7 @@ import streamlit as st
 from complexndm_core import surgery
 from complexndm_core.data import TARGET_COLS, DataError
 from complexndm_core.runs import CheckpointError, RunFolderError, new_run_name
-from explorer import compute, jobs, plots, runs_ui, state
+from explorer import compute, jobs, runs_ui, state
 from explorer.figures import surgery as fig
 
 st.title("Model surgery")
@@ -91,7 +91,7 @@ st.dataframe(table, hide_index=True, key="surg_table",
              column_config={k: num(format="%+.3f" if k == "change (K)" else "%.3f") for k in table[0] if k != "target"})
 st.plotly_chart(fig.edited_figure(prof.hours, prof.y_c, prof.y_hat_c, ed.y_hat_c, targets,
                                   title=f"Profile {pid}: unedited against edited"),
-                key="surg_chart", config=plots.chart_config())
+                key="surg_chart", config=state.chart_config())
 
 st.subheader("The mode ablation curve")
 st.markdown("How many modes does this motor need? The test RMSE (on the run's test windows) when only the k modes "
@@ -101,7 +101,7 @@ if st.toggle("Compute the ablation curve", key="surg_ablation"):
     summary = run.summary() or {}
     lines = {b: summary["baselines"][b]["test_rmse_K"] for b in ("persistence", "linear")} \
         if "baselines" in summary else {}
-    st.plotly_chart(fig.ablation_figure(abl, lines), key="surg_ablation_chart", config=plots.chart_config())
+    st.plotly_chart(fig.ablation_figure(abl, lines), key="surg_ablation_chart", config=state.chart_config())
     full = abl.rmse_all_K[-1]
     enough = int(np.argmax(abl.rmse_all_K <= 1.1 * full))
     st.caption(f"Modes by share: {', '.join(map(str, abl.order))}. With all {n} modes the test RMSE is "

@@ -27,8 +27,8 @@ TINY = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_
 
 def _windows(n=40, L=16, seed=0, n_train=500) -> WindowSet:
     rng = np.random.default_rng(seed)
-    y = 40 + 10 * rng.normal(size=(n, L, 4))
-    est = {m: y + s * rng.normal(size=y.shape) for m, s in ((MODEL, 1.0), (PERSISTENCE, 2.0), (LINEAR, 0.5))}
+    y = 0.4 + 0.1 * rng.normal(size=(n, L, 4))                                 # normalised: 40 ± 10 °C
+    est = {m: y + s * rng.normal(size=y.shape) for m, s in ((MODEL, 0.01), (PERSISTENCE, 0.02), (LINEAR, 0.005))}
     op = {"speed": rng.uniform(0, 6000, (n, L)), "torque": rng.uniform(-100, 200, (n, L)),
           "coolant": rng.uniform(20, 70, (n, L))}
     train = {"speed": rng.uniform(0, 3000, n_train), "torque": rng.uniform(0, 100, n_train),
@@ -42,7 +42,7 @@ def test_speed_torque_bins_partition_the_test_samples():
     b = anatomy.operating_bins(w, ("speed", "torque"), n_bins=6)
     assert b.count.shape == (6, 6) and b.count.sum() == w.y.shape[0] * w.y.shape[1]
     s, q = w.operating["speed"].ravel(), w.operating["torque"].ravel()
-    err = (w.estimates[MODEL] - w.y).reshape(-1, 4)
+    err = 100 * (w.estimates[MODEL] - w.y).reshape(-1, 4)                      # K
     es, eq = b.edges
     members = np.zeros(s.shape, int)
     for i in range(6):
@@ -84,8 +84,7 @@ def test_persistence_by_step_is_the_change_since_the_start(slope):
     step k (zero at every k on constant data); in K, times 100."""
     y_hat, y = persistence_split(_ramp_split(slope), 4, 16)
     w = _windows(n=y.shape[0])
-    w = WindowSet(**{**w.__dict__, "y": y * 100, "estimates": {MODEL: y_hat * 100, PERSISTENCE: y_hat * 100,
-                                                               LINEAR: y * 100}})
+    w = WindowSet(**{**w.__dict__, "y": y, "estimates": {MODEL: y_hat, PERSISTENCE: y_hat, LINEAR: y}})
     a = anatomy.anatomy(w)
     k = np.arange(1, 17, dtype=np.float64)
     np.testing.assert_allclose(a.by_step[PERSISTENCE], 100 * abs(slope) * k[:, None] * np.ones((1, 4)),
@@ -121,7 +120,7 @@ def test_whole_window_numbers_are_the_evaluations(tiny_run):
     for b in (PERSISTENCE, LINEAR):
         assert a.whole[b]["test_rmse_K"] == pytest.approx(ev["baselines"][b]["test_rmse_K"], rel=1e-6)   # float32 x 100 there
     w = a.windows
-    err = np.abs(w.estimates[MODEL] - w.y).max(axis=(1, 2))
+    err = np.abs(w.estimates[MODEL].astype(np.float64) - w.y).max(axis=(1, 2))
     assert [r["window"] for r in a.worst] == list(np.argsort(-err)[:len(a.worst)])
     assert a.worst[0]["linf_K"] == pytest.approx(ev["test_linf_K"], rel=1e-6)
     # the windows' first steps are those of the whole-profile estimate (tiled by L from P)

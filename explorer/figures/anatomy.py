@@ -6,17 +6,18 @@ from typing import Sequence
 
 import numpy as np
 import plotly.graph_objects as go
-from plotly.colors import qualitative
 from plotly.subplots import make_subplots
 
-METHOD_COLORS = {"complexNDM": "#1f77b4", "persistence": "rgba(160, 120, 40, 0.9)",
-                 "linear": "rgba(60, 140, 90, 0.9)", "measured": "rgba(90, 90, 90, 0.9)"}
-NOT_TRAINED = "rgba(214, 39, 40, 0.9)"      # marks bins the training profiles never visited
+from explorer.figures.common import BASELINE_COLORS, COLORS, MEASURED, SELECTED, TARGET_TITLES
+
+METHOD_COLORS = {"complexNDM": COLORS[0], "persistence": BASELINE_COLORS[0], "linear": BASELINE_COLORS[1],
+                 "measured": MEASURED}
+NOT_TRAINED = SELECTED                      # marks bins the training profiles never visited
 
 
 def _row(targets: Sequence[str], shared_y: bool = False, spacing: float = 0.05):
-    return make_subplots(rows=1, cols=len(targets), subplot_titles=list(targets), shared_yaxes=shared_y,
-                         horizontal_spacing=spacing)
+    return make_subplots(rows=1, cols=len(targets), subplot_titles=[TARGET_TITLES.get(t, t) for t in targets],
+                         shared_yaxes=shared_y, horizontal_spacing=spacing)
 
 
 def by_step_figure(by_step: dict, targets: Sequence[str], *, marks: Sequence[int] = (), log_y: bool = True,
@@ -124,7 +125,7 @@ def mode_terms_figure(minutes: np.ndarray, terms: np.ndarray, modes: Sequence[in
     """The terms of a few modes (each a conjugate pair) in each temperature over one window:
     ``terms (L, len(modes), n_targets)`` K, mode ``modes[i]`` in column ``i``."""
     fig = _row(targets)
-    colors = qualitative.Plotly
+    colors = COLORS
     for j, t in enumerate(targets, start=1):
         for i, n in enumerate(modes):
             fig.add_trace(go.Scatter(x=minutes, y=terms[:, i, j - 1], mode="lines", name=f"mode {n}",

@@ -8,17 +8,19 @@ import numpy as np
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from complexndm_core.diagnostics import thin_index
+from complexndm_core.data import thin_index
 from explorer.figures.anatomy import METHOD_COLORS
+from explorer.figures.common import SELECTED, TARGET_TITLES
 
-EDITED = "#d62728"
+EDITED = SELECTED
 
 
 def edited_figure(hours: np.ndarray, y_c: np.ndarray, unedited_c: np.ndarray, edited_c: np.ndarray,
                   targets: Sequence[str], *, title: str, max_points: int = 3000, height: int = 640) -> go.Figure:
     """Measured, unedited and edited estimates (°C, each ``(T, n_targets)``) over a profile, one row per target."""
     idx = thin_index(len(hours), max_points)
-    fig = make_subplots(rows=len(targets), cols=1, shared_xaxes=True, vertical_spacing=0.04, subplot_titles=list(targets))
+    fig = make_subplots(rows=len(targets), cols=1, shared_xaxes=True, vertical_spacing=0.04,
+                        subplot_titles=[TARGET_TITLES.get(t, t) for t in targets])
     for j, t in enumerate(targets, start=1):
         for name, v, line in (("measured", y_c, {"color": METHOD_COLORS["measured"], "width": 2}),
                               ("unedited", unedited_c, {"color": METHOD_COLORS["complexNDM"], "width": 1.4, "dash": "dot"}),
