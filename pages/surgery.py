@@ -109,7 +109,9 @@ if st.toggle("Compute the ablation curve", key="surg_ablation"):
 
 st.subheader("Save the edited model as a run")
 s = st.columns([3, 1])
-name = s[0].text_input("New run folder", value=f"{run.path.name}-edit-{new_run_name()[-6:]}", key="surg_name",
+if not st.session_state.get("surg_name"):
+    st.session_state["surg_name"] = f"{run.path.name}-edit-{new_run_name()[-6:]}"
+name = s[0].text_input("New run folder", key="surg_name",
                        help=f"A folder under {runs_ui.runs_dir()}; its config records the edits (Config.edits).")
 if s[1].button("Save as a run", key="surg_save", disabled=not edits, icon=":material/save:"):
     try:
