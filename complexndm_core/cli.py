@@ -213,8 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hours of 2 Hz bench data to simulate when --data is synthetic (default: 20 h)")
     t.add_argument("--bench-seed", type=SEED, default=0, help="seed of the bench's drive cycles (default: 0)")
     t.add_argument("--out", default=None,
-                   help="run folder to write; it must be empty or new (default: $COMPLEXNDM_RUNS_DIR or runs/, "
-                        "then <time>-<random suffix>)")
+                   help="run folder to write; it must be empty or new (default: <time>-<random suffix> in the "
+                        "runs folder, $COMPLEXNDM_RUNS_DIR or ~/.local/share/complexndm/runs)")
     t.add_argument("--overwrite", action="store_true",
                    help="empty the --out folder first when it already holds files (never while another run uses it)")
     t.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -297,7 +297,8 @@ def add_bench_sweep_parsers(sub) -> None:
                    help="skip timing the lengths that form doubling pairs (L, 2L) once more, alternately, "
                         "for the doubling ratios")
     b.add_argument("--seed", type=SEED, default=0, help="PRNG seed of parameters and random windows (default: 0)")
-    b.add_argument("--out", default="results/bench", help="folder for bench.json and the figure (default: results/bench)")
+    b.add_argument("--out", default=None, help="folder for bench.json and the figure (default: bench-<time> in the "
+                                               "runs folder, where the Speed page finds it)")
     b.add_argument("--write-table", action="store_true",
                    help="save the fastest mode per length to complexndm_core/mode_table.json ({platform: {L: mode}})")
     b.add_argument("--table-path", default=None, help="where --write-table writes (default: complexndm_core/mode_table.json)")
@@ -315,7 +316,7 @@ def add_bench_sweep_parsers(sub) -> None:
                    help="'synthetic' (the built-in bench) or a Kaggle-format measures_v2.csv (default: synthetic)")
     w.add_argument("--bench-hours", type=positive_float, default=DEFAULT_BENCH_HOURS, help="hours of bench data (default: 20 h)")
     w.add_argument("--bench-seed", type=SEED, default=0, help="seed of the bench's drive cycles (default: 0)")
-    w.add_argument("--out", default=None, help="run folder (default: runs/sweep-<sweep>-<time>)")
+    w.add_argument("--out", default=None, help="run folder (default: sweep-<sweep>-<time> in the runs folder)")
     budget = w.add_mutually_exclusive_group()
     budget.add_argument("--paper-budget", action="store_true",
                         help="the paper's budget: 300 epochs, batch 1024, 200k windows, peak lr 2e-4 (for a GPU)")
@@ -503,6 +504,7 @@ def cmd_rerun(args, signals: Signals) -> int:
 
 def cmd_bench(args, signals: Signals) -> int:
     from complexndm_core import benchmark as bm
+    from complexndm_core.runs import new_run_name, runs_root
 
     if args.budget_s is not None and not (math.isfinite(args.budget_s) and args.budget_s > 0):
         raise ValueError(f"--budget-s must be > 0 (got {args.budget_s})")
@@ -520,6 +522,7 @@ def cmd_bench(args, signals: Signals) -> int:
         if not args.no_progress:
             print(msg, file=sys.stderr, flush=True)
 
+    out = args.out or str(runs_root() / new_run_name("bench-"))
     multi = None if args.multi is None else (args.multi or list(bm.MULTI_KS))
     res = bm.run_bench(args.lengths, args.modes, batch_size=args.batch_size, repeats=args.repeats,
                        budget_s=args.budget_s, seed=args.seed, forward=not args.no_forward, multi_ks=multi or (),
@@ -527,7 +530,7 @@ def cmd_bench(args, signals: Signals) -> int:
                        reference=not args.no_reference, doubling=not args.no_doubling, progress=say)
     from explorer.plots import speed_figure  # the app's plotting module draws the figure; only bench needs it
 
-    paths = bm.write_results(res, args.out, figure=speed_figure(res))
+    paths = bm.write_results(res, out, figure=speed_figure(res))
     print(f"device: {res['device']['name']} ({res['device']['platform']})  batch: {res['batch_size']}  "
           f"repeats: {res['repeats']}  wall: {res['wall_s']:.0f} s")
     print(bm.format_table(res))

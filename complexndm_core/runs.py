@@ -316,9 +316,16 @@ def list_runs(root) -> list[Run]:
 # --- claiming a run folder -------------------------------------------------------------------
 
 def runs_root() -> Path:
-    """The runs folder: ``$COMPLEXNDM_RUNS_DIR``, or ``runs`` in the current folder."""
+    """The one folder for everything the CLI and the app make (runs, sweeps, grids, benchmarks), as an
+    absolute path: ``$COMPLEXNDM_RUNS_DIR``, else ``$XDG_DATA_HOME/complexndm/runs``, else
+    ``~/.local/share/complexndm/runs``. The default depends on no working folder, so the CLI and the
+    app find the same runs wherever they start, and it is never inside the package or a checkout."""
     env = os.environ.get(RUNS_ENV)
-    return Path(env).expanduser() if env else Path("runs")
+    if env:
+        return Path(env).expanduser().absolute()
+    xdg = os.environ.get("XDG_DATA_HOME", "")
+    data = Path(xdg).expanduser() if xdg and Path(xdg).expanduser().is_absolute() else Path.home() / ".local" / "share"
+    return data / "complexndm" / "runs"
 
 
 def new_run_name(prefix: str = "") -> str:

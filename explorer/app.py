@@ -1,11 +1,11 @@
 """complexNDM Explorer: ``complexndm app`` (or ``make app``; ``streamlit run explorer/app.py`` from the
 repository root, where .streamlit/config.toml is read).
 
-The entry file: page config, navigation over the page files in the top-level ``pages/`` folder,
-and the sidebar widgets every page shares (model step, JAX device). A new page is one line in PAGES.
+The entry file: page config, navigation over the page files (the checkout's top-level ``pages/``
+folder, or their copy inside an installed package: :func:`explorer.shipped`), and the sidebar
+widgets every page shares (model step, JAX device). A new page is one line in PAGES.
 """
 import os
-from pathlib import Path
 
 from complexndm_core.cli import HOST_ENV
 from complexndm_core.sharding import use_cpu_cores
@@ -14,9 +14,9 @@ use_cpu_cores()   # before any JAX computation: one device per CPU core for trai
 
 import streamlit as st  # noqa: E402
 
-from explorer import state  # noqa: E402
+from explorer import shipped, state  # noqa: E402
 
-PAGES_DIR = Path(__file__).resolve().parent.parent / "pages"
+PAGES_DIR = shipped("pages")
 
 # (file in pages/, title, icon, one line on what it shows: the nav's tooltip and the home page's list)
 PAGES = [

@@ -6,8 +6,9 @@ Nothing here calls Streamlit. A :class:`BenchJob` owns a ``complexndm bench --bu
 a snapshot under a lock; the Speed page's ``st.fragment(run_every=...)`` draws from
 :meth:`BenchJob.snapshot` and never waits for it.
 
-Results are looked up under ``$COMPLEXNDM_RESULTS_DIR`` (default ``results/`` in the repository)
-and the runs folder (``$COMPLEXNDM_RUNS_DIR``, default ``runs/``).
+Results are looked up in the committed results the explorer ships (``$COMPLEXNDM_RESULTS_DIR``,
+default :func:`explorer.shipped` ``("results")``), which are only read, and in the runs folder
+(:func:`complexndm_core.runs.runs_root`), where a quick benchmark writes.
 """
 from __future__ import annotations
 
@@ -23,19 +24,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from complexndm_core.sweeps import find_results
+from explorer import shipped
 from explorer.jobs import RUNS_ENV, runs_dir  # noqa: F401 (RUNS_ENV: callers set the runs folder through either module)
 
-ROOT = Path(__file__).resolve().parent.parent
+# the folder that holds the complexndm_core package: `python -m complexndm_core.cli` started there
+# imports this copy of the code, installed or not
+CODE_ROOT = Path(__file__).resolve().parent.parent
 RESULTS_ENV = "COMPLEXNDM_RESULTS_DIR"
 QUICK_BUDGET_S = 60.0                    # the Speed page's background benchmark
 _PROGRESS = re.compile(r"^\[(\d+)/(\d+)\]\s*(.*)$")
 
 
 def results_dir() -> Path:
+    """The committed results (read only): ``$COMPLEXNDM_RESULTS_DIR``, else the shipped ``results/``."""
     env = os.environ.get(RESULTS_ENV)
-    return Path(env).expanduser() if env else ROOT / "results"
-
-
+    return Path(env).expanduser() if env else shipped("results")
 
 
 def _read(path: Path) -> dict | None:
@@ -46,14 +49,15 @@ def _read(path: Path) -> dict | None:
     return obj if isinstance(obj, dict) else None
 
 
-def bench_results(root: Path | None = None) -> list[tuple[Path, dict]]:
-    """Every benchmark results object (``kind == "bench"``) in ``results/bench/*.json`` (and one
-    folder below), the most complete first (most cases measured), then the newest."""
-    root = (root or results_dir()) / "bench"
-    if not root.is_dir():
-        return []
+def bench_results(results: Path | None = None, made: Path | None = None) -> list[tuple[Path, dict]]:
+    """Every benchmark results object (``kind == "bench"``): the committed ones in
+    ``<results>/bench/*.json`` and one folder below (``results``: default :func:`results_dir`), and the
+    ``bench.json`` of each folder directly in ``made`` (default the runs folder, where ``complexndm
+    bench`` and the Speed page's quick benchmark write); the most complete first (most cases
+    measured), then the newest."""
+    committed = (results or results_dir()) / "bench"
     found = []
-    for p in list(root.glob("*.json")) + list(root.glob("*/*.json")):
+    for p in [*committed.glob("*.json"), *committed.glob("*/*.json"), *(made or runs_dir()).glob("*/bench.json")]:
         obj = _read(p)
         if obj and obj.get("kind") == "bench" and obj.get("results"):
             found.append((p, obj))
@@ -98,11 +102,11 @@ class BenchSnapshot:
 
 
 def quick_folder(root: Path | None = None) -> Path:
-    """A fresh folder for a quick benchmark, ``results/bench/quick-<time>``, where the Speed page's
-    results picker (:func:`bench_results`) finds it afterwards."""
-    base = (root or results_dir()) / "bench"
+    """A fresh folder for a quick benchmark, ``bench-quick-<time>-<random>`` in ``root`` (default the
+    runs folder), where the Speed page's results picker (:func:`bench_results`) finds it afterwards."""
+    base = root or runs_dir()
     base.mkdir(parents=True, exist_ok=True)
-    return Path(tempfile.mkdtemp(prefix=f"quick-{time.strftime('%Y%m%d-%H%M%S')}-", dir=base))
+    return Path(tempfile.mkdtemp(prefix=f"bench-quick-{time.strftime('%Y%m%d-%H%M%S')}-", dir=base))
 
 
 class BenchJob:
@@ -123,7 +127,7 @@ class BenchJob:
 
     def start(self) -> "BenchJob":
         self._t0 = time.monotonic()
-        self._proc = subprocess.Popen(self.argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        self._proc = subprocess.Popen(self.argv, cwd=CODE_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                       text=True, bufsize=1, env={**os.environ, "PYTHONUNBUFFERED": "1"})
         self._thread.start()
         return self

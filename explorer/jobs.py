@@ -10,7 +10,6 @@ process (the server restarted, or the CLI trained it) is read back by :func:`sna
 from __future__ import annotations
 
 import math
-import os
 import re
 import threading
 import time
@@ -31,8 +30,7 @@ from complexndm_core.experiment import prepare_data
 from complexndm_core.pmsm_bench import DEFAULT_BENCH_HOURS
 from complexndm_core.train import TrainingError, train
 
-ROOT = Path(__file__).resolve().parent.parent
-RUNS_ENV = "COMPLEXNDM_RUNS_DIR"
+RUNS_ENV = runs.RUNS_ENV
 MAX_UPLOAD_MB = 512                        # also server.maxUploadSize in .streamlit/config.toml
 MAX_UPLOAD_BYTES = MAX_UPLOAD_MB << 20
 UPLOAD_NAME = "data.csv"                   # an uploaded CSV is saved in its run folder under this name
@@ -42,9 +40,8 @@ _RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,127}")       # fullmatch: "$"
 
 
 def runs_dir() -> Path:
-    """The runs folder: ``$COMPLEXNDM_RUNS_DIR`` or ``runs/`` under the repository root."""
-    env = os.environ.get(RUNS_ENV)
-    return Path(env).expanduser() if env else ROOT / "runs"
+    """The runs folder, the CLI's: :func:`complexndm_core.runs.runs_root`."""
+    return runs.runs_root()
 
 
 def new_run_id() -> str:

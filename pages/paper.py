@@ -11,7 +11,7 @@ st.markdown(
     "Table II, a grid of rings trained over seeds, and the smoothness term on Fig. 9, Q = 0 against Q = 0.1 over "
     "6 seeds. `complexndm sweep table2` (5 seeds) and `complexndm sweep smooth-q` (16 seeds, each trained with "
     "both Q from the same initialisation and batches) rerun both on the built-in bench (or a CSV), many models at "
-    "once; the newest results under `results/sweeps/` or `runs/` are shown here. The bench is not the paper's data "
+    "once; the newest results, the committed ones or yours in the runs folder, are shown here. The bench is not the paper's data "
     "and the default budget is far smaller than the paper's, so compare orderings, not values. Each ordering the "
     "paper claims is tested over the seeds with a one-sided test at 5 %: it **holds** (p below 0.05), is **not "
     "significant**, or is **reversed** (the opposite one-sided test is significant). The Benjamini-Hochberg "

@@ -55,8 +55,9 @@ if saved:
                    "most four single-model steps. Where the solid line lies below the dashed one, training models "
                    "together (as the Train a grid page does) beats training them one after another.")
 else:
-    st.info("No benchmark results yet: `complexndm bench` writes `results/bench/bench.json`, or start a quick "
-            "benchmark below. The chart shows the paper's A800 points alone.", icon=":material/info:")
+    st.info(f"No benchmark results yet: `complexndm bench` writes its `bench.json` into the runs folder "
+            f"({bench_jobs.runs_dir()}), or start a quick benchmark below. The chart shows the paper's A800 points "
+            "alone.", icon=":material/info:")
     st.plotly_chart(plots.readable_time_axis(plots.speed_figure(None)), key="speed_chart", config=plots.chart_config())
 
 st.caption("Paper (NVIDIA A800, Fig. 10), ms per training batch: " + "; ".join(

@@ -8,6 +8,9 @@ CACHE = Path(__file__).resolve().parent.parent / "test-output" / "jax-cache"
 for name, value in (("JAX_COMPILATION_CACHE_DIR", str(CACHE)), ("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0"),
                     ("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")):
     os.environ.setdefault(name, value)
+# What the tests' CLI and app processes make goes to test-output/, never the user's runs folder
+# (a test of the runs-folder rule sets its own).
+os.environ["COMPLEXNDM_RUNS_DIR"] = str(CACHE.parent / "runs")
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
@@ -36,7 +39,8 @@ from browser import app_server, browser_page, browser_runs, chromium  # noqa: E4
 
 # The slowest files first, so that under ``-n 2 --dist loadfile`` (``make test``) neither worker is
 # left with a long file at the end while the other idles.
-SLOW_FIRST = ("test_browser.py", "test_sharding.py", "test_faults.py", "test_app_speed_paper.py", "test_benchmark.py")
+SLOW_FIRST = ("test_browser.py", "test_sharding.py", "test_faults.py", "test_install.py", "test_app_speed_paper.py",
+              "test_benchmark.py")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -226,9 +226,9 @@ def test_quick_benchmark_results_join_the_picker(tmp_path):
     from explorer import bench_jobs
 
     out = bench_jobs.quick_folder(tmp_path)
-    assert out.parent == tmp_path / "bench" and out.name.startswith("quick-")
+    assert out.parent == tmp_path and out.name.startswith("bench-quick-")
     (out / "bench.json").write_text(json.dumps({"kind": "bench", "results": [{"length": 128}]}))
-    assert [p for p, _ in bench_jobs.bench_results(tmp_path)] == [out / "bench.json"]
+    assert [p for p, _ in bench_jobs.bench_results(tmp_path / "no-results", tmp_path)] == [out / "bench.json"]
 
 
 # --------------------------------------------------------------------------- walk-through fixes
