@@ -18,12 +18,12 @@ import subprocess
 import sys
 import time
 import urllib.request
+import zipfile
 from importlib import metadata
 from pathlib import Path
 
 import pytest
 
-import explorer
 from complexndm_core import runs
 from explorer import bench_jobs, jobs
 
@@ -117,8 +117,6 @@ def installed(tmp_path_factory) -> dict:
 
 
 def test_the_wheel_holds_every_page_and_the_committed_results(installed):
-    import zipfile
-
     names = set(zipfile.ZipFile(installed["wheel"]).namelist())
     assert {f"explorer/app_pages/{p.name}" for p in PAGES.glob("*.py")} <= names
     committed = {f"explorer/{p.relative_to(ROOT)}" for p in (ROOT / "results").rglob("*.json")}
