@@ -1,6 +1,6 @@
 """Deliberate breaks of the code, each of which some test must catch.
 
-Every mutant is a textual patch of one file: a wrong formula (eq. 11's recurrence, eq. 12's loss,
+Every mutant is a textual patch of one file: a wrong formula (eq. 8's recurrence, eq. 9's loss,
 the ring init, a baseline), a guard switched off (the NaN guard), or a rule dropped (the best epoch,
 the eigenvalues' optimizer group, the mode shares' weights, the learning-rate schedule, the mode
 table's lookup, the summary's test windows). For each one the tracked files of the tree are copied
@@ -50,19 +50,19 @@ MUTANTS = (
     Mutant("shares-unweighted", "diagnostics.mode_shares with weights of one instead of |C| * rms|x|",
            "complexndm_core/diagnostics.py", "w = c * size[:, None]", "w = np.ones_like(c)",
            ("tests/test_diagnostics.py", "tests/test_report.py")),
-    Mutant("eq11-serial-rotation", "eq. 11's recurrence rotating by conj(lambda) in the serial scan",
+    Mutant("eq8-serial-rotation", "eq. 8's recurrence rotating by conj(lambda) in the serial scan",
            "complexndm_core/recurrence.py", "lr * xi + li * xr + u_t[1]", "lr * xi - li * xr + u_t[1]",
            ("tests/test_recurrence.py", "tests/test_model.py")),
-    Mutant("eq11-fused-rotation", "eq. 11's recurrence rotating by conj(lambda) in the fused training scan",
+    Mutant("eq8-fused-rotation", "eq. 8's recurrence rotating by conj(lambda) in the fused training scan",
            "complexndm_core/model.py", "di = (lr - 1.0) * xi + li * xr + bi[k]", "di = (lr - 1.0) * xi - li * xr + bi[k]",
            ("tests/test_model.py",)),
-    Mutant("eq12-no-stopgrad", "eq. 12 without the stop-gradient on l_inf / l_smth",
+    Mutant("eq9-no-stopgrad", "eq. 9 without the stop-gradient on l_inf / l_smth",
            "complexndm_core/losses.py", "scale = jax.lax.stop_gradient(l_inf / jnp.maximum(l_smth, jnp.finfo(l_smth.dtype).tiny))",
            "scale = l_inf / jnp.maximum(l_smth, jnp.finfo(l_smth.dtype).tiny)", ("tests/test_model.py",)),
-    Mutant("eq12-q-ignored", "eq. 12 weighting the smoothness term by 1 whatever Q > 0 is",
+    Mutant("eq9-q-ignored", "eq. 9 weighting the smoothness term by 1 whatever Q > 0 is",
            "complexndm_core/losses.py", "jnp.where(q > 0, q * scale, jnp.zeros_like(scale))",
            "jnp.where(q > 0, scale, jnp.zeros_like(scale))", ("tests/test_model.py",)),
-    Mutant("ring-uniform-radius", "the ring init drawing |lambda| uniform instead of |lambda|^2 (eq. 13-14)",
+    Mutant("ring-uniform-radius", "the ring init drawing |lambda| uniform instead of |lambda|^2 (section III-B)",
            "complexndm_core/eigen.py", "r2 = u1 * (r_max ** 2 - r_min ** 2) + r_min ** 2",
            "r2 = (u1 * (r_max - r_min) + r_min) ** 2", ("tests/test_eigen.py", "tests/test_analysis.py")),
     Mutant("nan-guard-off", "the guarded update keeping a step whose loss or parameters are not finite",

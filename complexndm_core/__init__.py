@@ -5,10 +5,10 @@ The modules, in layers; a module imports only from its own layer or those above 
 
 maths
     ``config``      one typed ``Config`` (Table IV's defaults), validated
-    ``eigen``       eigenvalues in the ring (eq. 13-14) and their parameters
+    ``eigen``       eigenvalues in the ring (section III-B, eq. 5) and their parameters
     ``recurrence``  the diagonal linear recurrence: serial, parallel (associative scan), the mode table
-    ``losses``      SmoothL1, the inference and smoothness losses, eq. 12 (``total_loss``)
-    ``model``       eq. 11: the literal complex form and the (re, im) pair forms training runs
+    ``losses``      SmoothL1, the inference and smoothness losses, eq. 9 (``total_loss``)
+    ``model``       eq. 8: the literal complex form and the (re, im) pair forms training runs
     ``metrics``     Table III's metrics in kelvin
 data and run files
     ``pmsm_bench``  the simulated test bench (Kaggle columns)

@@ -342,7 +342,7 @@ def reference_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array
 
 def reference_step(config: Config, optimizer):
     """Jitted ``step(params, opt_state, u_all, y_all, starts) -> (params, opt_state, metrics)`` of the
-    straightforward port: eq. 12 (``losses.total_loss``) on :func:`reference_losses`, its gradient by
+    straightforward port: eq. 9 (``losses.total_loss``) on :func:`reference_losses`, its gradient by
     autodiff, and the trainer's own update (``step.guarded_update``), on one device."""
     P, L, q = config.prediction_length, config.estimation_length, config.smooth_q
 

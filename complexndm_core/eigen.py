@@ -40,6 +40,7 @@ def check_ring(r_min: float, r_max: float, max_phase: float) -> None:
         raise ValueError(f"max_phase must be in (0, 2π] rad, since the phase is stored as a log (got {max_phase!r})")
 
 
+# section III-B (below eq. 8): v = -log(u1 (r_max^2 - r_min^2) + r_min^2) / 2, theta = Phi u2
 def init_eigen_params(key: jax.Array, n_unique: int, r_min: float, r_max: float, max_phase: float,
                       dtype=jnp.float32) -> tuple[jax.Array, jax.Array]:
     """Sample ``n_unique`` eigenvalues uniformly on the ring ``r_min <= |lambda| <= r_max``
@@ -64,20 +65,17 @@ def init_eigen_params(key: jax.Array, n_unique: int, r_min: float, r_max: float,
     return v_log.astype(dtype), theta_log.astype(dtype)
 
 
-def magnitude_phase(v_log: jax.Array, theta_log: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``(nu, theta)``: ``|lambda| = exp(-nu)`` and the phase, each ``(n_unique,)``, guards applied."""
+# section III-B and Theorem 1: lambda = exp(-v + i theta) with v = exp(v_bar), theta = exp(theta_bar)
+def unique_eigenvalues(v_log: jax.Array, theta_log: jax.Array) -> jax.Array:
+    """The ``n_unique`` eigenvalues ``exp(-nu + i theta)``, ``nu = max(exp(v_log), V_MIN)`` (so
+    ``|lambda| < 1``) and ``theta = exp(min(theta_log, THETA_LOG_MAX))``; complex ``(n_unique,)``."""
     nu = jnp.maximum(jnp.exp(v_log), V_MIN)
     theta = jnp.exp(jnp.minimum(theta_log, THETA_LOG_MAX))
-    return nu, theta
-
-
-def unique_eigenvalues(v_log: jax.Array, theta_log: jax.Array) -> jax.Array:
-    """The ``n_unique`` eigenvalues ``exp(-nu + i theta)``, complex ``(n_unique,)``."""
-    nu, theta = magnitude_phase(v_log, theta_log)
     r = jnp.exp(-nu)
     return jax.lax.complex(r * jnp.cos(theta), r * jnp.sin(theta))
 
 
+# eq. 5: Lambda = diag(lambda, conj(lambda))
 def eigenvalues(v_log: jax.Array, theta_log: jax.Array) -> jax.Array:
     """All ``2*n_unique`` eigenvalues ordered ``[lambda, conj(lambda)]``, complex ``(2*n_unique,)``."""
     lam = unique_eigenvalues(v_log, theta_log)

@@ -1,11 +1,11 @@
-"""The complexNDM model (paper eq. 11, Fig. 2): MLP encoders with complex output layers,
+"""The complexNDM model (paper eq. 8, Fig. 2): MLP encoders with complex output layers,
 a diagonal complex recurrence and a real read-out.
 
     x_0 = f0([y_{1-P}, ..., y_0])            complex (..., N)
     x_t = lambda * x_{t-1} + fu(u_t)         complex (..., N), t = 1..L
     y_t = Re(C x_t)                          real    (..., 4)
 
-Two forms: :func:`literal_forward` is eq. 11 as the paper writes it, in complex arithmetic, one
+Two forms: :func:`literal_forward` is eq. 8 as the paper writes it, in complex arithmetic, one
 function per line of the equation (the readable reference, which the tests compare against);
 :func:`forward_pairs` and :func:`fused_losses` are what training runs, on (re, im) pairs.
 
@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from complexndm_core.config import Config
 from complexndm_core.eigen import eigenvalues, init_eigen_params
-from complexndm_core.losses import smooth_l1, smooth_l1_of_modulus
+from complexndm_core.losses import smooth_l1, smoothness_sum
 from complexndm_core.recurrence import lam_pairs, resolve_mode, scan_pairs
 
 
@@ -54,6 +54,7 @@ def mlp_features(p: dict, x: jax.Array) -> jax.Array:
     return x
 
 
+# eq. 8 (text below it): the complex output layer w x + b of f_0 and f_u, P^{-1} merged into w, b
 def complex_dense(o: dict, h: jax.Array) -> tuple[jax.Array, jax.Array]:
     """The complex output layer on real features ``(M, n_hidden)``: ``(re, im)``, each ``(M, n_out)``."""
     return h @ o["w_re"] + o["b_re"][None, :], h @ o["w_im"] + o["b_im"][None, :]
@@ -85,6 +86,7 @@ def count_params(params) -> int:
     return int(sum(x.size for x in jax.tree_util.tree_leaves(params)))
 
 
+# eq. 8: y_t = Re(C x_t)
 def readout_pairs(params: dict, xr: jax.Array, xi: jax.Array) -> jax.Array:
     """``Re(C x) = xr Cr - xi Ci``: ``(..., N)`` pairs -> real ``(..., n_targets)``."""
     n = xr.shape[-1]
@@ -92,6 +94,7 @@ def readout_pairs(params: dict, xr: jax.Array, xi: jax.Array) -> jax.Array:
     return y.reshape(xr.shape[:-1] + y.shape[-1:])
 
 
+# eq. 8: x_0 = f_0(y_{1-n..0}), x_t = Lambda x_{t-1} + f_u(u_t), y_t = Re(C x_t)
 def forward_pairs(params: dict, y_past: jax.Array, u: jax.Array, mode: str):
     """The model on (re, im) pairs, time-major inside: what training runs.
 
@@ -118,6 +121,7 @@ def _block(length: int) -> int:
     return next(t for t in (4, 2, 1) if length % t == 0)
 
 
+# eq. 8 and eq. 9's l_inf and l_smth in one scan
 def fused_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:
     """``(l_inf, l_smth)`` of :func:`losses.inference_loss` and :func:`losses.smoothness_loss` in one
     serial scan that also runs ``fu``, the read-out and both losses inside each block of steps.
@@ -147,7 +151,7 @@ def fused_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array) ->
             dr = (lr - 1.0) * xr - li * xi + br[k]
             di = (lr - 1.0) * xi + li * xr + bi[k]
             xr, xi = xr + dr, xi + di
-            s_smth = s_smth + jnp.sum(smooth_l1_of_modulus(dr, di))
+            s_smth = s_smth + smoothness_sum(dr, di)
             outs_r.append(xr)
             outs_i.append(xi)
         y_hat = readout_pairs(params, jnp.concatenate(outs_r), jnp.concatenate(outs_i))
@@ -159,6 +163,7 @@ def fused_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array) ->
     return s_inf / (B * L), s_smth / (B * L * n)
 
 
+# eq. 8
 def apply_model(params: dict, y_past: jax.Array, u: jax.Array, config: Config, mode: str | None = None):
     """Run a complexNDM.
 
@@ -175,9 +180,10 @@ def apply_model(params: dict, y_past: jax.Array, u: jax.Array, config: Config, m
     return y, jnp.concatenate([x0, xs], axis=-2)
 
 
-# --------------------------------------------------------------------------- eq. 11 as written
+# --------------------------------------------------------------------------- eq. 8 as written
 
 # f(x) = W_out swish(W_k ... swish(W_1 x + b_1) ... + b_k) + b_out,  W_out, b_out complex
+# eq. 8: f_0 and f_u, complex-valued
 def complex_mlp(p: dict, x: jax.Array) -> jax.Array:
     """An encoder MLP (``f0`` or ``fu``) on an array of any rank: real ``(..., n_in)`` -> complex
     ``(..., n_out)``, its output layer one complex matrix ``W_re + i W_im``."""
@@ -194,12 +200,14 @@ def _row(v: jax.Array, ndim: int) -> jax.Array:
 
 
 # y_t = Re(C x_t)
+# eq. 8: y_t = Re(C x_t)
 def readout(params: dict, x: jax.Array) -> jax.Array:
     """Complex states ``(..., N)`` -> real estimates ``(..., n_targets)``."""
     return jnp.real(x @ jax.lax.complex(params["C"]["w_re"], params["C"]["w_im"]))
 
 
 # x_0 = f0(y_{1-P}, ..., y_0);  x_t = lambda x_{t-1} + fu(u_t), t = 1..L
+# eq. 8: x_0 = f_0(y_{1-n..0}), x_t = Lambda x_{t-1} + f_u(u_t)
 def literal_states(params: dict, y_past: jax.Array, u: jax.Array) -> jax.Array:
     """Every hidden state ``x_0..x_L``, complex ``(..., L+1, N)``, by a loop over time.
 
@@ -218,8 +226,9 @@ def literal_states(params: dict, y_past: jax.Array, u: jax.Array) -> jax.Array:
     return jnp.concatenate([x0[..., None, :], jnp.moveaxis(xs, 0, -2)], axis=-2)
 
 
+# eq. 8
 def literal_forward(params: dict, y_past: jax.Array, u: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Eq. 11 as written: ``(y (..., L, n_targets), states (..., L+1, N))``, what :func:`apply_model`
+    """Eq. 8 as written: ``(y (..., L, n_targets), states (..., L+1, N))``, what :func:`apply_model`
     returns in every mode, to float rounding."""
     states = literal_states(params, y_past, u)
     return readout(params, states[..., 1:, :]), states

@@ -1,4 +1,5 @@
-"""The diagonal linear recurrence ``x_t = lambda * x_{t-1} + u_t`` (paper eqs. 4 and 10).
+"""The diagonal linear recurrence ``x_t = lambda * x_{t-1} + u_t`` (paper eq. 8; the
+parallel scan computes its unrolled form, eqs. 4 and 7).
 
 Every mode returns all hidden states ``x_0..x_L`` and agrees with the others to float tolerance:
 
@@ -55,6 +56,7 @@ def resolve_mode(mode: str, length: int | None = None, platform: str | None = No
     return "fused" if platform == "cpu" else "parallel"
 
 
+# eq. 4 and eq. 7: composing two steps of the unrolled recurrence
 def binary_operator_diag(left, right):
     """Compose two affine maps ``x -> a x + b`` of a diagonal recurrence, first ``left`` then
     ``right``, on (re, im) pairs: ``(a_r a_l, a_r b_l + b_r)``."""
@@ -87,6 +89,7 @@ def _run(mode, *args, reverse=False):
     return (_parallel if mode == "parallel" else _serial)(*args, reverse=reverse)
 
 
+# eq. 8: x_t = Lambda x_{t-1} + f_u(u_t), Lambda diagonal
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
 def scan_pairs(mode: str, lr, li, ur, ui, x0r, x0i):
     """States ``x_1..x_L`` of the recurrence on (re, im) pairs, time-major.
@@ -130,6 +133,7 @@ def lam_pairs(lam: jax.Array, batch_ndim: int) -> tuple[jax.Array, jax.Array]:
     return jnp.real(lam).reshape(shape), jnp.imag(lam).reshape(shape)
 
 
+# eq. 8: x_t = Lambda x_{t-1} + f_u(u_t); parallel mode: its unrolled form, eq. 4 and eq. 7
 def linear_recurrence(lam: jax.Array, u: jax.Array, x0: jax.Array, mode: str = "parallel") -> jax.Array:
     """All states of ``x_t = lam * x_{t-1} + u_t``, t = 1..L.
 

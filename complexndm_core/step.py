@@ -1,7 +1,7 @@
 """The training step (paper section IV-C): objective, optimizer, and every step builder.
 
 * :func:`loss_parts`: ``(l_inf, l_smth)`` of one batch in a recurrence mode (the loss by mode);
-* :func:`objective`: paper eq. 12 on them (``losses.total_loss``), ``Q`` a Python float or a traced
+* :func:`objective`: paper eq. 9 on them (``losses.total_loss``), ``Q`` a Python float or a traced
   scalar, so one compilation of the K-model step serves every ``Q``;
 * :func:`make_schedule`, :func:`make_optimizer`, :func:`epoch_plan`: AdamW with warm-up and cosine
   decay over full batches;
@@ -54,7 +54,7 @@ def loss_parts(params, y_past, u, y, mode: str) -> tuple[jax.Array, jax.Array]:
 
 
 def objective(params, y_past, u, y, q, mode: str):
-    """The training loss of one batch, ``l_inf + Q stopgrad(l_inf / l_smth) l_smth`` (paper eq. 12),
+    """The training loss of one batch, ``l_inf + Q stopgrad(l_inf / l_smth) l_smth`` (paper eq. 9),
     and its parts ``{"l_inf", "l_smth"}``; ``q`` is a Python float or a traced scalar."""
     l_inf, l_smth = loss_parts(params, y_past, u, y, mode)
     return total_loss(l_inf, l_smth, q), {"l_inf": l_inf, "l_smth": l_smth}
@@ -62,7 +62,7 @@ def objective(params, y_past, u, y, q, mode: str):
 
 def _split_value_and_grad(params, y_past, u, y, q, mode: str):
     """:func:`objective` and its gradient for one model whose batch is split over the mesh axis
-    ``"data"`` (inside ``shard_map``): the loss parts are averaged over the devices before eq. 12
+    ``"data"`` (inside ``shard_map``): the loss parts are averaged over the devices before eq. 9
     combines them, the gradient after, so the result is the whole batch's."""
     (li, ls), vjp = jax.vjp(lambda p: loss_parts(p, y_past, u, y, mode), params)
     l_inf, l_smth = jax.lax.pmean((li, ls), AXIS)
@@ -132,7 +132,7 @@ def guarded_update(optimizer: optax.GradientTransformation, params, opt_state, g
 
 def _model_step(optimizer, mode: str, split: bool):
     """``one(params, opt_state, y_past, u, y, q, active) -> (params, opt_state, metrics, ok)`` of one
-    model on gathered windows: eq. 12's value and gradient, then :func:`guarded_update`. ``metrics``:
+    model on gathered windows: eq. 9's value and gradient, then :func:`guarded_update`. ``metrics``:
     ``loss, l_inf, l_smth, grad_norm, finite``. ``split``: the batch is split over ``"data"``."""
     def one(params, opt_state, y_past, u, y, q, active):
         (loss, aux), grads = _value_and_grad(params, y_past, u, y, q, mode, split)

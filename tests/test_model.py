@@ -182,7 +182,7 @@ def test_fused_losses_equal_the_literal_models(x64):
 
 
 @pytest.mark.parametrize("q", [0.0, 0.3])
-def test_eq12_with_a_traced_q_is_the_python_q_loss_and_gradient(x64, q):
+def test_eq9_with_a_traced_q_is_the_python_q_loss_and_gradient(x64, q):
     l_inf, l_smth = jnp.float64(0.7), jnp.float64(0.2)
     for f in (lambda a, b: total_loss(a, b, q), lambda a, b: total_loss(a, b, jnp.float64(q))):
         assert float(jax.jit(f)(l_inf, l_smth)) == pytest.approx(0.7 + q * 0.7)

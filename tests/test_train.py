@@ -268,7 +268,7 @@ def test_learning_rate_is_the_warmup_cosine_formula(fast_run):
 
 def test_summary_rmse_is_the_saved_best_parameters_on_the_test_windows(fast_run, dataset, x64):
     """summary.json's test RMSE, MSE and l_inf recomputed another way: best.npz through the literal
-    complex eq. 11 (``model.literal_forward``) in float64, on test windows cut out here with NumPy."""
+    complex eq. 8 (``model.literal_forward``) in float64, on test windows cut out here with NumPy."""
     from complexndm_core.model import literal_forward
 
     out, _, _ = fast_run

@@ -1,5 +1,5 @@
 """Rings page: the ring prior's sampled eigenvalues on the plane and the densities of |lambda|^2 and
-the phase against their uniform targets (eq. 13-14)."""
+the phase against their uniform targets (paper section III-B)."""
 from __future__ import annotations
 
 import math
