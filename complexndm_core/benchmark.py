@@ -25,7 +25,7 @@ is measured in the same run; each case reports its achieved FLOP/s as a fraction
 
 Ratios are timed alternately (:func:`time_alternately`: one step of each per round), so that a
 change in the machine's load falls on both: the step against a straightforward port of the model
-(:func:`reference_losses`, :func:`bench_reference`; the issue's baseline), K models in one step
+(:func:`reference_losses`, :func:`bench_reference`; the speed-up's baseline), K models in one step
 against one model (:func:`bench_multi`), and the step at ``2L`` against the step at ``L``
 (:func:`bench_doubling`).
 
@@ -322,8 +322,8 @@ def bench_case(case: Case, *, key: jax.Array, matmul: dict | None = None, forwar
 # --------------------------------------------------------------------------- the reference port
 
 def reference_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``(l_inf, l_smth)`` as a straightforward port of the paper's model computes them: the issue's
-    baseline for the step-time target, on the same parameters.
+    """``(l_inf, l_smth)`` as a straightforward port of the paper's model computes them: the
+    baseline of the step-time target, on the same parameters.
 
     Complex arrays throughout, the model's literal MLPs and read-out (``model.complex_mlp``,
     ``model.readout``) on 3-D ``(B, L, F)`` arrays, lambda tiled to ``(B, L, N)`` and
@@ -644,7 +644,7 @@ def step_table(results: dict) -> dict[int, dict[str, float]]:
 
 
 def targets_report(results: dict) -> dict:
-    """The issue's benchmark targets, measured (``None`` where the run lacks the case):
+    """The benchmark's targets, measured (``None`` where the run lacks the case):
 
     * ``step_ms_L128``: the best mode's step at L = 128 (goal <= 100 ms on the CPU);
     * ``compile_s_max``: the slowest compile (goal < 20 s);

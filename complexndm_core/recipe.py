@@ -1,10 +1,7 @@
 """Training recipes: which batch size, epochs and learning rate a run gets for what its user set.
 
-``Config()`` is the paper's recipe (Table IV: batch 1024, 300 epochs, peak lr 2e-4). Its learning
-rate is sized for the paper's ~58,000 steps (200k windows of 185 h, 300 epochs). On a data set the
-size of the 20 h bench (~9,600 training windows at L = 128) batch 1024 makes 9 steps an epoch, and
-a short run learns nothing: the README's old example (3 epochs, 27 steps) ended at 77.9 K test RMSE
-against 6.15 K for persistence. What a run needs is *steps*, not epochs.
+``Config()`` is the paper's recipe (Table IV: batch 1024, 300 epochs, peak lr 2e-4), sized for its
+~58,000 steps (200k windows of 185 h, 300 epochs): the ``paper`` recipe keeps it.
 
 The ``learn`` recipe (the CLI's and the app's default) fills in every optimisation field the user
 did not set:
@@ -26,67 +23,14 @@ did not set:
 Everything the user set is kept as given (a run with both epochs and batch set can still be
 short: :func:`plan` then says so in its ``warning``).
 
-Measured with ``benchmarks/learn_grid.py`` (2 shared CPU cores, L = 128, test profiles 65 and 72),
-3 epochs. Bench: 20 h, seed 0, persistence 6.15 K, linear baseline 2.43 K. Other motor:
-``learn_grid.OTHER_MOTOR``'s parameters (other capacities, conductances, losses, 3x the sensor
-noise), bench seed 1, persistence 5.39 K.
-
-=====  ======  =====  =======  =============  ==========  ====================
-bench  batch   steps  peak lr  scale_fu_init  test RMSE   against persistence
-=====  ======  =====  =======  =============  ==========  ====================
-bench  1024    27     2e-4     off            77.9 K      12.7x (the paper's)
-bench  64      450    3e-3     on             6.53 K      1.06x
-bench  64      450    1e-2     on             6.13 K      1.00x
-bench  64      450    3e-2     on             5.43 K      0.88x
-bench  64      450    1e-1     on             8.17 K      1.33x
-bench  16      1,803  3e-3     on             3.97 K      0.65x
-bench  16      1,803  1e-2     on             1.30 K      0.21x
-bench  16      1,803  3e-2     on             1.03 K      0.17x
-other  16      2,151  1e-2     on             1.13 K      0.21x
-other  16      2,151  1e-2     off            3.65 K      0.68x
-=====  ======  =====  =======  =============  ==========  ====================
-
-* At a fixed number of epochs the step count decides, not the rate: no rate makes 450 steps learn,
-  and 1,800 steps of batch 16 do. A batch-16 step costs about as much as a batch-64 one on a CPU
-  (~20-25 ms alone at L = 128), so the smaller batch buys steps almost for free.
-* ``LR_16`` = 1e-2 is a factor 3 below the best rate measured at batch 16 (3e-2, 0.17x), for
-  margin: the rate that was best at 450 steps of batch 64 (3e-2) got worse at 1e-1.
-* The scaled start of fu (``scale_fu_init``) is worth 0.21x against 0.68x on the other motor.
-
-**Why the eigenvalues need their own rate and a short first epoch.** A model that has not yet
-learned to carry the start temperature through a slow, barely rotating state settles on an estimate
-from the inputs alone, about 1.2x persistence (8 K validation RMSE on the bench), and stays there:
-at ``L = 128`` the states that could carry it either forget it (``|lambda| <= 0.5``: ``0.5^128``) or
-turn through several radians over the window (a phase of 0.054 rad is 6.9 rad), so their gradient
-is noise and Adam moves their log-parameters by far less than the ~2.4 (``theta``: 0.05 -> 0.005)
-that would help. On short windows the start temperature is most of the answer, and a phase or a
-magnitude that keeps it has a gradient of one sign. Measured on the bench (Table II's cells at the
-sweeps' budget before this rule: 4 epochs, batch 16, peak lr 1e-2, scaled fu start; persistence
-6.15 K):
-
-========================================================  ======  ===================  ==========
-variant                                                   models  beat persistence     test RMSE
-========================================================  ======  ===================  ==========
-as before (eigenvalue rate 1x, no short epoch)            8       2 of 8               3.6-7.3 K
-eigenvalue rate 10x                                       8       6 of 8 (not r<=0.5)  1.1-7.3 K
-eigenvalue rate 30x, the r_max = 0.5 cells                4       0 of 4               7.2-7.3 K
-rate 10x + 1 short epoch in one shared schedule           12      6 of 12              1.2-7.2 K
-rate 10x + 1 short epoch with its own schedule            12      12 of 12             0.70-2.18 K
-5 epochs, rate 10x, 1 short epoch (pi row, two cells)     10      9 of 10              0.62-7.51 K
-5 epochs, rate 10x, 2 short epochs (this rule), the same  10      10 of 10             0.70-1.23 K
-========================================================  ======  ===================  ==========
-
-The first five rows: seeds 0 and 1 of the cells [0, 0.5] at 0.1 pi and pi, [0, 1] at 0.5 pi and
-[0.9, 1] at 0.1 pi, 0.5 pi and pi (the first two rows lack [0, 0.5] at pi and [0.9, 1] at 0.1 pi;
-the third has the two [0, 0.5] cells). The last two: seeds 0-4 of [0, 0.5] and [0, 1] at pi, the
-hardest cells. All of Table II at this rule (5 seeds, ``complexndm sweep table2``): 60 of 60 beat
-persistence, 0.70-1.43 K a cell.
-
-With one shared schedule the short epoch ends at the peak rate and the first whole-window steps
-throw the eigenvalues inward (validation 16-38 K after the short epoch); a fresh warm-up lets them
-adapt. The eigenvalues then leave their initial ring: in the 22 models of the last two rows and the
-fifth, the largest ``|lambda|`` ended at 0.98-0.99 and the smallest phase at 0.002-0.011 rad,
-whatever the ring (``sweeps`` says what this does to Table II).
+Why: a run learns from its *steps*, not its epochs. On the 20 h bench (~9,600 training windows at
+L = 128) batch 1024 makes 9 steps an epoch and a short run learns nothing, while 1,800 steps of
+batch 16 cost about as much on a CPU as 450 of batch 64 and do learn. The
+eigenvalues need their own rate and short first epochs because a model that has not learned to
+carry the start temperature through a slow, barely rotating state settles at about 1.2x
+persistence: over a whole window the gradient of the states that could carry it is noise, while on
+short windows it has one sign. ``docs/recipe.md`` holds the measurements behind each number, with
+the commands that reproduce them.
 """
 from __future__ import annotations
 
@@ -99,11 +43,11 @@ from complexndm_core.train import Callback
 
 RECIPES = ("learn", "paper")
 LEARN_EPOCHS = 5          # epochs of a learn-recipe run when the user sets none
-MIN_STEPS = 1_800         # steps a run needs to learn on the bench (measured, see the module docstring)
+MIN_STEPS = 1_800         # steps a run needs to learn on the bench (docs/recipe.md)
 MIN_BATCH, MAX_BATCH = 16, 1024
-LR_16 = 1e-2              # peak learning rate at batch 16 (a factor 3 below the best measured, see above)
+LR_16 = 1e-2              # peak learning rate at batch 16 (a factor 3 below the best measured, docs/recipe.md)
 MAX_LR = 3e-2             # above it the loss jumps (1e-1 at batch 64: 1.33x persistence)
-EIGEN_LR_SCALE = 10.0     # the eigenvalues' learning-rate factor (see the module docstring)
+EIGEN_LR_SCALE = 10.0     # the eigenvalues' learning-rate factor (docs/recipe.md)
 SHORT_LENGTH = 8          # estimation length of the short epochs' windows
 MAX_SHORT_EPOCHS = 2      # short epochs of a long run (at most half of its epochs)
 RECIPE_FIELDS = ("epochs", "batch_size", "peak_lr", "scale_fu_init", "eigen_lr_scale", "short_epochs")
