@@ -111,6 +111,7 @@ def viewer_binary() -> Path:
 
 
 def stop_process(proc: subprocess.Popen) -> None:
+    """End a child process that still runs: SIGTERM, then SIGKILL when it has not ended within 2 s."""
     if proc.poll() is None:
         proc.terminate()
         try:
