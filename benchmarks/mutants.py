@@ -42,7 +42,7 @@ class Mutant:
 
 MUTANTS = (
     Mutant("best-is-every-epoch", "train._fit takes every epoch as the best (better = True)",
-           "complexndm_core/train.py", "better = (vals < best_val) & ok_np", "better = ok_np.copy()",
+           "complexndm_core/train.py", "better = (vals < prog.best_val) & prog.ok", "better = prog.ok.copy()",
            ("tests/test_train.py", "tests/test_step.py")),
     Mutant("no-eigen-group", "step.make_optimizer without the eigenvalues' group (rate x scale, no decay)",
            "complexndm_core/step.py", "    if config.eigen_lr_scale == 1.0:\n        return main",

@@ -169,143 +169,212 @@ def _snapshot(params, step: int, epoch: int) -> dict:
             "v_log": np.asarray(params["v_log"]).tolist(), "theta_log": np.asarray(params["theta_log"]).tolist()}
 
 
-def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, keys, desc: str, batching: str,
-         on_epoch_params=None, on_init=None, on_error=None) -> _Fitted:
-    """Train stacked models until the last epoch, a stop request, or every model has failed.
+@dataclass
+class _Plan:
+    """What a fit will run, decided before anything is built: the shared config, the resolved mode,
+    the batch and step counts, and where the K models go."""
+    configs: list
+    config: Config                     # the fields every model shares (check_compatible)
+    order: str
+    mode: str                          # the recurrence mode, auto resolved
+    keys: list                         # one PRNG key per model
+    batch: int
+    steps_per_epoch: int
+    total_steps: int
+    short_steps: int                   # steps of the short first epochs (0: none)
+    mesh: object
+    split: str | None
 
-    ``on_init(params (K, ...), info)`` is called before compiling; ``on_epoch_params(params, best,
-    better (K,) bool)`` after each epoch's validation, with numpy stacked parameters;
-    ``on_error(params, step, error)`` with the last good parameters when an exception ends the loop."""
+
+def _plan(configs, dataset: Dataset, order: str, keys) -> _Plan:
     configs = list(configs)
     config = check_compatible(configs)
     if order not in ORDERS:
         raise ValueError(f"order must be one of {', '.join(ORDERS)} (got {order!r})")
-    k_models = len(configs)
-    mode = resolve_mode(config.mode, config.estimation_length)
     keys = [jax.random.key(c.seed) for c in configs] if keys is None else list(keys)
-    callbacks = list(callbacks)
+    batch, steps_per_epoch, total_steps = epoch_plan(len(dataset.train.starts), config.batch_size, config.epochs)
+    mesh, split = multi_mesh(len(configs), batch)
+    return _Plan(configs=configs, config=config, order=order, mode=resolve_mode(config.mode, config.estimation_length),
+                 keys=keys, batch=batch, steps_per_epoch=steps_per_epoch, total_steps=total_steps,
+                 short_steps=config.short_epochs * steps_per_epoch, mesh=mesh, split=split)
+
+
+@dataclass
+class _Compiled:
+    """The compiled steps of a plan and their learning-rate schedules."""
+    step_fn: object                    # whole windows
+    schedule: object
+    short_fn: object                   # the short first epochs' windows (step_fn when there are none)
+    short_schedule: object
+    compile_s: float
+
+
+def _compile(plan: _Plan, batching: str, optimizer, schedule, args) -> _Compiled:
+    """Lower and compile the step (and the short epochs' step) for the arguments ``args`` =
+    ``(params, opt_state, u_all, y_all, starts, q, active)`` as placed."""
+    config, mesh, split = plan.config, plan.mesh, plan.split
+    t0 = time.perf_counter()
+    step_fn = make_multi_step(config, optimizer, plan.mode, plan.order, batching, mesh, split).lower(*args).compile()
+    short_fn, short_schedule = step_fn, schedule
+    if plan.short_steps:                 # the same windows' first short_length steps, with their own schedule
+        short = config.replace(estimation_length=config.short_length)
+        short_schedule = make_schedule(config, plan.short_steps)
+        short_fn = make_multi_step(short, make_optimizer(config, plan.short_steps),
+                                   resolve_mode(config.mode, short.estimation_length), plan.order, batching, mesh,
+                                   split).lower(*args).compile()
+    return _Compiled(step_fn, schedule, short_fn, short_schedule, time.perf_counter() - t0)
+
+
+@dataclass
+class _Progress:
+    """The loop's bookkeeping of the K models (numpy), updated by :func:`_record_step` and
+    :func:`_validate`."""
+    best: dict                         # (K, ...) parameters with each model's best validation RMSE
+    best_val: np.ndarray               # (K,) best validation RMSE, inf where none
+    histories: list                    # per model: [{"epoch", "step", "val_rmse_K"}]
+    losses: list                       # per model: total loss of every good step
+    failed: list                       # per model: the first step that was not finite, or None
+    failed_loss: list                  # per model: that step's loss
+    ok: np.ndarray                     # (K,) whether each model's last step was good
+    step: int = 0
+
+
+def _record_step(prog: _Progress, m: dict, ok: np.ndarray) -> None:
+    """Count one step of every model: its loss when good, its first failure when not."""
+    prog.ok = ok
+    prog.step += 1
+    for k in range(len(ok)):
+        if prog.failed[k] is None:
+            if ok[k]:
+                prog.losses[k].append(float(m["loss"][k]))
+            else:
+                prog.failed[k], prog.failed_loss[k] = prog.step, float(m["loss"][k])
+
+
+def _validate(prog: _Progress, params, dataset: Dataset, plan: _Plan, predict, epoch: int):
+    """Validation RMSE of every model after an epoch; a model's best parameters move to this
+    epoch's where its RMSE is lower than its best so far. Returns ``(vals (K,), last, better (K,))``."""
+    val = evaluate_many(params, dataset.val, plan.config, plan.mode, predict=predict)
+    vals = np.array([v["test_rmse_K"] for v in val])
+    better = (vals < prog.best_val) & prog.ok
+    last = jax.tree_util.tree_map(np.array, params)
+    if better.any():
+        prog.best = jax.tree_util.tree_map(lambda b, p: np.where(_expand(better, b), p, b), prog.best, last)
+        prog.best_val = np.where(better, vals, prog.best_val)
+    for k in range(len(vals)):
+        if prog.failed[k] is None:
+            prog.histories[k].append({"epoch": epoch, "step": prog.step, "val_rmse_K": float(vals[k])})
+    return vals, last, better
+
+
+def _info(plan: _Plan, batching: str, params) -> dict:
+    """What the callbacks and the run folder are told about a fit before it compiles."""
+    k_models = len(plan.configs)
+    return {"models": k_models, "total_steps": plan.total_steps, "steps_per_epoch": plan.steps_per_epoch,
+            "batch_size": plan.batch, "mode": plan.mode, "order": plan.order,
+            "batching": step_batching(batching, plan.batch, plan.mesh, plan.split),
+            "devices": mesh_devices(plan.mesh), "split": plan.split, "device": device_info(),
+            "n_params": count_params(params) // k_models}
+
+
+def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, keys, desc: str, batching: str,
+         on_epoch_params=None, on_init=None, on_error=None) -> _Fitted:
+    """Train stacked models until the last epoch, a stop request, or every model has failed: plan,
+    compile, then each epoch's steps and its validation.
+
+    ``on_init(params (K, ...), info)`` is called before compiling; ``on_epoch_params(params, best,
+    better (K,) bool)`` after each epoch's validation, with numpy stacked parameters;
+    ``on_error(params, step, error)`` with the last good parameters when an exception ends the loop."""
+    plan = _plan(configs, dataset, order, keys)
+    config, k_models, callbacks = plan.config, len(plan.configs), list(callbacks)
 
     def emit(name, *args):
         for cb in callbacks:
             getattr(cb, name)(*args)
 
     train_split = dataset.train
-    n_train = len(train_split.starts)
-    batch, steps_per_epoch, total_steps = epoch_plan(n_train, config.batch_size, config.epochs)
-    mesh, split = multi_mesh(k_models, batch)
-    put = lambda tree: place(tree, mesh, split)
-    params = init_many(keys, configs)
-    short_steps = config.short_epochs * steps_per_epoch
-    schedule = make_schedule(config, total_steps - short_steps)
-    optimizer = make_optimizer(config, total_steps - short_steps)
+    put = lambda tree: place(tree, plan.mesh, plan.split)
+    params = init_many(plan.keys, plan.configs)
+    schedule = make_schedule(config, plan.total_steps - plan.short_steps)
+    optimizer = make_optimizer(config, plan.total_steps - plan.short_steps)
     opt_state = jax.vmap(optimizer.init)(params)
-    info = {"models": k_models, "total_steps": total_steps, "steps_per_epoch": steps_per_epoch,
-            "batch_size": batch, "mode": mode, "order": order, "batching": step_batching(batching, batch, mesh, split),
-            "devices": mesh_devices(mesh), "split": split, "device": device_info(),
-            "n_params": count_params(params) // k_models}
+    info = _info(plan, batching, params)
     if on_init is not None:
         on_init(params, info)
     params, opt_state = put(params), put(opt_state)
-    q, active = put(smooth_qs(configs)), put(jnp.ones((k_models,), bool))
+    q, active = put(smooth_qs(plan.configs)), put(jnp.ones((k_models,), bool))
     u_all, y_all = jnp.asarray(train_split.u_all), jnp.asarray(train_split.y_all)
-    rngs = [np.random.default_rng(c.seed) for c in configs][:1 if order == "shared" else k_models]
-    predict = make_predict(config, mode, stacked=True)
+    rngs = [np.random.default_rng(c.seed) for c in plan.configs][:1 if order == "shared" else k_models]
+    predict = make_predict(config, plan.mode, stacked=True)
 
     emit("on_phase", "compiling", info)
-    t0 = time.perf_counter()
-    first = np.zeros((batch,) if order == "shared" else (k_models, batch), np.int32)   # the starts' shape
-    first = place_starts(jnp.asarray(first), mesh, split)
-    step_fn = make_multi_step(config, optimizer, mode, order, batching, mesh, split).lower(
-        params, opt_state, u_all, y_all, first, q, active).compile()
-    short_fn, short_schedule = step_fn, schedule
-    if short_steps:                     # the same windows' first short_length steps, with their own schedule
-        short = config.replace(estimation_length=config.short_length)
-        short_schedule = make_schedule(config, short_steps)
-        short_fn = make_multi_step(short, make_optimizer(config, short_steps),
-                                   resolve_mode(config.mode, short.estimation_length), order, batching, mesh,
-                                   split).lower(params, opt_state, u_all, y_all, first, q, active).compile()
-    info["compile_s"] = time.perf_counter() - t0
+    first = np.zeros((plan.batch,) if order == "shared" else (k_models, plan.batch), np.int32)   # the starts' shape
+    first = place_starts(jnp.asarray(first), plan.mesh, plan.split)
+    built = _compile(plan, batching, optimizer, schedule, (params, opt_state, u_all, y_all, first, q, active))
+    info["compile_s"] = built.compile_s
     emit("on_phase", "training", info)
 
     def snapshot(p, step, epoch):
         emit("on_snapshot", _snapshot(p, step, epoch))
 
     snapshot(params, 0, 0)
-    best = jax.tree_util.tree_map(np.array, params)
-    best_val = np.full(k_models, np.inf)
-    histories, losses = [[] for _ in configs], [[] for _ in configs]
-    failed: list[int | None] = [None] * k_models
-    failed_loss = [math.nan] * k_models
-    step, epoch, stopped = 0, 0, False
-    ok_np = np.ones(k_models, bool)
-    bar = tqdm(total=total_steps, disable=not progress, desc=desc, unit="step", dynamic_ncols=True)
+    prog = _Progress(best=jax.tree_util.tree_map(np.array, params), best_val=np.full(k_models, np.inf),
+                     histories=[[] for _ in plan.configs], losses=[[] for _ in plan.configs],
+                     failed=[None] * k_models, failed_loss=[math.nan] * k_models, ok=np.ones(k_models, bool))
+    epoch, stopped = 0, False
+    bar = tqdm(total=plan.total_steps, disable=not progress, desc=desc, unit="step", dynamic_ncols=True)
     t_train = time.perf_counter()
     try:
         for epoch in range(1, config.epochs + 1):
-            epoch_starts = _batch_starts(train_split, rngs, batch, steps_per_epoch, order)
-            if short_steps and epoch == config.short_epochs + 1:      # whole windows: a fresh optimizer
+            epoch_starts = _batch_starts(train_split, rngs, plan.batch, plan.steps_per_epoch, order)
+            if plan.short_steps and epoch == config.short_epochs + 1:      # whole windows: a fresh optimizer
                 opt_state = put(jax.vmap(optimizer.init)(params))
-            for i in range(steps_per_epoch):
+            for i in range(plan.steps_per_epoch):
                 if any(cb.should_stop() for cb in callbacks):
                     stopped = True
                     break
-                starts = place_starts(jnp.asarray(epoch_starts[i]), mesh, split)
-                in_short = step < short_steps
-                fn = short_fn if in_short else step_fn
+                starts = place_starts(jnp.asarray(epoch_starts[i]), plan.mesh, plan.split)
+                in_short = prog.step < plan.short_steps
+                fn = built.short_fn if in_short else built.step_fn
                 params, opt_state, m, ok = fn(params, opt_state, u_all, y_all, starts, q, active)
                 m = {k: np.asarray(v) for k, v in m.items()}
-                ok_np = np.asarray(ok)
                 with jax.numpy_dtype_promotion("standard"):
-                    lr = float(short_schedule(step) if in_short else schedule(step - short_steps))
-                step += 1
-                for k in range(k_models):
-                    if failed[k] is None:
-                        if ok_np[k]:
-                            losses[k].append(float(m["loss"][k]))
-                        else:
-                            failed[k], failed_loss[k] = step, float(m["loss"][k])
+                    lr = float(built.short_schedule(prog.step) if in_short
+                               else built.schedule(prog.step - plan.short_steps))
+                _record_step(prog, m, np.asarray(ok))
                 active = ok
-                emit("on_step", {"kind": "step", "step": step, "epoch": epoch,
-                                 **{k: v.tolist() for k, v in m.items()}, "ok": ok_np.tolist(), "lr": lr})
-                if not ok_np.any():
+                emit("on_step", {"kind": "step", "step": prog.step, "epoch": epoch,
+                                 **{k: v.tolist() for k, v in m.items()}, "ok": prog.ok.tolist(), "lr": lr})
+                if not prog.ok.any():
                     break
-                if step % config.snapshot_every == 0:
-                    snapshot(params, step, epoch)
+                if prog.step % config.snapshot_every == 0:
+                    snapshot(params, prog.step, epoch)
                 bar.update(1)
-                live = m["loss"][ok_np]
+                live = m["loss"][prog.ok]
                 bar.set_postfix(epoch=epoch, loss=f"{float(np.mean(live)):.4g}", lr=f"{lr:.2e}",
-                                failed=int((~ok_np).sum()), refresh=False)
-            if stopped or not ok_np.any():
+                                failed=int((~prog.ok).sum()), refresh=False)
+            if stopped or not prog.ok.any():
                 break
-            val = evaluate_many(params, dataset.val, config, mode, predict=predict)
-            vals = np.array([v["test_rmse_K"] for v in val])
-            better = (vals < best_val) & ok_np
-            last = jax.tree_util.tree_map(np.array, params)
-            if better.any():
-                best = jax.tree_util.tree_map(lambda b, p: np.where(_expand(better, b), p, b), best, last)
-                best_val = np.where(better, vals, best_val)
-            for k in range(k_models):
-                if failed[k] is None:
-                    histories[k].append({"epoch": epoch, "step": step, "val_rmse_K": float(vals[k])})
+            vals, last, better = _validate(prog, params, dataset, plan, predict, epoch)
             if on_epoch_params is not None:
-                on_epoch_params(last, best, better)
-            emit("on_epoch", {"kind": "epoch", "epoch": epoch, "step": step, "val_rmse_K": vals.tolist(),
+                on_epoch_params(last, prog.best, better)
+            emit("on_epoch", {"kind": "epoch", "epoch": epoch, "step": prog.step, "val_rmse_K": vals.tolist(),
                               "elapsed_s": time.perf_counter() - t_train})
             bar.set_postfix(epoch=epoch, val_K=f"{float(np.nanmedian(vals)):.3f}", refresh=False)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: end cleanly, keep the last good step
         stopped = True
     except Exception as e:     # anything unexpected: hand the last good step over, then raise
         if on_error is not None:
-            on_error(jax.tree_util.tree_map(np.array, params), step, e)
+            on_error(jax.tree_util.tree_map(np.array, params), prog.step, e)
         raise
     finally:
         bar.close()
     last = jax.tree_util.tree_map(np.array, params)
-    if step % config.snapshot_every:
-        snapshot(last, step, epoch)
-    return _Fitted(params=last, best=best, best_val=best_val, histories=histories, losses=losses, failed=failed,
-                   failed_loss=failed_loss, step=step, epoch=epoch, stopped=stopped, info=info, predict=predict,
-                   train_s=time.perf_counter() - t_train)
+    if prog.step % config.snapshot_every:
+        snapshot(last, prog.step, epoch)
+    return _Fitted(params=last, best=prog.best, best_val=prog.best_val, histories=prog.histories,
+                   losses=prog.losses, failed=prog.failed, failed_loss=prog.failed_loss, step=prog.step, epoch=epoch,
+                   stopped=stopped, info=info, predict=predict, train_s=time.perf_counter() - t_train)
 
 
 def _best_or_last(fit: _Fitted) -> dict:
