@@ -133,24 +133,6 @@ def smooth_qs(configs) -> jax.Array:
 
 # --------------------------------------------------------------------------- the loop
 
-@dataclass
-class _Fitted:
-    """What the loop leaves: stacked numpy parameters (last good, best), per-model records."""
-    params: dict                       # (K, ...) parameters after each model's last good step
-    best: dict                         # (K, ...) parameters with each model's best validation RMSE
-    best_val: np.ndarray               # (K,) best validation RMSE, inf where none
-    histories: list                    # per model: [{"epoch", "step", "val_rmse_K"}]
-    losses: list                       # per model: total loss of every good step
-    failed: list                       # per model: the first step that was not finite, or None
-    failed_loss: list                  # per model: that step's loss
-    step: int
-    epoch: int
-    stopped: bool
-    info: dict                         # mode, devices, compile_s, ...
-    predict: object                    # jitted stacked predict
-    train_s: float
-
-
 def _batch_starts(split: Split, rngs, batch: int, steps_per_epoch: int, order: str):
     """One epoch of window starts: ``(steps, K, B)`` (per model) or ``(steps, B)`` (shared), int32."""
     n = len(split.starts)
@@ -236,7 +218,19 @@ class _Progress:
     failed: list                       # per model: the first step that was not finite, or None
     failed_loss: list                  # per model: that step's loss
     ok: np.ndarray                     # (K,) whether each model's last step was good
-    step: int = 0
+    step: int                          # steps taken
+
+
+@dataclass
+class _Fitted(_Progress):
+    """What the loop leaves: its bookkeeping, and the stacked numpy parameters after each model's
+    last good step."""
+    params: dict                       # (K, ...) parameters after each model's last good step
+    epoch: int
+    stopped: bool
+    info: dict                         # mode, devices, compile_s, ...
+    predict: object                    # jitted stacked predict
+    train_s: float
 
 
 def _record_step(prog: _Progress, m: dict, ok: np.ndarray) -> None:
@@ -320,7 +314,8 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     snapshot(params, 0, 0)
     prog = _Progress(best=jax.tree_util.tree_map(np.array, params), best_val=np.full(k_models, np.inf),
                      histories=[[] for _ in plan.configs], losses=[[] for _ in plan.configs],
-                     failed=[None] * k_models, failed_loss=[math.nan] * k_models, ok=np.ones(k_models, bool))
+                     failed=[None] * k_models, failed_loss=[math.nan] * k_models, ok=np.ones(k_models, bool),
+                     step=0)
     epoch, stopped = 0, False
     bar = tqdm(total=plan.total_steps, disable=not progress, desc=desc, unit="step", dynamic_ncols=True)
     t_train = time.perf_counter()
@@ -372,9 +367,8 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     last = jax.tree_util.tree_map(np.array, params)
     if prog.step % config.snapshot_every:
         snapshot(last, prog.step, epoch)
-    return _Fitted(params=last, best=prog.best, best_val=prog.best_val, histories=prog.histories,
-                   losses=prog.losses, failed=prog.failed, failed_loss=prog.failed_loss, step=prog.step, epoch=epoch,
-                   stopped=stopped, info=info, predict=predict, train_s=time.perf_counter() - t_train)
+    return _Fitted(**vars(prog), params=last, epoch=epoch, stopped=stopped, info=info, predict=predict,
+                   train_s=time.perf_counter() - t_train)
 
 
 def _best_or_last(fit: _Fitted) -> dict:
