@@ -30,6 +30,8 @@ read-outs
     ``rerun_log``   a profile or a training run logged into a Rerun stream; the blueprints
     ``rerun_content`` what a recording shows, from a run folder or a fresh model
     ``rerun_serve`` a recording to a file, to bytes, to a viewer, or served on 127.0.0.1
+    ``surgery``     edits of a trained model (remove, move, scale a mode), the mode ablation curve, an edited run
+    ``anatomy``     where a run errs: RMSE by step in the window, by operating point, the worst windows, verdicts
 experiments
     ``sweeps``      the paper's experiments as many models trained together
     ``claims``      the paper's orderings put to scipy.stats tests over seeds

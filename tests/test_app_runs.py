@@ -26,7 +26,7 @@ from explorer import jobs
 ROOT = Path(__file__).resolve().parent.parent
 APP = str(ROOT / "explorer" / "app.py")
 TIMEOUT = 120
-RUN_PAGES = ("train.py", "eigen.py", "predictions.py", "rerun.py")
+RUN_PAGES = ("train.py", "eigen.py", "predictions.py", "errors.py", "surgery.py", "rerun.py")
 TINY = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
               snapshot_every=2, mode="serial")
 WAIT_S = 150                     # bound on a tiny run started from the page (2 shared cores)
@@ -293,7 +293,7 @@ def test_train_form_has_every_config_field_at_table_iv(empty_runs):
     keys = {w.key for kind in ("number_input", "text_input", "selectbox", "toggle") for w in getattr(at, kind)}
     assert not any(e.label == "Other" for e in at.expander)                 # every field has its section
     for f in dataclasses.fields(Config):
-        assert f"cfg_{f.name}" in keys, f.name
+        assert (f"cfg_{f.name}" in keys) == (f.name != "edits"), f.name        # edits: set by model surgery
     assert at.selectbox(key="train_preset").value == jobs.DEFAULT_PRESET == jobs.LEARN_PRESET
     assert at.number_input(key="cfg_batch_size").value == 16 and at.number_input(key="cfg_epochs").value == 5
     assert any("plan: 3,005 steps = 5 epochs x 601 steps of batch 16" in c.value for c in at.caption), \
