@@ -270,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
 def add_bench_sweep_parsers(sub) -> None:
     """The ``bench`` and ``sweep`` subcommands (complexndm_core.benchmark, complexndm_core.sweeps)."""
     from complexndm_core.benchmark import BENCH_MODES, LENGTHS, MULTI_KS
-    from complexndm_core.sweeps import DEFAULT_CHUNKS, SWEEPS
+    from complexndm_core.sweeps import DEFAULT_CHUNKS, REGIME_HELP, SWEEPS
 
     b = sub.add_parser("bench", help="time the training step of every recurrence mode against estimation length",
                        description="Time one full training step (median after compilation), its compile time, "
@@ -320,6 +320,9 @@ def add_bench_sweep_parsers(sub) -> None:
     budget.add_argument("--paper-budget", action="store_true",
                         help="the paper's budget: 300 epochs, batch 1024, 200k windows, peak lr 2e-4 (for a GPU)")
     budget.add_argument("--tiny", action="store_true", help="a seconds-long smoke run (tiny model, 1 epoch)")
+    w.add_argument("--regime", choices=list(REGIME_HELP), default="learn",
+                   help="what the eigenvalues may do (default: learn): "
+                        + "; ".join(f"{k}: {v}" for k, v in REGIME_HELP.items()))
     chunks = ", ".join(f"{n} for {k}" for k, n in DEFAULT_CHUNKS.items())
     w.add_argument("--chunk", type=int, default=None, help=f"models per step (default: {chunks})")
     w.add_argument("--order", choices=["per_model", "shared"], default="per_model",
@@ -543,30 +546,32 @@ def cmd_bench(args, signals: Signals) -> int:
 
 def cmd_sweep(args, signals: Signals) -> int:
     from complexndm_core import sweeps
-    from complexndm_core.experiment import data_info_for
+    from complexndm_core.experiment import data_info_for, prepare_data
     from complexndm_core.runs import new_run_name, runs_root
 
-    varied = {"table2": ("seed", "r_min", "r_max", "max_phase"), "smooth-q": ("seed", "smooth_q")}[args.sweep]
-    for name in varied:
+    kind = sweeps.sweep_kind(args.sweep)
+    for name in kind.varied:
         if getattr(args, f"cfg_{name}") is not None:
             raise ValueError(f"--{name.replace('_', '-')} is set by the {args.sweep} sweep itself")
     budget = "paper" if args.paper_budget else "tiny" if args.tiny else "default"
     changes = {k[4:]: v for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
-    base = sweeps.budget_config(budget, **changes)
-    seeds = sweeps.seed_list(args.seeds if args.seeds is not None else sweeps.DEFAULT_SEEDS[args.sweep],
-                             args.first_seed)
+    seeds = sweeps.seed_list(args.seeds if args.seeds is not None else kind.seeds, args.first_seed)
     if args.chunk is not None and args.chunk < 1:        # before any output (run_sweep checks it too)
         raise ValueError(f"--chunk must be a positive integer (got {args.chunk})")
-    out = args.out or str(runs_root() / new_run_name(f"sweep-{args.sweep}-"))
+    out = args.out or str(runs_root() / new_run_name(f"sweep-{args.sweep}-{args.regime}-"))
     info = data_info_for(args.data, args.bench_seed, args.bench_hours)
     print(f"loading data: {info['source']}", file=sys.stderr)
+    dataset = prepare_data(sweeps.data_config(budget, **changes), info)
+    plan = sweeps.budget_plan(budget, int(dataset.train.num_windows), args.regime, **changes)
+    base = plan.config
+    print(plan.describe(), file=sys.stderr)
     res = sweeps.run_sweep(args.sweep, base, seeds, info, out=out, chunk=args.chunk, order=args.order,
-                           progress=not args.no_progress, budget=budget,
+                           progress=not args.no_progress, budget=budget, regime=args.regime, dataset=dataset,
                            should_stop=lambda: signals.received is not None)
     signals.check(f"during the sweep; {len(res['models'])} of {res['n_models']} models finished and are "
                   f"kept in {out}")
     print(f"run: {out}")
-    print(f"device: {res['device']['name']}  budget: {budget}  models: {res['n_models']}  "
+    print(f"device: {res['device']['name']}  budget: {budget}  regime: {args.regime}  models: {res['n_models']}  "
           f"epochs: {base.epochs}  batch: {base.batch_size}  L: {base.estimation_length}")
     print(sweeps.format_summary(res))
     return 0

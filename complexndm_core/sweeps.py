@@ -8,25 +8,31 @@
 
 Spread is the sample standard deviation / variance (``ddof = 1``); the paper does not say which it used.
 
-Budgets (:data:`BUDGETS`): ``default`` is the learn recipe's plan for the bench, the CLI's default
-run (:mod:`recipe`): 5 epochs of all ~9,600 training windows at batch 16, peak learning rate 1e-2,
-the scaled start of fu, the eigenvalues at 10x the rate, the first 2 epochs on each window's first
-8 steps (3,005 steps a model). On a 2-core CPU Table II's 60 models (5 seeds, 2 chunks of 30) took
-3.2 min and Fig. 9's 32 (16 seed pairs, 2 chunks of 16) 2.8 min, and every model beat persistence.
-The budget before it (4 epochs, eigenvalue rate 1x, no short epochs) left 37 of Table II's 60
-models on the plateau of an estimate that ignores the initial state (about 1.2x persistence):
-every ``r_max = 0.5`` model and most at a phase bound of 0.5 pi or pi (``recipe`` says why, with
-the measurements). Under the default the eigenvalues leave their initial ring, so the ring decides
-far less than in the paper's Table II: the paper's chosen cell is still the best, but most of
-its orderings are no longer significant. ``complexndm sweep table2 --eigen-lr-scale 1
---short-epochs 0`` shows the ring's effect with eigenvalues that stay near their start (and
-models that do not all converge). :func:`convergence` names every model that does not beat
-persistence, and its loss curve is kept.
-``paper`` is the paper's (300 epochs, batch 1024, 200k windows, peak lr 2e-4), for a GPU; ``tiny``
-is for tests. Every other setting is the paper's ``Config()``; the recurrence mode is ``auto``.
+Budgets (:data:`BUDGETS`) and regimes (:data:`REGIMES`). A budget names a recipe and the fields it
+sets on ``Config()``: ``default`` is the learn recipe's plan (:func:`recipe.plan`) for the data's
+training windows (every window: ``num_samples = 0``; on the 20 h bench 5 epochs at batch 16, peak
+lr 1e-2, the scaled start of fu, the first 2 epochs on each window's first 8 steps, 3,005 steps a
+model); ``paper`` is ``Config()`` itself (Table IV: 300 epochs, batch 1024, 200k windows, peak lr
+2e-4, for a GPU); ``tiny`` is for tests. A regime is one word that says what the eigenvalues may do,
+set as if the user had set it, so the recipe plans the rest around it and the two regimes differ in
+nothing else:
 
-Seeds (:data:`DEFAULT_SEEDS`): 5 for Table II (the smallest one-sided Mann-Whitney p of 5 against 5
-is 1/252) and 16 for Fig. 9, paired: a seed's ``Q = 0`` and ``Q = 0.1`` models have the same
+* ``learn``: the recipe's own choice, the eigenvalues at 10x the rate of the rest. Every model of
+  Table II beats persistence, and the eigenvalues leave their initial ring while they learn: training
+  repairs a poor ring, and the ring decides little.
+* ``prior``: the eigenvalues at the rate of the rest (``eigen_lr_scale = 1``, the paper's single
+  AdamW). They stay near their ring, and the ring is the model's memory: a ring that forgets the start
+  temperature over the window ([0, 0.5]: ``0.5^128``) or turns through radians over it (large phases)
+  fails, as in the paper's Table II. Slower still does not converge better: at 0.001x (eigenvalues
+  nearly frozen) 14 of Table II's 36 models (3 seeds) beat persistence, against 17 of 36 at 1x.
+
+:func:`ring_drift` measures for every model how far its eigenvalues moved from their ring, and
+:func:`drift_claim` decides the paper's "the eigenvalues do not significantly deviate from the bias
+introduced during initialization" in each regime. :func:`convergence` names every model that does
+not beat persistence; its loss curve is kept.
+
+Seeds (:class:`SweepKind`'s ``seeds``): 8 for Table II (the smallest one-sided Mann-Whitney p of 8
+against 8 is 1/12870) and 16 for Fig. 9, paired: a seed's ``Q = 0`` and ``Q = 0.1`` models have the same
 initialisation and batch order (``multi.train_many`` draws both from the model's ``seed``).
 
 A sweep writes its run folder: ``results.json`` (kind, budget, base config, data record, device,
@@ -43,19 +49,26 @@ from pathlib import Path
 
 import numpy as np
 
-from complexndm_core import claims, multi, recipe, runs
-from complexndm_core.baselines import persistence_metrics
+from dataclasses import dataclass
+from typing import Callable
+
+import jax
+from scipy import stats
+
+from complexndm_core import baselines, claims, multi, recipe, runs
+from complexndm_core.analysis import ks_uniform
 from complexndm_core.config import Config
+from complexndm_core.eigen import THETA_LOG_MAX, V_MIN
 from complexndm_core.experiment import prepare_data
+from complexndm_core.model import init_params
 from complexndm_core.sharding import device_info
 from complexndm_core.step import epoch_plan
 from complexndm_core.train import Callback
 
-SWEEPS = ("table2", "smooth-q")
 PHASES_PI = (0.1, 0.5, 1.0)                                   # Table II rows: max phase / pi
 RINGS = ((0.0, 0.5), (0.0, 1.0), (0.5, 1.0), (0.9, 1.0))      # Table II columns: [r_min, r_max]
 QS = (0.0, 0.1)                                               # Fig. 9: smoothness weights compared
-SCHEMA = 1
+SCHEMA = 2
 
 # Paper Table II: test RMSE (K), mean and std over seeds; rows PHASES_PI, columns RINGS.
 PAPER_TABLE2 = {
@@ -65,32 +78,59 @@ PAPER_TABLE2 = {
 }
 # Paper Fig. 9 / section IV-C: test MSE (K^2) over 6 seeds.
 PAPER_FIG9 = {0.1: {"mean": 1.07, "var": 0.0064}, 0.0: {"mean": 1.18, "var": 0.0081}}
-DEFAULT_SEEDS = {"table2": 5, "smooth-q": 16}   # enough seeds to decide a one-sided test at 5 %
 
-# Config overrides of each budget (on top of Config(), the paper's Table IV). "default" is the learn
-# recipe's plan for the bench with no flags set (recipe.plan): 3,005 steps.
+# A budget: the recipe that plans it and the fields it sets on Config(). "paper" is Config() itself.
 BUDGETS = {
-    "default": {"epochs": recipe.LEARN_EPOCHS, "batch_size": recipe.MIN_BATCH, "num_samples": 0,
-                "peak_lr": recipe.learn_lr(recipe.MIN_BATCH), "scale_fu_init": True,
-                "eigen_lr_scale": recipe.EIGEN_LR_SCALE, "short_epochs": recipe.learn_short_epochs(recipe.LEARN_EPOCHS),
-                "short_length": recipe.SHORT_LENGTH},
-    "paper": {"epochs": 300, "batch_size": 1024, "num_samples": 200_000, "peak_lr": 2e-4},
-    "tiny": {"epochs": 1, "batch_size": 16, "num_samples": 48, "estimation_length": 16, "hidden_size": 8,
-             "n_state": 8, "peak_lr": 3e-3, "mode": "serial"},      # serial: compiles fastest at this size
+    "default": ("learn", {"num_samples": 0}),
+    "paper": ("paper", {}),
+    "tiny": ("paper", {"epochs": 1, "batch_size": 16, "num_samples": 48, "estimation_length": 16, "hidden_size": 8,
+                       "n_state": 8, "peak_lr": 3e-3, "mode": "serial"}),   # serial: compiles fastest at this size
 }
-# models per step, per sweep: 30 (2.5 seeds) of Table II, 8 seeds' Q pairs. At batch 16 a step of 24
-# models cost what one of 12 did on 2 cores (88 ms, `complexndm bench --multi 12 24 60`).
-DEFAULT_CHUNKS = {"table2": 30, "smooth-q": 16}
+PRIOR_EIGEN_LR_SCALE = 1.0          # the prior regime's eigenvalue rate: the paper's (one AdamW for all)
+# A regime: the fields it sets, as if the user had set them (the recipe plans the rest around them).
+REGIMES = {"learn": {}, "prior": {"eigen_lr_scale": PRIOR_EIGEN_LR_SCALE}}
+REGIME_HELP = {
+    "learn": f"the learn recipe's plan: the eigenvalues at {recipe.EIGEN_LR_SCALE:g}x the rate of the rest, so that "
+             "training moves them to where the motor's dynamics are",
+    "prior": f"the same plan with the eigenvalues at {PRIOR_EIGEN_LR_SCALE:g}x (the paper's rate), so that they "
+             "stay near their initial ring and the ring decides",
+}
 LOSS_POINTS = 200    # points of each model's stored loss curve
 
 
 # --------------------------------------------------------------------------- configs
 
-def budget_config(budget: str = "default", **changes) -> Config:
-    """``Config()`` with a budget's overrides, then ``changes`` (explicit flags win)."""
+def check_regime(regime: str) -> None:
+    if regime not in REGIMES:
+        raise ValueError(f"regime must be one of {', '.join(REGIMES)} (got {regime!r})")
+
+
+def data_config(budget: str = "default", **changes) -> Config:
+    """The fields of a budget that shape its data (``num_samples``, ``L``, ``P``, ...) on ``Config()``,
+    before any recipe: what :func:`experiment.prepare_data` needs to count the training windows."""
     if budget not in BUDGETS:
         raise ValueError(f"budget must be one of {', '.join(BUDGETS)} (got {budget!r})")
-    return Config().replace(**{**BUDGETS[budget], **changes})
+    return Config().replace(**{**BUDGETS[budget][1], **changes})
+
+
+def budget_plan(budget: str, n_windows: int, regime: str = "learn", **changes) -> recipe.Plan:
+    """The plan (:func:`recipe.plan`) of ``budget`` in ``regime`` for ``n_windows`` training windows:
+    the budget's fields, the regime's and ``changes`` (explicit flags) count as set by the user."""
+    check_regime(regime)
+    config = data_config(budget, **{**REGIMES[regime], **changes})
+    name, fields = BUDGETS[budget]
+    return recipe.plan(config, n_windows, name, user_set={*fields, *REGIMES[regime], *changes})
+
+
+def budget_config(budget: str = "default", n_windows: int | None = None, regime: str = "learn", **changes) -> Config:
+    """The configuration :func:`budget_plan` gives; ``n_windows`` may be left out for a budget of the
+    paper recipe (which keeps every value as given)."""
+    if n_windows is None:
+        if budget in BUDGETS and BUDGETS[budget][0] != "paper":
+            raise ValueError(f"the {budget} budget's plan needs the number of training windows")
+        check_regime(regime)
+        return data_config(budget, **{**REGIMES[regime], **changes})
+    return budget_plan(budget, n_windows, regime, **changes).config
 
 
 def _seeds(seeds) -> list[int]:
@@ -122,14 +162,6 @@ def smooth_q_configs(base: Config, seeds, qs=QS) -> list[tuple[Config, dict]]:
     """One config per seed and ``Q`` (the ring stays the base's, Table IV), labels ``{seed, smooth_q}``."""
     return [(base.replace(seed=seed, smooth_q=float(q)), {"seed": seed, "smooth_q": float(q)})
             for seed in _seeds(seeds) for q in qs]
-
-
-def sweep_configs(name: str, base: Config, seeds) -> list[tuple[Config, dict]]:
-    if name == "table2":
-        return table2_configs(base, seeds)
-    if name == "smooth-q":
-        return smooth_q_configs(base, seeds)
-    raise ValueError(f"sweep must be one of {', '.join(SWEEPS)} (got {name!r})")
 
 
 # --------------------------------------------------------------------------- statistics
@@ -370,28 +402,242 @@ def failed_by_cell(failed: list[dict]) -> list[dict]:
              "ratio": (min(c["ratios"]), max(c["ratios"])) if c["ratios"] else None} for c in cells.values()]
 
 
+# --------------------------------------------------------------------------- drift from the ring
+
+DRIFT_TOL = 1e-5     # slack of the wedge's bounds: a float32 start on a bound reads a few 1e-8 beyond it
+
+
+def magnitude_phase_np(v_log, theta_log) -> tuple[np.ndarray, np.ndarray]:
+    """``(|lambda|, theta)`` of the unique eigenvalues in float64, with ``eigen``'s guards: ``(n,)`` each."""
+    nu = np.maximum(np.exp(np.asarray(v_log, np.float64)), V_MIN)
+    return np.exp(-nu), np.exp(np.minimum(np.asarray(theta_log, np.float64), THETA_LOG_MAX))
+
+
+def ring_drift(init: dict, learned: dict, r_min: float, r_max: float, max_phase: float) -> dict:
+    """How far a model's eigenvalues moved from their ring prior; ``init`` and ``learned`` hold
+    ``v_log`` and ``theta_log`` ``(n,)`` (the unique eigenvalues: a conjugate pair counts once).
+
+    * ``in_wedge``: the share of learned eigenvalues still in the prior's wedge, ``r_min <= |lambda| <=
+      r_max`` and ``0 <= theta <= max_phase`` (each bound with :data:`DRIFT_TOL` of slack);
+      ``in_wedge_init`` the same at the start (1 for a model drawn from its prior);
+    * ``moved_median`` / ``moved_max``: the median and largest ``|lambda_learned - lambda_init|``;
+    * ``phase_drift_median`` / ``phase_drift_max``: of ``|theta_learned - theta_init|`` (radians);
+    * ``radius_drift_median``: of ``|lambda|_learned - |lambda|_init`` (signed: > 0 moved outward);
+    * ``ks_p_r2`` / ``ks_p_phase``: Kolmogorov-Smirnov p-values of the learned ``|lambda|^2`` against
+      ``U(r_min^2, r_max^2)`` and the phase against ``U(0, max_phase)`` (:func:`analysis.ks_uniform`):
+      uniform over models whose eigenvalues are still a sample of their prior.
+    """
+    r0, t0 = magnitude_phase_np(init["v_log"], init["theta_log"])
+    r1, t1 = magnitude_phase_np(learned["v_log"], learned["theta_log"])
+    inside = lambda r, t: ((r >= r_min - DRIFT_TOL) & (r <= r_max + DRIFT_TOL)
+                           & (t <= max_phase * (1 + DRIFT_TOL)))
+    moved = np.abs(r1 * np.exp(1j * t1) - r0 * np.exp(1j * t0))
+    return {"n": int(r0.size), "in_wedge": float(np.mean(inside(r1, t1))), "in_wedge_init": float(np.mean(inside(r0, t0))),
+            "moved_median": float(np.median(moved)), "moved_max": float(np.max(moved)),
+            "phase_drift_median": float(np.median(np.abs(t1 - t0))), "phase_drift_max": float(np.max(np.abs(t1 - t0))),
+            "radius_drift_median": float(np.median(r1 - r0)),
+            "ks_p_r2": ks_uniform(r1 ** 2, r_min ** 2, r_max ** 2)[1], "ks_p_phase": ks_uniform(t1, 0.0, max_phase)[1]}
+
+
+def eigen_params(params) -> dict:
+    """``{"v_log", "theta_log"}`` of a parameter tree as lists (what a sweep's model record keeps)."""
+    return {k: np.asarray(params[k], np.float64).tolist() for k in ("v_log", "theta_log")}
+
+
+def drift_claim(models: list[dict], alpha: float = claims.ALPHA) -> dict | None:
+    """The paper's "the eigenvalues do not significantly deviate from the bias introduced during
+    initialization", decided over a sweep's models.
+
+    Test: are the learned eigenvalues still a sample of their prior? Each model's Kolmogorov-Smirnov
+    p-values of ``|lambda|^2`` and of the phase (:func:`ring_drift`) are uniform when they are, so
+    Fisher's combination over the models (``scipy.stats.combine_pvalues``) tests every model at once;
+    the claim is ``"rejected"`` when the combined p of either is below ``alpha`` (the eigenvalues moved
+    off their ring), else ``"not rejected"``. This asks what the paper says (the distribution the
+    prior introduced is still there), not only whether the eigenvalues left the wedge, which a
+    contraction inside it would not show. Returns ``{"n_models", "in_wedge_mean", "in_wedge_min",
+    "moved_median", "phase_drift_median", "p_r2", "p_phase", "verdict", "test"}``; ``None`` without drift.
+    """
+    d = [m["drift"] for m in models if m.get("drift") and m.get("failed_step") is None]
+    if not d:
+        return None
+    combine = lambda key: float(stats.combine_pvalues([max(x[key], 1e-300) for x in d], method="fisher").pvalue)
+    p_r2, p_phase = combine("ks_p_r2"), combine("ks_p_phase")
+    return {"n_models": len(d), "in_wedge_mean": float(np.mean([x["in_wedge"] for x in d])),
+            "in_wedge_min": float(np.min([x["in_wedge"] for x in d])),
+            "moved_median": float(np.median([x["moved_median"] for x in d])),
+            "moved_max": float(np.max([x["moved_max"] for x in d])),
+            "phase_drift_median": float(np.median([x["phase_drift_median"] for x in d])),
+            "p_r2": p_r2, "p_phase": p_phase, "verdict": "rejected" if min(p_r2, p_phase) < alpha else "not rejected",
+            "test": "Kolmogorov-Smirnov against the prior per model, Fisher's combination over models"}
+
+
+def drift_grid(models: list[dict]) -> dict:
+    """Per Table II cell ``(3, 4)``: the mean share of eigenvalues in the wedge and the median of the
+    models' median ``|lambda_learned - lambda_init|`` (``None`` where a cell has no drift)."""
+    share, moved = [], []
+    for phase in PHASES_PI:
+        rs, rm = [], []
+        for ring in RINGS:
+            d = [m["drift"] for m in models if m.get("drift") and m.get("failed_step") is None
+                 and m["phase_pi"] == phase and (m["r_min"], m["r_max"]) == tuple(ring)]
+            rs.append(float(np.mean([x["in_wedge"] for x in d])) if d else None)
+            rm.append(float(np.median([x["moved_median"] for x in d])) if d else None)
+        share.append(rs), moved.append(rm)
+    return {"in_wedge": share, "moved_median": moved}
+
+
+# --------------------------------------------------------------------------- the regimes compared
+
+def seed_tables(models: list[dict], key: str = "test_rmse_K") -> tuple[list[int], np.ndarray]:
+    """``(seeds, tables (n_seeds, 12))``: each seed's Table II, cells row-major (phases, then rings),
+    NaN where its model is missing or failed."""
+    seeds = sorted({m["seed"] for m in models})
+    cells = [(p, r) for p in PHASES_PI for r in RINGS]
+    table = np.full((len(seeds), len(cells)), np.nan)
+    for m in models:
+        if m.get("failed_step") is None and m.get(key) is not None:
+            table[seeds.index(m["seed"]), cells.index((m["phase_pi"], (m["r_min"], m["r_max"])))] = m[key]
+    return seeds, table
+
+
+def ring_effect(tables: np.ndarray) -> np.ndarray:
+    """The ring's effect on a group of seeds' tables ``(..., n_seeds, 12)``: the log of the worst cell's
+    over the best cell's error, ``max - min`` of the cells' means of ``ln RMSE`` over seeds: ``(...)``.
+    A ratio, so that a regime's overall level does not count, only how much the cell decides."""
+    means = np.nanmean(np.log(tables), axis=-2)
+    return np.nanmax(means, axis=-1) - np.nanmin(means, axis=-1)
+
+
+def regime_contrast(prior: list[dict], learn: list[dict], seed: int = 0) -> dict:
+    """Is the ring's effect (:func:`ring_effect`) larger in the ``prior`` regime's Table II than in the
+    ``learn`` regime's? A one-sided permutation test over the seeds' regime labels
+    (:func:`claims.permutation_contrast`). Adds ``ratio_prior`` / ``ratio_learn`` (worst over best cell)
+    and the ``verdict``."""
+    _, a = seed_tables(prior)
+    _, b = seed_tables(learn)
+    res = claims.permutation_contrast(a, b, ring_effect, alternative="greater", seed=seed)
+    return {**res, "ratio_prior": math.exp(res["effect_x"]), "ratio_learn": math.exp(res["effect_y"]),
+            "verdict": "holds" if res["p"] < claims.ALPHA else "not significant",
+            "claim": "the ring decides more in the prior regime than in the learn regime (worst / best cell)"}
+
+
+def ordering_counts(claim_rows: list[dict]) -> dict:
+    """How many of a sweep's claims hold, are not significant, are reversed or were not tested."""
+    out = {v: 0 for v in (*claims.VERDICTS, "not tested")}
+    for r in claim_rows:
+        out[r["result"]["verdict"] if r["result"] else "not tested"] += 1
+    return out
+
+
+# --------------------------------------------------------------------------- the two sweeps
+
+def paper_table2() -> dict:
+    """The paper's Table II: ``{"phases_pi", "rings", "mean", "std"}`` (``(3, 4)`` lists)."""
+    return {"phases_pi": list(PHASES_PI), "rings": [list(r) for r in RINGS],
+            "mean": [[c[0] for c in PAPER_TABLE2[p]] for p in PHASES_PI],
+            "std": [[c[1] for c in PAPER_TABLE2[p]] for p in PHASES_PI]}
+
+
+def paper_fig9() -> dict:
+    """The paper's Fig. 9: ``{"0.1": {"mean", "var"}, "0": {...}}``."""
+    return {f"{q:g}": dict(v) for q, v in PAPER_FIG9.items()}
+
+
+def table2_summary(models: list[dict]) -> dict:
+    """The grid, its drift, the orderings and the paper's claims tested."""
+    grid = table2_grid(models)
+    rows = table2_claims(models)
+    return {"grid": grid, "drift_grid": drift_grid(models), "orderings": table2_orderings(grid), "claims": rows,
+            "claim_counts": ordering_counts(rows)}
+
+
+def smooth_q_summary_all(models: list[dict]) -> dict:
+    """The Q distributions, the orderings and the paper's claims tested."""
+    summary = smooth_q_summary(models)
+    rows = smooth_q_claims(models)
+    return {"q": summary, "orderings": smooth_q_orderings(summary, models), "claims": rows,
+            "claim_counts": ordering_counts(rows)}
+
+
+def _table2_lines(res: dict) -> list[str]:
+    g, p = res["grid"], res["paper"]
+    head = ["phase"] + [f"[{lo:g}, {hi:g}]" for lo, hi in RINGS]
+    rows = [head]
+    for i, ph in enumerate(PHASES_PI):
+        cells = []
+        for j in range(len(RINGS)):
+            m, s = g["mean"][i][j], g["std"][i][j]
+            ours = "-" if m is None else f"{m:.2f}" + ("" if s is None else f"±{s:.2f}")
+            beat = g.get("beat", [[None] * 4] * 3)[i][j]
+            conv = "" if beat is None else f" {beat}/{g['n'][i][j]}"
+            wedge = res.get("drift_grid", {}).get("in_wedge", [[None] * 4] * 3)[i][j]
+            drift = "" if wedge is None else f" w{100 * wedge:.0f}%"
+            cells.append(f"{ours}{conv}{drift} (paper {p['mean'][i][j]:.2f}±{p['std'][i][j]:.2f})")
+        rows.append([f"{ph:g}π"] + cells)
+    widths = [max(len(r[k]) for r in rows) for k in range(len(head))]
+    return (["test RMSE (K), mean ± std over seeds, models beating persistence / models, share of eigenvalues "
+             "in the wedge (w):"] + ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows])
+
+
+def _smooth_q_lines(res: dict) -> list[str]:
+    lines = ["test MSE (K^2) over seeds:"]
+    for key, v in res["q"].items():
+        pap = res["paper"].get(key, {})
+        var = "-" if v["var"] is None else f"{v['var']:.4f}"
+        mean = "-" if v["mean"] is None else f"{v['mean']:.3f}"
+        lines.append(f"  Q = {key}: mean {mean}, var {var} over {len(v['mse_K2'])} models "
+                     f"(paper mean {pap.get('mean')}, var {pap.get('var')}); "
+                     f"MSEs {', '.join(f'{x:.3f}' for x in v['mse_K2'])}")
+    return lines
+
+
+@dataclass(frozen=True)
+class SweepKind:
+    """One of the paper's experiments: what it varies, its default seeds and chunk, and how it is read."""
+    name: str
+    varied: tuple                                   # Config fields the sweep sets itself
+    seeds: int                                      # default number of seeds
+    chunk: int                                      # default models trained together
+    configs: Callable                               # (base, seeds) -> [(config, labels)]
+    summarise: Callable                             # models -> the summary fields of results.json
+    paper: Callable                                 # () -> the paper's numbers
+    lines: Callable                                 # results -> the table's lines of format_summary
+
+
+# Chunks: at batch 16 a step of 24 models cost what one of 12 did on 2 cores (`complexndm bench
+# --multi 12 24 60`); 32 models (Table II's 96 in 3 chunks) and Fig. 9's 8 seed pairs a step.
+TABLE2 = SweepKind("table2", ("seed", "r_min", "r_max", "max_phase"), 8, 32, table2_configs,
+                   table2_summary, paper_table2, _table2_lines)
+SMOOTH_Q = SweepKind("smooth-q", ("seed", "smooth_q"), 16, 16, smooth_q_configs,
+                     smooth_q_summary_all, paper_fig9, _smooth_q_lines)
+KINDS = {k.name: k for k in (TABLE2, SMOOTH_Q)}
+SWEEPS = tuple(KINDS)
+DEFAULT_SEEDS = {k.name: k.seeds for k in KINDS.values()}
+DEFAULT_CHUNKS = {k.name: k.chunk for k in KINDS.values()}
+
+
+def sweep_kind(name: str) -> SweepKind:
+    """The :class:`SweepKind` called ``name``; ``ValueError`` naming the choices otherwise."""
+    if name not in KINDS:
+        raise ValueError(f"sweep must be one of {', '.join(KINDS)} (got {name!r})")
+    return KINDS[name]
+
+
+def sweep_configs(name: str, base: Config, seeds) -> list[tuple[Config, dict]]:
+    """Every ``(config, labels)`` of sweep ``name`` over ``seeds``."""
+    return sweep_kind(name).configs(base, seeds)
+
+
 def paper_reference(kind: str) -> dict:
-    """The paper's numbers of a sweep: Table II ``{"phases_pi", "rings", "mean", "std"}`` or Fig. 9
-    ``{"0.1": {"mean", "var"}, "0": {...}}``."""
-    if kind == "table2":
-        return {"phases_pi": list(PHASES_PI), "rings": [list(r) for r in RINGS],
-                "mean": [[c[0] for c in PAPER_TABLE2[p]] for p in PHASES_PI],
-                "std": [[c[1] for c in PAPER_TABLE2[p]] for p in PHASES_PI]}
-    if kind == "smooth-q":
-        return {f"{q:g}": dict(v) for q, v in PAPER_FIG9.items()}
-    raise ValueError(f"sweep must be one of {', '.join(SWEEPS)} (got {kind!r})")
+    """The paper's numbers of a sweep (:func:`paper_table2`, :func:`paper_fig9`)."""
+    return sweep_kind(kind).paper()
 
 
 def summarise(kind: str, models: list[dict]) -> dict:
-    """The grid (table2) or the Q distributions (smooth-q), the paper's numbers, the orderings, the
-    paper's claims tested (:func:`table2_claims`, :func:`smooth_q_claims`) and the convergence."""
-    if kind == "table2":
-        grid = table2_grid(models)
-        return {"grid": grid, "orderings": table2_orderings(grid), "claims": table2_claims(models),
-                "convergence": convergence(models), "paper": paper_reference(kind)}
-    summary = smooth_q_summary(models)
-    return {"q": summary, "orderings": smooth_q_orderings(summary, models), "claims": smooth_q_claims(models),
-            "convergence": convergence(models), "paper": paper_reference(kind)}
+    """The kind's summary, the drift claim, the convergence and the paper's numbers."""
+    k = sweep_kind(kind)
+    return {**k.summarise(models), "drift": drift_claim(models), "convergence": convergence(models),
+            "paper": k.paper()}
 
 
 # --------------------------------------------------------------------------- running
@@ -406,43 +652,65 @@ def thin_curve(values, n_points: int = LOSS_POINTS) -> dict:
     return {"step": [float(p.mean()) for p in parts], "loss": [float(v[p - 1].mean()) for p in parts]}
 
 
-def model_record(labels: dict, summary: dict, losses, persistence_rmse_K: float) -> dict:
+def model_record(labels: dict, summary: dict, losses, persistence_rmse_K: float, linear_rmse_K: float | None = None,
+                 eigen: dict | None = None) -> dict:
     """One model's row of ``results.json``: its labels, ``ModelResult.summary()``, its loss curve
-    (:func:`thin_curve`) and its test RMSE against persistence on the same windows:
-    ``persistence_ratio = RMSE / RMSE_persistence`` and ``skill = 1 - persistence_ratio``."""
+    (:func:`thin_curve`), its test RMSE against the baselines on the same windows
+    (``persistence_ratio = RMSE / RMSE_persistence``, ``skill = 1 - persistence_ratio``, ``linear_ratio
+    = RMSE / RMSE_linear``) and, with ``eigen = {"init", "learned"}`` (:func:`eigen_params`), the
+    eigenvalue parameters and their :func:`ring_drift` from the model's own ring."""
     ratio = summary["test_rmse_K"] / persistence_rmse_K
-    return {**labels, **{k: v for k, v in summary.items() if k not in labels}, "loss_curve": thin_curve(losses),
-            "persistence_rmse_K": persistence_rmse_K, "persistence_ratio": ratio, "skill": 1.0 - ratio}
+    rec = {**labels, **{k: v for k, v in summary.items() if k not in labels}, "loss_curve": thin_curve(losses),
+           "persistence_rmse_K": persistence_rmse_K, "persistence_ratio": ratio, "skill": 1.0 - ratio}
+    if linear_rmse_K is not None:
+        rec.update(linear_rmse_K=linear_rmse_K, linear_ratio=summary["test_rmse_K"] / linear_rmse_K)
+    if eigen is not None:
+        rec.update(eigen=eigen, drift=ring_drift(eigen["init"], eigen["learned"], summary["r_min"], summary["r_max"],
+                                                 summary["max_phase"]))
+    return rec
+
+
+def model_eigen(config: Config, learned) -> dict:
+    """``{"init", "learned"}`` eigenvalue parameters of a model trained from ``jax.random.key(config.seed)``
+    (as ``train_many`` draws it) and ending at the parameters ``learned``."""
+    return {"init": eigen_params(init_params(jax.random.key(config.seed), config)), "learned": eigen_params(learned)}
 
 
 def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int | None = None,
               order: str = "per_model", progress: bool = True, frame=None, budget: str = "custom",
-              dataset=None, should_stop=None) -> dict:
-    """Train every model of sweep ``name`` in chunks of ``chunk`` models trained together (default
-    :data:`DEFAULT_CHUNKS`) and write ``out``.
+              regime: str | None = None, dataset=None, should_stop=None, items=None, callbacks=(),
+              on_chunk=None) -> dict:
+    """Train every model of sweep ``name`` in chunks of ``chunk`` models trained together (default:
+    the kind's) and write ``out``.
 
     ``info`` is :func:`experiment.data_info_for`'s record (``frame``/``dataset`` skip rebuilding the
-    data). ``should_stop() -> bool``, polled before every step, ends the sweep: the chunk in progress
-    is dropped, the finished chunks are kept and ``status.json`` reads ``stopped``. Returns the results
-    object that ``out/results.json`` holds.
+    data). ``items`` replaces the kind's ``(config, labels)`` list (a grid's chosen cells);
+    ``callbacks`` go to every chunk's training; ``on_chunk(part, results, res)`` is called after each
+    finished chunk, before ``results.json`` is rewritten. ``should_stop() -> bool``, polled before
+    every step, ends the sweep: the chunk in progress is dropped, the finished chunks are kept and
+    ``status.json`` reads ``stopped``. Returns the results object that ``out/results.json`` holds.
     """
-    chunk = DEFAULT_CHUNKS.get(name) if chunk is None else chunk
+    kind = sweep_kind(name)
+    chunk = kind.chunk if chunk is None else chunk
     if not (isinstance(chunk, int) and chunk >= 1):
         raise ValueError(f"--chunk must be a positive integer (got {chunk!r})")
-    items = sweep_configs(name, base, seeds)
+    items = kind.configs(base, seeds) if items is None else list(items)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     dataset = prepare_data(base, info, frame=frame) if dataset is None else dataset
     dev = device_info()
-    persistence = persistence_metrics(dataset.test, base.prediction_length, base.estimation_length)
+    base_metrics, _ = baselines.baseline_metrics(dataset.train, dataset.test, base.prediction_length,
+                                                 base.estimation_length)
     steps = epoch_plan(len(dataset.train.starts), base.batch_size, base.epochs)[2]
-    res = {"schema": SCHEMA, "kind": name, "budget": budget, "config": base.to_dict(), "seeds": _seeds(seeds),
+    res = {"schema": SCHEMA, "kind": name, "budget": budget, "regime": regime, "config": base.to_dict(),
+           "seeds": sorted({lab["seed"] for _, lab in items}),
            "data": {**info, "n_train_windows": int(dataset.train.num_windows),
                     "n_val_windows": int(dataset.val.num_windows), "n_test_windows": int(dataset.test.num_windows)},
            "device": dev, "order": order, "chunk": chunk, "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
            "n_models": len(items), "models": [], "chunks": [], "spread": "sample std / variance (ddof=1)",
-           "baselines": {"persistence": persistence}, "steps_per_model": steps}
+           "baselines": base_metrics, "steps_per_model": steps}
+    pers, lin = base_metrics["persistence"]["test_rmse_K"], base_metrics["linear"]["test_rmse_K"]
 
     def write(state: str, message: str = ""):
         res.update(summarise(name, res["models"]) if res["models"] else {})
@@ -458,15 +726,18 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int | N
         tc = time.perf_counter()
         results = multi.train_many([cfg for cfg, _ in part], dataset, order=order, progress=progress,
                                    desc=f"{name} {c + 1}/{n_chunks}",
-                                   callbacks=[_StopWhen(should_stop)] if should_stop else ())
+                                   callbacks=[*callbacks, *([_StopWhen(should_stop)] if should_stop else ())])
         if should_stop and should_stop():
             write("stopped", f"stopped by the user; {len(res['models'])} of {len(items)} models finished "
                              f"(the chunk in progress was dropped)")
             return res
         for (cfg, labels), r in zip(part, results):
-            res["models"].append(model_record(labels, r.summary(), r.losses, persistence["test_rmse_K"]))
+            res["models"].append(model_record(labels, r.summary(), r.losses, pers, lin,
+                                              model_eigen(cfg, r.best_params)))
         wall = time.perf_counter() - tc
-        res["chunks"].append({"models": len(part), "wall_s": wall, "s_per_step": wall / steps})
+        res["chunks"].append({"models": len(part), "wall_s": wall, "s_per_step": wall / steps, "steps": steps})
+        if on_chunk is not None:
+            on_chunk(part, results, res)
         write("running" if c + 1 < n_chunks else "finished", f"{len(res['models'])} of {len(items)} models")
     return res
 
@@ -482,50 +753,50 @@ class _StopWhen(Callback):
 
 
 def format_summary(res: dict) -> str:
-    """Plain-text table of a sweep's results with the paper's numbers, and the orderings."""
-    lines = []
-    if res["kind"] == "table2":
-        g, p = res["grid"], res["paper"]
-        head = ["phase"] + [f"[{lo:g}, {hi:g}]" for lo, hi in RINGS]
-        rows = [head]
-        for i, ph in enumerate(PHASES_PI):
-            cells = []
-            for j in range(len(RINGS)):
-                m, s = g["mean"][i][j], g["std"][i][j]
-                ours = "-" if m is None else f"{m:.2f}" + ("" if s is None else f"±{s:.2f}")
-                cells.append(f"{ours} (paper {p['mean'][i][j]:.2f}±{p['std'][i][j]:.2f})")
-            rows.append([f"{ph:g}π"] + cells)
-        widths = [max(len(r[k]) for r in rows) for k in range(len(head))]
-        lines += ["test RMSE (K), mean ± std over seeds:"]
-        lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
-    else:
-        lines.append("test MSE (K^2) over seeds:")
-        for key, v in res["q"].items():
-            pap = res["paper"].get(key, {})
-            var = "-" if v["var"] is None else f"{v['var']:.4f}"
-            mean = "-" if v["mean"] is None else f"{v['mean']:.3f}"
-            lines.append(f"  Q = {key}: mean {mean}, var {var} over {len(v['mse_K2'])} models "
-                         f"(paper mean {pap.get('mean')}, var {pap.get('var')}); "
-                         f"MSEs {', '.join(f'{x:.3f}' for x in v['mse_K2'])}")
-    conv, pers = res.get("convergence"), res.get("baselines", {}).get("persistence")
-    if conv and pers:
-        lines.append(f"beat persistence ({pers['test_rmse_K']:.3f} K on the same test windows): "
-                     f"{conv['beat']} of {conv['n']} models")
+    """Plain-text table of a sweep's results with the paper's numbers, the baselines, the drift, the
+    claims tested and the orderings."""
+    lines = list(sweep_kind(res["kind"]).lines(res))
+    conv, base = res.get("convergence"), res.get("baselines", {})
+    if conv and "persistence" in base:
+        lin = base.get("linear")
+        lines.append(f"beat persistence ({base['persistence']['test_rmse_K']:.3f} K on the same test windows"
+                     + (f"; the linear baseline {lin['test_rmse_K']:.3f} K" if lin else "") +
+                     f"): {conv['beat']} of {conv['n']} models")
         for f in conv["failed"]:
             lines.append("  not converged: " + ", ".join(f"{k} {f[k]:g}" for k in LABELS if f.get(k) is not None)
                          + f": {f['test_rmse_K']:.3f} K ({f['persistence_ratio']:.2f}x persistence)")
+    d = res.get("drift")
+    if d:
+        lines.append(f"drift from the ring: {100 * d['in_wedge_mean']:.0f} % of eigenvalues still in the wedge "
+                     f"(fewest in a model {100 * d['in_wedge_min']:.0f} %), median |Δλ| {d['moved_median']:.3g}, "
+                     f"largest {d['moved_max']:.3g}, median phase drift {d['phase_drift_median']:.3g} rad; "
+                     f"'the eigenvalues do not significantly deviate': {d['verdict']} "
+                     f"(KS, Fisher over {d['n_models']} models: p {d['p_r2']:.2g} for |λ|², {d['p_phase']:.2g} for the phase)")
     if res.get("claims"):
-        lines.append("the paper's claims (one-sided tests at 5 %; p_BH: Benjamini-Hochberg over the list):")
+        counts = res.get("claim_counts") or ordering_counts(res["claims"])
+        lines.append(f"the paper's claims ({counts['holds']} hold, {counts['not significant']} not significant, "
+                     f"{counts['reversed']} reversed; one-sided at 5 %, effect: Hodges-Lehmann shift with the "
+                     f"test's own 90 % interval; p_BH: Benjamini-Hochberg over the list):")
         for c in res["claims"]:
-            r = c["result"]
-            extra = "" if not r else (f"  [{r['test']}, effect {r['effect']:+.3f} "
-                                      f"(95 % CI {r['ci95'][0]:+.3f} to {r['ci95'][1]:+.3f}), p_BH {c['p_bh']:.2g}]")
-            lines.append(f"  {c['claim']}: {c['reading']}{extra}")
+            lines.append(f"  {c['claim']}: {c['reading']}{claim_interval(c['result'])}, p_BH {_p_or_dash(c['p_bh'])}")
     lines.append("orderings: " + ", ".join(f"{k}={v}" for k, v in res.get("orderings", {}).items()))
     steps = [ch["s_per_step"] for ch in res.get("chunks", []) if "s_per_step" in ch]
     per_step = f", {1e3 * float(np.median(steps)):.0f} ms a step (median over chunks of {res['chunk']})" if steps else ""
     lines.append(f"{res['n_models']} models, wall {res.get('wall_s', 0):.0f} s{per_step}")
     return "\n".join(lines)
+
+
+def _p_or_dash(p) -> str:
+    return "-" if p is None else f"{p:.2g}"
+
+
+def claim_interval(r: dict | None) -> str:
+    """``"  [test, effect +0.123 (90 % interval +0.01 to +0.25)]"``, or ``""`` for an untested claim."""
+    if not r:
+        return ""
+    end = lambda v, sign: ("-inf" if sign < 0 else "+inf") if v is None else f"{v:+.3g}"
+    return (f"  [{r['test']}, {r.get('effect_name', 'effect')} {r['effect']:+.3g} "
+            f"({100 * r['ci_level']:.0f} % interval {end(r['ci'][0], -1)} to {end(r['ci'][1], 1)})]")
 
 
 def find_results(roots, kind: str) -> list[Path]:

@@ -221,15 +221,33 @@ def _dataset(rng):
     return Dataset(split(200, 1), split(60, 8), split(60, 8), {}, 4, 8, ())
 
 
-def test_the_default_budget_is_the_learn_recipes_plan_for_the_bench():
-    from complexndm_core.experiment import prepare_data
+@pytest.mark.parametrize("n_windows", [48, 9_600, 200_000])
+def test_the_regime_word_gives_exactly_the_plan_it_names(n_windows):
+    """``learn`` is the learn recipe's plan with nothing set but the data (every window); ``prior`` is
+    the learn recipe's plan with the eigenvalue rate set to the paper's; the two differ in nothing else."""
+    learn = sweeps.budget_plan("default", n_windows, "learn")
+    prior = sweeps.budget_plan("default", n_windows, "prior")
+    ref_learn = recipe.plan(Config().replace(num_samples=0), n_windows, "learn", user_set={"num_samples"})
+    ref_prior = recipe.plan(Config().replace(num_samples=0, eigen_lr_scale=1.0), n_windows, "learn",
+                            user_set={"num_samples", "eigen_lr_scale"})
+    assert learn == ref_learn and prior == ref_prior
+    assert learn.config.eigen_lr_scale == recipe.EIGEN_LR_SCALE and prior.config.eigen_lr_scale == 1.0
+    diff = {k for k, v in learn.config.to_dict().items() if prior.config.to_dict()[k] != v}
+    assert diff == {"eigen_lr_scale"}
+    assert sweeps.budget_config("default", n_windows, regime="prior") == prior.config
+    # explicit flags win over the recipe in both regimes
+    assert sweeps.budget_config("default", n_windows, regime="prior", epochs=3).epochs == 3
 
-    base = sweeps.budget_config("default")
-    n = prepare_data(base, data_info_for("synthetic")).train.num_windows
-    plan = recipe.plan(Config(), int(n), "learn")
-    fields = recipe.RECIPE_FIELDS + ("short_length",)
-    assert {f: getattr(base, f) for f in fields} == {f: getattr(plan.config, f) for f in fields}
-    assert base.num_samples == 0 and plan.total_steps >= recipe.MIN_STEPS          # every window, >= 1,800 steps
+
+def test_budgets_name_a_recipe_and_never_restate_it():
+    assert sweeps.budget_config("paper") == Config()                                   # Table IV itself
+    assert sweeps.budget_config("paper", regime="prior").eigen_lr_scale == 1.0
+    with pytest.raises(ValueError, match="needs the number of training windows"):
+        sweeps.budget_config("default")
+    with pytest.raises(ValueError, match="regime must be one of learn, prior"):
+        sweeps.budget_plan("default", 100, "frozen")
+    with pytest.raises(ValueError, match="budget must be one of"):
+        sweeps.data_config("huge")
 
 
 def test_sweep_configs_cover_the_grid():
@@ -239,9 +257,77 @@ def test_sweep_configs_cover_the_grid():
     assert len(cells) == 12
     cfg, lab = items[-1]
     assert (cfg.seed, cfg.r_min, cfg.r_max, cfg.max_phase) == (1, 0.9, 1.0, math.pi)
-    q = sweeps.smooth_q_configs(sweeps.budget_config("default"), range(6))
+    q = sweeps.smooth_q_configs(sweeps.budget_config("default", 9_600), range(6))
     assert sorted({c.smooth_q for c, _ in q}) == [0.0, 0.1] and len(q) == 12
     assert sweeps.budget_config("paper").epochs == 300 and sweeps.budget_config("paper").batch_size == 1024
+    assert [k.name for k in sweeps.KINDS.values()] == list(sweeps.SWEEPS) == ["table2", "smooth-q"]
+    with pytest.raises(ValueError, match="sweep must be one of table2, smooth-q"):
+        sweeps.sweep_kind("fig10")
+
+
+# --------------------------------------------------------------------------- drift
+
+def _ring(seed: int, n: int, r_min: float, r_max: float, max_phase: float) -> dict:
+    from complexndm_core.eigen import init_eigen_params
+
+    v, t = init_eigen_params(jax.random.key(seed), n, r_min, r_max, max_phase)
+    return {"v_log": np.asarray(v, np.float64), "theta_log": np.asarray(t, np.float64)}
+
+
+def test_drift_is_zero_for_untrained_eigenvalues():
+    for ring in sweeps.RINGS:
+        init = _ring(0, 16, *ring, 0.1 * math.pi)
+        d = sweeps.ring_drift(init, init, *ring, 0.1 * math.pi)
+        assert d["in_wedge"] == d["in_wedge_init"] == 1.0 and d["n"] == 16
+        assert d["moved_median"] == d["moved_max"] == d["phase_drift_max"] == d["radius_drift_median"] == 0.0
+
+
+def test_drift_equals_a_hand_computation_on_a_moved_set():
+    """Three eigenvalues on the ring [0.5, 1], phase up to 0.2: one stays, one leaves the ring outward
+    (|lambda| 0.8 -> 0.99 at the same phase), one turns past the wedge (phase 0.1 -> 0.3)."""
+    r0, t0 = np.array([0.6, 0.8, 0.9]), np.array([0.05, 0.1, 0.1])
+    r1, t1 = np.array([0.6, 0.99, 0.9]), np.array([0.05, 0.1, 0.3])
+    to_params = lambda r, t: {"v_log": np.log(-np.log(r)), "theta_log": np.log(t)}
+    d = sweeps.ring_drift(to_params(r0, t0), to_params(r1, t1), 0.5, 1.0, 0.2)
+    moved = [0.0, 0.19, abs(0.9 * np.exp(0.3j) - 0.9 * np.exp(0.1j))]       # 2 * 0.9 * sin(0.1) = 0.1797
+    assert d["in_wedge"] == pytest.approx(2 / 3)                               # the turned one left
+    assert d["moved_median"] == pytest.approx(np.median(moved)) and d["moved_max"] == pytest.approx(0.19)
+    assert d["phase_drift_median"] == pytest.approx(0.0, abs=1e-12) and d["phase_drift_max"] == pytest.approx(0.2)
+    assert d["radius_drift_median"] == pytest.approx(0.0, abs=1e-12)
+    d = sweeps.ring_drift(to_params(r0, t0), to_params(r1, t1), 0.5, 0.95, 0.4)   # 0.99 is now outside
+    assert d["in_wedge"] == pytest.approx(2 / 3)
+
+
+def _drift_models(shrink: float) -> list[dict]:
+    models = []
+    for seed in range(12):
+        init = _ring(seed, 16, 0.9, 1.0, 0.1 * math.pi)
+        learned = {"v_log": init["v_log"], "theta_log": init["theta_log"] + math.log(shrink)}
+        models.append({"seed": seed, "failed_step": None,
+                       "drift": sweeps.ring_drift(init, learned, 0.9, 1.0, 0.1 * math.pi)})
+    return models
+
+
+def test_the_deviation_claim_is_not_rejected_untrained_and_rejected_for_a_moved_ring():
+    """Twelve models of 16 eigenvalues each: untouched, they are a sample of the prior; with every phase
+    halved they are still inside the wedge (the share-in-wedge alone would not see it), but no longer
+    uniform on it."""
+    still = sweeps.drift_claim(_drift_models(1.0))
+    assert still["verdict"] == "not rejected" and still["in_wedge_mean"] == 1.0 and still["n_models"] == 12
+    moved = sweeps.drift_claim(_drift_models(0.5))
+    assert moved["in_wedge_mean"] == 1.0 and moved["verdict"] == "rejected" and moved["p_phase"] < 1e-6
+    assert sweeps.drift_claim([{"seed": 0}]) is None
+
+
+def test_regime_contrast_finds_a_larger_ring_effect_and_not_a_level_shift():
+    prior = _seeded_cells(8)                                            # the paper's table: 5.5x worst / best
+    learn = _seeded_cells(8, lambda ph, ring: 0.0)
+    for m in learn:                                                     # the same cells pulled to 1 +- 0.2 K
+        m["test_rmse_K"] = 1.0 + 0.05 * m["test_rmse_K"]
+    r = sweeps.regime_contrast(prior, learn)
+    assert r["verdict"] == "holds" and r["p"] < 0.01 and r["ratio_prior"] > 4 > 1.5 > r["ratio_learn"]
+    scaled = [{**m, "test_rmse_K": 3 * m["test_rmse_K"]} for m in prior]   # a level shift only: no contrast
+    assert sweeps.regime_contrast(scaled, prior)["difference"] == pytest.approx(0.0, abs=1e-12)
 
 
 # --------------------------------------------------------------------------- the command, end to end
@@ -262,7 +348,7 @@ def tiny_runs(tmp_path_factory):
 def test_table2_tiny_writes_every_model_and_the_grid(tiny_runs, capsys):
     _, out = tiny_runs
     res = out["table2"]
-    assert res["kind"] == "table2" and res["budget"] == "tiny" and res["n_models"] == 12
+    assert res["kind"] == "table2" and res["budget"] == "tiny" and res["n_models"] == 12 and res["regime"] == "learn"
     assert len(res["models"]) == 12 and all(math.isfinite(m["test_rmse_K"]) for m in res["models"])
     assert np.asarray(res["grid"]["n"]).tolist() == [[1] * 4] * 3
     assert res["config"]["epochs"] == 1 and res["device"]["platform"] == "cpu"
@@ -271,6 +357,10 @@ def test_table2_tiny_writes_every_model_and_the_grid(tiny_runs, capsys):
     pers = res["baselines"]["persistence"]["test_rmse_K"]
     assert pers > 0 and all(m["persistence_ratio"] == pytest.approx(m["test_rmse_K"] / pers) for m in res["models"])
     assert res["convergence"]["n"] == 12 and len(res["claims"]) == 20
+    lin = res["baselines"]["linear"]["test_rmse_K"]
+    assert all(m["linear_ratio"] == pytest.approx(m["test_rmse_K"] / lin) for m in res["models"])
+    assert all(0 <= m["drift"]["in_wedge"] <= 1 and m["drift"]["in_wedge_init"] == 1 for m in res["models"])
+    assert res["drift"]["n_models"] == 12 and np.asarray(res["drift_grid"]["in_wedge"]).shape == (3, 4)
     assert all(len(m["loss_curve"]["loss"]) == len(m["loss_curve"]["step"]) > 0 for m in res["models"])
 
 
