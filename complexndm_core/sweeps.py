@@ -43,16 +43,15 @@ of models so a long sweep can be watched, and ``status.json``.
 """
 from __future__ import annotations
 
+import json
 import math
 import time
-from pathlib import Path
-
-import numpy as np
-
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import jax
+import numpy as np
 from scipy import stats
 
 from complexndm_core import baselines, claims, multi, recipe, runs
@@ -88,12 +87,12 @@ BUDGETS = {
 }
 PRIOR_EIGEN_LR_SCALE = 1.0          # the prior regime's eigenvalue rate: the paper's (one AdamW for all)
 # A regime: the fields it sets, as if the user had set them (the recipe plans the rest around them).
-REGIMES = {"learn": {}, "prior": {"eigen_lr_scale": PRIOR_EIGEN_LR_SCALE}}
+REGIMES = {"prior": {"eigen_lr_scale": PRIOR_EIGEN_LR_SCALE}, "learn": {}}
 REGIME_HELP = {
+    "prior": f"the learn recipe's plan with the eigenvalues at {PRIOR_EIGEN_LR_SCALE:g}x the rate of the rest (the "
+             "paper's), so that they stay near their initial ring and the ring decides",
     "learn": f"the learn recipe's plan: the eigenvalues at {recipe.EIGEN_LR_SCALE:g}x the rate of the rest, so that "
              "training moves them to where the motor's dynamics are",
-    "prior": f"the same plan with the eigenvalues at {PRIOR_EIGEN_LR_SCALE:g}x (the paper's rate), so that they "
-             "stay near their initial ring and the ring decides",
 }
 LOSS_POINTS = 200    # points of each model's stored loss curve
 
@@ -670,6 +669,60 @@ def model_record(labels: dict, summary: dict, losses, persistence_rmse_K: float,
     return rec
 
 
+def model_name(labels: dict) -> str:
+    """A model's run-folder name from its labels, e.g. ``prior-s0-p0.1-r0.9-1-q0.1``."""
+    return (f"{labels['regime']}-" if labels.get("regime") else "") + (
+        f"s{labels['seed']}-p{labels.get('phase_pi', 0):g}-r{labels.get('r_min', 0):g}-{labels.get('r_max', 1):g}"
+        f"-q{labels.get('smooth_q', 0.1):g}")
+
+
+def write_model_run(folder, config: Config, result, record: dict, res: dict, chunk: dict, dataset, linear) -> None:
+    """One model of a sweep as a run folder that the run pages and Compare read like any run, in the
+    trainer's format (``train.train``): ``config.json``, ``data.json``, ``init.npz``, ``best.npz``,
+    ``last.npz``, ``linear.npz``, ``metrics.jsonl`` (every good step's loss, every epoch's validation),
+    ``summary.json`` (the trainer's fields, the baselines on the same windows, ``skill``,
+    ``persistence_ratio``, ``linear_ratio`` and the drift) and ``status.json``. Atomic writes."""
+    run = runs.Run(folder)
+    run.path.mkdir(parents=True, exist_ok=True)
+    runs.write_json(run.file("config.json"), config.to_dict())
+    runs.write_json(run.file("data.json"), {**res["data"], "scales": dataset.scales})
+    runs.save_params(run.file("init.npz"), init_params(jax.random.key(config.seed), config))
+    runs.save_params(run.file("best.npz"), result.best_params)
+    runs.save_params(run.file("last.npz"), result.params)
+    baselines.save_linear(run.file(baselines.LINEAR_FILE), linear)
+    per_epoch = max(1, chunk["steps"] // config.epochs)         # epoch_plan: every epoch has the same steps
+    lines = [{"kind": "step", "step": i + 1, "epoch": i // per_epoch + 1, "loss": loss}
+             for i, loss in enumerate(result.losses)]
+    lines += [{"kind": "epoch", **h} for h in result.history]
+    runs.atomic_write_bytes(run.file("metrics.jsonl"), "".join(json.dumps(x) + "\n" for x in lines).encode())
+    steps = chunk["steps"]
+    summary = {**result.test, "n_params": chunk["n_params"], "device": res["device"]["name"],
+               "platform": res["device"]["platform"], "mode": chunk["mode"], "wall_s": chunk["wall_s"],
+               "compile_s": chunk["compile_s"], "train_s": chunk["train_s"], "steps": steps,
+               "epochs_done": len(result.history), "step_ms": 1000 * chunk["train_s"] / max(steps, 1),
+               "best_val_rmse_K": record.get("best_val_rmse_K"), "stopped": False, "baselines": res["baselines"],
+               "skill": record["skill"], "persistence_ratio": record["persistence_ratio"],
+               "linear_ratio": record.get("linear_ratio"), "drift": record.get("drift"),
+               "chunk_models": chunk["models"], "failed_step": result.failed_step}
+    runs.write_json(run.file("summary.json"), summary)
+    runs.write_json(run.file("status.json"), {"state": "finished" if result.failed_step is None else "failed",
+                                              "message": "trained in a sweep", "step": steps,
+                                              "total_steps": steps, "time": time.time()})
+
+
+class _ChunkInfo(Callback):
+    """What a chunk's training loop reports: its mode, compile time and parameters, then its steps."""
+
+    def __init__(self):
+        self.info, self.end = {}, {}
+
+    def on_phase(self, phase: str, info: dict) -> None:
+        self.info = dict(info)
+
+    def on_end(self, summary: dict) -> None:
+        self.end = dict(summary)
+
+
 def model_eigen(config: Config, learned) -> dict:
     """``{"init", "learned"}`` eigenvalue parameters of a model trained from ``jax.random.key(config.seed)``
     (as ``train_many`` draws it) and ending at the parameters ``learned``."""
@@ -679,14 +732,17 @@ def model_eigen(config: Config, learned) -> dict:
 def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int | None = None,
               order: str = "per_model", progress: bool = True, frame=None, budget: str = "custom",
               regime: str | None = None, dataset=None, should_stop=None, items=None, callbacks=(),
-              on_chunk=None) -> dict:
+              on_chunk=None, run_root=None, part_of: str | None = None) -> dict:
     """Train every model of sweep ``name`` in chunks of ``chunk`` models trained together (default:
     the kind's) and write ``out``.
 
     ``info`` is :func:`experiment.data_info_for`'s record (``frame``/``dataset`` skip rebuilding the
     data). ``items`` replaces the kind's ``(config, labels)`` list (a grid's chosen cells);
     ``callbacks`` go to every chunk's training; ``on_chunk(part, results, res)`` is called after each
-    finished chunk, before ``results.json`` is rewritten. ``should_stop() -> bool``, polled before
+    finished chunk, before ``results.json`` is rewritten; with ``run_root`` every finished model is
+    also a run folder ``run_root/<name>`` (:func:`write_model_run`; ``name`` from its labels or
+    :func:`model_name`). ``part_of`` marks the sweep as a part of a larger job (a grid of the app),
+    which :func:`find_results` then leaves out. ``should_stop() -> bool``, polled before
     every step, ends the sweep: the chunk in progress is dropped, the finished chunks are kept and
     ``status.json`` reads ``stopped``. Returns the results object that ``out/results.json`` holds.
     """
@@ -700,7 +756,7 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int | N
     t0 = time.perf_counter()
     dataset = prepare_data(base, info, frame=frame) if dataset is None else dataset
     dev = device_info()
-    base_metrics, _ = baselines.baseline_metrics(dataset.train, dataset.test, base.prediction_length,
+    base_metrics, linear = baselines.baseline_metrics(dataset.train, dataset.test, base.prediction_length,
                                                  base.estimation_length)
     steps = epoch_plan(len(dataset.train.starts), base.batch_size, base.epochs)[2]
     res = {"schema": SCHEMA, "kind": name, "budget": budget, "regime": regime, "config": base.to_dict(),
@@ -709,7 +765,7 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int | N
                     "n_val_windows": int(dataset.val.num_windows), "n_test_windows": int(dataset.test.num_windows)},
            "device": dev, "order": order, "chunk": chunk, "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
            "n_models": len(items), "models": [], "chunks": [], "spread": "sample std / variance (ddof=1)",
-           "baselines": base_metrics, "steps_per_model": steps}
+           "baselines": base_metrics, "steps_per_model": steps, "part_of": part_of}
     pers, lin = base_metrics["persistence"]["test_rmse_K"], base_metrics["linear"]["test_rmse_K"]
 
     def write(state: str, message: str = ""):
@@ -724,9 +780,10 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int | N
     for c in range(n_chunks):
         part = items[c * chunk:(c + 1) * chunk]
         tc = time.perf_counter()
+        seen = _ChunkInfo()
         results = multi.train_many([cfg for cfg, _ in part], dataset, order=order, progress=progress,
                                    desc=f"{name} {c + 1}/{n_chunks}",
-                                   callbacks=[*callbacks, *([_StopWhen(should_stop)] if should_stop else ())])
+                                   callbacks=[seen, *callbacks, *([_StopWhen(should_stop)] if should_stop else ())])
         if should_stop and should_stop():
             write("stopped", f"stopped by the user; {len(res['models'])} of {len(items)} models finished "
                              f"(the chunk in progress was dropped)")
@@ -735,7 +792,14 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int | N
             res["models"].append(model_record(labels, r.summary(), r.losses, pers, lin,
                                               model_eigen(cfg, r.best_params)))
         wall = time.perf_counter() - tc
-        res["chunks"].append({"models": len(part), "wall_s": wall, "s_per_step": wall / steps, "steps": steps})
+        info = {"models": len(part), "wall_s": wall, "s_per_step": wall / steps, "steps": steps,
+                "mode": seen.info.get("mode"), "compile_s": seen.info.get("compile_s"),
+                "train_s": seen.end.get("train_s", wall), "n_params": seen.info.get("n_params")}
+        res["chunks"].append(info)
+        if run_root is not None:
+            for (cfg, labels), r, rec in zip(part, results, res["models"][-len(part):]):
+                write_model_run(Path(run_root) / labels.get("name", model_name(labels)), cfg, r, rec, res, info,
+                                dataset, linear)
         if on_chunk is not None:
             on_chunk(part, results, res)
         write("running" if c + 1 < n_chunks else "finished", f"{len(res['models'])} of {len(items)} models")
@@ -800,9 +864,8 @@ def claim_interval(r: dict | None) -> str:
 
 
 def find_results(roots, kind: str) -> list[Path]:
-    """``results.json`` files of sweep ``kind`` under ``roots`` (recursively), newest first."""
-    import json
-
+    """``results.json`` files of sweep ``kind`` under ``roots`` (recursively), newest first; a sweep
+    that is a part of a larger job (``part_of``) is left out."""
     found = []
     for root in roots:
         root = Path(root)
@@ -810,8 +873,24 @@ def find_results(roots, kind: str) -> list[Path]:
             continue
         for p in root.rglob("results.json"):
             try:
-                if json.loads(p.read_text()).get("kind") == kind:
+                res = json.loads(p.read_text())
+                if res.get("kind") == kind and not res.get("part_of"):
                     found.append(p)
             except (OSError, ValueError):
                 continue
     return sorted(found, key=lambda p: p.stat().st_mtime, reverse=True)
+
+
+def newest_by_regime(roots, kind: str) -> dict:
+    """``{regime: (path, results)}``: the newest sweep of ``kind`` with a finished model in each regime
+    (:data:`REGIMES` order) under ``roots``; a regime without one is absent."""
+    out = {}
+    for p in find_results(roots, kind):
+        try:
+            res = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue
+        regime = res.get("regime")
+        if regime in REGIMES and regime not in out and res.get("models"):
+            out[regime] = (p, res)
+    return {r: out[r] for r in REGIMES if r in out}

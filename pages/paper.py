@@ -1,87 +1,113 @@
-"""Paper: the experiments behind the first claim, on the bench: Table II (the initial ring) and
-Fig. 9 (the smoothness ablation), beside the paper's own numbers, each claim put to a test."""
+"""Paper: the experiments behind the first claim, on the bench, in both regimes: Table II (the initial
+ring) and Fig. 9 (the smoothness ablation), beside the paper's own numbers, each claim put to a test,
+the eigenvalues' drift from their ring, and what the pair of regimes teaches."""
 import streamlit as st
 
 from complexndm_core import sweeps
-from explorer import bench_jobs, plots
+from explorer import bench_jobs, grid_jobs, plots, runs_ui
+from explorer.figures import regimes as regime_figures
 
 st.title("Paper experiments")
 st.markdown(
     "The paper grounds its choice of the initial eigenvalue ring (magnitude in [0.9, 1], phase up to 0.1π) on "
-    "Table II, a grid of rings trained over seeds, and the smoothness term on Fig. 9, Q = 0 against Q = 0.1 over "
-    "6 seeds. `complexndm sweep table2` (5 seeds) and `complexndm sweep smooth-q` (16 seeds, each trained with "
-    "both Q from the same initialisation and batches) rerun both on the built-in bench (or a CSV), many models at "
-    "once; the newest results under `results/sweeps/` or `runs/` are shown here. The bench is not the paper's data "
-    "and the default budget is far smaller than the paper's, so compare orderings, not values. Each ordering the "
-    "paper claims is tested over the seeds with a one-sided test at 5 %: it **holds** (p below 0.05), is **not "
-    "significant**, or is **reversed** (the opposite one-sided test is significant). The Benjamini-Hochberg "
-    "column adjusts for testing the whole table at once.\n\n"
-    "The default budget is the learn recipe's: the eigenvalues learn at 10x the rate of the rest and the first "
-    "epochs see 8-step windows, so that every model learns to carry the start temperature. Its eigenvalues leave "
-    "their initial ring, and the ring decides less than in the paper. To see the ring's effect with eigenvalues "
-    "that stay near their start (and models that do not all converge), run "
-    "`complexndm sweep table2 --eigen-lr-scale 1 --short-epochs 0`.")
+    "Table II, a grid of rings trained over seeds, and the smoothness term on Fig. 9, Q = 0 against Q = 0.1. "
+    "Here both run on the built-in bench in two **regimes** that differ only in what the eigenvalues may do: "
+    "in **prior** they learn at the rate of the rest (the paper's), stay near their ring, and the ring is the "
+    "model's memory; in **learn** they learn 10x faster (the learn recipe), move to where the motor's dynamics "
+    "are, and training repairs a poor ring. `complexndm sweep table2 --regime prior` (or `learn`) and "
+    "`complexndm sweep smooth-q --regime ...` rerun them; the newest results of each regime under "
+    "`results/sweeps/` or `runs/` are shown. The bench is not the paper's data, so compare orderings, not "
+    "values. Each ordering the paper claims is tested over seeds, one-sided at 5 %: it **holds**, is **not "
+    "significant**, or is **reversed**; the shift (worse minus better, Hodges-Lehmann) comes with the interval "
+    "of the same test, so the verdict and the interval always agree.")
+
+roots = [bench_jobs.results_dir() / "sweeps", runs_ui.runs_dir()]
 
 
 def about(path, res) -> str:
     c = res["config"]
-    per_step = [ch["s_per_step"] for ch in res.get("chunks", []) if "s_per_step" in ch]
-    step = f", {1e3 * max(per_step):.0f} ms a step for {res['chunk']} models" if per_step else ""
     done = len(res["models"])
     models = f"{res['n_models']} models" if done == res["n_models"] else f"{done} of {res['n_models']} models (unfinished)"
-    extra = "".join([f", eigenvalues at {c['eigen_lr_scale']:g}x the rate" if c.get("eigen_lr_scale", 1) != 1 else "",
-                     f", the first {c['short_epochs']} epoch(s) on {c['short_length']}-step windows"
-                     if c.get("short_epochs") else ""])
-    return (f"{path.parent.name}: {models}, {len(res['seeds'])} seeds, budget {res['budget']} "
-            f"({c['epochs']} epochs, batch {c['batch_size']}, L {c['estimation_length']}, peak lr {c['peak_lr']:g}"
-            f"{extra}), "
-            f"{res['device']['name']}, {res.get('wall_s', 0) / 60:.0f} min{step}, {res.get('time', '')}.")
+    base = res.get("baselines", {})
+    pers, lin = base.get("persistence", {}).get("test_rmse_K"), base.get("linear", {}).get("test_rmse_K")
+    baselines = (f"; on the same test windows persistence {pers:.2f} K" if pers else "") + (
+        f", the linear baseline {lin:.2f} K" if lin else "")
+    return (f"{path.parent.name}: {models}, {len(res['seeds'])} seeds, {c['epochs']} epochs at batch "
+            f"{c['batch_size']}, eigenvalues at {c.get('eigen_lr_scale', 1):g}x, {res['device']['name']}, "
+            f"{res.get('wall_s', 0) / 60:.1f} min{baselines}.")
 
 
 def convergence(res, key: str) -> None:
-    """How many models beat persistence; the failed ones by name, with their loss curves."""
+    """How many models beat persistence; the failed ones by cell, with their loss curves."""
     conv, pers = res.get("convergence"), res.get("baselines", {}).get("persistence")
     if not conv or not pers:
         st.caption("This sweep predates the persistence baseline; rerun it to see which models beat it.")
         return
-    text = (f"{conv['beat']} of {conv['n']} models beat persistence (hold the last measured temperature: "
-            f"{pers['test_rmse_K']:.2f} K RMSE on the same test windows).")
+    text = f"{conv['beat']} of {conv['n']} models beat persistence ({pers['test_rmse_K']:.2f} K)."
     if not conv["failed"]:
         st.success(text, icon=":material/check_circle:")
         return
     cells = sweeps.failed_by_cell(conv["failed"])
     names = "; ".join(", ".join(f"{k} {c[k]:g}" for k in sweeps.LABELS[1:] if k in c)
-                      + f": seed{'s' if len(c['seeds']) > 1 else ''} {', '.join(f'{s:g}' for s in c['seeds'])}"
-                      + (f" ({c['ratio'][0]:.2f}-{c['ratio'][1]:.2f}x persistence)" if c["ratio"] else "")
-                      for c in cells)
-    st.warning(f"{text} Not converged, by cell: {names}. Their loss and validation curves:",
-               icon=":material/warning:")
-    failed = [m for m in res["models"] if any(all(m.get(k) == f.get(k) for k in sweeps.LABELS) for f in conv["failed"])]
-    st.plotly_chart(plots.loss_curves_figure(failed, title="training loss of the models that did not beat persistence"),
-                    key=f"{key}_failed", config=plots.chart_config())
+                      + f": {len(c['seeds'])} seed{'s' if len(c['seeds']) > 1 else ''}"
+                      + (f" ({c['ratio'][0]:.2f}-{c['ratio'][1]:.2f}x)" if c["ratio"] else "") for c in cells)
+    st.warning(f"{text} Not converged, by cell: {names}.", icon=":material/warning:")
+    with st.expander("their loss curves"):
+        failed = [m for m in res["models"]
+                  if any(all(m.get(k) == f.get(k) for k in sweeps.LABELS) for f in conv["failed"])]
+        st.plotly_chart(plots.loss_curves_figure(failed, title="training loss of the models that did not beat "
+                                                 "persistence"), key=f"{key}_failed", config=plots.chart_config())
 
 
-st.subheader("Table II: test RMSE (K) by initial ring")
-t2 = bench_jobs.newest_sweep("table2")
+def claims_table(frame, key: str) -> None:
+    """Every claim on the page, its text wrapped (a table, not a scrolling box)."""
+    with st.container(key=key):
+        st.table(frame.set_index(frame.columns[0]))
+
+
+st.subheader("Table II: test RMSE (K) by initial ring, in both regimes")
+t2 = sweeps.newest_by_regime(roots, "table2")
+paper2 = sweeps.paper_reference("table2")
 if t2:
-    path, res = t2
-    st.caption(about(path, res))
-    convergence(res, "paper_table2")
-    st.plotly_chart(plots.table2_heatmaps(res["grid"], res["paper"], n_seeds=len(res["seeds"])), key="paper_table2",
-                    config=plots.chart_config())
-    if res.get("claims"):
-        st.dataframe(plots.claim_rows(res["claims"]), hide_index=True, key="paper_table2_claims")
+    summaries = {r: res for r, (_, res) in t2.items()}
+    st.plotly_chart(regime_figures.regime_heatmaps({r: s["grid"] for r, s in summaries.items()}, paper2,
+                                                   n_seeds={r: len(s["seeds"]) for r, s in summaries.items()}),
+                    key="paper_table2", config=plots.chart_config())
+    contrast = (sweeps.regime_contrast(summaries["prior"]["models"], summaries["learn"]["models"])
+                if {"prior", "learn"} <= set(summaries) else None)
+    st.markdown(regime_figures.lesson(summaries, contrast))
+    cols = st.columns(len(t2))
+    for col, (regime, (path, res)) in zip(cols, t2.items()):
+        with col:
+            st.markdown(f"**{regime} regime**")
+            st.caption(about(path, res))
+            convergence(res, f"paper_table2_{regime}")
+    if all(s.get("drift_grid") for s in summaries.values()):
+        st.markdown("**How far the eigenvalues moved from their ring** (share still in the wedge, median |Δλ|)")
+        st.plotly_chart(regime_figures.drift_heatmaps({r: s["drift_grid"] for r, s in summaries.items()}),
+                        key="paper_drift", config=plots.chart_config())
+        st.caption("The paper's \"the eigenvalues do not significantly deviate from the bias introduced during "
+                   "initialization\", tested per regime (Kolmogorov-Smirnov of each model's |λ|² and phase against "
+                   "its prior, Fisher's combination over models): " + "; ".join(
+                       f"{r}: {s['drift']['verdict']} (p {min(s['drift']['p_r2'], s['drift']['p_phase']):.2g}, "
+                       f"{100 * s['drift']['in_wedge_mean']:.0f} % in the wedge)"
+                       for r, s in summaries.items() if s.get("drift")) + ".")
+    if all(s.get("claims") for s in summaries.values()):
+        st.markdown("**The paper's orderings, tested in each regime**")
+        claims_table(regime_figures.claims_side_by_side({r: s["claims"] for r, s in summaries.items()}),
+                     "paper_table2_claims")
 else:
-    st.info("No Table II sweep yet: run `complexndm sweep table2` (under 15 minutes on a 2-core CPU). "
-            "The paper's numbers alone:", icon=":material/info:")
-    st.plotly_chart(plots.table2_heatmaps(None, sweeps.paper_reference("table2")), key="paper_table2",
-                    config=plots.chart_config())
+    st.info("No Table II sweep yet: run `complexndm sweep table2 --regime prior` and `--regime learn` "
+            "(under 10 minutes each on a 2-core CPU). The paper's numbers alone:", icon=":material/info:")
+    st.plotly_chart(regime_figures.regime_heatmaps({}, paper2), key="paper_table2", config=plots.chart_config())
 
 st.subheader("Fig. 9: smoothness regulation, Q = 0 against Q = 0.1")
-sq = bench_jobs.newest_sweep("smooth-q")
+sq = sweeps.newest_by_regime(roots, "smooth-q")
 paper9 = sweeps.paper_reference("smooth-q")
 if sq:
-    path, res = sq
+    regime = st.radio("Regime", list(sq), horizontal=True, key="paper_fig9_regime",
+                      help="; ".join(f"{k}: {v}" for k, v in sweeps.REGIME_HELP.items() if k in sq))
+    path, res = sq[regime]
     st.caption(about(path, res) + " Spread: sample variance (n − 1).")
     convergence(res, "paper_fig9")
     st.plotly_chart(plots.kde_figure(res["q"], res["paper"]), key="paper_fig9", config=plots.chart_config())
@@ -90,8 +116,24 @@ if sq:
             for k, v in sorted(res["q"].items())]
     st.dataframe(rows, hide_index=True, key="paper_fig9_table")
     if res.get("claims"):
-        st.dataframe(plots.claim_rows(res["claims"]), hide_index=True, key="paper_fig9_claims")
+        claims_table(regime_figures.claims_frame(res["claims"]), "paper_fig9_claims")
 else:
-    st.info("No smoothness sweep yet: run `complexndm sweep smooth-q` (under 15 minutes on a 2-core CPU). "
+    st.info("No smoothness sweep yet: run `complexndm sweep smooth-q --regime learn` (and `prior`). "
             "The paper's numbers alone:", icon=":material/info:")
     st.plotly_chart(plots.kde_figure(None, paper9), key="paper_fig9", config=plots.chart_config())
+
+st.subheader("Grids trained on the Train a grid page")
+past = grid_jobs.past_grids(runs_ui.runs_dir())
+if past:
+    name = st.selectbox("Grid", [p["name"] for p in past], key="paper_grid",
+                        format_func=lambda n: next(f"{n} · {p['models']} models · {', '.join(p['regimes'])} · "
+                                                   f"{p['state']}" for p in past if p["name"] == n))
+    snap = grid_jobs.snapshot_from_folder(runs_ui.runs_dir() / name)
+    for q in sorted({q for r in snap.regimes.values() for q in r["grids"]}):
+        grids = {r: v["grids"][q] for r, v in snap.regimes.items() if q in v["grids"]}
+        st.plotly_chart(regime_figures.regime_heatmaps(grids), key=f"paper_grid_{q.replace('.', '_')}",
+                        config=plots.chart_config())
+    st.plotly_chart(regime_figures.drift_heatmaps({r: v["drift"] for r, v in snap.regimes.items()}),
+                    key="paper_grid_drift", config=plots.chart_config())
+else:
+    st.caption("None yet: the **Train a grid** page trains one (its class preset trains both regimes in minutes).")

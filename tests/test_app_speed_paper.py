@@ -36,10 +36,12 @@ def results_root(tmp_path_factory):
     rng = np.random.default_rng(0)
     ds = Dataset(_split(rng, 120, 4, 8, 1), _split(rng, 60, 4, 8, 8), _split(rng, 60, 4, 8, 8), {}, 4, 8, ())
     info = {"source": "synthetic", "bench_seed": 0, "bench_hours": 0.0}
-    sweeps.run_sweep("table2", base, [0], info, out=root / "sweeps" / "table2", dataset=ds, progress=False,
-                     budget="tiny")
-    sweeps.run_sweep("smooth-q", base, [0, 1], info, out=root / "sweeps" / "smooth-q", dataset=ds, progress=False,
-                     budget="tiny")
+    for regime in sweeps.REGIMES:
+        sweeps.run_sweep("table2", base.replace(**sweeps.REGIMES[regime]), [0, 1], info,
+                         out=root / "sweeps" / f"table2-{regime}", dataset=ds, progress=False, budget="tiny",
+                         regime=regime, chunk=24)
+    sweeps.run_sweep("smooth-q", base, [0, 1], info, out=root / "sweeps" / "smooth-q-learn", dataset=ds,
+                     progress=False, budget="tiny", regime="learn")
     return root
 
 
@@ -157,16 +159,27 @@ def test_paper_without_results_shows_the_papers_numbers(without_results):
     assert {"Q = 0.1 (paper: mean 1.07, var 0.0064)", "Q = 0 (paper: mean 1.18, var 0.0081)"} == _names(kde)
 
 
-def test_paper_with_results_shows_the_bench_beside_the_paper(with_results):
+def test_paper_with_results_shows_both_regimes_beside_the_paper(with_results):
     at = _page("paper.py")
     assert not at.info
     heat = _chart(at, "paper_table2")
-    assert [t["name"] for t in heat["data"]] == ["bench (1 seed)", "paper, Table II"]
-    assert all(c != "–" for row in heat["data"][0]["text"] for c in row)       # every cell has its model
+    assert [t["name"] for t in heat["data"]] == ["prior regime (2 seeds)", "learn regime (2 seeds)", "paper, Table II"]
+    assert all(c != "–" for t in heat["data"][:2] for row in t["text"] for c in row)   # every cell has its models
+    assert all("/2 beat persistence" in c for t in heat["data"][:2] for row in t["text"] for c in row)
+    # a colour scale per heatmap: no shared colour axis, one colour bar beside each panel
+    assert all("coloraxis" not in t for t in heat["data"])
+    assert len({t["colorbar"]["x"] for t in heat["data"]}) == 3
+    drift = _chart(at, "paper_drift")
+    assert [t["name"] for t in drift["data"]] == ["prior regime", "learn regime"]
+    lesson = " ".join(m.value for m in at.markdown)
+    assert "In the **prior** regime the best cell" in lesson and "permutation test over seeds" in lesson
     kde = _chart(at, "paper_fig9")
     assert {"Q = 0 (bench)", "Q = 0.1 (bench)", "Q = 0: each seed", "Q = 0.1 (paper: mean 1.07, var 0.0064)"} <= _names(kde)
-    claims = [df.value for df in at.dataframe if "paper's claim" in df.value.columns]
-    assert len(claims) == 2 and len(claims[0]) == len(sweeps.table2_claims([]))
-    readings = {r.split(" (")[0] for df in claims for r in df["on the bench"]}
+    tables = [t.value for t in at.table]
+    assert len(tables) == 2
+    table2 = tables[0]
+    assert len(table2) == len(sweeps.table2_claims([])) and list(table2.columns) == ["prior regime", "learn regime"]
+    readings = {c.split(" (")[0] for col in table2.columns for c in table2[col]}
     assert readings <= {"holds", "not significant", "reversed", "not tested"}
-    assert all(isinstance(e, str) and "{" not in e for df in claims for e in df["effect"])   # words, not a dict
+    assert all("{" not in c for col in table2.columns for c in table2[col])          # words, not a dict
+    assert "verdict" in tables[1].columns and len(tables[1]) == 2                    # Fig. 9's two claims

@@ -244,7 +244,7 @@ def test_budgets_name_a_recipe_and_never_restate_it():
     assert sweeps.budget_config("paper", regime="prior").eigen_lr_scale == 1.0
     with pytest.raises(ValueError, match="needs the number of training windows"):
         sweeps.budget_config("default")
-    with pytest.raises(ValueError, match="regime must be one of learn, prior"):
+    with pytest.raises(ValueError, match="regime must be one of prior, learn"):
         sweeps.budget_plan("default", 100, "frozen")
     with pytest.raises(ValueError, match="budget must be one of"):
         sweeps.data_config("huge")
