@@ -16,6 +16,7 @@ from complexndm_core.config import Config
 from complexndm_core.experiment import data_info_for, prepare_data
 from complexndm_core.train import train
 from explorer import compare, grid_jobs, jobs, plots, runs_ui
+from explorer.figures import regimes as regime_figures
 
 ROOT = Path(__file__).resolve().parent.parent
 APP = str(ROOT / "explorer" / "app.py")
@@ -46,32 +47,52 @@ def test_differing_fields_names_exactly_the_fields_that_differ():
     assert rows[0]["C"] == "0.5π" and rows[0]["A"] == f"{a.max_phase / math.pi:g}π"
 
 
-def test_grid_cells_items_and_estimate():
+def test_grid_cells_items_chunks_and_estimate():
     cells = grid_jobs.grid_cells([0.1, 1.0], [(0.9, 1.0)], [0.0, 0.1])
     assert len(cells) == 4 and {c.smooth_q for c in cells} == {0.0, 0.1}
-    chunks = grid_jobs.grid_items(Config(), cells, [0, 1, 2])
-    assert [len(c) for c in chunks] == [4, 4, 4]                 # one chunk per seed, every cell in it
-    assert {lab["seed"] for _, lab in chunks[1]} == {1}
-    cfg, lab = chunks[2][3]
+    items = grid_jobs.grid_items(Config(), cells, [0, 1, 2], "prior")
+    assert [lab["seed"] for _, lab in items] == [0] * 4 + [1] * 4 + [2] * 4      # seed-major, as the sweep
+    cfg, lab = items[-1]
     assert (cfg.seed, cfg.r_min, cfg.r_max, cfg.smooth_q) == (2, 0.9, 1.0, 0.1)
-    assert cfg.max_phase == pytest.approx(math.pi) and lab["name"] == "s2-p1-r0.9-1-q0.1"
+    assert cfg.max_phase == pytest.approx(math.pi) and lab["name"] == "prior-s2-p1-r0.9-1-q0.1"
     with pytest.raises(ValueError, match="ring"):
         grid_jobs.grid_cells([0.1], [], [0.1])
     with pytest.raises(ValueError, match="seed"):
-        grid_jobs.grid_items(Config(), cells, [])
-    # a reference grid of 9 models x 100 steps that took 900 s: 1 s per model step
-    ref = {"models": 9, "chunks": 3, "steps": 100, "wall_s": 900.0}
-    assert grid_jobs.estimate_s(4, 2, 50, ref) == pytest.approx(200.0)
-    assert grid_jobs.estimate_s(4, 2, 50, None) is None
+        grid_jobs.grid_items(Config(), cells, [], "learn")
+    # chunks as the many-models benchmark says: up to sweeps.TABLE2.chunk a step, as even as possible
+    assert grid_jobs.chunk_sizes(18) == [18] and grid_jobs.chunk_sizes(96) == [32, 32, 32]
+    assert grid_jobs.chunk_sizes(40) == [20, 20] and sum(grid_jobs.chunk_sizes(33)) == 33
+    assert grid_jobs.planned_chunks(6, 3, 2, 100) == [(18, 100), (18, 100)]
+    # a reference chunk of 9 models: 90 s of training over 100 steps, 30 s more (compiling, evaluation)
+    ref = {"chunks": [{"models": 9, "steps": 100, "train_s": 90.0, "wall_s": 120.0}]}
+    assert grid_jobs.estimate_s([(4, 50)], ref) == pytest.approx(30.0 + 45.0)          # smaller: same cost a step
+    assert grid_jobs.estimate_s([(18, 100), (9, 100)], ref) == pytest.approx(30 + 180 + 30 + 90)
+    assert grid_jobs.estimate_s([(4, 50)], None) is None
 
 
-def test_q_grids_place_each_model_in_its_cell():
-    models = [{"seed": s, "phase_pi": 0.1, "r_min": 0.9, "r_max": 1.0, "smooth_q": q, "test_rmse_K": v}
-              for s, q, v in ((0, 0.1, 1.0), (1, 0.1, 3.0), (0, 0.0, 5.0))]
-    g = grid_jobs.q_grids(models)
-    assert set(g) == {"0", "0.1"}
-    assert g["0.1"]["mean"][0][3] == pytest.approx(2.0) and g["0.1"]["std"][0][3] == pytest.approx(math.sqrt(2))
-    assert g["0"]["mean"][0][3] == pytest.approx(5.0) and g["0"]["mean"][1][3] is None
+def test_the_grids_counts_come_from_its_models():
+    """Each cell's "k/n beat persistence" counts the models whose persistence_ratio is below 1."""
+    models = [{"seed": s, "phase_pi": 0.1, "r_min": 0.9, "r_max": 1.0, "smooth_q": 0.1, "test_rmse_K": 1.0 + s,
+               "persistence_ratio": r, "regime": regime, "failed_step": None}
+              for regime, ratios in (("prior", (0.2, 0.5, 1.3)), ("learn", (0.1, 0.2, 0.3)))
+              for s, r in enumerate(ratios)]
+    g = grid_jobs.regime_grids(models)
+    assert list(g) == ["prior", "learn"]
+    assert g["prior"]["grids"]["0.1"]["beat"][0][3] == 2 and g["learn"]["grids"]["0.1"]["beat"][0][3] == 3
+    assert g["prior"]["grids"]["0.1"]["n"][0][3] == 3
+    text = regime_figures.cell_text(g["prior"]["grids"]["0.1"])
+    assert text[0][3] == "2.00 ± 1.00<br>2/3 beat persistence" and text[1][3] == "–"
+
+
+def test_compare_takes_at_most_eight_and_names_the_rest():
+    models = [{"seed": s, "phase_pi": p, "r_min": lo, "r_max": 1.0, "smooth_q": 0.1, "regime": r}
+              for s in range(3) for r in ("prior", "learn") for p in (0.1, 0.5, 1.0) for lo in (0.0, 0.9)]
+    picked, left = grid_jobs.compare_pick(models, "g", compare.MAX_RUNS)
+    assert len(picked) == compare.MAX_RUNS and len(left) == len(models) - compare.MAX_RUNS
+    assert all(p.startswith("g/") for p in picked) and set(p[2:] for p in picked).isdisjoint(left)
+    assert picked[0] == "g/learn-s0-p0.1-r0-1-q0.1"                # seed 0 first, both regimes
+    assert grid_jobs.compare_pick(models[:3], "g", 8) == ([f"g/{sweeps.model_name(m)}" for m in sorted(
+        models[:3], key=lambda m: (m["seed"], m["regime"], m["phase_pi"], m["r_min"]))], [])
 
 
 def test_every_chart_exports_png_or_svg_at_slide_size():
@@ -92,51 +113,60 @@ def test_every_chart_exports_png_or_svg_at_slide_size():
 
 @pytest.fixture(scope="module")
 def tiny_data():
-    base = sweeps.budget_config("tiny")
+    base = sweeps.data_config("tiny")
     return base, prepare_data(base, data_info_for("synthetic"))
 
 
-def test_grid_job_stop_keeps_the_finished_seed(tmp_path, tiny_data):
+def test_a_two_regime_grid_job_stops_cleanly_and_keeps_its_finished_chunk(tmp_path, tiny_data):
     base, data = tiny_data
     cells = grid_jobs.grid_cells([0.1], [(0.9, 1.0)], [0.1])
-    job = grid_jobs.GridJob(tmp_path / "g", base, cells, [0, 1, 2], data_info_for("synthetic"), budget="tiny",
-                            dataset=data).start()
+    job = grid_jobs.GridJob(tmp_path / "g", base, cells, [0, 1], data_info_for("synthetic"), budget="tiny",
+                            regimes=("prior", "learn"), dataset=data).start()
     t0 = time.monotonic()
     while job.snapshot().chunk < 1 and job.is_alive() and time.monotonic() - t0 < WAIT_S:
         time.sleep(0.2)
     job.stop()
     assert job.join(WAIT_S)
     snap = job.snapshot()
-    assert snap.state == "stopped" and snap.chunk == 1 and len(snap.models) == 1
+    assert snap.state == "stopped" and snap.chunk == 1 and snap.n_chunks == 2 and len(snap.models) == 2
     res = json.loads((tmp_path / "g" / "results.json").read_text())
-    assert res["kind"] == "grid" and [m["seed"] for m in res["models"]] == [0]
+    assert res["kind"] == "grid" and res["regimes"] == ["prior", "learn"]
+    assert [(m["regime"], m["seed"]) for m in res["models"]] == [("prior", 0), ("prior", 1)]
     assert json.loads((tmp_path / "g" / "status.json").read_text())["state"] == "stopped"
-    # the finished model is a run folder like any other: its parameters load and its metrics agree
-    run = runs.Run(tmp_path / "g" / "s0-p0.1-r0.9-1-q0.1")
+    # the finished models are run folders like any other, in the trainer's summary schema
+    run = runs.Run(tmp_path / "g" / "prior-s0-p0.1-r0.9-1-q0.1")
     assert run.config().max_phase == pytest.approx(0.1 * math.pi)
     run.params("best"), run.params("init")
-    assert run.summary()["test_rmse_K"] == pytest.approx(res["models"][0]["test_rmse_K"])
-    assert res["grids"]["0.1"]["mean"][0][3] == pytest.approx(res["models"][0]["test_rmse_K"])
-    assert not (tmp_path / "g" / "s1-p0.1-r0.9-1-q0.1").exists()
-    found = compare.candidates(tmp_path)
-    assert list(found) == ["g/s0-p0.1-r0.9-1-q0.1"]
+    summary = run.summary()
+    assert summary["test_rmse_K"] == pytest.approx(res["models"][0]["test_rmse_K"])
+    assert summary["mode"] == "serial" and summary["persistence_ratio"] == pytest.approx(
+        res["models"][0]["persistence_ratio"]) and "linear" in summary["baselines"]
+    assert snap.regimes["prior"]["grids"]["0.1"]["mean"][0][3] == pytest.approx(
+        np.mean([m["test_rmse_K"] for m in res["models"]]))
+    assert not list((tmp_path / "g").glob("learn-*"))
+    assert sorted(compare.candidates(tmp_path)) == ["g/prior-s0-p0.1-r0.9-1-q0.1", "g/prior-s1-p0.1-r0.9-1-q0.1"]
     snap2 = grid_jobs.snapshot_from_folder(tmp_path / "g")
-    assert snap2.state == "stopped" and len(snap2.models) == 1
+    assert snap2.state == "stopped" and len(snap2.models) == 2 and snap2.planned == ["prior", "learn"]
+    assert [p["name"] for p in grid_jobs.past_grids(tmp_path)] == ["g"]
+    assert sweeps.find_results([tmp_path], "table2") == []          # a grid's regime sweep is part of the grid
 
 
 # --------------------------------------------------------------------------- the pages
 
-def test_grid_page_trains_a_grid_then_compare_opens_its_models(tmp_path, monkeypatch):
+def test_grid_page_trains_both_regimes_then_reopens_and_compares(tmp_path, monkeypatch):
     monkeypatch.setenv(jobs.RUNS_ENV, str(tmp_path))
     at = _app("grid.py")
     assert "expected time" in " ".join(m.value for m in at.markdown)
+    at.button(key="grid_class").click().run()
+    _healthy(at)
+    text = " ".join(m.value for m in at.markdown)
+    assert "**36 models**" in text and "2 chunks of 18, 18" in text and "class preset measured" in text
     at.selectbox(key="grid_budget").set_value("tiny").run()
     at.multiselect(key="grid_phases").set_value([0.1]).run()
     at.multiselect(key="grid_rings").set_value([(0.9, 1.0)]).run()
-    at.multiselect(key="grid_qs").set_value([0.1]).run()
     at.number_input(key="grid_seeds").set_value(2).run()
     _healthy(at)
-    assert "**2 models**" in " ".join(m.value for m in at.markdown)
+    assert "**4 models**" in " ".join(m.value for m in at.markdown)
     at.button(key="grid_start").click().run()
     _healthy(at)
     t0 = time.monotonic()
@@ -151,16 +181,26 @@ def test_grid_page_trains_a_grid_then_compare_opens_its_models(tmp_path, monkeyp
     grids = list(tmp_path.glob("grid-*"))
     assert len(grids) == 1 and runs.lock_owner(grids[0]) is None     # claimed by the page, released by the job
     heat = _chart(at, "grid_heatmap_0_1")
-    z = np.asarray(heat["data"][0]["z"], dtype=float)
-    assert np.isfinite(z[0, 3]) and np.isnan(z[1:]).all() and np.isnan(z[0, :3]).all()
+    assert [t["name"] for t in heat["data"]] == ["prior regime (2 seeds)", "learn regime (2 seeds)"]
+    for t in heat["data"]:
+        z = np.asarray(t["z"], dtype=float)
+        assert np.isfinite(z[0, 3]) and np.isnan(z[1:]).all() and np.isnan(z[0, :3]).all()
+        assert t["text"][0][3].endswith("/2 beat persistence")
+    assert [t["name"] for t in _chart(at, "grid_drift")["data"]] == ["prior regime", "learn regime"]
+    # a reload: a new session lists the past grid and reopens it, heatmaps and all
+    again = _app("grid.py")
+    assert again.selectbox(key="grid_past").value == grids[0].name
+    assert [t["name"] for t in _chart(again, "grid_heatmap_0_1")["data"]] == ["prior regime (2 seeds)",
+                                                                               "learn regime (2 seeds)"]
+    paper = _app("paper.py")
+    assert paper.selectbox(key="paper_grid").value == grids[0].name
+    assert len(_chart(paper, "paper_grid_0_1")["data"]) == 2
     at.button(key="grid_compare").click().run()
     _healthy(at)
     picked = at.multiselect(key=compare.PICK_KEY).value
-    assert len(picked) == 2 and all(p.startswith("grid-") for p in picked)
-    assert list(at.table[0].value["field"]) == ["seed"]
-    assert len(at.dataframe[0].value) == 2                           # one metrics row per run
+    assert len(picked) == 4 and all(p.startswith("grid-") for p in picked)
+    assert len(at.dataframe[0].value) == 4                           # one metrics row per run
     eig = _chart(at, "compare_eigs")
-    assert sum(1 for k in eig["layout"] if k.startswith("xaxis")) == 2
     ranges = {tuple(eig["layout"][k]["range"]) for k in eig["layout"] if k.startswith("xaxis")}
     assert len(ranges) == 1                                            # the same axes on every plane
 
@@ -290,10 +330,10 @@ def test_mode_contribution_of_a_conjugate_pair(two_runs, monkeypatch):
 
 
 def test_reference_timing_is_the_newest_grid_of_the_budget(tmp_path):
-    for name, budget, wall in (("a", "tiny", 30.0), ("b", "default", 900.0)):
+    chunk = {"models": 3, "steps": 3, "train_s": 20.0, "wall_s": 30.0}
+    for name, budget in (("a", "tiny"), ("b", "default")):
         (tmp_path / name).mkdir()
-        runs.write_json(tmp_path / name / "results.json",
-                        {"kind": "grid", "budget": budget, "chunks": [{"models": 3, "wall_s": wall, "steps": 3}]})
+        runs.write_json(tmp_path / name / "results.json", {"kind": "grid", "budget": budget, "chunks": [chunk]})
     ref = grid_jobs.reference_timing(tmp_path, "tiny")
-    assert ref == {"models": 3, "chunks": 1, "steps": 3, "wall_s": 30.0, "folder": "a"}
+    assert ref == {"chunks": [chunk], "wall_s": 30.0, "folder": "a"}
     assert grid_jobs.reference_timing(tmp_path, "paper") is None
