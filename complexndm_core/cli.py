@@ -270,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
 def add_bench_sweep_parsers(sub) -> None:
     """The ``bench`` and ``sweep`` subcommands (complexndm_core.benchmark, complexndm_core.sweeps)."""
     from complexndm_core.benchmark import BENCH_MODES, LENGTHS, MULTI_KS
-    from complexndm_core.sweeps import DEFAULT_CHUNKS, REGIME_HELP, SWEEPS
+    from complexndm_core.sweeps import DEFAULT_CHUNKS, DEFAULT_SEEDS, REGIME_HELP, SWEEPS
 
     b = sub.add_parser("bench", help="time the training step of every recurrence mode against estimation length",
                        description="Time one full training step (median after compilation), its compile time, "
@@ -309,7 +309,8 @@ def add_bench_sweep_parsers(sub) -> None:
                                    "and Q = 0.1 (test MSE distributions and their KDE). The default budget fits a "
                                    "2-core CPU; --paper-budget is the paper's (300 epochs, batch 1024, 200k windows).")
     w.add_argument("sweep", choices=list(SWEEPS), help="which experiment")
-    w.add_argument("--seeds", type=int, default=None, help="number of seeds (default: 5 for table2, 16 for smooth-q)")
+    w.add_argument("--seeds", type=int, default=None, help="number of seeds (default: "
+                   + ", ".join(f"{n} for {k}" for k, n in DEFAULT_SEEDS.items()) + ")")
     w.add_argument("--first-seed", type=SEED, default=0, help="first seed; seeds are consecutive (default: 0)")
     w.add_argument("--data", default="synthetic",
                    help="'synthetic' (the built-in bench) or a Kaggle-format measures_v2.csv (default: synthetic)")

@@ -69,23 +69,32 @@ def test_compare_two_seeded_runs_names_exactly_the_differing_fields(browser_page
     assert (int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")) == (3200, 1800)
 
 
-def test_start_a_tiny_grid_see_a_cell_fill_in_and_stop_it(browser_page):
+def test_start_a_tiny_grid_see_a_cell_fill_in_and_stop_it_then_both_regimes_side_by_side(browser_page):
     from browser import choose, wait_text
 
     page = browser_page
     visit(page, "Train a grid")
-    choose(page, "Budget", "tiny")
     page.get_by_role("button", name="Class preset").click()
     wait_idle(page)
-    wait_text(page, "9 models")                                 # 3 cells x 3 seeds
+    wait_text(page, "36 models")                                # 6 cells x 3 seeds x 2 regimes
+    choose(page, "Budget", "tiny")
     page.get_by_role("button", name="Start grid").click()
     wait_chart(page, ".st-key-grid_live")
-    wait_chart(page, ".st-key-grid_heatmap_0_1")            # the first seed's cells are in
+    wait_chart(page, ".st-key-grid_heatmap_0_1")            # the prior regime's chunk is in
     page.locator(".st-key-grid_stop button").click()      # not the header's Stop of a running script
     wait_text(page, "stopped by the user", timeout_ms=120_000)
     wait_idle(page)
     assert_healthy(page)
     screenshot(page, "train a grid stopped")
+    page.get_by_role("button", name="Start grid").click()
+    wait_text(page, "finished: 36 models", timeout_ms=300_000)
+    wait_idle(page)
+    wait_chart(page, ".st-key-grid_drift")
+    names = page.evaluate("() => document.querySelector('.st-key-grid_heatmap_0_1 .js-plotly-plot')"
+                          "._fullData.map(t => t.name)")
+    assert names == ["prior regime (3 seeds)", "learn regime (3 seeds)"]
+    assert_healthy(page)
+    screenshot(page, "train a grid both regimes")
 
 
 def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
