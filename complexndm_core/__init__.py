@@ -15,6 +15,7 @@ data and run files
     ``data``        frames, normalisation, profiles, windows, splits
     ``baselines``   persistence and the linear model on EWMAs, on the model's own windows
     ``runs``        a run folder's files: atomic writes, checkpoints, status (the trainer writes them)
+    ``horizon``     error by step k inside the window: the model and both baselines, per target
 training
     ``sharding``    device meshes and where a step's arrays go; ``device_info``
     ``step``        the objective, the optimizer, the one guarded update, every step builder, evaluation
@@ -26,11 +27,14 @@ read-outs
     ``diagnostics`` whole-profile estimates, mode contributions, eigenvalue movement
     ``analysis``    eigenvalue statistics of the ring prior
     ``report``      tables and statements of a run
-    ``rerun_stream`` Rerun recordings of a profile or a training run
+    ``rerun_log``   a profile or a training run logged into a Rerun stream; the blueprints
+    ``rerun_content`` what a recording shows, from a run folder or a fresh model
+    ``rerun_serve`` a recording to a file, to bytes, to a viewer, or served on 127.0.0.1
 experiments
     ``sweeps``      the paper's experiments as many models trained together
     ``claims``      the paper's orderings put to scipy.stats tests over seeds
     ``benchmark``   training-step speed (Fig. 10), outside the training path
+    ``bench_figure`` the benchmark's figures (Plotly), which ``complexndm bench`` and the Speed page draw
 entry
     ``cli``         the ``complexndm`` command
 

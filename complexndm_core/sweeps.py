@@ -520,6 +520,40 @@ def regime_contrast(prior: list[dict], learn: list[dict], seed: int = 0) -> dict
             "claim": "the ring decides more in the prior regime than in the learn regime (worst / best cell)"}
 
 
+def regimes_lesson(summaries: dict, contrast: dict | None) -> str:
+    """One paragraph, from the numbers, on what the two regimes' Table IIs teach. ``summaries``:
+    regime -> results (``grid``, ``convergence``, ``claim_counts``, ``drift``); ``contrast``:
+    :func:`regime_contrast` or ``None``."""
+    parts = []
+    for regime, res in summaries.items():
+        g, conv, counts, drift = res["grid"], res.get("convergence") or {}, res.get("claim_counts") or {}, res.get("drift")
+        cells = [(g["mean"][i][j], i, j) for i in range(len(PHASES_PI)) for j in range(len(RINGS))
+                 if g["mean"][i][j] is not None]
+        if not cells:
+            continue
+        (lo, i0, j0), (hi, i1, j1) = min(cells), max(cells)
+        text = (f"In the {regime} regime the best cell is Φ = {PHASES_PI[i0]:g}π on {_ring_label(RINGS[j0])} "
+                f"({lo:.2f} K) and the worst Φ = {PHASES_PI[i1]:g}π on {_ring_label(RINGS[j1])} ({hi:.2f} K, "
+                f"{hi / lo:.1f}x); {conv.get('beat', '?')} of {conv.get('n', '?')} models beat persistence and "
+                f"{counts.get('holds', 0)} of {sum(counts.values()) if counts else 20} of the paper's orderings hold")
+        if counts.get("reversed"):
+            text += f" ({counts['reversed']} reversed)"
+        if drift:
+            text += (f"; {100 * drift['in_wedge_mean']:.0f} % of the eigenvalues are still in their wedge "
+                     f"(median move {drift['moved_median']:.3f}), and the paper's \"do not significantly deviate\" "
+                     f"is {drift['verdict']}")
+        parts.append(text + ".")
+    if contrast:
+        parts.append(f"The ring decides {'more' if contrast['ratio_prior'] > contrast['ratio_learn'] else 'less'} "
+                     f"when the eigenvalues stay near it: worst over best cell {contrast['ratio_prior']:.1f}x in the "
+                     f"prior regime against {contrast['ratio_learn']:.1f}x in the learn regime (permutation test over "
+                     f"seeds, p = {contrast['p']:.2g}: {contrast['verdict']}).")
+        if contrast["verdict"] == "holds":
+            parts.append("So the prior is the model's memory while the eigenvalues stay on their ring, and "
+                         "training repairs a poor ring once they may learn.")
+    return " ".join(parts)
+
+
 def ordering_counts(claim_rows: list[dict]) -> dict:
     """How many of a sweep's claims hold, are not significant, are reversed or were not tested."""
     out = {v: 0 for v in (*claims.VERDICTS, "not tested")}

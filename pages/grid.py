@@ -4,8 +4,9 @@ import streamlit as st
 
 from complexndm_core import recipe, runs, sweeps
 from complexndm_core.experiment import data_info_for, prepare_data
-from explorer import compare, grid_jobs, plots, runs_ui, state
-from explorer.figures import regimes as regime_figures
+from explorer import compare, grid_jobs, runs_ui, state
+from explorer.figures.paper import drift_heatmaps, regime_heatmaps
+from explorer.figures.training import grid_live_curves
 
 GRID_KEY = "grid_folder"            # session state: the grid this session shows (a folder name)
 Q_OPTIONS = (0.0, 0.01, 0.1, 1.0)
@@ -127,8 +128,8 @@ def draw(snap: grid_jobs.GridSnapshot) -> None:
                 text=f"{snap.state}: {snap.message} · {len(snap.models)} models finished · "
                      f"{snap.elapsed_s / 60:.1f} min")
     if not snap.done and snap.labels:
-        st.plotly_chart(plots.grid_live_curves(snap.loss_step, snap.loss, snap.val, snap.labels),
-                        key="grid_live", config=plots.chart_config())
+        st.plotly_chart(grid_live_curves(snap.loss_step, snap.loss, snap.val, snap.labels),
+                        key="grid_live", config=state.chart_config())
     if not snap.regimes:
         return
     qs_seen = sorted({q for r in snap.regimes.values() for q in r["grids"]})
@@ -137,11 +138,11 @@ def draw(snap: grid_jobs.GridSnapshot) -> None:
         n_seeds = {r: len({m["seed"] for m in snap.models if m.get("regime", "learn") == r and f"{m['smooth_q']:g}" == q})
                    for r in grids}
         st.markdown(f"**Test RMSE (K) by initial ring, Q = {q}**, each regime on its own colour scale")
-        st.plotly_chart(regime_figures.regime_heatmaps(grids, n_seeds=n_seeds),
-                        key=f"grid_heatmap_{q.replace('.', '_')}", config=plots.chart_config())
+        st.plotly_chart(regime_heatmaps(grids, n_seeds=n_seeds),
+                        key=f"grid_heatmap_{q.replace('.', '_')}", config=state.chart_config())
     st.markdown("**How far the eigenvalues moved from their ring**")
-    st.plotly_chart(regime_figures.drift_heatmaps({r: v["drift"] for r, v in snap.regimes.items()}),
-                    key="grid_drift", config=plots.chart_config())
+    st.plotly_chart(drift_heatmaps({r: v["drift"] for r, v in snap.regimes.items()}),
+                    key="grid_drift", config=state.chart_config())
     verdicts = [f"{r}: {v['claim']['verdict']} ({100 * v['claim']['in_wedge_mean']:.0f} % in the wedge, "
                 f"KS p {min(v['claim']['p_r2'], v['claim']['p_phase']):.2g})"
                 for r, v in snap.regimes.items() if v.get("claim")]

@@ -4,8 +4,10 @@ the eigenvalues' drift from their ring, and what the pair of regimes teaches."""
 import streamlit as st
 
 from complexndm_core import sweeps
-from explorer import bench_jobs, grid_jobs, plots, runs_ui
-from explorer.figures import regimes as regime_figures
+from explorer import bench_jobs, grid_jobs, runs_ui, state
+from explorer.figures.paper import drift_heatmaps, kde_figure, regime_heatmaps
+from explorer.figures.training import loss_curves_figure
+from explorer.tables import claims_frame, claims_side_by_side
 
 st.title("Paper experiments")
 st.markdown(
@@ -55,8 +57,8 @@ def convergence(res, key: str) -> None:
     with st.expander("their loss curves"):
         failed = [m for m in res["models"]
                   if any(all(m.get(k) == f.get(k) for k in sweeps.LABELS) for f in conv["failed"])]
-        st.plotly_chart(plots.loss_curves_figure(failed, title="training loss of the models that did not beat "
-                                                 "persistence"), key=f"{key}_failed", config=plots.chart_config())
+        st.plotly_chart(loss_curves_figure(failed, title="training loss of the models that did not beat "
+                                                 "persistence"), key=f"{key}_failed", config=state.chart_config())
 
 
 def claims_table(frame, key: str) -> None:
@@ -70,12 +72,12 @@ t2 = sweeps.newest_by_regime(roots, "table2")
 paper2 = sweeps.paper_reference("table2")
 if t2:
     summaries = {r: res for r, (_, res) in t2.items()}
-    st.plotly_chart(regime_figures.regime_heatmaps({r: s["grid"] for r, s in summaries.items()}, paper2,
+    st.plotly_chart(regime_heatmaps({r: s["grid"] for r, s in summaries.items()}, paper2,
                                                    n_seeds={r: len(s["seeds"]) for r, s in summaries.items()}),
-                    key="paper_table2", config=plots.chart_config())
+                    key="paper_table2", config=state.chart_config())
     contrast = (sweeps.regime_contrast(summaries["prior"]["models"], summaries["learn"]["models"])
                 if {"prior", "learn"} <= set(summaries) else None)
-    st.markdown(regime_figures.lesson(summaries, contrast))
+    st.markdown(sweeps.regimes_lesson(summaries, contrast))
     cols = st.columns(len(t2))
     for col, (regime, (path, res)) in zip(cols, t2.items()):
         with col:
@@ -84,8 +86,8 @@ if t2:
             convergence(res, f"paper_table2_{regime}")
     if all(s.get("drift_grid") for s in summaries.values()):
         st.markdown("**How far the eigenvalues moved from their ring** (share still in the wedge, median |Δλ|)")
-        st.plotly_chart(regime_figures.drift_heatmaps({r: s["drift_grid"] for r, s in summaries.items()}),
-                        key="paper_drift", config=plots.chart_config())
+        st.plotly_chart(drift_heatmaps({r: s["drift_grid"] for r, s in summaries.items()}),
+                        key="paper_drift", config=state.chart_config())
         st.caption("The paper's \"the eigenvalues do not significantly deviate from the bias introduced during "
                    "initialization\", tested per regime (Kolmogorov-Smirnov of each model's |λ|² and phase against "
                    "its prior, Fisher's combination over models): " + "; ".join(
@@ -94,12 +96,12 @@ if t2:
                        for r, s in summaries.items() if s.get("drift")) + ".")
     if all(s.get("claims") for s in summaries.values()):
         st.markdown("**The paper's orderings, tested in each regime**")
-        claims_table(regime_figures.claims_side_by_side({r: s["claims"] for r, s in summaries.items()}),
+        claims_table(claims_side_by_side({r: s["claims"] for r, s in summaries.items()}),
                      "paper_table2_claims")
 else:
     st.info("No Table II sweep yet: run `complexndm sweep table2 --regime prior` and `--regime learn` "
             "(under 10 minutes each on a 2-core CPU). The paper's numbers alone:", icon=":material/info:")
-    st.plotly_chart(regime_figures.regime_heatmaps({}, paper2), key="paper_table2", config=plots.chart_config())
+    st.plotly_chart(regime_heatmaps({}, paper2), key="paper_table2", config=state.chart_config())
 
 st.subheader("Fig. 9: smoothness regulation, Q = 0 against Q = 0.1")
 sq = sweeps.newest_by_regime(roots, "smooth-q")
@@ -110,17 +112,17 @@ if sq:
     path, res = sq[regime]
     st.caption(about(path, res) + " Spread: sample variance (n − 1).")
     convergence(res, "paper_fig9")
-    st.plotly_chart(plots.kde_figure(res["q"], res["paper"]), key="paper_fig9", config=plots.chart_config())
+    st.plotly_chart(kde_figure(res["q"], res["paper"]), key="paper_fig9", config=state.chart_config())
     rows = [{"Q": k, "bench mean MSE (K²)": v["mean"], "bench variance": v["var"], "seeds": len(v["mse_K2"]),
              "paper mean": paper9.get(k, {}).get("mean"), "paper variance": paper9.get(k, {}).get("var")}
             for k, v in sorted(res["q"].items())]
     st.dataframe(rows, hide_index=True, key="paper_fig9_table")
     if res.get("claims"):
-        claims_table(regime_figures.claims_frame(res["claims"]), "paper_fig9_claims")
+        claims_table(claims_frame(res["claims"]), "paper_fig9_claims")
 else:
     st.info("No smoothness sweep yet: run `complexndm sweep smooth-q --regime learn` (and `prior`). "
             "The paper's numbers alone:", icon=":material/info:")
-    st.plotly_chart(plots.kde_figure(None, paper9), key="paper_fig9", config=plots.chart_config())
+    st.plotly_chart(kde_figure(None, paper9), key="paper_fig9", config=state.chart_config())
 
 st.subheader("Grids trained on the Train a grid page")
 past = grid_jobs.past_grids(runs_ui.runs_dir())
@@ -131,9 +133,9 @@ if past:
     snap = grid_jobs.snapshot_from_folder(runs_ui.runs_dir() / name)
     for q in sorted({q for r in snap.regimes.values() for q in r["grids"]}):
         grids = {r: v["grids"][q] for r, v in snap.regimes.items() if q in v["grids"]}
-        st.plotly_chart(regime_figures.regime_heatmaps(grids), key=f"paper_grid_{q.replace('.', '_')}",
-                        config=plots.chart_config())
-    st.plotly_chart(regime_figures.drift_heatmaps({r: v["drift"] for r, v in snap.regimes.items()}),
-                    key="paper_grid_drift", config=plots.chart_config())
+        st.plotly_chart(regime_heatmaps(grids), key=f"paper_grid_{q.replace('.', '_')}",
+                        config=state.chart_config())
+    st.plotly_chart(drift_heatmaps({r: v["drift"] for r, v in snap.regimes.items()}),
+                    key="paper_grid_drift", config=state.chart_config())
 else:
     st.caption("None yet: the **Train a grid** page trains one (its class preset trains both regimes in minutes).")

@@ -172,7 +172,7 @@ def test_paper_with_results_shows_both_regimes_beside_the_paper(with_results):
     drift = _chart(at, "paper_drift")
     assert [t["name"] for t in drift["data"]] == ["prior regime", "learn regime"]
     lesson = " ".join(m.value for m in at.markdown)
-    assert "In the **prior** regime the best cell" in lesson and "permutation test over seeds" in lesson
+    assert "In the prior regime the best cell" in lesson and "permutation test over seeds" in lesson
     kde = _chart(at, "paper_fig9")
     assert {"Q = 0 (bench)", "Q = 0.1 (bench)", "Q = 0: each seed", "Q = 0.1 (paper: mean 1.07, var 0.0064)"} <= _names(kde)
     tables = [t.value for t in at.table]
