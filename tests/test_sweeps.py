@@ -407,3 +407,18 @@ def test_a_stopped_sweep_keeps_its_finished_chunks_and_drops_the_one_in_progress
     assert len(on_disk["models"]) == 6 and all(math.isfinite(m["test_rmse_K"]) for m in on_disk["models"])
     status = json.loads((out / "status.json").read_text())
     assert status["state"] == "stopped" and "6 of 12 models finished" in status["message"]
+
+
+def test_the_lesson_is_written_from_the_numbers():
+    prior, learn = _seeded_cells(8), _seeded_cells(8)
+    for m in learn:
+        m["test_rmse_K"] = 1.0 + 0.05 * m["test_rmse_K"]
+    summaries = {"prior": sweeps.summarise("table2", prior), "learn": sweeps.summarise("table2", learn)}
+    contrast = sweeps.regime_contrast(prior, learn)
+    text = sweeps.regimes_lesson(summaries, contrast)
+    g = summaries["prior"]["grid"]["mean"]
+    assert f"best cell is Φ = 0.1π on [0.9, 1] ({g[0][3]:.2f} K)" in text
+    assert f"worst Φ = 1π on [0, 0.5] ({g[2][0]:.2f} K" in text
+    assert f"{contrast['ratio_prior']:.1f}x in the prior regime against {contrast['ratio_learn']:.1f}x" in text
+    assert "training repairs a poor ring" in text
+    assert "repairs" not in sweeps.regimes_lesson(summaries, {**contrast, "verdict": "not significant"})
