@@ -36,14 +36,20 @@ KIND = "grid"
 TERMINAL = ("finished", "stopped", "failed")
 CLASS_REGIMES = ("prior", "learn")
 # The class preset (Table II's three phases on [0.9, 1] and [0, 0.5], Q = 0.1, 3 seeds, both
-# regimes: 36 models, 2 chunks of 18, 3,005 steps each), measured on this project's 2-core CPU
-# with `benchmarks/grid_class.py` (see docs/grid.md): the fallback of the estimate until a grid has
-# finished on the machine that runs the app. Each chunk: its compile time and seconds a step.
-MEASURED = {"chunks": [{"models": 18, "steps": 3005, "compile_s": 9.0, "s_per_step": 0.030},
-                       {"models": 18, "steps": 3005, "compile_s": 9.0, "s_per_step": 0.030}],
-            "wall_s": 200.0}
+# regimes: 36 models in 2 chunks of 18, 3,005 steps each), measured on this project's 2-core CPU
+# with other light processes running, 2026-12-17 (`flock /tmp/heavy.lock .venv/bin/python
+# benchmarks/grid_class.py`): 259 s in all with the data, compiling included. The estimate's
+# reference until a grid has finished on the machine that runs the app.
+MEASURED = {"chunks": [{"regime": "prior", "models": 18, "steps": 3005, "compile_s": 11.0, "train_s": 125.8,
+                        "wall_s": 143.3},
+                       {"regime": "learn", "models": 18, "steps": 3005, "compile_s": 6.9, "train_s": 98.2,
+                        "wall_s": 106.5}],
+            "wall_s": 259.0}
 MEASURED_TEXT = ("Measured: the class preset (Table II's three phases on [0.9, 1] and [0, 0.5], Q = 0.1, 3 seeds, both "
-                 "regimes: 36 models) took about 3 min 20 s on this project's 2-core CPU, compiling included.")
+                 "regimes: 36 models in 2 chunks of 18) took 4 min 19 s on this project's 2-core CPU, compiling and "
+                 "the bench's simulation included (chunks of 143 s and 107 s). In the prior regime only Φ = 0.1π on "
+                 "[0.9, 1] converged in every seed (0.71-1.28 K) and [0, 0.5] never beat persistence (6.2-7.3 K "
+                 "against 6.15 K); in the learn regime all 18 did (0.61-1.88 K).")
 
 
 @dataclass(frozen=True)
@@ -105,8 +111,8 @@ def regime_grids(models: list[dict]) -> dict:
 
 def estimate_s(chunks: list[tuple[int, int]], reference: dict | None) -> float | None:
     """Expected wall time of ``chunks`` ``[(models, steps)]`` from a finished grid's chunks
-    (``reference["chunks"]``: ``models``, ``steps``, ``train_s``, ``wall_s``): per chunk, the nearest
-    reference chunk's fixed time (``wall_s - train_s``: compiling, validation, test, files) plus
+    (``reference["chunks"]``: ``models``, ``steps``, ``train_s``, ``wall_s``): per chunk, the reference
+    chunks of the nearest size, averaged: their fixed time (``wall_s - train_s``: compiling, validation, test, files) plus
     ``steps`` at its seconds a step, scaled up by ``models / reference models`` where the chunk is
     larger (a smaller chunk costs about as much a step on a CPU). ``None`` without a reference."""
     ref = [c for c in (reference or {}).get("chunks", []) if c.get("train_s") and c.get("steps") and c.get("models")]
@@ -114,9 +120,11 @@ def estimate_s(chunks: list[tuple[int, int]], reference: dict | None) -> float |
         return None
     total = 0.0
     for models, steps in chunks:
-        near = min(ref, key=lambda c: abs(c["models"] - models))
-        step_s = near["train_s"] / near["steps"]
-        total += (near["wall_s"] - near["train_s"]) + steps * step_s * max(1.0, models / near["models"])
+        size = min({c["models"] for c in ref}, key=lambda k: abs(k - models))
+        near = [c for c in ref if c["models"] == size]             # every reference chunk of that size, averaged
+        fixed = float(np.mean([c["wall_s"] - c["train_s"] for c in near]))
+        step_s = float(np.mean([c["train_s"] / c["steps"] for c in near]))
+        total += fixed + steps * step_s * max(1.0, models / size)
     return total
 
 
