@@ -95,29 +95,42 @@ def speed_table(results: dict) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _claim_effect(row: dict) -> str:
-    """A claim's effect size and interval in words (``row`` from ``sweeps.table2_claims`` /
-    ``sweeps.smooth_q_claims``)."""
+def _interval(r: dict) -> str:
+    lo, hi = r["ci"]
+    end = lambda v, inf: inf if v is None else f"{v:+.2f}"
+    return f"{end(lo, '−∞')} to {end(hi, '+∞')}"
+
+
+def claim_effect(row: dict) -> str:
+    """A claim's effect and the interval of its own test, in words (a ``table2_claims`` or
+    ``smooth_q_claims`` row); the verdict and the interval agree by construction (``claims``)."""
     r = row["result"]
     if not r:
         return "too few finished models to test"
-    lo, hi = r["ci95"]
+    level = f"{100 * r['ci_level']:.0f} %"
     if row["family"] == "variance":
-        return (f"variance of Q = 0 is {r['effect']:.2f}x that of Q = 0.1 (95 % CI {lo:.2f} to {hi:.2f}); "
-                f"{r['n']} seed pairs")
-    if row["family"] == "mean":
-        return (f"test MSE, Q = 0 minus Q = 0.1: {r['effect']:+.2f} K² (95 % CI {lo:+.2f} to {hi:+.2f} K²); "
-                f"Q = 0.1 lower in {r['better_pairs']} of {r['n']} seed pairs")
-    return (f"mean test RMSE, second minus first: {r['effect']:+.2f} K (95 % CI {lo:+.2f} to {hi:+.2f} K); "
-            f"P(a model of the first is better) = {r['prob_superiority']:.2f}; {r['n'][0]} + {r['n'][1]} seeds")
+        lo, hi = r["ci"]
+        span = f"{'0' if lo is None else f'{lo:.2f}'} to {'∞' if hi is None else f'{hi:.2f}'}"
+        return f"variance ratio {r['effect']:.2f} ({level}: {span}); {r['n']} pairs"
+    unit = "K²" if row["family"] == "mean" else "K"
+    seeds = f"{r['n']} pairs" if row["family"] == "mean" else f"{r['n'][0]} + {r['n'][1]} seeds"
+    return f"{r['effect']:+.2f} {unit} ({level}: {_interval(r)}); {seeds}"
 
 
-def claim_rows(rows: list[dict]) -> pd.DataFrame:
-    """The paper's claims, each with its test's reading ("holds (p = ...)", "not significant",
-    "reversed"), its effect in words, the test and the Benjamini-Hochberg adjusted p over the table."""
-    return pd.DataFrame([{"paper's claim": r["claim"], "on the bench": r["reading"], "effect": _claim_effect(r),
-                          "test": (r["result"] or {}).get("test", "–"),
-                          "p (BH-adjusted)": "–" if r.get("p_bh") is None else f"{r['p_bh']:.2g}"} for r in rows])
+def claims_frame(rows: list[dict]) -> pd.DataFrame:
+    """The paper's claims, short columns: the claim, the verdict with its p, the Hodges-Lehmann shift
+    (worse minus better) with its test's interval, and the Benjamini-Hochberg adjusted p."""
+    return pd.DataFrame([{"claim": r["claim"], "verdict": r["reading"], "shift and interval": claim_effect(r),
+                          "p (BH)": "–" if r.get("p_bh") is None else f"{r['p_bh']:.2g}"} for r in rows])
+
+
+def claims_side_by_side(by_regime: dict) -> pd.DataFrame:
+    """One row per claim, one verdict column per regime (``by_regime``: regime -> claim rows)."""
+    regimes = list(by_regime)
+    first = by_regime[regimes[0]]
+    return pd.DataFrame([{"claim": row["claim"],
+                          **{f"{r} regime": f"{by_regime[r][i]['reading']}; {claim_effect(by_regime[r][i])}"
+                             for r in regimes}} for i, row in enumerate(first)])
 
 
 def speed_table_config() -> dict:
