@@ -5,16 +5,17 @@ The modules, in layers; a module imports only from its own layer or those above 
 
 maths
     ``config``      one typed ``Config`` (Table IV's defaults), validated
-    ``eigen``       eigenvalues in the ring (eq. 13-14) and their parameters
+    ``eigen``       eigenvalues in the ring (section III-B, eq. 5) and their parameters
     ``recurrence``  the diagonal linear recurrence: serial, parallel (associative scan), the mode table
-    ``losses``      SmoothL1, the inference and smoothness losses, eq. 12 (``total_loss``)
-    ``model``       eq. 11: the literal complex form and the (re, im) pair forms training runs
+    ``losses``      SmoothL1, the inference and smoothness losses, eq. 9 (``total_loss``)
+    ``model``       eq. 8: the literal complex form and the (re, im) pair forms training runs
     ``metrics``     Table III's metrics in kelvin
 data and run files
     ``pmsm_bench``  the simulated test bench (Kaggle columns)
     ``data``        frames, normalisation, profiles, windows, splits
     ``baselines``   persistence and the linear model on EWMAs, on the model's own windows
     ``runs``        a run folder's files: atomic writes, checkpoints, status (the trainer writes them)
+    ``horizon``     error by step k inside the window: the model and both baselines, per target
 training
     ``sharding``    device meshes and where a step's arrays go; ``device_info``
     ``step``        the objective, the optimizer, the one guarded update, every step builder, evaluation
@@ -26,11 +27,16 @@ read-outs
     ``diagnostics`` whole-profile estimates, mode contributions, eigenvalue movement
     ``analysis``    eigenvalue statistics of the ring prior
     ``report``      tables and statements of a run
-    ``rerun_stream`` Rerun recordings of a profile or a training run
+    ``rerun_log``   a profile or a training run logged into a Rerun stream; the blueprints
+    ``rerun_content`` what a recording shows, from a run folder or a fresh model
+    ``rerun_serve`` a recording to a file, to bytes, to a viewer, or served on 127.0.0.1
+    ``surgery``     edits of a trained model (remove, move, scale a mode), the mode ablation curve, an edited run
+    ``anatomy``     where a run errs: RMSE by step in the window, by operating point, the worst windows, verdicts
 experiments
     ``sweeps``      the paper's experiments as many models trained together
     ``claims``      the paper's orderings put to scipy.stats tests over seeds
     ``benchmark``   training-step speed (Fig. 10), outside the training path
+    ``bench_figure`` the benchmark's figures (Plotly), which ``complexndm bench`` and the Speed page draw
 entry
     ``cli``         the ``complexndm`` command
 

@@ -1,4 +1,4 @@
-"""The ``complexndm`` command line: train, evaluate, synth, rerun, bench, sweep and app.
+"""The ``complexndm`` command line: train, evaluate, diagnose, synth, rerun, bench, sweep and app.
 
 Every error a user can cause (bad flags, bad data, a corrupt run, a busy run folder) ends with exit
 code 2 and one line on stderr; a run whose loss turns NaN, or an evaluation that gives non-finite
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import ipaddress
 import math
 import os
 import re
@@ -34,9 +35,10 @@ RECIPES = ("learn", "paper")             # as recipe.RECIPES (kept here so that 
 UNITS = {"max_phase": "rad", "sample_period_s": "s", "init_lr": "", "peak_lr": "", "end_lr": ""}
 DATA_FIELDS = ("n_inputs", "n_targets")    # fixed by the data's columns: no flags
 SEED_LIMIT = 2 ** 32                       # as config.SEED_LIMIT (kept here so that this module loads without JAX)
+MAX_UPLOAD_MB = 512                        # the Train page's CSV upload limit
 # The explorer's server options (as .streamlit/config.toml, which Streamlit reads only from the current
 # folder): `complexndm app` passes them as flags, so they hold wherever it starts.
-APP_OPTIONS = {"server.address": "127.0.0.1", "server.maxUploadSize": 512,
+APP_OPTIONS = {"server.address": "127.0.0.1", "server.maxUploadSize": MAX_UPLOAD_MB,
                "browser.gatherUsageStats": False, "client.toolbarMode": "viewer"}
 HOST_ENV = "COMPLEXNDM_APP_HOST"           # the address `complexndm app --host` asked for (the app reads it)
 
@@ -123,13 +125,13 @@ def _field_type(f: dataclasses.Field):
 
 def add_config_flags(p: argparse.ArgumentParser) -> None:
     """One flag per Config field (but those the data decides), its default and unit in the help."""
-    from complexndm_core.config import Config, field_help
+    from complexndm_core.config import NOT_TRAINING, Config, field_help
     from complexndm_core.recurrence import MODES
 
     helps = field_help()
     g = p.add_argument_group("model and training (defaults: the paper's Table IV)")
     for f in dataclasses.fields(Config):
-        if f.name in DATA_FIELDS:
+        if f.name in DATA_FIELDS + NOT_TRAINING:
             continue
         typ, nargs = _field_type(f)
         default = f.default
@@ -230,6 +232,18 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--which", choices=["best", "last"], default="best", help="parameters to use (default: best)")
     e.add_argument("--data", default=None, help="evaluate on this CSV instead of the run's own data")
 
+    d = sub.add_parser("diagnose", help="where a run errs: RMSE by step in the window, by operating point, "
+                                        "the worst windows, beside persistence and the linear baseline")
+    d.add_argument("run", help="run folder")
+    d.add_argument("--which", choices=["best", "last", "init"], default="best",
+                   help="parameters to use (default: best)")
+    d.add_argument("--k", type=bounded_int(1), nargs="+", default=None,
+                   help="steps k in the window for the table (default: 1, L/4, L/2 and L)")
+    d.add_argument("--bins", type=bounded_int(1, 101), default=8, help="bins per operating axis (default: 8)")
+    d.add_argument("--worst", type=bounded_int(1, 1001), default=10, help="windows in the worst-window ranking "
+                                                                        "(default: 10)")
+    d.add_argument("--json", action="store_true", help="print every number as one JSON object")
+
     s = sub.add_parser("synth", help="write the built-in PMSM bench data as a Kaggle-format CSV")
     s.add_argument("--out", required=True, help="CSV file to write")
     s.add_argument("--hours", type=positive_float, default=DEFAULT_BENCH_HOURS, help="hours of 2 Hz data (default: 20 h)")
@@ -270,7 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
 def add_bench_sweep_parsers(sub) -> None:
     """The ``bench`` and ``sweep`` subcommands (complexndm_core.benchmark, complexndm_core.sweeps)."""
     from complexndm_core.benchmark import BENCH_MODES, LENGTHS, MULTI_KS
-    from complexndm_core.sweeps import DEFAULT_CHUNKS, SWEEPS
+    from complexndm_core.sweeps import DEFAULT_CHUNKS, DEFAULT_SEEDS, REGIME_HELP, SWEEPS
 
     b = sub.add_parser("bench", help="time the training step of every recurrence mode against estimation length",
                        description="Time one full training step (median after compilation), its compile time, "
@@ -310,7 +324,8 @@ def add_bench_sweep_parsers(sub) -> None:
                                    "and Q = 0.1 (test MSE distributions and their KDE). The default budget fits a "
                                    "2-core CPU; --paper-budget is the paper's (300 epochs, batch 1024, 200k windows).")
     w.add_argument("sweep", choices=list(SWEEPS), help="which experiment")
-    w.add_argument("--seeds", type=int, default=None, help="number of seeds (default: 5 for table2, 16 for smooth-q)")
+    w.add_argument("--seeds", type=int, default=None, help="number of seeds (default: "
+                   + ", ".join(f"{n} for {k}" for k, n in DEFAULT_SEEDS.items()) + ")")
     w.add_argument("--first-seed", type=SEED, default=0, help="first seed; seeds are consecutive (default: 0)")
     w.add_argument("--data", default="synthetic",
                    help="'synthetic' (the built-in bench) or a Kaggle-format measures_v2.csv (default: synthetic)")
@@ -321,6 +336,9 @@ def add_bench_sweep_parsers(sub) -> None:
     budget.add_argument("--paper-budget", action="store_true",
                         help="the paper's budget: 300 epochs, batch 1024, 200k windows, peak lr 2e-4 (for a GPU)")
     budget.add_argument("--tiny", action="store_true", help="a seconds-long smoke run (tiny model, 1 epoch)")
+    w.add_argument("--regime", choices=list(REGIME_HELP), default="learn",
+                   help="what the eigenvalues may do (default: learn): "
+                        + "; ".join(f"{k}: {v}" for k, v in REGIME_HELP.items()))
     chunks = ", ".join(f"{n} for {k}" for k, n in DEFAULT_CHUNKS.items())
     w.add_argument("--chunk", type=int, default=None, help=f"models per step (default: {chunks})")
     w.add_argument("--order", choices=["per_model", "shared"], default="per_model",
@@ -344,7 +362,21 @@ def format_metrics(m: dict) -> str:
                      for r in rows)
     if base:
         text += "\n" + format_skill(m)
+    if m.get("by_step"):
+        text += "\n" + format_by_step(m["by_step"])
     return text
+
+
+def format_by_step(block: dict) -> str:
+    """The RMSE (K) at a few steps k inside the window (``horizon.by_step_block``): one row per
+    estimator and target, one column per k."""
+    ks = block["k"]
+    rows = [("RMSE (K) at step k", "", *(f"k={k}" for k in ks))]
+    for name, per_target in block["rmse_K"].items():
+        rows += [(name, t, *(f"{v:.3f}" for v in vals)) for t, vals in per_target.items()]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+                     for r in rows)
 
 
 def format_skill(m: dict) -> str:
@@ -450,6 +482,20 @@ def cmd_evaluate(args, signals: Signals) -> int:
     return 0
 
 
+def cmd_diagnose(args, signals: Signals) -> int:
+    import json
+
+    from complexndm_core.anatomy import default_steps, run_anatomy, text_report
+    from complexndm_core.runs import Run
+
+    run = Run(args.run)
+    run.check()
+    a = run_anatomy(run, args.which, n_bins=args.bins, n_worst=args.worst)
+    ks = args.k or default_steps(run.config().estimation_length)
+    print(json.dumps(a.to_dict(ks)) if args.json else text_report(a, ks))
+    return 0
+
+
 class EvaluationError(RuntimeError):
     """The saved parameters give NaN or infinite metrics."""
 
@@ -474,25 +520,25 @@ def cmd_rerun(args, signals: Signals) -> int:
     fresh = args.run == "fresh"
     if fresh and args.training:
         raise ValueError("--training needs a run folder: a fresh model has no training log")
-    from complexndm_core import rerun_stream as rs
+    from complexndm_core import rerun_content, rerun_serve
 
     if not fresh:
         from complexndm_core.runs import Run
 
         Run(args.run).check()
     if args.connect is not None:
-        rs.check_viewer_url(args.connect, reachable=True)   # fail before the model runs, not after
+        rerun_serve.check_viewer_url(args.connect, reachable=True)   # fail before the model runs, not after
     t0 = time.perf_counter()
     bench = {"source": "synthetic", "bench_seed": args.bench_seed, "bench_hours": args.bench_hours}
-    inputs = rs.profile_recording_inputs(None if fresh else args.run, args.profile, which=args.which,
+    inputs = rerun_content.profile_recording_inputs(None if fresh else args.run, args.profile, which=args.which,
                                          seed=args.seed, bench=bench, training=args.training)
     content = inputs.build(training=args.training, inputs=args.inputs)
     t1 = time.perf_counter()
     if args.save is not None:
-        rs.save_rrd(content, args.save)
+        rerun_serve.save_rrd(content, args.save)
         where = args.save
     else:
-        rs.send_to_viewer(content, args.connect)
+        rerun_serve.send_to_viewer(content, args.connect)
         where = args.connect
     est = content.estimate.states
     n_est = int((~np.isnan(est.real).any(axis=1)).sum())
@@ -528,7 +574,7 @@ def cmd_bench(args, signals: Signals) -> int:
                        budget_s=args.budget_s, seed=args.seed, forward=not args.no_forward, multi_ks=multi or (),
                        multi_batch_size=args.multi_batch_size,
                        reference=not args.no_reference, doubling=not args.no_doubling, progress=say)
-    from explorer.plots import speed_figure  # the app's plotting module draws the figure; only bench needs it
+    from complexndm_core.bench_figure import speed_figure  # Plotly loads only for bench
 
     paths = bm.write_results(res, out, figure=speed_figure(res))
     print(f"device: {res['device']['name']} ({res['device']['platform']})  batch: {res['batch_size']}  "
@@ -546,30 +592,32 @@ def cmd_bench(args, signals: Signals) -> int:
 
 def cmd_sweep(args, signals: Signals) -> int:
     from complexndm_core import sweeps
-    from complexndm_core.experiment import data_info_for
+    from complexndm_core.experiment import data_info_for, prepare_data
     from complexndm_core.runs import new_run_name, runs_root
 
-    varied = {"table2": ("seed", "r_min", "r_max", "max_phase"), "smooth-q": ("seed", "smooth_q")}[args.sweep]
-    for name in varied:
+    kind = sweeps.sweep_kind(args.sweep)
+    for name in kind.varied:
         if getattr(args, f"cfg_{name}") is not None:
             raise ValueError(f"--{name.replace('_', '-')} is set by the {args.sweep} sweep itself")
     budget = "paper" if args.paper_budget else "tiny" if args.tiny else "default"
     changes = {k[4:]: v for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
-    base = sweeps.budget_config(budget, **changes)
-    seeds = sweeps.seed_list(args.seeds if args.seeds is not None else sweeps.DEFAULT_SEEDS[args.sweep],
-                             args.first_seed)
+    seeds = sweeps.seed_list(args.seeds if args.seeds is not None else kind.seeds, args.first_seed)
     if args.chunk is not None and args.chunk < 1:        # before any output (run_sweep checks it too)
         raise ValueError(f"--chunk must be a positive integer (got {args.chunk})")
-    out = args.out or str(runs_root() / new_run_name(f"sweep-{args.sweep}-"))
+    out = args.out or str(runs_root() / new_run_name(f"sweep-{args.sweep}-{args.regime}-"))
     info = data_info_for(args.data, args.bench_seed, args.bench_hours)
     print(f"loading data: {info['source']}", file=sys.stderr)
+    dataset = prepare_data(sweeps.data_config(budget, **changes), info)
+    plan = sweeps.budget_plan(budget, int(dataset.train.num_windows), args.regime, **changes)
+    base = plan.config
+    print(plan.describe(), file=sys.stderr)
     res = sweeps.run_sweep(args.sweep, base, seeds, info, out=out, chunk=args.chunk, order=args.order,
-                           progress=not args.no_progress, budget=budget,
+                           progress=not args.no_progress, budget=budget, regime=args.regime, dataset=dataset,
                            should_stop=lambda: signals.received is not None)
     signals.check(f"during the sweep; {len(res['models'])} of {res['n_models']} models finished and are "
                   f"kept in {out}")
     print(f"run: {out}")
-    print(f"device: {res['device']['name']}  budget: {budget}  models: {res['n_models']}  "
+    print(f"device: {res['device']['name']}  budget: {budget}  regime: {args.regime}  models: {res['n_models']}  "
           f"epochs: {base.epochs}  batch: {base.batch_size}  L: {base.estimation_length}")
     print(sweeps.format_summary(res))
     return 0
@@ -585,7 +633,7 @@ def app_command(host: str | None, port: int) -> tuple[list[str], dict[str, str],
     if host is not None:
         options["server.address"] = host
         env[HOST_ENV] = host
-        if not _loopback(host):
+        if not is_loopback(host):
             warning = (f"complexndm: warning: serving on {host}, not 127.0.0.1: anyone who can reach this "
                        "machine can read server paths and start training jobs")
     flags = [f"--{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in options.items()]
@@ -593,9 +641,8 @@ def app_command(host: str | None, port: int) -> tuple[list[str], dict[str, str],
     return [sys.executable, "-m", "streamlit", "run", str(app), *flags], env, warning
 
 
-def _loopback(host: str) -> bool:
-    import ipaddress
-
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (a name or an address) is this machine only: ``localhost`` or a loopback IP."""
     if host == "localhost":
         return True
     try:
@@ -613,7 +660,7 @@ def cmd_app(args, signals: Signals) -> int:
     os.execve(argv[0], argv, {**os.environ, **env})   # Streamlit takes this process (and its signals)
 
 
-COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "synth": cmd_synth, "rerun": cmd_rerun,
+COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "diagnose": cmd_diagnose, "synth": cmd_synth, "rerun": cmd_rerun,
             "bench": cmd_bench, "sweep": cmd_sweep, "app": cmd_app}
 
 

@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
+from complexndm_core.eigen import valid_max_phase
 from complexndm_core.recurrence import MODES
 
 FLOAT32_MAX = 3.4028234663852886e38   # the largest finite float32: parameters and learning rates are float32
 SEED_LIMIT = 2 ** 32                  # seeds are unsigned 32-bit (jax.random.key and NumPy both take them)
+NOT_TRAINING = ("edits",)             # fields set on a trained run (model surgery), not training settings: no flag, no form field
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,7 @@ class Config:
     seed: int = 0                     # PRNG seed of initialisation, window subset and batch order
     mode: str = "auto"                # recurrence: auto | parallel | serial | fused
     snapshot_every: int = 50          # train steps between eigenvalue snapshots
+    edits: tuple[str, ...] = ()       # model-surgery edits applied to a trained run's parameters, in order (surgery.py; not a training setting)
 
     def __post_init__(self):
         _check(self.n_state > 0 and self.n_state % 2 == 0, "n_state", "must be even and positive", self.n_state)
@@ -62,7 +65,7 @@ class Config:
             _check(isinstance(v, int) and not isinstance(v, bool) and v > 0, name, "must be a positive integer", v)
         _check(0.0 <= self.r_min < self.r_max <= 1.0, "r_min/r_max", "must satisfy 0 <= r_min < r_max <= 1",
                (self.r_min, self.r_max))
-        _check(math.isfinite(self.max_phase) and 0 < self.max_phase <= 2 * math.pi, "max_phase",
+        _check(valid_max_phase(self.max_phase), "max_phase",
                "must be in (0, 2π] rad (the phase is stored as a log)", self.max_phase)
         _check(math.isfinite(self.smooth_q) and self.smooth_q >= 0, "smooth_q", "must be >= 0", self.smooth_q)
         for name in ("init_lr", "peak_lr", "end_lr"):
@@ -92,6 +95,9 @@ class Config:
         _check(self.mode in MODES, "mode", f"must be one of {', '.join(MODES)}", self.mode)
         overlap = set(self.val_profiles) & set(self.test_profiles)
         _check(not overlap, "val_profiles/test_profiles", "must not share profiles", sorted(overlap))
+        _check(isinstance(self.edits, (tuple, list)) and all(isinstance(e, str) for e in self.edits), "edits",
+               "must be a list of edit texts such as 'remove 3'", self.edits)
+        object.__setattr__(self, "edits", tuple(self.edits))
         object.__setattr__(self, "val_profiles", tuple(int(p) for p in self.val_profiles))
         object.__setattr__(self, "test_profiles", tuple(int(p) for p in self.test_profiles))
 
@@ -112,6 +118,7 @@ class Config:
         d = dataclasses.asdict(self)
         d["val_profiles"] = list(self.val_profiles)
         d["test_profiles"] = list(self.test_profiles)
+        d["edits"] = list(self.edits)
         return d
 
     @classmethod
@@ -121,7 +128,7 @@ class Config:
         if unknown:
             raise ValueError(f"unknown config field(s): {', '.join(unknown)}")
         kw = dict(d)
-        for k in ("val_profiles", "test_profiles"):
+        for k in ("val_profiles", "test_profiles", "edits"):
             if k in kw:
                 kw[k] = tuple(kw[k])
         return cls(**kw)

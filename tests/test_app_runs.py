@@ -1,10 +1,7 @@
 """The run pages through AppTest: Train (a real tiny run started from the page, its live fragment,
 Stop, failures, two sessions, a reload), Learned eigenvalues, Predictions and Rerun, with no run and
 with a tiny run made by the core. The jobs and registries behind them are tested directly."""
-import json
-import math
 import os
-import shutil
 import socket
 import subprocess
 import sys
@@ -18,7 +15,7 @@ from streamlit.testing.v1 import AppTest
 
 from apptest_helpers import array as _array, chart as _chart, healthy as _healthy, trace as _trace
 
-from complexndm_core import report, runs
+from complexndm_core import runs
 from complexndm_core.config import Config
 from complexndm_core.data import KAGGLE_COLS, TARGET_COLS, DataError
 from complexndm_core.experiment import data_info_for, prepare_data
@@ -29,7 +26,7 @@ from explorer import jobs
 ROOT = Path(__file__).resolve().parent.parent
 APP = str(ROOT / "explorer" / "app.py")
 TIMEOUT = 120
-RUN_PAGES = ("train.py", "eigen.py", "predictions.py", "rerun.py")
+RUN_PAGES = ("train.py", "eigen.py", "predictions.py", "errors.py", "surgery.py", "rerun.py")
 TINY = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
               snapshot_every=2, mode="serial")
 WAIT_S = 150                     # bound on a tiny run started from the page (2 shared cores)
@@ -183,7 +180,7 @@ def test_eigen_selection_highlights_its_row_and_its_mode(with_run):
     assert "rgba(214, 39, 40" in styles and "_row3_col0" in styles and "_row2_" not in styles
     assert "λ3" in _chart(at, "eig_contribution")["layout"]["title"]["text"]
     # what the plot's on_select hands over: a point whose customdata starts with the index
-    from explorer.plots import selected_index
+    from explorer.figures.eigen import selected_index
 
     assert selected_index({"points": [{"curve_number": 5, "point_index": 6, "customdata": [6.0, 0.9, 1.0]}]}) == 6
     assert selected_index({"points": [{"customdata": {"0": 5, "1": 0.9, "10": 2.0, "2": 1.0}}]}) == 5  # as it arrives
@@ -236,16 +233,16 @@ def test_rerun_page_offers_three_ways_out(with_run):
 
 
 def test_rerun_send_to_a_viewer_address(with_run, tmp_path):
-    from complexndm_core import rerun_stream as rs
+    from complexndm_core import rerun_serve
 
     at = _app("rerun.py")
     at.text_input(key="rr_addr").set_value("http://nowhere").run()
     at.button(key="rr_send").click().run()
     _healthy(at)
     assert at.error and "not a Rerun viewer URL" in at.error[0].value
-    port = rs.free_port()
+    port = rerun_serve.free_port()
     got = tmp_path / "got.rrd"
-    viewer = subprocess.Popen([str(rs.viewer_binary()), "--bind", "127.0.0.1", "--port", str(port), "--save",
+    viewer = subprocess.Popen([str(rerun_serve.viewer_binary()), "--bind", "127.0.0.1", "--port", str(port), "--save",
                                str(got)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 20
@@ -265,7 +262,7 @@ def test_rerun_send_to_a_viewer_address(with_run, tmp_path):
             assert time.monotonic() < deadline, "the viewer received nothing"
             time.sleep(0.2)
     finally:
-        rs._stop_process(viewer)
+        rerun_serve.stop_process(viewer)
 
 
 def test_rerun_embedded_viewer_is_served_on_loopback(with_run):
@@ -296,7 +293,7 @@ def test_train_form_has_every_config_field_at_table_iv(empty_runs):
     keys = {w.key for kind in ("number_input", "text_input", "selectbox", "toggle") for w in getattr(at, kind)}
     assert not any(e.label == "Other" for e in at.expander)                 # every field has its section
     for f in dataclasses.fields(Config):
-        assert f"cfg_{f.name}" in keys, f.name
+        assert (f"cfg_{f.name}" in keys) == (f.name != "edits"), f.name        # edits: set by model surgery
     assert at.selectbox(key="train_preset").value == jobs.DEFAULT_PRESET == jobs.LEARN_PRESET
     assert at.number_input(key="cfg_batch_size").value == 16 and at.number_input(key="cfg_epochs").value == 5
     assert any("plan: 3,005 steps = 5 epochs x 601 steps of batch 16" in c.value for c in at.caption), \
@@ -540,11 +537,12 @@ def test_a_crashing_job_becomes_a_one_line_failure(tmp_path):
 
 
 def test_viewer_registry_keeps_the_latest_and_stops_the_oldest(monkeypatch):
-    from complexndm_core import rerun_stream as rs
+    from complexndm_core import rerun_serve
 
     started, stopped = [], []
-    monkeypatch.setattr(rs, "serve_recording", lambda content: (started.append(content) or content, f"url-{content}"))
-    monkeypatch.setattr(rs, "stop_serving", lambda rec: stopped.append(rec))
+    monkeypatch.setattr(rerun_serve, "serve_recording",
+                        lambda content: (started.append(content) or content, f"url-{content}"))
+    monkeypatch.setattr(rerun_serve, "stop_serving", lambda rec: stopped.append(rec))
     reg = jobs.ViewerRegistry(limit=2)
     assert reg.serve("a", lambda: "A") == "url-A"
     assert reg.serve("a", lambda: "never") == "url-A"          # served once, kept across reruns

@@ -1,0 +1,140 @@
+"""The explorer's tables: DataFrames built from the core's results and their Streamlit column
+configs (``st.dataframe(column_config=...)``)."""
+from __future__ import annotations
+
+from typing import Sequence
+
+import pandas as pd
+import streamlit as st
+
+
+def eigen_table(eig: dict) -> pd.DataFrame:
+    """One row per eigenvalue: magnitude, phase, time constant and period (sortable in st.dataframe)."""
+    return pd.DataFrame({
+        "|λ|": eig["magnitude"], "phase (°)": eig["phase_deg"], "phase (π)": eig["phase_pi"],
+        "τ (s)": eig["tau_s"], "period (s)": eig["period_s"], "Re λ": eig["re"], "Im λ": eig["im"],
+    })
+
+
+def eigen_table_config() -> dict:
+    """Column formats of :func:`eigen_table` for ``st.dataframe(column_config=...)``."""
+    num = st.column_config.NumberColumn
+    return {"|λ|": num(format="%.4f"), "phase (°)": num(format="%.2f"), "phase (π)": num(format="%.4f"),
+            "τ (s)": num(format="%.4g", help="-dt / ln|λ|"), "period (s)": num(format="%.4g", help="2π dt / θ"),
+            "Re λ": num(format="%.4f"), "Im λ": num(format="%.4f")}
+
+
+def eigen_run_table(rows: dict, targets: Sequence[str]) -> pd.DataFrame:
+    """One row per eigenvalue of a run: |λ|, phase, τ, period, movement and its share in each target."""
+    n = len(rows["index"])
+    df = pd.DataFrame({
+        "λ": [f"λ{i}" for i in rows["index"]],
+        "conjugate of": [f"λ{p}" if i >= n // 2 else "" for i, p in zip(rows["index"], rows["pair"])],
+        "|λ|": rows["magnitude"], "phase (°)": rows["phase_deg"], "phase (π)": rows["phase_pi"],
+        "τ (s)": rows["tau_s"], "period (s)": rows["period_s"], "moved |Δλ|": rows["moved"],
+        "Δ|λ|": rows["d_magnitude"], "Δphase (π)": rows["d_phase_pi"]})
+    for t in targets:
+        if f"share_{t}" in rows:
+            df[f"share {t} (%)"] = 100.0 * rows[f"share_{t}"]
+    return df
+
+
+def eigen_run_table_config(targets: Sequence[str]) -> dict:
+    num = st.column_config.NumberColumn
+    cfg = {"λ": st.column_config.TextColumn(pinned=True, width="small"),    # stays in view while scrolling right
+           "|λ|": num(format="%.4f"), "phase (°)": num(format="%.2f"), "phase (π)": num(format="%.4f"),
+           "τ (s)": num(format="%.4g", help="time constant -dt / ln|λ|"),
+           "period (s)": num(format="%.4g", help="2π dt / θ"),
+           "moved |Δλ|": num(format="%.4f", help="distance from the initial eigenvalue"),
+           "Δ|λ|": num(format="%+.4f"), "Δphase (π)": num(format="%+.4f")}
+    for t in targets:
+        cfg[f"share {t} (%)"] = num(format="%.1f", help=f"|C[n, {t}]| × rms|x_n| over the profile, as a share "
+                                                        f"of the sum over the states")
+    return cfg
+
+
+def highlight_row(df: pd.DataFrame, row: int | None):
+    """A Styler that paints row ``row`` (the selected eigenvalue); the frame itself when none is."""
+    if row is None or not (0 <= row < len(df)):
+        return df
+    color = "background-color: rgba(214, 39, 40, 0.18)"
+    return df.style.apply(lambda r: [color if r.name == row else ""] * len(r), axis=1)
+
+
+def metrics_table(metrics: dict, targets: Sequence[str], baselines: dict | None = None) -> pd.DataFrame:
+    """Per-target RMSE (K), MSE (K²) and l_inf (K) of :func:`report.profile_metrics`, plus all targets;
+    ``baselines`` (name -> metrics on the same steps) add a "<name> RMSE (K)" column each."""
+    base = baselines or {}
+    rows = [{"target": t, "RMSE (K)": metrics["per_target"][t]["rmse_K"], "MSE (K²)": metrics["per_target"][t]["mse_K2"],
+             "l_inf (K)": metrics["per_target"][t]["linf_K"],
+             **{f"{n} RMSE (K)": b["per_target"][t]["rmse_K"] for n, b in base.items()}} for t in targets]
+    rows.append({"target": "all four", "RMSE (K)": metrics["test_rmse_K"], "MSE (K²)": metrics["test_mse_K2"],
+                 "l_inf (K)": metrics["test_linf_K"], **{f"{n} RMSE (K)": b["test_rmse_K"] for n, b in base.items()}})
+    return pd.DataFrame(rows)
+
+
+def table_iii_frame(references) -> pd.DataFrame:
+    """The paper's Table III (``report.TABLE_III``), with complexNDM's ± as printed."""
+    def pm(v, sd, fmt):
+        return f"{v:{fmt}} ± {sd:{fmt}}" if sd is not None else f"{v:{fmt}}"
+    return pd.DataFrame([{"method": r.method, "RMSE (K)": pm(r.rmse_K, r.rmse_sd, ".2f"),
+                          "MSE (K²)": pm(r.mse_K2, r.mse_sd, ".2f"), "l_inf (K)": pm(r.linf_K, r.linf_sd, ".2f"),
+                          "parameters": r.params} for r in references])
+
+
+def speed_table(results: dict) -> pd.DataFrame:
+    """One row per (length, mode): step, forward and compile times, memory, FLOP/s against the matmul rate."""
+    rows = []
+    for r in sorted(results.get("results", []), key=lambda r: (r["length"], r["mode"])):
+        mem = r.get("memory", {})
+        rows.append({"L": r["length"], "mode": r["mode"], "step (ms)": r["step_ms"],
+                     "forward (ms)": r.get("forward_ms"), "compile (s)": r["compile_s"],
+                     "XLA memory (MB)": mem.get("xla_bytes", 0) / 2 ** 20,
+                     "GFLOP/s": r.get("gflops_achieved"), "of matmul rate": r.get("matmul_fraction"),
+                     "auto picks": r.get("auto_picks")})
+    return pd.DataFrame(rows)
+
+
+def _interval(r: dict) -> str:
+    lo, hi = r["ci"]
+    end = lambda v, inf: inf if v is None else f"{v:+.2f}"
+    return f"{end(lo, '−∞')} to {end(hi, '+∞')}"
+
+
+def claim_effect(row: dict) -> str:
+    """A claim's effect and the interval of its own test, in words (a ``table2_claims`` or
+    ``smooth_q_claims`` row); the verdict and the interval agree by construction (``claims``)."""
+    r = row["result"]
+    if not r:
+        return "too few finished models to test"
+    level = f"{100 * r['ci_level']:.0f} %"
+    if row["family"] == "variance":
+        lo, hi = r["ci"]
+        span = f"{'0' if lo is None else f'{lo:.2f}'} to {'∞' if hi is None else f'{hi:.2f}'}"
+        return f"variance ratio {r['effect']:.2f} ({level}: {span}); {r['n']} pairs"
+    unit = "K²" if row["family"] == "mean" else "K"
+    seeds = f"{r['n']} pairs" if row["family"] == "mean" else f"{r['n'][0]} + {r['n'][1]} seeds"
+    return f"{r['effect']:+.2f} {unit} ({level}: {_interval(r)}); {seeds}"
+
+
+def claims_frame(rows: list[dict]) -> pd.DataFrame:
+    """The paper's claims, short columns: the claim, the verdict with its p, the Hodges-Lehmann shift
+    (worse minus better) with its test's interval, and the Benjamini-Hochberg adjusted p."""
+    return pd.DataFrame([{"claim": r["claim"], "verdict": r["reading"], "shift and interval": claim_effect(r),
+                          "p (BH)": "–" if r.get("p_bh") is None else f"{r['p_bh']:.2g}"} for r in rows])
+
+
+def claims_side_by_side(by_regime: dict) -> pd.DataFrame:
+    """One row per claim, one verdict column per regime (``by_regime``: regime -> claim rows)."""
+    regimes = list(by_regime)
+    first = by_regime[regimes[0]]
+    return pd.DataFrame([{"claim": row["claim"],
+                          **{f"{r} regime": f"{by_regime[r][i]['reading']}; {claim_effect(by_regime[r][i])}"
+                             for r in regimes}} for i, row in enumerate(first)])
+
+
+def speed_table_config() -> dict:
+    """Column formats of :func:`speed_table` for ``st.dataframe(column_config=...)``."""
+    return {c: st.column_config.NumberColumn(format=f) for c, f in (
+        ("step (ms)", "%.1f"), ("forward (ms)", "%.1f"), ("compile (s)", "%.1f"),
+        ("XLA memory (MB)", "%.0f"), ("GFLOP/s", "%.1f"), ("of matmul rate", "%.3f"))}
