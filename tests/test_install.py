@@ -25,6 +25,7 @@ from pathlib import Path
 import pytest
 
 from complexndm_core import runs
+from complexndm_core.sweeps import find_results
 from explorer import bench_jobs, jobs
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -35,19 +36,21 @@ TINY = ["--epochs", "1", "--num-samples", "600", "--batch-size", "128", "--n-sta
         "--estimation-length", "16", "--bench-hours", "12", "--mode", "serial", "--no-progress"]
 
 # Run by the new environment's Python from an empty folder: the installed app's home page, then every
-# page it registered, in turn (the Paper and Speed pages read the committed results the package
-# ships). Prints what it found as one JSON line.
+# page it registered, in turn, and the committed sweeps the Paper page finds. Prints one JSON line.
 APPTEST = """
 import json
 from pathlib import Path
 from streamlit.testing.v1 import AppTest
 import complexndm_core, explorer
+from complexndm_core.sweeps import find_results
+from explorer.bench_jobs import results_dir
 
 app = Path(explorer.__file__).parent / "app.py"
 at = AppTest.from_file(str(app), default_timeout=300).run()
 report = {"core": complexndm_core.__file__, "app": str(app), "pages_dir": str(explorer.shipped("pages")),
           "url_paths": [p.url_path for p in at.session_state["_explorer_pages"]],
-          "exceptions": [e.value for e in at.exception], "errors": {}, "info": {}}
+          "exceptions": [e.value for e in at.exception], "errors": {}, "info": {}, "results": str(results_dir()),
+          "sweeps": {kind: len(find_results([results_dir() / "sweeps"], kind)) for kind in ("table2", "smooth-q")}}
 for page in sorted(explorer.shipped("pages").glob("*.py")):
     at.switch_page(str(page.relative_to(app.parent))).run()
     report["exceptions"] += [e.value for e in at.exception]
@@ -75,7 +78,8 @@ def _files(folder: Path) -> set[str]:
 
 def _clean_env(home: Path) -> dict:
     """A user's environment: no PYTHONPATH, no runs folder set, HOME a folder of the test's."""
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", runs.RUNS_ENV, "XDG_DATA_HOME")}
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("PYTHONPATH", runs.RUNS_ENV, bench_jobs.RESULTS_ENV, "XDG_DATA_HOME")}
     return {**env, "HOME": str(home), "JAX_NUM_CPU_DEVICES": "1", "STREAMLIT_SERVER_HEADLESS": "true"}
 
 
@@ -118,6 +122,9 @@ def installed(tmp_path_factory) -> dict:
 
 def test_the_wheel_holds_every_page_and_the_committed_results(installed):
     names = set(zipfile.ZipFile(installed["wheel"]).namelist())
+    modules = {str(f.relative_to(ROOT)) for pkg in ("complexndm_core", "explorer") for f in (ROOT / pkg).rglob("*.py")
+               if "__pycache__" not in f.parts}
+    assert modules - names == set()              # every module of every (sub)package: pyproject.toml's list
     assert {f"explorer/app_pages/{p.name}" for p in PAGES.glob("*.py")} <= names
     committed = {f"explorer/{p.relative_to(ROOT)}" for p in (ROOT / "results").rglob("*.json")}
     assert committed and committed <= names
@@ -145,13 +152,14 @@ def test_the_installed_app_serves_every_page_from_another_folder(installed, tmp_
         assert r.returncode == 0, r.stderr[-3000:]
         found = json.loads(r.stdout.strip().splitlines()[-1])
         venv = installed["venv"].resolve()
-        for key in ("core", "app", "pages_dir"):           # the project came from the wheel alone
+        for key in ("core", "app", "pages_dir", "results"):           # the project came from the wheel alone
             assert Path(found[key]).resolve().is_relative_to(venv), (key, found[key])
         assert found["exceptions"] == [] and not any(found["errors"].values()), found["errors"]
         assert sorted(found["errors"]) == sorted(p.name for p in PAGES.glob("*.py"))     # every page ran
         assert len(found["url_paths"]) == len(found["errors"])                           # and is in the nav
-        for page, missing in (("paper.py", "No Table II sweep yet"), ("speed.py", "No benchmark results yet")):
-            assert not any(missing in text for text in found["info"][page]), found["info"][page]
+        assert not any("No benchmark results yet" in text for text in found["info"]["speed.py"])
+        committed = {kind: len(find_results([ROOT / "results" / "sweeps"], kind)) for kind in found["sweeps"]}
+        assert found["sweeps"] == committed and all(committed.values())    # the Paper page's committed sweeps
 
         url = f"http://127.0.0.1:{port}"
         deadline = time.monotonic() + START_TIMEOUT_S
