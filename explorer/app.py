@@ -62,6 +62,6 @@ if exposed:
 pages = [st.Page(PAGES_DIR / file, title=title, icon=icon, help=blurb, default=(i == 0))
          for i, (file, title, icon, blurb) in enumerate(PAGES)]
 state.remember_pages(pages)
-page = st.navigation(pages)
+page = st.navigation(pages, expanded=True)   # every page in the sidebar: no "View more" past ten
 state.sidebar()
 page.run()
