@@ -215,8 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hours of 2 Hz bench data to simulate when --data is synthetic (default: 20 h)")
     t.add_argument("--bench-seed", type=SEED, default=0, help="seed of the bench's drive cycles (default: 0)")
     t.add_argument("--out", default=None,
-                   help="run folder to write; it must be empty or new (default: $COMPLEXNDM_RUNS_DIR or runs/, "
-                        "then <time>-<random suffix>)")
+                   help="run folder to write; it must be empty or new (default: <time>-<random suffix> in the "
+                        "runs folder, $COMPLEXNDM_RUNS_DIR or ~/.local/share/complexndm/runs)")
     t.add_argument("--overwrite", action="store_true",
                    help="empty the --out folder first when it already holds files (never while another run uses it)")
     t.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -284,7 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
 def add_bench_sweep_parsers(sub) -> None:
     """The ``bench`` and ``sweep`` subcommands (complexndm_core.benchmark, complexndm_core.sweeps)."""
     from complexndm_core.benchmark import BENCH_MODES, LENGTHS, MULTI_KS
-    from complexndm_core.sweeps import DEFAULT_CHUNKS, SWEEPS
+    from complexndm_core.sweeps import DEFAULT_CHUNKS, DEFAULT_SEEDS, REGIME_HELP, SWEEPS
 
     b = sub.add_parser("bench", help="time the training step of every recurrence mode against estimation length",
                        description="Time one full training step (median after compilation), its compile time, "
@@ -311,7 +311,8 @@ def add_bench_sweep_parsers(sub) -> None:
                    help="skip timing the lengths that form doubling pairs (L, 2L) once more, alternately, "
                         "for the doubling ratios")
     b.add_argument("--seed", type=SEED, default=0, help="PRNG seed of parameters and random windows (default: 0)")
-    b.add_argument("--out", default="results/bench", help="folder for bench.json and the figure (default: results/bench)")
+    b.add_argument("--out", default=None, help="folder for bench.json and the figure (default: bench-<time> in the "
+                                               "runs folder, where the Speed page finds it)")
     b.add_argument("--write-table", action="store_true",
                    help="save the fastest mode per length to complexndm_core/mode_table.json ({platform: {L: mode}})")
     b.add_argument("--table-path", default=None, help="where --write-table writes (default: complexndm_core/mode_table.json)")
@@ -323,17 +324,21 @@ def add_bench_sweep_parsers(sub) -> None:
                                    "and Q = 0.1 (test MSE distributions and their KDE). The default budget fits a "
                                    "2-core CPU; --paper-budget is the paper's (300 epochs, batch 1024, 200k windows).")
     w.add_argument("sweep", choices=list(SWEEPS), help="which experiment")
-    w.add_argument("--seeds", type=int, default=None, help="number of seeds (default: 5 for table2, 16 for smooth-q)")
+    w.add_argument("--seeds", type=int, default=None, help="number of seeds (default: "
+                   + ", ".join(f"{n} for {k}" for k, n in DEFAULT_SEEDS.items()) + ")")
     w.add_argument("--first-seed", type=SEED, default=0, help="first seed; seeds are consecutive (default: 0)")
     w.add_argument("--data", default="synthetic",
                    help="'synthetic' (the built-in bench) or a Kaggle-format measures_v2.csv (default: synthetic)")
     w.add_argument("--bench-hours", type=positive_float, default=DEFAULT_BENCH_HOURS, help="hours of bench data (default: 20 h)")
     w.add_argument("--bench-seed", type=SEED, default=0, help="seed of the bench's drive cycles (default: 0)")
-    w.add_argument("--out", default=None, help="run folder (default: runs/sweep-<sweep>-<time>)")
+    w.add_argument("--out", default=None, help="run folder (default: sweep-<sweep>-<time> in the runs folder)")
     budget = w.add_mutually_exclusive_group()
     budget.add_argument("--paper-budget", action="store_true",
                         help="the paper's budget: 300 epochs, batch 1024, 200k windows, peak lr 2e-4 (for a GPU)")
     budget.add_argument("--tiny", action="store_true", help="a seconds-long smoke run (tiny model, 1 epoch)")
+    w.add_argument("--regime", choices=list(REGIME_HELP), default="learn",
+                   help="what the eigenvalues may do (default: learn): "
+                        + "; ".join(f"{k}: {v}" for k, v in REGIME_HELP.items()))
     chunks = ", ".join(f"{n} for {k}" for k, n in DEFAULT_CHUNKS.items())
     w.add_argument("--chunk", type=int, default=None, help=f"models per step (default: {chunks})")
     w.add_argument("--order", choices=["per_model", "shared"], default="per_model",
@@ -545,6 +550,7 @@ def cmd_rerun(args, signals: Signals) -> int:
 
 def cmd_bench(args, signals: Signals) -> int:
     from complexndm_core import benchmark as bm
+    from complexndm_core.runs import new_run_name, runs_root
 
     if args.budget_s is not None and not (math.isfinite(args.budget_s) and args.budget_s > 0):
         raise ValueError(f"--budget-s must be > 0 (got {args.budget_s})")
@@ -562,6 +568,7 @@ def cmd_bench(args, signals: Signals) -> int:
         if not args.no_progress:
             print(msg, file=sys.stderr, flush=True)
 
+    out = args.out or str(runs_root() / new_run_name("bench-"))
     multi = None if args.multi is None else (args.multi or list(bm.MULTI_KS))
     res = bm.run_bench(args.lengths, args.modes, batch_size=args.batch_size, repeats=args.repeats,
                        budget_s=args.budget_s, seed=args.seed, forward=not args.no_forward, multi_ks=multi or (),
@@ -569,7 +576,7 @@ def cmd_bench(args, signals: Signals) -> int:
                        reference=not args.no_reference, doubling=not args.no_doubling, progress=say)
     from complexndm_core.bench_figure import speed_figure  # Plotly loads only for bench
 
-    paths = bm.write_results(res, args.out, figure=speed_figure(res))
+    paths = bm.write_results(res, out, figure=speed_figure(res))
     print(f"device: {res['device']['name']} ({res['device']['platform']})  batch: {res['batch_size']}  "
           f"repeats: {res['repeats']}  wall: {res['wall_s']:.0f} s")
     print(bm.format_table(res))
@@ -585,30 +592,32 @@ def cmd_bench(args, signals: Signals) -> int:
 
 def cmd_sweep(args, signals: Signals) -> int:
     from complexndm_core import sweeps
-    from complexndm_core.experiment import data_info_for
+    from complexndm_core.experiment import data_info_for, prepare_data
     from complexndm_core.runs import new_run_name, runs_root
 
-    varied = {"table2": ("seed", "r_min", "r_max", "max_phase"), "smooth-q": ("seed", "smooth_q")}[args.sweep]
-    for name in varied:
+    kind = sweeps.sweep_kind(args.sweep)
+    for name in kind.varied:
         if getattr(args, f"cfg_{name}") is not None:
             raise ValueError(f"--{name.replace('_', '-')} is set by the {args.sweep} sweep itself")
     budget = "paper" if args.paper_budget else "tiny" if args.tiny else "default"
     changes = {k[4:]: v for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
-    base = sweeps.budget_config(budget, **changes)
-    seeds = sweeps.seed_list(args.seeds if args.seeds is not None else sweeps.DEFAULT_SEEDS[args.sweep],
-                             args.first_seed)
+    seeds = sweeps.seed_list(args.seeds if args.seeds is not None else kind.seeds, args.first_seed)
     if args.chunk is not None and args.chunk < 1:        # before any output (run_sweep checks it too)
         raise ValueError(f"--chunk must be a positive integer (got {args.chunk})")
-    out = args.out or str(runs_root() / new_run_name(f"sweep-{args.sweep}-"))
+    out = args.out or str(runs_root() / new_run_name(f"sweep-{args.sweep}-{args.regime}-"))
     info = data_info_for(args.data, args.bench_seed, args.bench_hours)
     print(f"loading data: {info['source']}", file=sys.stderr)
+    dataset = prepare_data(sweeps.data_config(budget, **changes), info)
+    plan = sweeps.budget_plan(budget, int(dataset.train.num_windows), args.regime, **changes)
+    base = plan.config
+    print(plan.describe(), file=sys.stderr)
     res = sweeps.run_sweep(args.sweep, base, seeds, info, out=out, chunk=args.chunk, order=args.order,
-                           progress=not args.no_progress, budget=budget,
+                           progress=not args.no_progress, budget=budget, regime=args.regime, dataset=dataset,
                            should_stop=lambda: signals.received is not None)
     signals.check(f"during the sweep; {len(res['models'])} of {res['n_models']} models finished and are "
                   f"kept in {out}")
     print(f"run: {out}")
-    print(f"device: {res['device']['name']}  budget: {budget}  models: {res['n_models']}  "
+    print(f"device: {res['device']['name']}  budget: {budget}  regime: {args.regime}  models: {res['n_models']}  "
           f"epochs: {base.epochs}  batch: {base.batch_size}  L: {base.estimation_length}")
     print(sweeps.format_summary(res))
     return 0
