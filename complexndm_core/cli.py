@@ -1,4 +1,4 @@
-"""The ``complexndm`` command line: train, evaluate, synth, rerun, bench, sweep and app.
+"""The ``complexndm`` command line: train, evaluate, synth, rerun, bench, sweep, whatif and app.
 
 Every error a user can cause (bad flags, bad data, a corrupt run, a busy run folder) ends with exit
 code 2 and one line on stderr; a run whose loss turns NaN, or an evaluation that gives non-finite
@@ -256,6 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--inputs", choices=["normalised", "physical"], default="normalised",
                    help="units of the logged inputs (default: normalised)")
     add_bench_sweep_parsers(sub)
+    add_whatif_parser(sub)
 
     a = sub.add_parser("app", help="start the explorer (Streamlit) on 127.0.0.1, from any folder",
                        description="Start the complexNDM Explorer with the project's server options: bound to "
@@ -265,6 +266,43 @@ def build_parser() -> argparse.ArgumentParser:
                         "reach it can read server paths and start training jobs")
     a.add_argument("--port", type=bounded_int(1, 65536), default=8501, help="port (default: 8501)")
     return p
+
+
+def limit_flag(text: str) -> tuple[str, float]:
+    """An argparse type: ``TARGET=°C``, e.g. ``stator_winding=120``."""
+    name, eq, value = text.partition("=")
+    if not (name and eq):
+        raise argparse.ArgumentTypeError(f"expected TARGET=°C, e.g. stator_winding=120 (got {text!r})")
+    try:
+        v = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a temperature after '=' (got {text!r})") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"the limit must be finite (got {text!r})")
+    return name, v
+
+
+def add_whatif_parser(sub) -> None:
+    """The ``whatif`` subcommand (complexndm_core.whatif)."""
+    w = sub.add_parser("whatif", help="a run's temperatures over a drive cycle you make up, with the baselines",
+                       description="Estimate the four temperatures over a drive cycle (a CSV of segments: "
+                                   "duration_s, motor_speed, torque, coolant, ambient; or 2 Hz rows in the "
+                                   "Kaggle columns) from held start temperatures, beside the linear baseline "
+                                   "and persistence, and the bench's true temperatures when the run was "
+                                   "trained on the bench. Warns where the cycle leaves the training range.")
+    w.add_argument("run", help="run folder")
+    w.add_argument("--cycle", required=True, help="the drive cycle, a CSV file (see the README)")
+    w.add_argument("--out", default=None, help="write the estimates to this CSV file")
+    w.add_argument("--which", choices=["best", "last", "init"], default="best",
+                   help="parameters of the run to use (default: best)")
+    w.add_argument("--start", type=float, nargs=4, metavar=("PM", "YOKE", "TOOTH", "WINDING"), default=None,
+                   help="start temperatures, °C (default: a recorded cycle's first measured ones, else the "
+                        "first coolant temperature for all four)")
+    w.add_argument("--limit", type=limit_flag, action="append", default=[], metavar="TARGET=°C",
+                   help="report when TARGET first reaches this temperature (repeatable), e.g. stator_winding=120")
+    w.add_argument("--anchor", action="store_true",
+                   help="start every window from a recorded cycle's measured temperatures (the Predictions "
+                        "page's protocol) instead of the estimates")
 
 
 def add_bench_sweep_parsers(sub) -> None:
@@ -572,6 +610,37 @@ def cmd_sweep(args, signals: Signals) -> int:
     return 0
 
 
+def cmd_whatif(args, signals: Signals) -> int:
+    from complexndm_core import whatif as wi
+    from complexndm_core.runs import Run
+
+    unknown = [name for name, _ in args.limit if name not in wi.TARGET_COLS]
+    if unknown:
+        raise ValueError(f"--limit names {', '.join(map(repr, unknown))}, not one of {', '.join(wi.TARGET_COLS)}")
+    Run(args.run).check()
+    cycle = wi.read_cycle(args.cycle)
+    result = wi.run_whatif(args.run, cycle, args.start, which=args.which, anchor=args.anchor)
+    if args.out is not None:
+        wi.write_estimates(args.out, result)
+    print(f"cycle: {cycle.kind}, {cycle.hours:.2f} h, {len(result.time_s)} steps of {result.dt_s:g} s; start "
+          + ", ".join(f"{t} {v:.1f} °C" for t, v in zip(wi.TARGET_COLS, result.start_c)))
+    for w in result.warnings:
+        print(f"warning: {w.sentence()}")
+    for line in wi.limit_readout(result, dict(args.limit)):
+        print(line)
+    rows = wi.error_rows(result)
+    if rows is None:
+        print("no bench truth: the run was not trained on the bench")
+    else:
+        print("RMSE (K) against the bench's truth:")
+        for r in rows:
+            print(f"  {r['target']:<15}" + "  ".join(f"{k.removesuffix(' RMSE (K)')} {v:6.2f}"
+                                                    for k, v in r.items() if k != "target"))
+    if args.out is not None:
+        print(f"wrote {len(result.time_s)} rows to {args.out}")
+    return 0
+
+
 def app_command(host: str | None, port: int) -> tuple[list[str], dict[str, str], str | None]:
     """``(argv, environment additions, warning)`` of ``complexndm app``: Streamlit on the explorer's
     entry file with :data:`APP_OPTIONS` as flags, on ``host`` (default 127.0.0.1)."""
@@ -611,7 +680,7 @@ def cmd_app(args, signals: Signals) -> int:
 
 
 COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "synth": cmd_synth, "rerun": cmd_rerun,
-            "bench": cmd_bench, "sweep": cmd_sweep, "app": cmd_app}
+            "bench": cmd_bench, "sweep": cmd_sweep, "whatif": cmd_whatif, "app": cmd_app}
 
 
 def main(argv=None) -> int:

@@ -36,6 +36,9 @@ PAGES = [
     ("predictions.py", "Predictions", ":material/monitoring:",
      "A run's estimates against the measured temperatures over a whole test profile (Fig. 8), the error "
      "and the Table III metrics."),
+    ("whatif.py", "What if", ":material/alt_route:",
+     "A run's four temperatures over a drive cycle you make up (segments or a Kaggle CSV), beside the linear "
+     "baseline and the bench's truth: when each reaches a limit, where the cycle leaves the training range."),
     ("rerun.py", "Rerun", ":material/view_in_ar:",
      "A run's (or a fresh model's) hidden-state trajectories over a profile in the Rerun viewer: embedded, "
      "sent to your viewer, or downloaded as .rrd."),

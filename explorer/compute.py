@@ -12,9 +12,10 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 import streamlit as st
 
-from complexndm_core import analysis, baselines, report
+from complexndm_core import analysis, baselines, report, whatif
 from complexndm_core import rerun_stream as rs
 from complexndm_core.config import Config
 from complexndm_core.data import TARGET_COLS, fit_scales, profile_arrays, to_celsius
@@ -264,3 +265,22 @@ def recording(run_dir: str | None, which: str, stamp: float, profile_id: int, *,
         ins = rs.profile_recording_inputs(run_dir, profile_id, which=which, frame=frame(info_key(info)),
                                           training=training)
     return ins.build(training=training, inputs=inputs, trail_steps=trail_steps)
+
+
+# --------------------------------------------------------------------------- what if
+
+@st.cache_data(max_entries=8, show_spinner="Running the model over the cycle…")
+def run_whatif(run_dir: str, which: str, stamp: float, table: pd.DataFrame, start_c: tuple[float, ...] | None,
+               anchor: bool) -> whatif.WhatIf:
+    """:func:`whatif.run_whatif` of a run over the cycle ``table`` (segments or Kaggle rows; a bad one
+    raises ``whatif.CycleError``) from ``start_c`` (°C, or None for the cycle's default)."""
+    run = Run(run_dir)
+    return whatif.run_whatif(run, whatif.read_cycle(table), start_c, which=which, anchor=anchor,
+                             frame=frame(info_key(run.data_info())))
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def run_training_ranges(run_dir: str) -> dict:
+    """``column -> (low, high)`` of the run's training profiles (:func:`whatif.training_ranges`)."""
+    run = Run(run_dir)
+    return whatif.training_ranges(frame(info_key(run.data_info())), run.config())
