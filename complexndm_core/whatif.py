@@ -121,8 +121,10 @@ def _numbers(table: pd.DataFrame, columns, what: str, row_name: str) -> dict[str
         values = pd.to_numeric(table[c], errors="coerce").to_numpy(np.float64, na_value=np.nan)
         bad = np.flatnonzero(~np.isfinite(values))
         if bad.size:
+            v = table[c].iloc[bad[0]]
+            shown = "empty" if pd.isna(v) else repr(v) if isinstance(v, str) else str(v)
             raise CycleError(f"Column '{c}' of the {what} has {bad.size} missing (NaN), non-numeric or infinite "
-                             f"value(s), the first in {row_name} {bad[0] + 1} ({table[c].iloc[bad[0]]!r}).")
+                             f"value(s), the first in {row_name} {bad[0] + 1} ({shown}).")
         out[c] = values
     return out
 

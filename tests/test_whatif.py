@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from streamlit.testing.v1 import AppTest
 
 from complexndm_core import baselines
 from complexndm_core import pmsm_bench as bench
@@ -19,7 +20,9 @@ from complexndm_core.diagnostics import estimate_profile
 from complexndm_core.experiment import data_info_for, load_run, prepare_data
 from complexndm_core.runs import Run
 from complexndm_core.train import train
-from explorer import compute
+from explorer import compute, jobs
+
+from apptest_helpers import chart
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
@@ -182,3 +185,45 @@ def test_cli_whatif_writes_the_estimates_and_exits_2_on_a_bad_cycle(bench_run, t
         res = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=300)
         assert res.returncode == 2, res.stderr
         assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr, res.stderr
+
+
+# --------------------------------------------------------------------------- the What if page (AppTest)
+
+def _page(runs_root: Path, table: pd.DataFrame | None = None) -> AppTest:
+    at = AppTest.from_file(str(ROOT / "explorer" / "app.py"), default_timeout=180)
+    at.run()
+    if table is not None:
+        at.session_state["wi_table"] = table
+    at.switch_page("../pages/whatif.py").run()
+    assert not at.exception, [e.value for e in at.exception]
+    return at
+
+
+def test_the_page_shows_the_cycle_the_limits_and_the_error_against_the_bench(bench_run, monkeypatch):
+    monkeypatch.setenv(jobs.RUNS_ENV, str(bench_run.parent))
+    at = _page(bench_run.parent)
+    assert not at.error, [e.value for e in at.error]
+    fig = chart(at, "wi_chart")
+    names = {t["name"] for t in fig["data"]}
+    assert names == {"complexNDM", "linear", "persistence", "bench"}
+    text = "\n".join(m.value for m in at.markdown)
+    assert "stator_winding reaches 120 °C: complexNDM" in text and "bench" in text
+    (errors,) = [d.value for d in at.dataframe if "target" in d.value.columns]
+    assert list(errors["target"]) == [*TARGET_COLS, "all four"]
+    expected = wi.run_whatif(bench_run, wi.read_cycle(wi.EXAMPLE_SEGMENTS)).errors()
+    assert errors["complexNDM RMSE (K)"].iloc[-1] == pytest.approx(expected["complexNDM"]["test_rmse_K"], rel=1e-6)
+    assert any("torque reaches 230.0 Nm" in w.value for w in at.warning)   # the peak segment is above training
+
+
+@pytest.mark.parametrize("table, phrase", [
+    (wi.EXAMPLE_SEGMENTS.drop(columns="coolant"), "lacks the column(s) 'coolant'"),
+    (wi.EXAMPLE_SEGMENTS.assign(duration_s=[600.0, 1800.0, -300.0, 1200.0]), "Segment 3 has a duration of -300 s"),
+    (wi.EXAMPLE_SEGMENTS.assign(motor_speed=[1500.0, np.nan, 1200.0, 0.0]), "Column 'motor_speed' of the segment "
+                                                                           "cycle has 1 missing (NaN)"),
+])
+def test_a_bad_cycle_is_one_sentence_on_the_page(bench_run, monkeypatch, table, phrase):
+    monkeypatch.setenv(jobs.RUNS_ENV, str(bench_run.parent))
+    at = _page(bench_run.parent, table)
+    (err,) = at.error
+    assert phrase in err.value and err.value.endswith(".") and "Traceback" not in err.value, err.value
+    assert not at.get("plotly_chart")
