@@ -27,6 +27,7 @@ read-outs
     ``analysis``    eigenvalue statistics of the ring prior
     ``report``      tables and statements of a run
     ``rerun_stream`` Rerun recordings of a profile or a training run
+    ``rerun_live``  live Rerun during training: the logger with a validation window's hidden states, the sinks
     ``whatif``      a run's temperatures over a drive cycle the user makes up, beside the bench's truth
 experiments
     ``sweeps``      the paper's experiments as many models trained together

@@ -218,6 +218,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--overwrite", action="store_true",
                    help="empty the --out folder first when it already holds files (never while another run uses it)")
     t.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    t.add_argument("--rerun", nargs="?", const="spawn", default=None, metavar="URL|FILE.rrd",
+                   help="show the training live in Rerun: losses, validation RMSE, the eigenvalues and, at every "
+                        "snapshot, the hidden states of one validation window; alone it spawns a viewer on "
+                        "127.0.0.1, with a URL (rerun+http://127.0.0.1:9876/proxy) it sends to a running viewer, "
+                        "with a file name ending in .rrd it writes the recording there")
     t.add_argument("--recipe", choices=list(RECIPES), default="learn",
                    help="'learn' (default): epochs, batch size, peak lr, scale_fu_init, eigen_lr_scale and "
                         "short_epochs that you do not set "
@@ -400,6 +405,10 @@ def cmd_train(args, signals: Signals) -> int:
     from complexndm_core.train import train
 
     config = config_from_args(args)
+    if args.rerun is not None:                  # a bad target fails before the data load, not after
+        from complexndm_core.rerun_live import check_target
+
+        check_target(args.rerun)
     user_set = {k[4:] for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
     out = Path(args.out) if args.out else runs.runs_root() / runs.new_run_name()
     signals.check("before the run started")
@@ -420,8 +429,18 @@ def cmd_train(args, signals: Signals) -> int:
         print(plan.describe(), file=sys.stderr, flush=True)
         timer = recipe.StepTimer(lambda ms: print(plan.describe(ms), file=sys.stderr, flush=True),
                                  after=plan.whole_window_start())
-        result = train(plan.config, dataset, run_dir=out, data_info=info, progress=not args.no_progress,
-                       callbacks=[StopOnSignal(signals), timer])
+        callbacks = [StopOnSignal(signals), timer]
+        live = _live_rerun(args.rerun, plan.config, dataset) if args.rerun is not None else None
+        if live is not None:
+            callbacks.append(live)
+        try:
+            result = train(plan.config, dataset, run_dir=out, data_info=info, progress=not args.no_progress,
+                           callbacks=callbacks)
+        finally:
+            if live is not None:
+                live.flush()
+                live.rec.flush(timeout_sec=10.0)
+                live.rec.disconnect()
     except Interrupted as e:
         _mark_stopped(runs.Run(out), "interrupted", str(e))
         raise
@@ -446,6 +465,16 @@ def cmd_train(args, signals: Signals) -> int:
     if stop is not None:
         raise stop
     return 0
+
+
+def _live_rerun(target: str, config, dataset):
+    """The live Rerun logger of ``train --rerun`` (complexndm_core.rerun_live), its sink attached."""
+    from complexndm_core import rerun_live
+
+    window = rerun_live.validation_window(dataset.val, config)
+    rec, where, _ = rerun_live.open_live_stream(target)
+    print(f"rerun: training live to {where} (validation window of profile {window.profile_id})", file=sys.stderr)
+    return rerun_live.LiveTrainingLogger(rec, config, window, dataset.scales)
 
 
 def _used(split) -> str:

@@ -81,6 +81,9 @@ class Callback:
     def on_snapshot(self, snapshot: dict) -> None:       # step, epoch, v_log, theta_log (lists)
         pass
 
+    def on_params(self, step: int, params: dict) -> None:  # with each snapshot: the whole model (device arrays)
+        pass
+
     def on_end(self, summary: dict) -> None:
         pass
 
@@ -187,7 +190,9 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
 
     def emit(name, *args):
         for cb in callbacks:
-            getattr(cb, name)(*args)
+            hook = getattr(cb, name, None)     # a duck-typed callback may leave out on_params
+            if hook is not None:
+                hook(*args)
 
     train_split = dataset.train
     n_train = len(train_split.starts)
@@ -229,6 +234,7 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
 
     def snapshot(p, step, epoch):
         emit("on_snapshot", _snapshot(p, step, epoch))
+        emit("on_params", step, p)
 
     snapshot(params, 0, 0)
     best = jax.tree_util.tree_map(np.array, params)
@@ -399,6 +405,10 @@ class _One(Callback):
 
     def on_snapshot(self, snapshot):
         self.inner.on_snapshot(self._first(snapshot))
+
+    def on_params(self, step, params):
+        if hasattr(self.inner, "on_params"):
+            self.inner.on_params(step, unstack_tree(params, 0))
 
     def on_end(self, summary):
         self.inner.on_end(summary)

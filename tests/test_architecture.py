@@ -13,7 +13,7 @@ LAYERS = (
     ("maths", ("config", "eigen", "recurrence", "losses", "model", "metrics")),
     ("data and run files", ("pmsm_bench", "data", "baselines", "runs")),
     ("training", ("sharding", "step", "train", "multi", "recipe")),
-    ("read-outs", ("experiment", "diagnostics", "analysis", "report", "rerun_stream", "whatif")),
+    ("read-outs", ("experiment", "diagnostics", "analysis", "report", "rerun_stream", "rerun_live", "whatif")),
     ("experiments", ("sweeps", "claims", "benchmark")),
     ("entry", ("cli",)),
 )
