@@ -21,7 +21,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from complexndm_core import recipe
+from complexndm_core import recipe, rerun_live
 from complexndm_core import rerun_stream as rs
 from complexndm_core import runs
 from complexndm_core.config import Config
@@ -133,6 +133,7 @@ class JobSnapshot:
     summary: dict | None = None
     stop_requested: bool = False
     live: bool = False                                # a thread of this process is working on it
+    rerun_url: str | None = None                      # the embedded Rerun viewer of a live recording
 
     @property
     def done(self) -> bool:
@@ -212,13 +213,16 @@ class TrainJob(BackgroundJob):
     """
 
     def __init__(self, run_dir: Path, config: Config, data_info: dict, *,
-                 prepare: Callable | None = None, train_fn: Callable | None = None):
+                 prepare: Callable | None = None, train_fn: Callable | None = None, rerun: bool = False):
         self.run_dir = Path(run_dir)
         self.run_id = self.run_dir.name
         self.config = config
         self.data_info = dict(data_info)
         self._prepare, self._train = prepare, train_fn          # for tests: stand-ins of the core calls
         self._p = _Progress()
+        self.rerun = rerun                                      # log live to an embedded Rerun viewer
+        self._rec = None                                        # its stream: alive as long as the job
+        self._rerun_url: str | None = None
         super().__init__(f"train-{self.run_id}", self.run_dir)
 
     def stop(self) -> None:
@@ -242,7 +246,8 @@ class TrainJob(BackgroundJob):
                 self._fail_early("stopped", "stopped by the user before training started")
                 return
             train_fn = self._train or _train
-            train_fn(self.config, dataset, run_dir=self.run_dir, callbacks=[_JobCallback(self)], progress=False,
+            callbacks = [_JobCallback(self)] + ([self._live_logger(dataset)] if self.rerun else [])
+            train_fn(self.config, dataset, run_dir=self.run_dir, callbacks=callbacks, progress=False,
                      data_info=self.data_info)
             del dataset
             status = runs.Run(self.run_dir).status()
@@ -256,6 +261,16 @@ class TrainJob(BackgroundJob):
             self._fail_early("failed", one_line(e))
         except Exception as e:  # noqa: BLE001 - a job never dies silently
             self._fail_early("failed", f"{type(e).__name__}: {one_line(e)}")
+
+    def _live_logger(self, dataset) -> rerun_live.LiveTrainingLogger:
+        """A live recording served on 127.0.0.1 with its web viewer (``rerun_stream.serve_stream``)."""
+        self._set(message="starting the Rerun viewer")
+        rec = rs.new_stream()
+        url = rs.serve_stream(rec, blueprint=rerun_live.live_blueprint())
+        with self._lock:
+            self._rec, self._rerun_url = rec, url
+        return rerun_live.LiveTrainingLogger(rec, self.config, rerun_live.validation_window(dataset.val, self.config),
+                                             dataset.scales)
 
     def _fail_early(self, state: str, message: str) -> None:
         """End the job with ``state``; write status.json unless train() already did."""
@@ -291,7 +306,7 @@ class TrainJob(BackgroundJob):
                 elapsed_s=now - self._t0, train_elapsed_s=train_elapsed, eta_s=eta, info=dict(p.info),
                 steps=steps, val=val, eig_init=p.eig_init, eig_latest=p.eig_latest, eig_step=p.eig_step,
                 eig_trail=trail, summary=dict(p.summary) if p.summary else None,
-                stop_requested=self._stop.is_set(), live=self._thread.is_alive())
+                stop_requested=self._stop.is_set(), live=self._thread.is_alive(), rerun_url=self._rerun_url)
 
 
 def _prepare_data(config, info):

@@ -318,9 +318,11 @@ def data_source(disabled: bool) -> tuple[str, str | None, Any]:
     return source, problem, upload
 
 
-def start_run(registry: jobs.JobRegistry, source: str, problem: str | None, upload) -> str | None:
-    """Check the form, make a fresh run folder and start its job; returns the run id, or raises
-    ``ValueError`` with the reason when Start is refused (nothing is made then)."""
+def start_run(registry: jobs.JobRegistry, source: str, problem: str | None, upload, *,
+              rerun: bool = False) -> str | None:
+    """Check the form, make a fresh run folder and start its job (``rerun``: logging live to an
+    embedded Rerun viewer); returns the run id, or raises ``ValueError`` with the reason when Start
+    is refused (nothing is made then)."""
     try:
         config = config_from_state()
     except ValueError as err:
@@ -337,5 +339,5 @@ def start_run(registry: jobs.JobRegistry, source: str, problem: str | None, uplo
         info = data_info_for(str(Path(ss[PATH_KEY].strip()).expanduser()))
     else:
         info = data_info_for(str(jobs.save_upload(upload, folder / jobs.UPLOAD_NAME)))
-    registry.start(folder, config, info)
+    registry.start(folder, config, info, rerun=rerun)
     return run_id

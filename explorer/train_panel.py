@@ -115,6 +115,9 @@ def panel(registry: jobs.JobRegistry, folder: Path, live: bool) -> None:
         head[1].button("Stop", key="train_stop", icon=":material/stop:", on_click=job.stop,
                        disabled=snap.stop_requested, help="End after the current step; the last checkpoint is kept.")
     _status(snap)
+    if snap.rerun_url:
+        st.link_button("Open the live Rerun viewer", snap.rerun_url, icon=":material/open_in_new:",
+                       key="train_rerun_open", help="The training as it runs, served on 127.0.0.1 by this app.")
     if snap.total_steps:
         text = f"Epoch {snap.epoch}/{snap.epochs} · step {snap.step}/{snap.total_steps}"
         if snap.state == "training":

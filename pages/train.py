@@ -50,11 +50,15 @@ source, problem, upload = tf.data_source(disabled=running)
 with st.form("train_form", border=False):
     tf.form_fields(disabled=running)
     st.caption(tf.plan_caption(source, problem) or " ")
+    live_rerun = st.toggle("Live in Rerun", key="train_rerun", disabled=running,
+                           help="Also stream the training to a Rerun viewer embedded below (served on 127.0.0.1): "
+                                "losses, validation RMSE and the eigenvalues as they move, and at every snapshot the "
+                                "hidden states of one fixed validation window.")
     start = st.form_submit_button("Start training", key="train_start", type="primary", icon=":material/play_arrow:",
                                   disabled=running)
 if start and not running:
     try:
-        new_id = tf.start_run(registry, source, problem, upload)
+        new_id = tf.start_run(registry, source, problem, upload, rerun=live_rerun)
     except ValueError as err:
         st.error(str(err), icon=":material/error:")
     else:
@@ -77,4 +81,7 @@ with progress_area:
     if run_dir is not None:
         st.subheader("This session's run")
         (live_panel if running else still_panel)(run_dir)
+        if snap is not None and snap.rerun_url:
+            with st.expander("Live Rerun viewer", expanded=True):
+                st.iframe(snap.rerun_url, height=700)
         st.divider()

@@ -1,13 +1,18 @@
 """Live Rerun during training (complexndm_core.rerun_live): a real training run logged to an .rrd file
 and to a viewer on 127.0.0.1 is read back, and the validation window's states and RMSE at each logged
 step are the model's over that window with that step's parameters."""
+import subprocess
 import time
+import urllib.parse
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from streamlit.testing.v1 import AppTest
 
 from complexndm_core import rerun_live as rl
+from complexndm_core import rerun_stream as rs
 from complexndm_core.cli import main
 from complexndm_core.config import Config
 from complexndm_core.data import TARGET_COLS, to_celsius
@@ -15,9 +20,11 @@ from complexndm_core.experiment import prepare_data
 from complexndm_core.metrics import error_metrics
 from complexndm_core.model import apply_model
 from complexndm_core.train import Callback, train
+from explorer import jobs
 
 from test_rerun import _loopback_port_or_skip, _receiver, _refused, _wait_for, read_rrd, series
 
+ROOT = Path(__file__).resolve().parent.parent
 BENCH12 = {"source": "synthetic", "bench_seed": 0, "bench_hours": 12.0}
 TINY = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
               snapshot_every=2, mode="serial")
@@ -136,3 +143,36 @@ def test_a_bad_rerun_target_exits_2_with_one_line(tmp_path, capsys, target, mess
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0] and "Traceback" not in "\n".join(err), err
+
+
+def test_a_train_job_with_rerun_serves_the_live_recording_on_loopback(tmp_path):
+    _loopback_port_or_skip()
+    job = jobs.TrainJob(tmp_path / "run", TINY, BENCH12, rerun=True).start()
+    assert job.join(timeout=300)
+    snap = job.snapshot()
+    assert snap.state == "finished", snap.message
+    try:
+        page = urllib.parse.urlsplit(snap.rerun_url)
+        grpc = urllib.parse.parse_qs(page.query)["url"][0]
+        assert page.hostname == "127.0.0.1" and urllib.parse.urlsplit(grpc).hostname == "127.0.0.1"
+        pulled = tmp_path / "pulled.rrd"                  # the gRPC server holds the recording: pull it
+        client = subprocess.Popen([str(rs.viewer_binary()), "--bind", "127.0.0.1", "--port", str(rs.free_port()),
+                                   "--save", str(pulled), grpc], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            ents = _wait_for(pulled, "train/window/rmse_K")
+        finally:
+            client.terminate()
+            client.wait(timeout=10)
+    finally:
+        rs.stop_serving(job._rec)
+    s, _ = series(ents, "train/window/rmse_K", timeline="train_step")
+    np.testing.assert_array_equal(s, [0, 2, 4])
+    assert _refused("127.0.0.1", page.port)              # the web viewer ended with the stream
+
+
+def test_the_train_page_has_the_live_rerun_switch():
+    at = AppTest.from_file(str(ROOT / "explorer" / "app.py"), default_timeout=120)
+    at.run()
+    at.switch_page("../pages/train.py").run()
+    assert not at.exception, [e.value for e in at.exception]
+    assert at.toggle(key="train_rerun").value is False
