@@ -23,9 +23,9 @@ from complexndm_core.config import Config
 from complexndm_core.data import TARGET_COLS, Split, gather_windows, to_celsius
 from complexndm_core.metrics import error_metrics
 from complexndm_core.model import apply_model
-from complexndm_core.rerun_stream import (LOOPBACK, TARGET_COLORS, TRAIN_STEP, RerunTrainingLogger, _palette,
-                                          _training_container, _unit_circle, check_viewer_url, free_port, new_stream,
-                                          viewer_binary)
+from complexndm_core.rerun_log import (TARGET_COLORS, TRAIN_STEP, RerunTrainingLogger, _palette, _training_container,
+                                       _unit_circle, new_stream)
+from complexndm_core.rerun_serve import LOOPBACK, check_viewer_url, free_port, viewer_binary
 
 SPAWN = "spawn"                 # open_live_stream's target for a native viewer of our own
 WINDOW = "train/window"         # entity prefix of the validation window's states and temperatures

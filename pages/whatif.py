@@ -7,7 +7,7 @@ import streamlit as st
 from complexndm_core import whatif as wi
 from complexndm_core.data import TARGET_COLS, DataError
 from complexndm_core.runs import CheckpointError
-from explorer import compute, plots, runs_ui
+from explorer import compute, runs_ui, state
 from explorer.figures.whatif import cycle_figure, whatif_figure
 
 SEGMENTS, UPLOAD = "Segments", "Upload a CSV"
@@ -91,7 +91,7 @@ if result.measured is not None:
 T = len(result.time_s)
 st.plotly_chart(whatif_figure(result.time_s, series, TARGET_COLS, limits=limits,
                               title=f"{cycle.kind} cycle: {T} steps of {result.dt_s:g} s ({cycle.hours:.2f} h)"),
-                key="wi_chart", config=plots.chart_config())
+                key="wi_chart", config=state.chart_config())
 
 rows = wi.error_rows(result)
 if rows is None:
@@ -105,6 +105,6 @@ else:
     st.caption("RMSE over the estimated steps of each estimator against the bench's thermal network driven by "
                "the same cycle from the same start.")
 
-st.plotly_chart(cycle_figure(result.time_s, result.inputs, ranges), key="wi_cycle", config=plots.chart_config())
+st.plotly_chart(cycle_figure(result.time_s, result.inputs, ranges), key="wi_cycle", config=state.chart_config())
 st.download_button("Download the estimates (CSV)", wi.estimates_table(result).to_csv(index=False).encode(),
                    file_name="whatif-estimates.csv", mime="text/csv", key="wi_download")

@@ -12,7 +12,7 @@ import pytest
 from streamlit.testing.v1 import AppTest
 
 from complexndm_core import rerun_live as rl
-from complexndm_core import rerun_stream as rs
+from complexndm_core import rerun_serve as rs
 from complexndm_core.cli import main
 from complexndm_core.config import Config
 from complexndm_core.data import TARGET_COLS, to_celsius
