@@ -41,6 +41,7 @@ PAGES: list[tuple[str, str | None]] = [
     ("Train", None),
     ("Learned eigenvalues", ".st-key-eig_plane"),
     ("Predictions", ".st-key-pred_chart"),
+    ("What if", ".st-key-wi_chart"),
     ("Rerun", None),
     ("Speed", ".st-key-speed_chart"),
     ("Compare runs", ".st-key-compare_curves"),

@@ -1,6 +1,7 @@
 """The explorer in a real browser: every page through the sidebar, its main chart, a slider; Compare runs
 on the two seeded runs and a tiny grid started and stopped (before the Train test adds a run of its own)."""
 
+import time
 from pathlib import Path
 
 from browser import (PAGES, assert_healthy, screenshot, trace_points, visit, wait_chart, wait_idle,
@@ -143,3 +144,29 @@ def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
     page.wait_for_timeout(5000)                                    # let the viewer draw what it can
     assert_healthy(page)
     screenshot(page, "run rerun")
+
+
+def test_what_if_draws_the_example_cycle_with_its_limit_and_the_bench(browser_page):
+    """The What if page on a seeded bench run: the example cycle's four temperatures beside the baselines
+    and the bench, the winding limit's readout; the time from the click to both charts drawn is printed
+    (first visit, which compiles, and a second one)."""
+    from browser import wait_text
+
+    page = browser_page
+    seconds = []
+    for _ in range(2):
+        visit(page, "Home")
+        start = time.perf_counter()
+        visit(page, "What if")
+        wait_chart(page, ".st-key-wi_chart")
+        wait_chart(page, ".st-key-wi_cycle")
+        seconds.append(time.perf_counter() - start)
+    steps = 975                                        # the example cycle: 3,900 s in steps of 4 s
+    for name in ("complexNDM", "linear", "persistence", "bench"):
+        assert trace_points(page, ".st-key-wi_chart", name) == steps
+    wait_text(page, "stator_winding reaches 120 °C: complexNDM")
+    wait_text(page, "Extrapolation error against the bench")
+    assert_healthy(page)
+    path = screenshot(page, "what if")
+    print(f"What if page, click to both charts drawn: first visit {seconds[0]:.2f} s, second {seconds[1]:.2f} s "
+          f"(screenshot {path})")
