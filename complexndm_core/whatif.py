@@ -28,6 +28,7 @@ from __future__ import annotations
 import io
 import os
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import jax
@@ -256,13 +257,18 @@ def rollout(estimate_window, y_known: np.ndarray, prediction_length: int, estima
 def model_window(params, config: Config, u: np.ndarray):
     """:func:`rollout`'s window estimator for a complexNDM on normalised inputs ``u (T, n_inputs)``."""
     P, L = config.prediction_length, config.estimation_length
-    apply = jax.jit(lambda p, y_past, uw: apply_model(p, y_past, uw, config)[0])
     u = jnp.asarray(u, jnp.float32)
 
     def estimate(s, past):
         y_past = jnp.asarray(past.reshape(1, P * past.shape[1]), jnp.float32)
-        return np.asarray(apply(params, y_past, u[None, s + P:s + P + L]))[0]
+        return np.asarray(_estimate(params, y_past, jax.lax.dynamic_slice_in_dim(u, s + P, L)[None], config))[0]
     return estimate
+
+
+@partial(jax.jit, static_argnames="config")
+def _estimate(params, y_past, u, config: Config):
+    """``apply_model``'s estimates alone, compiled once per config and shape."""
+    return apply_model(params, y_past, u, config)[0]
 
 
 def linear_window(model: LinearModel, u: np.ndarray, prediction_length: int, estimation_length: int):
