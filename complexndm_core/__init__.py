@@ -5,10 +5,10 @@ The modules, in layers; a module imports only from its own layer or those above 
 
 maths
     ``config``      one typed ``Config`` (Table IV's defaults), validated
-    ``eigen``       eigenvalues in the ring (eq. 13-14) and their parameters
+    ``eigen``       eigenvalues in the ring (section III-B, eq. 5) and their parameters
     ``recurrence``  the diagonal linear recurrence: serial, parallel (associative scan), the mode table
-    ``losses``      SmoothL1, the inference and smoothness losses, eq. 12 (``total_loss``)
-    ``model``       eq. 11: the literal complex form and the (re, im) pair forms training runs
+    ``losses``      SmoothL1, the inference and smoothness losses, eq. 9 (``total_loss``)
+    ``model``       eq. 8: the literal complex form and the (re, im) pair forms training runs
     ``metrics``     Table III's metrics in kelvin
 data and run files
     ``pmsm_bench``  the simulated test bench (Kaggle columns)
@@ -30,6 +30,8 @@ read-outs
     ``rerun_log``   a profile or a training run logged into a Rerun stream; the blueprints
     ``rerun_content`` what a recording shows, from a run folder or a fresh model
     ``rerun_serve`` a recording to a file, to bytes, to a viewer, or served on 127.0.0.1
+    ``surgery``     edits of a trained model (remove, move, scale a mode), the mode ablation curve, an edited run
+    ``anatomy``     where a run errs: RMSE by step in the window, by operating point, the worst windows, verdicts
     ``rerun_live``  live Rerun during training: the logger with a validation window's hidden states, the sinks
     ``whatif``      a run's temperatures over a drive cycle the user makes up, beside the bench's truth
 experiments

@@ -1,4 +1,4 @@
-"""The ``complexndm`` command line: train, evaluate, synth, rerun, bench, sweep, whatif and app.
+"""The ``complexndm`` command line: train, evaluate, diagnose, synth, rerun, bench, sweep, whatif and app.
 
 Every error a user can cause (bad flags, bad data, a corrupt run, a busy run folder) ends with exit
 code 2 and one line on stderr; a run whose loss turns NaN, or an evaluation that gives non-finite
@@ -125,13 +125,13 @@ def _field_type(f: dataclasses.Field):
 
 def add_config_flags(p: argparse.ArgumentParser) -> None:
     """One flag per Config field (but those the data decides), its default and unit in the help."""
-    from complexndm_core.config import Config, field_help
+    from complexndm_core.config import NOT_TRAINING, Config, field_help
     from complexndm_core.recurrence import MODES
 
     helps = field_help()
     g = p.add_argument_group("model and training (defaults: the paper's Table IV)")
     for f in dataclasses.fields(Config):
-        if f.name in DATA_FIELDS:
+        if f.name in DATA_FIELDS + NOT_TRAINING:
             continue
         typ, nargs = _field_type(f)
         default = f.default
@@ -215,8 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hours of 2 Hz bench data to simulate when --data is synthetic (default: 20 h)")
     t.add_argument("--bench-seed", type=SEED, default=0, help="seed of the bench's drive cycles (default: 0)")
     t.add_argument("--out", default=None,
-                   help="run folder to write; it must be empty or new (default: $COMPLEXNDM_RUNS_DIR or runs/, "
-                        "then <time>-<random suffix>)")
+                   help="run folder to write; it must be empty or new (default: <time>-<random suffix> in the "
+                        "runs folder, $COMPLEXNDM_RUNS_DIR or ~/.local/share/complexndm/runs)")
     t.add_argument("--overwrite", action="store_true",
                    help="empty the --out folder first when it already holds files (never while another run uses it)")
     t.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -236,6 +236,18 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("run", help="run folder")
     e.add_argument("--which", choices=["best", "last"], default="best", help="parameters to use (default: best)")
     e.add_argument("--data", default=None, help="evaluate on this CSV instead of the run's own data")
+
+    d = sub.add_parser("diagnose", help="where a run errs: RMSE by step in the window, by operating point, "
+                                        "the worst windows, beside persistence and the linear baseline")
+    d.add_argument("run", help="run folder")
+    d.add_argument("--which", choices=["best", "last", "init"], default="best",
+                   help="parameters to use (default: best)")
+    d.add_argument("--k", type=bounded_int(1), nargs="+", default=None,
+                   help="steps k in the window for the table (default: 1, L/4, L/2 and L)")
+    d.add_argument("--bins", type=bounded_int(1, 101), default=8, help="bins per operating axis (default: 8)")
+    d.add_argument("--worst", type=bounded_int(1, 1001), default=10, help="windows in the worst-window ranking "
+                                                                        "(default: 10)")
+    d.add_argument("--json", action="store_true", help="print every number as one JSON object")
 
     s = sub.add_parser("synth", help="write the built-in PMSM bench data as a Kaggle-format CSV")
     s.add_argument("--out", required=True, help="CSV file to write")
@@ -315,7 +327,7 @@ def add_whatif_parser(sub) -> None:
 def add_bench_sweep_parsers(sub) -> None:
     """The ``bench`` and ``sweep`` subcommands (complexndm_core.benchmark, complexndm_core.sweeps)."""
     from complexndm_core.benchmark import BENCH_MODES, LENGTHS, MULTI_KS
-    from complexndm_core.sweeps import DEFAULT_CHUNKS, SWEEPS
+    from complexndm_core.sweeps import DEFAULT_CHUNKS, DEFAULT_SEEDS, REGIME_HELP, SWEEPS
 
     b = sub.add_parser("bench", help="time the training step of every recurrence mode against estimation length",
                        description="Time one full training step (median after compilation), its compile time, "
@@ -342,7 +354,8 @@ def add_bench_sweep_parsers(sub) -> None:
                    help="skip timing the lengths that form doubling pairs (L, 2L) once more, alternately, "
                         "for the doubling ratios")
     b.add_argument("--seed", type=SEED, default=0, help="PRNG seed of parameters and random windows (default: 0)")
-    b.add_argument("--out", default="results/bench", help="folder for bench.json and the figure (default: results/bench)")
+    b.add_argument("--out", default=None, help="folder for bench.json and the figure (default: bench-<time> in the "
+                                               "runs folder, where the Speed page finds it)")
     b.add_argument("--write-table", action="store_true",
                    help="save the fastest mode per length to complexndm_core/mode_table.json ({platform: {L: mode}})")
     b.add_argument("--table-path", default=None, help="where --write-table writes (default: complexndm_core/mode_table.json)")
@@ -354,17 +367,21 @@ def add_bench_sweep_parsers(sub) -> None:
                                    "and Q = 0.1 (test MSE distributions and their KDE). The default budget fits a "
                                    "2-core CPU; --paper-budget is the paper's (300 epochs, batch 1024, 200k windows).")
     w.add_argument("sweep", choices=list(SWEEPS), help="which experiment")
-    w.add_argument("--seeds", type=int, default=None, help="number of seeds (default: 5 for table2, 16 for smooth-q)")
+    w.add_argument("--seeds", type=int, default=None, help="number of seeds (default: "
+                   + ", ".join(f"{n} for {k}" for k, n in DEFAULT_SEEDS.items()) + ")")
     w.add_argument("--first-seed", type=SEED, default=0, help="first seed; seeds are consecutive (default: 0)")
     w.add_argument("--data", default="synthetic",
                    help="'synthetic' (the built-in bench) or a Kaggle-format measures_v2.csv (default: synthetic)")
     w.add_argument("--bench-hours", type=positive_float, default=DEFAULT_BENCH_HOURS, help="hours of bench data (default: 20 h)")
     w.add_argument("--bench-seed", type=SEED, default=0, help="seed of the bench's drive cycles (default: 0)")
-    w.add_argument("--out", default=None, help="run folder (default: runs/sweep-<sweep>-<time>)")
+    w.add_argument("--out", default=None, help="run folder (default: sweep-<sweep>-<time> in the runs folder)")
     budget = w.add_mutually_exclusive_group()
     budget.add_argument("--paper-budget", action="store_true",
                         help="the paper's budget: 300 epochs, batch 1024, 200k windows, peak lr 2e-4 (for a GPU)")
     budget.add_argument("--tiny", action="store_true", help="a seconds-long smoke run (tiny model, 1 epoch)")
+    w.add_argument("--regime", choices=list(REGIME_HELP), default="learn",
+                   help="what the eigenvalues may do (default: learn): "
+                        + "; ".join(f"{k}: {v}" for k, v in REGIME_HELP.items()))
     chunks = ", ".join(f"{n} for {k}" for k, n in DEFAULT_CHUNKS.items())
     w.add_argument("--chunk", type=int, default=None, help=f"models per step (default: {chunks})")
     w.add_argument("--order", choices=["per_model", "shared"], default="per_model",
@@ -532,6 +549,20 @@ def cmd_evaluate(args, signals: Signals) -> int:
     return 0
 
 
+def cmd_diagnose(args, signals: Signals) -> int:
+    import json
+
+    from complexndm_core.anatomy import default_steps, run_anatomy, text_report
+    from complexndm_core.runs import Run
+
+    run = Run(args.run)
+    run.check()
+    a = run_anatomy(run, args.which, n_bins=args.bins, n_worst=args.worst)
+    ks = args.k or default_steps(run.config().estimation_length)
+    print(json.dumps(a.to_dict(ks)) if args.json else text_report(a, ks))
+    return 0
+
+
 class EvaluationError(RuntimeError):
     """The saved parameters give NaN or infinite metrics."""
 
@@ -586,6 +617,7 @@ def cmd_rerun(args, signals: Signals) -> int:
 
 def cmd_bench(args, signals: Signals) -> int:
     from complexndm_core import benchmark as bm
+    from complexndm_core.runs import new_run_name, runs_root
 
     if args.budget_s is not None and not (math.isfinite(args.budget_s) and args.budget_s > 0):
         raise ValueError(f"--budget-s must be > 0 (got {args.budget_s})")
@@ -603,6 +635,7 @@ def cmd_bench(args, signals: Signals) -> int:
         if not args.no_progress:
             print(msg, file=sys.stderr, flush=True)
 
+    out = args.out or str(runs_root() / new_run_name("bench-"))
     multi = None if args.multi is None else (args.multi or list(bm.MULTI_KS))
     res = bm.run_bench(args.lengths, args.modes, batch_size=args.batch_size, repeats=args.repeats,
                        budget_s=args.budget_s, seed=args.seed, forward=not args.no_forward, multi_ks=multi or (),
@@ -610,7 +643,7 @@ def cmd_bench(args, signals: Signals) -> int:
                        reference=not args.no_reference, doubling=not args.no_doubling, progress=say)
     from complexndm_core.bench_figure import speed_figure  # Plotly loads only for bench
 
-    paths = bm.write_results(res, args.out, figure=speed_figure(res))
+    paths = bm.write_results(res, out, figure=speed_figure(res))
     print(f"device: {res['device']['name']} ({res['device']['platform']})  batch: {res['batch_size']}  "
           f"repeats: {res['repeats']}  wall: {res['wall_s']:.0f} s")
     print(bm.format_table(res))
@@ -626,30 +659,32 @@ def cmd_bench(args, signals: Signals) -> int:
 
 def cmd_sweep(args, signals: Signals) -> int:
     from complexndm_core import sweeps
-    from complexndm_core.experiment import data_info_for
+    from complexndm_core.experiment import data_info_for, prepare_data
     from complexndm_core.runs import new_run_name, runs_root
 
-    varied = {"table2": ("seed", "r_min", "r_max", "max_phase"), "smooth-q": ("seed", "smooth_q")}[args.sweep]
-    for name in varied:
+    kind = sweeps.sweep_kind(args.sweep)
+    for name in kind.varied:
         if getattr(args, f"cfg_{name}") is not None:
             raise ValueError(f"--{name.replace('_', '-')} is set by the {args.sweep} sweep itself")
     budget = "paper" if args.paper_budget else "tiny" if args.tiny else "default"
     changes = {k[4:]: v for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
-    base = sweeps.budget_config(budget, **changes)
-    seeds = sweeps.seed_list(args.seeds if args.seeds is not None else sweeps.DEFAULT_SEEDS[args.sweep],
-                             args.first_seed)
+    seeds = sweeps.seed_list(args.seeds if args.seeds is not None else kind.seeds, args.first_seed)
     if args.chunk is not None and args.chunk < 1:        # before any output (run_sweep checks it too)
         raise ValueError(f"--chunk must be a positive integer (got {args.chunk})")
-    out = args.out or str(runs_root() / new_run_name(f"sweep-{args.sweep}-"))
+    out = args.out or str(runs_root() / new_run_name(f"sweep-{args.sweep}-{args.regime}-"))
     info = data_info_for(args.data, args.bench_seed, args.bench_hours)
     print(f"loading data: {info['source']}", file=sys.stderr)
+    dataset = prepare_data(sweeps.data_config(budget, **changes), info)
+    plan = sweeps.budget_plan(budget, int(dataset.train.num_windows), args.regime, **changes)
+    base = plan.config
+    print(plan.describe(), file=sys.stderr)
     res = sweeps.run_sweep(args.sweep, base, seeds, info, out=out, chunk=args.chunk, order=args.order,
-                           progress=not args.no_progress, budget=budget,
+                           progress=not args.no_progress, budget=budget, regime=args.regime, dataset=dataset,
                            should_stop=lambda: signals.received is not None)
     signals.check(f"during the sweep; {len(res['models'])} of {res['n_models']} models finished and are "
                   f"kept in {out}")
     print(f"run: {out}")
-    print(f"device: {res['device']['name']}  budget: {budget}  models: {res['n_models']}  "
+    print(f"device: {res['device']['name']}  budget: {budget}  regime: {args.regime}  models: {res['n_models']}  "
           f"epochs: {base.epochs}  batch: {base.batch_size}  L: {base.estimation_length}")
     print(sweeps.format_summary(res))
     return 0
@@ -723,7 +758,7 @@ def cmd_app(args, signals: Signals) -> int:
     os.execve(argv[0], argv, {**os.environ, **env})   # Streamlit takes this process (and its signals)
 
 
-COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "synth": cmd_synth, "rerun": cmd_rerun,
+COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "diagnose": cmd_diagnose, "synth": cmd_synth, "rerun": cmd_rerun,
             "bench": cmd_bench, "sweep": cmd_sweep, "whatif": cmd_whatif, "app": cmd_app}
 
 

@@ -1,11 +1,11 @@
 """complexNDM Explorer: ``complexndm app`` (or ``make app``; ``streamlit run explorer/app.py`` from the
 repository root, where .streamlit/config.toml is read).
 
-The entry file: page config, navigation over the page files in the top-level ``pages/`` folder,
-and the sidebar widgets every page shares (model step, JAX device). A new page is one line in PAGES.
+The entry file: page config, navigation over the page files (the checkout's top-level ``pages/``
+folder, or their copy inside an installed package: :func:`explorer.shipped`), and the sidebar
+widgets every page shares (model step, JAX device). A new page is one line in PAGES.
 """
 import os
-from pathlib import Path
 
 from complexndm_core.cli import HOST_ENV
 from complexndm_core.sharding import use_cpu_cores
@@ -14,9 +14,9 @@ use_cpu_cores()   # before any JAX computation: one device per CPU core for trai
 
 import streamlit as st  # noqa: E402
 
-from explorer import state  # noqa: E402
+from explorer import shipped, state  # noqa: E402
 
-PAGES_DIR = Path(__file__).resolve().parent.parent / "pages"
+PAGES_DIR = shipped("pages")
 
 # (file in pages/, title, icon, one line on what it shows: the nav's tooltip and the home page's list)
 PAGES = [
@@ -36,6 +36,12 @@ PAGES = [
     ("predictions.py", "Predictions", ":material/monitoring:",
      "A run's estimates against the measured temperatures over a whole test profile (Fig. 8), the error "
      "and the Table III metrics."),
+    ("errors.py", "Where it errs", ":material/troubleshoot:",
+     "A run's test error by step in the window, by operating point (speed × torque, coolant) and by window, "
+     "beside persistence and the linear model, with one sentence per temperature."),
+    ("surgery.py", "Model surgery", ":material/content_cut:",
+     "Remove, move or scale a run's modes and see its estimates change at once; the mode ablation curve; "
+     "save an edited model as a run."),
     ("whatif.py", "What if", ":material/alt_route:",
      "A run's four temperatures over a drive cycle you make up (segments or a Kaggle CSV), beside the linear "
      "baseline and the bench's truth: when each reaches a limit, where the cycle leaves the training range."),

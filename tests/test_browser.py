@@ -70,23 +70,32 @@ def test_compare_two_seeded_runs_names_exactly_the_differing_fields(browser_page
     assert (int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")) == (3200, 1800)
 
 
-def test_start_a_tiny_grid_see_a_cell_fill_in_and_stop_it(browser_page):
+def test_start_a_tiny_grid_see_a_cell_fill_in_and_stop_it_then_both_regimes_side_by_side(browser_page):
     from browser import choose, wait_text
 
     page = browser_page
     visit(page, "Train a grid")
-    choose(page, "Budget", "tiny")
     page.get_by_role("button", name="Class preset").click()
     wait_idle(page)
-    wait_text(page, "9 models")                                 # 3 cells x 3 seeds
+    wait_text(page, "36 models")                                # 6 cells x 3 seeds x 2 regimes
+    choose(page, "Budget", "tiny")
     page.get_by_role("button", name="Start grid").click()
     wait_chart(page, ".st-key-grid_live")
-    wait_chart(page, ".st-key-grid_heatmap_0_1")            # the first seed's cells are in
+    wait_chart(page, ".st-key-grid_heatmap_0_1")            # the prior regime's chunk is in
     page.locator(".st-key-grid_stop button").click()      # not the header's Stop of a running script
     wait_text(page, "stopped by the user", timeout_ms=120_000)
     wait_idle(page)
     assert_healthy(page)
     screenshot(page, "train a grid stopped")
+    page.get_by_role("button", name="Start grid").click()
+    wait_text(page, "finished: 36 models", timeout_ms=300_000)
+    wait_idle(page)
+    wait_chart(page, ".st-key-grid_drift")
+    names = page.evaluate("() => document.querySelector('.st-key-grid_heatmap_0_1 .js-plotly-plot')"
+                          "._fullData.map(t => t.name)")
+    assert names == ["prior regime (3 seeds)", "learn regime (3 seeds)"]
+    assert_healthy(page)
+    screenshot(page, "train a grid both regimes")
 
 
 def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
@@ -170,3 +179,51 @@ def test_what_if_draws_the_example_cycle_with_its_limit_and_the_bench(browser_pa
     path = screenshot(page, "what if")
     print(f"What if page, click to both charts drawn: first visit {seconds[0]:.2f} s, second {seconds[1]:.2f} s "
           f"(screenshot {path})")
+
+
+def test_where_it_errs_opens_a_worst_window_and_its_hidden_states_in_rerun(browser_page):
+    from browser import selectbox_value, wait_text
+
+    page = browser_page
+    visit(page, "Where it errs")
+    wait_chart(page, ".st-key-err_heatmap")
+    wait_chart(page, ".st-key-err_window_fig")
+    assert "complexNDM (" in page.locator('[data-testid="stMain"]').inner_text()     # the verdicts
+    # pick the third worst window in the table (a glide-data-grid canvas: click its row)
+    grid = page.locator(".st-key-err_worst")
+    grid.scroll_into_view_if_needed()
+    box = grid.bounding_box()
+    page.mouse.click(box["x"] + 12, box["y"] + 35 * 3 + 18)         # the row-selection column of row 3
+    wait_idle(page)
+    wait_text(page, "Click a row above to pick another")
+    assert_healthy(page)
+    screenshot(page, "where it errs")
+    text = page.locator('[data-testid="stMain"]').inner_text()
+    profile = int(text.split("of profile ")[1].split(",")[0])
+    page.get_by_role("button", name="Its hidden states in Rerun").click()
+    page.wait_for_selector('[data-testid="stSidebarNavLink"][aria-current="page"]:has(span[label="Rerun"])')
+    wait_idle(page)
+    assert selectbox_value(page, "rr_profile").startswith(str(profile))
+    assert_healthy(page)
+
+
+def test_model_surgery_removes_a_mode_draws_the_ablation_curve_and_saves_a_run(browser_page):
+    from browser import toggle, wait_text
+
+    page = browser_page
+    visit(page, "Model surgery")
+    wait_chart(page, ".st-key-surg_chart")
+    wait_text(page, "none (the unedited model)")
+    page.locator(".st-key-surg_remove").click()
+    page.get_by_role("option").first.click()
+    page.keyboard.press("Escape")
+    wait_idle(page)
+    wait_text(page, "Edits: remove ")
+    toggle(page, "Compute the ablation curve")
+    wait_chart(page, ".st-key-surg_ablation_chart")
+    assert trace_points(page, ".st-key-surg_ablation_chart", "all four") == 5      # k = 0 .. 4 modes
+    page.get_by_role("button", name="Save as a run").click()
+    wait_text(page, "It is now the current run of every page")
+    wait_idle(page)
+    assert_healthy(page)
+    screenshot(page, "model surgery")
