@@ -109,6 +109,18 @@ def pick_run(key: str, *, label: str = "Run", container=None) -> runs.Run | None
     return run
 
 
+def pick_run_checkpoint(prefix: str) -> tuple[runs.Run, str]:
+    """The run and checkpoint pickers side by side, and the Compare runs link; stops the script (with
+    an info box) when there is no run. Returns ``(run, which)``."""
+    top = st.columns([3, 2])
+    run = pick_run(f"{prefix}_run", container=top[0])
+    if run is None:
+        st.stop()
+    which = pick_checkpoint(run, f"{prefix}_which", container=top[1])
+    compare_link()
+    return run, which
+
+
 def pick_run_checkpoint_profile(prefix: str):
     """The row of pickers the run pages share: run, checkpoint and profile, in three columns.
 

@@ -20,12 +20,7 @@ st.markdown(
     "temperature on its way through f0 and C; at k = L it shows what the dynamics carried. Then the error by "
     "operating point, and the worst windows, each one click from its estimate, its modes and its hidden states.")
 
-top = st.columns([3, 2])
-run = runs_ui.pick_run("err_run", container=top[0])
-if run is None:
-    st.stop()
-which = runs_ui.pick_checkpoint(run, "err_which", container=top[1])
-runs_ui.compare_link()
+run, which = runs_ui.pick_run_checkpoint("err")
 try:
     stamp = runs_ui.stamp(run, which)
     config = run.config()

@@ -23,11 +23,7 @@ st.markdown(
     "after the start. The linear baseline and persistence run the same way. On a run trained on the bench, the "
     "bench's thermal network gives the true temperatures of the same cycle, and so the extrapolation error.")
 
-top = st.columns([3, 2])
-run = runs_ui.pick_run("wi_run", container=top[0])
-if run is None:
-    st.stop()
-which = runs_ui.pick_checkpoint(run, "wi_which", container=top[1])
+run, which = runs_ui.pick_run_checkpoint("wi")
 
 source = st.radio("Cycle", (SEGMENTS, UPLOAD), horizontal=True, key="wi_source")
 if source == SEGMENTS:
