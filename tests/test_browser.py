@@ -158,7 +158,7 @@ def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
 def test_what_if_draws_the_example_cycle_with_its_limit_and_the_bench(browser_page):
     """The What if page on a seeded bench run: the example cycle's four temperatures beside the baselines
     and the bench, the winding limit's readout; the time from the click to both charts drawn is printed
-    (first visit, which compiles, and a second one)."""
+    (first visit, which compiles, and a second one), and from a new start temperature to the redrawn chart."""
     from browser import wait_text
 
     page = browser_page
@@ -173,12 +173,23 @@ def test_what_if_draws_the_example_cycle_with_its_limit_and_the_bench(browser_pa
     steps = 975                                        # the example cycle: 3,900 s in steps of 4 s
     for name in ("complexNDM", "linear", "persistence", "bench"):
         assert trace_points(page, ".st-key-wi_chart", name) == steps
+    box = page.get_by_label("start: pm")               # a new start: computed afresh, compiled already
+    start = time.perf_counter()
+    box.fill("41.0")
+    box.press("Enter")
+    page.wait_for_function("""() => {
+        const gd = document.querySelector('.st-key-wi_chart .js-plotly-plot');
+        const tr = gd && gd._fullData ? gd._fullData.find(t => t.name === 'persistence') : null;
+        return tr && Math.abs(tr.y[0] - 41.0) < 1e-6;
+    }""")
+    wait_idle(page)
+    seconds.append(time.perf_counter() - start)
     wait_text(page, "stator_winding reaches 120 °C: complexNDM")
     wait_text(page, "Extrapolation error against the bench")
     assert_healthy(page)
     path = screenshot(page, "what if")
-    print(f"What if page, click to both charts drawn: first visit {seconds[0]:.2f} s, second {seconds[1]:.2f} s "
-          f"(screenshot {path})")
+    print(f"What if page, click to both charts drawn: first visit {seconds[0]:.2f} s, second {seconds[1]:.2f} s; "
+          f"a new start temperature to the chart redrawn {seconds[2]:.2f} s (screenshot {path})")
 
 
 def test_where_it_errs_opens_a_worst_window_and_its_hidden_states_in_rerun(browser_page):
