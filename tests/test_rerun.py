@@ -392,17 +392,24 @@ def test_served_viewer_is_on_loopback_only_and_serves_the_recording(tmp_path):
     assert _refused("127.0.0.1", page.port)                                      # the web viewer ended with it
 
 
+def started_receiver(path):
+    """:func:`_receiver` on a free port of 127.0.0.1, once it listens: ``(process, viewer URL)``."""
+    port = _loopback_port_or_skip()
+    viewer = _receiver(path, port)
+    deadline = time.monotonic() + 15
+    while _refused("127.0.0.1", port):
+        if time.monotonic() > deadline or viewer.poll() is not None:
+            rerun_serve.stop_process(viewer)
+            raise AssertionError("the receiver did not start")
+        time.sleep(0.1)
+    return viewer, f"rerun+http://127.0.0.1:{port}/proxy"
+
+
 def test_cli_connect_sends_to_a_running_viewer(tiny_run, tmp_path, capsys):
     run, _, _ = tiny_run
-    port = _loopback_port_or_skip()
     got = tmp_path / "received.rrd"
-    viewer = _receiver(got, port)
+    viewer, url = started_receiver(got)
     try:
-        url = f"rerun+http://127.0.0.1:{port}/proxy"
-        deadline = time.monotonic() + 15
-        while _refused("127.0.0.1", port):
-            assert time.monotonic() < deadline and viewer.poll() is None, "the receiver did not start"
-            time.sleep(0.1)
         assert main(["rerun", str(run), "--profile", "72", "--connect", url]) == 0
         assert url in capsys.readouterr().out
         ents = _wait_for(got, "temperatures/pm/estimate")

@@ -2,7 +2,6 @@
 and to a viewer on 127.0.0.1 is read back, and the validation window's states and RMSE at each logged
 step are the model's over that window with that step's parameters."""
 import subprocess
-import time
 import urllib.parse
 from pathlib import Path
 
@@ -22,7 +21,7 @@ from complexndm_core.model import apply_model
 from complexndm_core.train import Callback, train
 from explorer import jobs
 
-from test_rerun import _loopback_port_or_skip, _receiver, _refused, _wait_for, read_rrd, series
+from test_rerun import _loopback_port_or_skip, _refused, _wait_for, read_rrd, series, started_receiver
 
 ROOT = Path(__file__).resolve().parent.parent
 BENCH12 = {"source": "synthetic", "bench_seed": 0, "bench_hours": 12.0}
@@ -116,15 +115,9 @@ def test_the_training_series_are_on_the_train_step_timeline(logged):
 
 
 def test_cli_train_rerun_sends_to_a_viewer_on_loopback(tmp_path, capsys):
-    port = _loopback_port_or_skip()
     got = tmp_path / "received.rrd"
-    viewer = _receiver(got, port)
+    viewer, url = started_receiver(got)
     try:
-        url = f"rerun+http://127.0.0.1:{port}/proxy"
-        deadline = time.monotonic() + 15
-        while _refused("127.0.0.1", port):
-            assert time.monotonic() < deadline and viewer.poll() is None, "the receiver did not start"
-            time.sleep(0.1)
         assert main(["train", *TINY_FLAGS, "--out", str(tmp_path / "run"), "--rerun", url]) == 0
         assert url in capsys.readouterr().err
         ents = _wait_for(got, "train/window/rmse_K")
