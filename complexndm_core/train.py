@@ -81,7 +81,7 @@ class Callback:
     def on_snapshot(self, snapshot: dict) -> None:       # step, epoch, v_log, theta_log (lists)
         pass
 
-    def on_params(self, step: int, params: dict) -> None:  # with each snapshot: the whole model (device arrays)
+    def on_params(self, step: int, params: dict) -> None:  # with each snapshot: every parameter (stacked in train_many)
         pass
 
     def on_end(self, summary: dict) -> None:
