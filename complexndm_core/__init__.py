@@ -32,6 +32,8 @@ read-outs
     ``rerun_serve`` a recording to a file, to bytes, to a viewer, or served on 127.0.0.1
     ``surgery``     edits of a trained model (remove, move, scale a mode), the mode ablation curve, an edited run
     ``anatomy``     where a run errs: RMSE by step in the window, by operating point, the worst windows, verdicts
+    ``rerun_live``  live Rerun during training: the logger with a validation window's hidden states, the sinks
+    ``whatif``      a run's temperatures over a drive cycle the user makes up, beside the bench's truth
 experiments
     ``sweeps``      the paper's experiments as many models trained together
     ``claims``      the paper's orderings put to scipy.stats tests over seeds

@@ -1,4 +1,4 @@
-"""The ``complexndm`` command line: train, evaluate, diagnose, synth, rerun, bench, sweep and app.
+"""The ``complexndm`` command line: train, evaluate, diagnose, synth, rerun, bench, sweep, whatif and app.
 
 Every error a user can cause (bad flags, bad data, a corrupt run, a busy run folder) ends with exit
 code 2 and one line on stderr; a run whose loss turns NaN, or an evaluation that gives non-finite
@@ -220,6 +220,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--overwrite", action="store_true",
                    help="empty the --out folder first when it already holds files (never while another run uses it)")
     t.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    t.add_argument("--rerun", nargs="?", const="spawn", default=None, metavar="URL|FILE.rrd",
+                   help="show the training live in Rerun: losses, validation RMSE, the eigenvalues and, at every "
+                        "snapshot, the hidden states of one validation window; alone it spawns a viewer on "
+                        "127.0.0.1, with a URL (rerun+http://127.0.0.1:9876/proxy) it sends to a running viewer, "
+                        "with a file name ending in .rrd it writes the recording there")
     t.add_argument("--recipe", choices=list(RECIPES), default="learn",
                    help="'learn' (default): epochs, batch size, peak lr, scale_fu_init, eigen_lr_scale and "
                         "short_epochs that you do not set "
@@ -270,6 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--inputs", choices=["normalised", "physical"], default="normalised",
                    help="units of the logged inputs (default: normalised)")
     add_bench_sweep_parsers(sub)
+    add_whatif_parser(sub)
 
     a = sub.add_parser("app", help="start the explorer (Streamlit) on 127.0.0.1, from any folder",
                        description="Start the complexNDM Explorer with the project's server options: bound to "
@@ -279,6 +285,43 @@ def build_parser() -> argparse.ArgumentParser:
                         "reach it can read server paths and start training jobs")
     a.add_argument("--port", type=bounded_int(1, 65536), default=8501, help="port (default: 8501)")
     return p
+
+
+def limit_flag(text: str) -> tuple[str, float]:
+    """An argparse type: ``TARGET=°C``, e.g. ``stator_winding=120``."""
+    name, eq, value = text.partition("=")
+    if not (name and eq):
+        raise argparse.ArgumentTypeError(f"expected TARGET=°C, e.g. stator_winding=120 (got {text!r})")
+    try:
+        v = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a temperature after '=' (got {text!r})") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"the limit must be finite (got {text!r})")
+    return name, v
+
+
+def add_whatif_parser(sub) -> None:
+    """The ``whatif`` subcommand (complexndm_core.whatif)."""
+    w = sub.add_parser("whatif", help="a run's temperatures over a drive cycle you make up, with the baselines",
+                       description="Estimate the four temperatures over a drive cycle (a CSV of segments: "
+                                   "duration_s, motor_speed, torque, coolant, ambient; or 2 Hz rows in the "
+                                   "Kaggle columns) from held start temperatures, beside the linear baseline "
+                                   "and persistence, and the bench's true temperatures when the run was "
+                                   "trained on the bench. Warns where the cycle leaves the training range.")
+    w.add_argument("run", help="run folder")
+    w.add_argument("--cycle", required=True, help="the drive cycle, a CSV file (see the README)")
+    w.add_argument("--out", default=None, help="write the estimates to this CSV file")
+    w.add_argument("--which", choices=["best", "last", "init"], default="best",
+                   help="parameters of the run to use (default: best)")
+    w.add_argument("--start", type=float, nargs=4, metavar=("PM", "YOKE", "TOOTH", "WINDING"), default=None,
+                   help="start temperatures, °C (default: a recorded cycle's first measured ones, else the "
+                        "first coolant temperature for all four)")
+    w.add_argument("--limit", type=limit_flag, action="append", default=[], metavar="TARGET=°C",
+                   help="report when TARGET first reaches this temperature (repeatable), e.g. stator_winding=120")
+    w.add_argument("--anchor", action="store_true",
+                   help="start every window from a recorded cycle's measured temperatures (the Predictions "
+                        "page's protocol) instead of the estimates")
 
 
 def add_bench_sweep_parsers(sub) -> None:
@@ -395,6 +438,10 @@ def cmd_train(args, signals: Signals) -> int:
     from complexndm_core.train import train
 
     config = config_from_args(args)
+    if args.rerun is not None:                  # a bad target fails before the data load, not after
+        from complexndm_core.rerun_live import check_target
+
+        check_target(args.rerun)
     user_set = {k[4:] for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
     out = Path(args.out) if args.out else runs.runs_root() / runs.new_run_name()
     signals.check("before the run started")
@@ -415,8 +462,18 @@ def cmd_train(args, signals: Signals) -> int:
         print(plan.describe(), file=sys.stderr, flush=True)
         timer = recipe.StepTimer(lambda ms: print(plan.describe(ms), file=sys.stderr, flush=True),
                                  after=plan.whole_window_start())
-        result = train(plan.config, dataset, run_dir=out, data_info=info, progress=not args.no_progress,
-                       callbacks=[StopOnSignal(signals), timer])
+        callbacks = [StopOnSignal(signals), timer]
+        live = _live_rerun(args.rerun, plan.config, dataset) if args.rerun is not None else None
+        if live is not None:
+            callbacks.append(live)
+        try:
+            result = train(plan.config, dataset, run_dir=out, data_info=info, progress=not args.no_progress,
+                           callbacks=callbacks)
+        finally:
+            if live is not None:
+                live.flush()
+                live.rec.flush(timeout_sec=10.0)
+                live.rec.disconnect()
     except Interrupted as e:
         _mark_stopped(runs.Run(out), "interrupted", str(e))
         raise
@@ -441,6 +498,16 @@ def cmd_train(args, signals: Signals) -> int:
     if stop is not None:
         raise stop
     return 0
+
+
+def _live_rerun(target: str, config, dataset):
+    """The live Rerun logger of ``train --rerun`` (complexndm_core.rerun_live), its sink attached."""
+    from complexndm_core import rerun_live
+
+    window = rerun_live.validation_window(dataset.val, config)
+    rec, where, _ = rerun_live.open_live_stream(target)
+    print(f"rerun: training live to {where} (validation window of profile {window.profile_id})", file=sys.stderr)
+    return rerun_live.LiveTrainingLogger(rec, config, window, dataset.scales)
 
 
 def _used(split) -> str:
@@ -623,6 +690,37 @@ def cmd_sweep(args, signals: Signals) -> int:
     return 0
 
 
+def cmd_whatif(args, signals: Signals) -> int:
+    from complexndm_core import whatif as wi
+    from complexndm_core.runs import Run
+
+    unknown = [name for name, _ in args.limit if name not in wi.TARGET_COLS]
+    if unknown:
+        raise ValueError(f"--limit names {', '.join(map(repr, unknown))}, not one of {', '.join(wi.TARGET_COLS)}")
+    Run(args.run).check()
+    cycle = wi.read_cycle(args.cycle)
+    result = wi.run_whatif(args.run, cycle, args.start, which=args.which, anchor=args.anchor)
+    if args.out is not None:
+        wi.write_estimates(args.out, result)
+    print(f"cycle: {cycle.kind}, {cycle.hours:.2f} h, {len(result.time_s)} steps of {result.dt_s:g} s; start "
+          + ", ".join(f"{t} {v:.1f} °C" for t, v in zip(wi.TARGET_COLS, result.start_c)))
+    for w in result.warnings:
+        print(f"warning: {w.sentence()}")
+    for line in wi.limit_readout(result, dict(args.limit)):
+        print(line)
+    rows = wi.error_rows(result)
+    if rows is None:
+        print("no bench truth: the run was not trained on the bench")
+    else:
+        print("RMSE (K) against the bench's truth:")
+        for r in rows:
+            print(f"  {r['target']:<15}" + "  ".join(f"{k.removesuffix(' RMSE (K)')} {v:6.2f}"
+                                                    for k, v in r.items() if k != "target"))
+    if args.out is not None:
+        print(f"wrote {len(result.time_s)} rows to {args.out}")
+    return 0
+
+
 def app_command(host: str | None, port: int) -> tuple[list[str], dict[str, str], str | None]:
     """``(argv, environment additions, warning)`` of ``complexndm app``: Streamlit on the explorer's
     entry file with :data:`APP_OPTIONS` as flags, on ``host`` (default 127.0.0.1)."""
@@ -661,7 +759,7 @@ def cmd_app(args, signals: Signals) -> int:
 
 
 COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "diagnose": cmd_diagnose, "synth": cmd_synth, "rerun": cmd_rerun,
-            "bench": cmd_bench, "sweep": cmd_sweep, "app": cmd_app}
+            "bench": cmd_bench, "sweep": cmd_sweep, "whatif": cmd_whatif, "app": cmd_app}
 
 
 def main(argv=None) -> int:

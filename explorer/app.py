@@ -42,6 +42,9 @@ PAGES = [
     ("surgery.py", "Model surgery", ":material/content_cut:",
      "Remove, move or scale a run's modes and see its estimates change at once; the mode ablation curve; "
      "save an edited model as a run."),
+    ("whatif.py", "What if", ":material/alt_route:",
+     "A run's four temperatures over a drive cycle you make up (segments or a Kaggle CSV), beside the linear "
+     "baseline and the bench's truth: when each reaches a limit, where the cycle leaves the training range."),
     ("rerun.py", "Rerun", ":material/view_in_ar:",
      "A run's (or a fresh model's) hidden-state trajectories over a profile in the Rerun viewer: embedded, "
      "sent to your viewer, or downloaded as .rrd."),

@@ -13,9 +13,10 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 import streamlit as st
 
-from complexndm_core import analysis, anatomy, baselines, report, rerun_content, surgery
+from complexndm_core import analysis, anatomy, baselines, report, rerun_content, surgery, whatif
 from complexndm_core.config import Config
 from complexndm_core.data import TARGET_COLS, fit_scales, profile_arrays, thin, to_celsius
 from complexndm_core.diagnostics import estimate_profile, profile_window_starts, snapshot_eigenvalues
@@ -310,3 +311,22 @@ def ablation(run_dir: str, which: str, stamp: float) -> surgery.Ablation:
     test = prepare_data(loaded.config.replace(num_samples=1), loaded.info, scales=loaded.scales,
                         frame=loaded.frame).test
     return surgery.ablation_curve(loaded.params, test, loaded.config)
+
+
+# --------------------------------------------------------------------------- what if
+
+@st.cache_data(max_entries=8, show_spinner="Running the model over the cycle…")
+def run_whatif(run_dir: str, which: str, stamp: float, table: pd.DataFrame, start_c: tuple[float, ...] | None,
+               anchor: bool) -> whatif.WhatIf:
+    """:func:`whatif.run_whatif` of a run over the cycle ``table`` (segments or Kaggle rows; a bad one
+    raises ``whatif.CycleError``) from ``start_c`` (°C, or None for the cycle's default)."""
+    run = Run(run_dir)
+    return whatif.run_whatif(run, whatif.read_cycle(table), start_c, which=which, anchor=anchor,
+                             frame=frame(info_key(run.data_info())))
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def run_training_ranges(run_dir: str) -> dict:
+    """``column -> (low, high)`` of the run's training profiles (:func:`whatif.training_ranges`)."""
+    run = Run(run_dir)
+    return whatif.training_ranges(frame(info_key(run.data_info())), run.config())

@@ -43,6 +43,7 @@ PAGES: list[tuple[str, str | None]] = [
     ("Predictions", ".st-key-pred_chart"),
     ("Where it errs", ".st-key-err_by_step"),
     ("Model surgery", ".st-key-surg_chart"),
+    ("What if", ".st-key-wi_chart"),
     ("Rerun", None),
     ("Speed", ".st-key-speed_chart"),
     ("Compare runs", ".st-key-compare_curves"),

@@ -17,7 +17,7 @@ LAYERS = (
     ("data and run files", ("pmsm_bench", "data", "baselines", "runs", "horizon")),
     ("training", ("sharding", "step", "train", "multi", "recipe")),
     ("read-outs", ("experiment", "diagnostics", "analysis", "report", "rerun_log", "rerun_content", "rerun_serve",
-                   "surgery", "anatomy")),
+                   "surgery", "anatomy", "rerun_live", "whatif")),
     ("experiments", ("sweeps", "claims", "benchmark", "bench_figure")),
     ("entry", ("cli",)),
 )
