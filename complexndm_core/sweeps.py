@@ -17,14 +17,18 @@ model); ``paper`` is ``Config()`` itself (Table IV: 300 epochs, batch 1024, 200k
 set as if the user had set it, so the recipe plans the rest around it and the two regimes differ in
 nothing else:
 
-* ``learn``: the recipe's own choice, the eigenvalues at 10x the rate of the rest. Every model of
-  Table II beats persistence, and the eigenvalues leave their initial ring while they learn: training
-  repairs a poor ring, and the ring decides little.
 * ``prior``: the eigenvalues at the rate of the rest (``eigen_lr_scale = 1``, the paper's single
-  AdamW). They stay near their ring, and the ring is the model's memory: a ring that forgets the start
-  temperature over the window ([0, 0.5]: ``0.5^128``) or turns through radians over it (large phases)
-  fails, as in the paper's Table II. Slower still does not converge better: at 0.001x (eigenvalues
+  AdamW). They stay nearer their ring, and the ring is the model's memory: a ring that forgets the
+  start temperature over the window ([0, 0.5]: ``0.5^128``) or turns through radians over it (large
+  phases) fails, as in the paper's Table II. Slower does not converge better: at 0.001x (eigenvalues
   nearly frozen) 14 of Table II's 36 models (3 seeds) beat persistence, against 17 of 36 at 1x.
+* ``learn``: the recipe's own choice, the eigenvalues at 10x the rate of the rest. Training moves
+  them to where the motor's dynamics are and repairs a poor ring: the ring decides little.
+
+Measured on the bench (8 seeds each, ``results/sweeps/table2-*``): in the prior regime 39 of Table
+II's 96 models beat persistence (every one of [0.9, 1] at 0.1 pi, none of [0, 0.5]), the worst cell
+is 6.3x the best and 80 % of the eigenvalues end inside their wedge; in the learn regime all 96 do,
+the worst cell is 1.8x the best and 51 % stay inside. The README has both tables.
 
 :func:`ring_drift` measures for every model how far its eigenvalues moved from their ring, and
 :func:`drift_claim` decides the paper's "the eigenvalues do not significantly deviate from the bias
@@ -35,11 +39,13 @@ Seeds (:class:`SweepKind`'s ``seeds``): 8 for Table II (the smallest one-sided M
 against 8 is 1/12870) and 16 for Fig. 9, paired: a seed's ``Q = 0`` and ``Q = 0.1`` models have the same
 initialisation and batch order (``multi.train_many`` draws both from the model's ``seed``).
 
-A sweep writes its run folder: ``results.json`` (kind, budget, base config, data record, device,
-every model's per-model fields, Table III test metrics, validation and loss curves and its ratio to
-persistence on the same test windows, the grid or the Q distributions, the paper's numbers, the
-orderings, the paper's claims tested (:mod:`claims`), the convergence, wall and step times), rewritten after each chunk
-of models so a long sweep can be watched, and ``status.json``.
+A sweep writes its run folder: ``results.json`` (kind, budget, regime, base config, data record,
+device, the persistence and linear baselines on the test windows, every model's per-model fields,
+Table III test metrics, validation and loss curves, its ratios to both baselines, its initial and
+learned eigenvalue parameters and their drift, the grid or the Q distributions, the paper's numbers,
+the orderings, the paper's claims tested (:mod:`claims`), the drift claim, the convergence, wall and
+step times), rewritten after each chunk of models so a long sweep can be watched, and
+``status.json``; with ``run_root``, every model's run folder too (:func:`write_model_run`).
 """
 from __future__ import annotations
 
