@@ -25,10 +25,7 @@ nothing else:
 * ``learn``: the recipe's own choice, the eigenvalues at 10x the rate of the rest. Training moves
   them to where the motor's dynamics are and repairs a poor ring: the ring decides little.
 
-Measured on the bench (8 seeds each, ``results/sweeps/table2-*``): in the prior regime 39 of Table
-II's 96 models beat persistence (every one of [0.9, 1] at 0.1 pi, none of [0, 0.5]), the worst cell
-is 6.3x the best and 80 % of the eigenvalues end inside their wedge; in the learn regime all 96 do,
-the worst cell is 1.8x the best and 51 % stay inside. The README has both tables.
+The README's sweeps section has both regimes' Table II (``results/sweeps/``).
 
 :func:`ring_drift` measures for every model how far its eigenvalues moved from their ring, and
 :func:`drift_claim` decides the paper's "the eigenvalues do not significantly deviate from the bias
