@@ -146,8 +146,8 @@ def draw(snap: grid_jobs.GridSnapshot) -> None:
     verdicts = [f"{r}: {v['claim']['verdict']} ({100 * v['claim']['in_wedge_mean']:.0f} % in the wedge, "
                 f"KS p {min(v['claim']['p_r2'], v['claim']['p_phase']):.2g})"
                 for r, v in snap.regimes.items() if v.get("claim")]
-    st.caption("Mean ± sample standard deviation over the finished seeds, and how many of them beat persistence "
-               "on the same test windows. The paper's \"the eigenvalues do not significantly deviate from the bias "
+    st.caption("Mean ± sample standard deviation over the finished seeds; \"k/n beat\": k of the n seeds beat "
+               "persistence on the same test windows. The paper's \"the eigenvalues do not significantly deviate from the bias "
                "introduced during initialization\", tested (Kolmogorov-Smirnov against the prior per model, "
                "Fisher over models): " + "; ".join(verdicts) + ".")
     page = next((p for p in state.pages() if p.title == "Compare runs"), None)

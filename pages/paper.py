@@ -77,6 +77,8 @@ if t2:
                     key="paper_table2", config=state.chart_config())
     contrast = (sweeps.regime_contrast(summaries["prior"]["models"], summaries["learn"]["models"])
                 if {"prior", "learn"} <= set(summaries) else None)
+    st.caption("Mean ± sample standard deviation over seeds; \"k/n beat\": k of the cell's n seeds beat "
+               "persistence on the same test windows. Each heatmap has its own colour scale.")
     st.markdown(sweeps.regimes_lesson(summaries, contrast))
     cols = st.columns(len(t2))
     for col, (regime, (path, res)) in zip(cols, t2.items()):
@@ -108,6 +110,7 @@ sq = sweeps.newest_by_regime(roots, "smooth-q")
 paper9 = sweeps.paper_reference("smooth-q")
 if sq:
     regime = st.radio("Regime", list(sq), horizontal=True, key="paper_fig9_regime",
+                      index=list(sq).index("learn") if "learn" in sq else 0,
                       help="; ".join(f"{k}: {v}" for k, v in sweeps.REGIME_HELP.items() if k in sq))
     path, res = sq[regime]
     st.caption(about(path, res) + " Spread: sample variance (n − 1).")

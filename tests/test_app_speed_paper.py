@@ -165,7 +165,7 @@ def test_paper_with_results_shows_both_regimes_beside_the_paper(with_results):
     heat = _chart(at, "paper_table2")
     assert [t["name"] for t in heat["data"]] == ["prior regime (2 seeds)", "learn regime (2 seeds)", "paper, Table II"]
     assert all(c != "–" for t in heat["data"][:2] for row in t["text"] for c in row)   # every cell has its models
-    assert all("/2 beat persistence" in c for t in heat["data"][:2] for row in t["text"] for c in row)
+    assert all(c.endswith("/2 beat") for t in heat["data"][:2] for row in t["text"] for c in row)
     # a colour scale per heatmap: no shared colour axis, one colour bar beside each panel
     assert all("coloraxis" not in t for t in heat["data"])
     assert len({t["colorbar"]["x"] for t in heat["data"]}) == 3

@@ -83,7 +83,7 @@ def test_the_grids_counts_come_from_its_models():
     assert g["prior"]["grids"]["0.1"]["beat"][0][3] == 2 and g["learn"]["grids"]["0.1"]["beat"][0][3] == 3
     assert g["prior"]["grids"]["0.1"]["n"][0][3] == 3
     text = cell_text(g["prior"]["grids"]["0.1"])
-    assert text[0][3] == "2.00 ± 1.00<br>2/3 beat persistence" and text[1][3] == "–"
+    assert text[0][3] == "2.00 ± 1.00<br>2/3 beat" and text[1][3] == "–"
 
 
 def test_compare_takes_at_most_eight_and_names_the_rest():
@@ -187,7 +187,7 @@ def test_grid_page_trains_both_regimes_then_reopens_and_compares(tmp_path, monke
     for t in heat["data"]:
         z = np.asarray(t["z"], dtype=float)
         assert np.isfinite(z[0, 3]) and np.isnan(z[1:]).all() and np.isnan(z[0, :3]).all()
-        assert t["text"][0][3].endswith("/2 beat persistence")
+        assert t["text"][0][3].endswith("/2 beat")
     assert [t["name"] for t in _chart(at, "grid_drift")["data"]] == ["prior regime", "learn regime"]
     # a reload: a new session lists the past grid and reopens it, heatmaps and all
     again = _app("grid.py")

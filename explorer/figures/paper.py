@@ -25,7 +25,8 @@ def _z(rows) -> list:
 
 
 def cell_text(grid: dict, paper: dict | None = None) -> list:
-    """Per cell: ``"mean ± std"``, ``"k/n beat persistence"`` from the grid's own counts, and the
+    """Per cell: ``"mean ± std"``, ``"k/n beat"`` (of its ``n`` seeds, ``k`` beat persistence) from the
+    grid's own counts, and the
     paper's number when ``paper`` is given; ``"–"`` where the cell has no model."""
     out = []
     for i in range(len(PHASES_PI)):
@@ -35,7 +36,7 @@ def cell_text(grid: dict, paper: dict | None = None) -> list:
             text = "–" if m is None else f"{m:.2f}" + ("" if s is None else f" ± {s:.2f}")
             n, beat = (grid.get("n") or [[None] * 4] * 3)[i][j], (grid.get("beat") or [[None] * 4] * 3)[i][j]
             if m is not None and n and beat is not None:
-                text += f"<br>{beat}/{n} beat persistence"
+                text += f"<br>{beat}/{n} beat"
             if paper is not None:
                 text += f"<br>paper {paper['mean'][i][j]:.2f}"
             row.append(text)
@@ -45,7 +46,7 @@ def cell_text(grid: dict, paper: dict | None = None) -> list:
 
 def _heatmap(fig, z, text, *, col: int, colorbar_x: float, title: str, unit: str, reverse: bool = True,
              zmin=None, zmax=None, colorscale: str = "Viridis") -> None:
-    fig.add_trace(go.Heatmap(z=z, x=X_LABELS, y=Y_LABELS, text=text, texttemplate="%{text}", textfont={"size": 11},
+    fig.add_trace(go.Heatmap(z=z, x=X_LABELS, y=Y_LABELS, text=text, texttemplate="%{text}", textfont={"size": 10},
                              colorscale=colorscale, reversescale=reverse, zmin=zmin, zmax=zmax, name=title,
                              colorbar={"title": {"text": unit}, "x": colorbar_x, "len": 0.9, "thickness": 12},
                              hovertemplate="%{y}, |λ| ∈ %{x}<br>%{text}<extra>" + title + "</extra>"), row=1, col=col)
@@ -66,10 +67,10 @@ def _bar_x(col: int, n: int) -> float:
 
 
 def regime_heatmaps(grids: dict, paper: dict | None = None, *, n_seeds: dict | None = None,
-                    height: int = 400) -> go.Figure:
+                    height: int = 440) -> go.Figure:
     """One Table II heatmap per regime (``grids``: regime -> :func:`sweeps.table2_grid`), and the
     paper's when ``paper`` is given, side by side, each on its own colour scale; the cells say the
-    mean ± std over seeds and how many seeds beat persistence."""
+    mean ± std over seeds and how many seeds beat persistence ("k/n beat")."""
     panels = [(f"{r} regime" + (f" ({n_seeds[r]} seeds)" if n_seeds and n_seeds.get(r) else ""), g)
               for r, g in grids.items()] + ([("paper, Table II", paper)] if paper else [])
     fig = _panels([t for t, _ in panels], height)
