@@ -48,11 +48,13 @@ def ablation_figure(ablation, baselines: dict | None = None, *, height: int = 42
     for j, t in enumerate(ablation.targets):
         fig.add_trace(go.Scatter(x=k, y=ablation.rmse_K[:, j], mode="lines", name=t, line={"width": 1.3},
                                  hovertemplate="%{x} modes kept<br>%{y:.3f} K<extra>" + t + "</extra>"))
-    for name, v in (baselines or {}).items():
-        fig.add_hline(y=v, line={"color": METHOD_COLORS.get(name, "grey"), "dash": "dash", "width": 1.5},
-                      annotation_text=f"{name} {v:.2f} K", annotation_position="top right")
+    for name, v in (baselines or {}).items():      # a trace, not add_hline: its label would sit wrong on a log axis
+        fig.add_trace(go.Scatter(x=[k[0], k[-1]], y=[v, v], mode="lines", name=f"{name} ({v:.2f} K)",
+                                 line={"color": METHOD_COLORS.get(name, "grey"), "dash": "dash", "width": 1.5},
+                                 hovertemplate=f"{name}: {v:.3f} K<extra></extra>"))
     fig.update_layout(title="The mode ablation curve: only the k modes with the largest shares kept",
                       xaxis_title="modes kept (each with its conjugate)", yaxis_title="test RMSE (K)",
-                      yaxis_type="log", height=height, margin={"l": 60, "r": 10, "t": 60, "b": 40},
+                      yaxis_type="log", xaxis={"dtick": 1 if len(k) <= 33 else None}, height=height,
+                      margin={"l": 60, "r": 10, "t": 60, "b": 40},
                       uirevision="ablation")
     return fig
