@@ -30,8 +30,13 @@ The data set is shared, so a ``num_samples`` subset of the training windows is t
 built (``experiment.prepare_data`` draws it from one config's seed).
 
 A step whose loss, gradient or new parameters are not finite changes nothing
-(``step.guarded_update``): that model keeps its last good parameters and is reported as failed; the
-others go on. :func:`train` (one model) then stops and raises :class:`TrainingError`.
+(``step.guarded_update``): that model is reported as failed and keeps its last good parameters; the
+others go on. :func:`train` (one model) then stops and raises :class:`TrainingError`. The last good
+parameters are the last ones whose loss was finite: where step ``n``'s loss is NaN or infinite, the
+parameters it was computed at (those after step ``n - 1``) are not good, however finite, and the
+model goes back to the parameters before step ``n - 1`` (a copy of the parameters before each step
+is kept for that); where only the gradient or the update is not finite, the parameters after step
+``n - 1`` gave a finite loss and are kept.
 """
 from __future__ import annotations
 
@@ -238,6 +243,7 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     failed_loss = [math.nan] * k_models
     step, epoch, stopped = 0, 0, False
     ok_np = np.ones(k_models, bool)
+    rollback: dict[int, dict] = {}     # model -> its parameters before the step before its non-finite loss
     bar = tqdm(total=total_steps, disable=not progress, desc=desc, unit="step", dynamic_ncols=True)
     t_train = time.perf_counter()
     try:
@@ -252,6 +258,7 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
                 starts = place_starts(jnp.asarray(epoch_starts[i]), mesh, split)
                 in_short = step < short_steps
                 fn = short_fn if in_short else step_fn
+                before = jax.tree_util.tree_map(jnp.copy, params)      # params is donated to the step
                 params, opt_state, m, ok = fn(params, opt_state, u_all, y_all, starts, q, active)
                 m = {k: np.asarray(v) for k, v in m.items()}
                 ok_np = np.asarray(ok)
@@ -264,6 +271,9 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
                             losses[k].append(float(m["loss"][k]))
                         else:
                             failed[k], failed_loss[k] = step, float(m["loss"][k])
+                            if not math.isfinite(failed_loss[k]) and step > 1:
+                                rollback[k] = unstack_tree(previous, k)
+                previous = before
                 active = ok
                 emit("on_step", {"kind": "step", "step": step, "epoch": epoch,
                                  **{k: v.tolist() for k, v in m.items()}, "ok": ok_np.tolist(), "lr": lr})
@@ -301,6 +311,9 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     finally:
         bar.close()
     last = jax.tree_util.tree_map(np.array, params)
+    for k, good in rollback.items():
+        for leaf, value in zip(jax.tree_util.tree_leaves(last), jax.tree_util.tree_leaves(good)):
+            leaf[k] = value
     if step % config.snapshot_every:
         snapshot(last, step, epoch)
     return _Fitted(params=last, best=best, best_val=best_val, histories=histories, losses=losses, failed=failed,
@@ -465,8 +478,11 @@ def _failure_message(fit: _Fitted, kept: str) -> str:
     loss = fit.failed_loss[0]
     what = ("the loss became NaN" if math.isnan(loss) else "the loss became infinite" if math.isinf(loss)
             else "the gradient or the updated parameters became NaN or infinite")
-    return (f"training stopped because {what} at step {fit.failed[0]} (epoch {fit.epoch}); "
-            f"the last good parameters are kept{kept}")
+    n = fit.failed[0]
+    good = max(n - 2, 0) if not math.isfinite(loss) else n - 1    # see the module docstring
+    which = f"after step {good}" if good else "the initial ones"
+    return (f"training stopped because {what} at step {n} (epoch {fit.epoch}); the last good parameters "
+            f"({which}, the last to give a finite loss) are kept{kept}")
 
 
 def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progress: bool = True,

@@ -8,9 +8,10 @@ import os
 from pathlib import Path
 
 from complexndm_core.cli import HOST_ENV
-from complexndm_core.sharding import use_cpu_cores
+from complexndm_core.sharding import use_compile_cache, use_cpu_cores
 
 use_cpu_cores()   # before any JAX computation: one device per CPU core for training (a no-op on reruns)
+use_compile_cache()   # a shape compiled once (in any process) loads from jax-cache; $COMPLEXNDM_NO_COMPILE_CACHE=1: off
 
 import streamlit as st  # noqa: E402
 
@@ -50,9 +51,10 @@ PAGES = [
 ]
 
 st.set_page_config(page_title="complexNDM Explorer", page_icon="🌀", layout="wide")
-exposed = state.exposure_warning(st.get_option("server.address"), os.environ.get(HOST_ENV))
-if exposed:
-    st.warning(exposed, icon=":material/warning:")
+refused = state.exposure_refusal(st.get_option("server.address"), os.environ.get(HOST_ENV))
+if refused:                 # served beyond 127.0.0.1 unasked: this one message, no page, job or path
+    st.error(refused, icon=":material/block:")
+    st.stop()
 pages = [st.Page(PAGES_DIR / file, title=title, icon=icon, help=blurb, default=(i == 0))
          for i, (file, title, icon, blurb) in enumerate(PAGES)]
 state.remember_pages(pages)

@@ -49,18 +49,20 @@ def device_label() -> str:
     return f"{name} × {n}" if n > 1 else name
 
 
-def exposure_warning(address: str | None, asked: str | None) -> str | None:
-    """The banner's text when the server listens beyond this machine (``address``: Streamlit's
-    ``server.address``; empty means every interface) and ``complexndm app --host`` did not ask for
-    that address (``asked``); ``None`` on a loopback address or the one asked for."""
+def exposure_refusal(address: str | None, asked: str | None) -> str | None:
+    """The one message the explorer shows, instead of any page, when the server listens beyond this
+    machine (``address``: Streamlit's ``server.address``; empty means every interface) and
+    ``complexndm app --host`` did not ask for that address (``asked``); ``None`` on a loopback
+    address or the one asked for. Whoever reaches such a server could read server paths and start
+    training jobs, so nothing is served until the user chooses the address."""
     if address and (address == "localhost" or _is_loopback(address)):
         return None
     if asked and address == asked:
         return None
     where = address or "every network interface"
-    return (f"This explorer is served on {where}, not 127.0.0.1: anyone who can reach this machine can read "
-            "server paths and start training jobs. Start it with `complexndm app` to serve on 127.0.0.1 only, "
-            "or `complexndm app --host ADDR` to serve elsewhere on purpose.")
+    return (f"This explorer is served on {where}, not 127.0.0.1, and nobody asked for that, so it shows "
+            "nothing here. Start it with `complexndm app` to serve it on 127.0.0.1, or with "
+            "`complexndm app --host ADDR` to serve it on ADDR on purpose.")
 
 
 def _is_loopback(address: str) -> bool:

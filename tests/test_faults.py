@@ -337,6 +337,22 @@ def test_evaluate_refuses_nan_metrics(run_copy, capsys):
                                 "(test_rmse_K, test_mse_K2, test_linf_K): the model diverges on this data")
 
 
+def test_a_diverging_run_keeps_parameters_that_evaluate_finite(csv, tmp_path, capsys):
+    # step 1's update (lr 1e30) is finite but its parameters give step 2 a non-finite loss: the run must
+    # keep the initial parameters, the last to give a finite loss, and evaluate them to finite metrics
+    out = tmp_path / "diverged"
+    rc, lines = run_main(capsys, "train", "--data", str(csv), "--out", str(out), *TINY, "--peak-lr", "1e30",
+                         "--init-lr", "1e30", "--end-lr", "1e30", "--warmup-frac", "0")
+    assert rc == 1
+    line = one_error([line for line in lines if not line.startswith(("warning: Profile 99", "plan:"))])
+    assert " at step 2 " in line and "(the initial ones, the last to give a finite loss)" in line, line
+    for which in ("best", "last"):
+        rc, lines = run_main(capsys, "evaluate", str(out), "--which", which)
+        assert rc == 0, lines
+    init, last = np.load(out / "init.npz"), np.load(out / "last.npz")
+    assert sorted(init) == sorted(last) and all(np.array_equal(init[k], last[k]) for k in init)
+
+
 @pytest.mark.parametrize("page", ["predictions.py", "eigen.py", "rerun.py"])
 @pytest.mark.parametrize("name,text,needle", [MALFORMED[3], MALFORMED[4], MALFORMED[10], MALFORMED[8]],
                          ids=["data-list", "data-nosource", "metrics", "status"])
@@ -479,8 +495,8 @@ def test_app_from_another_folder_listens_on_loopback_only(tmp_path):
         p.wait(timeout=30)
 
 
-def test_app_host_flag_warns_and_the_banner_rule():
-    from explorer.state import exposure_warning
+def test_app_host_flag_warns_and_the_refusal_rule():
+    from explorer.state import exposure_refusal as exposure_warning
 
     argv, env, warning = cli.app_command("192.0.2.10", 8600)
     assert "--server.address=192.0.2.10" in argv and env == {cli.HOST_ENV: "192.0.2.10"}
@@ -524,11 +540,13 @@ def test_malformed_run_file_st_error_on_the_train_page(run_copy, name, text, nee
     assert len(errors) == 1 and needle in errors[0], errors
 
 
-@pytest.mark.parametrize("address,asked,banner", [("192.0.2.10", None, True), ("192.0.2.10", "192.0.2.10", False),
-                                                  ("127.0.0.1", None, False)])
-def test_app_banner_when_served_beyond_loopback_unasked(monkeypatch, tmp_path, address, asked, banner):
+@pytest.mark.parametrize("address,asked,refused", [("192.0.2.10", None, True), ("", None, True),
+                                                   ("192.0.2.10", "192.0.2.10", False), ("127.0.0.1", None, False)])
+def test_app_served_beyond_loopback_unasked_shows_one_message_and_nothing_else(monkeypatch, tmp_path, address,
+                                                                             asked, refused):
     from streamlit import config as st_config
     from streamlit.testing.v1 import AppTest
+    from streamlit.testing.v1.element_tree import Block
 
     monkeypatch.setenv(runs.RUNS_ENV, str(tmp_path))
     if asked:
@@ -542,8 +560,13 @@ def test_app_banner_when_served_beyond_loopback_unasked(monkeypatch, tmp_path, a
     finally:
         st_config.set_option("server.address", old)
     assert not at.exception
-    shown = [w.value for w in at.warning if "not 127.0.0.1" in w.value]
-    assert shown == ([f"This explorer is served on {address}, not 127.0.0.1: anyone who can reach this machine "
-                      "can read server paths and start training jobs. Start it with `complexndm app` to serve on "
-                      "127.0.0.1 only, or `complexndm app --host ADDR` to serve elsewhere on purpose."]
-                     if banner else [])
+    shown = [type(e).__name__ for part in (at.main, at.sidebar) for e in part if not isinstance(e, Block)]
+    if not refused:
+        assert "Title" in shown and "NumberInput" in shown, shown     # the home page and the shared sidebar
+        assert not [e for e in at.error if "not 127.0.0.1" in e.value]
+        return
+    where = address or "every network interface"
+    assert shown == ["Error"], shown
+    assert at.error[0].value == (f"This explorer is served on {where}, not 127.0.0.1, and nobody asked for that, "
+                                 "so it shows nothing here. Start it with `complexndm app` to serve it on "
+                                 "127.0.0.1, or with `complexndm app --host ADDR` to serve it on ADDR on purpose.")

@@ -69,7 +69,9 @@ class _StopAfter(Callback):
         return self.step >= self.n
 
 
-def test_a_nan_at_step_k_keeps_the_parameters_of_step_k_minus_1(tmp_path, dataset):
+def test_a_nan_at_step_k_keeps_the_parameters_of_step_k_minus_2(tmp_path, dataset):
+    # the parameters after step k - 1 gave step k's NaN loss: the last to give a finite loss are those
+    # after step k - 2 (they gave step k - 1's)
     # the batches train() draws: np.random.default_rng(seed).permutation of the windows, B per step
     perm = np.random.default_rng(TINY.seed).permutation(len(dataset.train.starts))
     k = 3
@@ -79,8 +81,8 @@ def test_a_nan_at_step_k_keeps_the_parameters_of_step_k_minus_1(tmp_path, datase
     bad = dataclasses.replace(dataset, train=dataclasses.replace(dataset.train, u_all=u))
     with pytest.raises(TrainingError, match=f"NaN at step {k} "):
         train(TINY, bad, run_dir=tmp_path / "nan", progress=False)
-    good = train(TINY, dataset, callbacks=[_StopAfter(k - 1)], progress=False)
-    assert good.summary["steps"] == k - 1
+    good = train(TINY, dataset, callbacks=[_StopAfter(k - 2)], progress=False)
+    assert good.summary["steps"] == k - 2
     run = Run(tmp_path / "nan")
     assert run.status()["state"] == "failed"
     for which in ("last", "best"):
