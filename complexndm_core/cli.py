@@ -264,6 +264,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve on ADDR instead of 127.0.0.1 (a LAN address, say); anyone who can "
                         "reach it can read server paths and start training jobs")
     a.add_argument("--port", type=bounded_int(1, 65536), default=8501, help="port (default: 8501)")
+    for command in sub.choices.values():
+        command.add_argument("--no-compile-cache", action="store_true",
+                             help="compile every program afresh: no persistent JAX compilation cache (default: "
+                                  "jax-cache beside the runs folder; $JAX_COMPILATION_CACHE_DIR, when set, wins; "
+                                  "$COMPLEXNDM_NO_COMPILE_CACHE=1 turns it off too)")
     return p
 
 
@@ -572,13 +577,15 @@ def cmd_sweep(args, signals: Signals) -> int:
     return 0
 
 
-def app_command(host: str | None, port: int) -> tuple[list[str], dict[str, str], str | None]:
+def app_command(host: str | None, port: int, compile_cache: bool = True) -> tuple[list[str], dict[str, str], str | None]:
     """``(argv, environment additions, warning)`` of ``complexndm app``: Streamlit on the explorer's
-    entry file with :data:`APP_OPTIONS` as flags, on ``host`` (default 127.0.0.1)."""
+    entry file with :data:`APP_OPTIONS` as flags, on ``host`` (default 127.0.0.1); without
+    ``compile_cache`` the app compiles every program afresh (``runs.NO_CACHE_ENV``)."""
     import explorer
+    from complexndm_core.runs import NO_CACHE_ENV
 
     options = {**APP_OPTIONS, "server.port": port}
-    env, warning = {}, None
+    env, warning = ({} if compile_cache else {NO_CACHE_ENV: "1"}), None
     if host is not None:
         options["server.address"] = host
         env[HOST_ENV] = host
@@ -602,7 +609,7 @@ def _loopback(host: str) -> bool:
 
 
 def cmd_app(args, signals: Signals) -> int:
-    argv, env, warning = app_command(args.host, args.port)
+    argv, env, warning = app_command(args.host, args.port, compile_cache=not args.no_compile_cache)
     if warning:
         print(warning, file=sys.stderr)
     signals.check("before the app started")
@@ -636,9 +643,11 @@ def _run(argv, signals: Signals) -> int:
     args = build_parser().parse_args(argv)
     from complexndm_core.data import DataError
     from complexndm_core.runs import CheckpointError, RunFolderError
-    from complexndm_core.sharding import use_cpu_cores
+    from complexndm_core.sharding import use_compile_cache, use_cpu_cores
 
     use_cpu_cores()   # one JAX device per CPU core (JAX_NUM_CPU_DEVICES=1 keeps one)
+    if args.command != "app":         # the app's own process does it (app.py), told by the environment
+        use_compile_cache(not args.no_compile_cache)
     try:
         signals.check("before the command started")
         code = COMMANDS[args.command](args, signals)

@@ -34,6 +34,7 @@ from complexndm_core.model import init_params
 
 LOCK_NAME = "run.lock"
 RUNS_ENV = "COMPLEXNDM_RUNS_DIR"
+NO_CACHE_ENV = "COMPLEXNDM_NO_COMPILE_CACHE"    # set (but to "" or "0"): no persistent compilation cache
 
 
 class CheckpointError(ValueError):
@@ -319,6 +320,12 @@ def runs_root() -> Path:
     """The runs folder: ``$COMPLEXNDM_RUNS_DIR``, or ``runs`` in the current folder."""
     env = os.environ.get(RUNS_ENV)
     return Path(env).expanduser() if env else Path("runs")
+
+
+def compile_cache_dir() -> Path:
+    """The folder of JAX's persistent compilation cache for the CLI and the app: ``jax-cache`` beside
+    the runs folder (in :func:`runs_root`'s parent), so that it follows the runs wherever they go."""
+    return runs_root().expanduser().absolute().parent / "jax-cache"
 
 
 def new_run_name(prefix: str = "") -> str:

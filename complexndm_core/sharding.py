@@ -30,6 +30,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from complexndm_core.runs import NO_CACHE_ENV, compile_cache_dir
+
 AXIS = "data"   # name of the mesh axis the batch is split over
 MIN_DEVICE_BATCH = 128   # windows per device below which one device is faster than a split batch (2-core CPU)
 
@@ -63,6 +65,29 @@ def use_cpu_cores(n: int | None = None) -> int | None:
     except RuntimeError:      # JAX already ran something: its devices are fixed
         return None
     return n
+
+
+CACHE_MIN_COMPILE_S = 0.2                       # programs that compile faster are not worth a cache file
+
+
+def use_compile_cache(enabled: bool = True) -> str | None:
+    """Turn on JAX's persistent compilation cache in ``runs.compile_cache_dir()``, so that a
+    training step of a shape compiled before (in any process) loads in about a second instead of
+    compiling again; returns the folder in use, or ``None`` when the cache is off.
+
+    Only an entry point calls this (the CLI, the app), before JAX's first compilation. A folder the
+    user chose (``JAX_COMPILATION_CACHE_DIR`` or ``jax_compilation_cache_dir``) is kept as it is;
+    ``enabled=False`` or ``$COMPLEXNDM_NO_COMPILE_CACHE`` turns the cache off, one the user set aside.
+    """
+    own = jax.config.jax_compilation_cache_dir or os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    if own:
+        return own
+    if not enabled or os.environ.get(NO_CACHE_ENV, "") not in ("", "0"):
+        return None
+    folder = str(compile_cache_dir())
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_S)
+    return folder
 
 
 def data_mesh(devices=None) -> Mesh:

@@ -135,3 +135,36 @@ def test_the_cli_loads_nothing_but_the_standard_library():
     code = "import sys, complexndm_core.cli; print(sorted(m for m in ('numpy', 'pandas', 'jax') if m in sys.modules))"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and r.stdout.strip() == "[]", r.stderr
+
+
+def test_the_compile_cache_lives_beside_the_runs_and_can_be_turned_off(csv_and_run, tmp_path):
+    import os
+
+    from complexndm_core import runs
+
+    csv = csv_and_run[0]
+    tiny = ("--data", str(csv), "--epochs", "1", "--num-samples", "600", "--batch-size", "128",
+            "--estimation-length", "32", "--mode", "serial", "--no-progress")
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}   # the suite's own cache
+    for name, flags in (("on", ()), ("off", ("--no-compile-cache",))):
+        root = tmp_path / name / "runs"
+        r = subprocess.run([sys.executable, "-m", "complexndm_core.cli", "train", *tiny, *flags], capture_output=True,
+                           text=True, timeout=300, env={**env, runs.RUNS_ENV: str(root)})
+        assert r.returncode == 0, r.stderr
+        cache = tmp_path / name / "jax-cache"
+        os.environ[runs.RUNS_ENV] = str(root)
+        try:
+            assert runs.compile_cache_dir() == cache
+        finally:
+            os.environ.pop(runs.RUNS_ENV)
+        assert (cache.is_dir() and any(cache.iterdir())) == (name == "on"), name
+
+
+def test_a_compile_cache_the_user_chose_wins():
+    import jax
+
+    from complexndm_core.sharding import use_compile_cache
+
+    own = jax.config.jax_compilation_cache_dir           # the suite's (conftest), as a user's own setting
+    assert own and use_compile_cache() == own and jax.config.jax_compilation_cache_dir == own
+    assert use_compile_cache(enabled=False) == own       # the user's choice wins over the flag too
