@@ -360,6 +360,7 @@ def format_skill(m: dict) -> str:
 
 
 def cmd_train(args, signals: Signals) -> int:
+    import time
     import warnings
 
     from complexndm_core import recipe, runs
@@ -375,9 +376,11 @@ def cmd_train(args, signals: Signals) -> int:
     try:
         info = data_info_for(args.data, args.bench_seed, args.bench_hours)
         print(f"loading data: {info['source']}", file=sys.stderr)
+        t0 = time.perf_counter()
         with warnings.catch_warnings():     # Dataset.warnings says each once, below
             warnings.simplefilter("ignore")
             dataset = prepare_data(config, info)
+        info = {**info, "load_s": time.perf_counter() - t0}      # data.json: what the app's estimates read
         for w in dataset.warnings:
             print(f"warning: {w}", file=sys.stderr)
         print(f"profiles: test {_used(dataset.test)}; validation {_used(dataset.val)}; "

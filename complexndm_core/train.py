@@ -174,6 +174,19 @@ def _snapshot(params, step: int, epoch: int) -> dict:
             "v_log": np.asarray(params["v_log"]).tolist(), "theta_log": np.asarray(params["theta_log"]).tolist()}
 
 
+def _cache_entries() -> int | None:
+    """Files in JAX's persistent compilation cache (``None`` when it is off): a compile that adds
+    none loaded its programs from the cache (``compile_cache`` "hit" in a run's summary), one that
+    adds some compiled them ("miss")."""
+    folder = jax.config.jax_compilation_cache_dir
+    if not folder:
+        return None
+    try:
+        return sum(1 for _ in os.scandir(folder))
+    except OSError:
+        return 0
+
+
 def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, keys, desc: str, batching: str,
          on_epoch_params=None, on_init=None, on_error=None) -> _Fitted:
     """Train stacked models until the last epoch, a stop request, or every model has failed.
@@ -217,6 +230,7 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     predict = make_predict(config, mode, stacked=True)
 
     emit("on_phase", "compiling", info)
+    cached = _cache_entries()
     t0 = time.perf_counter()
     first = np.zeros((batch,) if order == "shared" else (k_models, batch), np.int32)   # the starts' shape
     first = place_starts(jnp.asarray(first), mesh, split)
@@ -230,6 +244,7 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
                                    resolve_mode(config.mode, short.estimation_length), order, batching, mesh,
                                    split).lower(params, opt_state, u_all, y_all, first, q, active).compile()
     info["compile_s"] = time.perf_counter() - t0
+    info["compile_cache"] = "off" if cached is None else "miss" if _cache_entries() != cached else "hit"
     emit("on_phase", "training", info)
 
     def snapshot(p, step, epoch):
@@ -522,7 +537,8 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
                          info["mode"], predict=fit.predict)[0]
     summary = {**test, "n_params": count_params(use), "device": info["device"]["name"],
                "platform": info["device"]["platform"], "mode": info["mode"],
-               "wall_s": time.perf_counter() - t_start, "compile_s": info["compile_s"], "train_s": fit.train_s,
+               "wall_s": time.perf_counter() - t_start, "compile_s": info["compile_s"],
+               "compile_cache": info["compile_cache"], "train_s": fit.train_s,
                "steps": fit.step, "epochs_done": len(history), "step_ms": 1000 * fit.train_s / max(fit.step, 1),
                "best_val_rmse_K": float(fit.best_val[0]) if history else None, "stopped": fit.stopped}
     # Baselines on the same test windows (persistence, linear on EWMAs fitted on the training split).

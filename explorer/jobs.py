@@ -74,37 +74,41 @@ def one_line(err: BaseException) -> str:
 # --------------------------------------------------------------------------- presets
 
 BENCH_DEFAULT = {"bench_seed": 0, "bench_hours": DEFAULT_BENCH_HOURS}
-# name -> (config fields that differ from Config(), bench settings). Learn and Quick are what
-# complexndm_core.recipe's learn rule plans on the 20 h bench (batch: the largest power of two that
-# gives >= 1,800 steps; peak lr 1e-2 x sqrt(batch / 16); the scaled fu start, eigenvalues at 10x the
-# rate, min(2, epochs // 2) first epochs on 8-step windows): Learn is the CLI's default run (5 epochs,
-# 3,005 steps of batch 16 at L = 128), Quick 3 epochs over 10,000 windows at L = 64 (1,875 steps).
-PRESETS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
-    "Learn (the learn recipe, 5 epochs)": (
-        {"epochs": 5, "batch_size": 16, "peak_lr": 1e-2, "scale_fu_init": True,
-         "eigen_lr_scale": recipe.EIGEN_LR_SCALE, "short_epochs": recipe.learn_short_epochs(5)}, BENCH_DEFAULT),
-    "Table IV (the paper's setup)": ({}, BENCH_DEFAULT),
-    "Quick (CPU-sized, about a minute)": (
-        {"epochs": 3, "num_samples": 10_000, "batch_size": 16, "peak_lr": 1e-2, "estimation_length": 64,
-         "scale_fu_init": True, "eigen_lr_scale": recipe.EIGEN_LR_SCALE, "short_epochs": recipe.learn_short_epochs(3)},
-        BENCH_DEFAULT),
+
+
+@dataclass(frozen=True)
+class Preset:
+    fields: dict          # the config fields it sets (Config()'s, the paper's Table IV, otherwise)
+    learn: bool           # the learn recipe plans every field it leaves (recipe.plan on its data's windows)
+    bench: dict           # bench_seed and bench_hours of its data
+
+
+LEARN_PRESET = "Learn (the learn recipe, 5 epochs)"
+TABLE_IV_PRESET = "Table IV (the paper's setup)"
+QUICK_PRESET = "Quick (CPU-sized, 3 epochs at L = 64)"
+TINY_PRESET = "Tiny (test, seconds)"
+PRESETS: dict[str, Preset] = {
+    LEARN_PRESET: Preset({}, True, BENCH_DEFAULT),            # the CLI's default run: `complexndm train`
+    TABLE_IV_PRESET: Preset({}, False, BENCH_DEFAULT),
+    QUICK_PRESET: Preset({"epochs": 3, "num_samples": 10_000, "estimation_length": 64}, True, BENCH_DEFAULT),
     # serial: at this size lax.scan compiles in under half the fused step's time (3.0 s against 6.8 s
     # on 2 cores) and steps as fast (3.9 against 4.4 ms), and compiling is most of a tiny run
-    "Tiny (test, seconds)": (
-        {"epochs": 1, "batch_size": 64, "num_samples": 256, "estimation_length": 16, "n_state": 8,
-         "hidden_size": 8, "snapshot_every": 2, "mode": "serial"},
-        {"bench_seed": 0, "bench_hours": 12.0}),
+    TINY_PRESET: Preset({"epochs": 1, "batch_size": 64, "num_samples": 256, "estimation_length": 16, "n_state": 8,
+                         "hidden_size": 8, "snapshot_every": 2, "mode": "serial"}, False,
+                        {"bench_seed": 0, "bench_hours": 12.0}),
 }
-LEARN_PRESET = "Learn (the learn recipe, 5 epochs)"
 DEFAULT_PRESET = LEARN_PRESET
-LEARN_PRESETS = ("Learn (the learn recipe, 5 epochs)", "Quick (CPU-sized, about a minute)")   # planned by the rule
-TABLE_IV_PRESET = "Table IV (the paper's setup)"
-QUICK_PRESET = "Quick (CPU-sized, about a minute)"
-TINY_PRESET = "Tiny (test, seconds)"
 
 
-def preset_config(name: str) -> Config:
-    return Config().replace(**PRESETS[name][0])
+def preset_config(name: str, n_windows: Callable[[Config], int]) -> Config:
+    """The config of preset ``name``: its fields over ``Config()``, and for a learn preset the rest
+    planned by the learn recipe (``recipe.plan``) on ``n_windows(config)`` training windows, the
+    count its bench gives that config."""
+    preset = PRESETS[name]
+    config = Config().replace(**preset.fields)
+    if not preset.learn:
+        return config
+    return recipe.plan(config, n_windows(config), "learn", user_set=preset.fields).config
 
 
 # --------------------------------------------------------------------------- what a page draws
@@ -237,13 +241,15 @@ class TrainJob(BackgroundJob):
             self._set(state="loading", message=("simulating the bench" if self.data_info.get("source") == "synthetic"
                                                 else "reading the CSV"))
             prepare = self._prepare or _prepare_data
+            t0 = time.perf_counter()
             dataset = prepare(self.config, self.data_info)
+            load_s = time.perf_counter() - t0
             if self._stop.is_set():
                 self._fail_early("stopped", "stopped by the user before training started")
                 return
             train_fn = self._train or _train
             train_fn(self.config, dataset, run_dir=self.run_dir, callbacks=[_JobCallback(self)], progress=False,
-                     data_info=self.data_info)
+                     data_info={**self.data_info, "load_s": load_s})     # data.json: what estimates read
             del dataset
             status = runs.Run(self.run_dir).status()
             state = status.get("state") if status.get("state") in TERMINAL else "finished"

@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+import jax
 import streamlit as st
 
 from complexndm_core import recipe, runs
@@ -15,8 +16,7 @@ from complexndm_core.config import Config, field_help
 from complexndm_core.data import DataError, validate_csv_header
 from complexndm_core.experiment import data_info_for
 from complexndm_core.recurrence import MODES, resolve_mode
-from complexndm_core.step import epoch_plan
-from explorer import bench_jobs, compute, jobs, state
+from explorer import bench_jobs, compute, estimates, jobs, state
 
 PRESET_KEY = "train_preset"
 CUSTOM = "Custom"                 # the preset label when the fields match no preset
@@ -94,8 +94,12 @@ def from_widget(name: str, value: Any) -> Any:
 
 
 def preset_values(name: str) -> dict[str, Any]:
-    cfg_changes, bench = jobs.PRESETS[name]
-    cfg = Config().replace(**cfg_changes)
+    """The widget values of a preset: its config (for a learn preset the recipe's plan on the
+    windows its bench gives, ``jobs.preset_config``) and its bench settings."""
+    bench = jobs.PRESETS[name].bench
+    info = data_info_for("synthetic", bench["bench_seed"], bench["bench_hours"])
+    cfg = jobs.preset_config(name, lambda c: compute.train_window_count(
+        compute.info_key(info), json.dumps(c.to_dict(), sort_keys=True)))
     values = {key(f.name): to_widget(f.name, getattr(cfg, f.name)) for f in dataclasses.fields(Config)}
     values.update({BENCH_KEYS[k]: v for k, v in bench.items()})
     return values
@@ -125,42 +129,6 @@ def on_preset() -> None:
     name = st.session_state[PRESET_KEY]
     if name in jobs.PRESETS:
         state.apply(preset_values(name))
-
-
-MIN_TIMED_STEPS = 50              # a run with fewer steps times its first steps' overhead, not a step
-STEP_FIELDS = ("batch_size", "estimation_length", "prediction_length", "n_state", "hidden_size", "hidden_layers")
-
-
-def measured_step_ms(config: Config, runs_root, bench: list) -> tuple[float, str] | None:
-    """A measured training step time for ``config``'s shape on this machine and where it comes from:
-    the newest finished run under ``runs_root`` of at least ``MIN_TIMED_STEPS`` steps with the same
-    ``STEP_FIELDS`` and mode, else the Speed
-    benchmark (``bench``: ``bench_jobs.bench_results()``) at the same batch, length and resolved mode."""
-    mode = resolve_mode(config.mode, config.estimation_length)
-    for run in runs.list_runs(runs_root):
-        summary = run.summary()
-        if (not summary or not summary.get("step_ms") or summary.get("mode") != mode
-                or summary.get("steps", 0) < MIN_TIMED_STEPS):
-            continue
-        try:
-            other = run.config()
-        except runs.CheckpointError:
-            continue
-        if all(getattr(other, f) == getattr(config, f) for f in STEP_FIELDS):
-            return float(summary["step_ms"]), f"run {run.path.name}"
-    for path, res in bench:
-        if res.get("batch_size") != config.batch_size or res.get("model", {}).get("n_state") != config.n_state:
-            continue
-        for r in res["results"]:
-            if r.get("length") == config.estimation_length and r.get("mode") == mode and r.get("step_ms"):
-                return float(r["step_ms"]), f"the speed benchmark {path.name}"
-    return None
-
-
-def expected_duration(config: Config, n_train: int, step_ms: float) -> float:
-    """Seconds of training for ``config`` on ``n_train`` windows at ``step_ms`` per step."""
-    _, _, total = epoch_plan(n_train, config.batch_size, config.epochs)
-    return total * step_ms / 1000.0
 
 
 def field_widget(name: str, default: Any, helps: dict[str, str], disabled: bool) -> None:
@@ -227,10 +195,9 @@ def plan_caption(source: str, problem: str | None) -> str:
     except ValueError:
         return ""
     preset = st.session_state.get(PRESET_KEY, "")
-    rule = (f"values of the preset '{preset}'" + (" (the learn recipe's rule)" if preset in jobs.LEARN_PRESETS
-                                                   else "") + " and any field changed")
-    return (recipe.plan(config, n, "paper").describe(rule=rule)
-            + ". The expected duration follows from the first timed steps (the ETA below once it runs).")
+    rule = (f"values of the preset '{preset}'" + (" (the learn recipe's plan)" if preset in jobs.PRESETS
+                                                   and jobs.PRESETS[preset].learn else "") + " and any field changed")
+    return recipe.plan(config, n, "paper").describe(rule=rule) + "."
 
 
 def mode_caption() -> str:
@@ -247,27 +214,29 @@ def mode_caption() -> str:
     return f"mode **{mode}** runs as **{concrete}** here (L = {L})" if mode == "auto" else f"mode **{mode}**"
 
 
-def duration_caption(runs_root) -> None:
-    """The expected training time of the fields' config, from a measured step time (a caption)."""
+def form_estimate(runs_root) -> estimates.Estimate | None:
+    """The expected duration of the run Start would begin with the form's values on the bench (the
+    plan that will run, :mod:`explorer.estimates`); ``None`` for a CSV (counted when it starts) or
+    while a value is invalid."""
+    if st.session_state.get(SOURCE_KEY, SOURCES[0]) != SOURCES[0]:
+        return None
     try:
         config = config_from_state()
+        ss = st.session_state
+        info = data_info_for("synthetic", int(ss[BENCH_KEYS["bench_seed"]]), float(ss[BENCH_KEYS["bench_hours"]]))
+        n = compute.train_window_count(compute.info_key(info), json.dumps(config.to_dict(), sort_keys=True))
     except ValueError:
-        return
-    found = measured_step_ms(config, runs_root, bench_jobs.bench_results())
-    if found is None:
-        st.caption("Expected duration: no step time measured here yet for this batch size, length and model "
-                   "size (train once, or run the Speed page's benchmark).")
-        return
-    step_ms, source = found
-    if config.num_samples > 0:
-        secs = expected_duration(config, config.num_samples, step_ms)
-        hours = f"{secs / 3600:.1f} h" if secs >= 5400 else f"{secs / 60:.0f} min" if secs >= 90 else f"{secs:.0f} s"
-        st.caption(f"Expected duration: about **{hours}** of training ({config.epochs} epochs of at most "
-                   f"{config.num_samples:,} windows in batches of {config.batch_size} at {step_ms:.0f} ms a step, "
-                   f"measured by {source}), plus the compile and the evaluations.")
-    else:
-        st.caption(f"Expected duration: {step_ms:.0f} ms a step (measured by {source}) × {config.epochs} epochs of "
-                   f"(training windows / {config.batch_size}) steps, plus the compile and the evaluations.")
+        return None
+    steps = recipe.plan(config, n, "paper").total_steps
+    return estimates.estimate(config, steps, info["source"], runs_root, bench_jobs.bench_results(),
+                              cache_on=bool(jax.config.jax_compilation_cache_dir))
+
+
+def duration_caption(runs_root) -> None:
+    """The expected duration of the form's run, part by part (a caption)."""
+    found = form_estimate(runs_root)
+    if found is not None:
+        st.caption(found.describe())
 
 
 # --------------------------------------------------------------------------- the data source

@@ -61,8 +61,9 @@ def _status(snap: jobs.JobSnapshot) -> None:
     if snap.state in ("queued", "loading", "compiling", "evaluating"):
         busy(snap.message[:1].upper() + snap.message[1:] + "…")
         if snap.state == "compiling":
-            st.caption("JAX compiles the jitted training step once per run (for its shapes and mode); on a CPU "
-                       "this takes a few seconds, then the steps run at full speed.")
+            st.caption("JAX compiles the jitted training step for its shapes and mode; the compilation cache "
+                       "keeps it, so the next run of this shape loads it instead (the expected duration above "
+                       "gives what this machine measured for both).")
     if snap.stop_requested and not snap.done:
         st.caption("Stopping after the current step…")
     if snap.state == "failed":

@@ -240,12 +240,12 @@ def test_train_preset_label_follows_the_fields(tmp_path, monkeypatch):
     at = _app("train.py")
     assert at.selectbox(key=tf.PRESET_KEY).value == jobs.DEFAULT_PRESET
     at.selectbox(key=tf.PRESET_KEY).set_value(jobs.QUICK_PRESET).run()
-    assert at.session_state["cfg_epochs"] == jobs.PRESETS[jobs.QUICK_PRESET][0]["epochs"]
+    assert at.session_state["cfg_epochs"] == jobs.PRESETS[jobs.QUICK_PRESET].fields["epochs"]
     at.switch_page("../pages/phase.py").run()                      # leave the page and come back
     at.switch_page("../pages/train.py").run()
     _healthy(at)
     assert at.selectbox(key=tf.PRESET_KEY).value == jobs.QUICK_PRESET
-    assert at.session_state["cfg_epochs"] == jobs.PRESETS[jobs.QUICK_PRESET][0]["epochs"]
+    assert at.session_state["cfg_epochs"] == jobs.PRESETS[jobs.QUICK_PRESET].fields["epochs"]
     at.session_state["cfg_epochs"] = 7                               # a field no preset holds
     at.run()
     assert at.selectbox(key=tf.PRESET_KEY).value == tf.CUSTOM
@@ -253,17 +253,26 @@ def test_train_preset_label_follows_the_fields(tmp_path, monkeypatch):
     assert "Window length L (steps)" in labels and "estimation_length" not in labels
 
 
-def test_train_expected_duration_of_table_iv_from_the_speed_benchmark():
+def test_train_expected_duration_of_table_iv_is_its_plan_times_the_speed_benchmark(tmp_path, monkeypatch):
+    import json
+
+    from complexndm_core.recurrence import resolve_mode
     from explorer import bench_jobs, train_form as tf
 
-    cfg = Config()                                       # Table IV: 300 epochs of 200,000 windows, batch 1024
-    saved = [(p, r) for p, r in bench_jobs.bench_results() if r.get("batch_size") == 1024]
-    if not saved:
-        pytest.skip("no saved batch-1024 benchmark in results/bench")
-    found = tf.measured_step_ms(cfg, ROOT / "no-runs-here", saved)
-    assert found is not None and "speed benchmark" in found[1]
-    steps = 300 * (200_000 // 1024)
-    assert tf.expected_duration(cfg, cfg.num_samples, found[0]) == pytest.approx(steps * found[0] / 1000)
+    monkeypatch.setenv(jobs.RUNS_ENV, str(tmp_path / "runs"))
+    monkeypatch.setenv(bench_jobs.RESULTS_ENV, str(tmp_path / "results"))
+    (tmp_path / "results" / "bench").mkdir(parents=True)
+    result = {"length": 128, "mode": resolve_mode("auto", 128), "step_ms": 91.0, "compile_s": 12.0}
+    (tmp_path / "results" / "bench" / "bench.json").write_text(json.dumps(
+        {"kind": "bench", "batch_size": 1024, "model": {"n_state": Config().n_state}, "results": [result]}))
+    at = _app("train.py")
+    at.selectbox(key=tf.PRESET_KEY).set_value(jobs.TABLE_IV_PRESET).run()
+    _healthy(at)
+    # Table IV on the 20 h bench: 9,626 windows, 9 steps of batch 1024 an epoch, 300 epochs (not 200,000 windows)
+    shown = [c.value for c in at.caption if c.value.startswith("Expected duration")]
+    assert len(shown) == 1 and shown[0].startswith(
+        "Expected duration: about **4 min 18 s**: 2,700 steps × 91.0 ms (the speed benchmark bench.json) = 4 min 06 s"
+        " + compile 12 s (cold; the speed benchmark bench.json)"), shown
 
 
 def test_ring_b_has_its_own_seed_and_table_iv_is_zoomed(tmp_path):

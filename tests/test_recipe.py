@@ -76,17 +76,3 @@ def test_the_step_timer_times_whole_window_steps_only(monkeypatch):
         timer.on_step({"step": step})
         assert len(got) == (step >= 24)
     assert got == [pytest.approx(100.0)]        # 0.3 s over 3 steps
-
-
-def test_the_learn_and_quick_presets_are_the_recipes_plans_on_the_bench():
-    from complexndm_core.experiment import frame_from_info
-    from explorer import jobs
-
-    info = data_info_for("synthetic")
-    frame = frame_from_info(info)
-    for name, user_set in ((jobs.LEARN_PRESET, set()),
-                           (jobs.QUICK_PRESET, {"epochs", "num_samples", "estimation_length"})):
-        preset = jobs.preset_config(name)
-        given = Config().replace(**{k: getattr(preset, k) for k in user_set})
-        n = prepare_data(given, info, frame=frame).train.num_windows
-        assert recipe.plan(given, n, "learn", user_set).config == preset, name
