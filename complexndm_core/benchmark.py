@@ -419,15 +419,27 @@ def _estimate_case_s(done: list[dict], case: Case, repeats: int) -> float:
     return ref["compile_s"] + ref.get("forward_compile_s", 0.0) + (WARMUP + repeats) * per_step + (repeats + 1) * fwd
 
 
+def case_order(lengths, modes, batch_size: int, repeats: int) -> list[Case]:
+    """The cases in the order they run: the shortest length in every mode first, the mode ``auto``
+    picks there leading (so a budget that allows little still times the mode training uses and one
+    length of each mode), then every other ``(length, mode)`` in ascending length."""
+    lengths = sorted(set(int(x) for x in lengths))
+    first = sorted(modes, key=lambda m: m != resolve_mode("auto", lengths[0]))
+    return ([Case(lengths[0], m, batch_size, repeats) for m in first]
+            + [Case(length, m, batch_size, repeats) for length in lengths[1:] for m in modes])
+
+
 def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, repeats: int | None = None,
               budget_s: float | None = None, seed: int = 0, forward: bool = True, multi_ks=(),
               multi_batch_size: int | None = None, reference: bool = True, doubling: bool = True,
-              progress=None, base: Config | None = None) -> dict:
-    """Benchmark every ``(length, mode)`` in ascending length; returns the results JSON object.
+              progress=None, base: Config | None = None, started: float | None = None) -> dict:
+    """Benchmark every ``(length, mode)`` in :func:`case_order`; returns the results JSON object.
 
     With ``budget_s``, repeats default to :data:`BUDGET_REPEATS` and a case whose estimated time
     (from the cases already run, linear in ``L``) would overrun the budget is skipped and listed under
-    ``skipped``; the first case always runs. ``progress(message)`` is called before each case.
+    ``skipped``; the shortest length runs in every mode whatever its estimate. The budget counts from
+    ``started`` (a ``time.perf_counter()`` value, e.g. the process start; default now).
+    ``progress(message)`` is called before each case.
     ``base`` replaces Table IV's ``Config()`` as the model (e.g. a tiny one for tests). With
     ``reference``, the shortest length's ``auto`` step is also timed against the straightforward
     port (:func:`bench_reference`, under ``"reference"``). With ``doubling``, the measured lengths that
@@ -445,17 +457,18 @@ def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, rep
     reps = repeats if repeats is not None else (BUDGET_REPEATS if budget_s is not None else DEFAULT_REPEATS)
     if reps < 1:
         raise ValueError(f"repeats must be >= 1 (got {reps})")
-    budget = Budget(budget_s)
+    budget = Budget(budget_s) if started is None else Budget(budget_s, started)
     key = jax.random.key(seed)
     dev = sharding.device_info()
     say(f"device: {dev['name']} ({dev['platform']}, {dev['count']} device(s))")
     say("matmul rate: 2048 x 2048 float32")
     matmul = matmul_gflops(2048, repeats=max(3, min(reps, 10)))
     results, skipped = [], []
-    cases = [Case(int(length), m, batch_size, reps) for length in sorted(set(lengths)) for m in modes]
+    cases = case_order(lengths, modes, batch_size, reps)
+    shortest = cases[0].length
     for i, case in enumerate(cases):
         est = _estimate_case_s(results, case, reps)
-        if results and not budget.allows(est):
+        if case.length != shortest and not budget.allows(est):
             skipped.append({"length": case.length, "mode": case.mode,
                             "reason": f"estimated {est:.0f} s would overrun the {budget_s:g} s budget"})
             say(f"[{i + 1}/{len(cases)}] L={case.length} {case.mode}: skipped (budget)")

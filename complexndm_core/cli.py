@@ -22,8 +22,11 @@ import os
 import re
 import signal
 import sys
+import time
 import typing
 from pathlib import Path
+
+STARTED = time.perf_counter()            # the process's start, near enough: what `bench --budget-s` counts from
 
 # Imports inside functions: this module imports nothing but the standard library at load time, so its
 # signal handlers are in place within a few milliseconds of start-up (see the module docstring), and each
@@ -289,7 +292,8 @@ def add_bench_sweep_parsers(sub) -> None:
     b.add_argument("--repeats", type=int, default=None,
                    help="timed steps per case after 2 warm-up steps (default: 10; 5 with --budget-s)")
     b.add_argument("--budget-s", type=float, default=None,
-                   help="wall-clock budget in seconds: cases that would overrun it are skipped (default: none)")
+                   help="wall-clock budget in seconds, counted from the command's start: the shortest length "
+                        "runs in every mode, other cases that would overrun it are skipped (default: none)")
     b.add_argument("--multi", type=int, nargs="*", default=None, metavar="K",
                    help=f"also time K models in one step against K single steps "
                         f"(no values: {' '.join(map(str, MULTI_KS))})")
@@ -360,7 +364,6 @@ def format_skill(m: dict) -> str:
 
 
 def cmd_train(args, signals: Signals) -> int:
-    import time
     import warnings
 
     from complexndm_core import recipe, runs
@@ -425,8 +428,6 @@ def _used(split) -> str:
 def _mark_stopped(run, state: str, message: str) -> None:
     """Write the run's final ``state`` and a true message (it names last.npz and summary.json only
     when they exist); keeps the other fields of status.json, releases the run's lock."""
-    import time
-
     from complexndm_core import runs
 
     kept = [f"the last good parameters are in {run.file('last.npz')}"] if run.file("last.npz").exists() else \
@@ -472,8 +473,6 @@ def cmd_synth(args, signals: Signals) -> int:
 
 
 def cmd_rerun(args, signals: Signals) -> int:
-    import time
-
     import numpy as np
 
     if (args.save is None) == (args.connect is None):
@@ -532,7 +531,8 @@ def cmd_bench(args, signals: Signals) -> int:
     res = bm.run_bench(args.lengths, args.modes, batch_size=args.batch_size, repeats=args.repeats,
                        budget_s=args.budget_s, seed=args.seed, forward=not args.no_forward, multi_ks=multi or (),
                        multi_batch_size=args.multi_batch_size,
-                       reference=not args.no_reference, doubling=not args.no_doubling, progress=say)
+                       reference=not args.no_reference, doubling=not args.no_doubling, progress=say,
+                       started=STARTED)
     from explorer.plots import speed_figure  # the app's plotting module draws the figure; only bench needs it
 
     paths = bm.write_results(res, args.out, figure=speed_figure(res))

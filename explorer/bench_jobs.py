@@ -7,7 +7,8 @@ a snapshot under a lock; the Speed page's ``st.fragment(run_every=...)`` draws f
 :meth:`BenchJob.snapshot` and never waits for it.
 
 Results are looked up under ``$COMPLEXNDM_RESULTS_DIR`` (default ``results/`` in the repository)
-and the runs folder (``$COMPLEXNDM_RUNS_DIR``, default ``runs/``).
+and the runs folder (``$COMPLEXNDM_RUNS_DIR``, default ``runs/``); a quick benchmark writes into
+the runs folder's ``bench/``.
 """
 from __future__ import annotations
 
@@ -47,16 +48,18 @@ def _read(path: Path) -> dict | None:
 
 
 def bench_results(root: Path | None = None) -> list[tuple[Path, dict]]:
-    """Every benchmark results object (``kind == "bench"``) in ``results/bench/*.json`` (and one
-    folder below), the most complete first (most cases measured), then the newest."""
-    root = (root or results_dir()) / "bench"
-    if not root.is_dir():
-        return []
+    """Every benchmark results object (``kind == "bench"``) in ``bench/*.json`` (and one folder
+    below) of ``root``, by default of the results folder and the runs folder (where the Speed page's
+    quick benchmarks go); the most complete first (most cases measured), then the newest."""
     found = []
-    for p in list(root.glob("*.json")) + list(root.glob("*/*.json")):
-        obj = _read(p)
-        if obj and obj.get("kind") == "bench" and obj.get("results"):
-            found.append((p, obj))
+    for base in [root] if root is not None else [results_dir(), runs_dir()]:
+        folder = Path(base) / "bench"
+        if not folder.is_dir():
+            continue
+        for p in list(folder.glob("*.json")) + list(folder.glob("*/*.json")):
+            obj = _read(p)
+            if obj and obj.get("kind") == "bench" and obj.get("results"):
+                found.append((p, obj))
     return sorted(found, key=lambda t: (len(t[1]["results"]), t[0].stat().st_mtime), reverse=True)
 
 
@@ -98,9 +101,10 @@ class BenchSnapshot:
 
 
 def quick_folder(root: Path | None = None) -> Path:
-    """A fresh folder for a quick benchmark, ``results/bench/quick-<time>``, where the Speed page's
+    """A fresh folder for a quick benchmark, ``bench/quick-<time>`` in the runs folder (``root``,
+    default :func:`runs_dir`: where the user's runs go, never the source tree), where the Speed page's
     results picker (:func:`bench_results`) finds it afterwards."""
-    base = (root or results_dir()) / "bench"
+    base = (root or runs_dir()) / "bench"
     base.mkdir(parents=True, exist_ok=True)
     return Path(tempfile.mkdtemp(prefix=f"quick-{time.strftime('%Y%m%d-%H%M%S')}-", dir=base))
 

@@ -67,7 +67,7 @@ slot = bench_slot()
 job = slot.current()
 running = job is not None and job.snapshot().state == "running"
 if st.button(f"Run a {bench_jobs.QUICK_BUDGET_S:.0f}-second benchmark", key="speed_run", disabled=running,
-             help="Starts `complexndm bench --budget-s 60` in the background; the lengths that fit the budget run."):
+             help="Starts `complexndm bench --budget-s 60` in the background into the runs folder: L = 128 in every mode first (fused, which auto picks here, leading), then the lengths that fit the budget."):
     slot.start()
     st.rerun()                       # draw the button disabled and the progress from the start
 

@@ -222,12 +222,17 @@ def test_time_ticks_carry_their_unit():
     assert all(t.endswith(("ms", " s", "min")) for t in fig.layout.yaxis.ticktext)
 
 
-def test_quick_benchmark_results_join_the_picker(tmp_path):
+def test_quick_benchmark_results_go_to_the_runs_folder_and_join_the_picker(tmp_path, monkeypatch):
     from explorer import bench_jobs
 
-    out = bench_jobs.quick_folder(tmp_path)
+    monkeypatch.setenv(jobs.RUNS_ENV, str(tmp_path))
+    monkeypatch.setenv(bench_jobs.RESULTS_ENV, str(tmp_path / "results"))
+    out = bench_jobs.quick_folder()                          # the Speed page's: where the user's runs go
     assert out.parent == tmp_path / "bench" and out.name.startswith("quick-")
+    job = bench_jobs.BenchJob()                              # not started: its command and folder
+    assert job.out.parent == tmp_path / "bench" and job.argv[-2:] == ["--out", str(job.out)]
     (out / "bench.json").write_text(json.dumps({"kind": "bench", "results": [{"length": 128}]}))
+    assert [p for p, _ in bench_jobs.bench_results()] == [out / "bench.json"]
     assert [p for p, _ in bench_jobs.bench_results(tmp_path)] == [out / "bench.json"]
 
 

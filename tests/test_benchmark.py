@@ -119,6 +119,20 @@ def test_budget_skips_cases_that_would_overrun():
     assert not bm.Budget(10.0).allows(15.0) and bm.Budget(None).allows(1e9)
 
 
+def test_a_quick_benchmark_times_the_auto_mode_first_and_every_mode_at_the_shortest_length():
+    from complexndm_core.recurrence import resolve_mode
+
+    order = [(c.length, c.mode) for c in bm.case_order((16, 8, 32), bm.BENCH_MODES, 8, 2)]
+    auto = resolve_mode("auto", 8)
+    assert order[0] == (8, auto) and sorted(order[:3]) == sorted((8, m) for m in bm.BENCH_MODES)
+    assert order[3:] == [(L, m) for L in (16, 32) for m in bm.BENCH_MODES]
+    # a budget already spent: the shortest length still runs in every mode, nothing longer does
+    res = bm.run_bench((8, 16), bm.BENCH_MODES, batch_size=8, repeats=1, budget_s=1e-3, base=TINY, forward=False,
+                       reference=False, doubling=False)
+    assert [(r["length"], r["mode"]) for r in res["results"]] == order[:3]
+    assert sorted((s["length"], s["mode"]) for s in res["skipped"]) == sorted((16, m) for m in bm.BENCH_MODES)
+
+
 def test_bench_command_writes_json_figure_and_mode_table(tmp_path, capsys):
     out, table = tmp_path / "bench", tmp_path / "mode_table.json"
     table.write_text(json.dumps({"gpu": {"128": "parallel"}}))
