@@ -105,6 +105,11 @@ def preset_values(name: str) -> dict[str, Any]:
     return values
 
 
+def show_config(config: Config) -> None:
+    """Put ``config`` (a running run's) into the form's fields, before they are drawn."""
+    state.apply({key(f.name): to_widget(f.name, getattr(config, f.name)) for f in dataclasses.fields(Config)})
+
+
 def set_defaults() -> None:
     state.set_defaults({PRESET_KEY: jobs.DEFAULT_PRESET, SOURCE_KEY: SOURCES[0], PATH_KEY: "",
                         **preset_values(jobs.DEFAULT_PRESET)})

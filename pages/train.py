@@ -47,7 +47,9 @@ dev = _device()
 top[1].markdown(f"Device: **{dev['name']}** ({dev['platform']}, {dev['count']} device(s)); {tf.mode_caption()}.")
 tf.duration_caption(runs_ui.runs_dir())
 source, problem, upload = tf.data_source(disabled=running)
-with st.form("train_form", border=False):
+if running:                             # the (disabled) form shows the config that trains
+    tf.show_config(registry.get(run_dir).config)
+with st.form("train_form", border=False, enter_to_submit=False):    # Enter in a field starts no run
     tf.form_fields(disabled=running)
     st.caption(tf.plan_caption(source, problem) or " ")
     start = st.form_submit_button("Start training", key="train_start", type="primary", icon=":material/play_arrow:",

@@ -555,3 +555,16 @@ def test_viewer_registry_keeps_the_latest_and_stops_the_oldest(monkeypatch):
     assert reg.url("b") is None and reg.url("a") == "url-A"
     reg.stop_all()
     assert sorted(stopped) == ["A", "B", "C"]
+
+
+def test_the_form_does_not_submit_on_enter_and_shows_the_running_seed(empty_runs):
+    from streamlit.testing.v1.element_tree import Block
+
+    at = _app("train.py")
+    forms = [b for b in at.main if isinstance(b, Block) and b.type == "form"]
+    assert len(forms) == 1 and forms[0].proto.form.enter_to_submit is False      # Enter in a field starts nothing
+    run_id = _start_tiny(at, seed=1, epochs=3)
+    assert at.number_input(key="cfg_seed").value == 1 and at.number_input(key="cfg_seed").disabled
+    _wait_done(at)
+    assert runs.Run(empty_runs / run_id).config().seed == 1
+    assert at.number_input(key="cfg_seed").value == 1 and not at.number_input(key="cfg_seed").disabled
