@@ -108,3 +108,23 @@ def profile_metrics(estimate: ProfileEstimate, scales, tiled_only: bool = True) 
     if not keep.any():
         raise ValueError("the estimate covers no step of the profile")
     return {**error_metrics(y_hat[keep], y[keep], TARGET_COLS), "n_steps": int(keep.sum())}
+
+
+def losing_targets(metrics: dict, baselines: dict) -> list[tuple[str, str, float, float]]:
+    """Every ``(target, baseline, model RMSE K, baseline RMSE K)`` where a baseline's RMSE on the
+    same windows is lower than the model's, in target then baseline order. ``metrics`` and each of
+    ``baselines`` (name -> metrics) carry ``per_target[target]["rmse_K"]``."""
+    return [(t, name, m["rmse_K"], b["per_target"][t]["rmse_K"]) for t, m in metrics["per_target"].items()
+            for name, b in baselines.items() if b["per_target"][t]["rmse_K"] < m["rmse_K"]]
+
+
+def baseline_verdict(metrics: dict, baselines: dict) -> str:
+    """One sentence on how the model stands against the baselines (name -> metrics on the same
+    windows): over all targets, and naming every target where a baseline beats it."""
+    overall = [n for n, b in baselines.items() if b["test_rmse_K"] <= metrics["test_rmse_K"]]
+    text = ("better than " + ("both baselines" if len(baselines) == 2 else "every baseline") if not overall
+            else "no better than " + " or ".join(overall)) + " over all targets"
+    losses = losing_targets(metrics, baselines)
+    if not losses:
+        return text + ", and on every target"
+    return text + "; it loses " + "; ".join(f"on {t} to {n} ({m:.2f} K against {b:.2f} K)" for t, n, m, b in losses)

@@ -62,15 +62,16 @@ def highlight_row(df: pd.DataFrame, row: int | None):
 
 
 def metrics_table(metrics: dict, targets: Sequence[str], baselines: dict | None = None) -> pd.DataFrame:
-    """Per-target RMSE (K), MSE (K²) and l_inf (K) of :func:`report.profile_metrics`, plus all targets;
-    ``baselines`` (name -> metrics on the same steps) add a "<name> RMSE (K)" column each."""
-    base = baselines or {}
-    rows = [{"target": t, "RMSE (K)": metrics["per_target"][t]["rmse_K"], "MSE (K²)": metrics["per_target"][t]["mse_K2"],
-             "l_inf (K)": metrics["per_target"][t]["linf_K"],
-             **{f"{n} RMSE (K)": b["per_target"][t]["rmse_K"] for n, b in base.items()}} for t in targets]
-    rows.append({"target": "all four", "RMSE (K)": metrics["test_rmse_K"], "MSE (K²)": metrics["test_mse_K2"],
-                 "l_inf (K)": metrics["test_linf_K"], **{f"{n} RMSE (K)": b["test_rmse_K"] for n, b in base.items()}})
-    return pd.DataFrame(rows)
+    """Table III's metrics of :func:`report.profile_metrics` with the targets as columns (and "all
+    four"), so that the table stays narrow: rows RMSE (K), MSE (K²), l_inf (K), then one
+    "<name> RMSE (K)" row per baseline of ``baselines`` (name -> metrics on the same steps)."""
+    cols = list(targets) + ["all four"]
+    def row(name, m, key, total):
+        return {"metric": name, **{t: m["per_target"][t][key] for t in targets}, "all four": m[total]}
+    rows = [row("RMSE (K)", metrics, "rmse_K", "test_rmse_K"), row("MSE (K²)", metrics, "mse_K2", "test_mse_K2"),
+            row("l_inf (K)", metrics, "linf_K", "test_linf_K")]
+    rows += [row(f"{n} RMSE (K)", b, "rmse_K", "test_rmse_K") for n, b in (baselines or {}).items()]
+    return pd.DataFrame(rows, columns=["metric"] + cols)
 
 
 def table_iii_frame(references) -> pd.DataFrame:

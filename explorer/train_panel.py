@@ -8,6 +8,7 @@ from pathlib import Path
 
 import streamlit as st
 
+from complexndm_core import report
 from complexndm_core.runs import Run
 from explorer import jobs, runs_ui, state
 from explorer.figures.training import live_eigen_figure, training_curves
@@ -52,10 +53,9 @@ def busy(text: str) -> None:
 def skill_text(summary: dict) -> str:
     """The skill and both baselines of a finished run's summary, in one sentence."""
     b = summary["baselines"]
-    verdict = ("better than both baselines" if summary["test_rmse_K"] < min(v["test_rmse_K"] for v in b.values())
-               else "better than persistence only" if summary["skill"] > 0 else "no better than persistence")
     return (f"Skill {summary['skill']:.2f} against persistence ({b['persistence']['test_rmse_K']:.3f} K; "
-            f"linear model {b['linear']['test_rmse_K']:.3f} K on the same windows): {verdict}.")
+            f"linear model {b['linear']['test_rmse_K']:.3f} K on the same windows): "
+            f"{report.baseline_verdict(summary, b)}.")
 
 
 def _status(snap: jobs.JobSnapshot) -> None:

@@ -2,6 +2,7 @@
 import streamlit as st
 
 from complexndm_core.data import TARGET_COLS, DataError
+from complexndm_core import report
 from complexndm_core.report import TABLE_III
 from complexndm_core.runs import CheckpointError
 from explorer import compute, runs_ui, state
@@ -43,8 +44,11 @@ left, right = st.columns([2, 3])
 with left:
     st.subheader(f"This run on profile {pid}")
     table = metrics_table(prof.metrics, TARGET_COLS, base.metrics)
-    st.dataframe(table, hide_index=True, key="pred_metrics",
-                 column_config={c: num(format="%.3f") for c in table.columns if c != "target"})
+    st.dataframe(table, hide_index=True, key="pred_metrics", width="stretch",
+                 column_config={c: num(format="%.3f") for c in table.columns if c != "metric"})
+    verdict = report.baseline_verdict(prof.metrics, base.metrics)
+    (st.warning if report.losing_targets(prof.metrics, base.metrics) else st.success)(
+        f"On this profile the model is {verdict}.", icon=":material/balance:")
     summary = run.summary()
     if summary:
         st.caption(f"Over all test profiles {', '.join(map(str, config.test_profiles))} (summary.json, best "

@@ -204,11 +204,21 @@ def test_predictions_page_estimates_the_whole_profile(with_run):
     np.testing.assert_allclose(first["persistence"][P + L:P + 2 * L], first["measured"][P + L - 1], rtol=1e-5)
     assert np.all(np.isnan(first["linear"][:P])) and not np.any(np.isnan(first["linear"][P:]))
     assert len(_chart(at, "pred_error")["data"]) == 4
-    metrics, table3 = at.dataframe[0].value, at.dataframe[1].value
-    assert list(metrics["target"]) == [*TARGET_COLS, "all four"]
+    table, table3 = at.dataframe[0].value, at.dataframe[1].value
+    # the targets as columns (a narrow table: nothing off-screen), one row per measure and baseline
+    assert list(table.columns) == ["metric", *TARGET_COLS, "all four"]
+    metrics = table.set_index("metric").T
+    assert list(metrics.columns) == ["RMSE (K)", "MSE (K²)", "l_inf (K)", "persistence RMSE (K)", "linear RMSE (K)"]
     assert np.all(metrics["persistence RMSE (K)"] > 0) and np.all(metrics["linear RMSE (K)"] > 0)
     np.testing.assert_allclose(metrics["RMSE (K)"] ** 2, metrics["MSE (K²)"], rtol=1e-9)
     assert np.all(metrics["l_inf (K)"] >= metrics["RMSE (K)"])
+    # the verdict names every target where a baseline's RMSE is below the model's, and only those
+    verdict = [m.value for m in list(at.warning) + list(at.success) if m.value.startswith("On this profile")]
+    assert len(verdict) == 1
+    for t in TARGET_COLS:
+        for b in ("persistence", "linear"):
+            loses = metrics.loc[t, f"{b} RMSE (K)"] < metrics.loc[t, "RMSE (K)"]
+            assert (f"on {t} to {b} (" in verdict[0]) == loses, (t, b, verdict[0])
     row = table3[table3["method"].str.startswith("complexNDM")].iloc[0]
     assert (row["RMSE (K)"], row["MSE (K²)"], row["l_inf (K)"], row["parameters"]) == (
         "1.03 ± 0.04", "1.07 ± 0.08", "5.63 ± 0.63", "8,032")
@@ -216,7 +226,7 @@ def test_predictions_page_estimates_the_whole_profile(with_run):
     # another profile, and the numbers follow it
     at.selectbox(key="pred_profile").set_value(72).run()
     _healthy(at)
-    assert at.dataframe[0].value["RMSE (K)"].iloc[-1] != pytest.approx(metrics["RMSE (K)"].iloc[-1])
+    assert at.dataframe[0].value["all four"].iloc[0] != pytest.approx(metrics["RMSE (K)"].iloc[-1])
     at.toggle(key="pred_baselines").set_value(False).run()
     _healthy(at)
     assert {t["name"] for t in _chart(at, "pred_chart")["data"]} == {"measured", "estimated"}

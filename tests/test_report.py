@@ -73,3 +73,18 @@ def test_profile_metrics_leave_out_the_tail_window():
     assert m["test_rmse_K"] == pytest.approx(float(np.sqrt(np.mean(err ** 2))), rel=1e-5)
     assert m["per_target"]["pm"]["linf_K"] == pytest.approx(float(np.abs(err[:, 0]).max()), rel=1e-5)
     assert report.profile_metrics(est, SCALES, tiled_only=False)["n_steps"] == 53
+
+
+def test_the_baseline_verdict_names_every_target_where_a_baseline_wins():
+    from complexndm_core.report import baseline_verdict, losing_targets
+
+    def m(total, **per):
+        return {"test_rmse_K": total, "per_target": {t: {"rmse_K": v} for t, v in per.items()}}
+
+    model = m(0.5, pm=0.4, stator_yoke=0.61)
+    base = {"persistence": m(6.0, pm=5.0, stator_yoke=7.0), "linear": m(0.9, pm=1.0, stator_yoke=0.28)}
+    assert losing_targets(model, base) == [("stator_yoke", "linear", 0.61, 0.28)]
+    assert baseline_verdict(model, base) == ("better than both baselines over all targets; it loses on stator_yoke "
+                                             "to linear (0.61 K against 0.28 K)")
+    assert baseline_verdict(m(0.5, pm=0.4), {"linear": m(0.9, pm=1.0)}).endswith("over all targets, and on every target")
+    assert baseline_verdict(m(1.0, pm=1.0), {"linear": m(0.9, pm=1.0)}).startswith("no better than linear")
