@@ -113,3 +113,18 @@ def metrics_rows(records: list[RunRecord], targets) -> list[dict]:
         row["steps"] = s.get("steps")
         rows.append(row)
     return rows
+
+
+def per_target_rows(records: list[RunRecord], targets) -> list[dict]:
+    """One row per run and target: the model's test RMSE (K) beside each baseline's on the same
+    windows (``None`` where the run's summary has no baselines)."""
+    rows = []
+    for rec in records:
+        s = rec.summary or {}
+        for t in targets:
+            row = {"run": rec.name, "target": t, "RMSE (K)": (s.get("per_target") or {}).get(t, {}).get("rmse_K")}
+            for name, b in (s.get("baselines") or {}).items():
+                row[f"{name} RMSE (K)"] = (b.get("per_target") or {}).get(t, {}).get("rmse_K")
+            rows.append(row)
+    return rows
+

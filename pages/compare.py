@@ -61,6 +61,11 @@ st.caption("Test metrics of each run's best checkpoint (Table III). Step time: t
            "1 - RMSE / persistence RMSE (0: no better than persistence). Runs trained before baselines were "
            "recorded leave those cells empty.")
 
+st.markdown("**Per target**, each run beside both baselines on the same test windows:")
+st.dataframe(compare.per_target_rows(records, TARGET_COLS), hide_index=True, key="compare_per_target",
+             column_config={c: st.column_config.NumberColumn(format="%.3f")
+                            for c in ("RMSE (K)", "persistence RMSE (K)", "linear RMSE (K)")})
+
 st.subheader("Configuration fields that differ")
 table = compare.config_table(chosen, [r.config for r in records])
 if table:

@@ -165,6 +165,9 @@ def test_grid_page_trains_a_grid_then_compare_opens_its_models(tmp_path, monkeyp
     assert sum(1 for k in eig["layout"] if k.startswith("xaxis")) == 2
     ranges = {tuple(eig["layout"][k]["range"]) for k in eig["layout"] if k.startswith("xaxis")}
     assert len(ranges) == 1                                            # the same axes on every plane
+    titles = [a["text"] for a in eig["layout"]["annotations"]]
+    assert len(titles) == 2 and all(len(t) <= 22 and "/" not in t for t in titles), titles   # not the grid path
+    assert all(p.rsplit("/", 1)[1].startswith(t.rstrip("…")) for t, p in zip(titles, picked)), titles
 
 
 @pytest.fixture(scope="module")
@@ -196,6 +199,12 @@ def test_compare_page_starts_with_the_current_run(two_runs, monkeypatch):
         assert table.loc[name, "skill"] == pytest.approx(summary["skill"])
         assert table.loc[name, "persistence RMSE (K)"] == pytest.approx(
             summary["baselines"]["persistence"]["test_rmse_K"])
+    per = next(d.value for d in at.dataframe if "target" in d.value.columns).set_index(["run", "target"])
+    for name in ("a", "b"):
+        summary = runs.Run(two_runs / name).summary()
+        for t, v in summary["baselines"]["linear"]["per_target"].items():     # the linear model per target too
+            assert per.loc[(name, t), "linear RMSE (K)"] == pytest.approx(v["rmse_K"])
+            assert per.loc[(name, t), "RMSE (K)"] == pytest.approx(summary["per_target"][t]["rmse_K"])
     at.multiselect(key=compare.PICK_KEY).set_value(["a"]).run()
     _healthy(at)
     assert any("at least two" in i.value for i in at.info)

@@ -30,8 +30,9 @@ def compare_curves(records, *, height: int = 360) -> go.Figure:
     fig.update_yaxes(title_text="K", rangemode="tozero", row=1, col=1)
     fig.update_xaxes(title_text="training step", row=1, col=2)
     fig.update_yaxes(type="log", exponentformat="power", row=1, col=2)
-    fig.update_layout(height=height, margin={"l": 50, "r": 10, "t": 60, "b": 40}, uirevision="compare-curves",
-                      legend={"orientation": "h", "y": -0.2})
+    plot_h = height - 60 - 110
+    fig.update_layout(height=height, margin={"l": 50, "r": 10, "t": 60, "b": 110}, uirevision="compare-curves",
+                      legend={"orientation": "h", "yanchor": "top", "y": -60 / plot_h})   # below the x titles
     return fig
 
 
@@ -42,7 +43,7 @@ def compare_eigen_figure(records, *, cols: int = 4, height: int = 300) -> go.Fig
     k = len(records)
     cols = min(cols, k)
     n_rows = math.ceil(k / cols)
-    fig = make_subplots(rows=n_rows, cols=cols, subplot_titles=[r.name for r in records],
+    fig = make_subplots(rows=n_rows, cols=cols, subplot_titles=[short_name(r.name) for r in records],
                         horizontal_spacing=0.05, vertical_spacing=0.15 / n_rows)
     for c, rec in enumerate(records, start=1):
         at = {"row": (c - 1) // cols + 1, "col": (c - 1) % cols + 1}
@@ -63,6 +64,14 @@ def compare_eigen_figure(records, *, cols: int = 4, height: int = 300) -> go.Fig
         fig.layout[f"yaxis{sfx}"].update(range=yr, title="Im" if (i - 1) % cols == 0 else None,
                                         scaleanchor=f"x{sfx}", scaleratio=1)
     hide_unused_axes(fig, k, n_rows * cols)
-    fig.update_layout(height=height * n_rows + 60, margin={"l": 40, "r": 10, "t": 40, "b": 40},
-                      uirevision="compare-eigs", legend={"orientation": "h", "y": -0.08})
+    total = height * n_rows + 100
+    fig.update_layout(height=total, margin={"l": 40, "r": 10, "t": 40, "b": 100}, uirevision="compare-eigs",
+                      legend={"orientation": "h", "yanchor": "top", "y": -55 / (total - 140)})  # below "Re"
     return fig
+
+
+def short_name(name: str, width: int = 22) -> str:
+    """A run's name for a small plane's title: the last part of a grid path (``grid/model`` ->
+    ``model``), cut to ``width`` characters with an ellipsis."""
+    last = name.rsplit("/", 1)[-1]
+    return last if len(last) <= width else last[:width - 1] + "…"
