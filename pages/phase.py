@@ -48,7 +48,7 @@ if not phis:
 settings = {"n_states": int(n_states), "r_min": float(r_min), "r_max": float(r_max), "n_steps": int(n_steps),
             "seed": int(seed), "step_input": step_input}
 study = state.valid_or_last(
-    "phase", lambda: compute.phase_study(tuple(p * math.pi for p in phis), dt_s=state.dt_s(), **settings),
+    "phase", lambda: compute.phase_study(tuple(p * math.pi for p in sorted(phis)), dt_s=state.dt_s(), **settings),
     what="trajectories")
 if study is None:
     st.stop()

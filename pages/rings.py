@@ -40,14 +40,19 @@ def controls(prefix: str, default_preset: str, seed: int = 0) -> dict:
             "max_phase": float(ss[k["phase_pi"]]) * math.pi, "seed": int(ss[k["seed"]])}
 
 
-def show(prefix: str, settings: dict, wide: bool) -> None:
-    """The plane, the statistics, the two histograms and the table of one ring."""
-    ring = state.valid_or_last(f"ring_{prefix}", lambda: compute.ring(**settings, dt_s=state.dt_s()), what="ring")
+def sample(prefix: str, settings: dict):
+    """One ring's sample (or its last valid one, the error shown), ``None`` when there is none."""
+    return state.valid_or_last(f"ring_{prefix}", lambda: compute.ring(**settings, dt_s=state.dt_s()), what="ring")
+
+
+def show(prefix: str, ring, wide: bool, shared=None) -> None:
+    """The plane, the statistics, the two histograms and the table of one ring (``shared``: the
+    rings whose planes share its axes)."""
     if ring is None:
         return
     title = (f"{ring.n_unique} eigenvalues, |λ| ∈ [{ring.r_min:g}, {ring.r_max:g}], "
              f"Φ = {state.phase_label(ring.max_phase / math.pi)}")
-    plane = ring_figure(ring, title=title, uirevision=f"ring-{prefix}")
+    plane = ring_figure(ring, title=title, uirevision=f"ring-{prefix}", shared=shared)
     side = st.columns([3, 2]) if wide else (st.container(), st.container())
     with side[0]:
         st.plotly_chart(plane, key=f"rings_plane_{prefix}", config=state.chart_config())
@@ -58,6 +63,9 @@ def show(prefix: str, settings: dict, wide: bool) -> None:
                   help="Spectral radius; the model is stable when it is below 1")
         m2.metric("KS D of |λ|²", f"{s.ks_r2:.3f}", help=f"asymptotic p-value {s.p_r2:.3g}")
         m3.metric("KS D of phase", f"{s.ks_phase:.3f}", help=f"asymptotic p-value {s.p_phase:.3g}")
+        st.caption(f"KS p-values: |λ|² {s.p_r2:.2g}, phase {s.p_phase:.2g}. A sampler that is right gives p "
+                   "uniform on [0, 1], so p < 0.05 in 1 sample of 20 by chance; try other seeds before reading "
+                   "a small p as a fault.")
         st.plotly_chart(r2_histogram(ring), key=f"rings_r2_{prefix}", config=state.chart_config())
         st.plotly_chart(phase_histogram(ring), key=f"rings_phase_{prefix}", config=state.chart_config())
     st.caption(f"Unique eigenvalues (click a header to sort); dt = {state.dt_s():g} s.")
@@ -67,9 +75,14 @@ def show(prefix: str, settings: dict, wide: bool) -> None:
 
 if compare:
     cols = st.columns(2, gap="large")
+    rings = {}
     for col, prefix, preset, seed in zip(cols, ("a", "b"), (state.FIG3, state.TABLE_IV), (0, 1)):
         with col:
             st.subheader(f"Ring {prefix.upper()}")       # ring B draws its own sample (seed 1) by default
-            show(prefix, controls(prefix, preset, seed), wide=False)
+            rings[prefix] = sample(prefix, controls(prefix, preset, seed))
+    shared = [r for r in rings.values() if r is not None]   # both planes on the same axes
+    for col, prefix in zip(cols, rings):
+        with col:
+            show(prefix, rings[prefix], wide=False, shared=shared)
 else:
-    show("a", controls("a", state.FIG3), wide=True)
+    show("a", sample("a", controls("a", state.FIG3)), wide=True)

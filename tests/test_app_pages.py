@@ -213,7 +213,7 @@ def test_phase_renders_fig5_defaults():
     fig = _chart(at, "phase_spirals")
     assert _panels(fig) == 2
     titles = [a["text"] for a in fig["layout"]["annotations"]]
-    assert titles == ["Φ = π", "Φ = π/10"]
+    assert titles == ["Φ = π/10", "Φ = π"]                     # ordered by Φ
     assert len(fig["frames"]) == 61                           # t = 0..60
     assert fig["layout"]["updatemenus"][0]["buttons"][0]["label"].endswith("Play")
     assert len(fig["layout"]["sliders"][0]["steps"]) == 61
@@ -233,10 +233,17 @@ def test_phase_controls_change_the_drawing():
     assert len(fig["frames"]) == 21
     at.multiselect(key="phase_phis").select(0.5).run()
     _healthy(at)
-    assert _panels(_chart(at, "phase_spirals")) == 3
+    fig = _chart(at, "phase_spirals")
+    assert _panels(fig) == 3
+    assert [a["text"] for a in fig["layout"]["annotations"]] == ["Φ = π/10", "Φ = π/2", "Φ = π"]   # by Φ, not picked
     at.slider(key="phase_n").set_value(3).run()
     heads = [t for t in _chart(at, "phase_spirals")["data"] if t.get("name") == "x_t"]
     assert len(heads) == 3 and all(len(_array(h["x"])) == 3 for h in heads)
+    at.multiselect(key="phase_phis").select(0.25).select(0.05).run()         # two rows: titles clear of axis labels
+    layout = _chart(at, "phase_spirals")["layout"]
+    top, low = layout["yaxis"]["domain"], layout["yaxis4"]["domain"]
+    gap_px = (top[0] - low[1]) * (layout["height"] - layout["margin"]["t"] - layout["margin"]["b"])
+    assert gap_px >= 90, gap_px
 
 
 def test_phase_step_input_and_responses():

@@ -291,14 +291,20 @@ def test_train_expected_duration_of_table_iv_is_its_plan_times_the_speed_benchma
         " + compile 12 s (cold; the speed benchmark bench.json)"), shown
 
 
-def test_ring_b_has_its_own_seed_and_table_iv_is_zoomed(tmp_path):
+def test_ring_b_has_its_own_seed_and_two_rings_share_their_axes(tmp_path):
     at = _app("rings.py")
     at.toggle(key="rings_compare").set_value(True).run()
     _healthy(at)
     assert (at.session_state["a_seed"], at.session_state["b_seed"]) == (0, 1)
-    x_range = _chart(at, "rings_plane_b")["layout"]["xaxis"]["range"]     # Table IV: [0.9, 1] x 0.1 pi
+    a, b = (_chart(at, f"rings_plane_{k}")["layout"] for k in "ab")
+    assert a["xaxis"]["range"] == b["xaxis"]["range"] and a["yaxis"]["range"] == b["yaxis"]["range"]
+    x0, x1 = b["xaxis"]["range"]                        # the union of Fig. 3's wedge and Table IV's
+    assert x0 < 0.4 * math.cos(math.pi / 4) and x1 > 1.0 and b["yaxis"]["range"][1] > 0.8 * math.sin(math.pi / 4)
+    at.toggle(key="rings_compare").set_value(False).run()
+    at.selectbox(key="a_preset").set_value(state.TABLE_IV).run()
+    x_range = _chart(at, "rings_plane_a")["layout"]["xaxis"]["range"]     # alone, Table IV's wedge is zoomed
     assert 0.5 < x_range[0] < 0.9 and 1.0 < x_range[1] < 1.4
-    assert _chart(at, "rings_plane_a")["layout"]["xaxis"]["range"][0] < -1.0  # Fig. 3's full plane
+    assert any("p < 0.05 in 1 sample of 20 by chance" in c.value for c in at.caption)
 
 
 def test_mode_contribution_of_a_conjugate_pair(two_runs, monkeypatch):

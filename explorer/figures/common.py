@@ -78,3 +78,10 @@ MEASURED = "rgba(90, 90, 90, 0.9)"     # measured temperatures
 BASELINE_COLORS = ("rgba(160, 120, 40, 0.8)", "rgba(60, 140, 90, 0.8)")   # persistence, linear
 INITIAL = "rgba(130, 130, 130, 0.9)"   # eigenvalues at initialisation
 SELECTED = "#d62728"                   # the selected eigenvalue
+
+
+def row_spacing(gap_px: float, total_px: float, rows: int) -> float:
+    """``make_subplots``' ``vertical_spacing`` (a fraction of the figure's plot height) that leaves
+    ``gap_px`` pixels between rows, room for a row's x-axis labels and the next row's titles."""
+    return 0.0 if rows < 2 else min(0.5 / (rows - 1), gap_px / max(total_px, 1.0))
+

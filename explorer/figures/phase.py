@@ -10,8 +10,10 @@ import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
 from explorer.figures.common import (COLORS, GUIDE, eigen_customdata, eigen_hover, eigen_hover_text,
-                                     hide_unused_axes, play_buttons)
+                                     hide_unused_axes, play_buttons, row_spacing)
 from explorer.figures.plane import add_plane_guides, square_axes
+
+ROW_GAP_PX = 95      # between panel rows: the upper row's tick labels and axis title, the lower row's title
 
 
 def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: float | None = None,
@@ -34,7 +36,7 @@ def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: floa
     cols = min(k, max_cols)
     n_rows = math.ceil(k / cols)
     fig = make_subplots(rows=n_rows, cols=cols, subplot_titles=[p[0] for p in panels], horizontal_spacing=0.06,
-                        vertical_spacing=0.12 / n_rows)
+                        vertical_spacing=row_spacing(ROW_GAP_PX, height * n_rows - 50, n_rows))
     extent = max(max(1.1, 1.05 * float(np.nanmax(np.abs(p[1])))) for p in panels)   # one for all panels
     animated = []   # indices of the tail and head traces of every panel: what the frames update
     for c, (_, states, eig) in enumerate(panels, start=1):
@@ -136,7 +138,7 @@ def response_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, dt_s: flo
     cols = min(k, max_cols)
     n_rows = math.ceil(k / cols)
     fig = make_subplots(rows=n_rows, cols=cols, subplot_titles=[p[0] for p in panels], shared_yaxes="all",
-                        horizontal_spacing=0.04, vertical_spacing=0.2 / n_rows)
+                        horizontal_spacing=0.04, vertical_spacing=row_spacing(ROW_GAP_PX, height * n_rows - 80, n_rows))
     for c, (_, resp, eig) in enumerate(panels, start=1):
         at = {"row": (c - 1) // cols + 1, "col": (c - 1) % cols + 1}
         t = np.arange(resp.shape[0])

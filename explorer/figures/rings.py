@@ -11,23 +11,34 @@ from explorer.figures.common import COLORS
 from explorer.figures.plane import add_eigenvalues, complex_plane, fit_plane
 
 
-def ring_figure(ring, *, title: str | None = None, uirevision: str | None = None) -> go.Figure:
-    """The sampled eigenvalues (filled) and their conjugates (open) on the plane with the ring."""
+def ring_figure(ring, *, title: str | None = None, uirevision: str | None = None, shared=None) -> go.Figure:
+    """The sampled eigenvalues (filled) and their conjugates (open) on the plane with the ring.
+    ``shared``: every ring drawn beside it (this one included); the planes then get one range, the
+    one that fits all their wedges, so that two rings compare on the same axes."""
     fig = complex_plane(r_min=ring.r_min, r_max=ring.r_max, max_phase=ring.max_phase, title=title,
                         uirevision=uirevision)
     size = 7 if ring.n_unique <= 128 else 5
     add_eigenvalues(fig, ring.unique, name="λ (sampled)", symbol="circle", size=size)
     add_eigenvalues(fig, ring.conj, name="conj(λ)", symbol="circle-open", color=COLORS[1], size=size)
-    fit_ring(fig, ring.r_min, ring.r_max, ring.max_phase)
+    if shared:
+        xr, yr = fit_plane(np.concatenate([_wedge(r.r_min, r.r_max, r.max_phase) for r in shared]), pad=0.15)
+        fig.update_xaxes(range=xr)
+        fig.update_yaxes(range=yr)
+    else:
+        fit_ring(fig, ring.r_min, ring.r_max, ring.max_phase)
     return fig
+
+
+def _wedge(r_min: float, r_max: float, max_phase: float) -> np.ndarray:
+    """Points on the outline of the wedge ``r_min <= |z| <= r_max, |theta| <= max_phase``, complex."""
+    a = np.linspace(-min(max_phase, math.pi), min(max_phase, math.pi), 61)
+    return np.concatenate([r * np.exp(1j * a) for r in (r_min, r_max)])
 
 
 def fit_ring(fig: go.Figure, r_min: float, r_max: float, max_phase: float, *, most: float = 0.5) -> None:
     """Zoom a one-panel plane onto the ring's wedge ``r_min <= |z| <= r_max, |theta| <= max_phase``
     when it fills less than ``most`` of the full plane's width (Table IV's thin wedge at 1 + 0i)."""
-    a = np.linspace(-min(max_phase, math.pi), min(max_phase, math.pi), 61)
-    wedge = np.concatenate([r * np.exp(1j * a) for r in (r_min, r_max)])
-    xr, yr = fit_plane(wedge, pad=0.15)
+    xr, yr = fit_plane(_wedge(r_min, r_max, max_phase), pad=0.15)
     if xr[1] - xr[0] < most * 2.2:
         fig.update_xaxes(range=xr)
         fig.update_yaxes(range=yr)
