@@ -282,14 +282,17 @@ def profile_blueprint(n_state: int, *, trail_steps: int = 200, training: bool = 
 
 def embedded_blueprint(n_state: int, *, trail_steps: int = 200) -> rrb.Blueprint:
     """The compact layout of a viewer embedded in a page: three views (the complex plane with its
-    trail, the temperatures, the states' |x_n|), legends off, and every time series showing the whole
-    profile (not a window around the cursor); the time panel collapsed to its timeline bar."""
+    trail, the temperatures with their legend (which line is the estimate, which the measurement, of
+    which temperature), the states' |x_n| without one (16 lines that the colours already tell apart)),
+    every time series showing the whole profile (not a window around the cursor); the time panel
+    collapsed to its timeline bar."""
     trail = rrb.VisibleTimeRange(STEP, start=rrb.TimeRangeBoundary.cursor_relative(seq=-int(trail_steps)),
                                  end=rrb.TimeRangeBoundary.cursor_relative())
     whole = rrb.VisibleTimeRange(STEP, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite())
     no_legend = rrb.PlotLegend(visible=False)
+    legend = rrb.PlotLegend(visible=True, corner="LeftTop")      # the temperatures rise: clear of the lines early
     series = [rrb.TimeSeriesView(name="Temperatures (°C): estimate vs measured", origin="temperatures",
-                                 plot_legend=no_legend, time_ranges=whole),
+                                 plot_legend=legend, time_ranges=whole),
               rrb.TimeSeriesView(name="States |x_n|", origin="states", contents=[f"states/x{n}/abs" for n in range(n_state)],
                                  plot_legend=no_legend, time_ranges=whole)]
     main = rrb.Horizontal(rrb.Spatial2DView(name="Complex plane: hidden states", origin="states/plane",

@@ -437,3 +437,17 @@ def test_embedded_layout_has_three_views_and_keeps_the_full_layout_for_downloads
     assert {"Complex plane: hidden states", "Temperatures (°C): estimate vs measured", "States |x_n|"} <= names
     assert not names & {"Inputs", "States: Re x_n", "Eigenvalues", "About"}
     assert "Inputs" in blueprint_names(full)
+
+
+def test_the_embedded_temperature_view_has_a_legend():
+    from complexndm_core import rerun_log
+
+    views = {}
+    def walk(node):
+        for child in getattr(node, "contents", []):
+            walk(child)
+        if getattr(node, "properties", None) is not None and getattr(node, "name", None):
+            views[node.name] = node.properties
+    walk(rerun_log.embedded_blueprint(4).root_container)
+    legend = views["Temperatures (°C): estimate vs measured"]["PlotLegend"]
+    assert legend.visible.pa_array.to_pylist() == [True]
