@@ -515,6 +515,7 @@ def test_app_host_flag_warns_and_the_refusal_rule():
     assert warning.startswith("complexndm: warning: serving on 192.0.2.10, not 127.0.0.1")
     argv, env, warning = cli.app_command(None, 8600)
     assert "--server.address=127.0.0.1" in argv and env == {} and warning is None
+    assert cli.app_command(None, 8600, compile_cache=False)[1] == {runs.NO_CACHE_ENV: "1"}   # app --no-compile-cache
     assert Path(argv[4]) == ROOT / "explorer" / "app.py"
     assert exposure_refusal("127.0.0.1", None) is None and exposure_refusal("::1", None) is None
     assert exposure_refusal("192.0.2.10", "192.0.2.10") is None              # asked for with --host
