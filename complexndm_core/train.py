@@ -174,6 +174,9 @@ def _snapshot(params, step: int, epoch: int) -> dict:
             "v_log": np.asarray(params["v_log"]).tolist(), "theta_log": np.asarray(params["theta_log"]).tolist()}
 
 
+_copy = jax.jit(lambda tree: jax.tree_util.tree_map(jnp.copy, tree))   # one dispatch a step, not one a leaf
+
+
 def _cache_entries() -> int | None:
     """Files in JAX's persistent compilation cache (``None`` when it is off): a compile that adds
     none loaded its programs from the cache (``compile_cache`` "hit" in a run's summary), one that
@@ -273,7 +276,7 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
                 starts = place_starts(jnp.asarray(epoch_starts[i]), mesh, split)
                 in_short = step < short_steps
                 fn = short_fn if in_short else step_fn
-                before = jax.tree_util.tree_map(jnp.copy, params)      # params is donated to the step
+                before = _copy(params)               # params is donated to the step
                 params, opt_state, m, ok = fn(params, opt_state, u_all, y_all, starts, q, active)
                 m = {k: np.asarray(v) for k, v in m.items()}
                 ok_np = np.asarray(ok)
