@@ -187,22 +187,29 @@ def config_from_state() -> Config:
     return Config(**values)
 
 
-def plan_caption(source: str, problem: str | None) -> str:
-    """The plan of the form's values (``complexndm_core.recipe``): steps, epochs, batch, learning rate
-    and which rule chose them; empty while the data or a value is not usable yet."""
-    if problem or source != SOURCES[0]:
-        return ""                               # a CSV is counted when its run starts
+def bench_plan() -> tuple[recipe.Plan, dict] | None:
+    """The plan of the form's values on its bench (``recipe.plan`` as given: the form holds every
+    field) and the bench's data record; ``None`` while a value is invalid."""
     try:
         config = config_from_state()
         ss = st.session_state
         info = data_info_for("synthetic", int(ss[BENCH_KEYS["bench_seed"]]), float(ss[BENCH_KEYS["bench_hours"]]))
         n = compute.train_window_count(compute.info_key(info), json.dumps(config.to_dict(), sort_keys=True))
     except ValueError:
+        return None
+    return recipe.plan(config, n, "paper"), info
+
+
+def plan_caption(source: str, problem: str | None) -> str:
+    """The plan of the form's values (``complexndm_core.recipe``): steps, epochs, batch, learning rate
+    and which rule chose them; empty while the data or a value is not usable yet."""
+    found = None if problem or source != SOURCES[0] else bench_plan()     # a CSV is counted when its run starts
+    if found is None:
         return ""
     preset = st.session_state.get(PRESET_KEY, "")
     rule = (f"values of the preset '{preset}'" + (" (the learn recipe's plan)" if preset in jobs.PRESETS
                                                    and jobs.PRESETS[preset].learn else "") + " and any field changed")
-    return recipe.plan(config, n, "paper").describe(rule=rule) + "."
+    return found[0].describe(rule=rule) + "."
 
 
 def mode_caption() -> str:
@@ -223,17 +230,11 @@ def form_estimate(runs_root) -> estimates.Estimate | None:
     """The expected duration of the run Start would begin with the form's values on the bench (the
     plan that will run, :mod:`explorer.estimates`); ``None`` for a CSV (counted when it starts) or
     while a value is invalid."""
-    if st.session_state.get(SOURCE_KEY, SOURCES[0]) != SOURCES[0]:
+    found = bench_plan() if st.session_state.get(SOURCE_KEY, SOURCES[0]) == SOURCES[0] else None
+    if found is None:
         return None
-    try:
-        config = config_from_state()
-        ss = st.session_state
-        info = data_info_for("synthetic", int(ss[BENCH_KEYS["bench_seed"]]), float(ss[BENCH_KEYS["bench_hours"]]))
-        n = compute.train_window_count(compute.info_key(info), json.dumps(config.to_dict(), sort_keys=True))
-    except ValueError:
-        return None
-    steps = recipe.plan(config, n, "paper").total_steps
-    return estimates.estimate(config, steps, info["source"], runs_root, bench_jobs.bench_results(),
+    plan, info = found
+    return estimates.estimate(plan.config, plan.total_steps, info["source"], runs_root, bench_jobs.bench_results(),
                               cache_on=bool(jax.config.jax_compilation_cache_dir))
 
 
