@@ -1,0 +1,43 @@
+"""The Train page's expected duration against the measured wall time of each preset, run as the app
+runs it (a ``TrainJob``: load, compile, train, evaluate), in this order, in one process:
+
+    COMPLEXNDM_RUNS_DIR=/tmp/est/runs python benchmarks/bench_estimates.py quick quick learn learn
+    COMPLEXNDM_RUNS_DIR=/tmp/est/runs python benchmarks/bench_estimates.py quick table4
+
+Each line: the estimate the page showed before Start (``None`` where nothing measured the shape
+yet), the measured seconds from Start to the end, the compile and whether it was a cache hit. The
+first run of a shape compiles cold, every later one warm (JAX's compilation cache in jax-cache
+beside the runs folder; unset ``JAX_COMPILATION_CACHE_DIR`` to use it).
+"""
+import json
+import sys
+
+from complexndm_core.sharding import use_compile_cache, use_cpu_cores
+
+use_cpu_cores()
+use_compile_cache()
+import jax  # noqa: E402
+
+from complexndm_core import recipe, runs  # noqa: E402
+from complexndm_core.experiment import data_info_for, frame_from_info, prepare_data  # noqa: E402
+from explorer import bench_jobs, estimates, jobs  # noqa: E402
+
+NAMES = {"quick": jobs.QUICK_PRESET, "learn": jobs.LEARN_PRESET, "table4": jobs.TABLE_IV_PRESET}
+root = runs.runs_root()
+info = data_info_for("synthetic", 0, 20.0)
+frame = frame_from_info(info)
+count = lambda c: prepare_data(c, info, frame=frame).train.num_windows
+for arg in sys.argv[1:]:
+    cfg = jobs.preset_config(NAMES[arg], count)
+    steps = recipe.plan(cfg, count(cfg), "paper").total_steps
+    est = estimates.estimate(cfg, steps, "synthetic", root, bench_jobs.bench_results(),
+                             cache_on=bool(jax.config.jax_compilation_cache_dir))
+    folder = root / runs.new_run_name(arg + "-")
+    runs.claim_run(folder)
+    job = jobs.TrainJob(folder, cfg, info).start()
+    job.join()
+    snap = job.snapshot()
+    s = runs.Run(folder).summary() or {}
+    print(json.dumps({"preset": arg, "estimate_s": est.total_s, "measured_s": round(snap.elapsed_s, 1),
+                      "compile_s": s.get("compile_s"), "compile_cache": s.get("compile_cache"), "steps": s.get("steps"),
+                      "step_ms": s.get("step_ms"), "state": snap.state, "describe": est.describe()}), flush=True)
