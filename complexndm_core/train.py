@@ -237,15 +237,18 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     t0 = time.perf_counter()
     first = np.zeros((batch,) if order == "shared" else (k_models, batch), np.int32)   # the starts' shape
     first = place_starts(jnp.asarray(first), mesh, split)
-    step_fn = make_multi_step(config, optimizer, mode, order, batching, mesh, split).lower(
-        params, opt_state, u_all, y_all, first, q, active).compile()
-    short_fn, short_schedule = step_fn, schedule
+    lowered = [make_multi_step(config, optimizer, mode, order, batching, mesh, split).lower(
+        params, opt_state, u_all, y_all, first, q, active)]
+    short_schedule = schedule
     if short_steps:                     # the same windows' first short_length steps, with their own schedule
         short = config.replace(estimation_length=config.short_length)
         short_schedule = make_schedule(config, short_steps)
-        short_fn = make_multi_step(short, make_optimizer(config, short_steps),
-                                   resolve_mode(config.mode, short.estimation_length), order, batching, mesh,
-                                   split).lower(params, opt_state, u_all, y_all, first, q, active).compile()
+        lowered.append(make_multi_step(short, make_optimizer(config, short_steps),
+                                       resolve_mode(config.mode, short.estimation_length), order, batching, mesh,
+                                       split).lower(params, opt_state, u_all, y_all, first, q, active))
+    info["lower_s"] = time.perf_counter() - t0          # tracing and lowering: what a cache hit still pays
+    compiled = [lo.compile() for lo in lowered]
+    step_fn, short_fn = compiled[0], compiled[-1]
     info["compile_s"] = time.perf_counter() - t0
     info["compile_cache"] = "off" if cached is None else "miss" if _cache_entries() != cached else "hit"
     emit("on_phase", "training", info)
@@ -544,7 +547,7 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
     summary = {**test, "n_params": count_params(use), "device": info["device"]["name"],
                "platform": info["device"]["platform"], "mode": info["mode"],
                "wall_s": time.perf_counter() - t_start, "compile_s": info["compile_s"],
-               "compile_cache": info["compile_cache"], "train_s": fit.train_s,
+               "compile_cache": info["compile_cache"], "lower_s": info["lower_s"], "train_s": fit.train_s,
                "steps": fit.step, "epochs_done": len(history), "step_ms": 1000 * fit.train_s / max(fit.step, 1),
                "best_val_rmse_K": float(fit.best_val[0]) if history else None, "stopped": fit.stopped}
     # Baselines on the same test windows (persistence, linear on EWMAs fitted on the training split),

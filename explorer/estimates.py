@@ -12,10 +12,12 @@ measured. No Streamlit here; the Train page shows :meth:`Estimate.describe`.
 * the compile: JAX's persistent compilation cache (``sharding.use_compile_cache``) keeps every
   program compiled here, so a shape trained before compiles *warm* (the run summary's
   ``compile_cache`` is ``hit``): the newest warm compile measured, of this shape or else of any.
-  A shape never trained compiles *cold*: its cold compile, else the newest cold compile of a run
-  with the same mode;
+  Before any warm compile is measured, the shape's tracing and lowering (``lower_s``, what a cache
+  hit still pays). A shape never trained compiles *cold*: its cold compile, else the newest cold
+  compile of a run with the same mode;
 * load and evaluation (the final test metrics and both baselines) from the newest finished run on
-  the same data source (``load_s`` in its data.json; ``wall_s - compile_s - train_s``).
+  the same data source (``load_s`` in its data.json; ``wall_s - compile_s - train_s``), the
+  evaluation from one that compiled as this run will (warm or cold), where there is one.
 
 A part with no measurement is ``None`` and named in the text rather than guessed.
 """
@@ -123,9 +125,12 @@ def estimate(config: Config, steps: int, data_source: str, runs_root, bench: lis
         pick = next(((r, s) for r, c, s in hits if step_key(c) == key), None) or \
             next(((r, s) for r, c, s in hits), None)
         compile_ = Part(float(pick[1]["compile_s"]), name(pick[0])) if pick else None
-        if compile_ is None:                        # no warm compile measured yet: the cold one bounds it
-            warm, (r, s) = False, same[0]
-            compile_ = Part(float(s["compile_s"]), name(r) + ", a cold compile; warm is faster")
+        if compile_ is None:                        # no warm compile measured yet: what a hit still pays
+            r, s = same[0]
+            compile_ = (Part(float(s["lower_s"]), f"the tracing and lowering of run {r.path.name}")
+                        if s.get("lower_s") is not None else
+                        Part(float(s["compile_s"]), name(r) + ", a cold compile; warm is faster"))
+            warm = s.get("lower_s") is not None
     else:
         pick = next(((r, s) for r, s in same if s.get("compile_s") is not None and s.get("compile_cache") != "hit"),
                     None)                         # the cache is off: this shape's cold compile
@@ -140,8 +145,11 @@ def estimate(config: Config, steps: int, data_source: str, runs_root, bench: lis
     on_data = [(r, s) for r, c, s in done if _source(r) == data_source]
     load = next((Part(float(info["load_s"]), name(r)) for r, s in on_data
                  if isinstance(info := _data(r), dict) and info.get("load_s") is not None), None)
+    # the evaluation compiles its estimator too: from a run that compiled as this one will (warm or cold)
+    timed = [(r, s) for r, s in on_data if not s.get("stopped") and s.get("wall_s") and s.get("train_s")]
+    timed = [(r, s) for r, s in timed if (s.get("compile_cache") == "hit") == warm] or timed
     evaluate = next((Part(max(0.0, float(s["wall_s"]) - float(s["compile_s"]) - float(s["train_s"])), name(r))
-                     for r, s in on_data if not s.get("stopped") and s.get("wall_s") and s.get("train_s")), None)
+                     for r, s in timed), None)
     return Estimate(steps=steps, step_ms=step_ms, compile=compile_, warm=warm, load=load, evaluate=evaluate)
 
 

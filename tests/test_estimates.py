@@ -14,7 +14,8 @@ SHAPE = Config(batch_size=16, estimation_length=64, short_epochs=1, short_length
 OTHER = SHAPE.replace(estimation_length=128)
 
 
-def _run(root, name, config, *, compile_s, cache, step_ms=10.0, steps=1000, wall_s=None, load_s=2.0, age=0):
+def _run(root, name, config, *, compile_s, cache, step_ms=10.0, steps=1000, wall_s=None, load_s=2.0, age=0,
+         lower_s=None):
     folder = root / name
     folder.mkdir(parents=True)
     (folder / "config.json").write_text(json.dumps(config.to_dict()))
@@ -22,7 +23,8 @@ def _run(root, name, config, *, compile_s, cache, step_ms=10.0, steps=1000, wall
     train_s = steps * step_ms / 1000
     summary = {"test_rmse_K": 1.0, "test_mse_K2": 1.0, "test_linf_K": 1.0, "n_params": 100, "steps": steps, "step_ms": step_ms,
                "compile_s": compile_s, "compile_cache": cache, "train_s": train_s, "stopped": False,
-               "mode": "fused", "wall_s": wall_s if wall_s is not None else compile_s + train_s + 3.0}
+               "mode": "fused", "wall_s": wall_s if wall_s is not None else compile_s + train_s + 3.0,
+               **({} if lower_s is None else {"lower_s": lower_s})}
     (folder / "summary.json").write_text(json.dumps(summary))
     t = time.time() - age
     os.utime(folder / "config.json", (t, t))       # list_runs: newest first by config.json
@@ -61,3 +63,13 @@ def test_a_new_shape_compiles_cold_and_unmeasured_parts_are_named(tmp_path, shap
     assert est.compile.seconds == 7.0 and est.load is None and est.evaluate is None
     assert est.total_s == pytest.approx(1875 * 0.009 + 7.0)
     assert "loading (not measured yet)" in est.describe() and "evaluation (not measured yet)" in est.describe()
+
+
+def test_before_any_warm_compile_the_tracing_and_lowering_is_the_warm_estimate(tmp_path, shape):
+    # one cold run: the next run of its shape loads the compiled programs and pays what a hit still pays
+    _run(tmp_path, "cold", shape, compile_s=8.0, cache="miss", step_ms=4.0, lower_s=0.9, wall_s=8.0 + 4.0 + 3.0)
+    est = estimates.estimate(shape, 1875, "synthetic", tmp_path, [], cache_on=True)
+    assert est.warm and est.compile.seconds == 0.9 and "tracing and lowering of run cold" in est.compile.source
+    _run(tmp_path, "warm", OTHER.replace(mode="fused"), compile_s=1.0, cache="hit", wall_s=1.0 + 10.0 + 0.5)
+    est = estimates.estimate(shape, 1875, "synthetic", tmp_path, [], cache_on=True)
+    assert est.evaluate.seconds == pytest.approx(0.5) and est.evaluate.source == "run warm"   # a warm evaluation
