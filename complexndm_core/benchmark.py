@@ -420,13 +420,12 @@ def _estimate_case_s(done: list[dict], case: Case, repeats: int) -> float:
 
 
 def case_order(lengths, modes, batch_size: int, repeats: int) -> list[Case]:
-    """The cases in the order they run: the shortest length in every mode first, the mode ``auto``
-    picks there leading (so a budget that allows little still times the mode training uses and one
-    length of each mode), then every other ``(length, mode)`` in ascending length."""
+    """The cases in the order they run: every ``(length, mode)`` in ascending length, at each length
+    the mode ``auto`` picks there first (so a budget that allows little still times the mode training
+    uses, and the shortest length in every mode, which a budget never skips)."""
     lengths = sorted(set(int(x) for x in lengths))
-    first = sorted(modes, key=lambda m: m != resolve_mode("auto", lengths[0]))
-    return ([Case(lengths[0], m, batch_size, repeats) for m in first]
-            + [Case(length, m, batch_size, repeats) for length in lengths[1:] for m in modes])
+    return [Case(length, m, batch_size, repeats) for length in lengths
+            for m in sorted(modes, key=lambda m: m != resolve_mode("auto", length))]
 
 
 def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, repeats: int | None = None,

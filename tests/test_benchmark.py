@@ -125,7 +125,8 @@ def test_a_quick_benchmark_times_the_auto_mode_first_and_every_mode_at_the_short
     order = [(c.length, c.mode) for c in bm.case_order((16, 8, 32), bm.BENCH_MODES, 8, 2)]
     auto = resolve_mode("auto", 8)
     assert order[0] == (8, auto) and sorted(order[:3]) == sorted((8, m) for m in bm.BENCH_MODES)
-    assert order[3:] == [(L, m) for L in (16, 32) for m in bm.BENCH_MODES]
+    assert [L for L, _ in order] == [8] * 3 + [16] * 3 + [32] * 3
+    assert order[3][1] == resolve_mode("auto", 16) and order[6][1] == resolve_mode("auto", 32)
     # a budget already spent: the shortest length still runs in every mode, nothing longer does
     res = bm.run_bench((8, 16), bm.BENCH_MODES, batch_size=8, repeats=1, budget_s=1e-3, base=TINY, forward=False,
                        reference=False, doubling=False)
