@@ -40,7 +40,7 @@ st.plotly_chart(error_figure(prof.hours, prof.y_hat_c, prof.y_c, TARGET_COLS), k
                 config=state.chart_config())
 
 num = st.column_config.NumberColumn
-left, right = st.columns([2, 3])
+left, right = st.container(), st.container()        # one above the other: each table at full width
 with left:
     st.subheader(f"This run on profile {pid}")
     table = metrics_table(prof.metrics, TARGET_COLS, base.metrics)
