@@ -23,8 +23,11 @@ import os
 import re
 import signal
 import sys
+import time
 import typing
 from pathlib import Path
+
+STARTED = time.perf_counter()            # the process's start, near enough: what `bench --budget-s` counts from
 
 # Imports inside functions: this module imports nothing but the standard library at load time, so its
 # signal handlers are in place within a few milliseconds of start-up (see the module docstring), and each
@@ -284,6 +287,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve on ADDR instead of 127.0.0.1 (a LAN address, say); anyone who can "
                         "reach it can read server paths and start training jobs")
     a.add_argument("--port", type=bounded_int(1, 65536), default=8501, help="port (default: 8501)")
+    for command in sub.choices.values():
+        command.add_argument("--no-compile-cache", action="store_true",
+                             help="compile every program afresh: no persistent JAX compilation cache (default: "
+                                  "jax-cache beside the runs folder; $JAX_COMPILATION_CACHE_DIR, when set, wins; "
+                                  "$COMPLEXNDM_NO_COMPILE_CACHE=1 turns it off too)")
     return p
 
 
@@ -341,7 +349,8 @@ def add_bench_sweep_parsers(sub) -> None:
     b.add_argument("--repeats", type=int, default=None,
                    help="timed steps per case after 2 warm-up steps (default: 10; 5 with --budget-s)")
     b.add_argument("--budget-s", type=float, default=None,
-                   help="wall-clock budget in seconds: cases that would overrun it are skipped (default: none)")
+                   help="wall-clock budget in seconds, counted from the command's start: the shortest length "
+                        "runs in every mode, other cases that would overrun it are skipped (default: none)")
     b.add_argument("--multi", type=int, nargs="*", default=None, metavar="K",
                    help=f"also time K models in one step against K single steps "
                         f"(no values: {' '.join(map(str, MULTI_KS))})")
@@ -450,9 +459,11 @@ def cmd_train(args, signals: Signals) -> int:
     try:
         info = data_info_for(args.data, args.bench_seed, args.bench_hours)
         print(f"loading data: {info['source']}", file=sys.stderr)
+        t0 = time.perf_counter()
         with warnings.catch_warnings():     # Dataset.warnings says each once, below
             warnings.simplefilter("ignore")
             dataset = prepare_data(config, info)
+        info = {**info, "load_s": time.perf_counter() - t0}      # data.json: what the app's estimates read
         for w in dataset.warnings:
             print(f"warning: {w}", file=sys.stderr)
         print(f"profiles: test {_used(dataset.test)}; validation {_used(dataset.val)}; "
@@ -517,8 +528,6 @@ def _used(split) -> str:
 def _mark_stopped(run, state: str, message: str) -> None:
     """Write the run's final ``state`` and a true message (it names last.npz and summary.json only
     when they exist); keeps the other fields of status.json, releases the run's lock."""
-    import time
-
     from complexndm_core import runs
 
     kept = [f"the last good parameters are in {run.file('last.npz')}"] if run.file("last.npz").exists() else \
@@ -578,8 +587,6 @@ def cmd_synth(args, signals: Signals) -> int:
 
 
 def cmd_rerun(args, signals: Signals) -> int:
-    import time
-
     import numpy as np
 
     if (args.save is None) == (args.connect is None):
@@ -640,7 +647,8 @@ def cmd_bench(args, signals: Signals) -> int:
     res = bm.run_bench(args.lengths, args.modes, batch_size=args.batch_size, repeats=args.repeats,
                        budget_s=args.budget_s, seed=args.seed, forward=not args.no_forward, multi_ks=multi or (),
                        multi_batch_size=args.multi_batch_size,
-                       reference=not args.no_reference, doubling=not args.no_doubling, progress=say)
+                       reference=not args.no_reference, doubling=not args.no_doubling, progress=say,
+                       started=STARTED)
     from complexndm_core.bench_figure import speed_figure  # Plotly loads only for bench
 
     paths = bm.write_results(res, out, figure=speed_figure(res))
@@ -721,13 +729,15 @@ def cmd_whatif(args, signals: Signals) -> int:
     return 0
 
 
-def app_command(host: str | None, port: int) -> tuple[list[str], dict[str, str], str | None]:
+def app_command(host: str | None, port: int, compile_cache: bool = True) -> tuple[list[str], dict[str, str], str | None]:
     """``(argv, environment additions, warning)`` of ``complexndm app``: Streamlit on the explorer's
-    entry file with :data:`APP_OPTIONS` as flags, on ``host`` (default 127.0.0.1)."""
+    entry file with :data:`APP_OPTIONS` as flags, on ``host`` (default 127.0.0.1); without
+    ``compile_cache`` the app compiles every program afresh (``runs.NO_CACHE_ENV``)."""
     import explorer
+    from complexndm_core.runs import NO_CACHE_ENV
 
     options = {**APP_OPTIONS, "server.port": port}
-    env, warning = {}, None
+    env, warning = ({} if compile_cache else {NO_CACHE_ENV: "1"}), None
     if host is not None:
         options["server.address"] = host
         env[HOST_ENV] = host
@@ -750,7 +760,7 @@ def is_loopback(host: str) -> bool:
 
 
 def cmd_app(args, signals: Signals) -> int:
-    argv, env, warning = app_command(args.host, args.port)
+    argv, env, warning = app_command(args.host, args.port, compile_cache=not args.no_compile_cache)
     if warning:
         print(warning, file=sys.stderr)
     signals.check("before the app started")
@@ -784,9 +794,11 @@ def _run(argv, signals: Signals) -> int:
     args = build_parser().parse_args(argv)
     from complexndm_core.data import DataError
     from complexndm_core.runs import CheckpointError, RunFolderError
-    from complexndm_core.sharding import use_cpu_cores
+    from complexndm_core.sharding import use_compile_cache, use_cpu_cores
 
     use_cpu_cores()   # one JAX device per CPU core (JAX_NUM_CPU_DEVICES=1 keeps one)
+    if args.command != "app":         # the app's own process does it (app.py), told by the environment
+        use_compile_cache(not args.no_compile_cache)
     try:
         signals.check("before the command started")
         code = COMMANDS[args.command](args, signals)

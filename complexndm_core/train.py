@@ -30,8 +30,13 @@ The data set is shared, so a ``num_samples`` subset of the training windows is t
 built (``experiment.prepare_data`` draws it from one config's seed).
 
 A step whose loss, gradient or new parameters are not finite changes nothing
-(``step.guarded_update``): that model keeps its last good parameters and is reported as failed; the
-others go on. :func:`train` (one model) then stops and raises :class:`TrainingError`.
+(``step.guarded_update``): that model is reported as failed and keeps its last good parameters; the
+others go on. :func:`train` (one model) then stops and raises :class:`TrainingError`. The last good
+parameters are the last ones whose loss was finite: where step ``n``'s loss is NaN or infinite, the
+parameters it was computed at (those after step ``n - 1``) are not good, however finite, and the
+model goes back to the parameters before step ``n - 1`` (a copy of the parameters before each step
+is kept for that); where only the gradient or the update is not finite, the parameters after step
+``n - 1`` gave a finite loss and are kept.
 """
 from __future__ import annotations
 
@@ -154,6 +159,22 @@ def _snapshot(params, step: int, epoch: int) -> dict:
             "v_log": np.asarray(params["v_log"]).tolist(), "theta_log": np.asarray(params["theta_log"]).tolist()}
 
 
+_copy = jax.jit(lambda tree: jax.tree_util.tree_map(jnp.copy, tree))   # one dispatch a step, not one a leaf
+
+
+def _cache_entries() -> int | None:
+    """Files in JAX's persistent compilation cache (``None`` when it is off): a compile that adds
+    none loaded its programs from the cache (``compile_cache`` "hit" in a run's summary), one that
+    adds some compiled them ("miss")."""
+    folder = jax.config.jax_compilation_cache_dir
+    if not folder:
+        return None
+    try:
+        return sum(1 for _ in os.scandir(folder))
+    except OSError:
+        return 0
+
+
 @dataclass
 class _Plan:
     """What a fit will run, decided before anything is built: the shared config, the resolved mode,
@@ -191,7 +212,8 @@ class _Compiled:
     schedule: object
     short_fn: object                   # the short first epochs' windows (step_fn when there are none)
     short_schedule: object
-    compile_s: float
+    compile_s: float                   # lowering and compiling
+    lower_s: float                     # tracing and lowering: what a cache hit still pays
 
 
 def _compile(plan: _Plan, batching: str, optimizer, schedule, args) -> _Compiled:
@@ -199,15 +221,17 @@ def _compile(plan: _Plan, batching: str, optimizer, schedule, args) -> _Compiled
     ``(params, opt_state, u_all, y_all, starts, q, active)`` as placed."""
     config, mesh, split = plan.config, plan.mesh, plan.split
     t0 = time.perf_counter()
-    step_fn = make_multi_step(config, optimizer, plan.mode, plan.order, batching, mesh, split).lower(*args).compile()
-    short_fn, short_schedule = step_fn, schedule
+    lowered = [make_multi_step(config, optimizer, plan.mode, plan.order, batching, mesh, split).lower(*args)]
+    short_schedule = schedule
     if plan.short_steps:                 # the same windows' first short_length steps, with their own schedule
         short = config.replace(estimation_length=config.short_length)
         short_schedule = make_schedule(config, plan.short_steps)
-        short_fn = make_multi_step(short, make_optimizer(config, plan.short_steps),
-                                   resolve_mode(config.mode, short.estimation_length), plan.order, batching, mesh,
-                                   split).lower(*args).compile()
-    return _Compiled(step_fn, schedule, short_fn, short_schedule, time.perf_counter() - t0)
+        lowered.append(make_multi_step(short, make_optimizer(config, plan.short_steps),
+                                       resolve_mode(config.mode, short.estimation_length), plan.order, batching,
+                                       mesh, split).lower(*args))
+    lower_s = time.perf_counter() - t0
+    compiled = [lo.compile() for lo in lowered]
+    return _Compiled(compiled[0], schedule, compiled[-1], short_schedule, time.perf_counter() - t0, lower_s)
 
 
 @dataclass
@@ -307,10 +331,12 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     predict = make_predict(config, plan.mode, stacked=True)
 
     emit("on_phase", "compiling", info)
+    cached = _cache_entries()
     first = np.zeros((plan.batch,) if order == "shared" else (k_models, plan.batch), np.int32)   # the starts' shape
     first = place_starts(jnp.asarray(first), plan.mesh, plan.split)
     built = _compile(plan, batching, optimizer, schedule, (params, opt_state, u_all, y_all, first, q, active))
-    info["compile_s"] = built.compile_s
+    info["compile_s"], info["lower_s"] = built.compile_s, built.lower_s
+    info["compile_cache"] = "off" if cached is None else "miss" if _cache_entries() != cached else "hit"
     emit("on_phase", "training", info)
 
     def snapshot(p, step, epoch):
@@ -323,6 +349,8 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
                      failed=[None] * k_models, failed_loss=[math.nan] * k_models, ok=np.ones(k_models, bool),
                      step=0)
     epoch, stopped = 0, False
+    rollback: dict[int, dict] = {}     # model -> its parameters before the step before its non-finite loss
+    previous = None                    # the parameters before the previous step
     bar = tqdm(total=plan.total_steps, disable=not progress, desc=desc, unit="step", dynamic_ncols=True)
     t_train = time.perf_counter()
     try:
@@ -337,12 +365,18 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
                 starts = place_starts(jnp.asarray(epoch_starts[i]), plan.mesh, plan.split)
                 in_short = prog.step < plan.short_steps
                 fn = built.short_fn if in_short else built.step_fn
+                before = _copy(params)               # params is donated to the step
                 params, opt_state, m, ok = fn(params, opt_state, u_all, y_all, starts, q, active)
                 m = {k: np.asarray(v) for k, v in m.items()}
                 with jax.numpy_dtype_promotion("standard"):
                     lr = float(built.short_schedule(prog.step) if in_short
                                else built.schedule(prog.step - plan.short_steps))
+                newly = [k for k in range(k_models) if prog.failed[k] is None]
                 _record_step(prog, m, np.asarray(ok))
+                for k in newly:      # a non-finite loss at step n was computed at the parameters step n-1 made
+                    if prog.failed[k] is not None and not math.isfinite(prog.failed_loss[k]) and previous is not None:
+                        rollback[k] = unstack_tree(previous, k)
+                previous = before
                 active = ok
                 emit("on_step", {"kind": "step", "step": prog.step, "epoch": epoch,
                                  **{k: v.tolist() for k, v in m.items()}, "ok": prog.ok.tolist(), "lr": lr})
@@ -371,6 +405,9 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     finally:
         bar.close()
     last = jax.tree_util.tree_map(np.array, params)
+    for k, good in rollback.items():
+        for leaf, value in zip(jax.tree_util.tree_leaves(last), jax.tree_util.tree_leaves(good)):
+            leaf[k] = value
     if prog.step % config.snapshot_every:
         snapshot(last, prog.step, epoch)
     return _Fitted(**vars(prog), params=last, epoch=epoch, stopped=stopped, info=info, predict=predict,
@@ -540,8 +577,11 @@ def _failure_message(fit: _Fitted, kept: str) -> str:
     loss = fit.failed_loss[0]
     what = ("the loss became NaN" if math.isnan(loss) else "the loss became infinite" if math.isinf(loss)
             else "the gradient or the updated parameters became NaN or infinite")
-    return (f"training stopped because {what} at step {fit.failed[0]} (epoch {fit.epoch}); "
-            f"the last good parameters are kept{kept}")
+    n = fit.failed[0]
+    good = max(n - 2, 0) if not math.isfinite(loss) else n - 1    # see the module docstring
+    which = f"after step {good}" if good else "the initial ones"
+    return (f"training stopped because {what} at step {n} (epoch {fit.epoch}); the last good parameters "
+            f"({which}, the last to give a finite loss) are kept{kept}")
 
 
 def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progress: bool = True,
@@ -582,7 +622,8 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
     test = kelvin_metrics(y_hat[0], y)
     summary = {**test, "n_params": count_params(use), "device": info["device"]["name"],
                "platform": info["device"]["platform"], "mode": info["mode"],
-               "wall_s": time.perf_counter() - t_start, "compile_s": info["compile_s"], "train_s": fit.train_s,
+               "wall_s": time.perf_counter() - t_start, "compile_s": info["compile_s"],
+               "compile_cache": info["compile_cache"], "lower_s": info["lower_s"], "train_s": fit.train_s,
                "steps": fit.step, "epochs_done": len(history), "step_ms": 1000 * fit.train_s / max(fit.step, 1),
                "best_val_rmse_K": float(fit.best_val[0]) if history else None, "stopped": fit.stopped}
     # Baselines on the same test windows (persistence, linear on EWMAs fitted on the training split),

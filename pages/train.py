@@ -9,7 +9,7 @@ st.markdown(
     "the inference loss plus Q times the smoothness term, eigenvalues initialised on the ring of Table IV. "
     "The form starts at the **Learn** preset, the plan of the learn recipe for the bench (enough steps to learn: "
     "batch 16, peak lr 1e-2); **Table IV** is the paper's exact setup, sized for 185 h of data and a GPU, and "
-    "learns next to nothing on the 20 h bench; **Quick** fits a 2-core CPU in about a minute. "
+    "learns next to nothing on the 20 h bench; **Quick** is CPU-sized (3 epochs at L = 64); the expected duration below comes from what this machine measured. "
     "Training runs in the background: this page redraws about once a second, and a reload or another page "
     "finds the run again. **Stop** ends it cleanly and keeps its last checkpoint.")
 
@@ -41,7 +41,9 @@ dev = state.device()
 top[1].markdown(f"Device: **{dev['name']}** ({dev['platform']}, {dev['count']} device(s)); {tf.mode_caption()}.")
 tf.duration_caption(runs_ui.runs_dir())
 source, problem, upload = tf.data_source(disabled=running)
-with st.form("train_form", border=False):
+if running:                             # the (disabled) form shows the config that trains
+    tf.show_config(registry.get(run_dir).config)
+with st.form("train_form", border=False, enter_to_submit=False):    # Enter in a field starts no run
     tf.form_fields(disabled=running)
     st.caption(tf.plan_caption(source, problem) or " ")
     live_rerun = st.toggle("Live in Rerun", key="train_rerun", disabled=running,

@@ -205,6 +205,9 @@ def test_grid_page_trains_both_regimes_then_reopens_and_compares(tmp_path, monke
     eig = _chart(at, "compare_eigs")
     ranges = {tuple(eig["layout"][k]["range"]) for k in eig["layout"] if k.startswith("xaxis")}
     assert len(ranges) == 1                                            # the same axes on every plane
+    titles = [a["text"] for a in eig["layout"]["annotations"]]
+    assert len(titles) == 2 and all(len(t) <= 22 and "/" not in t for t in titles), titles   # not the grid path
+    assert all(p.rsplit("/", 1)[1].startswith(t.rstrip("…")) for t, p in zip(titles, picked)), titles
 
 
 @pytest.fixture(scope="module")
@@ -236,6 +239,12 @@ def test_compare_page_starts_with_the_current_run(two_runs, monkeypatch):
         assert table.loc[name, "skill"] == pytest.approx(summary["skill"])
         assert table.loc[name, "persistence RMSE (K)"] == pytest.approx(
             summary["baselines"]["persistence"]["test_rmse_K"])
+    per = next(d.value for d in at.dataframe if "target" in d.value.columns).set_index(["run", "target"])
+    for name in ("a", "b"):
+        summary = runs.Run(two_runs / name).summary()
+        for t, v in summary["baselines"]["linear"]["per_target"].items():     # the linear model per target too
+            assert per.loc[(name, t), "linear RMSE (K)"] == pytest.approx(v["rmse_K"])
+            assert per.loc[(name, t), "RMSE (K)"] == pytest.approx(summary["per_target"][t]["rmse_K"])
     at.multiselect(key=compare.PICK_KEY).set_value(["a"]).run()
     _healthy(at)
     assert any("at least two" in i.value for i in at.info)
@@ -264,7 +273,7 @@ def test_time_ticks_carry_their_unit():
     assert all(t.endswith(("ms", " s", "min")) for t in fig.layout.yaxis.ticktext)
 
 
-def test_quick_benchmark_results_join_the_picker(tmp_path):
+def test_quick_benchmark_results_go_to_the_runs_folder_and_join_the_picker(tmp_path, monkeypatch):
     from explorer import bench_jobs
 
     out = bench_jobs.quick_folder(tmp_path)
@@ -282,12 +291,12 @@ def test_train_preset_label_follows_the_fields(tmp_path, monkeypatch):
     at = _app("train.py")
     assert at.selectbox(key=tf.PRESET_KEY).value == jobs.DEFAULT_PRESET
     at.selectbox(key=tf.PRESET_KEY).set_value(jobs.QUICK_PRESET).run()
-    assert at.session_state["cfg_epochs"] == jobs.PRESETS[jobs.QUICK_PRESET][0]["epochs"]
+    assert at.session_state["cfg_epochs"] == jobs.PRESETS[jobs.QUICK_PRESET].fields["epochs"]
     at.switch_page("../pages/phase.py").run()                      # leave the page and come back
     at.switch_page("../pages/train.py").run()
     _healthy(at)
     assert at.selectbox(key=tf.PRESET_KEY).value == jobs.QUICK_PRESET
-    assert at.session_state["cfg_epochs"] == jobs.PRESETS[jobs.QUICK_PRESET][0]["epochs"]
+    assert at.session_state["cfg_epochs"] == jobs.PRESETS[jobs.QUICK_PRESET].fields["epochs"]
     at.session_state["cfg_epochs"] = 7                               # a field no preset holds
     at.run()
     assert at.selectbox(key=tf.PRESET_KEY).value == tf.CUSTOM
@@ -295,27 +304,42 @@ def test_train_preset_label_follows_the_fields(tmp_path, monkeypatch):
     assert "Window length L (steps)" in labels and "estimation_length" not in labels
 
 
-def test_train_expected_duration_of_table_iv_from_the_speed_benchmark():
+def test_train_expected_duration_of_table_iv_is_its_plan_times_the_speed_benchmark(tmp_path, monkeypatch):
+    import json
+
+    from complexndm_core.recurrence import resolve_mode
     from explorer import bench_jobs, train_form as tf
 
-    cfg = Config()                                       # Table IV: 300 epochs of 200,000 windows, batch 1024
-    saved = [(p, r) for p, r in bench_jobs.bench_results() if r.get("batch_size") == 1024]
-    if not saved:
-        pytest.skip("no saved batch-1024 benchmark in results/bench")
-    found = tf.measured_step_ms(cfg, ROOT / "no-runs-here", saved)
-    assert found is not None and "speed benchmark" in found[1]
-    steps = 300 * (200_000 // 1024)
-    assert tf.expected_duration(cfg, cfg.num_samples, found[0]) == pytest.approx(steps * found[0] / 1000)
+    monkeypatch.setenv(jobs.RUNS_ENV, str(tmp_path / "runs"))
+    monkeypatch.setenv(bench_jobs.RESULTS_ENV, str(tmp_path / "results"))
+    (tmp_path / "results" / "bench").mkdir(parents=True)
+    result = {"length": 128, "mode": resolve_mode("auto", 128), "step_ms": 91.0, "compile_s": 12.0}
+    (tmp_path / "results" / "bench" / "bench.json").write_text(json.dumps(
+        {"kind": "bench", "batch_size": 1024, "model": {"n_state": Config().n_state}, "results": [result]}))
+    at = _app("train.py")
+    at.selectbox(key=tf.PRESET_KEY).set_value(jobs.TABLE_IV_PRESET).run()
+    _healthy(at)
+    # Table IV on the 20 h bench: 9,626 windows, 9 steps of batch 1024 an epoch, 300 epochs (not 200,000 windows)
+    shown = [c.value for c in at.caption if c.value.startswith("Expected duration")]
+    assert len(shown) == 1 and shown[0].startswith(
+        "Expected duration: about **4 min 18 s**: 2,700 steps × 91.0 ms (the speed benchmark bench.json) = 4 min 06 s"
+        " + compile 12 s (cold; the speed benchmark bench.json)"), shown
 
 
-def test_ring_b_has_its_own_seed_and_table_iv_is_zoomed(tmp_path):
+def test_ring_b_has_its_own_seed_and_two_rings_share_their_axes(tmp_path):
     at = _app("rings.py")
     at.toggle(key="rings_compare").set_value(True).run()
     _healthy(at)
     assert (at.session_state["a_seed"], at.session_state["b_seed"]) == (0, 1)
-    x_range = _chart(at, "rings_plane_b")["layout"]["xaxis"]["range"]     # Table IV: [0.9, 1] x 0.1 pi
+    a, b = (_chart(at, f"rings_plane_{k}")["layout"] for k in "ab")
+    assert a["xaxis"]["range"] == b["xaxis"]["range"] and a["yaxis"]["range"] == b["yaxis"]["range"]
+    x0, x1 = b["xaxis"]["range"]                        # the union of Fig. 3's wedge and Table IV's
+    assert x0 < 0.4 * math.cos(math.pi / 4) and x1 > 1.0 and b["yaxis"]["range"][1] > 0.8 * math.sin(math.pi / 4)
+    at.toggle(key="rings_compare").set_value(False).run()
+    at.selectbox(key="a_preset").set_value(state.TABLE_IV).run()
+    x_range = _chart(at, "rings_plane_a")["layout"]["xaxis"]["range"]     # alone, Table IV's wedge is zoomed
     assert 0.5 < x_range[0] < 0.9 and 1.0 < x_range[1] < 1.4
-    assert _chart(at, "rings_plane_a")["layout"]["xaxis"]["range"][0] < -1.0  # Fig. 3's full plane
+    assert any("p < 0.05 in 1 sample of 20 by chance" in c.value for c in at.caption)
 
 
 def test_mode_contribution_of_a_conjugate_pair(two_runs, monkeypatch):
