@@ -80,8 +80,7 @@ def test_start_a_tiny_grid_see_a_cell_fill_in_and_stop_it_then_both_regimes_side
     wait_text(page, "36 models")                                # 6 cells x 3 seeds x 2 regimes
     choose(page, "Budget", "tiny")
     page.get_by_role("button", name="Start grid").click()
-    wait_chart(page, ".st-key-grid_live")
-    wait_chart(page, ".st-key-grid_heatmap_0_1")            # the prior regime's chunk is in
+    wait_chart(page, ".st-key-grid_live")                  # the first chunk trains: stop it while both remain
     page.locator(".st-key-grid_stop button").click()      # not the header's Stop of a running script
     wait_text(page, "stopped by the user", timeout_ms=120_000)
     wait_idle(page)
