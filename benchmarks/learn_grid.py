@@ -8,6 +8,14 @@ example, an empty spec ``-`` the CLI with no flags).
     PYTHONPATH=. python benchmarks/learn_grid.py --runs epochs=3,batch_size=16,peak_lr=1e-2 \
         epochs=3,batch_size=64,peak_lr=3e-2 [--bench-seed 1 --other-motor]
     PYTHONPATH=. python benchmarks/learn_grid.py --learn --runs - epochs=10 epochs=3,num_samples=20000
+    PYTHONPATH=. python benchmarks/learn_grid.py --learn --runs \
+        epochs=3,num_samples=20000,exact_start=off,loss_weights=equal \
+        epochs=3,num_samples=20000,exact_start=offset,loss_weights=persistence
+
+Each line also has the RMSE per target of the model and both baselines (``per_target``), the RMSE at
+the window's first step (``first_step``, k = 1, from ``summary.json``'s by-step block) and the
+parameter count. A spec that names a field keeps it as given, so ``exact_start=off`` measures the
+learn recipe without the exact start it would choose.
 """
 from __future__ import annotations
 
@@ -53,14 +61,22 @@ def main(argv=None) -> int:
         res = train(cfg, ds, progress=False)
         s = res.summary
         pers = s["baselines"]["persistence"]["test_rmse_K"]
+        per_target = lambda m: {t: round(v["rmse_K"], 3) for t, v in m["per_target"].items()}
+        first = {name: {t: round(v[0], 3) for t, v in by_target.items()}
+                 for name, by_target in s["by_step"]["rmse_K"].items()}        # k = 1
         print(json.dumps({"spec": spec, "bench_seed": a.bench_seed, "other": a.other_motor, "seed": a.seed,
                           "plan": {"epochs": cfg.epochs, "batch": cfg.batch_size, "peak_lr": cfg.peak_lr,
                                    "short_epochs": cfg.short_epochs, "eigen_lr_scale": cfg.eigen_lr_scale,
-                                   "L": cfg.estimation_length},
+                                   "L": cfg.estimation_length, "exact_start": cfg.exact_start,
+                                   "loss_weights": cfg.loss_weights},
+                          "n_params": s["n_params"],
                           "steps": s["steps"], "wall_s": round(time.perf_counter() - t0, 1),
                           "step_ms": round(s["step_ms"], 2), "test": round(s["test_rmse_K"], 3),
                           "pers": round(pers, 3), "ratio": round(s["test_rmse_K"] / pers, 3),
                           "linear": round(s["baselines"]["linear"]["test_rmse_K"], 3),
+                          "per_target": {"model": per_target(s),
+                                         **{b: per_target(m) for b, m in s["baselines"].items()}},
+                          "first_step": first,
                           "val": [round(h["val_rmse_K"], 3) for h in res.history]}), flush=True)
     return 0
 

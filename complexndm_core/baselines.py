@@ -60,6 +60,37 @@ def persistence_metrics(split: Split, prediction_length: int, estimation_length:
     return error_metrics(y_hat * TEMPERATURE_SCALE, y * TEMPERATURE_SCALE, TARGET_COLS)
 
 
+def persistence_mse_by_target(split: Split, prediction_length: int, estimation_length: int,
+                              chunk: int = 4096) -> np.ndarray:
+    """Persistence's mean squared error per target over every step of every window of ``split``:
+    ``(n_targets,)`` float64, normalised units squared (``mean_{window, k} (y_k - y_0)^2``)."""
+    P, L = int(prediction_length), int(estimation_length)
+    y_all = np.asarray(split.y_all, np.float64)
+    total, n = np.zeros(y_all.shape[1]), 0
+    for i in range(0, len(split.starts), chunk):
+        s = np.asarray(split.starts[i:i + chunk], np.int64)
+        err = y_all[s[:, None] + P + np.arange(L)[None, :]] - y_all[s + P - 1][:, None, :]
+        total += np.sum(err ** 2, axis=(0, 1))
+        n += err.shape[0] * L
+    return total / max(n, 1)
+
+
+def loss_weights(split: Split, prediction_length: int, estimation_length: int) -> np.ndarray:
+    """Per-target loss weights of ``Config.loss_weights = "persistence"`` (not in the paper):
+    ``w_j = (1 / m_j) / mean_i (1 / m_i)``, ``m_j`` persistence's MSE of target j on ``split``'s
+    windows (:func:`persistence_mse_by_target`), ``(n_targets,)`` float64 with mean 1.
+
+    In SmoothL1's quadratic range (errors below 100 K) the weighted loss is each target's squared
+    error over persistence's on the same windows, so a slow target that persistence nearly gets
+    counts as much as a fast one; the mean of 1 keeps the loss's scale (and the learning rate's
+    meaning) as with equal weights. A target that persistence gets exactly has ``m_j = 0``: it is
+    floored at the smallest positive float64, and takes nearly all the weight.
+    """
+    inv = 1.0 / np.maximum(persistence_mse_by_target(split, prediction_length, estimation_length),
+                           np.finfo(np.float64).tiny)
+    return inv / np.mean(inv)
+
+
 # --------------------------------------------------------------------------- linear model on EWMAs
 
 def ewma(u: np.ndarray, spans=SPANS) -> np.ndarray:

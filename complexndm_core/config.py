@@ -1,7 +1,8 @@
 """The one typed, validated configuration object of a complexNDM run.
 
 Every default is the paper's (Table IV and section IV-C), so ``Config()`` is the
-paper's model and training setup.
+paper's model and training setup. Fields that are not in the paper (``scale_fu_init``,
+``exact_start``, ``loss_weights``, ``eigen_lr_scale``, the short epochs) are off by default.
 """
 from __future__ import annotations
 
@@ -13,6 +14,8 @@ from complexndm_core.recurrence import MODES
 
 FLOAT32_MAX = 3.4028234663852886e38   # the largest finite float32: parameters and learning rates are float32
 SEED_LIMIT = 2 ** 32                  # seeds are unsigned 32-bit (jax.random.key and NumPy both take them)
+START_MODES = ("off", "project", "offset")    # how the model's estimate starts from y_0 (model.exact_start)
+LOSS_WEIGHTS = ("equal", "persistence")       # how the targets weigh in the loss (baselines.loss_weights)
 
 
 @dataclass(frozen=True)
@@ -30,8 +33,10 @@ class Config:
     r_max: float = 1.0                # outer radius of the initial eigenvalue ring
     max_phase: float = 0.1 * math.pi  # phase upper bound Phi, radians
     scale_fu_init: bool = False       # scale fu's output-layer init by sqrt(1-|lambda|^2) per state (faster start; forward unchanged)
+    exact_start: str = "off"          # start: off (eq. 11) | project (x_0 moved so Re(C x_0) = y_0) | offset (y_t = y_0 + Re(C (x_t - x_0)))
     # --- loss (section III-D) ---
     smooth_q: float = 0.1             # Q, weight of the smoothness term; 0 switches it off
+    loss_weights: str = "equal"       # per-target loss weights: equal (the paper) | persistence (1 / persistence MSE on the training windows)
     # --- optimisation (section IV-C, Table IV) ---
     batch_size: int = 1024            # training windows per step
     epochs: int = 300                 # passes over the training windows
@@ -90,6 +95,10 @@ class Config:
         _check(isinstance(self.seed, int) and not isinstance(self.seed, bool) and 0 <= self.seed < SEED_LIMIT,
                "seed", f"must be an integer in [0, {SEED_LIMIT - 1}]", self.seed)
         _check(self.mode in MODES, "mode", f"must be one of {', '.join(MODES)}", self.mode)
+        _check(self.exact_start in START_MODES, "exact_start", f"must be one of {', '.join(START_MODES)}",
+               self.exact_start)
+        _check(self.loss_weights in LOSS_WEIGHTS, "loss_weights", f"must be one of {', '.join(LOSS_WEIGHTS)}",
+               self.loss_weights)
         overlap = set(self.val_profiles) & set(self.test_profiles)
         _check(not overlap, "val_profiles/test_profiles", "must not share profiles", sorted(overlap))
         object.__setattr__(self, "val_profiles", tuple(int(p) for p in self.val_profiles))

@@ -11,9 +11,14 @@ def smooth_l1(x: jax.Array, beta: float = 1.0) -> jax.Array:
     return jnp.where(ax < beta, 0.5 * x * x / beta, ax - 0.5 * beta)
 
 
-def inference_loss(y_hat: jax.Array, y: jax.Array) -> jax.Array:
-    """SmoothL1 between estimates and truth ``(..., L, T)``, summed over targets, averaged over batch and time."""
-    return jnp.mean(jnp.sum(smooth_l1(y_hat - y), axis=-1))
+def inference_loss(y_hat: jax.Array, y: jax.Array, weights: jax.Array | None = None) -> jax.Array:
+    """SmoothL1 between estimates and truth ``(..., L, T)``, summed over targets (each times its
+    weight, ``weights (T,)``, where given: ``Config.loss_weights``, not in the paper), averaged over
+    batch and time."""
+    err = smooth_l1(y_hat - y)
+    if weights is not None:
+        err = err * weights.reshape((1,) * (err.ndim - 1) + weights.shape)
+    return jnp.mean(jnp.sum(err, axis=-1))
 
 
 def smooth_l1_of_modulus(dr: jax.Array, di: jax.Array) -> jax.Array:

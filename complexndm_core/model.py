@@ -5,6 +5,10 @@ a diagonal complex recurrence and a real read-out.
     x_t = lambda * x_{t-1} + fu(u_t)         complex (..., N), t = 1..L
     y_t = Re(C x_t)                          real    (..., 4)
 
+Not in the paper, off in ``Config()``: an exact start (``Config.exact_start``, :func:`exact_start`),
+which makes the estimate at k = 0 the measured ``y_0``, either by moving ``x_0`` (``project``) or
+by reading out ``y_0 + Re(C (x_t - x_0))`` (``offset``).
+
 Two forms: :func:`literal_forward` is eq. 11 as the paper writes it, in complex arithmetic, one
 function per line of the equation (the readable reference, which the tests compare against);
 :func:`forward_pairs` and :func:`fused_losses` are what training runs, on (re, im) pairs.
@@ -105,10 +109,33 @@ def readout_pairs(params: dict, xr: jax.Array, xi: jax.Array) -> jax.Array:
     return y.reshape(xr.shape[:-1] + y.shape[-1:])
 
 
-def forward_pairs(params: dict, y_past: jax.Array, u: jax.Array, mode: str):
+def exact_start(params: dict, y_past: jax.Array, x0r: jax.Array, x0i: jax.Array, start: str):
+    """The start that keeps ``y_0`` (not in the paper; ``Config.exact_start``): ``(x0r, x0i, offset)``.
+
+    * ``off``: eq. 11, ``x_0 = f0(y_past)`` as it is; ``offset`` is ``None``.
+    * ``project``: ``x_0`` moved by the least change that makes ``Re(C x_0) = y_0``:
+      ``x_0 + s conj(C)^T`` with ``s = (y_0 - Re(C x_0)) G^-1``, ``G = Re(C^H C) = Cr^T Cr + Ci^T Ci``
+      (``(T, T)``, ``T = n_targets``); the start then fades as ``lambda^t`` through the recurrence.
+    * ``offset``: ``x_0`` as it is and ``y_t = y_0 + Re(C (x_t - x_0))``: ``offset = y_0 - Re(C x_0)``
+      ``(..., T)`` is added to every read-out of the window, so the start is held, as persistence holds it.
+
+    Args: ``y_past (..., P*T)`` (``y_0`` is its last ``T`` values), ``x0r``, ``x0i`` ``(..., N)``.
+    """
+    if start == "off":
+        return x0r, x0i, None
+    cr, ci = params["C"]["w_re"], params["C"]["w_im"]
+    residual = y_past[..., -cr.shape[1]:] - readout_pairs(params, x0r, x0i)     # (..., T)
+    if start == "offset":
+        return x0r, x0i, residual
+    s = jnp.linalg.solve(cr.T @ cr + ci.T @ ci, residual.reshape((-1, cr.shape[1])).T).T   # (M, T)
+    shape = x0r.shape
+    return x0r + (s @ cr.T).reshape(shape), x0i - (s @ ci.T).reshape(shape), None
+
+
+def forward_pairs(params: dict, y_past: jax.Array, u: jax.Array, mode: str, start: str = "off"):
     """The model on (re, im) pairs, time-major inside: what training runs.
 
-    Args: ``y_past (..., P*n_targets)``, ``u (..., L, n_inputs)``.
+    Args: ``y_past (..., P*n_targets)``, ``u (..., L, n_inputs)``; ``start`` see :func:`exact_start`.
     Returns ``(y, x0, xs)``: ``y (..., L, n_targets)``, ``x0 = (re, im)`` each ``(..., N)`` and
     ``xs = (re, im)`` each ``(L, ..., N)`` (time-major states ``x_1..x_L``).
     """
@@ -117,12 +144,15 @@ def forward_pairs(params: dict, y_past: jax.Array, u: jax.Array, mode: str):
     x0r, x0i = complex_dense(params["f0"]["out"],
                              mlp_features(params["f0"], y_past.reshape((-1, y_past.shape[-1]))))
     x0r, x0i = x0r.reshape(batch + (n_state,)), x0i.reshape(batch + (n_state,))
+    x0r, x0i, offset = exact_start(params, y_past, x0r, x0i, start)
     ut = jnp.moveaxis(u, -2, 0)                                    # (L, ..., n_inputs): small
     ur, ui = complex_dense(params["fu"]["out"], mlp_features(params["fu"], ut.reshape((-1, ut.shape[-1]))))
     ur, ui = ur.reshape(ut.shape[:-1] + (n_state,)), ui.reshape(ut.shape[:-1] + (n_state,))
     lr, li = lam_pairs(eigenvalues(params["v_log"], params["theta_log"]), len(batch))
     xr, xi = scan_pairs(resolve_mode(mode, ut.shape[0]), lr, li, ur, ui, x0r, x0i)
     y = jnp.moveaxis(readout_pairs(params, xr, xi), 0, -2)
+    if offset is not None:
+        y = y + offset[..., None, :]
     return y, (x0r, x0i), (xr, xi)
 
 
@@ -131,9 +161,11 @@ def _block(length: int) -> int:
     return next(t for t in (4, 2, 1) if length % t == 0)
 
 
-def fused_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``(l_inf, l_smth)`` of :func:`losses.inference_loss` and :func:`losses.smoothness_loss` in one
-    serial scan that also runs ``fu``, the read-out and both losses inside each block of steps.
+def fused_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array, start: str = "off",
+                 weights: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+    """``(l_inf, l_smth)`` of :func:`losses.inference_loss` (with per-target ``weights (T,)`` when
+    given) and :func:`losses.smoothness_loss` in one serial scan that also runs ``fu``, the read-out
+    (with :func:`exact_start`'s ``start``) and both losses inside each block of steps.
 
     Nothing of size ``(B, L, ...)`` is ever stored: the scan body is rematerialised
     (``jax.checkpoint``) in the backward pass, so each block's work stays in cache. It is the
@@ -145,6 +177,9 @@ def fused_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array) ->
     n = params["C"]["w_re"].shape[0]
     T = _block(L)
     x0r, x0i = complex_dense(params["f0"]["out"], mlp_features(params["f0"], y_past))
+    x0r, x0i, offset = exact_start(params, y_past, x0r, x0i, start)
+    if offset is not None:                       # y_hat + offset - y = y_hat - (y - offset): shift the truth
+        y = y - offset[:, None, :]
     lr, li = lam_pairs(eigenvalues(params["v_log"], params["theta_log"]), 1)
     ub = jnp.moveaxis(u, 1, 0).reshape((L // T, T * B, u.shape[-1]))
     yb = jnp.moveaxis(y, 1, 0).reshape((L // T, T * B, y.shape[-1]))
@@ -164,7 +199,8 @@ def fused_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array) ->
             outs_r.append(xr)
             outs_i.append(xi)
         y_hat = readout_pairs(params, jnp.concatenate(outs_r), jnp.concatenate(outs_i))
-        s_inf = s_inf + jnp.sum(smooth_l1(y_hat - y_b))
+        err = smooth_l1(y_hat - y_b)
+        s_inf = s_inf + jnp.sum(err if weights is None else err * weights[None, :])
         return (xr, xi, s_inf, s_smth), None
 
     zero = jnp.zeros((), x0r.dtype)
@@ -182,7 +218,7 @@ def apply_model(params: dict, y_past: jax.Array, u: jax.Array, config: Config, m
     Returns:
       ``(y, states)``: ``y (..., L, n_targets)`` and all hidden states ``(..., L+1, n_state)``, complex.
     """
-    y, (x0r, x0i), (xr, xi) = forward_pairs(params, y_past, u, mode or config.mode)
+    y, (x0r, x0i), (xr, xi) = forward_pairs(params, y_past, u, mode or config.mode, config.exact_start)
     x0 = jax.lax.complex(x0r, x0i)[..., None, :]
     xs = jnp.moveaxis(jax.lax.complex(xr, xi), 0, -2)
     return y, jnp.concatenate([x0, xs], axis=-2)
@@ -212,13 +248,25 @@ def readout(params: dict, x: jax.Array) -> jax.Array:
     return jnp.real(x @ jax.lax.complex(params["C"]["w_re"], params["C"]["w_im"]))
 
 
+# x_0 + (y_0 - Re(C x_0)) Re(C^H C)^-1 conj(C)^T: the least change of x_0 with Re(C x_0) = y_0
+def projected_start(params: dict, y_past: jax.Array, x0: jax.Array) -> jax.Array:
+    """``exact_start="project"`` in complex arithmetic: complex ``(..., N)`` -> ``(..., N)``."""
+    c = jax.lax.complex(params["C"]["w_re"], params["C"]["w_im"])     # (N, T)
+    residual = y_past[..., -c.shape[1]:] - readout(params, x0)         # (..., T)
+    s = jnp.linalg.solve(jnp.real(jnp.conj(c).T @ c), residual.reshape((-1, c.shape[1])).T).T
+    return x0 + (s.astype(c.dtype) @ jnp.conj(c).T).reshape(x0.shape)
+
+
 # x_0 = f0(y_{1-P}, ..., y_0);  x_t = lambda x_{t-1} + fu(u_t), t = 1..L
-def literal_states(params: dict, y_past: jax.Array, u: jax.Array) -> jax.Array:
+def literal_states(params: dict, y_past: jax.Array, u: jax.Array, start: str = "off") -> jax.Array:
     """Every hidden state ``x_0..x_L``, complex ``(..., L+1, N)``, by a loop over time.
 
-    Args: ``y_past (..., P*n_targets)``, ``u (..., L, n_inputs)``."""
+    Args: ``y_past (..., P*n_targets)``, ``u (..., L, n_inputs)``; ``start="project"`` moves ``x_0``
+    (:func:`projected_start`); the other starts keep it."""
     lam = eigenvalues(params["v_log"], params["theta_log"])           # (N,) complex
     x0 = complex_mlp(params["f0"], y_past)                             # (..., N)
+    if start == "project":
+        x0 = projected_start(params, y_past, x0)
     fu = jnp.moveaxis(complex_mlp(params["fu"], u), -2, 0)             # (L, ..., N)
 
     lam = _row(lam, x0.ndim)
@@ -231,8 +279,13 @@ def literal_states(params: dict, y_past: jax.Array, u: jax.Array) -> jax.Array:
     return jnp.concatenate([x0[..., None, :], jnp.moveaxis(xs, 0, -2)], axis=-2)
 
 
-def literal_forward(params: dict, y_past: jax.Array, u: jax.Array) -> tuple[jax.Array, jax.Array]:
+# y_t = Re(C x_t), or with start="offset" y_t = y_0 + Re(C (x_t - x_0))
+def literal_forward(params: dict, y_past: jax.Array, u: jax.Array, start: str = "off") -> tuple[jax.Array, jax.Array]:
     """Eq. 11 as written: ``(y (..., L, n_targets), states (..., L+1, N))``, what :func:`apply_model`
-    returns in every mode, to float rounding."""
-    states = literal_states(params, y_past, u)
-    return readout(params, states[..., 1:, :]), states
+    returns in every mode, to float rounding (``start``: see :func:`exact_start`)."""
+    states = literal_states(params, y_past, u, start)
+    y = readout(params, states[..., 1:, :])
+    if start == "offset":
+        y0 = y_past[..., -y.shape[-1]:]
+        y = y0[..., None, :] + y - readout(params, states[..., :1, :])
+    return y, states

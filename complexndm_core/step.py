@@ -44,36 +44,37 @@ MAP_MIN_BATCH = 256   # windows per model from which models run one after anothe
 
 # --------------------------------------------------------------------------- the objective
 
-def loss_parts(params, y_past, u, y, mode: str) -> tuple[jax.Array, jax.Array]:
+def loss_parts(params, y_past, u, y, mode: str, start: str = "off", weights=None) -> tuple[jax.Array, jax.Array]:
     """``(l_inf, l_smth)`` of one batch: the fused scan (``model.fused_losses``) in mode ``fused``,
-    else ``forward_pairs`` in ``mode`` and the two losses. ``mode`` is concrete (not ``auto``)."""
+    else ``forward_pairs`` in ``mode`` and the two losses. ``mode`` is concrete (not ``auto``);
+    ``start``: ``Config.exact_start``; ``weights``: per-target loss weights ``(T,)`` or ``None``."""
     if mode == "fused":
-        return fused_losses(params, y_past, u, y)
-    y_hat, x0, xs = forward_pairs(params, y_past, u, mode)
-    return inference_loss(y_hat, y), smoothness_loss_pairs(x0, xs)
+        return fused_losses(params, y_past, u, y, start, weights)
+    y_hat, x0, xs = forward_pairs(params, y_past, u, mode, start)
+    return inference_loss(y_hat, y, weights), smoothness_loss_pairs(x0, xs)
 
 
-def objective(params, y_past, u, y, q, mode: str):
+def objective(params, y_past, u, y, q, mode: str, start: str = "off", weights=None):
     """The training loss of one batch, ``l_inf + Q stopgrad(l_inf / l_smth) l_smth`` (paper eq. 12),
     and its parts ``{"l_inf", "l_smth"}``; ``q`` is a Python float or a traced scalar."""
-    l_inf, l_smth = loss_parts(params, y_past, u, y, mode)
+    l_inf, l_smth = loss_parts(params, y_past, u, y, mode, start, weights)
     return total_loss(l_inf, l_smth, q), {"l_inf": l_inf, "l_smth": l_smth}
 
 
-def _split_value_and_grad(params, y_past, u, y, q, mode: str):
+def _split_value_and_grad(params, y_past, u, y, q, mode: str, start: str, weights):
     """:func:`objective` and its gradient for one model whose batch is split over the mesh axis
     ``"data"`` (inside ``shard_map``): the loss parts are averaged over the devices before eq. 12
     combines them, the gradient after, so the result is the whole batch's."""
-    (li, ls), vjp = jax.vjp(lambda p: loss_parts(p, y_past, u, y, mode), params)
+    (li, ls), vjp = jax.vjp(lambda p: loss_parts(p, y_past, u, y, mode, start, weights), params)
     l_inf, l_smth = jax.lax.pmean((li, ls), AXIS)
     (grads,) = vjp((jnp.ones_like(li), smoothness_weight(l_inf, l_smth, q)))
     return (total_loss(l_inf, l_smth, q), {"l_inf": l_inf, "l_smth": l_smth}), jax.lax.pmean(grads, AXIS)
 
 
-def _value_and_grad(params, y_past, u, y, q, mode: str, split: bool):
+def _value_and_grad(params, y_past, u, y, q, mode: str, split: bool, start: str, weights):
     if split:
-        return _split_value_and_grad(params, y_past, u, y, q, mode)
-    return jax.value_and_grad(objective, has_aux=True)(params, y_past, u, y, q, mode)
+        return _split_value_and_grad(params, y_past, u, y, q, mode, start, weights)
+    return jax.value_and_grad(objective, has_aux=True)(params, y_past, u, y, q, mode, start, weights)
 
 
 # --------------------------------------------------------------------------- optimizer
@@ -130,12 +131,15 @@ def guarded_update(optimizer: optax.GradientTransformation, params, opt_state, g
             grad_norm, finite, ok)
 
 
-def _model_step(optimizer, mode: str, split: bool):
+def _model_step(optimizer, mode: str, split: bool, start: str = "off", weights=None):
     """``one(params, opt_state, y_past, u, y, q, active) -> (params, opt_state, metrics, ok)`` of one
     model on gathered windows: eq. 12's value and gradient, then :func:`guarded_update`. ``metrics``:
-    ``loss, l_inf, l_smth, grad_norm, finite``. ``split``: the batch is split over ``"data"``."""
+    ``loss, l_inf, l_smth, grad_norm, finite``. ``split``: the batch is split over ``"data"``;
+    ``start``: ``Config.exact_start``; ``weights``: per-target loss weights ``(T,)`` or ``None``."""
+    weights = None if weights is None else jnp.asarray(weights, jnp.float32)
+
     def one(params, opt_state, y_past, u, y, q, active):
-        (loss, aux), grads = _value_and_grad(params, y_past, u, y, q, mode, split)
+        (loss, aux), grads = _value_and_grad(params, y_past, u, y, q, mode, split, start, weights)
         params, opt_state, grad_norm, finite, ok = guarded_update(optimizer, params, opt_state, grads, loss, active)
         return params, opt_state, {"loss": loss, **aux, "grad_norm": grad_norm, "finite": finite}, ok
 
@@ -149,9 +153,9 @@ def _concrete(config: Config, mode: str | None) -> str:
     return resolve_mode(mode or config.mode, config.estimation_length)
 
 
-def _single_step(config: Config, optimizer, mode: str | None, split: bool):
+def _single_step(config: Config, optimizer, mode: str | None, split: bool, weights=None):
     P, L, q = config.prediction_length, config.estimation_length, config.smooth_q
-    one = _model_step(optimizer, _concrete(config, mode), split)
+    one = _model_step(optimizer, _concrete(config, mode), split, config.exact_start, weights)
 
     def step(params, opt_state, u_all, y_all, starts):
         y_past, u, y = gather_windows(u_all, y_all, starts, P, L)
@@ -161,15 +165,18 @@ def _single_step(config: Config, optimizer, mode: str | None, split: bool):
     return step
 
 
-def make_train_step(config: Config, optimizer: optax.GradientTransformation, mode: str | None = None):
+def make_train_step(config: Config, optimizer: optax.GradientTransformation, mode: str | None = None,
+                    weights=None):
     """Jitted ``step(params, opt_state, u_all, y_all, starts) -> (params, opt_state, metrics)`` of one
     model on one device: ``u_all (T, n_inputs)``, ``y_all (T, n_targets)``, ``starts (B,)`` int32;
     ``metrics``: ``loss, l_inf, l_smth, grad_norm, finite`` (a step that is not finite changes nothing).
-    ``mode`` defaults to ``config.mode``; ``auto`` is resolved here. params and opt_state are donated."""
-    return jax.jit(_single_step(config, optimizer, mode, split=False), donate_argnums=(0, 1))
+    ``mode`` defaults to ``config.mode``; ``auto`` is resolved here. ``weights``: per-target loss
+    weights ``(T,)`` (``Config.loss_weights``) or ``None`` (equal). params and opt_state are donated."""
+    return jax.jit(_single_step(config, optimizer, mode, False, weights), donate_argnums=(0, 1))
 
 
-def make_sharded_train_step(config: Config, optimizer: optax.GradientTransformation, mode: str | None, mesh):
+def make_sharded_train_step(config: Config, optimizer: optax.GradientTransformation, mode: str | None, mesh,
+                            weights=None):
     """:func:`make_train_step`'s step, data-parallel over ``mesh`` (``jax.shard_map``): ``starts (B,)``
     is split over ``"data"`` (``B`` a multiple of the device count), everything else and every output
     is replicated (``sharding.replicate``, ``sharding.shard_batch`` put them).
@@ -180,20 +187,21 @@ def make_sharded_train_step(config: Config, optimizer: optax.GradientTransformat
     device (correct, but no faster). Inside ``shard_map`` each device flattens its own ``(L, B / n)``.
     """
     rep, data = PartitionSpec(), PartitionSpec(AXIS)
-    sharded = jax.shard_map(_single_step(config, optimizer, mode, split=True), mesh=mesh,
+    sharded = jax.shard_map(_single_step(config, optimizer, mode, True, weights), mesh=mesh,
                             in_specs=(rep, rep, rep, rep, data), out_specs=(rep, rep, rep), check_vma=False)
     return jax.jit(sharded, donate_argnums=(0, 1))
 
 
-def auto_train_step(config: Config, optimizer, mode: str | None = None, batch_size: int | None = None):
+def auto_train_step(config: Config, optimizer, mode: str | None = None, batch_size: int | None = None,
+                    weights=None):
     """The fastest one-model step here: split over every local device where
     ``sharding.split_batch`` says so, else on one device; ``auto`` modes resolved.
     Returns ``(step, mesh or None)``."""
     batch = config.batch_size if batch_size is None else batch_size
     if split_batch(batch):
         mesh = data_mesh(jax.local_devices())
-        return make_sharded_train_step(config, optimizer, mode, mesh), mesh
-    return make_train_step(config, optimizer, mode), None
+        return make_sharded_train_step(config, optimizer, mode, mesh, weights), mesh
+    return make_train_step(config, optimizer, mode, weights), None
 
 
 # --------------------------------------------------------------------------- K models
@@ -222,7 +230,8 @@ def step_batching(batching: str, batch: int, mesh, split: str | None) -> str:
 
 
 def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mode: str | None = None,
-                    order: str = "per_model", batching: str = "auto", mesh=None, split: str | None = "models"):
+                    order: str = "per_model", batching: str = "auto", mesh=None, split: str | None = "models",
+                    weights=None):
     """Jitted ``step(params, opt_state, u_all, y_all, starts, q, active) -> (params, opt_state, metrics, ok)``.
 
     ``params``, ``opt_state``: stacked ``(K, ...)``; ``u_all (T, n_in)``, ``y_all (T, n_out)``
@@ -238,7 +247,8 @@ def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mod
     (``jax.shard_map`` over the leading axis, ``K`` a multiple of the device count); with
     ``split="batch"``: everything but the starts is replicated, the starts' batch axis is split, and
     each device runs every model on its share of the windows. ``sharding.place`` and
-    ``sharding.place_starts`` put the arguments.
+    ``sharding.place_starts`` put the arguments. ``weights``: per-target loss weights ``(T,)``
+    shared by every model (``Config.loss_weights``), or ``None`` (equal).
     """
     if order not in ORDERS:
         raise ValueError(f"order must be one of {', '.join(ORDERS)} (got {order!r})")
@@ -246,7 +256,7 @@ def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mod
         raise ValueError(f"split must be one of {', '.join(SPLITS)} (got {split!r})")
     P, L = config.prediction_length, config.estimation_length
     by_batch = mesh is not None and split == "batch"
-    one = _model_step(optimizer, _concrete(config, mode), by_batch)
+    one = _model_step(optimizer, _concrete(config, mode), by_batch, config.exact_start, weights)
     shared = order == "shared"
 
     def models(params, opt_state, y_past, u, y, q, active):

@@ -26,6 +26,10 @@ Batch order (``order``):
 * ``"shared"``: every model sees the batches of ``configs[0].seed``; the window gather and the first
   layer of each MLP are then shared, which is a little cheaper; seeds differ in initialisation only.
 
+Per-target loss weights (``loss_weights = "persistence"``, not in the paper): each target's loss
+is weighed by ``baselines.loss_weights`` of the training windows (1 / persistence's MSE, mean 1),
+computed once and shared by every model and by the short epochs.
+
 The data set is shared, so a ``num_samples`` subset of the training windows is the one the caller
 built (``experiment.prepare_data`` draws it from one config's seed).
 
@@ -195,6 +199,8 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     mesh, split = multi_mesh(k_models, batch)
     put = lambda tree: place(tree, mesh, split)
     params = init_many(keys, configs)
+    weights = (baselines.loss_weights(train_split, config.prediction_length, config.estimation_length)
+               if config.loss_weights == "persistence" else None)
     short_steps = config.short_epochs * steps_per_epoch
     schedule = make_schedule(config, total_steps - short_steps)
     optimizer = make_optimizer(config, total_steps - short_steps)
@@ -202,7 +208,8 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     info = {"models": k_models, "total_steps": total_steps, "steps_per_epoch": steps_per_epoch,
             "batch_size": batch, "mode": mode, "order": order, "batching": step_batching(batching, batch, mesh, split),
             "devices": mesh_devices(mesh), "split": split, "device": device_info(),
-            "n_params": count_params(params) // k_models}
+            "n_params": count_params(params) // k_models,
+            "loss_weights": None if weights is None else weights.tolist()}
     if on_init is not None:
         on_init(params, info)
     params, opt_state = put(params), put(opt_state)
@@ -215,7 +222,7 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     t0 = time.perf_counter()
     first = np.zeros((batch,) if order == "shared" else (k_models, batch), np.int32)   # the starts' shape
     first = place_starts(jnp.asarray(first), mesh, split)
-    step_fn = make_multi_step(config, optimizer, mode, order, batching, mesh, split).lower(
+    step_fn = make_multi_step(config, optimizer, mode, order, batching, mesh, split, weights).lower(
         params, opt_state, u_all, y_all, first, q, active).compile()
     short_fn, short_schedule = step_fn, schedule
     if short_steps:                     # the same windows' first short_length steps, with their own schedule
@@ -223,7 +230,7 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
         short_schedule = make_schedule(config, short_steps)
         short_fn = make_multi_step(short, make_optimizer(config, short_steps),
                                    resolve_mode(config.mode, short.estimation_length), order, batching, mesh,
-                                   split).lower(params, opt_state, u_all, y_all, first, q, active).compile()
+                                   split, weights).lower(params, opt_state, u_all, y_all, first, q, active).compile()
     info["compile_s"] = time.perf_counter() - t0
     emit("on_phase", "training", info)
 
@@ -509,7 +516,8 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
                "platform": info["device"]["platform"], "mode": info["mode"],
                "wall_s": time.perf_counter() - t_start, "compile_s": info["compile_s"], "train_s": fit.train_s,
                "steps": fit.step, "epochs_done": len(history), "step_ms": 1000 * fit.train_s / max(fit.step, 1),
-               "best_val_rmse_K": float(fit.best_val[0]) if history else None, "stopped": fit.stopped}
+               "best_val_rmse_K": float(fit.best_val[0]) if history else None, "stopped": fit.stopped,
+               "loss_weights": info["loss_weights"]}
     # Baselines on the same test windows (persistence, linear on EWMAs fitted on the training split),
     # and the error of all three by step k inside the window.
     linear = baselines.fit_linear(dataset.train, config.prediction_length, config.estimation_length)

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from complexndm_core.baselines import persistence, persistence_metrics
 from complexndm_core.data import Split
@@ -89,3 +90,18 @@ def test_linear_features_at_a_window_step_by_hand():
     # window starting at row 1, P = 2: y_0 is row 2, steps k = 1..3 are rows 3..5
     k = 2
     np.testing.assert_allclose(x[0, k - 1], [*e_all[4], *e_all[2], 20.0, 20.0 * np.exp(-k / 2.0), 1.0])
+
+
+def test_loss_weights_are_one_over_persistence_mse_by_hand():
+    # target j rises by a_j a row, so persistence misses by a_j * k at step k of every window:
+    # MSE_j = a_j^2 * (1 + 4 + 9) / 3 (L = 3), and w_j = (1 / MSE_j) / mean_i (1 / MSE_i).
+    a = np.array([0.01, 0.02, 0.05, 0.1])
+    y_all = np.arange(8, dtype=np.float64)[:, None] * a[None, :]
+    split = _split(y_all)                                        # windows at rows 0 and 3, P = 2
+    np.testing.assert_allclose(bl.persistence_mse_by_target(split, 2, 3), a ** 2 * 14 / 3, rtol=1e-6)
+    inv = 1.0 / (a ** 2 * 14 / 3)
+    w = bl.loss_weights(split, 2, 3)
+    np.testing.assert_allclose(w, inv / inv.mean(), rtol=1e-6)
+    assert w.mean() == pytest.approx(1.0)
+    # chunking does not change them
+    np.testing.assert_allclose(bl.persistence_mse_by_target(split, 2, 3, chunk=1), a ** 2 * 14 / 3, rtol=1e-6)

@@ -123,6 +123,10 @@ def test_config_defaults_are_table_iv():
 def test_config_round_trips_through_json():
     c = Config(r_min=0.5, max_phase=1.0, test_profiles=(65,))
     assert Config.from_dict(json.loads(json.dumps(c.to_dict()))) == c
+    for start in ("project", "offset"):
+        c = Config(exact_start=start, loss_weights="persistence")
+        assert Config.from_dict(json.loads(json.dumps(c.to_dict()))) == c
+    assert (Config().exact_start, Config().loss_weights) == ("off", "equal")     # the paper's model and loss
 
 
 @pytest.mark.parametrize("kw,name", [
@@ -131,7 +135,9 @@ def test_config_round_trips_through_json():
     (dict(batch_size=0), "batch_size"), (dict(mode="fast"), "mode"), (dict(peak_lr=0.0), "peak_lr"),
     (dict(warmup_frac=1.0), "warmup_frac"), (dict(val_profiles=(65,)), "val_profiles"),
     (dict(epochs=2, short_epochs=2), "short_epochs"), (dict(short_epochs=-1), "short_epochs"),
-    (dict(short_epochs=1, short_length=129), "short_length"), (dict(short_length=0), "short_length")])
+    (dict(short_epochs=1, short_length=129), "short_length"), (dict(short_length=0), "short_length"),
+    (dict(exact_start="on"), "exact_start"), (dict(exact_start=True), "exact_start"),
+    (dict(loss_weights="kelvin"), "loss_weights"), (dict(loss_weights=None), "loss_weights")])
 def test_config_rejects_bad_values_naming_the_field(kw, name):
     with pytest.raises(ValueError, match=name):
         Config(**kw)
@@ -221,3 +227,117 @@ def test_scaled_fu_init_divides_each_state_by_its_ring_factor():
                                rtol=2e-4, atol=1e-7)
     np.testing.assert_array_equal(np.asarray(b["f0"]["out"]["w_re"]), np.asarray(a["f0"]["out"]["w_re"]))
     assert count_params(b) == 8032
+
+
+# --------------------------------------------------------------------------- the exact start (not in the paper)
+
+def numpy_start_model(p, y_past, u, start):
+    """float64 NumPy forward pass with ``exact_start``, from its definition: ``project`` moves
+    ``x_0`` by ``(y_0 - Re(C x_0)) G^-1 conj(C)^T``, ``G = Re(C^H C)``; ``offset`` reads out
+    ``y_0 + Re(C (x_t - x_0))``."""
+    q = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), p)
+    c = q["C"]["w_re"] + 1j * q["C"]["w_im"]
+    y0 = y_past[..., -c.shape[1]:]
+    if start == "project":
+        _, states = numpy_model(p, y_past, u[..., :0, :])
+        x0 = states[..., 0, :]
+        r = y0 - np.real(x0 @ c)
+        x0 = x0 + (r @ np.linalg.inv(np.real(np.conj(c).T @ c))) @ np.conj(c).T
+        lam = np.exp(-np.exp(q["v_log"]) + 1j * np.exp(q["theta_log"]))
+        lam = np.concatenate([lam, np.conj(lam)])
+        _, free = numpy_model({**p, "f0": jax.tree_util.tree_map(np.zeros_like, p["f0"])}, y_past, u)
+        states = free + (lam[None, None, :] ** np.arange(u.shape[-2] + 1)[None, :, None]) * x0[:, None, :]
+        return np.real(states[..., 1:, :] @ c), states
+    y, states = numpy_model(p, y_past, u)
+    if start == "offset":
+        y = y0[:, None, :] + np.real((states[..., 1:, :] - states[..., :1, :]) @ c)
+    return y, states
+
+
+@pytest.mark.parametrize("start", ["project", "offset"])
+def test_exact_starts_match_numpy_in_every_form_and_mode(x64, start):
+    from complexndm_core.model import literal_forward
+
+    rng = np.random.default_rng(11)
+    cfg = TINY.replace(exact_start=start)
+    p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init_params(jax.random.key(6), cfg))
+    y_past, u = rng.normal(size=(4, 12)), rng.normal(size=(4, 11, 10))
+    y_ref, s_ref = numpy_start_model(p, y_past, u, start)
+    y_lit, s_lit = jax.jit(lambda *a: literal_forward(*a, start))(p, jnp.asarray(y_past), jnp.asarray(u))
+    np.testing.assert_allclose(np.asarray(y_lit), y_ref, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(np.asarray(s_lit), s_ref, rtol=1e-9, atol=1e-11)
+    for mode in ("serial", "parallel", "fused"):
+        y, states = jax.jit(lambda *a: apply_model(*a, cfg, mode=mode))(p, jnp.asarray(y_past), jnp.asarray(u))
+        np.testing.assert_allclose(np.asarray(y), y_ref, rtol=1e-9, atol=1e-11)
+        np.testing.assert_allclose(np.asarray(states), s_ref, rtol=1e-9, atol=1e-11)
+
+
+def test_the_projected_start_reproduces_y0_through_C_to_float32_precision():
+    from complexndm_core.model import readout
+
+    rng = np.random.default_rng(12)
+    cfg = Config(exact_start="project")                             # the paper's shape, float32
+    p = init_params(jax.random.key(7), cfg)
+    y_past = jnp.asarray(rng.uniform(0.2, 1.2, size=(64, 32)), jnp.float32)
+    u = jnp.asarray(rng.normal(size=(64, 3, 10)), jnp.float32)
+    _, states = jax.jit(lambda *a: apply_model(*a, cfg))(p, y_past, u)
+    y_at_0 = np.asarray(readout(p, states[:, 0, :]))
+    np.testing.assert_allclose(y_at_0, np.asarray(y_past[:, -4:]), rtol=0, atol=2e-6)   # |y_0| <= 1.2
+    _, free = jax.jit(lambda *a: apply_model(*a, Config()))(p, y_past, u)
+    assert float(jnp.max(jnp.abs(readout(p, free[:, 0, :]) - y_past[:, -4:]))) > 0.1   # eq. 11's is not
+
+
+@pytest.mark.parametrize("start", ["project", "offset"])
+def test_an_exact_start_with_no_input_and_real_lambda_decays_from_y0(x64, start):
+    # fu = 0 and every lambda = r real (the phase exp(-60) rad is 0 to float64; r is the magnitude
+    # guard's largest, just below 1): x_t = r^t x_0, so y_t = Re(C x_t) = r^t y_0 when the start is
+    # projected, and y_t = y_0 + (r^t - 1) Re(C f0(y_past)) with the offset: an analytic answer.
+    from complexndm_core.eigen import eigenvalues
+    from complexndm_core.model import complex_mlp, readout
+
+    cfg = TINY.replace(exact_start=start)
+    p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init_params(jax.random.key(9), cfg))
+    p["fu"]["out"] = jax.tree_util.tree_map(jnp.zeros_like, p["fu"]["out"])
+    p["v_log"], p["theta_log"] = jnp.full_like(p["v_log"], -60.0), jnp.full_like(p["theta_log"], -60.0)
+    r = float(jnp.real(eigenvalues(p["v_log"], p["theta_log"])[0]))
+    assert 0.999 < r < 1.0
+    rng = np.random.default_rng(13)
+    y_past, u = jnp.asarray(rng.normal(size=(3, 12))), jnp.asarray(rng.normal(size=(3, 11, 10)))
+    y0, decay = np.asarray(y_past[:, None, -4:]), r ** np.arange(1, 12)[None, :, None]
+    want = decay * y0 if start == "project" else \
+        y0 + (decay - 1.0) * np.asarray(readout(p, complex_mlp(p["f0"], y_past)))[:, None, :]
+    for mode in ("serial", "parallel", "fused"):
+        y, _ = apply_model(p, y_past, u, cfg, mode=mode)
+        np.testing.assert_allclose(np.asarray(y), want, rtol=1e-10, atol=1e-12)
+
+
+def test_weighted_inference_loss_is_its_definition(x64):
+    rng = np.random.default_rng(14)
+    y_hat, y = rng.normal(size=(3, 5, 4)) * 2, rng.normal(size=(3, 5, 4))
+    w = np.array([0.5, 2.0, 1.0, 0.5])
+    e = y_hat - y
+    huber = np.where(np.abs(e) < 1, 0.5 * e ** 2, np.abs(e) - 0.5)
+    want = np.mean(np.sum(huber * w, axis=-1))
+    assert float(inference_loss(jnp.asarray(y_hat), jnp.asarray(y), jnp.asarray(w))) == pytest.approx(want, rel=1e-12)
+
+
+@pytest.mark.parametrize("start", ["off", "project", "offset"])
+def test_fused_losses_with_a_start_and_weights_equal_the_unfused_path(x64, start):
+    from complexndm_core.losses import smoothness_loss_pairs
+    from complexndm_core.model import forward_pairs, fused_losses
+
+    rng = np.random.default_rng(15)
+    p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init_params(jax.random.key(10), TINY))
+    y_past, u, y = (jnp.asarray(rng.normal(size=s)) for s in [(5, 12), (5, 12, 10), (5, 12, 4)])
+    w = jnp.asarray([0.3, 1.7, 1.2, 0.8])
+
+    def unfused(p):
+        y_hat, x0, xs = forward_pairs(p, y_past, u, "parallel", start)
+        return inference_loss(y_hat, y, w), smoothness_loss_pairs(x0, xs)
+
+    fused = lambda p: fused_losses(p, y_past, u, y, start, w)
+    np.testing.assert_allclose(np.asarray(jax.jit(unfused)(p)), np.asarray(jax.jit(fused)(p)), rtol=1e-12)
+    ga = jax.jit(jax.grad(lambda p: total_loss(*unfused(p), 0.1)))(p)
+    gb = jax.jit(jax.grad(lambda p: total_loss(*fused(p), 0.1)))(p)
+    for x, z in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(z), rtol=1e-9, atol=1e-12)

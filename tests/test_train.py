@@ -150,6 +150,20 @@ def test_the_by_step_block_and_curve_file_are_rmse_by_step_of_the_test_estimates
     np.testing.assert_allclose(again["rmse_K"]["model"]["pm"], block["rmse_K"]["model"]["pm"], rtol=1e-4)
 
 
+def test_a_run_with_an_exact_start_and_persistence_weights_records_and_reloads_them(tmp_path, dataset):
+    from complexndm_core import baselines as bl
+
+    cfg = FAST.replace(epochs=1, exact_start="offset", loss_weights="persistence")
+    result = train(cfg, dataset, run_dir=tmp_path / "run", progress=False, data_info=INFO)
+    want = bl.loss_weights(dataset.train, cfg.prediction_length, cfg.estimation_length)
+    np.testing.assert_allclose(result.summary["loss_weights"], want, rtol=1e-12)
+    assert Run(tmp_path / "run").config() == cfg
+    again = evaluate_run(tmp_path / "run")                    # the saved config's start, read back
+    assert again["test_rmse_K"] == pytest.approx(result.summary["test_rmse_K"], rel=1e-5)
+    assert FAST.loss_weights == "equal" and train(FAST.replace(epochs=1), dataset, progress=False).summary[
+        "loss_weights"] is None
+
+
 def test_short_epochs_train_on_the_windows_first_steps_with_their_own_schedule(dataset):
     from complexndm_core.data import gather_windows
     from complexndm_core.losses import inference_loss
