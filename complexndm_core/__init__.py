@@ -27,11 +27,14 @@ read-outs
     ``diagnostics`` whole-profile estimates, mode contributions, eigenvalue movement
     ``analysis``    eigenvalue statistics of the ring prior
     ``report``      tables and statements of a run
-    ``rerun_stream`` Rerun recordings of a profile or a training run
+    ``rerun_log``   a profile or a training run logged into a Rerun stream; the blueprints
+    ``rerun_content`` what a recording shows, from a run folder or a fresh model
+    ``rerun_serve`` a recording to a file, to bytes, to a viewer, or served on 127.0.0.1
 experiments
     ``sweeps``      the paper's experiments as many models trained together
     ``claims``      the paper's orderings put to scipy.stats tests over seeds
     ``benchmark``   training-step speed (Fig. 10), outside the training path
+    ``bench_figure`` the benchmark's figures (Plotly), which ``complexndm bench`` and the Speed page draw
 entry
     ``cli``         the ``complexndm`` command
 
