@@ -3,6 +3,7 @@ one process, timed alternately (one step of each per round), so a change in the 
 on both.
 
     python benchmarks/bench_step_before_after.py --ref main --length 128 --batch-size 1024 --repeats 15
+    python benchmarks/bench_step_before_after.py --ref main --after-fields exact_start=offset,loss_weights=persistence
 
 The other revision's ``complexndm_core`` is exported with ``git archive`` into a temporary folder and
 imported under another name. Its step: ``sharding.auto_train_step`` where that exists (what its
@@ -78,6 +79,9 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=1024)
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--devices", type=int, default=None, help="CPU devices (default: one per core, as the CLI)")
+    ap.add_argument("--after-fields", default="",
+                    help="Config fields of this revision's steps, e.g. exact_start=offset,loss_weights=persistence "
+                         "(persistence weights are timed with weights of one: the cost does not depend on them)")
     a = ap.parse_args()
     use_cpu_cores(a.devices)
 
@@ -92,14 +96,17 @@ def main() -> None:
     old_model = importlib.import_module(f"{OLD}.model")
     old_auto = getattr(old_sharding, "auto_train_step", None) or importlib.import_module(f"{OLD}.step").auto_train_step
     old_opt = getattr(old_train, "make_optimizer", None) or importlib.import_module(f"{OLD}.step").make_optimizer
-    config = bm.bench_config(a.length, a.batch_size)
+    base = bm.bench_config(a.length, a.batch_size)
+    after = dict(kv.split("=") for kv in a.after_fields.split(",") if kv)
+    config = base.replace(**after)
+    weights = jnp.ones((config.n_targets,), jnp.float32) if config.loss_weights == "persistence" else None
     mode = step.resolve_mode(config.mode, a.length)
     key = jax.random.key(0)
     u_all, y_all, starts = bm.random_series(jax.random.fold_in(key, 1), config, a.batch_size)
 
-    def one_model(auto, opt_fn, init, cfg):
+    def one_model(auto, opt_fn, init, cfg, **kw):
         opt = opt_fn(cfg, 1000)
-        fn, mesh = auto(cfg, opt, mode, a.batch_size)
+        fn, mesh = auto(cfg, opt, mode, a.batch_size, **kw)
         p = init(key, cfg)
         s = opt.init(p)
         args = (u_all, y_all, starts)
@@ -115,19 +122,20 @@ def main() -> None:
         p = put(train.init_many([key], [config]))
         s = put(jax.vmap(opt.init)(train.init_many([key], [config])))
         q, active = put(train.smooth_qs([config])), put(jnp.ones((1,), bool))
-        fn = step.make_multi_step(config, opt, mode, "per_model", "auto", mesh, split)
+        fn = step.make_multi_step(config, opt, mode, "per_model", "auto", mesh, split, weights)
         return _ready(fn, p, s, (u_all, y_all, sharding.place_starts(starts[None], mesh, split), q, active))
 
     built = {}
     for name, make in (("before: train's step", lambda: one_model(old_auto, old_opt, old_model.init_params,
-                                                                        _config_for(old.Config, config))),
+                                                                        _config_for(old.Config, base))),
                        ("after: train's step (K = 1)", as_train_runs),
                        ("after: step.auto_train_step", lambda: one_model(step.auto_train_step, step.make_optimizer,
-                                                                         model.init_params, config))):
+                                                                         model.init_params, config, weights=weights))):
         built[name] = make()
         print(f"{name}: compile {built[name][1]:.1f} s", flush=True)
     ms = bm.time_alternately({n: c for n, (c, _) in built.items()}, a.repeats)
     print(f"L = {a.length}, batch {a.batch_size}, mode {mode}, {jax.local_device_count()} device(s), "
+          f"after: {a.after_fields or 'Config() fields'}, "
           f"{a.repeats} rounds (median ms, min-max):")
     before = ms["before: train's step"]
     for n, v in ms.items():
