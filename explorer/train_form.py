@@ -11,7 +11,7 @@ from typing import Any
 import streamlit as st
 
 from complexndm_core import recipe, runs
-from complexndm_core.config import Config, field_help
+from complexndm_core.config import LOSS_WEIGHTS, START_MODES, Config, field_help
 from complexndm_core.data import DataError, validate_csv_header
 from complexndm_core.experiment import data_info_for
 from complexndm_core.recurrence import MODES, resolve_mode
@@ -29,9 +29,9 @@ UPLOAD_KEY = "train_upload"
 # Sections of the form, in Config's order; a field missing here lands in "Other" (so none is lost).
 GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("Structure (Table IV)", ("n_state", "prediction_length", "estimation_length", "hidden_size", "hidden_layers",
-                              "n_inputs", "n_targets")),
+                              "n_inputs", "n_targets", "exact_start")),
     ("Eigenvalue prior (III-B/C)", ("r_min", "r_max", "max_phase", "scale_fu_init")),
-    ("Loss (III-D)", ("smooth_q",)),
+    ("Loss (III-D)", ("smooth_q", "loss_weights")),
     ("Optimisation (IV-C)", ("batch_size", "epochs", "init_lr", "peak_lr", "end_lr", "warmup_frac", "weight_decay",
                              "eigen_lr_scale", "short_epochs", "short_length")),
     ("Data (IV-B)", ("num_samples", "downsample", "sample_period_s", "val_profiles", "test_profiles")),
@@ -55,7 +55,9 @@ LABELS = {
     "sample_period_s": "Raw sample period (s)", "val_profiles": "Validation profiles (ids)",
     "test_profiles": "Test profiles (ids)", "seed": "Seed", "mode": "Recurrence mode",
     "snapshot_every": "Eigenvalue snapshot every (steps)",
+    "exact_start": "Exact start (not in the paper)", "loss_weights": "Per-target loss weights (not in the paper)",
 }
+CHOICES = {"exact_start": START_MODES, "loss_weights": LOSS_WEIGHTS}   # string fields shown as a choice
 MODE_TEXT = {"auto": "auto (the fastest mode on this device)", "parallel": "parallel (associative scan)",
              "serial": "serial (lax.scan)", "fused": "fused (encoder, scan, read-out and losses in one scan)"}
 
@@ -172,6 +174,8 @@ def field_widget(name: str, default: Any, helps: dict[str, str], disabled: bool)
         common["help"] = f"{help_text} ({FIXED[name]})"
     if name == "mode":
         st.selectbox(label, MODES, format_func=lambda m: MODE_TEXT.get(m, m), **common)
+    elif name in CHOICES:
+        st.selectbox(label, CHOICES[name], **common)
     elif name in PROFILE_FIELDS:
         st.text_input(label, **common)
     elif name == "max_phase":
