@@ -23,6 +23,11 @@ did not set:
   steps, with their own warm-up and cosine decay; the whole-window epochs then start from them with
   a fresh AdamW state and their own warm-up and decay (``train``).
 
+* ``exact_start``: :data:`LEARN_START` (``offset``): the estimate is ``y_0 + Re(C (x_t - x_0))``,
+  so every window starts at its measured temperature (``model.exact_start``);
+* ``loss_weights``: :data:`LEARN_WEIGHTS` (``persistence``): each target's loss over persistence's
+  MSE on the training windows (``baselines.loss_weights``).
+
 Everything the user set is kept as given (a run with both epochs and batch set can still be
 short: :func:`plan` then says so in its ``warning``).
 
@@ -87,6 +92,25 @@ throw the eigenvalues inward (validation 16-38 K after the short epoch); a fresh
 adapt. The eigenvalues then leave their initial ring: in the 22 models of the last two rows and the
 fifth, the largest ``|lambda|`` ended at 0.98-0.99 and the smallest phase at 0.002-0.011 rad,
 whatever the ring (``sweeps`` says what this does to Table II).
+
+**Why the exact start and the persistence weights.** Without them ``Re(C f0(y_past))`` misses the
+measured ``y_0`` by 0.4-0.7 K on every target (``benchmarks/start_error.py``; ``docs/start-error.md``
+has the diagnosis), and the linear baseline beat the model on the other motor's magnet (0.46 K
+against 0.65 K). The README's example (``epochs=3,num_samples=20000``, ``benchmarks/learn_grid.py
+--learn``; RMSE per target pm / yoke / tooth / winding):
+
+=====  ==============  =============  =========================  ==============  =========
+motor  exact_start     loss_weights   model (K)                  model / linear  overall
+=====  ==============  =============  =========================  ==============  =========
+bench  off             equal          0.57 / 0.72 / 0.65 / 1.43  0.94 (yoke)     0.91 K
+bench  offset          persistence    0.26 / 0.54 / 0.57 / 1.30  0.71 (yoke)     0.77 K
+bench  project         persistence    0.57 / 0.72 / 0.77 / 2.00  0.94 (yoke)     1.17 K
+other  off             equal          0.65 / 0.51 / 0.64 / 1.46  1.42 (pm)       0.90 K
+other  offset          persistence    0.34 / 0.33 / 0.42 / 1.24  0.76 (pm)       0.70 K
+=====  ==============  =============  =========================  ==============  =========
+
+The first-step RMSE with ``offset`` and the weights is at most 1.8x persistence's on the bench and
+1.2x on the other motor (9.8x and 3.9x before).
 """
 from __future__ import annotations
 
@@ -106,8 +130,11 @@ MAX_LR = 3e-2             # above it the loss jumps (1e-1 at batch 64: 1.33x per
 EIGEN_LR_SCALE = 10.0     # the eigenvalues' learning-rate factor (see the module docstring)
 SHORT_LENGTH = 8          # estimation length of the short epochs' windows
 MAX_SHORT_EPOCHS = 2      # short epochs of a long run (at most half of its epochs)
+LEARN_START = "offset"    # the learn recipe's exact start (see the module docstring)
+LEARN_WEIGHTS = "persistence"   # the learn recipe's per-target loss weights
 RECIPE_FIELDS = ("epochs", "batch_size", "peak_lr", "scale_fu_init", "eigen_lr_scale", "short_epochs")
-# what the learn recipe may choose
+# what the learn recipe may choose of the optimisation
+START_FIELDS = ("exact_start", "loss_weights")   # and of the start and the loss (not in the paper either)
 
 
 def learn_batch(n_windows: int, epochs: int) -> int:
@@ -155,6 +182,10 @@ class Plan:
             text += f" (the first {c.short_epochs} epoch(s) on each window's first {c.short_length} steps)"
         if c.eigen_lr_scale != 1.0:
             text += f", eigenvalues at {c.eigen_lr_scale:g}x"
+        if c.exact_start != "off":
+            text += f", exact start {c.exact_start}"
+        if c.loss_weights != "equal":
+            text += f", {c.loss_weights} loss weights"
         if rule is None and self.recipe == "learn":
             rule = "the learn recipe chose " + ("; ".join(f"{k} {v}" for k, v in self.chosen.items())
                                                 if self.chosen else "nothing: every value as given")
@@ -205,6 +236,12 @@ def plan(config: Config, n_windows: int, recipe: str = "learn", user_set=()) -> 
             changes["short_epochs"], changes["short_length"] = short, short_length
             chosen["short_epochs"] = (f"{short} (min({MAX_SHORT_EPOCHS}, epochs // 2) epochs first on each "
                                       f"window's first {short_length} steps)")
+        if "exact_start" not in user_set:
+            changes["exact_start"] = LEARN_START
+            chosen["exact_start"] = f"{LEARN_START} (the estimate starts at the measured y_0)"
+        if "loss_weights" not in user_set:
+            changes["loss_weights"] = LEARN_WEIGHTS
+            chosen["loss_weights"] = f"{LEARN_WEIGHTS} (each target's error over persistence's)"
     config = config.replace(**changes)
     batch, per_epoch, total = epoch_plan(n_windows, config.batch_size, config.epochs)
     warning = None

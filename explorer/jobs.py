@@ -74,11 +74,13 @@ BENCH_DEFAULT = {"bench_seed": 0, "bench_hours": DEFAULT_BENCH_HOURS}
 PRESETS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "Learn (the learn recipe, 5 epochs)": (
         {"epochs": 5, "batch_size": 16, "peak_lr": 1e-2, "scale_fu_init": True,
-         "eigen_lr_scale": recipe.EIGEN_LR_SCALE, "short_epochs": recipe.learn_short_epochs(5)}, BENCH_DEFAULT),
+         "eigen_lr_scale": recipe.EIGEN_LR_SCALE, "short_epochs": recipe.learn_short_epochs(5),
+         "exact_start": recipe.LEARN_START, "loss_weights": recipe.LEARN_WEIGHTS}, BENCH_DEFAULT),
     "Table IV (the paper's setup)": ({}, BENCH_DEFAULT),
     "Quick (CPU-sized, about a minute)": (
         {"epochs": 3, "num_samples": 10_000, "batch_size": 16, "peak_lr": 1e-2, "estimation_length": 64,
-         "scale_fu_init": True, "eigen_lr_scale": recipe.EIGEN_LR_SCALE, "short_epochs": recipe.learn_short_epochs(3)},
+         "scale_fu_init": True, "eigen_lr_scale": recipe.EIGEN_LR_SCALE, "short_epochs": recipe.learn_short_epochs(3),
+         "exact_start": recipe.LEARN_START, "loss_weights": recipe.LEARN_WEIGHTS},
         BENCH_DEFAULT),
     # serial: at this size lax.scan compiles in under half the fused step's time (3.0 s against 6.8 s
     # on 2 cores) and steps as fast (3.9 against 4.4 ms), and compiling is most of a tiny run

@@ -12,7 +12,15 @@ def test_learn_recipe_chooses_only_what_the_user_did_not_set():
     p = recipe.plan(cfg, 9_626, "learn", user_set={"epochs"})
     assert p.config.epochs == 3 and p.batch == 16 and p.total_steps == 3 * (9_626 // 16) >= recipe.MIN_STEPS
     assert p.config.peak_lr == pytest.approx(recipe.LR_16) and p.config.scale_fu_init is True
-    assert set(p.chosen) == {"batch_size", "peak_lr", "scale_fu_init", "eigen_lr_scale", "short_epochs"}
+    assert set(p.chosen) == {"batch_size", "peak_lr", "scale_fu_init", "eigen_lr_scale", "short_epochs",
+                             "exact_start", "loss_weights"}
+    assert (p.config.exact_start, p.config.loss_weights) == (recipe.LEARN_START, recipe.LEARN_WEIGHTS) == \
+        ("offset", "persistence")
+    assert "exact start offset" in p.describe() and "persistence loss weights" in p.describe()
+    own = recipe.plan(Config(exact_start="off", loss_weights="equal"), 9_626, "learn",
+                      user_set={"exact_start", "loss_weights"})
+    assert (own.config.exact_start, own.config.loss_weights) == ("off", "equal")
+    assert "exact_start" not in own.chosen and "loss_weights" not in own.chosen
     assert p.warning is None and p.config.eigen_lr_scale == recipe.EIGEN_LR_SCALE
     assert (p.config.short_epochs, p.config.short_length) == (1, recipe.SHORT_LENGTH)
     kept = recipe.plan(cfg.replace(peak_lr=5e-3), 9_626, "learn", user_set={"epochs", "batch_size", "peak_lr"})
