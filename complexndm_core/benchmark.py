@@ -25,7 +25,7 @@ is measured in the same run; each case reports its achieved FLOP/s as a fraction
 
 Ratios are timed alternately (:func:`time_alternately`: one step of each per round), so that a
 change in the machine's load falls on both: the step against a straightforward port of the model
-(:func:`reference_losses`, :func:`bench_reference`; the issue's baseline), K models in one step
+(:func:`reference_losses`, :func:`bench_reference`; the speed-up's baseline), K models in one step
 against one model (:func:`bench_multi`), and the step at ``2L`` against the step at ``L``
 (:func:`bench_doubling`).
 
@@ -322,8 +322,8 @@ def bench_case(case: Case, *, key: jax.Array, matmul: dict | None = None, forwar
 # --------------------------------------------------------------------------- the reference port
 
 def reference_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``(l_inf, l_smth)`` as a straightforward port of the paper's model computes them: the issue's
-    baseline for the step-time target, on the same parameters.
+    """``(l_inf, l_smth)`` as a straightforward port of the paper's model computes them: the
+    baseline of the step-time target, on the same parameters.
 
     Complex arrays throughout, the model's literal MLPs and read-out (``model.complex_mlp``,
     ``model.readout``) on 3-D ``(B, L, F)`` arrays, lambda tiled to ``(B, L, N)`` and
@@ -342,7 +342,7 @@ def reference_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array
 
 def reference_step(config: Config, optimizer):
     """Jitted ``step(params, opt_state, u_all, y_all, starts) -> (params, opt_state, metrics)`` of the
-    straightforward port: eq. 12 (``losses.total_loss``) on :func:`reference_losses`, its gradient by
+    straightforward port: eq. 9 (``losses.total_loss``) on :func:`reference_losses`, its gradient by
     autodiff, and the trainer's own update (``step.guarded_update``), on one device."""
     P, L, q = config.prediction_length, config.estimation_length, config.smooth_q
 
@@ -419,15 +419,26 @@ def _estimate_case_s(done: list[dict], case: Case, repeats: int) -> float:
     return ref["compile_s"] + ref.get("forward_compile_s", 0.0) + (WARMUP + repeats) * per_step + (repeats + 1) * fwd
 
 
+def case_order(lengths, modes, batch_size: int, repeats: int) -> list[Case]:
+    """The cases in the order they run: every ``(length, mode)`` in ascending length, at each length
+    the mode ``auto`` picks there first (so a budget that allows little still times the mode training
+    uses, and the shortest length in every mode, which a budget never skips)."""
+    lengths = sorted(set(int(x) for x in lengths))
+    return [Case(length, m, batch_size, repeats) for length in lengths
+            for m in sorted(modes, key=lambda m: m != resolve_mode("auto", length))]
+
+
 def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, repeats: int | None = None,
               budget_s: float | None = None, seed: int = 0, forward: bool = True, multi_ks=(),
               multi_batch_size: int | None = None, reference: bool = True, doubling: bool = True,
-              progress=None, base: Config | None = None) -> dict:
-    """Benchmark every ``(length, mode)`` in ascending length; returns the results JSON object.
+              progress=None, base: Config | None = None, started: float | None = None) -> dict:
+    """Benchmark every ``(length, mode)`` in :func:`case_order`; returns the results JSON object.
 
     With ``budget_s``, repeats default to :data:`BUDGET_REPEATS` and a case whose estimated time
     (from the cases already run, linear in ``L``) would overrun the budget is skipped and listed under
-    ``skipped``; the first case always runs. ``progress(message)`` is called before each case.
+    ``skipped``; the shortest length runs in every mode whatever its estimate. The budget counts from
+    ``started`` (a ``time.perf_counter()`` value, e.g. the process start; default now).
+    ``progress(message)`` is called before each case.
     ``base`` replaces Table IV's ``Config()`` as the model (e.g. a tiny one for tests). With
     ``reference``, the shortest length's ``auto`` step is also timed against the straightforward
     port (:func:`bench_reference`, under ``"reference"``). With ``doubling``, the measured lengths that
@@ -445,17 +456,18 @@ def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, rep
     reps = repeats if repeats is not None else (BUDGET_REPEATS if budget_s is not None else DEFAULT_REPEATS)
     if reps < 1:
         raise ValueError(f"repeats must be >= 1 (got {reps})")
-    budget = Budget(budget_s)
+    budget = Budget(budget_s) if started is None else Budget(budget_s, started)
     key = jax.random.key(seed)
     dev = sharding.device_info()
     say(f"device: {dev['name']} ({dev['platform']}, {dev['count']} device(s))")
     say("matmul rate: 2048 x 2048 float32")
     matmul = matmul_gflops(2048, repeats=max(3, min(reps, 10)))
     results, skipped = [], []
-    cases = [Case(int(length), m, batch_size, reps) for length in sorted(set(lengths)) for m in modes]
+    cases = case_order(lengths, modes, batch_size, reps)
+    shortest = cases[0].length
     for i, case in enumerate(cases):
         est = _estimate_case_s(results, case, reps)
-        if results and not budget.allows(est):
+        if case.length != shortest and not budget.allows(est):
             skipped.append({"length": case.length, "mode": case.mode,
                             "reason": f"estimated {est:.0f} s would overrun the {budget_s:g} s budget"})
             say(f"[{i + 1}/{len(cases)}] L={case.length} {case.mode}: skipped (budget)")
@@ -644,7 +656,7 @@ def step_table(results: dict) -> dict[int, dict[str, float]]:
 
 
 def targets_report(results: dict) -> dict:
-    """The issue's benchmark targets, measured (``None`` where the run lacks the case):
+    """The benchmark's targets, measured (``None`` where the run lacks the case):
 
     * ``step_ms_L128``: the best mode's step at L = 128 (goal <= 100 ms on the CPU);
     * ``compile_s_max``: the slowest compile (goal < 20 s);

@@ -1,4 +1,4 @@
-"""The ``complexndm`` command line: train, evaluate, synth, rerun, bench, sweep and app.
+"""The ``complexndm`` command line: train, evaluate, diagnose, synth, rerun, bench, sweep, whatif and app.
 
 Every error a user can cause (bad flags, bad data, a corrupt run, a busy run folder) ends with exit
 code 2 and one line on stderr; a run whose loss turns NaN, or an evaluation that gives non-finite
@@ -23,8 +23,11 @@ import os
 import re
 import signal
 import sys
+import time
 import typing
 from pathlib import Path
+
+STARTED = time.perf_counter()            # the process's start, near enough: what `bench --budget-s` counts from
 
 # Imports inside functions: this module imports nothing but the standard library at load time, so its
 # signal handlers are in place within a few milliseconds of start-up (see the module docstring), and each
@@ -125,13 +128,13 @@ def _field_type(f: dataclasses.Field):
 
 def add_config_flags(p: argparse.ArgumentParser) -> None:
     """One flag per Config field (but those the data decides), its default and unit in the help."""
-    from complexndm_core.config import Config, field_help
+    from complexndm_core.config import NOT_TRAINING, Config, field_help
     from complexndm_core.recurrence import MODES
 
     helps = field_help()
     g = p.add_argument_group("model and training (defaults: the paper's Table IV)")
     for f in dataclasses.fields(Config):
-        if f.name in DATA_FIELDS:
+        if f.name in DATA_FIELDS + NOT_TRAINING:
             continue
         typ, nargs = _field_type(f)
         default = f.default
@@ -215,11 +218,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hours of 2 Hz bench data to simulate when --data is synthetic (default: 20 h)")
     t.add_argument("--bench-seed", type=SEED, default=0, help="seed of the bench's drive cycles (default: 0)")
     t.add_argument("--out", default=None,
-                   help="run folder to write; it must be empty or new (default: $COMPLEXNDM_RUNS_DIR or runs/, "
-                        "then <time>-<random suffix>)")
+                   help="run folder to write; it must be empty or new (default: <time>-<random suffix> in the "
+                        "runs folder, $COMPLEXNDM_RUNS_DIR or ~/.local/share/complexndm/runs)")
     t.add_argument("--overwrite", action="store_true",
                    help="empty the --out folder first when it already holds files (never while another run uses it)")
     t.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    t.add_argument("--rerun", nargs="?", const="spawn", default=None, metavar="URL|FILE.rrd",
+                   help="show the training live in Rerun: losses, validation RMSE, the eigenvalues and, at every "
+                        "snapshot, the hidden states of one validation window; alone it spawns a viewer on "
+                        "127.0.0.1, with a URL (rerun+http://127.0.0.1:9876/proxy) it sends to a running viewer, "
+                        "with a file name ending in .rrd it writes the recording there")
     t.add_argument("--recipe", choices=list(RECIPES), default="learn",
                    help="'learn' (default): epochs, batch size, peak lr, scale_fu_init, eigen_lr_scale and "
                         "short_epochs that you do not set "
@@ -231,6 +239,18 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("run", help="run folder")
     e.add_argument("--which", choices=["best", "last"], default="best", help="parameters to use (default: best)")
     e.add_argument("--data", default=None, help="evaluate on this CSV instead of the run's own data")
+
+    d = sub.add_parser("diagnose", help="where a run errs: RMSE by step in the window, by operating point, "
+                                        "the worst windows, beside persistence and the linear baseline")
+    d.add_argument("run", help="run folder")
+    d.add_argument("--which", choices=["best", "last", "init"], default="best",
+                   help="parameters to use (default: best)")
+    d.add_argument("--k", type=bounded_int(1), nargs="+", default=None,
+                   help="steps k in the window for the table (default: 1, L/4, L/2 and L)")
+    d.add_argument("--bins", type=bounded_int(1, 101), default=8, help="bins per operating axis (default: 8)")
+    d.add_argument("--worst", type=bounded_int(1, 1001), default=10, help="windows in the worst-window ranking "
+                                                                        "(default: 10)")
+    d.add_argument("--json", action="store_true", help="print every number as one JSON object")
 
     s = sub.add_parser("synth", help="write the built-in PMSM bench data as a Kaggle-format CSV")
     s.add_argument("--out", required=True, help="CSV file to write")
@@ -258,6 +278,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--inputs", choices=["normalised", "physical"], default="normalised",
                    help="units of the logged inputs (default: normalised)")
     add_bench_sweep_parsers(sub)
+    add_whatif_parser(sub)
 
     a = sub.add_parser("app", help="start the explorer (Streamlit) on 127.0.0.1, from any folder",
                        description="Start the complexNDM Explorer with the project's server options: bound to "
@@ -266,13 +287,55 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve on ADDR instead of 127.0.0.1 (a LAN address, say); anyone who can "
                         "reach it can read server paths and start training jobs")
     a.add_argument("--port", type=bounded_int(1, 65536), default=8501, help="port (default: 8501)")
+    for command in sub.choices.values():
+        command.add_argument("--no-compile-cache", action="store_true",
+                             help="compile every program afresh: no persistent JAX compilation cache (default: "
+                                  "jax-cache beside the runs folder; $JAX_COMPILATION_CACHE_DIR, when set, wins; "
+                                  "$COMPLEXNDM_NO_COMPILE_CACHE=1 turns it off too)")
     return p
+
+
+def limit_flag(text: str) -> tuple[str, float]:
+    """An argparse type: ``TARGET=°C``, e.g. ``stator_winding=120``."""
+    name, eq, value = text.partition("=")
+    if not (name and eq):
+        raise argparse.ArgumentTypeError(f"expected TARGET=°C, e.g. stator_winding=120 (got {text!r})")
+    try:
+        v = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a temperature after '=' (got {text!r})") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"the limit must be finite (got {text!r})")
+    return name, v
+
+
+def add_whatif_parser(sub) -> None:
+    """The ``whatif`` subcommand (complexndm_core.whatif)."""
+    w = sub.add_parser("whatif", help="a run's temperatures over a drive cycle you make up, with the baselines",
+                       description="Estimate the four temperatures over a drive cycle (a CSV of segments: "
+                                   "duration_s, motor_speed, torque, coolant, ambient; or 2 Hz rows in the "
+                                   "Kaggle columns) from held start temperatures, beside the linear baseline "
+                                   "and persistence, and the bench's true temperatures when the run was "
+                                   "trained on the bench. Warns where the cycle leaves the training range.")
+    w.add_argument("run", help="run folder")
+    w.add_argument("--cycle", required=True, help="the drive cycle, a CSV file (see the README)")
+    w.add_argument("--out", default=None, help="write the estimates to this CSV file")
+    w.add_argument("--which", choices=["best", "last", "init"], default="best",
+                   help="parameters of the run to use (default: best)")
+    w.add_argument("--start", type=float, nargs=4, metavar=("PM", "YOKE", "TOOTH", "WINDING"), default=None,
+                   help="start temperatures, °C (default: a recorded cycle's first measured ones, else the "
+                        "first coolant temperature for all four)")
+    w.add_argument("--limit", type=limit_flag, action="append", default=[], metavar="TARGET=°C",
+                   help="report when TARGET first reaches this temperature (repeatable), e.g. stator_winding=120")
+    w.add_argument("--anchor", action="store_true",
+                   help="start every window from a recorded cycle's measured temperatures (the Predictions "
+                        "page's protocol) instead of the estimates")
 
 
 def add_bench_sweep_parsers(sub) -> None:
     """The ``bench`` and ``sweep`` subcommands (complexndm_core.benchmark, complexndm_core.sweeps)."""
     from complexndm_core.benchmark import BENCH_MODES, LENGTHS, MULTI_KS
-    from complexndm_core.sweeps import DEFAULT_CHUNKS, SWEEPS
+    from complexndm_core.sweeps import DEFAULT_CHUNKS, DEFAULT_SEEDS, REGIME_HELP, SWEEPS
 
     b = sub.add_parser("bench", help="time the training step of every recurrence mode against estimation length",
                        description="Time one full training step (median after compilation), its compile time, "
@@ -286,7 +349,8 @@ def add_bench_sweep_parsers(sub) -> None:
     b.add_argument("--repeats", type=int, default=None,
                    help="timed steps per case after 2 warm-up steps (default: 10; 5 with --budget-s)")
     b.add_argument("--budget-s", type=float, default=None,
-                   help="wall-clock budget in seconds: cases that would overrun it are skipped (default: none)")
+                   help="wall-clock budget in seconds, counted from the command's start: the shortest length "
+                        "runs in every mode, other cases that would overrun it are skipped (default: none)")
     b.add_argument("--multi", type=int, nargs="*", default=None, metavar="K",
                    help=f"also time K models in one step against K single steps "
                         f"(no values: {' '.join(map(str, MULTI_KS))})")
@@ -299,7 +363,8 @@ def add_bench_sweep_parsers(sub) -> None:
                    help="skip timing the lengths that form doubling pairs (L, 2L) once more, alternately, "
                         "for the doubling ratios")
     b.add_argument("--seed", type=SEED, default=0, help="PRNG seed of parameters and random windows (default: 0)")
-    b.add_argument("--out", default="results/bench", help="folder for bench.json and the figure (default: results/bench)")
+    b.add_argument("--out", default=None, help="folder for bench.json and the figure (default: bench-<time> in the "
+                                               "runs folder, where the Speed page finds it)")
     b.add_argument("--write-table", action="store_true",
                    help="save the fastest mode per length to complexndm_core/mode_table.json ({platform: {L: mode}})")
     b.add_argument("--table-path", default=None, help="where --write-table writes (default: complexndm_core/mode_table.json)")
@@ -311,17 +376,21 @@ def add_bench_sweep_parsers(sub) -> None:
                                    "and Q = 0.1 (test MSE distributions and their KDE). The default budget fits a "
                                    "2-core CPU; --paper-budget is the paper's (300 epochs, batch 1024, 200k windows).")
     w.add_argument("sweep", choices=list(SWEEPS), help="which experiment")
-    w.add_argument("--seeds", type=int, default=None, help="number of seeds (default: 5 for table2, 16 for smooth-q)")
+    w.add_argument("--seeds", type=int, default=None, help="number of seeds (default: "
+                   + ", ".join(f"{n} for {k}" for k, n in DEFAULT_SEEDS.items()) + ")")
     w.add_argument("--first-seed", type=SEED, default=0, help="first seed; seeds are consecutive (default: 0)")
     w.add_argument("--data", default="synthetic",
                    help="'synthetic' (the built-in bench) or a Kaggle-format measures_v2.csv (default: synthetic)")
     w.add_argument("--bench-hours", type=positive_float, default=DEFAULT_BENCH_HOURS, help="hours of bench data (default: 20 h)")
     w.add_argument("--bench-seed", type=SEED, default=0, help="seed of the bench's drive cycles (default: 0)")
-    w.add_argument("--out", default=None, help="run folder (default: runs/sweep-<sweep>-<time>)")
+    w.add_argument("--out", default=None, help="run folder (default: sweep-<sweep>-<time> in the runs folder)")
     budget = w.add_mutually_exclusive_group()
     budget.add_argument("--paper-budget", action="store_true",
                         help="the paper's budget: 300 epochs, batch 1024, 200k windows, peak lr 2e-4 (for a GPU)")
     budget.add_argument("--tiny", action="store_true", help="a seconds-long smoke run (tiny model, 1 epoch)")
+    w.add_argument("--regime", choices=list(REGIME_HELP), default="learn",
+                   help="what the eigenvalues may do (default: learn): "
+                        + "; ".join(f"{k}: {v}" for k, v in REGIME_HELP.items()))
     chunks = ", ".join(f"{n} for {k}" for k, n in DEFAULT_CHUNKS.items())
     w.add_argument("--chunk", type=int, default=None, help=f"models per step (default: {chunks})")
     w.add_argument("--order", choices=["per_model", "shared"], default="per_model",
@@ -378,6 +447,10 @@ def cmd_train(args, signals: Signals) -> int:
     from complexndm_core.train import train
 
     config = config_from_args(args)
+    if args.rerun is not None:                  # a bad target fails before the data load, not after
+        from complexndm_core.rerun_live import check_target
+
+        check_target(args.rerun)
     user_set = {k[4:] for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
     out = Path(args.out) if args.out else runs.runs_root() / runs.new_run_name()
     signals.check("before the run started")
@@ -386,9 +459,11 @@ def cmd_train(args, signals: Signals) -> int:
     try:
         info = data_info_for(args.data, args.bench_seed, args.bench_hours)
         print(f"loading data: {info['source']}", file=sys.stderr)
+        t0 = time.perf_counter()
         with warnings.catch_warnings():     # Dataset.warnings says each once, below
             warnings.simplefilter("ignore")
             dataset = prepare_data(config, info)
+        info = {**info, "load_s": time.perf_counter() - t0}      # data.json: what the app's estimates read
         for w in dataset.warnings:
             print(f"warning: {w}", file=sys.stderr)
         print(f"profiles: test {_used(dataset.test)}; validation {_used(dataset.val)}; "
@@ -398,8 +473,18 @@ def cmd_train(args, signals: Signals) -> int:
         print(plan.describe(), file=sys.stderr, flush=True)
         timer = recipe.StepTimer(lambda ms: print(plan.describe(ms), file=sys.stderr, flush=True),
                                  after=plan.whole_window_start())
-        result = train(plan.config, dataset, run_dir=out, data_info=info, progress=not args.no_progress,
-                       callbacks=[StopOnSignal(signals), timer])
+        callbacks = [StopOnSignal(signals), timer]
+        live = _live_rerun(args.rerun, plan.config, dataset) if args.rerun is not None else None
+        if live is not None:
+            callbacks.append(live)
+        try:
+            result = train(plan.config, dataset, run_dir=out, data_info=info, progress=not args.no_progress,
+                           callbacks=callbacks)
+        finally:
+            if live is not None:
+                live.flush()
+                live.rec.flush(timeout_sec=10.0)
+                live.rec.disconnect()
     except Interrupted as e:
         _mark_stopped(runs.Run(out), "interrupted", str(e))
         raise
@@ -426,6 +511,16 @@ def cmd_train(args, signals: Signals) -> int:
     return 0
 
 
+def _live_rerun(target: str, config, dataset):
+    """The live Rerun logger of ``train --rerun`` (complexndm_core.rerun_live), its sink attached."""
+    from complexndm_core import rerun_live
+
+    window = rerun_live.validation_window(dataset.val, config)
+    rec, where, _ = rerun_live.open_live_stream(target)
+    print(f"rerun: training live to {where} (validation window of profile {window.profile_id})", file=sys.stderr)
+    return rerun_live.LiveTrainingLogger(rec, config, window, dataset.scales)
+
+
 def _used(split) -> str:
     return ", ".join(map(str, split.profile_slices)) or "none"
 
@@ -433,8 +528,6 @@ def _used(split) -> str:
 def _mark_stopped(run, state: str, message: str) -> None:
     """Write the run's final ``state`` and a true message (it names last.npz and summary.json only
     when they exist); keeps the other fields of status.json, releases the run's lock."""
-    import time
-
     from complexndm_core import runs
 
     kept = [f"the last good parameters are in {run.file('last.npz')}"] if run.file("last.npz").exists() else \
@@ -465,6 +558,20 @@ def cmd_evaluate(args, signals: Signals) -> int:
     return 0
 
 
+def cmd_diagnose(args, signals: Signals) -> int:
+    import json
+
+    from complexndm_core.anatomy import default_steps, run_anatomy, text_report
+    from complexndm_core.runs import Run
+
+    run = Run(args.run)
+    run.check()
+    a = run_anatomy(run, args.which, n_bins=args.bins, n_worst=args.worst)
+    ks = args.k or default_steps(run.config().estimation_length)
+    print(json.dumps(a.to_dict(ks)) if args.json else text_report(a, ks))
+    return 0
+
+
 class EvaluationError(RuntimeError):
     """The saved parameters give NaN or infinite metrics."""
 
@@ -480,8 +587,6 @@ def cmd_synth(args, signals: Signals) -> int:
 
 
 def cmd_rerun(args, signals: Signals) -> int:
-    import time
-
     import numpy as np
 
     if (args.save is None) == (args.connect is None):
@@ -519,6 +624,7 @@ def cmd_rerun(args, signals: Signals) -> int:
 
 def cmd_bench(args, signals: Signals) -> int:
     from complexndm_core import benchmark as bm
+    from complexndm_core.runs import new_run_name, runs_root
 
     if args.budget_s is not None and not (math.isfinite(args.budget_s) and args.budget_s > 0):
         raise ValueError(f"--budget-s must be > 0 (got {args.budget_s})")
@@ -536,14 +642,16 @@ def cmd_bench(args, signals: Signals) -> int:
         if not args.no_progress:
             print(msg, file=sys.stderr, flush=True)
 
+    out = args.out or str(runs_root() / new_run_name("bench-"))
     multi = None if args.multi is None else (args.multi or list(bm.MULTI_KS))
     res = bm.run_bench(args.lengths, args.modes, batch_size=args.batch_size, repeats=args.repeats,
                        budget_s=args.budget_s, seed=args.seed, forward=not args.no_forward, multi_ks=multi or (),
                        multi_batch_size=args.multi_batch_size,
-                       reference=not args.no_reference, doubling=not args.no_doubling, progress=say)
+                       reference=not args.no_reference, doubling=not args.no_doubling, progress=say,
+                       started=STARTED)
     from complexndm_core.bench_figure import speed_figure  # Plotly loads only for bench
 
-    paths = bm.write_results(res, args.out, figure=speed_figure(res))
+    paths = bm.write_results(res, out, figure=speed_figure(res))
     print(f"device: {res['device']['name']} ({res['device']['platform']})  batch: {res['batch_size']}  "
           f"repeats: {res['repeats']}  wall: {res['wall_s']:.0f} s")
     print(bm.format_table(res))
@@ -559,42 +667,77 @@ def cmd_bench(args, signals: Signals) -> int:
 
 def cmd_sweep(args, signals: Signals) -> int:
     from complexndm_core import sweeps
-    from complexndm_core.experiment import data_info_for
+    from complexndm_core.experiment import data_info_for, prepare_data
     from complexndm_core.runs import new_run_name, runs_root
 
-    varied = {"table2": ("seed", "r_min", "r_max", "max_phase"), "smooth-q": ("seed", "smooth_q")}[args.sweep]
-    for name in varied:
+    kind = sweeps.sweep_kind(args.sweep)
+    for name in kind.varied:
         if getattr(args, f"cfg_{name}") is not None:
             raise ValueError(f"--{name.replace('_', '-')} is set by the {args.sweep} sweep itself")
     budget = "paper" if args.paper_budget else "tiny" if args.tiny else "default"
     changes = {k[4:]: v for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
-    base = sweeps.budget_config(budget, **changes)
-    seeds = sweeps.seed_list(args.seeds if args.seeds is not None else sweeps.DEFAULT_SEEDS[args.sweep],
-                             args.first_seed)
+    seeds = sweeps.seed_list(args.seeds if args.seeds is not None else kind.seeds, args.first_seed)
     if args.chunk is not None and args.chunk < 1:        # before any output (run_sweep checks it too)
         raise ValueError(f"--chunk must be a positive integer (got {args.chunk})")
-    out = args.out or str(runs_root() / new_run_name(f"sweep-{args.sweep}-"))
+    out = args.out or str(runs_root() / new_run_name(f"sweep-{args.sweep}-{args.regime}-"))
     info = data_info_for(args.data, args.bench_seed, args.bench_hours)
     print(f"loading data: {info['source']}", file=sys.stderr)
+    dataset = prepare_data(sweeps.data_config(budget, **changes), info)
+    plan = sweeps.budget_plan(budget, int(dataset.train.num_windows), args.regime, **changes)
+    base = plan.config
+    print(plan.describe(), file=sys.stderr)
     res = sweeps.run_sweep(args.sweep, base, seeds, info, out=out, chunk=args.chunk, order=args.order,
-                           progress=not args.no_progress, budget=budget,
+                           progress=not args.no_progress, budget=budget, regime=args.regime, dataset=dataset,
                            should_stop=lambda: signals.received is not None)
     signals.check(f"during the sweep; {len(res['models'])} of {res['n_models']} models finished and are "
                   f"kept in {out}")
     print(f"run: {out}")
-    print(f"device: {res['device']['name']}  budget: {budget}  models: {res['n_models']}  "
+    print(f"device: {res['device']['name']}  budget: {budget}  regime: {args.regime}  models: {res['n_models']}  "
           f"epochs: {base.epochs}  batch: {base.batch_size}  L: {base.estimation_length}")
     print(sweeps.format_summary(res))
     return 0
 
 
-def app_command(host: str | None, port: int) -> tuple[list[str], dict[str, str], str | None]:
+def cmd_whatif(args, signals: Signals) -> int:
+    from complexndm_core import whatif as wi
+    from complexndm_core.runs import Run
+
+    unknown = [name for name, _ in args.limit if name not in wi.TARGET_COLS]
+    if unknown:
+        raise ValueError(f"--limit names {', '.join(map(repr, unknown))}, not one of {', '.join(wi.TARGET_COLS)}")
+    Run(args.run).check()
+    cycle = wi.read_cycle(args.cycle)
+    result = wi.run_whatif(args.run, cycle, args.start, which=args.which, anchor=args.anchor)
+    if args.out is not None:
+        wi.write_estimates(args.out, result)
+    print(f"cycle: {cycle.kind}, {cycle.hours:.2f} h, {len(result.time_s)} steps of {result.dt_s:g} s; start "
+          + ", ".join(f"{t} {v:.1f} °C" for t, v in zip(wi.TARGET_COLS, result.start_c)))
+    for w in result.warnings:
+        print(f"warning: {w.sentence()}")
+    for line in wi.limit_readout(result, dict(args.limit)):
+        print(line)
+    rows = wi.error_rows(result)
+    if rows is None:
+        print("no bench truth: the run was not trained on the bench")
+    else:
+        print("RMSE (K) against the bench's truth:")
+        for r in rows:
+            print(f"  {r['target']:<15}" + "  ".join(f"{k.removesuffix(' RMSE (K)')} {v:6.2f}"
+                                                    for k, v in r.items() if k != "target"))
+    if args.out is not None:
+        print(f"wrote {len(result.time_s)} rows to {args.out}")
+    return 0
+
+
+def app_command(host: str | None, port: int, compile_cache: bool = True) -> tuple[list[str], dict[str, str], str | None]:
     """``(argv, environment additions, warning)`` of ``complexndm app``: Streamlit on the explorer's
-    entry file with :data:`APP_OPTIONS` as flags, on ``host`` (default 127.0.0.1)."""
+    entry file with :data:`APP_OPTIONS` as flags, on ``host`` (default 127.0.0.1); without
+    ``compile_cache`` the app compiles every program afresh (``runs.NO_CACHE_ENV``)."""
     import explorer
+    from complexndm_core.runs import NO_CACHE_ENV
 
     options = {**APP_OPTIONS, "server.port": port}
-    env, warning = {}, None
+    env, warning = ({} if compile_cache else {NO_CACHE_ENV: "1"}), None
     if host is not None:
         options["server.address"] = host
         env[HOST_ENV] = host
@@ -617,7 +760,7 @@ def is_loopback(host: str) -> bool:
 
 
 def cmd_app(args, signals: Signals) -> int:
-    argv, env, warning = app_command(args.host, args.port)
+    argv, env, warning = app_command(args.host, args.port, compile_cache=not args.no_compile_cache)
     if warning:
         print(warning, file=sys.stderr)
     signals.check("before the app started")
@@ -625,8 +768,8 @@ def cmd_app(args, signals: Signals) -> int:
     os.execve(argv[0], argv, {**os.environ, **env})   # Streamlit takes this process (and its signals)
 
 
-COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "synth": cmd_synth, "rerun": cmd_rerun,
-            "bench": cmd_bench, "sweep": cmd_sweep, "app": cmd_app}
+COMMANDS = {"train": cmd_train, "evaluate": cmd_evaluate, "diagnose": cmd_diagnose, "synth": cmd_synth, "rerun": cmd_rerun,
+            "bench": cmd_bench, "sweep": cmd_sweep, "whatif": cmd_whatif, "app": cmd_app}
 
 
 def main(argv=None) -> int:
@@ -651,9 +794,11 @@ def _run(argv, signals: Signals) -> int:
     args = build_parser().parse_args(argv)
     from complexndm_core.data import DataError
     from complexndm_core.runs import CheckpointError, RunFolderError
-    from complexndm_core.sharding import use_cpu_cores
+    from complexndm_core.sharding import use_compile_cache, use_cpu_cores
 
     use_cpu_cores()   # one JAX device per CPU core (JAX_NUM_CPU_DEVICES=1 keeps one)
+    if args.command != "app":         # the app's own process does it (app.py), told by the environment
+        use_compile_cache(not args.no_compile_cache)
     try:
         signals.check("before the command started")
         code = COMMANDS[args.command](args, signals)

@@ -17,6 +17,7 @@ FLOAT32_MAX = 3.4028234663852886e38   # the largest finite float32: parameters a
 SEED_LIMIT = 2 ** 32                  # seeds are unsigned 32-bit (jax.random.key and NumPy both take them)
 START_MODES = ("off", "project", "offset")    # how the model's estimate starts from y_0 (model.exact_start)
 LOSS_WEIGHTS = ("equal", "persistence")       # how the targets weigh in the loss (baselines.loss_weights)
+NOT_TRAINING = ("edits",)             # fields set on a trained run (model surgery), not training settings: no flag, no form field
 
 
 @dataclass(frozen=True)
@@ -34,7 +35,7 @@ class Config:
     r_max: float = 1.0                # outer radius of the initial eigenvalue ring
     max_phase: float = 0.1 * math.pi  # phase upper bound Phi, radians
     scale_fu_init: bool = False       # scale fu's output-layer init by sqrt(1-|lambda|^2) per state (faster start; forward unchanged)
-    exact_start: str = "off"          # start: off (eq. 11) | project (x_0 moved so Re(C x_0) = y_0) | offset (y_t = y_0 + Re(C (x_t - x_0)))
+    exact_start: str = "off"          # start: off (eq. 8) | project (x_0 moved so Re(C x_0) = y_0) | offset (y_t = y_0 + Re(C (x_t - x_0)))
     # --- loss (section III-D) ---
     smooth_q: float = 0.1             # Q, weight of the smoothness term; 0 switches it off
     loss_weights: str = "equal"       # per-target loss weights: equal (the paper) | persistence (1 / persistence MSE on the training windows)
@@ -59,6 +60,7 @@ class Config:
     seed: int = 0                     # PRNG seed of initialisation, window subset and batch order
     mode: str = "auto"                # recurrence: auto | parallel | serial | fused
     snapshot_every: int = 50          # train steps between eigenvalue snapshots
+    edits: tuple[str, ...] = ()       # model-surgery edits applied to a trained run's parameters, in order (surgery.py; not a training setting)
 
     def __post_init__(self):
         _check(self.n_state > 0 and self.n_state % 2 == 0, "n_state", "must be even and positive", self.n_state)
@@ -102,6 +104,9 @@ class Config:
                self.loss_weights)
         overlap = set(self.val_profiles) & set(self.test_profiles)
         _check(not overlap, "val_profiles/test_profiles", "must not share profiles", sorted(overlap))
+        _check(isinstance(self.edits, (tuple, list)) and all(isinstance(e, str) for e in self.edits), "edits",
+               "must be a list of edit texts such as 'remove 3'", self.edits)
+        object.__setattr__(self, "edits", tuple(self.edits))
         object.__setattr__(self, "val_profiles", tuple(int(p) for p in self.val_profiles))
         object.__setattr__(self, "test_profiles", tuple(int(p) for p in self.test_profiles))
 
@@ -122,6 +127,7 @@ class Config:
         d = dataclasses.asdict(self)
         d["val_profiles"] = list(self.val_profiles)
         d["test_profiles"] = list(self.test_profiles)
+        d["edits"] = list(self.edits)
         return d
 
     @classmethod
@@ -131,7 +137,7 @@ class Config:
         if unknown:
             raise ValueError(f"unknown config field(s): {', '.join(unknown)}")
         kw = dict(d)
-        for k in ("val_profiles", "test_profiles"):
+        for k in ("val_profiles", "test_profiles", "edits"):
             if k in kw:
                 kw[k] = tuple(kw[k])
         return cls(**kw)

@@ -1,10 +1,7 @@
 """Training recipes: which batch size, epochs and learning rate a run gets for what its user set.
 
-``Config()`` is the paper's recipe (Table IV: batch 1024, 300 epochs, peak lr 2e-4). Its learning
-rate is sized for the paper's ~58,000 steps (200k windows of 185 h, 300 epochs). On a data set the
-size of the 20 h bench (~9,600 training windows at L = 128) batch 1024 makes 9 steps an epoch, and
-a short run learns nothing: the README's old example (3 epochs, 27 steps) ended at 77.9 K test RMSE
-against 6.15 K for persistence. What a run needs is *steps*, not epochs.
+``Config()`` is the paper's recipe (Table IV: batch 1024, 300 epochs, peak lr 2e-4), sized for its
+~58,000 steps (200k windows of 185 h, 300 epochs): the ``paper`` recipe keeps it.
 
 The ``learn`` recipe (the CLI's and the app's default) fills in every optimisation field the user
 did not set:
@@ -31,12 +28,6 @@ did not set:
 Everything the user set is kept as given (a run with both epochs and batch set can still be
 short: :func:`plan` then says so in its ``warning``).
 
-Measured with ``benchmarks/learn_grid.py`` (2 shared CPU cores, L = 128, test profiles 65 and 72),
-3 epochs. Bench: 20 h, seed 0, persistence 6.15 K, linear baseline 2.43 K. Other motor:
-``learn_grid.OTHER_MOTOR``'s parameters (other capacities, conductances, losses, 3x the sensor
-noise), bench seed 1, persistence 5.39 K.
-
-=====  ======  =====  =======  =============  ==========  ====================
 bench  batch   steps  peak lr  scale_fu_init  test RMSE   against persistence
 =====  ======  =====  =======  =============  ==========  ====================
 bench  1024    27     2e-4     off            77.9 K      12.7x (the paper's)
@@ -111,6 +102,20 @@ other  offset          persistence    0.34 / 0.33 / 0.42 / 1.24  0.76 (pm)      
 
 The first-step RMSE with ``offset`` and the weights is at most 1.8x persistence's on the bench and
 1.2x on the other motor (9.8x and 3.9x before).
+=======
+Why: a run learns from its *steps*, not its epochs. On the 20 h bench (~9,600 training windows at
+L = 128) batch 1024 makes 9 steps an epoch and a short run learns nothing, while 1,800 steps of
+batch 16 cost about as much on a CPU as 450 of batch 64 and do learn. The
+eigenvalues need their own rate and short first epochs because a model that has not learned to
+carry the start temperature through a slow, barely rotating state settles at about 1.2x
+persistence: over a whole window the gradient of the states that could carry it is noise, while on
+short windows it has one sign. ``docs/recipe.md`` holds the measurements behind each number, with
+the commands that reproduce them.
+The exact start and the per-target weights (``exact_start`` offset, ``loss_weights``
+persistence) because ``Re(C f0(y_past))`` misses the measured ``y_0`` by 0.4-0.7 K on every target:
+with both, the model beats the linear baseline by at least 20 % on every target at the README's
+example on both motors, its first step within 2x persistence's. ``docs/start-error.md`` holds the
+diagnosis and the ablation, with the commands.
 """
 from __future__ import annotations
 
@@ -123,11 +128,11 @@ from complexndm_core.train import Callback
 
 RECIPES = ("learn", "paper")
 LEARN_EPOCHS = 5          # epochs of a learn-recipe run when the user sets none
-MIN_STEPS = 1_800         # steps a run needs to learn on the bench (measured, see the module docstring)
+MIN_STEPS = 1_800         # steps a run needs to learn on the bench (docs/recipe.md)
 MIN_BATCH, MAX_BATCH = 16, 1024
-LR_16 = 1e-2              # peak learning rate at batch 16 (a factor 3 below the best measured, see above)
+LR_16 = 1e-2              # peak learning rate at batch 16 (a factor 3 below the best measured, docs/recipe.md)
 MAX_LR = 3e-2             # above it the loss jumps (1e-1 at batch 64: 1.33x persistence)
-EIGEN_LR_SCALE = 10.0     # the eigenvalues' learning-rate factor (see the module docstring)
+EIGEN_LR_SCALE = 10.0     # the eigenvalues' learning-rate factor (docs/recipe.md)
 SHORT_LENGTH = 8          # estimation length of the short epochs' windows
 MAX_SHORT_EPOCHS = 2      # short epochs of a long run (at most half of its epochs)
 LEARN_START = "offset"    # the learn recipe's exact start (see the module docstring)

@@ -34,6 +34,7 @@ from complexndm_core.model import init_params
 
 LOCK_NAME = "run.lock"
 RUNS_ENV = "COMPLEXNDM_RUNS_DIR"
+NO_CACHE_ENV = "COMPLEXNDM_NO_COMPILE_CACHE"    # set (but to "" or "0"): no persistent compilation cache
 
 
 class CheckpointError(ValueError):
@@ -316,9 +317,22 @@ def list_runs(root) -> list[Run]:
 # --- claiming a run folder -------------------------------------------------------------------
 
 def runs_root() -> Path:
-    """The runs folder: ``$COMPLEXNDM_RUNS_DIR``, or ``runs`` in the current folder."""
+    """The one folder for everything the CLI and the app make (runs, sweeps, grids, benchmarks), as an
+    absolute path: ``$COMPLEXNDM_RUNS_DIR``, else ``$XDG_DATA_HOME/complexndm/runs``, else
+    ``~/.local/share/complexndm/runs``. The default depends on no working folder, so the CLI and the
+    app find the same runs wherever they start, and it is never inside the package or a checkout."""
     env = os.environ.get(RUNS_ENV)
-    return Path(env).expanduser() if env else Path("runs")
+    if env:
+        return Path(env).expanduser().absolute()
+    xdg = os.environ.get("XDG_DATA_HOME", "")
+    data = Path(xdg).expanduser() if xdg and Path(xdg).expanduser().is_absolute() else Path.home() / ".local" / "share"
+    return data / "complexndm" / "runs"
+
+
+def compile_cache_dir() -> Path:
+    """The folder of JAX's persistent compilation cache for the CLI and the app: ``jax-cache`` beside
+    the runs folder (in :func:`runs_root`'s parent), so that it follows the runs wherever they go."""
+    return runs_root().expanduser().absolute().parent / "jax-cache"
 
 
 def new_run_name(prefix: str = "") -> str:

@@ -1,22 +1,23 @@
 """complexNDM Explorer: ``complexndm app`` (or ``make app``; ``streamlit run explorer/app.py`` from the
 repository root, where .streamlit/config.toml is read).
 
-The entry file: page config, navigation over the page files in the top-level ``pages/`` folder,
-and the sidebar widgets every page shares (model step, JAX device). A new page is one line in PAGES.
+The entry file: page config, navigation over the page files (the checkout's top-level ``pages/``
+folder, or their copy inside an installed package: :func:`explorer.shipped`), and the sidebar
+widgets every page shares (model step, JAX device). A new page is one line in PAGES.
 """
 import os
-from pathlib import Path
 
 from complexndm_core.cli import HOST_ENV
-from complexndm_core.sharding import use_cpu_cores
+from complexndm_core.sharding import use_compile_cache, use_cpu_cores
 
 use_cpu_cores()   # before any JAX computation: one device per CPU core for training (a no-op on reruns)
+use_compile_cache()   # a shape compiled once (in any process) loads from jax-cache; $COMPLEXNDM_NO_COMPILE_CACHE=1: off
 
 import streamlit as st  # noqa: E402
 
-from explorer import state  # noqa: E402
+from explorer import shipped, state  # noqa: E402
 
-PAGES_DIR = Path(__file__).resolve().parent.parent / "pages"
+PAGES_DIR = shipped("pages")
 
 # (file in pages/, title, icon, one line on what it shows: the nav's tooltip and the home page's list)
 PAGES = [
@@ -36,6 +37,15 @@ PAGES = [
     ("predictions.py", "Predictions", ":material/monitoring:",
      "A run's estimates against the measured temperatures over a whole test profile (Fig. 8), the error "
      "and the Table III metrics."),
+    ("errors.py", "Where it errs", ":material/troubleshoot:",
+     "A run's test error by step in the window, by operating point (speed × torque, coolant) and by window, "
+     "beside persistence and the linear model, with one sentence per temperature."),
+    ("surgery.py", "Model surgery", ":material/content_cut:",
+     "Remove, move or scale a run's modes and see its estimates change at once; the mode ablation curve; "
+     "save an edited model as a run."),
+    ("whatif.py", "What if", ":material/alt_route:",
+     "A run's four temperatures over a drive cycle you make up (segments or a Kaggle CSV), beside the linear "
+     "baseline and the bench's truth: when each reaches a limit, where the cycle leaves the training range."),
     ("rerun.py", "Rerun", ":material/view_in_ar:",
      "A run's (or a fresh model's) hidden-state trajectories over a profile in the Rerun viewer: embedded, "
      "sent to your viewer, or downloaded as .rrd."),
@@ -50,12 +60,13 @@ PAGES = [
 ]
 
 st.set_page_config(page_title="complexNDM Explorer", page_icon="🌀", layout="wide")
-exposed = state.exposure_warning(st.get_option("server.address"), os.environ.get(HOST_ENV))
-if exposed:
-    st.warning(exposed, icon=":material/warning:")
+refused = state.exposure_refusal(st.get_option("server.address"), os.environ.get(HOST_ENV))
+if refused:                 # served beyond 127.0.0.1 unasked: this one message, no page, job or path
+    st.error(refused, icon=":material/block:")
+    st.stop()
 pages = [st.Page(PAGES_DIR / file, title=title, icon=icon, help=blurb, default=(i == 0))
          for i, (file, title, icon, blurb) in enumerate(PAGES)]
 state.remember_pages(pages)
-page = st.navigation(pages)
+page = st.navigation(pages, expanded=True)   # every page in the sidebar: no "View more" past ten
 state.sidebar()
 page.run()

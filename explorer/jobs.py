@@ -10,7 +10,6 @@ process (the server restarted, or the CLI trained it) is read back by :func:`sna
 from __future__ import annotations
 
 import math
-import os
 import re
 import threading
 import time
@@ -21,7 +20,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from complexndm_core import recipe, rerun_serve, runs
+from complexndm_core import recipe, rerun_live, rerun_log, rerun_serve, runs
 from complexndm_core.cli import MAX_UPLOAD_MB
 from complexndm_core.config import Config
 from complexndm_core.data import DataError, one_line, thin, thin_index
@@ -30,8 +29,7 @@ from complexndm_core.experiment import prepare_data
 from complexndm_core.pmsm_bench import DEFAULT_BENCH_HOURS
 from complexndm_core.train import TrainingError, train
 
-ROOT = Path(__file__).resolve().parent.parent
-RUNS_ENV = "COMPLEXNDM_RUNS_DIR"
+RUNS_ENV = runs.RUNS_ENV
 MAX_UPLOAD_BYTES = MAX_UPLOAD_MB << 20
 UPLOAD_NAME = "data.csv"                   # an uploaded CSV is saved in its run folder under this name
 TERMINAL = ("finished", "stopped", "failed", "interrupted")
@@ -40,9 +38,8 @@ _RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,127}")       # fullmatch: "$"
 
 
 def runs_dir() -> Path:
-    """The runs folder: ``$COMPLEXNDM_RUNS_DIR`` or ``runs/`` under the repository root."""
-    env = os.environ.get(RUNS_ENV)
-    return Path(env).expanduser() if env else ROOT / "runs"
+    """The runs folder, the CLI's: :func:`complexndm_core.runs.runs_root`."""
+    return runs.runs_root()
 
 
 def new_run_id() -> str:
@@ -66,39 +63,41 @@ def save_upload(source, dest: Path, chunk: int = 1 << 20) -> Path:
 # --------------------------------------------------------------------------- presets
 
 BENCH_DEFAULT = {"bench_seed": 0, "bench_hours": DEFAULT_BENCH_HOURS}
-# name -> (config fields that differ from Config(), bench settings). Learn and Quick are what
-# complexndm_core.recipe's learn rule plans on the 20 h bench (batch: the largest power of two that
-# gives >= 1,800 steps; peak lr 1e-2 x sqrt(batch / 16); the scaled fu start, eigenvalues at 10x the
-# rate, min(2, epochs // 2) first epochs on 8-step windows): Learn is the CLI's default run (5 epochs,
-# 3,005 steps of batch 16 at L = 128), Quick 3 epochs over 10,000 windows at L = 64 (1,875 steps).
-PRESETS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
-    "Learn (the learn recipe, 5 epochs)": (
-        {"epochs": 5, "batch_size": 16, "peak_lr": 1e-2, "scale_fu_init": True,
-         "eigen_lr_scale": recipe.EIGEN_LR_SCALE, "short_epochs": recipe.learn_short_epochs(5),
-         "exact_start": recipe.LEARN_START, "loss_weights": recipe.LEARN_WEIGHTS}, BENCH_DEFAULT),
-    "Table IV (the paper's setup)": ({}, BENCH_DEFAULT),
-    "Quick (CPU-sized, about a minute)": (
-        {"epochs": 3, "num_samples": 10_000, "batch_size": 16, "peak_lr": 1e-2, "estimation_length": 64,
-         "scale_fu_init": True, "eigen_lr_scale": recipe.EIGEN_LR_SCALE, "short_epochs": recipe.learn_short_epochs(3),
-         "exact_start": recipe.LEARN_START, "loss_weights": recipe.LEARN_WEIGHTS},
-        BENCH_DEFAULT),
+
+
+@dataclass(frozen=True)
+class Preset:
+    fields: dict          # the config fields it sets (Config()'s, the paper's Table IV, otherwise)
+    learn: bool           # the learn recipe plans every field it leaves (recipe.plan on its data's windows)
+    bench: dict           # bench_seed and bench_hours of its data
+
+
+LEARN_PRESET = "Learn (the learn recipe, 5 epochs)"
+TABLE_IV_PRESET = "Table IV (the paper's setup)"
+QUICK_PRESET = "Quick (CPU-sized, 3 epochs at L = 64)"
+TINY_PRESET = "Tiny (test, seconds)"
+PRESETS: dict[str, Preset] = {
+    LEARN_PRESET: Preset({}, True, BENCH_DEFAULT),            # the CLI's default run: `complexndm train`
+    TABLE_IV_PRESET: Preset({}, False, BENCH_DEFAULT),
+    QUICK_PRESET: Preset({"epochs": 3, "num_samples": 10_000, "estimation_length": 64}, True, BENCH_DEFAULT),
     # serial: at this size lax.scan compiles in under half the fused step's time (3.0 s against 6.8 s
     # on 2 cores) and steps as fast (3.9 against 4.4 ms), and compiling is most of a tiny run
-    "Tiny (test, seconds)": (
-        {"epochs": 1, "batch_size": 64, "num_samples": 256, "estimation_length": 16, "n_state": 8,
-         "hidden_size": 8, "snapshot_every": 2, "mode": "serial"},
-        {"bench_seed": 0, "bench_hours": 12.0}),
+    TINY_PRESET: Preset({"epochs": 1, "batch_size": 64, "num_samples": 256, "estimation_length": 16, "n_state": 8,
+                         "hidden_size": 8, "snapshot_every": 2, "mode": "serial"}, False,
+                        {"bench_seed": 0, "bench_hours": 12.0}),
 }
-LEARN_PRESET = "Learn (the learn recipe, 5 epochs)"
 DEFAULT_PRESET = LEARN_PRESET
-LEARN_PRESETS = ("Learn (the learn recipe, 5 epochs)", "Quick (CPU-sized, about a minute)")   # planned by the rule
-TABLE_IV_PRESET = "Table IV (the paper's setup)"
-QUICK_PRESET = "Quick (CPU-sized, about a minute)"
-TINY_PRESET = "Tiny (test, seconds)"
 
 
-def preset_config(name: str) -> Config:
-    return Config().replace(**PRESETS[name][0])
+def preset_config(name: str, n_windows: Callable[[Config], int]) -> Config:
+    """The config of preset ``name``: its fields over ``Config()``, and for a learn preset the rest
+    planned by the learn recipe (``recipe.plan``) on ``n_windows(config)`` training windows, the
+    count its bench gives that config."""
+    preset = PRESETS[name]
+    config = Config().replace(**preset.fields)
+    if not preset.learn:
+        return config
+    return recipe.plan(config, n_windows(config), "learn", user_set=preset.fields).config
 
 
 # --------------------------------------------------------------------------- what a page draws
@@ -127,6 +126,7 @@ class JobSnapshot:
     summary: dict | None = None
     stop_requested: bool = False
     live: bool = False                                # a thread of this process is working on it
+    rerun_url: str | None = None                      # the embedded Rerun viewer of a live recording
 
     @property
     def done(self) -> bool:
@@ -206,13 +206,16 @@ class TrainJob(BackgroundJob):
     """
 
     def __init__(self, run_dir: Path, config: Config, data_info: dict, *,
-                 prepare: Callable | None = None, train_fn: Callable | None = None):
+                 prepare: Callable | None = None, train_fn: Callable | None = None, rerun: bool = False):
         self.run_dir = Path(run_dir)
         self.run_id = self.run_dir.name
         self.config = config
         self.data_info = dict(data_info)
         self._prepare, self._train = prepare, train_fn          # for tests: stand-ins of the core calls
         self._p = _Progress()
+        self.rerun = rerun                                      # log live to an embedded Rerun viewer
+        self._rec = None                                        # its stream: alive as long as the job
+        self._rerun_url: str | None = None
         super().__init__(f"train-{self.run_id}", self.run_dir)
 
     def stop(self) -> None:
@@ -231,13 +234,16 @@ class TrainJob(BackgroundJob):
             self._set(state="loading", message=("simulating the bench" if self.data_info.get("source") == "synthetic"
                                                 else "reading the CSV"))
             prepare = self._prepare or _prepare_data
+            t0 = time.perf_counter()
             dataset = prepare(self.config, self.data_info)
+            load_s = time.perf_counter() - t0
             if self._stop.is_set():
                 self._fail_early("stopped", "stopped by the user before training started")
                 return
             train_fn = self._train or _train
-            train_fn(self.config, dataset, run_dir=self.run_dir, callbacks=[_JobCallback(self)], progress=False,
-                     data_info=self.data_info)
+            callbacks = [_JobCallback(self)] + ([self._live_logger(dataset)] if self.rerun else [])
+            train_fn(self.config, dataset, run_dir=self.run_dir, callbacks=callbacks, progress=False,
+                     data_info={**self.data_info, "load_s": load_s})     # data.json: what estimates read
             del dataset
             status = runs.Run(self.run_dir).status()
             state = status.get("state") if status.get("state") in TERMINAL else "finished"
@@ -250,6 +256,16 @@ class TrainJob(BackgroundJob):
             self._fail_early("failed", one_line(e))
         except Exception as e:  # noqa: BLE001 - a job never dies silently
             self._fail_early("failed", f"{type(e).__name__}: {one_line(e)}")
+
+    def _live_logger(self, dataset) -> rerun_live.LiveTrainingLogger:
+        """A live recording served on 127.0.0.1 with its web viewer (``rerun_serve.serve_stream``)."""
+        self._set(message="starting the Rerun viewer")
+        rec = rerun_log.new_stream()
+        url = rerun_serve.serve_stream(rec, blueprint=rerun_live.live_blueprint())
+        with self._lock:
+            self._rec, self._rerun_url = rec, url
+        return rerun_live.LiveTrainingLogger(rec, self.config, rerun_live.validation_window(dataset.val, self.config),
+                                             dataset.scales)
 
     def _fail_early(self, state: str, message: str) -> None:
         """End the job with ``state``; write status.json unless train() already did."""
@@ -284,7 +300,7 @@ class TrainJob(BackgroundJob):
                 elapsed_s=now - self._t0, train_elapsed_s=train_elapsed, eta_s=eta, info=dict(p.info),
                 steps=steps, val=val, eig_init=p.eig_init, eig_latest=p.eig_latest, eig_step=p.eig_step,
                 eig_trail=trail, summary=dict(p.summary) if p.summary else None,
-                stop_requested=self._stop.is_set(), live=self._thread.is_alive())
+                stop_requested=self._stop.is_set(), live=self._thread.is_alive(), rerun_url=self._rerun_url)
 
 
 def _prepare_data(config, info):

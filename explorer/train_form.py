@@ -8,15 +8,15 @@ import math
 from pathlib import Path
 from typing import Any
 
+import jax
 import streamlit as st
 
 from complexndm_core import recipe, runs
-from complexndm_core.config import LOSS_WEIGHTS, START_MODES, Config, field_help
+from complexndm_core.config import LOSS_WEIGHTS, NOT_TRAINING, START_MODES, Config, field_help
 from complexndm_core.data import DataError, validate_csv_header
 from complexndm_core.experiment import data_info_for
 from complexndm_core.recurrence import MODES, resolve_mode
-from complexndm_core.step import epoch_plan
-from explorer import bench_jobs, compute, jobs, state
+from explorer import bench_jobs, compute, estimates, jobs, state
 
 PRESET_KEY = "train_preset"
 CUSTOM = "Custom"                 # the preset label when the fields match no preset
@@ -62,12 +62,17 @@ MODE_TEXT = {"auto": "auto (the fastest mode on this device)", "parallel": "para
              "serial": "serial (lax.scan)", "fused": "fused (encoder, scan, read-out and losses in one scan)"}
 
 
+def form_names() -> list[str]:
+    """The Config fields the form shows: every training setting (not those model surgery sets)."""
+    return [f.name for f in dataclasses.fields(Config) if f.name not in NOT_TRAINING]
+
+
 def key(name: str) -> str:
     return f"cfg_{name}"
 
 
 def groups() -> list[tuple[str, list[str]]]:
-    names = [f.name for f in dataclasses.fields(Config)]
+    names = form_names()
     listed = [n for _, g in GROUPS for n in g]
     out = [(title, [n for n in g if n in names]) for title, g in GROUPS]
     other = [n for n in names if n not in listed]
@@ -96,11 +101,20 @@ def from_widget(name: str, value: Any) -> Any:
 
 
 def preset_values(name: str) -> dict[str, Any]:
-    cfg_changes, bench = jobs.PRESETS[name]
-    cfg = Config().replace(**cfg_changes)
-    values = {key(f.name): to_widget(f.name, getattr(cfg, f.name)) for f in dataclasses.fields(Config)}
+    """The widget values of a preset: its config (for a learn preset the recipe's plan on the
+    windows its bench gives, ``jobs.preset_config``) and its bench settings."""
+    bench = jobs.PRESETS[name].bench
+    info = data_info_for("synthetic", bench["bench_seed"], bench["bench_hours"])
+    cfg = jobs.preset_config(name, lambda c: compute.train_window_count(
+        compute.info_key(info), json.dumps(c.to_dict(), sort_keys=True)))
+    values = {key(n): to_widget(n, getattr(cfg, n)) for n in form_names()}
     values.update({BENCH_KEYS[k]: v for k, v in bench.items()})
     return values
+
+
+def show_config(config: Config) -> None:
+    """Put ``config`` (a running run's) into the form's fields, before they are drawn."""
+    state.apply({key(n): to_widget(n, getattr(config, n)) for n in form_names()})
 
 
 def set_defaults() -> None:
@@ -127,42 +141,6 @@ def on_preset() -> None:
     name = st.session_state[PRESET_KEY]
     if name in jobs.PRESETS:
         state.apply(preset_values(name))
-
-
-MIN_TIMED_STEPS = 50              # a run with fewer steps times its first steps' overhead, not a step
-STEP_FIELDS = ("batch_size", "estimation_length", "prediction_length", "n_state", "hidden_size", "hidden_layers")
-
-
-def measured_step_ms(config: Config, runs_root, bench: list) -> tuple[float, str] | None:
-    """A measured training step time for ``config``'s shape on this machine and where it comes from:
-    the newest finished run under ``runs_root`` of at least ``MIN_TIMED_STEPS`` steps with the same
-    ``STEP_FIELDS`` and mode, else the Speed
-    benchmark (``bench``: ``bench_jobs.bench_results()``) at the same batch, length and resolved mode."""
-    mode = resolve_mode(config.mode, config.estimation_length)
-    for run in runs.list_runs(runs_root):
-        summary = run.summary()
-        if (not summary or not summary.get("step_ms") or summary.get("mode") != mode
-                or summary.get("steps", 0) < MIN_TIMED_STEPS):
-            continue
-        try:
-            other = run.config()
-        except runs.CheckpointError:
-            continue
-        if all(getattr(other, f) == getattr(config, f) for f in STEP_FIELDS):
-            return float(summary["step_ms"]), f"run {run.path.name}"
-    for path, res in bench:
-        if res.get("batch_size") != config.batch_size or res.get("model", {}).get("n_state") != config.n_state:
-            continue
-        for r in res["results"]:
-            if r.get("length") == config.estimation_length and r.get("mode") == mode and r.get("step_ms"):
-                return float(r["step_ms"]), f"the speed benchmark {path.name}"
-    return None
-
-
-def expected_duration(config: Config, n_train: int, step_ms: float) -> float:
-    """Seconds of training for ``config`` on ``n_train`` windows at ``step_ms`` per step."""
-    _, _, total = epoch_plan(n_train, config.batch_size, config.epochs)
-    return total * step_ms / 1000.0
 
 
 def field_widget(name: str, default: Any, helps: dict[str, str], disabled: bool) -> None:
@@ -208,33 +186,39 @@ def form_fields(disabled: bool) -> None:
 def config_from_state() -> Config:
     """The Config the form describes; ``ValueError`` naming the field when a value is invalid."""
     values = {}
-    for f in dataclasses.fields(Config):
-        v = from_widget(f.name, st.session_state[key(f.name)])
-        if isinstance(getattr(Config(), f.name), int) and not isinstance(v, bool) and isinstance(v, float):
+    for name in form_names():
+        v = from_widget(name, st.session_state[key(name)])
+        if isinstance(getattr(Config(), name), int) and not isinstance(v, bool) and isinstance(v, float):
             if v != int(v):
-                raise ValueError(f"{f.name} must be an integer (got {v!r})")
+                raise ValueError(f"{name} must be an integer (got {v!r})")
             v = int(v)
-        values[f.name] = v
+        values[name] = v
     return Config(**values)
 
 
-def plan_caption(source: str, problem: str | None) -> str:
-    """The plan of the form's values (``complexndm_core.recipe``): steps, epochs, batch, learning rate
-    and which rule chose them; empty while the data or a value is not usable yet."""
-    if problem or source != SOURCES[0]:
-        return ""                               # a CSV is counted when its run starts
+def bench_plan() -> tuple[recipe.Plan, dict] | None:
+    """The plan of the form's values on its bench (``recipe.plan`` as given: the form holds every
+    field) and the bench's data record; ``None`` while a value is invalid."""
     try:
         config = config_from_state()
         ss = st.session_state
         info = data_info_for("synthetic", int(ss[BENCH_KEYS["bench_seed"]]), float(ss[BENCH_KEYS["bench_hours"]]))
         n = compute.train_window_count(compute.info_key(info), json.dumps(config.to_dict(), sort_keys=True))
     except ValueError:
+        return None
+    return recipe.plan(config, n, "paper"), info
+
+
+def plan_caption(source: str, problem: str | None) -> str:
+    """The plan of the form's values (``complexndm_core.recipe``): steps, epochs, batch, learning rate
+    and which rule chose them; empty while the data or a value is not usable yet."""
+    found = None if problem or source != SOURCES[0] else bench_plan()     # a CSV is counted when its run starts
+    if found is None:
         return ""
     preset = st.session_state.get(PRESET_KEY, "")
-    rule = (f"values of the preset '{preset}'" + (" (the learn recipe's rule)" if preset in jobs.LEARN_PRESETS
-                                                   else "") + " and any field changed")
-    return (recipe.plan(config, n, "paper").describe(rule=rule)
-            + ". The expected duration follows from the first timed steps (the ETA below once it runs).")
+    rule = (f"values of the preset '{preset}'" + (" (the learn recipe's plan)" if preset in jobs.PRESETS
+                                                   and jobs.PRESETS[preset].learn else "") + " and any field changed")
+    return found[0].describe(rule=rule) + "."
 
 
 def mode_caption() -> str:
@@ -251,27 +235,23 @@ def mode_caption() -> str:
     return f"mode **{mode}** runs as **{concrete}** here (L = {L})" if mode == "auto" else f"mode **{mode}**"
 
 
-def duration_caption(runs_root) -> None:
-    """The expected training time of the fields' config, from a measured step time (a caption)."""
-    try:
-        config = config_from_state()
-    except ValueError:
-        return
-    found = measured_step_ms(config, runs_root, bench_jobs.bench_results())
+def form_estimate(runs_root) -> estimates.Estimate | None:
+    """The expected duration of the run Start would begin with the form's values on the bench (the
+    plan that will run, :mod:`explorer.estimates`); ``None`` for a CSV (counted when it starts) or
+    while a value is invalid."""
+    found = bench_plan() if st.session_state.get(SOURCE_KEY, SOURCES[0]) == SOURCES[0] else None
     if found is None:
-        st.caption("Expected duration: no step time measured here yet for this batch size, length and model "
-                   "size (train once, or run the Speed page's benchmark).")
-        return
-    step_ms, source = found
-    if config.num_samples > 0:
-        secs = expected_duration(config, config.num_samples, step_ms)
-        hours = f"{secs / 3600:.1f} h" if secs >= 5400 else f"{secs / 60:.0f} min" if secs >= 90 else f"{secs:.0f} s"
-        st.caption(f"Expected duration: about **{hours}** of training ({config.epochs} epochs of at most "
-                   f"{config.num_samples:,} windows in batches of {config.batch_size} at {step_ms:.0f} ms a step, "
-                   f"measured by {source}), plus the compile and the evaluations.")
-    else:
-        st.caption(f"Expected duration: {step_ms:.0f} ms a step (measured by {source}) × {config.epochs} epochs of "
-                   f"(training windows / {config.batch_size}) steps, plus the compile and the evaluations.")
+        return None
+    plan, info = found
+    return estimates.estimate(plan.config, plan.total_steps, info["source"], runs_root, bench_jobs.bench_results(),
+                              cache_on=bool(jax.config.jax_compilation_cache_dir))
+
+
+def duration_caption(runs_root) -> None:
+    """The expected duration of the form's run, part by part (a caption)."""
+    found = form_estimate(runs_root)
+    if found is not None:
+        st.caption(found.describe())
 
 
 # --------------------------------------------------------------------------- the data source
@@ -322,9 +302,11 @@ def data_source(disabled: bool) -> tuple[str, str | None, Any]:
     return source, problem, upload
 
 
-def start_run(registry: jobs.JobRegistry, source: str, problem: str | None, upload) -> str | None:
-    """Check the form, make a fresh run folder and start its job; returns the run id, or raises
-    ``ValueError`` with the reason when Start is refused (nothing is made then)."""
+def start_run(registry: jobs.JobRegistry, source: str, problem: str | None, upload, *,
+              rerun: bool = False) -> str | None:
+    """Check the form, make a fresh run folder and start its job (``rerun``: logging live to an
+    embedded Rerun viewer); returns the run id, or raises ``ValueError`` with the reason when Start
+    is refused (nothing is made then)."""
     try:
         config = config_from_state()
     except ValueError as err:
@@ -341,5 +323,5 @@ def start_run(registry: jobs.JobRegistry, source: str, problem: str | None, uplo
         info = data_info_for(str(Path(ss[PATH_KEY].strip()).expanduser()))
     else:
         info = data_info_for(str(jobs.save_upload(upload, folder / jobs.UPLOAD_NAME)))
-    registry.start(folder, config, info)
+    registry.start(folder, config, info, rerun=rerun)
     return run_id

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import streamlit as st
 
+from complexndm_core import report
 from complexndm_core.runs import Run
 from explorer import jobs, runs_ui, state
 from explorer.figures.training import live_eigen_figure, training_curves
@@ -52,18 +53,18 @@ def busy(text: str) -> None:
 def skill_text(summary: dict) -> str:
     """The skill and both baselines of a finished run's summary, in one sentence."""
     b = summary["baselines"]
-    verdict = ("better than both baselines" if summary["test_rmse_K"] < min(v["test_rmse_K"] for v in b.values())
-               else "better than persistence only" if summary["skill"] > 0 else "no better than persistence")
     return (f"Skill {summary['skill']:.2f} against persistence ({b['persistence']['test_rmse_K']:.3f} K; "
-            f"linear model {b['linear']['test_rmse_K']:.3f} K on the same windows): {verdict}.")
+            f"linear model {b['linear']['test_rmse_K']:.3f} K on the same windows): "
+            f"{report.baseline_verdict(summary, b)}.")
 
 
 def _status(snap: jobs.JobSnapshot) -> None:
     if snap.state in ("queued", "loading", "compiling", "evaluating"):
         busy(snap.message[:1].upper() + snap.message[1:] + "…")
         if snap.state == "compiling":
-            st.caption("JAX compiles the jitted training step once per run (for its shapes and mode); on a CPU "
-                       "this takes a few seconds, then the steps run at full speed.")
+            st.caption("JAX compiles the jitted training step for its shapes and mode; the compilation cache "
+                       "keeps it, so the next run of this shape loads it instead (the expected duration above "
+                       "gives what this machine measured for both).")
     if snap.stop_requested and not snap.done:
         st.caption("Stopping after the current step…")
     if snap.state == "failed":
@@ -116,6 +117,9 @@ def panel(registry: jobs.JobRegistry, folder: Path, live: bool) -> None:
         head[1].button("Stop", key="train_stop", icon=":material/stop:", on_click=job.stop,
                        disabled=snap.stop_requested, help="End after the current step; the last checkpoint is kept.")
     _status(snap)
+    if snap.rerun_url:
+        st.link_button("Open the live Rerun viewer", snap.rerun_url, icon=":material/open_in_new:",
+                       key="train_rerun_open", help="The training as it runs, served on 127.0.0.1 by this app.")
     if snap.total_steps:
         text = f"Epoch {snap.epoch}/{snap.epochs} · step {snap.step}/{snap.total_steps}"
         if snap.state == "training":

@@ -54,8 +54,9 @@ if saved:
                    "most four single-model steps. Where the solid line lies below the dashed one, training models "
                    "together (as the Train a grid page does) beats training them one after another.")
 else:
-    st.info("No benchmark results yet: `complexndm bench` writes `results/bench/bench.json`, or start a quick "
-            "benchmark below. The chart shows the paper's A800 points alone.", icon=":material/info:")
+    st.info(f"No benchmark results yet: `complexndm bench` writes its `bench.json` into the runs folder "
+            f"({bench_jobs.runs_dir()}), or start a quick benchmark below. The chart shows the paper's A800 points "
+            "alone.", icon=":material/info:")
     st.plotly_chart(speed_figure(None), key="speed_chart", config=state.chart_config())
 
 st.caption("Paper (NVIDIA A800, Fig. 10), ms per training batch: " + "; ".join(
@@ -66,7 +67,7 @@ slot = bench_slot()
 job = slot.current()
 running = job is not None and job.snapshot().state == "running"
 if st.button(f"Run a {bench_jobs.QUICK_BUDGET_S:.0f}-second benchmark", key="speed_run", disabled=running,
-             help="Starts `complexndm bench --budget-s 60` in the background; the lengths that fit the budget run."):
+             help="Starts `complexndm bench --budget-s 60` in the background into the runs folder: L = 128 in every mode first (fused, which auto picks here, leading), then the lengths that fit the budget."):
     slot.start()
     st.rerun()                       # draw the button disabled and the progress from the start
 

@@ -16,7 +16,8 @@ LAYERS = (
     ("maths", ("config", "eigen", "recurrence", "losses", "model", "metrics")),
     ("data and run files", ("pmsm_bench", "data", "baselines", "runs", "horizon")),
     ("training", ("sharding", "step", "train", "multi", "recipe")),
-    ("read-outs", ("experiment", "diagnostics", "analysis", "report", "rerun_log", "rerun_content", "rerun_serve")),
+    ("read-outs", ("experiment", "diagnostics", "analysis", "report", "rerun_log", "rerun_content", "rerun_serve",
+                   "surgery", "anatomy", "rerun_live", "whatif")),
     ("experiments", ("sweeps", "claims", "benchmark", "bench_figure")),
     ("entry", ("cli",)),
 )

@@ -1,6 +1,7 @@
 """The explorer in a real browser: every page through the sidebar, its main chart, a slider; Compare runs
 on the two seeded runs and a tiny grid started and stopped (before the Train test adds a run of its own)."""
 
+import time
 from pathlib import Path
 
 from browser import (PAGES, assert_healthy, screenshot, trace_points, visit, wait_chart, wait_idle,
@@ -69,23 +70,32 @@ def test_compare_two_seeded_runs_names_exactly_the_differing_fields(browser_page
     assert (int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")) == (3200, 1800)
 
 
-def test_start_a_tiny_grid_see_a_cell_fill_in_and_stop_it(browser_page):
+def test_start_a_tiny_grid_see_a_cell_fill_in_and_stop_it_then_both_regimes_side_by_side(browser_page):
     from browser import choose, wait_text
 
     page = browser_page
     visit(page, "Train a grid")
-    choose(page, "Budget", "tiny")
     page.get_by_role("button", name="Class preset").click()
     wait_idle(page)
-    wait_text(page, "9 models")                                 # 3 cells x 3 seeds
+    wait_text(page, "36 models")                                # 6 cells x 3 seeds x 2 regimes
+    choose(page, "Budget", "tiny")
     page.get_by_role("button", name="Start grid").click()
     wait_chart(page, ".st-key-grid_live")
-    wait_chart(page, ".st-key-grid_heatmap_0_1")            # the first seed's cells are in
+    wait_chart(page, ".st-key-grid_heatmap_0_1")            # the prior regime's chunk is in
     page.locator(".st-key-grid_stop button").click()      # not the header's Stop of a running script
     wait_text(page, "stopped by the user", timeout_ms=120_000)
     wait_idle(page)
     assert_healthy(page)
     screenshot(page, "train a grid stopped")
+    page.get_by_role("button", name="Start grid").click()
+    wait_text(page, "finished: 36 models", timeout_ms=300_000)
+    wait_idle(page)
+    wait_chart(page, ".st-key-grid_drift")
+    names = page.evaluate("() => document.querySelector('.st-key-grid_heatmap_0_1 .js-plotly-plot')"
+                          "._fullData.map(t => t.name)")
+    assert names == ["prior regime (3 seeds)", "learn regime (3 seeds)"]
+    assert_healthy(page)
+    screenshot(page, "train a grid both regimes")
 
 
 def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
@@ -143,3 +153,88 @@ def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
     page.wait_for_timeout(5000)                                    # let the viewer draw what it can
     assert_healthy(page)
     screenshot(page, "run rerun")
+
+
+def test_what_if_draws_the_example_cycle_with_its_limit_and_the_bench(browser_page):
+    """The What if page on a seeded bench run: the example cycle's four temperatures beside the baselines
+    and the bench, the winding limit's readout; the time from the click to both charts drawn is printed
+    (first visit, which compiles, and a second one), and from a new start temperature to the redrawn chart."""
+    from browser import wait_text
+
+    page = browser_page
+    seconds = []
+    for _ in range(2):
+        visit(page, "Home")
+        start = time.perf_counter()
+        visit(page, "What if")
+        wait_chart(page, ".st-key-wi_chart")
+        wait_chart(page, ".st-key-wi_cycle")
+        seconds.append(time.perf_counter() - start)
+    steps = 975                                        # the example cycle: 3,900 s in steps of 4 s
+    for name in ("complexNDM", "linear", "persistence", "bench"):
+        assert trace_points(page, ".st-key-wi_chart", name) == steps
+    box = page.get_by_label("start: pm")               # a new start: computed afresh, compiled already
+    start = time.perf_counter()
+    box.fill("41.0")
+    box.press("Enter")
+    page.wait_for_function("""() => {
+        const gd = document.querySelector('.st-key-wi_chart .js-plotly-plot');
+        const tr = gd && gd._fullData ? gd._fullData.find(t => t.name === 'persistence') : null;
+        return tr && Math.abs(tr.y[0] - 41.0) < 1e-6;
+    }""")
+    wait_idle(page)
+    seconds.append(time.perf_counter() - start)
+    wait_text(page, "stator_winding reaches 120 °C: complexNDM")
+    wait_text(page, "Extrapolation error against the bench")
+    assert_healthy(page)
+    path = screenshot(page, "what if")
+    print(f"What if page, click to both charts drawn: first visit {seconds[0]:.2f} s, second {seconds[1]:.2f} s; "
+          f"a new start temperature to the chart redrawn {seconds[2]:.2f} s (screenshot {path})")
+
+
+def test_where_it_errs_opens_a_worst_window_and_its_hidden_states_in_rerun(browser_page):
+    from browser import selectbox_value, wait_text
+
+    page = browser_page
+    visit(page, "Where it errs")
+    wait_chart(page, ".st-key-err_heatmap")
+    wait_chart(page, ".st-key-err_window_fig")
+    assert "complexNDM (" in page.locator('[data-testid="stMain"]').inner_text()     # the verdicts
+    # pick the third worst window in the table (a glide-data-grid canvas: click its row)
+    grid = page.locator(".st-key-err_worst")
+    grid.scroll_into_view_if_needed()
+    box = grid.bounding_box()
+    page.mouse.click(box["x"] + 12, box["y"] + 35 * 3 + 18)         # the row-selection column of row 3
+    wait_idle(page)
+    wait_text(page, "Click a row above to pick another")
+    assert_healthy(page)
+    screenshot(page, "where it errs")
+    text = page.locator('[data-testid="stMain"]').inner_text()
+    profile = int(text.split("of profile ")[1].split(",")[0])
+    page.get_by_role("button", name="Its hidden states in Rerun").click()
+    page.wait_for_selector('[data-testid="stSidebarNavLink"][aria-current="page"]:has(span[label="Rerun"])')
+    wait_idle(page)
+    assert selectbox_value(page, "rr_profile").startswith(str(profile))
+    assert_healthy(page)
+
+
+def test_model_surgery_removes_a_mode_draws_the_ablation_curve_and_saves_a_run(browser_page):
+    from browser import toggle, wait_text
+
+    page = browser_page
+    visit(page, "Model surgery")
+    wait_chart(page, ".st-key-surg_chart")
+    wait_text(page, "none (the unedited model)")
+    page.locator(".st-key-surg_remove").click()
+    page.get_by_role("option").first.click()
+    page.keyboard.press("Escape")
+    wait_idle(page)
+    wait_text(page, "Edits: remove ")
+    toggle(page, "Compute the ablation curve")
+    wait_chart(page, ".st-key-surg_ablation_chart")
+    assert trace_points(page, ".st-key-surg_ablation_chart", "all four") == 5      # k = 0 .. 4 modes
+    page.get_by_role("button", name="Save as a run").click()
+    wait_text(page, "It is now the current run of every page")
+    wait_idle(page)
+    assert_healthy(page)
+    screenshot(page, "model surgery")

@@ -1,5 +1,9 @@
-"""The paper's experiments (Paper and Train a grid pages): Table II as heatmaps and Fig. 9's
-densities, from the results objects of :mod:`complexndm_core.sweeps`."""
+"""The paper's experiments (Paper and Train a grid pages): Table II as heatmaps in each regime with
+each cell's convergence, the eigenvalues' drift from their ring, and Fig. 9's densities, from the
+results objects of :mod:`complexndm_core.sweeps`.
+
+Every heatmap has its own colour scale (a bench in the learn regime spans about 1 K, the paper's
+table 5 K: on one shared scale one of them is a single colour)."""
 from __future__ import annotations
 
 import math
@@ -12,36 +16,83 @@ from complexndm_core.sweeps import PHASES_PI, RINGS
 from explorer.figures.common import COLORS
 
 
-def _cell_text(mean, std, n=None, beat=None) -> list:
-    """``"mean ± std"`` per cell, with ``"<br>k/n beat persistence"`` where ``n`` and ``beat`` are given."""
-    text = [[("–" if m is None else f"{m:.2f}" + ("" if s is None else f" ± {s:.2f}")) for m, s in zip(rm, rs)]
-            for rm, rs in zip(mean, std)]
-    if n is None or beat is None:
-        return text
-    return [[t + f"<br>{b}/{k} beat persistence" for t, k, b in zip(rt, rn, rb)] for rt, rn, rb in zip(text, n, beat)]
+X_LABELS = [f"[{lo:g}, {hi:g}]" for lo, hi in RINGS]
+Y_LABELS = [f"Φ = {p:g}π" for p in PHASES_PI]
 
 
-def table2_heatmaps(grid: dict | None, paper: dict, *, n_seeds: int | None = None, height: int = 380) -> go.Figure:
-    """Table II as heatmaps, test RMSE (K) mean ± std in each cell: this bench's ``grid``
-    (:func:`sweeps.table2_grid`) beside the paper's numbers (``paper`` with ``mean``/``std``), on one
-    shared colour scale; the paper's alone when ``grid`` is ``None``."""
+def _z(rows) -> list:
+    return [[np.nan if v is None else v for v in row] for row in rows]
 
-    xs = [f"[{lo:g}, {hi:g}]" for lo, hi in RINGS]
-    ys = [f"Φ = {p:g}π" for p in PHASES_PI]
-    seeds = f" ({n_seeds} seed{'' if n_seeds == 1 else 's'})" if n_seeds else ""
-    panels = ([("bench" + seeds, grid)] if grid else []) + [("paper, Table II", paper)]
-    fig = make_subplots(rows=1, cols=len(panels), subplot_titles=[t for t, _ in panels], horizontal_spacing=0.14)
+
+def cell_text(grid: dict, paper: dict | None = None) -> list:
+    """Per cell: ``"mean ± std"``, ``"k/n beat"`` (of its ``n`` seeds, ``k`` beat persistence) from the
+    grid's own counts, and the
+    paper's number when ``paper`` is given; ``"–"`` where the cell has no model."""
+    out = []
+    for i in range(len(PHASES_PI)):
+        row = []
+        for j in range(len(RINGS)):
+            m, s = grid["mean"][i][j], grid["std"][i][j]
+            text = "–" if m is None else f"{m:.2f}" + ("" if s is None else f" ± {s:.2f}")
+            n, beat = (grid.get("n") or [[None] * 4] * 3)[i][j], (grid.get("beat") or [[None] * 4] * 3)[i][j]
+            if m is not None and n and beat is not None:
+                text += f"<br>{beat}/{n} beat"
+            if paper is not None:
+                text += f"<br>paper {paper['mean'][i][j]:.2f}"
+            row.append(text)
+        out.append(row)
+    return out
+
+
+def _heatmap(fig, z, text, *, col: int, colorbar_x: float, title: str, unit: str, reverse: bool = True,
+             zmin=None, zmax=None, colorscale: str = "Viridis") -> None:
+    fig.add_trace(go.Heatmap(z=z, x=X_LABELS, y=Y_LABELS, text=text, texttemplate="%{text}", textfont={"size": 10},
+                             colorscale=colorscale, reversescale=reverse, zmin=zmin, zmax=zmax, name=title,
+                             colorbar={"title": {"text": unit}, "x": colorbar_x, "len": 0.9, "thickness": 12},
+                             hovertemplate="%{y}, |λ| ∈ %{x}<br>%{text}<extra>" + title + "</extra>"), row=1, col=col)
+    fig.update_yaxes(autorange="reversed", row=1, col=col)
+    fig.update_xaxes(title_text="magnitude [r_min, r_max]", row=1, col=col)
+
+
+def _panels(titles: list[str], height: int) -> go.Figure:
+    fig = make_subplots(rows=1, cols=len(titles), subplot_titles=titles, horizontal_spacing=0.16)
+    fig.update_layout(height=height, margin={"t": 60, "l": 70, "r": 30, "b": 50})
+    return fig
+
+
+def _bar_x(col: int, n: int) -> float:
+    """The x of panel ``col``'s colour bar: just right of the panel (paper coordinates)."""
+    width = (1 - 0.16 * (n - 1)) / n
+    return (col - 1) * (width + 0.16) + width + 0.01
+
+
+def regime_heatmaps(grids: dict, paper: dict | None = None, *, n_seeds: dict | None = None,
+                    height: int = 440) -> go.Figure:
+    """One Table II heatmap per regime (``grids``: regime -> :func:`sweeps.table2_grid`), and the
+    paper's when ``paper`` is given, side by side, each on its own colour scale; the cells say the
+    mean ± std over seeds and how many seeds beat persistence ("k/n beat")."""
+    panels = [(f"{r} regime" + (f" ({n_seeds[r]} seeds)" if n_seeds and n_seeds.get(r) else ""), g)
+              for r, g in grids.items()] + ([("paper, Table II", paper)] if paper else [])
+    fig = _panels([t for t, _ in panels], height)
     for c, (title, g) in enumerate(panels, 1):
-        z = [[np.nan if v is None else v for v in row] for row in g["mean"]]
-        fig.add_trace(go.Heatmap(
-            z=z, x=xs, y=ys, text=_cell_text(g["mean"], g["std"], g.get("n"), g.get("beat")), texttemplate="%{text}", name=title,
-            textfont={"size": 11}, coloraxis="coloraxis", hovertemplate="%{y}, |λ| ∈ %{x}<br>RMSE (K) %{text}<extra>" + title + "</extra>"),
-            row=1, col=c)
-        fig.update_yaxes(autorange="reversed", row=1, col=c)
-        fig.update_xaxes(title_text="magnitude [r_min, r_max]", row=1, col=c)
-    fig.update_layout(height=height, margin={"t": 60, "l": 70, "r": 20, "b": 50}, uirevision="table2",
-                      coloraxis={"colorscale": "Viridis", "reversescale": True,
-                                 "colorbar": {"title": {"text": "RMSE (K)"}}})
+        _heatmap(fig, _z(g["mean"]), cell_text(g), col=c, colorbar_x=_bar_x(c, len(panels)), title=title,
+                 unit="RMSE (K)")
+    fig.update_layout(uirevision="regime-heatmaps")
+    return fig
+
+
+def drift_heatmaps(drifts: dict, *, height: int = 340) -> go.Figure:
+    """Per regime (``drifts``: regime -> :func:`sweeps.drift_grid`) the share of eigenvalues still in
+    their prior's wedge after training, with the median ``|lambda_learned - lambda_init|`` in each
+    cell, on one 0-100 % scale (a share, the same quantity in every panel)."""
+    fig = _panels([f"{r} regime: eigenvalues still in the wedge" for r in drifts], height)
+    for c, (regime, d) in enumerate(drifts.items(), 1):
+        share = [[None if v is None else 100 * v for v in row] for row in d["in_wedge"]]
+        text = [["–" if s is None else f"{s:.0f} %<br>median |Δλ| {m:.3f}" for s, m in zip(rs, rm)]
+                for rs, rm in zip(share, d["moved_median"])]
+        _heatmap(fig, _z(share), text, col=c, colorbar_x=_bar_x(c, len(drifts)), title=f"{regime} regime",
+                 unit="% in wedge", reverse=False, zmin=0, zmax=100, colorscale="Blues")
+    fig.update_layout(uirevision="drift-heatmaps")
     return fig
 
 
