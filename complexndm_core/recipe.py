@@ -20,9 +20,89 @@ did not set:
   steps, with their own warm-up and cosine decay; the whole-window epochs then start from them with
   a fresh AdamW state and their own warm-up and decay (``train``).
 
+* ``exact_start``: :data:`LEARN_START` (``offset``): the estimate is ``y_0 + Re(C (x_t - x_0))``,
+  so every window starts at its measured temperature (``model.exact_start``);
+* ``loss_weights``: :data:`LEARN_WEIGHTS` (``persistence``): each target's loss over persistence's
+  MSE on the training windows (``baselines.loss_weights``).
+
 Everything the user set is kept as given (a run with both epochs and batch set can still be
 short: :func:`plan` then says so in its ``warning``).
 
+bench  batch   steps  peak lr  scale_fu_init  test RMSE   against persistence
+=====  ======  =====  =======  =============  ==========  ====================
+bench  1024    27     2e-4     off            77.9 K      12.7x (the paper's)
+bench  64      450    3e-3     on             6.53 K      1.06x
+bench  64      450    1e-2     on             6.13 K      1.00x
+bench  64      450    3e-2     on             5.43 K      0.88x
+bench  64      450    1e-1     on             8.17 K      1.33x
+bench  16      1,803  3e-3     on             3.97 K      0.65x
+bench  16      1,803  1e-2     on             1.30 K      0.21x
+bench  16      1,803  3e-2     on             1.03 K      0.17x
+other  16      2,151  1e-2     on             1.13 K      0.21x
+other  16      2,151  1e-2     off            3.65 K      0.68x
+=====  ======  =====  =======  =============  ==========  ====================
+
+* At a fixed number of epochs the step count decides, not the rate: no rate makes 450 steps learn,
+  and 1,800 steps of batch 16 do. A batch-16 step costs about as much as a batch-64 one on a CPU
+  (~20-25 ms alone at L = 128), so the smaller batch buys steps almost for free.
+* ``LR_16`` = 1e-2 is a factor 3 below the best rate measured at batch 16 (3e-2, 0.17x), for
+  margin: the rate that was best at 450 steps of batch 64 (3e-2) got worse at 1e-1.
+* The scaled start of fu (``scale_fu_init``) is worth 0.21x against 0.68x on the other motor.
+
+**Why the eigenvalues need their own rate and a short first epoch.** A model that has not yet
+learned to carry the start temperature through a slow, barely rotating state settles on an estimate
+from the inputs alone, about 1.2x persistence (8 K validation RMSE on the bench), and stays there:
+at ``L = 128`` the states that could carry it either forget it (``|lambda| <= 0.5``: ``0.5^128``) or
+turn through several radians over the window (a phase of 0.054 rad is 6.9 rad), so their gradient
+is noise and Adam moves their log-parameters by far less than the ~2.4 (``theta``: 0.05 -> 0.005)
+that would help. On short windows the start temperature is most of the answer, and a phase or a
+magnitude that keeps it has a gradient of one sign. Measured on the bench (Table II's cells at the
+sweeps' budget before this rule: 4 epochs, batch 16, peak lr 1e-2, scaled fu start; persistence
+6.15 K):
+
+========================================================  ======  ===================  ==========
+variant                                                   models  beat persistence     test RMSE
+========================================================  ======  ===================  ==========
+as before (eigenvalue rate 1x, no short epoch)            8       2 of 8               3.6-7.3 K
+eigenvalue rate 10x                                       8       6 of 8 (not r<=0.5)  1.1-7.3 K
+eigenvalue rate 30x, the r_max = 0.5 cells                4       0 of 4               7.2-7.3 K
+rate 10x + 1 short epoch in one shared schedule           12      6 of 12              1.2-7.2 K
+rate 10x + 1 short epoch with its own schedule            12      12 of 12             0.70-2.18 K
+5 epochs, rate 10x, 1 short epoch (pi row, two cells)     10      9 of 10              0.62-7.51 K
+5 epochs, rate 10x, 2 short epochs (this rule), the same  10      10 of 10             0.70-1.23 K
+========================================================  ======  ===================  ==========
+
+The first five rows: seeds 0 and 1 of the cells [0, 0.5] at 0.1 pi and pi, [0, 1] at 0.5 pi and
+[0.9, 1] at 0.1 pi, 0.5 pi and pi (the first two rows lack [0, 0.5] at pi and [0.9, 1] at 0.1 pi;
+the third has the two [0, 0.5] cells). The last two: seeds 0-4 of [0, 0.5] and [0, 1] at pi, the
+hardest cells. All of Table II at this rule (5 seeds, ``complexndm sweep table2``): 60 of 60 beat
+persistence, 0.70-1.43 K a cell.
+
+With one shared schedule the short epoch ends at the peak rate and the first whole-window steps
+throw the eigenvalues inward (validation 16-38 K after the short epoch); a fresh warm-up lets them
+adapt. The eigenvalues then leave their initial ring: in the 22 models of the last two rows and the
+fifth, the largest ``|lambda|`` ended at 0.98-0.99 and the smallest phase at 0.002-0.011 rad,
+whatever the ring (``sweeps`` says what this does to Table II).
+
+**Why the exact start and the persistence weights.** Without them ``Re(C f0(y_past))`` misses the
+measured ``y_0`` by 0.4-0.7 K on every target (``benchmarks/start_error.py``; ``docs/start-error.md``
+has the diagnosis), and the linear baseline beat the model on the other motor's magnet (0.46 K
+against 0.65 K). The README's example (``epochs=3,num_samples=20000``, ``benchmarks/learn_grid.py
+--learn``; RMSE per target pm / yoke / tooth / winding):
+
+=====  ==============  =============  =========================  ==============  =========
+motor  exact_start     loss_weights   model (K)                  model / linear  overall
+=====  ==============  =============  =========================  ==============  =========
+bench  off             equal          0.57 / 0.72 / 0.65 / 1.43  0.94 (yoke)     0.91 K
+bench  offset          persistence    0.26 / 0.54 / 0.57 / 1.30  0.71 (yoke)     0.77 K
+bench  project         persistence    0.57 / 0.72 / 0.77 / 2.00  0.94 (yoke)     1.17 K
+other  off             equal          0.65 / 0.51 / 0.64 / 1.46  1.42 (pm)       0.90 K
+other  offset          persistence    0.34 / 0.33 / 0.42 / 1.24  0.76 (pm)       0.70 K
+=====  ==============  =============  =========================  ==============  =========
+
+The first-step RMSE with ``offset`` and the weights is at most 1.8x persistence's on the bench and
+1.2x on the other motor (9.8x and 3.9x before).
+=======
 Why: a run learns from its *steps*, not its epochs. On the 20 h bench (~9,600 training windows at
 L = 128) batch 1024 makes 9 steps an epoch and a short run learns nothing, while 1,800 steps of
 batch 16 cost about as much on a CPU as 450 of batch 64 and do learn. The
@@ -31,6 +111,11 @@ carry the start temperature through a slow, barely rotating state settles at abo
 persistence: over a whole window the gradient of the states that could carry it is noise, while on
 short windows it has one sign. ``docs/recipe.md`` holds the measurements behind each number, with
 the commands that reproduce them.
+The exact start and the per-target weights (``exact_start`` offset, ``loss_weights``
+persistence) because ``Re(C f0(y_past))`` misses the measured ``y_0`` by 0.4-0.7 K on every target:
+with both, the model beats the linear baseline by at least 20 % on every target at the README's
+example on both motors, its first step within 2x persistence's. ``docs/start-error.md`` holds the
+diagnosis and the ablation, with the commands.
 """
 from __future__ import annotations
 
@@ -50,8 +135,11 @@ MAX_LR = 3e-2             # above it the loss jumps (1e-1 at batch 64: 1.33x per
 EIGEN_LR_SCALE = 10.0     # the eigenvalues' learning-rate factor (docs/recipe.md)
 SHORT_LENGTH = 8          # estimation length of the short epochs' windows
 MAX_SHORT_EPOCHS = 2      # short epochs of a long run (at most half of its epochs)
+LEARN_START = "offset"    # the learn recipe's exact start (see the module docstring)
+LEARN_WEIGHTS = "persistence"   # the learn recipe's per-target loss weights
 RECIPE_FIELDS = ("epochs", "batch_size", "peak_lr", "scale_fu_init", "eigen_lr_scale", "short_epochs")
-# what the learn recipe may choose
+# what the learn recipe may choose of the optimisation
+START_FIELDS = ("exact_start", "loss_weights")   # and of the start and the loss (not in the paper either)
 
 
 def learn_batch(n_windows: int, epochs: int) -> int:
@@ -99,6 +187,10 @@ class Plan:
             text += f" (the first {c.short_epochs} epoch(s) on each window's first {c.short_length} steps)"
         if c.eigen_lr_scale != 1.0:
             text += f", eigenvalues at {c.eigen_lr_scale:g}x"
+        if c.exact_start != "off":
+            text += f", exact start {c.exact_start}"
+        if c.loss_weights != "equal":
+            text += f", {c.loss_weights} loss weights"
         if rule is None and self.recipe == "learn":
             rule = "the learn recipe chose " + ("; ".join(f"{k} {v}" for k, v in self.chosen.items())
                                                 if self.chosen else "nothing: every value as given")
@@ -149,6 +241,12 @@ def plan(config: Config, n_windows: int, recipe: str = "learn", user_set=()) -> 
             changes["short_epochs"], changes["short_length"] = short, short_length
             chosen["short_epochs"] = (f"{short} (min({MAX_SHORT_EPOCHS}, epochs // 2) epochs first on each "
                                       f"window's first {short_length} steps)")
+        if "exact_start" not in user_set:
+            changes["exact_start"] = LEARN_START
+            chosen["exact_start"] = f"{LEARN_START} (the estimate starts at the measured y_0)"
+        if "loss_weights" not in user_set:
+            changes["loss_weights"] = LEARN_WEIGHTS
+            chosen["loss_weights"] = f"{LEARN_WEIGHTS} (each target's error over persistence's)"
     config = config.replace(**changes)
     batch, per_epoch, total = epoch_plan(n_windows, config.batch_size, config.epochs)
     warning = None

@@ -26,6 +26,10 @@ Batch order (``order``):
 * ``"shared"``: every model sees the batches of ``configs[0].seed``; the window gather and the first
   layer of each MLP are then shared, which is a little cheaper; seeds differ in initialisation only.
 
+Per-target loss weights (``loss_weights = "persistence"``, not in the paper): each target's loss
+is weighed by ``baselines.loss_weights`` of the training windows (1 / persistence's MSE, mean 1),
+computed once and shared by every model and by the short epochs.
+
 The data set is shared, so a ``num_samples`` subset of the training windows is the one the caller
 built (``experiment.prepare_data`` draws it from one config's seed).
 
@@ -190,6 +194,7 @@ class _Plan:
     short_steps: int                   # steps of the short first epochs (0: none)
     mesh: object
     split: str | None
+    weights: object = None             # (T,) per-target loss weights (Config.loss_weights), None when equal
 
 
 def _plan(configs, dataset: Dataset, order: str, keys) -> _Plan:
@@ -202,7 +207,9 @@ def _plan(configs, dataset: Dataset, order: str, keys) -> _Plan:
     mesh, split = multi_mesh(len(configs), batch)
     return _Plan(configs=configs, config=config, order=order, mode=resolve_mode(config.mode, config.estimation_length),
                  keys=keys, batch=batch, steps_per_epoch=steps_per_epoch, total_steps=total_steps,
-                 short_steps=config.short_epochs * steps_per_epoch, mesh=mesh, split=split)
+                 short_steps=config.short_epochs * steps_per_epoch, mesh=mesh, split=split,
+                 weights=(baselines.loss_weights(dataset.train, config.prediction_length, config.estimation_length)
+                          if config.loss_weights == "persistence" else None))
 
 
 @dataclass
@@ -221,14 +228,15 @@ def _compile(plan: _Plan, batching: str, optimizer, schedule, args) -> _Compiled
     ``(params, opt_state, u_all, y_all, starts, q, active)`` as placed."""
     config, mesh, split = plan.config, plan.mesh, plan.split
     t0 = time.perf_counter()
-    lowered = [make_multi_step(config, optimizer, plan.mode, plan.order, batching, mesh, split).lower(*args)]
+    lowered = [make_multi_step(config, optimizer, plan.mode, plan.order, batching, mesh, split,
+                               plan.weights).lower(*args)]
     short_schedule = schedule
     if plan.short_steps:                 # the same windows' first short_length steps, with their own schedule
         short = config.replace(estimation_length=config.short_length)
         short_schedule = make_schedule(config, plan.short_steps)
         lowered.append(make_multi_step(short, make_optimizer(config, plan.short_steps),
                                        resolve_mode(config.mode, short.estimation_length), plan.order, batching,
-                                       mesh, split).lower(*args))
+                                       mesh, split, plan.weights).lower(*args))
     lower_s = time.perf_counter() - t0
     compiled = [lo.compile() for lo in lowered]
     return _Compiled(compiled[0], schedule, compiled[-1], short_schedule, time.perf_counter() - t0, lower_s)
@@ -295,7 +303,8 @@ def _info(plan: _Plan, batching: str, params) -> dict:
             "batch_size": plan.batch, "mode": plan.mode, "order": plan.order,
             "batching": step_batching(batching, plan.batch, plan.mesh, plan.split),
             "devices": mesh_devices(plan.mesh), "split": plan.split, "device": device_info(),
-            "n_params": count_params(params) // k_models}
+            "n_params": count_params(params) // k_models,
+            "loss_weights": None if plan.weights is None else plan.weights.tolist()}
 
 
 def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, keys, desc: str, batching: str,
@@ -625,7 +634,8 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
                "wall_s": time.perf_counter() - t_start, "compile_s": info["compile_s"],
                "compile_cache": info["compile_cache"], "lower_s": info["lower_s"], "train_s": fit.train_s,
                "steps": fit.step, "epochs_done": len(history), "step_ms": 1000 * fit.train_s / max(fit.step, 1),
-               "best_val_rmse_K": float(fit.best_val[0]) if history else None, "stopped": fit.stopped}
+               "best_val_rmse_K": float(fit.best_val[0]) if history else None, "stopped": fit.stopped,
+               "loss_weights": info["loss_weights"]}
     # Baselines on the same test windows (persistence, linear on EWMAs fitted on the training split),
     # and the error of all three by step k inside the window.
     linear = baselines.fit_linear(dataset.train, config.prediction_length, config.estimation_length)
