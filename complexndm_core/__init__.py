@@ -16,7 +16,8 @@ data and run files
     ``baselines``   persistence and the linear model on EWMAs, on the model's own windows
     ``runs``        a run folder's files: atomic writes, checkpoints, status (the trainer writes them)
 training
-    ``sharding``    device meshes and where a step's arrays go; ``device_info``
+    ``distributed`` several processes in one run: JAX's multi-process start, bounded; agreeing to stop
+    ``sharding``    device meshes (over every process's devices) and where a step's arrays go; ``device_info``
     ``step``        the objective, the optimizer, the one guarded update, every step builder, evaluation
     ``train``       the one loop: ``train_many`` (K models) and ``train`` (one model and its run folder)
     ``multi``       the K-model names gathered for callers

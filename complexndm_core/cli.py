@@ -39,6 +39,8 @@ SEED_LIMIT = 2 ** 32                       # as config.SEED_LIMIT (kept here so 
 APP_OPTIONS = {"server.address": "127.0.0.1", "server.maxUploadSize": 512,
                "browser.gatherUsageStats": False, "client.toolbarMode": "viewer"}
 HOST_ENV = "COMPLEXNDM_APP_HOST"           # the address `complexndm app --host` asked for (the app reads it)
+DIST_TIMEOUT_S = 120                       # as distributed.DEFAULT_TIMEOUT_S (kept here: no JAX at load time)
+MULTI_PROCESS_COMMANDS = ("train", "sweep")
 
 
 class Interrupted(Exception):
@@ -55,6 +57,7 @@ class Signals:
 
     def __init__(self):
         self.received: int | None = None
+        self.collective = None          # in a multi-process run: distributed.agree_max
         self._old = {}
 
     def install(self) -> None:
@@ -78,10 +81,18 @@ class Signals:
         os.write(2, f"complexndm: {name} received: stopping at the next safe point "
                     f"(send it again to exit at once)\n".encode())
 
+    def agreed(self) -> int | None:
+        """The signal this process received, or in a multi-process run the one any process received
+        (a collective: every process asks at the same points, so all of them stop at the same one)."""
+        if self.collective is None:
+            return self.received
+        return self.collective(self.received or 0) or None
+
     def check(self, where: str) -> None:
         """Raise :class:`Interrupted` if a signal has been received (``where``: 'while loading the data')."""
-        if self.received is not None:
-            raise Interrupted(self.received, where)
+        signum = self.agreed()
+        if signum is not None:
+            raise Interrupted(signum, where)
 
 
 class StopOnSignal:
@@ -93,7 +104,7 @@ class StopOnSignal:
         self.signals = signals
 
     def should_stop(self) -> bool:
-        return self.signals.received is not None
+        return self.signals.agreed() is not None
 
     def on_phase(self, phase: str, info: dict) -> None:
         where = {"compiling": "while setting up the run", "training": "while compiling"}.get(phase)
@@ -223,6 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "short_epochs that you do not set "
                         "follow complexndm_core.recipe's rule, sized so that the run learns; 'paper': "
                         "Config()'s values, the paper's Table IV, exactly")
+    add_process_flags(t)
     add_config_flags(t)
 
     e = sub.add_parser("evaluate", help="test metrics of a saved run, per target (as Table III)")
@@ -234,6 +246,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="CSV file to write")
     s.add_argument("--hours", type=positive_float, default=DEFAULT_BENCH_HOURS, help="hours of 2 Hz data (default: 20 h)")
     s.add_argument("--seed", type=SEED, default=0, help="seed of the drive cycles (default: 0)")
+    s.add_argument("--profiles", type=bounded_int(4), default=None, metavar="N",
+                   help="exactly N profiles whose lengths spread as the real set's (its 185 h are 69 profiles of "
+                        "about 20 minutes to 6 hours); default: sessions of 0.5-3 h")
 
     r = sub.add_parser("rerun", help="stream a model's hidden states over a profile to Rerun (.rrd file or a viewer)",
                        description="Log a model's hidden-state trajectories (complex plane, Re/Im/|x|), its "
@@ -325,7 +340,26 @@ def add_bench_sweep_parsers(sub) -> None:
     w.add_argument("--order", choices=["per_model", "shared"], default="per_model",
                    help="batch order: each model its own seed's (as separate runs) or all the first's (default: per_model)")
     w.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_process_flags(w)
     add_config_flags(w)
+
+
+def add_process_flags(p: argparse.ArgumentParser) -> None:
+    """JAX's multi-process start (complexndm_core.distributed): every process runs the same command."""
+    g = p.add_argument_group("several processes (jax.distributed; every process runs the same command)")
+    g.add_argument("--coordinator", metavar="HOST:PORT", default=None,
+                   help="address of process 0, which serves the coordinator on PORT "
+                        "(default: $JAX_COORDINATOR_ADDRESS; unset: one process)")
+    g.add_argument("--num-processes", type=bounded_int(1), default=None, metavar="N",
+                   help="processes in the run (default: $JAX_NUM_PROCESSES)")
+    g.add_argument("--process-id", type=bounded_int(0), default=None, metavar="I",
+                   help="this process, 0 .. N-1; process 0 writes the run folder (default: $JAX_PROCESS_ID)")
+    g.add_argument("--cluster", action="store_true",
+                   help="read what is not given from the cluster's environment (SLURM, Open MPI, Kubernetes, "
+                        "Cloud TPU), as jax.distributed.initialize() does")
+    g.add_argument("--dist-timeout", type=bounded_int(1), default=DIST_TIMEOUT_S, metavar="S",
+                   help=f"seconds to wait for every process to join, and after which a silent process counts as "
+                        f"lost (default: {DIST_TIMEOUT_S})")
 
 
 def format_metrics(m: dict) -> str:
@@ -358,15 +392,18 @@ def cmd_train(args, signals: Signals) -> int:
     import warnings
 
     from complexndm_core import recipe, runs
+    from complexndm_core.distributed import is_writer
     from complexndm_core.experiment import data_info_for, prepare_data
     from complexndm_core.train import train
 
     config = config_from_args(args)
     user_set = {k[4:] for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
     out = Path(args.out) if args.out else runs.runs_root() / runs.new_run_name()
+    writer = is_writer()               # process 0 alone writes the run folder
     signals.check("before the run started")
     created = not out.exists()
-    runs.claim_run(out, overwrite=args.overwrite)
+    if writer:
+        runs.claim_run(out, overwrite=args.overwrite)
     try:
         info = data_info_for(args.data, args.bench_seed, args.bench_hours)
         print(f"loading data: {info['source']}", file=sys.stderr)
@@ -382,26 +419,30 @@ def cmd_train(args, signals: Signals) -> int:
         print(plan.describe(), file=sys.stderr, flush=True)
         timer = recipe.StepTimer(lambda ms: print(plan.describe(ms), file=sys.stderr, flush=True),
                                  after=plan.whole_window_start())
-        result = train(plan.config, dataset, run_dir=out, data_info=info, progress=not args.no_progress,
-                       callbacks=[StopOnSignal(signals), timer])
+        result = train(plan.config, dataset, run_dir=out if writer else None, data_info=info,
+                       progress=writer and not args.no_progress, callbacks=[StopOnSignal(signals), timer])
     except Interrupted as e:
-        _mark_stopped(runs.Run(out), "interrupted", str(e))
+        if writer:
+            _mark_stopped(runs.Run(out), "interrupted", str(e))
         raise
     except BaseException:
-        runs.release_run(out)
-        if created and not any(out.iterdir()):
-            out.rmdir()                  # bad data, say: leave no empty folder behind
+        if writer:
+            runs.release_run(out)
+            if created and not any(out.iterdir()):
+                out.rmdir()              # bad data, say: leave no empty folder behind
         raise
     stop = None
-    if signals.received is not None:
+    signum = signals.agreed()
+    if signum is not None:
         step = result.summary["steps"]
-        where = (f"at step {step} of {runs.Run(out).status().get('total_steps', '?')}" if result.summary["stopped"]
-                 else "during the final evaluation (which completed)")
-        stop = Interrupted(signals.received, where, verb="stopped" if step else "interrupted")
-        _mark_stopped(runs.Run(out), "stopped" if step else "interrupted", str(stop))
-    runs.release_run(out)
+        where = (f"at step {step} of {plan.total_steps}" if result.summary["stopped"] else "during the final evaluation (which completed)")
+        stop = Interrupted(signum, where, verb="stopped" if step else "interrupted")
+        if writer:
+            _mark_stopped(runs.Run(out), "stopped" if step else "interrupted", str(stop))
+    if writer:
+        runs.release_run(out)
     s = result.summary
-    print(f"run: {out}")
+    print(f"run: {out}" if writer else "run: written by process 0")
     print(f"device: {s['device']}  mode: {s['mode']}  params: {s['n_params']}  steps: {s['steps']}  "
           f"step: {s['step_ms']:.1f} ms  compile: {s['compile_s']:.1f} s  wall: {s['wall_s']:.1f} s")
     print(format_metrics(s))
@@ -457,7 +498,7 @@ def cmd_synth(args, signals: Signals) -> int:
     from complexndm_core.pmsm_bench import simulate_bench
     from complexndm_core.runs import atomic_write_bytes
 
-    df = simulate_bench(seed=args.seed, hours=args.hours)
+    df = simulate_bench(seed=args.seed, hours=args.hours, profiles=args.profiles)
     atomic_write_bytes(Path(args.out), df.to_csv(index=False).encode())
     print(f"wrote {len(df)} rows ({df.profile_id.nunique()} profiles) to {args.out}")
     return 0
@@ -542,7 +583,11 @@ def cmd_bench(args, signals: Signals) -> int:
 
 
 def cmd_sweep(args, signals: Signals) -> int:
+    import shutil
+    import tempfile
+
     from complexndm_core import sweeps
+    from complexndm_core.distributed import is_writer
     from complexndm_core.experiment import data_info_for
     from complexndm_core.runs import new_run_name, runs_root
 
@@ -560,12 +605,18 @@ def cmd_sweep(args, signals: Signals) -> int:
     out = args.out or str(runs_root() / new_run_name(f"sweep-{args.sweep}-"))
     info = data_info_for(args.data, args.bench_seed, args.bench_hours)
     print(f"loading data: {info['source']}", file=sys.stderr)
-    res = sweeps.run_sweep(args.sweep, base, seeds, info, out=out, chunk=args.chunk, order=args.order,
-                           progress=not args.no_progress, budget=budget,
-                           should_stop=lambda: signals.received is not None)
+    writer = is_writer()               # process 0 alone writes the run folder; the others a scratch one
+    folder = out if writer else tempfile.mkdtemp(prefix="complexndm-sweep-")
+    try:
+        res = sweeps.run_sweep(args.sweep, base, seeds, info, out=folder, chunk=args.chunk, order=args.order,
+                               progress=writer and not args.no_progress, budget=budget,
+                               should_stop=lambda: signals.agreed() is not None)
+    finally:
+        if not writer:
+            shutil.rmtree(folder, ignore_errors=True)
     signals.check(f"during the sweep; {len(res['models'])} of {res['n_models']} models finished and are "
                   f"kept in {out}")
-    print(f"run: {out}")
+    print(f"run: {out}" if writer else "run: written by process 0")
     print(f"device: {res['device']['name']}  budget: {budget}  models: {res['n_models']}  "
           f"epochs: {base.epochs}  batch: {base.batch_size}  L: {base.estimation_length}")
     print(sweeps.format_summary(res))
@@ -634,12 +685,24 @@ def _one_line_warning(message, category, filename, lineno, line=None) -> str:
 
 def _run(argv, signals: Signals) -> int:
     args = build_parser().parse_args(argv)
-    from complexndm_core.data import DataError
-    from complexndm_core.runs import CheckpointError, RunFolderError
     from complexndm_core.sharding import use_cpu_cores
 
     use_cpu_cores()   # one JAX device per CPU core (JAX_NUM_CPU_DEVICES=1 keeps one)
+    joined = []
+    code = _command(args, signals, joined)
+    if joined:
+        _leave(code)
+    return code
+
+
+def _command(args, signals: Signals, joined: list) -> int:
+    """Run ``args.command``; every error it can meet becomes one line and an exit code."""
+    from complexndm_core.data import DataError
+    from complexndm_core.runs import CheckpointError, RunFolderError
+
     try:
+        if args.command in MULTI_PROCESS_COMMANDS and _join(args, signals):
+            joined.append(True)
         signals.check("before the command started")
         code = COMMANDS[args.command](args, signals)
         signals.check("while the command ran")
@@ -653,12 +716,43 @@ def _run(argv, signals: Signals) -> int:
     except (DataError, CheckpointError, RunFolderError, ValueError, OSError) as e:
         print(f"complexndm: error: {e}", file=sys.stderr)
         return 2
-    except RuntimeError as e:  # TrainingError, EvaluationError and friends
+    except RuntimeError as e:  # TrainingError, EvaluationError, distributed.ProcessLost and friends
         print(f"complexndm: error: {e}", file=sys.stderr)
         return 1
     except Exception as e:     # a bug: one line still, with its type
         print(f"complexndm: internal error: {type(e).__name__}: {e}", file=sys.stderr)
         return 1
+
+
+def _join(args, signals: Signals) -> bool:
+    """Join a multi-process run where the flags or the environment ask for one (before JAX's first
+    computation); from then on a signal to any process stops them all (:meth:`Signals.agreed`)."""
+    import jax
+
+    from complexndm_core import distributed
+
+    cluster = distributed.cluster_from(args.coordinator, args.num_processes, args.process_id, args.cluster,
+                                       args.dist_timeout)
+    if not distributed.start(cluster):
+        return False
+    signals.collective = distributed.agree_max
+    print(f"process {jax.process_index()} of {jax.process_count()}: {jax.local_device_count()} of "
+          f"{jax.device_count()} devices here", file=sys.stderr, flush=True)
+    return True
+
+
+def _leave(code: int) -> None:
+    """End this process's part of a multi-process run. A normal end or an agreed stop (signal) waits
+    for the others at JAX's shutdown barrier; an error exits at once, so that the others' next
+    collective fails at once (and they end with one sentence) instead of waiting for a timeout."""
+    from complexndm_core import distributed
+
+    if code == 0 or code in (128 + signal.SIGINT, 128 + signal.SIGTERM):
+        distributed.shutdown()
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":

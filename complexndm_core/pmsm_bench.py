@@ -41,6 +41,7 @@ SAMPLE_PERIOD_S = 0.5                                 # 2 Hz, as the Kaggle file
 HELD_OUT_HOURS = {58: 2.0, 65: 4.0, 72: 2.5}          # validation 58, test 65 and 72: fixed lengths, h
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 DEFAULT_BENCH_HOURS = 20.0                            # hours simulated unless asked otherwise
+REAL_SPREAD = 20.0      # longest / shortest session with a fixed profile count (the real set: ~20 min to ~6 h)
 
 
 @dataclass(frozen=True)
@@ -535,12 +536,24 @@ def initial_state(rng: np.random.Generator, t_coolant: float, t_ambient: float,
     return t_coolant + rng.uniform(0.2, 0.8) * (hot - t_coolant)
 
 
-def _profile_plan(rng: np.random.Generator, hours: float) -> list[tuple[int, float]]:
+def _profile_plan(rng: np.random.Generator, hours: float, profiles: int | None = None) -> list[tuple[int, float]]:
     """Profile ids with lengths in hours: the held-out 58, 65, 72 plus random sessions of 0.5-3 h
-    with non-contiguous ids from 2..81 (more ids beyond 81 if needed), sorted by id."""
-    lengths = []
+    with non-contiguous ids from 2..81 (more ids beyond 81 if needed), sorted by id.
+
+    ``profiles`` (at least 4) fixes the number of profiles instead, as the real set's 69 over 185 h:
+    the sessions' lengths are then log-uniform over a range of :data:`REAL_SPREAD` to 1 (as the real
+    set's, about 20 minutes to 6 hours), scaled so that all profiles together last ``hours``."""
     remaining = hours - sum(HELD_OUT_HOURS.values())
-    while remaining > 0:
+    if profiles is not None:
+        n = int(profiles) - len(HELD_OUT_HOURS)
+        if n < 1 or remaining <= 0:
+            raise ValueError(f"profiles must be >= {len(HELD_OUT_HOURS) + 1} and hours > "
+                             f"{sum(HELD_OUT_HOURS.values()):g} (got {profiles} profiles, {hours:g} h)")
+        draws = np.exp(rng.uniform(0.0, math.log(REAL_SPREAD), n))
+        lengths = (draws * remaining / draws.sum()).tolist()
+    else:
+        lengths = []
+    while profiles is None and remaining > 0:
         lengths.append(float(rng.uniform(0.5, 3.0)))
         remaining -= lengths[-1]
     pool = [i for i in range(2, max(82, len(lengths) + len(HELD_OUT_HOURS) + 2))
@@ -566,16 +579,18 @@ def _profile_styles(pid: int, rng: np.random.Generator, n_samples: int) -> list[
     return stretches
 
 
-def simulate_bench(seed: int = 0, hours: float = DEFAULT_BENCH_HOURS, params: BenchParams | None = None) -> pd.DataFrame:
+def simulate_bench(seed: int = 0, hours: float = DEFAULT_BENCH_HOURS, params: BenchParams | None = None,
+                   profiles: int | None = None) -> pd.DataFrame:
     """Simulated bench measurements with the Kaggle columns :data:`COLUMNS`, one row per 0.5 s.
 
     Deterministic in ``seed``: the profile plan comes from ``np.random.default_rng(seed)``, each
     profile from ``np.random.default_rng([seed, profile_id])``, so a profile does not change with
     ``hours``. Total length ``>= max(hours, 8.5 h)`` (the held-out profiles 58, 65 and 72 always
-    come with 2.0, 4.0 and 2.5 h). Rows are grouped by profile, profiles sorted by id.
+    come with 2.0, 4.0 and 2.5 h). Rows are grouped by profile, profiles sorted by id. ``profiles``
+    fixes their number, with the real set's spread of lengths (``_profile_plan``).
     """
     params = BenchParams() if params is None else params
-    plan = _profile_plan(np.random.default_rng(seed), hours)
+    plan = _profile_plan(np.random.default_rng(seed), hours, profiles)
     table = envelope_table(params)
     frames = [_simulate_profile(pid, int(round(h * 3600.0 / SAMPLE_PERIOD_S)), seed, params, table)
               for pid, h in plan]

@@ -7,11 +7,12 @@ concatenated training series are replicated. Each device gathers and runs its pa
 the AdamW update runs identically everywhere, so the result is the one-device step's to float
 rounding (a sum split over devices is added in another order).
 
-Several hosts: the same code trains over every device of every host once each process has called
-``jax.distributed.initialize()`` (coordinator address, process count and id, or the cluster's
-environment) before any other JAX call: ``jax.devices()`` then lists all hosts' devices, a mesh over
-them spans the cluster and each process feeds its own slice of the batch
-(``jax.make_array_from_process_local_data``). Nothing else changes.
+Several processes (``distributed.start``, one or more per host): ``jax.devices()`` then lists
+every process's devices and :func:`multi_mesh` spans them all. Every process holds the same host
+arrays (the same data, the same seeds' batches); :func:`replicate`, :func:`shard_batch` and
+:func:`split_leading` build the global array from them, each process filling the shards of its own
+devices (``jax.make_array_from_callback``), and :func:`to_host` gathers a result spread over the
+processes (``multihost_utils.process_allgather``) so that each holds all of it.
 
 On a CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (set before JAX is imported) gives
 ``N`` virtual devices, which is how the tests check this module. The CLI and the app call
@@ -28,6 +29,7 @@ import platform
 
 import jax
 import numpy as np
+from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 AXIS = "data"   # name of the mesh axis the batch is split over
@@ -93,11 +95,37 @@ def check_divisible(batch_size: int, mesh: Mesh) -> None:
                          f"use a multiple of {n}")
 
 
+def put(tree, sharding):
+    """``jax.device_put(tree, sharding)``; where ``sharding`` spans several processes, each
+    process builds its own devices' shards from its (full, identical) host copy of every leaf."""
+    if jax.process_count() == 1:
+        return jax.device_put(tree, sharding)
+
+    def one(x):
+        if isinstance(x, jax.Array) and not x.is_fully_addressable:
+            return jax.device_put(x, sharding)
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+    return jax.tree_util.tree_map(one, tree)
+
+
+def to_host(tree):
+    """Every leaf of ``tree`` as a numpy array; one spread over several processes is gathered first
+    (a collective: every process calls it at the same point)."""
+    def one(x):
+        if isinstance(x, jax.Array) and not (x.is_fully_addressable or x.is_fully_replicated):
+            return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+        return np.array(x)
+
+    return jax.tree_util.tree_map(one, tree)
+
+
 def shard_batch(x, mesh: Mesh, axis: int = 0) -> jax.Array:
     """Put ``x`` on the mesh with dimension ``axis`` (the batch) split over ``"data"``."""
-    x = jax.numpy.asarray(x)
+    x = np.asarray(x) if jax.process_count() > 1 else jax.numpy.asarray(x)
     check_divisible(x.shape[axis], mesh)
-    return jax.device_put(x, batch_sharding(mesh, x.ndim, axis))
+    return put(x, batch_sharding(mesh, x.ndim, axis))
 
 
 def split_leading(tree, mesh: Mesh | None):
@@ -105,7 +133,7 @@ def split_leading(tree, mesh: Mesh | None):
     parameters) split over ``"data"``; ``tree`` itself where ``mesh`` is ``None``."""
     if mesh is None:
         return tree
-    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec(AXIS)))
+    return put(tree, NamedSharding(mesh, PartitionSpec(AXIS)))
 
 
 def mesh_devices(mesh: Mesh | None) -> int:
@@ -115,7 +143,7 @@ def mesh_devices(mesh: Mesh | None) -> int:
 
 def replicate(tree, mesh: Mesh):
     """Put every leaf of ``tree`` on every device of ``mesh``."""
-    return jax.device_put(tree, replicated(mesh))
+    return put(tree, replicated(mesh))
 
 
 def split_batch(batch: int, n_devices: int | None = None) -> bool:
@@ -130,7 +158,20 @@ def multi_mesh(k_models: int, batch: int):
     """``(mesh, split)`` for ``k_models`` models of ``batch`` windows each: a one-axis mesh over the
     local devices with ``split="models"`` where the models split evenly over them, else with
     ``split="batch"`` where each model's batch does (:func:`split_batch`: at least
-    :data:`MIN_DEVICE_BATCH` windows a device), else ``(None, None)`` (one device does it all)."""
+    :data:`MIN_DEVICE_BATCH` windows a device), else ``(None, None)`` (one device does it all).
+
+    In a run of several processes the mesh spans every process's devices, split by model where the
+    models divide evenly over them, else by batch (at any size: each process must take part);
+    ``ValueError`` where neither divides."""
+    if jax.process_count() > 1:
+        n, mesh = jax.device_count(), data_mesh(jax.devices())
+        if k_models % n == 0:
+            return mesh, "models"
+        if batch % n == 0:
+            return mesh, "batch"
+        raise ValueError(f"{k_models} model(s) of batch {batch} split neither by model nor by batch over the "
+                         f"{n} devices of {jax.process_count()} processes; use a batch size (or a number of "
+                         f"models per step) that is a multiple of {n}")
     n = jax.local_device_count()
     if n > 1 and k_models % n == 0:
         return data_mesh(jax.local_devices()), "models"
@@ -150,9 +191,11 @@ def place(tree, mesh: Mesh | None, split: str | None):
 def place_starts(starts, mesh: Mesh | None, split: str | None):
     """Put window starts, ``(K, B)`` (order ``per_model``) or ``(B,)`` (``shared``), where the step
     takes them: split by model, or along the batch axis for a batch split. Shared starts under a
-    model split stay as they are (every device reads them all)."""
-    if mesh is None or (split == "models" and starts.ndim == 1):
+    model split stay as they are (every device reads them all; replicated over several processes)."""
+    if mesh is None:
         return starts
+    if split == "models" and starts.ndim == 1:
+        return replicate(starts, mesh) if jax.process_count() > 1 else starts
     return split_leading(starts, mesh) if split == "models" else shard_batch(starts, mesh, starts.ndim - 1)
 
 

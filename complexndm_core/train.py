@@ -51,7 +51,8 @@ from complexndm_core.config import Config
 from complexndm_core.data import Dataset, Split
 from complexndm_core.model import count_params, init_params
 from complexndm_core.recurrence import resolve_mode
-from complexndm_core.sharding import device_info, mesh_devices, multi_mesh, place, place_starts
+from complexndm_core.distributed import lost
+from complexndm_core.sharding import device_info, mesh_devices, multi_mesh, place, place_starts, replicate, to_host
 from complexndm_core.step import (ORDERS, epoch_plan, evaluate_many, make_multi_step, make_optimizer,
                                   make_predict, make_schedule, step_batching)
 
@@ -165,8 +166,8 @@ def _expand(mask: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def _snapshot(params, step: int, epoch: int) -> dict:
-    return {"step": step, "epoch": epoch,
-            "v_log": np.asarray(params["v_log"]).tolist(), "theta_log": np.asarray(params["theta_log"]).tolist()}
+    v_log, theta_log = to_host((params["v_log"], params["theta_log"]))
+    return {"step": step, "epoch": epoch, "v_log": v_log.tolist(), "theta_log": theta_log.tolist()}
 
 
 def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, keys, desc: str, batching: str,
@@ -207,7 +208,8 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
         on_init(params, info)
     params, opt_state = put(params), put(opt_state)
     q, active = put(smooth_qs(configs)), put(jnp.ones((k_models,), bool))
-    u_all, y_all = jnp.asarray(train_split.u_all), jnp.asarray(train_split.y_all)
+    u_all, y_all = train_split.u_all, train_split.y_all     # on every device of the mesh, once
+    u_all, y_all = (jnp.asarray(u_all), jnp.asarray(y_all)) if mesh is None else replicate((u_all, y_all), mesh)
     rngs = [np.random.default_rng(c.seed) for c in configs][:1 if order == "shared" else k_models]
     predict = make_predict(config, mode, stacked=True)
 
@@ -231,7 +233,8 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
         emit("on_snapshot", _snapshot(p, step, epoch))
 
     snapshot(params, 0, 0)
-    best = jax.tree_util.tree_map(np.array, params)
+    best = to_host(params)
+    last = best
     best_val = np.full(k_models, np.inf)
     histories, losses = [[] for _ in configs], [[] for _ in configs]
     failed: list[int | None] = [None] * k_models
@@ -246,15 +249,14 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
             if short_steps and epoch == config.short_epochs + 1:      # whole windows: a fresh optimizer
                 opt_state = put(jax.vmap(optimizer.init)(params))
             for i in range(steps_per_epoch):
-                if any(cb.should_stop() for cb in callbacks):
+                if any([cb.should_stop() for cb in callbacks]):    # each asked: one may be a collective
                     stopped = True
                     break
                 starts = place_starts(jnp.asarray(epoch_starts[i]), mesh, split)
                 in_short = step < short_steps
                 fn = short_fn if in_short else step_fn
                 params, opt_state, m, ok = fn(params, opt_state, u_all, y_all, starts, q, active)
-                m = {k: np.asarray(v) for k, v in m.items()}
-                ok_np = np.asarray(ok)
+                m, ok_np = to_host((m, ok))
                 with jax.numpy_dtype_promotion("standard"):
                     lr = float(short_schedule(step) if in_short else schedule(step - short_steps))
                 step += 1
@@ -277,10 +279,10 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
                                 failed=int((~ok_np).sum()), refresh=False)
             if stopped or not ok_np.any():
                 break
-            val = evaluate_many(params, dataset.val, config, mode, predict=predict)
+            last = to_host(params)
+            val = evaluate_many(last, dataset.val, config, mode, predict=predict)
             vals = np.array([v["test_rmse_K"] for v in val])
             better = (vals < best_val) & ok_np
-            last = jax.tree_util.tree_map(np.array, params)
             if better.any():
                 best = jax.tree_util.tree_map(lambda b, p: np.where(_expand(better, b), p, b), best, last)
                 best_val = np.where(better, vals, best_val)
@@ -295,12 +297,15 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: end cleanly, keep the last good step
         stopped = True
     except Exception as e:     # anything unexpected: hand the last good step over, then raise
-        if on_error is not None:
-            on_error(jax.tree_util.tree_map(np.array, params), step, e)
+        gone = lost(e, f"at step {step + 1}")
+        if on_error is not None:   # a lost process: the last epoch's parameters (a gather would fail)
+            on_error(last if gone is not e else jax.tree_util.tree_map(np.array, params), step, gone)
+        if gone is not e:
+            raise gone from e
         raise
     finally:
         bar.close()
-    last = jax.tree_util.tree_map(np.array, params)
+    last = to_host(params)
     if step % config.snapshot_every:
         snapshot(last, step, epoch)
     return _Fitted(params=last, best=best, best_val=best_val, histories=histories, losses=losses, failed=failed,

@@ -12,7 +12,7 @@ PACKAGES = ("complexndm_core", "explorer")
 LAYERS = (
     ("maths", ("config", "eigen", "recurrence", "losses", "model", "metrics")),
     ("data and run files", ("pmsm_bench", "data", "baselines", "runs")),
-    ("training", ("sharding", "step", "train", "multi", "recipe")),
+    ("training", ("distributed", "sharding", "step", "train", "multi", "recipe")),
     ("read-outs", ("experiment", "diagnostics", "analysis", "report", "rerun_stream")),
     ("experiments", ("sweeps", "claims", "benchmark")),
     ("entry", ("cli",)),

@@ -120,8 +120,9 @@ def test_corrupt_checkpoint_exits_2(csv_and_run, tmp_path):
 
 def test_the_jax_free_copies_in_cli_match_the_library():
     """cli keeps a few constants of its own so that it loads without JAX; they must stay the library's."""
-    from complexndm_core import cli as cli_module, config, pmsm_bench, recipe
+    from complexndm_core import cli as cli_module, config, distributed, pmsm_bench, recipe
 
+    assert cli_module.DIST_TIMEOUT_S == distributed.DEFAULT_TIMEOUT_S
     assert cli_module.RECIPES == recipe.RECIPES
     assert cli_module.SEED_LIMIT == config.SEED_LIMIT
     assert cli_module.DEFAULT_BENCH_HOURS == pmsm_bench.DEFAULT_BENCH_HOURS
