@@ -150,7 +150,7 @@ def agree_max(value: int) -> int:
 def lost(error: BaseException, where: str) -> BaseException:
     """:class:`ProcessLost` for an error that says another process stopped answering, in a
     multi-process run; ``error`` itself otherwise."""
-    if not (multi_process() and _LOST.search(str(error))):
+    if isinstance(error, ProcessLost) or not (multi_process() and _LOST.search(str(error))):
         return error
     return ProcessLost(f"another process of the run stopped answering {where} (it exited or was killed); "
                        f"the run ends here ({jax.process_count()} processes)")

@@ -51,7 +51,7 @@ from complexndm_core.config import Config
 from complexndm_core.data import Dataset, Split
 from complexndm_core.model import count_params, init_params
 from complexndm_core.recurrence import resolve_mode
-from complexndm_core.distributed import lost
+from complexndm_core.distributed import ProcessLost, lost
 from complexndm_core.sharding import device_info, mesh_devices, multi_mesh, place, place_starts, replicate, to_host
 from complexndm_core.step import (ORDERS, epoch_plan, evaluate_many, make_multi_step, make_optimizer,
                                   make_predict, make_schedule, step_batching)
@@ -299,7 +299,7 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     except Exception as e:     # anything unexpected: hand the last good step over, then raise
         gone = lost(e, f"at step {step + 1}")
         if on_error is not None:   # a lost process: the last epoch's parameters (a gather would fail)
-            on_error(last if gone is not e else jax.tree_util.tree_map(np.array, params), step, gone)
+            on_error(last if isinstance(gone, ProcessLost) else jax.tree_util.tree_map(np.array, params), step, gone)
         if gone is not e:
             raise gone from e
         raise
