@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import ipaddress
 import math
 import os
 import re
@@ -34,9 +35,10 @@ RECIPES = ("learn", "paper")             # as recipe.RECIPES (kept here so that 
 UNITS = {"max_phase": "rad", "sample_period_s": "s", "init_lr": "", "peak_lr": "", "end_lr": ""}
 DATA_FIELDS = ("n_inputs", "n_targets")    # fixed by the data's columns: no flags
 SEED_LIMIT = 2 ** 32                       # as config.SEED_LIMIT (kept here so that this module loads without JAX)
+MAX_UPLOAD_MB = 512                        # the Train page's CSV upload limit
 # The explorer's server options (as .streamlit/config.toml, which Streamlit reads only from the current
 # folder): `complexndm app` passes them as flags, so they hold wherever it starts.
-APP_OPTIONS = {"server.address": "127.0.0.1", "server.maxUploadSize": 512,
+APP_OPTIONS = {"server.address": "127.0.0.1", "server.maxUploadSize": MAX_UPLOAD_MB,
                "browser.gatherUsageStats": False, "client.toolbarMode": "viewer"}
 HOST_ENV = "COMPLEXNDM_APP_HOST"           # the address `complexndm app --host` asked for (the app reads it)
 DIST_TIMEOUT_S = 120                       # as distributed.DEFAULT_TIMEOUT_S (kept here: no JAX at load time)
@@ -377,7 +379,21 @@ def format_metrics(m: dict) -> str:
                      for r in rows)
     if base:
         text += "\n" + format_skill(m)
+    if m.get("by_step"):
+        text += "\n" + format_by_step(m["by_step"])
     return text
+
+
+def format_by_step(block: dict) -> str:
+    """The RMSE (K) at a few steps k inside the window (``horizon.by_step_block``): one row per
+    estimator and target, one column per k."""
+    ks = block["k"]
+    rows = [("RMSE (K) at step k", "", *(f"k={k}" for k in ks))]
+    for name, per_target in block["rmse_K"].items():
+        rows += [(name, t, *(f"{v:.3f}" for v in vals)) for t, vals in per_target.items()]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+                     for r in rows)
 
 
 def format_skill(m: dict) -> str:
@@ -514,25 +530,25 @@ def cmd_rerun(args, signals: Signals) -> int:
     fresh = args.run == "fresh"
     if fresh and args.training:
         raise ValueError("--training needs a run folder: a fresh model has no training log")
-    from complexndm_core import rerun_stream as rs
+    from complexndm_core import rerun_content, rerun_serve
 
     if not fresh:
         from complexndm_core.runs import Run
 
         Run(args.run).check()
     if args.connect is not None:
-        rs.check_viewer_url(args.connect, reachable=True)   # fail before the model runs, not after
+        rerun_serve.check_viewer_url(args.connect, reachable=True)   # fail before the model runs, not after
     t0 = time.perf_counter()
     bench = {"source": "synthetic", "bench_seed": args.bench_seed, "bench_hours": args.bench_hours}
-    inputs = rs.profile_recording_inputs(None if fresh else args.run, args.profile, which=args.which,
+    inputs = rerun_content.profile_recording_inputs(None if fresh else args.run, args.profile, which=args.which,
                                          seed=args.seed, bench=bench, training=args.training)
     content = inputs.build(training=args.training, inputs=args.inputs)
     t1 = time.perf_counter()
     if args.save is not None:
-        rs.save_rrd(content, args.save)
+        rerun_serve.save_rrd(content, args.save)
         where = args.save
     else:
-        rs.send_to_viewer(content, args.connect)
+        rerun_serve.send_to_viewer(content, args.connect)
         where = args.connect
     est = content.estimate.states
     n_est = int((~np.isnan(est.real).any(axis=1)).sum())
@@ -566,7 +582,7 @@ def cmd_bench(args, signals: Signals) -> int:
                        budget_s=args.budget_s, seed=args.seed, forward=not args.no_forward, multi_ks=multi or (),
                        multi_batch_size=args.multi_batch_size,
                        reference=not args.no_reference, doubling=not args.no_doubling, progress=say)
-    from explorer.plots import speed_figure  # the app's plotting module draws the figure; only bench needs it
+    from complexndm_core.bench_figure import speed_figure  # Plotly loads only for bench
 
     paths = bm.write_results(res, args.out, figure=speed_figure(res))
     print(f"device: {res['device']['name']} ({res['device']['platform']})  batch: {res['batch_size']}  "
@@ -633,7 +649,7 @@ def app_command(host: str | None, port: int) -> tuple[list[str], dict[str, str],
     if host is not None:
         options["server.address"] = host
         env[HOST_ENV] = host
-        if not _loopback(host):
+        if not is_loopback(host):
             warning = (f"complexndm: warning: serving on {host}, not 127.0.0.1: anyone who can reach this "
                        "machine can read server paths and start training jobs")
     flags = [f"--{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in options.items()]
@@ -641,9 +657,8 @@ def app_command(host: str | None, port: int) -> tuple[list[str], dict[str, str],
     return [sys.executable, "-m", "streamlit", "run", str(app), *flags], env, warning
 
 
-def _loopback(host: str) -> bool:
-    import ipaddress
-
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (a name or an address) is this machine only: ``localhost`` or a loopback IP."""
     if host == "localhost":
         return True
     try:
