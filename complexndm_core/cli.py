@@ -67,7 +67,7 @@ class Signals:
         a non-interactive shell ignores SIGINT), as Python itself does."""
         for s in (signal.SIGINT, signal.SIGTERM):
             if signal.getsignal(s) is not signal.SIG_IGN:
-                self._old[s] = signal.signal(s, self._on_signal)
+                self._old.setdefault(s, signal.signal(s, self._on_signal))   # again: the first one's kept
 
     def restore(self) -> None:
         for s, h in self._old.items():
@@ -750,6 +750,7 @@ def _join(args, signals: Signals) -> bool:
                                        args.dist_timeout)
     if not distributed.start(cluster):
         return False
+    signals.install()                  # again: JAX's preemption notifier took SIGTERM for itself
     signals.collective = distributed.agree_max
     print(f"process {jax.process_index()} of {jax.process_count()}: {jax.local_device_count()} of "
           f"{jax.device_count()} devices here", file=sys.stderr, flush=True)
