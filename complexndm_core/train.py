@@ -60,7 +60,8 @@ from complexndm_core.config import Config
 from complexndm_core.data import Dataset, Split
 from complexndm_core.model import count_params, init_params
 from complexndm_core.recurrence import resolve_mode
-from complexndm_core.sharding import device_info, mesh_devices, multi_mesh, place, place_starts
+from complexndm_core.distributed import ProcessLost, lost
+from complexndm_core.sharding import device_info, mesh_devices, multi_mesh, place, place_starts, replicate, to_host
 from complexndm_core.step import (ORDERS, epoch_plan, evaluate_many, kelvin_metrics, make_multi_step,
                                   make_optimizer, make_predict, make_schedule, predict_split, step_batching)
 
@@ -159,8 +160,8 @@ def _expand(mask: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def _snapshot(params, step: int, epoch: int) -> dict:
-    return {"step": step, "epoch": epoch,
-            "v_log": np.asarray(params["v_log"]).tolist(), "theta_log": np.asarray(params["theta_log"]).tolist()}
+    v_log, theta_log = to_host((params["v_log"], params["theta_log"]))
+    return {"step": step, "epoch": epoch, "v_log": v_log.tolist(), "theta_log": theta_log.tolist()}
 
 
 _copy = jax.jit(lambda tree: jax.tree_util.tree_map(jnp.copy, tree))   # one dispatch a step, not one a leaf
@@ -283,10 +284,10 @@ def _record_step(prog: _Progress, m: dict, ok: np.ndarray) -> None:
 def _validate(prog: _Progress, params, dataset: Dataset, plan: _Plan, predict, epoch: int):
     """Validation RMSE of every model after an epoch; a model's best parameters move to this
     epoch's where its RMSE is lower than its best so far. Returns ``(vals (K,), last, better (K,))``."""
-    val = evaluate_many(params, dataset.val, plan.config, plan.mode, predict=predict)
+    last = to_host(params)             # gathered from every process's devices
+    val = evaluate_many(last, dataset.val, plan.config, plan.mode, predict=predict)
     vals = np.array([v["test_rmse_K"] for v in val])
     better = (vals < prog.best_val) & prog.ok
-    last = jax.tree_util.tree_map(np.array, params)
     if better.any():
         prog.best = jax.tree_util.tree_map(lambda b, p: np.where(_expand(better, b), p, b), prog.best, last)
         prog.best_val = np.where(better, vals, prog.best_val)
@@ -335,7 +336,8 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
         on_init(params, info)
     params, opt_state = put(params), put(opt_state)
     q, active = put(smooth_qs(plan.configs)), put(jnp.ones((k_models,), bool))
-    u_all, y_all = jnp.asarray(train_split.u_all), jnp.asarray(train_split.y_all)
+    u_all, y_all = train_split.u_all, train_split.y_all     # on every device of the mesh, once
+    u_all, y_all = (jnp.asarray(u_all), jnp.asarray(y_all)) if plan.mesh is None else replicate((u_all, y_all), plan.mesh)
     rngs = [np.random.default_rng(c.seed) for c in plan.configs][:1 if order == "shared" else k_models]
     predict = make_predict(config, plan.mode, stacked=True)
 
@@ -353,11 +355,12 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
         emit("on_params", step, p)
 
     snapshot(params, 0, 0)
-    prog = _Progress(best=jax.tree_util.tree_map(np.array, params), best_val=np.full(k_models, np.inf),
+    prog = _Progress(best=to_host(params), best_val=np.full(k_models, np.inf),
                      histories=[[] for _ in plan.configs], losses=[[] for _ in plan.configs],
                      failed=[None] * k_models, failed_loss=[math.nan] * k_models, ok=np.ones(k_models, bool),
                      step=0)
     epoch, stopped = 0, False
+    last = prog.best                   # the last epoch's parameters (what a lost process leaves)
     rollback: dict[int, dict] = {}     # model -> its parameters before the step before its non-finite loss
     previous = None                    # the parameters before the previous step
     bar = tqdm(total=plan.total_steps, disable=not progress, desc=desc, unit="step", dynamic_ncols=True)
@@ -368,7 +371,7 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
             if plan.short_steps and epoch == config.short_epochs + 1:      # whole windows: a fresh optimizer
                 opt_state = put(jax.vmap(optimizer.init)(params))
             for i in range(plan.steps_per_epoch):
-                if any(cb.should_stop() for cb in callbacks):
+                if any([cb.should_stop() for cb in callbacks]):    # each asked: one may be a collective
                     stopped = True
                     break
                 starts = place_starts(jnp.asarray(epoch_starts[i]), plan.mesh, plan.split)
@@ -376,15 +379,15 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
                 fn = built.short_fn if in_short else built.step_fn
                 before = _copy(params)               # params is donated to the step
                 params, opt_state, m, ok = fn(params, opt_state, u_all, y_all, starts, q, active)
-                m = {k: np.asarray(v) for k, v in m.items()}
+                m, ok_np = to_host((m, ok))
                 with jax.numpy_dtype_promotion("standard"):
                     lr = float(built.short_schedule(prog.step) if in_short
                                else built.schedule(prog.step - plan.short_steps))
                 newly = [k for k in range(k_models) if prog.failed[k] is None]
-                _record_step(prog, m, np.asarray(ok))
+                _record_step(prog, m, ok_np)
                 for k in newly:      # a non-finite loss at step n was computed at the parameters step n-1 made
                     if prog.failed[k] is not None and not math.isfinite(prog.failed_loss[k]) and previous is not None:
-                        rollback[k] = unstack_tree(previous, k)
+                        rollback[k] = unstack_tree(to_host(previous), k)
                 previous = before
                 active = ok
                 emit("on_step", {"kind": "step", "step": prog.step, "epoch": epoch,
@@ -408,12 +411,16 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: end cleanly, keep the last good step
         stopped = True
     except Exception as e:     # anything unexpected: hand the last good step over, then raise
-        if on_error is not None:
-            on_error(jax.tree_util.tree_map(np.array, params), prog.step, e)
+        gone = lost(e, f"at step {prog.step + 1}")
+        if on_error is not None:   # a lost process: the last epoch's parameters (a gather would fail)
+            on_error(last if isinstance(gone, ProcessLost) else jax.tree_util.tree_map(np.array, params), prog.step,
+                     gone)
+        if gone is not e:
+            raise gone from e
         raise
     finally:
         bar.close()
-    last = jax.tree_util.tree_map(np.array, params)
+    last = to_host(params)
     for k, good in rollback.items():
         for leaf, value in zip(jax.tree_util.tree_leaves(last), jax.tree_util.tree_leaves(good)):
             leaf[k] = value
