@@ -40,11 +40,15 @@ TINY = ["--epochs", "1", "--num-samples", "600", "--batch-size", "128", "--n-sta
 APPTEST = """
 import json
 from pathlib import Path
+from streamlit import config
 from streamlit.testing.v1 import AppTest
 import complexndm_core, explorer
+from complexndm_core.cli import APP_OPTIONS
 from complexndm_core.sweeps import find_results
 from explorer.bench_jobs import results_dir
 
+for name, value in APP_OPTIONS.items():      # the server options `complexndm app` passes as flags
+    config.set_option(name, value)
 app = Path(explorer.__file__).parent / "app.py"
 at = AppTest.from_file(str(app), default_timeout=300).run()
 report = {"core": complexndm_core.__file__, "app": str(app), "pages_dir": str(explorer.shipped("pages")),
