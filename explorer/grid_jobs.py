@@ -26,7 +26,7 @@ import numpy as np
 
 from complexndm_core import runs, sweeps
 from complexndm_core.config import Config
-from complexndm_core.data import DataError
+from complexndm_core.data import DataError, one_line, thin_index
 from complexndm_core.experiment import prepare_data
 from complexndm_core.sharding import device_info
 from complexndm_core.train import Callback
@@ -243,7 +243,7 @@ class GridJob(jobs.BackgroundJob):
             self._write(state, message)
             self._set(state=state, message=message)
         except (DataError, ValueError, runs.CheckpointError, OSError) as e:
-            self._fail(str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__)
+            self._fail(one_line(e))
         except Exception as e:  # noqa: BLE001 - a job never dies silently
             self._fail(f"{type(e).__name__}: {e}")
 
@@ -291,7 +291,7 @@ class GridJob(jobs.BackgroundJob):
     def snapshot(self, max_points: int = 300) -> GridSnapshot:
         with self._lock:
             n = len(self._steps)
-            idx = np.unique(np.linspace(0, n - 1, max_points).round().astype(int)) if n > max_points else np.arange(n)
+            idx = thin_index(n, max_points)
             models = [dict(m) for m in self._models]
             return GridSnapshot(
                 folder=str(self.folder), state=self._state, message=self._message, chunk=self._chunk,
