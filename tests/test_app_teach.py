@@ -206,7 +206,7 @@ def test_grid_page_trains_both_regimes_then_reopens_and_compares(tmp_path, monke
     ranges = {tuple(eig["layout"][k]["range"]) for k in eig["layout"] if k.startswith("xaxis")}
     assert len(ranges) == 1                                            # the same axes on every plane
     titles = [a["text"] for a in eig["layout"]["annotations"]]
-    assert len(titles) == 2 and all(len(t) <= 22 and "/" not in t for t in titles), titles   # not the grid path
+    assert len(titles) == len(picked) and all(len(t) <= 22 and "/" not in t for t in titles), titles   # not the grid path
     assert all(p.rsplit("/", 1)[1].startswith(t.rstrip("…")) for t, p in zip(titles, picked)), titles
 
 
