@@ -17,7 +17,9 @@ measured. No Streamlit here; the Train page shows :meth:`Estimate.describe`.
   compile of a run with the same mode;
 * load and evaluation (the final test metrics and both baselines) from the newest finished run on
   the same data source (``load_s`` in its data.json; ``wall_s - compile_s - train_s``), the
-  evaluation from one that compiled as this run will (warm or cold), where there is one.
+  evaluation from one that compiled as this run will (warm or cold), where there is one; a warm run
+  with only cold evaluations measured takes a cold one times that run's ``lower_s / compile_s``, the
+  share of a compile that a cache hit still pays (the evaluation compiles its estimator too).
 
 A part with no measurement is ``None`` and named in the text rather than guessed.
 """
@@ -147,10 +149,19 @@ def estimate(config: Config, steps: int, data_source: str, runs_root, bench: lis
                  if isinstance(info := _data(r), dict) and info.get("load_s") is not None), None)
     # the evaluation compiles its estimator too: from a run that compiled as this one will (warm or cold)
     timed = [(r, s) for r, s in on_data if not s.get("stopped") and s.get("wall_s") and s.get("train_s")]
-    timed = [(r, s) for r, s in timed if (s.get("compile_cache") == "hit") == warm] or timed
-    evaluate = next((Part(max(0.0, float(s["wall_s"]) - float(s["compile_s"]) - float(s["train_s"])), name(r))
-                     for r, s in timed), None)
+    alike = [(r, s) for r, s in timed if (s.get("compile_cache") == "hit") == warm]
+    evaluate = next((Part(_evaluation_s(s), name(r)) for r, s in alike or timed), None)
+    if evaluate is not None and warm and not alike:   # only cold evaluations measured: a hit pays its lowering share
+        r, s = timed[0]
+        if s.get("lower_s") is not None and s.get("compile_s"):
+            share = min(1.0, float(s["lower_s"]) / float(s["compile_s"]))
+            evaluate = Part(evaluate.seconds * share, f"{name(r)}, a cold evaluation x its lowering share {share:.2f}")
     return Estimate(steps=steps, step_ms=step_ms, compile=compile_, warm=warm, load=load, evaluate=evaluate)
+
+
+def _evaluation_s(summary: dict) -> float:
+    """Seconds of a run's final evaluation (test metrics, both baselines, its estimator's compile)."""
+    return max(0.0, float(summary["wall_s"]) - float(summary["compile_s"]) - float(summary["train_s"]))
 
 
 def _data(run: runs.Run) -> dict | None:
