@@ -88,9 +88,10 @@ def _clean_env(home: Path) -> dict:
 
 
 def _borrowed_packages() -> list[str]:
-    """This environment's third-party package folders (site- or dist-packages on sys.path), never the checkout."""
+    """This environment's third-party package folders (site- or dist-packages on sys.path), never the
+    checkout's own folders (a ``.venv`` inside the checkout, as ``make`` makes it, is borrowed)."""
     return [p for p in sys.path if p and "-packages" in Path(p).as_posix() and Path(p).is_dir()
-            and not Path(p).resolve().is_relative_to(ROOT)]
+            and (not Path(p).resolve().is_relative_to(ROOT) or Path(p).resolve().is_relative_to(ROOT / ".venv"))]
 
 
 @pytest.fixture(scope="module")
