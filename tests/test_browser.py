@@ -107,6 +107,8 @@ def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
     page = browser_page
     visit(page, "Train")
     choose(page, "Preset", "Tiny (test, seconds)")
+    from playwright.sync_api import expect
+    expect(page.get_by_label("Hidden states", exact=True)).to_have_value("8", timeout=60_000)   # the form took it
     page.get_by_role("button", name="Start training").click()
     wait_text(page, "Epoch ", timeout_ms=90_000)                  # the live fragment reports progress
     wait_text(page, "Training finished", timeout_ms=120_000)
