@@ -235,8 +235,12 @@ def test_cli_and_app_share_the_runs_folder_from_other_folders(tmp_path, monkeypa
     (bench,) = root.glob("bench-*/bench.json")
     assert os.listdir(cli_cwd) == []
 
+    from streamlit import config as st_config
     from streamlit.testing.v1 import AppTest
 
+    # Streamlit reads its config once a process: read the project's .streamlit/config.toml here, before
+    # leaving its folder, or every later AppTest in this process runs without it (server.address unset)
+    st_config.get_option("server.address")
     monkeypatch.setenv("HOME", str(home))
     monkeypatch.delenv(runs.RUNS_ENV)
     monkeypatch.delenv("XDG_DATA_HOME", raising=False)
