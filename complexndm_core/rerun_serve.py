@@ -110,15 +110,15 @@ def viewer_binary() -> Path:
     return exe
 
 
-def stop_process(proc: subprocess.Popen) -> None:
-    """End a child process that still runs: SIGTERM, then SIGKILL when it has not ended within 2 s."""
+def stop_process(proc: subprocess.Popen, timeout: float = 2.0) -> None:
+    """End a child process that still runs: SIGTERM, then SIGKILL when it has not ended within ``timeout`` s."""
     if proc.poll() is None:
         proc.terminate()
         try:
-            proc.wait(timeout=2.0)
+            proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             proc.kill()
-            proc.wait(timeout=5.0)
+            proc.wait(timeout=max(timeout, 5.0))
 
 
 _SERVED: "weakref.WeakKeyDictionary[rr.RecordingStream, weakref.finalize]" = weakref.WeakKeyDictionary()

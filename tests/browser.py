@@ -21,6 +21,8 @@ from pathlib import Path
 
 import pytest
 
+from complexndm_core.rerun_serve import stop_process
+
 ROOT = Path(__file__).resolve().parent.parent
 APP = ROOT / "explorer" / "app.py"
 OUTPUT = ROOT / "test-output" / "browser"          # screenshots; git ignores test-output/
@@ -120,12 +122,7 @@ def app_server(browser_runs):
         _wait_healthy(url, proc, log)
         yield url
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=15)
+        stop_process(proc, timeout=15)
 
 
 @pytest.fixture(scope="session")

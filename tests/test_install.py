@@ -25,6 +25,7 @@ from pathlib import Path
 import pytest
 
 from complexndm_core import runs
+from complexndm_core.rerun_serve import stop_process
 from complexndm_core.sweeps import find_results
 from explorer import bench_jobs, jobs
 
@@ -120,7 +121,8 @@ def installed(tmp_path_factory) -> dict:
                                capture_output=True, text=True, check=True).stdout.strip())
     (site / "borrowed_test_packages.pth").write_text("\n".join(_borrowed_packages()) + "\n")
     r = subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "--no-deps", "--no-index",
-                        "-q", str(wheel)], capture_output=True, text=True, timeout=300)
+                        "--ignore-installed", "-q", str(wheel)],      # not the borrowed editable install
+                       capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     return {"tmp": tmp, "wheel": wheel, "venv": venv, "python": python, "site": site}
 
@@ -182,12 +184,7 @@ def test_the_installed_app_serves_every_page_from_another_folder(installed, tmp_
             status, body = _get(f"{url}/{path}")
             assert status == 200 and "<title>" in body, path
     finally:
-        server.terminate()
-        try:
-            server.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            server.kill()
-            server.wait(timeout=30)
+        stop_process(server, timeout=30)
     assert os.listdir(cwd) == []                                      # nothing written where it started
     assert {name: _files(installed["site"] / name) for name in package} == package    # nor into the package
 
