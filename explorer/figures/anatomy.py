@@ -113,11 +113,7 @@ def window_figure(minutes: np.ndarray, estimates: dict, y_c: np.ndarray, targets
                                      line={"color": METHOD_COLORS.get(m), "dash": None if m == "complexNDM" else "dash"},
                                      hovertemplate="%{x:.1f} min<br>%{y:.2f} °C<extra>" + m + "</extra>"),
                           row=1, col=j)
-        fig.update_xaxes(title_text="minutes into the window", row=1, col=j)
-    fig.update_yaxes(title_text="°C", row=1, col=1)
-    fig.update_layout(title=title, height=height, margin={"l": 50, "r": 10, "t": 70, "b": 40},
-                      uirevision="window", legend={"orientation": "h", "y": -0.25})
-    return fig
+    return _over_window(fig, len(targets), "°C", title, height, "window")
 
 
 def mode_terms_figure(minutes: np.ndarray, terms: np.ndarray, modes: Sequence[int], targets: Sequence[str], *,
@@ -132,8 +128,14 @@ def mode_terms_figure(minutes: np.ndarray, terms: np.ndarray, modes: Sequence[in
                                      legendgroup=f"m{n}", showlegend=j == 1, line={"color": colors[i % len(colors)]},
                                      hovertemplate="%{x:.1f} min<br>%{y:.3f} K<extra>mode " + str(n) + "</extra>"),
                           row=1, col=j)
+    return _over_window(fig, len(targets), "term (K)", title, height, "terms")
+
+
+def _over_window(fig: go.Figure, n_panels: int, y_title: str, title: str, height: int, revision: str) -> go.Figure:
+    """A row of panels over one window: minutes on every x axis, ``y_title`` on the first, the legend below."""
+    for j in range(1, n_panels + 1):
         fig.update_xaxes(title_text="minutes into the window", row=1, col=j)
-    fig.update_yaxes(title_text="term (K)", row=1, col=1)
+    fig.update_yaxes(title_text=y_title, row=1, col=1)
     fig.update_layout(title=title, height=height, margin={"l": 50, "r": 10, "t": 70, "b": 40},
-                      uirevision="terms", legend={"orientation": "h", "y": -0.25})
+                      uirevision=revision, legend={"orientation": "h", "y": -0.25})
     return fig
