@@ -159,25 +159,70 @@ def _split_features(split: Split, starts, P: int, L: int, spans, decays, window_
     return x, y
 
 
+def normal_equations(e_all: np.ndarray, y_all: np.ndarray, starts: np.ndarray, prediction_length: int,
+                     estimation_length: int, decays=DECAYS, window_terms: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """``x^T x (n_features, n_features)`` and ``x^T y (n_features, n_targets)``, float64, of the
+    features :func:`linear_features` over the windows ``starts`` and their targets ``y_t``, without
+    the ``(B L, n_features)`` design matrix.
+
+    Of the features, ``[e_t, y_0 exp(-k/tau)]`` change along a window (``v``, per step) and
+    ``[e_start, y_0, 1]`` do not (``c``, per window), so with ``S_b = sum_k v_bk``:
+    ``v^T v = sum_bk v_bk v_bk^T``, ``v^T c = sum_b S_b c_b^T``, ``c^T c = L sum_b c_b c_b^T``,
+    ``c^T y = sum_b c_b (sum_k y_bk)^T``. Only ``v^T v`` and ``v^T y`` run over every step, on about half
+    the columns (82 of 157 with the default spans and decays): a quarter of the products.
+    """
+    P, L = int(prediction_length), int(estimation_length)
+    starts = np.asarray(starts, np.int64)
+    rows = starts[:, None] + P + np.arange(L)[None, :]                  # (B, L) estimated rows
+    y_all = np.asarray(y_all, np.float64)
+    y = y_all[rows]                                                     # (B, L, n_targets)
+    m, nt = e_all.shape[1], y_all.shape[1]
+    if window_terms:
+        t0 = starts + P - 1                                             # the row of y_0
+        y0 = y_all[t0]                                                  # (B, n_targets)
+        k = np.arange(1, L + 1, dtype=np.float64)
+        decay = np.exp(-k[:, None] / np.asarray(decays, np.float64)[None, :])        # (L, n_decays)
+        decayed = decay[None, :, :, None] * y0[:, None, None, :]            # (B, L, n_decays, n_targets)
+        v = np.concatenate([e_all[rows], decayed.reshape(len(starts), L, -1)], axis=-1)   # (B, L, n_v)
+        c = np.concatenate([e_all[t0], y0, np.ones((len(starts), 1))], axis=1)            # (B, n_c)
+        # positions in linear_features' columns [e_t, e_start, y_0, decayed..., 1]
+        v_at = np.r_[np.arange(m), 2 * m + nt + np.arange(nt * len(decays))]
+        c_at = np.r_[m + np.arange(m + nt), 2 * m + nt * (1 + len(decays))]
+    else:
+        v, c = e_all[rows], np.ones((len(starts), 1))
+        v_at, c_at = np.arange(m), np.array([m])
+    flat = v.reshape(-1, v.shape[-1])
+    v_sum = v.sum(axis=1)                                               # (B, n_v)
+    vc = v_sum.T @ c
+    xtx = np.empty((len(v_at) + len(c_at),) * 2)
+    xtx[np.ix_(v_at, v_at)] = flat.T @ flat
+    xtx[np.ix_(v_at, c_at)] = vc
+    xtx[np.ix_(c_at, v_at)] = vc.T
+    xtx[np.ix_(c_at, c_at)] = L * (c.T @ c)
+    xty = np.empty((len(v_at) + len(c_at), nt))
+    xty[v_at] = flat.T @ y.reshape(-1, nt)
+    xty[c_at] = c.T @ y.sum(axis=1)
+    return xtx, xty
+
+
 def fit_linear(split: Split, prediction_length: int, estimation_length: int, spans=SPANS, decays=DECAYS,
                window_terms: bool = True, ridge: float = RIDGE, max_windows: int = FIT_WINDOWS,
                chunk: int = 256) -> LinearModel:
     """Least squares of ``y_t`` on :func:`linear_features` over ``split``'s windows (at most
     ``max_windows``, evenly spaced), with ``ridge * rows`` added to the standardised normal
-    equations (the constant is not penalised). Normalised units in and out."""
+    equations (the constant is not penalised). Normalised units in and out.
+
+    Its cost is the EWMAs over the split's rows (linear in them) and :func:`normal_equations` over
+    at most ``max_windows`` windows, in chunks of ``chunk`` (a fixed cost)."""
     P, L = prediction_length, estimation_length
     starts = np.asarray(split.starts)
     if len(starts) > max_windows:
         starts = starts[thin_index(len(starts), max_windows)]
     e_all = split_ewma(split, spans)
-    xtx = xty = None
-    n = 0
-    for i in range(0, len(starts), chunk):
-        x, y = _split_features(split, starts[i:i + chunk], P, L, spans, decays, window_terms, e_all)
-        x, y = x.reshape(-1, x.shape[-1]), y.reshape(-1, y.shape[-1])
-        xtx = x.T @ x if xtx is None else xtx + x.T @ x
-        xty = x.T @ y if xty is None else xty + x.T @ y
-        n += x.shape[0]
+    parts = [normal_equations(e_all, split.y_all, starts[i:i + chunk], P, L, decays, window_terms)
+             for i in range(0, len(starts), chunk)]
+    xtx, xty = sum(p[0] for p in parts), sum(p[1] for p in parts)
+    n = len(starts) * L
     scale = np.sqrt(np.maximum(np.diag(xtx) / n, np.finfo(np.float64).tiny))   # RMS of each feature
     a = xtx / np.outer(scale, scale)
     pen = np.full(len(scale), ridge * n)

@@ -105,3 +105,36 @@ def test_loss_weights_are_one_over_persistence_mse_by_hand():
     assert w.mean() == pytest.approx(1.0)
     # chunking does not change them
     np.testing.assert_allclose(bl.persistence_mse_by_target(split, 2, 3, chunk=1), a ** 2 * 14 / 3, rtol=1e-6)
+
+
+@pytest.mark.parametrize("window_terms", [True, False])
+def test_normal_equations_equal_the_design_matrixs_in_float64(window_terms):
+    # the reference builds the whole (B L, n_features) design matrix and multiplies it out
+    rng = np.random.default_rng(3)
+    e_all, y_all = rng.normal(size=(400, 6)), rng.normal(size=(400, 4)).astype(np.float32)
+    starts, P, L, decays = np.array([0, 5, 6, 90, 300]), 3, 17, (2.0, 9.0)
+    x = bl.linear_features(e_all, y_all, starts, P, L, decays, window_terms).reshape(len(starts) * L, -1)
+    y = np.asarray(y_all, np.float64)[(starts[:, None] + P + np.arange(L)).reshape(-1)]
+    xtx, xty = bl.normal_equations(e_all, y_all, starts, P, L, decays, window_terms)
+    np.testing.assert_allclose(xtx, x.T @ x, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(xty, x.T @ y, rtol=1e-12, atol=1e-9)
+
+
+def test_fit_linear_is_the_ridge_least_squares_of_the_design_matrix():
+    # float64 NumPy reference: lstsq of the standardised design matrix stacked on sqrt(ridge * rows)
+    # rows (the constant unpenalised), over every window, against the chunked normal equations
+    rng = np.random.default_rng(4)
+    spans, P, L, ridge = (1, 4, 16), 2, 6, 1e-3
+    train = _linear_system_split(rng, (120, 90), spans, rng.normal(size=(30, 4)), rng.normal(size=4))
+    y_all = train.y_all + rng.normal(scale=0.1, size=train.y_all.shape)        # not an exact fit
+    train = Split(u_all=train.u_all, y_all=y_all, starts=train.starts, profile_ids=train.profile_ids,
+                  profile_slices=train.profile_slices)
+    x, y = bl._split_features(train, train.starts, P, L, spans, bl.DECAYS, True)
+    x, y = x.reshape(-1, x.shape[-1]), y.reshape(-1, y.shape[-1])
+    scale = np.sqrt(np.mean(x ** 2, axis=0))
+    pen = np.sqrt(ridge * len(x)) * np.eye(x.shape[1])[:-1]
+    ref = np.linalg.lstsq(np.vstack([x / scale, pen]), np.vstack([y, np.zeros((len(pen), 4))]),
+                          rcond=None)[0] / scale[:, None]
+    for chunk in (1, 7, 256):
+        m = bl.fit_linear(train, P, L, spans=spans, ridge=ridge, max_windows=10 ** 6, chunk=chunk)
+        np.testing.assert_allclose(m.coef, ref, rtol=1e-6, atol=1e-8)
