@@ -16,7 +16,8 @@ own, so that each stage's peak RSS (``os.wait4``'s ``ru_maxrss``) is its own:
 * ``rrd``: ``complexndm rerun RUN --profile 65 --save``, a Rerun recording of that profile.
 
 Each stage's time is its own work (after what it needs is loaded) where the stage can be separated
-from the load, else the whole process's. It prints a table of time and peak RSS per size and the
+from the load, the fastest of ``--repeats`` runs of it in its process (a stage of a fraction of a
+second is not read off one run on a busy machine), else the whole process's, once. It prints a table of time and peak RSS per size and the
 exponent of each, the slope of log(value) against log(hours) fitted over the sizes (1: linear).
 """
 from __future__ import annotations
@@ -38,22 +39,28 @@ PROFILE = 65                               # a test profile: its length does not
 PRELUDE = r"""
 import json, sys, time
 a = json.loads(sys.argv[1])
-def done(t0, **extra):
-    print(json.dumps({"s": time.perf_counter() - t0, **extra}), flush=True)
+def timed(work, **extra):
+    best, out = float("inf"), None
+    for _ in range(a["repeats"]):
+        out = None                                    # the last result is freed before the next is made
+        t0 = time.perf_counter()
+        out = work()
+        best = min(best, time.perf_counter() - t0)
+    print(json.dumps({"s": best, **{k: f(out) for k, f in extra.items()}}), flush=True)
+    return out
 """
-LOAD = "from complexndm_core.data import read_csv\ndf = read_csv(a['csv'])\n"
-WINDOWS = LOAD + ("from complexndm_core.config import Config\nfrom complexndm_core.experiment import prepare_data\n"
-                  "ds = prepare_data(Config(), {'source': a['csv']}, frame=df)\n")
+LOAD = "from complexndm_core.data import read_csv\n"
+PREPARE = ("from complexndm_core.config import Config\nfrom complexndm_core.experiment import prepare_data\n"
+           "prepare = lambda df: prepare_data(Config(), {'source': a['csv']}, frame=df)\n")
 SNIPPETS = {
-    "load": LOAD.replace("df = ", "t0 = time.perf_counter()\ndf = ") + "done(t0, rows=len(df))",
-    "windowing": LOAD + "t0 = time.perf_counter()\n" + WINDOWS.removeprefix(LOAD) + "done(t0, windows=ds.train.num_windows)",
-    "linear fit": WINDOWS + ("from complexndm_core import baselines\nt0 = time.perf_counter()\n"
-                             "baselines.fit_linear(ds.train, ds.prediction_length, ds.estimation_length)\ndone(t0)"),
-    "evaluation": ("from complexndm_core.experiment import evaluate_run\nt0 = time.perf_counter()\n"
-                   "m = evaluate_run(a['run'])\ndone(t0, rmse_K=m['test_rmse_K'])"),
+    "load": LOAD + "timed(lambda: read_csv(a['csv']), rows=len)",
+    "windowing": LOAD + PREPARE + "df = read_csv(a['csv'])\ntimed(lambda: prepare(df), windows=lambda ds: ds.train.num_windows)",
+    "linear fit": LOAD + PREPARE + ("from complexndm_core import baselines\nds = prepare(read_csv(a['csv']))\n"
+                                    "timed(lambda: baselines.fit_linear(ds.train, ds.prediction_length, ds.estimation_length))"),
+    "evaluation": ("from complexndm_core.experiment import evaluate_run\n"
+                   "timed(lambda: evaluate_run(a['run']), rmse_K=lambda m: m['test_rmse_K'])"),
     "profile": ("import logging\nlogging.disable(logging.WARNING)\nfrom explorer import compute\n"
-                "t0 = time.perf_counter()\np = compute.run_profile(a['run'], 'best', 0.0, a['profile'])\n"
-                "done(t0, steps=len(p.hours))"),
+                "timed(lambda: compute.run_profile(a['run'], 'best', 0.0, a['profile']), steps=lambda p: len(p.hours))"),
 }
 STAGES = ("synth", "load", "windowing", "linear fit", "epoch", "evaluation", "profile", "rrd")
 
@@ -89,8 +96,9 @@ def measure(argv: list[str], env: dict) -> dict:
     return res
 
 
-def stage_command(stage: str, hours: float, work: Path) -> list[str]:
-    """The command of one stage at one size (files under ``work``)."""
+def stage_command(stage: str, hours: float, work: Path, repeats: int = 1) -> list[str]:
+    """The command of one stage at one size (files under ``work``); a stage of :data:`SNIPPETS` times
+    its work ``repeats`` times in the one process and reports the fastest."""
     csv, run = work / f"bench-{hours:g}h.csv", work / f"run-{hours:g}h"
     cli = [sys.executable, "-m", "complexndm_core.cli"]
     if stage == "synth":
@@ -99,25 +107,25 @@ def stage_command(stage: str, hours: float, work: Path) -> list[str]:
         return [*cli, "train", "--data", str(csv), "--epochs", "1", "--no-progress", "--out", str(run), "--overwrite"]
     if stage == "rrd":
         return [*cli, "rerun", str(run), "--profile", str(PROFILE), "--save", str(work / f"profile-{hours:g}h.rrd")]
-    args = {"csv": str(csv), "run": str(run), "profile": PROFILE}
+    args = {"csv": str(csv), "run": str(run), "profile": PROFILE, "repeats": int(repeats)}
     return [sys.executable, "-c", PRELUDE + SNIPPETS[stage], json.dumps(args)]
 
 
 def stage_seconds(stage: str, res: dict) -> float:
-    """The stage's own time: what its snippet printed, else the whole process's wall time."""
+    """The stage's own time: what its snippet printed (its fastest repeat), else the whole process's wall time."""
     if stage in SNIPPETS:
         return float(json.loads(res["out"].strip().splitlines()[-1])["s"])
     return res["wall_s"]
 
 
-def run_stages(hours_list, work: Path, stages=STAGES, log=print) -> dict:
+def run_stages(hours_list, work: Path, stages=STAGES, log=print, repeats: int = 1) -> dict:
     """``{stage: {hours: {"s", "rss_mb"}}}`` and the epoch's summary per size."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     work.mkdir(parents=True, exist_ok=True)
     table = {s: {} for s in stages}
     for hours in hours_list:
         for stage in stages:
-            res = measure(stage_command(stage, hours, work), env)
+            res = measure(stage_command(stage, hours, work, repeats), env)
             if res["rc"] != 0:
                 raise SystemExit(f"stage {stage} at {hours:g} h failed (rc {res['rc']}): {res['err']}")
             table[stage][hours] = {"s": stage_seconds(stage, res), "rss_mb": res["rss_mb"]}
@@ -148,8 +156,13 @@ def main(argv=None) -> None:
                    help="sizes of the bench, hours (default: 20 60 185)")
     p.add_argument("--work", default="/tmp/complexndm-scale", help="folder for the CSVs, runs and recordings")
     p.add_argument("--stages", nargs="+", choices=list(STAGES), default=list(STAGES), help="stages to run (default: all)")
+    p.add_argument("--repeats", type=int, default=5,
+                   help="times each in-process stage (load, windowing, linear fit, evaluation, profile) runs; "
+                        "the fastest is reported (default: 5)")
     a = p.parse_args(argv)
-    table = run_stages(a.hours, Path(a.work), tuple(a.stages))
+    if a.repeats < 1:
+        p.error("--repeats must be at least 1")
+    table = run_stages(a.hours, Path(a.work), tuple(a.stages), repeats=a.repeats)
     print(format_table(table, a.hours))
 
 
