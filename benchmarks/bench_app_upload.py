@@ -5,8 +5,8 @@ Starts ``streamlit run explorer/app.py`` on 127.0.0.1 and a free port (the serve
 ``tests/browser.py``, over an empty runs folder ``DIR``), opens Debian's Chromium through Playwright
 and does what a user does: the Train page, "Upload a CSV", the file, ``reruns`` reruns with the
 upload held (the preset picked again, each a whole script run), the Learn preset with Epochs set
-to ``epochs``, no short-window epochs and Batch size ``batch-size`` (what ``complexndm train --epochs
-1`` plans for the file), Start,
+to ``epochs``, no short-window epochs, Batch size ``batch-size`` and Peak learning rate ``peak-lr`` (what
+``complexndm train --epochs 1`` plans for a 185 h file), Start,
 until the run has finished (or, past ``max-train-s`` of training, Stop), then ``reruns`` reruns
 more. A thread samples the RSS of the server's process tree (``/proc/PID/status`` VmRSS of the
 server and every descendant, summed) every 0.1 s throughout. Printed: the RSS at each step, the
@@ -99,10 +99,22 @@ def server_pid(parent: int) -> int:
     raise RuntimeError("no streamlit server among this process's children")
 
 
+def pick_preset(page, name: str) -> None:
+    """Type ``name`` into the Preset selectbox and press Enter (its dropdown may open off-screen
+    under a finished run's charts), then wait for the rerun."""
+    box = page.locator(".st-key-train_preset input").first          # train_form.PRESET_KEY
+    box.scroll_into_view_if_needed()
+    box.click()
+    box.fill(name)
+    box.press("Enter")
+    page.wait_for_function("v => document.querySelector('.st-key-train_preset input').value === v", arg=name)
+    browser.wait_idle(page)
+
+
 def rerun(page) -> None:
-    """One whole script run with the upload held: the preset picked again (its fields reload)."""
-    browser.choose(page, "Preset", OTHER_PRESET)
-    browser.choose(page, "Preset", PRESET)
+    """Two whole script runs with the upload held: another preset picked, then the Learn preset again."""
+    pick_preset(page, OTHER_PRESET)
+    pick_preset(page, PRESET)
 
 
 def main(argv=None) -> int:
@@ -113,6 +125,8 @@ def main(argv=None) -> int:
     p.add_argument("--epochs", type=int, default=1, help="epochs of the run (default: 1)")
     p.add_argument("--batch-size", type=int, default=64,
                    help="batch of the run (default: 64, the learn recipe's plan for 185 h: complexndm train --epochs 1)")
+    p.add_argument("--peak-lr", type=float, default=0.02,
+                   help="peak learning rate of the run (default: 0.02, the learn recipe's for batch 64)")
     p.add_argument("--max-train-s", type=float, default=600.0,
                    help="click Stop when the run has not finished after this many seconds (default: 600)")
     p.add_argument("--timeout-s", type=float, default=120.0,
@@ -167,7 +181,7 @@ def main(argv=None) -> int:
                 page.wait_for_timeout(1000)
                 after_reruns.append(note(f"rerun {i + 1} with the upload held"))
             for label, value in (("Epochs", a.epochs), ("Short-window epochs first", 0),
-                                 ("Batch size (windows)", a.batch_size)):
+                                 ("Batch size (windows)", a.batch_size), ("Peak learning rate", a.peak_lr)):
                 box = page.get_by_label(label, exact=True)
                 box.fill(str(value))
                 box.press("Tab")
@@ -195,6 +209,9 @@ def main(argv=None) -> int:
                 page.wait_for_timeout(1000)
                 after_reruns.append(note(f"rerun {a.reruns + i + 1} after the run"))
             chromium.close()
+    except Exception:
+        page.screenshot(path=str(runs.parent / "failure.png"), full_page=True)
+        raise
     finally:
         sampler.stop()
         hwm = status_kb(pid, "VmHWM") / 1024

@@ -118,9 +118,13 @@ def stage_seconds(stage: str, res: dict) -> float:
     return res["wall_s"]
 
 
-def run_stages(hours_list, work: Path, stages=STAGES, log=print, repeats: int = 1) -> dict:
-    """``{stage: {hours: {"s", "rss_mb"}}}`` and the epoch's summary per size."""
+def run_stages(hours_list, work: Path, stages=STAGES, log=print, repeats: int = 1,
+               blas_threads: int | None = None) -> dict:
+    """``{stage: {hours: {"s", "rss_mb"}}}`` and the epoch's summary per size; ``blas_threads`` sets
+    ``OPENBLAS_NUM_THREADS`` of every stage's process (NumPy's products; JAX has threads of its own)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    if blas_threads is not None:
+        env["OPENBLAS_NUM_THREADS"] = str(blas_threads)
     work.mkdir(parents=True, exist_ok=True)
     table = {s: {} for s in stages}
     for hours in hours_list:
@@ -159,10 +163,13 @@ def main(argv=None) -> None:
     p.add_argument("--repeats", type=int, default=5,
                    help="times each in-process stage (load, windowing, linear fit, evaluation, profile) runs; "
                         "the fastest is reported (default: 5)")
+    p.add_argument("--blas-threads", type=int, default=None,
+                   help="OPENBLAS_NUM_THREADS of every stage (default: OpenBLAS's own choice, every core); on a "
+                        "machine that others share, 1 keeps NumPy's threads from waiting on each other")
     a = p.parse_args(argv)
     if a.repeats < 1:
         p.error("--repeats must be at least 1")
-    table = run_stages(a.hours, Path(a.work), tuple(a.stages), repeats=a.repeats)
+    table = run_stages(a.hours, Path(a.work), tuple(a.stages), repeats=a.repeats, blas_threads=a.blas_threads)
     print(format_table(table, a.hours))
 
 
