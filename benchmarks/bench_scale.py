@@ -12,7 +12,8 @@ own, so that each stage's peak RSS (``os.wait4``'s ``ru_maxrss``) is its own:
 * ``epoch``: ``complexndm train --epochs 1`` (the learn recipe's plan for one epoch, the whole
   command: load, windows, compile, training, evaluation, baselines);
 * ``evaluation``: ``experiment.evaluate_run`` of that run (it loads the data again);
-* ``profile``: the Predictions page's profile (``explorer.compute.run_profile``, test profile 65);
+* ``profile``: the Predictions page's profile (``explorer.compute.run_profile``, test profile 65), from
+  cold caches (the CSV loaded, the model run over the profile);
 * ``rrd``: ``complexndm rerun RUN --profile 65 --save``, a Rerun recording of that profile.
 
 Each stage's time is its own work (after what it needs is loaded) where the stage can be separated
@@ -59,8 +60,11 @@ SNIPPETS = {
                                     "timed(lambda: baselines.fit_linear(ds.train, ds.prediction_length, ds.estimation_length))"),
     "evaluation": ("from complexndm_core.experiment import evaluate_run\n"
                    "timed(lambda: evaluate_run(a['run']), rmse_K=lambda m: m['test_rmse_K'])"),
-    "profile": ("import logging\nlogging.disable(logging.WARNING)\nfrom explorer import compute\n"
-                "timed(lambda: compute.run_profile(a['run'], 'best', 0.0, a['profile']), steps=lambda p: len(p.hours))"),
+    # every repeat from cold caches (st.cache_data, and the data frame's st.cache_resource), as a first visit
+    "profile": ("import logging\nlogging.disable(logging.WARNING)\nimport streamlit as st\nfrom explorer import compute\n"
+                "def cold():\n    st.cache_data.clear()\n    st.cache_resource.clear()\n"
+                "    return compute.run_profile(a['run'], 'best', 0.0, a['profile'])\n"
+                "timed(cold, steps=lambda p: len(p.hours))"),
 }
 STAGES = ("synth", "load", "windowing", "linear fit", "epoch", "evaluation", "profile", "rrd")
 
