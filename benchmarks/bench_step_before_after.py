@@ -38,7 +38,7 @@ def import_revision(ref: str, where: Path):
         t.extractall(where, filter="data")
     pkg = where / OLD
     (where / "complexndm_core").rename(pkg)
-    for f in pkg.glob("*.py"):
+    for f in pkg.rglob("*.py"):
         f.write_text(f.read_text().replace("complexndm_core", OLD))
     sys.path.insert(0, str(where))
     return importlib.import_module(OLD)

@@ -16,6 +16,7 @@ data and run files
     ``baselines``   persistence and the linear model on EWMAs, on the model's own windows
     ``runs``        a run folder's files: atomic writes, checkpoints, status (the trainer writes them)
     ``horizon``     error by step k inside the window: the model and both baselines, per target
+    ``run_folder``  the one writer of a run folder (``train`` and a sweep's models) and its summary.json
 training
     ``distributed`` several processes in one run: JAX's multi-process start, bounded; agreeing to stop
     ``sharding``    device meshes (over every process's devices) and where a step's arrays go; ``device_info``
@@ -36,12 +37,15 @@ read-outs
     ``rerun_live``  live Rerun during training: the logger with a validation window's hidden states, the sinks
     ``whatif``      a run's temperatures over a drive cycle the user makes up, beside the bench's truth
 experiments
-    ``sweeps``      the paper's experiments as many models trained together
+    ``sweeps``      the paper's experiments as many models trained together, a package: ``paper``,
+                    ``drift``, ``summaries``, ``kinds``, ``run``, ``results``
     ``claims``      the paper's orderings put to scipy.stats tests over seeds
     ``benchmark``   training-step speed (Fig. 10), outside the training path
     ``bench_figure`` the benchmark's figures (Plotly), which ``complexndm bench`` and the Speed page draw
 entry
-    ``cli``         the ``complexndm`` command
+    ``cli``         the ``complexndm`` command, a package: ``signals`` (the process's start and signals),
+                    ``flags`` (one per ``Config`` field), ``train`` (train, evaluate, synth), ``readouts``
+                    (diagnose, rerun, whatif), ``experiments`` (bench, sweep), ``app``
 
 ``runs`` sits below training because ``train`` writes run folders. The public API other code relies
 on is below; everything else is importable from its module. The names are loaded on first use

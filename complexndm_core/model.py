@@ -125,7 +125,8 @@ def exact_start(params: dict, y_past: jax.Array, x0r: jax.Array, x0i: jax.Array,
 def forward_pairs(params: dict, y_past: jax.Array, u: jax.Array, mode: str, start: str = "off"):
     """The model on (re, im) pairs, time-major inside: what training runs.
 
-    Args: ``y_past (..., P*n_targets)``, ``u (..., L, n_inputs)``; ``start`` see :func:`exact_start`.
+    Args: ``y_past (..., P*n_targets)``, ``u (..., L, n_inputs)``; ``mode`` concrete
+    (``recurrence.CONCRETE_MODES``: the caller resolved ``auto``); ``start`` see :func:`exact_start`.
     Returns ``(y, x0, xs)``: ``y (..., L, n_targets)``, ``x0 = (re, im)`` each ``(..., N)`` and
     ``xs = (re, im)`` each ``(L, ..., N)`` (time-major states ``x_1..x_L``).
     """
@@ -139,7 +140,7 @@ def forward_pairs(params: dict, y_past: jax.Array, u: jax.Array, mode: str, star
     ur, ui = complex_dense(params["fu"]["out"], mlp_features(params["fu"], ut.reshape((-1, ut.shape[-1]))))
     ur, ui = ur.reshape(ut.shape[:-1] + (n_state,)), ui.reshape(ut.shape[:-1] + (n_state,))
     lr, li = lam_pairs(eigenvalues(params["v_log"], params["theta_log"]), len(batch))
-    xr, xi = scan_pairs(resolve_mode(mode, ut.shape[0]), lr, li, ur, ui, x0r, x0i)
+    xr, xi = scan_pairs(mode, lr, li, ur, ui, x0r, x0i)
     y = jnp.moveaxis(readout_pairs(params, xr, xi), 0, -2)
     if offset is not None:
         y = y + offset[..., None, :]
@@ -206,11 +207,13 @@ def apply_model(params: dict, y_past: jax.Array, u: jax.Array, config: Config, m
     Args:
       y_past: ``(..., prediction_length * n_targets)`` past normalised temperatures, time-major.
       u:      ``(..., L, n_inputs)`` normalised control inputs.
-      mode:   recurrence mode; defaults to ``config.mode``.
+      mode:   recurrence mode; defaults to ``config.mode``, ``auto`` resolved here at ``L`` (the top of
+              this path: :func:`forward_pairs` takes a concrete mode).
     Returns:
       ``(y, states)``: ``y (..., L, n_targets)`` and all hidden states ``(..., L+1, n_state)``, complex.
     """
-    y, (x0r, x0i), (xr, xi) = forward_pairs(params, y_past, u, mode or config.mode, config.exact_start)
+    mode = resolve_mode(mode or config.mode, u.shape[-2])
+    y, (x0r, x0i), (xr, xi) = forward_pairs(params, y_past, u, mode, config.exact_start)
     x0 = jax.lax.complex(x0r, x0i)[..., None, :]
     xs = jnp.moveaxis(jax.lax.complex(xr, xi), 0, -2)
     return y, jnp.concatenate([x0, xs], axis=-2)

@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 
 MODES = ("auto", "parallel", "serial", "fused")
+CONCRETE_MODES = MODES[1:]        # what a scan runs: "auto" is resolved once, where a path starts
 _TABLE_FILE = Path(__file__).with_name("mode_table.json")
 
 
@@ -97,8 +98,12 @@ def scan_pairs(mode: str, lr, li, ur, ui, x0r, x0i):
     Args:
       lr, li: ``(1.., N)`` real and imaginary part of lambda, with a 1 for every batch axis.
       ur, ui: ``(L, ..., N)`` inputs.  x0r, x0i: ``(..., N)`` initial states.
-    Returns ``(xr, xi)``, each ``(L, ..., N)``.
+    ``mode`` is concrete (:data:`CONCRETE_MODES`; ``fused`` scans serially here): the caller resolved
+    ``auto`` at the top of its path (:func:`resolve_mode`). Returns ``(xr, xi)``, each ``(L, ..., N)``.
     """
+    if mode not in CONCRETE_MODES:
+        raise ValueError(f"scan_pairs needs a concrete mode, one of {', '.join(CONCRETE_MODES)} (got {mode!r}): "
+                         "resolve 'auto' with resolve_mode where the path starts")
     return _run(mode, lr, li, ur, ui, x0r, x0i)
 
 

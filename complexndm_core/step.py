@@ -33,7 +33,7 @@ from complexndm_core.data import TARGET_COLS, Split, gather_windows
 from complexndm_core.losses import inference_loss, smoothness_loss_pairs, smoothness_weight, total_loss
 from complexndm_core.metrics import TEMPERATURE_SCALE, error_metrics
 from complexndm_core.model import apply_model, forward_pairs, fused_losses
-from complexndm_core.recurrence import resolve_mode
+from complexndm_core.recurrence import CONCRETE_MODES, resolve_mode
 from complexndm_core.sharding import AXIS, data_mesh, mesh_devices, split_batch
 
 ORDERS = ("per_model", "shared")
@@ -149,8 +149,11 @@ def _model_step(optimizer, mode: str, split: bool, start: str = "off", weights=N
 # --------------------------------------------------------------------------- one model
 
 def _concrete(config: Config, mode: str | None) -> str:
-    """``mode`` (default ``config.mode``) with ``auto`` resolved at the config's estimation length."""
-    return resolve_mode(mode or config.mode, config.estimation_length)
+    """``mode`` as given when it is concrete (the trainer resolves it once, in its plan); ``None`` or
+    ``auto`` (default ``config.mode``) resolved here at the config's estimation length, for a caller
+    whose path starts at a builder."""
+    mode = mode or config.mode
+    return mode if mode in CONCRETE_MODES else resolve_mode(mode, config.estimation_length)
 
 
 def _single_step(config: Config, optimizer, mode: str | None, split: bool, weights=None):

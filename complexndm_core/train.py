@@ -58,9 +58,10 @@ from tqdm.auto import tqdm
 from complexndm_core import baselines, horizon, runs
 from complexndm_core.config import Config
 from complexndm_core.data import Dataset, Split
+from complexndm_core.distributed import ProcessLost, lost
 from complexndm_core.model import count_params, init_params
 from complexndm_core.recurrence import resolve_mode
-from complexndm_core.distributed import ProcessLost, lost
+from complexndm_core.run_folder import RunFolder, run_summary
 from complexndm_core.sharding import device_info, mesh_devices, multi_mesh, place, place_starts, replicate, to_host
 from complexndm_core.step import (ORDERS, epoch_plan, evaluate_many, kelvin_metrics, make_multi_step,
                                   make_optimizer, make_predict, make_schedule, predict_split, step_batching)
@@ -187,7 +188,8 @@ class _Plan:
     configs: list
     config: Config                     # the fields every model shares (check_compatible)
     order: str
-    mode: str                          # the recurrence mode, auto resolved
+    mode: str                          # the recurrence mode, auto resolved: the one place a run resolves it
+    short_mode: str                    # the same for the short first epochs' length
     keys: list                         # one PRNG key per model
     batch: int
     steps_per_epoch: int
@@ -207,7 +209,7 @@ def _plan(configs, dataset: Dataset, order: str, keys) -> _Plan:
     batch, steps_per_epoch, total_steps = epoch_plan(len(dataset.train.starts), config.batch_size, config.epochs)
     mesh, split = multi_mesh(len(configs), batch)
     return _Plan(configs=configs, config=config, order=order, mode=resolve_mode(config.mode, config.estimation_length),
-                 keys=keys, batch=batch, steps_per_epoch=steps_per_epoch, total_steps=total_steps,
+                 short_mode=resolve_mode(config.mode, config.short_length), keys=keys, batch=batch, steps_per_epoch=steps_per_epoch, total_steps=total_steps,
                  short_steps=config.short_epochs * steps_per_epoch, mesh=mesh, split=split,
                  weights=(baselines.loss_weights(dataset.train, config.prediction_length, config.estimation_length)
                           if config.loss_weights == "persistence" else None))
@@ -235,9 +237,8 @@ def _compile(plan: _Plan, batching: str, optimizer, schedule, args) -> _Compiled
     if plan.short_steps:                 # the same windows' first short_length steps, with their own schedule
         short = config.replace(estimation_length=config.short_length)
         short_schedule = make_schedule(config, plan.short_steps)
-        lowered.append(make_multi_step(short, make_optimizer(config, plan.short_steps),
-                                       resolve_mode(config.mode, short.estimation_length), plan.order, batching,
-                                       mesh, split, plan.weights).lower(*args))
+        lowered.append(make_multi_step(short, make_optimizer(config, plan.short_steps), plan.short_mode, plan.order,
+                                       batching, mesh, split, plan.weights).lower(*args))
     lower_s = time.perf_counter() - t0
     compiled = [lo.compile() for lo in lowered]
     return _Compiled(compiled[0], schedule, compiled[-1], short_schedule, time.perf_counter() - t0, lower_s)
@@ -255,6 +256,13 @@ class _Progress:
     failed_loss: list                  # per model: that step's loss
     ok: np.ndarray                     # (K,) whether each model's last step was good
     step: int                          # steps taken
+
+    @classmethod
+    def start(cls, params, k: int) -> "_Progress":
+        """Before the first step: the initial parameters ``(K, ...)`` are the best so far."""
+        return cls(best=params, best_val=np.full(k, np.inf), histories=[[] for _ in range(k)],
+                   losses=[[] for _ in range(k)], failed=[None] * k, failed_loss=[math.nan] * k,
+                   ok=np.ones(k, bool), step=0)
 
 
 @dataclass
@@ -308,10 +316,84 @@ def _info(plan: _Plan, batching: str, params) -> dict:
             "loss_weights": None if plan.weights is None else plan.weights.tolist()}
 
 
+@dataclass
+class _Placed:
+    """The arrays a fit's steps carry, placed on the plan's mesh (jax): the stacked parameters and
+    AdamW states, ``Q (K,)``, which models are still ``active (K,)``, and the training split's series."""
+    params: dict
+    opt_state: object
+    q: jax.Array
+    active: jax.Array
+    u_all: jax.Array
+    y_all: jax.Array
+    previous: object = None            # the parameters before the previous step (the NaN guard's rollback)
+
+
+def _start(plan: _Plan, dataset: Dataset, batching: str, on_init):
+    """Initialise the K models and their optimizer, tell ``on_init(params (K, ...), info)``, and place
+    everything on the mesh. Returns ``(placed, optimizer, schedule, info)``."""
+    put = lambda tree: place(tree, plan.mesh, plan.split)
+    params = init_many(plan.keys, plan.configs)
+    schedule = make_schedule(plan.config, plan.total_steps - plan.short_steps)
+    optimizer = make_optimizer(plan.config, plan.total_steps - plan.short_steps)
+    opt_state = jax.vmap(optimizer.init)(params)
+    info = _info(plan, batching, params)
+    if on_init is not None:
+        on_init(params, info)
+    u_all, y_all = dataset.train.u_all, dataset.train.y_all     # on every device of the mesh, once
+    u_all, y_all = (jnp.asarray(u_all), jnp.asarray(y_all)) if plan.mesh is None else replicate((u_all, y_all), plan.mesh)
+    placed = _Placed(put(params), put(opt_state), put(smooth_qs(plan.configs)),
+                     put(jnp.ones((len(plan.configs),), bool)), u_all, y_all)
+    return placed, optimizer, schedule, info
+
+
+def _compile_placed(plan: _Plan, batching: str, optimizer, schedule, st: _Placed, info: dict) -> _Compiled:
+    """:func:`_compile` on the placed arrays; ``info`` gains the compile times and whether JAX's
+    persistent cache served the programs."""
+    cached = _cache_entries()
+    first = np.zeros((plan.batch,) if plan.order == "shared" else (len(plan.configs), plan.batch), np.int32)
+    first = place_starts(jnp.asarray(first), plan.mesh, plan.split)     # the starts' shape
+    built = _compile(plan, batching, optimizer, schedule,
+                     (st.params, st.opt_state, st.u_all, st.y_all, first, st.q, st.active))
+    info["compile_s"], info["lower_s"] = built.compile_s, built.lower_s
+    info["compile_cache"] = "off" if cached is None else "miss" if _cache_entries() != cached else "hit"
+    return built
+
+
+def _train_step(plan: _Plan, built: _Compiled, st: _Placed, prog: _Progress, starts: np.ndarray,
+                rollback: dict) -> tuple[dict, float]:
+    """One step of every model on ``starts`` (numpy, one epoch row): updates ``st`` and ``prog``, and
+    for a model whose loss turned non-finite keeps in ``rollback`` the parameters before the step
+    before (see the module docstring). Returns ``(metrics (numpy, per model), learning rate)``."""
+    starts = place_starts(jnp.asarray(starts), plan.mesh, plan.split)
+    in_short = prog.step < plan.short_steps
+    fn = built.short_fn if in_short else built.step_fn
+    before = _copy(st.params)               # params is donated to the step
+    st.params, st.opt_state, m, ok = fn(st.params, st.opt_state, st.u_all, st.y_all, starts, st.q, st.active)
+    m, ok_np = to_host((m, ok))
+    with jax.numpy_dtype_promotion("standard"):
+        lr = float(built.short_schedule(prog.step) if in_short else built.schedule(prog.step - plan.short_steps))
+    newly = [k for k in range(len(ok_np)) if prog.failed[k] is None]
+    _record_step(prog, m, ok_np)
+    for k in newly:      # a non-finite loss at step n was computed at the parameters step n-1 made
+        if prog.failed[k] is not None and not math.isfinite(prog.failed_loss[k]) and st.previous is not None:
+            rollback[k] = unstack_tree(to_host(st.previous), k)
+    st.previous, st.active = before, ok
+    return m, lr
+
+
+def _rolled_back(params, rollback: dict) -> dict:
+    """The stacked numpy ``params`` with each model of ``rollback`` put back to its kept parameters."""
+    for k, good in rollback.items():
+        for leaf, value in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(good)):
+            leaf[k] = value
+    return params
+
+
 def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, keys, desc: str, batching: str,
          on_epoch_params=None, on_init=None, on_error=None) -> _Fitted:
     """Train stacked models until the last epoch, a stop request, or every model has failed: plan,
-    compile, then each epoch's steps and its validation.
+    start, compile, then each epoch's steps and its validation.
 
     ``on_init(params (K, ...), info)`` is called before compiling; ``on_epoch_params(params, best,
     better (K,) bool)`` after each epoch's validation, with numpy stacked parameters;
@@ -325,84 +407,45 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
             if hook is not None:
                 hook(*args)
 
-    train_split = dataset.train
-    put = lambda tree: place(tree, plan.mesh, plan.split)
-    params = init_many(plan.keys, plan.configs)
-    schedule = make_schedule(config, plan.total_steps - plan.short_steps)
-    optimizer = make_optimizer(config, plan.total_steps - plan.short_steps)
-    opt_state = jax.vmap(optimizer.init)(params)
-    info = _info(plan, batching, params)
-    if on_init is not None:
-        on_init(params, info)
-    params, opt_state = put(params), put(opt_state)
-    q, active = put(smooth_qs(plan.configs)), put(jnp.ones((k_models,), bool))
-    u_all, y_all = train_split.u_all, train_split.y_all     # on every device of the mesh, once
-    u_all, y_all = (jnp.asarray(u_all), jnp.asarray(y_all)) if plan.mesh is None else replicate((u_all, y_all), plan.mesh)
-    rngs = [np.random.default_rng(c.seed) for c in plan.configs][:1 if order == "shared" else k_models]
-    predict = make_predict(config, plan.mode, stacked=True)
-
-    emit("on_phase", "compiling", info)
-    cached = _cache_entries()
-    first = np.zeros((plan.batch,) if order == "shared" else (k_models, plan.batch), np.int32)   # the starts' shape
-    first = place_starts(jnp.asarray(first), plan.mesh, plan.split)
-    built = _compile(plan, batching, optimizer, schedule, (params, opt_state, u_all, y_all, first, q, active))
-    info["compile_s"], info["lower_s"] = built.compile_s, built.lower_s
-    info["compile_cache"] = "off" if cached is None else "miss" if _cache_entries() != cached else "hit"
-    emit("on_phase", "training", info)
-
     def snapshot(p, step, epoch):
         emit("on_snapshot", _snapshot(p, step, epoch))
         emit("on_params", step, p)
 
-    snapshot(params, 0, 0)
-    prog = _Progress(best=to_host(params), best_val=np.full(k_models, np.inf),
-                     histories=[[] for _ in plan.configs], losses=[[] for _ in plan.configs],
-                     failed=[None] * k_models, failed_loss=[math.nan] * k_models, ok=np.ones(k_models, bool),
-                     step=0)
+    st, optimizer, schedule, info = _start(plan, dataset, batching, on_init)
+    rngs = [np.random.default_rng(c.seed) for c in plan.configs][:1 if order == "shared" else k_models]
+    predict = make_predict(config, plan.mode, stacked=True)
+    emit("on_phase", "compiling", info)
+    built = _compile_placed(plan, batching, optimizer, schedule, st, info)
+    emit("on_phase", "training", info)
+    snapshot(st.params, 0, 0)
+    prog = _Progress.start(to_host(st.params), k_models)
     epoch, stopped = 0, False
     last = prog.best                   # the last epoch's parameters (what a lost process leaves)
     rollback: dict[int, dict] = {}     # model -> its parameters before the step before its non-finite loss
-    previous = None                    # the parameters before the previous step
     bar = tqdm(total=plan.total_steps, disable=not progress, desc=desc, unit="step", dynamic_ncols=True)
     t_train = time.perf_counter()
     try:
         for epoch in range(1, config.epochs + 1):
-            epoch_starts = _batch_starts(train_split, rngs, plan.batch, plan.steps_per_epoch, order)
+            epoch_starts = _batch_starts(dataset.train, rngs, plan.batch, plan.steps_per_epoch, order)
             if plan.short_steps and epoch == config.short_epochs + 1:      # whole windows: a fresh optimizer
-                opt_state = put(jax.vmap(optimizer.init)(params))
+                st.opt_state = place(jax.vmap(optimizer.init)(st.params), plan.mesh, plan.split)
             for i in range(plan.steps_per_epoch):
                 if any([cb.should_stop() for cb in callbacks]):    # each asked: one may be a collective
                     stopped = True
                     break
-                starts = place_starts(jnp.asarray(epoch_starts[i]), plan.mesh, plan.split)
-                in_short = prog.step < plan.short_steps
-                fn = built.short_fn if in_short else built.step_fn
-                before = _copy(params)               # params is donated to the step
-                params, opt_state, m, ok = fn(params, opt_state, u_all, y_all, starts, q, active)
-                m, ok_np = to_host((m, ok))
-                with jax.numpy_dtype_promotion("standard"):
-                    lr = float(built.short_schedule(prog.step) if in_short
-                               else built.schedule(prog.step - plan.short_steps))
-                newly = [k for k in range(k_models) if prog.failed[k] is None]
-                _record_step(prog, m, ok_np)
-                for k in newly:      # a non-finite loss at step n was computed at the parameters step n-1 made
-                    if prog.failed[k] is not None and not math.isfinite(prog.failed_loss[k]) and previous is not None:
-                        rollback[k] = unstack_tree(to_host(previous), k)
-                previous = before
-                active = ok
+                m, lr = _train_step(plan, built, st, prog, epoch_starts[i], rollback)
                 emit("on_step", {"kind": "step", "step": prog.step, "epoch": epoch,
                                  **{k: v.tolist() for k, v in m.items()}, "ok": prog.ok.tolist(), "lr": lr})
                 if not prog.ok.any():
                     break
                 if prog.step % config.snapshot_every == 0:
-                    snapshot(params, prog.step, epoch)
+                    snapshot(st.params, prog.step, epoch)
                 bar.update(1)
-                live = m["loss"][prog.ok]
-                bar.set_postfix(epoch=epoch, loss=f"{float(np.mean(live)):.4g}", lr=f"{lr:.2e}",
+                bar.set_postfix(epoch=epoch, loss=f"{float(np.mean(m['loss'][prog.ok])):.4g}", lr=f"{lr:.2e}",
                                 failed=int((~prog.ok).sum()), refresh=False)
             if stopped or not prog.ok.any():
                 break
-            vals, last, better = _validate(prog, params, dataset, plan, predict, epoch)
+            vals, last, better = _validate(prog, st.params, dataset, plan, predict, epoch)
             if on_epoch_params is not None:
                 on_epoch_params(last, prog.best, better)
             emit("on_epoch", {"kind": "epoch", "epoch": epoch, "step": prog.step, "val_rmse_K": vals.tolist(),
@@ -413,17 +456,14 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
     except Exception as e:     # anything unexpected: hand the last good step over, then raise
         gone = lost(e, f"at step {prog.step + 1}")
         if on_error is not None:   # a lost process: the last epoch's parameters (a gather would fail)
-            on_error(last if isinstance(gone, ProcessLost) else jax.tree_util.tree_map(np.array, params), prog.step,
-                     gone)
+            on_error(last if isinstance(gone, ProcessLost) else jax.tree_util.tree_map(np.array, st.params),
+                     prog.step, gone)
         if gone is not e:
             raise gone from e
         raise
     finally:
         bar.close()
-    last = to_host(params)
-    for k, good in rollback.items():
-        for leaf, value in zip(jax.tree_util.tree_leaves(last), jax.tree_util.tree_leaves(good)):
-            leaf[k] = value
+    last = _rolled_back(to_host(st.params), rollback)
     if prog.step % config.snapshot_every:
         snapshot(last, prog.step, epoch)
     return _Fitted(**vars(prog), params=last, epoch=epoch, stopped=stopped, info=info, predict=predict,
@@ -533,62 +573,6 @@ class _One(Callback):
         return self.inner.should_stop()
 
 
-class _RunFolder(Callback):
-    """Writes a one-model run's folder as the loop goes: metrics.jsonl, snapshots.jsonl, status.json
-    (at most once a second while training), best.npz and last.npz after each epoch."""
-
-    def __init__(self, run: runs.Run):
-        self.run, self.info, self.last_status = run, {}, 0.0
-
-    def status(self, state: str, message: str = "", **extra) -> None:
-        runs.write_json(self.run.file("status.json"), {"state": state, "message": message, "time": time.time(),
-                                                       "pid": os.getpid(), **self.info, **extra})
-
-    def start(self, params, info, config: Config, data: dict) -> None:
-        self.info = {k: info[k] for k in ("total_steps", "steps_per_epoch", "batch_size", "mode", "device",
-                                          "n_params")}
-        self.run.path.mkdir(parents=True, exist_ok=True)
-        for name in ("metrics.jsonl", "snapshots.jsonl"):
-            self.run.file(name).unlink(missing_ok=True)
-        runs.write_json(self.run.file("config.json"), config.to_dict())
-        runs.write_json(self.run.file("data.json"), data)
-        runs.save_params(self.run.file("init.npz"), unstack_tree(params, 0))
-        self.status("running", "setting up")
-
-    def on_phase(self, phase, info):
-        if phase == "compiling":      # the folder is the last callback: the others have seen the phase
-            self.status("running", "compiling")
-        if phase == "training":
-            self.info.update(devices=info["devices"], compile_s=info["compile_s"])
-
-    def on_step(self, record):
-        runs.append_jsonl(self.run.file("metrics.jsonl"), record)
-        now = time.perf_counter()
-        if now - self.last_status > 1.0:
-            self.last_status = now
-            self.status("running", "training", epoch=record["epoch"], step=record["step"])
-
-    def on_epoch(self, record):
-        runs.append_jsonl(self.run.file("metrics.jsonl"), record)
-
-    def on_snapshot(self, snapshot):
-        runs.append_jsonl(self.run.file("snapshots.jsonl"), snapshot)
-
-    def save_epoch(self, last, best, better) -> None:
-        if better[0]:
-            runs.save_params(self.run.file("best.npz"), unstack_tree(best, 0))
-        runs.save_params(self.run.file("last.npz"), unstack_tree(last, 0))
-
-    def failed(self, params, step: int, error: Exception) -> None:
-        runs.save_params(self.run.file("last.npz"), unstack_tree(params, 0))
-        self.status("failed", f"training failed at step {step}: {type(error).__name__}: {error}", step=step)
-
-    def save_end(self, good: dict) -> None:
-        runs.save_params(self.run.file("last.npz"), good)
-        if not self.run.file("best.npz").exists():
-            runs.save_params(self.run.file("best.npz"), good)
-
-
 def _failure_message(fit: _Fitted, kept: str) -> str:
     loss = fit.failed_loss[0]
     what = ("the loss became NaN" if math.isnan(loss) else "the loss became infinite" if math.isinf(loss)
@@ -610,14 +594,14 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
     """
     t_start = time.perf_counter()
     run = runs.Run(run_dir) if run_dir is not None else None
-    folder = _RunFolder(run) if run is not None else None
+    folder = RunFolder(run) if run is not None else None
     data = {**(data_info or {}), "scales": dataset.scales, "n_train_windows": len(dataset.train.starts),
             "n_val_windows": len(dataset.val.starts), "n_test_windows": len(dataset.test.starts)}
     ones = [_One(cb) for cb in callbacks]
     loop_callbacks = ones + ([_One(folder)] if folder is not None else [])
     fit = _fit([config], dataset, order="per_model", callbacks=loop_callbacks, progress=progress,
                keys=None if key is None else [key], desc="train", batching="auto",
-               on_init=None if folder is None else lambda p, info: folder.start(p, info, config, data),
+               on_init=None if folder is None else lambda p, info: folder.start(unstack_tree(p, 0), info, config, data),
                on_epoch_params=None if folder is None else folder.save_epoch,
                on_error=None if folder is None else folder.failed)
     info, good = fit.info, unstack_tree(fit.params, 0)
@@ -630,33 +614,26 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
             folder.status("failed", message, epoch=fit.epoch, step=fit.step)
         raise TrainingError(message)
 
-    for cb in ones:
+    for cb in loop_callbacks:          # the folder last: its status says the run is evaluating
         cb.on_phase("evaluating", info)
     use = unstack_tree(_best_or_last(fit), 0)
     y_hat, y = predict_split(jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], use), dataset.test, config,
                              info["mode"], predict=fit.predict, stacked=True)
     test = kelvin_metrics(y_hat[0], y)
-    summary = {**test, "n_params": count_params(use), "device": info["device"]["name"],
-               "platform": info["device"]["platform"], "mode": info["mode"],
-               "wall_s": time.perf_counter() - t_start, "compile_s": info["compile_s"],
-               "compile_cache": info["compile_cache"], "lower_s": info["lower_s"], "train_s": fit.train_s,
-               "steps": fit.step, "epochs_done": len(history), "step_ms": 1000 * fit.train_s / max(fit.step, 1),
-               "best_val_rmse_K": float(fit.best_val[0]) if history else None, "stopped": fit.stopped,
-               "loss_weights": info["loss_weights"]}
     # Baselines on the same test windows (persistence, linear on EWMAs fitted on the training split),
     # and the error of all three by step k inside the window.
     linear = baselines.fit_linear(dataset.train, config.prediction_length, config.estimation_length)
     compared = horizon.compare_on_windows(y_hat[0], y, linear, dataset.test, config.prediction_length,
                                           config.estimation_length)
-    summary["baselines"], summary["by_step"] = compared["baselines"], compared["by_step"]
-    summary["skill"] = baselines.skill(test["test_rmse_K"], summary["baselines"]["persistence"]["test_rmse_K"])
-    if run is not None:
-        baselines.save_linear(run.file(baselines.LINEAR_FILE), linear)
-        horizon.write_curves(run.file(horizon.CURVES_FILE), compared["curves"])
+    summary = run_summary(test, compared, n_params=count_params(use), device=info["device"], mode=info["mode"],
+                          wall_s=time.perf_counter() - t_start, compile_s=info["compile_s"],
+                          compile_cache=info["compile_cache"], lower_s=info["lower_s"], train_s=fit.train_s,
+                          steps=fit.step, epochs_done=len(history),
+                          best_val_rmse_K=float(fit.best_val[0]) if history else None, stopped=fit.stopped,
+                          loss_weights=info["loss_weights"])
     if folder is not None:
-        runs.write_json(run.file("summary.json"), summary)
-        folder.status("stopped" if fit.stopped else "finished", "stopped by the user" if fit.stopped else "finished",
-                      epoch=len(history), step=fit.step)
+        folder.finish(summary, linear, compared["curves"], "stopped" if fit.stopped else "finished",
+                      "stopped by the user" if fit.stopped else "finished", epoch=len(history), step=fit.step)
     for cb in ones:
         cb.on_end(summary)
     return TrainResult(params=good, best_params=use, summary=summary, history=history,

@@ -7,7 +7,7 @@ widgets every page shares (model step, JAX device). A new page is one line in PA
 """
 import os
 
-from complexndm_core.cli import HOST_ENV
+from complexndm_core.cli.app import HOST_ENV
 from complexndm_core.sharding import use_compile_cache, use_cpu_cores
 
 use_cpu_cores()   # before any JAX computation: one device per CPU core for training (a no-op on reruns)

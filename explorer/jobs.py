@@ -21,7 +21,7 @@ from typing import Any, Callable
 import numpy as np
 
 from complexndm_core import recipe, rerun_live, rerun_log, rerun_serve, runs
-from complexndm_core.cli import MAX_UPLOAD_MB
+from complexndm_core.cli.app import MAX_UPLOAD_MB
 from complexndm_core.config import Config
 from complexndm_core.data import DataError, one_line, thin, thin_index
 from complexndm_core.diagnostics import eigenvalues_np

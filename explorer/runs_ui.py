@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 import streamlit as st
 
 from complexndm_core import runs
+from complexndm_core.data import DataError
 from explorer import compute, grid_jobs, jobs, state
 
 RUN_PARAM = "run"                  # URL query parameter naming the current run
@@ -104,9 +106,14 @@ def pick_run(key: str, *, label: str = "Run", container=None) -> runs.Run | None
     try:
         run.check()
     except (runs.CheckpointError, OSError) as err:
-        st.error(f"Cannot read the selected run: {err}", icon=":material/error:")
-        st.stop()
+        _cannot_read(err)
     return run
+
+
+def _cannot_read(err: Exception) -> None:
+    """One error box naming why the selected run cannot be read, and the script stops."""
+    st.error(f"Cannot read the selected run: {err}", icon=":material/error:")
+    st.stop()
 
 
 def pick_run_checkpoint(prefix: str) -> tuple[runs.Run, str]:
@@ -136,6 +143,33 @@ def pick_run_checkpoint_profile(prefix: str):
     pid = pick_profile(config, compute.profile_ids(run.data_info()), f"{prefix}_profile", container=top[2])
     compare_link()
     return run, which, config, pid
+
+
+class RunModes(NamedTuple):
+    """A run's modes as the eigenvalue and surgery pages read them (``explorer.compute``)."""
+    run: runs.Run
+    which: str                         # the checkpoint
+    config: object                     # the run's Config
+    pid: int                           # the profile
+    stamp: float                       # the checkpoint's cache key (:func:`stamp`)
+    eig: object                        # compute.run_eigen
+    prof: object                       # compute.run_profile
+    base: object                       # compute.run_profile_baselines, None unless asked for
+
+
+def pick_run_modes(prefix: str, baselines: bool = False) -> RunModes:
+    """The pickers of :func:`pick_run_checkpoint_profile`, then the run's eigenvalue rows and its
+    estimates over the profile (with ``baselines``, the baselines' too); a run that cannot be read is
+    one error box, and the script stops."""
+    try:
+        run, which, config, pid = pick_run_checkpoint_profile(prefix)
+        at = stamp(run, which)
+        eig = compute.run_eigen(str(run.path), which, at, state.dt_s(), pid)
+        prof = compute.run_profile(str(run.path), which, at, pid)
+        base = compute.run_profile_baselines(str(run.path), which, at, pid) if baselines else None
+    except (runs.CheckpointError, DataError, ValueError, OSError) as err:
+        _cannot_read(err)
+    return RunModes(run, which, config, pid, at, eig, prof, base)
 
 
 def compare_link() -> None:

@@ -7,7 +7,7 @@ from typing import Any, Callable, Sequence
 
 import streamlit as st
 
-from complexndm_core.cli import is_loopback
+from complexndm_core.cli.app import is_loopback
 from complexndm_core.config import Config
 from complexndm_core.sharding import device_info
 from explorer.figures import common

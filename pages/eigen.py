@@ -4,10 +4,9 @@ import math
 import numpy as np
 import streamlit as st
 
-from complexndm_core.data import TARGET_COLS, DataError
+from complexndm_core.data import TARGET_COLS
 from complexndm_core.report import stability_statement
-from complexndm_core.runs import CheckpointError
-from explorer import compute, runs_ui, state
+from explorer import runs_ui, state
 from explorer.figures.eigen import (before_after_histogram, contribution_figure, eigen_movement_figure, selected_index,
                                     snapshot_figure)
 from explorer.tables import eigen_run_table, eigen_run_table_config, highlight_row
@@ -22,14 +21,7 @@ st.markdown(
     r"from each initial eigenvalue to the learned one. **Click an eigenvalue** to highlight its row and see its "
     r"mode's contribution to each temperature.")
 
-try:
-    run, which, config, pid = runs_ui.pick_run_checkpoint_profile("eig")
-    stamp = runs_ui.stamp(run, which)
-    eig = compute.run_eigen(str(run.path), which, stamp, state.dt_s(), pid)
-    prof = compute.run_profile(str(run.path), which, stamp, pid)
-except (CheckpointError, DataError, ValueError, OSError) as err:
-    st.error(f"Cannot read the selected run: {err}", icon=":material/error:")
-    st.stop()
+run, which, config, pid, _, eig, prof, _ = runs_ui.pick_run_modes("eig")
 
 rows, n = eig.rows, len(eig.rows["index"])
 targets = [t for t in TARGET_COLS if f"share_{t}" in rows]

@@ -19,15 +19,7 @@ st.markdown(
     r"its two states stay 0 and their terms leave the estimate; **move** sets $|\lambda|$ and the phase (the "
     r"encoders and C are kept); **scale** multiplies its rows of C. The estimates are recomputed at once.")
 
-try:
-    run, which, config, pid = runs_ui.pick_run_checkpoint_profile("surg")
-    stamp = runs_ui.stamp(run, which)
-    eig = compute.run_eigen(str(run.path), which, stamp, state.dt_s(), pid)
-    prof = compute.run_profile(str(run.path), which, stamp, pid)
-    base = compute.run_profile_baselines(str(run.path), which, stamp, pid)
-except (CheckpointError, DataError, ValueError, OSError) as err:
-    st.error(f"Cannot read the selected run: {err}", icon=":material/error:")
-    st.stop()
+run, which, config, pid, stamp, eig, prof, base = runs_ui.pick_run_modes("surg", baselines=True)
 
 rows, n = eig.rows, config.n_unique
 targets = [t for t in TARGET_COLS if f"share_{t}" in rows]

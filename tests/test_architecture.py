@@ -14,12 +14,14 @@ SOURCES = PACKAGES + ("pages",)   # pages/ holds the app's page scripts, importe
 # from its own layer or a lower one.
 LAYERS = (
     ("maths", ("config", "eigen", "recurrence", "losses", "model", "metrics")),
-    ("data and run files", ("pmsm_bench", "data", "baselines", "runs", "horizon")),
+    ("data and run files", ("pmsm_bench", "data", "baselines", "runs", "horizon", "run_folder")),
     ("training", ("distributed", "sharding", "step", "train", "multi", "recipe")),
     ("read-outs", ("experiment", "diagnostics", "analysis", "report", "rerun_log", "rerun_content", "rerun_serve",
                    "surgery", "anatomy", "rerun_live", "whatif")),
-    ("experiments", ("sweeps", "claims", "benchmark", "bench_figure")),
-    ("entry", ("cli",)),
+    ("experiments", ("claims", "sweeps.paper", "sweeps.drift", "sweeps.summaries", "sweeps.kinds", "sweeps.run",
+                     "sweeps.results", "sweeps", "benchmark", "bench_figure")),
+    ("entry", ("cli.signals", "cli.flags", "cli.train", "cli.readouts", "cli.experiments", "cli.app", "cli",
+               "cli.__main__")),
 )
 # The whole tree's layers, lowest first, by module-name prefix: the library, the app's figures (Plotly
 # from the library's arrays), the rest of the app, the pages. A module imports only from its own tier
@@ -30,8 +32,14 @@ MODULE_NOTE = "# Imports inside functions:"   # a module-level comment that give
 
 
 def _modules() -> dict[str, Path]:
-    return {".".join(f.relative_to(ROOT).with_suffix("").parts): f for src in SOURCES
-            for f in sorted((ROOT / src).rglob("*.py")) if f.stem != "__init__"}
+    """Every module by its dotted name; a subpackage's ``__init__`` (``complexndm_core.cli``) under the
+    subpackage's name. A top-level package's ``__init__`` only lists or loads its modules."""
+    def name(f: Path) -> str:
+        parts = f.relative_to(ROOT).with_suffix("").parts
+        return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+    return {name(f): f for src in SOURCES for f in sorted((ROOT / src).rglob("*.py"))
+            if f.stem != "__init__" or len(f.relative_to(ROOT).parts) > 2}
 
 
 def _tier(module: str) -> int:
@@ -43,9 +51,9 @@ def _targets(node: ast.AST, names: set[str]) -> list[str]:
     if isinstance(node, ast.Import):
         return [a.name for a in node.names if a.name in names]
     if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-        if node.module in names:
-            return [node.module]
-        return [f"{node.module}.{a.name}" for a in node.names if f"{node.module}.{a.name}" in names]
+        subs = [f"{node.module}.{a.name}" for a in node.names if f"{node.module}.{a.name}" in names]
+        names_the_module = node.module in names and len(subs) < len(node.names)   # a name the module defines
+        return subs + [node.module] * names_the_module
     return []
 
 
@@ -131,7 +139,7 @@ def test_no_project_import_inside_a_function_without_a_reason(graph):
 
 def test_the_benchmark_is_outside_the_library_below_it(graph):
     users = [m for m, imports in graph.items() for t, _, _ in imports if t == "complexndm_core.benchmark"]
-    assert set(users) <= {"complexndm_core.cli", "complexndm_core.bench_figure", "pages.speed"}
+    assert set(users) <= {"complexndm_core.cli.experiments", "complexndm_core.bench_figure", "pages.speed"}
 
 
 def test_one_place_applies_an_optimizer_update():

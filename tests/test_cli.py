@@ -124,14 +124,26 @@ def test_corrupt_checkpoint_exits_2(csv_and_run, tmp_path):
     assert r.returncode == 2 and "corrupt" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_every_subcommand_names_the_function_that_runs_it():
+    """Each command group's module registers its subcommands with the function that runs each."""
+    from complexndm_core import cli as cli_package
+
+    (sub,) = [a for a in cli_package.build_parser()._actions if a.dest == "command"]
+    assert set(sub.choices) == {"train", "evaluate", "synth", "diagnose", "rerun", "whatif", "bench", "sweep", "app"}
+    for name, parser in sub.choices.items():
+        func = parser.get_default("func")
+        assert func.__name__ == f"cmd_{name}" and func.__module__.startswith("complexndm_core.cli."), name
+
+
 def test_the_jax_free_copies_in_cli_match_the_library():
     """cli keeps a few constants of its own so that it loads without JAX; they must stay the library's."""
-    from complexndm_core import cli as cli_module, config, distributed, pmsm_bench, recipe
+    from complexndm_core import config, distributed, pmsm_bench, recipe
+    from complexndm_core.cli import flags
 
-    assert cli_module.DIST_TIMEOUT_S == distributed.DEFAULT_TIMEOUT_S
-    assert cli_module.RECIPES == recipe.RECIPES
-    assert cli_module.SEED_LIMIT == config.SEED_LIMIT
-    assert cli_module.DEFAULT_BENCH_HOURS == pmsm_bench.DEFAULT_BENCH_HOURS
+    assert flags.DIST_TIMEOUT_S == distributed.DEFAULT_TIMEOUT_S
+    assert flags.RECIPES == recipe.RECIPES
+    assert flags.SEED_LIMIT == config.SEED_LIMIT
+    assert flags.DEFAULT_BENCH_HOURS == pmsm_bench.DEFAULT_BENCH_HOURS
 
 
 def test_the_cli_loads_nothing_but_the_standard_library():

@@ -23,6 +23,8 @@ import pandas as pd
 import pytest
 
 from complexndm_core import cli, runs
+from complexndm_core.cli import app as cli_app
+from complexndm_core.run_folder import EVALUATING
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["--epochs", "1", "--num-samples", "2000", "--batch-size", "256", "--n-state", "8", "--hidden-size", "8",
@@ -234,7 +236,7 @@ def test_a_used_folder_refuses_without_overwrite(stopped_run, capsys):
 def test_sigterm_during_the_final_evaluation(csv, tmp_path):
     out = tmp_path / "run"
     p = spawn("train", "--data", str(csv), "--out", str(out), *TINY, err=tmp_path / "err")
-    wait_for(lambda: (out / "last.npz").exists(), "the end of the only epoch", p)
+    wait_for(lambda: status_of(out).get("message") == EVALUATING, "the final evaluation", p)   # training has ended
     p.send_signal(signal.SIGTERM)
     rc, lines = finish(p)
     assert rc == 143, lines
@@ -510,12 +512,12 @@ def test_app_from_another_folder_listens_on_loopback_only(tmp_path):
 def test_app_host_flag_warns_and_the_refusal_rule():
     from explorer.state import exposure_refusal
 
-    argv, env, warning = cli.app_command("192.0.2.10", 8600)
-    assert "--server.address=192.0.2.10" in argv and env == {cli.HOST_ENV: "192.0.2.10"}
+    argv, env, warning = cli_app.app_command("192.0.2.10", 8600)
+    assert "--server.address=192.0.2.10" in argv and env == {cli_app.HOST_ENV: "192.0.2.10"}
     assert warning.startswith("complexndm: warning: serving on 192.0.2.10, not 127.0.0.1")
-    argv, env, warning = cli.app_command(None, 8600)
+    argv, env, warning = cli_app.app_command(None, 8600)
     assert "--server.address=127.0.0.1" in argv and env == {} and warning is None
-    assert cli.app_command(None, 8600, compile_cache=False)[1] == {runs.NO_CACHE_ENV: "1"}   # app --no-compile-cache
+    assert cli_app.app_command(None, 8600, compile_cache=False)[1] == {runs.NO_CACHE_ENV: "1"}   # app --no-compile-cache
     assert Path(argv[4]) == ROOT / "explorer" / "app.py"
     assert exposure_refusal("127.0.0.1", None) is None and exposure_refusal("::1", None) is None
     assert exposure_refusal("192.0.2.10", "192.0.2.10") is None              # asked for with --host
@@ -528,7 +530,7 @@ def test_app_options_are_the_streamlit_config():
 
     conf = tomllib.loads((ROOT / ".streamlit" / "config.toml").read_text())
     flat = {f"{section}.{k}": v for section, opts in conf.items() for k, v in opts.items()}
-    assert flat == cli.APP_OPTIONS
+    assert flat == cli_app.APP_OPTIONS
 
 
 def test_a_run_name_with_a_trailing_newline_is_refused():
@@ -563,9 +565,9 @@ def test_app_served_beyond_loopback_unasked_shows_one_message_and_nothing_else(m
 
     monkeypatch.setenv(runs.RUNS_ENV, str(tmp_path))
     if asked:
-        monkeypatch.setenv(cli.HOST_ENV, asked)
+        monkeypatch.setenv(cli_app.HOST_ENV, asked)
     else:
-        monkeypatch.delenv(cli.HOST_ENV, raising=False)
+        monkeypatch.delenv(cli_app.HOST_ENV, raising=False)
     old = st_config.get_option("server.address")
     st_config.set_option("server.address", address)
     try:

@@ -44,7 +44,7 @@ from pathlib import Path
 from streamlit import config
 from streamlit.testing.v1 import AppTest
 import complexndm_core, explorer
-from complexndm_core.cli import APP_OPTIONS
+from complexndm_core.cli.app import APP_OPTIONS
 from complexndm_core.sweeps import find_results
 from explorer.bench_jobs import results_dir
 

@@ -221,6 +221,37 @@ def _dataset(rng):
     return Dataset(split(200, 1), split(60, 8), split(60, 8), {}, 4, 8, ())
 
 
+def test_a_sweep_model_run_is_written_as_the_trainer_writes_a_run(tmp_path):
+    """One writer of the run-folder format: the same model trained in a sweep (``run_root``) and alone
+    (``train.train``) leaves the same files (the sweep keeps no eigenvalue snapshots) and the same
+    summary fields, the sweep adding its own five, with the same test metrics, baselines and error by
+    step in the window."""
+    from complexndm_core import runs
+    from complexndm_core.train import train
+
+    ds = _dataset(np.random.default_rng(0))
+    base = sweeps.budget_config("tiny", prediction_length=4, estimation_length=8)
+    items = sweeps.smooth_q_configs(base, [0])[:1]
+    sweeps.run_sweep("smooth-q", base, [0], {"source": "test"}, out=tmp_path / "sweep", dataset=ds, items=items,
+                     progress=False, run_root=tmp_path / "runs")
+    (model,) = (tmp_path / "runs").iterdir()
+    alone = tmp_path / "alone"
+    train(items[0][0], ds, run_dir=alone, progress=False, data_info={"source": "test"})
+    assert {p.name for p in model.iterdir()} == {p.name for p in alone.iterdir()} - {"snapshots.jsonl"}
+    runs.Run(model).check()
+    s_sweep, s_alone = (json.loads((d / "summary.json").read_text()) for d in (model, alone))
+    assert set(s_sweep) - set(s_alone) == {"persistence_ratio", "linear_ratio", "drift", "chunk_models",
+                                           "failed_step"}
+    assert set(s_alone) <= set(s_sweep)
+    for key in ("test_rmse_K", "test_mse_K2", "test_linf_K", "skill"):
+        assert s_sweep[key] == pytest.approx(s_alone[key], rel=1e-4), key
+    for name in ("persistence", "linear"):
+        assert s_sweep["baselines"][name]["test_rmse_K"] == pytest.approx(s_alone["baselines"][name]["test_rmse_K"])
+    np.testing.assert_allclose(s_sweep["by_step"]["rmse_K"]["model"]["stator_winding"],
+                               s_alone["by_step"]["rmse_K"]["model"]["stator_winding"], rtol=1e-4)
+    assert json.loads((model / "status.json").read_text())["state"] == "finished"
+
+
 @pytest.mark.parametrize("n_windows", [48, 9_600, 200_000])
 def test_the_regime_word_gives_exactly_the_plan_it_names(n_windows):
     """``learn`` is the learn recipe's plan with nothing set but the data (every window); ``prior`` is

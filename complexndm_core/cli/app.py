@@ -1,0 +1,72 @@
+"""``complexndm app``: the explorer (Streamlit) with the project's server options, bound to 127.0.0.1
+unless ``--host`` asks for another address."""
+from __future__ import annotations
+
+import ipaddress
+import os
+import sys
+from pathlib import Path
+
+from complexndm_core.cli.flags import bounded_int
+from complexndm_core.cli.signals import Signals
+
+# Imports inside functions: this package imports nothing but the standard library at load time (see
+# complexndm_core.cli), and each command loads only what it runs, so --help stays quick.
+
+MAX_UPLOAD_MB = 512                        # the Train page's CSV upload limit
+# The explorer's server options (as .streamlit/config.toml, which Streamlit reads only from the current
+# folder): `complexndm app` passes them as flags, so they hold wherever it starts.
+APP_OPTIONS = {"server.address": "127.0.0.1", "server.maxUploadSize": MAX_UPLOAD_MB,
+               "browser.gatherUsageStats": False, "client.toolbarMode": "viewer"}
+HOST_ENV = "COMPLEXNDM_APP_HOST"           # the address `complexndm app --host` asked for (the app reads it)
+
+
+def add_parsers(sub) -> None:
+    """The ``app`` subcommand."""
+    a = sub.add_parser("app", help="start the explorer (Streamlit) on 127.0.0.1, from any folder",
+                       description="Start the complexNDM Explorer with the project's server options: bound to "
+                                   "127.0.0.1, usage statistics off, whichever folder it starts from.")
+    a.add_argument("--host", default=None, metavar="ADDR",
+                   help="serve on ADDR instead of 127.0.0.1 (a LAN address, say); anyone who can "
+                        "reach it can read server paths and start training jobs")
+    a.add_argument("--port", type=bounded_int(1, 65536), default=8501, help="port (default: 8501)")
+    a.set_defaults(func=cmd_app)
+
+
+def app_command(host: str | None, port: int, compile_cache: bool = True) -> tuple[list[str], dict[str, str], str | None]:
+    """``(argv, environment additions, warning)`` of ``complexndm app``: Streamlit on the explorer's
+    entry file with :data:`APP_OPTIONS` as flags, on ``host`` (default 127.0.0.1); without
+    ``compile_cache`` the app compiles every program afresh (``runs.NO_CACHE_ENV``)."""
+    import explorer
+    from complexndm_core.runs import NO_CACHE_ENV
+
+    options = {**APP_OPTIONS, "server.port": port}
+    env, warning = ({} if compile_cache else {NO_CACHE_ENV: "1"}), None
+    if host is not None:
+        options["server.address"] = host
+        env[HOST_ENV] = host
+        if not is_loopback(host):
+            warning = (f"complexndm: warning: serving on {host}, not 127.0.0.1: anyone who can reach this "
+                       "machine can read server paths and start training jobs")
+    flags = [f"--{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in options.items()]
+    app = Path(explorer.__file__).resolve().parent / "app.py"
+    return [sys.executable, "-m", "streamlit", "run", str(app), *flags], env, warning
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (a name or an address) is this machine only: ``localhost`` or a loopback IP."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def cmd_app(args, signals: Signals) -> int:
+    argv, env, warning = app_command(args.host, args.port, compile_cache=not args.no_compile_cache)
+    if warning:
+        print(warning, file=sys.stderr)
+    signals.check("before the app started")
+    signals.restore()
+    os.execve(argv[0], argv, {**os.environ, **env})   # Streamlit takes this process (and its signals)

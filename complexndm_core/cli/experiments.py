@@ -1,0 +1,172 @@
+"""``complexndm bench`` and ``sweep``: the training step's speed (Fig. 10) and the paper's experiments
+(Table II, Fig. 9) as many models trained together."""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+from complexndm_core.cli.flags import (DEFAULT_BENCH_HOURS, SEED, add_config_flags, add_process_flags,
+                                       positive_float)
+from complexndm_core.cli.signals import STARTED, Signals
+
+# Imports inside functions: this package imports nothing but the standard library at load time (see
+# complexndm_core.cli), and each command loads only what it runs, so --help stays quick.
+
+
+def add_parsers(sub) -> None:
+    """The ``bench`` and ``sweep`` subcommands (complexndm_core.benchmark, complexndm_core.sweeps)."""
+    from complexndm_core.benchmark import BENCH_MODES, LENGTHS, MULTI_KS
+    from complexndm_core.sweeps import DEFAULT_CHUNKS, DEFAULT_SEEDS, REGIME_HELP, SWEEPS
+
+    b = sub.add_parser("bench", help="time the training step of every recurrence mode against estimation length",
+                       description="Time one full training step (median after compilation), its compile time, "
+                                   "the forward pass and the memory of every recurrence mode at Table IV's shape, "
+                                   "on whatever device JAX sees, against the device's matmul rate (Fig. 10).")
+    b.add_argument("--lengths", type=int, nargs="+", default=list(LENGTHS),
+                   help=f"estimation lengths (default: {' '.join(map(str, LENGTHS))})")
+    b.add_argument("--modes", nargs="+", choices=list(BENCH_MODES), default=list(BENCH_MODES),
+                   help=f"recurrence modes (default: {' '.join(BENCH_MODES)})")
+    b.add_argument("--batch-size", type=int, default=1024, help="windows per step (default: 1024, Table IV)")
+    b.add_argument("--repeats", type=int, default=None,
+                   help="timed steps per case after 2 warm-up steps (default: 10; 5 with --budget-s)")
+    b.add_argument("--budget-s", type=float, default=None,
+                   help="wall-clock budget in seconds, counted from the command's start: the shortest length "
+                        "runs in every mode, other cases that would overrun it are skipped (default: none)")
+    b.add_argument("--multi", type=int, nargs="*", default=None, metavar="K",
+                   help=f"also time K models in one step against K single steps "
+                        f"(no values: {' '.join(map(str, MULTI_KS))})")
+    b.add_argument("--multi-batch-size", type=int, default=None, help="batch of the K-models timing (default: --batch-size)")
+    b.add_argument("--no-forward", action="store_true", help="skip timing the forward pass alone")
+    b.add_argument("--no-reference", action="store_true",
+                   help="skip timing the straightforward port (complex arrays, lambda tiled over batch and "
+                        "time, associative_scan) against the auto step at the shortest length")
+    b.add_argument("--no-doubling", action="store_true",
+                   help="skip timing the lengths that form doubling pairs (L, 2L) once more, alternately, "
+                        "for the doubling ratios")
+    b.add_argument("--seed", type=SEED, default=0, help="PRNG seed of parameters and random windows (default: 0)")
+    b.add_argument("--out", default=None, help="folder for bench.json and the figure (default: bench-<time> in the "
+                                               "runs folder, where the Speed page finds it)")
+    b.add_argument("--write-table", action="store_true",
+                   help="save the fastest mode per length to complexndm_core/mode_table.json ({platform: {L: mode}})")
+    b.add_argument("--table-path", default=None, help="where --write-table writes (default: complexndm_core/mode_table.json)")
+    b.add_argument("--no-progress", action="store_true", help="print nothing but the final table")
+    b.set_defaults(func=cmd_bench)
+
+    w = sub.add_parser("sweep", help="the paper's experiments: Table II (ring grid) or Fig. 9 (Q = 0 against 0.1)",
+                       description="Train many models together (one step for all) over seeds: 'table2' is the 3 x 4 grid of "
+                                   "max phase by magnitude range (test RMSE mean ± std), 'smooth-q' compares Q = 0 "
+                                   "and Q = 0.1 (test MSE distributions and their KDE). The default budget fits a "
+                                   "2-core CPU; --paper-budget is the paper's (300 epochs, batch 1024, 200k windows).")
+    w.add_argument("sweep", choices=list(SWEEPS), help="which experiment")
+    w.add_argument("--seeds", type=int, default=None, help="number of seeds (default: "
+                   + ", ".join(f"{n} for {k}" for k, n in DEFAULT_SEEDS.items()) + ")")
+    w.add_argument("--first-seed", type=SEED, default=0, help="first seed; seeds are consecutive (default: 0)")
+    w.add_argument("--data", default="synthetic",
+                   help="'synthetic' (the built-in bench) or a Kaggle-format measures_v2.csv (default: synthetic)")
+    w.add_argument("--bench-hours", type=positive_float, default=DEFAULT_BENCH_HOURS, help="hours of bench data (default: 20 h)")
+    w.add_argument("--bench-seed", type=SEED, default=0, help="seed of the bench's drive cycles (default: 0)")
+    w.add_argument("--out", default=None, help="run folder (default: sweep-<sweep>-<time> in the runs folder)")
+    budget = w.add_mutually_exclusive_group()
+    budget.add_argument("--paper-budget", action="store_true",
+                        help="the paper's budget: 300 epochs, batch 1024, 200k windows, peak lr 2e-4 (for a GPU)")
+    budget.add_argument("--tiny", action="store_true", help="a seconds-long smoke run (tiny model, 1 epoch)")
+    w.add_argument("--regime", choices=list(REGIME_HELP), default="learn",
+                   help="what the eigenvalues may do (default: learn): "
+                        + "; ".join(f"{k}: {v}" for k, v in REGIME_HELP.items()))
+    chunks = ", ".join(f"{n} for {k}" for k, n in DEFAULT_CHUNKS.items())
+    w.add_argument("--chunk", type=int, default=None, help=f"models per step (default: {chunks})")
+    w.add_argument("--order", choices=["per_model", "shared"], default="per_model",
+                   help="batch order: each model its own seed's (as separate runs) or all the first's (default: per_model)")
+    w.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_process_flags(w)
+    add_config_flags(w)
+    w.set_defaults(func=cmd_sweep)
+
+
+
+
+def cmd_bench(args, signals: Signals) -> int:
+    from complexndm_core import benchmark as bm
+    from complexndm_core.runs import new_run_name, runs_root
+
+    if args.budget_s is not None and not (math.isfinite(args.budget_s) and args.budget_s > 0):
+        raise ValueError(f"--budget-s must be > 0 (got {args.budget_s})")
+    if args.repeats is not None and args.repeats < 1:
+        raise ValueError(f"--repeats must be >= 1 (got {args.repeats})")
+    for name, v in (("--batch-size", args.batch_size), ("--multi-batch-size", args.multi_batch_size)):
+        if v is not None and v < 1:
+            raise ValueError(f"{name} must be >= 1 (got {v})")
+    if any(length < 1 for length in args.lengths):
+        raise ValueError(f"--lengths must be positive (got {' '.join(map(str, args.lengths))})")
+    if args.multi is not None and any(k < 1 for k in args.multi):
+        raise ValueError(f"--multi values must be >= 1 (got {' '.join(map(str, args.multi))})")
+    def say(msg: str) -> None:                    # called before every case: the safe point of a signal
+        signals.check("during the benchmark; nothing was written")
+        if not args.no_progress:
+            print(msg, file=sys.stderr, flush=True)
+
+    out = args.out or str(runs_root() / new_run_name("bench-"))
+    multi = None if args.multi is None else (args.multi or list(bm.MULTI_KS))
+    res = bm.run_bench(args.lengths, args.modes, batch_size=args.batch_size, repeats=args.repeats,
+                       budget_s=args.budget_s, seed=args.seed, forward=not args.no_forward, multi_ks=multi or (),
+                       multi_batch_size=args.multi_batch_size,
+                       reference=not args.no_reference, doubling=not args.no_doubling, progress=say,
+                       started=STARTED)
+    from complexndm_core.bench_figure import speed_figure  # Plotly loads only for bench
+
+    paths = bm.write_results(res, out, figure=speed_figure(res))
+    print(f"device: {res['device']['name']} ({res['device']['platform']})  batch: {res['batch_size']}  "
+          f"repeats: {res['repeats']}  wall: {res['wall_s']:.0f} s")
+    print(bm.format_table(res))
+    print("targets: " + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
+                                  for k, v in res["targets"].items()))
+    if args.write_table:
+        table_path = Path(args.table_path) if args.table_path else Path(bm.__file__).with_name("mode_table.json")
+        bm.write_mode_table(bm.best_mode_table(res), table_path)
+        print(f"mode table: {table_path}")
+    print(f"wrote {paths['json']}, {paths['html']}")
+    return 0
+
+
+def cmd_sweep(args, signals: Signals) -> int:
+    import shutil
+    import tempfile
+
+    from complexndm_core import sweeps
+    from complexndm_core.distributed import is_writer
+    from complexndm_core.experiment import data_info_for, prepare_data
+    from complexndm_core.runs import new_run_name, runs_root
+
+    kind = sweeps.sweep_kind(args.sweep)
+    for name in kind.varied:
+        if getattr(args, f"cfg_{name}") is not None:
+            raise ValueError(f"--{name.replace('_', '-')} is set by the {args.sweep} sweep itself")
+    budget = "paper" if args.paper_budget else "tiny" if args.tiny else "default"
+    changes = {k[4:]: v for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
+    seeds = sweeps.seed_list(args.seeds if args.seeds is not None else kind.seeds, args.first_seed)
+    if args.chunk is not None and args.chunk < 1:        # before any output (run_sweep checks it too)
+        raise ValueError(f"--chunk must be a positive integer (got {args.chunk})")
+    out = args.out or str(runs_root() / new_run_name(f"sweep-{args.sweep}-{args.regime}-"))
+    info = data_info_for(args.data, args.bench_seed, args.bench_hours)
+    print(f"loading data: {info['source']}", file=sys.stderr)
+    dataset = prepare_data(sweeps.data_config(budget, **changes), info)
+    plan = sweeps.budget_plan(budget, int(dataset.train.num_windows), args.regime, **changes)
+    base = plan.config
+    print(plan.describe(), file=sys.stderr)
+    writer = is_writer()               # process 0 alone writes the run folder; the others a scratch one
+    folder = out if writer else tempfile.mkdtemp(prefix="complexndm-sweep-")
+    try:
+        res = sweeps.run_sweep(args.sweep, base, seeds, info, out=folder, chunk=args.chunk, order=args.order,
+                               progress=writer and not args.no_progress, budget=budget, regime=args.regime,
+                               dataset=dataset, should_stop=lambda: signals.agreed() is not None)
+    finally:
+        if not writer:
+            shutil.rmtree(folder, ignore_errors=True)
+    signals.check(f"during the sweep; {len(res['models'])} of {res['n_models']} models finished and are "
+                  f"kept in {out}")
+    print(f"run: {out}" if writer else "run: written by process 0")
+    print(f"device: {res['device']['name']}  budget: {budget}  regime: {args.regime}  models: {res['n_models']}  "
+          f"epochs: {base.epochs}  batch: {base.batch_size}  L: {base.estimation_length}")
+    print(sweeps.format_summary(res))
+    return 0
