@@ -143,6 +143,18 @@ def on_preset() -> None:
         state.apply(preset_values(name))
 
 
+def late_preset() -> str | None:
+    """On a Start press (call before the selector and the fields are drawn): the preset the selector
+    names when the fields still hold another preset's values, after putting that preset's values
+    into the fields; ``None`` otherwise. A form sends the values it showed, so a Start pressed before
+    the form took a newly chosen preset would train the previous preset's settings."""
+    named = st.session_state.get(PRESET_KEY)
+    if named not in jobs.PRESETS or matching_preset() in (named, CUSTOM):
+        return None
+    state.apply(preset_values(named))
+    return named
+
+
 def field_widget(name: str, default: Any, helps: dict[str, str], disabled: bool) -> None:
     k = key(name)
     help_text = f"`{name}`: {helps.get(name, '')}"

@@ -31,6 +31,7 @@ progress_area = st.container()          # this session's run, above the settings
 
 st.subheader("New run")
 top = st.columns([2, 3])
+late = tf.late_preset() if st.session_state.get("train_start") and not running else None
 tf.sync_preset()
 top[0].selectbox("Preset", list(jobs.PRESETS) + [tf.CUSTOM], key=tf.PRESET_KEY, on_change=tf.on_preset,
                  disabled=running,
@@ -52,7 +53,10 @@ with st.form("train_form", border=False, enter_to_submit=False):    # Enter in a
                                 "hidden states of one fixed validation window.")
     start = st.form_submit_button("Start training", key="train_start", type="primary", icon=":material/play_arrow:",
                                   disabled=running)
-if start and not running:
+if start and late:
+    st.warning(f"Start was pressed before the form had taken the preset '{late}', so nothing started. "
+               "The form holds its values now: press Start again.", icon=":material/warning:")
+elif start and not running:
     try:
         new_id = tf.start_run(registry, source, problem, upload, rerun=live_rerun)
     except ValueError as err:

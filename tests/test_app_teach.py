@@ -304,6 +304,38 @@ def test_train_preset_label_follows_the_fields(tmp_path, monkeypatch):
     assert "Window length L (steps)" in labels and "estimation_length" not in labels
 
 
+def test_a_start_pressed_before_the_form_took_a_preset_starts_nothing_and_loads_the_preset(tmp_path, monkeypatch):
+    """The browser sends the values its form showed: a Start that reaches the server with the old
+    preset's values, while the selector names the new one, must not train the old settings."""
+    from explorer import train_form as tf
+
+    monkeypatch.setenv(jobs.RUNS_ENV, str(tmp_path))
+    at = _app("train.py")
+    learn, tiny = tf.preset_values(jobs.LEARN_PRESET), tf.preset_values(jobs.TINY_PRESET)
+    stale = {k: v for k, v in learn.items() if tiny[k] != v}
+    assert stale                                                    # the two presets differ somewhere
+    at.selectbox(key=tf.PRESET_KEY).set_value(jobs.TINY_PRESET).run()
+    for k, v in stale.items():                                      # the fields the browser still showed
+        widget = next(w for kind in ("number_input", "selectbox", "toggle", "text_input")
+                      for w in getattr(at, kind) if w.key == k)
+        widget.set_value(v)
+    at.button(key="train_start").click().run()
+    _healthy(at)
+    assert "train_run" not in at.session_state and not list(tmp_path.iterdir())     # nothing started
+    assert any("before the form had taken the preset" in w.value for w in at.warning)
+    assert all(at.session_state[k] == tiny[k] for k in stale)       # the fields hold the chosen preset
+    assert at.selectbox(key=tf.PRESET_KEY).value == jobs.TINY_PRESET
+    at.button(key="train_start").click().run()                      # pressed again: the Tiny run starts
+    _healthy(at)
+    assert "train_run" in at.session_state, [e.value for e in at.error]
+    written, deadline = tmp_path / at.session_state["train_run"] / "config.json", time.monotonic() + 120
+    while not written.exists():                                     # the job writes it when it begins
+        assert time.monotonic() < deadline, "the started run wrote no config.json"
+        time.sleep(0.2)
+    started = json.loads(written.read_text())
+    assert started["n_state"] == jobs.PRESETS[jobs.TINY_PRESET].fields["n_state"]
+
+
 def test_train_expected_duration_of_table_iv_is_its_plan_times_the_speed_benchmark(tmp_path, monkeypatch):
     import json
 
