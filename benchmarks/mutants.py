@@ -1,9 +1,10 @@
 """Deliberate breaks of the code, each of which some test must catch.
 
 Every mutant is a textual patch of one file: a wrong formula (eq. 8's recurrence, eq. 9's loss,
-the ring init, a baseline), a guard switched off (the NaN guard), or a rule dropped (the best epoch,
-the eigenvalues' optimizer group, the mode shares' weights, the learning-rate schedule, the mode
-table's lookup, the summary's test windows). For each one the tracked files of the tree are copied
+the ring init, a baseline), a guard switched off (the NaN guard, the pair scan's concrete mode), or a
+rule dropped (the best epoch, the eigenvalues' optimizer group, the mode shares' weights, the
+learning-rate schedule, the mode table's lookup, the summary's test windows, the one run-folder
+writer's summary in a sweep's model runs). For each one the tracked files of the tree are copied
 to a scratch folder, the patch is applied there (the tree itself is never touched), and only the
 test files that must catch it run (``pytest -x``). A mutant is caught when a test fails; one whose
 tests all pass survived, and the script then exits 1.
@@ -86,6 +87,12 @@ MUTANTS = (
            "    h = max(1, y.shape[0] // 2)\n"
            "    return error_metrics(y_hat[..., :h, :, :] * TEMPERATURE_SCALE, y[:h] * TEMPERATURE_SCALE, TARGET_COLS)",
            ("tests/test_train.py",)),
+    Mutant("scan-runs-auto", "the pair scan running 'auto' (or any unknown mode) as the serial scan",
+           "complexndm_core/recurrence.py", "    if mode not in CONCRETE_MODES:\n", "    if False:\n",
+           ("tests/test_recurrence.py",)),
+    Mutant("sweep-run-own-summary", "a sweep's model runs leaving out the trainer's error by step in the window",
+           "complexndm_core/sweeps/run.py", "    summary.update(persistence_ratio=",
+           "    summary.pop(\"by_step\")\n    summary.update(persistence_ratio=", ("tests/test_sweeps.py",)),
 )
 
 

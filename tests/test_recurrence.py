@@ -107,3 +107,23 @@ def test_auto_reads_the_largest_measured_length_not_above(monkeypatch):
     assert resolve_mode("auto", 100, platform="tpu") == "parallel"       # no row: not a CPU
     monkeypatch.setattr(recurrence, "mode_table", lambda: {})
     assert resolve_mode("auto", 100, platform="cpu") == "fused"
+
+
+def test_the_pair_scan_takes_only_a_concrete_mode():
+    """``auto`` is resolved once, where a path starts; the pair scan refuses it (or a misspelling)
+    instead of running some mode silently, and runs a concrete one as the float64 loop does."""
+    from complexndm_core.recurrence import CONCRETE_MODES, scan_pairs
+
+    rng = np.random.default_rng(3)
+    lam, u, x0 = random_problem(rng, (2,), 6, 3)
+    lr, li = np.real(lam)[None], np.imag(lam)[None]
+    us = np.moveaxis(u, -2, 0)
+    args = [jnp.asarray(a, jnp.float32) for a in (lr, li, np.real(us), np.imag(us), np.real(x0), np.imag(x0))]
+    for mode in ("auto", "fast"):
+        with pytest.raises(ValueError, match="concrete mode"):
+            scan_pairs(mode, *args)
+    want = numpy_loop(lam, u, x0)[..., 1:, :]
+    for mode in CONCRETE_MODES:
+        xr, xi = scan_pairs(mode, *args)
+        got = np.moveaxis(np.asarray(xr) + 1j * np.asarray(xi), 0, -2)
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)

@@ -20,8 +20,8 @@ from complexndm_core.cli import app, experiments, readouts, train
 from complexndm_core.cli.flags import Parser
 from complexndm_core.cli.signals import Interrupted, Signals
 
-# Imports inside functions: this package imports nothing but the standard library at load time (see
-# complexndm_core.cli), and each command loads only what it runs, so --help stays quick.
+# Imports inside functions: this package imports nothing but the standard library at load time (see the
+# docstring), and each command loads only what it runs, so --help stays quick.
 
 MULTI_PROCESS_COMMANDS = ("train", "sweep")
 

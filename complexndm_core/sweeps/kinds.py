@@ -135,8 +135,8 @@ class SweepKind:
     lines: Callable                                 # results -> the table's lines of format_summary
 
 
-# Chunks: at batch 16 a step of 24 models cost what one of 12 did on 2 cores (`complexndm bench
-# --multi 12 24 60`); 32 models (Table II's 96 in 3 chunks) and Fig. 9's 8 seed pairs a step.
+# Chunks: 32 models a step (Table II's 96 in 3 chunks) and Fig. 9's 8 seed pairs: at batch 16 on a
+# 2-core CPU a step of many models costs little more than one of a few (`complexndm bench --multi 12 24 60`).
 TABLE2 = SweepKind("table2", ("seed", "r_min", "r_max", "max_phase"), 8, 32, table2_configs,
                    table2_summary, paper_table2, table2_lines)
 
