@@ -8,19 +8,32 @@
 
 A *sample* is one estimated step of one test window (``n_windows * L`` of them). The Explorer's
 "Where it errs" page and ``complexndm diagnose`` both show :func:`run_anatomy`'s numbers.
+
+The anatomy of a checkpoint is computed once and kept in its run folder (:func:`cached_run_anatomy`,
+``anatomy-<checkpoint>.npz``, written atomically when training ends and whenever it is missing). The
+file records a key (:func:`anatomy_key`: the checkpoint's and the linear baseline's bytes, the
+config, the data's fingerprint, the binning): a different data file, a retrained checkpoint or
+another binning does not match it and is computed again, so the page never shows stale numbers.
 """
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import io
+import json
+import zipfile
 from dataclasses import dataclass
 
 import numpy as np
 
 from complexndm_core import baselines
 from complexndm_core.data import INPUT_COLS, TARGET_COLS, Split
-from complexndm_core.experiment import load_run, prepare_data, run_linear
+from complexndm_core.diagnostics import estimate_profile, pair_contributions
+from complexndm_core.experiment import RunData, cached_frame, data_fingerprint, load_run, prepare_data, run_linear
 from complexndm_core.horizon import errors_by_step
 from complexndm_core.metrics import TEMPERATURE_SCALE
-from complexndm_core.runs import Run
+from complexndm_core.report import contributions_kelvin
+from complexndm_core.runs import Run, atomic_write_bytes, data_cache_dir
 from complexndm_core.step import predict_split
 
 MODEL, PERSISTENCE, LINEAR = "complexNDM", "persistence", "linear"
@@ -29,6 +42,7 @@ OPERATING = {"speed": "motor_speed", "torque": "torque", "coolant": "coolant"}  
 UNITS = {"speed": "rpm", "torque": "Nm", "coolant": "°C"}
 N_BINS = 8                     # bins per operating axis
 N_WORST = 10                   # windows in the worst-window ranking
+FORMAT = 1                     # of the saved anatomy file: another format never matches a key
 
 
 @dataclass(frozen=True)
@@ -64,7 +78,10 @@ def _physical(split: Split, scales: dict, rows: np.ndarray | None = None) -> dic
 def run_windows(run, which: str = "best", frame=None) -> WindowSet:
     """A run's model and both baselines over its test windows (the windows of ``summary.json``)."""
     run = run if isinstance(run, Run) else Run(run)
-    loaded = load_run(run, which, frame)
+    return _windows(run, load_run(run, which, frame))
+
+
+def _windows(run: Run, loaded: RunData) -> WindowSet:
     config, info, scales = loaded.config, {**loaded.info, "scales": loaded.scales}, loaded.scales
     data = prepare_data(config.replace(num_samples=1), info, scales=scales, frame=loaded.frame)
     test, P, L = data.test, config.prediction_length, config.estimation_length
@@ -198,7 +215,15 @@ class Anatomy:
     worst: list                # worst_windows rows
     verdicts: tuple[str, ...]  # one sentence per target
     n_windows: int
-    windows: WindowSet
+    worst_estimates: dict      # method -> (n_worst, L, n_targets) normalised, the worst windows in order
+    worst_y: np.ndarray        # (n_worst, L, n_targets) their measurements, normalised
+    worst_terms_K: np.ndarray | None = None   # (n_worst, L, n_modes, n_targets) each mode's term, K
+    windows: WindowSet | None = None          # every test window (None when read from the run folder)
+
+    def worst_window_c(self, i: int) -> tuple[dict, np.ndarray]:
+        """The ``i``-th worst window in °C: ``({method: (L, n_targets)}, measured (L, n_targets))``."""
+        return ({m: np.asarray(v[i], np.float64) * TEMPERATURE_SCALE for m, v in self.worst_estimates.items()},
+                np.asarray(self.worst_y[i], np.float64) * TEMPERATURE_SCALE)
 
     def table_at(self, ks) -> list[dict]:
         """Rows ``{method, k, <target>: RMSE K}`` at each step ``k`` in ``ks``, then the whole window (k = "all")."""
@@ -229,16 +254,129 @@ def anatomy(w: WindowSet, n_bins: int = N_BINS, n_worst: int = N_WORST) -> Anato
     targets = TARGET_COLS[:w.y.shape[-1]]
     by_step = errors_by_step({m: (v, w.y) for m, v in w.estimates.items()})
     whole = {m: baselines.metrics_of(v, w.y) for m, v in w.estimates.items()}
+    worst = worst_windows(w, n_worst)
+    pick = np.asarray([r["window"] for r in worst], np.int64)
     return Anatomy(targets=targets, by_step=by_step, whole=whole,
                    speed_torque=operating_bins(w, ("speed", "torque"), n_bins),
-                   coolant=operating_bins(w, ("coolant",), n_bins), worst=worst_windows(w, n_worst),
+                   coolant=operating_bins(w, ("coolant",), n_bins), worst=worst,
                    verdicts=tuple(verdict(t, whole, by_step) for t in targets), n_windows=int(w.y.shape[0]),
-                   windows=w)
+                   worst_estimates={m: np.asarray(v)[pick] for m, v in w.estimates.items()},
+                   worst_y=np.asarray(w.y)[pick], windows=w)
+
+
+def worst_terms(loaded: RunData, worst: list[dict]) -> np.ndarray:
+    """Each mode's term (a mode with its conjugate, ``diagnostics.pair_contributions``) in each
+    temperature over each of the ``worst`` windows, K: ``(n_worst, L, n_modes, n_targets)``. The
+    windows' states come from the whole-profile estimate of their profile (``estimate_profile``,
+    the Predictions page's windows, which the test windows are: tiled by L from step P)."""
+    L = loaded.config.estimation_length
+    states = {}
+    for pid in sorted({r["profile"] for r in worst}):
+        u, y = loaded.profile(pid)
+        states[pid] = estimate_profile(loaded.params, loaded.config, u, y).states
+    out = [pair_contributions(contributions_kelvin(loaded.params, states[r["profile"]][r["first_step"]:
+                                                                                       r["first_step"] + L],
+                                                   loaded.scales)) for r in worst]
+    return np.stack(out) if out else np.zeros((0, L, loaded.config.n_unique, len(TARGET_COLS)))
 
 
 def run_anatomy(run, which: str = "best", frame=None, n_bins: int = N_BINS, n_worst: int = N_WORST) -> Anatomy:
-    """:func:`anatomy` of a run folder's ``which`` parameters on its test windows."""
-    return anatomy(run_windows(run, which, frame), n_bins, n_worst)
+    """:func:`anatomy` of a run folder's ``which`` parameters on its test windows, with the worst
+    windows' mode terms (:func:`worst_terms`)."""
+    run = run if isinstance(run, Run) else Run(run)
+    loaded = load_run(run, which, frame)
+    a = anatomy(_windows(run, loaded), n_bins, n_worst)
+    return dataclasses.replace(a, worst_terms_K=worst_terms(loaded, a.worst))
+
+
+# --------------------------------------------------------------------------- kept in the run folder
+
+def anatomy_file(which: str) -> str:
+    """The file name of a checkpoint's saved anatomy in its run folder."""
+    return f"anatomy-{which}.npz"
+
+
+def anatomy_key(run, which: str, fingerprint: str, n_bins: int = N_BINS, n_worst: int = N_WORST) -> str:
+    """What a saved anatomy was computed from, as a digest: the file format, the checkpoint's and the
+    linear baseline's bytes, the config, the data (``fingerprint``: ``experiment.data_fingerprint``)
+    and the binning. Any change among them is another key."""
+    run = run if isinstance(run, Run) else Run(run)
+    h = hashlib.sha256(json.dumps({"format": FORMAT, "which": which, "config": run.config().to_dict(),
+                                   "data": fingerprint, "n_bins": int(n_bins), "n_worst": int(n_worst)},
+                                  sort_keys=True).encode())
+    for name in (f"{which}.npz", baselines.LINEAR_FILE):
+        path = run.file(name)
+        h.update(path.read_bytes() if path.exists() else b"-")
+    return h.hexdigest()
+
+
+def _bins_arrays(prefix: str, b: Bins) -> dict:
+    return {f"{prefix}/count": b.count, f"{prefix}/visited": b.visited,
+            **{f"{prefix}/edges/{i}": e for i, e in enumerate(b.edges)},
+            **{f"{prefix}/rmse/{m}": v for m, v in b.rmse_K.items()}}
+
+
+def _bins_from(z: dict, prefix: str, axes) -> Bins:
+    return Bins(axes=tuple(axes), edges=tuple(z[f"{prefix}/edges/{i}"] for i in range(len(axes))),
+                count=z[f"{prefix}/count"], visited=z[f"{prefix}/visited"],
+                rmse_K={m: z[f"{prefix}/rmse/{m}"] for m in METHODS})
+
+
+def save_anatomy(path, a: Anatomy, key: str) -> None:
+    """Write ``a`` (everything but the full ``windows``) to ``path`` atomically as an npz that loads
+    without pickle: the arrays as they are, the rest as one JSON text with ``key``."""
+    meta = {"key": key, "format": FORMAT, "targets": list(a.targets), "whole": a.whole, "worst": a.worst,
+            "verdicts": list(a.verdicts), "n_windows": a.n_windows,
+            "axes": {"st": list(a.speed_torque.axes), "cool": list(a.coolant.axes)}}
+    arrays = {**{f"by_step/{m}": v for m, v in a.by_step.items()},
+              **{f"worst/{m}": v for m, v in a.worst_estimates.items()}, "worst/y": a.worst_y,
+              **_bins_arrays("st", a.speed_torque), **_bins_arrays("cool", a.coolant)}
+    if a.worst_terms_K is not None:
+        arrays["worst/terms"] = a.worst_terms_K
+    buf = io.BytesIO()
+    np.savez(buf, meta=np.asarray(json.dumps(meta, allow_nan=True)), **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_anatomy(path, key: str) -> Anatomy | None:
+    """The anatomy saved at ``path`` when it was saved with ``key``; ``None`` when the file is missing,
+    unreadable or of another key (then it is to be computed again)."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            z = {k: f[k] for k in f.files}
+        meta = json.loads(str(z["meta"]))
+        if meta.get("key") != key or meta.get("format") != FORMAT:
+            return None
+        return Anatomy(targets=tuple(meta["targets"]), by_step={m: z[f"by_step/{m}"] for m in METHODS},
+                       whole=meta["whole"], speed_torque=_bins_from(z, "st", meta["axes"]["st"]),
+                       coolant=_bins_from(z, "cool", meta["axes"]["cool"]), worst=meta["worst"],
+                       verdicts=tuple(meta["verdicts"]), n_windows=int(meta["n_windows"]),
+                       worst_estimates={m: z[f"worst/{m}"] for m in METHODS}, worst_y=z["worst/y"],
+                       worst_terms_K=z.get("worst/terms"))
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return None
+
+
+def cached_run_anatomy(run, which: str = "best", frame=None, n_bins: int = N_BINS, n_worst: int = N_WORST,
+                       fingerprint: str | None = None) -> Anatomy:
+    """:func:`run_anatomy`, read from the run folder's :func:`anatomy_file` when its key matches,
+    else computed and written there (a folder that cannot be written is left as it is).
+
+    ``frame`` is the raw frame or a function returning it, called only when the anatomy is computed;
+    ``fingerprint`` the data's (``experiment.data_fingerprint`` of the run's data record when None).
+    """
+    run = run if isinstance(run, Run) else Run(run)
+    key = anatomy_key(run, which, fingerprint or data_fingerprint(run.data_info()), n_bins, n_worst)
+    path = run.file(anatomy_file(which))
+    saved = load_anatomy(path, key)
+    if saved is not None:
+        return saved
+    a = run_anatomy(run, which, frame() if callable(frame) else frame, n_bins, n_worst)
+    try:
+        save_anatomy(path, a, key)
+    except OSError:
+        pass
+    return a
 
 
 def default_steps(estimation_length: int) -> tuple[int, ...]:
@@ -285,3 +423,12 @@ def text_report(a: Anatomy, ks=None) -> str:
         lines.append(f"{r['window']:>7}{r['profile']:>8}{r['first_step']:>7}{r['start_h']:>7.2f}{r['linf_K']:>9.3f}  "
                      f"{r['target']:<16}{r['k']:>4}{r['persistence_linf_K']:>13.3f}{r['linear_linf_K']:>9.3f}")
     return "\n".join(lines)
+
+
+def after_training(run_dir, which: str = "best") -> Anatomy:
+    """What a run's trainer (``complexndm train``, the app's Train page) calls when the final
+    evaluation is done: the checkpoint's anatomy saved in the run folder, the data through the data
+    cache (``runs.data_cache_dir``), so the Where it errs page opens on it at once."""
+    run = Run(run_dir)
+    info = run.data_info()
+    return cached_run_anatomy(run, which, frame=lambda: cached_frame(info, data_cache_dir()))

@@ -478,7 +478,7 @@ def cmd_train(args, signals: Signals) -> int:
 
     from complexndm_core import recipe, runs
     from complexndm_core.distributed import is_writer
-    from complexndm_core.experiment import data_info_for, prepare_data
+    from complexndm_core.experiment import cached_frame, data_info_for, prepare_data
     from complexndm_core.train import train
 
     config = config_from_args(args)
@@ -499,7 +499,7 @@ def cmd_train(args, signals: Signals) -> int:
         t0 = time.perf_counter()
         with warnings.catch_warnings():     # Dataset.warnings says each once, below
             warnings.simplefilter("ignore")
-            dataset = prepare_data(config, info)
+            dataset = prepare_data(config, info, frame=cached_frame(info, runs.data_cache_dir()))
         info = {**info, "load_s": time.perf_counter() - t0}      # data.json: what the app's estimates read
         for w in dataset.warnings:
             print(f"warning: {w}", file=sys.stderr)
@@ -540,6 +540,8 @@ def cmd_train(args, signals: Signals) -> int:
         stop = Interrupted(signum, where, verb="stopped" if step else "interrupted")
         if writer:
             _mark_stopped(runs.Run(out), "stopped" if step else "interrupted", str(stop))
+    if writer and stop is None:
+        _save_anatomy(out)
     if writer:
         runs.release_run(out)
     s = result.summary
@@ -550,6 +552,20 @@ def cmd_train(args, signals: Signals) -> int:
     if stop is not None:
         raise stop
     return 0
+
+
+def _save_anatomy(out: Path) -> None:
+    """The run's anatomy saved beside its summary (``anatomy.after_training``); a failure is a warning."""
+    from complexndm_core.anatomy import after_training, anatomy_file
+    from complexndm_core.data import one_line
+
+    t0 = time.perf_counter()
+    try:
+        after_training(out)
+    except (ValueError, OSError) as e:
+        print(f"warning: where the run errs was not saved ({one_line(e)})", file=sys.stderr)
+    else:
+        print(f"anatomy: {anatomy_file('best')} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
 
 
 def _live_rerun(target: str, config, dataset):

@@ -1,16 +1,22 @@
-"""Glue used by the CLI and the app: data from a source name, and a run's evaluation."""
+"""Glue used by the CLI and the app: data from a source name (through a folder of exact copies, so a
+bench is simulated once), and a run's evaluation."""
 from __future__ import annotations
 
+import hashlib
+import io
+import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
-from complexndm_core import baselines, horizon
+from complexndm_core import baselines, horizon, pmsm_bench
 from complexndm_core.config import Config
 from complexndm_core.data import Dataset, build_dataset, fit_scales, load_frame, profile_arrays
 from complexndm_core.pmsm_bench import DEFAULT_BENCH_HOURS, simulate_bench
-from complexndm_core.runs import Run
+from complexndm_core.runs import Run, atomic_write_bytes
 from complexndm_core.step import kelvin_metrics, predict_split
 
 
@@ -26,6 +32,46 @@ def frame_from_info(info: dict):
     if info["source"] == "synthetic":
         return simulate_bench(seed=info.get("bench_seed", 0), hours=info.get("bench_hours", DEFAULT_BENCH_HOURS))
     return load_frame(info["source"])
+
+
+def data_fingerprint(info: dict) -> str:
+    """A digest (hex) of the data ``info`` names: for the bench its seed, hours and the simulator's own
+    source (a changed simulator is other data), for a CSV the file's bytes (another file at the same
+    path is other data). Read-outs saved beside a run record it, so that other data recomputes them."""
+    h = hashlib.sha256()
+    if info["source"] == "synthetic":
+        h.update(json.dumps({"bench_seed": info.get("bench_seed", 0), "bench_hours": info.get("bench_hours",
+                             DEFAULT_BENCH_HOURS)}, sort_keys=True).encode())
+        h.update(Path(pmsm_bench.__file__).read_bytes())
+    else:
+        with open(info["source"], "rb") as f:
+            while block := f.read(1 << 20):
+                h.update(block)
+    return h.hexdigest()
+
+
+def cached_frame(info: dict, folder, fingerprint: str | None = None) -> pd.DataFrame:
+    """:func:`frame_from_info` through ``folder``: the frame is kept there as ``<fingerprint>.npz``
+    (one array per column, no pickle), written atomically on first use and read back after, so a
+    bench of 20 h is simulated once instead of on every start (about 1.5 s) and a CSV parsed once.
+    The name is :func:`data_fingerprint`, so other data never reads a stale copy; an unreadable copy
+    is made again, and a folder that cannot be written leaves the frame uncached."""
+    fingerprint = fingerprint or data_fingerprint(info)
+    path = Path(folder) / f"{fingerprint}.npz"
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return pd.DataFrame({c: z[f"col_{c}"] for c in z["columns"].tolist()})
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        pass
+    df = frame_from_info(info)
+    buf = io.BytesIO()
+    np.savez(buf, columns=np.asarray(list(df.columns), dtype=str),
+             **{f"col_{c}": df[c].to_numpy() for c in df.columns})
+    try:
+        atomic_write_bytes(path, buf.getvalue())
+    except OSError:
+        pass
+    return df
 
 
 def prepare_data(config: Config, info: dict, scales: dict | None = None, frame=None) -> Dataset:

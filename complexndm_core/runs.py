@@ -335,6 +335,12 @@ def compile_cache_dir() -> Path:
     return runs_root().expanduser().absolute().parent / "jax-cache"
 
 
+def data_cache_dir() -> Path:
+    """The folder of exact copies of loaded data (``experiment.cached_frame``): ``data-cache`` beside
+    the runs folder, as :func:`compile_cache_dir`."""
+    return runs_root().expanduser().absolute().parent / "data-cache"
+
+
 def new_run_name(prefix: str = "") -> str:
     """A fresh run folder name: local time and a random suffix, e.g. ``20250101-120000-a1b2c3``."""
     return f"{prefix}{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(3)}"

@@ -9,6 +9,7 @@ import json
 import math
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -21,9 +22,9 @@ from complexndm_core.config import Config
 from complexndm_core.data import TARGET_COLS, fit_scales, profile_arrays, thin, to_celsius
 from complexndm_core.diagnostics import estimate_profile, profile_window_starts, snapshot_eigenvalues
 from complexndm_core.eigen import check_ring
-from complexndm_core.experiment import frame_from_info, load_run, prepare_data, run_linear
+from complexndm_core.experiment import cached_frame, data_fingerprint, load_run, prepare_data, run_linear
 from complexndm_core.metrics import error_metrics
-from complexndm_core.runs import Run
+from complexndm_core.runs import Run, data_cache_dir
 
 
 @dataclass(frozen=True)
@@ -136,15 +137,31 @@ def step_curve(n_states: int, r_min: float, r_max: float, n_steps: int, seed: in
 
 @st.cache_resource(max_entries=4, show_spinner="Loading the data…")
 def frame(info_json: str):
-    """The raw frame a run's data record names (the bench is simulated again, a CSV read again).
-    Shared and read-only: ``info_json`` is ``json.dumps(data_info, sort_keys=True)`` without scales."""
-    return frame_from_info(json.loads(info_json))
+    """The raw frame a run's data record names, through the data cache beside the runs folder
+    (``experiment.cached_frame``: the bench simulated, a CSV read, once). Shared and read-only:
+    ``info_json`` is ``json.dumps(data_info, sort_keys=True)`` without scales."""
+    info = json.loads(info_json)
+    return cached_frame(info, data_cache_dir(), fingerprint(info_json, _file_stamp(info)))
 
 
 def info_key(info: dict) -> str:
     """The cache key of :func:`frame`: the data record without its scales and window counts."""
     keep = {k: v for k, v in info.items() if k in ("source", "bench_seed", "bench_hours")}
     return json.dumps(keep, sort_keys=True)
+
+
+def _file_stamp(info: dict) -> tuple:
+    """A CSV source's size and modification time (the key under which its fingerprint is kept)."""
+    if info["source"] == "synthetic":
+        return ()
+    st_ = Path(info["source"]).stat()
+    return (st_.st_size, st_.st_mtime_ns)
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def fingerprint(info_json: str, stamp: tuple) -> str:
+    """``experiment.data_fingerprint`` of a data record, kept while a CSV's size and time (``stamp``) stay."""
+    return data_fingerprint(json.loads(info_json))
 
 
 def profile_ids(info: dict) -> list[int]:
@@ -272,9 +289,12 @@ def recording(run_dir: str | None, which: str, stamp: float, profile_id: int, *,
 
 @st.cache_data(max_entries=8, show_spinner="Running the model and both baselines over the test windows…")
 def run_anatomy(run_dir: str, which: str, stamp: float, n_bins: int = anatomy.N_BINS) -> anatomy.Anatomy:
-    """``anatomy.run_anatomy`` of a run folder (what ``complexndm diagnose`` prints)."""
+    """``anatomy.run_anatomy`` of a run folder (what ``complexndm diagnose`` prints): read from the
+    run folder when saved there for this checkpoint and data, else computed (and saved)."""
     info = Run(run_dir).data_info()
-    return anatomy.run_anatomy(run_dir, which, frame=frame(info_key(info)), n_bins=n_bins)
+    key = info_key(info)
+    return anatomy.cached_run_anatomy(run_dir, which, frame=lambda: frame(key), n_bins=n_bins,
+                                      fingerprint=fingerprint(key, _file_stamp(info)))
 
 
 @st.cache_resource(max_entries=4, show_spinner="Loading the run…")

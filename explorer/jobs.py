@@ -20,12 +20,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from complexndm_core import recipe, rerun_live, rerun_log, rerun_serve, runs
+from complexndm_core import anatomy, recipe, rerun_live, rerun_log, rerun_serve, runs
 from complexndm_core.cli import MAX_UPLOAD_MB
 from complexndm_core.config import Config
 from complexndm_core.data import DataError, one_line, thin, thin_index
 from complexndm_core.diagnostics import eigenvalues_np
-from complexndm_core.experiment import prepare_data
+from complexndm_core.experiment import cached_frame, prepare_data
 from complexndm_core.pmsm_bench import DEFAULT_BENCH_HOURS
 from complexndm_core.train import TrainingError, train
 
@@ -247,6 +247,8 @@ class TrainJob(BackgroundJob):
             del dataset
             status = runs.Run(self.run_dir).status()
             state = status.get("state") if status.get("state") in TERMINAL else "finished"
+            if state == "finished" and runs.Run(self.run_dir).file("best.npz").exists():
+                self._save_anatomy()
             with self._lock:
                 self._p.state = state
                 self._p.message = status.get("message") or state
@@ -256,6 +258,15 @@ class TrainJob(BackgroundJob):
             self._fail_early("failed", one_line(e))
         except Exception as e:  # noqa: BLE001 - a job never dies silently
             self._fail_early("failed", f"{type(e).__name__}: {one_line(e)}")
+
+    def _save_anatomy(self) -> None:
+        """Where the run errs, saved in its folder (``anatomy.after_training``) so that the page opens
+        on it at once; a failure leaves the page to compute it."""
+        self._set(message="saving where the run errs")
+        try:
+            anatomy.after_training(self.run_dir)
+        except (DataError, ValueError, OSError):
+            pass
 
     def _live_logger(self, dataset) -> rerun_live.LiveTrainingLogger:
         """A live recording served on 127.0.0.1 with its web viewer (``rerun_serve.serve_stream``)."""
@@ -304,7 +315,7 @@ class TrainJob(BackgroundJob):
 
 
 def _prepare_data(config, info):
-    return prepare_data(config, info)
+    return prepare_data(config, info, frame=cached_frame(info, runs.data_cache_dir()))
 
 
 def _train(*args, **kwargs):

@@ -5,7 +5,6 @@ import streamlit as st
 
 from complexndm_core.anatomy import LINEAR, MODEL, UNITS, default_steps
 from complexndm_core.data import DataError
-from complexndm_core.diagnostics import pair_contributions
 from complexndm_core.runs import CheckpointError
 from explorer import compute, runs_ui, state
 from explorer.figures import anatomy as fig
@@ -85,19 +84,12 @@ i = i if 0 <= i < len(worst) else 0
 r = worst[i]
 st.markdown(f"**Window {r['window']}** of profile {r['profile']}, from {r['start_h']:.2f} h: l_inf "
             f"{r['linf_K']:.2f} K ({r['target']}, k = {r['k']}). Click a row above to pick another.")
-w = a.windows
 minutes = np.arange(1, L + 1) * config.dt_s / 60.0
-st.plotly_chart(fig.window_figure(minutes, *w.window_c(r["window"]), targets,
-                                  title="Its estimate against the measurements"),
+st.plotly_chart(fig.window_figure(minutes, *a.worst_window_c(i), targets, title="Its estimate against the measurements"),
                 key="err_window_fig", config=state.chart_config())
-try:
-    prof = compute.run_profile(str(run.path), which, stamp, r["profile"])
-except (CheckpointError, DataError, ValueError) as err:
-    st.error(f"Cannot estimate the profile: {err}", icon=":material/error:")
-    st.stop()
 s0 = r["first_step"]
-terms = pair_contributions(prof.contrib_K[s0:s0 + L])                        # (L, n_modes, 4)
-size = np.sqrt(np.mean(terms ** 2, axis=(0, 2)))
+terms = a.worst_terms_K[i]                                                   # (L, n_modes, 4) K
+size = np.sqrt(np.mean(np.asarray(terms, np.float64) ** 2, axis=(0, 2)))
 top_modes = [int(n) for n in np.argsort(-size)[:6]]
 st.plotly_chart(fig.mode_terms_figure(minutes, terms[:, top_modes], top_modes, targets,
                                       title="Its six largest modes' terms (each mode with its conjugate)"),

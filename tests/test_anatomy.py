@@ -165,3 +165,54 @@ def test_diagnose_refuses_bad_input_with_one_line(tiny_run, tmp_path):
         r = subprocess.run([sys.executable, "-m", "complexndm_core.cli", "diagnose", *args], capture_output=True,
                            text=True, env=env, timeout=300)
         assert r.returncode == 2 and needle in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_the_saved_anatomy_is_the_computed_one_and_other_data_recomputes_it(tiny_run, tmp_path):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    for f in run.glob("anatomy-*.npz"):
+        f.unlink()
+    fresh = anatomy.run_anatomy(run)
+    first = anatomy.cached_run_anatomy(run)                    # computed, then written
+    path = run / anatomy.anatomy_file("best")
+    assert path.exists() and first.windows is not None
+    saved = anatomy.cached_run_anatomy(run, frame=lambda: pytest.fail("a saved anatomy loads no data"))
+    assert saved.windows is None                               # read from the file
+    assert json.dumps(saved.to_dict((1, 16)), sort_keys=True) == json.dumps(fresh.to_dict((1, 16)), sort_keys=True)
+    for m in (MODEL, PERSISTENCE, LINEAR):
+        np.testing.assert_array_equal(saved.worst_estimates[m], fresh.worst_estimates[m])
+    np.testing.assert_array_equal(saved.worst_terms_K, fresh.worst_terms_K)
+    # each worst window's mode terms sum to its estimate (eq. 8: y = Re(C x), no bias), in °C
+    for i in range(len(saved.worst)):
+        est, _ = saved.worst_window_c(i)
+        np.testing.assert_allclose(saved.worst_terms_K[i].sum(axis=1), est[MODEL], atol=2e-3)
+    # other data (another fingerprint) or another checkpoint's bytes do not match the saved key
+    info = json.loads((run / "data.json").read_text())
+    key = anatomy.anatomy_key(run, "best", anatomy.data_fingerprint(info))
+    assert anatomy.load_anatomy(path, key) is not None
+    assert anatomy.load_anatomy(path, anatomy.anatomy_key(run, "best", "other data")) is None
+    shutil.copyfile(run / "init.npz", run / "best.npz")
+    assert anatomy.load_anatomy(path, anatomy.anatomy_key(run, "best", anatomy.data_fingerprint(info))) is None
+    again = anatomy.cached_run_anatomy(run)                    # recomputed for the new checkpoint
+    assert again.windows is not None and again.whole[MODEL]["test_rmse_K"] != fresh.whole[MODEL]["test_rmse_K"]
+
+
+def test_a_cached_frame_is_the_frame_and_other_data_is_another_file(tmp_path):
+    from complexndm_core.experiment import cached_frame, data_fingerprint, frame_from_info
+
+    info = data_info_for("synthetic", 0, 12.0)
+    want = frame_from_info(info)
+    got = cached_frame(info, tmp_path)                          # simulated, written
+    again = cached_frame(info, tmp_path)                        # read back
+    import pandas as pd
+    pd.testing.assert_frame_equal(got, want)
+    pd.testing.assert_frame_equal(again, want)
+    assert [p.name for p in tmp_path.iterdir()] == [f"{data_fingerprint(info)}.npz"]
+    csv = tmp_path / "d.csv"
+    want.head(2000).to_csv(csv, index=False)
+    a = data_fingerprint({"source": str(csv)})
+    want.head(2001).to_csv(csv, index=False)
+    assert data_fingerprint({"source": str(csv)}) != a != data_fingerprint(info)
+    assert data_fingerprint(data_info_for("synthetic", 1, 12.0)) != data_fingerprint(info)
