@@ -237,7 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--rerun", nargs="?", const="spawn", default=None, metavar="URL|FILE.rrd",
                    help="show the training live in Rerun: losses, validation RMSE, the eigenvalues and, at every "
                         "snapshot, the hidden states of one validation window; alone it spawns a viewer on "
-                        "127.0.0.1, with a URL (rerun+http://127.0.0.1:9876/proxy) it sends to a running viewer, "
+                        "127.0.0.1 (with no display, it serves the web viewer on 127.0.0.1 and prints its page), "
+                        "with a URL (rerun+http://127.0.0.1:9876/proxy) it sends to a running viewer, "
                         "with a file name ending in .rrd it writes the recording there")
     t.add_argument("--recipe", choices=list(RECIPES), default="learn",
                    help="'learn' (default): epochs, batch size, peak lr, scale_fu_init, eigen_lr_scale and "
@@ -618,12 +619,15 @@ def cmd_evaluate(args, signals: Signals) -> int:
 def cmd_diagnose(args, signals: Signals) -> int:
     import json
 
-    from complexndm_core.anatomy import default_steps, run_anatomy, text_report
-    from complexndm_core.runs import Run
+    from complexndm_core.anatomy import cached_run_anatomy, default_steps, text_report
+    from complexndm_core.experiment import cached_frame
+    from complexndm_core.runs import Run, data_cache_dir
 
     run = Run(args.run)
     run.check()
-    a = run_anatomy(run, args.which, n_bins=args.bins, n_worst=args.worst)
+    info = run.data_info()
+    a = cached_run_anatomy(run, args.which, frame=lambda: cached_frame(info, data_cache_dir()), n_bins=args.bins,
+                           n_worst=args.worst)
     ks = args.k or default_steps(run.config().estimation_length)
     print(json.dumps(a.to_dict(ks)) if args.json else text_report(a, ks))
     return 0

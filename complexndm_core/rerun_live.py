@@ -2,13 +2,16 @@
 they move, plus every ``states_every`` steps the hidden states of one fixed validation window, sent
 to a viewer while the model trains (``complexndm train --rerun``, the Train page's switch).
 
-Where it goes (:func:`open_live_stream`): a native viewer this process spawns, bound to 127.0.0.1;
-a running viewer (``rerun+http://HOST:PORT/proxy``); or an ``.rrd`` file written as training goes.
+Where it goes (:func:`open_live_stream`): a native viewer this process spawns, bound to 127.0.0.1
+(where there is no display to open its window on, the web viewer served on 127.0.0.1 instead); a
+running viewer (``rerun+http://HOST:PORT/proxy``); or an ``.rrd`` file written as training goes.
 """
 from __future__ import annotations
 
+import os
 import socket
 import subprocess
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +28,7 @@ from complexndm_core.metrics import error_metrics
 from complexndm_core.model import apply_model
 from complexndm_core.rerun_log import (TARGET_COLORS, TRAIN_STEP, RerunTrainingLogger, _palette, _training_container,
                                        _unit_circle, new_stream)
-from complexndm_core.rerun_serve import LOOPBACK, check_viewer_url, free_port, viewer_binary
+from complexndm_core.rerun_serve import LOOPBACK, check_viewer_url, free_port, serve_stream, viewer_binary
 
 SPAWN = "spawn"                 # open_live_stream's target for a native viewer of our own
 WINDOW = "train/window"         # entity prefix of the validation window's states and temperatures
@@ -127,13 +130,21 @@ def open_live_stream(target: str, *, blueprint: rrb.Blueprint | None = None,
     """A recording stream with its sink attached, before anything is logged: ``(stream, where, viewer)``.
 
     ``target``: :data:`SPAWN` starts the native viewer bound to 127.0.0.1 on a free port (``viewer``
-    is its process; the SDK's own ``rr.spawn`` binds every interface); a ``rerun+http://`` URL
-    connects to a running viewer (``ConnectionError`` when nothing answers); anything else is an
-    ``.rrd`` file written as training goes. Keep the stream alive while training logs to it.
+    is its process; the SDK's own ``rr.spawn`` binds every interface), or, where :func:`no_display`
+    says it could not open a window, serves the recording and the web viewer on 127.0.0.1
+    (``rerun_serve.serve_stream``; ``where`` then says why and gives the page to open); a
+    ``rerun+http://`` URL connects to a running viewer (``ConnectionError`` when nothing answers);
+    anything else is an ``.rrd`` file written as training goes. Keep the stream alive while training
+    logs to it (dropping it ends a served viewer).
     """
     blueprint = live_blueprint() if blueprint is None else blueprint
     rec = new_stream()
     proc = None
+    missing = no_display() if target == SPAWN else None
+    if missing:
+        url = serve_stream(rec, blueprint=blueprint)
+        return rec, (f"the web viewer on 127.0.0.1, since {missing} for a native viewer: open {url} in a "
+                     f"browser"), None
     if target == SPAWN:
         port = free_port()
         proc = subprocess.Popen([str(viewer_binary()), "--bind", LOOPBACK, "--port", str(port)],
@@ -150,6 +161,20 @@ def open_live_stream(target: str, *, blueprint: rrb.Blueprint | None = None,
     Path(target).parent.mkdir(parents=True, exist_ok=True)
     rec.save(target, default_blueprint=blueprint)
     return rec, target, None
+
+
+def no_display(environ=None, platform: str | None = None) -> str | None:
+    """Why a native viewer could open no window here (in words), or ``None`` when it can: on Linux
+    and the BSDs the viewer's window needs ``DISPLAY`` (X11) or ``WAYLAND_DISPLAY`` /
+    ``WAYLAND_SOCKET`` (Wayland); without them it exits at once (winit: "neither WAYLAND_DISPLAY nor
+    WAYLAND_SOCKET nor DISPLAY is set")."""
+    env = os.environ if environ is None else environ
+    platform = sys.platform if platform is None else platform
+    if platform.startswith(("win", "darwin")):
+        return None
+    if any(env.get(k) for k in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")):
+        return None
+    return "no display is set (DISPLAY and WAYLAND_DISPLAY are empty)"
 
 
 def check_target(target: str) -> None:

@@ -169,3 +169,54 @@ def test_the_train_page_has_the_live_rerun_switch():
     at.switch_page("../pages/train.py").run()
     assert not at.exception, [e.value for e in at.exception]
     assert at.toggle(key="train_rerun").value is False
+
+
+def test_no_display_is_said_where_a_native_viewer_would_open_no_window():
+    assert rl.no_display({}, "linux") == "no display is set (DISPLAY and WAYLAND_DISPLAY are empty)"
+    assert rl.no_display({"DISPLAY": ""}, "linux") is not None
+    assert rl.no_display({"DISPLAY": ":0"}, "linux") is None
+    assert rl.no_display({"WAYLAND_DISPLAY": "wayland-0"}, "linux") is None
+    assert rl.no_display({}, "darwin") is None and rl.no_display({}, "win32") is None
+
+
+def test_a_bare_rerun_without_a_display_serves_the_live_recording_on_loopback(tmp_path, monkeypatch):
+    _loopback_port_or_skip()
+    for k in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
+        monkeypatch.delenv(k, raising=False)
+    dataset = prepare_data(TINY, BENCH12)
+    rec, where, proc = rl.open_live_stream(rl.SPAWN)
+    try:
+        assert proc is None and "no display is set" in where
+        url = where.split("open ", 1)[1].split(" ", 1)[0]
+        page = urllib.parse.urlsplit(url)
+        grpc = urllib.parse.parse_qs(page.query)["url"][0]
+        assert page.hostname == "127.0.0.1" and urllib.parse.urlsplit(grpc).hostname == "127.0.0.1"
+        window = rl.validation_window(dataset.val, TINY)
+        logger, kept = rl.LiveTrainingLogger(rec, TINY, window, dataset.scales, states_every=2), Params()
+        train(TINY, dataset, run_dir=tmp_path / "run", data_info=BENCH12, callbacks=[logger, kept], progress=False)
+        logger.flush()
+        rec.flush(timeout_sec=10.0)
+        pulled = tmp_path / "pulled.rrd"                  # the served recording, read back by a second client
+        client = subprocess.Popen([str(rs.viewer_binary()), "--bind", "127.0.0.1", "--port", str(rs.free_port()),
+                                   "--save", str(pulled), grpc], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            ents = _wait_for(pulled, "train/window/rmse_K")
+        finally:
+            client.terminate()
+            client.wait(timeout=10)
+    finally:
+        rs.stop_serving(rec)
+    s, _ = series(ents, "train/window/rmse_K", timeline="train_step")
+    np.testing.assert_array_equal(s, [0, 2, 4])
+    s, _ = series(ents, "train/eigenvalues", "Points2D:positions", timeline="train_step")
+    np.testing.assert_array_equal(s, sorted(kept.at))
+    assert _refused("127.0.0.1", page.port)              # the web viewer ended with the stream
+
+
+def test_cli_train_bare_rerun_without_a_display_says_so_and_finishes(tmp_path, capsys, monkeypatch):
+    _loopback_port_or_skip()
+    for k in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
+        monkeypatch.delenv(k, raising=False)
+    assert main(["train", *TINY_FLAGS, "--out", str(tmp_path / "run"), "--rerun"]) == 0
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("rerun:")]
+    assert len(lines) == 1 and "no display is set" in lines[0] and "open http://127.0.0.1:" in lines[0], lines
