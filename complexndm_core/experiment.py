@@ -107,10 +107,11 @@ def load_run(run, which: str = "best", frame=None) -> RunData:
                    scales=dict(info.get("scales") or fit_scales(df)))
 
 
-def evaluate_run(run_dir, which: str = "best", source: str | None = None) -> dict:
+def evaluate_run(run_dir, which: str = "best", source: str | None = None, curves_path=None) -> dict:
     """Recompute a run's test metrics from its saved parameters and data record (or another CSV):
     Table III's metrics, both baselines on the same windows, the skill and the by-step block
-    (``horizon.by_step_block``), as in summary.json."""
+    (``horizon.by_step_block``), as in summary.json. With ``curves_path`` the whole curves are written
+    there too (``horizon.write_curves``), as the trainer writes a run's ``by_step.json``."""
     run = Run(run_dir)
     config = run.config()
     info = run.data_info()
@@ -121,6 +122,8 @@ def evaluate_run(run_dir, which: str = "best", source: str | None = None) -> dic
     metrics = kelvin_metrics(y_hat, y)
     compared = horizon.compare_on_windows(y_hat, y, run_linear(run, config, info), dataset.test,
                                           config.prediction_length, config.estimation_length)
+    if curves_path is not None:
+        horizon.write_curves(curves_path, compared["curves"])
     return {**metrics, "baselines": compared["baselines"], "by_step": compared["by_step"],
             "skill": baselines.skill(metrics["test_rmse_K"], compared["baselines"]["persistence"]["test_rmse_K"])}
 

@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from complexndm_core import baselines, runs
+from complexndm_core import baselines, horizon, runs
 from complexndm_core.config import Config
 from complexndm_core.data import TARGET_COLS, Split, gather_windows
 from complexndm_core.diagnostics import mode_shares
@@ -247,7 +247,7 @@ def save_edited_run(parent, which: str, edits, out_dir) -> runs.Run:
         runs.write_json(out.file("config.json"), config.replace(edits=config.edits + texts).to_dict())
         runs.save_params(out.file("best.npz"), params)
         runs.save_params(out.file("last.npz"), params)
-        summary = evaluate_run(out.path)
+        summary = evaluate_run(out.path, curves_path=out.file(horizon.CURVES_FILE))
         origin = {"edited_from": str(Path(parent.path).resolve()), "edited_checkpoint": which,
                   "edits": list(config.edits + texts)}
         runs.write_json(out.file("summary.json"), {

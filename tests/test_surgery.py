@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from complexndm_core import Config, surgery
-from complexndm_core.data import Split
+from complexndm_core.data import TARGET_COLS, Split
 from complexndm_core.diagnostics import estimate_profile, mode_contributions
 from complexndm_core.eigen import unique_eigenvalues
 from complexndm_core.model import init_params, literal_forward
@@ -148,6 +148,28 @@ def test_an_edited_model_saved_as_a_run_reads_back_with_its_edits(tmp_path):
     s = out.summary()
     assert s["edits"] == ["remove 1", "scale 0 0.5"] and "persistence" in s["baselines"]
     assert s["baselines"] == Run(tmp_path / "parent").summary()["baselines"]     # the same test windows
+    # its own by_step.json: the edited model's RMSE at every step k, beside both baselines on the same windows
+    import json
+
+    from complexndm_core import baselines as bl
+    from complexndm_core.horizon import CURVES_FILE
+    from complexndm_core.metrics import rmse_by_step
+    from complexndm_core.step import predict_split
+
+    test = prepare_data(cfg.replace(num_samples=1), info, scales=Run(out.path).data_info()["scales"]).test
+    y_hat, y = predict_split(want, test, cfg)
+    P, L = cfg.prediction_length, cfg.estimation_length
+    curves = json.loads(out.file(CURVES_FILE).read_text())
+    parent_curves = json.loads((tmp_path / "parent" / CURVES_FILE).read_text())
+    assert curves["k"] == list(range(1, L + 1))
+    est = {"model": (y_hat, y), **bl.baseline_estimates(bl.load_linear(out.file(bl.LINEAR_FILE)), test, P, L)}
+    for name, (e_hat, e_y) in est.items():
+        ref = rmse_by_step(np.asarray(e_hat, np.float64) * 100.0, np.asarray(e_y, np.float64) * 100.0)
+        for i, t in enumerate(TARGET_COLS):
+            np.testing.assert_allclose(curves["rmse_K"][name][t], ref[:, i], rtol=1e-5, atol=1e-7)
+    for t in TARGET_COLS:
+        np.testing.assert_allclose(curves["rmse_K"]["linear"][t], parent_curves["rmse_K"]["linear"][t], rtol=1e-9)
+    assert curves["rmse_K"]["model"] != parent_curves["rmse_K"]["model"]          # the edit's, not the parent's
     with pytest.raises(ValueError, match="already holds files"):
         surgery.save_edited_run(tmp_path / "parent", "best", ["remove 0"], tmp_path / "edited")
 
