@@ -50,6 +50,7 @@ class ProfileRecording:
     inputs: str = "normalised"    # "normalised" or "physical" units for inputs/*
     trail_steps: int = 200        # steps of trail the plane view shows behind the time cursor
     embedded: bool = False        # the compact layout of a viewer embedded in a page (embedded_blueprint)
+    window: tuple | None = None   # (first, last) step of one window the viewer opens on, or None
 
     @property
     def name(self) -> str:
@@ -58,9 +59,10 @@ class ProfileRecording:
 
     def blueprint(self) -> rrb.Blueprint:
         if self.embedded:
-            return embedded_blueprint(self.config.n_state, trail_steps=self.trail_steps)
+            return embedded_blueprint(self.config.n_state, trail_steps=self.trail_steps, window=self.window)
         return profile_blueprint(self.config.n_state, trail_steps=self.trail_steps,
-                                 training=self.training is not None, eigenvalues=self.params is not None)
+                                 training=self.training is not None, eigenvalues=self.params is not None,
+                                 window=self.window)
 
     def log(self, rec: rr.RecordingStream) -> None:
         log_profile(rec, self.estimate, self.u, config=self.config, scales=self.scales, params=self.params,

@@ -256,10 +256,30 @@ class RerunTrainingLogger(Callback):
             _send_steps(self.rec, records, self.timeline)
 
 
+def _time_panel(window: tuple[int, int] | None = None, state=None) -> rrb.TimePanel:
+    """The time panel on the ``step`` timeline; with ``window`` (its first and last step) the panel's
+    time selection is that window, and playing loops over it."""
+    if window is None:
+        return rrb.TimePanel(timeline=STEP, state=state)
+    return rrb.TimePanel(timeline=STEP, state=state, loop_mode="selection",
+                         time_selection=rrb.components.AbsoluteTimeRange(int(window[0]), int(window[1])))
+
+
+def _series_range(window: tuple[int, int] | None):
+    """What a time series view shows: the whole profile, or ``window``'s steps."""
+    if window is None:
+        return rrb.VisibleTimeRange(STEP, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite())
+    return rrb.VisibleTimeRange(STEP, start=rrb.TimeRangeBoundary.absolute(seq=int(window[0])),
+                                end=rrb.TimeRangeBoundary.absolute(seq=int(window[1])))
+
+
 def profile_blueprint(n_state: int, *, trail_steps: int = 200, training: bool = False,
-                      eigenvalues: bool = True) -> rrb.Blueprint:
+                      eigenvalues: bool = True, window: tuple[int, int] | None = None) -> rrb.Blueprint:
     """Named views: the complex plane (trails of the last ``trail_steps``), the states' time series
-    (|x|, Re, Im), the temperatures (estimate vs measured), the inputs; eigenvalues and training as tabs."""
+    (|x|, Re, Im), the temperatures (estimate vs measured), the inputs; eigenvalues and training as tabs.
+    With ``window`` (first and last step of one window) the time series show that window and the
+    time panel selects it (:func:`_time_panel`)."""
+    ranges = None if window is None else _series_range(window)
     trail = rrb.VisibleTimeRange(STEP, start=rrb.TimeRangeBoundary.cursor_relative(seq=-int(trail_steps)),
                                  end=rrb.TimeRangeBoundary.cursor_relative())
     plane = rrb.Spatial2DView(name="Complex plane: hidden states", origin="states/plane", time_ranges=trail)
@@ -267,28 +287,30 @@ def profile_blueprint(n_state: int, *, trail_steps: int = 200, training: bool = 
     if eigenvalues:
         left.append(rrb.Spatial2DView(name="Eigenvalues", origin="model"))
     left.append(rrb.TextDocumentView(name="About", origin="info"))
-    states = rrb.Tabs(*(rrb.TimeSeriesView(name=f"States: {title}", origin="states",
+    states = rrb.Tabs(*(rrb.TimeSeriesView(name=f"States: {title}", origin="states", time_ranges=ranges,
                                            contents=[f"states/x{n}/{part}" for n in range(n_state)])
                         for part, title in (("abs", "|x_n|"), ("re", "Re x_n"), ("im", "Im x_n"))))
-    right = rrb.Vertical(rrb.TimeSeriesView(name="Temperatures (°C): estimate vs measured", origin="temperatures"),
+    right = rrb.Vertical(rrb.TimeSeriesView(name="Temperatures (°C): estimate vs measured", origin="temperatures",
+                                            time_ranges=ranges),
                          states,
-                         rrb.TimeSeriesView(name="Inputs", origin="inputs"),
+                         rrb.TimeSeriesView(name="Inputs", origin="inputs", time_ranges=ranges),
                          row_shares=[3, 3, 2])
     main = rrb.Horizontal(rrb.Tabs(*left), right, column_shares=[2, 3], name="Profile")
     if training:
         main = rrb.Tabs(main, _training_container(TRAIN_STEP))
-    return rrb.Blueprint(main, rrb.TimePanel(timeline=STEP), collapse_panels=False)
+    return rrb.Blueprint(main, _time_panel(window), collapse_panels=False)
 
 
-def embedded_blueprint(n_state: int, *, trail_steps: int = 200) -> rrb.Blueprint:
+def embedded_blueprint(n_state: int, *, trail_steps: int = 200, window: tuple[int, int] | None = None) -> rrb.Blueprint:
     """The compact layout of a viewer embedded in a page: three views (the complex plane with its
     trail, the temperatures with their legend (which line is the estimate, which the measurement, of
     which temperature), the states' |x_n| without one (16 lines that the colours already tell apart)),
     every time series showing the whole profile (not a window around the cursor); the time panel
-    collapsed to its timeline bar."""
+    collapsed to its timeline bar. With ``window`` the series show that window's steps instead and the
+    time panel selects it (:func:`_time_panel`)."""
     trail = rrb.VisibleTimeRange(STEP, start=rrb.TimeRangeBoundary.cursor_relative(seq=-int(trail_steps)),
                                  end=rrb.TimeRangeBoundary.cursor_relative())
-    whole = rrb.VisibleTimeRange(STEP, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite())
+    whole = _series_range(window)
     no_legend = rrb.PlotLegend(visible=False)
     legend = rrb.PlotLegend(visible=True, corner="LeftTop")      # the temperatures rise: clear of the lines early
     series = [rrb.TimeSeriesView(name="Temperatures (°C): estimate vs measured", origin="temperatures",
@@ -298,7 +320,7 @@ def embedded_blueprint(n_state: int, *, trail_steps: int = 200) -> rrb.Blueprint
     main = rrb.Horizontal(rrb.Spatial2DView(name="Complex plane: hidden states", origin="states/plane",
                                             time_ranges=trail),
                           rrb.Vertical(*series), column_shares=[2, 3], name="Profile")
-    return rrb.Blueprint(main, rrb.TimePanel(timeline=STEP, state="collapsed"), collapse_panels=True)
+    return rrb.Blueprint(main, _time_panel(window, state="collapsed"), collapse_panels=True)
 
 
 def _training_container(timeline: str) -> rrb.Container:

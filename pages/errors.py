@@ -98,10 +98,11 @@ rerun_page = next((p for p in state.pages() if p.title == "Rerun"), None)
 b = st.columns(3)
 if rerun_page is not None and b[0].button("Its hidden states in Rerun", key="err_to_rerun",
                                           icon=":material/view_in_ar:",
-                                          help=f"Opens the Rerun page on profile {r['profile']} of this run; the "
-                                               f"window starts at step {s0} of the step timeline."):
-    st.session_state.update({"rr_source": "A run", "rr_profile": r["profile"], "rr_which": which})
+                                          help=f"Opens the Rerun page on profile {r['profile']} of this run, its "
+                                               f"viewer on this window (steps {s0} to {s0 + L - 1})."):
+    st.session_state.update({"rr_source": "A run", "rr_profile": r["profile"], "rr_which": which,
+                             "rr_window": {"run": run.path.name, "profile": r["profile"], "steps": (s0, s0 + L - 1)}})
     runs_ui.set_current(run.path.name)
     st.switch_page(rerun_page)
-b[1].caption(f"In the viewer the window is steps {s0} to {s0 + L - 1} of the step timeline "
-             f"({s0 * config.dt_s / 3600:.2f} h).")
+b[1].caption(f"The viewer opens on steps {s0} to {s0 + L - 1} of the step timeline (from "
+             f"{s0 * config.dt_s / 3600:.2f} h): its time series show the window, its time panel selects it.")

@@ -11,6 +11,7 @@ from complexndm_core.runs import CheckpointError
 from explorer import compute, runs_ui
 
 FRESH, RUN = "A freshly initialised model", "A run"
+WINDOW_KEY = "rr_window"      # session state: {"run", "profile", "steps": (first, last)} to open the viewer on
 
 st.title("Rerun")
 st.markdown(
@@ -64,7 +65,19 @@ except (CheckpointError, DataError, ValueError) as err:
 T = content.estimate.states.shape[0]
 st.caption(f"**{content.name}**: {T} model steps of {config.dt_s:g} s ({T * config.dt_s / 3600:.2f} h), "
            f"{config.n_state} hidden states.")
-key = f"{run_dir or 'fresh'}|{which}|{stamp}|{pid}|{sorted(settings.items())}"
+landing = st.session_state.get(WINDOW_KEY)        # a window the Where it errs page sent the viewer to
+window = None
+if landing and run is not None and landing["run"] == run.path.name and landing["profile"] == pid \
+        and 0 <= landing["steps"][0] <= landing["steps"][1] < T:
+    window = tuple(landing["steps"])
+    w = st.columns([4, 1])
+    w[0].info(f"The viewer opens on the window of steps {window[0]} to {window[1]}: the time series show it, the "
+              "time panel selects it and playing loops over it.", icon=":material/target:")
+    if w[1].button("Show the whole profile", key="rr_whole"):
+        st.session_state.pop(WINDOW_KEY, None)
+        st.rerun()
+    content = dataclasses.replace(content, window=window)
+key = f"{run_dir or 'fresh'}|{which}|{stamp}|{pid}|{sorted(settings.items())}|{window}"
 
 embed, send, download = st.tabs(["Embedded viewer", "Send to your viewer", "Download .rrd"])
 with embed:

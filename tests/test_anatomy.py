@@ -216,3 +216,16 @@ def test_a_cached_frame_is_the_frame_and_other_data_is_another_file(tmp_path):
     want.head(2001).to_csv(csv, index=False)
     assert data_fingerprint({"source": str(csv)}) != a != data_fingerprint(info)
     assert data_fingerprint(data_info_for("synthetic", 1, 12.0)) != data_fingerprint(info)
+
+
+def test_the_worst_window_button_opens_the_rerun_page_on_that_window(tiny_run, monkeypatch):
+    monkeypatch.setenv("COMPLEXNDM_RUNS_DIR", str(tiny_run.parent))
+    at = AppTest.from_file(str(ROOT / "explorer" / "app.py"), default_timeout=300).run()
+    at.switch_page("../pages/errors.py").run()
+    _healthy(at)
+    r = anatomy.cached_run_anatomy(tiny_run).worst[0]
+    at.button(key="err_to_rerun").click().run()
+    _healthy(at)
+    steps = (r["first_step"], r["first_step"] + TINY.estimation_length - 1)
+    assert at.session_state["rr_window"] == {"run": tiny_run.name, "profile": r["profile"], "steps": steps}
+    assert any(f"window of steps {steps[0]} to {steps[1]}" in i.value for i in at.info), [i.value for i in at.info]

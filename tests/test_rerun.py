@@ -458,3 +458,28 @@ def test_the_embedded_temperature_view_has_a_legend():
     walk(rerun_log.embedded_blueprint(4).root_container)
     legend = views["Temperatures (°C): estimate vs measured"]["PlotLegend"]
     assert legend.visible.pa_array.to_pylist() == [True]
+
+
+def _blueprint_rows(path, suffix) -> list:
+    reader = _rrd_reader(path)
+    rows = []
+    for store in reader.blueprints():
+        for c in reader.stream(store=store).to_chunks():
+            rb = c.to_record_batch()
+            rows += [(c.entity_path, v) for n in rb.schema.names if n.endswith(suffix)
+                     for row in rb.column(n).to_pylist() if row for v in row]
+    return rows
+
+
+@pytest.mark.parametrize("embedded", [False, True])
+def test_a_recording_opened_on_a_window_selects_it_in_the_time_panel_and_shows_it(tmp_path, embedded):
+    import dataclasses
+
+    content = dataclasses.replace(_small_content(), window=(10, 25), embedded=embedded)
+    path = rerun_serve.save_rrd(content, tmp_path / "w.rrd")
+    assert _blueprint_rows(path, "TimePanelBlueprint:time_selection") == [("/time_panel", {"min": 10, "max": 25})]
+    assert _blueprint_rows(path, "TimePanelBlueprint:loop_mode") == [("/time_panel", 2)]      # LoopMode.Selection
+    ranges = [v["range"] for _, v in _blueprint_rows(path, "VisibleTimeRanges:ranges") if v["timeline"] == "step"]
+    assert {"start": 10, "end": 25} in ranges                                # the series views show the window
+    whole = rerun_serve.save_rrd(_small_content(), tmp_path / "whole.rrd")  # without a window: no selection
+    assert _blueprint_rows(whole, "TimePanelBlueprint:time_selection") == []
