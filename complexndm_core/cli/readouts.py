@@ -79,12 +79,15 @@ def add_whatif_parser(sub) -> None:
 def cmd_diagnose(args, signals: Signals) -> int:
     import json
 
-    from complexndm_core.anatomy import default_steps, run_anatomy, text_report
-    from complexndm_core.runs import Run
+    from complexndm_core.anatomy import cached_run_anatomy, default_steps, text_report
+    from complexndm_core.experiment import cached_frame
+    from complexndm_core.runs import Run, data_cache_dir
 
     run = Run(args.run)
     run.check()
-    a = run_anatomy(run, args.which, n_bins=args.bins, n_worst=args.worst)
+    info = run.data_info()
+    a = cached_run_anatomy(run, args.which, frame=lambda: cached_frame(info, data_cache_dir()), n_bins=args.bins,
+                           n_worst=args.worst)
     ks = args.k or default_steps(run.config().estimation_length)
     print(json.dumps(a.to_dict(ks)) if args.json else text_report(a, ks))
     return 0

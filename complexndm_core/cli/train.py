@@ -35,7 +35,8 @@ def add_parsers(sub) -> None:
     t.add_argument("--rerun", nargs="?", const="spawn", default=None, metavar="URL|FILE.rrd",
                    help="show the training live in Rerun: losses, validation RMSE, the eigenvalues and, at every "
                         "snapshot, the hidden states of one validation window; alone it spawns a viewer on "
-                        "127.0.0.1, with a URL (rerun+http://127.0.0.1:9876/proxy) it sends to a running viewer, "
+                        "127.0.0.1 (with no display, it serves the web viewer on 127.0.0.1 and prints its page), "
+                        "with a URL (rerun+http://127.0.0.1:9876/proxy) it sends to a running viewer, "
                         "with a file name ending in .rrd it writes the recording there")
     t.add_argument("--recipe", choices=list(RECIPES), default="learn",
                    help="'learn' (default): epochs, batch size, peak lr, scale_fu_init, eigen_lr_scale and "
@@ -107,7 +108,7 @@ def cmd_train(args, signals: Signals) -> int:
 
     from complexndm_core import recipe, runs
     from complexndm_core.distributed import is_writer
-    from complexndm_core.experiment import data_info_for, prepare_data
+    from complexndm_core.experiment import cached_frame, data_info_for, prepare_data
     from complexndm_core.train import train
 
     config = config_from_args(args)
@@ -128,7 +129,7 @@ def cmd_train(args, signals: Signals) -> int:
         t0 = time.perf_counter()
         with warnings.catch_warnings():     # Dataset.warnings says each once, below
             warnings.simplefilter("ignore")
-            dataset = prepare_data(config, info)
+            dataset = prepare_data(config, info, frame=cached_frame(info, runs.data_cache_dir()))
         info = {**info, "load_s": time.perf_counter() - t0}      # data.json: what the app's estimates read
         for w in dataset.warnings:
             print(f"warning: {w}", file=sys.stderr)
@@ -169,6 +170,8 @@ def cmd_train(args, signals: Signals) -> int:
         stop = Interrupted(signum, where, verb="stopped" if step else "interrupted")
         if writer:
             _mark_stopped(runs.Run(out), "stopped" if step else "interrupted", str(stop))
+    if writer and stop is None:
+        _save_anatomy(out)
     if writer:
         runs.release_run(out)
     s = result.summary
@@ -179,6 +182,20 @@ def cmd_train(args, signals: Signals) -> int:
     if stop is not None:
         raise stop
     return 0
+
+
+def _save_anatomy(out: Path) -> None:
+    """The run's anatomy saved beside its summary (``anatomy.after_training``); a failure is a warning."""
+    from complexndm_core.anatomy import after_training, anatomy_file
+    from complexndm_core.data import one_line
+
+    t0 = time.perf_counter()
+    try:
+        after_training(out)
+    except (ValueError, OSError) as e:
+        print(f"warning: where the run errs was not saved ({one_line(e)})", file=sys.stderr)
+    else:
+        print(f"anatomy: {anatomy_file('best')} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
 
 
 def _live_rerun(target: str, config, dataset):
