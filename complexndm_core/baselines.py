@@ -75,20 +75,33 @@ def persistence_mse_by_target(split: Split, prediction_length: int, estimation_l
     return total / max(n, 1)
 
 
-def loss_weights(split: Split, prediction_length: int, estimation_length: int) -> np.ndarray:
-    """Per-target loss weights of ``Config.loss_weights = "persistence"`` (not in the paper):
-    ``w_j = (1 / m_j) / mean_i (1 / m_i)``, ``m_j`` persistence's MSE of target j on ``split``'s
-    windows (:func:`persistence_mse_by_target`), ``(n_targets,)`` float64 with mean 1.
+# Config.loss_weights -> the power of persistence's MSE that divides each target's loss (None: equal)
+WEIGHT_POWERS = {"equal": None, "persistence": 1.0, "persistence_sqrt": 0.5}
 
-    In SmoothL1's quadratic range (errors below 100 K) the weighted loss is each target's squared
-    error over persistence's on the same windows, so a slow target that persistence nearly gets
-    counts as much as a fast one; the mean of 1 keeps the loss's scale (and the learning rate's
-    meaning) as with equal weights. A target that persistence gets exactly has ``m_j = 0``: it is
-    floored at the smallest positive float64, and takes nearly all the weight.
+
+def loss_weights(split: Split, prediction_length: int, estimation_length: int, power: float = 1.0) -> np.ndarray:
+    """Per-target loss weights of ``Config.loss_weights`` (not in the paper):
+    ``w_j = m_j^-power / mean_i m_i^-power``, ``m_j`` persistence's MSE of target j on ``split``'s
+    windows (:func:`persistence_mse_by_target`), ``(n_targets,)`` float64 with mean 1. ``power`` is 1
+    for ``persistence`` and 0.5 for ``persistence_sqrt`` (one over persistence's RMSE: a softer
+    weighting, between equal weights and the full one).
+
+    With ``power = 1``, in SmoothL1's quadratic range (errors below 100 K) the weighted loss is each
+    target's squared error over persistence's on the same windows, so a slow target that persistence
+    nearly gets counts as much as a fast one; the mean of 1 keeps the loss's scale (and the learning
+    rate's meaning) as with equal weights. A target that persistence gets exactly has ``m_j = 0``: it
+    is floored at the smallest positive float64, and takes nearly all the weight.
     """
-    inv = 1.0 / np.maximum(persistence_mse_by_target(split, prediction_length, estimation_length),
-                           np.finfo(np.float64).tiny)
+    m = np.maximum(persistence_mse_by_target(split, prediction_length, estimation_length), np.finfo(np.float64).tiny)
+    inv = m ** -float(power)
     return inv / np.mean(inv)
+
+
+def config_loss_weights(name: str, split: Split, prediction_length: int, estimation_length: int):
+    """The loss weights ``Config.loss_weights = name`` gives on the training ``split``: ``(n_targets,)``
+    float64 (:func:`loss_weights`), or ``None`` for ``equal``."""
+    power = WEIGHT_POWERS[name]
+    return None if power is None else loss_weights(split, prediction_length, estimation_length, power)
 
 
 # --------------------------------------------------------------------------- linear model on EWMAs

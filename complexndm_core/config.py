@@ -16,7 +16,7 @@ from complexndm_core.recurrence import MODES
 FLOAT32_MAX = 3.4028234663852886e38   # the largest finite float32: parameters and learning rates are float32
 SEED_LIMIT = 2 ** 32                  # seeds are unsigned 32-bit (jax.random.key and NumPy both take them)
 START_MODES = ("off", "project", "offset")    # how the model's estimate starts from y_0 (model.exact_start)
-LOSS_WEIGHTS = ("equal", "persistence")       # how the targets weigh in the loss (baselines.loss_weights)
+LOSS_WEIGHTS = ("equal", "persistence", "persistence_sqrt")   # how the targets weigh in the loss (baselines.loss_weights)
 NOT_TRAINING = ("edits",)             # fields set on a trained run (model surgery), not training settings: no flag, no form field
 
 
@@ -38,7 +38,7 @@ class Config:
     exact_start: str = "off"          # start: off (eq. 8) | project (x_0 moved so Re(C x_0) = y_0) | offset (y_t = y_0 + Re(C (x_t - x_0)))
     # --- loss (section III-D) ---
     smooth_q: float = 0.1             # Q, weight of the smoothness term; 0 switches it off
-    loss_weights: str = "equal"       # per-target loss weights: equal (the paper) | persistence (1 / persistence MSE on the training windows)
+    loss_weights: str = "equal"       # per-target loss weights: equal (the paper) | persistence (1 / persistence MSE on the training windows) | persistence_sqrt (1 / its RMSE)
     # --- optimisation (section IV-C, Table IV) ---
     batch_size: int = 1024            # training windows per step
     epochs: int = 300                 # passes over the training windows

@@ -209,8 +209,8 @@ def _plan(configs, dataset: Dataset, order: str, keys) -> _Plan:
     return _Plan(configs=configs, config=config, order=order, mode=resolve_mode(config.mode, config.estimation_length),
                  keys=keys, batch=batch, steps_per_epoch=steps_per_epoch, total_steps=total_steps,
                  short_steps=config.short_epochs * steps_per_epoch, mesh=mesh, split=split,
-                 weights=(baselines.loss_weights(dataset.train, config.prediction_length, config.estimation_length)
-                          if config.loss_weights == "persistence" else None))
+                 weights=baselines.config_loss_weights(config.loss_weights, dataset.train, config.prediction_length,
+                                                     config.estimation_length))
 
 
 @dataclass

@@ -3,6 +3,7 @@ import pytest
 
 from complexndm_core.baselines import persistence, persistence_metrics
 from complexndm_core.data import Split
+from complexndm_core.config import LOSS_WEIGHTS
 
 
 def _split(y_all):
@@ -105,3 +106,15 @@ def test_loss_weights_are_one_over_persistence_mse_by_hand():
     assert w.mean() == pytest.approx(1.0)
     # chunking does not change them
     np.testing.assert_allclose(bl.persistence_mse_by_target(split, 2, 3, chunk=1), a ** 2 * 14 / 3, rtol=1e-6)
+
+
+def test_square_root_weights_are_one_over_persistence_rmse_by_hand():
+    # the same rising targets: RMSE_j = a_j * sqrt(14 / 3), and w_j = (1 / RMSE_j) / mean_i (1 / RMSE_i)
+    a = np.array([0.01, 0.02, 0.05, 0.1])
+    split = _split(np.arange(8, dtype=np.float64)[:, None] * a[None, :])
+    inv = 1.0 / (a * np.sqrt(14 / 3))
+    w = bl.config_loss_weights("persistence_sqrt", split, 2, 3)
+    np.testing.assert_allclose(w, inv / inv.mean(), rtol=1e-6)
+    np.testing.assert_allclose(bl.config_loss_weights("persistence", split, 2, 3), bl.loss_weights(split, 2, 3))
+    assert bl.config_loss_weights("equal", split, 2, 3) is None
+    assert set(bl.WEIGHT_POWERS) == set(LOSS_WEIGHTS)        # every choice of the field has its weights

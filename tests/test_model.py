@@ -123,8 +123,8 @@ def test_config_defaults_are_table_iv():
 def test_config_round_trips_through_json():
     c = Config(r_min=0.5, max_phase=1.0, test_profiles=(65,))
     assert Config.from_dict(json.loads(json.dumps(c.to_dict()))) == c
-    for start in ("project", "offset"):
-        c = Config(exact_start=start, loss_weights="persistence")
+    for start, weights in (("project", "persistence"), ("offset", "persistence"), ("offset", "persistence_sqrt")):
+        c = Config(exact_start=start, loss_weights=weights)
         assert Config.from_dict(json.loads(json.dumps(c.to_dict()))) == c
     assert (Config().exact_start, Config().loss_weights) == ("off", "equal")     # the paper's model and loss
 
