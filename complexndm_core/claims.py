@@ -23,7 +23,8 @@ reject, a ``1 - 2 alpha`` (90 %) two-sided interval whose ends are one-sided 95 
   interval: the ratios ``rho`` the test of ``var(b) = rho var(a)`` (on ``sqrt(rho) a`` and ``b``) does
   not reject one-sided at ``alpha``, found by bisection; the claim holds exactly when it lies above 1.
 * :func:`permutation_contrast`: whether an effect measured on seed-level records is larger in one
-  group of seeds than in another (``scipy.stats.permutation_test`` over the seeds' labels).
+  group of seeds than in another (``scipy.stats.permutation_test`` over the seeds' labels; paired
+  seeds swap their labels within each seed).
 
 Each returns a :func:`verdict`: ``"holds"``, ``"not significant"`` or ``"reversed"``.
 """
@@ -218,19 +219,25 @@ def compare_paired_variance(better, worse, *, alpha: float = ALPHA) -> dict | No
 
 
 def permutation_contrast(x, y, statistic, *, alternative: str = "greater", n_resamples: int = N_RESAMPLES,
-                         seed: int = 0) -> dict:
+                         seed: int = 0, paired: bool = False) -> dict:
     """Is ``statistic(x) - statistic(y)`` larger than chance? ``x (n_x, ...)`` and ``y (n_y, ...)`` are
     seed-level records of two groups (a seed's whole Table II, say); ``statistic(rows (..., n, ...))``
     returns the effect of a group's rows, batched over leading axes.
 
-    A permutation test over the seeds' group labels (``scipy.stats.permutation_test``, independent
-    samples; every arrangement when there are at most ``n_resamples``): the p-value is uniform when
-    the seeds of both groups are exchangeable. Returns ``{"test", "n", "effect_x", "effect_y",
-    "difference", "p", "alternative", "exact"}``.
+    A permutation test over the seeds' group labels (``scipy.stats.permutation_test``; every
+    arrangement when there are at most ``n_resamples``). Independent groups (``paired=False``): the
+    seeds are shuffled between the groups, and the p-value is uniform when all seeds are
+    exchangeable. Paired (``paired=True``, ``x[i]`` and ``y[i]`` the same seed, e.g. the same
+    initialisation in two regimes, ``n_x == n_y``): the labels are swapped within each seed (``2^n``
+    arrangements), so what the seeds share cancels, and the p-value is uniform when the two records
+    of each seed are exchangeable. Returns ``{"test", "n", "effect_x", "effect_y", "difference", "p",
+    "alternative", "exact", "paired"}``.
     """
     x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
     if len(x) < 2 or len(y) < 2:
         raise ValueError(f"a permutation contrast needs two seeds in each group (got {len(x)} and {len(y)})")
+    if paired and len(x) != len(y):
+        raise ValueError(f"a paired permutation contrast needs the same seeds in both groups (got {len(x)} and {len(y)})")
     rows = np.concatenate([x, y])
 
     def diff(ix, iy, axis=-1):
@@ -238,12 +245,13 @@ def permutation_contrast(x, y, statistic, *, alternative: str = "greater", n_res
         return statistic(rows[ix]) - statistic(rows[iy])
 
     res = stats.permutation_test((np.arange(len(x)), np.arange(len(x), len(rows))), diff,
-                                 permutation_type="independent", alternative=alternative, vectorized=True,
-                                 n_resamples=n_resamples, rng=np.random.default_rng(seed))
-    exact = math.comb(len(rows), len(x)) <= n_resamples
-    return {"test": "permutation over seeds", "n": [int(len(x)), int(len(y))],
+                                 permutation_type="samples" if paired else "independent", alternative=alternative,
+                                 vectorized=True, n_resamples=n_resamples, rng=np.random.default_rng(seed))
+    exact = (2 ** len(x) if paired else math.comb(len(rows), len(x))) <= n_resamples
+    return {"test": "paired permutation over seeds (labels swapped within each seed)" if paired
+            else "permutation over seeds", "n": [int(len(x)), int(len(y))],
             "effect_x": float(statistic(x)), "effect_y": float(statistic(y)), "difference": float(res.statistic),
-            "p": float(res.pvalue), "alternative": alternative, "exact": exact}
+            "p": float(res.pvalue), "alternative": alternative, "exact": exact, "paired": bool(paired)}
 
 
 def reading(result: dict | None) -> str:

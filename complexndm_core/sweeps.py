@@ -512,13 +512,16 @@ def ring_effect(tables: np.ndarray) -> np.ndarray:
 
 def regime_contrast(prior: list[dict], learn: list[dict], seed: int = 0) -> dict:
     """Is the ring's effect (:func:`ring_effect`) larger in the ``prior`` regime's Table II than in the
-    ``learn`` regime's? A one-sided permutation test over the seeds' regime labels
-    (:func:`claims.permutation_contrast`). Adds ``ratio_prior`` / ``ratio_learn`` (worst over best cell)
-    and the ``verdict``."""
-    _, a = seed_tables(prior)
-    _, b = seed_tables(learn)
-    res = claims.permutation_contrast(a, b, ring_effect, alternative="greater", seed=seed)
-    return {**res, "ratio_prior": math.exp(res["effect_x"]), "ratio_learn": math.exp(res["effect_y"]),
+    ``learn`` regime's? Seed s starts from the same initialisation in both regimes, so the test is
+    paired: a one-sided permutation test that swaps the regime labels within each seed
+    (:func:`claims.permutation_contrast`, ``paired=True``) over the seeds both regimes have. Adds
+    ``seeds``, ``ratio_prior`` / ``ratio_learn`` (worst over best cell) and the ``verdict``."""
+    seeds_p, a = seed_tables(prior)
+    seeds_l, b = seed_tables(learn)
+    both = sorted(set(seeds_p) & set(seeds_l))
+    a, b = a[[seeds_p.index(s) for s in both]], b[[seeds_l.index(s) for s in both]]
+    res = claims.permutation_contrast(a, b, ring_effect, alternative="greater", seed=seed, paired=True)
+    return {**res, "seeds": both, "ratio_prior": math.exp(res["effect_x"]), "ratio_learn": math.exp(res["effect_y"]),
             "verdict": "holds" if res["p"] < claims.ALPHA else "not significant",
             "claim": "the ring decides more in the prior regime than in the learn regime (worst / best cell)"}
 
@@ -549,8 +552,8 @@ def regimes_lesson(summaries: dict, contrast: dict | None) -> str:
     if contrast:
         parts.append(f"The ring decides {'more' if contrast['ratio_prior'] > contrast['ratio_learn'] else 'less'} "
                      f"when the eigenvalues stay near it: worst over best cell {contrast['ratio_prior']:.1f}x in the "
-                     f"prior regime against {contrast['ratio_learn']:.1f}x in the learn regime (permutation test over "
-                     f"seeds, p = {contrast['p']:.2g}: {contrast['verdict']}).")
+                     f"prior regime against {contrast['ratio_learn']:.1f}x in the learn regime (permutation test paired "
+                     f"over seeds, p = {contrast['p']:.2g}: {contrast['verdict']}).")
         if contrast["verdict"] == "holds":
             parts.append("So the prior is the model's memory while the eigenvalues stay on their ring, and "
                          "training repairs a poor ring once they may learn.")

@@ -146,6 +146,33 @@ def test_permutation_contrast_is_uniform_without_an_effect_and_small_with_one():
         claims.permutation_contrast(np.zeros((1, 4)), np.zeros((3, 4)), _ring_range)
 
 
+def test_paired_permutation_contrast_is_uniform_without_an_effect_and_small_with_one():
+    """Paired seeds (8 each, 4 cells) share a large seed effect in both groups. Without a difference
+    between the groups the p-values of 200 simulations are uniform (Kolmogorov-Smirnov, p > 0.01); a
+    planted effect (cell spread 3x in one group) gives p < 0.01 in most draws. The shared seed effect
+    cancels in the paired test, while the unpaired test on the same planted data often misses it."""
+    rng = np.random.default_rng(2)
+    cells = np.array([0.0, 0.3, 0.6, 0.9])
+
+    def pair(spread_x, noise):
+        shared = 3.0 * rng.normal(size=(8, 4))                     # what a seed's initialisation gives both
+        return (spread_x * cells + shared + noise * rng.normal(size=(8, 4)),
+                cells + shared + noise * rng.normal(size=(8, 4)))
+
+    ps = [claims.permutation_contrast(*pair(1.0, 1.0), _ring_range, seed=i, paired=True)["p"] for i in range(200)]
+    assert stats.kstest(ps, "uniform").pvalue > 0.01
+    planted = [pair(3.0, 0.2) for _ in range(20)]
+    paired = [claims.permutation_contrast(x, y, _ring_range, seed=i, paired=True) for i, (x, y) in enumerate(planted)]
+    unpaired = [claims.permutation_contrast(x, y, _ring_range, seed=i)["p"] for i, (x, y) in enumerate(planted)]
+    assert np.median([r["p"] for r in paired]) < 0.01 < np.median(unpaired)
+    r = paired[0]
+    assert r["exact"] and r["paired"] and r["n"] == [8, 8]
+    assert r["difference"] == pytest.approx(r["effect_x"] - r["effect_y"])
+    assert r["p"] >= 1 / 2 ** 8                                   # 256 arrangements, the observed one among them
+    with pytest.raises(ValueError, match="same seeds"):
+        claims.permutation_contrast(np.zeros((3, 4)), np.zeros((4, 4)), _ring_range, paired=True)
+
+
 def test_readings_and_adjustment():
     assert claims.reading({"verdict": "holds", "p": 0.0039, "p_reverse": 0.99}) == "holds (p = 0.0039)"
     assert claims.reading({"verdict": "not significant", "p": 0.31, "p_reverse": 0.7}) == "not significant (p = 0.31)"
