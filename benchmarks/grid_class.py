@@ -1,35 +1,55 @@
-"""Time the Train a grid page's class preset end to end, as the page runs it: Table II's three phases
-on the rings [0.9, 1] and [0, 0.5], Q = 0.1, 3 seeds, in both regimes (prior, then learn), budget
-default, one background job (``explorer.grid_jobs.GridJob``), the bench simulated first.
+"""Time the Train a grid page's class preset end to end, as the page runs it
+(``explorer.grid_jobs.CLASS_PRESET``: Table II's three phases on the rings [0.9, 1] and [0, 0.5],
+Q = 0.1, 3 seeds, in both regimes, prior then learn, budget default), one background job
+(``explorer.grid_jobs.GridJob``), the bench simulated first.
 
-    flock /tmp/heavy.lock .venv/bin/python benchmarks/grid_class.py --out /tmp/grid-class
+    flock /tmp/heavy.lock .venv/bin/python benchmarks/grid_class.py --out /tmp/grid-class \
+        --record results/bench/grid-class.json
 
 Prints every chunk (models, steps, compile, training, wall) and the total, and the test RMSE of
-every model against persistence.
+every model against persistence. ``--record`` writes the measurement (date, command, device, chunks,
+wall time, each regime's models against persistence) atomically to the file the grid page reads its
+estimate and its caption from (``grid_jobs.class_record``).
 """
 import argparse
+import datetime
+import os
+import shlex
+import sys
 import time
 from pathlib import Path
 
 from complexndm_core import runs, sweeps
 from complexndm_core.experiment import data_info_for, prepare_data
+from complexndm_core.sharding import device_info
 from explorer import grid_jobs
 
-CLASS_PHASES, CLASS_RINGS, CLASS_QS, CLASS_SEEDS = sweeps.PHASES_PI, ((0.9, 1.0), (0.0, 0.5)), (0.1,), 3
+
+def regime_summary(models: list[dict]) -> dict:
+    """``{regime: {"n", "beat", "lo", "hi"}}``: each regime's models, how many beat persistence, and
+    the lowest and highest test RMSE (K)."""
+    out = {}
+    for regime in dict.fromkeys(m["regime"] for m in models):
+        rmse = [m["test_rmse_K"] for m in models if m["regime"] == regime]
+        beat = sum(m["persistence_ratio"] < 1.0 for m in models if m["regime"] == regime)
+        out[regime] = {"n": len(rmse), "beat": int(beat), "lo": min(rmse), "hi": max(rmse)}
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="/tmp/grid-class", help="grid folder (replaced)")
+    ap.add_argument("--record", type=Path, help="write the measurement here (results/bench/grid-class.json)")
     args = ap.parse_args()
+    preset = grid_jobs.CLASS_PRESET
     t0 = time.perf_counter()
     info = data_info_for("synthetic")
-    base = sweeps.data_config("default")
+    base = sweeps.data_config(preset["budget"])
     dataset = prepare_data(base, info)
-    cells = grid_jobs.grid_cells(CLASS_PHASES, CLASS_RINGS, CLASS_QS)
+    cells = grid_jobs.grid_cells(preset["phases_pi"], preset["rings"], preset["qs"])
     folder = runs.claim_run(Path(args.out), overwrite=True)
-    job = grid_jobs.GridJob(folder, base, cells, range(CLASS_SEEDS), info, budget="default",
-                            regimes=grid_jobs.CLASS_REGIMES, dataset=dataset).start()
+    job = grid_jobs.GridJob(folder, base, cells, range(preset["seeds"]), info, budget=preset["budget"],
+                            regimes=preset["regimes"], dataset=dataset).start()
     job.join()
     wall = time.perf_counter() - t0
     res = runs.read_json(folder / "results.json")
@@ -42,6 +62,19 @@ def main() -> None:
         print(f"  {m['regime']} seed {m['seed']} {m['phase_pi']:g}π [{m['r_min']:g}, {m['r_max']:g}]: "
               f"{m['test_rmse_K']:.2f} K ({m['persistence_ratio']:.2f}x persistence), "
               f"{100 * m['drift']['in_wedge']:.0f} % in the wedge")
+    if args.record and job.snapshot().state == "finished":
+        dev = device_info()
+        runs.write_json(args.record, {
+            "kind": grid_jobs.CLASS_RECORD_KIND,
+            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d"),
+            "command": "flock /tmp/heavy.lock .venv/bin/python " + shlex.join(["benchmarks/grid_class.py", *sys.argv[1:]]),
+            "device": (f"{os.cpu_count()} CPU cores" if dev["platform"] == "cpu" else f"{dev['count']} x {dev['name']}"),
+            "chunks": [{k: c[k] for k in ("regime", "models", "steps", "compile_s", "train_s", "wall_s")}
+                       for c in res["chunks"]],
+            "wall_s": round(wall, 1), "job_wall_s": round(res["wall_s"], 1),
+            "persistence_rmse_K": res["models"][0]["test_rmse_K"] / res["models"][0]["persistence_ratio"],
+            "regimes": regime_summary(res["models"])})
+        print(f"wrote {args.record}")
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from complexndm_core import runs, sweeps
+from complexndm_core import recipe, runs, sweeps
 from complexndm_core.config import Config
 from complexndm_core.data import DataError, one_line, thin_index
 from complexndm_core.experiment import prepare_data
@@ -35,21 +35,36 @@ from explorer import jobs
 KIND = "grid"
 TERMINAL = ("finished", "stopped", "failed")
 CLASS_REGIMES = ("prior", "learn")
-# The class preset (Table II's three phases on [0.9, 1] and [0, 0.5], Q = 0.1, 3 seeds, both
-# regimes: 36 models in 2 chunks of 18, 3,005 steps each), measured on this project's 2-core CPU
-# with other light processes running, 2026-12-17 (`flock /tmp/heavy.lock .venv/bin/python
-# benchmarks/grid_class.py`): 259 s in all with the data, compiling included. The estimate's
-# reference until a grid has finished on the machine that runs the app.
-MEASURED = {"chunks": [{"regime": "prior", "models": 18, "steps": 3005, "compile_s": 11.0, "train_s": 125.8,
-                        "wall_s": 143.3},
-                       {"regime": "learn", "models": 18, "steps": 3005, "compile_s": 6.9, "train_s": 98.2,
-                        "wall_s": 106.5}],
-            "wall_s": 259.0}
-MEASURED_TEXT = ("Measured: the class preset (Table II's three phases on [0.9, 1] and [0, 0.5], Q = 0.1, 3 seeds, both "
-                 "regimes: 36 models in 2 chunks of 18) took 4 min 19 s on this project's 2-core CPU, compiling and "
-                 "the bench's simulation included (chunks of 143 s and 107 s). In the prior regime only Φ = 0.1π on "
-                 "[0.9, 1] converged in every seed (0.71-1.28 K) and [0, 0.5] never beat persistence (6.2-7.3 K "
-                 "against 6.15 K); in the learn regime all 18 did (0.61-1.88 K).")
+# The class preset: Table II's three phases on [0.9, 1] and [0, 0.5], Q = 0.1, 3 seeds, both regimes.
+CLASS_PRESET = {"phases_pi": sweeps.PHASES_PI, "rings": ((0.9, 1.0), (0.0, 0.5)), "qs": (0.1,), "seeds": 3,
+                "regimes": CLASS_REGIMES, "budget": "default"}
+# benchmarks/grid_class.py's measurement of the class preset, under the committed results folder
+CLASS_RECORD = Path("bench") / "grid-class.json"
+CLASS_RECORD_KIND = "grid-class"
+
+
+def class_record(results: Path) -> dict | None:
+    """The class preset's committed measurement (``<results>/bench/grid-class.json``, written by
+    ``benchmarks/grid_class.py``): ``{"kind", "date", "command", "device", "chunks", "wall_s",
+    "regimes", "persistence_rmse_K"}``, or ``None`` when it is missing or unreadable."""
+    try:
+        rec = runs.read_json(Path(results) / CLASS_RECORD)
+    except (OSError, ValueError):          # runs.CheckpointError is a ValueError
+        return None
+    return rec if isinstance(rec, dict) and rec.get("kind") == CLASS_RECORD_KIND and rec.get("chunks") else None
+
+
+def class_record_text(rec: dict) -> str:
+    """One caption from the class preset's measurement: the time, its chunks, what each regime's
+    models did against persistence, when and how it was measured."""
+    chunks = ", ".join(f"{c['regime']} {c['models']} models {c['wall_s']:.0f} s" for c in rec["chunks"])
+    text = (f"Measured {rec['date']} on {rec['device']}: the class preset (Table II's three phases on [0.9, 1] and "
+            f"[0, 0.5], Q = 0.1, 3 seeds, both regimes) took {recipe.duration(rec['wall_s'])}, compiling and the "
+            f"bench's simulation included (chunks: {chunks}).")
+    for regime, r in rec.get("regimes", {}).items():
+        text += (f" {regime}: {r['beat']} of {r['n']} models beat persistence ({r['lo']:.2f}-{r['hi']:.2f} K against "
+                 f"{rec['persistence_rmse_K']:.2f} K).")
+    return text + f" Command: `{rec['command']}`."
 
 
 @dataclass(frozen=True)

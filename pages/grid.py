@@ -4,7 +4,7 @@ import streamlit as st
 
 from complexndm_core import recipe, runs, sweeps
 from complexndm_core.experiment import data_info_for, prepare_data
-from explorer import compare, grid_jobs, runs_ui, state
+from explorer import bench_jobs, compare, grid_jobs, runs_ui, state
 from explorer.figures.paper import drift_heatmaps, regime_heatmaps
 from explorer.figures.training import grid_live_curves
 
@@ -15,8 +15,9 @@ BUDGET_HELP = {"default": "the learn recipe's plan for the bench (5 epochs of ev
                           "peak lr 1e-2, fu's scaled start, the first 2 epochs on 8-step windows; the CLI sweeps' "
                           "default), with the eigenvalues' rate set by the regime",
                "tiny": "1 epoch of 3 steps on a small model: a check that everything runs, in seconds"}
-CLASS = {"grid_phases": list(sweeps.PHASES_PI), "grid_rings": [(0.9, 1.0), (0.0, 0.5)], "grid_qs": [0.1],
-         "grid_seeds": 3, "grid_regime": "both", "grid_budget": "default"}
+_P = grid_jobs.CLASS_PRESET
+CLASS = {"grid_phases": list(_P["phases_pi"]), "grid_rings": list(_P["rings"]), "grid_qs": list(_P["qs"]),
+         "grid_seeds": _P["seeds"], "grid_regime": "both", "grid_budget": _P["budget"]}
 
 st.title("Train a grid")
 st.markdown(
@@ -94,16 +95,18 @@ chosen = REGIME_CHOICES[regime]
 plan = sweeps.budget_plan(budget, n_windows, chosen[0])
 chunks = grid_jobs.planned_chunks(len(cells), int(seeds), len(chosen), plan.total_steps)
 reference = grid_jobs.reference_timing(runs_ui.runs_dir(), budget)
-measured = reference or (grid_jobs.MEASURED if budget == "default" else None)
+class_rec = grid_jobs.class_record(bench_jobs.results_dir())
+measured = reference or (class_rec if budget == "default" else None)
 eta = grid_jobs.estimate_s(chunks, measured)
 est = recipe.duration(eta) if eta else "unknown until one grid has finished here"
 source = (f"from grid {reference['folder']} on this machine" if reference else
-          "from the class preset measured on this project's 2-core CPU" if measured else "")
+          f"from the class preset measured {class_rec['date']} (below)" if measured else "")
 st.markdown(f"**{len(cells) * int(seeds) * len(chosen)} models** ({len(cells)} cells × {int(seeds)} seeds × "
             f"{len(chosen)} regime{'s' if len(chosen) > 1 else ''}, in {len(chunks)} chunks of "
             f"{', '.join(str(k) for k, _ in chunks)}), **{plan.total_steps:,} steps each**; expected time with "
             f"compiling: **{est}**" + (f" ({source})" if source else "") + ".")
-st.caption(grid_jobs.MEASURED_TEXT)
+if class_rec:
+    st.caption(grid_jobs.class_record_text(class_rec))
 
 b1, b2, _ = st.columns([1, 1, 4])
 start = b1.button("Start grid", type="primary", icon=":material/play_arrow:", disabled=running, key="grid_start")

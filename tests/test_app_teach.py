@@ -363,3 +363,26 @@ def test_reference_timing_is_the_newest_grid_of_the_budget(tmp_path):
     ref = grid_jobs.reference_timing(tmp_path, "tiny")
     assert ref == {"chunks": [chunk], "wall_s": 30.0, "folder": "a"}
     assert grid_jobs.reference_timing(tmp_path, "paper") is None
+
+
+def test_the_class_preset_measurement_is_read_from_its_record(tmp_path):
+    """The grid page's reference for the class preset is benchmarks/grid_class.py's record, not a number
+    in code: the estimate is the record's chunks, and the caption says its time, chunks, date and command."""
+    assert grid_jobs.class_record(tmp_path) is None                               # no record: no reference
+    rec = {"kind": "grid-class", "date": "2026-01-02", "command": "python benchmarks/grid_class.py --record x",
+           "device": "2 CPU cores", "wall_s": 251.0, "persistence_rmse_K": 6.145,
+           "chunks": [{"regime": "prior", "models": 18, "steps": 3005, "compile_s": 9.0, "train_s": 110.0, "wall_s": 121.0},
+                      {"regime": "learn", "models": 18, "steps": 3005, "compile_s": 7.0, "train_s": 100.0, "wall_s": 109.0}],
+           "regimes": {"prior": {"n": 18, "beat": 12, "lo": 0.7, "hi": 7.2}, "learn": {"n": 18, "beat": 18, "lo": 0.6, "hi": 1.9}}}
+    runs.write_json(tmp_path / grid_jobs.CLASS_RECORD, {**rec, "kind": "bench"})
+    assert grid_jobs.class_record(tmp_path) is None                               # another kind of file
+    runs.write_json(tmp_path / grid_jobs.CLASS_RECORD, rec)
+    got = grid_jobs.class_record(tmp_path)
+    assert got == rec
+    # each 18-model chunk of 3,005 steps: its fixed 11 s (9 s) plus its training time
+    assert grid_jobs.estimate_s([(18, 3005), (18, 3005)], got) == pytest.approx(2 * (10.0 + 105.0))
+    text = grid_jobs.class_record_text(got)
+    assert "Measured 2026-01-02 on 2 CPU cores" in text and "took 4 min 11 s" in text
+    assert "prior 18 models 121 s, learn 18 models 109 s" in text
+    assert "prior: 12 of 18 models beat persistence (0.70-7.20 K against 6.14 K)" in text
+    assert "`python benchmarks/grid_class.py --record x`" in text
