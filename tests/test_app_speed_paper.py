@@ -149,6 +149,21 @@ def test_bench_job_reports_progress_and_failure(tmp_path):
 
 # --------------------------------------------------------------------------- Paper
 
+def test_paper_opens_on_the_committed_sweeps(monkeypatch, tmp_path):
+    """The Paper page as it ships: both regimes' committed Table II (8 seeds each), their contrast
+    paired over the same seeds, and Fig. 9's 16 pairs."""
+    monkeypatch.delenv(bench_jobs.RESULTS_ENV, raising=False)
+    monkeypatch.setenv(bench_jobs.RUNS_ENV, str(tmp_path / "runs"))
+    at = _page("paper.py")
+    heat = _chart(at, "paper_table2")
+    assert [t["name"] for t in heat["data"]] == ["prior regime (8 seeds)", "learn regime (8 seeds)", "paper, Table II"]
+    assert all(c.endswith("/8 beat") for t in heat["data"][:2] for row in t["text"] for c in row)
+    lesson = " ".join(m.value for m in at.markdown)
+    assert "In the prior regime the best cell" in lesson and "permutation test paired over seeds" in lesson
+    assert {"Q = 0 (bench)", "Q = 0.1 (bench)"} <= _names(_chart(at, "paper_fig9"))
+
+
+
 def test_paper_without_results_shows_the_papers_numbers(without_results):
     at = _page("paper.py")
     assert len(at.info) == 2
@@ -172,7 +187,7 @@ def test_paper_with_results_shows_both_regimes_beside_the_paper(with_results):
     drift = _chart(at, "paper_drift")
     assert [t["name"] for t in drift["data"]] == ["prior regime", "learn regime"]
     lesson = " ".join(m.value for m in at.markdown)
-    assert "In the prior regime the best cell" in lesson and "permutation test over seeds" in lesson
+    assert "In the prior regime the best cell" in lesson and "permutation test paired over seeds" in lesson
     kde = _chart(at, "paper_fig9")
     assert {"Q = 0 (bench)", "Q = 0.1 (bench)", "Q = 0: each seed", "Q = 0.1 (paper: mean 1.07, var 0.0064)"} <= _names(kde)
     tables = [t.value for t in at.table]
