@@ -17,11 +17,14 @@ model); ``paper`` is ``Config()`` itself (Table IV: 300 epochs, batch 1024, 200k
 set as if the user had set it, so the recipe plans the rest around it and the two regimes differ in
 nothing else:
 
-* ``prior``: the eigenvalues at the rate of the rest (``eigen_lr_scale = 1``, the paper's single
-  AdamW). They stay nearer their ring, and the ring is the model's memory: a ring that forgets the
-  start temperature over the window ([0, 0.5]: ``0.5^128``) or turns through radians over it (large
-  phases) fails, as in the paper's Table II. Slower does not converge better: at 0.001x (eigenvalues
-  nearly frozen) 14 of Table II's 36 models (3 seeds) beat persistence, against 17 of 36 at 1x.
+* ``prior``: the eigenvalues at a tenth of the rate of the rest (``eigen_lr_scale = 0.1``). They stay
+  on their ring, and the ring is the model's memory and its dynamics: a ring that forgets over the
+  window ([0, 0.5]: ``0.5^128``) or turns through radians over it (large phases) fails, as in the
+  paper's Table II. With the learn recipe's exact start (``exact_start = offset``) every model of a
+  3-seed Table II beats persistence at 0.1x as at 1x (36 of 36 each), but at 0.1x the eigenvalues
+  keep the paper's "do not significantly deviate" (96 % still in their wedge; at 1x 82 %, and the
+  claim is rejected) and the table keeps the paper's orderings in its means (the phase hurts on
+  every ring; at 1x not on [0, 0.5] and not in the step from [0, 1] to [0.5, 1]).
 * ``learn``: the recipe's own choice, the eigenvalues at 10x the rate of the rest. Training moves
   them to where the motor's dynamics are and repairs a poor ring: the ring decides little.
 
@@ -88,12 +91,12 @@ BUDGETS = {
     "tiny": ("paper", {"epochs": 1, "batch_size": 16, "num_samples": 48, "estimation_length": 16, "hidden_size": 8,
                        "n_state": 8, "peak_lr": 3e-3, "mode": "serial"}),   # serial: compiles fastest at this size
 }
-PRIOR_EIGEN_LR_SCALE = 1.0          # the prior regime's eigenvalue rate: the paper's (one AdamW for all)
+PRIOR_EIGEN_LR_SCALE = 0.1          # the prior regime's eigenvalue rate: a tenth of the rest's (see the module docstring)
 # A regime: the fields it sets, as if the user had set them (the recipe plans the rest around them).
 REGIMES = {"prior": {"eigen_lr_scale": PRIOR_EIGEN_LR_SCALE}, "learn": {}}
 REGIME_HELP = {
-    "prior": f"the learn recipe's plan with the eigenvalues at {PRIOR_EIGEN_LR_SCALE:g}x the rate of the rest (the "
-             "paper's), so that they stay near their initial ring and the ring decides",
+    "prior": f"the learn recipe's plan with the eigenvalues at {PRIOR_EIGEN_LR_SCALE:g}x the rate of the rest, so that "
+             "they stay near their initial ring and the ring decides",
     "learn": f"the learn recipe's plan: the eigenvalues at {recipe.EIGEN_LR_SCALE:g}x the rate of the rest, so that "
              "training moves them to where the motor's dynamics are",
 }

@@ -23,7 +23,7 @@ st.title("Train a grid")
 st.markdown(
     "What do the priors do to what a model learns? Pick cells of the paper's Table II (phase bound Φ by the "
     "magnitude range of the initial ring), the smoothness weights Q of Fig. 9, a number of seeds and the "
-    "**regime**: in **prior** the eigenvalues learn at the rate of the rest (the paper's), so they stay near "
+    "**regime**: in **prior** the eigenvalues learn at a tenth of the rate of the rest, so they stay near "
     "their ring and the ring decides; in **learn** they learn 10x faster, move to where the motor's dynamics "
     "are, and a poor ring costs little. **Both** trains the two regimes in one job and shows them side by "
     "side. The models train on the bench at once through the vmapped trainer, many a step; the heatmaps fill "

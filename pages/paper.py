@@ -14,7 +14,7 @@ st.markdown(
     "The paper grounds its choice of the initial eigenvalue ring (magnitude in [0.9, 1], phase up to 0.1π) on "
     "Table II, a grid of rings trained over seeds, and the smoothness term on Fig. 9, Q = 0 against Q = 0.1. "
     "Here both run on the built-in bench in two **regimes** that differ only in what the eigenvalues may do: "
-    "in **prior** they learn at the rate of the rest (the paper's), stay near their ring, and the ring is the "
+    "in **prior** they learn at a tenth of the rate of the rest, stay near their ring, and the ring is the "
     "model's memory; in **learn** they learn 10x faster (the learn recipe), move to where the motor's dynamics "
     "are, and training repairs a poor ring. `complexndm sweep table2 --regime prior` (or `learn`) and "
     "`complexndm sweep smooth-q --regime ...` rerun them; the newest results of each regime under "

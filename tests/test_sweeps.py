@@ -224,14 +224,14 @@ def _dataset(rng):
 @pytest.mark.parametrize("n_windows", [48, 9_600, 200_000])
 def test_the_regime_word_gives_exactly_the_plan_it_names(n_windows):
     """``learn`` is the learn recipe's plan with nothing set but the data (every window); ``prior`` is
-    the learn recipe's plan with the eigenvalue rate set to the paper's; the two differ in nothing else."""
+    the learn recipe's plan with the eigenvalue rate set to a tenth of the rest's; the two differ in nothing else."""
     learn = sweeps.budget_plan("default", n_windows, "learn")
     prior = sweeps.budget_plan("default", n_windows, "prior")
     ref_learn = recipe.plan(Config().replace(num_samples=0), n_windows, "learn", user_set={"num_samples"})
-    ref_prior = recipe.plan(Config().replace(num_samples=0, eigen_lr_scale=1.0), n_windows, "learn",
+    ref_prior = recipe.plan(Config().replace(num_samples=0, eigen_lr_scale=0.1), n_windows, "learn",
                             user_set={"num_samples", "eigen_lr_scale"})
     assert learn == ref_learn and prior == ref_prior
-    assert learn.config.eigen_lr_scale == recipe.EIGEN_LR_SCALE and prior.config.eigen_lr_scale == 1.0
+    assert learn.config.eigen_lr_scale == recipe.EIGEN_LR_SCALE and prior.config.eigen_lr_scale == 0.1
     diff = {k for k, v in learn.config.to_dict().items() if prior.config.to_dict()[k] != v}
     assert diff == {"eigen_lr_scale"}
     assert sweeps.budget_config("default", n_windows, regime="prior") == prior.config
@@ -241,7 +241,7 @@ def test_the_regime_word_gives_exactly_the_plan_it_names(n_windows):
 
 def test_budgets_name_a_recipe_and_never_restate_it():
     assert sweeps.budget_config("paper") == Config()                                   # Table IV itself
-    assert sweeps.budget_config("paper", regime="prior").eigen_lr_scale == 1.0
+    assert sweeps.budget_config("paper", regime="prior").eigen_lr_scale == sweeps.PRIOR_EIGEN_LR_SCALE
     with pytest.raises(ValueError, match="needs the number of training windows"):
         sweeps.budget_config("default")
     with pytest.raises(ValueError, match="regime must be one of prior, learn"):
