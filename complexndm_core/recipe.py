@@ -101,8 +101,9 @@ other  offset          persistence    0.34 / 0.33 / 0.42 / 1.24  0.76 (pm)      
 =====  ==============  =============  =========================  ==============  =========
 
 The first-step RMSE with ``offset`` and the weights is at most 1.8x persistence's on the bench and
-1.2x on the other motor (9.8x and 3.9x before).
-=======
+1.2x on the other motor (9.8x and 3.9x before). At the CLI's defaults (5 epochs) the pair gives
+0.70 K on the bench and 0.56 K on the other motor, first step at most 1.7x persistence's.
+
 Why: a run learns from its *steps*, not its epochs. On the 20 h bench (~9,600 training windows at
 L = 128) batch 1024 makes 9 steps an epoch and a short run learns nothing, while 1,800 steps of
 batch 16 cost about as much on a CPU as 450 of batch 64 and do learn. The
