@@ -7,10 +7,11 @@ plan (:func:`recipe.plan`) for the data's training windows (``num_samples = 0``:
 that says what the eigenvalues may do, set as if the user had set it, so that the recipe plans the
 rest around it and the two regimes differ in nothing else:
 
-* ``prior``: the eigenvalues at the rate of the rest (``eigen_lr_scale = 1``, the paper's single
-  AdamW). They stay nearer their ring, and the ring is the model's memory: a ring that forgets the
-  start temperature over the window ([0, 0.5]: ``0.5^128``) or turns through radians over it (large
-  phases) fails, as in the paper's Table II.
+* ``prior``: the eigenvalues at a tenth of the rate of the rest (``eigen_lr_scale = 0.1``). They stay
+  on their ring, and the ring is the model's memory and its dynamics: a ring that forgets over the
+  window ([0, 0.5]: ``0.5^128``) or turns through radians over it (large phases) fails, as in the
+  paper's Table II. At the rest's rate (1x) the exact start lets every ring converge while the
+  eigenvalues leave their wedge; at 0.1x they stay in it (docs/recipe.md has the measurements).
 * ``learn``: the recipe's own choice, the eigenvalues at ``recipe.EIGEN_LR_SCALE`` times the rate of
   the rest. Training moves them to where the motor's dynamics are and repairs a poor ring.
 
@@ -43,7 +44,7 @@ BUDGETS = {
 }
 
 
-PRIOR_EIGEN_LR_SCALE = 1.0          # the prior regime's eigenvalue rate: the paper's (one AdamW for all)
+PRIOR_EIGEN_LR_SCALE = 0.1          # the prior regime's eigenvalue rate: a tenth of the rest's (see the module docstring)
 
 
 # A regime: the fields it sets, as if the user had set them (the recipe plans the rest around them).
@@ -51,8 +52,8 @@ REGIMES = {"prior": {"eigen_lr_scale": PRIOR_EIGEN_LR_SCALE}, "learn": {}}
 
 
 REGIME_HELP = {
-    "prior": f"the learn recipe's plan with the eigenvalues at {PRIOR_EIGEN_LR_SCALE:g}x the rate of the rest (the "
-             "paper's), so that they stay near their initial ring and the ring decides",
+    "prior": f"the learn recipe's plan with the eigenvalues at {PRIOR_EIGEN_LR_SCALE:g}x the rate of the rest, so that "
+             "they stay near their initial ring and the ring decides",
     "learn": f"the learn recipe's plan: the eigenvalues at {recipe.EIGEN_LR_SCALE:g}x the rate of the rest, so that "
              "training moves them to where the motor's dynamics are",
 }
