@@ -71,8 +71,6 @@ def add_whatif_parser(sub) -> None:
     w.add_argument("--anchor", action="store_true",
                    help="start every window from a recorded cycle's measured temperatures (the Predictions "
                         "page's protocol) instead of the estimates")
-
-
     w.set_defaults(func=cmd_whatif)
 
 
