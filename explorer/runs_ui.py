@@ -1,4 +1,5 @@
-"""What the run pages share: the job and viewer registries (``st.cache_resource``), the current run
+"""What the run pages share: the job and viewer registries (``st.cache_resource``; the grid page keeps
+its own, so that the run pages do not import the sweeps and SciPy), the current run
 (session state and the URL's ``?run=``), the run picker, and the checkpoint and profile pickers."""
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import streamlit as st
 
 from complexndm_core import runs
 from complexndm_core.data import DataError
-from explorer import compute, grid_jobs, jobs, state
+from explorer import compute, jobs, state
 
 RUN_PARAM = "run"                  # URL query parameter naming the current run
 CURRENT_KEY = "explorer_run"       # session state: the run the run pages show (a folder name)
@@ -21,12 +22,6 @@ CHECKPOINTS = {"best": "best validation RMSE", "last": "last good step", "init":
 def job_registry() -> jobs.JobRegistry:
     """The training jobs of this server process, shared by every session."""
     return jobs.JobRegistry()
-
-
-@st.cache_resource(show_spinner=False)
-def grid_registry() -> grid_jobs.GridRegistry:
-    """The grid jobs of this server process, shared by every session."""
-    return grid_jobs.GridRegistry()
 
 
 @st.cache_resource(show_spinner=False)

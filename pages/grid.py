@@ -29,7 +29,14 @@ st.markdown(
     "in as chunks finish, and **Stop** keeps the finished ones. Each model lands as a run in the grid's "
     "folder, for the run pages and **Compare runs**.")
 
-registry = runs_ui.grid_registry()
+
+@st.cache_resource(show_spinner=False)
+def grid_registry() -> grid_jobs.GridRegistry:
+    """The grid jobs of this server process, shared by every session."""
+    return grid_jobs.GridRegistry()
+
+
+registry = grid_registry()
 state.set_defaults({"grid_phases": list(sweeps.PHASES_PI), "grid_rings": list(sweeps.RINGS), "grid_qs": [0.0, 0.1],
                     "grid_seeds": 3, "grid_budget": "default", "grid_regime": "both"})
 
