@@ -14,7 +14,7 @@ import pandas as pd
 
 from complexndm_core import baselines, horizon, pmsm_bench
 from complexndm_core.config import Config
-from complexndm_core.data import Dataset, build_dataset, fit_scales, load_frame, profile_arrays
+from complexndm_core.data import Dataset, build_dataset, fit_scales, load_frame, profile_arrays, validate_csv_header
 from complexndm_core.pmsm_bench import DEFAULT_BENCH_HOURS, simulate_bench
 from complexndm_core.runs import Run, atomic_write_bytes
 from complexndm_core.step import kelvin_metrics, predict_split
@@ -44,6 +44,7 @@ def data_fingerprint(info: dict) -> str:
                              DEFAULT_BENCH_HOURS)}, sort_keys=True).encode())
         h.update(Path(pmsm_bench.__file__).read_bytes())
     else:
+        validate_csv_header(info["source"], max_bytes=None)       # a missing or unreadable file: one DataError
         with open(info["source"], "rb") as f:
             while block := f.read(1 << 20):
                 h.update(block)

@@ -152,10 +152,11 @@ def info_key(info: dict) -> str:
 
 def _file_stamp(info: dict) -> tuple:
     """A CSV source's size and modification time (the key under which its fingerprint is kept)."""
-    if info["source"] == "synthetic":
+    try:
+        st_ = Path(info["source"]).stat() if info["source"] != "synthetic" else None
+    except OSError:          # a missing CSV: data_fingerprint names it in one sentence
         return ()
-    st_ = Path(info["source"]).stat()
-    return (st_.st_size, st_.st_mtime_ns)
+    return () if st_ is None else (st_.st_size, st_.st_mtime_ns)
 
 
 @st.cache_data(max_entries=16, show_spinner=False)
