@@ -19,12 +19,10 @@ nothing else:
 
 * ``prior``: the eigenvalues at a tenth of the rate of the rest (``eigen_lr_scale = 0.1``). They stay
   on their ring, and the ring is the model's memory and its dynamics: a ring that forgets over the
-  window ([0, 0.5]: ``0.5^128``) or turns through radians over it (large phases) fails, as in the
-  paper's Table II. With the learn recipe's exact start (``exact_start = offset``) every model of a
-  3-seed Table II beats persistence at 0.1x as at 1x (36 of 36 each), but at 0.1x the eigenvalues
-  keep the paper's "do not significantly deviate" (96 % still in their wedge; at 1x 82 %, and the
-  claim is rejected) and the table keeps the paper's orderings in its means (the phase hurts on
-  every ring; at 1x not on [0, 0.5] and not in the step from [0, 1] to [0.5, 1]).
+  window ([0, 0.5]: ``0.5^128``) or turns through radians over it (large phases) does worse, as in
+  the paper's Table II. A tenth rather than the paper's single rate because, with the learn
+  recipe's exact start, both converge, but only at a tenth do the eigenvalues stay in their wedge
+  and the table keep the paper's orderings (``docs/recipe.md``, "The prior regime's rate").
 * ``learn``: the recipe's own choice, the eigenvalues at 10x the rate of the rest. Training moves
   them to where the motor's dynamics are and repairs a poor ring: the ring decides little.
 
