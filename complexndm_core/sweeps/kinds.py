@@ -9,9 +9,10 @@ rest around it and the two regimes differ in nothing else:
 
 * ``prior``: the eigenvalues at a tenth of the rate of the rest (``eigen_lr_scale = 0.1``). They stay
   on their ring, and the ring is the model's memory and its dynamics: a ring that forgets over the
-  window ([0, 0.5]: ``0.5^128``) or turns through radians over it (large phases) fails, as in the
-  paper's Table II. At the rest's rate (1x) the exact start lets every ring converge while the
-  eigenvalues leave their wedge; at 0.1x they stay in it (docs/recipe.md has the measurements).
+  window ([0, 0.5]: ``0.5^128``) or turns through radians over it (large phases) does worse, as in
+  the paper's Table II. A tenth rather than the paper's single rate because, with the learn
+  recipe's exact start, both converge, but only at a tenth do the eigenvalues stay in their wedge
+  and the table keep the paper's orderings (``docs/recipe.md``, "The prior regime's rate").
 * ``learn``: the recipe's own choice, the eigenvalues at ``recipe.EIGEN_LR_SCALE`` times the rate of
   the rest. Training moves them to where the motor's dynamics are and repairs a poor ring.
 
