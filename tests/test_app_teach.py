@@ -304,6 +304,38 @@ def test_train_preset_label_follows_the_fields(tmp_path, monkeypatch):
     assert "Window length L (steps)" in labels and "estimation_length" not in labels
 
 
+def test_a_start_pressed_before_the_form_took_a_preset_starts_nothing_and_loads_the_preset(tmp_path, monkeypatch):
+    """The browser sends the values its form showed: a Start that reaches the server with the old
+    preset's values, while the selector names the new one, must not train the old settings."""
+    from explorer import train_form as tf
+
+    monkeypatch.setenv(jobs.RUNS_ENV, str(tmp_path))
+    at = _app("train.py")
+    learn, tiny = tf.preset_values(jobs.LEARN_PRESET), tf.preset_values(jobs.TINY_PRESET)
+    stale = {k: v for k, v in learn.items() if tiny[k] != v}
+    assert stale                                                    # the two presets differ somewhere
+    at.selectbox(key=tf.PRESET_KEY).set_value(jobs.TINY_PRESET).run()
+    for k, v in stale.items():                                      # the fields the browser still showed
+        widget = next(w for kind in ("number_input", "selectbox", "toggle", "text_input")
+                      for w in getattr(at, kind) if w.key == k)
+        widget.set_value(v)
+    at.button(key="train_start").click().run()
+    _healthy(at)
+    assert "train_run" not in at.session_state and not list(tmp_path.iterdir())     # nothing started
+    assert any("before the form had taken the preset" in w.value for w in at.warning)
+    assert all(at.session_state[k] == tiny[k] for k in stale)       # the fields hold the chosen preset
+    assert at.selectbox(key=tf.PRESET_KEY).value == jobs.TINY_PRESET
+    at.button(key="train_start").click().run()                      # pressed again: the Tiny run starts
+    _healthy(at)
+    assert "train_run" in at.session_state, [e.value for e in at.error]
+    written, deadline = tmp_path / at.session_state["train_run"] / "config.json", time.monotonic() + 120
+    while not written.exists():                                     # the job writes it when it begins
+        assert time.monotonic() < deadline, "the started run wrote no config.json"
+        time.sleep(0.2)
+    started = json.loads(written.read_text())
+    assert started["n_state"] == jobs.PRESETS[jobs.TINY_PRESET].fields["n_state"]
+
+
 def test_train_expected_duration_of_table_iv_is_its_plan_times_the_speed_benchmark(tmp_path, monkeypatch):
     import json
 
@@ -363,3 +395,26 @@ def test_reference_timing_is_the_newest_grid_of_the_budget(tmp_path):
     ref = grid_jobs.reference_timing(tmp_path, "tiny")
     assert ref == {"chunks": [chunk], "wall_s": 30.0, "folder": "a"}
     assert grid_jobs.reference_timing(tmp_path, "paper") is None
+
+
+def test_the_class_preset_measurement_is_read_from_its_record(tmp_path):
+    """The grid page's reference for the class preset is benchmarks/grid_class.py's record, not a number
+    in code: the estimate is the record's chunks, and the caption says its time, chunks, date and command."""
+    assert grid_jobs.class_record(tmp_path) is None                               # no record: no reference
+    rec = {"kind": "grid-class", "date": "2026-01-02", "command": "python benchmarks/grid_class.py --record x",
+           "device": "2 CPU cores", "wall_s": 251.0, "persistence_rmse_K": 6.145,
+           "chunks": [{"regime": "prior", "models": 18, "steps": 3005, "compile_s": 9.0, "train_s": 110.0, "wall_s": 121.0},
+                      {"regime": "learn", "models": 18, "steps": 3005, "compile_s": 7.0, "train_s": 100.0, "wall_s": 109.0}],
+           "regimes": {"prior": {"n": 18, "beat": 12, "lo": 0.7, "hi": 7.2}, "learn": {"n": 18, "beat": 18, "lo": 0.6, "hi": 1.9}}}
+    runs.write_json(tmp_path / grid_jobs.CLASS_RECORD, {**rec, "kind": "bench"})
+    assert grid_jobs.class_record(tmp_path) is None                               # another kind of file
+    runs.write_json(tmp_path / grid_jobs.CLASS_RECORD, rec)
+    got = grid_jobs.class_record(tmp_path)
+    assert got == rec
+    # each 18-model chunk of 3,005 steps: its fixed 11 s (9 s) plus its training time
+    assert grid_jobs.estimate_s([(18, 3005), (18, 3005)], got) == pytest.approx(2 * (10.0 + 105.0))
+    text = grid_jobs.class_record_text(got)
+    assert "Measured 2026-01-02 on 2 CPU cores" in text and "took 4 min 11 s" in text
+    assert "prior 18 models 121 s, learn 18 models 109 s" in text
+    assert "prior: 12 of 18 models beat persistence (0.70-7.20 K against 6.14 K)" in text
+    assert "`python benchmarks/grid_class.py --record x`" in text
