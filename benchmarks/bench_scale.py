@@ -137,7 +137,7 @@ def run_stages(hours_list, work: Path, stages=STAGES, log=print, repeats: int = 
             if res["rc"] != 0:
                 raise SystemExit(f"stage {stage} at {hours:g} h failed (rc {res['rc']}): {res['err']}")
             table[stage][hours] = {"s": stage_seconds(stage, res), "rss_mb": res["rss_mb"]}
-            log(f"{hours:>6g} h  {stage:<11} {table[stage][hours]['s']:8.1f} s  {res['rss_mb']:8.0f} MB", flush=True)
+            log(f"{hours:>6g} h  {stage:<11} {table[stage][hours]['s']:8.3g} s  {res['rss_mb']:8.0f} MB", flush=True)
             if stage == "epoch":
                 log(res["err"].strip().splitlines()[-1] if res["err"].strip() else "", flush=True)
                 log(res["out"], flush=True)
@@ -152,7 +152,7 @@ def format_table(table: dict, hours_list) -> str:
     for stage, by in table.items():
         s = [by[h]["s"] for h in hours_list]
         m = [by[h]["rss_mb"] for h in hours_list]
-        cells = ([stage] + [f"{v:.1f}" for v in s] + [f"{fit_exponent(hours_list, s):.2f}"]
+        cells = ([stage] + [f"{v:.3g}" for v in s] + [f"{fit_exponent(hours_list, s):.2f}"]
                  + [f"{v:.0f}" for v in m] + [f"{fit_exponent(hours_list, m):.2f}"])
         rows.append("| " + " | ".join(cells) + " |")
     return "\n".join(rows)
