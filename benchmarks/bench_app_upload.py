@@ -111,10 +111,14 @@ def pick_preset(page, name: str) -> None:
     browser.wait_idle(page)
 
 
-def rerun(page) -> None:
-    """Two whole script runs with the upload held: another preset picked, then the Learn preset again."""
-    pick_preset(page, OTHER_PRESET)
-    pick_preset(page, PRESET)
+def reruns(page, n: int):
+    """``n`` times: two whole script runs with the upload held (another preset picked, then the Learn
+    preset again), a second's pause, then the index for the caller to sample."""
+    for i in range(n):
+        pick_preset(page, OTHER_PRESET)
+        pick_preset(page, PRESET)
+        page.wait_for_timeout(1000)
+        yield i
 
 
 def main(argv=None) -> int:
@@ -155,7 +159,7 @@ def main(argv=None) -> int:
               f"{sampler.peak_mb:7.0f} MB)", flush=True)
         return rss
 
-    after_reruns = []
+    after_reruns, page = [], None
     try:
         with sync_playwright() as pw:
             chromium = pw.chromium.launch(executable_path=browser.CHROMIUM, headless=True, args=browser.CHROMIUM_ARGS)
@@ -176,10 +180,7 @@ def main(argv=None) -> int:
             browser.wait_idle(page)
             upload_s = time.perf_counter() - t0
             note(f"uploaded {csv.stat().st_size / 1e6:.0f} MB in {upload_s:.1f} s")
-            for i in range(a.reruns):
-                rerun(page)
-                page.wait_for_timeout(1000)
-                after_reruns.append(note(f"rerun {i + 1} with the upload held"))
+            after_reruns += [note(f"rerun {i + 1} with the upload held") for i in reruns(page, a.reruns)]
             for label, value in (("Epochs", a.epochs), ("Short-window epochs first", 0),
                                  ("Batch size (windows)", a.batch_size), ("Peak learning rate", a.peak_lr)):
                 box = page.get_by_label(label, exact=True)
@@ -190,9 +191,9 @@ def main(argv=None) -> int:
             page.wait_for_function("() => ['Epoch ', 'Invalid setting'].some(t => "
                                    "document.querySelector('[data-testid=stMain]').innerText.includes(t))",
                                    timeout=600_000)
-            refused = page.locator('[data-testid="stAlertContentError"]')
-            if refused.count():
-                raise SystemExit(f"Start was refused: {refused.first.inner_text()}")
+            main_text = page.locator('[data-testid="stMain"]').inner_text()
+            if "Invalid setting" in main_text:
+                raise SystemExit("Start was refused: " + main_text[main_text.index("Invalid setting"):].splitlines()[0])
             note("training")
             stopped = False
             try:
@@ -204,13 +205,11 @@ def main(argv=None) -> int:
             browser.wait_idle(page)
             train_s = time.perf_counter() - t0
             note(f"run {'stopped' if stopped else 'finished'} after {train_s:.0f} s")
-            for i in range(a.reruns):
-                rerun(page)
-                page.wait_for_timeout(1000)
-                after_reruns.append(note(f"rerun {a.reruns + i + 1} after the run"))
+            after_reruns += [note(f"rerun {a.reruns + i + 1} after the run") for i in reruns(page, a.reruns)]
             chromium.close()
     except Exception:
-        page.screenshot(path=str(runs.parent / "failure.png"), full_page=True)
+        if page is not None:
+            page.screenshot(path=str(runs.parent / "failure.png"), full_page=True)
         raise
     finally:
         sampler.stop()
