@@ -7,7 +7,7 @@ widgets every page shares (model step, JAX device). A new page is one line in PA
 """
 import os
 
-from complexndm_core.cli import HOST_ENV
+from complexndm_core.cli.app import HOST_ENV
 from complexndm_core.sharding import use_compile_cache, use_cpu_cores
 
 use_cpu_cores()   # before any JAX computation: one device per CPU core for training (a no-op on reruns)
@@ -64,6 +64,7 @@ refused = state.exposure_refusal(st.get_option("server.address"), os.environ.get
 if refused:                 # served beyond 127.0.0.1 unasked: this one message, no page, job or path
     st.error(refused, icon=":material/block:")
     st.stop()
+state.warm_up()             # the run pages' modules, imported in the background while this page renders
 pages = [st.Page(PAGES_DIR / file, title=title, icon=icon, help=blurb, default=(i == 0))
          for i, (file, title, icon, blurb) in enumerate(PAGES)]
 state.remember_pages(pages)
