@@ -64,7 +64,6 @@ refused = state.exposure_refusal(st.get_option("server.address"), os.environ.get
 if refused:                 # served beyond 127.0.0.1 unasked: this one message, no page, job or path
     st.error(refused, icon=":material/block:")
     st.stop()
-state.warm_up()             # the run pages' modules, imported in the background while this page renders
 pages = [st.Page(PAGES_DIR / file, title=title, icon=icon, help=blurb, default=(i == 0))
          for i, (file, title, icon, blurb) in enumerate(PAGES)]
 state.remember_pages(pages)

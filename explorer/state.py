@@ -2,9 +2,7 @@
 presets, and the last valid result of a computation whose settings may be invalid."""
 from __future__ import annotations
 
-import importlib
 import math
-import threading
 from typing import Any, Callable, Sequence
 
 import streamlit as st
@@ -19,29 +17,6 @@ DEFAULT_DT_S = Config().dt_s       # 4 s: 2 Hz data downsampled by 8
 _PAGES_KEY = "_explorer_pages"     # the st.Page list app.py registered
 _LAST_KEY = "_explorer_last_valid_"
 EXPORT_KEY = "chart_export"       # session-state key of the sidebar's choice among EXPORT_FORMATS
-
-
-# Imported by the run pages and slow to import on a 2-core CPU (JAX's programs, Rerun, SciPy, Plotly's
-# validators): about 3 s that a run page's first visit would otherwise wait for.
-WARM_MODULES = ("explorer.compute", "explorer.runs_ui", "explorer.figures.anatomy", "explorer.figures.surgery",
-                "explorer.figures.whatif", "explorer.figures.predictions", "explorer.figures.eigen")
-
-
-def _warm(modules: Sequence[str]) -> None:
-    for name in modules:
-        importlib.import_module(name)
-    common.warm_figures()
-
-
-@st.cache_resource(show_spinner=False)
-def warm_up() -> threading.Thread:
-    """Import :data:`WARM_MODULES` and draw one figure of each trace kind in a background thread, once
-    per server process (app.py starts it while the home page renders). A page that imports a module
-    the thread is importing waits for that import alone (Python's import lock); nothing here touches
-    a session or computes a number a page shows."""
-    thread = threading.Thread(target=_warm, args=(WARM_MODULES,), name="explorer-warm-up", daemon=True)
-    thread.start()
-    return thread
 
 
 # --------------------------------------------------------------------------- sidebar

@@ -12,7 +12,6 @@ import math
 import numpy as np
 import plotly.graph_objects as go
 from plotly.colors import qualitative
-from plotly.subplots import make_subplots
 
 COLORS = qualitative.Plotly            # one colour per setting or state
 RING_FILL = "rgba(99, 110, 250, 0.10)"  # the phase wedge inside the ring
@@ -85,15 +84,3 @@ def row_spacing(gap_px: float, total_px: float, rows: int) -> float:
     """``make_subplots``' ``vertical_spacing`` (a fraction of the figure's plot height) that leaves
     ``gap_px`` pixels between rows, room for a row's x-axis labels and the next row's titles."""
     return 0.0 if rows < 2 else min(0.5 / (rows - 1), gap_px / max(total_px, 1.0))
-
-
-
-def warm_figures() -> None:
-    """Build and serialise one small subplot figure of every trace kind the figures use (Plotly
-    imports its validators on a kind's first use), so that a page's first chart does not wait for it."""
-    fig = make_subplots(rows=1, cols=3)
-    fig.add_trace(go.Scatter(x=[0, 1], y=[0, 1], mode="lines+markers"), row=1, col=1)
-    fig.add_trace(go.Heatmap(z=[[0, 1], [1, 0]], text=[["a", "b"], ["c", "d"]]), row=1, col=2)
-    fig.add_trace(go.Histogram(x=[0, 1, 1]), row=1, col=3)
-    fig.update_layout(title="warm", legend={"orientation": "h"})
-    fig.to_json()
