@@ -56,6 +56,19 @@ def logged(tmp_path_factory):
     return read_rrd(d / "live.rrd"), window, dataset.scales, kept
 
 
+
+def _pull(grpc: str, pulled: Path):
+    """The entities of the recording served at ``grpc``, saved to ``pulled`` by a second viewer process
+    (``rerun --save``) once the validation RMSE has arrived."""
+    client = subprocess.Popen([str(rs.viewer_binary()), "--bind", "127.0.0.1", "--port", str(rs.free_port()),
+                               "--save", str(pulled), grpc], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        return _wait_for(pulled, "train/window/rmse_K")
+    finally:
+        client.terminate()
+        client.wait(timeout=10)
+
+
 def test_the_window_is_the_middle_validation_window(logged):
     _, window, _, _ = logged
     dataset = prepare_data(TINY, BENCH12)
@@ -148,14 +161,7 @@ def test_a_train_job_with_rerun_serves_the_live_recording_on_loopback(tmp_path):
         page = urllib.parse.urlsplit(snap.rerun_url)
         grpc = urllib.parse.parse_qs(page.query)["url"][0]
         assert page.hostname == "127.0.0.1" and urllib.parse.urlsplit(grpc).hostname == "127.0.0.1"
-        pulled = tmp_path / "pulled.rrd"                  # the gRPC server holds the recording: pull it
-        client = subprocess.Popen([str(rs.viewer_binary()), "--bind", "127.0.0.1", "--port", str(rs.free_port()),
-                                   "--save", str(pulled), grpc], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            ents = _wait_for(pulled, "train/window/rmse_K")
-        finally:
-            client.terminate()
-            client.wait(timeout=10)
+        ents = _pull(grpc, tmp_path / "pulled.rrd")                  # the gRPC server holds the recording: pull it
     finally:
         rs.stop_serving(job._rec)
     s, _ = series(ents, "train/window/rmse_K", timeline="train_step")
@@ -196,14 +202,7 @@ def test_a_bare_rerun_without_a_display_serves_the_live_recording_on_loopback(tm
         train(TINY, dataset, run_dir=tmp_path / "run", data_info=BENCH12, callbacks=[logger, kept], progress=False)
         logger.flush()
         rec.flush(timeout_sec=10.0)
-        pulled = tmp_path / "pulled.rrd"                  # the served recording, read back by a second client
-        client = subprocess.Popen([str(rs.viewer_binary()), "--bind", "127.0.0.1", "--port", str(rs.free_port()),
-                                   "--save", str(pulled), grpc], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            ents = _wait_for(pulled, "train/window/rmse_K")
-        finally:
-            client.terminate()
-            client.wait(timeout=10)
+        ents = _pull(grpc, tmp_path / "pulled.rrd")                  # the served recording, read back by a second client
     finally:
         rs.stop_serving(rec)
     s, _ = series(ents, "train/window/rmse_K", timeline="train_step")
