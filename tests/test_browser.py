@@ -53,6 +53,8 @@ def test_compare_two_seeded_runs_names_exactly_the_differing_fields(browser_page
     assert "seeded-tiny ·" in chips and "seeded-tiny-b ·" in chips
     wait_text(page, "Configuration fields that differ")
     table = page.locator('[data-testid="stTable"] tbody tr')
+    table.first.wait_for(state="visible", timeout=60_000)   # the heading can arrive before its table
+    wait_idle(page)
     fields = sorted(table.nth(i).locator("td, th").first.inner_text().strip() for i in range(table.count()))
     assert fields == ["seed", "smooth_q"]
     assert trace_points(page, ".st-key-compare_eigs", "learned λ") == 8        # 8 states, conjugates included
