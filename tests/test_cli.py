@@ -161,14 +161,12 @@ def test_the_compile_cache_lives_beside_the_runs_and_can_be_turned_off(csv_and_r
 
     from complexndm_core import runs
 
-    csv = csv_and_run[0]
-    tiny = ("--data", str(csv), "--epochs", "1", "--num-samples", "600", "--batch-size", "128",
-            "--estimation-length", "32", "--mode", "serial", "--no-progress")
+    run = csv_and_run[1]        # evaluating it compiles the model's estimate and both baselines
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}   # the suite's own cache
     for name, flags in (("on", ()), ("off", ("--no-compile-cache",))):
         root = tmp_path / name / "runs"
-        r = subprocess.run([sys.executable, "-m", "complexndm_core.cli", "train", *tiny, *flags], capture_output=True,
-                           text=True, timeout=300, env={**env, runs.RUNS_ENV: str(root)})
+        r = subprocess.run([sys.executable, "-m", "complexndm_core.cli", "evaluate", str(run), *flags],
+                           capture_output=True, text=True, timeout=300, env={**env, runs.RUNS_ENV: str(root)})
         assert r.returncode == 0, r.stderr
         cache = tmp_path / name / "jax-cache"
         os.environ[runs.RUNS_ENV] = str(root)
