@@ -8,8 +8,9 @@ chart has drawn. Printed per page: the first visit (the server's caches cold: da
 and both baselines run, JAX compiling or loading from the compile cache beside ``RUNS_DIR``) and the
 median of ``repeats`` later visits (another page in between: what a user waits for when coming back,
 or after picking the run again). With ``--fresh`` every page gets a server process of its own, so
-each first visit is the first page a new app process renders; without it the pages share one server
-in the order given (a later page finds what an earlier one loaded).
+each first visit is the first page a new app process renders after Home; without it the pages share
+one server in the order given (a later page finds what an earlier one loaded). Each server's landing
+on Home (a new browser context: its ring chart drawn) is printed too.
 """
 import argparse
 import os
@@ -41,9 +42,15 @@ def time_pages(chromium, runs_dir: Path, titles, repeats: int) -> None:
     try:
         page = chromium.new_context(viewport=browser.VIEWPORT).new_page()
         page.set_default_timeout(300_000)
+        t0 = time.perf_counter()
         page.goto(url, wait_until="domcontentloaded")
         page.wait_for_selector('[data-testid="stSidebarNav"]', state="visible")
+        page.get_by_role("heading", name="Pages").wait_for(state="visible")   # Home's text and links
+        text_s = time.perf_counter() - t0
         browser.wait_idle(page)
+        browser.wait_chart(page, CHARTS["Home"])        # the landing page as a user sees it, its ring drawn
+        print(f"{'(Home, on landing)':<22} text {text_s:6.2f} s   ring drawn {time.perf_counter() - t0 - 0.3:6.2f} s",
+              flush=True)
         for title in titles:
             first = render_s(page, title)
             later = []

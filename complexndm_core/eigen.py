@@ -65,7 +65,10 @@ def init_eigen_params(key: jax.Array, n_unique: int, r_min: float, r_max: float,
     return v_log.astype(dtype), theta_log.astype(dtype)
 
 
-# section III-B and Theorem 1: lambda = exp(-v + i theta) with v = exp(v_bar), theta = exp(theta_bar)
+# section III-B and Theorem 1: lambda = exp(-v + i theta) with v = exp(v_bar), theta = exp(theta_bar).
+# Jitted: called on saved parameters outside any trace (a run's rows, its snapshots), one program per
+# shape compiles once, where eager ops would compile one by one; inside a trace it is inlined.
+@jax.jit
 def unique_eigenvalues(v_log: jax.Array, theta_log: jax.Array) -> jax.Array:
     """The ``n_unique`` eigenvalues ``exp(-nu + i theta)``, ``nu = max(exp(v_log), V_MIN)`` (so
     ``|lambda| < 1``) and ``theta = exp(min(theta_log, THETA_LOG_MAX))``; complex ``(n_unique,)``."""
@@ -76,6 +79,7 @@ def unique_eigenvalues(v_log: jax.Array, theta_log: jax.Array) -> jax.Array:
 
 
 # eq. 5: Lambda = diag(lambda, conj(lambda))
+@jax.jit
 def eigenvalues(v_log: jax.Array, theta_log: jax.Array) -> jax.Array:
     """All ``2*n_unique`` eigenvalues ordered ``[lambda, conj(lambda)]``, complex ``(2*n_unique,)``."""
     lam = unique_eigenvalues(v_log, theta_log)

@@ -176,7 +176,7 @@ def load_params(path, template):
             raise CheckpointError(f"checkpoint {path}: {k} holds NaN or inf values")
     leaves_with_path = jax.tree_util.tree_flatten_with_path(template)
     keys = ["/".join(str(getattr(p, "key", getattr(p, "idx", p))) for p in path_) for path_, _ in leaves_with_path[0]]
-    return jax.tree_util.tree_unflatten(leaves_with_path[1], [jax.numpy.asarray(arrays[k]) for k in keys])
+    return jax.tree_util.tree_unflatten(leaves_with_path[1], [jax.device_put(arrays[k]) for k in keys])   # no compile
 
 
 SUMMARY_KEYS = ("test_rmse_K", "test_mse_K2", "test_linf_K", "n_params")   # what readers of summary.json use

@@ -37,7 +37,7 @@ RENDER_TIMEOUT_MS = 60_000  # first render of a page's main chart (JAX compiles 
 # Every page of the explorer: (title in the sidebar navigation, CSS selector of its main chart or
 # None). A chart selector names the st.plotly_chart key: ``.st-key-<key>``.
 PAGES: list[tuple[str, str | None]] = [
-    ("Home", None),
+    ("Home", ".st-key-home_ring"),
     ("Eigenvalue rings", ".st-key-rings_plane_a"),
     ("Phase and trajectories", ".st-key-phase_spirals"),
     ("Train", None),
