@@ -223,7 +223,10 @@ def test_the_worst_window_button_opens_the_rerun_page_on_that_window(tiny_run, m
     at = AppTest.from_file(str(ROOT / "explorer" / "app.py"), default_timeout=300).run()
     at.switch_page("../pages/errors.py").run()
     _healthy(at)
+    assert "err_to_rerun" not in [b.key for b in at.button] and any("Click a row" in i.value for i in at.info)
     r = anatomy.cached_run_anatomy(tiny_run).worst[0]
+    at.session_state["err_window"] = 0             # what a click on the table's first row stores
+    at.run()
     at.button(key="err_to_rerun").click().run()
     _healthy(at)
     steps = (r["first_step"], r["first_step"] + TINY.estimation_length - 1)

@@ -201,7 +201,7 @@ def test_where_it_errs_opens_a_worst_window_and_its_hidden_states_in_rerun(brows
     page = browser_page
     visit(page, "Where it errs")
     wait_chart(page, ".st-key-err_heatmap")
-    wait_chart(page, ".st-key-err_window_fig")
+    wait_text(page, "Click a row to see that window")     # no window is drawn until one is picked
     assert "complexNDM (" in page.locator('[data-testid="stMain"]').inner_text()     # the verdicts
     # pick the third worst window in the table (a glide-data-grid canvas: click its row)
     grid = page.locator(".st-key-err_worst")
@@ -210,6 +210,7 @@ def test_where_it_errs_opens_a_worst_window_and_its_hidden_states_in_rerun(brows
     page.mouse.click(box["x"] + 12, box["y"] + 35 * 3 + 18)         # the row-selection column of row 3
     wait_idle(page)
     wait_text(page, "Click a row above to pick another")
+    wait_chart(page, ".st-key-err_window_fig")
     assert_healthy(page)
     screenshot(page, "where it errs")
     text = page.locator('[data-testid="stMain"]').inner_text()
