@@ -168,7 +168,7 @@ def test_sigint_while_compiling_and_a_short_test_profile_said_once(csv, tmp_path
     rc, lines = finish(p)
     assert rc == 130, lines
     assert lines[-1] == "complexndm: interrupted by SIGINT while compiling, before the first training step"
-    warned = [line for line in lines if "99" in line]
+    warned = [line for line in lines if "Profile 99" in line]      # not "99" alone: pytest's tmp folder is pytest-N
     assert len(warned) == 1 and warned[0].startswith("warning: Profile 99 (test split) is skipped"), lines
     assert [line for line in lines if line.startswith("profiles:")] == [
         "profiles: test 65; validation 58; training 2 profile(s)"]
