@@ -76,9 +76,9 @@ def describe_eigenvalues(lam: jax.Array, dt_s: float) -> dict[str, np.ndarray]:
     in ``(-pi, pi]``), ``phase_deg``, ``phase_pi`` (units of pi), ``tau_s`` and ``period_s``.
     """
     _check_dt(dt_s)
-    lam = np.asarray(lam)        # NumPy into the jitted program: jnp.asarray would compile a conversion
-    re, im, mag, phase, tau, per = (np.asarray(a, np.float64)
-                                    for a in _describe(lam, np.asarray(dt_s, np.finfo(lam.dtype).dtype)))
+    lam = lam if isinstance(lam, jax.Array) else jax.device_put(np.asarray(lam))   # jnp.asarray would compile
+    dt = jax.device_put(np.asarray(dt_s, np.finfo(lam.dtype).dtype))
+    re, im, mag, phase, tau, per = (np.asarray(a, np.float64) for a in _describe(lam, dt))
     return {"re": re, "im": im, "magnitude": mag, "phase_rad": phase, "phase_deg": np.degrees(phase),
             "phase_pi": phase / math.pi, "tau_s": tau, "period_s": per}
 

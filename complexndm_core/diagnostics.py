@@ -56,8 +56,8 @@ def estimate_profile(params, config: Config, u: np.ndarray, y: np.ndarray, mode:
     parameters, same shapes, re-use it)."""
     P, L = config.prediction_length, config.estimation_length
     starts, tail = profile_window_starts(len(u), P, L)
-    # NumPy into the jitted program, not jnp.asarray, which compiles a conversion per new shape
-    y_hat_w, states_w = _profile_windows(params, np.asarray(u), np.asarray(y), np.asarray(starts, np.int32),
+    put = jax.device_put            # not jnp.asarray, which compiles a conversion per new shape
+    y_hat_w, states_w = _profile_windows(params, put(np.asarray(u)), put(np.asarray(y)), put(np.asarray(starts, np.int32)),
                                          config, mode)
     y_hat_w, states_w = np.asarray(y_hat_w), np.asarray(states_w)[:, 1:]
     T = len(u)
@@ -109,7 +109,7 @@ def eigen_movement(init_params, learned_params) -> np.ndarray:
 def eigenvalues_np(v_log, theta_log) -> np.ndarray:
     """All eigenvalues ``[lambda, conj(lambda)]`` of ``eigen.eigenvalues`` for saved or snapshot
     parameters (lists or arrays), complex128 numpy ``(n_state,)``."""
-    lam = eigenvalues(np.asarray(v_log, np.float32), np.asarray(theta_log, np.float32))   # jitted: no conversion
+    lam = eigenvalues(jax.device_put(np.asarray(v_log, np.float32)), jax.device_put(np.asarray(theta_log, np.float32)))
     return np.asarray(lam).astype(np.complex128)
 
 

@@ -79,11 +79,12 @@ picked = st.dataframe(table, hide_index=True, key="err_worst", on_select="rerun"
 sel = picked.selection.rows if picked is not None and picked.selection else []
 if sel:
     st.session_state[WINDOW_KEY] = int(sel[0])
-i = st.session_state.get(WINDOW_KEY, -1)
-if not 0 <= i < len(worst):                # drawn on a click: the page's first paint stays light
+i = st.session_state.get(WINDOW_KEY)
+if i is None or not 0 <= int(i) < len(worst):     # drawn on a click: the page's first paint stays light
     st.info("Click a row to see that window's estimate against the measurements, its six largest modes' "
             "terms, and a button to its hidden states in Rerun.", icon=":material/touch_app:")
     st.stop()
+i = int(i)
 r = worst[i]
 st.markdown(f"**Window {r['window']}** of profile {r['profile']}, from {r['start_h']:.2f} h: l_inf "
             f"{r['linf_K']:.2f} K ({r['target']}, k = {r['k']}). Click a row above to pick another.")

@@ -56,6 +56,7 @@ def logged(tmp_path_factory):
     return read_rrd(d / "live.rrd"), window, dataset.scales, kept
 
 
+
 def _pull(grpc: str, pulled: Path):
     """The entities of the recording served at ``grpc``, saved to ``pulled`` by a second viewer process
     (``rerun --save``) once the validation RMSE has arrived."""
