@@ -114,7 +114,7 @@ def claim_effect(row: dict) -> str:
         span = f"{'0' if lo is None else f'{lo:.2f}'} to {'∞' if hi is None else f'{hi:.2f}'}"
         return f"variance ratio {r['effect']:.2f} ({level}: {span}); {r['n']} pairs"
     unit = "K²" if row["family"] == "mean" else "K"
-    seeds = f"{r['n']} pairs" if row["family"] == "mean" else f"{r['n'][0]} + {r['n'][1]} seeds"
+    seeds = f"{r['n'][0]} + {r['n'][1]} seeds" if isinstance(r["n"], list) else f"{r['n']} pairs"
     return f"{r['effect']:+.2f} {unit} ({level}: {_interval(r)}); {seeds}"
 
 

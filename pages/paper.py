@@ -19,7 +19,8 @@ st.markdown(
     "are, and training repairs a poor ring. `complexndm sweep table2 --regime prior` (or `learn`) and "
     "`complexndm sweep smooth-q --regime ...` rerun them; the newest results of each regime under "
     "committed results or yours in the runs folder are shown. The bench is not the paper's data, so compare orderings, not "
-    "values. Each ordering the paper claims is tested over seeds, one-sided at 5 %: it **holds**, is **not "
+    "values. Each ordering the paper claims is tested over seeds, paired (a seed starts from the same draws and "
+    "batches in every cell), one-sided at 5 %: it **holds**, is **not "
     "significant**, or is **reversed**; the shift (worse minus better, Hodges-Lehmann) comes with the interval "
     "of the same test, so the verdict and the interval always agree.")
 

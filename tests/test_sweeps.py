@@ -125,16 +125,56 @@ def test_table2_claims_on_the_papers_table_and_on_a_reversed_one():
     rows = {r["claim"]: r for r in sweeps.table2_claims(_seeded_cells(5))}
     assert len(rows) == 3 * len(sweeps.RING_CLAIMS) + 4 * len(sweeps.PHASE_CLAIMS)
     # [0, 0.5] at 5.69 ± 0.21 against [0, 1] at 1.77 ± 0.21: every pair in order, p = 1 / C(10, 5)
+    # the cells share their seeds, so they are paired: all 5 pairs in order, p = 1 / 2^5; unpaired,
+    # every one of the 25 cross pairs is in order too, p = 1 / C(10, 5)
     r = rows["[0, 1] beats [0, 0.5] at Φ = 0.1π"]
-    assert r["reading"].startswith("holds") and r["result"]["p"] == pytest.approx(1 / 252)
-    assert r["result"]["effect"] == pytest.approx(5.69 - 1.77) and r["result"]["n"] == [5, 5]
-    # at 0.5π, [0.5, 1] (3.68 ± 1.43) against [0, 1] (3.89 ± 1.30) overlap at 5 seeds
-    assert rows["[0.5, 1] beats [0, 1] at Φ = 0.5π"]["reading"] == "not significant (p = 0.35)"
+    assert r["reading"] == "holds (p = 0.031)" and r["result"]["p"] == pytest.approx(1 / 32)
+    assert r["result"]["test"].startswith("Wilcoxon") and r["result"]["n"] == 5 and r["seeds"] == list(range(5))
+    assert r["result"]["effect"] == pytest.approx(5.69 - 1.77)       # the offsets cancel within a pair
+    assert r["unpaired"]["p"] == pytest.approx(1 / 252) and r["unpaired"]["n"] == [5, 5]
+    # at 0.5π, [0.5, 1] (3.68 ± 1.43) against [0, 1] (3.89 ± 1.30): the cells overlap (unpaired
+    # p = 0.35), but each seed is 0.21 K + 0.13 K z better, z in (-2/3, 2/3), so every pair is in order
+    r = rows["[0.5, 1] beats [0, 1] at Φ = 0.5π"]
+    assert r["unpaired"]["verdict"] == "not significant" and r["unpaired"]["p"] == pytest.approx(0.345, abs=5e-3)
+    assert r["reading"] == "holds (p = 0.031)" and r["result"]["better_pairs"] == 5
     assert all(r["p_bh"] >= r["result"]["p"] for r in rows.values())
     # make pi far better than 0.1 pi on every ring: the phase claims against it read "reversed"
     flipped = {r["claim"]: r for r in sweeps.table2_claims(_seeded_cells(5, lambda ph, ring: -4.0 * (ph == 1.0)))}
     assert flipped["Φ = 0.5π beats Φ = 1π on [0, 1]"]["reading"].startswith("reversed")
     assert sweeps.table2_claims(_seeded_cells(1))[0]["reading"] == "not tested"
+
+
+def test_table2_claims_pair_the_cells_by_seed():
+    """What a seed does in every cell (here: two of eight seeds escape a plateau, as in the prior
+    regime's middle rows) is taken out by the pairing; a small shift the same in every seed is then
+    found, which the unpaired test cannot see through the spread. Only shared seeds pair, and cells
+    without two shared seeds fall back to the unpaired test."""
+    level = np.array([3.9, 3.7, 1.2, 3.8, 3.9, 4.0, 3.6, 1.3])       # per seed, in both cells
+    rng = np.random.default_rng(0)
+
+    def cells(better, worse, seeds_b=range(8), seeds_w=range(8)):
+        ring_b, ring_w = (0.5, 1.0), (0.0, 1.0)
+        return ([{"seed": s, "phase_pi": 0.5, "r_min": ring_b[0], "r_max": ring_b[1], "test_rmse_K": better[s],
+                  "failed_step": None} for s in seeds_b]
+                + [{"seed": s, "phase_pi": 0.5, "r_min": ring_w[0], "r_max": ring_w[1], "test_rmse_K": worse[s],
+                    "failed_step": None} for s in seeds_w])
+
+    def claim(models):
+        return {r["claim"]: r for r in sweeps.table2_claims(models)}["[0.5, 1] beats [0, 1] at Φ = 0.5π"]
+
+    noise = rng.normal(0, 0.02, (2, 8))
+    r = claim(cells(level + noise[0], level + 0.1 + noise[1]))
+    assert r["result"]["verdict"] == "holds" and r["result"]["p"] == pytest.approx(1 / 256)
+    assert r["result"]["ci"][0] > 0 and r["result"]["effect"] == pytest.approx(0.1, abs=0.03)
+    assert r["unpaired"]["verdict"] == "not significant"
+    # no shift: the paired verdict is not "holds"
+    assert claim(cells(level + noise[0], level + noise[1]))["result"]["verdict"] != "holds"
+    # seed 7 finished in one cell only: seven pairs, the smallest p one-sided 1 / 2^7
+    r = claim(cells(level + noise[0], level + 0.1 + noise[1], seeds_w=range(7)))
+    assert r["seeds"] == list(range(7)) and r["result"]["n"] == 7 and r["result"]["p"] == pytest.approx(1 / 128)
+    # different seeds in the two cells: nothing to pair, so the row is the unpaired test's
+    r = claim(cells(level + noise[0], level + 0.1 + noise[1], seeds_b=range(4), seeds_w=range(4, 8)))
+    assert r["seeds"] == [] and r["result"] == r["unpaired"] and r["result"]["test"].startswith("Mann-Whitney")
 
 
 def test_smooth_q_claims_pair_by_seed():

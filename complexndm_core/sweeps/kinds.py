@@ -16,10 +16,11 @@ rest around it and the two regimes differ in nothing else:
 * ``learn``: the recipe's own choice, the eigenvalues at ``recipe.EIGEN_LR_SCALE`` times the rate of
   the rest. Training moves them to where the motor's dynamics are and repairs a poor ring.
 
-Seeds: 8 for Table II (the smallest one-sided Mann-Whitney p of 8 against 8 is 1/12870) and 16 for
-Fig. 9, paired: a seed's ``Q = 0`` and ``Q = 0.1`` models have the same initialisation and batch order
-(``multi.train_many`` draws both from the model's ``seed``). The README's sweeps section has both
-regimes' Table II and the measurements behind these choices (``results/sweeps/``).
+Seeds: 8 for Table II and 16 for Fig. 9. Both are paired: a seed's models have the same
+initialisation draws and batch order in every cell and at either ``Q`` (``multi.train_many`` draws
+them from the model's ``seed``), so cells are compared seed by seed (the smallest one-sided
+Wilcoxon signed-rank p of 8 pairs is 1/256). The README's sweeps section has both regimes' Table II
+and the measurements behind these choices (``results/sweeps/``).
 """
 from __future__ import annotations
 

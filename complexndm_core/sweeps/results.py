@@ -36,7 +36,11 @@ def format_summary(res: dict) -> str:
                      f"{counts['reversed']} reversed; one-sided at 5 %, effect: Hodges-Lehmann shift with the "
                      f"test's own 90 % interval; p_BH: Benjamini-Hochberg over the list):")
         for c in res["claims"]:
-            lines.append(f"  {c['claim']}: {c['reading']}{claim_interval(c['result'])}, p_BH {_p_or_dash(c['p_bh'])}")
+            unpaired = c.get("unpaired")
+            other = (f"; unpaired Mann-Whitney p {unpaired['p']:.2g}"
+                     if unpaired and c["result"] and unpaired["test"] != c["result"]["test"] else "")
+            lines.append(f"  {c['claim']}: {c['reading']}{claim_interval(c['result'])}, p_BH {_p_or_dash(c['p_bh'])}"
+                         + other)
     lines.append("orderings: " + ", ".join(f"{k}={v}" for k, v in res.get("orderings", {}).items()))
     steps = [ch["s_per_step"] for ch in res.get("chunks", []) if "s_per_step" in ch]
     per_step = f", {1e3 * float(np.median(steps)):.0f} ms a step (median over chunks of {res['chunk']})" if steps else ""

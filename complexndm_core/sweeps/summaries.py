@@ -175,18 +175,35 @@ def _with_readings(rows: list[dict]) -> list[dict]:
     return rows
 
 
+def cell_by_seed(models: list[dict], phase_pi: float, ring, key: str = "test_rmse_K") -> dict[int, float]:
+    """``{seed: key}`` of every finished model of one Table II cell."""
+    return {m["seed"]: m[key] for m in models if m.get("failed_step") is None and m["phase_pi"] == phase_pi
+            and (m["r_min"], m["r_max"]) == tuple(ring)}
+
+
 def _cell_claim(claim: str, family: str, better: tuple, worse: tuple, models: list[dict]) -> dict:
-    """One claim that the Table II cell ``better = (phase_pi, ring)`` beats the cell ``worse``."""
+    """One claim that the Table II cell ``better = (phase_pi, ring)`` beats the cell ``worse``.
+
+    A seed's models in every cell share their initialisation draws, MLP weights and batch order
+    (:func:`table2_configs` gives them all the seed's ``seed``; only the ring and the phase bound
+    differ), so two cells are compared **paired by seed**: the one-sided Wilcoxon signed-rank test on
+    the seeds both cells finished (:func:`claims.compare_paired`), which takes out what a seed does
+    in every cell. Cells with fewer than two seeds in common fall back to the unpaired Mann-Whitney U
+    (:func:`claims.compare_independent`), which every row also keeps as ``unpaired``."""
+    b, w = cell_by_seed(models, *better), cell_by_seed(models, *worse)
+    shared = sorted(set(b) & set(w))
+    unpaired = claims.compare_independent(list(b.values()), list(w.values()))
+    paired = claims.compare_paired([b[s] for s in shared], [w[s] for s in shared]) if len(shared) >= 2 else None
     return {"claim": claim, "family": family,
             "better": {"phase_pi": better[0], "ring": list(better[1])},
             "worse": {"phase_pi": worse[0], "ring": list(worse[1])},
-            "result": claims.compare_independent(cell_values(models, *better), cell_values(models, *worse))}
+            "seeds": shared, "result": paired or unpaired, "unpaired": unpaired}
 
 
 def table2_claims(models: list[dict]) -> list[dict]:
-    """Every ordering the paper reads off Table II, tested over seeds (one-sided Mann-Whitney U on test
-    RMSE, :func:`claims.compare_independent`): per phase, the :data:`RING_CLAIMS`; per ring, the
-    :data:`PHASE_CLAIMS`. Rows ``{"claim", "family", "better", "worse", "result", "reading", "p_bh"}``."""
+    """Every ordering the paper reads off Table II, tested over seeds on test RMSE, paired by seed
+    (:func:`_cell_claim`): per phase, the :data:`RING_CLAIMS`; per ring, the :data:`PHASE_CLAIMS`.
+    Rows ``{"claim", "family", "better", "worse", "seeds", "result", "unpaired", "reading", "p_bh"}``."""
     rows = [_cell_claim(f"{ring_label(better)} beats {ring_label(worse)} at Φ = {phase:g}π", "ring",
                         (phase, better), (phase, worse), models)
             for phase in PHASES_PI for better, worse in RING_CLAIMS]
