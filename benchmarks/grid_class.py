@@ -3,7 +3,7 @@
 Q = 0.1, 3 seeds, in both regimes, prior then learn, budget default), one background job
 (``explorer.grid_jobs.GridJob``), the bench simulated first.
 
-    flock /tmp/heavy.lock .venv/bin/python benchmarks/grid_class.py --out /tmp/grid-class \
+    .venv/bin/python benchmarks/grid_class.py --out /tmp/grid-class \
         --record results/bench/grid-class.json
 
 Prints every chunk (models, steps, compile, training, wall) and the total, and the test RMSE of
@@ -67,7 +67,7 @@ def main() -> None:
         runs.write_json(args.record, {
             "kind": grid_jobs.CLASS_RECORD_KIND,
             "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d"),
-            "command": "flock /tmp/heavy.lock .venv/bin/python " + shlex.join(["benchmarks/grid_class.py", *sys.argv[1:]]),
+            "command": ".venv/bin/python " + shlex.join(["benchmarks/grid_class.py", *sys.argv[1:]]),
             "device": (f"{os.cpu_count()} CPU cores" if dev["platform"] == "cpu" else f"{dev['count']} x {dev['name']}"),
             "chunks": [{k: c[k] for k in ("regime", "models", "steps", "compile_s", "train_s", "wall_s")}
                        for c in res["chunks"]],

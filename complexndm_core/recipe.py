@@ -7,11 +7,11 @@ The ``learn`` recipe (the CLI's and the app's default) fills in every optimisati
 did not set:
 
 * ``epochs``: :data:`LEARN_EPOCHS` (5);
-* ``batch_size``: the largest power of two in ``[MIN_BATCH, MAX_BATCH]`` = [16, 1024] that still
-  gives at least :data:`MIN_STEPS` (1,800) steps over the run, ``n_windows * epochs / batch >= 1800``
-  (16 when no batch reaches it);
+* ``batch_size``: the largest power of two in ``[MIN_BATCH, MAX_BATCH]`` = [2, 1024] that still
+  gives at least :data:`TARGET_STEPS` (14,400) steps over the run, ``n_windows * epochs / batch >=
+  14400`` (2 when no batch reaches it);
 * ``peak_lr``: ``LR_16 * sqrt(batch / 16)`` with ``LR_16 = 1e-2``, at most :data:`MAX_LR`
-  (square-root scaling of Adam's rate with the batch);
+  (square-root scaling of Adam's rate with the batch: 3.5e-3 at batch 2);
 * ``scale_fu_init``: on (the LRU's scaled input start);
 * ``eigen_lr_scale``: :data:`EIGEN_LR_SCALE` (10): the eigenvalues' parameters ``v_log`` and
   ``theta_log`` learn at 10x the rate of the rest, without weight decay;
@@ -22,11 +22,15 @@ did not set:
 
 * ``exact_start``: :data:`LEARN_START` (``offset``): the estimate is ``y_0 + Re(C (x_t - x_0))``,
   so every window starts at its measured temperature (``model.exact_start``);
-* ``loss_weights``: :data:`LEARN_WEIGHTS` (``persistence``): each target's loss over persistence's
-  MSE on the training windows (``baselines.loss_weights``).
+* ``loss_weights``: :data:`LEARN_WEIGHTS` (``persistence_sqrt``): each target's loss over
+  persistence's RMSE on the training windows (``baselines.loss_weights``).
 
 Everything the user set is kept as given (a run with both epochs and batch set can still be
-short: :func:`plan` then says so in its ``warning``).
+short: :func:`plan` warns below :data:`MIN_STEPS`, 1,800, the fewest that learned on the bench).
+
+The table below and the next one are the measurements behind the first rule, from when it aimed at
+1,800 steps from batch 16 (``MIN_STEPS``); "Why 14,400 steps of batch 2" says why it now aims at
+8x as many.
 
 bench  batch   steps  peak lr  scale_fu_init  test RMSE   against persistence
 =====  ======  =====  =======  =============  ==========  ====================
@@ -104,6 +108,33 @@ The first-step RMSE with ``offset`` and the weights is at most 1.8x persistence'
 1.2x on the other motor (9.8x and 3.9x before). At the CLI's defaults (5 epochs) the pair gives
 0.70 K on the bench and 0.56 K on the other motor, first step at most 1.7x persistence's.
 
+**Why 14,400 steps of batch 2 and the softer weights.** The pair above left the README's example
+at 0.77 K on the bench (0.6 K aimed at), and on seeds 1 and 2 its first step was 2.8x and 4.0x
+persistence's. Every weighting at 1,803 steps traded the winding against the slow targets. More
+steps of a smaller batch, at a lower rate, let the softer weights (``persistence_sqrt``) keep both:
+8x the steps of an eighth of the batch cost about 2.6x the wall time on a CPU (the README's
+example on the idle 2 cores: 47 s against 18 s for the whole command with a warm compile cache,
+2.8 ms a step against about 6). README example, bench, ``benchmarks/learn_grid.py --learn``
+(``docs/start-error.md`` has the ablation on both motors and at the CLI's defaults):
+
+====  ==========================  ======  =======  ===================  ========================
+seed  plan                        steps   overall  worst model/linear   worst 1st step / pers.
+====  ==========================  ======  =======  ===================  ========================
+0     batch 16, persistence       1,803   0.773 K  0.71                 1.8x
+0     batch 4, persistence_sqrt   7,218   0.586 K  0.57                 2.0x
+0     batch 2, persistence        14,439  0.573 K  0.50                 1.5x
+0     batch 2, persistence_sqrt   14,439  0.531 K  0.52                 1.6x
+1     batch 16, persistence       1,803   0.905 K  0.79                 2.8x
+1     batch 4, persistence_sqrt   7,218   0.770 K  0.76                 1.7x
+1     batch 2, persistence_sqrt   14,439  0.571 K  0.52                 1.1x
+2     batch 16, persistence       1,803   0.748 K  0.91                 4.0x
+2     batch 4, persistence_sqrt   7,218   0.502 K  0.41                 2.05x
+2     batch 2, persistence_sqrt   14,439  0.447 K  0.42                 1.6x
+====  ==========================  ======  =======  ===================  ========================
+
+The sweeps keep the batch-16 steps with these weights (``sweeps.SWEEP_RULE``): a sweep's many
+models a step pay for every step.
+
 Why: a run learns from its *steps*, not its epochs. On the 20 h bench (~9,600 training windows at
 L = 128) batch 1024 makes 9 steps an epoch and a short run learns nothing, while 1,800 steps of
 batch 16 cost about as much on a CPU as 450 of batch 64 and do learn. The
@@ -113,10 +144,11 @@ persistence: over a whole window the gradient of the states that could carry it 
 short windows it has one sign. ``docs/recipe.md`` holds the measurements behind each number, with
 the commands that reproduce them.
 The exact start and the per-target weights (``exact_start`` offset, ``loss_weights``
-persistence) because ``Re(C f0(y_past))`` misses the measured ``y_0`` by 0.4-0.7 K on every target:
-with both, the model beats the linear baseline by at least 20 % on every target at the README's
-example on both motors, its first step within 2x persistence's. ``docs/start-error.md`` holds the
-diagnosis and the ablation, with the commands.
+persistence_sqrt) because ``Re(C f0(y_past))`` misses the measured ``y_0`` by 0.4-0.7 K on every
+target; with them and 14,400 steps of batch 2, the model beats the linear baseline by at least 20 %
+on every target at the README's example and the CLI's defaults on both motors, its first step
+within 2x persistence's. ``docs/start-error.md`` holds the diagnosis and the ablation, with the
+commands.
 """
 from __future__ import annotations
 
@@ -129,25 +161,38 @@ from complexndm_core.train import Callback
 
 RECIPES = ("learn", "paper")
 LEARN_EPOCHS = 5          # epochs of a learn-recipe run when the user sets none
-MIN_STEPS = 1_800         # steps a run needs to learn on the bench (docs/recipe.md)
-MIN_BATCH, MAX_BATCH = 16, 1024
-LR_16 = 1e-2              # peak learning rate at batch 16 (a factor 3 below the best measured, docs/recipe.md)
+MIN_STEPS = 1_800         # steps a run needs to learn on the bench (docs/recipe.md): fewer is warned of
+TARGET_STEPS = 14_400     # steps the batch rule aims for (8x MIN_STEPS: docs/start-error.md)
+MIN_BATCH, MAX_BATCH = 2, 1024
+LR_BATCH, LR_16 = 16, 1e-2   # peak learning rate at batch 16 (a factor 3 below the best measured, docs/recipe.md)
 MAX_LR = 3e-2             # above it the loss jumps (1e-1 at batch 64: 1.33x persistence)
 EIGEN_LR_SCALE = 10.0     # the eigenvalues' learning-rate factor (docs/recipe.md)
 SHORT_LENGTH = 8          # estimation length of the short epochs' windows
 MAX_SHORT_EPOCHS = 2      # short epochs of a long run (at most half of its epochs)
 LEARN_START = "offset"    # the learn recipe's exact start (see the module docstring)
-LEARN_WEIGHTS = "persistence"   # the learn recipe's per-target loss weights
+LEARN_WEIGHTS = "persistence_sqrt"   # the learn recipe's per-target loss weights
 RECIPE_FIELDS = ("epochs", "batch_size", "peak_lr", "scale_fu_init", "eigen_lr_scale", "short_epochs")
 # what the learn recipe may choose of the optimisation
+WEIGHT_WORDS = {"equal": "every target alike", "persistence": "each target's loss over persistence's MSE",
+                "persistence_sqrt": "each target's loss over persistence's RMSE"}
 START_FIELDS = ("exact_start", "loss_weights")   # and of the start and the loss (not in the paper either)
 
 
-def learn_batch(n_windows: int, epochs: int) -> int:
-    """The largest power of two in ``[MIN_BATCH, MAX_BATCH]`` with ``n_windows * epochs / batch >=
-    MIN_STEPS`` (``MIN_BATCH`` when none has), never more than ``n_windows``."""
-    want = n_windows * epochs / MIN_STEPS
-    batch = MIN_BATCH
+@dataclass(frozen=True)
+class Rule:
+    """What the learn recipe aims for: the steps its batch rule wants, the smallest batch it takes,
+    and the loss weights. The default is the recipe's own; the sweeps keep an earlier one
+    (``sweeps.SWEEP_RULE``)."""
+    target_steps: int = TARGET_STEPS
+    min_batch: int = MIN_BATCH
+    loss_weights: str = LEARN_WEIGHTS
+
+
+def learn_batch(n_windows: int, epochs: int, rule: Rule = Rule()) -> int:
+    """The largest power of two in ``[rule.min_batch, MAX_BATCH]`` with ``n_windows * epochs / batch >=
+    rule.target_steps`` (``rule.min_batch`` when none has), never more than ``n_windows``."""
+    want = n_windows * epochs / rule.target_steps
+    batch = rule.min_batch
     while batch * 2 <= min(want, MAX_BATCH):
         batch *= 2
     return max(1, min(batch, n_windows))
@@ -155,7 +200,7 @@ def learn_batch(n_windows: int, epochs: int) -> int:
 
 def learn_lr(batch: int) -> float:
     """``LR_16 * sqrt(batch / 16)``, at most ``MAX_LR``."""
-    return min(MAX_LR, LR_16 * math.sqrt(batch / MIN_BATCH))
+    return min(MAX_LR, LR_16 * math.sqrt(batch / LR_BATCH))
 
 
 def learn_short_epochs(epochs: int) -> int:
@@ -209,9 +254,10 @@ def duration(seconds: float) -> str:
     return f"{s // 60} min {s % 60:02d} s" if s >= 60 else f"{s} s"
 
 
-def plan(config: Config, n_windows: int, recipe: str = "learn", user_set=()) -> Plan:
+def plan(config: Config, n_windows: int, recipe: str = "learn", user_set=(), rule: Rule = Rule()) -> Plan:
     """The run's plan under ``recipe`` for ``n_windows`` training windows. ``user_set``: the fields
-    the user gave (kept as they are); ``paper`` keeps ``config`` as it is."""
+    the user gave (kept as they are); ``paper`` keeps ``config`` as it is; ``rule``: what the learn
+    recipe aims for."""
     if recipe not in RECIPES:
         raise ValueError(f"recipe must be one of {', '.join(RECIPES)} (got {recipe!r})")
     if not (isinstance(n_windows, int) and n_windows > 0):
@@ -225,11 +271,12 @@ def plan(config: Config, n_windows: int, recipe: str = "learn", user_set=()) -> 
             chosen["epochs"] = f"{epochs} (the learn recipe's default)"
         batch = config.batch_size
         if "batch_size" not in user_set:
-            batch = changes["batch_size"] = learn_batch(n_windows, epochs)
-            chosen["batch_size"] = f"{batch} (largest power of two in [{MIN_BATCH}, {MAX_BATCH}] with >= {MIN_STEPS:,} steps)"
+            batch = changes["batch_size"] = learn_batch(n_windows, epochs, rule)
+            chosen["batch_size"] = (f"{batch} (largest power of two in [{rule.min_batch}, {MAX_BATCH}] with "
+                                    f">= {rule.target_steps:,} steps)")
         if "peak_lr" not in user_set:
             lr = changes["peak_lr"] = learn_lr(min(batch, n_windows))
-            chosen["peak_lr"] = f"{lr:.3g} ({LR_16:g} x sqrt(batch / {MIN_BATCH}), at most {MAX_LR:g})"
+            chosen["peak_lr"] = f"{lr:.3g} ({LR_16:g} x sqrt(batch / {LR_BATCH}), at most {MAX_LR:g})"
         if "scale_fu_init" not in user_set:
             changes["scale_fu_init"] = True
             chosen["scale_fu_init"] = "on (LRU-style scaled start)"
@@ -246,8 +293,8 @@ def plan(config: Config, n_windows: int, recipe: str = "learn", user_set=()) -> 
             changes["exact_start"] = LEARN_START
             chosen["exact_start"] = f"{LEARN_START} (the estimate starts at the measured y_0)"
         if "loss_weights" not in user_set:
-            changes["loss_weights"] = LEARN_WEIGHTS
-            chosen["loss_weights"] = f"{LEARN_WEIGHTS} (each target's error over persistence's)"
+            changes["loss_weights"] = rule.loss_weights
+            chosen["loss_weights"] = f"{rule.loss_weights} ({WEIGHT_WORDS[rule.loss_weights]})"
     config = config.replace(**changes)
     batch, per_epoch, total = epoch_plan(n_windows, config.batch_size, config.epochs)
     warning = None

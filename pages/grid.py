@@ -11,9 +11,10 @@ from explorer.figures.training import grid_live_curves
 GRID_KEY = "grid_folder"            # session state: the grid this session shows (a folder name)
 Q_OPTIONS = (0.0, 0.01, 0.1, 1.0)
 REGIME_CHOICES = {"both": list(grid_jobs.CLASS_REGIMES), "prior": ["prior"], "learn": ["learn"]}
-BUDGET_HELP = {"default": "the learn recipe's plan for the bench (5 epochs of every training window at batch 16, "
-                          "peak lr 1e-2, fu's scaled start, the first 2 epochs on 8-step windows; the CLI sweeps' "
-                          "default), with the eigenvalues' rate set by the regime",
+BUDGET_HELP = {"default": "the CLI sweeps' plan for the bench: the learn recipe's, at 1,800 steps from batch 16 "
+                          "rather than its own 14,400 from batch 2 (5 epochs of every training window at batch 16, "
+                          "peak lr 1e-2, fu's scaled start, the first 2 epochs on 8-step windows, the offset start, "
+                          "persistence_sqrt loss weights), with the eigenvalues' rate set by the regime",
                "tiny": "1 epoch of 3 steps on a small model: a check that everything runs, in seconds"}
 _P = grid_jobs.CLASS_PRESET
 CLASS = {"grid_phases": list(_P["phases_pi"]), "grid_rings": list(_P["rings"]), "grid_qs": list(_P["qs"]),

@@ -8,7 +8,7 @@ st.markdown(
     "Train a complexNDM with the paper's recipe (section IV-C): AdamW with linear warm-up and cosine decay, "
     "the inference loss plus Q times the smoothness term, eigenvalues initialised on the ring of Table IV. "
     "The form starts at the **Learn** preset, the plan of the learn recipe for the bench (enough steps to learn: "
-    "batch 16, peak lr 1e-2); **Table IV** is the paper's exact setup, sized for 185 h of data and a GPU, and "
+    "batch 2, peak lr 3.5e-3, persistence_sqrt loss weights); **Table IV** is the paper's exact setup, sized for 185 h of data and a GPU, and "
     "learns next to nothing on the 20 h bench; **Quick** is CPU-sized (3 epochs at L = 64); the expected duration below comes from what this machine measured. "
     "Training runs in the background: this page redraws about once a second, and a reload or another page "
     "finds the run again. **Stop** ends it cleanly and keeps its last checkpoint.")

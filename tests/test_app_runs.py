@@ -305,8 +305,8 @@ def test_train_form_has_every_config_field_at_table_iv(empty_runs):
     for f in dataclasses.fields(Config):
         assert (f"cfg_{f.name}" in keys) == (f.name != "edits"), f.name        # edits: set by model surgery
     assert at.selectbox(key="train_preset").value == jobs.DEFAULT_PRESET == jobs.LEARN_PRESET
-    assert at.number_input(key="cfg_batch_size").value == 16 and at.number_input(key="cfg_epochs").value == 5
-    assert any("plan: 3,005 steps = 5 epochs x 601 steps of batch 16" in c.value for c in at.caption), \
+    assert at.number_input(key="cfg_batch_size").value == 2 and at.number_input(key="cfg_epochs").value == 5
+    assert any("plan: 24,065 steps = 5 epochs x 4,813 steps of batch 2" in c.value for c in at.caption), \
         [c.value for c in at.caption]
     at.selectbox(key="train_preset").set_value(jobs.TABLE_IV_PRESET).run()
     assert at.number_input(key="cfg_batch_size").value == 1024 and at.number_input(key="cfg_epochs").value == 300
@@ -314,7 +314,7 @@ def test_train_form_has_every_config_field_at_table_iv(empty_runs):
     assert at.text_input(key="cfg_test_profiles").value == "65, 72"
     assert len(at.selectbox(key="cfg_mode").options) == len(MODES) and at.selectbox(key="cfg_mode").value == "auto"
     at.selectbox(key="train_preset").set_value(jobs.QUICK_PRESET).run()
-    assert at.number_input(key="cfg_batch_size").value == 16 and at.number_input(key="cfg_estimation_length").value == 64
+    assert at.number_input(key="cfg_batch_size").value == 2 and at.number_input(key="cfg_estimation_length").value == 64
     assert any("Device:" in m.value and ("CPU" in m.value or "NVIDIA" in m.value) for m in at.markdown)
 
 

@@ -10,13 +10,13 @@ from complexndm_core.train import epoch_plan, train
 def test_learn_recipe_chooses_only_what_the_user_did_not_set():
     cfg = Config(epochs=3, batch_size=1024)
     p = recipe.plan(cfg, 9_626, "learn", user_set={"epochs"})
-    assert p.config.epochs == 3 and p.batch == 16 and p.total_steps == 3 * (9_626 // 16) >= recipe.MIN_STEPS
-    assert p.config.peak_lr == pytest.approx(recipe.LR_16) and p.config.scale_fu_init is True
+    assert p.config.epochs == 3 and p.batch == 2 and p.total_steps == 3 * (9_626 // 2) >= recipe.TARGET_STEPS
+    assert p.config.peak_lr == pytest.approx(recipe.LR_16 / 8 ** 0.5) and p.config.scale_fu_init is True  # sqrt(2 / 16)
     assert set(p.chosen) == {"batch_size", "peak_lr", "scale_fu_init", "eigen_lr_scale", "short_epochs",
                              "exact_start", "loss_weights"}
     assert (p.config.exact_start, p.config.loss_weights) == (recipe.LEARN_START, recipe.LEARN_WEIGHTS) == \
-        ("offset", "persistence")
-    assert "exact start offset" in p.describe() and "persistence loss weights" in p.describe()
+        ("offset", "persistence_sqrt")
+    assert "exact start offset" in p.describe() and "persistence_sqrt loss weights" in p.describe()
     own = recipe.plan(Config(exact_start="off", loss_weights="equal"), 9_626, "learn",
                       user_set={"exact_start", "loss_weights"})
     assert (own.config.exact_start, own.config.loss_weights) == ("off", "equal")
@@ -45,10 +45,22 @@ def test_the_short_epoch_needs_a_second_epoch_and_a_window_twice_its_length():
 def test_learn_batch_is_the_largest_power_of_two_with_enough_steps(n, epochs):
     b = recipe.learn_batch(n, epochs)
     assert b & (b - 1) == 0 and recipe.MIN_BATCH <= b <= recipe.MAX_BATCH
-    enough = lambda batch: n * epochs / batch >= recipe.MIN_STEPS
+    enough = lambda batch: n * epochs / batch >= recipe.TARGET_STEPS
     assert enough(b) or b == recipe.MIN_BATCH
     assert b == recipe.MAX_BATCH or not enough(2 * b)
-    assert recipe.learn_lr(b) <= recipe.MAX_LR and recipe.learn_lr(4 * recipe.MIN_BATCH) == pytest.approx(2 * recipe.LR_16)
+    assert recipe.learn_lr(b) <= recipe.MAX_LR and recipe.learn_lr(4 * recipe.LR_BATCH) == pytest.approx(2 * recipe.LR_16)
+
+
+def test_a_rule_sets_the_steps_the_smallest_batch_and_the_weights():
+    # the sweeps' rule: 1,800 steps from batch 16 with persistence weights, on Table II's bench windows
+    rule = recipe.Rule(target_steps=1_800, min_batch=16, loss_weights="persistence")
+    p = recipe.plan(Config(), 9_626, "learn", rule=rule)
+    assert (p.batch, p.total_steps, p.config.loss_weights) == (16, 5 * (9_626 // 16), "persistence")
+    assert p.config.peak_lr == pytest.approx(recipe.LR_16) and "[16, 1024] with >= 1,800 steps" in p.describe()
+    assert recipe.learn_batch(100_000, 5, rule) == 256 and recipe.learn_batch(100_000, 5) == 32
+    assert recipe.learn_batch(500, 1, rule) == 16 and recipe.learn_batch(1, 1) == 1     # never above the windows
+    given = recipe.plan(Config(loss_weights="equal"), 9_626, "learn", user_set={"loss_weights"}, rule=rule)
+    assert given.config.loss_weights == "equal" and "loss_weights" not in given.chosen
 
 
 def test_bad_recipe_is_one_clear_error():
@@ -57,8 +69,8 @@ def test_bad_recipe_is_one_clear_error():
 
 
 def test_a_short_learn_budget_lowers_validation_rmse_within_its_first_epochs():
-    # Two epochs over 3,000 windows of L = 32: the learn recipe plans 374 steps of batch 16 (measured:
-    # 5.2 K, then 3.9 K), the paper's recipe (batch 1024, lr 2e-4) 4 steps that stay near 81 K.
+    # Two epochs over 3,000 windows of L = 32: the learn recipe plans 3,000 steps of batch 2, the paper's
+    # recipe (batch 1024, lr 2e-4) 4 steps that stay near 81 K.
     info = data_info_for("synthetic", bench_seed=0, bench_hours=12.0)
     base = Config(epochs=2, num_samples=3000, estimation_length=32, snapshot_every=1000, mode="serial")
     ds = prepare_data(base, info)
@@ -78,9 +90,9 @@ def test_the_step_timer_times_whole_window_steps_only(monkeypatch):
     monkeypatch.setattr(time, "perf_counter", lambda: next(clock))
     got = []
     plan = recipe.plan(Config(epochs=2, num_samples=320), 320, "learn", user_set={"epochs"})
-    assert plan.whole_window_start() == plan.steps_per_epoch == 20 and plan.config.short_epochs == 1
+    assert plan.whole_window_start() == plan.steps_per_epoch == 160 and plan.config.short_epochs == 1
     timer = recipe.StepTimer(got.append, timed=3, after=plan.whole_window_start())
     for step in range(1, 2 * plan.steps_per_epoch + 1):
         timer.on_step({"step": step})
-        assert len(got) == (step >= 24)
+        assert len(got) == (step >= 164)
     assert got == [pytest.approx(100.0)]        # 0.3 s over 3 steps

@@ -294,14 +294,19 @@ def test_a_sweep_model_run_is_written_as_the_trainer_writes_a_run(tmp_path):
 
 @pytest.mark.parametrize("n_windows", [48, 9_600, 200_000])
 def test_the_regime_word_gives_exactly_the_plan_it_names(n_windows):
-    """``learn`` is the learn recipe's plan with nothing set but the data (every window); ``prior`` is
-    the learn recipe's plan with the eigenvalue rate set to a tenth of the rest's; the two differ in nothing else."""
+    """``learn`` is the learn recipe's plan (at the sweeps' rule) with nothing set but the data (every
+    window); ``prior`` is the same with the eigenvalue rate set to a tenth of the rest's; the two differ
+    in nothing else."""
     learn = sweeps.budget_plan("default", n_windows, "learn")
     prior = sweeps.budget_plan("default", n_windows, "prior")
-    ref_learn = recipe.plan(Config().replace(num_samples=0), n_windows, "learn", user_set={"num_samples"})
+    rule = recipe.Rule(target_steps=1_800, min_batch=16, loss_weights="persistence_sqrt")
+    assert sweeps.SWEEP_RULE == rule
+    ref_learn = recipe.plan(Config().replace(num_samples=0), n_windows, "learn", user_set={"num_samples"}, rule=rule)
     ref_prior = recipe.plan(Config().replace(num_samples=0, eigen_lr_scale=0.1), n_windows, "learn",
-                            user_set={"num_samples", "eigen_lr_scale"})
+                            user_set={"num_samples", "eigen_lr_scale"}, rule=rule)
     assert learn == ref_learn and prior == ref_prior
+    if n_windows == 9_600:     # about the bench's 9,626: the plan the committed sweeps ran
+        assert (learn.batch, learn.config.peak_lr, learn.config.loss_weights) == (16, 1e-2, "persistence_sqrt")
     assert learn.config.eigen_lr_scale == recipe.EIGEN_LR_SCALE and prior.config.eigen_lr_scale == 0.1
     diff = {k for k, v in learn.config.to_dict().items() if prior.config.to_dict()[k] != v}
     assert diff == {"eigen_lr_scale"}

@@ -23,7 +23,7 @@ step times), rewritten after each chunk of models so a long sweep can be watched
 from complexndm_core.sweeps.drift import drift_claim, drift_grid, regime_contrast, regimes_lesson, ring_drift
 from complexndm_core.sweeps.kinds import (BUDGETS, DEFAULT_CHUNKS, DEFAULT_SEEDS, KINDS, REGIME_HELP, REGIMES, SWEEPS,
                                           TABLE2, SweepKind, budget_config, budget_plan, check_regime, data_config,
-                                          paper_reference, PRIOR_EIGEN_LR_SCALE, seed_list, smooth_q_configs, summarise, sweep_kind,
+                                          paper_reference, PRIOR_EIGEN_LR_SCALE, SWEEP_RULE, seed_list, smooth_q_configs, summarise, sweep_kind,
                                           table2_configs)
 from complexndm_core.sweeps.paper import PAPER_TABLE2, PHASE_CLAIMS, PHASES_PI, RING_CLAIMS, RINGS
 from complexndm_core.sweeps.results import find_results, format_summary, newest_by_regime
@@ -34,7 +34,7 @@ from complexndm_core.sweeps.summaries import (LABELS, convergence, failed_by_cel
                                               table2_orderings)
 
 __all__ = ["BUDGETS", "DEFAULT_CHUNKS", "DEFAULT_SEEDS", "KINDS", "LABELS", "PAPER_TABLE2", "PHASES_PI", "PHASE_CLAIMS",
-           "PRIOR_EIGEN_LR_SCALE", "REGIMES", "REGIME_HELP", "RINGS", "RING_CLAIMS", "SCHEMA", "SWEEPS", "TABLE2", "SweepKind", "budget_config",
+           "PRIOR_EIGEN_LR_SCALE", "REGIMES", "REGIME_HELP", "RINGS", "RING_CLAIMS", "SCHEMA", "SWEEPS", "SWEEP_RULE", "TABLE2", "SweepKind", "budget_config",
            "budget_plan", "check_regime", "convergence", "data_config", "drift_claim", "drift_grid", "failed_by_cell",
            "find_results", "format_summary", "gaussian_kde", "kde_curve", "model_name", "model_record",
            "newest_by_regime", "paper_reference", "regime_contrast", "regimes_lesson", "ring_drift", "run_sweep",

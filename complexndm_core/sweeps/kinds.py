@@ -2,7 +2,8 @@
 budgets and the regimes that set its config.
 
 A budget names a recipe and the fields it sets on ``Config()``: ``default`` is the learn recipe's
-plan (:func:`recipe.plan`) for the data's training windows (``num_samples = 0``: every window);
+plan (:func:`recipe.plan`, with :data:`SWEEP_RULE`) for the data's training windows
+(``num_samples = 0``: every window);
 ``paper`` is ``Config()`` itself (Table IV, for a GPU); ``tiny`` is for tests. A regime is one word
 that says what the eigenvalues may do, set as if the user had set it, so that the recipe plans the
 rest around it and the two regimes differ in nothing else:
@@ -46,6 +47,13 @@ BUDGETS = {
 }
 
 
+# The sweeps' rule: the learn recipe's weights (persistence_sqrt) at 1,800 steps from batch 16 (3,005
+# steps a model on the bench) rather than its 14,400 from batch 2: a sweep's many models a step pay
+# for every step, and at this rule Table II's 96 models train in about 5 minutes here, every one
+# beating persistence (results/sweeps/, the README's sweeps section).
+SWEEP_RULE = recipe.Rule(target_steps=recipe.MIN_STEPS, min_batch=16, loss_weights=recipe.LEARN_WEIGHTS)
+
+
 PRIOR_EIGEN_LR_SCALE = 0.1          # the prior regime's eigenvalue rate: a tenth of the rest's (see the module docstring)
 
 
@@ -80,7 +88,7 @@ def budget_plan(budget: str, n_windows: int, regime: str = "learn", **changes) -
     check_regime(regime)
     config = data_config(budget, **{**REGIMES[regime], **changes})
     name, fields = BUDGETS[budget]
-    return recipe.plan(config, n_windows, name, user_set={*fields, *REGIMES[regime], *changes})
+    return recipe.plan(config, n_windows, name, user_set={*fields, *REGIMES[regime], *changes}, rule=SWEEP_RULE)
 
 
 def budget_config(budget: str = "default", n_windows: int | None = None, regime: str = "learn", **changes) -> Config:
