@@ -112,9 +112,10 @@ The first-step RMSE with ``offset`` and the weights is at most 1.8x persistence'
 at 0.77 K on the bench (0.6 K aimed at), and on seeds 1 and 2 its first step was 2.8x and 4.0x
 persistence's. Every weighting at 1,803 steps traded the winding against the slow targets. More
 steps of a smaller batch, at a lower rate, let the softer weights (``persistence_sqrt``) keep both:
-8x the steps of an eighth of the batch cost about 2.6x the wall time on a CPU (the README's
-example on the idle 2 cores: 47 s against 18 s for the whole command with a warm compile cache,
-2.8 ms a step against about 6). README example, bench, ``benchmarks/learn_grid.py --learn``
+8x the steps of an eighth of the batch cost about 2x the wall time on a CPU (the README's example
+for a new user on the 2 cores, the bench simulated and the steps compiled: 42 s against 24 s; again,
+from the caches: 35 s against 15 s; 2.0 ms a step against 5.1-5.7). README example, bench,
+``benchmarks/learn_grid.py --learn``
 (``docs/start-error.md`` has the ablation on both motors and at the CLI's defaults):
 
 ====  ==========================  ======  =======  ===================  ========================
@@ -181,8 +182,8 @@ START_FIELDS = ("exact_start", "loss_weights")   # and of the start and the loss
 @dataclass(frozen=True)
 class Rule:
     """What the learn recipe aims for: the steps its batch rule wants, the smallest batch it takes,
-    and the loss weights. The default is the recipe's own; the sweeps keep an earlier one
-    (``sweeps.SWEEP_RULE``)."""
+    and the loss weights. The default is the recipe's own; the sweeps take fewer steps of a larger
+    batch (``sweeps.SWEEP_RULE``)."""
     target_steps: int = TARGET_STEPS
     min_batch: int = MIN_BATCH
     loss_weights: str = LEARN_WEIGHTS

@@ -52,7 +52,7 @@ def test_learn_batch_is_the_largest_power_of_two_with_enough_steps(n, epochs):
 
 
 def test_a_rule_sets_the_steps_the_smallest_batch_and_the_weights():
-    # the sweeps' rule: 1,800 steps from batch 16 with persistence weights, on Table II's bench windows
+    # a rule of its own: 1,800 steps from batch 16 with persistence weights, on Table II's bench windows
     rule = recipe.Rule(target_steps=1_800, min_batch=16, loss_weights="persistence")
     p = recipe.plan(Config(), 9_626, "learn", rule=rule)
     assert (p.batch, p.total_steps, p.config.loss_weights) == (16, 5 * (9_626 // 16), "persistence")
