@@ -30,11 +30,11 @@ ROOT = Path(__file__).resolve().parent.parent
 
 CHILD = r"""
 import json, sys
-from complexndm_core.sharding import use_cpu_cores
+from complexndm_core.training.sharding import use_cpu_cores
 use_cpu_cores()
 import jax
-from complexndm_core.benchmark import Case, bench_case, bench_config, time_multi_step
-from complexndm_core.recurrence import resolve_mode
+from complexndm_core.speed.benchmark import Case, bench_case, bench_config, time_multi_step
+from complexndm_core.model.recurrence import resolve_mode
 a = json.loads(sys.argv[1])
 key = jax.random.key(0)
 mode = resolve_mode("auto", a["length"])
@@ -53,8 +53,8 @@ import json, os, sys
 a = json.loads(sys.argv[1])
 os.sched_setaffinity(0, {a["core"]})           # before JAX starts: one core, one device
 import jax
-from complexndm_core.benchmark import bench_config, compiled_step, time_calls
-from complexndm_core.recurrence import resolve_mode
+from complexndm_core.speed.benchmark import bench_config, compiled_step, time_calls
+from complexndm_core.model.recurrence import resolve_mode
 cfg = bench_config(a["length"], a["batch"])
 step = compiled_step(cfg, resolve_mode("auto", a["length"]), jax.random.key(0))
 time_calls(lambda: step["call"]()["loss"], 2)

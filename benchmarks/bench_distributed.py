@@ -22,15 +22,15 @@ ROOT = Path(__file__).resolve().parent.parent
 
 CHILD = r"""
 import json, statistics, sys, time
-from complexndm_core import distributed, sharding
+from complexndm_core.training import distributed, sharding
 a = json.loads(sys.argv[1])
 if a["processes"] > 1:
     distributed.start(distributed.Cluster(f"127.0.0.1:{a['port']}", a["processes"], a["process_id"], timeout_s=120))
 import jax
-from complexndm_core.benchmark import random_series
-from complexndm_core.config import Config
-from complexndm_core.model import init_params
-from complexndm_core.step import make_optimizer, make_sharded_train_step, make_train_step
+from complexndm_core.speed.benchmark import random_series
+from complexndm_core.model.config import Config
+from complexndm_core.model.network import init_params
+from complexndm_core.training.step import make_optimizer, make_sharded_train_step, make_train_step
 c = Config(estimation_length=a["length"], batch_size=a["batch"])
 opt = make_optimizer(c, 1000)
 u_all, y_all, starts = random_series(jax.random.key(1), c, c.batch_size)

@@ -12,14 +12,15 @@ beside the runs folder; unset ``JAX_COMPILATION_CACHE_DIR`` to use it).
 import json
 import sys
 
-from complexndm_core.sharding import use_compile_cache, use_cpu_cores
+from complexndm_core.training.sharding import use_compile_cache, use_cpu_cores
 
 use_cpu_cores()
 use_compile_cache()
 import jax  # noqa: E402
 
-from complexndm_core import recipe, runs  # noqa: E402
-from complexndm_core.experiment import data_info_for, frame_from_info, prepare_data  # noqa: E402
+from complexndm_core import runs  # noqa: E402
+from complexndm_core.readouts.experiment import data_info_for, frame_from_info, prepare_data  # noqa: E402
+from complexndm_core.training import recipe
 from explorer import bench_jobs, estimates, jobs  # noqa: E402
 
 NAMES = {"quick": jobs.QUICK_PRESET, "learn": jobs.LEARN_PRESET, "table4": jobs.TABLE_IV_PRESET}

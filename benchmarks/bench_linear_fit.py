@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from complexndm_core import baselines
+from complexndm_core.data import baselines
 
 P, L, WINDOWS, CHUNK, ROWS = 8, 128, 1024, 256, 160_000
 

@@ -3,7 +3,7 @@ import statistics
 import sys
 import time
 
-from complexndm_core.pmsm_bench import simulate_bench
+from complexndm_core.data.bench import simulate_bench
 
 
 def main(hours: float = 20.0, repeats: int = 3, seed: int = 0) -> list[float]:

@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from complexndm_core.config import Config
-from complexndm_core.data import INPUT_COLS, SCALE_COLS, TARGET_COLS
-from complexndm_core.diagnostics import ProfileEstimate
-from complexndm_core import rerun_content, rerun_log, rerun_serve
+from complexndm_core.data.frames import INPUT_COLS, SCALE_COLS, TARGET_COLS
+from complexndm_core.model.config import Config
+from complexndm_core.readouts.diagnostics import ProfileEstimate
+from complexndm_core.rerun import content as rerun_content, log as rerun_log, serve as rerun_serve
 
 
 def synthetic_recording(n_state: int = 32, steps: int = 10_000, seed: int = 0) -> rerun_content.ProfileRecording:

@@ -50,15 +50,15 @@ def timed(work, **extra):
     print(json.dumps({"s": best, **{k: f(out) for k, f in extra.items()}}), flush=True)
     return out
 """
-LOAD = "from complexndm_core.data import read_csv\n"
-PREPARE = ("from complexndm_core.config import Config\nfrom complexndm_core.experiment import prepare_data\n"
+LOAD = "from complexndm_core.data.frames import read_csv\n"
+PREPARE = ("from complexndm_core.model.config import Config\nfrom complexndm_core.readouts.experiment import prepare_data\n"
            "prepare = lambda df: prepare_data(Config(), {'source': a['csv']}, frame=df)\n")
 SNIPPETS = {
     "load": LOAD + "timed(lambda: read_csv(a['csv']), rows=len)",
     "windowing": LOAD + PREPARE + "df = read_csv(a['csv'])\ntimed(lambda: prepare(df), windows=lambda ds: ds.train.num_windows)",
     "linear fit": LOAD + PREPARE + ("from complexndm_core import baselines\nds = prepare(read_csv(a['csv']))\n"
                                     "timed(lambda: baselines.fit_linear(ds.train, ds.prediction_length, ds.estimation_length))"),
-    "evaluation": ("from complexndm_core.experiment import evaluate_run\n"
+    "evaluation": ("from complexndm_core.readouts.experiment import evaluate_run\n"
                    "timed(lambda: evaluate_run(a['run']), rmse_K=lambda m: m['test_rmse_K'])"),
     # every repeat from cold caches (st.cache_data, and the data frame's st.cache_resource), as a first visit
     "profile": ("import logging\nlogging.disable(logging.WARNING)\nimport streamlit as st\nfrom explorer import compute\n"

@@ -24,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from complexndm_core.sharding import use_cpu_cores
+from complexndm_core.training.sharding import use_cpu_cores
 
 ROOT = Path(__file__).resolve().parent.parent
 OLD = "complexndm_core_ref"
@@ -88,7 +88,9 @@ def main() -> None:
     import jax
     import jax.numpy as jnp
 
-    from complexndm_core import benchmark as bm, model, sharding, step, train
+    from complexndm_core.model import network as model
+    from complexndm_core.speed import benchmark as bm
+    from complexndm_core.training import loop as train, sharding, step
 
     old = import_revision(a.ref, Path(tempfile.mkdtemp(prefix="bench-ref-")))
     old_train = importlib.import_module(f"{OLD}.train")

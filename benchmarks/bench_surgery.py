@@ -17,13 +17,13 @@ import time
 import jax
 import numpy as np
 
-from complexndm_core import surgery
-from complexndm_core.config import Config
-from complexndm_core.diagnostics import estimate_profile
-from complexndm_core.experiment import data_info_for, load_run, prepare_data
-from complexndm_core.model import init_params
-from complexndm_core.data import profile_arrays
-from complexndm_core.pmsm_bench import simulate_bench
+from complexndm_core.data.bench import simulate_bench
+from complexndm_core.data.frames import profile_arrays
+from complexndm_core.model.config import Config
+from complexndm_core.model.network import init_params
+from complexndm_core.readouts import surgery
+from complexndm_core.readouts.diagnostics import estimate_profile
+from complexndm_core.readouts.experiment import data_info_for, load_run, prepare_data
 
 
 def _block(est):

@@ -20,8 +20,9 @@ import time
 from pathlib import Path
 
 from complexndm_core import runs, sweeps
-from complexndm_core.experiment import data_info_for, prepare_data
-from complexndm_core.sharding import device_info
+from complexndm_core.common import files
+from complexndm_core.readouts.experiment import data_info_for, prepare_data
+from complexndm_core.training.sharding import device_info
 from explorer import grid_jobs
 
 
@@ -52,7 +53,7 @@ def main() -> None:
                             regimes=preset["regimes"], dataset=dataset).start()
     job.join()
     wall = time.perf_counter() - t0
-    res = runs.read_json(folder / "results.json")
+    res = files.read_json(folder / "results.json")
     print(f"{job.snapshot().state}: {len(res['models'])} models, wall {wall:.0f} s with the data "
           f"(job {res['wall_s']:.0f} s)")
     for c in res["chunks"]:
@@ -64,7 +65,7 @@ def main() -> None:
               f"{100 * m['drift']['in_wedge']:.0f} % in the wedge")
     if args.record and job.snapshot().state == "finished":
         dev = device_info()
-        runs.write_json(args.record, {
+        files.write_json(args.record, {
             "kind": grid_jobs.CLASS_RECORD_KIND,
             "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d"),
             "command": ".venv/bin/python " + shlex.join(["benchmarks/grid_class.py", *sys.argv[1:]]),

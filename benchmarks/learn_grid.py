@@ -1,5 +1,5 @@
 """Test RMSE of short trainings against persistence and the linear baseline, one run per spec:
-the measurements that complexndm_core.recipe's rule is fitted to. Prints one JSON line per run.
+the measurements that complexndm_core.training.recipe's rule is fitted to. Prints one JSON line per run.
 Unless a spec sets them: L = 128, every training window, scale_fu_init on. With ``--learn`` a spec
 holds only what a user would set (``Config()`` for the rest) and the run trains the learn recipe's
 plan for it, exactly as ``complexndm train`` does (``epochs=3,num_samples=20000`` is the README's
@@ -24,11 +24,11 @@ import json
 import sys
 import time
 
-from complexndm_core import recipe
-from complexndm_core.config import Config
-from complexndm_core.experiment import prepare_data
-from complexndm_core.pmsm_bench import BenchParams, simulate_bench
-from complexndm_core.train import train
+from complexndm_core.data.bench import BenchParams, simulate_bench
+from complexndm_core.model.config import Config
+from complexndm_core.readouts.experiment import prepare_data
+from complexndm_core.training import recipe
+from complexndm_core.training.loop import train
 
 # A second motor for checking a rule off the bench it was fitted on: other capacities,
 # conductances, losses and more sensor noise.

@@ -16,9 +16,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from complexndm_core.data import TARGET_COLS, gather_windows
-from complexndm_core.experiment import load_run, prepare_data
-from complexndm_core.model import apply_model, complex_mlp, projected_start, readout
+from complexndm_core.data.frames import TARGET_COLS, gather_windows
+from complexndm_core.model.network import apply_model, complex_mlp, projected_start, readout
+from complexndm_core.readouts.experiment import load_run, prepare_data
 
 
 def main(argv=None) -> int:

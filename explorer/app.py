@@ -7,8 +7,8 @@ widgets every page shares (model step, JAX device). A new page is one line in PA
 """
 import os
 
-from complexndm_core.cli.app import HOST_ENV
-from complexndm_core.sharding import use_compile_cache, use_cpu_cores
+from complexndm_core.common.hosts import HOST_ENV
+from complexndm_core.training.sharding import use_compile_cache, use_cpu_cores
 
 use_cpu_cores()   # before any JAX computation: one device per CPU core for training (a no-op on reruns)
 use_compile_cache()   # a shape compiled once (in any process) loads from jax-cache; $COMPLEXNDM_NO_COMPILE_CACHE=1: off

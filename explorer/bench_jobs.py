@@ -8,7 +8,7 @@ a snapshot under a lock; the Speed page's ``st.fragment(run_every=...)`` draws f
 
 Results are looked up in the committed results the explorer ships (``$COMPLEXNDM_RESULTS_DIR``,
 default :func:`explorer.shipped` ``("results")``), which are only read, and in the runs folder
-(:func:`complexndm_core.runs.runs_root`), where a quick benchmark writes.
+(:func:`complexndm_core.runs.folder.runs_root`), where a quick benchmark writes.
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from complexndm_core import runs
+from complexndm_core.common import files
 from complexndm_core.sweeps import find_results
 from explorer import shipped
 from explorer.jobs import RUNS_ENV, runs_dir  # noqa: F401 (RUNS_ENV: callers set the runs folder through either module)
@@ -43,8 +43,8 @@ def results_dir() -> Path:
 
 def _read(path: Path) -> dict | None:
     try:
-        obj = runs.read_json(path)
-    except (OSError, ValueError):        # runs.CheckpointError is a ValueError
+        obj = files.read_json(path)
+    except (OSError, ValueError):        # files.CheckpointError is a ValueError
         return None
     return obj if isinstance(obj, dict) else None
 

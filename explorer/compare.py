@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from complexndm_core import runs
-from complexndm_core.config import Config
-from complexndm_core.data import thin
-from complexndm_core.diagnostics import eigenvalues_np
+from complexndm_core.common.series import thin
+from complexndm_core.model.config import Config
+from complexndm_core.readouts.diagnostics import eigenvalues_np
 
 MIN_RUNS, MAX_RUNS = 2, 8
 PICK_KEY = "compare_runs"         # session state of the Compare page's run picker

@@ -17,14 +17,17 @@ import numpy as np
 import pandas as pd
 import streamlit as st
 
-from complexndm_core import analysis, anatomy, baselines, report, rerun_content, surgery, whatif
-from complexndm_core.config import Config
-from complexndm_core.data import TARGET_COLS, fit_scales, profile_arrays, thin, to_celsius
-from complexndm_core.diagnostics import estimate_profile, profile_window_starts, snapshot_eigenvalues
-from complexndm_core.eigen import check_ring
-from complexndm_core.experiment import cached_frame, data_fingerprint, load_run, prepare_data, run_linear
-from complexndm_core.metrics import error_metrics
-from complexndm_core.runs import Run, data_cache_dir
+from complexndm_core.common.series import thin
+from complexndm_core.data import baselines
+from complexndm_core.data.frames import TARGET_COLS, fit_scales, profile_arrays, to_celsius
+from complexndm_core.model.config import Config
+from complexndm_core.model.eigen import check_ring
+from complexndm_core.model.metrics import error_metrics
+from complexndm_core.readouts import analysis, anatomy, report, surgery, whatif
+from complexndm_core.readouts.diagnostics import estimate_profile, profile_window_starts, snapshot_eigenvalues
+from complexndm_core.readouts.experiment import cached_frame, data_fingerprint, load_run, prepare_data, run_linear
+from complexndm_core.rerun import content as rerun_content
+from complexndm_core.runs.folder import Run, data_cache_dir
 
 
 @dataclass(frozen=True)
@@ -248,7 +251,7 @@ class ProfileBaselines:
 
 @st.cache_data(max_entries=8, show_spinner="Running the baselines over the whole profile…")
 def run_profile_baselines(run_dir: str, which: str, stamp: float, profile_id: int) -> ProfileBaselines:
-    """Both baselines (``complexndm_core.baselines``) over the profile :func:`run_profile` estimates,
+    """Both baselines (``complexndm_core.data.baselines``) over the profile :func:`run_profile` estimates,
     the linear model the run's own (its ``linear.npz``, or fitted again on its training split)."""
     run = Run(run_dir)
     config, info = run.config(), run.data_info()

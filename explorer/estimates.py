@@ -27,9 +27,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from complexndm_core import recipe, runs
-from complexndm_core.config import Config
-from complexndm_core.recurrence import resolve_mode
+from complexndm_core import runs
+from complexndm_core.common import files
+from complexndm_core.model.config import Config
+from complexndm_core.model.recurrence import resolve_mode
+from complexndm_core.training import recipe
 
 MIN_TIMED_STEPS = 50      # a run with fewer steps times its first steps' overhead, not a step
 STEP_FIELDS = ("batch_size", "estimation_length", "prediction_length", "n_state", "hidden_size", "hidden_layers",
@@ -90,7 +92,7 @@ def _finished(runs_root) -> list[tuple[runs.Run, Config, dict]]:
             summary = run.summary()
             if summary and summary.get("steps"):
                 out.append((run, run.config(), summary))
-        except runs.CheckpointError:          # a malformed run measures nothing (its page says why)
+        except files.CheckpointError:          # a malformed run measures nothing (its page says why)
             continue
     return out
 
@@ -167,7 +169,7 @@ def _evaluation_s(summary: dict) -> float:
 def _data(run: runs.Run) -> dict | None:
     try:
         return run.data_info()
-    except runs.CheckpointError:
+    except files.CheckpointError:
         return None
 
 

@@ -24,12 +24,16 @@ from pathlib import Path
 
 import numpy as np
 
-from complexndm_core import recipe, runs, sweeps
-from complexndm_core.config import Config
-from complexndm_core.data import DataError, one_line, thin_index
-from complexndm_core.experiment import prepare_data
-from complexndm_core.sharding import device_info
-from complexndm_core.train import Callback
+from complexndm_core import sweeps
+from complexndm_core.common import files
+from complexndm_core.common.series import thin_index
+from complexndm_core.common.text import one_line
+from complexndm_core.data.frames import DataError
+from complexndm_core.model.config import Config
+from complexndm_core.readouts.experiment import prepare_data
+from complexndm_core.training import recipe
+from complexndm_core.training.loop import Callback
+from complexndm_core.training.sharding import device_info
 from explorer import jobs
 
 KIND = "grid"
@@ -48,8 +52,8 @@ def class_record(results: Path) -> dict | None:
     ``benchmarks/grid_class.py``): ``{"kind", "date", "command", "device", "chunks", "wall_s",
     "regimes", "persistence_rmse_K"}``, or ``None`` when it is missing or unreadable."""
     try:
-        rec = runs.read_json(Path(results) / CLASS_RECORD)
-    except (OSError, ValueError):          # runs.CheckpointError is a ValueError
+        rec = files.read_json(Path(results) / CLASS_RECORD)
+    except (OSError, ValueError):          # files.CheckpointError is a ValueError
         return None
     return rec if isinstance(rec, dict) and rec.get("kind") == CLASS_RECORD_KIND and rec.get("chunks") else None
 
@@ -257,7 +261,7 @@ class GridJob(jobs.BackgroundJob):
                        else f"stopped by the user: {len(self._models)} finished models kept")
             self._write(state, message)
             self._set(state=state, message=message)
-        except (DataError, ValueError, runs.CheckpointError, OSError) as e:
+        except (DataError, ValueError, files.CheckpointError, OSError) as e:
             self._fail(one_line(e))
         except Exception as e:  # noqa: BLE001 - a job never dies silently
             self._fail(f"{type(e).__name__}: {e}")
@@ -298,8 +302,8 @@ class GridJob(jobs.BackgroundJob):
             models = list(self._models)
         self._res["models"] = models
         self._res["wall_s"] = time.monotonic() - self._t0
-        runs.write_json(self.folder / "results.json", self._res)
-        runs.write_json(self.folder / "status.json", {"state": state, "message": message, "done": len(models),
+        files.write_json(self.folder / "results.json", self._res)
+        files.write_json(self.folder / "status.json", {"state": state, "message": message, "done": len(models),
                                                       "total": self._res["n_models"], "time": time.time()})
 
     # ---- what pages read
@@ -321,9 +325,9 @@ class GridJob(jobs.BackgroundJob):
 def snapshot_from_folder(folder: Path) -> GridSnapshot | None:
     """A grid folder's state from its files (no job of this process); ``None`` without results."""
     try:
-        res = runs.read_json(Path(folder) / "results.json")
-        status = runs.read_json(Path(folder) / "status.json")
-    except runs.CheckpointError:
+        res = files.read_json(Path(folder) / "results.json")
+        status = files.read_json(Path(folder) / "status.json")
+    except files.CheckpointError:
         return None
     if res.get("kind") != KIND:
         return None
@@ -348,7 +352,7 @@ def past_grids(root: Path) -> list[dict]:
         if snap is not None and snap.models:
             out.append({"folder": str(p.parent), "name": p.parent.name, "state": snap.state,
                         "models": len(snap.models), "regimes": snap.planned,
-                        "time": runs.read_json(p).get("time", "")})
+                        "time": files.read_json(p).get("time", "")})
     return out
 
 
@@ -357,8 +361,8 @@ def reference_timing(root: Path, budget: str) -> dict | None:
     "wall_s", "folder"}`` (for :func:`estimate_s`), or ``None``."""
     for p in sweeps.find_results([root], KIND):
         try:
-            res = runs.read_json(p)
-        except runs.CheckpointError:
+            res = files.read_json(p)
+        except files.CheckpointError:
             continue
         chunks = [c for c in res.get("chunks") or [] if c.get("train_s") and c.get("steps")]
         if res.get("budget") == budget and chunks:

@@ -1,7 +1,7 @@
 """Long work of the explorer, off the script thread: training jobs and served Rerun recordings.
 
 Nothing here calls Streamlit. A :class:`TrainJob` owns a thread that loads the data and calls
-``complexndm_core.train.train`` with a callback that keeps the latest progress under a lock; the
+``complexndm_core.training.loop.train`` with a callback that keeps the latest progress under a lock; the
 page's ``st.fragment(run_every=...)`` draws from :meth:`TrainJob.snapshot`. The Train page keeps
 jobs in a :class:`JobRegistry` (held by ``st.cache_resource``), keyed by run folder, so a browser
 reload, another page or another session finds a run again. A run folder without a job in this
@@ -20,14 +20,20 @@ from typing import Any, Callable
 
 import numpy as np
 
-from complexndm_core import anatomy, recipe, rerun_live, rerun_log, rerun_serve, runs
-from complexndm_core.cli.app import MAX_UPLOAD_MB
-from complexndm_core.config import Config
-from complexndm_core.data import DataError, one_line, thin, thin_index
-from complexndm_core.diagnostics import eigenvalues_np
-from complexndm_core.experiment import cached_frame, prepare_data
-from complexndm_core.pmsm_bench import DEFAULT_BENCH_HOURS
-from complexndm_core.train import TrainingError, train
+from complexndm_core import runs
+from complexndm_core.common import files
+from complexndm_core.common.hosts import MAX_UPLOAD_MB
+from complexndm_core.common.series import thin, thin_index
+from complexndm_core.common.text import one_line
+from complexndm_core.data.bench import DEFAULT_BENCH_HOURS
+from complexndm_core.data.frames import DataError
+from complexndm_core.model.config import Config
+from complexndm_core.readouts import anatomy
+from complexndm_core.readouts.diagnostics import eigenvalues_np
+from complexndm_core.readouts.experiment import cached_frame, prepare_data
+from complexndm_core.rerun import live as rerun_live, log as rerun_log, serve as rerun_serve
+from complexndm_core.training import recipe
+from complexndm_core.training.loop import TrainingError, train
 
 RUNS_ENV = runs.RUNS_ENV
 MAX_UPLOAD_BYTES = MAX_UPLOAD_MB << 20
@@ -38,7 +44,7 @@ _RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,127}")       # fullmatch: "$"
 
 
 def runs_dir() -> Path:
-    """The runs folder, the CLI's: :func:`complexndm_core.runs.runs_root`."""
+    """The runs folder, the CLI's: :func:`complexndm_core.runs.folder.runs_root`."""
     return runs.runs_root()
 
 
@@ -57,7 +63,7 @@ def run_path(run_id: str, root: Path | None = None) -> Path:
 
 def save_upload(source, dest: Path, chunk: int = 1 << 20) -> Path:
     """Copy a file-like upload to ``dest`` atomically (a temporary name in the same folder, then renamed)."""
-    return runs.atomic_write_stream(dest, source, chunk)
+    return files.atomic_write_stream(dest, source, chunk)
 
 
 # --------------------------------------------------------------------------- presets
@@ -254,7 +260,7 @@ class TrainJob(BackgroundJob):
                 self._p.message = status.get("message") or state
         except TrainingError as e:                # NaN / inf loss: train() wrote status 'failed'
             self._set(state="failed", message=one_line(e))
-        except (DataError, ValueError, runs.CheckpointError, OSError) as e:
+        except (DataError, ValueError, files.CheckpointError, OSError) as e:
             self._fail_early("failed", one_line(e))
         except Exception as e:  # noqa: BLE001 - a job never dies silently
             self._fail_early("failed", f"{type(e).__name__}: {one_line(e)}")
@@ -285,7 +291,7 @@ class TrainJob(BackgroundJob):
         run = runs.Run(self.run_dir)
         if run.status().get("state") not in TERMINAL:
             try:
-                runs.write_json(run.file("status.json"), {"state": state, "message": message, "time": time.time()})
+                files.write_json(run.file("status.json"), {"state": state, "message": message, "time": time.time()})
             except OSError:
                 pass
 
@@ -394,7 +400,7 @@ def snapshot_from_run(run_dir: Path, max_points: int = 600) -> JobSnapshot | Non
     lams = [eigenvalues_np(s["v_log"], s["theta_log"]) for s in thin(snaps, MAX_TRAIL)] if snaps else []
     try:
         epochs = run.config().epochs if run.exists() else 0
-    except runs.CheckpointError:
+    except files.CheckpointError:
         epochs = 0
     return JobSnapshot(
         run_id=run.path.name, run_dir=str(run.path), state=state, message=message,

@@ -9,7 +9,8 @@ from typing import NamedTuple
 import streamlit as st
 
 from complexndm_core import runs
-from complexndm_core.data import DataError
+from complexndm_core.common import files
+from complexndm_core.data.frames import DataError
 from explorer import compute, jobs, state
 
 RUN_PARAM = "run"                  # URL query parameter naming the current run
@@ -39,7 +40,7 @@ def run_snapshot(folder: Path, error=True) -> jobs.JobSnapshot | None:
     folder is gone, or (with an ``st.error`` when ``error``) when one of its files is malformed."""
     try:
         return job_registry().snapshot(folder)
-    except (runs.CheckpointError, OSError) as err:
+    except (files.CheckpointError, OSError) as err:
         if error:
             st.error(f"Cannot read the run {folder.name}: {err}", icon=":material/error:")
         return None
@@ -65,7 +66,7 @@ def set_current(run_id: str) -> None:
 def run_label(run: runs.Run) -> str:
     try:
         status, summary = run.status(), run.summary()
-    except runs.CheckpointError:
+    except files.CheckpointError:
         return f"{run.path.name} · malformed run files"
     text = f"{run.path.name} · {status.get('state', '?')}"
     if summary:
@@ -100,7 +101,7 @@ def pick_run(key: str, *, label: str = "Run", container=None) -> runs.Run | None
     run = by_name[st.session_state[key]]
     try:
         run.check()
-    except (runs.CheckpointError, OSError) as err:
+    except (files.CheckpointError, OSError) as err:
         _cannot_read(err)
     return run
 
@@ -162,7 +163,7 @@ def pick_run_modes(prefix: str, baselines: bool = False) -> RunModes:
         eig = compute.run_eigen(str(run.path), which, at, state.dt_s(), pid)
         prof = compute.run_profile(str(run.path), which, at, pid)
         base = compute.run_profile_baselines(str(run.path), which, at, pid) if baselines else None
-    except (runs.CheckpointError, DataError, ValueError, OSError) as err:
+    except (files.CheckpointError, DataError, ValueError, OSError) as err:
         _cannot_read(err)
     return RunModes(run, which, config, pid, at, eig, prof, base)
 

@@ -7,9 +7,9 @@ from typing import Any, Callable, Sequence
 
 import streamlit as st
 
-from complexndm_core.cli.app import is_loopback
-from complexndm_core.config import Config
-from complexndm_core.sharding import device_info
+from complexndm_core.common.hosts import is_loopback
+from complexndm_core.model.config import Config
+from complexndm_core.training.sharding import device_info
 from explorer.figures import common
 
 DT_KEY = "dt_s"                    # session-state key of the sidebar's model step

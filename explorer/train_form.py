@@ -11,11 +11,12 @@ from typing import Any
 import jax
 import streamlit as st
 
-from complexndm_core import recipe, runs
-from complexndm_core.config import LOSS_WEIGHTS, NOT_TRAINING, START_MODES, Config, field_help
-from complexndm_core.data import DataError, validate_csv_header
-from complexndm_core.experiment import data_info_for
-from complexndm_core.recurrence import MODES, resolve_mode
+from complexndm_core import runs
+from complexndm_core.data.frames import DataError, validate_csv_header
+from complexndm_core.model.config import LOSS_WEIGHTS, NOT_TRAINING, START_MODES, Config, field_help
+from complexndm_core.model.recurrence import MODES, resolve_mode
+from complexndm_core.readouts.experiment import data_info_for
+from complexndm_core.training import recipe
 from explorer import bench_jobs, compute, estimates, jobs, state
 
 PRESET_KEY = "train_preset"
@@ -222,7 +223,7 @@ def bench_plan() -> tuple[recipe.Plan, dict] | None:
 
 
 def plan_caption(source: str, problem: str | None) -> str:
-    """The plan of the form's values (``complexndm_core.recipe``): steps, epochs, batch, learning rate
+    """The plan of the form's values (``complexndm_core.training.recipe``): steps, epochs, batch, learning rate
     and which rule chose them; empty while the data or a value is not usable yet."""
     found = None if problem or source != SOURCES[0] else bench_plan()     # a CSV is counted when its run starts
     if found is None:

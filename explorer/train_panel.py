@@ -8,8 +8,8 @@ from pathlib import Path
 
 import streamlit as st
 
-from complexndm_core import report
-from complexndm_core.runs import Run
+from complexndm_core.readouts import report
+from complexndm_core.runs.folder import Run
 from explorer import jobs, runs_ui, state
 from explorer.figures.training import live_eigen_figure, training_curves
 

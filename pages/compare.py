@@ -2,8 +2,8 @@
 the configuration fields in which they differ."""
 import streamlit as st
 
-from complexndm_core.data import TARGET_COLS
-from complexndm_core.runs import CheckpointError
+from complexndm_core.common.files import CheckpointError
+from complexndm_core.data.frames import TARGET_COLS
 from explorer import compare, runs_ui, state
 from explorer.figures.compare import compare_curves, compare_eigen_figure
 

@@ -4,11 +4,16 @@ import math
 import numpy as np
 import streamlit as st
 
-from complexndm_core.data import TARGET_COLS
-from complexndm_core.report import stability_statement
+from complexndm_core.data.frames import TARGET_COLS
+from complexndm_core.readouts.report import stability_statement
 from explorer import runs_ui, state
-from explorer.figures.eigen import (before_after_histogram, contribution_figure, eigen_movement_figure, selected_index,
-                                    snapshot_figure)
+from explorer.figures.eigen import (
+    before_after_histogram,
+    contribution_figure,
+    eigen_movement_figure,
+    selected_index,
+    snapshot_figure,
+)
 from explorer.tables import eigen_run_table, eigen_run_table_config, highlight_row
 
 SELECTED_KEY = "eig_selected"

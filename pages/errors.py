@@ -3,9 +3,9 @@ beside persistence and the linear baseline on the same windows (``complexndm dia
 import numpy as np
 import streamlit as st
 
-from complexndm_core.anatomy import LINEAR, MODEL, UNITS, default_steps
-from complexndm_core.data import DataError
-from complexndm_core.runs import CheckpointError
+from complexndm_core.common.files import CheckpointError
+from complexndm_core.data.frames import DataError
+from complexndm_core.readouts.anatomy import LINEAR, MODEL, UNITS, default_steps
 from explorer import compute, runs_ui, state
 from explorer.figures import anatomy as fig
 

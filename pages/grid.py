@@ -2,8 +2,9 @@
 both, as one background job of many models at once; the heatmaps fill in as chunks finish."""
 import streamlit as st
 
-from complexndm_core import recipe, runs, sweeps
-from complexndm_core.experiment import data_info_for, prepare_data
+from complexndm_core import runs, sweeps
+from complexndm_core.readouts.experiment import data_info_for, prepare_data
+from complexndm_core.training import recipe
 from explorer import bench_jobs, compare, grid_jobs, runs_ui, state
 from explorer.figures.paper import drift_heatmaps, regime_heatmaps
 from explorer.figures.training import grid_live_curves

@@ -1,10 +1,10 @@
 """Predictions: a run's estimates over a whole profile against the measurements (Fig. 8, Table III)."""
 import streamlit as st
 
-from complexndm_core.data import TARGET_COLS, DataError
-from complexndm_core import report
-from complexndm_core.report import TABLE_III
-from complexndm_core.runs import CheckpointError
+from complexndm_core.common.files import CheckpointError
+from complexndm_core.data.frames import TARGET_COLS, DataError
+from complexndm_core.readouts import report
+from complexndm_core.readouts.report import TABLE_III
 from explorer import compute, runs_ui, state
 from explorer.figures.predictions import error_figure, predictions_figure
 from explorer.tables import metrics_table, table_iii_frame

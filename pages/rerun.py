@@ -4,10 +4,10 @@ import dataclasses
 import rerun as rr
 import streamlit as st
 
-from complexndm_core import rerun_content, rerun_serve
-from complexndm_core.config import Config
-from complexndm_core.data import DataError
-from complexndm_core.runs import CheckpointError
+from complexndm_core.common.files import CheckpointError
+from complexndm_core.data.frames import DataError
+from complexndm_core.model.config import Config
+from complexndm_core.rerun import content as rerun_content, serve as rerun_serve
 from explorer import compute, runs_ui
 
 FRESH, RUN = "A freshly initialised model", "A run"

@@ -1,8 +1,8 @@
 """Speed: the training step against estimation length in every recurrence mode (paper IV-F, Fig. 10)."""
 import streamlit as st
 
-from complexndm_core.bench_figure import multi_figure, speed_figure
-from complexndm_core.benchmark import PAPER_A800, doubling_summary
+from complexndm_core.speed.benchmark import PAPER_A800, doubling_summary
+from complexndm_core.speed.figure import multi_figure, speed_figure
 from explorer import bench_jobs, state
 from explorer.tables import speed_table, speed_table_config
 
@@ -47,7 +47,7 @@ if saved:
         st.caption(doubling_summary(res["doubling"], arrow="→", times="×") + ". The target is at most 2× each.")
     if res.get("multi"):
         st.subheader("Many models at once")
-        st.markdown("Sweeps train K models in one jitted step (`complexndm_core.multi`), split over the devices "
+        st.markdown("Sweeps train K models in one jitted step (`complexndm_core.training.multi`), split over the devices "
                     "where there are several. The line is that step against K separate single-model steps.")
         st.plotly_chart(multi_figure(res["multi"]), key="speed_multi_chart", config=state.chart_config())
         st.caption("The short red dash at K = 8 is the design target: eight models in one step should cost at "

@@ -1,13 +1,14 @@
-"""Model surgery: remove, move or scale a run's modes (``complexndm_core.surgery``), the estimates
+"""Model surgery: remove, move or scale a run's modes (``complexndm_core.readouts.surgery``), the estimates
 recomputed at once against the unedited model, the mode ablation curve, and an edited model saved as a run."""
 import math
 
 import numpy as np
 import streamlit as st
 
-from complexndm_core import surgery
-from complexndm_core.data import TARGET_COLS, DataError
-from complexndm_core.runs import CheckpointError, RunFolderError, new_run_name
+from complexndm_core.common.files import CheckpointError
+from complexndm_core.data.frames import TARGET_COLS, DataError
+from complexndm_core.readouts import surgery
+from complexndm_core.runs.folder import RunFolderError, new_run_name
 from explorer import compute, jobs, runs_ui, state
 from explorer.figures import surgery as fig
 

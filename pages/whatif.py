@@ -4,9 +4,9 @@ training range."""
 import pandas as pd
 import streamlit as st
 
-from complexndm_core import whatif as wi
-from complexndm_core.data import TARGET_COLS, DataError
-from complexndm_core.runs import CheckpointError
+from complexndm_core.common.files import CheckpointError
+from complexndm_core.data.frames import TARGET_COLS, DataError
+from complexndm_core.readouts import whatif as wi
 from explorer import compute, runs_ui, state
 from explorer.figures.whatif import cycle_figure, whatif_figure
 

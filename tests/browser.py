@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from complexndm_core.rerun_serve import stop_process
+from complexndm_core.rerun.serve import stop_process
 
 ROOT = Path(__file__).resolve().parent.parent
 APP = ROOT / "explorer" / "app.py"
@@ -88,9 +88,9 @@ def browser_runs() -> Path:
     """The app server's runs folder, emptied and holding two tiny runs trained by the core (so the run
     pages and Compare runs have something to show before a test trains its own); the second differs
     from the first in ``seed`` and ``smooth_q`` only."""
-    from complexndm_core.config import Config
-    from complexndm_core.experiment import data_info_for, prepare_data
-    from complexndm_core.train import train
+    from complexndm_core.model.config import Config
+    from complexndm_core.readouts.experiment import data_info_for, prepare_data
+    from complexndm_core.training.loop import train
 
     shutil.rmtree(RUNS, ignore_errors=True)
     RUNS.mkdir(parents=True)

@@ -36,7 +36,6 @@ def x64():
 # Real-browser fixtures (tests/browser.py): app_server (and its runs folder browser_runs), chromium, browser_page.
 from browser import app_server, browser_page, browser_runs, chromium  # noqa: E402,F401
 
-
 # The slowest files first, so that under ``-n 2 --dist loadfile`` (``make test``) neither worker is
 # left with a long file at the end while the other idles.
 SLOW_FIRST = ("test_browser.py", "test_sharding.py", "test_faults.py", "test_install.py", "test_app_speed_paper.py",

@@ -1,4 +1,4 @@
-"""complexndm_core.analysis: time scales, ring statistics, trajectories and step sizes."""
+"""complexndm_core.readouts.analysis: time scales, ring statistics, trajectories and step sizes."""
 import math
 
 import jax
@@ -6,7 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from complexndm_core.analysis import (
+from complexndm_core.model.eigen import eigenvalues, init_eigen_params
+from complexndm_core.readouts.analysis import (
     describe_eigenvalues,
     excess_travel,
     initial_states,
@@ -23,7 +24,6 @@ from complexndm_core.analysis import (
     time_constants,
     trajectories,
 )
-from complexndm_core.eigen import eigenvalues, init_eigen_params
 
 
 def _polar(r, theta):

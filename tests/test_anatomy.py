@@ -1,4 +1,4 @@
-"""Where a run errs (complexndm_core.anatomy): the by-step RMSE against an analytic answer, the
+"""Where a run errs (complexndm_core.readouts.anatomy): the by-step RMSE against an analytic answer, the
 operating-point bins against a direct count, the verdicts, and ``complexndm diagnose`` against the page."""
 import json
 import os
@@ -8,17 +8,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from apptest_helpers import array as _array, chart as _chart, healthy as _healthy
 from streamlit.testing.v1 import AppTest
 
-from apptest_helpers import array as _array, chart as _chart, healthy as _healthy
-
-from complexndm_core import anatomy
-from complexndm_core.anatomy import LINEAR, MODEL, PERSISTENCE, WindowSet
-from complexndm_core.baselines import persistence_split
-from complexndm_core.config import Config
-from complexndm_core.data import Split
-from complexndm_core.experiment import data_info_for, evaluate_run, prepare_data
-from complexndm_core.train import train
+from complexndm_core.data.baselines import persistence_split
+from complexndm_core.data.frames import Split
+from complexndm_core.model.config import Config
+from complexndm_core.readouts import anatomy
+from complexndm_core.readouts.anatomy import LINEAR, MODEL, PERSISTENCE, WindowSet
+from complexndm_core.readouts.experiment import data_info_for, evaluate_run, prepare_data
+from complexndm_core.training.loop import train
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
@@ -200,7 +199,7 @@ def test_the_saved_anatomy_is_the_computed_one_and_other_data_recomputes_it(tiny
 
 
 def test_a_cached_frame_is_the_frame_and_other_data_is_another_file(tmp_path):
-    from complexndm_core.experiment import cached_frame, data_fingerprint, frame_from_info
+    from complexndm_core.readouts.experiment import cached_frame, data_fingerprint, frame_from_info
 
     info = data_info_for("synthetic", 0, 12.0)
     want = frame_from_info(info)

@@ -5,9 +5,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from streamlit.testing.v1 import AppTest
-
 from apptest_helpers import array as _array, chart as _chart, healthy as _healthy, trace as _trace
+from streamlit.testing.v1 import AppTest
 
 APP = str(Path(__file__).resolve().parent.parent / "explorer" / "app.py")
 TIMEOUT = 120          # first runs import JAX and compile, on a slow machine

@@ -11,16 +11,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from apptest_helpers import array as _array, chart as _chart, healthy as _healthy, trace as _trace
 from streamlit.testing.v1 import AppTest
 
-from apptest_helpers import array as _array, chart as _chart, healthy as _healthy, trace as _trace
-
 from complexndm_core import runs
-from complexndm_core.config import Config
-from complexndm_core.data import KAGGLE_COLS, TARGET_COLS, DataError
-from complexndm_core.experiment import data_info_for, prepare_data
-from complexndm_core.recurrence import MODES
-from complexndm_core.train import train
+from complexndm_core.common import files
+from complexndm_core.data.frames import KAGGLE_COLS, TARGET_COLS, DataError
+from complexndm_core.model.config import Config
+from complexndm_core.model.recurrence import MODES
+from complexndm_core.readouts.experiment import data_info_for, prepare_data
+from complexndm_core.training.loop import train
 from explorer import jobs
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -146,7 +146,7 @@ def test_eigen_page_shows_initial_against_learned(with_run):
     for part in ("|λ|", "phase", "τ", "period", "moved"):
         assert part in learned["hovertemplate"]
     # the learned eigenvalues are the run's best.npz
-    from complexndm_core.eigen import eigenvalues
+    from complexndm_core.model.eigen import eigenvalues
 
     p = runs.Run(with_run).params("best")
     lam = np.asarray(eigenvalues(p["v_log"], p["theta_log"]))
@@ -243,7 +243,7 @@ def test_rerun_page_offers_three_ways_out(with_run):
 
 
 def test_rerun_send_to_a_viewer_address(with_run, tmp_path):
-    from complexndm_core import rerun_serve
+    from complexndm_core.rerun import serve as rerun_serve
 
     at = _app("rerun.py")
     at.text_input(key="rr_addr").set_value("http://nowhere").run()
@@ -454,7 +454,7 @@ def test_a_run_whose_process_died_reads_as_interrupted(tmp_path, monkeypatch):
     dead.wait()
     folder = tmp_path / "runs" / "killed"
     folder.mkdir(parents=True)
-    runs.write_json(folder / "status.json", {"state": "running", "message": "training", "pid": dead.pid,
+    files.write_json(folder / "status.json", {"state": "running", "message": "training", "pid": dead.pid,
                                              "time": time.time(), "step": 7, "total_steps": 20})
     (folder / "last.npz").write_bytes(b"")     # the message names last.npz only when it exists
     snap = jobs.snapshot_from_run(folder)
@@ -493,7 +493,7 @@ def test_job_reports_thinned_progress_and_a_registry_refuses_a_second_job(tmp_pa
         for s in range(1, 1001):
             cb.on_step({"step": s, "epoch": 1, "loss": 1.0 / s, "l_inf": 0.5 / s, "l_smth": 0.1, "lr": 1e-3})
         cb.on_epoch({"epoch": 1, "step": 1000, "val_rmse_K": 3.0})
-        runs.write_json(Path(run_dir) / "status.json", {"state": "finished", "message": "finished"})
+        files.write_json(Path(run_dir) / "status.json", {"state": "finished", "message": "finished"})
 
     reg = jobs.JobRegistry()
     job = reg.start(tmp_path / "r1", TINY, {"source": "synthetic"}, prepare=lambda c, i: None, train_fn=fake_train)
@@ -547,7 +547,7 @@ def test_a_crashing_job_becomes_a_one_line_failure(tmp_path):
 
 
 def test_viewer_registry_keeps_the_latest_and_stops_the_oldest(monkeypatch):
-    from complexndm_core import rerun_serve
+    from complexndm_core.rerun import serve as rerun_serve
 
     started, stopped = [], []
     monkeypatch.setattr(rerun_serve, "serve_recording",

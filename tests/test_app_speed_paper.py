@@ -1,5 +1,5 @@
 """The Speed and Paper pages through AppTest, with and without results, on tiny but real result files
-made by complexndm_core.benchmark and complexndm_core.sweeps; and the background benchmark job."""
+made by complexndm_core.speed.benchmark and complexndm_core.sweeps; and the background benchmark job."""
 import json
 import sys
 from pathlib import Path
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from streamlit.testing.v1 import AppTest
 
-from complexndm_core import benchmark as bm
 from complexndm_core import sweeps
-from complexndm_core.config import Config
-from complexndm_core.data import Dataset, Split
+from complexndm_core.data.frames import Dataset, Split
+from complexndm_core.model.config import Config
+from complexndm_core.speed import benchmark as bm
 from explorer import bench_jobs
 
 PAGES = Path(__file__).resolve().parent.parent / "pages"

@@ -7,15 +7,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from apptest_helpers import array as _array, chart as _chart, healthy as _healthy
 from streamlit.testing.v1 import AppTest
 
-from apptest_helpers import array as _array, chart as _chart, healthy as _healthy
-
 from complexndm_core import runs, sweeps
-from complexndm_core.bench_figure import speed_figure, time_ticks
-from complexndm_core.config import Config
-from complexndm_core.experiment import data_info_for, prepare_data
-from complexndm_core.train import train
+from complexndm_core.common import files
+from complexndm_core.model.config import Config
+from complexndm_core.readouts.experiment import data_info_for, prepare_data
+from complexndm_core.speed.figure import speed_figure, time_ticks
+from complexndm_core.training.loop import train
 from explorer import compare, grid_jobs, jobs, runs_ui, state
 from explorer.figures.common import chart_config
 from explorer.figures.paper import cell_text
@@ -339,7 +339,7 @@ def test_a_start_pressed_before_the_form_took_a_preset_starts_nothing_and_loads_
 def test_train_expected_duration_of_table_iv_is_its_plan_times_the_speed_benchmark(tmp_path, monkeypatch):
     import json
 
-    from complexndm_core.recurrence import resolve_mode
+    from complexndm_core.model.recurrence import resolve_mode
     from explorer import bench_jobs, train_form as tf
 
     monkeypatch.setenv(jobs.RUNS_ENV, str(tmp_path / "runs"))
@@ -391,7 +391,7 @@ def test_reference_timing_is_the_newest_grid_of_the_budget(tmp_path):
     chunk = {"models": 3, "steps": 3, "train_s": 20.0, "wall_s": 30.0}
     for name, budget in (("a", "tiny"), ("b", "default")):
         (tmp_path / name).mkdir()
-        runs.write_json(tmp_path / name / "results.json", {"kind": "grid", "budget": budget, "chunks": [chunk]})
+        files.write_json(tmp_path / name / "results.json", {"kind": "grid", "budget": budget, "chunks": [chunk]})
     ref = grid_jobs.reference_timing(tmp_path, "tiny")
     assert ref == {"chunks": [chunk], "wall_s": 30.0, "folder": "a"}
     assert grid_jobs.reference_timing(tmp_path, "paper") is None
@@ -406,9 +406,9 @@ def test_the_class_preset_measurement_is_read_from_its_record(tmp_path):
            "chunks": [{"regime": "prior", "models": 18, "steps": 3005, "compile_s": 9.0, "train_s": 110.0, "wall_s": 121.0},
                       {"regime": "learn", "models": 18, "steps": 3005, "compile_s": 7.0, "train_s": 100.0, "wall_s": 109.0}],
            "regimes": {"prior": {"n": 18, "beat": 12, "lo": 0.7, "hi": 7.2}, "learn": {"n": 18, "beat": 18, "lo": 0.6, "hi": 1.9}}}
-    runs.write_json(tmp_path / grid_jobs.CLASS_RECORD, {**rec, "kind": "bench"})
+    files.write_json(tmp_path / grid_jobs.CLASS_RECORD, {**rec, "kind": "bench"})
     assert grid_jobs.class_record(tmp_path) is None                               # another kind of file
-    runs.write_json(tmp_path / grid_jobs.CLASS_RECORD, rec)
+    files.write_json(tmp_path / grid_jobs.CLASS_RECORD, rec)
     got = grid_jobs.class_record(tmp_path)
     assert got == rec
     # each 18-model chunk of 3,005 steps: its fixed 11 s (9 s) plus its training time

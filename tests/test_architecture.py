@@ -7,22 +7,15 @@ from pathlib import Path
 
 import pytest
 
+import complexndm_core
+
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("complexndm_core", "explorer")
 SOURCES = PACKAGES + ("pages",)   # pages/ holds the app's page scripts, imported by no one
-# complexndm_core's layers, lowest first (the package docstring lists them); a module imports only
-# from its own layer or a lower one.
-LAYERS = (
-    ("maths", ("config", "eigen", "recurrence", "losses", "model", "metrics")),
-    ("data and run files", ("pmsm_bench", "data", "baselines", "runs", "horizon", "run_folder")),
-    ("training", ("distributed", "sharding", "step", "train", "multi", "recipe")),
-    ("read-outs", ("experiment", "diagnostics", "analysis", "report", "rerun_log", "rerun_content", "rerun_serve",
-                   "surgery", "anatomy", "rerun_live", "whatif")),
-    ("experiments", ("claims", "sweeps.paper", "sweeps.drift", "sweeps.summaries", "sweeps.kinds", "sweeps.run",
-                     "sweeps.results", "sweeps", "benchmark", "bench_figure")),
-    ("entry", ("cli.signals", "cli.flags", "cli.train", "cli.readouts", "cli.experiments", "cli.app", "cli",
-               "cli.__main__")),
-)
+# complexndm_core's packages by layer, lowest first (complexndm_core.LAYERS); a module imports only from its own
+# package, another of its layer that it does not import back, or a lower layer.
+CORE = "complexndm_core."
+LEVEL = {pkg: i for i, layer in enumerate(complexndm_core.LAYERS) for pkg in layer}
 # The whole tree's layers, lowest first, by module-name prefix: the library, the app's figures (Plotly
 # from the library's arrays), the rest of the app, the pages. A module imports only from its own tier
 # or a lower one.
@@ -89,14 +82,45 @@ def test_no_import_cycles_counting_imports_inside_functions(graph):
             visit(m, [m])
 
 
+def _package(module: str) -> str:
+    """The core package a module of ``complexndm_core`` belongs to (``complexndm_core.model.eigen`` -> ``model``)."""
+    return module[len(CORE):].split(".")[0]
+
+
+def test_every_core_module_sits_in_a_layered_package(graph):
+    core = [m for m in graph if m.startswith(CORE)]
+    assert core and {_package(m) for m in core} == set(LEVEL), "every package has a layer and every layer a package"
+    mods = _modules()
+    flat = [m for m in core if m.count(".") < 2 and mods[m].name != "__init__.py"]
+    assert not flat, "modules outside the layer packages: " + ", ".join(flat)
+
+
 def test_core_imports_run_only_down_the_layers(graph):
-    level = {f"complexndm_core.{m}": i for i, (_, mods) in enumerate(LAYERS) for m in mods}
-    assert set(level) == {m for m in graph if m.startswith("complexndm_core.")}, "every module has a layer"
-    up = [f"{m} -> {t}" for m in level for t, _, _ in graph[m] if t in level and level[t] > level[m]]
+    up = [f"{m} -> {t}" for m in graph if m.startswith(CORE) for t, _, _ in graph[m]
+          if t.startswith(CORE) and LEVEL[_package(t)] > LEVEL[_package(m)]]
     assert not up, "imports up the layers: " + ", ".join(up)
-    core = [f"{m} -> {t}" for m in graph if m.startswith("complexndm_core.")
-            for t, _, _ in graph[m] if t.startswith("explorer.")]
+    mods = _modules()
+    core = [f"{m}:{n.lineno}" for m in graph if m.startswith(CORE) for n in ast.walk(ast.parse(mods[m].read_text()))
+            if (isinstance(n, ast.Import) and any(a.name.split(".")[0] in ("explorer", "pages") for a in n.names))
+            or (isinstance(n, ast.ImportFrom) and (n.module or "").split(".")[0] in ("explorer", "pages"))]
     assert not core, "the library imports the app: " + ", ".join(core)
+
+
+def test_packages_of_one_layer_do_not_import_each_other(graph):
+    side = [f"{m} -> {t}" for m in graph if m.startswith(CORE) for t, _, _ in graph[m] if t.startswith(CORE)
+            and _package(t) != _package(m) and LEVEL[_package(t)] == LEVEL[_package(m)]]
+    assert not side, "imports across one layer: " + ", ".join(side)
+
+
+def test_no_private_name_is_imported_from_another_module(graph):
+    mods = _modules()
+    hits = []
+    for m, path in mods.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] in SOURCES:
+                hits += [f"{m}: {node.module}.{a.name}" for a in node.names
+                         if a.name.startswith("_") and not a.name.startswith("__")]
+    assert not hits, "private names imported across modules: " + ", ".join(hits)
 
 
 def test_every_module_of_the_tree_sits_in_a_tier(graph):
@@ -138,11 +162,12 @@ def test_no_project_import_inside_a_function_without_a_reason(graph):
 
 
 def test_the_benchmark_is_outside_the_library_below_it(graph):
-    users = [m for m, imports in graph.items() for t, _, _ in imports if t == "complexndm_core.benchmark"]
-    assert set(users) <= {"complexndm_core.cli.experiments", "complexndm_core.bench_figure", "pages.speed"}
+    users = {m for m, imports in graph.items() for t, _, _ in imports if t.startswith("complexndm_core.speed")}
+    assert {u for u in users if not u.startswith("complexndm_core.speed")} <= {"complexndm_core.cli.experiments",
+                                                                                  "pages.speed"}
 
 
 def test_one_place_applies_an_optimizer_update():
-    hits = [f"{f.relative_to(ROOT)}" for pkg in PACKAGES for f in (ROOT / pkg).glob("*.py")
+    hits = [f"{f.relative_to(ROOT)}" for pkg in PACKAGES for f in (ROOT / pkg).rglob("*.py")
             if ".update(grads" in f.read_text() or "apply_updates(" in f.read_text()]
-    assert hits == ["complexndm_core/step.py"]
+    assert hits == ["complexndm_core/training/step.py"]

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from complexndm_core.baselines import persistence, persistence_metrics
-from complexndm_core.data import Split
-from complexndm_core.config import LOSS_WEIGHTS
+from complexndm_core.data.baselines import persistence, persistence_metrics
+from complexndm_core.data.frames import Split
+from complexndm_core.model.config import LOSS_WEIGHTS
 
 
 def _split(y_all):
@@ -33,7 +33,7 @@ def test_persistence_holds_the_last_past_temperature_by_hand():
 
 # --------------------------------------------------------------------------- linear model on EWMAs
 
-from complexndm_core import baselines as bl  # noqa: E402
+from complexndm_core.data import baselines as bl  # noqa: E402
 
 
 def _linear_system_split(rng, lengths, spans, w, c):

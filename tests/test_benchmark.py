@@ -1,4 +1,4 @@
-"""The training-speed benchmark (complexndm_core.benchmark) and ``complexndm bench``, at tiny shapes.
+"""The training-speed benchmark (complexndm_core.speed.benchmark) and ``complexndm bench``, at tiny shapes.
 Nothing here asserts a timing: only that the numbers are there, consistent and written."""
 import json
 
@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from complexndm_core import benchmark as bm
 from complexndm_core import cli
-from complexndm_core.config import Config
+from complexndm_core.model.config import Config
+from complexndm_core.speed import benchmark as bm
 
 TINY = Config(n_state=4, hidden_size=8)
 
@@ -79,8 +79,8 @@ def test_doubling_lengths_keep_only_lengths_in_a_pair():
 def test_reference_port_computes_the_models_losses_and_gradients(x64, length):
     """The straightforward port (complex arrays, tiled lambda, associative_scan) and the fused step
     are two independent implementations of the same loss: equal in float64, values and gradients."""
-    from complexndm_core.losses import total_loss
-    from complexndm_core.model import fused_losses, init_params
+    from complexndm_core.model.losses import total_loss
+    from complexndm_core.model.network import fused_losses, init_params
 
     rng = np.random.default_rng(11)
     cfg = TINY.replace(estimation_length=length)
@@ -120,7 +120,7 @@ def test_budget_skips_cases_that_would_overrun():
 
 
 def test_a_quick_benchmark_times_the_auto_mode_first_and_every_mode_at_the_shortest_length():
-    from complexndm_core.recurrence import resolve_mode
+    from complexndm_core.model.recurrence import resolve_mode
 
     order = [(c.length, c.mode) for c in bm.case_order((16, 8, 32), bm.BENCH_MODES, 8, 2)]
     auto = resolve_mode("auto", 8)

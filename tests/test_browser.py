@@ -4,8 +4,7 @@ on the two seeded runs and a tiny grid started and stopped (before the Train tes
 import time
 from pathlib import Path
 
-from browser import (PAGES, assert_healthy, screenshot, trace_points, visit, wait_chart, wait_idle,
-                     wait_trace_points)
+from browser import PAGES, assert_healthy, screenshot, trace_points, visit, wait_chart, wait_idle, wait_trace_points
 
 
 def test_every_page_renders(browser_page):

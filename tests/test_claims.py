@@ -1,11 +1,11 @@
-"""complexndm_core.claims: each read-out against scipy.stats and a hand computation on fixed inputs."""
+"""complexndm_core.sweeps.claims: each read-out against scipy.stats and a hand computation on fixed inputs."""
 import math
 
 import numpy as np
 import pytest
 from scipy import stats
 
-from complexndm_core import claims
+from complexndm_core.sweeps import claims
 
 BETTER = [1.1, 1.3, 0.9, 1.6, 1.2]
 WORSE = [2.0, 1.5, 2.4, 1.9, 3.1]

@@ -137,8 +137,10 @@ def test_every_subcommand_names_the_function_that_runs_it():
 
 def test_the_jax_free_copies_in_cli_match_the_library():
     """cli keeps a few constants of its own so that it loads without JAX; they must stay the library's."""
-    from complexndm_core import config, distributed, pmsm_bench, recipe
     from complexndm_core.cli import flags
+    from complexndm_core.data import bench as pmsm_bench
+    from complexndm_core.model import config
+    from complexndm_core.training import distributed, recipe
 
     assert flags.DIST_TIMEOUT_S == distributed.DEFAULT_TIMEOUT_S
     assert flags.RECIPES == recipe.RECIPES
@@ -180,7 +182,7 @@ def test_the_compile_cache_lives_beside_the_runs_and_can_be_turned_off(csv_and_r
 def test_a_compile_cache_the_user_chose_wins():
     import jax
 
-    from complexndm_core.sharding import use_compile_cache
+    from complexndm_core.training.sharding import use_compile_cache
 
     own = jax.config.jax_compilation_cache_dir           # the suite's (conftest), as a user's own setting
     assert own and use_compile_cache() == own and jax.config.jax_compilation_cache_dir == own

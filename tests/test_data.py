@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from complexndm_core import data as D
+from complexndm_core.data import frames as D
 
 MEASURED = [c for c in D.KAGGLE_COLS if c != "profile_id"]
 
@@ -449,7 +449,7 @@ def test_errors_are_value_errors():
 # ---------------------------------------------------------------------------- synthetic bench
 
 def test_synthetic_source_builds_default_dataset():
-    pytest.importorskip("complexndm_core.pmsm_bench")
+    pytest.importorskip("complexndm_core.data.bench")
     df = D.load_frame("synthetic", seed=0)
     assert tuple(df.columns) == D.KAGGLE_COLS
     assert isinstance(df.index, pd.RangeIndex)

@@ -4,9 +4,15 @@ import numpy as np
 import pytest
 
 from complexndm_core import Config
-from complexndm_core.diagnostics import (eigen_movement, estimate_profile, mode_contributions, mode_shares,
-                                         profile_window_starts, snapshot_eigenvalues)
-from complexndm_core.model import apply_model, init_params
+from complexndm_core.model.network import apply_model, init_params
+from complexndm_core.readouts.diagnostics import (
+    eigen_movement,
+    estimate_profile,
+    mode_contributions,
+    mode_shares,
+    profile_window_starts,
+    snapshot_eigenvalues,
+)
 
 CFG = Config(n_state=8, prediction_length=4, estimation_length=16, hidden_size=8)
 

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from complexndm_core import runs
+from complexndm_core.common import files
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["--recipe", "paper", "--peak-lr", "3e-3", "--warmup-frac", "0", "--epochs", "1", "--num-samples", "512",
@@ -66,7 +67,7 @@ def errors(lines: list[str]) -> list[str]:
 
 @pytest.fixture(scope="module")
 def csv(tmp_path_factory) -> Path:
-    from complexndm_core.pmsm_bench import simulate_bench
+    from complexndm_core.data.bench import simulate_bench
 
     path = tmp_path_factory.mktemp("dist") / "bench.csv"
     simulate_bench(seed=0, hours=10.0).to_csv(path, index=False)
@@ -103,7 +104,7 @@ def test_two_processes_train_what_one_does(csv, tmp_path):
     s1, s2 = (json.loads((d / "summary.json").read_text()) for d in (one, two))
     for key in ("test_rmse_K", "test_mse_K2", "test_linf_K", "best_val_rmse_K"):
         assert s2[key] == pytest.approx(s1[key], rel=RTOL), key
-    losses = [[r["loss"] for r in runs.read_jsonl(d / "metrics.jsonl") if r.get("kind") == "step"] for d in (one, two)]
+    losses = [[r["loss"] for r in files.read_jsonl(d / "metrics.jsonl") if r.get("kind") == "step"] for d in (one, two)]
     assert len(losses[0]) == 8 and np.allclose(losses[1], losses[0], rtol=RTOL)
 
 
@@ -129,7 +130,7 @@ def test_two_processes_sweep_what_one_does(csv, tmp_path):
 # --------------------------------------------------------------------------- stopping
 
 def _started(run: Path) -> bool:
-    return any(r.get("kind") == "step" for r in runs.read_jsonl(run / "metrics.jsonl"))
+    return any(r.get("kind") == "step" for r in files.read_jsonl(run / "metrics.jsonl"))
 
 
 def _wait(check, what: str, procs):

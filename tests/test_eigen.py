@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from complexndm_core import eigenvalues, init_eigen_params
-from complexndm_core.config import Config
-from complexndm_core.eigen import check_ring, unique_eigenvalues
+from complexndm_core.model.config import Config
+from complexndm_core.model.eigen import check_ring, unique_eigenvalues
 
 
 def ks_uniform(x, lo, hi):

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from complexndm_core.config import Config
+from complexndm_core.model.config import Config
 from explorer import estimates
 
 SHAPE = Config(batch_size=16, estimation_length=64, short_epochs=1, short_length=8, epochs=3)

@@ -24,7 +24,8 @@ import pytest
 
 from complexndm_core import cli, runs
 from complexndm_core.cli import app as cli_app
-from complexndm_core.run_folder import EVALUATING
+from complexndm_core.common import files
+from complexndm_core.runs.writer import EVALUATING
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["--epochs", "1", "--num-samples", "2000", "--batch-size", "256", "--n-state", "8", "--hidden-size", "8",
@@ -121,7 +122,7 @@ def assert_parseable(run: Path) -> None:
 @pytest.fixture(scope="module")
 def csv(tmp_path_factory) -> Path:
     """10 h of bench data (profiles 58, 65, 72 and one for training) plus a 40-row profile 99."""
-    from complexndm_core.pmsm_bench import simulate_bench
+    from complexndm_core.data.bench import simulate_bench
 
     df = simulate_bench(seed=0, hours=10.0)
     short = df[df.profile_id == 65].head(40).assign(profile_id=99)
@@ -192,7 +193,7 @@ def stopped_run(csv, tmp_path_factory):
     assert a.poll() is None, "the first run ended before the second tried its folder"
 
     def stepped():
-        return any(r.get("kind") == "step" for r in runs.read_jsonl(out / "metrics.jsonl"))
+        return any(r.get("kind") == "step" for r in files.read_jsonl(out / "metrics.jsonl"))
     wait_for(stepped, "a training step", a)
     a.send_signal(signal.SIGTERM)
     a_rc, a_lines = finish(a)
@@ -217,7 +218,7 @@ def test_sigterm_mid_training_exits_143_stopped_with_summary(stopped_run):
     assert 0 < st["step"] < st["total_steps"]
     assert f"the last good parameters are in {out / 'last.npz'}" in st["message"]
     assert json.loads((out / "summary.json").read_text())["stopped"] is True
-    steps = [r["step"] for r in runs.read_jsonl(out / "metrics.jsonl") if r["kind"] == "step"]
+    steps = [r["step"] for r in files.read_jsonl(out / "metrics.jsonl") if r["kind"] == "step"]
     assert steps == list(range(1, st["step"] + 1))                # one run's records only
     assert not (out / runs.LOCK_NAME).exists()
     assert_parseable(out)

@@ -4,9 +4,9 @@ import json
 import numpy as np
 import pytest
 
-from complexndm_core import baselines, horizon
-from complexndm_core.data import TARGET_COLS, Split
-from complexndm_core.metrics import rmse_by_step
+from complexndm_core.data import baselines, horizon
+from complexndm_core.data.frames import TARGET_COLS, Split
+from complexndm_core.model.metrics import rmse_by_step
 
 P, L = 2, 70
 

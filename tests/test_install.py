@@ -25,7 +25,7 @@ from pathlib import Path
 import pytest
 
 from complexndm_core import runs
-from complexndm_core.rerun_serve import stop_process
+from complexndm_core.rerun.serve import stop_process
 from complexndm_core.sweeps import find_results
 from explorer import bench_jobs, jobs
 
@@ -135,7 +135,7 @@ def test_the_wheel_holds_every_page_and_the_committed_results(installed):
     assert {f"explorer/app_pages/{p.name}" for p in PAGES.glob("*.py")} <= names
     committed = {f"explorer/{p.relative_to(ROOT)}" for p in (ROOT / "results").rglob("*.json")}
     assert committed and committed <= names
-    assert "explorer/app.py" in names and "complexndm_core/mode_table.json" in names
+    assert "explorer/app.py" in names and "complexndm_core/model/mode_table.json" in names
 
 
 def test_the_installed_app_serves_every_page_from_another_folder(installed, tmp_path):

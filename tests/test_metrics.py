@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from complexndm_core.metrics import error_metrics, rmse_by_step
+from complexndm_core.model.metrics import error_metrics, rmse_by_step
 
 
 def test_rmse_by_step_by_hand():

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from complexndm_core import Config
-from complexndm_core.losses import inference_loss, smooth_l1, smoothness_loss, total_loss
-from complexndm_core.model import apply_model, count_params, init_params
+from complexndm_core.model.losses import inference_loss, smooth_l1, smoothness_loss, total_loss
+from complexndm_core.model.network import apply_model, count_params, init_params
 
 TINY = Config(n_state=6, prediction_length=3, estimation_length=11, hidden_size=5, n_inputs=10)
 
@@ -149,7 +149,7 @@ def test_config_from_dict_rejects_unknown_fields():
 
 
 def test_pairs_smoothness_equals_complex_smoothness(x64):
-    from complexndm_core.losses import smoothness_loss_pairs
+    from complexndm_core.model.losses import smoothness_loss_pairs
 
     rng = np.random.default_rng(5)
     s = rng.normal(size=(3, 9, 4)) * 1.5 + 1j * rng.normal(size=(3, 9, 4)) * 1.5
@@ -160,7 +160,7 @@ def test_pairs_smoothness_equals_complex_smoothness(x64):
 
 
 def test_literal_forward_matches_numpy_and_every_mode(x64):
-    from complexndm_core.model import literal_forward
+    from complexndm_core.model.network import literal_forward
 
     rng = np.random.default_rng(1)
     p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init_params(jax.random.key(4), TINY))
@@ -176,7 +176,7 @@ def test_literal_forward_matches_numpy_and_every_mode(x64):
 
 
 def test_fused_losses_equal_the_literal_models(x64):
-    from complexndm_core.model import fused_losses, literal_forward
+    from complexndm_core.model.network import fused_losses, literal_forward
 
     rng = np.random.default_rng(2)
     p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init_params(jax.random.key(5), TINY))
@@ -198,8 +198,8 @@ def test_eq9_with_a_traced_q_is_the_python_q_loss_and_gradient(x64, q):
 
 @pytest.mark.parametrize("length", [12, 11])   # blocks of 4, and of 1 for an odd length
 def test_fused_losses_equal_the_unfused_path(x64, length):
-    from complexndm_core.losses import smoothness_loss_pairs
-    from complexndm_core.model import forward_pairs, fused_losses
+    from complexndm_core.model.losses import smoothness_loss_pairs
+    from complexndm_core.model.network import forward_pairs, fused_losses
 
     rng = np.random.default_rng(6)
     cfg = TINY.replace(estimation_length=length)
@@ -256,7 +256,7 @@ def numpy_start_model(p, y_past, u, start):
 
 @pytest.mark.parametrize("start", ["project", "offset"])
 def test_exact_starts_match_numpy_in_every_form_and_mode(x64, start):
-    from complexndm_core.model import literal_forward
+    from complexndm_core.model.network import literal_forward
 
     rng = np.random.default_rng(11)
     cfg = TINY.replace(exact_start=start)
@@ -273,7 +273,7 @@ def test_exact_starts_match_numpy_in_every_form_and_mode(x64, start):
 
 
 def test_the_projected_start_reproduces_y0_through_C_to_float32_precision():
-    from complexndm_core.model import readout
+    from complexndm_core.model.network import readout
 
     rng = np.random.default_rng(12)
     cfg = Config(exact_start="project")                             # the paper's shape, float32
@@ -292,8 +292,8 @@ def test_an_exact_start_with_no_input_and_real_lambda_decays_from_y0(x64, start)
     # fu = 0 and every lambda = r real (the phase exp(-60) rad is 0 to float64; r is the magnitude
     # guard's largest, just below 1): x_t = r^t x_0, so y_t = Re(C x_t) = r^t y_0 when the start is
     # projected, and y_t = y_0 + (r^t - 1) Re(C f0(y_past)) with the offset: an analytic answer.
-    from complexndm_core.eigen import eigenvalues
-    from complexndm_core.model import complex_mlp, readout
+    from complexndm_core.model.eigen import eigenvalues
+    from complexndm_core.model.network import complex_mlp, readout
 
     cfg = TINY.replace(exact_start=start)
     p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init_params(jax.random.key(9), cfg))
@@ -323,8 +323,8 @@ def test_weighted_inference_loss_is_its_definition(x64):
 
 @pytest.mark.parametrize("start", ["off", "project", "offset"])
 def test_fused_losses_with_a_start_and_weights_equal_the_unfused_path(x64, start):
-    from complexndm_core.losses import smoothness_loss_pairs
-    from complexndm_core.model import forward_pairs, fused_losses
+    from complexndm_core.model.losses import smoothness_loss_pairs
+    from complexndm_core.model.network import forward_pairs, fused_losses
 
     rng = np.random.default_rng(15)
     p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init_params(jax.random.key(10), TINY))

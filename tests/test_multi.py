@@ -1,4 +1,4 @@
-"""K models in one step (complexndm_core.multi, vmapped or mapped) against training each alone with train.train."""
+"""K models in one step (complexndm_core.training.multi, vmapped or mapped) against training each alone with train.train."""
 import math
 
 import jax
@@ -6,11 +6,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from complexndm_core import benchmark as bm, multi, train
-from complexndm_core.config import Config
-from complexndm_core.data import Dataset, Split
-from complexndm_core.model import init_params
-from complexndm_core.step import objective
+from complexndm_core import training as multi
+from complexndm_core.data.frames import Dataset, Split
+from complexndm_core.model.config import Config
+from complexndm_core.model.network import init_params
+from complexndm_core.speed import benchmark as bm
+from complexndm_core.training import loop as train
+from complexndm_core.training.step import objective
 
 P, L = 4, 8
 TINY = Config(n_state=4, hidden_size=8, prediction_length=P, estimation_length=L, batch_size=32, epochs=2,
@@ -97,7 +99,7 @@ def test_configs_may_differ_only_in_the_per_model_fields():
 
 @pytest.mark.parametrize("q, mode", [(0.0, "serial"), (0.1, "serial"), (0.1, "fused")])
 def test_loss_with_a_traced_q_is_the_training_loss(q, mode, dataset):
-    from complexndm_core.data import gather_windows
+    from complexndm_core.data.frames import gather_windows
 
     config = TINY.replace(smooth_q=q)
     params = init_params(jax.random.key(0), config)
@@ -110,7 +112,7 @@ def test_loss_with_a_traced_q_is_the_training_loss(q, mode, dataset):
 
 @pytest.mark.parametrize("batching", ["vmap", "map"])
 def test_a_model_whose_loss_is_nan_keeps_its_parameters_and_the_others_train(dataset, batching):
-    from complexndm_core.step import make_optimizer
+    from complexndm_core.training.step import make_optimizer
 
     configs = [TINY.replace(seed=0), TINY.replace(seed=1)]
     params = multi.init_many([jax.random.key(0), jax.random.key(1)], configs)
@@ -131,7 +133,7 @@ def test_a_model_whose_loss_is_nan_keeps_its_parameters_and_the_others_train(dat
 
 @pytest.mark.parametrize("order", ["per_model", "shared"])
 def test_vmap_and_map_batching_give_the_same_steps(order, dataset):
-    from complexndm_core.step import make_optimizer
+    from complexndm_core.training.step import make_optimizer
 
     configs = [TINY.replace(seed=0, smooth_q=0.2), TINY.replace(seed=1, smooth_q=0.0, max_phase=2.0)]
     optimizer = make_optimizer(TINY, 10)

@@ -5,7 +5,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from complexndm_core import pmsm_bench as pb
+from complexndm_core.data import bench as pb
 
 P = pb.BenchParams()
 TEMPS = ["pm", "stator_yoke", "stator_tooth", "stator_winding"]

@@ -1,10 +1,10 @@
 import pytest
 
 from complexndm_core import Config
-from complexndm_core import recipe
-from complexndm_core.baselines import persistence_metrics
-from complexndm_core.experiment import data_info_for, prepare_data
-from complexndm_core.train import epoch_plan, train
+from complexndm_core.data.baselines import persistence_metrics
+from complexndm_core.readouts.experiment import data_info_for, prepare_data
+from complexndm_core.training import recipe
+from complexndm_core.training.loop import epoch_plan, train
 
 
 def test_learn_recipe_chooses_only_what_the_user_did_not_set():

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from complexndm_core import linear_recurrence, resolve_mode
-from complexndm_core.recurrence import mode_table
+from complexndm_core.model.recurrence import mode_table
 
 MODES = ["serial", "parallel", "fused"]
 # jitted, so each test compiles once instead of dispatching every scan level eagerly
@@ -95,7 +95,7 @@ def test_bad_mode_is_rejected():
 
 def test_auto_reads_the_largest_measured_length_not_above(monkeypatch):
     """A hand-made table: below its smallest length the smallest entry, else the largest length <= L."""
-    from complexndm_core import recurrence
+    from complexndm_core.model import recurrence
 
     table = {"gpu": {128: "serial", 512: "parallel", 2048: "fused"}, "cpu": {256: "parallel"}}
     monkeypatch.setattr(recurrence, "mode_table", lambda: table)
@@ -112,7 +112,7 @@ def test_auto_reads_the_largest_measured_length_not_above(monkeypatch):
 def test_the_pair_scan_takes_only_a_concrete_mode():
     """``auto`` is resolved once, where a path starts; the pair scan refuses it (or a misspelling)
     instead of running some mode silently, and runs a concrete one as the float64 loop does."""
-    from complexndm_core.recurrence import CONCRETE_MODES, scan_pairs
+    from complexndm_core.model.recurrence import CONCRETE_MODES, scan_pairs
 
     rng = np.random.default_rng(3)
     lam, u, x0 = random_problem(rng, (2,), 6, 3)

@@ -3,10 +3,10 @@ import numpy as np
 import pytest
 
 from complexndm_core import Config
-from complexndm_core.data import SCALE_COLS, TARGET_COLS
-from complexndm_core.diagnostics import estimate_profile
-from complexndm_core.model import init_params
-from complexndm_core import report
+from complexndm_core.data.frames import SCALE_COLS, TARGET_COLS
+from complexndm_core.model.network import init_params
+from complexndm_core.readouts import report
+from complexndm_core.readouts.diagnostics import estimate_profile
 
 CFG = Config(n_state=8, prediction_length=4, estimation_length=16, hidden_size=8)
 SCALES = {c: 100.0 for c in SCALE_COLS}
@@ -76,7 +76,7 @@ def test_profile_metrics_leave_out_the_tail_window():
 
 
 def test_the_baseline_verdict_names_every_target_where_a_baseline_wins():
-    from complexndm_core.report import baseline_verdict, losing_targets
+    from complexndm_core.readouts.report import baseline_verdict, losing_targets
 
     def m(total, **per):
         return {"test_rmse_K": total, "per_target": {t: {"rmse_K": v} for t, v in per.items()}}

@@ -13,13 +13,13 @@ import jax
 import numpy as np
 import pytest
 
-from complexndm_core import rerun_content, rerun_log, rerun_serve
 from complexndm_core.cli import main
-from complexndm_core.config import Config
-from complexndm_core.data import INPUT_COLS, TARGET_COLS, to_celsius
-from complexndm_core.diagnostics import ProfileEstimate
-from complexndm_core.eigen import eigenvalues
-from complexndm_core.train import Callback, train
+from complexndm_core.data.frames import INPUT_COLS, TARGET_COLS, to_celsius
+from complexndm_core.model.config import Config
+from complexndm_core.model.eigen import eigenvalues
+from complexndm_core.readouts.diagnostics import ProfileEstimate
+from complexndm_core.rerun import content as rerun_content, log as rerun_log, serve as rerun_serve
+from complexndm_core.training.loop import Callback, train
 
 # The parts of the Rerun SDK the recordings and these tests use. A required API that moved fails
 # test_the_rerun_api_the_recordings_use_is_there and every test that reads an .rrd back; none is skipped.
@@ -122,7 +122,7 @@ class Recorder(Callback):
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
-    from complexndm_core.experiment import prepare_data
+    from complexndm_core.readouts.experiment import prepare_data
 
     d = tmp_path_factory.mktemp("rerun")
     dataset = prepare_data(TINY, BENCH12)
@@ -214,7 +214,7 @@ def test_fresh_model_recording(tmp_path, capsys):
 
 
 def test_fresh_model_eigenvalues_are_static_points(tmp_path):
-    from complexndm_core.model import init_params
+    from complexndm_core.model.network import init_params
 
     config = Config(n_state=4)
     params = init_params(jax.random.key(2), config)
@@ -447,7 +447,7 @@ def test_embedded_layout_has_three_views_and_keeps_the_full_layout_for_downloads
 
 
 def test_the_embedded_temperature_view_has_a_legend():
-    from complexndm_core import rerun_log
+    from complexndm_core.rerun import log as rerun_log
 
     views = {}
     def walk(node):

@@ -1,4 +1,4 @@
-"""Live Rerun during training (complexndm_core.rerun_live): a real training run logged to an .rrd file
+"""Live Rerun during training (complexndm_core.rerun.live): a real training run logged to an .rrd file
 and to a viewer on 127.0.0.1 is read back, and the validation window's states and RMSE at each logged
 step are the model's over that window with that step's parameters."""
 import subprocess
@@ -9,19 +9,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from streamlit.testing.v1 import AppTest
-
-from complexndm_core import rerun_live as rl
-from complexndm_core import rerun_serve as rs
-from complexndm_core.cli import main
-from complexndm_core.config import Config
-from complexndm_core.data import TARGET_COLS, to_celsius
-from complexndm_core.experiment import prepare_data
-from complexndm_core.metrics import error_metrics
-from complexndm_core.model import apply_model
-from complexndm_core.train import Callback, train
-from explorer import jobs
-
 from test_rerun import _loopback_port_or_skip, _refused, _wait_for, read_rrd, series, started_receiver
+
+from complexndm_core.cli import main
+from complexndm_core.data.frames import TARGET_COLS, to_celsius
+from complexndm_core.model.config import Config
+from complexndm_core.model.metrics import error_metrics
+from complexndm_core.model.network import apply_model
+from complexndm_core.readouts.experiment import prepare_data
+from complexndm_core.rerun import live as rl, serve as rs
+from complexndm_core.training.loop import Callback, train
+from explorer import jobs
 
 ROOT = Path(__file__).resolve().parent.parent
 BENCH12 = {"source": "synthetic", "bench_seed": 0, "bench_hours": 12.0}

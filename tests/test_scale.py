@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from complexndm_core.pmsm_bench import HELD_OUT_HOURS, REAL_SPREAD, _profile_plan
+from complexndm_core.data.bench import HELD_OUT_HOURS, REAL_SPREAD, _profile_plan
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -17,11 +17,11 @@ import json, sys
 import jax, jax.numpy as jnp, numpy as np
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 jax.config.update("jax_numpy_rank_promotion", "raise")
-from complexndm_core import sharding
-from complexndm_core.benchmark import random_series
-from complexndm_core.config import Config
-from complexndm_core.model import init_params
-from complexndm_core.step import make_optimizer, make_sharded_train_step, make_train_step
+from complexndm_core.training import sharding
+from complexndm_core.speed.benchmark import random_series
+from complexndm_core.model.config import Config
+from complexndm_core.model.network import init_params
+from complexndm_core.training.step import make_optimizer, make_sharded_train_step, make_train_step
 
 out = {"devices": jax.device_count()}
 mesh = sharding.data_mesh()
@@ -52,7 +52,8 @@ for q, mode in ((0.1, "fused"), (0.0, "serial")):
     out[str(q)] = {"one": l1, "sharded": l2, "param_diff": diff, "param_moved": moved,
                    "param_sharding": str(jax.tree_util.tree_leaves(p2)[0].sharding.spec)}
 # K models split over the two devices (one model each) against the same step on one device
-from complexndm_core import multi, step as steps
+from complexndm_core import training as multi
+from complexndm_core.training import step as steps
 c = Config(n_state=8, hidden_size=16, estimation_length=16, batch_size=32, mode="fused", peak_lr=1e-2,
            warmup_frac=0.0)
 configs = [c.replace(seed=1, smooth_q=0.1), c.replace(seed=2, smooth_q=0.0, r_min=0.2)]
@@ -140,7 +141,7 @@ def test_models_split_over_devices_train_as_on_one_device(two_devices, name, k):
 
 CORES_SCRIPT = r"""
 import json
-from complexndm_core.sharding import use_cpu_cores
+from complexndm_core.training.sharding import use_cpu_cores
 first = use_cpu_cores(2)
 import jax
 n = jax.local_device_count()
@@ -167,7 +168,7 @@ def test_use_cpu_cores_leaves_a_users_own_device_count_alone():
 
 
 def test_a_small_batch_stays_on_one_device():
-    from complexndm_core.sharding import MIN_DEVICE_BATCH, split_batch
+    from complexndm_core.training.sharding import MIN_DEVICE_BATCH, split_batch
 
     assert split_batch(1024, 2) and split_batch(2 * MIN_DEVICE_BATCH, 2)
     assert not split_batch(2 * MIN_DEVICE_BATCH - 2, 2)    # 127 windows per device: one device is faster

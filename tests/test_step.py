@@ -6,12 +6,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from complexndm_core.config import Config
-from complexndm_core.data import Dataset, Split
-from complexndm_core.model import init_params
-from complexndm_core.runs import Run
-from complexndm_core.step import make_optimizer, make_train_step
-from complexndm_core.train import Callback, TrainingError, train
+from complexndm_core.data.frames import Dataset, Split
+from complexndm_core.model.config import Config
+from complexndm_core.model.network import init_params
+from complexndm_core.runs.folder import Run
+from complexndm_core.training.loop import Callback, TrainingError, train
+from complexndm_core.training.step import make_optimizer, make_train_step
 
 P, L, B = 4, 8, 16
 TINY = Config(n_state=4, hidden_size=8, prediction_length=P, estimation_length=L, batch_size=B, epochs=2,

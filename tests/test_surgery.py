@@ -7,12 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from complexndm_core import Config, surgery
-from complexndm_core.data import TARGET_COLS, Split
-from complexndm_core.diagnostics import estimate_profile, mode_contributions
-from complexndm_core.eigen import unique_eigenvalues
-from complexndm_core.model import init_params, literal_forward
-from complexndm_core.runs import Run
+from complexndm_core import Config
+from complexndm_core.data.frames import TARGET_COLS, Split
+from complexndm_core.model.eigen import unique_eigenvalues
+from complexndm_core.model.network import init_params, literal_forward
+from complexndm_core.readouts import surgery
+from complexndm_core.readouts.diagnostics import estimate_profile, mode_contributions
+from complexndm_core.runs.folder import Run
 
 CFG = Config(n_state=8, prediction_length=4, estimation_length=16, hidden_size=8)
 
@@ -112,7 +113,7 @@ def _split(u, y, P=4, L=16):
 
 
 def test_the_ablation_curve_equals_each_masked_model_evaluated_alone(params):
-    from complexndm_core.step import evaluate_split
+    from complexndm_core.training.step import evaluate_split
 
     u, y = _profile(4 + 16 * 5, seed=1)
     split = _split(u, y)
@@ -132,8 +133,8 @@ def test_the_ablation_curve_equals_each_masked_model_evaluated_alone(params):
 
 
 def test_an_edited_model_saved_as_a_run_reads_back_with_its_edits(tmp_path):
-    from complexndm_core.experiment import data_info_for, load_run, prepare_data
-    from complexndm_core.train import train
+    from complexndm_core.readouts.experiment import data_info_for, load_run, prepare_data
+    from complexndm_core.training.loop import train
 
     cfg = Config(epochs=1, batch_size=32, num_samples=64, estimation_length=16, n_state=4, hidden_size=4,
                  mode="serial")
@@ -151,10 +152,10 @@ def test_an_edited_model_saved_as_a_run_reads_back_with_its_edits(tmp_path):
     # its own by_step.json: the edited model's RMSE at every step k, beside both baselines on the same windows
     import json
 
-    from complexndm_core import baselines as bl
-    from complexndm_core.horizon import CURVES_FILE
-    from complexndm_core.metrics import rmse_by_step
-    from complexndm_core.step import predict_split
+    from complexndm_core.data import baselines as bl
+    from complexndm_core.data.horizon import CURVES_FILE
+    from complexndm_core.model.metrics import rmse_by_step
+    from complexndm_core.training.step import predict_split
 
     test = prepare_data(cfg.replace(num_samples=1), info, scales=Run(out.path).data_info()["scales"]).test
     y_hat, y = predict_split(want, test, cfg)
@@ -176,8 +177,8 @@ def test_an_edited_model_saved_as_a_run_reads_back_with_its_edits(tmp_path):
 
 @pytest.fixture(scope="module")
 def tiny_runs(tmp_path_factory):
-    from complexndm_core.experiment import data_info_for, prepare_data
-    from complexndm_core.train import train
+    from complexndm_core.readouts.experiment import data_info_for, prepare_data
+    from complexndm_core.training.loop import train
 
     root = tmp_path_factory.mktemp("surgery_runs")
     cfg = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
@@ -190,11 +191,11 @@ def tiny_runs(tmp_path_factory):
 def test_the_surgery_page_shows_the_cores_numbers_and_its_saved_run_opens_on_every_page(tiny_runs, monkeypatch):
     from pathlib import Path
 
+    from apptest_helpers import healthy
     from streamlit.testing.v1 import AppTest
 
-    from apptest_helpers import healthy
-    from complexndm_core.experiment import load_run
-    from complexndm_core.report import profile_metrics
+    from complexndm_core.readouts.experiment import load_run
+    from complexndm_core.readouts.report import profile_metrics
 
     monkeypatch.setenv("COMPLEXNDM_RUNS_DIR", str(tiny_runs))
     app = str(Path(__file__).resolve().parent.parent / "explorer" / "app.py")

@@ -7,10 +7,10 @@ import jax
 import numpy as np
 import pytest
 
-from complexndm_core import cli, recipe, sweeps
-from complexndm_core.config import Config
-from complexndm_core.experiment import data_info_for
-
+from complexndm_core import cli, sweeps
+from complexndm_core.model.config import Config
+from complexndm_core.readouts.experiment import data_info_for
+from complexndm_core.training import recipe
 
 # --------------------------------------------------------------------------- KDE
 
@@ -219,8 +219,8 @@ def test_smooth_q_pairs_share_initialisation_and_batch_order():
     that the parameters barely move and each step's l_inf depends on the initial parameters and the
     batch only. Equal l_inf at every step means the same initial parameters and the same batches;
     another seed's differ by far more."""
-    from complexndm_core import multi
-    from complexndm_core.train import Callback
+    from complexndm_core import training as multi
+    from complexndm_core.training.loop import Callback
 
     base = sweeps.budget_config("tiny", epochs=2, init_lr=0.0, peak_lr=1e-12, end_lr=0.0, estimation_length=8,
                                 prediction_length=4)
@@ -250,7 +250,7 @@ def test_smooth_q_pairs_share_initialisation_and_batch_order():
 
 
 def _dataset(rng):
-    from complexndm_core.data import Dataset, Split
+    from complexndm_core.data.frames import Dataset, Split
 
     def split(t, stride):
         u = rng.uniform(size=(t, 10)).astype(np.float32)
@@ -267,7 +267,7 @@ def test_a_sweep_model_run_is_written_as_the_trainer_writes_a_run(tmp_path):
     summary fields, the sweep adding its own five, with the same test metrics, baselines and error by
     step in the window."""
     from complexndm_core import runs
-    from complexndm_core.train import train
+    from complexndm_core.training.loop import train
 
     ds = _dataset(np.random.default_rng(0))
     base = sweeps.budget_config("tiny", prediction_length=4, estimation_length=8)
@@ -344,7 +344,7 @@ def test_sweep_configs_cover_the_grid():
 # --------------------------------------------------------------------------- drift
 
 def _ring(seed: int, n: int, r_min: float, r_max: float, max_phase: float) -> dict:
-    from complexndm_core.eigen import init_eigen_params
+    from complexndm_core.model.eigen import init_eigen_params
 
     v, t = init_eigen_params(jax.random.key(seed), n, r_min, r_max, max_phase)
     return {"v_log": np.asarray(v, np.float64), "theta_log": np.asarray(t, np.float64)}

@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 
 from complexndm_core import Config
-from complexndm_core.experiment import data_info_for, evaluate_run, prepare_data
-from complexndm_core.model import init_params
-from complexndm_core.runs import CheckpointError, Run, load_params, save_params
-from complexndm_core.step import make_schedule
-from complexndm_core.train import Callback, TrainingError, train
+from complexndm_core.common.files import CheckpointError, load_params, save_params
+from complexndm_core.model.network import init_params
+from complexndm_core.readouts.experiment import data_info_for, evaluate_run, prepare_data
+from complexndm_core.runs.folder import Run
+from complexndm_core.training.loop import Callback, TrainingError, train
+from complexndm_core.training.step import make_schedule
 
 FAST = Config(epochs=3, batch_size=128, num_samples=3000, peak_lr=3e-3, estimation_length=32,
               snapshot_every=5, mode="serial")      # serial compiles fastest; the modes' equality is test_model's
@@ -20,7 +21,7 @@ INFO = data_info_for("synthetic", bench_seed=0, bench_hours=12.0)
 
 @pytest.fixture(scope="module")
 def bench_frame():
-    from complexndm_core.experiment import frame_from_info
+    from complexndm_core.readouts.experiment import frame_from_info
 
     return frame_from_info(INFO)
 
@@ -50,7 +51,7 @@ def fast_run(tmp_path_factory, dataset):
 
 def test_short_training_lowers_validation_rmse_clearly(fast_run, dataset):
     out, result, rec = fast_run
-    from complexndm_core.step import evaluate_split
+    from complexndm_core.training.step import evaluate_split
 
     init = Run(out).params("init")
     before = evaluate_split(init, dataset.val, FAST)["test_rmse_K"]
@@ -107,8 +108,8 @@ def test_evaluate_reproduces_summary(fast_run):
 
 
 def test_baselines_are_scored_on_the_models_own_test_windows(fast_run, dataset):
-    from complexndm_core import baselines as bl
-    from complexndm_core.step import predict_split
+    from complexndm_core.data import baselines as bl
+    from complexndm_core.training.step import predict_split
 
     out, result, _ = fast_run
     s = result.summary
@@ -128,10 +129,10 @@ def test_baselines_are_scored_on_the_models_own_test_windows(fast_run, dataset):
 
 
 def test_the_by_step_block_and_curve_file_are_rmse_by_step_of_the_test_estimates(fast_run, dataset):
-    from complexndm_core import baselines as bl
-    from complexndm_core.horizon import CURVES_FILE
-    from complexndm_core.metrics import rmse_by_step
-    from complexndm_core.step import predict_split
+    from complexndm_core.data import baselines as bl
+    from complexndm_core.data.horizon import CURVES_FILE
+    from complexndm_core.model.metrics import rmse_by_step
+    from complexndm_core.training.step import predict_split
 
     out, result, _ = fast_run
     P, L = FAST.prediction_length, FAST.estimation_length
@@ -151,7 +152,7 @@ def test_the_by_step_block_and_curve_file_are_rmse_by_step_of_the_test_estimates
 
 
 def test_a_run_with_an_exact_start_and_persistence_weights_records_and_reloads_them(tmp_path, dataset):
-    from complexndm_core import baselines as bl
+    from complexndm_core.data import baselines as bl
 
     cfg = FAST.replace(epochs=1, exact_start="offset", loss_weights="persistence")
     result = train(cfg, dataset, run_dir=tmp_path / "run", progress=False, data_info=INFO)
@@ -165,9 +166,9 @@ def test_a_run_with_an_exact_start_and_persistence_weights_records_and_reloads_t
 
 
 def test_short_epochs_train_on_the_windows_first_steps_with_their_own_schedule(dataset):
-    from complexndm_core.data import gather_windows
-    from complexndm_core.losses import inference_loss
-    from complexndm_core.model import apply_model
+    from complexndm_core.data.frames import gather_windows
+    from complexndm_core.model.losses import inference_loss
+    from complexndm_core.model.network import apply_model
 
     cfg = FAST.replace(epochs=2, short_epochs=1, short_length=4)
 
@@ -306,7 +307,7 @@ def test_learning_rate_is_the_warmup_cosine_formula(fast_run):
 def test_summary_rmse_is_the_saved_best_parameters_on_the_test_windows(fast_run, dataset, x64):
     """summary.json's test RMSE, MSE and l_inf recomputed another way: best.npz through the literal
     complex eq. 8 (``model.literal_forward``) in float64, on test windows cut out here with NumPy."""
-    from complexndm_core.model import literal_forward
+    from complexndm_core.model.network import literal_forward
 
     out, _, _ = fast_run
     summary = json.loads((out / "summary.json").read_text())
@@ -327,8 +328,8 @@ def test_the_best_epoch_is_the_lowest_validation_rmse(tmp_path, dataset, monkeyp
     """Validation RMSEs 3, 1, 2, 1.5 K over four epochs: the best epoch is the second, so best.npz,
     the returned best parameters and the summary's best validation RMSE are those of epoch 2 (the
     eigenvalue snapshot at its last step), not of the last epoch."""
-    from complexndm_core import train as train_module
-    from complexndm_core.step import epoch_plan
+    from complexndm_core.training import loop as train_module
+    from complexndm_core.training.step import epoch_plan
 
     scripted = [3.0, 1.0, 2.0, 1.5]
     real = train_module.evaluate_many

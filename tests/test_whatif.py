@@ -1,4 +1,4 @@
-"""Drive-cycle what-if (complexndm_core.whatif): a test profile's own cycle gives the Predictions page's
+"""Drive-cycle what-if (complexndm_core.readouts.whatif): a test profile's own cycle gives the Predictions page's
 estimates and, on a noiseless bench, the measured temperatures as the bench's truth; the held start and
 the chained windows; a long constant segment settles at the bench's steady state; bad cycles give one
 sentence; the limit readout against hand-made series; the CLI."""
@@ -9,20 +9,18 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from apptest_helpers import chart
 from streamlit.testing.v1 import AppTest
 
-from complexndm_core import baselines
-from complexndm_core import pmsm_bench as bench
-from complexndm_core import whatif as wi
-from complexndm_core.config import Config
-from complexndm_core.data import KAGGLE_COLS, TARGET_COLS, profile_arrays
-from complexndm_core.diagnostics import estimate_profile
-from complexndm_core.experiment import data_info_for, load_run, prepare_data
-from complexndm_core.runs import Run
-from complexndm_core.train import train
+from complexndm_core.data import baselines, bench
+from complexndm_core.data.frames import KAGGLE_COLS, TARGET_COLS, profile_arrays
+from complexndm_core.model.config import Config
+from complexndm_core.readouts import whatif as wi
+from complexndm_core.readouts.diagnostics import estimate_profile
+from complexndm_core.readouts.experiment import data_info_for, load_run, prepare_data
+from complexndm_core.runs.folder import Run
+from complexndm_core.training.loop import train
 from explorer import compute, jobs
-
-from apptest_helpers import chart
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,

@@ -63,7 +63,7 @@ def _one_line_warning(message, category, filename, lineno, line=None) -> str:
 
 def _run(argv, signals: Signals) -> int:
     args = build_parser().parse_args(argv)
-    from complexndm_core.sharding import use_compile_cache, use_cpu_cores
+    from complexndm_core.training.sharding import use_compile_cache, use_cpu_cores
 
     use_cpu_cores()   # one JAX device per CPU core (JAX_NUM_CPU_DEVICES=1 keeps one)
     if args.command != "app":         # the app's own process does it (app.py), told by the environment
@@ -77,8 +77,9 @@ def _run(argv, signals: Signals) -> int:
 
 def _command(args, signals: Signals, joined: list) -> int:
     """Run ``args.command``; every error it can meet becomes one line and an exit code."""
-    from complexndm_core.data import DataError
-    from complexndm_core.runs import CheckpointError, RunFolderError
+    from complexndm_core.common.files import CheckpointError
+    from complexndm_core.data.frames import DataError
+    from complexndm_core.runs.folder import RunFolderError
 
     try:
         if args.command in MULTI_PROCESS_COMMANDS and _join(args, signals):
@@ -109,7 +110,7 @@ def _join(args, signals: Signals) -> bool:
     computation); from then on a signal to any process stops them all (:meth:`Signals.agreed`)."""
     import jax
 
-    from complexndm_core import distributed
+    from complexndm_core.training import distributed
 
     cluster = distributed.cluster_from(args.coordinator, args.num_processes, args.process_id, args.cluster,
                                        args.dist_timeout)
@@ -126,7 +127,7 @@ def _leave(code: int) -> None:
     """End this process's part of a multi-process run. A normal end or an agreed stop (signal) waits
     for the others at JAX's shutdown barrier; an error exits at once, so that the others' next
     collective fails at once (and they end with one sentence) instead of waiting for a timeout."""
-    from complexndm_core import distributed
+    from complexndm_core.training import distributed
 
     if code == 0 or code in (128 + signal.SIGINT, 128 + signal.SIGTERM):
         distributed.shutdown()

@@ -2,23 +2,22 @@
 unless ``--host`` asks for another address."""
 from __future__ import annotations
 
-import ipaddress
+import importlib.util
 import os
 import sys
 from pathlib import Path
 
 from complexndm_core.cli.flags import bounded_int
 from complexndm_core.cli.signals import Signals
+from complexndm_core.common.hosts import HOST_ENV, MAX_UPLOAD_MB, is_loopback
 
 # Imports inside functions: this package imports nothing but the standard library at load time (see
 # complexndm_core.cli), and each command loads only what it runs, so --help stays quick.
 
-MAX_UPLOAD_MB = 512                        # the Train page's CSV upload limit
 # The explorer's server options (as .streamlit/config.toml, which Streamlit reads only from the current
 # folder): `complexndm app` passes them as flags, so they hold wherever it starts.
 APP_OPTIONS = {"server.address": "127.0.0.1", "server.maxUploadSize": MAX_UPLOAD_MB,
                "browser.gatherUsageStats": False, "client.toolbarMode": "viewer"}
-HOST_ENV = "COMPLEXNDM_APP_HOST"           # the address `complexndm app --host` asked for (the app reads it)
 
 
 def add_parsers(sub) -> None:
@@ -37,8 +36,7 @@ def app_command(host: str | None, port: int, compile_cache: bool = True) -> tupl
     """``(argv, environment additions, warning)`` of ``complexndm app``: Streamlit on the explorer's
     entry file with :data:`APP_OPTIONS` as flags, on ``host`` (default 127.0.0.1); without
     ``compile_cache`` the app compiles every program afresh (``runs.NO_CACHE_ENV``)."""
-    import explorer
-    from complexndm_core.runs import NO_CACHE_ENV
+    from complexndm_core.runs.folder import NO_CACHE_ENV
 
     options = {**APP_OPTIONS, "server.port": port}
     env, warning = ({} if compile_cache else {NO_CACHE_ENV: "1"}), None
@@ -49,18 +47,8 @@ def app_command(host: str | None, port: int, compile_cache: bool = True) -> tupl
             warning = (f"complexndm: warning: serving on {host}, not 127.0.0.1: anyone who can reach this "
                        "machine can read server paths and start training jobs")
     flags = [f"--{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in options.items()]
-    app = Path(explorer.__file__).resolve().parent / "app.py"
+    app = Path(importlib.util.find_spec("explorer").origin).resolve().parent / "app.py"   # found, not imported
     return [sys.executable, "-m", "streamlit", "run", str(app), *flags], env, warning
-
-
-def is_loopback(host: str) -> bool:
-    """Whether ``host`` (a name or an address) is this machine only: ``localhost`` or a loopback IP."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def cmd_app(args, signals: Signals) -> int:

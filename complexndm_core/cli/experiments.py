@@ -6,8 +6,7 @@ import math
 import sys
 from pathlib import Path
 
-from complexndm_core.cli.flags import (DEFAULT_BENCH_HOURS, SEED, add_config_flags, add_process_flags,
-                                       positive_float)
+from complexndm_core.cli.flags import DEFAULT_BENCH_HOURS, SEED, add_config_flags, add_process_flags, positive_float
 from complexndm_core.cli.signals import STARTED, Signals
 
 # Imports inside functions: this package imports nothing but the standard library at load time (see
@@ -15,8 +14,8 @@ from complexndm_core.cli.signals import STARTED, Signals
 
 
 def add_parsers(sub) -> None:
-    """The ``bench`` and ``sweep`` subcommands (complexndm_core.benchmark, complexndm_core.sweeps)."""
-    from complexndm_core.benchmark import BENCH_MODES, LENGTHS, MULTI_KS
+    """The ``bench`` and ``sweep`` subcommands (complexndm_core.speed.benchmark, complexndm_core.sweeps)."""
+    from complexndm_core.speed.benchmark import BENCH_MODES, LENGTHS, MULTI_KS
     from complexndm_core.sweeps import DEFAULT_CHUNKS, DEFAULT_SEEDS, REGIME_HELP, SWEEPS
 
     b = sub.add_parser("bench", help="time the training step of every recurrence mode against estimation length",
@@ -48,8 +47,8 @@ def add_parsers(sub) -> None:
     b.add_argument("--out", default=None, help="folder for bench.json and the figure (default: bench-<time> in the "
                                                "runs folder, where the Speed page finds it)")
     b.add_argument("--write-table", action="store_true",
-                   help="save the fastest mode per length to complexndm_core/mode_table.json ({platform: {L: mode}})")
-    b.add_argument("--table-path", default=None, help="where --write-table writes (default: complexndm_core/mode_table.json)")
+                   help="save the fastest mode per length to complexndm_core/model/mode_table.json ({platform: {L: mode}})")
+    b.add_argument("--table-path", default=None, help="where --write-table writes (default: complexndm_core/model/mode_table.json)")
     b.add_argument("--no-progress", action="store_true", help="print nothing but the final table")
     b.set_defaults(func=cmd_bench)
 
@@ -87,8 +86,9 @@ def add_parsers(sub) -> None:
 
 
 def cmd_bench(args, signals: Signals) -> int:
-    from complexndm_core import benchmark as bm
-    from complexndm_core.runs import new_run_name, runs_root
+    from complexndm_core.model.recurrence import TABLE_FILE
+    from complexndm_core.runs.folder import new_run_name, runs_root
+    from complexndm_core.speed import benchmark as bm
 
     if args.budget_s is not None and not (math.isfinite(args.budget_s) and args.budget_s > 0):
         raise ValueError(f"--budget-s must be > 0 (got {args.budget_s})")
@@ -113,7 +113,7 @@ def cmd_bench(args, signals: Signals) -> int:
                        multi_batch_size=args.multi_batch_size,
                        reference=not args.no_reference, doubling=not args.no_doubling, progress=say,
                        started=STARTED)
-    from complexndm_core.bench_figure import speed_figure  # Plotly loads only for bench
+    from complexndm_core.speed.figure import speed_figure  # Plotly loads only for bench
 
     paths = bm.write_results(res, out, figure=speed_figure(res))
     print(f"device: {res['device']['name']} ({res['device']['platform']})  batch: {res['batch_size']}  "
@@ -122,7 +122,7 @@ def cmd_bench(args, signals: Signals) -> int:
     print("targets: " + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
                                   for k, v in res["targets"].items()))
     if args.write_table:
-        table_path = Path(args.table_path) if args.table_path else Path(bm.__file__).with_name("mode_table.json")
+        table_path = Path(args.table_path) if args.table_path else TABLE_FILE
         bm.write_mode_table(bm.best_mode_table(res), table_path)
         print(f"mode table: {table_path}")
     print(f"wrote {paths['json']}, {paths['html']}")
@@ -134,9 +134,9 @@ def cmd_sweep(args, signals: Signals) -> int:
     import tempfile
 
     from complexndm_core import sweeps
-    from complexndm_core.distributed import is_writer
-    from complexndm_core.experiment import data_info_for, prepare_data
-    from complexndm_core.runs import new_run_name, runs_root
+    from complexndm_core.readouts.experiment import data_info_for, prepare_data
+    from complexndm_core.runs.folder import new_run_name, runs_root
+    from complexndm_core.training.distributed import is_writer
 
     kind = sweeps.sweep_kind(args.sweep)
     for name in kind.varied:

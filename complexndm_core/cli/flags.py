@@ -28,7 +28,7 @@ class Parser(argparse.ArgumentParser):
 
 
 def _field_type(f: dataclasses.Field):
-    from complexndm_core.config import Config
+    from complexndm_core.model.config import Config
 
     hint = typing.get_type_hints(Config)[f.name]
     origin = typing.get_origin(hint)
@@ -39,8 +39,8 @@ def _field_type(f: dataclasses.Field):
 
 def add_config_flags(p: argparse.ArgumentParser) -> None:
     """One flag per Config field (but those the data decides), its default and unit in the help."""
-    from complexndm_core.config import NOT_TRAINING, Config, field_help
-    from complexndm_core.recurrence import MODES
+    from complexndm_core.model.config import NOT_TRAINING, Config, field_help
+    from complexndm_core.model.recurrence import MODES
 
     helps = field_help()
     g = p.add_argument_group("model and training (defaults: the paper's Table IV)")
@@ -68,7 +68,7 @@ def flag_name(field: str) -> str:
 
 def config_from_args(args):
     """The ``Config`` of the flags; a ``ValueError`` names the flag (``--max-phase must be ...``)."""
-    from complexndm_core.config import Config
+    from complexndm_core.model.config import Config
 
     changes = {k[4:]: v for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
     try:
@@ -128,7 +128,7 @@ def limit_flag(text: str) -> tuple[str, float]:
     return name, v
 
 def add_process_flags(p: argparse.ArgumentParser) -> None:
-    """JAX's multi-process start (complexndm_core.distributed): every process runs the same command."""
+    """JAX's multi-process start (complexndm_core.training.distributed): every process runs the same command."""
     g = p.add_argument_group("several processes (jax.distributed; every process runs the same command)")
     g.add_argument("--coordinator", metavar="HOST:PORT", default=None,
                    help="address of process 0, which serves the coordinator on PORT "

@@ -51,7 +51,7 @@ def add_parsers(sub) -> None:
 
 
 def add_whatif_parser(sub) -> None:
-    """The ``whatif`` subcommand (complexndm_core.whatif)."""
+    """The ``whatif`` subcommand (complexndm_core.readouts.whatif)."""
     w = sub.add_parser("whatif", help="a run's temperatures over a drive cycle you make up, with the baselines",
                        description="Estimate the four temperatures over a drive cycle (a CSV of segments: "
                                    "duration_s, motor_speed, torque, coolant, ambient; or 2 Hz rows in the "
@@ -77,9 +77,9 @@ def add_whatif_parser(sub) -> None:
 def cmd_diagnose(args, signals: Signals) -> int:
     import json
 
-    from complexndm_core.anatomy import cached_run_anatomy, default_steps, text_report
-    from complexndm_core.experiment import cached_frame
-    from complexndm_core.runs import Run, data_cache_dir
+    from complexndm_core.readouts.anatomy import cached_run_anatomy, default_steps, text_report
+    from complexndm_core.readouts.experiment import cached_frame
+    from complexndm_core.runs.folder import Run, data_cache_dir
 
     run = Run(args.run)
     run.check()
@@ -100,10 +100,10 @@ def cmd_rerun(args, signals: Signals) -> int:
     fresh = args.run == "fresh"
     if fresh and args.training:
         raise ValueError("--training needs a run folder: a fresh model has no training log")
-    from complexndm_core import rerun_content, rerun_serve
+    from complexndm_core.rerun import content as rerun_content, serve as rerun_serve
 
     if not fresh:
-        from complexndm_core.runs import Run
+        from complexndm_core.runs.folder import Run
 
         Run(args.run).check()
     if args.connect is not None:
@@ -130,8 +130,8 @@ def cmd_rerun(args, signals: Signals) -> int:
 
 
 def cmd_whatif(args, signals: Signals) -> int:
-    from complexndm_core import whatif as wi
-    from complexndm_core.runs import Run
+    from complexndm_core.readouts import whatif as wi
+    from complexndm_core.runs.folder import Run
 
     unknown = [name for name, _ in args.limit if name not in wi.TARGET_COLS]
     if unknown:

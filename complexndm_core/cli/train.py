@@ -8,8 +8,16 @@ import sys
 import time
 from pathlib import Path
 
-from complexndm_core.cli.flags import (DEFAULT_BENCH_HOURS, RECIPES, SEED, add_config_flags, add_process_flags,
-                                       bounded_int, config_from_args, positive_float)
+from complexndm_core.cli.flags import (
+    DEFAULT_BENCH_HOURS,
+    RECIPES,
+    SEED,
+    add_config_flags,
+    add_process_flags,
+    bounded_int,
+    config_from_args,
+    positive_float,
+)
 from complexndm_core.cli.signals import Interrupted, Signals, StopOnSignal
 
 # Imports inside functions: this package imports nothing but the standard library at load time (see
@@ -41,7 +49,7 @@ def add_parsers(sub) -> None:
     t.add_argument("--recipe", choices=list(RECIPES), default="learn",
                    help="'learn' (default): epochs, batch size, peak lr, scale_fu_init, eigen_lr_scale and "
                         "short_epochs that you do not set "
-                        "follow complexndm_core.recipe's rule, sized so that the run learns; 'paper': "
+                        "follow complexndm_core.training.recipe's rule, sized so that the run learns; 'paper': "
                         "Config()'s values, the paper's Table IV, exactly")
     add_process_flags(t)
     add_config_flags(t)
@@ -106,14 +114,15 @@ def format_skill(m: dict) -> str:
 def cmd_train(args, signals: Signals) -> int:
     import warnings
 
-    from complexndm_core import recipe, runs
-    from complexndm_core.distributed import is_writer
-    from complexndm_core.experiment import cached_frame, data_info_for, prepare_data
-    from complexndm_core.train import train
+    from complexndm_core import runs
+    from complexndm_core.readouts.experiment import cached_frame, data_info_for, prepare_data
+    from complexndm_core.training import recipe
+    from complexndm_core.training.distributed import is_writer
+    from complexndm_core.training.loop import train
 
     config = config_from_args(args)
     if args.rerun is not None:                  # a bad target fails before the data load, not after
-        from complexndm_core.rerun_live import check_target
+        from complexndm_core.rerun.live import check_target
 
         check_target(args.rerun)
     user_set = {k[4:] for k, v in vars(args).items() if k.startswith("cfg_") and v is not None}
@@ -186,8 +195,8 @@ def cmd_train(args, signals: Signals) -> int:
 
 def _save_anatomy(out: Path) -> None:
     """The run's anatomy saved beside its summary (``anatomy.after_training``); a failure is a warning."""
-    from complexndm_core.anatomy import after_training, anatomy_file
-    from complexndm_core.data import one_line
+    from complexndm_core.common.text import one_line
+    from complexndm_core.readouts.anatomy import after_training, anatomy_file
 
     t0 = time.perf_counter()
     try:
@@ -199,8 +208,8 @@ def _save_anatomy(out: Path) -> None:
 
 
 def _live_rerun(target: str, config, dataset):
-    """The live Rerun logger of ``train --rerun`` (complexndm_core.rerun_live), its sink attached."""
-    from complexndm_core import rerun_live
+    """The live Rerun logger of ``train --rerun`` (complexndm_core.rerun.live), its sink attached."""
+    from complexndm_core.rerun import live as rerun_live
 
     window = rerun_live.validation_window(dataset.val, config)
     rec, where, _ = rerun_live.open_live_stream(target)
@@ -216,24 +225,25 @@ def _mark_stopped(run, state: str, message: str) -> None:
     """Write the run's final ``state`` and a true message (it names last.npz and summary.json only
     when they exist); keeps the other fields of status.json, releases the run's lock."""
     from complexndm_core import runs
+    from complexndm_core.common import files
 
     kept = [f"the last good parameters are in {run.file('last.npz')}"] if run.file("last.npz").exists() else \
         ["no trained parameters were saved"]
     if run.file("summary.json").exists():
         kept.append("test metrics in summary.json")
     try:
-        old = runs.read_json(run.file("status.json"))
-    except runs.CheckpointError:
+        old = files.read_json(run.file("status.json"))
+    except files.CheckpointError:
         old = {}
     old = old if isinstance(old, dict) else {}
-    runs.write_json(run.file("status.json"), {**old, "state": state, "message": f"{message}; {'; '.join(kept)}",
+    files.write_json(run.file("status.json"), {**old, "state": state, "message": f"{message}; {'; '.join(kept)}",
                                               "time": time.time(), "pid": os.getpid()})
     runs.release_run(run.path)
 
 
 def cmd_evaluate(args, signals: Signals) -> int:
-    from complexndm_core.experiment import evaluate_run
-    from complexndm_core.runs import Run
+    from complexndm_core.readouts.experiment import evaluate_run
+    from complexndm_core.runs.folder import Run
 
     Run(args.run).check()              # every run file, so that a malformed one is one line here
     m = evaluate_run(args.run, which=args.which, source=args.data)
@@ -250,8 +260,8 @@ class EvaluationError(RuntimeError):
 
 
 def cmd_synth(args, signals: Signals) -> int:
-    from complexndm_core.pmsm_bench import simulate_bench
-    from complexndm_core.runs import atomic_write_bytes
+    from complexndm_core.common.files import atomic_write_bytes
+    from complexndm_core.data.bench import simulate_bench
 
     df = simulate_bench(seed=args.seed, hours=args.hours, profiles=args.profiles)
     atomic_write_bytes(Path(args.out), df.to_csv(index=False).encode())

@@ -1,4 +1,4 @@
-"""The paper's experiments, each as many models trained together (:func:`multi.train_many`).
+"""The paper's experiments, each as many models trained together (:func:`complexndm_core.training.train_many`).
 
 * ``table2``: Table II, the initial eigenvalue ring: max phase ``Phi`` in (0.1 pi, 0.5 pi, pi) by
   magnitude range ``[r_min, r_max]`` in ([0, 0.5], [0, 1], [0.5, 1], [0.9, 1]), test RMSE (K) mean
@@ -21,17 +21,48 @@ step times), rewritten after each chunk of models so a long sweep can be watched
 ``status.json``; with ``run_root``, every model's run folder too (:func:`write_model_run`).
 """
 from complexndm_core.sweeps.drift import drift_claim, drift_grid, regime_contrast, regimes_lesson, ring_drift
-from complexndm_core.sweeps.kinds import (BUDGETS, DEFAULT_CHUNKS, DEFAULT_SEEDS, KINDS, REGIME_HELP, REGIMES, SWEEPS,
-                                          TABLE2, SweepKind, budget_config, budget_plan, check_regime, data_config,
-                                          paper_reference, PRIOR_EIGEN_LR_SCALE, SWEEP_RULE, seed_list, smooth_q_configs, summarise, sweep_kind,
-                                          table2_configs)
+from complexndm_core.sweeps.kinds import (
+                                          BUDGETS,
+                                          DEFAULT_CHUNKS,
+                                          DEFAULT_SEEDS,
+                                          KINDS,
+                                          PRIOR_EIGEN_LR_SCALE,
+                                          REGIME_HELP,
+                                          REGIMES,
+                                          SWEEP_RULE,
+                                          SWEEPS,
+                                          TABLE2,
+                                          SweepKind,
+                                          budget_config,
+                                          budget_plan,
+                                          check_regime,
+                                          data_config,
+                                          paper_reference,
+                                          seed_list,
+                                          smooth_q_configs,
+                                          summarise,
+                                          sweep_kind,
+                                          table2_configs,
+)
 from complexndm_core.sweeps.paper import PAPER_TABLE2, PHASE_CLAIMS, PHASES_PI, RING_CLAIMS, RINGS
 from complexndm_core.sweeps.results import find_results, format_summary, newest_by_regime
 from complexndm_core.sweeps.run import SCHEMA, model_name, model_record, run_sweep, thin_curve, write_model_run
-from complexndm_core.sweeps.summaries import (LABELS, convergence, failed_by_cell, gaussian_kde, kde_curve,
-                                              scott_bandwidth, smooth_q_claims, smooth_q_orderings, smooth_q_paired,
-                                              smooth_q_pairs, smooth_q_summary, table2_claims, table2_grid,
-                                              table2_orderings)
+from complexndm_core.sweeps.summaries import (
+                                          LABELS,
+                                          convergence,
+                                          failed_by_cell,
+                                          gaussian_kde,
+                                          kde_curve,
+                                          scott_bandwidth,
+                                          smooth_q_claims,
+                                          smooth_q_orderings,
+                                          smooth_q_paired,
+                                          smooth_q_pairs,
+                                          smooth_q_summary,
+                                          table2_claims,
+                                          table2_grid,
+                                          table2_orderings,
+)
 
 __all__ = ["BUDGETS", "DEFAULT_CHUNKS", "DEFAULT_SEEDS", "KINDS", "LABELS", "PAPER_TABLE2", "PHASES_PI", "PHASE_CLAIMS",
            "PRIOR_EIGEN_LR_SCALE", "REGIMES", "REGIME_HELP", "RINGS", "RING_CLAIMS", "SCHEMA", "SWEEPS", "SWEEP_RULE", "TABLE2", "SweepKind", "budget_config",

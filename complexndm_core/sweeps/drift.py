@@ -8,9 +8,9 @@ import math
 import numpy as np
 from scipy import stats
 
-from complexndm_core import claims
-from complexndm_core.analysis import ks_uniform
-from complexndm_core.eigen import THETA_LOG_MAX, V_MIN
+from complexndm_core.model.eigen import THETA_LOG_MAX, V_MIN
+from complexndm_core.readouts.analysis import ks_uniform
+from complexndm_core.sweeps import claims
 from complexndm_core.sweeps.paper import PHASES_PI, RINGS, ring_label
 
 DRIFT_TOL = 1e-5     # slack of the wedge's bounds: a float32 start on a bound reads a few 1e-8 beyond it

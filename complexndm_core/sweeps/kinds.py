@@ -31,12 +31,17 @@ from typing import Callable
 
 import numpy as np
 
-from complexndm_core import recipe
-from complexndm_core.config import Config
+from complexndm_core.model.config import Config
 from complexndm_core.sweeps.drift import drift_claim
 from complexndm_core.sweeps.paper import PHASES_PI, QS, RINGS, paper_fig9, paper_table2
-from complexndm_core.sweeps.summaries import (convergence, smooth_q_lines, smooth_q_summary_all, table2_lines,
-                                              table2_summary)
+from complexndm_core.sweeps.summaries import (
+    convergence,
+    smooth_q_lines,
+    smooth_q_summary_all,
+    table2_lines,
+    table2_summary,
+)
+from complexndm_core.training import recipe
 
 # A budget: the recipe that plans it and the fields it sets on Config(). "paper" is Config() itself.
 BUDGETS = {

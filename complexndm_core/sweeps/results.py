@@ -10,6 +10,7 @@ import numpy as np
 from complexndm_core.sweeps.kinds import REGIMES, sweep_kind
 from complexndm_core.sweeps.summaries import LABELS, ordering_counts
 
+
 def format_summary(res: dict) -> str:
     """Plain-text table of a sweep's results with the paper's numbers, the baselines, the drift, the
     claims tested and the orderings."""

@@ -1,4 +1,4 @@
-"""Running a sweep: its models trained in chunks (:func:`multi.train_many`), ``results.json`` and
+"""Running a sweep: its models trained in chunks (:func:`complexndm_core.training.train_many`), ``results.json`` and
 ``status.json`` rewritten after each chunk so that a long sweep can be watched, and with ``run_root``
 every model's run folder."""
 from __future__ import annotations
@@ -10,16 +10,18 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from complexndm_core import baselines, horizon, multi, runs
-from complexndm_core.config import Config
-from complexndm_core.experiment import prepare_data
-from complexndm_core.model import init_params
-from complexndm_core.run_folder import RunFolder, run_summary
-from complexndm_core.sharding import device_info
-from complexndm_core.step import epoch_plan, predict_split
+from complexndm_core import runs
+from complexndm_core.common import files
+from complexndm_core.data import baselines, horizon
+from complexndm_core.model.config import Config
+from complexndm_core.model.network import init_params
+from complexndm_core.readouts.experiment import prepare_data
+from complexndm_core.runs.writer import RunFolder, run_summary
 from complexndm_core.sweeps.drift import eigen_params, ring_drift
 from complexndm_core.sweeps.kinds import summarise, sweep_kind
-from complexndm_core.train import Callback, stack_trees
+from complexndm_core.training.loop import Callback, stack_trees, train_many
+from complexndm_core.training.sharding import device_info
+from complexndm_core.training.step import epoch_plan, predict_split
 
 SCHEMA = 2
 
@@ -152,8 +154,8 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int | N
     def write(state: str, message: str = ""):
         res.update(summarise(name, res["models"]) if res["models"] else {})
         res["wall_s"] = time.perf_counter() - t0
-        runs.write_json(out / "results.json", res)
-        runs.write_json(out / "status.json", {"state": state, "message": message, "done": len(res["models"]),
+        files.write_json(out / "results.json", res)
+        files.write_json(out / "status.json", {"state": state, "message": message, "done": len(res["models"]),
                                               "total": len(items), "time": time.time()})
 
     write("running", "starting")
@@ -162,7 +164,7 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int | N
         part = items[c * chunk:(c + 1) * chunk]
         tc = time.perf_counter()
         seen = _ChunkInfo()
-        results = multi.train_many([cfg for cfg, _ in part], dataset, order=order, progress=progress,
+        results = train_many([cfg for cfg, _ in part], dataset, order=order, progress=progress,
                                    desc=f"{name} {c + 1}/{n_chunks}",
                                    callbacks=[seen, *callbacks, *([_StopWhen(should_stop)] if should_stop else ())])
         if should_stop and should_stop():

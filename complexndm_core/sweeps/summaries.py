@@ -8,9 +8,10 @@ import math
 
 import numpy as np
 
-from complexndm_core import claims
+from complexndm_core.sweeps import claims
 from complexndm_core.sweeps.drift import drift_grid
 from complexndm_core.sweeps.paper import PHASE_CLAIMS, PHASES_PI, RING_CLAIMS, RINGS, ring_label
+
 
 def scott_bandwidth(samples) -> float:
     """Scott's rule for a 1-D Gaussian KDE: ``std(samples, ddof=1) * n^(-1/5)``."""

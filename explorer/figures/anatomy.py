@@ -1,4 +1,4 @@
-"""Figures of the "Where it errs" page (``complexndm_core.anatomy``): RMSE by step in the window, error
+"""Figures of the "Where it errs" page (``complexndm_core.readouts.anatomy``): RMSE by step in the window, error
 by operating point, one window's estimates and its modes' terms."""
 from __future__ import annotations
 

@@ -3,7 +3,7 @@ settings and the hiding of empty subplots.
 
 Eigenvalue hovers show ``|lambda|``, the phase in degrees and in units of pi, the time constant
 ``tau = -dt / ln|lambda|`` and the period ``2 pi dt / theta`` in seconds (paper sections III-B/C).
-Inputs are the numpy columns of :func:`complexndm_core.analysis.describe_eigenvalues`.
+Inputs are the numpy columns of :func:`complexndm_core.readouts.analysis.describe_eigenvalues`.
 """
 from __future__ import annotations
 

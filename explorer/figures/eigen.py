@@ -9,7 +9,7 @@ import numpy as np
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from complexndm_core.data import thin_index
+from complexndm_core.common.series import thin_index
 from explorer.figures.common import COLORS, INITIAL, SELECTED, TARGET_TITLES, eigen_hover, play_buttons
 from explorer.figures.plane import fitted_plane, trail_xy
 

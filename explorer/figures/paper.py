@@ -15,7 +15,6 @@ from plotly.subplots import make_subplots
 from complexndm_core.sweeps import PHASES_PI, RINGS
 from explorer.figures.common import COLORS
 
-
 X_LABELS = [f"[{lo:g}, {hi:g}]" for lo, hi in RINGS]
 Y_LABELS = [f"Φ = {p:g}π" for p in PHASES_PI]
 

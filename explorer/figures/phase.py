@@ -9,8 +9,16 @@ import numpy as np
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from explorer.figures.common import (COLORS, GUIDE, eigen_customdata, eigen_hover, eigen_hover_text,
-                                     hide_unused_axes, play_buttons, row_spacing)
+from explorer.figures.common import (
+    COLORS,
+    GUIDE,
+    eigen_customdata,
+    eigen_hover,
+    eigen_hover_text,
+    hide_unused_axes,
+    play_buttons,
+    row_spacing,
+)
 from explorer.figures.plane import add_plane_guides, square_axes
 
 ROW_GAP_PX = 95      # between panel rows: the upper row's tick labels and axis title, the lower row's title

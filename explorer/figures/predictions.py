@@ -7,7 +7,7 @@ import numpy as np
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from complexndm_core.data import thin_index
+from complexndm_core.common.series import thin_index
 from explorer.figures.common import BASELINE_COLORS, COLORS, GUIDE, MEASURED, TARGET_TITLES
 
 

@@ -1,4 +1,4 @@
-"""Figures of the Model surgery page (``complexndm_core.surgery``): an edited model's estimates beside the
+"""Figures of the Model surgery page (``complexndm_core.readouts.surgery``): an edited model's estimates beside the
 unedited ones, and the mode ablation curve."""
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from complexndm_core.data import thin_index
+from complexndm_core.common.series import thin_index
 from explorer.figures.anatomy import METHOD_COLORS
 from explorer.figures.common import SELECTED, TARGET_TITLES
 

@@ -1,0 +1,22 @@
+"""The data: the simulated PMSM bench (Kaggle columns), frames and windows, and the baselines every error is read
+against (persistence, the linear model), with the error by step in the window."""
+from complexndm_core.data.baselines import LinearModel, fit_linear, persistence, predict_linear, skill
+from complexndm_core.data.bench import BenchParams, simulate_bench
+from complexndm_core.data.frames import (
+                                         INPUT_COLS,
+                                         TARGET_COLS,
+                                         DataError,
+                                         Dataset,
+                                         Split,
+                                         build_dataset,
+                                         gather_windows,
+                                         load_frame,
+                                         read_csv,
+                                         to_celsius,
+                                         validate_frame,
+)
+from complexndm_core.data.horizon import compare_on_windows, errors_by_step
+
+__all__ = ["INPUT_COLS", "TARGET_COLS", "BenchParams", "DataError", "Dataset", "LinearModel", "Split",
+           "build_dataset", "compare_on_windows", "errors_by_step", "fit_linear", "gather_windows", "load_frame",
+           "persistence", "predict_linear", "read_csv", "simulate_bench", "skill", "to_celsius", "validate_frame"]

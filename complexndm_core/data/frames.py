@@ -1,0 +1,538 @@
+"""PMSM temperature data: reading, validation, preprocessing and windowing (paper section IV-A/B).
+
+Input is the Kaggle "electric-motor-temperature" file ``measures_v2.csv`` (Kirchgässner et al.):
+13 columns (``KAGGLE_COLS``), sampled at 2 Hz, temperatures in °C, rows in time order within each
+``profile_id``. Preprocessing follows the paper to the letter:
+
+1. Derived inputs ``i_s = sqrt(i_d^2 + i_q^2)`` and ``u_s = sqrt(u_d^2 + u_q^2)`` from the raw
+   2 Hz columns (before any averaging or scaling).
+2. Normalisation: temperatures are divided by 100 °C; every other input by its maximum absolute
+   value over the whole data set (all profiles, raw 2 Hz rows). A column whose maximum absolute
+   value is 0 gets the divisor 1. The divisors (``scales``, column -> float) are plain JSON and can
+   be passed back in to normalise new data the same way.
+3. Mean-downsampling by ``downsample`` (8: 2 Hz -> 0.25 Hz, one model step = 4 s) per profile in
+   non-overlapping blocks of ``downsample`` rows. A final partial block is averaged over the rows it
+   has, so no measurement is dropped and the last step of a profile is its last few seconds.
+
+Windows have ``P + L`` steps (``prediction_length``, ``estimation_length``). A window starting at
+step ``s`` of a profile gives ``y_past = y[s:s+P]`` flattened time-major to ``(P*4,)``,
+``u = u[s+P:s+P+L]`` ``(L, 10)`` and ``y = y[s+P:s+P+L]`` ``(L, 4)``. Training windows start at
+every step (stride 1); validation and test windows are tiled with stride ``L`` so their estimates
+cover a profile in consecutive blocks (the paper's sliding-window protocol).
+
+Windows are never materialised: each split holds its concatenated profiles ``u_all (T, 10)``,
+``y_all (T, 4)`` and the window start indices; ``gather_windows`` cuts a batch out (numpy or jax).
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from complexndm_core.common.text import one_line
+from complexndm_core.data.bench import COLUMNS
+from complexndm_core.model.metrics import TEMPERATURE_SCALE
+
+INPUT_COLS = ("ambient", "coolant", "u_d", "u_q", "motor_speed", "torque", "i_d", "i_q", "i_s", "u_s")
+TARGET_COLS = ("pm", "stator_yoke", "stator_tooth", "stator_winding")
+TEMPERATURE_COLS = ("pm", "stator_yoke", "stator_tooth", "stator_winding", "ambient", "coolant")
+KAGGLE_COLS = COLUMNS        # the Kaggle data set's columns, which the simulated bench writes too
+SCALE_COLS = INPUT_COLS + TARGET_COLS          # every column that has a divisor
+MAX_CSV_BYTES = 1 << 30                        # default upload limit of validate_csv_header (1 GiB)
+_HEADER_BYTES = 1 << 16                        # the header line must fit in the first 64 KiB
+_NAN_TEXT = frozenset({"", "nan", "na", "n/a", "null", "none"})  # text counted as missing, not non-numeric
+
+
+class DataError(ValueError):
+    """Bad input data; the message is one sentence naming the cause."""
+
+
+class DataWarning(UserWarning):
+    """Data that is usable but partly ignored (e.g. a profile shorter than one window)."""
+
+
+# --------------------------------------------------------------------------------------------
+# Reading and validation
+# --------------------------------------------------------------------------------------------
+
+def validate_csv_header(path_or_buffer, max_bytes: int | None = MAX_CSV_BYTES) -> None:
+    """Cheaply check a CSV before reading it: it exists, is not empty or larger than ``max_bytes``
+    (``None``: no limit), its first line is text, and that line names every column of ``KAGGLE_COLS``.
+
+    Accepts a path or a seekable file-like object (e.g. a Streamlit upload); a buffer's position is
+    left where it was. Raises ``DataError``; returns ``None`` when the header is fine.
+    """
+    name = _describe(path_or_buffer)
+    if isinstance(path_or_buffer, (str, os.PathLike)):
+        path = Path(path_or_buffer)
+        if not path.exists():
+            raise DataError(f"File {name} does not exist.")
+        if not path.is_file():
+            raise DataError(f"{name} is not a regular file.")
+        size = path.stat().st_size
+        _check_size(size, max_bytes, name)
+        try:
+            with open(path, "rb") as f:
+                head = f.read(_HEADER_BYTES)
+        except OSError as exc:
+            raise DataError(f"File {name} could not be read ({exc.strerror or exc}).") from exc
+    elif hasattr(path_or_buffer, "read") and hasattr(path_or_buffer, "seek"):
+        size = _buffer_size(path_or_buffer)
+        _check_size(size, max_bytes, name)
+        pos = path_or_buffer.tell()
+        try:
+            head = path_or_buffer.read(_HEADER_BYTES)
+        finally:
+            path_or_buffer.seek(pos)
+    else:
+        raise DataError(f"Cannot read CSV data from an object of type {type(path_or_buffer).__name__}.")
+    _check_header(head, size, name)
+
+
+def read_csv(path) -> pd.DataFrame:
+    """Read a Kaggle-format CSV (path or seekable buffer) and return ``validate_frame`` of it.
+
+    Extra columns are ignored and column order does not matter. Raises ``DataError`` when the
+    file is missing, unreadable, not CSV, lacks a column or holds bad values.
+    """
+    validate_csv_header(path, max_bytes=None)
+    name = _describe(path)
+    try:
+        # No ``usecols``: with it pandas silently truncates ragged rows instead of reporting them.
+        with warnings.catch_warnings():   # mixed types in a column: validate_frame names the bad values
+            warnings.simplefilter("ignore", pd.errors.DtypeWarning)
+            df = pd.read_csv(path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError, ValueError) as exc:
+        raise DataError(f"File {name} could not be parsed as CSV ({one_line(exc).rstrip('.')}).") from exc
+    _check_short_rows(df, name)
+    return validate_frame(df)
+
+
+def _check_short_rows(df: pd.DataFrame, name: str) -> None:
+    """``DataError`` for rows with fewer fields than the header: pandas fills their missing trailing
+    fields with NaN, which would otherwise read as missing values in many columns. A row counts as
+    short when its NaNs are exactly its last two or more fields."""
+    na = df.isna().to_numpy()
+    rows = np.flatnonzero(na[:, -1]) if na.size else np.zeros(0, np.int64)
+    short = []
+    for r in rows:
+        n_missing = int(np.argmin(na[r, ::-1])) if not na[r].all() else na.shape[1]
+        if n_missing >= 2 and na[r].sum() == n_missing:
+            short.append((int(r), na.shape[1] - n_missing))
+    if short:
+        (r, have), more = short[0], len(short) - 1
+        raise DataError(f"File {name}: line {r + 2} has {have} of the header's {na.shape[1]} fields"
+                        + (f" ({more} more short line(s))" if more else "") + ".")
+
+
+def validate_frame(df: pd.DataFrame) -> pd.DataFrame:
+    """Check a Kaggle-format frame and return a clean copy.
+
+    The result has exactly ``KAGGLE_COLS`` in that order, float64 measurements, int64
+    ``profile_id`` and a fresh ``RangeIndex``; row order (time order within a profile) is kept.
+    Column names are stripped of surrounding whitespace; extra columns are dropped. Raises
+    ``DataError`` naming the missing columns, or each column with non-numeric, missing (NaN),
+    infinite or (for ``profile_id``) non-integer values together with the count of bad rows.
+    """
+    if not isinstance(df, pd.DataFrame):
+        raise DataError(f"Expected a pandas DataFrame, got {type(df).__name__}.")
+    df = df.rename(columns=lambda c: str(c).strip())
+    missing = [c for c in KAGGLE_COLS if c not in df.columns]
+    if missing:
+        raise DataError(f"The data lack the required column(s) {_names(missing)}.")
+    df = df.loc[:, ~df.columns.duplicated()]
+    if len(df) == 0:
+        raise DataError("The data have no rows.")
+    columns, problems = {}, []
+    for col in KAGGLE_COLS:
+        values, problem = _numeric_column(df[col], col)
+        columns[col] = values
+        if problem:
+            problems.append(problem)
+    if problems:
+        raise DataError("Bad values: " + "; ".join(problems) + ".")
+    columns["profile_id"] = columns["profile_id"].astype(np.int64)
+    return pd.DataFrame(columns, columns=list(KAGGLE_COLS))
+
+
+def load_frame(source: str = "synthetic", seed: int = 0) -> pd.DataFrame:
+    """A validated Kaggle-format frame: ``"synthetic"`` simulates the bench
+    (``pmsm_bench.simulate_bench(seed)``); anything else is a CSV path read with ``read_csv``."""
+    if isinstance(source, str) and source == "synthetic":
+        from complexndm_core.data.bench import simulate_bench  # lazy: optional, heavy
+        return validate_frame(simulate_bench(seed=seed))
+    return read_csv(source)
+
+
+# --------------------------------------------------------------------------------------------
+# Preprocessing
+# --------------------------------------------------------------------------------------------
+
+def add_derived(df: pd.DataFrame) -> pd.DataFrame:
+    """Copy of ``df`` with ``i_s = sqrt(i_d^2 + i_q^2)`` and ``u_s = sqrt(u_d^2 + u_q^2)``
+    computed from its (raw, unnormalised) columns."""
+    out = df.copy()
+    out["i_s"] = np.hypot(df["i_d"].to_numpy(np.float64), df["i_q"].to_numpy(np.float64))
+    out["u_s"] = np.hypot(df["u_d"].to_numpy(np.float64), df["u_q"].to_numpy(np.float64))
+    return out
+
+
+def fit_scales(df: pd.DataFrame) -> dict[str, float]:
+    """Divisors of every input and target column (``SCALE_COLS``) fitted on a raw frame.
+
+    Temperatures get 100 (°C); every other column its max absolute value over all rows of
+    ``df`` (1 where that is 0). Returns a JSON-serialisable ``{column: float}``.
+    """
+    return _fit_scales(add_derived(validate_frame(df)))
+
+
+def validate_scales(scales: Mapping[str, float]) -> dict[str, float]:
+    """Check saved divisors (e.g. loaded from JSON) and return them as ``{column: float}`` over
+    ``SCALE_COLS``; raises ``DataError`` for a missing column or a non-positive / non-finite value."""
+    if not isinstance(scales, Mapping):
+        raise DataError(f"Scale factors must be a mapping of column to divisor, got {type(scales).__name__}.")
+    missing = [c for c in SCALE_COLS if c not in scales]
+    if missing:
+        raise DataError(f"The scale factors lack column(s) {_names(missing)}.")
+    out = {}
+    for c in SCALE_COLS:
+        try:
+            v = float(scales[c])
+        except (TypeError, ValueError):
+            v = math.nan
+        if not (math.isfinite(v) and v > 0):
+            raise DataError(f"The scale factor of column '{c}' must be a finite positive number (got {scales[c]!r}).")
+        out[c] = v
+    return out
+
+
+def downsample_mean(x: np.ndarray, factor: int) -> np.ndarray:
+    """Means of non-overlapping blocks of ``factor`` rows: ``(T, ...) -> (ceil(T / factor), ...)``.
+
+    A final partial block is the mean of the rows it has.
+    """
+    n = x.shape[0]
+    edges = np.arange(0, n, factor)
+    if n == 0:
+        return x[:0].astype(np.float64)
+    sums = np.add.reduceat(x.astype(np.float64), edges, axis=0)
+    counts = np.diff(np.append(edges, n)).astype(np.float64)
+    return sums / counts.reshape((-1,) + (1,) * (x.ndim - 1))
+
+
+def profile_arrays(df: pd.DataFrame, profile_id: int, scales: Mapping[str, float],
+                   downsample: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """One whole profile, downsampled and normalised: ``u (T, 10)``, ``y (T, 4)``, float32,
+    with ``T = ceil(rows / downsample)`` (e.g. to plot predictions over a whole profile)."""
+    _check_positive_int(downsample, "downsample")
+    scales = validate_scales(scales)
+    if not isinstance(df, pd.DataFrame) or "profile_id" not in df.columns:
+        raise DataError("The data lack the required column(s) 'profile_id'.")
+    pid = _as_profile_id(profile_id)
+    ids = pd.to_numeric(df["profile_id"], errors="coerce")
+    rows = df.loc[(ids == pid).to_numpy()]
+    if len(rows) == 0:
+        raise DataError(f"Profile {pid} is not in the data.")
+    frame = add_derived(validate_frame(rows))
+    return _normalised_profile(*_raw_matrices(frame), np.arange(len(frame)), scales, downsample)
+
+
+def to_celsius(y_norm, scales: Mapping[str, float]):
+    """Normalised targets ``(..., 4)`` (``TARGET_COLS`` order) back to °C; numpy or jax in, same out."""
+    scales = validate_scales(scales)
+    factors = [scales[c] for c in TARGET_COLS]
+    if isinstance(y_norm, jax.Array):
+        xp, y = jnp, y_norm
+    else:
+        xp, y = np, np.asarray(y_norm)
+        if not np.issubdtype(y.dtype, np.floating):
+            y = y.astype(np.float64)
+    if y.ndim == 0 or y.shape[-1] != len(TARGET_COLS):
+        raise DataError(f"Normalised targets must have a last axis of {len(TARGET_COLS)}, got shape {tuple(y.shape)}.")
+    scale = xp.asarray(factors, dtype=y.dtype).reshape((1,) * (y.ndim - 1) + (len(TARGET_COLS),))
+    return y * scale
+
+
+# --------------------------------------------------------------------------------------------
+# Splits and windows
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Split:
+    u_all: np.ndarray                         # (T, 10) float32 inputs of the split's profiles, concatenated
+    y_all: np.ndarray                         # (T, 4) float32 targets, same rows
+    starts: np.ndarray                        # (n,) int64 first row in u_all/y_all of each window
+    profile_ids: np.ndarray                   # (n,) int64 profile of each window
+    profile_slices: dict[int, tuple[int, int]]  # profile id -> [start, stop) rows in u_all
+
+    @property
+    def num_windows(self) -> int:
+        """Number of windows ``n``."""
+        return int(self.starts.shape[0])
+
+
+@dataclass(frozen=True)
+class Dataset:
+    train: Split                              # stride-1 windows over the training profiles (maybe subsampled)
+    val: Split                                # windows tiled with stride L over the validation profiles
+    test: Split                               # windows tiled with stride L over the test profiles
+    scales: dict[str, float]                  # column -> divisor used for normalisation (JSON-safe)
+    prediction_length: int                    # P, past target steps of a window
+    estimation_length: int                    # L, estimated steps of a window
+    warnings: tuple[str, ...]                 # profiles skipped as too short, one sentence each
+
+
+def window_starts(length: int, prediction_length: int, estimation_length: int, stride: int) -> np.ndarray:
+    """Start steps ``0, stride, 2*stride, ...`` of every window of ``P + L`` steps that fits in a
+    profile of ``length`` steps: ``(n,)`` int64 with ``n = max(0, (length - P - L) // stride + 1)``."""
+    last = length - prediction_length - estimation_length
+    if last < 0:
+        return np.zeros((0,), np.int64)
+    return np.arange(0, last + 1, stride, dtype=np.int64)
+
+
+def gather_windows(u_all, y_all, starts, prediction_length: int, estimation_length: int):
+    """Cut windows out of a split's concatenated arrays (numpy, or jax if any argument is a jax array).
+
+    ``u_all (T, n_in)``, ``y_all (T, n_out)``, ``starts (B,)`` integer; ``prediction_length`` P
+    and ``estimation_length`` L are Python ints (static under ``jax.jit``). Returns
+    ``y_past (B, P*n_out)`` (time-major: ``[t0 targets..., t1 targets..., ...]``),
+    ``u (B, L, n_in)`` and ``y (B, L, n_out)``. ``starts`` must satisfy ``start + P + L <= T``
+    (numpy raises otherwise; jax clamps out-of-range indices).
+    """
+    xp = jnp if any(isinstance(a, jax.Array) for a in (u_all, y_all, starts)) else np
+    u_all, y_all, starts = xp.asarray(u_all), xp.asarray(y_all), xp.asarray(starts)
+    p, l = int(prediction_length), int(estimation_length)
+    idx = starts[:, None] + xp.arange(p + l, dtype=starts.dtype)[None, :]   # (B, P+L)
+    y_win = y_all[idx]                                                       # (B, P+L, n_out)
+    y_past = y_win[:, :p, :].reshape(starts.shape[0], p * y_all.shape[1])
+    return y_past, u_all[idx[:, p:]], y_win[:, p:, :]
+
+
+def build_dataset(df: pd.DataFrame, *, prediction_length: int = 8, estimation_length: int = 128,
+                  downsample: int = 8, val_profiles=(58,), test_profiles=(65, 72), num_samples: int = 0,
+                  seed: int = 0, scales: Mapping[str, float] | None = None) -> Dataset:
+    """Preprocess a raw Kaggle-format frame into train / validation / test splits (paper IV-A/B).
+
+    Scales are fitted on all of ``df`` unless saved ``scales`` are given. Every profile not in
+    ``val_profiles`` or ``test_profiles`` is training data. ``num_samples > 0`` keeps a random
+    subset of that many training windows (``np.random.default_rng(seed)``, without replacement,
+    in ascending order); with fewer windows available all are kept. A profile shorter than one
+    window after downsampling is skipped with a ``DataWarning`` (also in ``Dataset.warnings``).
+
+    Raises ``DataError`` for bad data, an absent split profile, overlapping splits, or a split
+    left without windows.
+    """
+    p = _check_positive_int(prediction_length, "prediction_length")
+    l = _check_positive_int(estimation_length, "estimation_length")
+    k = _check_positive_int(downsample, "downsample")
+    if not (isinstance(num_samples, (int, np.integer)) and not isinstance(num_samples, bool) and num_samples >= 0):
+        raise DataError(f"num_samples must be an integer >= 0 (got {num_samples!r}).")
+    val_ids = _profile_list(val_profiles, "val_profiles")
+    test_ids = _profile_list(test_profiles, "test_profiles")
+    overlap = sorted(set(val_ids) & set(test_ids))
+    if overlap:
+        raise DataError(f"Profile(s) {_ids(overlap)} cannot be both validation and test profiles.")
+
+    frame = add_derived(validate_frame(df))
+    scales = _fit_scales(frame) if scales is None else validate_scales(scales)
+    rows_of = {int(pid): rows for pid, rows in frame.groupby("profile_id", sort=True).indices.items()}
+    for split, ids in (("validation", val_ids), ("test", test_ids)):
+        absent = [pid for pid in ids if pid not in rows_of]
+        if absent:
+            raise DataError(f"The {split} profile(s) {_ids(absent)} are not in the data "
+                            f"(available: {_ids(sorted(rows_of), limit=20)}).")
+    held_out = set(val_ids) | set(test_ids)
+    train_ids = [pid for pid in sorted(rows_of) if pid not in held_out]
+    if not train_ids:
+        raise DataError("The training split has no profiles: every profile is a validation or test profile.")
+
+    raw = _raw_matrices(frame)
+    messages: list[str] = []
+    splits = {}
+    for split, ids, stride in (("training", train_ids, 1), ("validation", val_ids, l), ("test", test_ids, l)):
+        splits[split] = _build_split(raw, rows_of, ids, split, scales, p, l, k, stride, messages)
+    train = splits["training"]
+    if 0 < num_samples < train.num_windows:
+        keep = np.sort(np.random.default_rng(seed).choice(train.num_windows, size=int(num_samples), replace=False))
+        train = Split(train.u_all, train.y_all, train.starts[keep], train.profile_ids[keep], train.profile_slices)
+    return Dataset(train=train, val=splits["validation"], test=splits["test"], scales=scales,
+                   prediction_length=p, estimation_length=l, warnings=tuple(messages))
+
+
+# --------------------------------------------------------------------------------------------
+# Helpers
+# --------------------------------------------------------------------------------------------
+
+def _build_split(raw, rows_of, ids, split, scales, p, l, k, stride, messages) -> Split:
+    """Concatenate the split's profiles (skipping those shorter than one window) and index windows."""
+    us, ys, starts, pids, slices = [], [], [], [], {}
+    offset = 0
+    for pid in ids:
+        u, y = _normalised_profile(*raw, rows_of[pid], scales, k)
+        local = window_starts(u.shape[0], p, l, stride)
+        if local.size == 0:
+            msg = (f"Profile {pid} ({split} split) is skipped: {u.shape[0]} step(s) after downsampling by {k} "
+                   f"are fewer than one window of {p + l} (prediction_length {p} + estimation_length {l}).")
+            warnings.warn(msg, DataWarning, stacklevel=3)
+            messages.append(msg)
+            continue
+        us.append(u)
+        ys.append(y)
+        starts.append(local + offset)
+        pids.append(np.full(local.shape, pid, np.int64))
+        slices[pid] = (offset, offset + u.shape[0])
+        offset += u.shape[0]
+    if not starts:
+        raise DataError(f"The {split} split has no windows: each of its profiles is shorter than "
+                        f"{p + l} steps ({(p + l - 1) * k + 1} raw rows) after downsampling by {k}.")
+    return Split(u_all=np.concatenate(us), y_all=np.concatenate(ys), starts=np.concatenate(starts),
+                 profile_ids=np.concatenate(pids), profile_slices=slices)
+
+
+def _raw_matrices(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Raw float64 ``u (N, 10)`` and ``y (N, 4)`` of a validated frame with derived columns."""
+    return frame[list(INPUT_COLS)].to_numpy(np.float64), frame[list(TARGET_COLS)].to_numpy(np.float64)
+
+
+def _normalised_profile(u_raw: np.ndarray, y_raw: np.ndarray, rows: np.ndarray, scales: dict[str, float],
+                        downsample: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows ``rows`` of the raw matrices -> downsampled, normalised ``u (T, 10)``, ``y (T, 4)`` float32."""
+    def block(raw, cols):
+        divisors = np.asarray([scales[c] for c in cols], np.float64).reshape(1, len(cols))
+        return (downsample_mean(raw[rows], downsample) / divisors).astype(np.float32)
+    return block(u_raw, INPUT_COLS), block(y_raw, TARGET_COLS)
+
+
+def _fit_scales(frame: pd.DataFrame) -> dict[str, float]:
+    """Divisors from a validated frame that already has the derived columns."""
+    out = {}
+    for c in SCALE_COLS:
+        if c in TEMPERATURE_COLS:
+            out[c] = TEMPERATURE_SCALE
+        else:
+            m = float(np.max(np.abs(frame[c].to_numpy(np.float64))))
+            out[c] = m if m > 0 else 1.0
+    return out
+
+
+def _numeric_column(s: pd.Series, col: str) -> tuple[np.ndarray, str | None]:
+    """Coerce a column to float64 numbers; return them with a description of its bad values (or None)."""
+    if pd.api.types.is_bool_dtype(s) or not pd.api.types.is_numeric_dtype(s):
+        num = pd.to_numeric(s, errors="coerce")
+        nan_text = s.astype(str).str.strip().str.lower().isin(_NAN_TEXT)
+        text = num.isna() & s.notna() & ~nan_text
+    else:
+        num, text = s, pd.Series(False, index=s.index)
+    values = num.to_numpy(np.float64, na_value=np.nan)
+    parts = []
+    if text.any():
+        parts.append(f"{int(text.sum())} non-numeric value(s) (e.g. {s[text].iloc[0]!r})")
+    n_nan = int((num.isna() & ~text).sum())
+    if n_nan:
+        parts.append(f"{n_nan} missing (NaN) value(s)")
+    n_inf = int(np.isinf(values).sum())
+    if n_inf:
+        parts.append(f"{n_inf} infinite value(s)")
+    if col == "profile_id" and not parts:
+        n_frac = int((values != np.round(values)).sum())
+        if n_frac:
+            parts.append(f"{n_frac} non-integer value(s)")
+    problem = f"column '{col}' has " + " and ".join(parts) if parts else None
+    return values, problem
+
+
+def _check_header(head, size: int, name: str) -> None:
+    if size == 0 or len(head) == 0:
+        raise DataError(f"File {name} is empty.")
+    if isinstance(head, bytes):
+        first, newline, _ = head.partition(b"\n")
+        if b"\x00" in head:
+            raise DataError(f"File {name} is not a CSV text file (it contains binary data).")
+        try:
+            line = first.decode("utf-8-sig")
+        except UnicodeDecodeError as exc:
+            raise DataError(f"File {name} is not a CSV text file (its header is not UTF-8 text).") from exc
+    else:
+        line, newline, _ = str(head).lstrip("\ufeff").partition("\n")
+        first = line
+    if not newline and len(first) >= _HEADER_BYTES:
+        raise DataError(f"File {name} is not a CSV file (no header line within the first {_HEADER_BYTES} bytes).")
+    try:
+        columns = {c.strip() for c in next(csv.reader(io.StringIO(line.rstrip("\r"))), [])}
+    except csv.Error as exc:
+        raise DataError(f"File {name} has an unreadable CSV header ({exc}).") from exc
+    missing = [c for c in KAGGLE_COLS if c not in columns]
+    if missing:
+        raise DataError(f"File {name} lacks the required column(s) {_names(missing)}.")
+
+
+def _buffer_size(buf) -> int:
+    size = getattr(buf, "size", None)                 # Streamlit UploadedFile
+    if isinstance(size, int):
+        return size
+    pos = buf.tell()
+    try:
+        buf.seek(0, io.SEEK_END)
+        return buf.tell()
+    finally:
+        buf.seek(pos)
+
+
+def _check_size(size: int, max_bytes: int | None, name: str) -> None:
+    if max_bytes is not None and size > max_bytes:
+        raise DataError(f"File {name} is {size / 2**20:.1f} MiB, above the limit of {max_bytes / 2**20:.1f} MiB.")
+
+
+def _describe(path_or_buffer) -> str:
+    if isinstance(path_or_buffer, (str, os.PathLike)):
+        return f"'{os.fspath(path_or_buffer)}'"
+    name = getattr(path_or_buffer, "name", None)
+    return f"'{name}'" if isinstance(name, str) else "(uploaded data)"
+
+
+def _check_positive_int(v, name: str) -> int:
+    if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v > 0):
+        raise DataError(f"{name} must be a positive integer (got {v!r}).")
+    return int(v)
+
+
+def _as_profile_id(v) -> int:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        f = math.nan
+    if isinstance(v, bool) or not (math.isfinite(f) and f == int(f)):
+        raise DataError(f"A profile id must be an integer (got {v!r}).")
+    return int(f)
+
+
+def _profile_list(ids, name: str) -> list[int]:
+    """Profile ids as a de-duplicated list of ints, in the order given."""
+    if isinstance(ids, (int, np.integer)):
+        ids = (ids,)
+    try:
+        out = [_as_profile_id(v) for v in ids]
+    except TypeError as exc:
+        raise DataError(f"{name} must be a sequence of integer profile ids (got {ids!r}).") from exc
+    return list(dict.fromkeys(out))
+
+
+def _names(cols) -> str:
+    return ", ".join(f"'{c}'" for c in cols)
+
+
+def _ids(ids, limit: int | None = None) -> str:
+    ids = list(ids)
+    shown = ", ".join(str(i) for i in (ids if limit is None else ids[:limit]))
+    return shown + (f", ... ({len(ids)} in all)" if limit is not None and len(ids) > limit else "")

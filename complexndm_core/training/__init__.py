@@ -1,0 +1,34 @@
+"""Training: the step (the objective, the optimizer, the one guarded update), the loop (one model or K together),
+the learn recipe, and where arrays go (devices, several processes)."""
+from complexndm_core.training.loop import (
+                                           PER_MODEL_FIELDS,
+                                           Callback,
+                                           ModelResult,
+                                           TrainingError,
+                                           TrainResult,
+                                           check_compatible,
+                                           init_many,
+                                           smooth_qs,
+                                           stack_trees,
+                                           train,
+                                           train_many,
+                                           unstack_tree,
+)
+from complexndm_core.training.recipe import Plan, Rule, StepTimer, plan
+from complexndm_core.training.sharding import device_info, multi_mesh, place, place_starts
+from complexndm_core.training.step import (
+                                           BATCHINGS,
+                                           MAP_MIN_BATCH,
+                                           ORDERS,
+                                           SPLITS,
+                                           evaluate_many,
+                                           make_multi_step,
+                                           make_optimizer,
+                                           resolve_batching,
+                                           step_batching,
+)
+
+__all__ = ["BATCHINGS", "MAP_MIN_BATCH", "ORDERS", "PER_MODEL_FIELDS", "SPLITS", "Callback", "ModelResult", "Plan",
+           "Rule", "StepTimer", "TrainResult", "TrainingError", "check_compatible", "device_info", "evaluate_many",
+           "init_many", "make_multi_step", "make_optimizer", "multi_mesh", "place", "place_starts", "plan",
+           "resolve_batching", "smooth_qs", "stack_trees", "step_batching", "train", "train_many", "unstack_tree"]
