@@ -139,3 +139,13 @@ def speed_table_config() -> dict:
     return {c: st.column_config.NumberColumn(format=f) for c, f in (
         ("step (ms)", "%.1f"), ("forward (ms)", "%.1f"), ("compile (s)", "%.1f"),
         ("XLA memory (MB)", "%.0f"), ("GFLOP/s", "%.1f"), ("of matmul rate", "%.3f"))}
+
+
+def markdown_table(frame: pd.DataFrame) -> str:
+    """A frame as a Markdown table (its index left out): the text wraps in the page's width, and it
+    draws with the page itself, without the table component a browser loads on first use."""
+    cell = lambda v: str(v).replace("|", "\\|").replace("\n", " ")
+    head = "| " + " | ".join(map(cell, frame.columns)) + " |"
+    rule = "|" + "---|" * len(frame.columns)
+    return "\n".join([head, rule] + ["| " + " | ".join(map(cell, row)) + " |"
+                                     for row in frame.itertuples(index=False)])

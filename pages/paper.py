@@ -1,13 +1,14 @@
 """Paper: the experiments behind the first claim, on the bench, in both regimes: Table II (the initial
 ring) and Fig. 9 (the smoothness ablation), beside the paper's own numbers, each claim put to a test,
 the eigenvalues' drift from their ring, and what the pair of regimes teaches."""
+import pandas as pd
 import streamlit as st
 
 from complexndm_core import sweeps
 from explorer import bench_jobs, grid_jobs, runs_ui, state
 from explorer.figures.paper import drift_heatmaps, kde_figure, regime_heatmaps
 from explorer.figures.training import loss_curves_figure
-from explorer.tables import claims_frame, claims_side_by_side
+from explorer.tables import claims_frame, claims_side_by_side, markdown_table
 
 st.title("Paper experiments")
 st.markdown(
@@ -63,9 +64,17 @@ def convergence(res, key: str) -> None:
 
 
 def claims_table(frame, key: str) -> None:
-    """Every claim on the page, its text wrapped (a table, not a scrolling box)."""
+    """Every claim on the page, its text wrapped: a Markdown table, drawn at once with the page."""
     with st.container(key=key):
-        st.table(frame.set_index(frame.columns[0]))
+        st.markdown(markdown_table(frame))
+
+
+def scale_choice(key: str) -> bool:
+    """A toggle between one colour scale per heatmap and one for all; ``True`` for one for all."""
+    return st.toggle("One colour scale for all panels", key=key,
+                     help="Off: each heatmap spans its own range (its colour bar beside it), so the order of "
+                          "the cells shows in every panel. On: one scale for every panel, so the colours "
+                          "compare the levels (the learn regime's cells then look alike).")
 
 
 st.subheader("Table II: test RMSE (K) by initial ring, in both regimes")
@@ -73,13 +82,16 @@ t2 = sweeps.newest_by_regime(roots, "table2")
 paper2 = sweeps.paper_reference("table2")
 if t2:
     summaries = {r: res for r, (_, res) in t2.items()}
-    st.plotly_chart(regime_heatmaps({r: s["grid"] for r, s in summaries.items()}, paper2,
-                                                   n_seeds={r: len(s["seeds"]) for r, s in summaries.items()}),
+    shared = scale_choice("paper_table2_shared")
+    st.plotly_chart(regime_heatmaps({r: s["grid"] for r, s in summaries.items()}, paper2, shared=shared,
+                                    n_seeds={r: len(s["seeds"]) for r, s in summaries.items()}),
                     key="paper_table2", config=state.chart_config())
     contrast = (sweeps.regime_contrast(summaries["prior"]["models"], summaries["learn"]["models"])
                 if {"prior", "learn"} <= set(summaries) else None)
     st.caption("Mean ± sample standard deviation over seeds; \"k/n beat\": k of the cell's n seeds beat "
-               "persistence on the same test windows. Each heatmap has its own colour scale.")
+               "persistence on the same test windows. Under each title: the panel's lowest and highest mean. "
+               + ("One colour scale for all panels." if shared else "Each heatmap has its own colour scale, "
+                  "its colour bar beside it."))
     st.markdown(sweeps.regimes_lesson(summaries, contrast))
     cols = st.columns(len(t2))
     for col, (regime, (path, res)) in zip(cols, t2.items()):
@@ -94,7 +106,7 @@ if t2:
         st.caption("The paper's \"the eigenvalues do not significantly deviate from the bias introduced during "
                    "initialization\", tested per regime (Kolmogorov-Smirnov of each model's |λ|² and phase against "
                    "its prior, Fisher's combination over models): " + "; ".join(
-                       f"{r}: {s['drift']['verdict']} (p {min(s['drift']['p_r2'], s['drift']['p_phase']):.2g}, "
+                       f"{r}: {s['drift']['verdict']} ({sweeps.p_text(min(s['drift']['p_r2'], s['drift']['p_phase']))}, "
                        f"{100 * s['drift']['in_wedge_mean']:.0f} % in the wedge)"
                        for r, s in summaries.items() if s.get("drift")) + ".")
     if all(s.get("claims") for s in summaries.values()):
@@ -117,10 +129,12 @@ if sq:
     st.caption(about(path, res) + " Spread: sample variance (n − 1).")
     convergence(res, "paper_fig9")
     st.plotly_chart(kde_figure(res["q"], res["paper"]), key="paper_fig9", config=state.chart_config())
-    rows = [{"Q": k, "bench mean MSE (K²)": v["mean"], "bench variance": v["var"], "seeds": len(v["mse_K2"]),
-             "paper mean": paper9.get(k, {}).get("mean"), "paper variance": paper9.get(k, {}).get("var")}
-            for k, v in sorted(res["q"].items())]
-    st.dataframe(rows, hide_index=True, key="paper_fig9_table")
+    num = lambda v, f: "–" if v is None else format(v, f)
+    rows = [{"Q": k, "bench mean MSE (K²)": num(v["mean"], ".3f"), "bench variance": num(v["var"], ".4f"),
+             "seeds": len(v["mse_K2"]), "paper mean": num(paper9.get(k, {}).get("mean"), "g"),
+             "paper variance": num(paper9.get(k, {}).get("var"), "g")} for k, v in sorted(res["q"].items())]
+    with st.container(key="paper_fig9_table"):
+        st.markdown(markdown_table(pd.DataFrame(rows)))
     if res.get("claims"):
         claims_table(claims_frame(res["claims"]), "paper_fig9_claims")
 else:
@@ -135,9 +149,10 @@ if past:
                         format_func=lambda n: next(f"{n} · {p['models']} models · {', '.join(p['regimes'])} · "
                                                    f"{p['state']}" for p in past if p["name"] == n))
     snap = grid_jobs.snapshot_from_folder(runs_ui.runs_dir() / name)
+    shared = scale_choice("paper_grid_shared")
     for q in sorted({q for r in snap.regimes.values() for q in r["grids"]}):
         grids = {r: v["grids"][q] for r, v in snap.regimes.items() if q in v["grids"]}
-        st.plotly_chart(regime_heatmaps(grids), key=f"paper_grid_{q.replace('.', '_')}",
+        st.plotly_chart(regime_heatmaps(grids, shared=shared), key=f"paper_grid_{q.replace('.', '_')}",
                         config=state.chart_config())
     st.plotly_chart(drift_heatmaps({r: v["drift"] for r, v in snap.regimes.items()}),
                     key="paper_grid_drift", config=state.chart_config())

@@ -190,11 +190,79 @@ def test_paper_with_results_shows_both_regimes_beside_the_paper(with_results):
     assert "In the prior regime the best cell" in lesson and "permutation test paired over seeds" in lesson
     kde = _chart(at, "paper_fig9")
     assert {"Q = 0 (bench)", "Q = 0.1 (bench)", "Q = 0: each seed", "Q = 0.1 (paper: mean 1.07, var 0.0064)"} <= _names(kde)
-    tables = [t.value for t in at.table]
-    assert len(tables) == 2
-    table2 = tables[0]
-    assert len(table2) == len(sweeps.table2_claims([])) and list(table2.columns) == ["prior regime", "learn regime"]
-    readings = {c.split(" (")[0] for col in table2.columns for c in table2[col]}
+    tables = _md_tables(at)
+    assert [t[0][0] for t in tables] == ["claim", "Q", "claim"]
+    head, *rows = tables[0]
+    assert len(rows) == len(sweeps.table2_claims([])) and head == ["claim", "prior regime", "learn regime"]
+    readings = {c.split(" (")[0] for row in rows for c in row[1:]}
     assert readings <= {"holds", "not significant", "reversed", "not tested"}
-    assert all("{" not in c for col in table2.columns for c in table2[col])          # words, not a dict
-    assert "verdict" in tables[1].columns and len(tables[1]) == 2                    # Fig. 9's two claims
+    assert all("{" not in c for row in rows for c in row)                           # words, not a dict
+    assert "verdict" in tables[2][0] and len(tables[2]) == 3                        # Fig. 9's two claims
+
+
+def _md_tables(at: AppTest) -> list[list[list[str]]]:
+    """Every Markdown table on the page: its rows of cells, the header first (the rule left out)."""
+    out = []
+    for m in at.markdown:
+        lines = [ln for ln in m.value.splitlines() if ln.startswith("|")]
+        if len(lines) > 2 and set(lines[1]) <= set("|-"):
+            out.append([[c.strip() for c in ln.strip("|").split(" | ")] for ln in [lines[0], *lines[2:]]])
+    return out
+
+
+def test_the_orderings_draw_with_the_page_not_as_a_table_component(with_results):
+    """The orderings were st.table elements: empty grey boxes for seconds on a first visit, while the
+    browser loaded the table component. As Markdown they draw with the page's text."""
+    at = _page("paper.py")
+    assert not at.table and not at.dataframe
+    fig9 = [t for t in _md_tables(at) if t[0][0] == "Q"]
+    assert [len(t) - 1 for t in _md_tables(at) if t[0][0] == "claim"] == [len(sweeps.table2_claims([])), 2]
+    assert [row[0] for row in fig9[0][1:]] == ["0", "0.1"]
+
+
+def test_the_lesson_names_one_ratio_for_the_worst_cell(monkeypatch, tmp_path):
+    """The committed sweeps: each regime's worst over best cell is one number, the same in the
+    regime's sentence and in the contrast (it read 4.4x, then 4.6x as a ratio of geometric means)."""
+    import re
+
+    monkeypatch.delenv(bench_jobs.RESULTS_ENV, raising=False)
+    monkeypatch.setenv(bench_jobs.RUNS_ENV, str(tmp_path / "runs"))
+    at = _page("paper.py")
+    (lesson,) = [m.value for m in at.markdown if m.value.startswith("In the prior regime")]
+    per_regime = [float(x) for x in re.findall(r"K, ([\d.]+)x the best", lesson)]
+    contrast = [float(x) for x in re.findall(r"the worst cell ([\d.]+)x the best in the prior regime against "
+                                             r"([\d.]+)x", lesson)[0]]
+    assert per_regime == contrast and per_regime[0] > per_regime[1]
+    grids = [json.loads((bench_jobs.results_dir() / "sweeps" / f"table2-{r}" / "results.json").read_text())["grid"]
+             for r in ("prior", "learn")]
+    means = [[v for row in g["mean"] for v in row] for g in grids]
+    assert per_regime == [round(max(m) / min(m), 1) for m in means]
+
+
+def test_a_p_value_below_1e_18_reads_as_such(monkeypatch, tmp_path):
+    """The committed learn regime's drift test combines 96 models to a p that underflows to 0: it read
+    "rejected (p 0, ...)"."""
+    monkeypatch.delenv(bench_jobs.RESULTS_ENV, raising=False)
+    monkeypatch.setenv(bench_jobs.RUNS_ENV, str(tmp_path / "runs"))
+    at = _page("paper.py")
+    text = " ".join(c.value for c in at.caption) + " ".join(m.value for m in at.markdown)
+    assert "learn: rejected (p < 1e-18, 46 % in the wedge)" in text
+    assert "(p 0" not in text and "p = 0," not in text
+    assert sweeps.p_text(0.0) == "p < 1e-18" and sweeps.p_text(0.0039) == "p = 0.0039"
+    assert sweeps.p_text(6.6e-4) == "p = 6.6e-04" and sweeps.p_text(2e-18) == "p = 2.0e-18"
+
+
+def test_table2_offers_one_colour_scale_and_names_each_panels_range(with_results):
+    at = _page("paper.py")
+    own = _chart(at, "paper_table2")
+    titles = [a["text"] for a in own["layout"]["annotations"]]
+    for t, title in zip(own["data"], titles):
+        means = [v for row in t["z"] for v in row if v is not None]
+        assert title.endswith(f"<sup>{min(means):.2f} to {max(means):.2f} K</sup>")
+        assert t.get("zmin") is None and t.get("showscale", True)
+    at.toggle(key="paper_table2_shared").set_value(True).run()
+    one = _chart(at, "paper_table2")
+    low = min(v for t in one["data"] for row in t["z"] for v in row if v is not None)
+    high = max(v for t in one["data"] for row in t["z"] for v in row if v is not None)
+    assert all((t["zmin"], t["zmax"]) == (low, high) for t in one["data"])
+    assert [t.get("showscale", True) for t in one["data"]] == [False, False, True]

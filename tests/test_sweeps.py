@@ -494,7 +494,10 @@ def test_the_lesson_is_written_from_the_numbers():
     text = sweeps.regimes_lesson(summaries, contrast)
     g = summaries["prior"]["grid"]["mean"]
     assert f"best cell is Φ = 0.1π on [0.9, 1] ({g[0][3]:.2f} K)" in text
-    assert f"worst Φ = 1π on [0, 0.5] ({g[2][0]:.2f} K" in text
-    assert f"{contrast['ratio_prior']:.1f}x in the prior regime against {contrast['ratio_learn']:.1f}x" in text
+    assert f"worst Φ = 1π on [0, 0.5] ({g[2][0]:.2f} K, {g[2][0] / g[0][3]:.1f}x the best" in text
+    # one statistic: the contrast's ratio is the same worst over best cell mean
+    assert contrast["ratio_prior"] == pytest.approx(g[2][0] / g[0][3])
+    assert f"the worst cell {contrast['ratio_prior']:.1f}x the best in the prior regime against " \
+           f"{contrast['ratio_learn']:.1f}x" in text
     assert "training repairs a poor ring" in text
     assert "repairs" not in sweeps.regimes_lesson(summaries, {**contrast, "verdict": "not significant"})

@@ -20,6 +20,7 @@ the orderings, the paper's claims tested (:mod:`claims`), the drift claim, the c
 step times), rewritten after each chunk of models so a long sweep can be watched, and
 ``status.json``; with ``run_root``, every model's run folder too (:func:`write_model_run`).
 """
+from complexndm_core.sweeps.claims import p_text
 from complexndm_core.sweeps.drift import drift_claim, drift_grid, regime_contrast, regimes_lesson, ring_drift
 from complexndm_core.sweeps.kinds import (
                                           BUDGETS,
@@ -68,7 +69,7 @@ __all__ = ["BUDGETS", "DEFAULT_CHUNKS", "DEFAULT_SEEDS", "KINDS", "LABELS", "PAP
            "PRIOR_EIGEN_LR_SCALE", "REGIMES", "REGIME_HELP", "RINGS", "RING_CLAIMS", "SCHEMA", "SWEEPS", "SWEEP_RULE", "TABLE2", "SweepKind", "budget_config",
            "budget_plan", "check_regime", "convergence", "data_config", "drift_claim", "drift_grid", "failed_by_cell",
            "find_results", "format_summary", "gaussian_kde", "kde_curve", "model_name", "model_record",
-           "newest_by_regime", "paper_reference", "regime_contrast", "regimes_lesson", "ring_drift", "run_sweep",
+           "newest_by_regime", "p_text", "paper_reference", "regime_contrast", "regimes_lesson", "ring_drift", "run_sweep",
            "scott_bandwidth", "seed_list", "smooth_q_claims", "smooth_q_configs", "smooth_q_orderings",
            "smooth_q_paired", "smooth_q_pairs", "smooth_q_summary", "summarise", "sweep_kind", "table2_claims",
            "table2_configs", "table2_grid", "table2_orderings", "thin_curve", "write_model_run"]

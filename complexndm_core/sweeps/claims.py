@@ -260,12 +260,19 @@ def reading(result: dict | None) -> str:
     if not result:
         return "not tested"
     if result["verdict"] == "reversed":
-        return f"reversed (p = {_p(result['p_reverse'])} the other way)"
-    return f"{result['verdict']} (p = {_p(result['p'])})"
+        return f"reversed ({p_text(result['p_reverse'])} the other way)"
+    return f"{result['verdict']} ({p_text(result['p'])})"
 
 
-def _p(p: float) -> str:
-    return f"{p:.2g}" if p >= 1e-3 else f"{p:.1e}"
+P_FLOOR = 1e-18     # below it a p-value is float rounding and the tests' approximations, not a number to print
+
+
+def p_text(p: float) -> str:
+    """A p-value in words: ``"p = 0.0039"``, ``"p = 6.6e-04"``, or ``"p < 1e-18"`` below :data:`P_FLOOR`
+    (where a combined or asymptotic p is no longer an exact number, and 0 would read as certainty)."""
+    if p < P_FLOOR:
+        return f"p < {P_FLOOR:.0e}"
+    return f"p = {p:.2g}" if p >= 1e-3 else f"p = {p:.1e}"
 
 
 def adjusted(pvalues) -> list[float | None]:

@@ -109,10 +109,11 @@ def seed_tables(models: list[dict], key: str = "test_rmse_K") -> tuple[list[int]
 
 def ring_effect(tables: np.ndarray) -> np.ndarray:
     """The ring's effect on a group of seeds' tables ``(..., n_seeds, 12)``: the log of the worst cell's
-    over the best cell's error, ``max - min`` of the cells' means of ``ln RMSE`` over seeds: ``(...)``.
-    A ratio, so that a regime's overall level does not count, only how much the cell decides."""
-    means = np.nanmean(np.log(tables), axis=-2)
-    return np.nanmax(means, axis=-1) - np.nanmin(means, axis=-1)
+    over the best cell's mean RMSE over seeds (the means Table II shows), ``ln max - ln min`` of the
+    cells' means: ``(...)``. A ratio, so that a regime's overall level does not count, only how much
+    the cell decides."""
+    means = np.nanmean(tables, axis=-2)
+    return np.log(np.nanmax(means, axis=-1)) - np.log(np.nanmin(means, axis=-1))
 
 
 def regime_contrast(prior: list[dict], learn: list[dict], seed: int = 0) -> dict:
@@ -120,7 +121,8 @@ def regime_contrast(prior: list[dict], learn: list[dict], seed: int = 0) -> dict
     ``learn`` regime's? Seed s starts from the same initialisation in both regimes, so the test is
     paired: a one-sided permutation test that swaps the regime labels within each seed
     (:func:`claims.permutation_contrast`, ``paired=True``) over the seeds both regimes have. Adds
-    ``seeds``, ``ratio_prior`` / ``ratio_learn`` (worst over best cell) and the ``verdict``."""
+    ``seeds``, ``ratio_prior`` / ``ratio_learn`` (the worst cell's mean RMSE over the best's) and the
+    ``verdict``."""
     seeds_p, a = seed_tables(prior)
     seeds_l, b = seed_tables(learn)
     both = sorted(set(seeds_p) & set(seeds_l))
@@ -145,20 +147,21 @@ def regimes_lesson(summaries: dict, contrast: dict | None) -> str:
         (lo, i0, j0), (hi, i1, j1) = min(cells), max(cells)
         text = (f"In the {regime} regime the best cell is Φ = {PHASES_PI[i0]:g}π on {ring_label(RINGS[j0])} "
                 f"({lo:.2f} K) and the worst Φ = {PHASES_PI[i1]:g}π on {ring_label(RINGS[j1])} ({hi:.2f} K, "
-                f"{hi / lo:.1f}x); {conv.get('beat', '?')} of {conv.get('n', '?')} models beat persistence and "
+                f"{hi / lo:.1f}x the best, in mean RMSE over seeds); {conv.get('beat', '?')} of "
+                f"{conv.get('n', '?')} models beat persistence and "
                 f"{counts.get('holds', 0)} of {sum(counts.values()) if counts else 20} of the paper's orderings hold")
         if counts.get("reversed"):
             text += f" ({counts['reversed']} reversed)"
         if drift:
             text += (f"; {100 * drift['in_wedge_mean']:.0f} % of the eigenvalues are still in their wedge "
                      f"(median move {drift['moved_median']:.3f}), and the paper's \"do not significantly deviate\" "
-                     f"is {drift['verdict']}")
+                     f"is {drift['verdict']} ({claims.p_text(min(drift['p_r2'], drift['p_phase']))})")
         parts.append(text + ".")
     if contrast:
         parts.append(f"The ring decides {'more' if contrast['ratio_prior'] > contrast['ratio_learn'] else 'less'} "
-                     f"when the eigenvalues stay near it: worst over best cell {contrast['ratio_prior']:.1f}x in the "
+                     f"when the eigenvalues stay near it: the worst cell {contrast['ratio_prior']:.1f}x the best in the "
                      f"prior regime against {contrast['ratio_learn']:.1f}x in the learn regime (permutation test paired "
-                     f"over seeds, p = {contrast['p']:.2g}: {contrast['verdict']}).")
+                     f"over seeds, {claims.p_text(contrast['p'])}: {contrast['verdict']}).")
         if contrast["verdict"] == "holds":
             parts.append("So the prior is the model's memory while the eigenvalues stay on their ring, and "
                          "training repairs a poor ring once they may learn.")

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from complexndm_core.sweeps.claims import p_text
 from complexndm_core.sweeps.kinds import REGIMES, sweep_kind
 from complexndm_core.sweeps.summaries import LABELS, ordering_counts
 
@@ -30,7 +31,7 @@ def format_summary(res: dict) -> str:
                      f"(fewest in a model {100 * d['in_wedge_min']:.0f} %), median |Δλ| {d['moved_median']:.3g}, "
                      f"largest {d['moved_max']:.3g}, median phase drift {d['phase_drift_median']:.3g} rad; "
                      f"'the eigenvalues do not significantly deviate': {d['verdict']} "
-                     f"(KS, Fisher over {d['n_models']} models: p {d['p_r2']:.2g} for |λ|², {d['p_phase']:.2g} for the phase)")
+                     f"(KS, Fisher over {d['n_models']} models: {p_text(d['p_r2'])} for |λ|², {p_text(d['p_phase'])} for the phase)")
     if res.get("claims"):
         counts = res.get("claim_counts") or ordering_counts(res["claims"])
         lines.append(f"the paper's claims ({counts['holds']} hold, {counts['not significant']} not significant, "

@@ -2,8 +2,9 @@
 each cell's convergence, the eigenvalues' drift from their ring, and Fig. 9's densities, from the
 results objects of :mod:`complexndm_core.sweeps`.
 
-Every heatmap has its own colour scale (a bench in the learn regime spans about 1 K, the paper's
-table 5 K: on one shared scale one of them is a single colour)."""
+Table II's heatmaps take their own colour scale each by default (a bench in the learn regime spans
+about 1 K, the paper's table 5 K: on one shared scale the first is a single colour), or one scale for
+all (``shared=True``), which compares levels across panels; every panel's title names its range."""
 from __future__ import annotations
 
 import math
@@ -44,9 +45,10 @@ def cell_text(grid: dict, paper: dict | None = None) -> list:
 
 
 def _heatmap(fig, z, text, *, col: int, colorbar_x: float, title: str, unit: str, reverse: bool = True,
-             zmin=None, zmax=None, colorscale: str = "Viridis") -> None:
+             zmin=None, zmax=None, colorscale: str = "Viridis", showscale: bool = True) -> None:
     fig.add_trace(go.Heatmap(z=z, x=X_LABELS, y=Y_LABELS, text=text, texttemplate="%{text}", textfont={"size": 10},
                              colorscale=colorscale, reversescale=reverse, zmin=zmin, zmax=zmax, name=title,
+                             showscale=showscale,
                              colorbar={"title": {"text": unit}, "x": colorbar_x, "len": 0.9, "thickness": 12},
                              hovertemplate="%{y}, |λ| ∈ %{x}<br>%{text}<extra>" + title + "</extra>"), row=1, col=col)
     fig.update_yaxes(autorange="reversed", row=1, col=col)
@@ -55,7 +57,7 @@ def _heatmap(fig, z, text, *, col: int, colorbar_x: float, title: str, unit: str
 
 def _panels(titles: list[str], height: int) -> go.Figure:
     fig = make_subplots(rows=1, cols=len(titles), subplot_titles=titles, horizontal_spacing=0.16)
-    fig.update_layout(height=height, margin={"t": 60, "l": 70, "r": 30, "b": 50})
+    fig.update_layout(height=height, margin={"t": 80, "l": 70, "r": 30, "b": 50})
     return fig
 
 
@@ -65,17 +67,31 @@ def _bar_x(col: int, n: int) -> float:
     return (col - 1) * (width + 0.16) + width + 0.01
 
 
+def _span(grid: dict) -> tuple[float, float] | None:
+    """The lowest and highest cell mean of a grid (``None`` without one)."""
+    values = [v for row in grid["mean"] for v in row if v is not None]
+    return (min(values), max(values)) if values else None
+
+
 def regime_heatmaps(grids: dict, paper: dict | None = None, *, n_seeds: dict | None = None,
-                    height: int = 440) -> go.Figure:
+                    shared: bool = False, height: int = 440) -> go.Figure:
     """One Table II heatmap per regime (``grids``: regime -> :func:`sweeps.table2_grid`), and the
-    paper's when ``paper`` is given, side by side, each on its own colour scale; the cells say the
-    mean ± std over seeds and how many seeds beat persistence ("k/n beat")."""
+    paper's when ``paper`` is given, side by side; the cells say the mean ± std over seeds and how
+    many seeds beat persistence ("k/n beat"). Each panel has its own colour scale and colour bar,
+    or with ``shared`` one scale over every panel and one colour bar; each title names the panel's
+    range of means (K)."""
     panels = [(f"{r} regime" + (f" ({n_seeds[r]} seeds)" if n_seeds and n_seeds.get(r) else ""), g)
               for r, g in grids.items()] + ([("paper, Table II", paper)] if paper else [])
-    fig = _panels([t for t, _ in panels], height)
+    spans = [_span(g) for _, g in panels]
+    known = [s for s in spans if s is not None]
+    common = (min(s[0] for s in known), max(s[1] for s in known)) if shared and known else None
+    fig = _panels([t + ("" if s is None else f"<br><sup>{s[0]:.2f} to {s[1]:.2f} K</sup>")
+                   for (t, _), s in zip(panels, spans)], height)
     for c, (title, g) in enumerate(panels, 1):
-        _heatmap(fig, _z(g["mean"]), cell_text(g), col=c, colorbar_x=_bar_x(c, len(panels)), title=title,
-                 unit="RMSE (K)")
+        bar = _bar_x(len(panels), len(panels)) if common else _bar_x(c, len(panels))
+        _heatmap(fig, _z(g["mean"]), cell_text(g), col=c, colorbar_x=bar, title=title,
+                 unit="RMSE (K)" + (", all panels" if common else ""), zmin=common[0] if common else None,
+                 zmax=common[1] if common else None, showscale=not common or c == len(panels))
     fig.update_layout(uirevision="regime-heatmaps")
     return fig
 
