@@ -177,14 +177,25 @@ def compare_link() -> None:
 
 
 def pick_checkpoint(run: runs.Run, key: str, container=None) -> str:
-    """Radio over the run's checkpoints that exist (best, last, init)."""
+    """Radio over the run's checkpoints that exist (best, last, init): the first that exists, unless
+    the user picked another for this same run. So a run that had only init.npz when the page opened
+    shows best.npz once training writes it, and another run opens on its own best."""
     where = container or st
     have = [w for w in CHECKPOINTS if run.file(f"{w}.npz").exists()]
-    if st.session_state.get(key) not in have:
-        st.session_state[key] = have[0]
+    picked = st.session_state.get(key + _PICKED)            # (run folder, checkpoint) the user chose
+    keep = picked is not None and picked[0] == run.path.name and picked[1] in have
+    st.session_state[key] = picked[1] if keep else have[0]
     return where.radio("Parameters", have, key=key, horizontal=True, format_func=lambda w: f"{w} ({CHECKPOINTS[w]})",
+                       on_change=_on_checkpoint, args=(key, run.path.name),
                        help="best.npz: the epoch with the lowest validation RMSE; last.npz: the last good "
                             "step; init.npz: before training.")
+
+
+_PICKED = "__picked"        # session-state suffix: the checkpoint the user chose, with its run
+
+
+def _on_checkpoint(key: str, run_name: str) -> None:
+    st.session_state[key + _PICKED] = (run_name, st.session_state[key])
 
 
 def profile_label(config, pid: int) -> str:

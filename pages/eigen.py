@@ -5,7 +5,7 @@ import numpy as np
 import streamlit as st
 
 from complexndm_core.data.frames import TARGET_COLS
-from complexndm_core.readouts.report import stability_statement
+from complexndm_core.readouts.report import eigen_rate_statement, stability_statement
 from explorer import runs_ui, state
 from explorer.figures.eigen import (
     before_after_histogram,
@@ -21,14 +21,23 @@ SELECTED_KEY = "eig_selected"
 st.title("Learned eigenvalues")
 st.markdown(
     r"Each unique eigenvalue $\lambda_n = e^{-e^{\bar v_n} + i\theta_n}$ starts on the ring of Table IV and moves "
-    r"during training; the other half are its conjugates. The paper finds (Fig. 7) that the learned magnitudes stay "
-    r"below but close to 1 with phases near 0: a stable model whose modes each carry a slow dynamic. An arrow runs "
-    r"from each initial eigenvalue to the learned one. **Click an eigenvalue** to highlight its row and see its "
-    r"mode's contribution to each temperature.")
+    r"during training; the other half are its conjugates. The paper, training them at the rate of every other "
+    r"parameter, finds (Fig. 7) that the learned magnitudes stay below but close to 1 with phases near 0: a stable "
+    r"model whose modes each carry a slow dynamic. An arrow runs from each initial eigenvalue to the learned one. "
+    r"**Click an eigenvalue** to highlight its row and see its mode's contribution to each temperature.")
 
 run, which, config, pid, _, eig, prof, _ = runs_ui.pick_run_modes("eig")
 
 rows, n = eig.rows, len(eig.rows["index"])
+if which == "init":
+    running = run.status().get("state") == "running"
+    st.info(f"{run.path.name} is still in its first epoch: it saves best.npz and last.npz after each epoch, so "
+            "until then the plane shows its initialisation (nothing has moved yet). Its eigenvalues so far are "
+            "under During training below; reload the page after the epoch." if running else
+            f"Showing {run.path.name}'s initialisation (init), before training: nothing has moved.",
+            icon=":material/info:")
+else:
+    st.caption(eigen_rate_statement(config.eigen_lr_scale, rows["magnitude"]))
 targets = [t for t in TARGET_COLS if f"share_{t}" in rows]
 if not isinstance(st.session_state.get(SELECTED_KEY), int) or not 0 <= st.session_state[SELECTED_KEY] < n:
     # start with the mode that carries most of the temperatures

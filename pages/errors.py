@@ -6,6 +6,7 @@ import streamlit as st
 from complexndm_core.common.files import CheckpointError
 from complexndm_core.data.frames import DataError
 from complexndm_core.readouts.anatomy import LINEAR, MODEL, UNITS, default_steps
+from complexndm_core.training.recipe import duration
 from explorer import compute, runs_ui, state
 from explorer.figures import anatomy as fig
 
@@ -44,7 +45,7 @@ num = st.column_config.NumberColumn
 rows = [{**r, "k": str(r["k"])} for r in a.table_at(sorted(ks))]
 st.dataframe(rows, hide_index=True, key="err_table",
              column_config={"k": st.column_config.TextColumn("k"), **{t: num(f"{t} (K)", format="%.3f") for t in targets}})
-st.caption(f"{a.n_windows} test windows of L = {L} steps ({L * config.dt_s / 60:g} min) over profiles "
+st.caption(f"{a.n_windows} test windows of L = {L} steps ({duration(L * config.dt_s)}) over profiles "
            f"{', '.join(map(str, config.test_profiles))}; k = all is the whole window (the summary's RMSE).")
 
 st.subheader("By operating point")
@@ -58,7 +59,8 @@ else:
 unvisited = (st_bins.count > 0) & ~st_bins.visited
 st.plotly_chart(fig.operating_heatmaps(
     st_bins, values, targets, z_title=z, diverging=div,
-    title=f"{view} by motor speed × torque (the number in a bin: its test samples; ✕: never in training)"),
+    title=f"{view} by motor speed × torque (the number in a bin: its test samples; ✕ in its corner: never "
+          "in training)"),
     key="err_heatmap", config=state.chart_config())
 st.caption(f"{int((st_bins.count > 0).sum())} of {st_bins.count.size} bins hold test samples; "
            f"{int(unvisited.sum())} of them ({int(st_bins.count[unvisited].sum())} of {int(st_bins.count.sum())} "

@@ -60,6 +60,23 @@ def stability_statement(spectral_radius: float) -> str:
     return f"Unstable: ρ = {rho:.4f} is above 1, so at least one hidden state grows without bound."
 
 
+def eigen_rate_statement(eigen_lr_scale: float, magnitudes) -> str:
+    """One sentence on where a run's eigenvalues may go, from the factor on their learning rate
+    (``Config.eigen_lr_scale``) and their learned ``magnitudes (n,)``: the paper trains them at the
+    rate of the rest, and its Fig. 7 finds them below but close to 1; the learn recipe (the Paper
+    experiments page's learn regime) lets them learn faster, and they move further."""
+    scale, low = float(eigen_lr_scale), float(np.min(magnitudes))
+    span = f"this run's learned |λ| go down to {low:.2f}"
+    if scale > 1.0:
+        return (f"That sentence is about the paper's training, with the eigenvalues at the rate of the rest. This "
+                f"run trains them at {scale:g}x that rate (the learn recipe, the learn regime of the Paper "
+                f"experiments page), so they move to where the motor's dynamics are: {span}.")
+    if scale < 1.0:
+        return (f"This run trains its eigenvalues at {scale:g}x the rate of the rest (the prior regime of the Paper "
+                f"experiments page): they stay near their initial ring, as the paper's do; {span}.")
+    return f"This run trains its eigenvalues at the rate of the rest, as the paper does; {span}."
+
+
 def eigen_rows(init_params, params, dt_s: float, states: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """One row per eigenvalue of a run (all ``n_state``, ordered ``[lambda, conj(lambda)]``).
 

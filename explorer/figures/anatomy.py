@@ -13,6 +13,7 @@ from explorer.figures.common import BASELINE_COLORS, COLORS, MEASURED, SELECTED,
 METHOD_COLORS = {"complexNDM": COLORS[0], "persistence": BASELINE_COLORS[0], "linear": BASELINE_COLORS[1],
                  "measured": MEASURED}
 NOT_TRAINED = SELECTED                      # marks bins the training profiles never visited
+CORNER = 0.18                               # where that mark sits: this share of a bin in from its top right
 
 
 def _row(targets: Sequence[str], shared_y: bool = False, spacing: float = 0.05):
@@ -50,9 +51,12 @@ def _centres(edges: np.ndarray) -> np.ndarray:
 def operating_heatmaps(bins, values: np.ndarray, targets: Sequence[str], *, title: str, z_title: str,
                        diverging: bool = False, height: int = 420) -> go.Figure:
     """One heatmap per target over speed (x) and torque (y): ``values (n_speed, n_torque, n_targets)``,
-    the number of test samples written in each bin, and a red cross on the bins that hold test samples
-    but were never visited by the training profiles (``bins``: ``anatomy.Bins`` of speed x torque)."""
+    the number of test samples written in each bin, and a small red cross in the top right corner of
+    each bin that holds test samples but was never visited by the training profiles, clear of the
+    number (``bins``: ``anatomy.Bins`` of speed x torque)."""
     xs, ys = _centres(bins.edges[0]), _centres(bins.edges[1])
+    corner_x = bins.edges[0][1:] - CORNER * np.diff(bins.edges[0])       # inside each bin, near its top right
+    corner_y = bins.edges[1][1:] - CORNER * np.diff(bins.edges[1])
     fig = _row(targets, shared_y=True, spacing=0.03)
     finite = values[np.isfinite(values)]
     top = float(np.max(np.abs(finite))) if finite.size else 1.0
@@ -67,9 +71,9 @@ def operating_heatmaps(bins, values: np.ndarray, targets: Sequence[str], *, titl
             customdata=bins.count.T,
             hovertemplate="speed %{x:.0f} rpm<br>torque %{y:.1f} Nm<br>%{z:.3f} K<br>%{customdata} samples"
                           "<extra>" + t + "</extra>"), row=1, col=j)
-        fig.add_trace(go.Scatter(x=xs[un_x], y=ys[un_y], mode="markers", name="never in training",
+        fig.add_trace(go.Scatter(x=corner_x[un_x], y=corner_y[un_y], mode="markers", name="never in training",
                                  legendgroup="un", showlegend=j == 1 and len(un_x) > 0,
-                                 marker={"symbol": "x-thin", "size": 16, "line": {"width": 2, "color": NOT_TRAINED}},
+                                 marker={"symbol": "x-thin", "size": 7, "line": {"width": 2, "color": NOT_TRAINED}},
                                  hoverinfo="skip"), row=1, col=j)
         fig.update_xaxes(title_text="motor speed (rpm)", row=1, col=j)
     fig.update_yaxes(title_text="torque (Nm)", row=1, col=1)
