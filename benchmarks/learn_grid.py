@@ -6,7 +6,7 @@ plan for it, exactly as ``complexndm train`` does (``epochs=3,num_samples=20000`
 example, an empty spec ``-`` the CLI with no flags).
 
     PYTHONPATH=. python benchmarks/learn_grid.py --runs epochs=3,batch_size=16,peak_lr=1e-2 \
-        epochs=3,batch_size=64,peak_lr=3e-2 [--bench-seed 1 --other-motor]
+        epochs=3,batch_size=64,peak_lr=3e-2 [--bench-seed 1 --other-motor | --motor-seed 3]
     PYTHONPATH=. python benchmarks/learn_grid.py --learn --runs - epochs=10 epochs=3,num_samples=20000
     PYTHONPATH=. python benchmarks/learn_grid.py --learn --runs \
         epochs=3,num_samples=20000,exact_start=off,loss_weights=equal \
@@ -25,15 +25,11 @@ import sys
 import time
 
 from complexndm_core.data.bench import BenchParams, simulate_bench
+from complexndm_core.data.motors import OTHER_MOTOR, tuning_motor
 from complexndm_core.model.config import Config
 from complexndm_core.readouts.experiment import prepare_data
 from complexndm_core.training import recipe
 from complexndm_core.training.loop import train
-
-# A second motor for checking a rule off the bench it was fitted on: other capacities,
-# conductances, losses and more sensor noise.
-OTHER_MOTOR = dict(c_pm=9_000.0, c_yoke=24_000.0, c_tooth=6_000.0, c_winding=3_500.0, g_yoke_coolant=30.0,
-                   g_tooth_winding=30.0, g_tooth_pm_0=3.0, k_rotor_harm=9.0, r20=0.016, noise_temp=0.3)
 
 
 def main(argv=None) -> int:
@@ -42,12 +38,19 @@ def main(argv=None) -> int:
                    help="comma-separated Config fields, e.g. epochs=3,batch_size=64,peak_lr=1e-2")
     p.add_argument("--bench-seed", type=int, default=0)
     p.add_argument("--other-motor", action="store_true")
+    p.add_argument("--motor-seed", type=int, default=0,
+                   help="a tuning motor of the family (data.motors.TUNING_MOTORS; a check motor is refused)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--learn", action="store_true", help="train the learn recipe's plan for each spec")
     a = p.parse_args(argv)
-    params = BenchParams(**OTHER_MOTOR) if a.other_motor else BenchParams()
+    if a.other_motor and a.motor_seed:
+        p.error("--other-motor and --motor-seed name two motors")
+    try:
+        params = BenchParams(**OTHER_MOTOR) if a.other_motor else tuning_motor(a.motor_seed)
+    except ValueError as err:
+        p.error(str(err))
     frame = simulate_bench(seed=a.bench_seed, hours=20.0, params=params)
-    info = {"source": "synthetic", "bench_seed": a.bench_seed, "bench_hours": 20.0}
+    info = {"source": "synthetic", "bench_seed": a.bench_seed, "bench_hours": 20.0, "motor_seed": a.motor_seed}
     for spec in a.runs:
         fields = {k: type(getattr(Config(), k))(v) if k != "scale_fu_init" else v == "1"
                   for k, v in (kv.split("=") for kv in spec.split(",") if spec != "-")}
@@ -64,7 +67,8 @@ def main(argv=None) -> int:
         per_target = lambda m: {t: round(v["rmse_K"], 3) for t, v in m["per_target"].items()}
         first = {name: {t: round(v[0], 3) for t, v in by_target.items()}
                  for name, by_target in s["by_step"]["rmse_K"].items()}        # k = 1
-        print(json.dumps({"spec": spec, "bench_seed": a.bench_seed, "other": a.other_motor, "seed": a.seed,
+        print(json.dumps({"spec": spec, "bench_seed": a.bench_seed, "other": a.other_motor,
+                          "motor_seed": a.motor_seed, "seed": a.seed,
                           "plan": {"epochs": cfg.epochs, "batch": cfg.batch_size, "peak_lr": cfg.peak_lr,
                                    "short_epochs": cfg.short_epochs, "eigen_lr_scale": cfg.eigen_lr_scale,
                                    "L": cfg.estimation_length, "exact_start": cfg.exact_start,

@@ -65,6 +65,10 @@ def add_parsers(sub) -> None:
     s.add_argument("--out", required=True, help="CSV file to write")
     s.add_argument("--hours", type=positive_float, default=DEFAULT_BENCH_HOURS, help="hours of 2 Hz data (default: 20 h)")
     s.add_argument("--seed", type=SEED, default=0, help="seed of the drive cycles (default: 0)")
+    s.add_argument("--motor-seed", type=SEED, default=0,
+                   help="the motor of the family (complexndm_core.data.motors, docs/pmsm_bench.md): 0, the "
+                        "default, is the bench's own motor; another seed draws other capacities, conductances, "
+                        "losses, coolant, ambient, sensors and drive styles")
     s.add_argument("--profiles", type=bounded_int(4), default=None, metavar="N",
                    help="exactly N profiles whose lengths spread as the real set's (its 185 h are 69 profiles of "
                         "about 20 minutes to 6 hours); default: sessions of 0.5-3 h")
@@ -262,8 +266,10 @@ class EvaluationError(RuntimeError):
 def cmd_synth(args, signals: Signals) -> int:
     from complexndm_core.common.files import atomic_write_bytes
     from complexndm_core.data.bench import simulate_bench
+    from complexndm_core.data.motors import draw_motor
 
-    df = simulate_bench(seed=args.seed, hours=args.hours, profiles=args.profiles)
+    df = simulate_bench(seed=args.seed, hours=args.hours, profiles=args.profiles, params=draw_motor(args.motor_seed))
     atomic_write_bytes(Path(args.out), df.to_csv(index=False).encode())
-    print(f"wrote {len(df)} rows ({df.profile_id.nunique()} profiles) to {args.out}")
+    motor = f", motor {args.motor_seed}" if args.motor_seed else ""
+    print(f"wrote {len(df)} rows ({df.profile_id.nunique()} profiles{motor}) to {args.out}")
     return 0

@@ -44,13 +44,13 @@ def frame_from_info(info: dict):
 
 def data_fingerprint(info: dict) -> str:
     """A digest (hex) of the data ``info`` names: for the bench its seed, hours and the simulator's own
-    source (a changed simulator is other data), for a CSV the file's bytes (another file at the same
+    source, every module of it (a changed simulator is other data), for a CSV the file's bytes (another file at the same
     path is other data). Read-outs saved beside a run record it, so that other data recomputes them."""
     h = hashlib.sha256()
     if info["source"] == "synthetic":
         h.update(json.dumps({"bench_seed": info.get("bench_seed", 0), "bench_hours": info.get("bench_hours",
                              DEFAULT_BENCH_HOURS)}, sort_keys=True).encode())
-        h.update(Path(pmsm_bench.__file__).read_bytes())
+        h.update(pmsm_bench.simulator_digest().encode())
     else:
         validate_csv_header(info["source"], max_bytes=None)       # a missing or unreadable file: one DataError
         with open(info["source"], "rb") as f:
