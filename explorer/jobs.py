@@ -86,8 +86,8 @@ PRESETS: dict[str, Preset] = {
     LEARN_PRESET: Preset({}, True, BENCH_DEFAULT),            # the CLI's default run: `complexndm train`
     TABLE_IV_PRESET: Preset({}, False, BENCH_DEFAULT),
     QUICK_PRESET: Preset({"epochs": 3, "num_samples": 10_000, "estimation_length": 64}, True, BENCH_DEFAULT),
-    # serial: at this size lax.scan compiles in under half the fused step's time (3.0 s against 6.8 s
-    # on 2 cores) and steps as fast (3.9 against 4.4 ms), and compiling is most of a tiny run
+    # serial: at this size lax.scan compiles in about half the fused step's time and steps as fast,
+    # and compiling is most of a tiny run (docs/devices.md)
     TINY_PRESET: Preset({"epochs": 1, "batch_size": 64, "num_samples": 256, "estimation_length": 16, "n_state": 8,
                          "hidden_size": 8, "snapshot_every": 2, "mode": "serial"}, False,
                         {"bench_seed": 0, "bench_hours": 12.0}),

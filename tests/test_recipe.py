@@ -5,6 +5,7 @@ from complexndm_core.data.baselines import persistence_metrics
 from complexndm_core.readouts.experiment import data_info_for, prepare_data
 from complexndm_core.training import recipe
 from complexndm_core.training.loop import epoch_plan, train
+from complexndm_core.training.timer import StepTimer
 
 
 def test_learn_recipe_chooses_only_what_the_user_did_not_set():
@@ -91,7 +92,7 @@ def test_the_step_timer_times_whole_window_steps_only(monkeypatch):
     got = []
     plan = recipe.plan(Config(epochs=2, num_samples=320), 320, "learn", user_set={"epochs"})
     assert plan.whole_window_start() == plan.steps_per_epoch == 160 and plan.config.short_epochs == 1
-    timer = recipe.StepTimer(got.append, timed=3, after=plan.whole_window_start())
+    timer = StepTimer(got.append, timed=3, after=plan.whole_window_start())
     for step in range(1, 2 * plan.steps_per_epoch + 1):
         timer.on_step({"step": step})
         assert len(got) == (step >= 164)

@@ -119,6 +119,7 @@ def cmd_train(args, signals: Signals) -> int:
     from complexndm_core.training import recipe
     from complexndm_core.training.distributed import is_writer
     from complexndm_core.training.loop import train
+    from complexndm_core.training.timer import StepTimer
 
     config = config_from_args(args)
     if args.rerun is not None:                  # a bad target fails before the data load, not after
@@ -147,8 +148,8 @@ def cmd_train(args, signals: Signals) -> int:
         signals.check("while loading the data, before the first training step")
         plan = recipe.plan(config, dataset.train.num_windows, args.recipe, user_set)
         print(plan.describe(), file=sys.stderr, flush=True)
-        timer = recipe.StepTimer(lambda ms: print(plan.describe(ms), file=sys.stderr, flush=True),
-                                 after=plan.whole_window_start())
+        timer = StepTimer(lambda ms: print(plan.describe(ms), file=sys.stderr, flush=True),
+                          after=plan.whole_window_start())
         callbacks = [StopOnSignal(signals), timer]
         live = _live_rerun(args.rerun, plan.config, dataset) if args.rerun is not None else None
         if live is not None:

@@ -62,7 +62,7 @@ def data_fingerprint(info: dict) -> str:
 def cached_frame(info: dict, folder, fingerprint: str | None = None) -> pd.DataFrame:
     """:func:`frame_from_info` through ``folder``: the frame is kept there as ``<fingerprint>.npz``
     (one array per column, no pickle), written atomically on first use and read back after, so a
-    bench of 20 h is simulated once instead of on every start (about 1.5 s) and a CSV parsed once.
+    bench is simulated once instead of on every start and a CSV parsed once.
     The name is :func:`data_fingerprint`, so other data never reads a stale copy; an unreadable copy
     is made again, and a folder that cannot be written leaves the frame uncached."""
     fingerprint = fingerprint or data_fingerprint(info)

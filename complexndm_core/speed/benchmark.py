@@ -529,7 +529,7 @@ def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, rep
 
 def _estimate_reference_s(results: list[dict], length: int, repeats: int) -> float:
     """Seconds :func:`bench_reference` will take: the port taken as 8 times the best step at ``length``
-    (it was 4 to 8 times on the CPUs measured), two compiles as the slowest there."""
+    (an upper bound of its ratio, which the benchmark prints), two compiles as the slowest there."""
     here = [r for r in results if r["length"] == length] or results
     best = min(r["step_ms"] for r in here) / 1e3
     return 2 * max(r["compile_s"] for r in here) + (WARMUP + repeats) * 9 * best

@@ -20,8 +20,8 @@ rest around it and the two regimes differ in nothing else:
 Seeds: 8 for Table II and 16 for Fig. 9. Both are paired: a seed's models have the same
 initialisation draws and batch order in every cell and at either ``Q`` (``multi.train_many`` draws
 them from the model's ``seed``), so cells are compared seed by seed (the smallest one-sided
-Wilcoxon signed-rank p of 8 pairs is 1/256). The README's sweeps section has both regimes' Table II
-and the measurements behind these choices (``results/sweeps/``).
+Wilcoxon signed-rank p of 8 pairs is 1/256). ``docs/paper.md`` has both regimes' Table II and
+Fig. 9 as committed in ``results/sweeps/``, with the commands.
 """
 from __future__ import annotations
 
@@ -54,8 +54,7 @@ BUDGETS = {
 
 # The sweeps' rule: the learn recipe's weights (persistence_sqrt) at 1,800 steps from batch 16 (3,005
 # steps a model on the bench) rather than its 14,400 from batch 2: a sweep's many models a step pay
-# for every step, and at this rule Table II's 96 models train in about 5 minutes here, every one
-# beating persistence (results/sweeps/, the README's sweeps section).
+# for every step, and at this rule every model of Table II still beats persistence (docs/paper.md).
 SWEEP_RULE = recipe.Rule(target_steps=recipe.MIN_STEPS, min_batch=16, loss_weights=recipe.LEARN_WEIGHTS)
 
 
@@ -152,7 +151,7 @@ class SweepKind:
 
 
 # Chunks: 32 models a step (Table II's 96 in 3 chunks) and Fig. 9's 8 seed pairs: at batch 16 on a
-# 2-core CPU a step of many models costs little more than one of a few (`complexndm bench --multi 12 24 60`).
+# CPU a step of many models costs little more than one of a few (`complexndm bench --multi 12 24 60`).
 TABLE2 = SweepKind("table2", ("seed", "r_min", "r_max", "max_phase"), 8, 32, table2_configs,
                    table2_summary, paper_table2, table2_lines)
 

@@ -14,8 +14,9 @@ from complexndm_core.training.loop import (
                                            train_many,
                                            unstack_tree,
 )
-from complexndm_core.training.recipe import Plan, Rule, StepTimer, plan
+from complexndm_core.training.recipe import Plan, Rule, plan
 from complexndm_core.training.sharding import device_info, multi_mesh, place, place_starts
+from complexndm_core.training.timer import StepTimer
 from complexndm_core.training.step import (
                                            BATCHINGS,
                                            MAP_MIN_BATCH,

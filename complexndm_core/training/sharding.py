@@ -17,10 +17,8 @@ processes (``multihost_utils.process_allgather``) so that each holds all of it.
 On a CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (set before JAX is imported) gives
 ``N`` virtual devices, which is how the tests check this module. The CLI and the app call
 :func:`use_cpu_cores` first, so a CPU host has one device per core: a step split over per-core devices
-runs faster than one device whose every small kernel is split over the cores' threads
-(``benchmarks/bench_devices.py``; on 2 cores, batch 1024: 90-110 ms against 170-210 ms per step).
-That script also times the floor: one pinned process per core, all taking each step together,
-the slower one setting the pace (78-91 ms on 2 cores), which the split step comes within 1.1-1.3x of.
+runs faster than one device whose every small kernel is split over the cores' threads, and close to
+the floor of one pinned process per core (``benchmarks/bench_devices.py``; ``docs/devices.md``).
 """
 from __future__ import annotations
 
@@ -35,7 +33,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from complexndm_core.runs.folder import NO_CACHE_ENV, compile_cache_dir
 
 AXIS = "data"   # name of the mesh axis the batch is split over
-MIN_DEVICE_BATCH = 128   # windows per device below which one device is faster than a split batch (2-core CPU)
+MIN_DEVICE_BATCH = 128   # windows per device below which one device is faster than a split batch (docs/devices.md)
 
 
 def cpu_cores() -> int:
@@ -174,7 +172,7 @@ def replicate(tree, mesh: Mesh):
 def split_batch(batch: int, n_devices: int | None = None) -> bool:
     """Whether a batch of ``batch`` windows is split over the local devices: there are several, it
     splits evenly, and each device gets at least :data:`MIN_DEVICE_BATCH` windows (below that the
-    split costs more than it saves: batch 64 on 2 CPU devices took 35 ms against 25 ms on one)."""
+    split costs more than it saves; ``docs/devices.md``)."""
     n = jax.local_device_count() if n_devices is None else n_devices
     return n > 1 and batch % n == 0 and batch // n >= MIN_DEVICE_BATCH
 

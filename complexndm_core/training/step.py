@@ -39,7 +39,7 @@ from complexndm_core.training.sharding import AXIS, data_mesh, mesh_devices, spl
 ORDERS = ("per_model", "shared")
 BATCHINGS = ("auto", "vmap", "map")
 SPLITS = ("models", "batch")    # what make_multi_step splits over a mesh's devices
-MAP_MIN_BATCH = 256   # windows per model from which models run one after another on a CPU (measured)
+MAP_MIN_BATCH = 256   # windows per model from which models run one after another on a CPU (docs/devices.md)
 
 
 # --------------------------------------------------------------------------- the objective
@@ -213,11 +213,9 @@ def resolve_batching(batching: str, batch_size: int, platform: str | None = None
     """``auto`` -> ``map`` on a CPU for batches of :data:`MAP_MIN_BATCH` windows or more, else ``vmap``.
 
     On a CPU a ``vmap``-ed model's batched kernels run slower than the plain ones when each model's
-    batch is large (batch 1024, L = 128, one core: 223 ms a step against 127 ms mapped and 125 ms
-    alone; 8 models on 2 per-core devices: 800-850 ms against 740-800 ms; batch 256: 260-290 ms
-    against 215-270 ms); at small batches one batched kernel beats many small ones (batch 64,
-    12 models on 2 devices: 68-88 ms against 99-124 ms). On a GPU one wide ``vmap`` kernel fills the
-    device where one model's does not.
+    batch is large, while at small batches one batched kernel beats many small ones
+    (``benchmarks/bench_devices.py``; ``docs/devices.md``). On a GPU one wide ``vmap`` kernel fills
+    the device where one model's does not.
     """
     if batching not in BATCHINGS:
         raise ValueError(f"batching must be one of {', '.join(BATCHINGS)} (got {batching!r})")
