@@ -1,0 +1,11 @@
+"""Run folders: where they live (``folder``: ``Run``, the lock, the roots) and the one writer of their files
+(``writer``: ``RunFolder``, ``status.json`` included)."""
+from complexndm_core.common.files import CheckpointError
+from complexndm_core.runs.folder import (LOCK_NAME, NO_CACHE_ENV, RUNS_ENV, Run, RunFolderError, claim_run,
+                                        compile_cache_dir, data_cache_dir, list_runs, lock_owner, new_run_name,
+                                        release_run, runs_root)
+from complexndm_core.runs.writer import EVALUATING, RunFolder, run_summary
+
+__all__ = ["EVALUATING", "LOCK_NAME", "NO_CACHE_ENV", "RUNS_ENV", "CheckpointError", "Run", "RunFolder",
+           "RunFolderError", "claim_run", "compile_cache_dir", "data_cache_dir", "list_runs", "lock_owner",
+           "new_run_name", "release_run", "run_summary", "runs_root"]
