@@ -65,6 +65,10 @@ def add_parsers(sub) -> None:
     s.add_argument("--out", required=True, help="CSV file to write")
     s.add_argument("--hours", type=positive_float, default=DEFAULT_BENCH_HOURS, help="hours of 2 Hz data (default: 20 h)")
     s.add_argument("--seed", type=SEED, default=0, help="seed of the drive cycles (default: 0)")
+    s.add_argument("--motor-seed", type=SEED, default=0,
+                   help="the motor of the family (complexndm_core.data.motors, docs/pmsm_bench.md): 0, the "
+                        "default, is the bench's own motor; another seed draws other capacities, conductances, "
+                        "losses, coolant, ambient, sensors and drive styles")
     s.add_argument("--profiles", type=bounded_int(4), default=None, metavar="N",
                    help="exactly N profiles whose lengths spread as the real set's (its 185 h are 69 profiles of "
                         "about 20 minutes to 6 hours); default: sessions of 0.5-3 h")
@@ -119,6 +123,7 @@ def cmd_train(args, signals: Signals) -> int:
     from complexndm_core.training import recipe
     from complexndm_core.training.distributed import is_writer
     from complexndm_core.training.loop import train
+    from complexndm_core.training.timer import StepTimer
 
     config = config_from_args(args)
     if args.rerun is not None:                  # a bad target fails before the data load, not after
@@ -147,8 +152,8 @@ def cmd_train(args, signals: Signals) -> int:
         signals.check("while loading the data, before the first training step")
         plan = recipe.plan(config, dataset.train.num_windows, args.recipe, user_set)
         print(plan.describe(), file=sys.stderr, flush=True)
-        timer = recipe.StepTimer(lambda ms: print(plan.describe(ms), file=sys.stderr, flush=True),
-                                 after=plan.whole_window_start())
+        timer = StepTimer(lambda ms: print(plan.describe(ms), file=sys.stderr, flush=True),
+                          after=plan.whole_window_start())
         callbacks = [StopOnSignal(signals), timer]
         live = _live_rerun(args.rerun, plan.config, dataset) if args.rerun is not None else None
         if live is not None:
@@ -262,8 +267,10 @@ class EvaluationError(RuntimeError):
 def cmd_synth(args, signals: Signals) -> int:
     from complexndm_core.common.files import atomic_write_bytes
     from complexndm_core.data.bench import simulate_bench
+    from complexndm_core.data.motors import draw_motor
 
-    df = simulate_bench(seed=args.seed, hours=args.hours, profiles=args.profiles)
+    df = simulate_bench(seed=args.seed, hours=args.hours, profiles=args.profiles, params=draw_motor(args.motor_seed))
     atomic_write_bytes(Path(args.out), df.to_csv(index=False).encode())
-    print(f"wrote {len(df)} rows ({df.profile_id.nunique()} profiles) to {args.out}")
+    motor = f", motor {args.motor_seed}" if args.motor_seed else ""
+    print(f"wrote {len(df)} rows ({df.profile_id.nunique()} profiles{motor}) to {args.out}")
     return 0
