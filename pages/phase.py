@@ -1,8 +1,10 @@
 """Phase and trajectories: the paper's Fig. 5 and the link from a small phase to smooth evolution."""
 import math
 
+import numpy as np
 import streamlit as st
 
+from complexndm_core.readouts.analysis import trend
 from explorer import compute, state
 from explorer.figures.common import COLORS, GUIDE
 from explorer.figures.phase import line_chart, response_figure, spiral_figure
@@ -59,7 +61,10 @@ st.plotly_chart(
                         r_min=study.r_min, r_max=study.r_max, max_phases=[run.max_phase for run in study.runs]),
     key="phase_spirals", config=state.chart_config())
 st.caption(("Unit step input" if study.step_input else "Zero input") + ": faint lines are whole trajectories "
-           "x_0..x_L, black tails the last steps; press Play or drag t. Hover a point for its eigenvalue.")
+           "x_0..x_L, black tails the last steps; press Play or drag t. Hover a point for its eigenvalue. Each panel "
+           "has its own axes (the extent under its title)" + (
+               ": a unit step carries each state towards its steady state 1/(1 − λ), far out where λ is near 1 "
+               "(a small phase) and near ½ at Φ = π." if study.step_input else "."))
 
 left, right = st.columns(2)
 with left:
@@ -76,14 +81,26 @@ with right:
         title="Mean step size against the phase bound", x_title="Φ / π", y_title="mean |xₜ − xₜ₋₁|",
         colors=[GUIDE], point_colors=COLORS, uirevision="curve", y_from_zero=True),
         key="phase_curve_chart", config=state.chart_config())
+low, high = int(np.argmin(means)), int(np.argmax(means))
+shape = trend(means)
+st.caption(
+    "Mean step size over t and the states: " + ", ".join(f"{lab} {run.mean_step:.3f}" for lab, run in
+                                                         zip(labels, study.runs))
+    + f". Over the curve's {len(grid)} phase bounds it {shape} with Φ (lowest {means[low]:.3f} at Φ = "
+    f"{grid[low]:.2f}π, highest {means[high]:.3f} at {grid[high]:.2f}π)" + (
+        ": the larger the phase, the further each step rotates the state." if shape == "rises" else
+        ". With a unit step the step size also counts each state's smooth drift to its steady state "
+        "1/(1 − λ), which is long where λ is near 1 (a small phase), so it does not rank smoothness alone here; "
+        "the excess travel of the step responses separates the two." if study.step_input else "."))
 
 if responses:
     st.subheader("Step responses of the real part")
     st.markdown(r"From rest ($x_0 = 0$) with $u_t = 1$: $\mathrm{Re}\, x_t$ normalised by its steady state "
                 r"$\mathrm{Re}\, 1/(1-\lambda)$. The ringing frequency grows with the phase. **Excess travel** "
                 r"$\sum_t |y_t - y_{t-1}| - 1$ is how far a response swings beyond the direct path to its steady "
-                r"state (0 for a monotone rise): the step-response form of the step size, and it grows with "
-                r"$\Phi$ like the step size above.")
+                r"state (0 for a monotone rise): the step-response form of the step size. Here it "
+                + trend([run.mean_travel for run in study.runs]) + r" with $\Phi$: "
+                + ", ".join(f"{lab} {100 * run.mean_travel:.0f} %" for lab, run in zip(labels, study.runs)) + ".")
     st.plotly_chart(response_figure([(lab, run.response, run.eig) for lab, run in zip(labels, study.runs)],
                                           dt_s=state.dt_s()), key="phase_responses_chart", config=state.chart_config())
     for col, lab, run in zip(st.columns(len(study.runs)), labels, study.runs):

@@ -211,7 +211,7 @@ def test_phase_renders_fig5_defaults():
     at = _app("phase.py")
     fig = _chart(at, "phase_spirals")
     assert _panels(fig) == 2
-    titles = [a["text"] for a in fig["layout"]["annotations"]]
+    titles = [a["text"].split("<br>")[0] for a in fig["layout"]["annotations"]]
     assert titles == ["Φ = π/10", "Φ = π"]                     # ordered by Φ
     assert len(fig["frames"]) == 61                           # t = 0..60
     assert fig["layout"]["updatemenus"][0]["buttons"][0]["label"].endswith("Play")
@@ -234,7 +234,7 @@ def test_phase_controls_change_the_drawing():
     _healthy(at)
     fig = _chart(at, "phase_spirals")
     assert _panels(fig) == 3
-    assert [a["text"] for a in fig["layout"]["annotations"]] == ["Φ = π/10", "Φ = π/2", "Φ = π"]   # by Φ, not picked
+    assert [a["text"].split("<br>")[0] for a in fig["layout"]["annotations"]] == ["Φ = π/10", "Φ = π/2", "Φ = π"]
     at.slider(key="phase_n").set_value(3).run()
     heads = [t for t in _chart(at, "phase_spirals")["data"] if t.get("name") == "x_t"]
     assert len(heads) == 3 and all(len(_array(h["x"])) == 3 for h in heads)
@@ -281,6 +281,47 @@ def test_phase_many_bounds_wrap_into_rows_on_shared_axes():
     assert len(ranges) == 1                                   # one extent for every panel
     rows = {round(layout[k]["domain"][0], 3) for k in layout if k.startswith("yaxis")}
     assert len(rows) == 2                                     # 3 + 2 panels
+
+
+def test_phase_unit_step_fits_each_panel_and_says_what_the_step_sizes_do():
+    """Under a unit step the small phase settles near 1/(1 - λ), tens out, and every panel shared its
+    ±40 axes, so Φ = π was a dot; the caption said the step size "grows with Φ" while its means read
+    0.372, 0.366, 0.441."""
+    at = _app("phase.py")
+    at.multiselect(key="phase_phis").set_value([1.0, 0.5, 0.1]).run()
+    at.radio(key="phase_input").set_value("unit step").run()
+    _healthy(at)
+    fig = _chart(at, "phase_spirals")
+    layout = fig["layout"]
+    extents = [layout[k]["range"][1] for k in ("xaxis", "xaxis2", "xaxis3")]
+    heads = {}
+    for t in fig["data"]:
+        if t.get("name", "").startswith("state "):
+            axis = t.get("xaxis", "x")
+            heads[axis] = max(heads.get(axis, 0.0), float(np.max(np.hypot(_array(t["x"]), _array(t["y"])))))
+    for axis, extent in zip(("x", "x2", "x3"), extents):
+        assert heads[axis] <= extent <= 1.1 * max(heads[axis], 1.1)   # fitted to its own trajectories
+    assert extents[0] > 5 * extents[2]                                 # Φ = π/10 far out, Φ = π near ½
+    titles = [a["text"] for a in layout["annotations"][:3]]
+    assert all(f"axes ±{e:.3g}" in t for e, t in zip(extents, titles))
+    means = _array(_trace(_chart(at, "phase_curve_chart"), "mean step size")["y"])
+    caption = " ".join(c.value for c in at.caption)
+    assert "grows with" not in caption
+    assert "it falls, then rises with Φ" in caption and float(np.argmin(means)) not in (0, len(means) - 1)
+    assert f"lowest {means.min():.3f}" in caption and f"highest {means.max():.3f}" in caption
+    at.toggle(key="phase_responses").set_value(True).run()
+    travel = {m.label: float(m.value.rstrip(" %")) for m in at.metric if "travel" in m.label}
+    text = " ".join(m.value for m in at.markdown)
+    assert "Here it rises with $\\Phi$" in text and list(travel.values()) == sorted(travel.values())
+
+
+def test_trend_in_words():
+    from complexndm_core.readouts.analysis import trend
+
+    assert trend([0.384, 0.36, 0.441]) == "falls, then rises"
+    assert trend([1, 2, 2, 3]) == "rises" and trend([3, 1]) == "falls" and trend([2, 2 + 1e-12, 2]) == "stays flat"
+    assert trend([1, 3, 2]) == "rises, then falls" and trend([1, 3, 2, 4]) == "goes up and down"
+    assert trend([1.0, 2.0, 2.0 - 1e-6, 3.0]) == "rises"              # a dip of float noise is no turn
 
 
 def test_phase_invalid_ring_shows_error():

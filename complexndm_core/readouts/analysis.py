@@ -241,3 +241,25 @@ def mean_step_size_by_phase(key: jax.Array, max_phases: Sequence[float], n_uniqu
     lams = jnp.stack([ring_eigenvalues(key, n_unique, r_min, r_max, float(p), dtype=dtype) for p in max_phases])
     states = jax.vmap(lambda lam: trajectories(lam, x0, n_steps, step_input=step_input, mode=mode))(lams)
     return jnp.mean(step_sizes(states), axis=(-2, -1))
+
+
+def trend(values, rel_tol: float = 1e-3) -> str:
+    """How a sequence ``values (n,)`` moves from first to last, in words: ``"rises"``, ``"falls"``,
+    ``"stays flat"``, ``"falls, then rises"`` (one minimum inside), ``"rises, then falls"`` (one maximum
+    inside) or ``"goes up and down"``. Steps smaller than ``rel_tol`` of the largest ``|value|`` count as
+    flat, so float noise does not turn a rise into a wiggle."""
+    y = np.asarray(values, np.float64)
+    d = np.diff(y)
+    tol = rel_tol * (float(np.max(np.abs(y))) if y.size else 0.0)
+    up, down = d > tol, d < -tol
+    if not up.any() and not down.any():
+        return "stays flat"
+    if not down.any():
+        return "rises"
+    if not up.any():
+        return "falls"
+    moves = np.sign(d[up | down])
+    turns = int(np.count_nonzero(np.diff(moves)))
+    if turns == 1:
+        return "falls, then rises" if moves[0] < 0 else "rises, then falls"
+    return "goes up and down"

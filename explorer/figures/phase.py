@@ -29,7 +29,9 @@ def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: floa
                   frame_ms: int = 120, height: int = 480, max_cols: int = 3) -> go.Figure:
     """Trajectories in the complex plane, one panel per setting, with a time slider and Play.
 
-    At most ``max_cols`` panels a row (``height`` a row), every panel on the same axes.
+    At most ``max_cols`` panels a row (``height`` a row), each panel on its own square axes, fitted to
+    its trajectories (a unit step settles far out at a small phase and near ½ at Φ = π), the extent
+    under its title.
 
     Args:
       panels: ``(title, states, eig)``: complex ``(L+1, N)`` states of N eigenvalues described by
@@ -43,9 +45,10 @@ def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: floa
     n = panels[0][1].shape[1]
     cols = min(k, max_cols)
     n_rows = math.ceil(k / cols)
-    fig = make_subplots(rows=n_rows, cols=cols, subplot_titles=[p[0] for p in panels], horizontal_spacing=0.06,
+    extents = [max(1.1, 1.05 * float(np.nanmax(np.abs(p[1])))) for p in panels]
+    fig = make_subplots(rows=n_rows, cols=cols, horizontal_spacing=0.06,
+                        subplot_titles=[f"{p[0]}<br><sup>axes ±{e:.3g}</sup>" for p, e in zip(panels, extents)],
                         vertical_spacing=row_spacing(ROW_GAP_PX, height * n_rows - 50, n_rows))
-    extent = max(max(1.1, 1.05 * float(np.nanmax(np.abs(p[1])))) for p in panels)   # one for all panels
     animated = []   # indices of the tail and head traces of every panel: what the frames update
     for c, (_, states, eig) in enumerate(panels, start=1):
         phi = None if max_phases is None else max_phases[c - 1]
@@ -83,7 +86,7 @@ def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: floa
 
     anim = {"mode": "immediate", "frame": {"duration": 0, "redraw": False}, "transition": {"duration": 0}}
     fig.update_layout(
-        height=height * n_rows, margin={"l": 40, "r": 10, "t": 40, "b": 10}, uirevision="spirals",
+        height=height * n_rows, margin={"l": 40, "r": 10, "t": 60, "b": 10}, uirevision="spirals",
         updatemenus=play_buttons(frame_ms, y=-0.08 / n_rows),
         sliders=[{"active": 0, "x": 0.16, "len": 0.84, "y": -0.08 / n_rows, "yanchor": "top", "pad": {"t": 0},
                   "currentvalue": {"prefix": "t = ", "visible": True, "xanchor": "left",
@@ -91,7 +94,7 @@ def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: floa
                   "font": {"color": "rgba(0,0,0,0)"}, "ticklen": 2,
                   "steps": [{"label": str(t), "method": "animate", "args": [[str(t)], anim]}
                             for t in range(length + 1)]}])
-    square_axes(fig, [extent] * k, cols)
+    square_axes(fig, extents, cols)
     hide_unused_axes(fig, k, n_rows * cols)
     return fig
 
