@@ -64,14 +64,38 @@ def set_current(run_id: str) -> None:
 
 
 def run_label(run: runs.Run) -> str:
+    """``name · state · test RMSE``, with ``✂ edited (...)`` after the name of a model-surgery run."""
     try:
-        status, summary = run.status(), run.summary()
-    except files.CheckpointError:
+        status, summary, edits = run.status(), run.summary(), run.config().edits
+    except (files.CheckpointError, ValueError):
         return f"{run.path.name} · malformed run files"
-    text = f"{run.path.name} · {status.get('state', '?')}"
+    text = run.path.name + (f" · ✂ edited ({'; '.join(edits)})" if edits else "") + f" · {status.get('state', '?')}"
     if summary:
         text += f" · test RMSE {summary['test_rmse_K']:.2f} K"
     return text
+
+
+def edited_note(run: runs.Run) -> str | None:
+    """One sentence naming a model-surgery run's parent and its edits (``None`` for a trained run)."""
+    try:
+        edits, summary = run.config().edits, run.summary() or {}
+    except (files.CheckpointError, ValueError):
+        return None
+    if not edits:
+        return None
+    parent = summary.get("edited_from")
+    source = f"{Path(parent).name} ({summary.get('edited_checkpoint', 'best')})" if parent else "a trained run"
+    return (f"An edited model, not a trained one: {source} with the Model surgery edits {'; '.join(edits)}. "
+            "Every number on this page is the edited model's.")
+
+
+def show_edited(run: runs.Run, container=None) -> None:
+    """A badge and the edits under the run picker when ``run`` is a model-surgery run."""
+    note = edited_note(run)
+    if note:
+        where = container or st
+        where.badge("edited model", icon=":material/content_cut:", color="orange")
+        where.caption(note)
 
 
 def _on_pick(key: str) -> None:
@@ -103,6 +127,7 @@ def pick_run(key: str, *, label: str = "Run", container=None) -> runs.Run | None
         run.check()
     except (files.CheckpointError, OSError) as err:
         _cannot_read(err)
+    show_edited(run, where)
     return run
 
 

@@ -28,6 +28,11 @@ share = sum(rows[f"share_{t}"] for t in targets) / max(len(targets), 1)
 share = share[:n] + share[n:]
 
 
+def mag_floor(magnitudes) -> float:
+    """The |λ| slider's lowest value: 0.5, or lower to hold every mode (0.43 -> 0.43), above 0."""
+    return max(min(0.5, math.floor(100 * float(np.min(magnitudes))) / 100), 1e-6)
+
+
 def label(i: int) -> str:
     return (f"mode {i}: |λ| = {rows['magnitude'][i]:.4f}, θ = {rows['phase_pi'][i]:.4f} π, "
             f"share {100 * share[i]:.1f} %")
@@ -42,10 +47,12 @@ with c[1]:
     move = st.toggle("Move one eigenvalue", key="surg_move_on")
     if move:
         mi = st.selectbox("Mode to move", list(range(n)), key="surg_move_mode", format_func=label)
-        start = (min(max(round(float(rows["magnitude"][mi]), 6), 0.5), 0.999999),
+        low = mag_floor(rows["magnitude"][:n])
+        start = (min(max(round(float(rows["magnitude"][mi]), 6), low), 0.999999),
                  min(max(round(float(rows["phase_pi"][mi]), 4), 0.0001), 1.0))
-        mag = st.slider("|λ|", 0.5, 0.999999, value=start[0], step=1e-6, format="%.6f", key=f"surg_mag_{mi}",
-                        help="Below 1: the mode stays stable (Theorem 1). The time constant is -dt / ln|λ|.")
+        mag = st.slider("|λ|", low, 0.999999, value=start[0], step=1e-6, format="%.6f", key=f"surg_mag_{mi}",
+                        help=f"From {low:g} (at most 0.5, and below every mode's |λ|) to just below 1, where the "
+                             "mode stays stable (Theorem 1). The time constant is -dt / ln|λ|.")
         ph = st.slider("phase θ / π", 0.0001, 1.0, value=start[1], step=0.0001, format="%.4f",
                        key=f"surg_phase_{mi}")
         moved = (mag, ph) != start
@@ -113,6 +120,7 @@ if s[1].button("Save as a run", key="surg_save", disabled=not edits, icon=":mate
         st.error(f"Cannot save the edited model: {err}", icon=":material/error:")
     else:
         st.success(f"Saved {out.path.name}: test RMSE {out.summary()['test_rmse_K']:.3f} K with the edits "
-                   f"{'; '.join(out.config().edits)}. It is now the current run of every page.",
+                   f"{'; '.join(out.config().edits)}. It is now the current run of every page, marked there as "
+                   "an edited model with its edits.",
                    icon=":material/check_circle:")
         runs_ui.set_current(out.path.name)

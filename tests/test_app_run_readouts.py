@@ -151,3 +151,23 @@ def test_the_never_in_training_cross_leaves_the_bins_count_readable():
         assert count[i, j] > 0 and not visited[i, j] and text[j, i] == str(count[i, j])
         assert abs(x - xs[i]) > 0.25 * 1000.0 and abs(y - ys[j]) > 0.25 * 50.0   # off the centre, in the bin
     assert len(_array(cross["x"])) == 2 and cross["marker"]["size"] <= 8
+
+
+# --------------------------------------------------------------------------- Model surgery
+
+def test_the_magnitude_slider_holds_every_eigenvalue(trained, runs_root):
+    """Learned magnitudes go down to 0.43; the slider began at 0.5, so such a mode showed 0.500000."""
+    import math
+
+    run = _copy(trained, runs_root, "fast-mode")
+    params = runs.Run(run).params("best")
+    params["v_log"] = np.asarray(params["v_log"]).copy()
+    params["v_log"][2] = math.log(-math.log(0.43))
+    files.save_params(run / "best.npz", params)
+    at = _app("surgery.py", {"run": "fast-mode"})
+    at.toggle(key="surg_move_on").set_value(True).run()
+    at.selectbox(key="surg_move_mode").set_value(2).run()
+    _healthy(at)
+    slider = at.slider(key="surg_mag_2")
+    assert slider.value == pytest.approx(0.43, abs=1e-6) and slider.min <= 0.43
+    assert not at.error
