@@ -29,7 +29,8 @@ _HOME = {
     "Run": "runs.folder", "list_runs": "runs.folder", "runs_root": "runs.folder", "CheckpointError": "common.files",
     "prepare_data": "readouts.experiment", "load_run": "readouts.experiment", "evaluate_run": "readouts.experiment",
     "estimate_profile": "readouts.diagnostics", "run_anatomy": "readouts.anatomy",
-    "Cycle": "readouts.whatif", "run_whatif": "readouts.whatif",
+    "Cycle": "readouts.cycles", "read_cycle": "readouts.cycles", "run_whatif": "readouts.whatif",
+    "Ensemble": "readouts.ensemble",
     "apply_edits": "readouts.surgery", "ablation_curve": "readouts.surgery", "save_edited_run": "readouts.surgery",
     # the paper's experiments
     "run_sweep": "sweeps.run",

@@ -23,7 +23,7 @@ from complexndm_core.data.frames import TARGET_COLS, fit_scales, profile_arrays,
 from complexndm_core.model.config import Config
 from complexndm_core.model.eigen import check_ring
 from complexndm_core.model.metrics import error_metrics
-from complexndm_core.readouts import analysis, anatomy, report, surgery, whatif
+from complexndm_core.readouts import analysis, anatomy, cycles, report, surgery, whatif
 from complexndm_core.readouts.diagnostics import estimate_profile, profile_window_starts, snapshot_eigenvalues
 from complexndm_core.readouts.experiment import cached_frame, data_fingerprint, load_run, prepare_data, run_linear
 from complexndm_core.rerun import content as rerun_content
@@ -343,9 +343,9 @@ def ablation(run_dir: str, which: str, stamp: float) -> surgery.Ablation:
 def run_whatif(run_dir: str, which: str, stamp: float, table: pd.DataFrame, start_c: tuple[float, ...] | None,
                anchor: bool) -> whatif.WhatIf:
     """:func:`whatif.run_whatif` of a run over the cycle ``table`` (segments or Kaggle rows; a bad one
-    raises ``whatif.CycleError``) from ``start_c`` (°C, or None for the cycle's default)."""
+    raises ``cycles.CycleError``) from ``start_c`` (°C, or None for the cycle's default)."""
     run = Run(run_dir)
-    return whatif.run_whatif(run, whatif.read_cycle(table), start_c, which=which, anchor=anchor,
+    return whatif.run_whatif(run, cycles.read_cycle(table), start_c, which=which, anchor=anchor,
                              frame=frame(info_key(run.data_info())))
 
 

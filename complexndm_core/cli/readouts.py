@@ -51,21 +51,30 @@ def add_parsers(sub) -> None:
 
 
 def add_whatif_parser(sub) -> None:
-    """The ``whatif`` subcommand (complexndm_core.readouts.whatif)."""
-    w = sub.add_parser("whatif", help="a run's temperatures over a drive cycle you make up, with the baselines",
+    """The ``whatif`` subcommand (complexndm_core.readouts.whatif, .cycles, .ensemble)."""
+    w = sub.add_parser("whatif", help="runs' temperatures over a drive cycle you make up, with the baselines",
                        description="Estimate the four temperatures over a drive cycle (a CSV of segments: "
                                    "duration_s, motor_speed, torque, coolant, ambient; or 2 Hz rows in the "
-                                   "Kaggle columns) from held start temperatures, beside the linear baseline "
-                                   "and persistence, and the bench's true temperatures when the run was "
-                                   "trained on the bench. Warns where the cycle leaves the training range.")
-    w.add_argument("run", help="run folder")
-    w.add_argument("--cycle", required=True, help="the drive cycle, a CSV file (see the README)")
+                                   "Kaggle columns; or the name of a saved cycle) from held start temperatures, "
+                                   "beside the linear baseline and persistence, and the bench's true temperatures "
+                                   "when the runs were trained on the bench. With several runs (e.g. the seeds "
+                                   "of one plan: --seeds) every estimate comes with the band they span. Warns "
+                                   "where the cycle leaves the training range and flags each estimate there.")
+    w.add_argument("run", nargs="+", help="run folder(s): several give the band they span")
+    w.add_argument("--seeds", action="store_true",
+                   help="add every run beside the first one trained as it was but for the seed (its plan's seeds)")
+    w.add_argument("--cycle", required=True,
+                   help="the drive cycle: a CSV file (see the README), or the name of a cycle saved in the runs "
+                        "root's cycles/ folder")
+    w.add_argument("--save-cycle", metavar="NAME", default=None,
+                   help="also save the cycle under NAME (in the runs root's cycles/ folder), to pick it again by "
+                        "name here or on the What if page")
     w.add_argument("--out", default=None, help="write the estimates to this CSV file")
     w.add_argument("--which", choices=["best", "last", "init"], default="best",
-                   help="parameters of the run to use (default: best)")
+                   help="parameters of the runs to use (default: best)")
     w.add_argument("--start", type=float, nargs=4, metavar=("PM", "YOKE", "TOOTH", "WINDING"), default=None,
                    help="start temperatures, °C (default: a recorded cycle's first measured ones, else the "
-                        "first coolant temperature for all four)")
+                        "first coolant temperature)")
     w.add_argument("--limit", type=limit_flag, action="append", default=[], metavar="TARGET=°C",
                    help="report when TARGET first reaches this temperature (repeatable), e.g. stator_winding=120")
     w.add_argument("--anchor", action="store_true",
@@ -130,31 +139,54 @@ def cmd_rerun(args, signals: Signals) -> int:
 
 
 def cmd_whatif(args, signals: Signals) -> int:
-    from complexndm_core.readouts import whatif as wi
-    from complexndm_core.runs.folder import Run
+    from pathlib import Path
+
+    from complexndm_core.readouts import cycles, ensemble, whatif as wi
+    from complexndm_core.runs.folder import Run, list_runs
 
     unknown = [name for name, _ in args.limit if name not in wi.TARGET_COLS]
     if unknown:
         raise ValueError(f"--limit names {', '.join(map(repr, unknown))}, not one of {', '.join(wi.TARGET_COLS)}")
-    Run(args.run).check()
-    cycle = wi.read_cycle(args.cycle)
-    result = wi.run_whatif(args.run, cycle, args.start, which=args.which, anchor=args.anchor)
+    runs = [Run(r) for r in args.run]
+    if args.seeds:
+        seeds = ensemble.same_plan_runs(runs[0], list_runs(Path(runs[0].path).resolve().parent))
+        runs += [r for r in seeds if all(Path(r.path).resolve() != Path(x.path).resolve() for x in runs)]
+    for r in runs:
+        r.check()
+    table = cycles.read_table(args.cycle) if Path(args.cycle).is_file() or args.cycle.endswith(".csv") \
+        else cycles.load_cycle(args.cycle)
+    cycle = cycles.read_cycle(table)
+    if args.save_cycle is not None:
+        print(f"saved the cycle as {cycles.save_cycle(args.save_cycle, table)}")
+    start = cycles.check_start(args.start) if args.start is not None else None
+    ens = ensemble.Ensemble(tuple(Path(r.path).name for r in runs), tuple(
+        wi.run_whatif(r, cycle, start, which=args.which, anchor=args.anchor) for r in runs))
+    _print_whatif(cycle, ens, dict(args.limit))
     if args.out is not None:
-        wi.write_estimates(args.out, result)
-    print(f"cycle: {cycle.kind}, {cycle.hours:.2f} h, {len(result.time_s)} steps of {result.dt_s:g} s; start "
-          + ", ".join(f"{t} {v:.1f} °C" for t, v in zip(wi.TARGET_COLS, result.start_c)))
-    for w in result.warnings:
-        print(f"warning: {w.sentence()}")
-    for line in wi.limit_readout(result, dict(args.limit)):
-        print(line)
-    rows = wi.error_rows(result)
-    if rows is None:
-        print("no bench truth: the run was not trained on the bench")
-    else:
-        print("RMSE (K) against the bench's truth:")
-        for r in rows:
-            print(f"  {r['target']:<15}" + "  ".join(f"{k.removesuffix(' RMSE (K)')} {v:6.2f}"
-                                                    for k, v in r.items() if k != "target"))
-    if args.out is not None:
-        print(f"wrote {len(result.time_s)} rows to {args.out}")
+        ensemble.write_estimates(args.out, ens)
+        print(f"wrote {len(ens.time_s)} rows to {args.out}")
     return 0
+
+
+def _print_whatif(cycle, ens, limits: dict) -> None:
+    """The what-if's lines: the cycle, the runs, the warnings, the limits and the error against the bench."""
+    from complexndm_core.readouts import ensemble, whatif as wi
+
+    first = ens.first
+    print(f"cycle: {cycle.kind}, {cycle.hours:.2f} h, {len(first.time_s)} steps of {first.dt_s:g} s; start "
+          + ", ".join(f"{t} {v:.1f} °C" for t, v in zip(wi.TARGET_COLS, first.start_c)))
+    print(f"runs ({len(ens.names)}): {', '.join(ens.names)}")
+    for note in cycle.notes:
+        print(f"note: {note}")
+    for w in ens.warnings():
+        print(f"warning: {w.sentence()}")
+    for line in ensemble.limit_readout(ens, limits):
+        print(line)
+    rows = ensemble.error_rows(ens)
+    if rows is None:
+        print("no bench truth: the runs were not trained on the bench")
+        return
+    print("RMSE (K) against the bench's truth" + (" (median over the runs)" if len(ens.names) > 1 else "") + ":")
+    for r in rows:
+        print(f"  {r['target']:<15}" + "  ".join(f"{k.removesuffix(' RMSE (K)').removesuffix(' (K)')} {v:6.2f}"
+                                                for k, v in r.items() if k != "target"))

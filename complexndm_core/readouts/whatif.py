@@ -1,14 +1,5 @@
-"""Drive-cycle what-if: a trained model's four temperatures over a cycle the user makes up.
-
-A cycle comes in one of two CSV forms (:func:`read_cycle` tells them apart by their columns):
-
-- **segments**: one row per segment with :data:`SEGMENT_COLS` (``duration_s`` s, ``motor_speed`` rpm,
-  ``torque`` Nm, ``coolant`` and ``ambient`` °C), each held for its duration at 2 Hz. The control
-  inputs the model needs come from the bench's motor model (``pmsm_bench``): the dq currents from
-  MTPA or field weakening (E3)-(E4), the voltages from the dq equations (E2) with the winding
-  resistance at the bench's winding temperature (E5), the torque from the currents (E1).
-- **recorded**: 2 Hz rows in the Kaggle columns (at least :data:`RECORDED_COLS`; the four
-  temperatures are optional and, when present, are the cycle's measurements).
+"""Drive-cycle what-if: a trained model's four temperatures over a cycle the user makes up
+(:mod:`cycles` reads and checks the cycle).
 
 The model's ``f0`` needs ``P`` past temperatures: the start temperature of each target is held for
 the ``P`` steps before the cycle. The cycle is then covered by the windows of the Predictions page
@@ -21,185 +12,36 @@ is exactly the Predictions page's protocol.
 On the bench, :func:`bench_truth` gives the true temperatures of the same cycle from the same start
 (the thermal network (E9)-(E12) driven by the cycle's currents, speed, coolant and ambient), so the
 extrapolation error is known. :func:`range_warnings` names each input that leaves the range of the
-training profiles, and :func:`first_crossing` gives when a temperature reaches a limit.
+training profiles, :attr:`WhatIf.outside` flags every model step where one does, and
+:func:`first_crossing` gives when a temperature reaches a limit. Several runs over one cycle, with the
+band they span, are :mod:`ensemble`'s.
 """
 from __future__ import annotations
 
-import io
-import os
 from dataclasses import dataclass
 from functools import partial
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from complexndm_core.common.files import atomic_write_bytes
 from complexndm_core.data import bench
 from complexndm_core.data.baselines import LinearModel, ewma, linear_features
-from complexndm_core.data.frames import (
-    INPUT_COLS,
-    TARGET_COLS,
-    DataError,
-    add_derived,
-    downsample_mean,
-    profile_arrays,
-    to_celsius,
-)
+from complexndm_core.data.frames import INPUT_COLS, TARGET_COLS, add_derived, downsample_mean, profile_arrays, to_celsius
 from complexndm_core.model.config import Config
 from complexndm_core.model.metrics import error_metrics
 from complexndm_core.model.network import apply_model
+from complexndm_core.readouts.cycles import Cycle, CycleError, check_start, default_start
 from complexndm_core.readouts.diagnostics import profile_window_starts
 from complexndm_core.readouts.experiment import load_run, run_linear
 from complexndm_core.runs.folder import Run
+from complexndm_core.training.loop import PER_MODEL_FIELDS
 
-SEGMENT_COLS = ("duration_s", "motor_speed", "torque", "coolant", "ambient")
-RECORDED_COLS = ("u_q", "u_d", "i_d", "i_q", "motor_speed", "torque", "coolant", "ambient")
-MAX_CYCLE_HOURS = 24.0           # longest cycle accepted, h
 RANGE_TOLERANCE = 0.01           # share of a training range a cycle may exceed it by without a warning
 ESTIMATORS = ("complexNDM", "linear", "persistence")
 UNITS = {"ambient": "°C", "coolant": "°C", "u_d": "V", "u_q": "V", "motor_speed": "rpm", "torque": "Nm",
          "i_d": "A", "i_q": "A", "i_s": "A", "u_s": "V", **{t: "°C" for t in TARGET_COLS}}
-EXAMPLE_SEGMENTS = pd.DataFrame(   # a warm-up, a long climb at high load, a short peak, a cool-down
-    {"duration_s": [600.0, 1800.0, 300.0, 1200.0], "motor_speed": [1500.0, 3000.0, 1200.0, 0.0],
-     "torque": [60.0, 140.0, 230.0, 0.0], "coolant": [40.0, 45.0, 45.0, 40.0],
-     "ambient": [24.0, 24.0, 24.0, 24.0]}, columns=list(SEGMENT_COLS))
-
-
-class CycleError(DataError):
-    """A drive cycle that cannot be run; the message is one sentence naming the cause."""
-
-
-@dataclass(frozen=True)
-class Cycle:
-    """A drive cycle as 2 Hz rows, before any temperature is known."""
-    kind: str                       # "segments" or "recorded"
-    inputs: pd.DataFrame            # (N, len(RECORDED_COLS)) float64 rows; for segments u_d, u_q at 20 °C
-    measured: np.ndarray | None     # (N, 4) °C measured temperatures of a recorded cycle, else None
-    segments: pd.DataFrame | None   # the segment table of a segment cycle
-
-    @property
-    def hours(self) -> float:
-        return len(self.inputs) * bench.SAMPLE_PERIOD_S / 3600.0
-
-
-# --------------------------------------------------------------------------- reading a cycle
-
-def read_cycle(source, params: bench.BenchParams | None = None) -> Cycle:
-    """A cycle from a CSV path, a file-like object or a ``DataFrame`` (see the module docstring).
-
-    Raises :class:`CycleError` with one sentence: an unreadable file, a missing column, a missing
-    (NaN) or non-numeric value, a non-positive duration, a speed or torque the bench motor cannot
-    run, or a cycle longer than :data:`MAX_CYCLE_HOURS`.
-    """
-    table = source if isinstance(source, pd.DataFrame) else read_table(source)
-    table = table.rename(columns=lambda c: str(c).strip())
-    params = bench.BenchParams() if params is None else params
-    if "duration_s" in table.columns:
-        return _segment_cycle(table, params)
-    if any(c in table.columns for c in RECORDED_COLS):
-        return _recorded_cycle(table)
-    raise CycleError(f"The cycle has neither the segment columns ({', '.join(SEGMENT_COLS)}) nor the Kaggle "
-                     f"columns ({', '.join(RECORDED_COLS)}).")
-
-
-def read_table(source) -> pd.DataFrame:
-    """The rows of a cycle CSV (path or file-like), unchecked; :class:`CycleError` when unreadable."""
-    name = f"'{os.fspath(source)}'" if isinstance(source, (str, os.PathLike)) else "the uploaded cycle"
-    if isinstance(source, (str, os.PathLike)) and not Path(source).is_file():
-        raise CycleError(f"The cycle file {name} does not exist.")
-    try:
-        return pd.read_csv(source)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError, ValueError) as exc:
-        detail = (str(exc).strip().splitlines() or [type(exc).__name__])[0].rstrip(".")
-        raise CycleError(f"The cycle file {name} could not be read as CSV ({detail}).") from exc
-
-
-def _numbers(table: pd.DataFrame, columns, what: str, row_name: str) -> dict[str, np.ndarray]:
-    """The columns as float64, or a :class:`CycleError` naming the first missing column or bad value."""
-    missing = [c for c in columns if c not in table.columns]
-    if missing:
-        raise CycleError(f"The {what} lacks the column(s) {', '.join(repr(c) for c in missing)} "
-                         f"(it needs {', '.join(columns)}).")
-    if len(table) == 0:
-        raise CycleError(f"The {what} has no rows.")
-    out = {}
-    for c in columns:
-        values = pd.to_numeric(table[c], errors="coerce").to_numpy(np.float64, na_value=np.nan)
-        bad = np.flatnonzero(~np.isfinite(values))
-        if bad.size:
-            v = table[c].iloc[bad[0]]
-            shown = "empty" if pd.isna(v) else repr(v) if isinstance(v, str) else str(v)
-            raise CycleError(f"Column '{c}' of the {what} has {bad.size} missing (NaN), non-numeric or infinite "
-                             f"value(s), the first in {row_name} {bad[0] + 1} ({shown}).")
-        out[c] = values
-    return out
-
-
-def _segment_cycle(table: pd.DataFrame, params: bench.BenchParams) -> Cycle:
-    cols = _numbers(table, SEGMENT_COLS, "segment cycle", "segment")
-    dt = bench.SAMPLE_PERIOD_S
-    for i, d in enumerate(cols["duration_s"]):
-        if d <= 0:
-            raise CycleError(f"Segment {i + 1} has a duration of {d:g} s; every duration must be positive.")
-    total_h = cols["duration_s"].sum() / 3600.0
-    if total_h > MAX_CYCLE_HOURS:
-        raise CycleError(f"The cycle lasts {total_h:.1f} h, longer than the {MAX_CYCLE_HOURS:g} h a what-if runs.")
-    n_max = 1.2 * params.n_max
-    table_env = bench.envelope_table(params)
-    for i, (n, t) in enumerate(zip(cols["motor_speed"], cols["torque"])):
-        if abs(n) > n_max:
-            raise CycleError(f"Segment {i + 1} asks for {n:g} rpm; the bench motor runs at most {n_max:g} rpm.")
-        top = float(bench.torque_envelope(n, params, table_env))
-        limit = top if t >= 0 else min(top, -params.t_min)
-        if abs(t) > limit:
-            raise CycleError(f"Segment {i + 1} asks for {t:g} Nm at {n:g} rpm; the bench motor gives at most "
-                             f"{limit:.0f} Nm there.")
-    ends = np.round(np.cumsum(cols["duration_s"]) / dt).astype(np.int64)
-    counts = np.diff(np.concatenate([[0], ends]))
-    segment = np.repeat(np.arange(len(counts)), counts)          # (N,) the segment of each 2 Hz row
-    speed, torque = cols["motor_speed"][segment], cols["torque"][segment]
-    i_d, i_q = bench.operating_point(torque, speed, params)
-    u_d, u_q = bench.dq_voltages(i_d, i_q, speed, 20.0, params)   # at 20 °C until the winding is known
-    inputs = pd.DataFrame({"u_q": u_q, "u_d": u_d, "i_d": i_d, "i_q": i_q, "motor_speed": speed,
-                           "torque": bench.torque_from_currents(i_d, i_q, params),
-                           "coolant": cols["coolant"][segment], "ambient": cols["ambient"][segment]},
-                          columns=list(RECORDED_COLS))
-    return Cycle(kind="segments", inputs=inputs, measured=None, segments=table[list(SEGMENT_COLS)].copy())
-
-
-def _recorded_cycle(table: pd.DataFrame) -> Cycle:
-    cols = _numbers(table, RECORDED_COLS, "recorded cycle", "row")
-    if "profile_id" in table.columns and table["profile_id"].nunique() > 1:
-        raise CycleError(f"The recorded cycle holds {table['profile_id'].nunique()} profiles; a cycle is one "
-                         "profile (keep the rows of one profile_id).")
-    if len(table) * bench.SAMPLE_PERIOD_S / 3600.0 > MAX_CYCLE_HOURS:
-        raise CycleError(f"The cycle has {len(table)} rows of 0.5 s, longer than the {MAX_CYCLE_HOURS:g} h a "
-                         "what-if runs.")
-    measured = None
-    if all(t in table.columns for t in TARGET_COLS):
-        measured = np.stack(list(_numbers(table, TARGET_COLS, "recorded cycle", "row").values()), axis=1)
-    return Cycle(kind="recorded", inputs=pd.DataFrame(cols, columns=list(RECORDED_COLS)), measured=measured,
-                 segments=None)
-
-
-def default_start(cycle: Cycle) -> np.ndarray:
-    """Start temperatures (°C, ``(4,)``, ``TARGET_COLS`` order): a recorded cycle's first measured
-    temperatures, else a cold start at the cycle's first coolant temperature."""
-    if cycle.measured is not None:
-        return cycle.measured[0].copy()
-    return np.full(len(TARGET_COLS), float(cycle.inputs["coolant"].iloc[0]))
-
-
-def check_start(start_c) -> np.ndarray:
-    """Start temperatures as float64 ``(4,)``, or a :class:`CycleError`."""
-    start = np.asarray(start_c, np.float64).reshape(-1)
-    if start.shape != (len(TARGET_COLS),) or not np.isfinite(start).all():
-        raise CycleError(f"The start temperatures must be four finite numbers ({', '.join(TARGET_COLS)}), "
-                         f"got {list(np.asarray(start_c).reshape(-1))}.")
-    return start
 
 
 # --------------------------------------------------------------------------- the bench's truth
@@ -267,15 +109,25 @@ def model_window(params, config: Config, u: np.ndarray):
     P, L = config.prediction_length, config.estimation_length
     u = jnp.asarray(u, jnp.float32)
 
+    program = program_config(config)
+
     def estimate(s, past):
         y_past = jnp.asarray(past.reshape(1, P * past.shape[1]), jnp.float32)
-        return np.asarray(_estimate(params, y_past, jax.lax.dynamic_slice_in_dim(u, s + P, L)[None], config))[0]
+        return np.asarray(_estimate(params, y_past, jax.lax.dynamic_slice_in_dim(u, s + P, L)[None], program))[0]
     return estimate
+
+
+def program_config(config: Config) -> Config:
+    """``config`` with the fields models trained together may differ in (``PER_MODEL_FIELDS``: the
+    seed, the ring, Q) and its edits at their defaults: the same program, so that the seeds of a plan
+    or the cells of a grid share one compile."""
+    default = Config()
+    return config.replace(edits=(), **{k: getattr(default, k) for k in PER_MODEL_FIELDS})
 
 
 @partial(jax.jit, static_argnames="config")
 def _estimate(params, y_past, u, config: Config):
-    """``apply_model``'s estimates alone, compiled once per config and shape."""
+    """``apply_model``'s estimates alone, compiled once per :func:`program_config` and shape."""
     return apply_model(params, y_past, u, config)[0]
 
 
@@ -309,6 +161,19 @@ class WhatIf:
     start_c: np.ndarray             # (4,) °C start temperatures
     anchor: bool                    # windows started from the measured temperatures
     warnings: tuple                 # RangeWarning, one per input that leaves the training range
+    outside: dict = None            # input -> (T,) bool: steps where it leaves the training range (only those that do)
+
+    @property
+    def extrapolated(self) -> np.ndarray:
+        """``(T,)`` bool: the steps where an input leaves the training range, so the model extrapolates."""
+        flags = np.zeros(len(self.time_s), bool)
+        for mask in (self.outside or {}).values():
+            flags |= mask
+        return flags
+
+    def outside_at(self, step: int) -> tuple[str, ...]:
+        """The inputs outside the training range at model step ``step``."""
+        return tuple(c for c, mask in (self.outside or {}).items() if mask[step])
 
     def errors(self) -> dict | None:
         """Table III metrics (K) of each estimator against the bench's truth over the estimated steps."""
@@ -328,14 +193,15 @@ def whatif(params, config: Config, linear: LinearModel, scales: dict, cycle: Cyc
     training profiles' ranges (:func:`training_ranges`) to warn against.
     """
     start = check_start(start_c)
-    if anchor and cycle.measured is None:
+    if anchor and len(cycle.measured_targets) < len(TARGET_COLS):
+        lacks = [t for t in TARGET_COLS if t not in cycle.measured_targets]
         raise CycleError("Starting the windows from measured temperatures needs a recorded cycle with the four "
-                         f"temperature columns ({', '.join(TARGET_COLS)}).")
+                         f"temperature columns; this one lacks {', '.join(lacks)}.")
     P, L, k = config.prediction_length, config.estimation_length, config.downsample
     need_truth = truth or cycle.kind == "segments"
     true_c = bench_truth(cycle, start, params_bench) if need_truth else None
-    temps = cycle.measured if cycle.measured is not None else true_c if true_c is not None \
-        else np.repeat(start[None], len(cycle.inputs), axis=0)
+    known = true_c if true_c is not None else np.repeat(start[None], len(cycle.inputs), axis=0)
+    temps = known if cycle.measured is None else np.where(np.isfinite(cycle.measured), cycle.measured, known)
     frame = kaggle_frame(cycle, temps, params_bench)
     u, y = profile_arrays(frame, 0, scales, k)                       # (T, 10), (T, 4) normalised
     T = len(u)
@@ -354,11 +220,13 @@ def whatif(params, config: Config, linear: LinearModel, scales: dict, cycle: Cyc
     estimates = {name: np.asarray(to_celsius(rollout(w, y_known, P, L)[head:head + T], scales))
                  for name, w in windows.items()}
     ds = _downsample(frame, k)
+    outside = {c: _block_mean(m.astype(np.float64), k) > 0 for c, m in outside_masks(frame, ranges).items()} \
+        if ranges else {}
     return WhatIf(time_s=np.arange(T) * config.dt_s, dt_s=config.dt_s, estimates=estimates,
                   truth=None if not truth else _block_mean(true_c, k),
                   measured=None if cycle.measured is None else _block_mean(cycle.measured, k),
                   inputs={c: ds[c] for c in INPUT_COLS}, start_c=start, anchor=anchor,
-                  warnings=tuple(range_warnings(frame, ranges, start)) if ranges else ())
+                  warnings=tuple(range_warnings(frame, ranges, start)) if ranges else (), outside=outside)
 
 
 def _block_mean(x: np.ndarray, k: int) -> np.ndarray:
@@ -398,25 +266,40 @@ class RangeWarning:
         word = "highest" if self.side == "above" else "lowest"
         what = f"The start temperature of {self.column}" if self.column in TARGET_COLS else self.column
         span = "" if self.column in TARGET_COLS else \
-            f", for {_clock(self.outside_s)} in all from {_clock(self.first_s)}"
+            f", for {clock(self.outside_s)} in all from {clock(self.first_s)}"
         return (f"{what} reaches {self.extreme:,.1f} {unit}, {self.excess:,.1f} {unit} {self.side} the training "
                 f"profiles' {word} ({self.bound:,.1f} {unit}){span}: the model extrapolates there.")
+
+
+def outside_masks(frame: pd.DataFrame, ranges: dict, tolerance: float = RANGE_TOLERANCE) -> dict[str, np.ndarray]:
+    """``input -> (N,) bool``: the rows of a Kaggle-format cycle ``frame`` (derived columns added) where
+    the input leaves ``ranges`` (:func:`training_ranges`) by more than ``tolerance`` of the range's
+    width, on either side; only the inputs that do."""
+    full = add_derived(frame)
+    out = {}
+    for c in INPUT_COLS:
+        lo, hi = ranges[c]
+        slack = tolerance * max(hi - lo, 1e-9)
+        x = full[c].to_numpy(np.float64)
+        mask = (x > hi + slack) | (x < lo - slack)
+        if mask.any():
+            out[c] = mask
+    return out
 
 
 def range_warnings(frame: pd.DataFrame, ranges: dict, start_c=None,
                    tolerance: float = RANGE_TOLERANCE) -> list[RangeWarning]:
     """Each input column of a Kaggle-format cycle ``frame`` (2 Hz rows; derived columns are added)
-    that leaves ``ranges`` (:func:`training_ranges`) by more than ``tolerance`` of the range's width,
-    on either side; and each start temperature that does."""
+    that leaves ``ranges`` (:func:`training_ranges`) by more than ``tolerance`` of the range's width
+    (:func:`outside_masks`), on either side; and each start temperature that does."""
     full = add_derived(frame)
     t = np.arange(len(full)) * bench.SAMPLE_PERIOD_S
     out = []
-    for c in INPUT_COLS:
+    for c, mask in outside_masks(frame, ranges, tolerance).items():
         lo, hi = ranges[c]
-        slack = tolerance * max(hi - lo, 1e-9)
         x = full[c].to_numpy(np.float64)
-        for side, outside, extreme, bound in (("above", x > hi + slack, x.max(), hi),
-                                              ("below", x < lo - slack, x.min(), lo)):
+        for side, outside, extreme, bound in (("above", mask & (x > hi), x.max(), hi),
+                                              ("below", mask & (x < lo), x.min(), lo)):
             if outside.any():
                 out.append(RangeWarning(c, side, float(extreme), bound, float(t[np.argmax(outside)]),
                                         float(outside.sum() * bench.SAMPLE_PERIOD_S)))
@@ -444,34 +327,13 @@ def first_crossing(time_s: np.ndarray, values: np.ndarray, limit: float) -> floa
     return float(t[i - 1] + (limit - v[i - 1]) / (v[i] - v[i - 1]) * (t[i] - t[i - 1]))
 
 
-def limit_readout(result: WhatIf, limits: dict) -> list[str]:
-    """One sentence per target with a limit (``target -> °C``): when each estimator (and the bench)
-    first reaches it, and the peak of each."""
-    series = dict(result.estimates)
-    if result.truth is not None:
-        series["bench"] = result.truth
-    if result.measured is not None:
-        series["measured"] = result.measured
-    lines = []
-    for target, limit in limits.items():
-        if limit is None:
-            continue
-        k = TARGET_COLS.index(target)
-        parts, peaks = [], []
-        for name, y in series.items():
-            when = first_crossing(result.time_s, y[:, k], float(limit))
-            parts.append(f"{name} {'never' if when is None else 'at ' + _clock(when)}")
-            peaks.append(f"{name} {np.nanmax(y[:, k]):.1f} °C")
-        lines.append(f"{target} reaches {float(limit):g} °C: {', '.join(parts)} (peak: {', '.join(peaks)}).")
-    return lines
-
-
-def _clock(seconds: float) -> str:
+def clock(seconds: float) -> str:
+    """``2470 -> '0:41:10'``: a time into the cycle, h:mm:ss."""
     s = int(round(seconds))
     return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
 
-# --------------------------------------------------------------------------- a run's what-if, as a table
+# --------------------------------------------------------------------------- a run's what-if
 
 def run_whatif(run, cycle: Cycle, start_c=None, *, which: str = "best", anchor: bool = False,
                frame=None) -> WhatIf:
@@ -484,35 +346,3 @@ def run_whatif(run, cycle: Cycle, start_c=None, *, which: str = "best", anchor: 
     return whatif(loaded.params, loaded.config, linear, loaded.scales, cycle, start, anchor=anchor,
                   truth=loaded.info.get("source") == "synthetic",
                   ranges=training_ranges(loaded.frame, loaded.config))
-
-
-def estimates_table(result: WhatIf) -> pd.DataFrame:
-    """The what-if as one table: ``time_s``, the cycle's speed, torque, coolant and ambient, then
-    ``<target>_<estimator>`` for every estimator (and ``_bench``, ``_measured`` when known), °C."""
-    cols = {"time_s": result.time_s, **{c: result.inputs[c] for c in ("motor_speed", "torque", "coolant", "ambient")}}
-    series = {**{name.lower(): y for name, y in result.estimates.items()},
-              **({"bench": result.truth} if result.truth is not None else {}),
-              **({"measured": result.measured} if result.measured is not None else {})}
-    for k, t in enumerate(TARGET_COLS):
-        for name, y in series.items():
-            cols[f"{t}_{name}"] = y[:, k]
-    return pd.DataFrame(cols)
-
-
-def write_estimates(path, result: WhatIf) -> None:
-    """:func:`estimates_table` as a CSV file, written atomically."""
-    buf = io.StringIO()
-    estimates_table(result).to_csv(buf, index=False, float_format="%.4f")
-    atomic_write_bytes(Path(path), buf.getvalue().encode())
-
-
-def error_rows(result: WhatIf) -> list[dict] | None:
-    """RMSE (K) of each estimator against the bench per target, one row per target and one for all four."""
-    errors = result.errors()
-    if errors is None:
-        return None
-    rows = [{"target": t, **{f"{n} RMSE (K)": e["per_target"][t]["rmse_K"] for n, e in errors.items()}}
-            for t in TARGET_COLS]
-    rows.append({"target": "all four", **{f"{n} RMSE (K)": e["test_rmse_K"] for n, e in errors.items()}})
-    return rows
-
