@@ -73,16 +73,7 @@ def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: floa
             hovertemplate="|x_t| = %{customdata[0]:.3f}<br>" + eigen_hover(1) + "<extra>x_t</extra>"), **at)
         animated.append(len(fig.data) - 1)
 
-    frames = []
-    for t in range(length + 1):
-        data = []
-        for _, states, eig in panels:
-            tx, ty = _tails(states, t, trail)
-            data.append(go.Scatter(x=tx, y=ty))
-            cd = np.concatenate([np.abs(states[t])[:, None], eigen_customdata(eig)], axis=-1)
-            data.append(go.Scatter(x=states[t].real, y=states[t].imag, customdata=cd))
-        frames.append(go.Frame(data=data, traces=animated, name=str(t)))
-    fig.frames = frames
+    fig.frames = _spiral_frames(panels, animated, length, trail)
 
     anim = {"mode": "immediate", "frame": {"duration": 0, "redraw": False}, "transition": {"duration": 0}}
     fig.update_layout(
@@ -97,6 +88,20 @@ def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: floa
     square_axes(fig, extents, cols)
     hide_unused_axes(fig, k, n_rows * cols)
     return fig
+
+
+def _spiral_frames(panels, animated: list[int], length: int, trail: int) -> list[go.Frame]:
+    """One frame per step ``t = 0..length``: every panel's tail and heads (the traces ``animated``)."""
+    frames = []
+    for t in range(length + 1):
+        data = []
+        for _, states, eig in panels:
+            tx, ty = _tails(states, t, trail)
+            data.append(go.Scatter(x=tx, y=ty))
+            cd = np.concatenate([np.abs(states[t])[:, None], eigen_customdata(eig)], axis=-1)
+            data.append(go.Scatter(x=states[t].real, y=states[t].imag, customdata=cd))
+        frames.append(go.Frame(data=data, traces=animated, name=str(t)))
+    return frames
 
 
 def _tails(states: np.ndarray, t: int, trail: int) -> tuple[np.ndarray, np.ndarray]:
