@@ -241,3 +241,10 @@ def test_model_surgery_removes_a_mode_draws_the_ablation_curve_and_saves_a_run(b
     wait_idle(page)
     assert_healthy(page)
     screenshot(page, "model surgery")
+    # the edited run is the current run of What if, which says so and names it (it said nothing)
+    visit(page, "What if")
+    wait_chart(page, ".st-key-wi_chart")
+    wait_text(page, "An edited model, not a trained one")
+    text = page.locator('[data-testid="stMain"]').inner_text()
+    assert "edited model" in text and "(✂ edited: remove " in text and "Estimating with 1 run" in text
+    assert_healthy(page)
