@@ -314,9 +314,11 @@ def test_the_band_of_several_runs_and_the_time_to_a_limit_with_it():
                            "linear 110.0 °C (100.0 to 120.0), persistence 60.0 °C (60.0 to 60.0), bench 160.0 °C)")
     assert "the hottest run peaks 30.0 K above the limit" in line
     # the hottest run reaches it between steps 2 and 3; step 3, at the limit, has the torque outside (the
-    # linear model's crossing too, at step 4); the bench is the truth: it does not extrapolate
-    assert line.endswith("; extrapolated: complexNDM's crossing falls where torque leaves the training range, "
-                         "linear's crossing falls where torque leaves the training range.")
+    # linear model's crossing too, at step 4), and both peak at step 4; persistence peaks at step 0; the
+    # bench is the truth: it does not extrapolate
+    outside = "falls where torque leaves the training range"
+    assert line.endswith(f"; extrapolated: complexNDM's crossing {outside}, complexNDM's peak {outside}, "
+                         f"linear's crossing {outside}, linear's peak {outside}.")
     table = en.estimates_table(ens)
     assert list(table["extrapolated"]) == [0, 0, 0, 1, 1] and list(table["outside_inputs"])[3] == "torque"
     np.testing.assert_allclose(table["stator_winding_complexndm_low"], low[:, 3])

@@ -108,7 +108,8 @@ class Crossing:
     estimator: str
     times_s: tuple                  # per run: the first time at the limit, s (None: never)
     peaks_c: tuple                  # per run: the highest estimate, °C
-    flagged: tuple                  # the inputs outside the training range at a run's crossing (or peak)
+    at_crossing: tuple = ()         # the inputs outside the training range where a run reaches the limit
+    at_peak: tuple = ()             # the inputs outside the training range where a run peaks
 
     @property
     def reached(self) -> list[float]:
@@ -122,19 +123,21 @@ def crossings(ens: Ensemble, target: str, limit: float) -> list[Crossing]:
     series.update({name: y[None] for name, y in ens.references().items()})
     out = []
     for name, ys in series.items():
-        times, peaks, flagged = [], [], []
+        times, peaks, at_crossing, at_peak = [], [], [], []
         for y in ys[:, :, k]:
             if not np.isfinite(y).any():
                 break
             when = first_crossing(ens.time_s, y, float(limit))
-            step = int(np.nanargmax(y)) if when is None else \
-                min(int(np.searchsorted(ens.time_s, when)), len(y) - 1)        # the first step at the limit
             times.append(when)
             peaks.append(float(np.nanmax(y)))
-            if name in ESTIMATORS:              # the bench and the measurements do not extrapolate
-                flagged.extend(ens.outside_at(step))
+            if name not in ESTIMATORS:          # the bench and the measurements do not extrapolate
+                continue
+            at_peak.extend(ens.outside_at(int(np.nanargmax(y))))
+            if when is not None:                # the first step at the limit
+                at_crossing.extend(ens.outside_at(min(int(np.searchsorted(ens.time_s, when)), len(y) - 1)))
         if times:
-            out.append(Crossing(name, tuple(times), tuple(peaks), tuple(dict.fromkeys(flagged))))
+            out.append(Crossing(name, tuple(times), tuple(peaks), tuple(dict.fromkeys(at_crossing)),
+                                tuple(dict.fromkeys(at_peak))))
     return out
 
 
@@ -173,11 +176,10 @@ def limit_readout(ens: Ensemble, limits: dict) -> list[str]:
         top, who = max(model.peaks_c), "the hottest run" if len(model.peaks_c) > 1 else MODEL
         text += (f"; {who} peaks {top - float(limit):.1f} K above the limit" if top >= limit else
                  f"; {who} stays {float(limit) - top:.1f} K below the limit")
-        flagged = [c for c in cs if c.flagged]
-        if flagged:
-            text += "; extrapolated: " + ", ".join(
-                f"{c.estimator}'s {'crossing' if c.reached else 'peak'} falls where {', '.join(c.flagged)} "
-                "leaves the training range" for c in flagged)
+        flags = [f"{c.estimator}'s {what} falls where {', '.join(inputs)} leaves the training range"
+                 for c in cs for what, inputs in (("crossing", c.at_crossing), ("peak", c.at_peak)) if inputs]
+        if flags:
+            text += "; extrapolated: " + ", ".join(flags)
         lines.append(text + ".")
     return lines
 
