@@ -176,7 +176,8 @@ def limit_readout(ens: Ensemble, limits: dict) -> list[str]:
         top, who = max(model.peaks_c), "the hottest run" if len(model.peaks_c) > 1 else MODEL
         text += (f"; {who} peaks {top - float(limit):.1f} K above the limit" if top >= limit else
                  f"; {who} stays {float(limit) - top:.1f} K below the limit")
-        flags = [f"{c.estimator}'s {what} falls where {', '.join(inputs)} leaves the training range"
+        flags = [f"{c.estimator}'s {what} falls where {' and '.join(inputs)} "
+                 f"{'leaves' if len(inputs) == 1 else 'leave'} the training range"
                  for c in cs for what, inputs in (("crossing", c.at_crossing), ("peak", c.at_peak)) if inputs]
         if flags:
             text += "; extrapolated: " + ", ".join(flags)
