@@ -92,6 +92,9 @@ def test_every_core_module_sits_in_a_layered_package(graph):
     assert core and {_package(m) for m in core} == set(LEVEL), "every package has a layer and every layer a package"
     mods = _modules()
     flat = [m for m in core if m.count(".") < 2 and mods[m].name != "__init__.py"]
+    bare = [str(d.relative_to(ROOT)) for d in (ROOT / "complexndm_core").iterdir()
+            if d.is_dir() and any(d.glob("*.py")) and not (d / "__init__.py").is_file()]
+    assert not bare, "packages without an __init__.py (namespace packages): " + ", ".join(bare)
     assert not flat, "modules outside the layer packages: " + ", ".join(flat)
 
 
