@@ -430,7 +430,7 @@ def test_an_edited_run_is_marked_where_it_is_used(seeds, monkeypatch):
     if not edited.exists():
         save_edited_run(seeds[0], "best", ["remove 0"], edited)
     at = _page(None, run="tiny-cut")
-    assert any("edited model" in str(b.proto) for b in at.get("badge")), at.get("badge")
+    assert any("badge[" in m.value and "edited model" in m.value for m in at.markdown)    # st.badge is markdown
     captions = " ".join(c.value for c in at.caption)
     assert "An edited model, not a trained one: tiny (best) with the Model surgery edits remove 0" in captions
     assert "`tiny-cut` (✂ edited: remove 0)" in "\n".join(m.value for m in at.markdown)
