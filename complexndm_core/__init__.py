@@ -1,7 +1,8 @@
 """complexNDM: parallelizable complex neural dynamics models for PMSM temperature estimation.
 
 ``import complexndm_core as cn`` gives what a script needs: the config, the data, training (one model or K
-together), a run folder and what it says (evaluation, error by step, anatomy, what-if, surgery) and the sweeps.
+together), a run folder and what it says (evaluation, error by step, anatomy, what-if, surgery), the sweeps, and
+the streaming observer with its export (``Observer``, ``export_run``, ``load_export``).
 Everything else is importable from its package.
 
 The packages, in layers, lowest first; a package imports only from its own layer or one below it
@@ -10,8 +11,8 @@ The packages, in layers, lowest first; a package imports only from its own layer
 import importlib
 
 # The packages lowest first; packages in one tuple share a layer and do not import each other.
-LAYERS = (("common",), ("model",), ("data",), ("runs",), ("training",), ("readouts",), ("rerun", "speed", "sweeps"),
-          ("cli",))
+LAYERS = (("common",), ("model",), ("data",), ("runs",), ("training",), ("readouts",),
+          ("rerun", "speed", "sweeps", "deploy"), ("cli",))
 
 _HOME = {
     # the model
@@ -33,6 +34,10 @@ _HOME = {
     "apply_edits": "readouts.surgery", "ablation_curve": "readouts.surgery", "save_edited_run": "readouts.surgery",
     # the paper's experiments
     "run_sweep": "sweeps.run",
+    # a run out of Python: the streaming observer and its export
+    "Observer": "deploy.observer", "ObserverState": "deploy.observer", "observer_model": "deploy.observer",
+    "recording": "deploy.replay", "replay": "deploy.replay", "export_run": "deploy.export",
+    "load_export": "deploy.export",
 }
 _PACKAGES = {name for layer in LAYERS for name in layer}
 

@@ -1,4 +1,4 @@
-"""The ``complexndm`` command line: train, evaluate, synth, diagnose, rerun, whatif, bench, sweep and app.
+"""The ``complexndm`` command line: train, evaluate, synth, diagnose, rerun, whatif, bench, sweep, export and app.
 
 Every error a user can cause (bad flags, bad data, a corrupt run, a busy run folder) ends with exit
 code 2 and one line on stderr; a run whose loss turns NaN, or an evaluation that gives non-finite
@@ -16,7 +16,7 @@ import os
 import signal
 import sys
 
-from complexndm_core.cli import app, experiments, readouts, train
+from complexndm_core.cli import app, experiments, export, readouts, train
 from complexndm_core.cli.flags import Parser
 from complexndm_core.cli.signals import Interrupted, Signals
 
@@ -34,6 +34,7 @@ def build_parser() -> Parser:
     train.add_parsers(sub)
     readouts.add_parsers(sub)
     experiments.add_parsers(sub)
+    export.add_parsers(sub)
     app.add_parsers(sub)
     for command in sub.choices.values():
         command.add_argument("--no-compile-cache", action="store_true",

@@ -44,6 +44,7 @@ from complexndm_core.data.bench import COLUMNS
 from complexndm_core.model.metrics import TEMPERATURE_SCALE
 
 INPUT_COLS = ("ambient", "coolant", "u_d", "u_q", "motor_speed", "torque", "i_d", "i_q", "i_s", "u_s")
+MEASURED_COLS = INPUT_COLS[:-2]            # the inputs a sample measures; i_s and u_s are derived from them
 TARGET_COLS = ("pm", "stator_yoke", "stator_tooth", "stator_winding")
 TEMPERATURE_COLS = ("pm", "stator_yoke", "stator_tooth", "stator_winding", "ambient", "coolant")
 KAGGLE_COLS = COLUMNS        # the Kaggle data set's columns, which the simulated bench writes too
@@ -178,12 +179,22 @@ def load_frame(source: str = "synthetic", seed: int = 0) -> pd.DataFrame:
 # Preprocessing
 # --------------------------------------------------------------------------------------------
 
+def input_features(measured: np.ndarray) -> np.ndarray:
+    """The model's raw inputs from measured ones: ``(..., 8)`` in ``MEASURED_COLS`` order ->
+    ``(..., 10)`` float64 in ``INPUT_COLS`` order, with ``i_s = sqrt(i_d^2 + i_q^2)`` and
+    ``u_s = sqrt(u_d^2 + u_q^2)`` appended (of each raw sample, before any averaging or scaling)."""
+    m = np.asarray(measured, np.float64)
+    col = {c: m[..., i] for i, c in enumerate(MEASURED_COLS)}
+    return np.concatenate([m, np.hypot(col["i_d"], col["i_q"])[..., None], np.hypot(col["u_d"], col["u_q"])[..., None]],
+                          axis=-1)
+
+
 def add_derived(df: pd.DataFrame) -> pd.DataFrame:
-    """Copy of ``df`` with ``i_s = sqrt(i_d^2 + i_q^2)`` and ``u_s = sqrt(u_d^2 + u_q^2)``
-    computed from its (raw, unnormalised) columns."""
+    """Copy of ``df`` with the derived inputs ``i_s`` and ``u_s`` of :func:`input_features` computed
+    from its (raw, unnormalised) columns."""
     out = df.copy()
-    out["i_s"] = np.hypot(df["i_d"].to_numpy(np.float64), df["i_q"].to_numpy(np.float64))
-    out["u_s"] = np.hypot(df["u_d"].to_numpy(np.float64), df["u_q"].to_numpy(np.float64))
+    derived = input_features(df[list(MEASURED_COLS)].to_numpy(np.float64))
+    out["i_s"], out["u_s"] = derived[:, -2], derived[:, -1]
     return out
 
 

@@ -98,7 +98,7 @@ def readout_pairs(params: dict, xr: jax.Array, xi: jax.Array) -> jax.Array:
     return y.reshape(xr.shape[:-1] + y.shape[-1:])
 
 
-def exact_start(params: dict, y_past: jax.Array, x0r: jax.Array, x0i: jax.Array, start: str):
+def exact_start(params: dict, y_past: jax.Array, x0r: jax.Array, x0i: jax.Array, start: str, gain=None):
     """The start that keeps ``y_0`` (not in the paper; ``Config.exact_start``): ``(x0r, x0i, offset)``.
 
     * ``off``: eq. 8, ``x_0 = f0(y_past)`` as it is; ``offset`` is ``None``.
@@ -108,7 +108,9 @@ def exact_start(params: dict, y_past: jax.Array, x0r: jax.Array, x0i: jax.Array,
     * ``offset``: ``x_0`` as it is and ``y_t = y_0 + Re(C (x_t - x_0))``: ``offset = y_0 - Re(C x_0)``
       ``(..., T)`` is added to every read-out of the window, so the start is held, as persistence holds it.
 
-    Args: ``y_past (..., P*T)`` (``y_0`` is its last ``T`` values), ``x0r``, ``x0i`` ``(..., N)``.
+    Args: ``y_past (..., P*T)`` (``y_0`` is its last ``T`` values), ``x0r``, ``x0i`` ``(..., N)``; ``gain``
+    ``G^-1 (T, T)`` computed beforehand (:func:`start_gain`), for a program without a linear solve (an
+    exported observer): ``s = residual G^-1``, the solve's result to float rounding.
     """
     if start == "off":
         return x0r, x0i, None
@@ -116,9 +118,17 @@ def exact_start(params: dict, y_past: jax.Array, x0r: jax.Array, x0i: jax.Array,
     residual = y_past[..., -cr.shape[1]:] - readout_pairs(params, x0r, x0i)     # (..., T)
     if start == "offset":
         return x0r, x0i, residual
-    s = jnp.linalg.solve(cr.T @ cr + ci.T @ ci, residual.reshape((-1, cr.shape[1])).T).T   # (M, T)
+    flat = residual.reshape((-1, cr.shape[1]))
+    s = jnp.linalg.solve(cr.T @ cr + ci.T @ ci, flat.T).T if gain is None else flat @ gain   # (M, T)
     shape = x0r.shape
     return x0r + (s @ cr.T).reshape(shape), x0i - (s @ ci.T).reshape(shape), None
+
+
+def start_gain(params: dict) -> jax.Array:
+    """``G^-1 = Re(C^H C)^-1 = (Cr^T Cr + Ci^T Ci)^-1`` ``(T, T)``: :func:`exact_start`'s ``project``
+    without a solve in the program that starts the model."""
+    cr, ci = params["C"]["w_re"], params["C"]["w_im"]
+    return jnp.linalg.inv(cr.T @ cr + ci.T @ ci)
 
 
 # eq. 8: x_0 = f_0(y_{1-n..0}), x_t = Lambda x_{t-1} + f_u(u_t), y_t = Re(C x_t)

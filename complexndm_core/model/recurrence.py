@@ -66,10 +66,16 @@ def binary_operator_diag(left, right):
             arr * blr - ari * bli + brr, arr * bli + ari * blr + bri)
 
 
+# eq. 8: x_t = Lambda x_{t-1} + f_u(u_t), one step
+def step_pairs(lr, li, xr, xi, ur, ui):
+    """One step of the recurrence on (re, im) pairs: ``(re, im)`` of ``lambda * x + u``, every argument
+    broadcastable to the states' shape ``(..., N)``."""
+    return lr * xr - li * xi + ur, lr * xi + li * xr + ui
+
+
 def _serial(lr, li, ur, ui, x0r, x0i, reverse=False):
     def step(carry, u_t):
-        xr, xi = carry
-        xr, xi = lr * xr - li * xi + u_t[0], lr * xi + li * xr + u_t[1]
+        xr, xi = step_pairs(lr, li, *carry, *u_t)
         return (xr, xi), (xr, xi)
 
     _, (xr, xi) = jax.lax.scan(step, (x0r, x0i), (ur, ui), reverse=reverse)
