@@ -49,6 +49,9 @@ PAGES = [
     ("rerun.py", "Rerun", ":material/view_in_ar:",
      "A run's (or a fresh model's) hidden-state trajectories over a profile in the Rerun viewer: embedded, "
      "sent to your viewer, or downloaded as .rrd."),
+    ("deploy.py", "Deploy", ":material/memory:",
+     "A run exported as a streaming observer (ONNX or StableHLO), verified against JAX, with the cost of one "
+     "update; a test profile replayed through the exported file sample by sample, live; the files to download."),
     ("speed.py", "Speed", ":material/speed:", "Fig. 10: training step time against estimation length in every recurrence mode, beside the paper's A800 numbers; run a quick benchmark."),
     ("compare.py", "Compare runs", ":material/compare:",
      "2 to 8 runs side by side: validation and loss curves, learned eigenvalues on the same axes, test "

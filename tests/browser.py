@@ -47,6 +47,7 @@ PAGES: list[tuple[str, str | None]] = [
     ("Model surgery", ".st-key-surg_chart"),
     ("What if", ".st-key-wi_chart"),
     ("Rerun", None),
+    ("Deploy", None),
     ("Speed", ".st-key-speed_chart"),
     ("Compare runs", ".st-key-compare_curves"),
     ("Train a grid", None),

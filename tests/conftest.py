@@ -38,7 +38,7 @@ from browser import app_server, browser_page, browser_runs, chromium  # noqa: E4
 
 # The slowest files first, so that under ``-n 2 --dist loadfile`` (``make test``) neither worker is
 # left with a long file at the end while the other idles.
-SLOW_FIRST = ("test_browser.py", "test_sharding.py", "test_faults.py", "test_install.py", "test_app_speed_paper.py",
+SLOW_FIRST = ("test_browser.py", "test_sharding.py", "test_faults.py", "test_install.py", "test_deploy.py", "test_app_speed_paper.py",
               "test_benchmark.py")
 
 

@@ -241,3 +241,37 @@ def test_model_surgery_removes_a_mode_draws_the_ablation_curve_and_saves_a_run(b
     wait_idle(page)
     assert_healthy(page)
     screenshot(page, "model surgery")
+
+
+_FINITE_Y_JS = """([sel, name]) => {
+    const gd = document.querySelector(sel + ' .js-plotly-plot');
+    const tr = gd && gd._fullData ? gd._fullData.find(t => t.name === name) : null;
+    return tr && tr.y ? Array.from(tr.y).filter(v => v !== null && Number.isFinite(v)).length : -1;
+}"""
+
+
+def test_deploy_exports_a_run_replays_a_profile_through_the_file_and_downloads_it(browser_page):
+    """Export the current run as ONNX on the Deploy page, replay test profile 65 through the file at
+    1,000x real time to its end, and download the export."""
+    import zipfile
+
+    from browser import wait_text
+
+    page = browser_page
+    visit(page, "Deploy")
+    page.get_by_role("button", name="Export the best parameters as onnx").click()
+    wait_text(page, "Exported and verified", timeout_ms=180_000)
+    wait_idle(page)
+    assert "Largest difference" in page.locator('[data-testid="stMain"]').inner_text()
+    page.get_by_role("button", name="Replay").click()
+    chart = ".st-key-deploy_replay_chart"
+    wait_chart(page, chart)
+    wait_text(page, "; done.", timeout_ms=120_000)
+    wait_idle(page)
+    assert page.evaluate(_FINITE_Y_JS, [chart, "estimated"]) > 1000     # 3,592 estimated steps, thinned to 2,000
+    assert_healthy(page)
+    screenshot(page, "deploy replay")
+    with page.expect_download(timeout=60_000) as info:
+        page.get_by_role("button", name="Download the export (.zip)").click()
+    names = zipfile.ZipFile(info.value.path()).namelist()
+    assert sorted(Path(n).name for n in names) == ["model.json", "start.onnx", "update.onnx"]

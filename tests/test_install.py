@@ -189,6 +189,35 @@ def test_the_installed_app_serves_every_page_from_another_folder(installed, tmp_
     assert {name: _files(installed["site"] / name) for name in package} == package    # nor into the package
 
 
+def test_the_wheel_declares_the_export_extra_and_its_cli_exports_a_run(installed, tmp_path):
+    """The wheel's metadata names the export extra (onnx, onnxruntime), and the installed ``complexndm
+    export`` writes and verifies an ONNX export of a tiny run from another folder."""
+    from complexndm_core.model.config import Config
+    from complexndm_core.readouts.experiment import data_info_for, prepare_data
+    from complexndm_core.training.loop import train
+
+    with zipfile.ZipFile(installed["wheel"]) as z:
+        meta = z.read(next(n for n in z.namelist() if n.endswith(".dist-info/METADATA"))).decode()
+    assert "Provides-Extra: export" in meta
+    for package in ("onnx", "onnxruntime"):
+        assert any(line.startswith(f"Requires-Dist: {package}") and "extra == \"export\"" in line
+                   for line in meta.splitlines()), package
+    cfg = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
+                 mode="serial")
+    info = data_info_for("synthetic", 0, 12.0)
+    train(cfg, prepare_data(cfg, info), run_dir=tmp_path / "run", progress=False, data_info=info)
+    home, cwd = tmp_path / "home", tmp_path / "elsewhere"
+    home.mkdir()
+    cwd.mkdir()
+    r = subprocess.run([str(installed["venv"] / "bin" / "complexndm"), "export", str(tmp_path / "run"), "--format",
+                        "onnx", "--out", str(tmp_path / "export")], cwd=cwd, env=_clean_env(home),
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    model = json.loads((tmp_path / "export" / "model.json").read_text())
+    assert model["verification"]["passed"] and model["versions"]["onnxruntime"]
+    assert os.listdir(cwd) == []
+
+
 # --------------------------------------------------------------------------- the runs folder
 
 @pytest.mark.parametrize("xdg", [None, "xdg"])

@@ -25,7 +25,8 @@ def add_parsers(sub) -> None:
                                                                     "(jax.export and other StableHLO compilers)")
     e.add_argument("--out", required=True, metavar="DIR", help="folder for the files (an earlier export there "
                                                                  "is replaced)")
-    e.add_argument("--which", choices=["best", "last"], default="best", help="parameters to export (default: best)")
+    e.add_argument("--which", choices=["best", "last", "init"], default="best",
+                   help="parameters to export (default: best)")
     e.set_defaults(func=cmd_export)
 
 

@@ -64,7 +64,7 @@ class ProfileReplay:
         if anchor not in ANCHORS:
             raise ObserverError(f"The start rule must be one of {', '.join(ANCHORS)} (got {anchor!r}).")
         spec = observer.spec
-        self.P, self.ds = spec.prediction_length, spec.downsample
+        self.P, self.ds, self.step_s = spec.prediction_length, spec.downsample, spec.step_s
         self.rec, self.anchor, self._base = rec, anchor, observer
         T = rec.steps(self.ds)
         self.measured = rec.step_temperatures(self.ds)
