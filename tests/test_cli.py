@@ -129,7 +129,7 @@ def test_every_subcommand_names_the_function_that_runs_it():
     from complexndm_core import cli as cli_package
 
     (sub,) = [a for a in cli_package.build_parser()._actions if a.dest == "command"]
-    assert set(sub.choices) == {"train", "evaluate", "synth", "diagnose", "rerun", "whatif", "bench", "sweep", "app"}
+    assert set(sub.choices) == {"train", "evaluate", "synth", "diagnose", "rerun", "whatif", "bench", "sweep", "export", "app"}
     for name, parser in sub.choices.items():
         func = parser.get_default("func")
         assert func.__name__ == f"cmd_{name}" and func.__module__.startswith("complexndm_core.cli."), name
@@ -137,10 +137,13 @@ def test_every_subcommand_names_the_function_that_runs_it():
 
 def test_the_jax_free_copies_in_cli_match_the_library():
     """cli keeps a few constants of its own so that it loads without JAX; they must stay the library's."""
-    from complexndm_core.cli import flags
+    from complexndm_core.cli import export as export_cli, flags
     from complexndm_core.data import bench as pmsm_bench
+    from complexndm_core.deploy import export
     from complexndm_core.model import config
     from complexndm_core.training import distributed, recipe
+
+    assert export_cli.FORMATS == export.FORMATS
 
     assert flags.DIST_TIMEOUT_S == distributed.DEFAULT_TIMEOUT_S
     assert flags.RECIPES == recipe.RECIPES
