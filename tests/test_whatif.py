@@ -311,7 +311,7 @@ def test_the_band_of_several_runs_and_the_time_to_a_limit_with_it():
     assert line.startswith("stator_winding reaches 120 °C: complexNDM at 0:03:00 (3 runs: 0:02:30 to 0:03:30), "
                            "linear at 0:04:00 (3 runs: 0:04:00, 2 never), persistence never (3 runs), "
                            "bench at 0:02:24 (peak: complexNDM 140.0 °C (130.0 to 150.0), "
-                           "linear 110.0 °C (100.0 to 120.0), persistence 60.0 °C (60.0 to 60.0), bench 160.0 °C)")
+                           "linear 110.0 °C (100.0 to 120.0), persistence 60.0 °C (all 3 runs), bench 160.0 °C)")
     assert "the hottest run peaks 30.0 K above the limit" in line
     # the hottest run reaches it between steps 2 and 3; step 3, at the limit, has the torque outside (the
     # linear model's crossing too, at step 4), and both peak at step 4; persistence peaks at step 0; the
@@ -319,6 +319,8 @@ def test_the_band_of_several_runs_and_the_time_to_a_limit_with_it():
     outside = "falls where torque leaves the training range"
     assert line.endswith(f"; extrapolated: complexNDM's crossing {outside}, complexNDM's peak {outside}, "
                          f"linear's crossing {outside}, linear's peak {outside}.")
+    (same,) = en.limit_readout(en.Ensemble(("a", "b"), (_ramp_whatif(0.0), _ramp_whatif(0.0))), {"stator_winding": 120.0})
+    assert "complexNDM at 0:03:00 (all 2 runs)" in same and "complexNDM 140.0 °C (all 2 runs)" in same
     table = en.estimates_table(ens)
     assert list(table["extrapolated"]) == [0, 0, 0, 1, 1] and list(table["outside_inputs"])[3] == "torque"
     np.testing.assert_allclose(table["stator_winding_complexndm_low"], low[:, 3])

@@ -149,14 +149,16 @@ def _when(c: Crossing) -> str:
     never = n - len(got)
     if not got:
         return f"never ({n} runs)"
+    if not never and clock(got[0]) == clock(got[-1]):
+        return f"at {clock(got[0])} (all {n} runs)"
     spread = f"{clock(got[0])} to {clock(got[-1])}" if len(got) > 1 else clock(got[0])
     return (f"at {clock(float(np.median(got)))} ({n} runs: {spread}" + (f", {never} never" if never else "") + ")")
 
 
 def _peak(c: Crossing) -> str:
     peaks = c.peaks_c
-    if len(peaks) == 1:
-        return f"{c.estimator} {peaks[0]:.1f} °C"
+    if len(peaks) == 1 or f"{min(peaks):.1f}" == f"{max(peaks):.1f}":
+        return f"{c.estimator} {peaks[0]:.1f} °C" + ("" if len(peaks) == 1 else f" (all {len(peaks)} runs)")
     return f"{c.estimator} {float(np.median(peaks)):.1f} °C ({min(peaks):.1f} to {max(peaks):.1f})"
 
 
