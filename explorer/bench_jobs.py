@@ -64,6 +64,20 @@ def bench_results(results: Path | None = None, made: Path | None = None) -> list
     return sorted(found, key=lambda t: (len(t[1]["results"]), t[0].stat().st_mtime), reverse=True)
 
 
+def last_quick(made: Path | None = None) -> dict | None:
+    """The newest benchmark in the runs folder (``made``) run under a budget: ``{"wall_s", "budget_s",
+    "cases", "first"}`` (``first``: its first case's record, the one a budget never skips), or ``None``."""
+    found = []
+    for p in (made or runs_dir()).glob("*/bench.json"):
+        r = _read(p)
+        if r and r.get("kind") == "bench" and r.get("results") and r.get("budget_s") is not None:
+            found.append((p.stat().st_mtime, r))
+    if not found:
+        return None
+    r = max(found, key=lambda t: t[0])[1]
+    return {"wall_s": r["wall_s"], "budget_s": r["budget_s"], "cases": len(r["results"]), "first": r["results"][0]}
+
+
 def newest_sweep(kind: str, roots=None) -> tuple[Path, dict] | None:
     """The newest sweep results (``results.json`` of ``kind``) under ``results/sweeps`` and the runs
     folder, with at least one model; ``None`` when there is none."""

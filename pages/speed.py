@@ -1,7 +1,7 @@
 """Speed: the training step against estimation length in every recurrence mode (paper IV-F, Fig. 10)."""
 import streamlit as st
 
-from complexndm_core.speed.benchmark import PAPER_A800, doubling_summary
+from complexndm_core.speed.benchmark import PAPER_A800, coverage, doubling_summary
 from complexndm_core.speed.figure import multi_figure, speed_figure
 from explorer import bench_jobs, state
 from explorer.tables import speed_table, speed_table_config
@@ -43,6 +43,8 @@ if saved:
                        f"associative_scan) took {ref['reference_ms']:.0f} ms a step and the {ref['mode']} step "
                        f"{ref['best_ms']:.0f} ms, timed alternately. The target is 10×.")
     st.dataframe(speed_table(res), hide_index=True, key="speed_table", column_config=speed_table_config())
+    if res.get("budget_s") is not None or res.get("skipped"):
+        st.caption(coverage(res))
     if res.get("doubling"):
         st.caption(doubling_summary(res["doubling"], arrow="→", times="×") + ". The target is at most 2× each.")
     if res.get("multi"):
@@ -66,8 +68,17 @@ st.subheader("Quick benchmark on this machine")
 slot = bench_slot()
 job = slot.current()
 running = job is not None and job.snapshot().state == "running"
+last = bench_jobs.last_quick()
+if last:
+    first = last["first"]
+    st.caption(f"The last one here took {last['wall_s']:.0f} s against its {last['budget_s']:g} s budget and measured "
+               f"{last['cases']} case(s); its first, L = {first['length']} {first['mode']}, which runs whatever it "
+               f"costs, compiled in {first['compile_s'] + first.get('forward_compile_s', 0.0):.0f} s.")
 if st.button(f"Run a {bench_jobs.QUICK_BUDGET_S:.0f}-second benchmark", key="speed_run", disabled=running,
-             help="Starts `complexndm bench --budget-s 60` in the background into the runs folder: L = 128 in every mode first (fused, which auto picks here, leading), then the lengths that fit the budget."):
+             help=f"Starts `complexndm bench --budget-s {bench_jobs.QUICK_BUDGET_S:g}` in the background into the "
+                  "runs folder. The budget counts everything, compiles included: the mode auto picks at L = 128 "
+                  "always runs first, then each case whose estimate still fits; the result names what was left "
+                  "out."):
     slot.start()
     st.rerun()                       # draw the button disabled and the progress from the start
 
@@ -82,7 +93,8 @@ def progress() -> None:
         st.error(f"The benchmark failed (exit {snap.returncode}): " + (snap.lines[-1] if snap.lines else "no output"),
                  icon=":material/error:")
         return
-    st.success(f"Finished in {snap.elapsed_s:.0f} s; results in `{snap.out}`.", icon=":material/check:")
+    st.success(f"Finished in {snap.elapsed_s:.0f} s; results in `{snap.out}`. {coverage(snap.results)}",
+               icon=":material/check:")
     st.plotly_chart(speed_figure(snap.results), key="speed_quick_chart", config=state.chart_config())
 
 

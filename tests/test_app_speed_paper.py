@@ -135,6 +135,26 @@ def test_speed_button_runs_a_benchmark_in_the_background(with_results, monkeypat
         st.cache_resource.clear()
 
 
+def test_speed_says_what_a_budget_measured_and_what_it_left_out(monkeypatch, tmp_path):
+    """A 60-second benchmark took 192 s and measured only L = 128: its three compiles were not counted.
+    Here the budget is spent at once: one case runs and the page names every case it left out."""
+    res = bm.run_bench((8, 16), bm.BENCH_MODES, batch_size=8, repeats=1, budget_s=1e-3, base=Config(n_state=4, hidden_size=8),
+                       forward=False, reference=False, doubling=False)
+    bm.write_results(res, tmp_path / "runs" / "bench-quick-x")          # where the page's quick benchmark writes
+    monkeypatch.setenv(bench_jobs.RESULTS_ENV, str(tmp_path / "results"))
+    monkeypatch.setenv(bench_jobs.RUNS_ENV, str(tmp_path / "runs"))
+    at = _page("speed.py")
+    text = " ".join(c.value for c in at.caption)
+    first = res["results"][0]
+    assert f"Measured 1 case (L = 8 {first['mode']}) in {res['wall_s']:.0f} s against a 0.001 s budget" in text
+    left = [f"L = {s['length']} {s['mode']} (estimated {s['estimate_s']:.0f} s)" for s in res["skipped"]]
+    assert len(left) == 5 and "Left out: " + ", ".join(left) + "." in text
+    # before the next one: what the last one took, and the first case no budget skips
+    assert (f"The last one here took {res['wall_s']:.0f} s against its 0.001 s budget and measured 1 case(s); "
+            f"its first, L = 8 {first['mode']}, which runs whatever it costs, compiled in "
+            f"{first['compile_s']:.0f} s.") in text
+
+
 def test_bench_job_reports_progress_and_failure(tmp_path):
     ok = bench_jobs.BenchJob(out=tmp_path, argv=[sys.executable, "-c", "print('[2/5] L=256 serial: step 3 ms')"]).start()
     assert ok.join(30)

@@ -114,12 +114,14 @@ def test_flops_fall_back_to_the_hand_count_where_xla_counts_a_loop_once():
 def test_budget_skips_cases_that_would_overrun():
     done = [{"length": 8, "mode": "serial", "batch_size": 8, "step_ms": 1000.0, "compile_s": 1.0}]
     assert bm._estimate_case_s(done, bm.Case(16, "serial", 8, 5), 5) == pytest.approx(1.0 + 7 * 2.0)
-    assert bm._estimate_case_s(done, bm.Case(16, "parallel", 8, 5), 5) == 0.0     # nothing to go by: run it
+    # a mode not run yet: from the other modes, with the slowest compile measured
+    assert bm._estimate_case_s(done, bm.Case(16, "parallel", 8, 5), 5) == pytest.approx(1.0 + 7 * 2.0)
+    assert bm._estimate_case_s([], bm.Case(16, "parallel", 8, 5), 5) == 0.0       # nothing to go by: run it
     assert bm._estimate_reference_s(done, 8, 5) == pytest.approx(2 * 1.0 + 7 * 9 * 1.0)
     assert not bm.Budget(10.0).allows(15.0) and bm.Budget(None).allows(1e9)
 
 
-def test_a_quick_benchmark_times_the_auto_mode_first_and_every_mode_at_the_shortest_length():
+def test_a_quick_benchmark_times_the_auto_mode_first_and_only_what_fits_after_it():
     from complexndm_core.model.recurrence import resolve_mode
 
     order = [(c.length, c.mode) for c in bm.case_order((16, 8, 32), bm.BENCH_MODES, 8, 2)]
@@ -127,11 +129,14 @@ def test_a_quick_benchmark_times_the_auto_mode_first_and_every_mode_at_the_short
     assert order[0] == (8, auto) and sorted(order[:3]) == sorted((8, m) for m in bm.BENCH_MODES)
     assert [L for L, _ in order] == [8] * 3 + [16] * 3 + [32] * 3
     assert order[3][1] == resolve_mode("auto", 16) and order[6][1] == resolve_mode("auto", 32)
-    # a budget already spent: the shortest length still runs in every mode, nothing longer does
+    # a budget already spent: the first case runs, every other is skipped with its estimate (the
+    # compiles of the shortest length's other modes counted: they took 91 of 192 s of a 60 s budget)
     res = bm.run_bench((8, 16), bm.BENCH_MODES, batch_size=8, repeats=1, budget_s=1e-3, base=TINY, forward=False,
                        reference=False, doubling=False)
-    assert [(r["length"], r["mode"]) for r in res["results"]] == order[:3]
-    assert sorted((s["length"], s["mode"]) for s in res["skipped"]) == sorted((16, m) for m in bm.BENCH_MODES)
+    assert [(r["length"], r["mode"]) for r in res["results"]] == order[:1]
+    assert [(s["length"], s["mode"]) for s in res["skipped"]] == order[1:6]
+    first = res["results"][0]
+    assert all(s["estimate_s"] >= first["compile_s"] and "compiles included" in s["reason"] for s in res["skipped"])
 
 
 def test_bench_command_writes_json_figure_and_mode_table(tmp_path, capsys):

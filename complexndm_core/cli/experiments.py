@@ -30,8 +30,9 @@ def add_parsers(sub) -> None:
     b.add_argument("--repeats", type=int, default=None,
                    help="timed steps per case after 2 warm-up steps (default: 10; 5 with --budget-s)")
     b.add_argument("--budget-s", type=float, default=None,
-                   help="wall-clock budget in seconds, counted from the command's start: the shortest length "
-                        "runs in every mode, other cases that would overrun it are skipped (default: none)")
+                   help="wall-clock budget in seconds, counted from the command's start, compiles included: "
+                        "the first case (the mode auto picks at the shortest length) always runs, every other "
+                        "case that would overrun it is skipped and named (default: none)")
     b.add_argument("--multi", type=int, nargs="*", default=None, metavar="K",
                    help=f"also time K models in one step against K single steps "
                         f"(no values: {' '.join(map(str, MULTI_KS))})")

@@ -412,22 +412,27 @@ def bench_doubling(lengths, *, batch_size: int = 1024, repeats: int = DEFAULT_RE
 # --------------------------------------------------------------------------- a whole run
 
 def _estimate_case_s(done: list[dict], case: Case, repeats: int) -> float:
-    """Seconds a case will take, scaled linearly in ``L`` from the longest finished case of the same
-    mode (compile is taken as it was); 0 when there is nothing to go by (the first case always runs)."""
-    same = [r for r in done if r["mode"] == case.mode and "step_ms" in r]
-    if not same:
+    """Seconds a case will take, its compiles included: scaled linearly in ``L`` from the longest
+    finished case of the same mode (compile taken as it was); before a mode has run, from the longest
+    finished case of any mode with the slowest compile measured so far; 0 when nothing has run (the
+    first case always runs)."""
+    timed = [r for r in done if "step_ms" in r]
+    same = [r for r in timed if r["mode"] == case.mode]
+    if not timed:
         return 0.0
-    ref = max(same, key=lambda r: r["length"])
+    ref = max(same or timed, key=lambda r: r["length"])
     scale = case.length / ref["length"] * case.batch_size / ref["batch_size"]
     per_step = ref["step_ms"] / 1e3 * scale
     fwd = ref.get("forward_ms", 0.0) / 1e3 * scale
-    return ref["compile_s"] + ref.get("forward_compile_s", 0.0) + (WARMUP + repeats) * per_step + (repeats + 1) * fwd
+    compile_s = (ref["compile_s"] + ref.get("forward_compile_s", 0.0)) if same else \
+        max(r["compile_s"] + r.get("forward_compile_s", 0.0) for r in timed)
+    return compile_s + (WARMUP + repeats) * per_step + (repeats + 1) * fwd
 
 
 def case_order(lengths, modes, batch_size: int, repeats: int) -> list[Case]:
     """The cases in the order they run: every ``(length, mode)`` in ascending length, at each length
     the mode ``auto`` picks there first (so a budget that allows little still times the mode training
-    uses, and the shortest length in every mode, which a budget never skips)."""
+    uses: the first case always runs)."""
     lengths = sorted(set(int(x) for x in lengths))
     return [Case(length, m, batch_size, repeats) for length in lengths
             for m in sorted(modes, key=lambda m: m != resolve_mode("auto", length))]
@@ -439,10 +444,11 @@ def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, rep
               progress=None, base: Config | None = None, started: float | None = None) -> dict:
     """Benchmark every ``(length, mode)`` in :func:`case_order`; returns the results JSON object.
 
-    With ``budget_s``, repeats default to :data:`BUDGET_REPEATS` and a case whose estimated time
-    (from the cases already run, linear in ``L``) would overrun the budget is skipped and listed under
-    ``skipped``; the shortest length runs in every mode whatever its estimate. The budget counts from
-    ``started`` (a ``time.perf_counter()`` value, e.g. the process start; default now).
+    With ``budget_s``, repeats default to :data:`BUDGET_REPEATS` and a case whose estimated time,
+    compiles included (:func:`_estimate_case_s`, from the cases already run), would overrun the budget
+    is skipped and listed under ``skipped`` with its estimate; only the first case runs whatever it
+    costs. The budget counts from ``started`` (a ``time.perf_counter()`` value, e.g. the process
+    start; default now).
     ``progress(message)`` is called before each case.
     ``base`` replaces Table IV's ``Config()`` as the model (e.g. a tiny one for tests). With
     ``reference``, the shortest length's ``auto`` step is also timed against the straightforward
@@ -469,12 +475,12 @@ def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, rep
     matmul = matmul_gflops(2048, repeats=max(3, min(reps, 10)))
     results, skipped = [], []
     cases = case_order(lengths, modes, batch_size, reps)
-    shortest = cases[0].length
     for i, case in enumerate(cases):
         est = _estimate_case_s(results, case, reps)
-        if case.length != shortest and not budget.allows(est):
-            skipped.append({"length": case.length, "mode": case.mode,
-                            "reason": f"estimated {est:.0f} s would overrun the {budget_s:g} s budget"})
+        if results and not budget.allows(est):
+            skipped.append({"length": case.length, "mode": case.mode, "estimate_s": est,
+                            "reason": f"estimated {est:.0f} s, compiles included, would overrun the "
+                                      f"{budget_s:g} s budget"})
             say(f"[{i + 1}/{len(cases)}] L={case.length} {case.mode}: skipped (budget)")
             continue
         say(f"[{i + 1}/{len(cases)}] L={case.length} {case.mode}: compiling and timing")
@@ -502,7 +508,8 @@ def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, rep
             say(message)
             out[name] = run()
         else:
-            skipped.append({name: what, "reason": f"estimated {est:.0f} s would overrun the budget"})
+            skipped.append({name: what, "estimate_s": est,
+                            "reason": f"estimated {est:.0f} s, compiles included, would overrun the budget"})
 
     short = min(lengths)
     if reference and results:
@@ -703,6 +710,23 @@ def doubling_summary(doubling: dict, arrow: str = "->", times: str = " x") -> st
         f"{p['length']} {arrow} {p['doubled']}: {p['ratio']:.2f}{times}" for p in doubling["pairs"])
 
 
+def coverage(results: dict) -> str:
+    """What a benchmark measured and what it left out, in words: the cases timed, the wall time
+    against the budget, and each case or comparison the budget skipped with its estimate."""
+    done = [f"L = {r['length']} {r['mode']}" for r in results.get("results", [])]
+    budget, wall = results.get("budget_s"), results.get("wall_s")
+    text = f"Measured {len(done)} case{'s' if len(done) != 1 else ''} ({', '.join(done) or 'none'})"
+    if wall is not None:
+        text += f" in {wall:.0f} s" + (f" against a {budget:g} s budget, compiles included; the first case "
+                                       "runs whatever it costs" if budget is not None else "")
+    left = []
+    for sk in results.get("skipped", []):
+        what = (f"L = {sk['length']} {sk['mode']}" if "length" in sk and "mode" in sk
+                else next(f"the {k} comparison" for k in sk if k not in ("reason", "estimate_s")))
+        left.append(what + (f" (estimated {sk['estimate_s']:.0f} s)" if "estimate_s" in sk else ""))
+    return text + (". Left out: " + ", ".join(left) + "." if left else ". Nothing was left out.")
+
+
 def format_table(results: dict) -> str:
     """Plain-text table: one row per length, step ms per mode, forward ms, compile s, memory MB, FLOP fraction."""
     modes = results.get("modes") or BENCH_MODES
@@ -723,8 +747,7 @@ def format_table(results: dict) -> str:
     mm = results.get("matmul")
     if mm:
         lines.append(f"matmul {mm['n']}x{mm['n']} float32: {mm['gflops']:.1f} GFLOP/s")
-    for s in results.get("skipped", []):
-        lines.append(f"skipped: {s}")
+    lines.append(coverage(results))
     ref = results.get("reference")
     if ref:
         lines.append(f"reference port (L={ref['length']}, batch {ref['batch_size']}, timed alternately): "
