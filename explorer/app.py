@@ -44,8 +44,9 @@ PAGES = [
      "Remove, move or scale a run's modes and see its estimates change at once; the mode ablation curve; "
      "save an edited model as a run."),
     ("whatif.py", "What if", ":material/alt_route:",
-     "A run's four temperatures over a drive cycle you make up (segments or a Kaggle CSV), beside the linear "
-     "baseline and the bench's truth: when each reaches a limit, where the cycle leaves the training range."),
+     "One or several runs' four temperatures over a drive cycle you make up (segments, a Kaggle CSV or a saved "
+     "cycle), with the band the runs span, beside the linear baseline and the bench's truth: when each reaches a "
+     "limit, and every estimate flagged where the cycle leaves the training range."),
     ("rerun.py", "Rerun", ":material/view_in_ar:",
      "A run's (or a fresh model's) hidden-state trajectories over a profile in the Rerun viewer: embedded, "
      "sent to your viewer, or downloaded as .rrd."),

@@ -27,9 +27,18 @@ st.markdown(
     "extrapolation error. Add more runs (the seeds of one plan) to see the band they span: what the training's "
     "randomness leaves open.")
 
+def readable(r) -> bool:
+    """Whether a run's config and data record read (a malformed run is left out of the band)."""
+    try:
+        r.config(), r.data_info()
+    except (CheckpointError, ValueError, OSError):
+        return False
+    return True
+
+
 run, which = runs_ui.pick_run_checkpoint("wi")
 others = {r.path.name: r for r in list_runs(runs_ui.runs_dir())
-          if r.path.name != run.path.name and r.file(f"{which}.npz").exists()}
+          if r.path.name != run.path.name and r.file(f"{which}.npz").exists() and readable(r)}
 seeds = [r.path.name for r in en.same_plan_runs(run, others.values())[1:]]
 st.session_state[MORE_KEY] = [n for n in st.session_state.get(MORE_KEY, []) if n in others]
 c = st.columns([4, 1])

@@ -2,12 +2,12 @@
 limit across the runs, and where each estimate extrapolates.
 
 The runs are, for instance, the seeds of one plan (:func:`same_plan_runs`): the same model trained
-from different draws. Their spread over a cycle is what the training's randomness leaves open; a
-what-if that decides whether a cycle overheats the winding should read the whole band, and most of
-all its top. At each model step the band is the lowest and highest estimate over the runs, with
-their median; a step is flagged (:attr:`Ensemble.extrapolated`) where an input of the cycle leaves
-the training range of any run, so the model extrapolates there. One run is an ensemble of one: no
-band, the same sentences.
+from different draws. Their spread over a cycle is what the training's randomness leaves open, not
+an error bar: where the model extrapolates, the truth can lie well outside it (docs/whatif.md), so
+a step is flagged (:attr:`Ensemble.extrapolated`) where an input of the cycle leaves the training
+range of any run, and so is every crossing of a limit and every peak on such a step. At each model
+step the band is the lowest and highest estimate over the runs, with their median. One run is an
+ensemble of one: no band, the same sentences.
 """
 from __future__ import annotations
 
