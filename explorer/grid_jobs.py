@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from complexndm_core import sweeps
+from complexndm_core import runs, sweeps
 from complexndm_core.common import files
 from complexndm_core.common.series import thin_index
 from complexndm_core.common.text import one_line
@@ -303,8 +303,7 @@ class GridJob(jobs.BackgroundJob):
         self._res["models"] = models
         self._res["wall_s"] = time.monotonic() - self._t0
         files.write_json(self.folder / "results.json", self._res)
-        files.write_json(self.folder / "status.json", {"state": state, "message": message, "done": len(models),
-                                                      "total": self._res["n_models"], "time": time.time()})
+        runs.write_status(self.folder, state, message, done=len(models), total=self._res["n_models"])
 
     # ---- what pages read
     def snapshot(self, max_points: int = 300) -> GridSnapshot:

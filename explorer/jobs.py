@@ -291,7 +291,7 @@ class TrainJob(BackgroundJob):
         run = runs.Run(self.run_dir)
         if run.status().get("state") not in TERMINAL:
             try:
-                files.write_json(run.file("status.json"), {"state": state, "message": message, "time": time.time()})
+                runs.write_status(run.path, state, message)
             except OSError:
                 pass
 

@@ -171,3 +171,65 @@ def test_one_place_applies_an_optimizer_update():
     hits = [f"{f.relative_to(ROOT)}" for pkg in PACKAGES for f in (ROOT / pkg).rglob("*.py")
             if ".update(grads" in f.read_text() or "apply_updates(" in f.read_text()]
     assert hits == ["complexndm_core/training/step.py"]
+
+
+WRITES = {"write_json", "atomic_write_bytes", "atomic_write_stream", "write_text", "write_bytes", "open", "dump",
+          "save_params"}
+
+
+def _innermost_functions(tree: ast.AST) -> dict[int, str]:
+    """``id(node) -> name`` of the innermost function (or ``<module>``) holding each node."""
+    owner: dict[int, str] = {}
+
+    def visit(node, name):
+        for child in ast.iter_child_nodes(node):
+            inner = child.name if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)) else name
+            owner[id(child)] = inner
+            visit(child, inner)
+
+    visit(tree, "<module>")
+    return owner
+
+
+def test_one_function_writes_status_json():
+    """A function writes status.json when it names the file (outside a docstring) and calls a writer."""
+    writers = set()
+    for pkg in SOURCES:
+        for f in sorted((ROOT / pkg).rglob("*.py")):
+            tree = ast.parse(f.read_text())
+            owner = _innermost_functions(tree)
+            docs = {id(n.body[0].value) for n in ast.walk(tree)
+                    if isinstance(n, (ast.Module, ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
+                    and n.body and isinstance(n.body[0], ast.Expr) and isinstance(n.body[0].value, ast.Constant)}
+            naming = {owner[id(n)] for n in ast.walk(tree) if isinstance(n, ast.Constant) and id(n) not in docs
+                      and isinstance(n.value, str) and "status.json" in n.value}
+            calling = {owner[id(n)] for n in ast.walk(tree) if isinstance(n, ast.Call)
+                       and (getattr(n.func, "attr", None) or getattr(n.func, "id", None)) in WRITES}
+            writers |= {f"{f.relative_to(ROOT)}:{name}" for name in naming & calling}
+    assert writers == {"complexndm_core/runs/writer.py:write_status"}, "status.json written in: " + ", ".join(sorted(writers))
+
+
+MAX_MODULE_LINES, MAX_FUNCTION_LINES = 500, 60
+# Today's longer modules and functions, each being split by the engineer who owns it. The list only shrinks:
+# an entry that is no longer too long fails the test until it is removed.
+LONG = {"complexndm_core/data/bench.py", "complexndm_core/readouts/whatif.py", "complexndm_core/speed/benchmark.py",
+        "complexndm_core/training/loop.py", "complexndm_core/speed/benchmark.py:run_bench",
+        "complexndm_core/sweeps/run.py:run_sweep", "complexndm_core/training/loop.py:_fit",
+        "complexndm_core/training/step.py:make_multi_step", "explorer/estimates.py:estimate",
+        "explorer/figures/phase.py:spiral_figure"}
+
+
+def test_no_module_over_500_lines_and_no_function_over_60():
+    long = {}
+    for src in SOURCES:
+        for f in sorted((ROOT / src).rglob("*.py")):
+            text, name = f.read_text(), str(f.relative_to(ROOT))
+            if len(text.splitlines()) > MAX_MODULE_LINES:
+                long[name] = len(text.splitlines())
+            for node in ast.walk(ast.parse(text)):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    if node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES:
+                        long[f"{name}:{node.name}"] = node.end_lineno - node.lineno + 1
+    new = {k: v for k, v in long.items() if k not in LONG}
+    assert not new, f"over {MAX_MODULE_LINES} lines a module or {MAX_FUNCTION_LINES} a function: {new}"
+    assert not LONG - set(long), f"short enough now, remove from LONG: {sorted(LONG - set(long))}"

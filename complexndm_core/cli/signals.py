@@ -20,7 +20,7 @@ class Interrupted(Exception):
     """SIGINT or SIGTERM was received; raised at a safe point, never from the handler."""
 
     def __init__(self, signum: int, where: str, verb: str = "interrupted"):
-        self.signum, self.where = signum, where
+        self.signum, self.where, self.verb = signum, where, verb
         super().__init__(f"{verb} by {signal.Signals(signum).name} {where}")
 
 

@@ -103,6 +103,13 @@ def format_by_step(block: dict) -> str:
                      for r in rows)
 
 
+def format_run(s: dict) -> str:
+    """A finished run's summary: its device, mode, size and times, then its metrics (:func:`format_metrics`)."""
+    return (f"device: {s['device']}  mode: {s['mode']}  params: {s['n_params']}  steps: {s['steps']}  "
+            f"step: {s['step_ms']:.1f} ms  compile: {s['compile_s']:.1f} s  wall: {s['wall_s']:.1f} s\n"
+            + format_metrics(s))
+
+
 def format_skill(m: dict) -> str:
     """One line: the skill against persistence and how the model stands against each baseline."""
     parts = [f"skill {m['skill']:.2f} (1 - RMSE / persistence RMSE; 0 = persistence, 1 = perfect)"]
@@ -111,11 +118,31 @@ def format_skill(m: dict) -> str:
     return "; ".join(parts)
 
 
-def cmd_train(args, signals: Signals) -> int:
+def _load(args, config, signals: Signals):
+    """``(info, dataset)`` of the run's data (through the data cache), each warning and the profiles
+    used printed once; ``info`` also holds the load time (``load_s``, which the app's estimates read)."""
     import warnings
 
     from complexndm_core import runs
     from complexndm_core.readouts.experiment import cached_frame, data_info_for, prepare_data
+
+    info = data_info_for(args.data, args.bench_seed, args.bench_hours)
+    print(f"loading data: {info['source']}", file=sys.stderr)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():     # Dataset.warnings says each once, below
+        warnings.simplefilter("ignore")
+        dataset = prepare_data(config, info, frame=cached_frame(info, runs.data_cache_dir()))
+    info = {**info, "load_s": time.perf_counter() - t0}
+    for w in dataset.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"profiles: test {_used(dataset.test)}; validation {_used(dataset.val)}; "
+          f"training {len(dataset.train.profile_slices)} profile(s)", file=sys.stderr)
+    signals.check("while loading the data, before the first training step")
+    return info, dataset
+
+
+def cmd_train(args, signals: Signals) -> int:
+    from complexndm_core import runs
     from complexndm_core.training import recipe
     from complexndm_core.training.distributed import is_writer
     from complexndm_core.training.loop import train
@@ -134,18 +161,7 @@ def cmd_train(args, signals: Signals) -> int:
     if writer:
         runs.claim_run(out, overwrite=args.overwrite)
     try:
-        info = data_info_for(args.data, args.bench_seed, args.bench_hours)
-        print(f"loading data: {info['source']}", file=sys.stderr)
-        t0 = time.perf_counter()
-        with warnings.catch_warnings():     # Dataset.warnings says each once, below
-            warnings.simplefilter("ignore")
-            dataset = prepare_data(config, info, frame=cached_frame(info, runs.data_cache_dir()))
-        info = {**info, "load_s": time.perf_counter() - t0}      # data.json: what the app's estimates read
-        for w in dataset.warnings:
-            print(f"warning: {w}", file=sys.stderr)
-        print(f"profiles: test {_used(dataset.test)}; validation {_used(dataset.val)}; "
-              f"training {len(dataset.train.profile_slices)} profile(s)", file=sys.stderr)
-        signals.check("while loading the data, before the first training step")
+        info, dataset = _load(args, config, signals)
         plan = recipe.plan(config, dataset.train.num_windows, args.recipe, user_set)
         print(plan.describe(), file=sys.stderr, flush=True)
         timer = StepTimer(lambda ms: print(plan.describe(ms), file=sys.stderr, flush=True),
@@ -159,9 +175,7 @@ def cmd_train(args, signals: Signals) -> int:
                            progress=writer and not args.no_progress, callbacks=callbacks)
         finally:
             if live is not None:
-                live.flush()
-                live.rec.flush(timeout_sec=10.0)
-                live.rec.disconnect()
+                _close_live(live)
     except Interrupted as e:
         if writer:
             _mark_stopped(runs.Run(out), "interrupted", str(e))
@@ -172,23 +186,15 @@ def cmd_train(args, signals: Signals) -> int:
             if created and not any(out.iterdir()):
                 out.rmdir()              # bad data, say: leave no empty folder behind
         raise
-    stop = None
-    signum = signals.agreed()
-    if signum is not None:
-        step = result.summary["steps"]
-        where = (f"at step {step} of {plan.total_steps}" if result.summary["stopped"] else "during the final evaluation (which completed)")
-        stop = Interrupted(signum, where, verb="stopped" if step else "interrupted")
-        if writer:
-            _mark_stopped(runs.Run(out), "stopped" if step else "interrupted", str(stop))
+    stop = _stop(signals, result.summary, plan.total_steps)
+    if writer and stop is not None:
+        _mark_stopped(runs.Run(out), stop.verb, str(stop))
     if writer and stop is None:
         _save_anatomy(out)
     if writer:
         runs.release_run(out)
-    s = result.summary
     print(f"run: {out}" if writer else "run: written by process 0")
-    print(f"device: {s['device']}  mode: {s['mode']}  params: {s['n_params']}  steps: {s['steps']}  "
-          f"step: {s['step_ms']:.1f} ms  compile: {s['compile_s']:.1f} s  wall: {s['wall_s']:.1f} s")
-    print(format_metrics(s))
+    print(format_run(result.summary))
     if stop is not None:
         raise stop
     return 0
@@ -218,6 +224,24 @@ def _live_rerun(target: str, config, dataset):
     return rerun_live.LiveTrainingLogger(rec, config, window, dataset.scales)
 
 
+def _stop(signals: Signals, summary: dict, total_steps: int) -> Interrupted | None:
+    """What a signal the processes agreed on during training says (``None`` without one): ``stopped``
+    after a step, else ``interrupted``."""
+    signum = signals.agreed()
+    if signum is None:
+        return None
+    step = summary["steps"]
+    where = f"at step {step} of {total_steps}" if summary["stopped"] else "during the final evaluation (which completed)"
+    return Interrupted(signum, where, verb="stopped" if step else "interrupted")
+
+
+def _close_live(live) -> None:
+    """Send what the live logger still holds and disconnect it (waiting at most 10 s)."""
+    live.flush()
+    live.rec.flush(timeout_sec=10.0)
+    live.rec.disconnect()
+
+
 def _used(split) -> str:
     return ", ".join(map(str, split.profile_slices)) or "none"
 
@@ -236,9 +260,8 @@ def _mark_stopped(run, state: str, message: str) -> None:
         old = files.read_json(run.file("status.json"))
     except files.CheckpointError:
         old = {}
-    old = old if isinstance(old, dict) else {}
-    files.write_json(run.file("status.json"), {**old, "state": state, "message": f"{message}; {'; '.join(kept)}",
-                                              "time": time.time(), "pid": os.getpid()})
+    old = {k: v for k, v in old.items() if k not in ("state", "message", "time")} if isinstance(old, dict) else {}
+    runs.write_status(run.path, state, f"{message}; {'; '.join(kept)}", **{**old, "pid": os.getpid()})
     runs.release_run(run.path)
 
 

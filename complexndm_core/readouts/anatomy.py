@@ -85,7 +85,7 @@ def _physical(split: Split, scales: dict, rows: np.ndarray | None = None) -> dic
 
 def run_windows(run, which: str = "best", frame=None) -> WindowSet:
     """A run's model and both baselines over its test windows (the windows of ``summary.json``)."""
-    run = run if isinstance(run, Run) else Run(run)
+    run = Run(run)
     return _windows(run, load_run(run, which, frame))
 
 
@@ -291,7 +291,7 @@ def worst_terms(loaded: RunData, worst: list[dict]) -> np.ndarray:
 def run_anatomy(run, which: str = "best", frame=None, n_bins: int = N_BINS, n_worst: int = N_WORST) -> Anatomy:
     """:func:`anatomy` of a run folder's ``which`` parameters on its test windows, with the worst
     windows' mode terms (:func:`worst_terms`)."""
-    run = run if isinstance(run, Run) else Run(run)
+    run = Run(run)
     loaded = load_run(run, which, frame)
     a = anatomy(_windows(run, loaded), n_bins, n_worst)
     return dataclasses.replace(a, worst_terms_K=worst_terms(loaded, a.worst))
@@ -308,7 +308,7 @@ def anatomy_key(run, which: str, fingerprint: str, n_bins: int = N_BINS, n_worst
     """What a saved anatomy was computed from, as a digest: the file format, the checkpoint's and the
     linear baseline's bytes, the config, the data (``fingerprint``: ``experiment.data_fingerprint``)
     and the binning. Any change among them is another key."""
-    run = run if isinstance(run, Run) else Run(run)
+    run = Run(run)
     h = hashlib.sha256(json.dumps({"format": FORMAT, "which": which, "config": run.config().to_dict(),
                                    "data": fingerprint, "n_bins": int(n_bins), "n_worst": int(n_worst)},
                                   sort_keys=True).encode())
@@ -373,7 +373,7 @@ def cached_run_anatomy(run, which: str = "best", frame=None, n_bins: int = N_BIN
     ``frame`` is the raw frame or a function returning it, called only when the anatomy is computed;
     ``fingerprint`` the data's (``experiment.data_fingerprint`` of the run's data record when None).
     """
-    run = run if isinstance(run, Run) else Run(run)
+    run = Run(run)
     key = anatomy_key(run, which, fingerprint or data_fingerprint(run.data_info()), n_bins, n_worst)
     path = run.file(anatomy_file(which))
     saved = load_anatomy(path, key)

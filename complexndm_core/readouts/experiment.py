@@ -83,8 +83,10 @@ def cached_frame(info: dict, folder, fingerprint: str | None = None) -> pd.DataF
     return df
 
 
-def prepare_data(config: Config, info: dict, scales: dict | None = None, frame=None) -> Dataset:
-    """Build the windows of ``config`` over the data that ``info`` names (``scales`` re-uses saved factors)."""
+def prepare_data(config: Config, info: dict | str, scales: dict | None = None, frame=None) -> Dataset:
+    """Build the windows of ``config`` over the data that ``info`` names: :func:`data_info_for`'s
+    record, or a source it takes (``"bench"``, a CSV path). ``scales`` re-uses saved factors."""
+    info = data_info_for(info) if isinstance(info, str) else info
     df = frame_from_info(info) if frame is None else frame
     return build_dataset(df, prediction_length=config.prediction_length,
                          estimation_length=config.estimation_length, downsample=config.downsample,
@@ -109,18 +111,23 @@ class RunData:
 def load_run(run, which: str = "best", frame=None) -> RunData:
     """A run folder (path or ``runs.Run``) with its ``which`` parameters, its data (``frame``
     re-uses an already loaded raw frame) and its scales."""
-    run = run if isinstance(run, Run) else Run(run)
+    run = Run(run)
     config, info = run.config(), run.data_info()
     df = frame_from_info(info) if frame is None else frame
     return RunData(config=config, params=run.params(which), info=info, frame=df,
                    scales=dict(info.get("scales") or fit_scales(df)))
 
 
-def evaluate_run(run_dir, which: str = "best", source: str | None = None, curves_path=None) -> dict:
+def evaluate_run(run_dir, which: str = "best", source: str | None = None) -> dict:
     """Recompute a run's test metrics from its saved parameters and data record (or another CSV):
     Table III's metrics, both baselines on the same windows, the skill and the by-step block
-    (``horizon.by_step_block``), as in summary.json. With ``curves_path`` the whole curves are written
-    there too (``horizon.write_curves``), as the trainer writes a run's ``by_step.json``."""
+    (``horizon.by_step_block``), as in summary.json."""
+    return evaluate_with_curves(run_dir, which, source)[0]
+
+
+def evaluate_with_curves(run_dir, which: str = "best", source: str | None = None) -> tuple[dict, dict]:
+    """:func:`evaluate_run`'s metrics and the whole error-by-step curves (``horizon.compare_on_windows``'s
+    ``curves``, what a run's ``by_step.json`` holds)."""
     run = Run(run_dir)
     config = run.config()
     info = run.data_info()
@@ -131,10 +138,9 @@ def evaluate_run(run_dir, which: str = "best", source: str | None = None, curves
     metrics = kelvin_metrics(y_hat, y)
     compared = horizon.compare_on_windows(y_hat, y, run_linear(run, config, info), dataset.test,
                                           config.prediction_length, config.estimation_length)
-    if curves_path is not None:
-        horizon.write_curves(curves_path, compared["curves"])
-    return {**metrics, "baselines": compared["baselines"], "by_step": compared["by_step"],
-            "skill": baselines.skill(metrics["test_rmse_K"], compared["baselines"]["persistence"]["test_rmse_K"])}
+    skill = baselines.skill(metrics["test_rmse_K"], compared["baselines"]["persistence"]["test_rmse_K"])
+    return ({**metrics, "baselines": compared["baselines"], "by_step": compared["by_step"], "skill": skill},
+            compared["curves"])
 
 
 def run_linear(run, config: Config, info: dict, frame=None):

@@ -31,7 +31,6 @@ unedited parameters by :func:`apply_edits`; an edited run records them in ``Conf
 from __future__ import annotations
 
 import math
-import shutil
 import time
 from dataclasses import dataclass
 from functools import partial
@@ -42,15 +41,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from complexndm_core import runs
-from complexndm_core.common import files
-from complexndm_core.data import baselines, horizon
+from complexndm_core.data import baselines
 from complexndm_core.data.frames import TARGET_COLS, Split, gather_windows
 from complexndm_core.model.config import Config
 from complexndm_core.model.eigen import V_MIN
 from complexndm_core.model.metrics import TEMPERATURE_SCALE
 from complexndm_core.model.network import apply_model
 from complexndm_core.readouts.diagnostics import mode_shares
-from complexndm_core.readouts.experiment import evaluate_run
+from complexndm_core.readouts.experiment import evaluate_with_curves
+from complexndm_core.runs.writer import RunFolder
 from complexndm_core.training.step import chunked_starts
 
 OPS = {"remove": 0, "move": 2, "scale": 1}    # edit -> how many numbers follow the mode index
@@ -234,7 +233,7 @@ def save_edited_run(parent, which: str, edits, out_dir) -> runs.Run:
     ``summary.json`` is a fresh evaluation (:func:`experiment.evaluate_run`) on the test windows,
     with both baselines. ``ValueError`` (a ``RunFolderError`` or the edit's) names the cause.
     """
-    parent = parent if isinstance(parent, runs.Run) else runs.Run(parent)
+    parent = runs.Run(parent)
     config = parent.config()
     texts = tuple(parse_edit(e, config.n_unique).text() if not isinstance(e, Edit) else e.text() for e in edits)
     if not texts:
@@ -242,22 +241,16 @@ def save_edited_run(parent, which: str, edits, out_dir) -> runs.Run:
     params = apply_edits(parent.params(which), texts)
     t0 = time.perf_counter()
     out = runs.Run(runs.claim_run(out_dir))
+    folder = RunFolder(out)
     try:
-        for name in COPIED:
-            if parent.file(name).exists():
-                shutil.copyfile(parent.file(name), out.file(name))
-        files.write_json(out.file("config.json"), config.replace(edits=config.edits + texts).to_dict())
-        files.save_params(out.file("best.npz"), params)
-        files.save_params(out.file("last.npz"), params)
-        summary = evaluate_run(out.path, curves_path=out.file(horizon.CURVES_FILE))
+        folder.copy_from(parent, COPIED)
+        folder.write_model(config.replace(edits=config.edits + texts), params)
+        summary, curves = evaluate_with_curves(out.path)
         origin = {"edited_from": str(Path(parent.path).resolve()), "edited_checkpoint": which,
                   "edits": list(config.edits + texts)}
-        files.write_json(out.file("summary.json"), {
-            **summary, "n_params": sum(int(np.size(x)) for x in jax.tree_util.tree_leaves(params)),
-            "wall_s": time.perf_counter() - t0, **origin})
-        files.write_json(out.file("status.json"), {
-            "state": "finished", "time": time.time(),
-            "message": f"edited from {Path(parent.path).name} ({which}): {'; '.join(texts)}"})
+        folder.close({**summary, "n_params": sum(int(np.size(x)) for x in jax.tree_util.tree_leaves(params)),
+                      "wall_s": time.perf_counter() - t0, **origin}, curves,
+                     "finished", f"edited from {Path(parent.path).name} ({which}): {'; '.join(texts)}")
     finally:
         runs.release_run(out.path)
     return out

@@ -477,7 +477,7 @@ def run_whatif(run, cycle: Cycle, start_c=None, *, which: str = "best", anchor: 
                frame=None) -> WhatIf:
     """:func:`whatif` of a run folder's ``which`` parameters, with its linear baseline, its scales and
     its training ranges; the bench's truth when the run was trained on the bench."""
-    run = run if isinstance(run, Run) else Run(run)
+    run = Run(run)
     loaded = load_run(run, which, frame)
     linear = run_linear(run, loaded.config, {**loaded.info, "scales": loaded.scales}, frame=loaded.frame)
     start = default_start(cycle) if start_c is None else start_c

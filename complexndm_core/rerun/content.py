@@ -167,7 +167,7 @@ def profile_recording_inputs(run, profile_id: int, *, which: str = "best", seed:
         label = f"fresh model, seed {int(seed)}"
         log = None
     else:
-        run = run if isinstance(run, Run) else Run(run)
+        run = Run(run)
         if not run.path.is_dir():
             raise CheckpointError(f"run folder {run.path} does not exist")
         if not run.exists():
@@ -196,7 +196,7 @@ def _check_profile(df, profile_id) -> None:
 
 def training_recording(run, *, label: str | None = None) -> TrainingRecording:
     """A run folder's metrics.jsonl and snapshots.jsonl as a recording (timeline ``step`` = training steps)."""
-    run = run if isinstance(run, Run) else Run(run)
+    run = Run(run)
     if not run.exists():
         raise CheckpointError(f"{run.path} is not a run folder (it has no config.json)")
     metrics, snapshots = run.metrics(), run.snapshots()

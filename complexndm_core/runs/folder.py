@@ -69,10 +69,11 @@ def _alive(pid) -> bool:
 # --- run folders --------------------------------------------------------------------------
 
 class Run:
-    """A run folder on disk (see the module docstring for its files)."""
+    """A run folder on disk (see the module docstring for its files). ``Run(x)`` takes a path or a
+    ``Run`` (then its folder), so a function given either calls ``Run(run)``."""
 
     def __init__(self, path):
-        self.path = Path(path)
+        self.path = path.path if isinstance(path, Run) else Path(path)
 
     def file(self, name: str) -> Path:
         return self.path / name

@@ -1,16 +1,20 @@
 """A one-model run's folder as the trainer writes it, and its ``summary.json``: the one writer of the
-run-folder format, which ``train.train`` and a sweep's model runs (``sweeps.write_model_run``) share.
+run-folder format, which ``training.train``, a sweep's model runs (``sweeps.write_model_run``) and an
+edited model (``readouts.surgery.save_edited_run``) share.
 
-The files (``runs`` reads them): ``config.json``, ``data.json``, ``init.npz``, ``metrics.jsonl``
+The files (``runs.folder`` reads them): ``config.json``, ``data.json``, ``init.npz``, ``metrics.jsonl``
 (every good step, every epoch's validation), ``snapshots.jsonl`` (the eigenvalues now and then),
 ``best.npz`` and ``last.npz``, ``linear.npz`` (the linear baseline), ``by_step.json`` (the error by
-step in the window), ``summary.json`` (:func:`run_summary`) and ``status.json``. Atomic writes.
+step in the window), ``summary.json`` (:func:`run_summary`) and ``status.json``
+(:func:`write_status`, the one function that writes it, for a run folder or a sweep's). Atomic writes.
 """
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -22,6 +26,14 @@ from complexndm_core.model.config import Config
 
 EVALUATING = "evaluating"    # status.json's message once training has ended (the test windows), a job state too
 INFO_FIELDS = ("total_steps", "steps_per_epoch", "batch_size", "mode", "device", "n_params")   # in status.json
+
+
+def write_status(folder, state: str, message: str = "", **fields) -> None:
+    """``folder``/status.json, atomically: ``state`` (running, finished, stopped, interrupted, failed),
+    ``message``, the time and ``fields`` (progress, the writer's pid, ...). Every status.json of a
+    run or a sweep is written here."""
+    files.write_json(Path(folder) / "status.json", {"state": state, "message": message, "time": time.time(),
+                                                     **fields})
 
 
 def first_model(tree) -> dict:
@@ -38,8 +50,8 @@ class RunFolder:
         self.run, self.info, self.last_status = run, {}, 0.0
 
     def status(self, state: str, message: str = "", **extra) -> None:
-        files.write_json(self.run.file("status.json"), {"state": state, "message": message, "time": time.time(),
-                                                       "pid": os.getpid(), **self.info, **extra})
+        """status.json with this process's pid and the loop's :data:`INFO_FIELDS`."""
+        write_status(self.run.path, state, message, pid=os.getpid(), **{**self.info, **extra})
 
     def start(self, init: dict, info: dict, config: Config, data: dict) -> None:
         """config.json, data.json, init.npz (the initial parameters) and a first status; ``info`` is
@@ -105,9 +117,26 @@ class RunFolder:
     def finish(self, summary: dict, linear, curves: dict, state: str, message: str, **extra) -> None:
         """linear.npz, by_step.json, summary.json and the final status."""
         baselines.save_linear(self.run.file(baselines.LINEAR_FILE), linear)
+        self.close(summary, curves, state, message, **extra)
+
+    def close(self, summary: dict, curves: dict, state: str, message: str, **extra) -> None:
+        """by_step.json (``curves``: ``horizon.compare_on_windows``'s), summary.json and the final status."""
         horizon.write_curves(self.run.file(horizon.CURVES_FILE), curves)
         files.write_json(self.run.file("summary.json"), summary)
         self.status(state, message, **extra)
+
+    def copy_from(self, parent: Run, names) -> None:
+        """Copy the files ``names`` that ``parent`` holds, as they are (an edited model keeps its
+        parent's data record, initial parameters, linear baseline and training logs)."""
+        for name in names:
+            if parent.file(name).exists():
+                shutil.copyfile(parent.file(name), self.run.file(name))
+
+    def write_model(self, config: Config, params) -> None:
+        """config.json and ``params`` as both best.npz and last.npz: a model made outside the loop."""
+        files.write_json(self.run.file("config.json"), config.to_dict())
+        files.save_params(self.run.file("best.npz"), params)
+        files.save_params(self.run.file("last.npz"), params)
 
 
 def run_summary(test: dict, compared: dict, *, n_params: int, device: dict, mode: str, wall_s: float, compile_s: float,

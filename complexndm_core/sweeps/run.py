@@ -16,7 +16,7 @@ from complexndm_core.data import baselines, horizon
 from complexndm_core.model.config import Config
 from complexndm_core.model.network import init_params
 from complexndm_core.readouts.experiment import prepare_data
-from complexndm_core.runs.writer import RunFolder, run_summary
+from complexndm_core.runs.writer import RunFolder, run_summary, write_status
 from complexndm_core.sweeps.drift import eigen_params, ring_drift
 from complexndm_core.sweeps.kinds import summarise, sweep_kind
 from complexndm_core.training.loop import Callback, stack_trees, train_many
@@ -155,8 +155,7 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int | N
         res.update(summarise(name, res["models"]) if res["models"] else {})
         res["wall_s"] = time.perf_counter() - t0
         files.write_json(out / "results.json", res)
-        files.write_json(out / "status.json", {"state": state, "message": message, "done": len(res["models"]),
-                                              "total": len(items), "time": time.time()})
+        write_status(out, state, message, done=len(res["models"]), total=len(items))
 
     write("running", "starting")
     n_chunks = math.ceil(len(items) / chunk)
