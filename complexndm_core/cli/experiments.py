@@ -15,8 +15,12 @@ from complexndm_core.cli.signals import STARTED, Signals
 
 def add_parsers(sub) -> None:
     """The ``bench`` and ``sweep`` subcommands (complexndm_core.speed.benchmark, complexndm_core.sweeps)."""
+    _add_bench(sub)
+    _add_sweep(sub)
+
+
+def _add_bench(sub) -> None:
     from complexndm_core.speed.benchmark import BENCH_MODES, LENGTHS, MULTI_KS
-    from complexndm_core.sweeps import DEFAULT_CHUNKS, DEFAULT_SEEDS, REGIME_HELP, SWEEPS
 
     b = sub.add_parser("bench", help="time the training step of every recurrence mode against estimation length",
                        description="Time one full training step (median after compilation), its compile time, "
@@ -51,6 +55,10 @@ def add_parsers(sub) -> None:
     b.add_argument("--table-path", default=None, help="where --write-table writes (default: complexndm_core/model/mode_table.json)")
     b.add_argument("--no-progress", action="store_true", help="print nothing but the final table")
     b.set_defaults(func=cmd_bench)
+
+
+def _add_sweep(sub) -> None:
+    from complexndm_core.sweeps import DEFAULT_CHUNKS, DEFAULT_SEEDS, REGIME_HELP, SWEEPS
 
     w = sub.add_parser("sweep", help="the paper's experiments: Table II (ring grid) or Fig. 9 (Q = 0 against 0.1)",
                        description="Train many models together (one step for all) over seeds: 'table2' is the 3 x 4 grid of "

@@ -86,19 +86,30 @@ def log_profile(rec: rr.RecordingStream, estimate: ProfileEstimate, u: np.ndarra
     y_hat_c = np.asarray(to_celsius(np.asarray(estimate.y_hat, np.float64), scales))
     y_c = np.asarray(to_celsius(np.asarray(estimate.y, np.float64), scales))
     T, n_state = states.shape
-    dt = config.dt_s
     done = np.isfinite(states.real).all(axis=1) & np.isfinite(states.imag).all(axis=1) & np.isfinite(y_hat_c).all(axis=1)
     est_steps = np.flatnonzero(done).astype(np.int64)
-    all_steps = np.arange(T, dtype=np.int64)
-    t_est, t_all = _time_columns(est_steps, dt), _time_columns(all_steps, dt)
-    x = states[est_steps]
-    re = np.real(x).astype(np.float64)
-    im = np.imag(x).astype(np.float64)
-    mag = np.abs(x.astype(np.complex128))
+    t_est, t_all = _time_columns(est_steps, config.dt_s), _time_columns(np.arange(T, dtype=np.int64), config.dt_s)
     colors = palette(n_state)
+    _log_states(rec, states[est_steps], t_est, colors)
+    _log_temperatures(rec, y_hat_c[est_steps], y_c, t_est, t_all)
+    _log_inputs(rec, np.asarray(u, np.float64), scales, inputs == "physical", t_all)
+    if params is not None:
+        _log_eigenvalues(rec, params, colors)
+    rmse = np.sqrt(np.mean((y_hat_c[est_steps] - y_c[est_steps]) ** 2, axis=0)) if len(est_steps) else np.full(4, np.nan)
+    lines = [f"# complexNDM · {'profile ' + str(profile_id) if profile_id is not None else 'profile'}",
+             f"{label}" if label else "",
+             f"- {T} model steps of {config.dt_s:g} s ({T * config.dt_s / 3600:.2f} h); states and estimates from "
+             f"step {int(est_steps[0]) if len(est_steps) else '-'} on ({len(est_steps)} steps)",
+             f"- {n_state} complex hidden states; inputs {inputs}",
+             "- RMSE over the estimated steps (K): " + ", ".join(f"{n} {v:.2f}" for n, v in zip(TARGET_COLS, rmse))]
+    rec.log("info", rr.TextDocument("\n".join(s for s in lines if s), media_type=rr.MediaType.MARKDOWN), static=True)
 
-    # hidden states: time series and the complex plane
-    for n in range(n_state):
+
+def _log_states(rec: rr.RecordingStream, x: np.ndarray, t_est, colors) -> None:
+    """The hidden states ``x (steps, n_state)`` as time series (re, im, abs) and on the complex plane."""
+    re, im = np.real(x).astype(np.float64), np.imag(x).astype(np.float64)
+    mag = np.abs(x.astype(np.complex128))
+    for n in range(x.shape[1]):
         c = colors[n]
         base = f"states/x{n}"
         for part, values in (("re", re[:, n]), ("im", im[:, n]), ("abs", mag[:, n])):
@@ -112,44 +123,39 @@ def log_profile(rec: rr.RecordingStream, estimate: ProfileEstimate, u: np.ndarra
             rec.log(f"{plane}/path", rr.LineStrips2D([xy], colors=[(int(c[0]), int(c[1]), int(c[2]), 90)],
                                                      radii=rr.Radius.ui_points(0.5)), static=True)
 
-    # temperatures, °C
+
+def _log_temperatures(rec: rr.RecordingStream, y_hat_c: np.ndarray, y_c: np.ndarray, t_est, t_all) -> None:
+    """The estimates ``y_hat_c`` (at the estimated steps) and the measurements ``y_c`` (every step), °C."""
     for k, name in enumerate(TARGET_COLS):
         c = TARGET_COLORS.get(name, (200, 200, 200))
         light = tuple(int(v + 0.55 * (255 - v)) for v in c)
         rec.log(f"temperatures/{name}/estimate", rr.SeriesLines(colors=[c], names=[f"{name} estimate"], widths=[2.0]),
                 static=True)
         rec.send_columns(f"temperatures/{name}/estimate", indexes=t_est,
-                         columns=rr.Scalars.columns(scalars=y_hat_c[est_steps, k]), strict=True)
+                         columns=rr.Scalars.columns(scalars=y_hat_c[:, k]), strict=True)
         rec.log(f"temperatures/{name}/measured", rr.SeriesLines(colors=[light], names=[f"{name} measured"],
                                                                widths=[1.0]), static=True)
         rec.send_columns(f"temperatures/{name}/measured", indexes=t_all,
                          columns=rr.Scalars.columns(scalars=y_c[:, k]), strict=True)
 
-    # inputs
-    u = np.asarray(u, np.float64)
-    physical = inputs == "physical"
+
+def _log_inputs(rec: rr.RecordingStream, u: np.ndarray, scales, physical: bool, t_all) -> None:
+    """The inputs ``u (T, n_inputs)``, normalised or (``physical``) in their units."""
     for j, (name, c) in enumerate(zip(INPUT_COLS, palette(len(INPUT_COLS), 0.5, 0.85))):
         values = u[:, j] * (float(scales[name]) if physical else 1.0)
         unit = f" ({UNITS.get(name, '')})" if physical and UNITS.get(name) else ""
         rec.log(f"inputs/{name}", rr.SeriesLines(colors=[c], names=[name + unit], widths=[1.0]), static=True)
         rec.send_columns(f"inputs/{name}", indexes=t_all, columns=rr.Scalars.columns(scalars=values), strict=True)
 
-    # the model: eigenvalues, unit circle, description
-    if params is not None:
-        lam = eigenvalues_np(params["v_log"], params["theta_log"])
-        rec.log("model/unit_circle", rr.LineStrips2D([unit_circle()], colors=[(160, 160, 160)],
-                                                     radii=rr.Radius.ui_points(0.5)), static=True)
-        rec.log("model/eigenvalues", rr.Points2D(np.stack([lam.real, lam.imag], axis=1), colors=colors,
-                                                 radii=rr.Radius.ui_points(3.0),
-                                                 labels=[f"λ{n}" for n in range(len(lam))]), static=True)
-    rmse = np.sqrt(np.mean((y_hat_c[est_steps] - y_c[est_steps]) ** 2, axis=0)) if len(est_steps) else np.full(4, np.nan)
-    lines = [f"# complexNDM · {'profile ' + str(profile_id) if profile_id is not None else 'profile'}",
-             f"{label}" if label else "",
-             f"- {T} model steps of {dt:g} s ({T * dt / 3600:.2f} h); states and estimates from step "
-             f"{int(est_steps[0]) if len(est_steps) else '-'} on ({len(est_steps)} steps)",
-             f"- {n_state} complex hidden states; inputs {inputs}",
-             "- RMSE over the estimated steps (K): " + ", ".join(f"{n} {v:.2f}" for n, v in zip(TARGET_COLS, rmse))]
-    rec.log("info", rr.TextDocument("\n".join(s for s in lines if s), media_type=rr.MediaType.MARKDOWN), static=True)
+
+def _log_eigenvalues(rec: rr.RecordingStream, params: dict, colors) -> None:
+    """The model's eigenvalues on the complex plane with the unit circle."""
+    lam = eigenvalues_np(params["v_log"], params["theta_log"])
+    rec.log("model/unit_circle", rr.LineStrips2D([unit_circle()], colors=[(160, 160, 160)],
+                                                 radii=rr.Radius.ui_points(0.5)), static=True)
+    rec.log("model/eigenvalues", rr.Points2D(np.stack([lam.real, lam.imag], axis=1), colors=colors,
+                                             radii=rr.Radius.ui_points(3.0),
+                                             labels=[f"λ{n}" for n in range(len(lam))]), static=True)
 
 
 def _log_training_statics(rec: rr.RecordingStream) -> None:
