@@ -27,7 +27,8 @@ _HOME = {
     "TrainResult": "training.loop", "TrainingError": "training.loop", "plan": "training.recipe",
     # a run folder and what it says
     "Run": "runs.folder", "list_runs": "runs.folder", "runs_root": "runs.folder", "CheckpointError": "common.files",
-    "prepare_data": "readouts.experiment", "load_run": "readouts.experiment", "evaluate_run": "readouts.experiment",
+    "data_info_for": "readouts.experiment", "prepare_data": "readouts.experiment", "load_run": "readouts.experiment",
+    "evaluate_run": "readouts.experiment",
     "estimate_profile": "readouts.diagnostics", "run_anatomy": "readouts.anatomy",
     "Cycle": "readouts.whatif", "run_whatif": "readouts.whatif",
     "apply_edits": "readouts.surgery", "ablation_curve": "readouts.surgery", "save_edited_run": "readouts.surgery",

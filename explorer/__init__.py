@@ -1,6 +1,8 @@
-"""complexNDM Explorer: the Streamlit app's figures (``figures/``, one module per subject), its
-tables and column configs (tables), cached core calls (compute) and session-state helpers (state).
-The entry is ``explorer/app.py``; the pages live in ``pages/``.
+"""The Streamlit app: its entry, background jobs, cached core calls, state.
+
+Its figures (``figures/``, one module per subject), tables and column configs (tables), cached core
+calls (compute), session-state helpers (state) and the jobs that train in the background. The entry is
+``explorer/app.py``; the pages live in ``pages/``.
 
 :func:`shipped` finds the folders the app ships beside its code: the page scripts and the committed
 results. A checkout keeps them at the top level (``pages/``, ``results/``, beside ``explorer/``); an

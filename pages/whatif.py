@@ -38,7 +38,7 @@ else:
     upload = st.file_uploader("Cycle CSV: segment rows or 2 Hz rows in the Kaggle columns", type="csv",
                               key="wi_upload")
     if upload is None:
-        st.info("Upload a cycle CSV (the README describes both forms).", icon=":material/upload_file:")
+        st.info("Upload a cycle CSV (docs/cli.md describes both forms).", icon=":material/upload_file:")
         st.stop()
     try:
         table = wi.read_table(upload)

@@ -1,4 +1,6 @@
-"""The ``complexndm`` command line: train, evaluate, synth, diagnose, rerun, whatif, bench, sweep and app.
+"""The complexndm command line: train, evaluate, diagnose, sweep, app, ...
+
+The commands: train, evaluate, synth, diagnose, rerun, whatif, bench, sweep and app.
 
 Every error a user can cause (bad flags, bad data, a corrupt run, a busy run folder) ends with exit
 code 2 and one line on stderr; a run whose loss turns NaN, or an evaluation that gives non-finite

@@ -59,7 +59,8 @@ def add_whatif_parser(sub) -> None:
                                    "and persistence, and the bench's true temperatures when the run was "
                                    "trained on the bench. Warns where the cycle leaves the training range.")
     w.add_argument("run", help="run folder")
-    w.add_argument("--cycle", required=True, help="the drive cycle, a CSV file (see the README)")
+    w.add_argument("--cycle", required=True, help="the drive cycle, a CSV file: segment rows (duration_s, motor_speed, torque, coolant, "
+                        "ambient) or 2 Hz rows in the Kaggle columns (docs/cli.md)")
     w.add_argument("--out", default=None, help="write the estimates to this CSV file")
     w.add_argument("--which", choices=["best", "last", "init"], default="best",
                    help="parameters of the run to use (default: best)")

@@ -1,4 +1,6 @@
-"""What a trained run says: its data and evaluation (``experiment``), whole-profile estimates and modes
+"""What a trained run says: evaluation, profiles, anatomy, surgery, what-if.
+
+Its data and evaluation (``experiment``), whole-profile estimates and modes
 (``diagnostics``), the ring's statistics (``analysis``), tables (``report``), where it errs (``anatomy``), edits of
 its modes (``surgery``) and its temperatures over a made-up drive cycle (``whatif``)."""
 from complexndm_core.readouts.anatomy import Anatomy, run_anatomy

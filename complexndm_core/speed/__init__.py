@@ -1,1 +1,3 @@
-"""Training speed (Fig. 10): the benchmark of the recurrence modes (``benchmark``) and its figures (``figure``)."""
+"""Training speed (Fig. 10): the benchmark of the recurrence modes, its figure.
+
+The benchmark (``benchmark``) and its figures (``figure``)."""

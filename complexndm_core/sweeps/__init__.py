@@ -1,4 +1,6 @@
-"""The paper's experiments, each as many models trained together (:func:`complexndm_core.training.train_many`).
+"""The paper's experiments (Table II, Fig. 9), many models trained together.
+
+Each experiment trains its models together (:func:`complexndm_core.training.train_many`):
 
 * ``table2``: Table II, the initial eigenvalue ring: max phase ``Phi`` in (0.1 pi, 0.5 pi, pi) by
   magnitude range ``[r_min, r_max]`` in ([0, 0.5], [0, 1], [0.5, 1], [0.9, 1]), test RMSE (K) mean

@@ -1,5 +1,8 @@
-"""Training: the step (the objective, the optimizer, the one guarded update), the loop (one model or K together),
-the learn recipe, and where arrays go (devices, several processes)."""
+"""Training: the step, the loop (one model or K), the learn recipe, devices.
+
+``step``: the objective, the optimizer and the one guarded update; ``loop``: ``train`` and ``train_many`` (K models
+together) with their callbacks, and ``timer`` the step timer beside them; ``recipe``: the learn recipe's plan;
+``sharding`` and ``distributed``: where arrays go (devices, several processes)."""
 from complexndm_core.training.loop import (
                                            PER_MODEL_FIELDS,
                                            Callback,
