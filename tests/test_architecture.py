@@ -212,7 +212,7 @@ def test_one_function_writes_status_json():
 MAX_MODULE_LINES, MAX_FUNCTION_LINES = 500, 60
 # Today's longer modules and functions, each being split by the engineer who owns it. The list only shrinks:
 # an entry that is no longer too long fails the test until it is removed.
-LONG = {"complexndm_core/data/bench.py", "complexndm_core/readouts/whatif.py", "complexndm_core/speed/benchmark.py",
+LONG = {"complexndm_core/readouts/whatif.py", "complexndm_core/speed/benchmark.py",
         "complexndm_core/training/loop.py", "complexndm_core/speed/benchmark.py:run_bench",
         "complexndm_core/sweeps/run.py:run_sweep", "complexndm_core/training/loop.py:_fit",
         "complexndm_core/training/step.py:make_multi_step", "explorer/estimates.py:estimate",
