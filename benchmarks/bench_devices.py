@@ -5,7 +5,7 @@
 alternating the settings for ``--rounds`` rounds so that a busy machine slows all of them alike, and
 prints the median step time of each round:
 
-* the single-model training step as ``train.train`` runs it, in ``auto`` mode, on one device
+* the single-model training step as ``loop.train`` runs it (``speed.trainer``), in ``auto`` mode, on one device
   (``JAX_NUM_CPU_DEVICES=1``) and on one device per core (``sharding.use_cpu_cores``);
 * the K-model step of ``train.train_many`` for each K, with ``vmap`` and with ``map`` batching,
   on the same two device settings;
@@ -37,7 +37,7 @@ from complexndm_core.speed.benchmark import Case, bench_case, bench_config, time
 from complexndm_core.model.recurrence import resolve_mode
 a = json.loads(sys.argv[1])
 key = jax.random.key(0)
-mode = resolve_mode("auto", a["length"])
+mode = resolve_mode("auto", a["length"], a["batch"])
 if a["what"] == "single":
     rec = bench_case(Case(a["length"], mode, a["batch"], a["repeats"]), key=key, forward=False)
     out = {"step_ms": rec["step_ms"], "devices": rec["devices"]}
@@ -53,16 +53,17 @@ import json, os, sys
 a = json.loads(sys.argv[1])
 os.sched_setaffinity(0, {a["core"]})           # before JAX starts: one core, one device
 import jax
-from complexndm_core.speed.benchmark import bench_config, compiled_step, time_calls
+from complexndm_core.speed.benchmark import bench_config, time_calls
+from complexndm_core.speed.trainer import trainer_call
 from complexndm_core.model.recurrence import resolve_mode
 cfg = bench_config(a["length"], a["batch"])
-step = compiled_step(cfg, resolve_mode("auto", a["length"]), jax.random.key(0))
-time_calls(lambda: step["call"]()["loss"], 2)
+step = trainer_call(cfg.replace(mode=resolve_mode("auto", a["length"], a["batch"])), key=jax.random.key(0))
+time_calls(lambda: step.call(1), 2)
 print("ready", flush=True)
 for line in sys.stdin:                         # one step per "go", so every core steps together
     if line.strip() != "go":
         break
-    print(1e3 * time_calls(lambda: step["call"]()["loss"], 1)[0], flush=True)
+    print(1e3 * time_calls(lambda: step.call(1), 1)[0], flush=True)
 """
 
 

@@ -2,9 +2,9 @@
 against one process with one device, on the same total batch.
 
 ``python benchmarks/bench_distributed.py [--length 128] [--batch-sizes 256 1024] [--repeats 10]``
-runs, for each batch, one process training the one-device step (``step.make_train_step``) and two
-processes training the data-parallel step over the global mesh of both
-(``step.make_sharded_train_step``, each process filling its own half of the batch), with Table IV's
+runs, for each batch, one process training the one-device step (``step.make_multi_step`` of one
+model) and two processes training the same step split by batch over the global mesh of both
+(``split="batch"``, each process filling its own half of the batch), with Table IV's
 model at ``--length``; it prints the median step time of each and their ratio. Every process is
 one JAX CPU device (``JAX_NUM_CPU_DEVICES=1``); XLA's threads may still use every core.
 """
@@ -30,20 +30,24 @@ import jax
 from complexndm_core.speed.benchmark import random_series
 from complexndm_core.model.config import Config
 from complexndm_core.model.network import init_params
-from complexndm_core.training.step import make_optimizer, make_sharded_train_step, make_train_step
+import jax.numpy as jnp
+from complexndm_core.training.stacked import init_many, smooth_qs
+from complexndm_core.training.step import make_multi_step, make_optimizer
 c = Config(estimation_length=a["length"], batch_size=a["batch"])
 opt = make_optimizer(c, 1000)
 u_all, y_all, starts = random_series(jax.random.key(1), c, c.batch_size)
-params = init_params(jax.random.key(0), c)
-state = opt.init(params)
+params = init_many([jax.random.key(0)], [c])
+state = jax.vmap(opt.init)(params)
+q, active, starts = smooth_qs([c]), jnp.ones((1,), bool), starts[None]
 if a["processes"] > 1:
     mesh = sharding.data_mesh(jax.devices())
-    step = make_sharded_train_step(c, opt, None, mesh)
+    one = make_multi_step(c, opt, None, mesh=mesh, split="batch")
     rep = lambda t: sharding.replicate(jax.tree_util.tree_map(lambda x: jax.device_get(x), t), mesh)
-    params, state, u_all, y_all = rep(params), rep(state), rep(u_all), rep(y_all)
-    starts = sharding.shard_batch(jax.device_get(starts), mesh)
+    params, state, u_all, y_all, q, active = rep(params), rep(state), rep(u_all), rep(y_all), rep(q), rep(active)
+    starts = sharding.place_starts(jax.device_get(starts), mesh, "batch")
 else:
-    step = make_train_step(c, opt)
+    one = make_multi_step(c, opt)
+step = lambda p, s, u, y, st: one(p, s, u, y, st, q, active, None)[:3]
 t0 = time.perf_counter()
 params, state, m = step(params, state, u_all, y_all, starts)
 jax.block_until_ready(m)
@@ -56,7 +60,7 @@ for _ in range(a["repeats"] + 2):
     times.append(time.perf_counter() - t0)
 if jax.process_index() == 0:
     print(json.dumps({"ms": 1000 * statistics.median(times[2:]), "compile_s": compile_s,
-                      "devices": jax.device_count(), "loss": float(sharding.to_host(m["loss"]))}))
+                      "devices": jax.device_count(), "loss": float(sharding.to_host(m["loss"])[0])}))
 distributed.shutdown()
 """
 

@@ -24,7 +24,7 @@ _HOME = {
     "simulate_bench": "data.bench", "read_csv": "data.frames", "load_frame": "data.frames",
     "build_dataset": "data.frames", "DataError": "data.frames",
     # training
-    "train": "training.loop", "train_many": "training.loop", "Callback": "training.loop",
+    "train": "training.loop", "train_many": "training.loop", "Callback": "training.callbacks",
     "TrainResult": "training.loop", "TrainingError": "training.loop", "plan": "training.recipe",
     # a run folder and what it says
     "Run": "runs.folder", "list_runs": "runs.folder", "runs_root": "runs.folder", "CheckpointError": "common.files",

@@ -23,10 +23,9 @@ def test_every_case_has_its_measurements(tiny_results):
     res = tiny_results
     assert [(r["length"], r["mode"]) for r in res["results"]] == [(8, "serial"), (16, "serial")]
     for r in res["results"]:
-        assert len(r["step_ms_all"]) == 2 and r["step_ms"] > 0 and r["compile_s"] > 0
-        assert r["flops_source"].startswith(("xla", "analytic")) and r["flops"] > 0
-        if r["flops_xla"]:   # serial: the matmuls run outside the loop, and the hand count agrees with XLA's
-            assert r["flops_analytic"] == pytest.approx(r["flops_xla"], rel=0.3)
+        assert len(r["step_ms_all"]) == 2 and r["step_ms"] > 0 and r["compile_s"] > r["lower_s"] > 0
+        assert 1 <= r["steps_per_call"] <= TINY.snapshot_every         # the trainer's own call of steps
+        assert r["flops_source"].startswith("analytic") and r["flops"] == r["flops_analytic"] > 0
         assert 0 < r["matmul_fraction"] == pytest.approx(r["gflops_achieved"] / res["matmul"]["gflops"])
         assert r["memory"]["xla_bytes"] > 0 and r["memory"]["process_peak_rss_bytes"] > 0
         assert r["auto_picks"] in bm.BENCH_MODES
@@ -40,7 +39,7 @@ def test_every_case_has_its_measurements(tiny_results):
                                    "worst_doubling_ratio", "speedup_vs_reference_L128"}
     assert res["targets"]["worst_doubling_ratio"] > 0 and res["targets"]["step_ms_L128"] is None
     ref = res["reference"]        # timed at the shortest length, alternating with the auto step
-    assert (ref["length"], ref["batch_size"], ref["mode"]) == (8, 8, bm.resolve_mode("auto", 8))
+    assert (ref["length"], ref["batch_size"], ref["mode"]) == (8, 8, bm.resolve_mode("auto", 8, 8))
     assert len(ref["reference_ms_all"]) == len(ref["best_ms_all"]) == 2 and ref["reference_compile_s"] > 0
     assert ref["speedup"] == pytest.approx(ref["reference_ms"] / ref["best_ms"])
     assert ref["speedup_paired"] == pytest.approx(
@@ -94,14 +93,40 @@ def test_reference_port_computes_the_models_losses_and_gradients(x64, length):
         np.testing.assert_allclose(np.asarray(x), np.asarray(z), rtol=1e-9, atol=1e-12)
 
 
-def test_best_mode_table_picks_the_fastest_per_platform_and_length():
-    cpu = {"device": {"platform": "cpu"}, "results": [
-        {"length": 128, "mode": "serial", "step_ms": 10.0}, {"length": 128, "mode": "parallel", "step_ms": 30.0},
-        {"length": 2048, "mode": "serial", "step_ms": 90.0}, {"length": 2048, "mode": "parallel", "step_ms": 80.0}]}
+def test_best_mode_table_picks_the_fastest_per_platform_length_and_batch():
+    cpu = {"device": {"platform": "cpu"}, "batch_size": 1024, "results": [
+        {"length": 128, "mode": "serial", "step_ms": 10.0, "compile_s": 3.0},
+        {"length": 128, "mode": "parallel", "step_ms": 30.0, "compile_s": 4.0},
+        {"length": 2048, "mode": "serial", "step_ms": 90.0, "compile_s": 3.0},
+        {"length": 2048, "mode": "parallel", "step_ms": 80.0, "compile_s": 4.0, "lower_s": 1.0}]}
+    small = {"device": {"platform": "cpu"}, "batch_size": 2, "results": [
+        {"length": 128, "mode": "serial", "batch_size": 2, "step_ms": 0.3, "compile_s": 3.0},
+        {"length": 128, "mode": "fused", "batch_size": 2, "step_ms": 2.5, "compile_s": 5.0}]}
     gpu = {"device": {"platform": "gpu"}, "results": [
-        {"length": 128, "mode": "serial", "step_ms": 14.0}, {"length": 128, "mode": "parallel", "step_ms": 13.0}]}
-    assert bm.best_mode_table([cpu, gpu]) == {"cpu": {"128": "serial", "2048": "parallel"}, "gpu": {"128": "parallel"}}
+        {"length": 128, "mode": "serial", "batch_size": 1024, "step_ms": 14.0, "compile_s": 1.0},
+        {"length": 128, "mode": "parallel", "batch_size": 1024, "step_ms": 13.0, "compile_s": 1.0}]}
+    table = bm.best_mode_table([cpu, small, gpu])
+    pick = {p: [(e["length"], e["batch"], e["mode"]) for e in row["entries"]] for p, row in table.items()}
+    assert pick == {"cpu": [(128, 2, "serial"), (128, 1024, "serial"), (2048, 1024, "parallel")],
+                    "gpu": [(128, 1024, "parallel")]}
+    first = table["cpu"]["entries"][0]
+    assert first["step_ms"] == {"serial": 0.3, "fused": 2.5} and first["compile_s"] == {"serial": 3.0, "fused": 5.0}
+    assert table["cpu"]["entries"][2]["lower_s"] == {"parallel": 1.0}
     assert bm.targets_report(cpu)["best_over_parallel_L2048"] == pytest.approx(1.0)
+
+
+def test_writing_the_mode_table_replaces_its_own_entries_and_keeps_the_rest(tmp_path):
+    path = tmp_path / "table.json"
+    old = {"gpu": {"entries": [{"length": 128, "batch": 1024, "mode": "parallel", "step_ms": {"parallel": 13.0}}]},
+           "cpu": {"entries": [{"length": 128, "batch": 2, "mode": "fused", "step_ms": {"fused": 9.0}},
+                               {"length": 64, "batch": 2, "mode": "serial", "step_ms": {"serial": 0.2}}]}}
+    path.write_text(json.dumps(old))
+    new = {"cpu": {"measured_on": {"host": "x"},
+                   "entries": [{"length": 128, "batch": 2, "mode": "serial", "step_ms": {"serial": 0.3}}]}}
+    bm.write_mode_table(new, path)
+    got = json.loads(path.read_text())
+    assert got["gpu"] == old["gpu"] and got["cpu"]["measured_on"] == {"host": "x"}
+    assert [(e["length"], e["mode"]) for e in got["cpu"]["entries"]] == [(64, "serial"), (128, "serial")]
 
 
 def test_flops_fall_back_to_the_hand_count_where_xla_counts_a_loop_once():
@@ -113,7 +138,7 @@ def test_flops_fall_back_to_the_hand_count_where_xla_counts_a_loop_once():
 
 def test_budget_skips_cases_that_would_overrun():
     done = [{"length": 8, "mode": "serial", "batch_size": 8, "step_ms": 1000.0, "compile_s": 1.0}]
-    assert bm._estimate_case_s(done, bm.Case(16, "serial", 8, 5), 5) == pytest.approx(1.0 + 7 * 2.0)
+    assert bm._estimate_case_s(done, bm.Case(16, "serial", 8, 5), 5) == pytest.approx(1.0 + 8 * 2.0)
     assert bm._estimate_case_s(done, bm.Case(16, "parallel", 8, 5), 5) == 0.0     # nothing to go by: run it
     assert bm._estimate_reference_s(done, 8, 5) == pytest.approx(2 * 1.0 + 7 * 9 * 1.0)
     assert not bm.Budget(10.0).allows(15.0) and bm.Budget(None).allows(1e9)
@@ -123,10 +148,10 @@ def test_a_quick_benchmark_times_the_auto_mode_first_and_every_mode_at_the_short
     from complexndm_core.model.recurrence import resolve_mode
 
     order = [(c.length, c.mode) for c in bm.case_order((16, 8, 32), bm.BENCH_MODES, 8, 2)]
-    auto = resolve_mode("auto", 8)
+    auto = resolve_mode("auto", 8, 8)
     assert order[0] == (8, auto) and sorted(order[:3]) == sorted((8, m) for m in bm.BENCH_MODES)
     assert [L for L, _ in order] == [8] * 3 + [16] * 3 + [32] * 3
-    assert order[3][1] == resolve_mode("auto", 16) and order[6][1] == resolve_mode("auto", 32)
+    assert order[3][1] == resolve_mode("auto", 16, 8) and order[6][1] == resolve_mode("auto", 32, 8)
     # a budget already spent: the shortest length still runs in every mode, nothing longer does
     res = bm.run_bench((8, 16), bm.BENCH_MODES, batch_size=8, repeats=1, budget_s=1e-3, base=TINY, forward=False,
                        reference=False, doubling=False)
@@ -136,7 +161,8 @@ def test_a_quick_benchmark_times_the_auto_mode_first_and_every_mode_at_the_short
 
 def test_bench_command_writes_json_figure_and_mode_table(tmp_path, capsys):
     out, table = tmp_path / "bench", tmp_path / "mode_table.json"
-    table.write_text(json.dumps({"gpu": {"128": "parallel"}}))
+    gpu = {"entries": [{"length": 128, "batch": 1024, "mode": "parallel", "step_ms": {"parallel": 13.0}}]}
+    table.write_text(json.dumps({"gpu": gpu}))
     rc = cli.main(["bench", "--lengths", "8", "--modes", "serial", "--batch-size", "8", "--repeats", "2",
                    "--out", str(out), "--write-table", "--table-path", str(table), "--no-progress"])
     assert rc == 0
@@ -148,7 +174,9 @@ def test_bench_command_writes_json_figure_and_mode_table(tmp_path, capsys):
     assert {t["name"] for t in fig["data"]} >= {"serial (CPU)", "serial (paper, A800)", "parallel (paper, A800)"}
     assert fig["layout"]["xaxis"]["type"] == "log" and fig["layout"]["yaxis"]["type"] == "log"
     assert (out / "bench_figure.html").stat().st_size > 1000
-    assert json.loads(table.read_text()) == {"gpu": {"128": "parallel"}, "cpu": {"8": "serial"}}
+    got = json.loads(table.read_text())
+    assert got["gpu"] == gpu and [(e["length"], e["batch"], e["mode"]) for e in got["cpu"]["entries"]] == [(8, 8, "serial")]
+    assert set(got["cpu"]["entries"][0]["step_ms"]) == {"serial"} and got["cpu"]["measured_on"]["matmul_gflops"] > 0
 
 
 @pytest.mark.parametrize("argv, named", [

@@ -124,7 +124,7 @@ def test_a_model_whose_loss_is_nan_keeps_its_parameters_and_the_others_train(dat
     starts = jnp.asarray(dataset.train.starts[:TINY.batch_size], jnp.int32)
     params, opt_state, m, ok = step(params, opt_state, jnp.asarray(dataset.train.u_all),
                                     jnp.asarray(dataset.train.y_all), starts, multi.smooth_qs(configs),
-                                    jnp.ones((2,), bool))
+                                    jnp.ones((2,), bool), None)
     assert np.asarray(ok).tolist() == [True, False]
     assert np.isfinite(float(m["loss"][0])) and not np.isfinite(float(m["loss"][1]))
     np.testing.assert_array_equal(np.asarray(params["fu"]["out"]["w_re"][1]), before["fu"]["out"]["w_re"][1])
@@ -148,7 +148,7 @@ def test_vmap_and_map_batching_give_the_same_steps(order, dataset):
         for s in starts:
             params, opt_state, m, ok = step(params, opt_state, u_all, y_all,
                                             jnp.asarray(s[0] if order == "shared" else s),
-                                            multi.smooth_qs(configs), jnp.ones((2,), bool))
+                                            multi.smooth_qs(configs), jnp.ones((2,), bool), None)
             losses.append(np.asarray(m["loss"]))
         got[batching] = (np.stack(losses), params)
     np.testing.assert_allclose(got["vmap"][0], got["map"][0], rtol=1e-5, atol=1e-7)

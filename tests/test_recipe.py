@@ -4,7 +4,8 @@ from complexndm_core import Config
 from complexndm_core.data.baselines import persistence_metrics
 from complexndm_core.readouts.experiment import data_info_for, prepare_data
 from complexndm_core.training import recipe
-from complexndm_core.training.loop import epoch_plan, train
+from complexndm_core.training.loop import train
+from complexndm_core.training.step import epoch_plan
 from complexndm_core.training.timer import StepTimer
 
 
@@ -87,13 +88,14 @@ def test_a_short_learn_budget_lowers_validation_rmse_within_its_first_epochs():
 def test_the_step_timer_times_whole_window_steps_only(monkeypatch):
     import time
 
-    clock = iter([10.0, 10.3])                  # perf_counter at step after + 1 and at after + 1 + timed
+    clock = iter([10.0, 10.3])                  # at the end of the call that reaches after + 1, and 5 steps on
     monkeypatch.setattr(time, "perf_counter", lambda: next(clock))
     got = []
     plan = recipe.plan(Config(epochs=2, num_samples=320), 320, "learn", user_set={"epochs"})
     assert plan.whole_window_start() == plan.steps_per_epoch == 160 and plan.config.short_epochs == 1
     timer = StepTimer(got.append, timed=3, after=plan.whole_window_start())
-    for step in range(1, 2 * plan.steps_per_epoch + 1):
-        timer.on_step({"step": step})
-        assert len(got) == (step >= 164)
-    assert got == [pytest.approx(100.0)]        # 0.3 s over 3 steps
+    calls = [range(1, 100), range(100, 162), range(162, 164), range(164, 167), range(167, 321)]   # steps of each call
+    for steps in calls:
+        timer.on_steps([{"step": step} for step in steps])
+        assert len(got) == (steps[-1] >= 166)
+    assert got == [pytest.approx(60.0)]         # 0.3 s over the 5 steps 162-166 (of the last two calls)

@@ -82,8 +82,8 @@ def test_modes_agree_and_auto_picks_by_platform():
     np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-4)
     assert resolve_mode("auto", platform="no-such-platform") == "parallel"
     table = mode_table()
-    want_cpu = table["cpu"][max(n for n in table["cpu"] if n <= 128)] if "cpu" in table else "fused"
-    assert resolve_mode("auto", 128, platform="cpu") == want_cpu
+    want_cpu = table["cpu"][(128, 1024)]["mode"] if (128, 1024) in table.get("cpu", {}) else "fused"
+    assert resolve_mode("auto", 128, 1024, platform="cpu") == want_cpu
     if jax.default_backend() == "cpu" and want_cpu in ("serial", "fused"):
         np.testing.assert_array_equal(np.asarray(c), np.asarray(a))
 
@@ -93,18 +93,26 @@ def test_bad_mode_is_rejected():
         resolve_mode("fast")
 
 
-def test_auto_reads_the_largest_measured_length_not_above(monkeypatch):
-    """A hand-made table: below its smallest length the smallest entry, else the largest length <= L."""
+def test_auto_reads_the_nearest_measured_length_and_batch(monkeypatch):
+    """A hand-made table: the entry nearest in log2 length plus log2 batch, ties to the larger; the
+    reason names the entry and its times."""
     from complexndm_core.model import recurrence
 
-    table = {"gpu": {128: "serial", 512: "parallel", 2048: "fused"}, "cpu": {256: "parallel"}}
+    entry = lambda n, b, mode: {"length": n, "batch": b, "mode": mode, "step_ms": {mode: 1.0, "fused": 9.0}}
+    table = {"gpu": {(128, 1024): entry(128, 1024, "serial"), (512, 1024): entry(512, 1024, "parallel"),
+                     (128, 2): entry(128, 2, "fused")},
+             "cpu": {(256, 16): entry(256, 16, "parallel")}}
     monkeypatch.setattr(recurrence, "mode_table", lambda: table)
-    for length, want in ((8, "serial"), (128, "serial"), (511, "serial"), (512, "parallel"), (2047, "parallel"),
-                         (2048, "fused"), (10_000, "fused")):
-        assert resolve_mode("auto", length, platform="gpu") == want, length
-    assert resolve_mode("auto", 1000, platform="cpu") == "parallel"
+    for length, batch, want in ((8, 1024, "serial"), (128, 1024, "serial"), (255, 1024, "serial"),
+                                (256, 1024, "parallel"), (2048, 1024, "parallel"), (128, 2, "fused"),
+                                (128, 16, "fused"), (128, 64, "serial"), (128, None, "serial")):
+        assert resolve_mode("auto", length, batch, platform="gpu") == want, (length, batch)
+    assert resolve_mode("auto", 1000, 2, platform="cpu") == "parallel"
     assert resolve_mode("auto", None, platform="gpu") == "parallel"      # no length: the platform's default
     assert resolve_mode("auto", 100, platform="tpu") == "parallel"       # no row: not a CPU
+    mode, why = recurrence.mode_choice("auto", 100, 20, platform="cpu")
+    assert mode == "parallel" and "L = 256, batch 16" in why and "parallel 1" in why
+    assert recurrence.mode_choice("serial", 100, 20)[1] == "serial as set"
     monkeypatch.setattr(recurrence, "mode_table", lambda: {})
     assert resolve_mode("auto", 100, platform="cpu") == "fused"
 

@@ -21,7 +21,7 @@ from complexndm_core.training import sharding
 from complexndm_core.speed.benchmark import random_series
 from complexndm_core.model.config import Config
 from complexndm_core.model.network import init_params
-from complexndm_core.training.step import make_optimizer, make_sharded_train_step, make_train_step
+from complexndm_core.training.step import make_multi_step, make_optimizer
 
 out = {"devices": jax.device_count()}
 mesh = sharding.data_mesh()
@@ -30,21 +30,24 @@ for q, mode in ((0.1, "fused"), (0.0, "serial")):
                peak_lr=1e-2, warmup_frac=0.0)
     opt = make_optimizer(c, 10)
     u_all, y_all, starts = random_series(jax.random.key(1), c, 4 * c.batch_size)
-    starts = starts.reshape(4, c.batch_size)
+    starts = starts.reshape(4, 1, c.batch_size)
+    qs, active = jnp.full((1,), q, jnp.float32), jnp.ones((1,), bool)
 
-    def run(step, put_rep, put_batch):
+    def run(m, split):     # one model (K = 1), its batch split over the mesh's devices or on one device
+        step = make_multi_step(c, opt, mode, mesh=m, split=split)
+        put = lambda t: sharding.place(t, m, split)
         p = init_params(jax.random.key(0), c)
-        p, s = put_rep(p), put_rep(opt.init(p))
-        u, y = put_rep(u_all), put_rep(y_all)
+        p = put(jax.tree_util.tree_map(lambda x: x[None], p))
+        s = put(jax.vmap(opt.init)(p))
         losses = []
         for i in range(4):
-            p, s, m = step(p, s, u, y, put_batch(starts[i]))
-            losses.append(float(m["loss"]))
-        return losses, p
+            p, s, met, ok = step(p, s, u_all, y_all, sharding.place_starts(starts[i], m, split), put(qs), put(active),
+                                 None)
+            losses.append(float(met["loss"][0]))
+        return losses, jax.tree_util.tree_map(lambda x: x[0], p)
 
-    l1, p1 = run(make_train_step(c, opt, mode), lambda x: x, lambda x: x)
-    l2, p2 = run(make_sharded_train_step(c, opt, mode, mesh),
-                 lambda x: sharding.replicate(x, mesh), lambda x: sharding.shard_batch(x, mesh))
+    l1, p1 = run(None, None)
+    l2, p2 = run(mesh, "batch")
     moved = max(float(jnp.max(jnp.abs(a - b))) for a, b in
                 zip(jax.tree_util.tree_leaves(p1), jax.tree_util.tree_leaves(init_params(jax.random.key(0), c))))
     diff = max(float(jnp.max(jnp.abs(a - b))) for a, b in
@@ -65,16 +68,24 @@ mesh2 = sharding.data_mesh()
 
 
 def train_k(configs, starts, mesh_k, split, batching, order="per_model"):
+    # three steps of K models: one a call on one device (no mesh), else in one call of the trainer's
+    # loop (step.make_steps) split over the mesh
     put = lambda tree: multi.place(tree, mesh_k, split)
     p = put(multi.init_many([jax.random.key(10 + i) for i in range(len(configs))], configs))
     s = put(jax.vmap(opt.init)(p))
     q, active = put(multi.smooth_qs(configs)), put(jnp.ones((len(configs),), bool))
-    step = multi.make_multi_step(c, opt, "fused", order, batching, mesh_k, split)
-    losses = []
-    for i in range(3):
-        p, s, m, ok = step(p, s, u_all, y_all, multi.place_starts(jnp.asarray(starts[i]), mesh_k, split), q, active)
-        losses.append(np.asarray(m["loss"]).tolist())
-    return losses, p
+    if mesh_k is None:
+        step = multi.make_multi_step(c, opt, "fused", order, batching, mesh_k, split)
+        losses = []
+        for i in range(3):
+            p, s, m, ok = step(p, s, u_all, y_all, jnp.asarray(starts[i]), q, active, None)
+            losses.append(np.asarray(m["loss"]).tolist())
+        return losses, p
+    run = steps.make_steps(c, opt, "fused", order, batching, mesh_k, split, max_steps=4)
+    carry = put(steps.start_carry(p, s))
+    epoch = multi.place_starts(jnp.asarray(starts), mesh_k, split, lead=1)
+    carry, o = run(carry, u_all, y_all, epoch, np.int32(0), np.int32(3), q, None)
+    return np.asarray(o["loss"])[:3].tolist(), carry["params"]
 
 
 def compare(one, split):

@@ -11,7 +11,8 @@ from complexndm_core.model.config import Config
 from complexndm_core.model.network import init_params
 from complexndm_core.runs.folder import Run
 from complexndm_core.training.loop import Callback, TrainingError, train
-from complexndm_core.training.step import make_optimizer, make_train_step
+from complexndm_core.training.stacked import init_many, smooth_qs
+from complexndm_core.training.step import make_multi_step, make_optimizer
 
 P, L, B = 4, 8, 16
 TINY = Config(n_state=4, hidden_size=8, prediction_length=P, estimation_length=L, batch_size=B, epochs=2,
@@ -38,24 +39,26 @@ def _leaves(tree):
 
 
 def test_a_step_that_is_not_finite_returns_the_old_parameters_and_state(dataset):
-    params = init_params(jax.random.key(0), TINY)
+    params = init_many([jax.random.key(0)], [TINY])
     optimizer = make_optimizer(TINY, 10)
-    opt_state = optimizer.init(params)
-    step = make_train_step(TINY, optimizer)
+    opt_state = jax.vmap(optimizer.init)(params)
+    one = make_multi_step(TINY, optimizer)
+    q, active = smooth_qs([TINY]), jnp.ones((1,), bool)
+    step = lambda p, s, starts: one(p, s, u_all, y_all, starts[None], q, active, None)[:3]
     u = np.array(dataset.train.u_all)
     u[dataset.train.starts[B] + P] = np.nan                  # poisons one window of the second batch
     u_all, y_all = jnp.asarray(u), jnp.asarray(dataset.train.y_all)
     first, second = (jnp.asarray(dataset.train.starts[i * B:(i + 1) * B], jnp.int32) for i in (0, 1))
-    params, opt_state, m1 = step(params, opt_state, u_all, y_all, first)
+    params, opt_state, m1 = step(params, opt_state, first)
     kept_p, kept_s = _leaves(params), _leaves(opt_state)
-    params, opt_state, m2 = step(params, opt_state, u_all, y_all, second)
-    assert bool(m1["finite"]) and not bool(m2["finite"]) and np.isnan(float(m2["loss"]))
+    params, opt_state, m2 = step(params, opt_state, second)
+    assert bool(m1["finite"][0]) and not bool(m2["finite"][0]) and np.isnan(float(m2["loss"][0]))
     for a, b in zip(_leaves(params), kept_p):
         np.testing.assert_array_equal(a, b)
     for a, b in zip(_leaves(opt_state), kept_s):
         np.testing.assert_array_equal(a, b)
-    params, opt_state, m3 = step(params, opt_state, u_all, y_all, first)    # and it trains on from there
-    assert bool(m3["finite"]) and not all(np.array_equal(a, b) for a, b in zip(_leaves(params), kept_p))
+    params, opt_state, m3 = step(params, opt_state, first)    # and it trains on from there
+    assert bool(m3["finite"][0]) and not all(np.array_equal(a, b) for a, b in zip(_leaves(params), kept_p))
 
 
 class _StopAfter(Callback):
@@ -80,8 +83,8 @@ def test_a_nan_at_step_k_keeps_the_parameters_of_step_k_minus_2(tmp_path, datase
     u[bad_window + P] = np.nan                                # only step k sees it
     bad = dataclasses.replace(dataset, train=dataclasses.replace(dataset.train, u_all=u))
     with pytest.raises(TrainingError, match=f"NaN at step {k} "):
-        train(TINY, bad, run_dir=tmp_path / "nan", progress=False)
-    good = train(TINY, dataset, callbacks=[_StopAfter(k - 2)], progress=False)
+        train(TINY, bad, run_dir=tmp_path / "nan", progress=False)      # steps a call as the rule says
+    good = train(TINY, dataset, callbacks=[_StopAfter(k - 2)], progress=False, steps_per_call=1)
     assert good.summary["steps"] == k - 2
     run = Run(tmp_path / "nan")
     assert run.status()["state"] == "failed"

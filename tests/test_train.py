@@ -90,7 +90,7 @@ def test_learning_rate_follows_warmup_then_cosine(fast_run):
     lrs = np.array([r["lr"] for r in rec.steps])
     with jax.numpy_dtype_promotion("standard"):
         want = [float(sched(i)) for i in range(total)]
-    np.testing.assert_allclose(lrs, want, rtol=1e-6)
+    np.testing.assert_allclose(lrs, want, rtol=1e-6, atol=1e-9)     # float32 cos near the end of the decay
     warm = int(round(0.1 * total))
     assert lrs[0] == pytest.approx(FAST.init_lr, rel=1e-2) and lrs[warm] == pytest.approx(FAST.peak_lr, rel=1e-3)
     assert np.all(np.diff(lrs[warm:]) <= 0)
@@ -231,7 +231,7 @@ def test_stop_callback_ends_cleanly(tmp_path, dataset):
         def on_step(self, r): self.n = r["step"]
         def should_stop(self): return self.n >= 4
 
-    result = train(FAST, dataset, run_dir=tmp_path / "stop", callbacks=[StopAt()], progress=False)
+    result = train(FAST, dataset, run_dir=tmp_path / "stop", callbacks=[StopAt()], progress=False, steps_per_call=1)
     assert result.summary["steps"] == 4 and result.summary["stopped"]
     assert Run(tmp_path / "stop").status()["state"] == "stopped"
     Run(tmp_path / "stop").params("last")
@@ -357,3 +357,21 @@ def test_the_best_epoch_is_the_lowest_validation_rmse(tmp_path, dataset, monkeyp
             np.testing.assert_array_equal(np.asarray(which[key]), np.asarray(epoch2[key], np.float32))
     assert not np.array_equal(np.asarray(result.params["v_log"]), np.asarray(epoch2["v_log"], np.float32))
     assert result.summary["best_val_rmse_K"] == 1.0
+
+
+def test_a_second_run_with_only_the_seed_changed_compiles_from_the_cache(tmp_path, bench_frame):
+    """The seed draws another subset of the training windows, so the persistence loss weights differ;
+    they are an argument of the compiled step, not a constant in it, so the second run loads every
+    program the first compiled (the suite's compilation cache is on, conftest)."""
+    import jax
+
+    from complexndm_core.data.baselines import config_loss_weights
+
+    assert jax.config.jax_compilation_cache_dir
+    cfg = FAST.replace(epochs=1, num_samples=1000, loss_weights="persistence_sqrt", hidden_size=12)
+    data = [prepare_data(cfg.replace(seed=s), INFO, frame=bench_frame) for s in (0, 1)]
+    w = [config_loss_weights(cfg.loss_weights, d.train, cfg.prediction_length, cfg.estimation_length) for d in data]
+    assert not np.allclose(w[0], w[1])
+    first = train(cfg, data[0], progress=False)
+    second = train(cfg.replace(seed=1), data[1], progress=False)
+    assert first.summary["compile_cache"] in ("hit", "miss") and second.summary["compile_cache"] == "hit"

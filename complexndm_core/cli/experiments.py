@@ -12,21 +12,29 @@ from complexndm_core.cli.signals import STARTED, Signals
 # Imports inside functions: this package imports nothing but the standard library at load time (see
 # complexndm_core.cli), and each command loads only what it runs, so --help stays quick.
 
+CALLS = {"readme": "the README's example, train --epochs 3 --num-samples 20000",
+         "defaults": "the CLI's defaults, train", "paper-batch": "train --batch-size 1024 (Table IV's batch)",
+         "sweep-chunk": "the first chunk of sweep table2 --regime learn (32 models)"}
+CALL_FIELDS = {"readme": {"epochs": 3, "num_samples": 20_000}, "defaults": {}, "paper-batch": {"batch_size": 1024}}
+
 
 def add_parsers(sub) -> None:
     """The ``bench`` and ``sweep`` subcommands (complexndm_core.speed.benchmark, complexndm_core.sweeps)."""
-    from complexndm_core.speed.benchmark import BENCH_MODES, LENGTHS, MULTI_KS
+    from complexndm_core.speed.benchmark import BENCH_MODES, LENGTHS, MULTI_KS, TABLE_BATCHES, TABLE_LENGTHS
     from complexndm_core.sweeps import DEFAULT_CHUNKS, DEFAULT_SEEDS, REGIME_HELP, SWEEPS
 
     b = sub.add_parser("bench", help="time the training step of every recurrence mode against estimation length",
                        description="Time one full training step (median after compilation), its compile time, "
                                    "the forward pass and the memory of every recurrence mode at Table IV's shape, "
                                    "on whatever device JAX sees, against the device's matmul rate (Fig. 10).")
-    b.add_argument("--lengths", type=int, nargs="+", default=list(LENGTHS),
-                   help=f"estimation lengths (default: {' '.join(map(str, LENGTHS))})")
+    b.add_argument("--lengths", type=int, nargs="+", default=None,
+                   help=f"estimation lengths (default: {' '.join(map(str, LENGTHS))}; with --write-table "
+                        f"{' '.join(map(str, TABLE_LENGTHS))})")
     b.add_argument("--modes", nargs="+", choices=list(BENCH_MODES), default=list(BENCH_MODES),
                    help=f"recurrence modes (default: {' '.join(BENCH_MODES)})")
-    b.add_argument("--batch-size", type=int, default=1024, help="windows per step (default: 1024, Table IV)")
+    b.add_argument("--batch-size", type=int, nargs="+", default=None,
+                   help=f"windows per step, one benchmark for each (default: 1024, Table IV; with --write-table "
+                        f"{' '.join(map(str, TABLE_BATCHES))}); with several, each writes <out>-b<batch>")
     b.add_argument("--repeats", type=int, default=None,
                    help="timed steps per case after 2 warm-up steps (default: 10; 5 with --budget-s)")
     b.add_argument("--budget-s", type=float, default=None,
@@ -47,8 +55,13 @@ def add_parsers(sub) -> None:
     b.add_argument("--out", default=None, help="folder for bench.json and the figure (default: bench-<time> in the "
                                                "runs folder, where the Speed page finds it)")
     b.add_argument("--write-table", action="store_true",
-                   help="save the fastest mode per length to complexndm_core/model/mode_table.json ({platform: {L: mode}})")
+                   help="save the fastest mode and every mode's step time per length and batch to "
+                        "complexndm_core/model/mode_table.json, where mode auto and the time estimates read them")
     b.add_argument("--table-path", default=None, help="where --write-table writes (default: complexndm_core/model/mode_table.json)")
+    b.add_argument("--calls", nargs="+", choices=list(CALLS), default=None,
+                   help="time whole training calls instead, on the bench as the command line builds them: "
+                        + "; ".join(f"{k}: {v}" for k, v in CALLS.items())
+                        + " (with --write-table, the README example's loading and evaluation go into the table)")
     b.add_argument("--no-progress", action="store_true", help="print nothing but the final table")
     b.set_defaults(func=cmd_bench)
 
@@ -85,47 +98,116 @@ def add_parsers(sub) -> None:
 
 
 
+def _bench_args(args, bm) -> tuple[list[int], list[int]]:
+    """``(lengths, batches)`` of ``complexndm bench``, checked; ``ValueError`` with one sentence."""
+    lengths = args.lengths or list(bm.TABLE_LENGTHS if args.write_table else bm.LENGTHS)
+    batches = args.batch_size or list(bm.TABLE_BATCHES if args.write_table else (1024,))
+    if args.budget_s is not None and not (math.isfinite(args.budget_s) and args.budget_s > 0):
+        raise ValueError(f"--budget-s must be > 0 (got {args.budget_s})")
+    if args.repeats is not None and args.repeats < 1:
+        raise ValueError(f"--repeats must be >= 1 (got {args.repeats})")
+    for name, v in (("--multi-batch-size", args.multi_batch_size),):
+        if v is not None and v < 1:
+            raise ValueError(f"{name} must be >= 1 (got {v})")
+    if any(b < 1 for b in batches):
+        raise ValueError(f"--batch-size must be >= 1 (got {' '.join(map(str, batches))})")
+    if any(length < 1 for length in lengths):
+        raise ValueError(f"--lengths must be positive (got {' '.join(map(str, lengths))})")
+    if args.multi is not None and any(k < 1 for k in args.multi):
+        raise ValueError(f"--multi values must be >= 1 (got {' '.join(map(str, args.multi))})")
+    return lengths, batches
+
+
+def _call_configs(name: str, info: dict, frame):
+    """``(configs, dataset)`` of a timed call (:data:`CALLS`) as the command line builds them."""
+    from complexndm_core import sweeps
+    from complexndm_core.model.config import Config
+    from complexndm_core.readouts.experiment import prepare_data
+    from complexndm_core.training import recipe
+
+    if name == "sweep-chunk":
+        dataset = prepare_data(sweeps.data_config("default"), info, frame=frame)
+        base = sweeps.budget_plan("default", int(dataset.train.num_windows), "learn").config
+        items = sweeps.TABLE2.configs(base, sweeps.seed_list(sweeps.TABLE2.seeds, 0))
+        return [c for c, _ in items][:sweeps.TABLE2.chunk], dataset
+    fields = CALL_FIELDS[name]
+    config = Config().replace(**fields)
+    dataset = prepare_data(config, info, frame=frame)
+    return [recipe.plan(config, int(dataset.train.num_windows), "learn", user_set=fields).config], dataset
+
+
+def _bench_calls(args, out: str, say) -> int:
+    """``complexndm bench --calls``: each call timed, printed and written to ``<out>/calls.json``."""
+    import time
+
+    from complexndm_core import runs
+    from complexndm_core.common.files import write_json
+    from complexndm_core.model.recurrence import TABLE_FILE
+    from complexndm_core.readouts.experiment import cached_frame, data_info_for
+    from complexndm_core.speed import benchmark as bm
+    from complexndm_core.speed.calls import time_training_call
+
+    info = data_info_for("synthetic")
+    t0 = time.perf_counter()
+    frame = cached_frame(info, runs.data_cache_dir())
+    frame_s, rows = time.perf_counter() - t0, []
+    for name in args.calls:
+        say(f"{name}: {CALLS[name]}")
+        t1 = time.perf_counter()
+        configs, dataset = _call_configs(name, info, frame)
+        load_s = time.perf_counter() - t1 + (frame_s if not rows else 0.0)     # the first one built the frame
+        rows.append(time_training_call(name, configs, dataset, load_s=load_s))
+        r = rows[-1]
+        print(f"{name}: {r['wall_s']:.1f} s = compile {r['compile_s']:.1f} s ({r['compile_cache']}) + {r['steps']:,} "
+              f"steps x {r['step_ms']:.2f} ms + evaluation {r['evaluate_s']:.1f} s; load {r['load_s']:.1f} s; "
+              f"{r['models']} model(s), batch {r['batch_size']}, {r['mode']}; test RMSE {r['test_rmse_K']:.3f} K")
+    Path(out).mkdir(parents=True, exist_ok=True)
+    write_json(Path(out) / "calls.json", {"kind": "calls", "bench_hours": info["bench_hours"], "calls": rows})
+    readme = next((r for r in rows if r["name"] == "readme"), None)
+    if args.write_table and readme is not None:
+        table_path = Path(args.table_path) if args.table_path else TABLE_FILE
+        run = {"what": "the README example", "load_s_per_hour": readme["load_s"] / info["bench_hours"],
+               "evaluate_s": readme["evaluate_s"]}
+        bm.write_mode_table(bm.run_defaults(run), table_path)
+        print(f"mode table: {table_path}")
+    print(f"wrote {Path(out) / 'calls.json'}")
+    return 0
+
+
 def cmd_bench(args, signals: Signals) -> int:
     from complexndm_core.model.recurrence import TABLE_FILE
     from complexndm_core.runs.folder import new_run_name, runs_root
     from complexndm_core.speed import benchmark as bm
 
-    if args.budget_s is not None and not (math.isfinite(args.budget_s) and args.budget_s > 0):
-        raise ValueError(f"--budget-s must be > 0 (got {args.budget_s})")
-    if args.repeats is not None and args.repeats < 1:
-        raise ValueError(f"--repeats must be >= 1 (got {args.repeats})")
-    for name, v in (("--batch-size", args.batch_size), ("--multi-batch-size", args.multi_batch_size)):
-        if v is not None and v < 1:
-            raise ValueError(f"{name} must be >= 1 (got {v})")
-    if any(length < 1 for length in args.lengths):
-        raise ValueError(f"--lengths must be positive (got {' '.join(map(str, args.lengths))})")
-    if args.multi is not None and any(k < 1 for k in args.multi):
-        raise ValueError(f"--multi values must be >= 1 (got {' '.join(map(str, args.multi))})")
+    lengths, batches = _bench_args(args, bm)
+
     def say(msg: str) -> None:                    # called before every case: the safe point of a signal
         signals.check("during the benchmark; nothing was written")
         if not args.no_progress:
             print(msg, file=sys.stderr, flush=True)
 
     out = args.out or str(runs_root() / new_run_name("bench-"))
+    if args.calls:
+        return _bench_calls(args, out, say)
     multi = None if args.multi is None else (args.multi or list(bm.MULTI_KS))
-    res = bm.run_bench(args.lengths, args.modes, batch_size=args.batch_size, repeats=args.repeats,
-                       budget_s=args.budget_s, seed=args.seed, forward=not args.no_forward, multi_ks=multi or (),
-                       multi_batch_size=args.multi_batch_size,
-                       reference=not args.no_reference, doubling=not args.no_doubling, progress=say,
-                       started=STARTED)
     from complexndm_core.speed.figure import speed_figure  # Plotly loads only for bench
 
-    paths = bm.write_results(res, out, figure=speed_figure(res))
-    print(f"device: {res['device']['name']} ({res['device']['platform']})  batch: {res['batch_size']}  "
-          f"repeats: {res['repeats']}  wall: {res['wall_s']:.0f} s")
-    print(bm.format_table(res))
-    print("targets: " + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
-                                  for k, v in res["targets"].items()))
-    if args.write_table:
-        table_path = Path(args.table_path) if args.table_path else TABLE_FILE
-        bm.write_mode_table(bm.best_mode_table(res), table_path)
-        print(f"mode table: {table_path}")
-    print(f"wrote {paths['json']}, {paths['html']}")
+    for batch in batches:
+        res = bm.run_bench(lengths, args.modes, batch_size=batch, repeats=args.repeats, budget_s=args.budget_s,
+                           seed=args.seed, forward=not args.no_forward, multi_ks=multi or (),
+                           multi_batch_size=args.multi_batch_size, reference=not args.no_reference,
+                           doubling=not args.no_doubling, progress=say, started=STARTED)
+        paths = bm.write_results(res, out if len(batches) == 1 else f"{out}-b{batch}", figure=speed_figure(res))
+        print(f"device: {res['device']['name']} ({res['device']['platform']})  batch: {res['batch_size']}  "
+              f"repeats: {res['repeats']}  wall: {res['wall_s']:.0f} s")
+        print(bm.format_table(res))
+        print("targets: " + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
+                                      for k, v in res["targets"].items()))
+        if args.write_table:       # after each batch: a stopped run keeps what it measured
+            table_path = Path(args.table_path) if args.table_path else TABLE_FILE
+            bm.write_mode_table(bm.best_mode_table(res), table_path)
+            print(f"mode table: {table_path}")
+        print(f"wrote {paths['json']}, {paths['html']}")
     return 0
 
 

@@ -63,9 +63,10 @@ def read_json(path) -> dict:
         raise CheckpointError(f"{path} is not valid JSON ({e.msg if hasattr(e, 'msg') else e})") from None
 
 
-def append_jsonl(path, obj) -> None:
+def append_jsonl(path, *objs) -> None:
+    """Append each of ``objs`` as one line of JSON, in one write."""
     with open(path, "a") as f:
-        f.write(json.dumps(obj, allow_nan=True) + "\n")
+        f.write("".join(json.dumps(obj, allow_nan=True) + "\n" for obj in objs))
 
 
 def read_jsonl(path) -> list[dict]:

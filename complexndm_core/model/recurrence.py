@@ -8,9 +8,11 @@ Every mode returns all hidden states ``x_0..x_L`` and agrees with the others to 
   lambda is broadcast over the batch, never tiled to ``(..., L, N)``.
 * ``fused``:    for the bare recurrence the same as ``serial``; in the model's training step it
   also runs the input encoder, the read-out and the losses inside each step of the scan
-  (``model.fused_losses``), so no ``(B, L, ...)`` array is stored: the fastest mode on a CPU.
-* ``auto``:     the fastest mode for the platform and length, from ``mode_table.json`` (measured by
-  ``complexndm bench --write-table``); without an entry, fused on a CPU and parallel on an accelerator.
+  (``model.fused_losses``), so no ``(B, L, ...)`` array is stored: the fastest mode on a CPU at
+  large batches.
+* ``auto``:     the fastest mode for the platform, length and batch: the nearest entry of
+  ``mode_table.json`` (measured by ``complexndm bench --write-table``); without one, fused on a CPU
+  and parallel on an accelerator.
 
 Internally the recurrence runs on real and imaginary parts kept apart, time-major
 (``(L, ..., N)``), which is what the model's training step uses: no complex array and no large
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 from pathlib import Path
 
 import jax
@@ -32,29 +35,63 @@ TABLE_FILE = Path(__file__).with_name("mode_table.json")   # the committed table
 
 
 @functools.lru_cache(maxsize=1)
-def mode_table() -> dict:
-    """``{platform: {length: mode}}`` measured by the benchmark (empty when absent or unreadable)."""
+def table_rows() -> dict:
+    """``mode_table.json`` as written (``{platform: {"entries", "measured_on", "run"}}``), ``{}``
+    when absent or unreadable."""
     try:
         raw = json.loads(TABLE_FILE.read_text())
-        return {plat: {int(k): v for k, v in row.items() if v in MODES[1:]} for plat, row in raw.items()}
-    except (OSError, ValueError, AttributeError):
+    except (OSError, ValueError):
+        return {}
+    return {plat: row for plat, row in raw.items() if isinstance(row, dict)} if isinstance(raw, dict) else {}
+
+
+@functools.lru_cache(maxsize=1)
+def mode_table() -> dict:
+    """``{platform: {(length, batch): entry}}`` measured by the benchmark (empty when absent or
+    unreadable); each entry ``{"length", "batch", "mode"`` (the fastest), ``"step_ms": {mode: ms}}``
+    and, where measured, ``"compile_s"`` and ``"lower_s"`` per mode."""
+    try:
+        return {plat: {(int(e["length"]), int(e["batch"])): e for e in row.get("entries", [])
+                       if e.get("mode") in CONCRETE_MODES} for plat, row in table_rows().items()}
+    except (AttributeError, KeyError, TypeError, ValueError):
         return {}
 
 
-def resolve_mode(mode: str, length: int | None = None, platform: str | None = None) -> str:
-    """Turn ``auto`` into a concrete mode for the default (or given) JAX platform and length:
-    the table's entry for the largest measured length not above ``length``, else fused on a CPU
-    and parallel elsewhere."""
+def nearest_entry(length: int, batch: int | None, platform: str) -> dict | None:
+    """The table's entry for ``platform`` nearest to ``(length, batch)``: the smallest
+    ``|log2(L / L_e)| + |log2(B / B_e)|`` (the batch term left out where ``batch`` is ``None``),
+    ties to the larger length and batch; ``None`` without entries."""
+    row = mode_table().get(platform, {})
+    if not row or not length:
+        return None
+    dist = lambda key: (abs(math.log2(length / key[0])) + (abs(math.log2(batch / key[1])) if batch else 0.0),
+                        -key[0], -key[1])
+    return row[min(row, key=dist)]
+
+
+def mode_choice(mode: str, length: int | None = None, batch: int | None = None,
+                platform: str | None = None) -> tuple[str, str]:
+    """``(concrete mode, why)``: ``mode`` itself when it is concrete; ``auto`` -> the fastest mode of
+    the table's entry nearest to ``length`` and ``batch`` (windows per step on one device) for the
+    default (or given) JAX platform, else fused on a CPU and parallel elsewhere."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)} (got {mode!r})")
     if mode != "auto":
-        return mode
+        return mode, f"{mode} as set"
     platform = platform or jax.default_backend()
-    row = mode_table().get(platform, {})
-    if row and length is not None:
-        fits = [n for n in row if n <= length] or [min(row)]
-        return row[max(fits)]
-    return "fused" if platform == "cpu" else "parallel"
+    entry = nearest_entry(length, batch, platform) if length is not None else None
+    if entry is None:
+        default = "fused" if platform == "cpu" else "parallel"
+        return default, f"auto: {default}, the default on {platform} (no measured step time in mode_table.json)"
+    times = ", ".join(f"{m} {ms:.3g}" for m, ms in sorted(entry.get("step_ms", {}).items(), key=lambda t: t[1]))
+    return entry["mode"], (f"auto: {entry['mode']}, the fastest measured on {platform} at L = {entry['length']}, "
+                           f"batch {entry['batch']} (ms a step: {times})")
+
+
+def resolve_mode(mode: str, length: int | None = None, batch: int | None = None, platform: str | None = None) -> str:
+    """Turn ``auto`` into a concrete mode for the default (or given) JAX platform, length and batch
+    (:func:`mode_choice`)."""
+    return mode_choice(mode, length, batch, platform)[0]
 
 
 # eq. 4 and eq. 7: composing two steps of the unrolled recurrence

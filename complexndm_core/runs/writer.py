@@ -62,11 +62,15 @@ class RunFolder:
             self.status("running", EVALUATING)
 
     def on_step(self, record):
-        files.append_jsonl(self.run.file("metrics.jsonl"), record)
+        self.on_steps([record])
+
+    def on_steps(self, records):
+        """The records of one call of steps, appended in one write."""
+        files.append_jsonl(self.run.file("metrics.jsonl"), *records)
         now = time.perf_counter()
-        if now - self.last_status > 1.0:
+        if records and now - self.last_status > 1.0:
             self.last_status = now
-            self.status("running", "training", epoch=record["epoch"], step=record["step"])
+            self.status("running", "training", epoch=records[-1]["epoch"], step=records[-1]["step"])
 
     def on_epoch(self, record):
         files.append_jsonl(self.run.file("metrics.jsonl"), record)
@@ -112,11 +116,13 @@ class RunFolder:
 
 def run_summary(test: dict, compared: dict, *, n_params: int, device: dict, mode: str, wall_s: float, compile_s: float,
             compile_cache: str | None, lower_s: float | None, train_s: float, steps: int, epochs_done: int,
-            best_val_rmse_K: float | None, stopped: bool, loss_weights) -> dict:
+            best_val_rmse_K: float | None, stopped: bool, loss_weights, mode_reason: str | None = None) -> dict:
     """``summary.json``: the test metrics (Table III), the run's sizes and times, and beside them the
     baselines on the same windows, the error by step k (``compared``: ``horizon.compare_on_windows``)
-    and the skill against persistence."""
+    and the skill against persistence. ``mode_reason``: why the run took its recurrence mode
+    (``recurrence.mode_choice``)."""
     out = {**test, "n_params": n_params, "device": device["name"], "platform": device["platform"], "mode": mode,
+           "mode_reason": mode_reason,
            "wall_s": wall_s, "compile_s": compile_s, "compile_cache": compile_cache, "lower_s": lower_s,
            "train_s": train_s, "steps": steps, "epochs_done": epochs_done, "step_ms": 1000 * train_s / max(steps, 1),
            "best_val_rmse_K": best_val_rmse_K, "stopped": stopped, "loss_weights": loss_weights,

@@ -1,8 +1,8 @@
 """Training: the step (the objective, the optimizer, the one guarded update), the loop (one model or K together),
 the learn recipe, and where arrays go (devices, several processes)."""
+from complexndm_core.training.callbacks import Callback
 from complexndm_core.training.loop import (
                                            PER_MODEL_FIELDS,
-                                           Callback,
                                            ModelResult,
                                            TrainingError,
                                            TrainResult,
@@ -24,6 +24,7 @@ from complexndm_core.training.step import (
                                            SPLITS,
                                            evaluate_many,
                                            make_multi_step,
+                                           make_steps,
                                            make_optimizer,
                                            resolve_batching,
                                            step_batching,
@@ -31,5 +32,5 @@ from complexndm_core.training.step import (
 
 __all__ = ["BATCHINGS", "MAP_MIN_BATCH", "ORDERS", "PER_MODEL_FIELDS", "SPLITS", "Callback", "ModelResult", "Plan",
            "Rule", "StepTimer", "TrainResult", "TrainingError", "check_compatible", "device_info", "evaluate_many",
-           "init_many", "make_multi_step", "make_optimizer", "multi_mesh", "place", "place_starts", "plan",
+           "init_many", "make_multi_step", "make_optimizer", "make_steps", "multi_mesh", "place", "place_starts", "plan",
            "resolve_batching", "smooth_qs", "stack_trees", "step_batching", "train", "train_many", "unstack_tree"]

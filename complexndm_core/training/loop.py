@@ -1,10 +1,15 @@
 """The training loop (paper section IV-C): ``K`` complexNDMs trained together, one of them with a run folder.
 
-:func:`train_many` trains ``K`` models in one jitted step (``step.make_multi_step``), split over the
-local devices as ``sharding.multi_mesh`` says; :func:`train` is ``train_many`` with ``K = 1`` plus
-the run folder (config, data record, metrics, snapshots, status and checkpoints, see ``runs``). The
-loop (:func:`_fit`) holds, once: the epoch plan, the callbacks, the progress bar, the stop check,
-the NaN guard's bookkeeping, validation after each epoch and the best checkpoint.
+:func:`train_many` trains ``K`` models in one jitted step (``step.make_multi_step``), many steps a
+call (``step.make_steps``; ``program`` plans and compiles them and says how many steps a call
+runs), split over the local devices as ``sharding.multi_mesh`` says; :func:`train` is
+``train_many`` with ``K = 1`` plus the run folder (config, data record, metrics, snapshots, status
+and checkpoints, see ``runs``). The loop (:func:`_fit`) holds, once: the callbacks, the progress
+bar, the stop check (between calls), the NaN guard's bookkeeping, validation after each epoch and
+the best checkpoint. A call of steps changes nothing a user sees: the batches, the schedule and the
+parameters are those of one step a call (``steps_per_call=1``) to float rounding, every step's
+record reaches the callbacks (``Callback.on_steps``, when its call returns), snapshots fall on
+every ``snapshot_every``-th step.
 
 Every model has its own initialisation (``seed``), eigenvalue prior (``r_min``, ``r_max``,
 ``max_phase``) and smoothness weight ``smooth_q``; everything else (shapes, learning-rate schedule,
@@ -38,14 +43,13 @@ A step whose loss, gradient or new parameters are not finite changes nothing
 others go on. :func:`train` (one model) then stops and raises :class:`TrainingError`. The last good
 parameters are the last ones whose loss was finite: where step ``n``'s loss is NaN or infinite, the
 parameters it was computed at (those after step ``n - 1``) are not good, however finite, and the
-model goes back to the parameters before step ``n - 1`` (a copy of the parameters before each step
-is kept for that); where only the gradient or the update is not finite, the parameters after step
+model goes back to the parameters before step ``n - 1`` (the call keeps a copy of the parameters
+before each step for that, ``step.make_steps``); where only the gradient or the update is not finite, the parameters after step
 ``n - 1`` gave a finite loss and are kept.
 """
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,112 +63,30 @@ from complexndm_core import runs
 from complexndm_core.data import baselines, horizon
 from complexndm_core.data.frames import Dataset, Split
 from complexndm_core.model.config import Config
-from complexndm_core.model.network import count_params, init_params
-from complexndm_core.model.recurrence import resolve_mode
+from complexndm_core.model.network import count_params
 from complexndm_core.runs.writer import RunFolder, run_summary
+from complexndm_core.training import program
+from complexndm_core.training.callbacks import Callback, OneModel, emit
 from complexndm_core.training.distributed import ProcessLost, lost
-from complexndm_core.training.sharding import (
-    device_info,
-    mesh_devices,
-    multi_mesh,
-    place,
-    place_starts,
-    replicate,
-    to_host,
+from complexndm_core.training.sharding import place, to_host
+from complexndm_core.training.stacked import (  # noqa: F401  (the loop's API: train_many's inputs and outputs)
+    PER_MODEL_FIELDS,
+    check_compatible,
+    init_many,
+    smooth_qs,
+    stack_trees,
+    unstack_tree,
 )
-from complexndm_core.training.step import (
-    ORDERS,
-    epoch_plan,
-    evaluate_many,
-    kelvin_metrics,
-    make_multi_step,
-    make_optimizer,
-    make_predict,
-    make_schedule,
-    predict_split,
-    step_batching,
-)
+from complexndm_core.training.step import STEP_OUTPUTS, evaluate_many, kelvin_metrics, predict_split
 
-PER_MODEL_FIELDS = ("seed", "r_min", "r_max", "max_phase", "smooth_q")   # may differ between models
+METRICS = tuple(n for n in STEP_OUTPUTS if n != "ok")   # per step and model, in every step record
 
 
 class TrainingError(RuntimeError):
     """Training stopped on a non-finite loss (the last good checkpoint is kept)."""
 
 
-class Callback:
-    """Receives what the training loop logs; override what you need. Called on the training thread.
-
-    From :func:`train` every value is one model's; from :func:`train_many` the per-model values
-    (``loss``, ``l_inf``, ``l_smth``, ``grad_norm``, ``ok``, ``val_rmse_K``, ``v_log``, ``theta_log``)
-    are lists over the ``K`` models."""
-
-    def on_phase(self, phase: str, info: dict) -> None:  # "compiling", "training", "evaluating"
-        pass
-
-    def on_step(self, record: dict) -> None:             # every step: step, epoch, loss, l_inf, l_smth, lr
-        pass
-
-    def on_epoch(self, record: dict) -> None:            # end of each epoch: epoch, step, val_rmse_K, ...
-        pass
-
-    def on_snapshot(self, snapshot: dict) -> None:       # step, epoch, v_log, theta_log (lists)
-        pass
-
-    def on_params(self, step: int, params: dict) -> None:  # with each snapshot: every parameter (stacked in train_many)
-        pass
-
-    def on_end(self, summary: dict) -> None:
-        pass
-
-    def should_stop(self) -> bool:                       # polled every step; True ends the run cleanly
-        return False
-
-
-# --------------------------------------------------------------------------- configs and init
-
-def check_compatible(configs) -> Config:
-    """Raise ``ValueError`` unless the configs differ only in :data:`PER_MODEL_FIELDS`; return the
-    first (whose shared fields everyone uses)."""
-    configs = list(configs)
-    if not configs:
-        raise ValueError("need at least one config")
-    ref = configs[0].to_dict()
-    for i, c in enumerate(configs[1:], 1):
-        d = c.to_dict()
-        diff = sorted(k for k in ref if k not in PER_MODEL_FIELDS and d[k] != ref[k])
-        if diff:
-            raise ValueError(f"config {i} differs from config 0 in {', '.join(diff)}; only "
-                             f"{', '.join(PER_MODEL_FIELDS)} may differ between models trained together")
-    return configs[0]
-
-
-def stack_trees(trees):
-    """Stack a list of identical pytrees along a new leading axis ``K``."""
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
-
-
-def unstack_tree(tree, k: int):
-    """Model ``k`` of a stacked pytree, as numpy arrays."""
-    return jax.tree_util.tree_map(lambda x: np.asarray(x[k]), tree)
-
-
-def init_many(keys, configs) -> dict:
-    """Stacked parameters of ``len(configs)`` models: model ``k`` is ``init_params(keys[k], configs[k])``
-    (its own ring ``r_min, r_max, max_phase``), every leaf ``(K, ...)``."""
-    configs = list(configs)
-    if len(keys) != len(configs):
-        raise ValueError(f"need one key per config (got {len(keys)} keys for {len(configs)} configs)")
-    check_compatible(configs)
-    return stack_trees([init_params(k, c) for k, c in zip(keys, configs)])
-
-
-def smooth_qs(configs) -> jax.Array:
-    """``(K,)`` float32 smoothness weights ``Q`` of the models."""
-    return jnp.asarray([c.smooth_q for c in configs], jnp.float32)
-
-
-# --------------------------------------------------------------------------- the loop
+# --------------------------------------------------------------------------- the loop's bookkeeping
 
 def _batch_starts(split: Split, rngs, batch: int, steps_per_epoch: int, order: str):
     """One epoch of window starts: ``(steps, K, B)`` (per model) or ``(steps, B)`` (shared), int32."""
@@ -182,85 +104,6 @@ def _expand(mask: np.ndarray, x: np.ndarray) -> np.ndarray:
 def _snapshot(params, step: int, epoch: int) -> dict:
     v_log, theta_log = to_host((params["v_log"], params["theta_log"]))
     return {"step": step, "epoch": epoch, "v_log": v_log.tolist(), "theta_log": theta_log.tolist()}
-
-
-_copy = jax.jit(lambda tree: jax.tree_util.tree_map(jnp.copy, tree))   # one dispatch a step, not one a leaf
-
-
-def _cache_entries() -> int | None:
-    """Files in JAX's persistent compilation cache (``None`` when it is off): a compile that adds
-    none loaded its programs from the cache (``compile_cache`` "hit" in a run's summary), one that
-    adds some compiled them ("miss")."""
-    folder = jax.config.jax_compilation_cache_dir
-    if not folder:
-        return None
-    try:
-        return sum(1 for _ in os.scandir(folder))
-    except OSError:
-        return 0
-
-
-@dataclass
-class _Plan:
-    """What a fit will run, decided before anything is built: the shared config, the resolved mode,
-    the batch and step counts, and where the K models go."""
-    configs: list
-    config: Config                     # the fields every model shares (check_compatible)
-    order: str
-    mode: str                          # the recurrence mode, auto resolved: the one place a run resolves it
-    short_mode: str                    # the same for the short first epochs' length
-    keys: list                         # one PRNG key per model
-    batch: int
-    steps_per_epoch: int
-    total_steps: int
-    short_steps: int                   # steps of the short first epochs (0: none)
-    mesh: object
-    split: str | None
-    weights: object = None             # (T,) per-target loss weights (Config.loss_weights), None when equal
-
-
-def _plan(configs, dataset: Dataset, order: str, keys) -> _Plan:
-    configs = list(configs)
-    config = check_compatible(configs)
-    if order not in ORDERS:
-        raise ValueError(f"order must be one of {', '.join(ORDERS)} (got {order!r})")
-    keys = [jax.random.key(c.seed) for c in configs] if keys is None else list(keys)
-    batch, steps_per_epoch, total_steps = epoch_plan(len(dataset.train.starts), config.batch_size, config.epochs)
-    mesh, split = multi_mesh(len(configs), batch)
-    return _Plan(configs=configs, config=config, order=order, mode=resolve_mode(config.mode, config.estimation_length),
-                 short_mode=resolve_mode(config.mode, config.short_length), keys=keys, batch=batch, steps_per_epoch=steps_per_epoch, total_steps=total_steps,
-                 short_steps=config.short_epochs * steps_per_epoch, mesh=mesh, split=split,
-                 weights=baselines.config_loss_weights(config.loss_weights, dataset.train, config.prediction_length,
-                                                     config.estimation_length))
-
-
-@dataclass
-class _Compiled:
-    """The compiled steps of a plan and their learning-rate schedules."""
-    step_fn: object                    # whole windows
-    schedule: object
-    short_fn: object                   # the short first epochs' windows (step_fn when there are none)
-    short_schedule: object
-    compile_s: float                   # lowering and compiling
-    lower_s: float                     # tracing and lowering: what a cache hit still pays
-
-
-def _compile(plan: _Plan, batching: str, optimizer, schedule, args) -> _Compiled:
-    """Lower and compile the step (and the short epochs' step) for the arguments ``args`` =
-    ``(params, opt_state, u_all, y_all, starts, q, active)`` as placed."""
-    config, mesh, split = plan.config, plan.mesh, plan.split
-    t0 = time.perf_counter()
-    lowered = [make_multi_step(config, optimizer, plan.mode, plan.order, batching, mesh, split,
-                               plan.weights).lower(*args)]
-    short_schedule = schedule
-    if plan.short_steps:                 # the same windows' first short_length steps, with their own schedule
-        short = config.replace(estimation_length=config.short_length)
-        short_schedule = make_schedule(config, plan.short_steps)
-        lowered.append(make_multi_step(short, make_optimizer(config, plan.short_steps), plan.short_mode, plan.order,
-                                       batching, mesh, split, plan.weights).lower(*args))
-    lower_s = time.perf_counter() - t0
-    compiled = [lo.compile() for lo in lowered]
-    return _Compiled(compiled[0], schedule, compiled[-1], short_schedule, time.perf_counter() - t0, lower_s)
 
 
 @dataclass
@@ -292,23 +135,23 @@ class _Fitted(_Progress):
     epoch: int
     stopped: bool
     info: dict                         # mode, devices, compile_s, ...
-    predict: object                    # jitted stacked predict
+    predict: object                    # the stacked estimates over the test windows, compiled
     train_s: float
 
 
-def _record_step(prog: _Progress, m: dict, ok: np.ndarray) -> None:
+def _record_step(prog: _Progress, loss: np.ndarray, ok: np.ndarray) -> None:
     """Count one step of every model: its loss when good, its first failure when not."""
     prog.ok = ok
     prog.step += 1
     for k in range(len(ok)):
         if prog.failed[k] is None:
             if ok[k]:
-                prog.losses[k].append(float(m["loss"][k]))
+                prog.losses[k].append(float(loss[k]))
             else:
-                prog.failed[k], prog.failed_loss[k] = prog.step, float(m["loss"][k])
+                prog.failed[k], prog.failed_loss[k] = prog.step, float(loss[k])
 
 
-def _validate(prog: _Progress, params, dataset: Dataset, plan: _Plan, predict, epoch: int):
+def _validate(prog: _Progress, params, dataset: Dataset, plan: program.FitPlan, predict, epoch: int):
     """Validation RMSE of every model after an epoch; a model's best parameters move to this
     epoch's where its RMSE is lower than its best so far. Returns ``(vals (K,), last, better (K,))``."""
     last = to_host(params)             # gathered from every process's devices
@@ -324,83 +167,6 @@ def _validate(prog: _Progress, params, dataset: Dataset, plan: _Plan, predict, e
     return vals, last, better
 
 
-def _info(plan: _Plan, batching: str, params) -> dict:
-    """What the callbacks and the run folder are told about a fit before it compiles."""
-    k_models = len(plan.configs)
-    return {"models": k_models, "total_steps": plan.total_steps, "steps_per_epoch": plan.steps_per_epoch,
-            "batch_size": plan.batch, "mode": plan.mode, "order": plan.order,
-            "batching": step_batching(batching, plan.batch, plan.mesh, plan.split),
-            "devices": mesh_devices(plan.mesh), "split": plan.split, "device": device_info(),
-            "n_params": count_params(params) // k_models,
-            "loss_weights": None if plan.weights is None else plan.weights.tolist()}
-
-
-@dataclass
-class _Placed:
-    """The arrays a fit's steps carry, placed on the plan's mesh (jax): the stacked parameters and
-    AdamW states, ``Q (K,)``, which models are still ``active (K,)``, and the training split's series."""
-    params: dict
-    opt_state: object
-    q: jax.Array
-    active: jax.Array
-    u_all: jax.Array
-    y_all: jax.Array
-    previous: object = None            # the parameters before the previous step (the NaN guard's rollback)
-
-
-def _start(plan: _Plan, dataset: Dataset, batching: str, on_init):
-    """Initialise the K models and their optimizer, tell ``on_init(params (K, ...), info)``, and place
-    everything on the mesh. Returns ``(placed, optimizer, schedule, info)``."""
-    put = lambda tree: place(tree, plan.mesh, plan.split)
-    params = init_many(plan.keys, plan.configs)
-    schedule = make_schedule(plan.config, plan.total_steps - plan.short_steps)
-    optimizer = make_optimizer(plan.config, plan.total_steps - plan.short_steps)
-    opt_state = jax.vmap(optimizer.init)(params)
-    info = _info(plan, batching, params)
-    if on_init is not None:
-        on_init(params, info)
-    u_all, y_all = dataset.train.u_all, dataset.train.y_all     # on every device of the mesh, once
-    u_all, y_all = (jnp.asarray(u_all), jnp.asarray(y_all)) if plan.mesh is None else replicate((u_all, y_all), plan.mesh)
-    placed = _Placed(put(params), put(opt_state), put(smooth_qs(plan.configs)),
-                     put(jnp.ones((len(plan.configs),), bool)), u_all, y_all)
-    return placed, optimizer, schedule, info
-
-
-def _compile_placed(plan: _Plan, batching: str, optimizer, schedule, st: _Placed, info: dict) -> _Compiled:
-    """:func:`_compile` on the placed arrays; ``info`` gains the compile times and whether JAX's
-    persistent cache served the programs."""
-    cached = _cache_entries()
-    first = np.zeros((plan.batch,) if plan.order == "shared" else (len(plan.configs), plan.batch), np.int32)
-    first = place_starts(jnp.asarray(first), plan.mesh, plan.split)     # the starts' shape
-    built = _compile(plan, batching, optimizer, schedule,
-                     (st.params, st.opt_state, st.u_all, st.y_all, first, st.q, st.active))
-    info["compile_s"], info["lower_s"] = built.compile_s, built.lower_s
-    info["compile_cache"] = "off" if cached is None else "miss" if _cache_entries() != cached else "hit"
-    return built
-
-
-def _train_step(plan: _Plan, built: _Compiled, st: _Placed, prog: _Progress, starts: np.ndarray,
-                rollback: dict) -> tuple[dict, float]:
-    """One step of every model on ``starts`` (numpy, one epoch row): updates ``st`` and ``prog``, and
-    for a model whose loss turned non-finite keeps in ``rollback`` the parameters before the step
-    before (see the module docstring). Returns ``(metrics (numpy, per model), learning rate)``."""
-    starts = place_starts(jnp.asarray(starts), plan.mesh, plan.split)
-    in_short = prog.step < plan.short_steps
-    fn = built.short_fn if in_short else built.step_fn
-    before = _copy(st.params)               # params is donated to the step
-    st.params, st.opt_state, m, ok = fn(st.params, st.opt_state, st.u_all, st.y_all, starts, st.q, st.active)
-    m, ok_np = to_host((m, ok))
-    with jax.numpy_dtype_promotion("standard"):
-        lr = float(built.short_schedule(prog.step) if in_short else built.schedule(prog.step - plan.short_steps))
-    newly = [k for k in range(len(ok_np)) if prog.failed[k] is None]
-    _record_step(prog, m, ok_np)
-    for k in newly:      # a non-finite loss at step n was computed at the parameters step n-1 made
-        if prog.failed[k] is not None and not math.isfinite(prog.failed_loss[k]) and st.previous is not None:
-            rollback[k] = unstack_tree(to_host(st.previous), k)
-    st.previous, st.active = before, ok
-    return m, lr
-
-
 def _rolled_back(params, rollback: dict) -> dict:
     """The stacked numpy ``params`` with each model of ``rollback`` put back to its kept parameters."""
     for k, good in rollback.items():
@@ -409,66 +175,114 @@ def _rolled_back(params, rollback: dict) -> dict:
     return params
 
 
-def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, keys, desc: str, batching: str,
-         on_epoch_params=None, on_init=None, on_error=None) -> _Fitted:
-    """Train stacked models until the last epoch, a stop request, or every model has failed: plan,
-    start, compile, then each epoch's steps and its validation.
+def learning_rates(schedule, first: int, n: int) -> list[float]:
+    """The schedule's learning rates of steps ``first .. first + n - 1`` (counted from 0), as floats."""
+    with jax.numpy_dtype_promotion("standard"):
+        return np.asarray(schedule(jnp.arange(first, first + n)), np.float32).tolist()
 
+
+# --------------------------------------------------------------------------- the loop
+
+class _Loop:
+    """One fit's running state: its plan and programs, the placed arrays, the bookkeeping, the
+    callbacks and the progress bar; :meth:`epoch` runs one epoch's calls."""
+
+    def __init__(self, plan, built, st, prog, callbacks, bar, steps_per_call: int | None):
+        self.plan, self.built, self.st, self.prog, self.callbacks, self.bar = plan, built, st, prog, callbacks, bar
+        self.fixed, self.n = steps_per_call, min(steps_per_call or 1, plan.max_steps)
+        self.rollback: dict[int, dict] = {}    # model -> its parameters before the step before its non-finite loss
+
+    def snapshot(self, params, step: int, epoch: int) -> None:
+        emit(self.callbacks, "on_snapshot", _snapshot(params, step, epoch))
+        emit(self.callbacks, "on_params", step, params)
+
+    def epoch(self, epoch: int, starts) -> str:
+        """Every call of one epoch (``starts``: its placed window starts): ``"end"`` when it ran to its
+        end, ``"stop"`` on a stop request, ``"failed"`` when every model has failed."""
+        plan, every, done = self.plan, self.plan.config.snapshot_every, 0
+        while done < plan.steps_per_epoch:
+            if any([cb.should_stop() for cb in self.callbacks]):    # each asked: one may be a collective
+                return "stop"
+            n = min(self.n, plan.steps_per_epoch - done, every - self.prog.step % every)
+            t0 = time.perf_counter()
+            records = self.call(starts, done, n, epoch)
+            if self.fixed is None:
+                self.n = program.steps_per_call((time.perf_counter() - t0) / n, self.n, plan.max_steps)
+            done += n
+            emit(self.callbacks, "on_steps", records)
+            self.bar.update(len(records))
+            if not self.prog.ok.any():
+                return "failed"
+            if self.prog.step % every == 0:
+                self.snapshot(self.st.params, self.prog.step, epoch)
+            m = records[-1]
+            self.bar.set_postfix(epoch=epoch, loss=f"{float(np.mean(np.asarray(m['loss'])[self.prog.ok])):.4g}",
+                                 lr=f"{m['lr']:.2e}", failed=int((~self.prog.ok).sum()), refresh=False)
+        return "end"
+
+    def call(self, starts, first: int, n: int, epoch: int) -> list[dict]:
+        """Steps ``first .. first + n - 1`` of the epoch in one call: ``st`` and ``prog`` move on, a
+        model whose loss turned non-finite keeps in ``rollback`` the parameters before the step
+        before (see the module docstring). Returns the step records, up to the step where every
+        model has failed."""
+        plan, built, prog = self.plan, self.built, self.prog
+        short = prog.step < plan.short_steps              # a call never crosses an epoch's end
+        fn, schedule = (built.short_fn, built.short_schedule) if short else (built.step_fn, built.schedule)
+        newly = [k for k in range(len(prog.ok)) if prog.failed[k] is None]
+        out = program.run_call(fn, self.st, starts, first, n)
+        lrs = learning_rates(schedule, prog.step if short else prog.step - plan.short_steps, n)
+        rows = {k: out[k][:n].tolist() for k in STEP_OUTPUTS}        # once a call, not once a step
+        records = []
+        for i in range(n):
+            _record_step(prog, out["loss"][i], out["ok"][i])
+            records.append({"kind": "step", "step": prog.step, "epoch": epoch, **{k: rows[k][i] for k in METRICS},
+                            "ok": rows["ok"][i], "lr": lrs[i]})
+            if not prog.ok.any():
+                break
+        lost_now = [k for k in newly if prog.failed[k] is not None and not math.isfinite(prog.failed_loss[k])]
+        if lost_now:       # a non-finite loss at step n was computed at the parameters step n-1 made
+            rescue = to_host(self.st.carry["rescue"])
+            self.rollback.update({k: unstack_tree(rescue, k) for k in lost_now})
+        return records
+
+
+def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, keys, desc: str, batching: str,
+         steps_per_call: int | None = None, on_epoch_params=None, on_init=None, on_error=None) -> _Fitted:
+    """Train stacked models until the last epoch, a stop request, or every model has failed: plan,
+    start, compile, then each epoch's calls and its validation.
+
+    ``steps_per_call``: steps of every call (``None``: ``program.steps_per_call``'s rule).
     ``on_init(params (K, ...), info)`` is called before compiling; ``on_epoch_params(params, best,
     better (K,) bool)`` after each epoch's validation, with numpy stacked parameters;
     ``on_error(params, step, error)`` with the last good parameters when an exception ends the loop."""
-    plan = _plan(configs, dataset, order, keys)
+    plan = program.fit_plan(configs, dataset, order, keys, batching)
     config, k_models, callbacks = plan.config, len(plan.configs), list(callbacks)
-
-    def emit(name, *args):
-        for cb in callbacks:
-            hook = getattr(cb, name, None)     # a duck-typed callback may leave out on_params
-            if hook is not None:
-                hook(*args)
-
-    def snapshot(p, step, epoch):
-        emit("on_snapshot", _snapshot(p, step, epoch))
-        emit("on_params", step, p)
-
-    st, optimizer, schedule, info = _start(plan, dataset, batching, on_init)
+    st, optimizer, schedule, info = program.start(plan, dataset, on_init)
     rngs = [np.random.default_rng(c.seed) for c in plan.configs][:1 if order == "shared" else k_models]
-    predict = make_predict(config, plan.mode, stacked=True)
-    emit("on_phase", "compiling", info)
-    built = _compile_placed(plan, batching, optimizer, schedule, st, info)
-    emit("on_phase", "training", info)
-    snapshot(st.params, 0, 0)
-    prog = _Progress.start(to_host(st.params), k_models)
-    epoch, stopped = 0, False
-    last = prog.best                   # the last epoch's parameters (what a lost process leaves)
-    rollback: dict[int, dict] = {}     # model -> its parameters before the step before its non-finite loss
+    emit(callbacks, "on_phase", "compiling", info)
+    built = program.compile_programs(plan, optimizer, schedule, st, info, dataset)
+    emit(callbacks, "on_phase", "training", info)
     bar = tqdm(total=plan.total_steps, disable=not progress, desc=desc, unit="step", dynamic_ncols=True)
+    run = _Loop(plan, built, st, _Progress.start(to_host(st.params), k_models), callbacks, bar, steps_per_call)
+    run.snapshot(st.params, 0, 0)
+    prog, epoch, stopped = run.prog, 0, False
+    last = prog.best                   # the last epoch's parameters (what a lost process leaves)
     t_train = time.perf_counter()
     try:
         for epoch in range(1, config.epochs + 1):
-            epoch_starts = _batch_starts(dataset.train, rngs, plan.batch, plan.steps_per_epoch, order)
+            starts = program.place_epoch(plan, _batch_starts(dataset.train, rngs, plan.batch, plan.steps_per_epoch,
+                                                             order))
             if plan.short_steps and epoch == config.short_epochs + 1:      # whole windows: a fresh optimizer
-                st.opt_state = place(jax.vmap(optimizer.init)(st.params), plan.mesh, plan.split)
-            for i in range(plan.steps_per_epoch):
-                if any([cb.should_stop() for cb in callbacks]):    # each asked: one may be a collective
-                    stopped = True
-                    break
-                m, lr = _train_step(plan, built, st, prog, epoch_starts[i], rollback)
-                emit("on_step", {"kind": "step", "step": prog.step, "epoch": epoch,
-                                 **{k: v.tolist() for k, v in m.items()}, "ok": prog.ok.tolist(), "lr": lr})
-                if not prog.ok.any():
-                    break
-                if prog.step % config.snapshot_every == 0:
-                    snapshot(st.params, prog.step, epoch)
-                bar.update(1)
-                bar.set_postfix(epoch=epoch, loss=f"{float(np.mean(m['loss'][prog.ok])):.4g}", lr=f"{lr:.2e}",
-                                failed=int((~prog.ok).sum()), refresh=False)
-            if stopped or not prog.ok.any():
+                st.carry["opt_state"] = place(jax.vmap(optimizer.init)(st.params), plan.mesh, plan.split)
+            ended = run.epoch(epoch, starts)
+            if ended != "end":
+                stopped = ended == "stop"
                 break
-            vals, last, better = _validate(prog, st.params, dataset, plan, predict, epoch)
+            vals, last, better = _validate(prog, st.params, dataset, plan, built.predict_val, epoch)
             if on_epoch_params is not None:
                 on_epoch_params(last, prog.best, better)
-            emit("on_epoch", {"kind": "epoch", "epoch": epoch, "step": prog.step, "val_rmse_K": vals.tolist(),
-                              "elapsed_s": time.perf_counter() - t_train})
+            emit(callbacks, "on_epoch", {"kind": "epoch", "epoch": epoch, "step": prog.step,
+                                         "val_rmse_K": vals.tolist(), "elapsed_s": time.perf_counter() - t_train})
             bar.set_postfix(epoch=epoch, val_K=f"{float(np.nanmedian(vals)):.3f}", refresh=False)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: end cleanly, keep the last good step
         stopped = True
@@ -482,10 +296,10 @@ def _fit(configs, dataset: Dataset, *, order: str, callbacks, progress: bool, ke
         raise
     finally:
         bar.close()
-    last = _rolled_back(to_host(st.params), rollback)
+    last = _rolled_back(to_host(st.params), run.rollback)
     if prog.step % config.snapshot_every:
-        snapshot(last, prog.step, epoch)
-    return _Fitted(**vars(prog), params=last, epoch=epoch, stopped=stopped, info=info, predict=predict,
+        run.snapshot(last, prog.step, epoch)
+    return _Fitted(**vars(prog), params=last, epoch=epoch, stopped=stopped, info=info, predict=built.predict_test,
                    train_s=time.perf_counter() - t_train)
 
 
@@ -516,7 +330,8 @@ class ModelResult:
 
 
 def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks=(), progress: bool = True,
-               keys=None, desc: str = "train", batching: str = "auto") -> list[ModelResult]:
+               keys=None, desc: str = "train", batching: str = "auto",
+               steps_per_call: int | None = None) -> list[ModelResult]:
     """Train ``len(configs)`` models together on ``dataset`` (see the module docstring).
 
     ``min(batch_size, n_train)`` windows per step, ``n_train // batch`` steps per epoch, AdamW with
@@ -524,12 +339,14 @@ def train_many(configs, dataset: Dataset, *, order: str = "per_model", callbacks
     parameters with the best validation RMSE. ``keys[k]`` defaults to ``jax.random.key(configs[k].seed)``.
     ``callbacks``: :class:`Callback` objects, given per-model values as ``(K,)`` lists. ``batching``:
     see ``step.make_multi_step``; the work is split over the local devices as ``sharding.multi_mesh`` says.
+    ``steps_per_call``: steps of every call (``None``: the rule of ``program.steps_per_call``; 1 is
+    one step a call, which gives the same training to float rounding).
 
     Returns one :class:`ModelResult` per config, in order.
     """
     configs = list(configs)
     fit = _fit(configs, dataset, order=order, callbacks=callbacks, progress=progress, keys=keys, desc=desc,
-               batching=batching)
+               batching=batching, steps_per_call=steps_per_call)
     for cb in callbacks:
         cb.on_phase("evaluating", fit.info)
     use = _best_or_last(fit)
@@ -555,43 +372,6 @@ class TrainResult:
     run_dir: Path | None = None
 
 
-class _One(Callback):
-    """A one-model :class:`Callback` fed by the K-model loop: each per-model list becomes its only
-    value; the step that failed is not passed on (training stops there)."""
-
-    def __init__(self, inner: Callback):
-        self.inner = inner
-
-    @staticmethod
-    def _first(record: dict) -> dict:
-        return {k: (v[0] if isinstance(v, list) else v) for k, v in record.items()}
-
-    def on_phase(self, phase, info):
-        self.inner.on_phase(phase, info)
-
-    def on_step(self, record):
-        if record["ok"][0]:
-            rec = self._first(record)
-            self.inner.on_step({k: rec[k] for k in ("kind", "step", "epoch", "loss", "l_inf", "l_smth",
-                                                     "grad_norm", "lr")})
-
-    def on_epoch(self, record):
-        self.inner.on_epoch(self._first(record))
-
-    def on_snapshot(self, snapshot):
-        self.inner.on_snapshot(self._first(snapshot))
-
-    def on_params(self, step, params):
-        if hasattr(self.inner, "on_params"):
-            self.inner.on_params(step, unstack_tree(params, 0))
-
-    def on_end(self, summary):
-        self.inner.on_end(summary)
-
-    def should_stop(self):
-        return self.inner.should_stop()
-
-
 def _failure_message(fit: _Fitted, kept: str) -> str:
     loss = fit.failed_loss[0]
     what = ("the loss became NaN" if math.isnan(loss) else "the loss became infinite" if math.isinf(loss)
@@ -604,9 +384,10 @@ def _failure_message(fit: _Fitted, kept: str) -> str:
 
 
 def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progress: bool = True,
-          data_info: dict | None = None, key: jax.Array | None = None) -> TrainResult:
+          data_info: dict | None = None, key: jax.Array | None = None,
+          steps_per_call: int | None = None) -> TrainResult:
     """Train a complexNDM on ``dataset`` (:func:`train_many` with one model); write the run folder
-    ``run_dir`` when given.
+    ``run_dir`` when given. ``steps_per_call``: as :func:`train_many`.
 
     Raises ``TrainingError`` when a step's loss (or gradient) becomes NaN or inf; the last good
     parameters are then in ``last.npz`` and ``status.json`` names the step.
@@ -616,10 +397,10 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
     folder = RunFolder(run) if run is not None else None
     data = {**(data_info or {}), "scales": dataset.scales, "n_train_windows": len(dataset.train.starts),
             "n_val_windows": len(dataset.val.starts), "n_test_windows": len(dataset.test.starts)}
-    ones = [_One(cb) for cb in callbacks]
-    loop_callbacks = ones + ([_One(folder)] if folder is not None else [])
+    ones = [OneModel(cb) for cb in callbacks]
+    loop_callbacks = ones + ([OneModel(folder)] if folder is not None else [])
     fit = _fit([config], dataset, order="per_model", callbacks=loop_callbacks, progress=progress,
-               keys=None if key is None else [key], desc="train", batching="auto",
+               keys=None if key is None else [key], desc="train", batching="auto", steps_per_call=steps_per_call,
                on_init=None if folder is None else lambda p, info: folder.start(unstack_tree(p, 0), info, config, data),
                on_epoch_params=None if folder is None else folder.save_epoch,
                on_error=None if folder is None else folder.failed)
@@ -649,7 +430,7 @@ def train(config: Config, dataset: Dataset, *, run_dir=None, callbacks=(), progr
                           compile_cache=info["compile_cache"], lower_s=info["lower_s"], train_s=fit.train_s,
                           steps=fit.step, epochs_done=len(history),
                           best_val_rmse_K=float(fit.best_val[0]) if history else None, stopped=fit.stopped,
-                          loss_weights=info["loss_weights"])
+                          loss_weights=info["loss_weights"], mode_reason=info["mode_reason"])
     if folder is not None:
         folder.finish(summary, linear, compared["curves"], "stopped" if fit.stopped else "finished",
                       "stopped by the user" if fit.stopped else "finished", epoch=len(history), step=fit.step)

@@ -204,4 +204,3 @@ def plan(config: Config, n_windows: int, recipe: str = "learn", user_set=(), rul
                    f"a smaller batch or more epochs gives more")
     return Plan(config=config, recipe=recipe, chosen=chosen, n_windows=n_windows, batch=batch,
                 steps_per_epoch=per_epoch, total_steps=total, warning=warning)
-

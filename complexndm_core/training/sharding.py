@@ -211,15 +211,16 @@ def place(tree, mesh: Mesh | None, split: str | None):
     return split_leading(tree, mesh) if split == "models" else replicate(tree, mesh)
 
 
-def place_starts(starts, mesh: Mesh | None, split: str | None):
-    """Put window starts, ``(K, B)`` (order ``per_model``) or ``(B,)`` (``shared``), where the step
-    takes them: split by model, or along the batch axis for a batch split. Shared starts under a
-    model split stay as they are (every device reads them all; replicated over several processes)."""
+def place_starts(starts, mesh: Mesh | None, split: str | None, lead: int = 0):
+    """Put window starts, ``(K, B)`` (order ``per_model``) or ``(B,)`` (``shared``) after ``lead``
+    leading axes (an epoch's steps), where the step takes them: split by model, or along the batch
+    axis for a batch split. Shared starts under a model split stay as they are (every device reads
+    them all; replicated over several processes)."""
     if mesh is None:
         return starts
-    if split == "models" and starts.ndim == 1:
+    if split == "models" and starts.ndim == lead + 1:
         return replicate(starts, mesh) if jax.process_count() > 1 else starts
-    return split_leading(starts, mesh) if split == "models" else shard_batch(starts, mesh, starts.ndim - 1)
+    return shard_batch(starts, mesh, lead if split == "models" else starts.ndim - 1)
 
 
 def device_info() -> dict:

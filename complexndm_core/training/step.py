@@ -1,4 +1,4 @@
-"""The training step (paper section IV-C): objective, optimizer, and every step builder.
+"""The training step (paper section IV-C): objective, optimizer, and the step builders.
 
 * :func:`loss_parts`: ``(l_inf, l_smth)`` of one batch in a recurrence mode (the loss by mode);
 * :func:`objective`: paper eq. 9 on them (``losses.total_loss``), ``Q`` a Python float or a traced
@@ -8,10 +8,10 @@
 * :func:`guarded_update`: the one place an optimizer update is applied. It is also the NaN guard: an
   update is kept only where the loss, the gradient norm and the new parameters are all finite;
   otherwise the old parameters and optimizer state come back unchanged with ``finite = False``;
-* the step builders, which resolve ``auto`` (the recurrence mode, the device split) themselves:
-  :func:`make_train_step` (one model, one device), :func:`make_sharded_train_step` (one model, its
-  batch split over a mesh), :func:`auto_train_step` (whichever of the two is faster here) and
-  :func:`make_multi_step` (``K`` models in one step, split over a mesh by model or by batch);
+* one family of step builders, which resolve ``auto`` (the recurrence mode, the batching)
+  themselves: :func:`make_multi_step` is one step of ``K`` models (``K = 1`` runs one model as
+  itself), split over a mesh by model or by batch; :func:`make_steps` runs up to ``max_steps`` of
+  those steps in one call, which is what the trainer runs and what the benchmark times;
 * :func:`make_predict`, :func:`predict_split`, :func:`evaluate_split`, :func:`evaluate_many`: the
   models' estimates over every window of a split, in fixed-size chunks, and Table III's metrics.
 
@@ -34,7 +34,7 @@ from complexndm_core.model.losses import inference_loss, smoothness_loss_pairs, 
 from complexndm_core.model.metrics import TEMPERATURE_SCALE, error_metrics
 from complexndm_core.model.network import apply_model, forward_pairs, fused_losses
 from complexndm_core.model.recurrence import CONCRETE_MODES, resolve_mode
-from complexndm_core.training.sharding import AXIS, data_mesh, mesh_devices, split_batch
+from complexndm_core.training.sharding import AXIS, mesh_devices
 
 ORDERS = ("per_model", "shared")
 BATCHINGS = ("auto", "vmap", "map")
@@ -131,14 +131,15 @@ def guarded_update(optimizer: optax.GradientTransformation, params, opt_state, g
             grad_norm, finite, ok)
 
 
-def _model_step(optimizer, mode: str, split: bool, start: str = "off", weights=None):
-    """``one(params, opt_state, y_past, u, y, q, active) -> (params, opt_state, metrics, ok)`` of one
-    model on gathered windows: eq. 9's value and gradient, then :func:`guarded_update`. ``metrics``:
-    ``loss, l_inf, l_smth, grad_norm, finite``. ``split``: the batch is split over ``"data"``;
-    ``start``: ``Config.exact_start``; ``weights``: per-target loss weights ``(T,)`` or ``None``."""
-    weights = None if weights is None else jnp.asarray(weights, jnp.float32)
+def _model_step(optimizer, mode: str, split: bool, start: str = "off"):
+    """``one(params, opt_state, y_past, u, y, q, active, weights) -> (params, opt_state, metrics, ok)``
+    of one model on gathered windows: eq. 9's value and gradient, then :func:`guarded_update`.
+    ``metrics``: ``loss, l_inf, l_smth, grad_norm, finite``. ``split``: the batch is split over
+    ``"data"``; ``start``: ``Config.exact_start``; ``weights``: per-target loss weights ``(T,)`` or
+    ``None``, an argument (not a constant of the program), so that runs whose training windows give
+    other weights share one compilation."""
 
-    def one(params, opt_state, y_past, u, y, q, active):
+    def one(params, opt_state, y_past, u, y, q, active, weights):
         (loss, aux), grads = _value_and_grad(params, y_past, u, y, q, mode, split, start, weights)
         params, opt_state, grad_norm, finite, ok = guarded_update(optimizer, params, opt_state, grads, loss, active)
         return params, opt_state, {"loss": loss, **aux, "grad_norm": grad_norm, "finite": finite}, ok
@@ -146,68 +147,15 @@ def _model_step(optimizer, mode: str, split: bool, start: str = "off", weights=N
     return one
 
 
-# --------------------------------------------------------------------------- one model
+# --------------------------------------------------------------------------- K models, one step
 
 def _concrete(config: Config, mode: str | None) -> str:
     """``mode`` as given when it is concrete (the trainer resolves it once, in its plan); ``None`` or
-    ``auto`` (default ``config.mode``) resolved here at the config's estimation length, for a caller
-    whose path starts at a builder."""
+    ``auto`` (default ``config.mode``) resolved here at the config's estimation length and batch, for a
+    caller whose path starts at a builder."""
     mode = mode or config.mode
-    return mode if mode in CONCRETE_MODES else resolve_mode(mode, config.estimation_length)
+    return mode if mode in CONCRETE_MODES else resolve_mode(mode, config.estimation_length, config.batch_size)
 
-
-def _single_step(config: Config, optimizer, mode: str | None, split: bool, weights=None):
-    P, L, q = config.prediction_length, config.estimation_length, config.smooth_q
-    one = _model_step(optimizer, _concrete(config, mode), split, config.exact_start, weights)
-
-    def step(params, opt_state, u_all, y_all, starts):
-        y_past, u, y = gather_windows(u_all, y_all, starts, P, L)
-        params, opt_state, metrics, _ = one(params, opt_state, y_past, u, y, q, True)
-        return params, opt_state, metrics
-
-    return step
-
-
-def make_train_step(config: Config, optimizer: optax.GradientTransformation, mode: str | None = None,
-                    weights=None):
-    """Jitted ``step(params, opt_state, u_all, y_all, starts) -> (params, opt_state, metrics)`` of one
-    model on one device: ``u_all (T, n_inputs)``, ``y_all (T, n_targets)``, ``starts (B,)`` int32;
-    ``metrics``: ``loss, l_inf, l_smth, grad_norm, finite`` (a step that is not finite changes nothing).
-    ``mode`` defaults to ``config.mode``; ``auto`` is resolved here. ``weights``: per-target loss
-    weights ``(T,)`` (``Config.loss_weights``) or ``None`` (equal). params and opt_state are donated."""
-    return jax.jit(_single_step(config, optimizer, mode, False, weights), donate_argnums=(0, 1))
-
-
-def make_sharded_train_step(config: Config, optimizer: optax.GradientTransformation, mode: str | None, mesh,
-                            weights=None):
-    """:func:`make_train_step`'s step, data-parallel over ``mesh`` (``jax.shard_map``): ``starts (B,)``
-    is split over ``"data"`` (``B`` a multiple of the device count), everything else and every output
-    is replicated (``sharding.replicate``, ``sharding.shard_batch`` put them).
-
-    Why not simply ``jax.jit`` the one-device step with these shardings: the model flattens its
-    time-major ``(L, B, n_in)`` inputs to ``(L * B, n_in)`` for one matmul per layer, and a flat axis
-    whose inner factor is split cannot stay split, so XLA replicates the whole ``fu`` MLP on every
-    device (correct, but no faster). Inside ``shard_map`` each device flattens its own ``(L, B / n)``.
-    """
-    rep, data = PartitionSpec(), PartitionSpec(AXIS)
-    sharded = jax.shard_map(_single_step(config, optimizer, mode, True, weights), mesh=mesh,
-                            in_specs=(rep, rep, rep, rep, data), out_specs=(rep, rep, rep), check_vma=False)
-    return jax.jit(sharded, donate_argnums=(0, 1))
-
-
-def auto_train_step(config: Config, optimizer, mode: str | None = None, batch_size: int | None = None,
-                    weights=None):
-    """The fastest one-model step here: split over every local device where
-    ``sharding.split_batch`` says so, else on one device; ``auto`` modes resolved.
-    Returns ``(step, mesh or None)``."""
-    batch = config.batch_size if batch_size is None else batch_size
-    if split_batch(batch):
-        mesh = data_mesh(jax.local_devices())
-        return make_sharded_train_step(config, optimizer, mode, mesh, weights), mesh
-    return make_train_step(config, optimizer, mode, weights), None
-
-
-# --------------------------------------------------------------------------- K models
 
 def resolve_batching(batching: str, batch_size: int, platform: str | None = None) -> str:
     """``auto`` -> ``map`` on a CPU for batches of :data:`MAP_MIN_BATCH` windows or more, else ``vmap``.
@@ -230,16 +178,81 @@ def step_batching(batching: str, batch: int, mesh, split: str | None) -> str:
     return resolve_batching(batching, batch // mesh_devices(mesh) if split == "batch" else batch)
 
 
+def kernel_batch(k_models: int, batch: int, batching: str, mesh, split: str | None) -> int:
+    """Windows that one device's kernels take in a step of ``k_models`` models of ``batch`` windows:
+    the batch (or a device's share of a batch split) times the models a device runs side by side
+    (all of its models under ``vmap``, one under ``map``). The recurrence mode is chosen for this
+    batch (``recurrence.resolve_mode``)."""
+    n = mesh_devices(mesh)
+    per_device = batch // n if split == "batch" else batch
+    models = k_models // n if split == "models" else k_models
+    return per_device * (models if step_batching(batching, batch, mesh, split) == "vmap" else 1)
+
+
+def _models_step(config: Config, optimizer, mode: str, order: str, batching: str, by_batch: bool):
+    """The unjitted step of ``K`` stacked models on one device (or one device's share inside
+    ``shard_map``): ``step(params, opt_state, u_all, y_all, starts, q, active, weights) -> (params,
+    opt_state, metrics, ok)``; see :func:`make_multi_step`."""
+    P, L = config.prediction_length, config.estimation_length
+    one = _model_step(optimizer, mode, by_batch, config.exact_start)
+    shared = order == "shared"
+
+    def models(params, opt_state, y_past, u, y, q, active, weights):
+        if resolve_batching(batching, u.shape[-3]) == "vmap":      # u: ([K,] B, L, n_inputs)
+            d = None if shared else 0
+            return jax.vmap(one, in_axes=(0, 0, d, d, d, 0, 0, None))(params, opt_state, y_past, u, y, q, active,
+                                                                       weights)
+        if shared:
+            return jax.lax.map(lambda a: one(a[0], a[1], y_past, u, y, a[2], a[3], weights),
+                               (params, opt_state, q, active))
+        return jax.lax.map(lambda a: one(*a, weights), (params, opt_state, y_past, u, y, q, active))
+
+    def single(params, opt_state, u_all, y_all, starts, q, active, weights):
+        """One model (``K = 1``) runs as itself: no batching over models, one plain gather."""
+        first = lambda t: jax.tree_util.tree_map(lambda x: x[0], t)
+        data = gather_windows(u_all, y_all, starts if shared else starts[0], P, L)
+        out = one(*first((params, opt_state)), *data, q[0], active[0], weights)
+        return jax.tree_util.tree_map(lambda x: x[None], out)
+
+    def step(params, opt_state, u_all, y_all, starts, q, active, weights):
+        if jax.tree_util.tree_leaves(params)[0].shape[0] == 1:
+            return single(params, opt_state, u_all, y_all, starts, q, active, weights)
+        if shared:
+            y_past, u, y = gather_windows(u_all, y_all, starts, P, L)
+        else:
+            y_past, u, y = jax.vmap(lambda s: gather_windows(u_all, y_all, s, P, L))(starts)
+        return models(params, opt_state, y_past, u, y, q, active, weights)
+
+    return step
+
+
+def _check_layout(order: str, mesh, split: str | None) -> None:
+    if order not in ORDERS:
+        raise ValueError(f"order must be one of {', '.join(ORDERS)} (got {order!r})")
+    if mesh is not None and split not in SPLITS:
+        raise ValueError(f"split must be one of {', '.join(SPLITS)} (got {split!r})")
+
+
+def _specs(order: str, split: str | None, lead: int):
+    """``(models, starts)`` partition specs inside ``shard_map``: of a stacked ``(K, ...)`` leaf and
+    of the starts, whose model or batch axis follows ``lead`` leading axes (the steps of an epoch)."""
+    none = (None,) * lead
+    if split == "batch":           # every model on every device, each device a share of every batch
+        return PartitionSpec(), PartitionSpec(*none, AXIS) if order == "shared" else PartitionSpec(*none, None, AXIS)
+    return PartitionSpec(AXIS), PartitionSpec() if order == "shared" else PartitionSpec(*none, AXIS)
+
+
 def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mode: str | None = None,
-                    order: str = "per_model", batching: str = "auto", mesh=None, split: str | None = "models",
-                    weights=None):
-    """Jitted ``step(params, opt_state, u_all, y_all, starts, q, active) -> (params, opt_state, metrics, ok)``.
+                    order: str = "per_model", batching: str = "auto", mesh=None, split: str | None = "models"):
+    """Jitted ``step(params, opt_state, u_all, y_all, starts, q, active, weights) -> (params, opt_state,
+    metrics, ok)``: one step of ``K`` models, the body of :func:`make_steps` (what the trainer runs).
 
     ``params``, ``opt_state``: stacked ``(K, ...)``; ``u_all (T, n_in)``, ``y_all (T, n_out)``
     shared; ``starts`` ``(K, B)`` int32 for ``order="per_model"`` or ``(B,)`` for ``"shared"``;
-    ``q (K,)`` float32; ``active (K,)`` bool. ``metrics`` are ``(K,)`` arrays (loss, l_inf, l_smth,
-    grad_norm, finite); ``ok = active & finite``, and a model that is not ``ok`` keeps its parameters
-    and optimizer state (:func:`guarded_update`).
+    ``q (K,)`` float32; ``active (K,)`` bool; ``weights``: per-target loss weights ``(T,)`` float32
+    shared by every model (``Config.loss_weights``), or ``None`` (equal). ``metrics`` are ``(K,)``
+    arrays (loss, l_inf, l_smth, grad_norm, finite); ``ok = active & finite``, and a model that is
+    not ``ok`` keeps its parameters and optimizer state (:func:`guarded_update`).
 
     ``batching``: ``vmap`` runs the K models as one batched computation, ``map`` one after another
     inside the step (``lax.map``), ``auto`` picks by device and batch size (:func:`resolve_batching`);
@@ -248,51 +261,95 @@ def make_multi_step(config: Config, optimizer: optax.GradientTransformation, mod
     (``jax.shard_map`` over the leading axis, ``K`` a multiple of the device count); with
     ``split="batch"``: everything but the starts is replicated, the starts' batch axis is split, and
     each device runs every model on its share of the windows. ``sharding.place`` and
-    ``sharding.place_starts`` put the arguments. ``weights``: per-target loss weights ``(T,)``
-    shared by every model (``Config.loss_weights``), or ``None`` (equal).
+    ``sharding.place_starts`` put the arguments.
     """
-    if order not in ORDERS:
-        raise ValueError(f"order must be one of {', '.join(ORDERS)} (got {order!r})")
-    if mesh is not None and split not in SPLITS:
-        raise ValueError(f"split must be one of {', '.join(SPLITS)} (got {split!r})")
-    P, L = config.prediction_length, config.estimation_length
+    _check_layout(order, mesh, split)
     by_batch = mesh is not None and split == "batch"
-    one = _model_step(optimizer, _concrete(config, mode), by_batch, config.exact_start, weights)
-    shared = order == "shared"
+    step = _models_step(config, optimizer, _concrete(config, mode), order, batching, by_batch)
+    if mesh is not None:
+        k, starts = _specs(order, split, 0)
+        rep = PartitionSpec()
+        step = jax.shard_map(step, mesh=mesh, in_specs=(k, k, rep, rep, starts, k, k, rep),
+                             out_specs=(k, k, k, k) if not by_batch else (rep,) * 4, check_vma=False)
+    return jax.jit(step)
 
-    def models(params, opt_state, y_past, u, y, q, active):
-        if resolve_batching(batching, u.shape[-3]) == "vmap":      # u: ([K,] B, L, n_inputs)
-            d = None if shared else 0
-            return jax.vmap(one, in_axes=(0, 0, d, d, d, 0, 0))(params, opt_state, y_past, u, y, q, active)
-        if shared:
-            return jax.lax.map(lambda a: one(a[0], a[1], y_past, u, y, a[2], a[3]), (params, opt_state, q, active))
-        return jax.lax.map(lambda a: one(*a), (params, opt_state, y_past, u, y, q, active))
 
-    def single(params, opt_state, u_all, y_all, starts, q, active):
-        """One model (``K = 1``) runs as itself: no batching over models, one plain gather."""
-        first = lambda t: jax.tree_util.tree_map(lambda x: x[0], t)
-        data = gather_windows(u_all, y_all, starts if shared else starts[0], P, L)
-        out = one(*first((params, opt_state)), *data, q[0], active[0])
-        return jax.tree_util.tree_map(lambda x: x[None], out)
+# --------------------------------------------------------------------------- many steps a call
 
-    def step(params, opt_state, u_all, y_all, starts, q, active):
-        if jax.tree_util.tree_leaves(params)[0].shape[0] == 1:
-            return single(params, opt_state, u_all, y_all, starts, q, active)
-        if shared:
-            y_past, u, y = gather_windows(u_all, y_all, starts, P, L)
-        else:
-            y_past, u, y = jax.vmap(lambda s: gather_windows(u_all, y_all, s, P, L))(starts)
-        return models(params, opt_state, y_past, u, y, q, active)
+STEP_OUTPUTS = ("loss", "l_inf", "l_smth", "grad_norm", "finite", "ok")   # per step and model, from make_steps
 
-    k, rep = PartitionSpec(AXIS), PartitionSpec()
-    if by_batch:
-        windows = k if shared else PartitionSpec(None, AXIS)     # starts (B,) or (K, B)
-        step = jax.shard_map(step, mesh=mesh, in_specs=(rep, rep, rep, rep, windows, rep, rep),
-                             out_specs=(rep, rep, rep, rep), check_vma=False)
-    elif mesh is not None:
-        step = jax.shard_map(step, mesh=mesh, in_specs=(k, k, rep, rep, rep if shared else k, k, k),
-                             out_specs=(k, k, k, k), check_vma=False)
-    return jax.jit(step, donate_argnums=(0, 1))
+
+def start_carry(params, opt_state) -> dict:
+    """What :func:`make_steps` carries from call to call, before the first step: the stacked
+    parameters and optimizer state, ``previous`` (the parameters before the last step), ``rescue``
+    (per model, the parameters to go back to after a non-finite loss) and ``active (K,)``."""
+    k = jax.tree_util.tree_leaves(params)[0].shape[0]
+    copy = lambda t: jax.tree_util.tree_map(jnp.copy, t)
+    return {"params": params, "opt_state": opt_state, "previous": copy(params), "rescue": copy(params),
+            "active": jnp.ones((k,), bool)}
+
+
+def _expand_to(mask: jax.Array, x: jax.Array) -> jax.Array:
+    return mask.reshape(mask.shape + (1,) * (x.ndim - 1))
+
+
+def _loop(step, max_steps: int):
+    """``run(carry, u_all, y_all, epoch_starts, first, n, q, weights) -> (carry, out)``: steps
+    ``first .. first + n - 1`` of an epoch in one ``lax.while_loop``, ending early once no model is
+    active. Each step keeps, for a model whose loss turns non-finite there, the parameters before the
+    step before it in ``rescue`` (the last ones that gave a finite loss). ``out``: the
+    :data:`STEP_OUTPUTS`, each ``(max_steps, K)``, row ``i`` for step ``first + i``."""
+
+    def run(carry, u_all, y_all, epoch_starts, first, n, q, weights):
+        k = carry["active"].shape[0]
+        out = {name: jnp.zeros((max_steps, k), bool if name in ("finite", "ok") else jnp.float32)
+               for name in STEP_OUTPUTS}
+
+        def body(state):
+            i, c, out = state
+            starts = jax.lax.dynamic_index_in_dim(epoch_starts, first + i, axis=0, keepdims=False)
+            params, opt_state, m, ok = step(c["params"], c["opt_state"], u_all, y_all, starts, q, c["active"],
+                                            weights)
+            lost = c["active"] & ~ok & ~jnp.isfinite(m["loss"])     # a loss that is not finite: go back one more
+            rescue = jax.tree_util.tree_map(lambda r, p: jnp.where(_expand_to(lost, r), p, r), c["rescue"],
+                                            c["previous"])
+            c = {"params": params, "opt_state": opt_state, "previous": c["params"], "rescue": rescue, "active": ok}
+            out = {name: out[name].at[i].set((m | {"ok": ok})[name]) for name in STEP_OUTPUTS}
+            return i + 1, c, out
+
+        go = lambda state: (state[0] < n) & jnp.any(state[1]["active"])
+        _, carry, out = jax.lax.while_loop(go, body, (jnp.zeros((), jnp.int32), carry, out))
+        return carry, out
+
+    return run
+
+
+def make_steps(config: Config, optimizer: optax.GradientTransformation, mode: str | None = None,
+               order: str = "per_model", batching: str = "auto", mesh=None, split: str | None = "models",
+               max_steps: int = 1):
+    """Jitted ``run(carry, u_all, y_all, epoch_starts, first, n, q, weights) -> (carry, out)``: up to
+    ``max_steps`` steps of :func:`make_multi_step` in one call, what the trainer runs.
+
+    ``carry``: :func:`start_carry`'s dict, returned updated; ``epoch_starts`` ``(E, K, B)`` (order
+    ``per_model``) or ``(E, B)`` (``shared``) int32, a whole epoch's batches, put on the device once
+    an epoch; the call runs its steps ``first .. first + n - 1`` (``first``, ``n`` int32 scalars,
+    ``n <= max_steps``), so one compilation serves every call of a run. ``q``, ``weights``: as
+    :func:`make_multi_step`. ``out``: each of :data:`STEP_OUTPUTS` ``(max_steps, K)``; rows from
+    ``n`` on, and from the step where every model has stopped, are zeros. The parameters, the
+    optimizer state and every step's metrics are those of ``n`` calls of :func:`make_multi_step`, to
+    float rounding. A mesh splits every step as :func:`make_multi_step` does; each device runs the
+    loop on its share."""
+    _check_layout(order, mesh, split)
+    by_batch = mesh is not None and split == "batch"
+    run = _loop(_models_step(config, optimizer, _concrete(config, mode), order, batching, by_batch), max_steps)
+    if mesh is not None:
+        k, starts = _specs(order, split, 1)
+        rep = PartitionSpec()
+        rows = rep if by_batch else PartitionSpec(None, AXIS)
+        run = jax.shard_map(run, mesh=mesh, in_specs=(rep if by_batch else k, rep, rep, starts, rep, rep,
+                                                      rep if by_batch else k, rep),
+                            out_specs=(rep if by_batch else k, rows), check_vma=False)
+    return jax.jit(run)
 
 
 # --------------------------------------------------------------------------- estimates and metrics
