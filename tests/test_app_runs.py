@@ -356,8 +356,8 @@ def test_two_sessions_train_at_once_without_touching_each_other(empty_runs):
     id_b = _start_tiny(b, seed=1)
     assert id_a != id_b
     done_a, done_b = _wait_done(a)[-1], _wait_done(b)[-1]
-    assert f"`{id_a}`" in done_a and id_b not in done_a
-    assert f"`{id_b}`" in done_b and id_a not in done_b
+    assert f"`{id_a}`" in done_a and f"`{id_b}`" not in done_a     # (the estimate may name the other as a measurement)
+    assert f"`{id_b}`" in done_b and f"`{id_a}`" not in done_b
     ca, cb = runs.Run(empty_runs / id_a).config(), runs.Run(empty_runs / id_b).config()
     assert (ca.seed, cb.seed) == (0, 1)
     assert runs.Run(empty_runs / id_a).status()["state"] == runs.Run(empty_runs / id_b).status()["state"] == "finished"

@@ -50,7 +50,12 @@ def test_a_shape_trained_before_compiles_warm_from_the_cache(tmp_path, shape):
     assert not cold.warm and cold.compile.seconds == 25.0                 # the cache off: its cold compile
 
 
-def test_a_new_shape_compiles_cold_and_unmeasured_parts_are_named(tmp_path, shape):
+def test_a_new_shape_compiles_cold_and_unmeasured_parts_are_named(tmp_path, shape, monkeypatch):
+    from complexndm_core.model import recurrence
+    from complexndm_core.training import estimate as core
+
+    monkeypatch.setattr(recurrence, "mode_table", lambda: {})          # a platform nobody measured
+    monkeypatch.setattr(core, "table_rows", lambda: {})
     _run(tmp_path, "other", OTHER.replace(mode="fused"), compile_s=30.0, cache="miss")
     est = estimates.estimate(shape, 1875, "synthetic", tmp_path, [], cache_on=True)
     assert est.step_ms is None and est.total_s is None and "no step time measured" in est.describe()
@@ -75,3 +80,28 @@ def test_before_any_warm_compile_the_tracing_and_lowering_is_the_warm_estimate(t
     _run(tmp_path, "warm", OTHER.replace(mode="fused"), compile_s=1.0, cache="hit", wall_s=1.0 + 10.0 + 0.5)
     est = estimates.estimate(shape, 1875, "synthetic", tmp_path, [], cache_on=True)
     assert est.evaluate.seconds == pytest.approx(0.5) and est.evaluate.source == "run warm"   # a warm evaluation
+
+
+def test_a_fresh_runs_folder_takes_the_step_compile_load_and_evaluation_from_the_measured_table(tmp_path,
+                                                                                                monkeypatch):
+    """No run and no benchmark here: the table shipped with the code gives the whole-window step at
+    L = 64 (the nearest batch to 16 is 16), the short epochs' step at L = 8 scaled from the L = 16
+    entry, both programs' cold compiles, and the measured run's loading (per bench hour) and evaluation."""
+    from complexndm_core.model import recurrence
+    from complexndm_core.training import estimate as core
+
+    entry = lambda n, b, ms, c: {"length": n, "batch": b, "mode": "serial", "step_ms": {"serial": ms, "fused": 99.0},
+                                 "compile_s": {"serial": c, "fused": 99.0}}
+    table = {(64, 16): entry(64, 16, 2.0, 10.0), (16, 16): entry(16, 16, 0.8, 4.0), (64, 1024): entry(64, 1024, 50, 9)}
+    monkeypatch.setattr(recurrence, "mode_table", lambda: {"cpu": table})
+    monkeypatch.setattr(core, "table_rows", lambda: {"cpu": {"run": {"load_s_per_hour": 0.5, "evaluate_s": 3.0,
+                                                                      "what": "the README example"}}})
+    shape = SHAPE.replace(mode="auto")                      # 3 epochs, the first short (L = 8)
+    est = estimates.estimate(shape, 1875, "synthetic", tmp_path / "none", [], cache_on=True,
+                             data_info={"source": "synthetic", "bench_hours": 20.0})
+    short, whole = 1875 // 3, 1875 - 1875 // 3
+    assert not est.warm and est.step_ms.seconds == pytest.approx((whole * 2.0 + short * 0.8 * 8 / 16) / 1875)
+    assert est.compile.seconds == 14.0 and "mode_table.json" in est.compile.source
+    assert est.load.seconds == pytest.approx(10.0) and est.evaluate.seconds == 3.0
+    assert est.total_s == pytest.approx(1875 * est.step_ms.seconds / 1000 + 14.0 + 10.0 + 3.0)
+    assert "Expected duration: about" in est.describe()

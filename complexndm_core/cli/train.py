@@ -115,15 +115,70 @@ def format_skill(m: dict) -> str:
     return "; ".join(parts)
 
 
-def cmd_train(args, signals: Signals) -> int:
+def _load(args, config, signals: Signals):
+    """``(info, dataset)``: the run's data loaded (``info`` gains ``load_s``, what the estimates read),
+    its warnings and profiles printed."""
     import warnings
 
     from complexndm_core import runs
     from complexndm_core.readouts.experiment import cached_frame, data_info_for, prepare_data
-    from complexndm_core.training import recipe
-    from complexndm_core.training.distributed import is_writer
+
+    info = data_info_for(args.data, args.bench_seed, args.bench_hours)
+    print(f"loading data: {info['source']}", file=sys.stderr)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():     # Dataset.warnings says each once, below
+        warnings.simplefilter("ignore")
+        dataset = prepare_data(config, info, frame=cached_frame(info, runs.data_cache_dir()))
+    info = {**info, "load_s": time.perf_counter() - t0}      # data.json: what the app's estimates read
+    for w in dataset.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"profiles: test {_used(dataset.test)}; validation {_used(dataset.val)}; "
+          f"training {len(dataset.train.profile_slices)} profile(s)", file=sys.stderr)
+    signals.check("while loading the data, before the first training step")
+    return info, dataset
+
+
+def _plan_line(plan, info: dict) -> None:
+    """The plan line: the plan and its expected duration (``training.estimate``: the compile, the
+    steps and the evaluation as this machine measured them, the loading as it took)."""
+    import dataclasses
+
+    import jax
+
+    from complexndm_core import runs
+    from complexndm_core.training.estimate import Part, estimate
+
+    est = estimate(plan.config, plan.total_steps, info["source"], runs.runs_root(), [],
+                   cache_on=bool(jax.config.jax_compilation_cache_dir), data_info=info)
+    est = dataclasses.replace(est, load=Part(info["load_s"], "this run")).describe(markdown=False)
+    print(f"{plan.describe()}; {est[0].lower()}{est[1:]}", file=sys.stderr, flush=True)
+
+
+def _train(args, plan, dataset, info, signals: Signals, out, writer: bool):
+    """``loop.train`` with the command's callbacks: the stop on a signal, the step timer (whose
+    line says the expected duration at the measured step) and a live Rerun view."""
     from complexndm_core.training.loop import train
     from complexndm_core.training.timer import StepTimer
+
+    timer = StepTimer(lambda ms: print(plan.describe(ms), file=sys.stderr, flush=True), after=plan.whole_window_start())
+    callbacks = [StopOnSignal(signals), timer]
+    live = _live_rerun(args.rerun, plan.config, dataset) if args.rerun is not None else None
+    if live is not None:
+        callbacks.append(live)
+    try:
+        return train(plan.config, dataset, run_dir=out if writer else None, data_info=info,
+                     progress=writer and not args.no_progress, callbacks=callbacks)
+    finally:
+        if live is not None:
+            live.flush()
+            live.rec.flush(timeout_sec=10.0)
+            live.rec.disconnect()
+
+
+def cmd_train(args, signals: Signals) -> int:
+    from complexndm_core import runs
+    from complexndm_core.training import recipe
+    from complexndm_core.training.distributed import is_writer
 
     config = config_from_args(args)
     if args.rerun is not None:                  # a bad target fails before the data load, not after
@@ -138,34 +193,10 @@ def cmd_train(args, signals: Signals) -> int:
     if writer:
         runs.claim_run(out, overwrite=args.overwrite)
     try:
-        info = data_info_for(args.data, args.bench_seed, args.bench_hours)
-        print(f"loading data: {info['source']}", file=sys.stderr)
-        t0 = time.perf_counter()
-        with warnings.catch_warnings():     # Dataset.warnings says each once, below
-            warnings.simplefilter("ignore")
-            dataset = prepare_data(config, info, frame=cached_frame(info, runs.data_cache_dir()))
-        info = {**info, "load_s": time.perf_counter() - t0}      # data.json: what the app's estimates read
-        for w in dataset.warnings:
-            print(f"warning: {w}", file=sys.stderr)
-        print(f"profiles: test {_used(dataset.test)}; validation {_used(dataset.val)}; "
-              f"training {len(dataset.train.profile_slices)} profile(s)", file=sys.stderr)
-        signals.check("while loading the data, before the first training step")
+        info, dataset = _load(args, config, signals)
         plan = recipe.plan(config, dataset.train.num_windows, args.recipe, user_set)
-        print(plan.describe(), file=sys.stderr, flush=True)
-        timer = StepTimer(lambda ms: print(plan.describe(ms), file=sys.stderr, flush=True),
-                          after=plan.whole_window_start())
-        callbacks = [StopOnSignal(signals), timer]
-        live = _live_rerun(args.rerun, plan.config, dataset) if args.rerun is not None else None
-        if live is not None:
-            callbacks.append(live)
-        try:
-            result = train(plan.config, dataset, run_dir=out if writer else None, data_info=info,
-                           progress=writer and not args.no_progress, callbacks=callbacks)
-        finally:
-            if live is not None:
-                live.flush()
-                live.rec.flush(timeout_sec=10.0)
-                live.rec.disconnect()
+        _plan_line(plan, info)
+        result = _train(args, plan, dataset, info, signals, out, writer)
     except Interrupted as e:
         if writer:
             _mark_stopped(runs.Run(out), "interrupted", str(e))
@@ -176,14 +207,7 @@ def cmd_train(args, signals: Signals) -> int:
             if created and not any(out.iterdir()):
                 out.rmdir()              # bad data, say: leave no empty folder behind
         raise
-    stop = None
-    signum = signals.agreed()
-    if signum is not None:
-        step = result.summary["steps"]
-        where = (f"at step {step} of {plan.total_steps}" if result.summary["stopped"] else "during the final evaluation (which completed)")
-        stop = Interrupted(signum, where, verb="stopped" if step else "interrupted")
-        if writer:
-            _mark_stopped(runs.Run(out), "stopped" if step else "interrupted", str(stop))
+    stop = _stop_after(result, plan, signals, out, writer)
     if writer and stop is None:
         _save_anatomy(out)
     if writer:
@@ -191,11 +215,27 @@ def cmd_train(args, signals: Signals) -> int:
     s = result.summary
     print(f"run: {out}" if writer else "run: written by process 0")
     print(f"device: {s['device']}  mode: {s['mode']}  params: {s['n_params']}  steps: {s['steps']}  "
-          f"step: {s['step_ms']:.1f} ms  compile: {s['compile_s']:.1f} s  wall: {s['wall_s']:.1f} s")
+          f"step: {s['step_ms']:.2f} ms  compile: {s['compile_s']:.1f} s  wall: {s['wall_s']:.1f} s")
     print(format_metrics(s))
     if stop is not None:
         raise stop
     return 0
+
+
+def _stop_after(result, plan, signals: Signals, out: Path, writer: bool) -> Interrupted | None:
+    """The signal that ended the run (or came during its evaluation), marked in its status; ``None``."""
+    from complexndm_core import runs
+
+    signum = signals.agreed()
+    if signum is None:
+        return None
+    step = result.summary["steps"]
+    where = (f"at step {step} of {plan.total_steps}" if result.summary["stopped"]
+             else "during the final evaluation (which completed)")
+    stop = Interrupted(signum, where, verb="stopped" if step else "interrupted")
+    if writer:
+        _mark_stopped(runs.Run(out), "stopped" if step else "interrupted", str(stop))
+    return stop
 
 
 def _save_anatomy(out: Path) -> None:
