@@ -280,9 +280,8 @@ def _mark_stopped(run, state: str, message: str) -> None:
         old = files.read_json(run.file("status.json"))
     except files.CheckpointError:
         old = {}
-    old = old if isinstance(old, dict) else {}
-    files.write_json(run.file("status.json"), {**old, "state": state, "message": f"{message}; {'; '.join(kept)}",
-                                              "time": time.time(), "pid": os.getpid()})
+    old = {k: v for k, v in old.items() if k not in ("state", "message", "time")} if isinstance(old, dict) else {}
+    runs.write_status(run.path, state, f"{message}; {'; '.join(kept)}", **{**old, "pid": os.getpid()})
     runs.release_run(run.path)
 
 

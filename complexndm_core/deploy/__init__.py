@@ -1,4 +1,6 @@
-"""A trained run out of Python: the streaming observer (``observer``), replays of recorded profiles
+"""A trained run out of Python: the streaming observer, its export and checks.
+
+The streaming observer (``observer``), replays of recorded profiles
 through it (``replay``), its two programs exported as ONNX or StableHLO (``export``), and what an export
 is checked against and costs (``verify``)."""
 from complexndm_core.deploy.export import FORMATS, ExportError, export_run, load_export

@@ -1,5 +1,9 @@
-"""Training: the step (the objective, the optimizer, the one guarded update), the loop (one model or K together),
-the learn recipe, and where arrays go (devices, several processes)."""
+"""Training: the step, the loop (one model or K), the learn recipe, devices.
+
+``step``: the objective, the optimizer and the one guarded update; ``loop``: ``train`` and ``train_many`` (K models
+together), with ``program`` (what a fit runs, built before its first step), ``stacked`` (the K models' stacked
+parameters), ``callbacks`` and the step ``timer`` beside it; ``recipe``: the learn recipe's plan, and ``estimate``
+how long it takes here; ``sharding`` and ``distributed``: where arrays go (devices, several processes)."""
 from complexndm_core.training.callbacks import Callback
 from complexndm_core.training.loop import (
                                            PER_MODEL_FIELDS,
