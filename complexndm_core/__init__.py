@@ -24,11 +24,12 @@ _HOME = {
     "simulate_bench": "data.bench", "read_csv": "data.frames", "load_frame": "data.frames",
     "build_dataset": "data.frames", "DataError": "data.frames",
     # training
-    "train": "training.loop", "train_many": "training.loop", "Callback": "training.loop",
+    "train": "training.loop", "train_many": "training.loop", "Callback": "training.callbacks",
     "TrainResult": "training.loop", "TrainingError": "training.loop", "plan": "training.recipe",
     # a run folder and what it says
     "Run": "runs.folder", "list_runs": "runs.folder", "runs_root": "runs.folder", "CheckpointError": "common.files",
-    "prepare_data": "readouts.experiment", "load_run": "readouts.experiment", "evaluate_run": "readouts.experiment",
+    "data_info_for": "readouts.experiment", "prepare_data": "readouts.experiment", "load_run": "readouts.experiment",
+    "evaluate_run": "readouts.experiment",
     "estimate_profile": "readouts.diagnostics", "run_anatomy": "readouts.anatomy",
     "Cycle": "readouts.cycles", "read_cycle": "readouts.cycles", "run_whatif": "readouts.whatif",
     "Ensemble": "readouts.ensemble",

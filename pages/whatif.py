@@ -69,13 +69,13 @@ try:
         upload = st.file_uploader("Cycle CSV: segment rows or 2 Hz rows in the Kaggle columns", type="csv",
                                   key="wi_upload")
         if upload is None:
-            st.info("Upload a cycle CSV (the README describes both forms).", icon=":material/upload_file:")
+            st.info("Upload a cycle CSV (docs/cli.md describes both forms).", icon=":material/upload_file:")
             st.stop()
         table = cy.read_table(upload)
     else:
         if not saved:
             st.info(f"No cycle saved yet in {cy.cycles_dir(runs_ui.runs_dir())}: build or upload one, then save "
-                    "it below it.", icon=":material/info:")
+                    "it below.", icon=":material/info:")
             st.stop()
         name = st.selectbox("Saved cycle", saved, key="wi_saved", help="Newest first.")
         table = cy.load_cycle(name, runs_ui.runs_dir())

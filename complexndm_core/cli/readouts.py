@@ -64,7 +64,7 @@ def add_whatif_parser(sub) -> None:
     w.add_argument("--seeds", action="store_true",
                    help="add every run beside the first one trained as it was but for the seed (its plan's seeds)")
     w.add_argument("--cycle", required=True,
-                   help="the drive cycle: a CSV file (see the README), or the name of a cycle saved in the runs "
+                   help="the drive cycle: a CSV file (docs/cli.md), or the name of a cycle saved in the runs "
                         "root's cycles/ folder")
     w.add_argument("--save-cycle", metavar="NAME", default=None,
                    help="also save the cycle under NAME (in the runs root's cycles/ folder), to pick it again by "
