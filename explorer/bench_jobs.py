@@ -49,6 +49,12 @@ def _read(path: Path) -> dict | None:
     return obj if isinstance(obj, dict) else None
 
 
+def motors_summary(name: str = "recipe", results: Path | None = None) -> dict | None:
+    """The committed summary of ``benchmarks/motors.py --report --name NAME`` (``<results>/motors/NAME.json``),
+    or ``None`` when there is none."""
+    return _read((results or results_dir()) / "motors" / f"{name}.json")
+
+
 def bench_results(results: Path | None = None, made: Path | None = None) -> list[tuple[Path, dict]]:
     """Every benchmark results object (``kind == "bench"``): the committed ones in
     ``<results>/bench/*.json`` and one folder below (``results``: default :func:`results_dir`), and the

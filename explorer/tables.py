@@ -139,3 +139,24 @@ def speed_table_config() -> dict:
     return {c: st.column_config.NumberColumn(format=f) for c, f in (
         ("step (ms)", "%.1f"), ("forward (ms)", "%.1f"), ("compile (s)", "%.1f"),
         ("XLA memory (MB)", "%.0f"), ("GFLOP/s", "%.1f"), ("of matmul rate", "%.3f"))}
+
+
+def family_table(summary: dict) -> pd.DataFrame:
+    """One row per motor and budget of a ``benchmarks/motors.py`` summary: its set, the overall RMSE
+    and, per target, the model over the linear baseline, the first step over persistence and the
+    error's slope against k beside the linear model's (mean over the seeds), with the targets missed."""
+    rows = []
+    for r in summary["rows"]:
+        row = {"motor": r["motor"], "set": r["set"], "budget": r["budget"], "seeds": len(r["seeds"]),
+               "RMSE (K)": f"{r['test_rmse_K']['mean']:.3f}"}
+        missed = []
+        for t, v in r["targets"].items():
+            short = t.replace("stator_", "")
+            row[f"{short}: model/linear"] = f"{v['ratio_linear']['mean']:.2f} [{v['ratio_linear']['max']:.2f}]"
+            row[f"{short}: 1st/pers."] = f"{v['first_ratio']['mean']:.1f} [{v['first_ratio']['max']:.1f}]"
+            row[f"{short}: slope (linear), mK/step"] = (f"{v['slope_model_mK']['mean']:+.2f} "
+                                                        f"({v['slope_linear_mK']['mean']:+.2f})")
+            missed += [f"{short} {k}" for k, ok in v["ok"].items() if not ok]
+        row["missed"] = ", ".join(missed) or "none"
+        rows.append(row)
+    return pd.DataFrame(rows)

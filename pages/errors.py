@@ -6,7 +6,7 @@ import streamlit as st
 from complexndm_core.common.files import CheckpointError
 from complexndm_core.data.frames import DataError
 from complexndm_core.readouts.anatomy import LINEAR, MODEL, UNITS, default_steps
-from explorer import compute, runs_ui, state
+from explorer import bench_jobs, compute, runs_ui, state, tables
 from explorer.figures import anatomy as fig
 
 WINDOW_KEY = "err_window"
@@ -30,8 +30,16 @@ except (CheckpointError, DataError, ValueError, OSError) as err:
 
 L, targets = config.estimation_length, a.targets
 st.subheader("One sentence per temperature")
-for v in a.verdicts:
+for v in a.verdicts + a.drift:
     st.markdown(f"- {v}")
+family = bench_jobs.motors_summary()
+if family is not None:
+    with st.expander("The learn recipe on the family of simulated motors", icon=":material/precision_manufacturing:"):
+        st.caption(f"`benchmarks/motors.py`: {family['runs']} runs, per motor and budget the mean over the "
+                   "training seeds and [min, max]; the check motors were never tuned on. Targets: model ≤ "
+                   f"{family['targets']['linear_ratio']}x linear, first step ≤ {family['targets']['first_ratio']}x "
+                   f"persistence, RMSE at k = L ≤ {family['targets']['growth_ratio']}x that at L/4 or ≤ linear's.")
+        st.table(tables.family_table(family))
 
 st.subheader("RMSE by step k in the window")
 c = st.columns([3, 1])

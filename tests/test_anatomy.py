@@ -12,7 +12,7 @@ from apptest_helpers import array as _array, chart as _chart, healthy as _health
 from streamlit.testing.v1 import AppTest
 
 from complexndm_core.data.baselines import persistence_split
-from complexndm_core.data.frames import Split
+from complexndm_core.data.frames import TARGET_COLS, Split
 from complexndm_core.model.config import Config
 from complexndm_core.readouts import anatomy
 from complexndm_core.readouts.anatomy import LINEAR, MODEL, PERSISTENCE, WindowSet
@@ -104,6 +104,25 @@ def test_losing_steps_and_verdicts_in_words():
     assert pm.startswith("pm: complexNDM (") and "better than persistence" in pm and "worse than the linear model" in pm
 
 
+def test_growth_slopes_and_drift_sentences():
+    """The slope is least squares against k (a line is found exactly); a sentence comes only for a
+    target whose error grows faster than the linear model's."""
+    k = np.arange(1, 129, dtype=np.float64)[:, None]
+    rng = np.random.default_rng(0)
+    lines = 0.05 + k * np.array([[2.4e-3, 0.0, -1e-3, 5e-4]])
+    np.testing.assert_allclose(anatomy.growth_slopes(lines), [2.4e-3, 0.0, -1e-3, 5e-4], atol=1e-15)
+    noisy = lines + rng.normal(0.0, 1e-3, lines.shape)
+    want = [np.polyfit(k[:, 0], noisy[:, j], 1)[0] for j in range(4)]
+    np.testing.assert_allclose(anatomy.growth_slopes(noisy), want, rtol=1e-9)
+    linear = 0.1 + k * np.array([[3e-4, 3e-4, 3e-4, 1e-3]])
+    by_step = {MODEL: lines, LINEAR: linear, PERSISTENCE: linear}
+    sentences = anatomy.drift_sentences(by_step, TARGET_COLS)
+    assert len(sentences) == 1 and sentences[0].startswith("pm: complexNDM's error grows with the step k")
+    assert "2.40 mK a step" in sentences[0] and "0.30 mK a step" in sentences[0] and "k = 128" in sentences[0]
+    w = _windows()
+    assert anatomy.anatomy(w).drift == anatomy.drift_sentences(anatomy.anatomy(w).by_step, TARGET_COLS)
+
+
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("anatomy_runs")
@@ -143,7 +162,7 @@ def test_diagnose_prints_the_pages_numbers(tiny_run, monkeypatch):
         assert row["method"] == want["method"] and row["k"] == str(want["k"])
         for t in cli["targets"]:
             assert row[t] == pytest.approx(want[t], rel=1e-12)
-    assert [m.value[2:] for m in at.markdown if m.value.startswith("- ")] == cli["verdicts"]
+    assert [m.value[2:] for m in at.markdown if m.value.startswith("- ")] == cli["verdicts"] + cli["drift"]
     heat = _chart(at, "err_heatmap")
     zd = heat["data"][0]["z"]
     z = _array(zd).reshape([int(n) for n in str(zd["shape"]).split(",")]) if isinstance(zd, dict) else \
@@ -155,6 +174,40 @@ def test_diagnose_prints_the_pages_numbers(tiny_run, monkeypatch):
                                rtol=1e-6)
     worst = at.dataframe[1].value                 # the worst windows
     assert list(worst["window"]) == [w["window"] for w in cli["worst"]]
+
+
+def test_the_page_shows_the_family_of_motors(tiny_run, monkeypatch, tmp_path):
+    """The panel reads ``results/motors/recipe.json`` (``benchmarks/motors.py --report``): one table row
+    per motor and budget, with the targets each missed."""
+    from explorer import bench_jobs
+
+    motors_bench = _load_benchmark("motors")
+    k = np.arange(1, 17, dtype=np.float64)
+    curves = {"rmse_K": {m: {t: list(c * (1 + 0.01 * k)) for t in TARGET_COLS}
+                         for m, c in (("model", 0.2), ("linear", 0.5), ("persistence", 0.08))}}
+    summary = {"per_target": {t: {"rmse_K": 0.2} for t in TARGET_COLS},
+               "baselines": {b: {"per_target": {t: {"rmse_K": 0.5} for t in TARGET_COLS}} for b in ("linear", "persistence")}}
+    recs = [{"motor": m, "set": "check", "budget": "readme", "seed": s, "test_rmse_K": 0.3, "linear_rmse_K": 0.5,
+             "targets": motors_bench.per_target(summary, curves)} for m in (9, 10) for s in (0, 1)]
+    (tmp_path / "motors").mkdir()
+    (tmp_path / "motors" / "recipe.json").write_text(json.dumps({"name": "recipe", **motors_bench.summarise(recs)}))
+    monkeypatch.setenv(bench_jobs.RESULTS_ENV, str(tmp_path))
+    monkeypatch.setenv("COMPLEXNDM_RUNS_DIR", str(tiny_run.parent))
+    at = AppTest.from_file(str(ROOT / "explorer" / "app.py"), default_timeout=300).run()
+    at.switch_page("../pages/errors.py").run()
+    _healthy(at)
+    table = at.table[0].value
+    assert list(table["motor"]) == [9, 10] and set(table["set"]) == {"check"}
+    assert list(table["missed"]) == ["pm first, yoke first, tooth first, winding first"] * 2   # 2.5x persistence
+
+
+def _load_benchmark(name: str):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def test_diagnose_refuses_bad_input_with_one_line(tiny_run, tmp_path):

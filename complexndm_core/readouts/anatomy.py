@@ -4,7 +4,9 @@
 * the error binned by operating point: motor speed x torque, and coolant temperature, with the
   number of test samples in each bin and the bins that the training profiles never visited;
 * the windows ranked by their largest error ``l_inf``;
-* one plain sentence per target: better or worse than each baseline, and at which steps it loses.
+* one plain sentence per target: better or worse than each baseline, and at which steps it loses;
+  and one more for each target whose error grows with k faster than the linear model's (the slope
+  of its RMSE against k, :func:`growth_slopes`).
 
 A *sample* is one estimated step of one test window (``n_windows * L`` of them). The Explorer's
 "Where it errs" page and ``complexndm diagnose`` both show :func:`run_anatomy`'s numbers.
@@ -211,6 +213,29 @@ def verdict(target: str, whole: dict, by_step: dict) -> str:
             f"it loses {parts[0][1]} and {parts[1][1]}.")
 
 
+def growth_slopes(rmse_by_step: np.ndarray) -> np.ndarray:
+    """How fast the error grows inside the window: the least-squares slope of the RMSE against the
+    step k = 1..L, K per step; ``(L, n_targets)`` -> ``(n_targets,)``."""
+    r = np.asarray(rmse_by_step, np.float64)
+    k = np.arange(1, r.shape[0] + 1, dtype=np.float64) - (r.shape[0] + 1) / 2.0
+    return k @ (r - r.mean(axis=0)) / max(float(k @ k), 1e-300)
+
+
+def drift_sentences(by_step: dict, targets) -> tuple[str, ...]:
+    """One sentence per target whose error grows with k faster than the linear model's (a positive
+    :func:`growth_slopes` above the linear model's), with both slopes and the error at k = 1 and k = L."""
+    model, linear = growth_slopes(by_step[MODEL]), growth_slopes(by_step[LINEAR])
+    L = by_step[MODEL].shape[0]
+    out = []
+    for j, t in enumerate(targets):
+        if model[j] > 0 and model[j] > linear[j]:
+            first, last = by_step[MODEL][0, j], by_step[MODEL][-1, j]
+            out.append(f"{t}: complexNDM's error grows with the step k in the window, {1e3 * model[j]:.2f} mK a "
+                       f"step ({first:.2f} K at k = 1, {last:.2f} K at k = {L}), faster than the linear model's "
+                       f"{1e3 * linear[j]:.2f} mK a step ({by_step[LINEAR][-1, j]:.2f} K at k = {L}).")
+    return tuple(out)
+
+
 # --------------------------------------------------------------------------- all of it
 
 @dataclass(frozen=True)
@@ -233,6 +258,11 @@ class Anatomy:
         return ({m: np.asarray(v[i], np.float64) * TEMPERATURE_SCALE for m, v in self.worst_estimates.items()},
                 np.asarray(self.worst_y[i], np.float64) * TEMPERATURE_SCALE)
 
+    @property
+    def drift(self) -> tuple[str, ...]:
+        """:func:`drift_sentences`: the targets whose error grows with k faster than the linear model's."""
+        return drift_sentences(self.by_step, self.targets)
+
     def table_at(self, ks) -> list[dict]:
         """Rows ``{method, k, <target>: RMSE K}`` at each step ``k`` in ``ks``, then the whole window (k = "all")."""
         L = self.by_step[MODEL].shape[0]
@@ -254,7 +284,9 @@ class Anatomy:
         return {"targets": list(self.targets), "n_windows": self.n_windows,
                 "by_step_rmse_K": {m: v.tolist() for m, v in self.by_step.items()},
                 "whole": self.whole, "table": self.table_at(ks), "speed_torque": bins(self.speed_torque),
-                "coolant": bins(self.coolant), "worst": self.worst, "verdicts": list(self.verdicts)}
+                "coolant": bins(self.coolant), "worst": self.worst, "verdicts": list(self.verdicts),
+                "growth_slopes_K_per_step": {m: growth_slopes(v).tolist() for m, v in self.by_step.items()},
+                "drift": list(self.drift)}
 
 
 def anatomy(w: WindowSet, n_bins: int = N_BINS, n_worst: int = N_WORST) -> Anatomy:
@@ -402,7 +434,7 @@ def text_report(a: Anatomy, ks=None) -> str:
     lines = [f"RMSE (K) by step k in the window, {a.n_windows} test windows of L = {L}", head]
     for r in a.table_at(ks):
         lines.append(f"{r['method']:<13}{str(r['k']):>6}" + "".join(f"{r[t]:>{width}.3f}" for t in a.targets))
-    lines += ["", *a.verdicts, ""]
+    lines += ["", *a.verdicts, *a.drift, ""]
     st = a.speed_torque
     seen = st.count > 0
     unvisited = seen & ~st.visited

@@ -23,22 +23,27 @@ from complexndm_core.data.frames import (
     profile_arrays,
     validate_csv_header,
 )
+from complexndm_core.data.motors import draw_motor
 from complexndm_core.model.config import Config
 from complexndm_core.runs.folder import Run
 from complexndm_core.training.step import kelvin_metrics, predict_split
 
 
-def data_info_for(source: str, bench_seed: int = 0, bench_hours: float = DEFAULT_BENCH_HOURS) -> dict:
-    """What a run records about its data so that it can be rebuilt exactly."""
+def data_info_for(source: str, bench_seed: int = 0, bench_hours: float = DEFAULT_BENCH_HOURS,
+                  motor_seed: int = 0) -> dict:
+    """What a run records about its data so that it can be rebuilt exactly (a motor of the family,
+    ``data.motors``, records its ``motor_seed``; the bench's own motor, 0, records none)."""
     if source in ("synthetic", "bench"):
-        return {"source": "synthetic", "bench_seed": int(bench_seed), "bench_hours": float(bench_hours)}
+        motor = {"motor_seed": int(motor_seed)} if motor_seed else {}
+        return {"source": "synthetic", "bench_seed": int(bench_seed), "bench_hours": float(bench_hours), **motor}
     return {"source": str(Path(source).expanduser().resolve())}
 
 
 def frame_from_info(info: dict):
     """The raw Kaggle-format frame described by ``data_info_for``'s record."""
     if info["source"] == "synthetic":
-        return simulate_bench(seed=info.get("bench_seed", 0), hours=info.get("bench_hours", DEFAULT_BENCH_HOURS))
+        return simulate_bench(seed=info.get("bench_seed", 0), hours=info.get("bench_hours", DEFAULT_BENCH_HOURS),
+                              params=draw_motor(info.get("motor_seed", 0)))
     return load_frame(info["source"])
 
 
@@ -48,8 +53,9 @@ def data_fingerprint(info: dict) -> str:
     path is other data). Read-outs saved beside a run record it, so that other data recomputes them."""
     h = hashlib.sha256()
     if info["source"] == "synthetic":
+        motor = {"motor_seed": info["motor_seed"]} if info.get("motor_seed") else {}
         h.update(json.dumps({"bench_seed": info.get("bench_seed", 0), "bench_hours": info.get("bench_hours",
-                             DEFAULT_BENCH_HOURS)}, sort_keys=True).encode())
+                             DEFAULT_BENCH_HOURS), **motor}, sort_keys=True).encode())
         h.update(pmsm_bench.simulator_digest().encode())
     else:
         validate_csv_header(info["source"], max_bytes=None)       # a missing or unreadable file: one DataError
