@@ -27,11 +27,13 @@ def numpy_model(p, y_past, u):
     p = jax.tree_util.tree_map(lambda a: np.asarray(a, np.float64), p)
 
     def mlp(q, x):
+        h = x
         for layer in q["hidden"]:
-            z = x @ layer["w"] + layer["b"]
-            x = z / (1 + np.exp(-z))
+            z = h @ layer["w"] + layer["b"]
+            h = z / (1 + np.exp(-z))
         o = q["out"]
-        return x @ o["w_re"] + o["b_re"] + 1j * (x @ o["w_im"] + o["b_im"])
+        lin = x @ (q["lin"]["w_re"] + 1j * q["lin"]["w_im"]) if "lin" in q else 0.0     # Config.f0_linear
+        return h @ o["w_re"] + o["b_re"] + 1j * (h @ o["w_im"] + o["b_im"]) + lin
 
     lam = np.exp(-np.exp(p["v_log"]) + 1j * np.exp(p["theta_log"]))
     lam = np.concatenate([lam, np.conj(lam)])
@@ -341,3 +343,65 @@ def test_fused_losses_with_a_start_and_weights_equal_the_unfused_path(x64, start
     gb = jax.jit(jax.grad(lambda p: total_loss(*fused(p), 0.1)))(p)
     for x, z in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(z), rtol=1e-9, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- f0's linear path (not in the paper)
+
+def _with_linear_path(cfg, key):
+    """float64 parameters of ``cfg`` (``f0_linear`` on) with a random, nonzero linear path."""
+    p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init_params(jax.random.key(key), cfg))
+    rng = np.random.default_rng(key)
+    p["f0"]["lin"] = {k: jnp.asarray(rng.normal(0.0, 0.3, v.shape)) for k, v in p["f0"]["lin"].items()}
+    return p
+
+
+def test_the_linear_path_adds_its_parameters_and_starts_at_zero():
+    cfg = Config(f0_linear=True, exact_start="offset")
+    p = init_params(jax.random.key(0), cfg)
+    assert count_params(p) == 8032 + 2 * 32 * 32 and set(p["f0"]["lin"]) == {"w_re", "w_im"}
+    assert "lin" not in init_params(jax.random.key(0), Config())["f0"]
+    rng = np.random.default_rng(1)
+    y_past = jnp.asarray(rng.uniform(0.2, 1.2, (8, 32)), jnp.float32)
+    u = jnp.asarray(rng.normal(size=(8, 16, 10)), jnp.float32)
+    plain = {**p, "f0": {k: v for k, v in p["f0"].items() if k != "lin"}}
+    np.testing.assert_array_equal(np.asarray(apply_model(p, y_past, u, cfg)[0]),
+                                  np.asarray(apply_model(plain, y_past, u, cfg.replace(f0_linear=False))[0]))
+
+
+@pytest.mark.parametrize("start", ["off", "offset", "project"])
+def test_the_linear_path_matches_numpy_in_every_form_and_mode(x64, start):
+    from complexndm_core.model.network import literal_forward
+
+    cfg = TINY.replace(f0_linear=True, exact_start=start)
+    p = _with_linear_path(cfg, 21)
+    rng = np.random.default_rng(22)
+    y_past, u = rng.normal(size=(4, 12)), rng.normal(size=(4, 11, 10))
+    y_ref, s_ref = numpy_start_model(p, y_past, u, start)
+    y_lit, s_lit = jax.jit(lambda *a: literal_forward(*a, start))(p, jnp.asarray(y_past), jnp.asarray(u))
+    np.testing.assert_allclose(np.asarray(y_lit), y_ref, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(np.asarray(s_lit), s_ref, rtol=1e-9, atol=1e-11)
+    for mode in ("serial", "parallel", "fused"):
+        y, states = jax.jit(lambda *a: apply_model(*a, cfg, mode=mode))(p, jnp.asarray(y_past), jnp.asarray(u))
+        np.testing.assert_allclose(np.asarray(y), y_ref, rtol=1e-9, atol=1e-11)
+        np.testing.assert_allclose(np.asarray(states), s_ref, rtol=1e-9, atol=1e-11)
+
+
+def test_the_linear_path_learns_in_the_fused_step_as_in_the_unfused_one(x64):
+    from complexndm_core.model.losses import smoothness_loss_pairs
+    from complexndm_core.model.network import forward_pairs, fused_losses
+
+    cfg = TINY.replace(f0_linear=True, exact_start="offset")
+    p = _with_linear_path(cfg, 23)
+    rng = np.random.default_rng(24)
+    y_past, u, y = (jnp.asarray(rng.normal(size=s)) for s in [(5, 12), (5, 12, 10), (5, 12, 4)])
+
+    def unfused(p):
+        y_hat, x0, xs = forward_pairs(p, y_past, u, "serial", "offset")
+        return inference_loss(y_hat, y), smoothness_loss_pairs(x0, xs)
+
+    fused = lambda p: fused_losses(p, y_past, u, y, "offset")
+    ga = jax.jit(jax.grad(lambda p: total_loss(*unfused(p), 0.1)))(p)
+    gb = jax.jit(jax.grad(lambda p: total_loss(*fused(p), 0.1)))(p)
+    for x, z in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(z), rtol=1e-9, atol=1e-12)
+    assert float(jnp.abs(ga["f0"]["lin"]["w_re"]).max()) > 0.0

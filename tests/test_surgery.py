@@ -50,6 +50,15 @@ def test_removing_every_mode_leaves_only_the_read_outs_bias_which_is_none(params
     assert np.all(est.y_hat[4:] == 0.0) and np.all(est.states[4:] == 0)
 
 
+def test_removing_every_mode_of_a_model_with_f0s_linear_path_zeroes_its_states(params):
+    cfg = CFG.replace(f0_linear=True)
+    p = {**params, "f0": {**params["f0"], "lin": {k: jnp.full((16, 8), 0.2, jnp.float32) for k in ("w_re", "w_im")}}}
+    u, y = _profile()
+    est = estimate_profile(surgery.apply_edits(p, [f"remove {i}" for i in range(4)]), cfg, u, y)
+    assert np.all(est.y_hat[4:] == 0.0) and np.all(est.states[4:] == 0)
+    assert not np.all(estimate_profile(p, cfg, u, y).states[4:] == 0)
+
+
 def test_removing_a_mode_subtracts_exactly_its_two_states_terms(params):
     """Against eq. 11 as written (model.literal_forward) in float64: the estimate without mode 1 is the
     full estimate minus the terms Re(C[n, :] x_n) of states 1 and 1 + N/2."""

@@ -7,7 +7,8 @@ a diagonal complex recurrence and a real read-out.
 
 Not in the paper, off in ``Config()``: an exact start (``Config.exact_start``, :func:`exact_start`),
 which makes the estimate at k = 0 the measured ``y_0``, either by moving ``x_0`` (``project``) or
-by reading out ``y_0 + Re(C (x_t - x_0))`` (``offset``).
+by reading out ``y_0 + Re(C (x_t - x_0))`` (``offset``); and a linear path in ``f0``
+(``Config.f0_linear``): ``x_0 = f0(y_past) + y_past (W_re + i W_im)``.
 
 Two forms: :func:`literal_forward` is eq. 8 as the paper writes it, in complex arithmetic, one
 function per line of the equation (the readable reference, which the tests compare against);
@@ -64,6 +65,15 @@ def complex_dense(o: dict, h: jax.Array) -> tuple[jax.Array, jax.Array]:
     return h @ o["w_re"] + o["b_re"][None, :], h @ o["w_im"] + o["b_im"][None, :]
 
 
+def mlp_pairs(p: dict, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """An encoder MLP (``f0`` or ``fu``) on real ``(M, n_in)``: ``(re, im)``, each ``(M, n_out)``. With a
+    linear path (``p["lin"]``: ``Config.f0_linear``, not in the paper) ``x (W_re + i W_im)`` is added."""
+    re, im = complex_dense(p["out"], mlp_features(p, x))
+    if "lin" in p:
+        re, im = re + x @ p["lin"]["w_re"], im + x @ p["lin"]["w_im"]
+    return re, im
+
+
 def init_params(key: jax.Array, config: Config) -> dict:
     """All parameters of a complexNDM, real leaves only (8,032 at ``Config()``)."""
     k_eig, k_f0, k_fu, k_cr, k_ci = jax.random.split(key, 5)
@@ -75,11 +85,14 @@ def init_params(key: jax.Array, config: Config) -> dict:
         # term smaller by sqrt(1-|lambda|^2) and every state starts with a comparable size.
         gamma = jnp.sqrt(1.0 - jnp.abs(eigenvalues(v_log, theta_log)) ** 2)
         fu["out"] = {k: v * (gamma[None, :] if v.ndim == 2 else gamma) for k, v in fu["out"].items()}
+    n_past = config.prediction_length * config.n_targets
+    f0 = init_mlp(k_f0, n_past, config.hidden_size, config.hidden_layers, n)
+    if config.f0_linear:        # starts at zero: the start is the paper's f0 until the path learns
+        f0["lin"] = {"w_re": jnp.zeros((n_past, n), jnp.float32), "w_im": jnp.zeros((n_past, n), jnp.float32)}
     return {
         "v_log": v_log,        # (n_state/2,) log of -ln|lambda|
         "theta_log": theta_log,  # (n_state/2,) log of the phase
-        "f0": init_mlp(k_f0, config.prediction_length * config.n_targets, config.hidden_size,
-                       config.hidden_layers, n),
+        "f0": f0,
         "fu": fu,
         "C": {"w_re": _glorot(k_cr, n, config.n_targets), "w_im": _glorot(k_ci, n, config.n_targets)},
     }
@@ -132,12 +145,11 @@ def forward_pairs(params: dict, y_past: jax.Array, u: jax.Array, mode: str, star
     """
     batch = y_past.shape[:-1]
     n_state = params["C"]["w_re"].shape[0]
-    x0r, x0i = complex_dense(params["f0"]["out"],
-                             mlp_features(params["f0"], y_past.reshape((-1, y_past.shape[-1]))))
+    x0r, x0i = mlp_pairs(params["f0"], y_past.reshape((-1, y_past.shape[-1])))
     x0r, x0i = x0r.reshape(batch + (n_state,)), x0i.reshape(batch + (n_state,))
     x0r, x0i, offset = exact_start(params, y_past, x0r, x0i, start)
     ut = jnp.moveaxis(u, -2, 0)                                    # (L, ..., n_inputs): small
-    ur, ui = complex_dense(params["fu"]["out"], mlp_features(params["fu"], ut.reshape((-1, ut.shape[-1]))))
+    ur, ui = mlp_pairs(params["fu"], ut.reshape((-1, ut.shape[-1])))
     ur, ui = ur.reshape(ut.shape[:-1] + (n_state,)), ui.reshape(ut.shape[:-1] + (n_state,))
     lr, li = lam_pairs(eigenvalues(params["v_log"], params["theta_log"]), len(batch))
     xr, xi = scan_pairs(mode, lr, li, ur, ui, x0r, x0i)
@@ -168,7 +180,7 @@ def fused_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array, st
     B, L = u.shape[0], u.shape[1]
     n = params["C"]["w_re"].shape[0]
     T = _block(L)
-    x0r, x0i = complex_dense(params["f0"]["out"], mlp_features(params["f0"], y_past))
+    x0r, x0i = mlp_pairs(params["f0"], y_past)
     x0r, x0i, offset = exact_start(params, y_past, x0r, x0i, start)
     if offset is not None:                       # y_hat + offset - y = y_hat - (y - offset): shift the truth
         y = y - offset[:, None, :]
@@ -180,7 +192,7 @@ def fused_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array, st
     def block(carry, inp):
         xr, xi, s_inf, s_smth = carry
         u_b, y_b = inp
-        br, bi = complex_dense(params["fu"]["out"], mlp_features(params["fu"], u_b))
+        br, bi = mlp_pairs(params["fu"], u_b)
         br, bi = br.reshape((T, B, n)), bi.reshape((T, B, n))
         outs_r, outs_i = [], []
         for k in range(T):                       # x_t = x_{t-1} + d_t, d_t = (lam - 1) x_{t-1} + fu(u_t)
@@ -225,12 +237,17 @@ def apply_model(params: dict, y_past: jax.Array, u: jax.Array, config: Config, m
 # eq. 8: f_0 and f_u, complex-valued
 def complex_mlp(p: dict, x: jax.Array) -> jax.Array:
     """An encoder MLP (``f0`` or ``fu``) on an array of any rank: real ``(..., n_in)`` -> complex
-    ``(..., n_out)``, its output layer one complex matrix ``W_re + i W_im``."""
+    ``(..., n_out)``, its output layer one complex matrix ``W_re + i W_im``; with ``p["lin"]``
+    (``Config.f0_linear``) plus the linear path ``x (W_re + i W_im)``."""
+    h = x
     for layer in p["hidden"]:
-        x = jax.nn.swish(x @ layer["w"] + _row(layer["b"], x.ndim))
+        h = jax.nn.swish(h @ layer["w"] + _row(layer["b"], h.ndim))
     o = p["out"]
     w = jax.lax.complex(o["w_re"], o["w_im"])
-    return x.astype(w.dtype) @ w + _row(jax.lax.complex(o["b_re"], o["b_im"]), x.ndim)
+    out = h.astype(w.dtype) @ w + _row(jax.lax.complex(o["b_re"], o["b_im"]), h.ndim)
+    if "lin" in p:
+        out = out + x.astype(w.dtype) @ jax.lax.complex(p["lin"]["w_re"], p["lin"]["w_im"])
+    return out
 
 
 def _row(v: jax.Array, ndim: int) -> jax.Array:

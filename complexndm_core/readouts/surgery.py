@@ -108,7 +108,10 @@ def mask_modes(params: dict, keep: jax.Array) -> dict:
         return {"w_re": o["w_re"] * m[None, :], "w_im": o["w_im"] * m[None, :], "b_re": o["b_re"] * m,
                 "b_im": o["b_im"] * m}
 
-    return {**params, "f0": {**params["f0"], "out": out_layer(params["f0"]["out"])},
+    f0 = {**params["f0"], "out": out_layer(params["f0"]["out"])}
+    if "lin" in f0:                                  # Config.f0_linear: its columns are the states' too
+        f0["lin"] = {k: v * m[None, :] for k, v in f0["lin"].items()}
+    return {**params, "f0": f0,
             "fu": {**params["fu"], "out": out_layer(params["fu"]["out"])},
             "C": {k: v * m[:, None] for k, v in params["C"].items()}}
 
