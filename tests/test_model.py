@@ -38,7 +38,7 @@ def numpy_model(p, y_past, u):
     lam = np.exp(-np.exp(p["v_log"]) + 1j * np.exp(p["theta_log"]))
     lam = np.concatenate([lam, np.conj(lam)])
     x = mlp(p["f0"], y_past)
-    bu = mlp(p["fu"], u)
+    bu = mlp(p["fu"], u) * ((1.0 - lam) if "steady" in p["fu"] else 1.0)      # Config.steady_fu
     states = [x]
     for t in range(u.shape[-2]):
         x = lam * x + bu[..., t, :]
@@ -405,3 +405,47 @@ def test_the_linear_path_learns_in_the_fused_step_as_in_the_unfused_one(x64):
     for x, z in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(z), rtol=1e-9, atol=1e-12)
     assert float(jnp.abs(ga["f0"]["lin"]["w_re"]).max()) > 0.0
+
+
+# --------------------------------------------------------------------------- fu's steady-state form (not in the paper)
+
+@pytest.mark.parametrize("start", ["off", "offset"])
+def test_the_steady_form_matches_numpy_in_every_form_and_mode(x64, start):
+    from complexndm_core.model.losses import smoothness_loss_pairs
+    from complexndm_core.model.network import forward_pairs, fused_losses, literal_forward
+
+    cfg = TINY.replace(steady_fu=True, f0_linear=True, exact_start=start)
+    p = _with_linear_path(cfg, 31)
+    assert count_params(p) == count_params(init_params(jax.random.key(0), cfg.replace(steady_fu=False)))
+    rng = np.random.default_rng(32)
+    y_past, u = rng.normal(size=(4, 12)), rng.normal(size=(4, 12, 10))
+    y_ref, s_ref = numpy_start_model(p, y_past, u, start)
+    y_lit, _ = jax.jit(lambda *a: literal_forward(*a, start))(p, jnp.asarray(y_past), jnp.asarray(u))
+    np.testing.assert_allclose(np.asarray(y_lit), y_ref, rtol=1e-9, atol=1e-11)
+    for mode in ("serial", "parallel", "fused"):
+        y, states = jax.jit(lambda *a: apply_model(*a, cfg, mode=mode))(p, jnp.asarray(y_past), jnp.asarray(u))
+        np.testing.assert_allclose(np.asarray(y), y_ref, rtol=1e-9, atol=1e-11)
+        np.testing.assert_allclose(np.asarray(states), s_ref, rtol=1e-9, atol=1e-11)
+    y = jnp.asarray(rng.normal(size=(4, 12, 4)))
+
+    def unfused(p):
+        y_hat, x0, xs = forward_pairs(p, jnp.asarray(y_past), jnp.asarray(u), "parallel", start)
+        return inference_loss(y_hat, y), smoothness_loss_pairs(x0, xs)
+
+    fused = lambda p: fused_losses(p, jnp.asarray(y_past), jnp.asarray(u), y, start)
+    ga = jax.jit(jax.grad(lambda p: total_loss(*unfused(p), 0.1)))(p)
+    gb = jax.jit(jax.grad(lambda p: total_loss(*fused(p), 0.1)))(p)
+    for x, z in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(z), rtol=1e-9, atol=1e-12)
+
+
+def test_in_the_steady_form_a_held_input_settles_at_fu_of_it(x64):
+    """With the input held, x_t -> fu(u) whatever lambda (|lambda| < 1): fu is the steady state."""
+    cfg = TINY.replace(steady_fu=True)
+    p = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init_params(jax.random.key(33), cfg))
+    p["v_log"] = jnp.full_like(p["v_log"], -1.0)          # |lambda| = exp(-e^-1) = 0.69: settled after 200 steps
+    u = jnp.broadcast_to(jnp.asarray(np.random.default_rng(34).normal(size=(1, 1, 10))), (1, 200, 10))
+    _, states = apply_model(p, jnp.zeros((1, 12)), u, cfg, mode="serial")
+    from complexndm_core.model.network import complex_mlp
+
+    np.testing.assert_allclose(np.asarray(states[0, -1]), np.asarray(complex_mlp(p["fu"], u[0, :1]))[0], rtol=1e-9)

@@ -36,6 +36,7 @@ class Config:
     max_phase: float = 0.1 * math.pi  # phase upper bound Phi, radians
     scale_fu_init: bool = False       # scale fu's output-layer init by sqrt(1-|lambda|^2) per state (faster start; forward unchanged)
     exact_start: str = "off"          # start: off (eq. 8) | project (x_0 moved so Re(C x_0) = y_0) | offset (y_t = y_0 + Re(C (x_t - x_0)))
+    steady_fu: bool = False           # fu feeds each mode (1 - lambda) fu(u): fu(u) is its steady state, lambda its speed (not in the paper)
     f0_linear: bool = False           # f0 gains a linear path: x_0 = f0(y_past) + y_past W, W complex, starting at 0 (not in the paper)
     # --- loss (section III-D) ---
     smooth_q: float = 0.1             # Q, weight of the smoothness term; 0 switches it off
@@ -93,7 +94,7 @@ class Config:
                f"short_epochs > 0", self.short_length)
         _check(isinstance(self.num_samples, int) and self.num_samples >= 0, "num_samples", "must be >= 0",
                self.num_samples)
-        for name in ("scale_fu_init", "f0_linear"):
+        for name in ("scale_fu_init", "f0_linear", "steady_fu"):
             _check(isinstance(getattr(self, name), bool), name, "must be true or false", getattr(self, name))
         _check(math.isfinite(self.sample_period_s) and self.sample_period_s > 0, "sample_period_s",
                "must be a finite number > 0", self.sample_period_s)

@@ -74,6 +74,14 @@ def mlp_pairs(p: dict, x: jax.Array) -> tuple[jax.Array, jax.Array]:
     return re, im
 
 
+def steady_terms(lr: jax.Array, li: jax.Array, ur: jax.Array, ui: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(1 - lambda) fu(u)`` on pairs (``Config.steady_fu``, not in the paper): each mode's input term
+    scaled so that ``fu(u)`` is its steady state and lambda only sets how fast it gets there."""
+    shape = (1,) * (ur.ndim - 1) + ur.shape[-1:]       # lambda (..., N) against terms (..., L, B, N)
+    gr, gi = (1.0 - lr).reshape(shape), (-li).reshape(shape)
+    return gr * ur - gi * ui, gr * ui + gi * ur
+
+
 def init_params(key: jax.Array, config: Config) -> dict:
     """All parameters of a complexNDM, real leaves only (8,032 at ``Config()``)."""
     k_eig, k_f0, k_fu, k_cr, k_ci = jax.random.split(key, 5)
@@ -87,6 +95,8 @@ def init_params(key: jax.Array, config: Config) -> dict:
         fu["out"] = {k: v * (gamma[None, :] if v.ndim == 2 else gamma) for k, v in fu["out"].items()}
     n_past = config.prediction_length * config.n_targets
     f0 = init_mlp(k_f0, n_past, config.hidden_size, config.hidden_layers, n)
+    if config.steady_fu:        # a marker without values: the forward passes scale fu's terms by (1 - lambda)
+        fu["steady"] = jnp.zeros((0,), jnp.float32)
     if config.f0_linear:        # starts at zero: the start is the paper's f0 until the path learns
         f0["lin"] = {"w_re": jnp.zeros((n_past, n), jnp.float32), "w_im": jnp.zeros((n_past, n), jnp.float32)}
     return {
@@ -152,6 +162,8 @@ def forward_pairs(params: dict, y_past: jax.Array, u: jax.Array, mode: str, star
     ur, ui = mlp_pairs(params["fu"], ut.reshape((-1, ut.shape[-1])))
     ur, ui = ur.reshape(ut.shape[:-1] + (n_state,)), ui.reshape(ut.shape[:-1] + (n_state,))
     lr, li = lam_pairs(eigenvalues(params["v_log"], params["theta_log"]), len(batch))
+    if "steady" in params["fu"]:
+        ur, ui = steady_terms(lr, li, ur, ui)
     xr, xi = scan_pairs(mode, lr, li, ur, ui, x0r, x0i)
     y = jnp.moveaxis(readout_pairs(params, xr, xi), 0, -2)
     if offset is not None:
@@ -194,6 +206,8 @@ def fused_losses(params: dict, y_past: jax.Array, u: jax.Array, y: jax.Array, st
         u_b, y_b = inp
         br, bi = mlp_pairs(params["fu"], u_b)
         br, bi = br.reshape((T, B, n)), bi.reshape((T, B, n))
+        if "steady" in params["fu"]:
+            br, bi = steady_terms(lr, li, br, bi)
         outs_r, outs_i = [], []
         for k in range(T):                       # x_t = x_{t-1} + d_t, d_t = (lam - 1) x_{t-1} + fu(u_t)
             dr = (lr - 1.0) * xr - li * xi + br[k]
@@ -283,7 +297,8 @@ def literal_states(params: dict, y_past: jax.Array, u: jax.Array, start: str = "
     if start == "project":
         x0 = projected_start(params, y_past, x0)
     fu = jnp.moveaxis(complex_mlp(params["fu"], u), -2, 0)             # (L, ..., N)
-
+    if "steady" in params["fu"]:                                       # (1 - lambda) fu(u_t)
+        fu = _row(1.0 - lam, fu.ndim) * fu
     lam = _row(lam, x0.ndim)
 
     def step(x_prev, fu_t):

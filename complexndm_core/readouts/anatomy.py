@@ -229,10 +229,12 @@ def drift_sentences(by_step: dict, targets) -> tuple[str, ...]:
     out = []
     for j, t in enumerate(targets):
         if model[j] > 0 and model[j] > linear[j]:
-            first, last = by_step[MODEL][0, j], by_step[MODEL][-1, j]
+            first, last, lin_last = by_step[MODEL][0, j], by_step[MODEL][-1, j], by_step[LINEAR][-1, j]
+            where = "still below" if last < lin_last else "above" if last > lin_last else "level with"
             out.append(f"{t}: complexNDM's error grows with the step k in the window, {1e3 * model[j]:.2f} mK a "
                        f"step ({first:.2f} K at k = 1, {last:.2f} K at k = {L}), faster than the linear model's "
-                       f"{1e3 * linear[j]:.2f} mK a step ({by_step[LINEAR][-1, j]:.2f} K at k = {L}).")
+                       f"{1e3 * linear[j]:.2f} mK a step; at k = {L} it is {where} the linear model's "
+                       f"{lin_last:.2f} K.")
     return tuple(out)
 
 
