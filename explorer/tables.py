@@ -141,6 +141,16 @@ def speed_table_config() -> dict:
         ("XLA memory (MB)", "%.0f"), ("GFLOP/s", "%.1f"), ("of matmul rate", "%.3f"))}
 
 
+def markdown_table(frame: pd.DataFrame) -> str:
+    """A frame as a Markdown table (its index left out): the text wraps in the page's width, and it
+    draws with the page itself, without the table component a browser loads on first use."""
+    cell = lambda v: str(v).replace("|", "\\|").replace("\n", " ")
+    head = "| " + " | ".join(map(cell, frame.columns)) + " |"
+    rule = "|" + "---|" * len(frame.columns)
+    return "\n".join([head, rule] + ["| " + " | ".join(map(cell, row)) + " |"
+                                     for row in frame.itertuples(index=False)])
+
+
 def family_table(summary: dict) -> pd.DataFrame:
     """One row per motor and budget of a ``benchmarks/motors.py`` summary: its set, the overall RMSE
     and, per target, the model over the linear baseline, the first step over persistence and the

@@ -196,9 +196,10 @@ def test_the_page_shows_the_family_of_motors(tiny_run, monkeypatch, tmp_path):
     at = AppTest.from_file(str(ROOT / "explorer" / "app.py"), default_timeout=300).run()
     at.switch_page("../pages/errors.py").run()
     _healthy(at)
-    table = at.table[0].value
-    assert list(table["motor"]) == [9, 10] and set(table["set"]) == {"check"}
-    assert list(table["missed"]) == ["pm first, yoke first, tooth first, winding first"] * 2   # 2.5x persistence
+    (table,) = [m.value for m in at.markdown if m.value.startswith("| motor |")]
+    rows = [line.split(" | ") for line in table.splitlines()[2:]]
+    assert [r[0] for r in rows] == ["| 9", "| 10"] and {r[1] for r in rows} == {"check"}
+    assert [r[-1] for r in rows] == ["pm first, yoke first, tooth first, winding first |"] * 2   # 2.5x persistence
 
 
 def _load_benchmark(name: str):
