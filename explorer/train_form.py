@@ -235,17 +235,20 @@ def plan_caption(source: str, problem: str | None) -> str:
 
 
 def mode_caption() -> str:
-    """Which mode the form's mode becomes here, for its estimation length."""
+    """Which mode the form's mode becomes here, for its estimation length and batch."""
     try:
         L = int(st.session_state.get(key("estimation_length"), Config().estimation_length))
+        B = int(st.session_state.get(key("batch_size"), Config().batch_size))
     except (TypeError, ValueError):
-        L = Config().estimation_length
+        L, B = Config().estimation_length, Config().batch_size
     mode = st.session_state.get(key("mode"), "auto")
     try:
-        concrete = resolve_mode(mode, L)
+        concrete = resolve_mode(mode, L, B)
     except ValueError:
         return ""
-    return f"mode **{mode}** runs as **{concrete}** here (L = {L})" if mode == "auto" else f"mode **{mode}**"
+    if mode != "auto":
+        return f"mode **{mode}**"
+    return f"mode **{mode}** runs as **{concrete}** here (L = {L}, batch {B})"
 
 
 def form_estimate(runs_root) -> estimates.Estimate | None:
@@ -257,7 +260,7 @@ def form_estimate(runs_root) -> estimates.Estimate | None:
         return None
     plan, info = found
     return estimates.estimate(plan.config, plan.total_steps, info["source"], runs_root, bench_jobs.bench_results(),
-                              cache_on=bool(jax.config.jax_compilation_cache_dir))
+                              cache_on=bool(jax.config.jax_compilation_cache_dir), data_info=info)
 
 
 def duration_caption(runs_root) -> None:

@@ -149,6 +149,7 @@ def _bench_calls(args, out: str, say) -> int:
 
     info = data_info_for("synthetic")
     t0 = time.perf_counter()
+    start_s = t0 - STARTED                 # the process's start to here: Python, JAX, the imports
     frame = cached_frame(info, runs.data_cache_dir())
     frame_s, rows = time.perf_counter() - t0, []
     for name in args.calls:
@@ -166,8 +167,8 @@ def _bench_calls(args, out: str, say) -> int:
     readme = next((r for r in rows if r["name"] == "readme"), None)
     if args.write_table and readme is not None:
         table_path = Path(args.table_path) if args.table_path else TABLE_FILE
-        run = {"what": "the README example", "load_s_per_hour": readme["load_s"] / info["bench_hours"],
-               "evaluate_s": readme["evaluate_s"]}
+        run = {"what": "the README example", "start_s": start_s, "evaluate_s": readme["evaluate_s"],
+               "load_s_per_hour": readme["load_s"] / info["bench_hours"]}
         bm.write_mode_table(bm.run_defaults(run), table_path)
         print(f"mode table: {table_path}")
     print(f"wrote {Path(out) / 'calls.json'}")

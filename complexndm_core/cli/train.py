@@ -18,7 +18,7 @@ from complexndm_core.cli.flags import (
     config_from_args,
     positive_float,
 )
-from complexndm_core.cli.signals import Interrupted, Signals, StopOnSignal
+from complexndm_core.cli.signals import STARTED, Interrupted, Signals, StopOnSignal
 
 # Imports inside functions: this package imports nothing but the standard library at load time (see
 # complexndm_core.cli), and each command loads only what it runs, so --help stays quick.
@@ -116,8 +116,8 @@ def format_skill(m: dict) -> str:
 
 
 def _load(args, config, signals: Signals):
-    """``(info, dataset)``: the run's data loaded (``info`` gains ``load_s``, what the estimates read),
-    its warnings and profiles printed."""
+    """``(info, dataset)``: the run's data loaded (``info`` gains ``load_s`` and ``start_s``, the
+    process's start to the load, what the estimates read), its warnings and profiles printed."""
     import warnings
 
     from complexndm_core import runs
@@ -129,7 +129,7 @@ def _load(args, config, signals: Signals):
     with warnings.catch_warnings():     # Dataset.warnings says each once, below
         warnings.simplefilter("ignore")
         dataset = prepare_data(config, info, frame=cached_frame(info, runs.data_cache_dir()))
-    info = {**info, "load_s": time.perf_counter() - t0}      # data.json: what the app's estimates read
+    info = {**info, "load_s": time.perf_counter() - t0, "start_s": t0 - STARTED}   # data.json: what the estimates read
     for w in dataset.warnings:
         print(f"warning: {w}", file=sys.stderr)
     print(f"profiles: test {_used(dataset.test)}; validation {_used(dataset.val)}; "
@@ -150,7 +150,7 @@ def _plan_line(plan, info: dict) -> None:
 
     est = estimate(plan.config, plan.total_steps, info["source"], runs.runs_root(), [],
                    cache_on=bool(jax.config.jax_compilation_cache_dir), data_info=info)
-    est = dataclasses.replace(est, load=Part(info["load_s"], "this run")).describe(markdown=False)
+    est = dataclasses.replace(est, load=Part(info["load_s"] + info["start_s"], "this run")).describe(markdown=False)
     print(f"{plan.describe()}; {est[0].lower()}{est[1:]}", file=sys.stderr, flush=True)
 
 

@@ -249,7 +249,8 @@ def _estimate_case_s(done: list[dict], case: Case, repeats: int) -> float:
     scale = case.length / ref["length"] * case.batch_size / ref["batch_size"]
     per_call = ref["step_ms"] / 1e3 * scale * ref.get("steps_per_call", 1)
     fwd = ref.get("forward_ms", 0.0) / 1e3 * scale
-    return ref["compile_s"] + ref.get("forward_compile_s", 0.0) + (WARMUP + 1 + repeats) * per_call + (repeats + 1) * fwd
+    compile_s = ref["compile_s"] + ref.get("forward_compile_s", 0.0)
+    return compile_s + (WARMUP + 1 + repeats) * per_call + (repeats + 1) * fwd
 
 
 def case_order(lengths, modes, batch_size: int, repeats: int) -> list[Case]:

@@ -18,7 +18,8 @@ measured. The Train page, the plan line and the grid page show :meth:`Estimate.d
   hit still pays). A shape never trained compiles *cold*: its cold compile, else the newest cold
   compile of a run with the same mode, else the table's;
 * load and evaluation (the final test metrics and both baselines) from the newest finished run on
-  the same data source (``load_s`` in its data.json; ``wall_s - compile_s - train_s``), the
+  the same data source (``start_s + load_s`` in its data.json: the process's start and the data;
+  ``wall_s - compile_s - train_s``), the
   evaluation from one that compiled as this run will (warm or cold), where there is one; a warm run
   with only cold evaluations measured takes a cold one times that run's ``lower_s / compile_s``;
   without a run, the table's measured whole run (``run`` in ``mode_table.json``: loading per bench
@@ -84,7 +85,7 @@ class Estimate:
             parts.append(f"{name} {recipe.duration(p.seconds)} ({p.source})" if p else f"{name} (not measured yet)")
         total = self.total_s
         bold = "**" if markdown else ""
-        head = f"Expected duration: about {bold}{recipe.duration(total)}{bold}" if total is not None else "Expected duration"
+        head = "Expected duration" if total is None else f"Expected duration: about {bold}{recipe.duration(total)}{bold}"
         return f"{head}: " + " + ".join(parts) + "."
 
 
@@ -178,7 +179,7 @@ def _load_and_evaluate(data_source: str, done: list, warm: bool) -> tuple[Part |
     """Loading and the final evaluation, from the newest finished runs on ``data_source``."""
     name = lambda r: f"run {r.path.name}"
     on_data = [(r, s) for r, c, s in done if _source(r) == data_source]
-    load = next((Part(float(info["load_s"]), name(r)) for r, s in on_data
+    load = next((Part(float(info["load_s"]) + float(info.get("start_s") or 0.0), name(r)) for r, s in on_data
                  if isinstance(info := _data(r), dict) and info.get("load_s") is not None), None)
     # the evaluation compiles its estimator too: from a run that compiled as this one will (warm or cold)
     timed = [(r, s) for r, s in on_data if not s.get("stopped") and s.get("wall_s") and s.get("train_s")]
@@ -201,7 +202,7 @@ def _table_run(config: Config, data_info: dict | None, platform: str | None = No
         return None, None
     where = f"{TABLE}, {run.get('what', 'a measured run')}"
     hours = (data_info or {}).get("bench_hours")
-    load = (Part(float(run["load_s_per_hour"]) * float(hours), where)
+    load = (Part(float(run.get("start_s", 0.0)) + float(run["load_s_per_hour"]) * float(hours), where)
             if hours and (data_info or {}).get("source") == "synthetic" and run.get("load_s_per_hour") else None)
     evaluate = Part(float(run["evaluate_s"]), where) if run.get("evaluate_s") is not None else None
     return load, evaluate

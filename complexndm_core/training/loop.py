@@ -44,8 +44,8 @@ others go on. :func:`train` (one model) then stops and raises :class:`TrainingEr
 parameters are the last ones whose loss was finite: where step ``n``'s loss is NaN or infinite, the
 parameters it was computed at (those after step ``n - 1``) are not good, however finite, and the
 model goes back to the parameters before step ``n - 1`` (the call keeps a copy of the parameters
-before each step for that, ``step.make_steps``); where only the gradient or the update is not finite, the parameters after step
-``n - 1`` gave a finite loss and are kept.
+before each step for that, ``step.make_steps``); where only the gradient or the update is not
+finite, the parameters after step ``n - 1`` gave a finite loss and are kept.
 """
 from __future__ import annotations
 
