@@ -7,8 +7,11 @@ paper's model and training setup. Fields that are not in the paper (``scale_fu_i
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import re
 from dataclasses import dataclass
+from pathlib import Path
 
 from complexndm_core.model.eigen import valid_max_phase
 from complexndm_core.model.recurrence import MODES
@@ -148,13 +151,12 @@ def _check(ok: bool, name: str, rule: str, value) -> None:
         raise ValueError(f"{name} {rule} (got {value!r})")
 
 
+@functools.cache
 def field_help() -> dict[str, str]:
-    """One-line description of every config field, from the comments above (for --help and the app)."""
-    import inspect
-    import re
-
-    src = inspect.getsource(Config)
-    out = {}
-    for m in re.finditer(r"^\s+(\w+): [^=]+= [^#\n]+#\s*(.+)$", src, re.M):
-        out[m.group(1)] = m.group(2).strip()
-    return out
+    """One-line description of every config field, from the comments of :class:`Config` (for --help
+    and the app). Read once per process from this module's text with a regular expression: no
+    ``inspect`` or ``ast``, whose parser is not safe to run beside another thread that compiles."""
+    text = Path(__file__).read_text(encoding="utf-8")
+    body = text[text.index("class Config:"):text.index("    def __post_init__")]
+    return {m.group(1): m.group(2).strip()
+            for m in re.finditer(r"^\s+(\w+): [^=]+= [^#\n]+#\s*(.+)$", body, re.M)}
