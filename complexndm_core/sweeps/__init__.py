@@ -22,14 +22,12 @@ step times), rewritten after each chunk of models so a long sweep can be watched
 """
 from complexndm_core.sweeps.drift import drift_claim, drift_grid, regime_contrast, regimes_lesson, ring_drift
 from complexndm_core.sweeps.kinds import (
-                                          BUDGETS,
                                           DEFAULT_CHUNKS,
                                           DEFAULT_SEEDS,
                                           KINDS,
                                           PRIOR_EIGEN_LR_SCALE,
                                           REGIME_HELP,
                                           REGIMES,
-                                          SWEEP_RULE,
                                           SWEEPS,
                                           TABLE2,
                                           SweepKind,
@@ -44,6 +42,7 @@ from complexndm_core.sweeps.kinds import (
                                           sweep_kind,
                                           table2_configs,
 )
+from complexndm_core.training.presets import BUDGETS, SWEEP_RULE
 from complexndm_core.sweeps.paper import PAPER_TABLE2, PHASE_CLAIMS, PHASES_PI, RING_CLAIMS, RINGS
 from complexndm_core.sweeps.results import find_results, format_summary, newest_by_regime
 from complexndm_core.sweeps.run import SCHEMA, model_name, model_record, run_sweep, thin_curve, write_model_run

@@ -1,10 +1,10 @@
 """A sweep kind (:class:`SweepKind`: what it varies, its seeds and chunk, how it is read), the
 budgets and the regimes that set its config.
 
-A budget names a recipe and the fields it sets on ``Config()``: ``default`` is the learn recipe's
-plan (:func:`recipe.plan`, with :data:`SWEEP_RULE`) for the data's training windows
-(``num_samples = 0``: every window);
-``paper`` is ``Config()`` itself (Table IV, for a GPU); ``tiny`` is for tests. A regime is one word
+A budget is a preset of :mod:`complexndm_core.training.presets` (``BUDGETS``): ``default`` is the
+learn recipe's plan with the sweeps' rule (``SWEEP_RULE``) for the data's training windows
+(``num_samples = 0``: every window); ``paper`` is ``Config()`` itself (Table IV, for a GPU);
+``tiny`` is for tests. A regime is one word
 that says what the eigenvalues may do, set as if the user had set it, so that the recipe plans the
 rest around it and the two regimes differ in nothing else:
 
@@ -42,21 +42,7 @@ from complexndm_core.sweeps.summaries import (
     table2_summary,
 )
 from complexndm_core.training import recipe
-
-# A budget: the recipe that plans it and the fields it sets on Config(). "paper" is Config() itself.
-BUDGETS = {
-    "default": ("learn", {"num_samples": 0}),
-    "paper": ("paper", {}),
-    "tiny": ("paper", {"epochs": 1, "batch_size": 16, "num_samples": 48, "estimation_length": 16, "hidden_size": 8,
-                       "n_state": 8, "peak_lr": 3e-3, "mode": "serial"}),   # serial: compiles fastest at this size
-}
-
-
-# The sweeps' rule: the learn recipe's weights (persistence_sqrt) at 1,800 steps from batch 16 (3,005
-# steps a model on the bench) rather than its 14,400 from batch 2: a sweep's many models a step pay
-# for every step, and at this rule every model of Table II still beats persistence (docs/paper.md).
-SWEEP_RULE = recipe.Rule(target_steps=recipe.MIN_STEPS, min_batch=16, loss_weights=recipe.LEARN_WEIGHTS)
-
+from complexndm_core.training.presets import budget as budget_preset
 
 PRIOR_EIGEN_LR_SCALE = 0.1          # the prior regime's eigenvalue rate: a tenth of the rest's (see the module docstring)
 
@@ -79,27 +65,24 @@ def check_regime(regime: str) -> None:
 
 
 def data_config(budget: str = "default", **changes) -> Config:
-    """The fields of a budget that shape its data (``num_samples``, ``L``, ``P``, ...) on ``Config()``,
-    before any recipe: what :func:`experiment.prepare_data` needs to count the training windows."""
-    if budget not in BUDGETS:
-        raise ValueError(f"budget must be one of {', '.join(BUDGETS)} (got {budget!r})")
-    return Config().replace(**{**BUDGETS[budget][1], **changes})
+    """The fields of a budget (``presets.BUDGETS``) that shape its data (``num_samples``, ``L``, ``P``,
+    ...) on ``Config()``, before any recipe: what :func:`experiment.prepare_data` needs to count the
+    training windows."""
+    return Config().replace(**{**budget_preset(budget).fields, **changes})
 
 
 def budget_plan(budget: str, n_windows: int, regime: str = "learn", **changes) -> recipe.Plan:
-    """The plan (:func:`recipe.plan`) of ``budget`` in ``regime`` for ``n_windows`` training windows:
-    the budget's fields, the regime's and ``changes`` (explicit flags) count as set by the user."""
+    """The plan (:meth:`presets.Preset.plan`) of ``budget`` in ``regime`` for ``n_windows`` training
+    windows: the budget's fields, the regime's and ``changes`` (explicit flags) count as set by the user."""
     check_regime(regime)
-    config = data_config(budget, **{**REGIMES[regime], **changes})
-    name, fields = BUDGETS[budget]
-    return recipe.plan(config, n_windows, name, user_set={*fields, *REGIMES[regime], *changes}, rule=SWEEP_RULE)
+    return budget_preset(budget).plan(n_windows, **{**REGIMES[regime], **changes})
 
 
 def budget_config(budget: str = "default", n_windows: int | None = None, regime: str = "learn", **changes) -> Config:
     """The configuration :func:`budget_plan` gives; ``n_windows`` may be left out for a budget of the
     paper recipe (which keeps every value as given)."""
     if n_windows is None:
-        if budget in BUDGETS and BUDGETS[budget][0] != "paper":
+        if budget_preset(budget).recipe != "paper":
             raise ValueError(f"the {budget} budget's plan needs the number of training windows")
         check_regime(regime)
         return data_config(budget, **{**REGIMES[regime], **changes})
