@@ -129,7 +129,8 @@ def test_every_subcommand_names_the_function_that_runs_it():
     from complexndm_core import cli as cli_package
 
     (sub,) = [a for a in cli_package.build_parser()._actions if a.dest == "command"]
-    assert set(sub.choices) == {"train", "evaluate", "synth", "diagnose", "rerun", "whatif", "bench", "sweep", "app"}
+    assert set(sub.choices) == {"train", "evaluate", "synth", "diagnose", "rerun", "whatif", "bench", "sweep", "grid",
+                                "app"}
     for name, parser in sub.choices.items():
         func = parser.get_default("func")
         assert func.__name__ == f"cmd_{name}" and func.__module__.startswith("complexndm_core.cli."), name

@@ -1,4 +1,4 @@
-"""The ``complexndm`` command line: train, evaluate, synth, diagnose, rerun, whatif, bench, sweep and app.
+"""The ``complexndm`` command line: train, evaluate, synth, diagnose, rerun, whatif, bench, sweep, grid and app.
 
 Every error a user can cause (bad flags, bad data, a corrupt run, a busy run folder) ends with exit
 code 2 and one line on stderr; a run whose loss turns NaN, or an evaluation that gives non-finite
@@ -8,7 +8,7 @@ handlers only record the signal, and the commands stop at their safe points (``c
 The package imports no JAX at load time, so that its handlers are in place before JAX starts. Its
 modules, one subject each: ``signals`` (the process's start and its signals), ``flags`` (the flags of
 ``Config`` and the number types), ``train`` (train, evaluate, synth), ``readouts`` (diagnose, rerun,
-whatif), ``experiments`` (bench, sweep) and ``app``; this module builds the parser and runs a command.
+whatif), ``experiments`` (bench, sweep), ``grid`` and ``app``; this module builds the parser and runs a command.
 """
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ import os
 import signal
 import sys
 
-from complexndm_core.cli import app, experiments, readouts, train
+from complexndm_core.cli import app, experiments, grid, readouts, train
 from complexndm_core.cli.flags import Parser
 from complexndm_core.cli.signals import Interrupted, Signals
 
@@ -34,6 +34,7 @@ def build_parser() -> Parser:
     train.add_parsers(sub)
     readouts.add_parsers(sub)
     experiments.add_parsers(sub)
+    grid.add_parsers(sub)
     app.add_parsers(sub)
     for command in sub.choices.values():
         command.add_argument("--no-compile-cache", action="store_true",

@@ -39,6 +39,16 @@ def thin_curve(values, n_points: int = LOSS_POINTS) -> dict:
     return {"step": [float(p.mean()) for p in parts], "loss": [float(v[p - 1].mean()) for p in parts]}
 
 
+def chunk_sizes(n_models: int, chunk: int) -> list[int]:
+    """Models of each chunk when ``n_models`` train in chunks of at most ``chunk``: as even as
+    possible, the larger ones first (``[20, 20]`` for 40 in chunks of 32, not ``[32, 8]``)."""
+    if not (isinstance(chunk, int) and chunk >= 1):
+        raise ValueError(f"--chunk must be a positive integer (got {chunk!r})")
+    n_chunks = max(1, math.ceil(n_models / chunk))
+    size = math.ceil(n_models / n_chunks)
+    return [min(size, n_models - i * size) for i in range(n_chunks) if n_models - i * size > 0]
+
+
 def model_record(labels: dict, summary: dict, losses, persistence_rmse_K: float, linear_rmse_K: float | None = None,
                  eigen: dict | None = None) -> dict:
     """One model's row of ``results.json``: its labels, ``ModelResult.summary()``, its loss curve
@@ -116,8 +126,8 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int | N
               order: str = "per_model", progress: bool = True, frame=None, budget: str = "custom",
               regime: str | None = None, dataset=None, should_stop=None, items=None, callbacks=(),
               on_chunk=None, run_root=None, part_of: str | None = None) -> dict:
-    """Train every model of sweep ``name`` in chunks of ``chunk`` models trained together (default:
-    the kind's) and write ``out``.
+    """Train every model of sweep ``name`` in chunks of at most ``chunk`` models trained together
+    (default: the kind's; as even as possible, :func:`chunk_sizes`) and write ``out``.
 
     ``info`` is :func:`experiment.data_info_for`'s record (``frame``/``dataset`` skip rebuilding the
     data). ``items`` replaces the kind's ``(config, labels)`` list (a grid's chosen cells);
@@ -130,33 +140,24 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int | N
     ``status.json`` reads ``stopped``. Returns the results object that ``out/results.json`` holds.
     """
     kind = sweep_kind(name)
-    chunk = kind.chunk if chunk is None else chunk
-    if not (isinstance(chunk, int) and chunk >= 1):
-        raise ValueError(f"--chunk must be a positive integer (got {chunk!r})")
     items = kind.configs(base, seeds) if items is None else list(items)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if not items:
+        raise ValueError("a sweep needs at least one model")
+    chunk = chunk_sizes(len(items), kind.chunk if chunk is None else chunk)[0]
+    (out := Path(out)).mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     dataset = prepare_data(base, info, frame=frame) if dataset is None else dataset
-    dev = device_info()
     base_metrics, linear = baselines.baseline_metrics(dataset.train, dataset.test, base.prediction_length,
                                                  base.estimation_length)
     steps = epoch_plan(len(dataset.train.starts), base.batch_size, base.epochs)[2]
     res = {"schema": SCHEMA, "kind": name, "budget": budget, "regime": regime, "config": base.to_dict(),
-           "seeds": sorted({lab["seed"] for _, lab in items}),
-           "data": {**info, "n_train_windows": int(dataset.train.num_windows),
-                    "n_val_windows": int(dataset.val.num_windows), "n_test_windows": int(dataset.test.num_windows)},
-           "device": dev, "order": order, "chunk": chunk, "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
+           "seeds": sorted({lab["seed"] for _, lab in items}), "data": _data_record(info, dataset),
+           "device": device_info(), "order": order, "chunk": chunk, "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
            "n_models": len(items), "models": [], "chunks": [], "spread": "sample std / variance (ddof=1)",
            "baselines": base_metrics, "steps_per_model": steps, "part_of": part_of}
     pers, lin = base_metrics["persistence"]["test_rmse_K"], base_metrics["linear"]["test_rmse_K"]
 
-    def write(state: str, message: str = ""):
-        res.update(summarise(name, res["models"]) if res["models"] else {})
-        res["wall_s"] = time.perf_counter() - t0
-        files.write_json(out / "results.json", res)
-        files.write_json(out / "status.json", {"state": state, "message": message, "done": len(res["models"]),
-                                              "total": len(items), "time": time.time()})
+    write = lambda state, message="": _write_sweep(out, name, res, len(items), time.perf_counter() - t0, state, message)
 
     write("running", "starting")
     n_chunks = math.ceil(len(items) / chunk)
@@ -165,30 +166,54 @@ def run_sweep(name: str, base: Config, seeds, info: dict, *, out, chunk: int | N
         tc = time.perf_counter()
         seen = _ChunkInfo()
         results = train_many([cfg for cfg, _ in part], dataset, order=order, progress=progress,
-                                   desc=f"{name} {c + 1}/{n_chunks}",
-                                   callbacks=[seen, *callbacks, *([_StopWhen(should_stop)] if should_stop else ())])
+                             desc=f"{name} {c + 1}/{n_chunks}",
+                             callbacks=[seen, *callbacks, *([_StopWhen(should_stop)] if should_stop else ())])
         if should_stop and should_stop():
             write("stopped", f"stopped by the user; {len(res['models'])} of {len(items)} models finished "
                              f"(the chunk in progress was dropped)")
             return res
-        for (cfg, labels), r in zip(part, results):
-            res["models"].append(model_record(labels, r.summary(), r.losses, pers, lin,
-                                              model_eigen(cfg, r.best_params)))
-        wall = time.perf_counter() - tc
-        info = {"models": len(part), "wall_s": wall, "s_per_step": wall / steps, "steps": steps,
-                "mode": seen.info.get("mode"), "compile_s": seen.info.get("compile_s"),
-                "train_s": seen.end.get("train_s", wall), "n_params": seen.info.get("n_params")}
+        res["models"] += [model_record(labels, r.summary(), r.losses, pers, lin, model_eigen(cfg, r.best_params))
+                          for (cfg, labels), r in zip(part, results)]
+        info = _chunk_row(len(part), seen, time.perf_counter() - tc, steps)
         res["chunks"].append(info)
         if run_root is not None:
-            best = stack_trees([r.best_params for r in results])
-            y_hat, y = predict_split(best, dataset.test, part[0][0], seen.info["mode"], stacked=True)
-            for k, ((cfg, labels), r, rec) in enumerate(zip(part, results, res["models"][-len(part):])):
-                write_model_run(Path(run_root) / labels.get("name", model_name(labels)), cfg, r, rec, res, info,
-                                seen.info, dataset, linear, y_hat[k], y)
+            _write_model_runs(Path(run_root), part, results, res, info, seen.info, dataset, linear)
         if on_chunk is not None:
             on_chunk(part, results, res)
         write("running" if c + 1 < n_chunks else "finished", f"{len(res['models'])} of {len(items)} models")
     return res
+
+
+def _write_sweep(out: Path, name: str, res: dict, total: int, wall_s: float, state: str, message: str) -> None:
+    """``results.json`` (with the summary of the models so far) and ``status.json`` of a sweep."""
+    res.update(summarise(name, res["models"]) if res["models"] else {})
+    res["wall_s"] = wall_s
+    files.write_json(out / "results.json", res)
+    files.write_json(out / "status.json", {"state": state, "message": message, "done": len(res["models"]),
+                                          "total": total, "time": time.time()})
+
+
+def _chunk_row(models: int, seen: _ChunkInfo, wall: float, steps: int) -> dict:
+    """A finished chunk's row of ``results.json``: its models, times and mode."""
+    return {"models": models, "wall_s": wall, "s_per_step": wall / steps, "steps": steps,
+            "mode": seen.info.get("mode"), "compile_s": seen.info.get("compile_s"),
+            "train_s": seen.end.get("train_s", wall), "n_params": seen.info.get("n_params")}
+
+
+def _data_record(info: dict, dataset) -> dict:
+    """The sweep's data: where it came from and its windows."""
+    return {**info, "n_train_windows": int(dataset.train.num_windows), "n_val_windows": int(dataset.val.num_windows),
+            "n_test_windows": int(dataset.test.num_windows)}
+
+
+def _write_model_runs(root: Path, part, results, res: dict, chunk: dict, fit_info: dict, dataset, linear) -> None:
+    """Every model of a finished chunk as a run folder under ``root`` (:func:`write_model_run`), its
+    test estimates computed for the chunk at once."""
+    best = stack_trees([r.best_params for r in results])
+    y_hat, y = predict_split(best, dataset.test, part[0][0], fit_info["mode"], stacked=True)
+    for k, ((cfg, labels), r, rec) in enumerate(zip(part, results, res["models"][-len(part):])):
+        write_model_run(root / labels.get("name", model_name(labels)), cfg, r, rec, res, chunk, fit_info, dataset,
+                        linear, y_hat[k], y)
 
 
 class _StopWhen(Callback):
