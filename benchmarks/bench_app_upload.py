@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import browser  # noqa: E402  (tests/browser.py: the server and the page helpers)
 
-PRESET = "Learn (the learn recipe, 5 epochs)"     # jobs.LEARN_PRESET: the form's default
+PRESET = "Learn (the learn recipe, 5 epochs)"     # presets.TRAIN_PRESETS["learn"].label: the form's default
 OTHER_PRESET = "Quick (CPU-sized, 3 epochs at L = 64)"
 
 

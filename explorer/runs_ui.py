@@ -11,7 +11,7 @@ import streamlit as st
 from complexndm_core import runs
 from complexndm_core.common import files
 from complexndm_core.data.frames import DataError
-from explorer import compute, jobs, state
+from explorer import compute, jobs, launch, state
 
 RUN_PARAM = "run"                  # URL query parameter naming the current run
 CURRENT_KEY = "explorer_run"       # session state: the run the run pages show (a folder name)
@@ -21,7 +21,7 @@ CHECKPOINTS = {"best": "best validation RMSE", "last": "last good step", "init":
 
 @st.cache_resource(show_spinner=False)
 def job_registry() -> jobs.JobRegistry:
-    """The training jobs of this server process, shared by every session."""
+    """The watched training runs, shared by every session of this server process."""
     return jobs.JobRegistry()
 
 
@@ -36,14 +36,30 @@ def runs_dir() -> Path:
 
 
 def run_snapshot(folder: Path, error=True) -> jobs.JobSnapshot | None:
-    """The progress of the run in ``folder`` (its job's, or read from its files); ``None`` when the
-    folder is gone, or (with an ``st.error`` when ``error``) when one of its files is malformed."""
+    """The progress of the run in ``folder``, read from its files; ``None`` when there is neither the
+    folder nor a launch record of it, or (with an ``st.error`` when ``error``) when one of its files
+    is malformed."""
     try:
         return job_registry().snapshot(folder)
     except (files.CheckpointError, OSError) as err:
         if error:
             st.error(f"Cannot read the run {folder.name}: {err}", icon=":material/error:")
         return None
+
+
+def run_known(run_id: str) -> bool:
+    """Whether ``run_id`` is a run folder, or a run this app started (a launch record)."""
+    folder = jobs.run_path(run_id)
+    return folder.is_dir() or launch.read_launch(run_id, folder.parent) is not None
+
+
+def run_data(folder: Path) -> dict | None:
+    """The data record of the run in ``folder``: its data.json, or before it has one, its launch record's."""
+    try:
+        return runs.Run(folder).data_info()
+    except (files.CheckpointError, OSError):
+        rec = launch.read_launch(folder.name, folder.parent)
+        return rec.extra.get("data") if rec else None
 
 
 def url_run() -> str | None:
@@ -75,7 +91,9 @@ def run_label(run: runs.Run) -> str:
 
 
 def _on_pick(key: str) -> None:
-    set_current(st.session_state[key])
+    # the browser sends the label it shows (run_label); one whose state has changed since (a run that
+    # finished) reads as that text, so the run's name is taken from its start
+    set_current(str(st.session_state[key]).split(" · ")[0])
 
 
 def pick_run(key: str, *, label: str = "Run", container=None) -> runs.Run | None:

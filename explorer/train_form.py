@@ -1,24 +1,30 @@
-"""The Train page's form: one widget per ``Config`` field (help from ``config.field_help()``),
-presets, and the data-source widgets. Widget values live in session state under ``cfg_<field>``."""
+"""The Train page's form: one widget per ``Config`` field (help from ``config.field_help()``, read
+once), the presets (``complexndm_core.training.presets``), the data-source widgets, and what the
+form's values will do: the plan, the expected duration, or the setting that is not valid. Widget
+values live in session state under ``cfg_<field>``."""
 from __future__ import annotations
 
 import dataclasses
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import jax
 import streamlit as st
 
-from complexndm_core import runs
 from complexndm_core.data.frames import DataError, validate_csv_header
 from complexndm_core.model.config import LOSS_WEIGHTS, NOT_TRAINING, START_MODES, Config, field_help
 from complexndm_core.model.recurrence import MODES, resolve_mode
 from complexndm_core.readouts.experiment import data_info_for
 from complexndm_core.training import recipe
-from explorer import bench_jobs, compute, estimates, jobs, state
+from complexndm_core.training.presets import DEFAULT_TRAIN_PRESET, TRAIN_PRESETS
+from explorer import bench_jobs, compute, estimates, jobs, runs_ui, state
 
+HELP = field_help()               # read once, at import: never beside a thread that compiles
+PRESETS = {p.label: name for name, p in TRAIN_PRESETS.items()}     # the selector's labels -> preset names
+DEFAULT_PRESET = TRAIN_PRESETS[DEFAULT_TRAIN_PRESET].label
 PRESET_KEY = "train_preset"
 CUSTOM = "Custom"                 # the preset label when the fields match no preset
 SOURCE_KEY = "train_source"
@@ -101,32 +107,42 @@ def from_widget(name: str, value: Any) -> Any:
     return value
 
 
-def preset_values(name: str) -> dict[str, Any]:
-    """The widget values of a preset: its config (for a learn preset the recipe's plan on the
-    windows its bench gives, ``jobs.preset_config``) and its bench settings."""
-    bench = jobs.PRESETS[name].bench
-    info = data_info_for("synthetic", bench["bench_seed"], bench["bench_hours"])
-    cfg = jobs.preset_config(name, lambda c: compute.train_window_count(
-        compute.info_key(info), json.dumps(c.to_dict(), sort_keys=True)))
+def preset_values(label: str) -> dict[str, Any]:
+    """The widget values of the preset labelled ``label``: its config (a learn preset's planned by the
+    recipe on the windows its bench gives, ``Preset.plan``) and its bench settings."""
+    preset = TRAIN_PRESETS[PRESETS[label]]
+    info = data_info_for("synthetic", preset.bench_seed, preset.bench_hours)
+    base = Config().replace(**preset.fields)
+    windows = compute.train_window_count(compute.info_key(info), json.dumps(base.to_dict(), sort_keys=True))
+    cfg = preset.plan(windows).config
     values = {key(n): to_widget(n, getattr(cfg, n)) for n in form_names()}
-    values.update({BENCH_KEYS[k]: v for k, v in bench.items()})
+    values.update({BENCH_KEYS["bench_seed"]: preset.bench_seed, BENCH_KEYS["bench_hours"]: preset.bench_hours})
     return values
 
 
-def show_config(config: Config) -> None:
-    """Put ``config`` (a running run's) into the form's fields, before they are drawn."""
+def presets_text() -> str:
+    """Every preset in one line, from its own description (``Preset.describe``)."""
+    return "Presets: " + "; ".join(f"**{p.label}**, {p.describe()}" for p in TRAIN_PRESETS.values()) + "."
+
+
+def show_config(config: Config, data: dict | None = None) -> None:
+    """Put ``config`` (a running run's) and its bench (``data``, its data record) into the form's
+    fields, before they are drawn."""
     state.apply({key(n): to_widget(n, getattr(config, n)) for n in form_names()})
+    if data and data.get("source") == "synthetic":
+        state.apply({BENCH_KEYS[k]: data[k] for k in BENCH_KEYS if k in data})
+        st.session_state[SOURCE_KEY] = SOURCES[0]
 
 
 def set_defaults() -> None:
-    state.set_defaults({PRESET_KEY: jobs.DEFAULT_PRESET, SOURCE_KEY: SOURCES[0], PATH_KEY: "",
-                        **preset_values(jobs.DEFAULT_PRESET)})
+    state.set_defaults({PRESET_KEY: DEFAULT_PRESET, SOURCE_KEY: SOURCES[0], PATH_KEY: "",
+                        **preset_values(DEFAULT_PRESET)})
 
 
 def matching_preset() -> str:
     """The preset whose values every field holds now, or ``CUSTOM``: what the preset label shows."""
     ss = st.session_state
-    for name in jobs.PRESETS:
+    for name in PRESETS:
         if all(ss.get(k) == v for k, v in preset_values(name).items()):
             return name
     return CUSTOM
@@ -140,7 +156,7 @@ def sync_preset() -> None:
 
 def on_preset() -> None:
     name = st.session_state[PRESET_KEY]
-    if name in jobs.PRESETS:
+    if name in PRESETS:
         state.apply(preset_values(name))
 
 
@@ -150,15 +166,18 @@ def late_preset() -> str | None:
     into the fields; ``None`` otherwise. A form sends the values it showed, so a Start pressed before
     the form took a newly chosen preset would train the previous preset's settings."""
     named = st.session_state.get(PRESET_KEY)
-    if named not in jobs.PRESETS or matching_preset() in (named, CUSTOM):
+    if named not in PRESETS or matching_preset() in (named, CUSTOM):
         return None
     state.apply(preset_values(named))
     return named
 
 
-def field_widget(name: str, default: Any, helps: dict[str, str], disabled: bool) -> None:
+def field_widget(name: str, default: Any, disabled: bool) -> None:
+    """The widget of one field. Numbers have no bounds of their own: ``Config`` checks every value and
+    :func:`check_form` names the field that is not valid (a bound in the browser would refuse the
+    value and say nothing)."""
     k = key(name)
-    help_text = f"`{name}`: {helps.get(name, '')}"
+    help_text = f"`{name}`: {HELP.get(name, '')}"
     label = LABELS.get(name, name)
     common = {"key": k, "help": help_text, "disabled": disabled or name in FIXED, "persist_state": "session"}
     if name in FIXED:
@@ -170,30 +189,28 @@ def field_widget(name: str, default: Any, helps: dict[str, str], disabled: bool)
     elif name in PROFILE_FIELDS:
         st.text_input(label, **common)
     elif name == "max_phase":
-        st.number_input(label, min_value=0.0, max_value=2.0, step=0.05, format="%.4f", **common)
+        st.number_input(label, step=0.05, format="%.4f", **common)
     elif name in LR_FIELDS:
-        st.number_input(label, min_value=0.0, step=1e-5, format="%.2e", **common)
+        st.number_input(label, step=1e-5, format="%.2e", **common)
     elif isinstance(default, bool):
         st.toggle(label, **common)
     elif isinstance(default, int):
-        lo = 0 if name in ("num_samples", "seed", "short_epochs") else (2 if name == "n_state" else 1)
-        st.number_input(label, min_value=lo, step=2 if name == "n_state" else 1, **common)
+        st.number_input(label, step=2 if name == "n_state" else 1, **common)
     elif isinstance(default, float):
-        st.number_input(label, min_value=0.0, step=0.05 if default < 10 else 1.0, format="%.4g", **common)
+        st.number_input(label, step=0.05 if default < 10 else 1.0, format="%.4g", **common)
     else:
         st.text_input(label, **common)
 
 
 def form_fields(disabled: bool) -> None:
     """Every Config field, by section, three per row."""
-    helps = field_help()
     defaults = Config()
     for title, names in groups():
         with st.expander(title, expanded=title.startswith(("Structure", "Optimisation"))):
             cols = st.columns(3)
             for i, name in enumerate(names):
                 with cols[i % 3]:
-                    field_widget(name, getattr(defaults, name), helps, disabled)
+                    field_widget(name, getattr(defaults, name), disabled)
 
 
 def config_from_state() -> Config:
@@ -209,29 +226,63 @@ def config_from_state() -> Config:
     return Config(**values)
 
 
-def bench_plan() -> tuple[recipe.Plan, dict] | None:
-    """The plan of the form's values on its bench (``recipe.plan`` as given: the form holds every
-    field) and the bench's data record; ``None`` while a value is invalid."""
+def setting_message(err: ValueError) -> str:
+    """``Config``'s message with its leading field names as the form labels them: ``batch_size must
+    be ...`` -> ``Invalid setting: Batch size (windows), `batch_size`, must be ...``."""
+    text = str(err)
+    names, _, rest = text.partition(" ")
+    fields = names.split("/")
+    if not rest or not all(n in LABELS for n in fields):
+        return f"Invalid setting: {text}"
+    return f"Invalid setting: {' / '.join(LABELS[n] for n in fields)}, `{names}`, {rest}"
+
+
+@dataclass(frozen=True)
+class FormCheck:
+    """What the form's values do now: their config or the setting that is not valid, and the plan
+    on the bench (of the last valid values while one is not)."""
+    config: Config | None          # None while a setting is invalid
+    error: str | None              # the setting that is not valid, in one sentence
+    plan: recipe.Plan | None       # on the bench; None for a CSV (counted when its run starts)
+    info: dict | None              # the bench's data record
+    stale: bool = False            # the plan is of the last valid values, not of these
+
+_LAST_PLAN = "_train_last_plan"
+
+
+def check_form(source: str) -> FormCheck:
+    """Check the form's values (every rerun, so that a fixed field clears its error at once) and plan
+    them on the bench (``recipe.plan`` as given: the form holds every field)."""
+    ss = st.session_state
     try:
-        config = config_from_state()
-        ss = st.session_state
-        info = data_info_for("synthetic", int(ss[BENCH_KEYS["bench_seed"]]), float(ss[BENCH_KEYS["bench_hours"]]))
-        n = compute.train_window_count(compute.info_key(info), json.dumps(config.to_dict(), sort_keys=True))
-    except ValueError:
-        return None
-    return recipe.plan(config, n, "paper"), info
+        config, error = config_from_state(), None
+    except ValueError as err:
+        config, error = None, setting_message(err)
+    if source != SOURCES[0]:
+        return FormCheck(config, error, None, None)
+    if config is None:
+        last = ss.get(_LAST_PLAN)
+        return FormCheck(None, error, *(last or (None, None)), stale=last is not None)
+    info = data_info_for("synthetic", int(ss[BENCH_KEYS["bench_seed"]]), float(ss[BENCH_KEYS["bench_hours"]]))
+    n = compute.train_window_count(compute.info_key(info), json.dumps(config.to_dict(), sort_keys=True))
+    plan = recipe.plan(config, n, "paper")
+    ss[_LAST_PLAN] = (plan, info)
+    return FormCheck(config, None, plan, info)
 
 
-def plan_caption(source: str, problem: str | None) -> str:
-    """The plan of the form's values (``complexndm_core.training.recipe``): steps, epochs, batch, learning rate
-    and which rule chose them; empty while the data or a value is not usable yet."""
-    found = None if problem or source != SOURCES[0] else bench_plan()     # a CSV is counted when its run starts
-    if found is None:
+def plan_caption(check: FormCheck) -> str:
+    """The plan (``complexndm_core.training.recipe``): steps, epochs, batch, learning rate and which
+    rule chose them; empty for a CSV, whose windows are counted when its run starts."""
+    if check.plan is None:
         return ""
     preset = st.session_state.get(PRESET_KEY, "")
-    rule = (f"values of the preset '{preset}'" + (" (the learn recipe's plan)" if preset in jobs.PRESETS
-                                                   and jobs.PRESETS[preset].learn else "") + " and any field changed")
-    return found[0].describe(rule=rule) + "."
+    if preset in PRESETS:
+        learn = TRAIN_PRESETS[PRESETS[preset]].recipe == "learn"
+        rule = f"the values of the preset '{preset}'" + (" (the learn recipe's plan)" if learn else "")
+    else:
+        rule = "the form's values, as set"
+    text = check.plan.describe(rule=rule) + "."
+    return f"The last valid settings' {text}" if check.stale else text[:1].upper() + text[1:]
 
 
 def mode_caption() -> str:
@@ -248,23 +299,19 @@ def mode_caption() -> str:
     return f"mode **{mode}** runs as **{concrete}** here (L = {L})" if mode == "auto" else f"mode **{mode}**"
 
 
-def form_estimate(runs_root) -> estimates.Estimate | None:
-    """The expected duration of the run Start would begin with the form's values on the bench (the
-    plan that will run, :mod:`explorer.estimates`); ``None`` for a CSV (counted when it starts) or
-    while a value is invalid."""
-    found = bench_plan() if st.session_state.get(SOURCE_KEY, SOURCES[0]) == SOURCES[0] else None
-    if found is None:
+def form_estimate(check: FormCheck, runs_root) -> estimates.Estimate | None:
+    """The expected duration of the plan (:mod:`explorer.estimates`); ``None`` for a CSV."""
+    if check.plan is None:
         return None
-    plan, info = found
-    return estimates.estimate(plan.config, plan.total_steps, info["source"], runs_root, bench_jobs.bench_results(),
-                              cache_on=bool(jax.config.jax_compilation_cache_dir))
+    return estimates.estimate(check.plan.config, check.plan.total_steps, check.info["source"], runs_root,
+                              bench_jobs.bench_results(), cache_on=bool(jax.config.jax_compilation_cache_dir))
 
 
-def duration_caption(runs_root) -> None:
+def duration_caption(check: FormCheck, runs_root) -> None:
     """The expected duration of the form's run, part by part (a caption)."""
-    found = form_estimate(runs_root)
+    found = form_estimate(check, runs_root)
     if found is not None:
-        st.caption(found.describe())
+        st.caption(("The last valid settings' e" if check.stale else "E") + found.describe()[1:])
 
 
 # --------------------------------------------------------------------------- the data source
@@ -316,25 +363,27 @@ def data_source(disabled: bool) -> tuple[str, str | None, Any]:
 
 
 def start_run(registry: jobs.JobRegistry, source: str, problem: str | None, upload, *,
-              rerun: bool = False) -> str | None:
-    """Check the form, make a fresh run folder and start its job (``rerun``: logging live to an
-    embedded Rerun viewer); returns the run id, or raises ``ValueError`` with the reason when Start
-    is refused (nothing is made then)."""
+              rerun: bool = False) -> str:
+    """Check the form, and start ``complexndm train`` on a fresh run folder with its values (``rerun``:
+    logging live to a Rerun relay served on 127.0.0.1, shown below); returns the run id, or raises
+    ``ValueError`` with the reason when Start is refused (nothing is made then)."""
     try:
         config = config_from_state()
     except ValueError as err:
-        raise ValueError(f"Invalid setting: {err}") from None
+        raise ValueError(setting_message(err)) from None
     if problem:
         raise ValueError(problem)
     ss = st.session_state
     run_id = jobs.new_run_id()
     folder = jobs.run_path(run_id)
-    runs.claim_run(folder)             # its run.lock, released by the job when it ends
     if source == SOURCES[0]:
         info = data_info_for("synthetic", int(ss[BENCH_KEYS["bench_seed"]]), float(ss[BENCH_KEYS["bench_hours"]]))
     elif source == SOURCES[1]:
         info = data_info_for(str(Path(ss[PATH_KEY].strip()).expanduser()))
     else:
-        info = data_info_for(str(jobs.save_upload(upload, folder / jobs.UPLOAD_NAME)))
-    registry.start(folder, config, info, rerun=rerun)
+        info = data_info_for(str(jobs.save_upload(upload, jobs.upload_path(run_id))))
+    grpc = page = None
+    if rerun:
+        grpc, page = runs_ui.viewer_registry().relay(f"train|{run_id}")
+    registry.start(folder, config, info, rerun=grpc, viewer_url=page)
     return run_id

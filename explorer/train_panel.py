@@ -1,7 +1,7 @@
-"""The Train page's progress panel, drawn from a job's latest snapshot (or the run folder's files).
+"""The Train page's progress panel, drawn from the run folder (``jobs.RunWatch``'s snapshot).
 
-``panel`` runs inside the page's ``st.fragment(run_every=1.0)`` while the run is live, and once
-more (without the timer) when it has ended."""
+``panel`` runs inside the page's ``st.fragment(run_every=1.0)`` while the run's process is live, and
+once more (without the timer) when it has ended."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,7 +9,6 @@ from pathlib import Path
 import streamlit as st
 
 from complexndm_core.readouts import report
-from complexndm_core.runs.folder import Run
 from explorer import jobs, runs_ui, state
 from explorer.figures.training import live_eigen_figure, training_curves
 
@@ -59,7 +58,7 @@ def skill_text(summary: dict) -> str:
 
 
 def _status(snap: jobs.JobSnapshot) -> None:
-    if snap.state in ("queued", "loading", "compiling", "evaluating"):
+    if snap.state in ("starting", "loading", "compiling", "evaluating"):
         busy(snap.message[:1].upper() + snap.message[1:] + "…")
         if snap.state == "compiling":
             st.caption("JAX compiles the jitted training step for its shapes and mode; the compilation cache "
@@ -70,7 +69,7 @@ def _status(snap: jobs.JobSnapshot) -> None:
     if snap.state == "failed":
         st.error(f"The run failed: {snap.message}", icon=":material/error:")
     elif snap.state == "stopped":
-        st.warning(f"Stopped ({snap.message}); the last checkpoint is kept.", icon=":material/stop_circle:")
+        st.warning(snap.message[:1].upper() + snap.message[1:] + ".", icon=":material/stop_circle:")
     elif snap.state == "interrupted":
         st.warning(f"Interrupted: {snap.message}.", icon=":material/warning:")
     elif snap.state == "finished":
@@ -85,18 +84,15 @@ def _charts(snap: jobs.JobSnapshot, folder: Path) -> None:
     m = st.columns(4)
     m[0].metric("Loss", f"{steps['loss'][-1]:.4g}" if len(steps["loss"]) else "–")
     m[1].metric("Validation RMSE", f"{val['val_rmse_K'][-1]:.3f} K" if len(val["val_rmse_K"]) else "–")
-    m[2].metric("Elapsed", clock(snap.elapsed_s if snap.live else (snap.summary or {}).get("wall_s")))
+    m[2].metric("Elapsed", clock(snap.elapsed_s if not snap.done else (snap.summary or {}).get("wall_s")))
     m[3].metric("Learning rate", f"{steps['lr'][-1]:.2e}" if len(steps["lr"]) else "–")
     left, right = st.columns([3, 2])
     with left:
         st.plotly_chart(training_curves(steps, val), key="train_curves", config=state.chart_config())
     with right:
-        try:
-            cfg = Run(folder).config().to_dict()
-        except Exception:  # noqa: BLE001 - no config yet: the plane without the prior's ring
-            cfg = None
+        cfg = snap.config.to_dict() if snap.config is not None else None      # None: the plane without its ring
         st.plotly_chart(live_eigen_figure(snap.eig_init, snap.eig_latest, snap.eig_trail, step=snap.eig_step,
-                                                config=cfg, height=380), key="train_eigs", config=state.chart_config())
+                                          config=cfg, height=380), key="train_eigs", config=state.chart_config())
 
 
 def panel(registry: jobs.JobRegistry, folder: Path, live: bool) -> None:
@@ -108,18 +104,19 @@ def panel(registry: jobs.JobRegistry, folder: Path, live: bool) -> None:
         return
     if live and (snap.done or not snap.live):
         st.rerun()                             # the page redraws without the timer, Start enabled again
-    job = registry.get(folder)
     head = st.columns([5, 1])
     head[0].markdown(f"**Run** `{snap.run_id}` · **{snap.state}**"
                      + (f" · {snap.info['n_params']:,} parameters" if snap.info.get("n_params") else "")
                      + (f" · mode {snap.info['mode']}" if snap.info.get("mode") else ""))
-    if job is not None and live and not snap.done:
-        head[1].button("Stop", key="train_stop", icon=":material/stop:", on_click=job.stop,
-                       disabled=snap.stop_requested, help="End after the current step; the last checkpoint is kept.")
+    if live and not snap.done:
+        head[1].button("Stop", key="train_stop", icon=":material/stop:", on_click=registry.stop, args=(folder,),
+                       disabled=snap.stop_requested,
+                       help="Send the training process SIGTERM: it ends after its current step and keeps its "
+                            "last checkpoint.")
     _status(snap)
     if snap.rerun_url:
         st.link_button("Open the live Rerun viewer", snap.rerun_url, icon=":material/open_in_new:",
-                       key="train_rerun_open", help="The training as it runs, served on 127.0.0.1 by this app.")
+                       key="train_rerun_open", help="The training as it runs, relayed on 127.0.0.1 by this app.")
     if snap.total_steps:
         text = f"Epoch {snap.epoch}/{snap.epochs} · step {snap.step}/{snap.total_steps}"
         if snap.state == "training":

@@ -1,79 +1,83 @@
 """Train a grid: Table II's initial rings and Fig. 9's smoothness weights over seeds, in one regime or
-both, as one background job of many models at once; the heatmaps fill in as chunks finish."""
+both, as one `complexndm grid` process of many models at once; the heatmaps fill in as chunks finish."""
 import streamlit as st
 
 from complexndm_core import runs, sweeps
 from complexndm_core.readouts.experiment import data_info_for, prepare_data
+from complexndm_core.sweeps.grid import GRID_PRESETS, GridSpec, grid_cells
 from complexndm_core.training import recipe
+from complexndm_core.training.presets import BUDGETS, DEFAULT_BUDGET
 from explorer import bench_jobs, compare, grid_jobs, runs_ui, state
-from explorer.figures.paper import drift_heatmaps, regime_heatmaps
+from explorer.figures.paper import drift_heatmaps, keep_cells, regime_heatmaps
 from explorer.figures.training import grid_live_curves
 
 GRID_KEY = "grid_folder"            # session state: the grid this session shows (a folder name)
 Q_OPTIONS = (0.0, 0.01, 0.1, 1.0)
-REGIME_CHOICES = {"both": list(grid_jobs.CLASS_REGIMES), "prior": ["prior"], "learn": ["learn"]}
-BUDGET_HELP = {"default": "the CLI sweeps' plan for the bench: the learn recipe's, at 1,800 steps from batch 16 "
-                          "rather than its own 14,400 from batch 2 (5 epochs of every training window at batch 16, "
-                          "peak lr 1e-2, fu's scaled start, the first 2 epochs on 8-step windows, the offset start, "
-                          "persistence_sqrt loss weights), with the eigenvalues' rate set by the regime",
-               "tiny": "1 epoch of 3 steps on a small model: a check that everything runs, in seconds"}
-_P = grid_jobs.CLASS_PRESET
-CLASS = {"grid_phases": list(_P["phases_pi"]), "grid_rings": list(_P["rings"]), "grid_qs": list(_P["qs"]),
-         "grid_seeds": _P["seeds"], "grid_regime": "both", "grid_budget": _P["budget"]}
+REGIME_CHOICES = {"both": ["prior", "learn"], "prior": ["prior"], "learn": ["learn"]}
+FORM_BUDGETS = ("default", "tiny")  # the paper's budget is for a GPU: `complexndm grid --budget paper`
+CLASS = GRID_PRESETS["class"]
 
 st.title("Train a grid")
 st.markdown(
     "What do the priors do to what a model learns? Pick cells of the paper's Table II (phase bound Φ by the "
     "magnitude range of the initial ring), the smoothness weights Q of Fig. 9, a number of seeds and the "
-    "**regime**: in **prior** the eigenvalues learn at a tenth of the rate of the rest, so they stay near "
-    "their ring and the ring decides; in **learn** they learn 10x faster, move to where the motor's dynamics "
-    "are, and a poor ring costs little. **Both** trains the two regimes in one job and shows them side by "
-    "side. The models train on the bench at once through the vmapped trainer, many a step; the heatmaps fill "
-    "in as chunks finish, and **Stop** keeps the finished ones. Each model lands as a run in the grid's "
-    "folder, for the run pages and **Compare runs**.")
+    f"**regime**: in **prior**, {sweeps.REGIME_HELP['prior']}; in **learn**, {sweeps.REGIME_HELP['learn']}. "
+    "**Both** trains the two regimes in one job and shows them side by side. **Start grid** runs `complexndm grid` as a process of its own: the models train on the bench at once "
+    "through the vmapped trainer, many a step, and this page reads its folder; the heatmaps fill in as chunks "
+    "finish, and **Stop** keeps the finished ones. Each model lands as a run in the grid's folder, for the run "
+    "pages and **Compare runs**.")
 
 
 @st.cache_resource(show_spinner=False)
 def grid_registry() -> grid_jobs.GridRegistry:
-    """The grid jobs of this server process, shared by every session."""
+    """The watched grids, shared by every session of this server process."""
     return grid_jobs.GridRegistry()
+
+
+@st.cache_resource(max_entries=2, show_spinner="Simulating the bench…")
+def _n_windows(budget: str) -> int:
+    return int(prepare_data(sweeps.data_config(budget), data_info_for("synthetic")).train.num_windows)
+
+
+def _form_values(spec: GridSpec) -> dict:
+    regime = next((k for k, v in REGIME_CHOICES.items() if v == list(spec.regimes)), "both")
+    return {"grid_phases": list(spec.phases_pi), "grid_rings": list(spec.rings), "grid_qs": list(spec.qs),
+            "grid_seeds": spec.seeds, "grid_regime": regime, "grid_budget": spec.budget}
+
+
+def _class_preset() -> None:
+    state.apply(_form_values(CLASS))
+
+
+def _open_past() -> None:
+    # the browser sends the label it shows; a label whose count or state has changed since reads as
+    # that text, so the name is taken from its start
+    st.session_state[GRID_KEY] = str(st.session_state.get("grid_past")).split(" · ")[0]
 
 
 registry = grid_registry()
 state.set_defaults({"grid_phases": list(sweeps.PHASES_PI), "grid_rings": list(sweeps.RINGS), "grid_qs": [0.0, 0.1],
-                    "grid_seeds": 3, "grid_budget": "default", "grid_regime": "both"})
-
-
-@st.cache_resource(max_entries=2, show_spinner="Simulating the bench…")
-def _dataset(budget: str):
-    return prepare_data(sweeps.data_config(budget), data_info_for("synthetic"))
-
-
-def _class_preset() -> None:
-    state.apply(CLASS)
-
-
-def _open_past() -> None:
-    st.session_state[GRID_KEY] = st.session_state.get("grid_past")
-
+                    "grid_seeds": 3, "grid_budget": DEFAULT_BUDGET, "grid_regime": "both"})
 
 past = grid_jobs.past_grids(runs_ui.runs_dir())
 if past:
     names = [p["name"] for p in past]
-    st.session_state.setdefault("grid_past", st.session_state.get(GRID_KEY) if st.session_state.get(GRID_KEY)
-                                in names else names[0])
+    if st.session_state.get("grid_past") not in names:
+        st.session_state["grid_past"] = st.session_state.get(GRID_KEY) if st.session_state.get(GRID_KEY) \
+            in names else names[0]
     st.selectbox("Open a past grid", names, key="grid_past", on_change=_open_past,
                  format_func=lambda n: next(f"{n} · {p['models']} models · {', '.join(p['regimes'])} · {p['state']}"
                                             for p in past if p["name"] == n),
-                 help="Every grid in the runs folder with a finished model, newest first.")
+                 help="Every grid in the runs folder, running or with a finished model, newest first.")
     if not st.session_state.get(GRID_KEY):
         st.session_state[GRID_KEY] = st.session_state["grid_past"]
 
 folder_name = st.session_state.get(GRID_KEY)
 folder = runs_ui.runs_dir() / folder_name if folder_name else None
-job = registry.get(folder) if folder is not None else None
-running = bool(job is not None and job.is_alive())
-snap = registry.snapshot(folder) if folder is not None else None   # after `running`: a job ending in between reads done
+snap = registry.snapshot(folder) if folder is not None else None
+running = bool(snap is not None and snap.live and not snap.done)
+if running and snap.spec is not None:      # the (disabled) form shows the grid that trains
+    state.apply(_form_values(snap.spec))
 
 with st.container(border=True):
     c1, c2, c3 = st.columns([3, 3, 2])
@@ -87,22 +91,21 @@ with st.container(border=True):
                             help="Seeds 0, 1, ...: each seed trains every chosen cell once.")
     regime = c3.radio("Regime", list(REGIME_CHOICES), key="grid_regime", disabled=running, horizontal=True,
                       help="; ".join(f"{k}: {v}" for k, v in sweeps.REGIME_HELP.items()))
-    budget = c3.selectbox("Budget", list(BUDGET_HELP), key="grid_budget", disabled=running,
-                          help="; ".join(f"{k}: {v}" for k, v in BUDGET_HELP.items()))
+    budget = c3.selectbox("Budget", FORM_BUDGETS, key="grid_budget", disabled=running,
+                          help="; ".join(f"{k}: {BUDGETS[k].describe()}" for k in FORM_BUDGETS))
     c3.button("Class preset", on_click=_class_preset, disabled=running, key="grid_class",
               help="Table II's three phases on the rings [0.9, 1] and [0, 0.5], Q = 0.1, 3 seeds, both regimes.")
 
 try:
-    cells = grid_jobs.grid_cells(phases, rings, qs)
+    grid_cells(phases, rings, qs)
 except ValueError as err:
     st.info(f"Nothing to train: {err}.", icon=":material/info:")
     st.stop()
 
-dataset = _dataset(budget)
-n_windows = int(dataset.train.num_windows)
-chosen = REGIME_CHOICES[regime]
-plan = sweeps.budget_plan(budget, n_windows, chosen[0])
-chunks = grid_jobs.planned_chunks(len(cells), int(seeds), len(chosen), plan.total_steps)
+spec = GridSpec(phases_pi=phases, rings=rings, qs=qs, seeds=int(seeds), regimes=REGIME_CHOICES[regime], budget=budget)
+n_windows = _n_windows(budget)
+plan = sweeps.budget_plan(budget, n_windows, spec.regimes[0])
+chunks = grid_jobs.planned_chunks(spec, plan.total_steps)
 reference = grid_jobs.reference_timing(runs_ui.runs_dir(), budget)
 class_rec = grid_jobs.class_record(bench_jobs.results_dir())
 measured = reference or (class_rec if budget == "default" else None)
@@ -110,83 +113,93 @@ eta = grid_jobs.estimate_s(chunks, measured)
 est = recipe.duration(eta) if eta else "unknown until one grid has finished here"
 source = (f"from grid {reference['folder']} on this machine" if reference else
           f"from the class preset measured {class_rec['date']} (below)" if measured else "")
-st.markdown(f"**{len(cells) * int(seeds) * len(chosen)} models** ({len(cells)} cells × {int(seeds)} seeds × "
-            f"{len(chosen)} regime{'s' if len(chosen) > 1 else ''}, in {len(chunks)} chunks of "
+st.markdown(f"**{spec.n_models} models** ({len(spec.cells())} cells × {spec.seeds} seeds × "
+            f"{len(spec.regimes)} regime{'s' if len(spec.regimes) > 1 else ''}, in {len(chunks)} chunks of "
             f"{', '.join(str(k) for k, _ in chunks)}), **{plan.total_steps:,} steps each**; expected time with "
             f"compiling: **{est}**" + (f" ({source})" if source else "") + ".")
+st.caption(f"Budget **{budget}**, {BUDGETS[budget].describe(n_windows)}; the eigenvalues' rate set by the regime.")
 if class_rec:
     st.caption(grid_jobs.class_record_text(class_rec))
 
 b1, b2, _ = st.columns([1, 1, 4])
 start = b1.button("Start grid", type="primary", icon=":material/play_arrow:", disabled=running, key="grid_start")
-stop = b2.button("Stop", icon=":material/stop:", disabled=not running, key="grid_stop")
+b2.button("Stop", icon=":material/stop:", disabled=not running or snap.stop_requested, key="grid_stop",
+          on_click=registry.stop, args=(folder,), help="The chunk in progress ends at its next step and is dropped; "
+                                                       "the finished chunks stay.")
 if start and not running:
     name = runs.new_run_name("grid-")
-    claimed = runs.claim_run(runs_ui.runs_dir() / name)    # its run.lock, released by the job when it ends
-    new = grid_jobs.GridJob(claimed, sweeps.data_config(budget), cells, range(int(seeds)), data_info_for("synthetic"),
-                            budget=budget, regimes=chosen, dataset=dataset)
-    registry.start(new)
-    st.session_state[GRID_KEY] = name
-    st.session_state.pop("grid_past", None)
-    st.rerun()
-if stop and job is not None:
-    job.stop()
+    try:
+        registry.start(runs_ui.runs_dir() / name, spec, data_info_for("synthetic"))
+    except (ValueError, OSError) as err:
+        st.error(str(err), icon=":material/error:")
+    else:
+        st.session_state[GRID_KEY] = name
+        st.session_state.pop("grid_past", None)      # the selector opens the new grid on the next run
+        st.rerun()
 
 
-def draw(snap: grid_jobs.GridSnapshot) -> None:
-    done = snap.chunk / max(snap.n_chunks, 1)
-    st.progress(min(1.0, done + (snap.step / snap.total_steps / snap.n_chunks if snap.total_steps and not snap.done
-                                 else 0.0)),
-                text=f"{snap.state}: {snap.message} · {len(snap.models)} models finished · "
-                     f"{snap.elapsed_s / 60:.1f} min")
-    if not snap.done and snap.labels:
-        st.plotly_chart(grid_live_curves(snap.loss_step, snap.loss, snap.val, snap.labels),
-                        key="grid_live", config=state.chart_config())
-    if not snap.regimes:
-        return
-    qs_seen = sorted({q for r in snap.regimes.values() for q in r["grids"]})
-    for q in qs_seen:
-        grids = {r: v["grids"][q] for r, v in snap.regimes.items() if q in v["grids"]}
-        n_seeds = {r: len({m["seed"] for m in snap.models if m.get("regime", "learn") == r and f"{m['smooth_q']:g}" == q})
+def progress(s: grid_jobs.GridSnapshot) -> None:
+    """The progress bar and, while a chunk trains, its models' curves (the fragment's part)."""
+    done = s.chunk / max(s.n_chunks, 1)
+    part = s.step / s.total_steps / max(s.n_chunks, 1) if s.total_steps and not s.done else 0.0
+    head = f"{s.state[:1].upper()}{s.state[1:]}: {s.message}" if s.done else f"{s.message} · {s.state}"
+    if s.stop_requested and not s.done:
+        head += " · stopping after the current step"
+    tail = "" if s.done else f" · {len(s.models)} models finished"
+    st.progress(min(1.0, done + part), text=f"{head}{tail} · {s.elapsed_s / 60:.1f} min")
+    if not s.done and s.labels:
+        st.plotly_chart(grid_live_curves(s.loss_step, s.loss, s.val, s.labels), key="grid_live",
+                        config=state.chart_config())
+
+
+def results(s: grid_jobs.GridSnapshot) -> None:
+    """The heatmaps of the finished models, drawn once per finished chunk (outside the live fragment,
+    so they never fade while it redraws), and the way to Compare runs."""
+    trained = s.spec or GridSpec()
+    for q in sorted({q for r in s.regimes.values() for q in r["grids"]}):
+        grids = {r: v["grids"][q] for r, v in s.regimes.items() if q in v["grids"]}
+        n_seeds = {r: len({m["seed"] for m in s.models if m.get("regime", "learn") == r and f"{m['smooth_q']:g}" == q})
                    for r in grids}
         st.markdown(f"**Test RMSE (K) by initial ring, Q = {q}**, each regime on its own colour scale")
-        st.plotly_chart(regime_heatmaps(grids, n_seeds=n_seeds),
+        st.plotly_chart(keep_cells(regime_heatmaps(grids, n_seeds=n_seeds), trained.phases_pi, trained.rings),
                         key=f"grid_heatmap_{q.replace('.', '_')}", config=state.chart_config())
     st.markdown("**How far the eigenvalues moved from their ring**")
-    st.plotly_chart(drift_heatmaps({r: v["drift"] for r, v in snap.regimes.items()}),
-                    key="grid_drift", config=state.chart_config())
+    st.plotly_chart(keep_cells(drift_heatmaps({r: v["drift"] for r, v in s.regimes.items()}), trained.phases_pi,
+                               trained.rings), key="grid_drift", config=state.chart_config())
     verdicts = [f"{r}: {v['claim']['verdict']} ({100 * v['claim']['in_wedge_mean']:.0f} % in the wedge, "
                 f"KS p {min(v['claim']['p_r2'], v['claim']['p_phase']):.2g})"
-                for r, v in snap.regimes.items() if v.get("claim")]
-    st.caption("Mean ± sample standard deviation over the finished seeds; \"k/n beat\": k of the n seeds beat "
-               "persistence on the same test windows. The paper's \"the eigenvalues do not significantly deviate from the bias "
-               "introduced during initialization\", tested (Kolmogorov-Smirnov against the prior per model, "
-               "Fisher over models): " + "; ".join(verdicts) + ".")
+                for r, v in s.regimes.items() if v.get("claim")]
+    st.caption("Only the cells the grid trains are drawn. Mean ± sample standard deviation over the finished seeds; "
+               "\"k/n beat\": k of the n seeds beat persistence on the same test windows. The paper's \"the "
+               "eigenvalues do not significantly deviate from the bias introduced during initialization\", tested "
+               "(Kolmogorov-Smirnov against the prior per model, Fisher over models): " + "; ".join(verdicts) + ".")
     page = next((p for p in state.pages() if p.title == "Compare runs"), None)
-    if snap.done and page is not None:
-        picked, left = grid_jobs.compare_pick(snap.models, snap.folder.rsplit("/", 1)[-1], compare.MAX_RUNS)
+    if s.done and page is not None:
+        picked, left = grid_jobs.compare_pick(s.models, s.folder.rsplit("/", 1)[-1], compare.MAX_RUNS)
         if left:
-            st.caption(f"Compare runs takes at most {compare.MAX_RUNS} runs: the button opens {len(picked)} "
-                       f"(seed by seed, both regimes' cells side by side) and leaves out {len(left)}: "
-                       f"{', '.join(left)}. Pick others on the Compare page.")
-        if st.button(f"Open {len(picked)} of its {len(snap.models)} models on Compare runs", key="grid_compare",
+            st.caption(f"Compare runs takes at most {compare.MAX_RUNS} runs: the button opens {len(picked)}, the same "
+                       f"cells in every regime side by side, spread over the grid's cells, and leaves out {len(left)}. "
+                       "Pick others on the Compare page.")
+        if st.button(f"Open {len(picked)} of its {len(s.models)} models on Compare runs", key="grid_compare",
                      icon=":material/compare:"):
             st.session_state[compare.PICK_KEY] = picked
             st.switch_page(page)
 
 
 @st.fragment(run_every=1.0)
-def live() -> None:
+def live(chunks_drawn: int) -> None:
     s = registry.snapshot(folder)
     if s is not None:
-        draw(s)
-    if s is None or s.done:
-        st.rerun()
+        progress(s)
+    if s is None or s.done or not s.live or s.chunk != chunks_drawn:
+        st.rerun()                       # a chunk finished (or the grid ended): the heatmaps redraw
 
 
-if folder is not None:
+if folder is not None and snap is not None:
     st.subheader(f"Grid {folder_name}")
     if running:
-        live()
-    elif snap is not None:
-        draw(snap)
+        live(snap.chunk)
+    else:
+        progress(snap)
+    if snap.regimes:
+        results(snap)

@@ -1,4 +1,5 @@
-"""Train: every config field, a data source, Start and Stop, and live progress from a background job."""
+"""Train: every config field, a data source, the plan and its expected duration as the form changes,
+Start and Stop, and live progress read from the run folder of a `complexndm train` process."""
 import streamlit as st
 
 from explorer import jobs, runs_ui, state, train_form as tf, train_panel
@@ -7,59 +8,60 @@ st.title("Train")
 st.markdown(
     "Train a complexNDM with the paper's recipe (section IV-C): AdamW with linear warm-up and cosine decay, "
     "the inference loss plus Q times the smoothness term, eigenvalues initialised on the ring of Table IV. "
-    "The form starts at the **Learn** preset, the plan of the learn recipe for the bench (enough steps to learn: "
-    "batch 2, peak lr 3.5e-3, persistence_sqrt loss weights); **Table IV** is the paper's exact setup, sized for 185 h of data and a GPU, and "
-    "learns next to nothing on the 20 h bench; **Quick** is CPU-sized (3 epochs at L = 64); the expected duration below comes from what this machine measured. "
-    "Training runs in the background: this page redraws about once a second, and a reload or another page "
-    "finds the run again. **Stop** ends it cleanly and keeps its last checkpoint.")
+    f"The form starts at the preset **{tf.DEFAULT_PRESET}**; each preset loads every field. The plan and its expected "
+    "duration follow the form as it changes. **Start** runs `complexndm train` with these values as a process of "
+    "its own, exactly as from a terminal: this page only reads its run folder, so watching, leaving, reloading "
+    "or restarting the app never slows or ends it. **Stop** ends it cleanly and keeps its last checkpoint.")
+st.caption(tf.presets_text())
 
 registry = runs_ui.job_registry()
 tf.set_defaults()
 
 # This session's run: the one it started, or (after a browser reload) the one the URL names.
 run_id = st.session_state.get(runs_ui.TRAIN_KEY)
-if run_id is None and runs_ui.url_run() and jobs.run_path(runs_ui.url_run()).is_dir():
+if run_id is None and runs_ui.url_run() and runs_ui.run_known(runs_ui.url_run()):
     run_id = st.session_state[runs_ui.TRAIN_KEY] = runs_ui.url_run()
 run_dir = jobs.run_path(run_id) if run_id else None
 snap = runs_ui.run_snapshot(run_dir, error=False) if run_dir else None   # the panel shows errors
 running = bool(snap and snap.live and not snap.done)
 if run_id:
     runs_ui.set_current(run_id)
+if running and snap.config is not None:     # the (disabled) form, its preset and device line show what trains
+    tf.show_config(snap.config, runs_ui.run_data(run_dir))
 
 progress_area = st.container()          # this session's run, above the settings (filled at the end)
-
 
 st.subheader("New run")
 top = st.columns([2, 3])
 late = tf.late_preset() if st.session_state.get("train_start") and not running else None
 tf.sync_preset()
-top[0].selectbox("Preset", list(jobs.PRESETS) + [tf.CUSTOM], key=tf.PRESET_KEY, on_change=tf.on_preset,
+top[0].selectbox("Preset", list(tf.PRESETS) + [tf.CUSTOM], key=tf.PRESET_KEY, on_change=tf.on_preset,
                  disabled=running,
-                 help="Loads every field below. Learn and Quick: the learn recipe's settings (scaled fu start, "
-                      "eigenvalues at 10x the rate, the first epochs on short windows); Quick is CPU-sized; "
-                      "Tiny: for tests and a first look.")
+                 help="Loads every field below. " + tf.presets_text())
 dev = state.device()
 top[1].markdown(f"Device: **{dev['name']}** ({dev['platform']}, {dev['count']} device(s)); {tf.mode_caption()}.")
-tf.duration_caption(runs_ui.runs_dir())
 source, problem, upload = tf.data_source(disabled=running)
-if running:                             # the (disabled) form shows the config that trains
-    tf.show_config(registry.get(run_dir).config)
-with st.form("train_form", border=False, enter_to_submit=False):    # Enter in a field starts no run
-    tf.form_fields(disabled=running)
-    st.caption(tf.plan_caption(source, problem) or " ")
-    live_rerun = st.toggle("Live in Rerun", key="train_rerun", disabled=running,
-                           help="Also stream the training to a Rerun viewer embedded below (served on 127.0.0.1): "
-                                "losses, validation RMSE and the eigenvalues as they move, and at every snapshot the "
-                                "hidden states of one fixed validation window.")
-    start = st.form_submit_button("Start training", key="train_start", type="primary", icon=":material/play_arrow:",
-                                  disabled=running)
+tf.form_fields(disabled=running)
+check = tf.check_form(source)
+if check.error and not running:
+    st.error(check.error, icon=":material/error:")
+st.caption(tf.plan_caption(check) or " ")
+tf.duration_caption(check, runs_ui.runs_dir())
+live_rerun = st.toggle("Live in Rerun", key="train_rerun", disabled=running,
+                       help="Also stream the training to a Rerun viewer embedded below (served on 127.0.0.1): "
+                            "losses, validation RMSE and the eigenvalues as they move, and at every snapshot the "
+                            "hidden states of one fixed validation window.")
+refused = check.error or problem
+start = st.button("Start training", key="train_start", type="primary", icon=":material/play_arrow:",
+                  disabled=running or bool(refused),
+                  help="Fix the setting named above first." if refused and not running else None)
 if start and late:
     st.warning(f"Start was pressed before the form had taken the preset '{late}', so nothing started. "
                "The form holds its values now: press Start again.", icon=":material/warning:")
 elif start and not running:
     try:
         new_id = tf.start_run(registry, source, problem, upload, rerun=live_rerun)
-    except ValueError as err:
+    except (ValueError, OSError, RuntimeError) as err:
         st.error(str(err), icon=":material/error:")
     else:
         st.session_state[runs_ui.TRAIN_KEY] = new_id

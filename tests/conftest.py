@@ -45,3 +45,30 @@ SLOW_FIRST = ("test_browser.py", "test_sharding.py", "test_faults.py", "test_ins
 def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, name in enumerate(SLOW_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(SLOW_FIRST)))
+
+
+@pytest.fixture(autouse=True)
+def _stop_launched_processes():
+    """Every process a test starts through ``explorer.launch`` (a run or a grid of the app) is asked to
+    stop when the test ends, and waited for: none outlives its test."""
+    import time
+
+    from explorer import launch
+
+    started, real = [], launch.launch
+
+    def recording(*args, **kwargs):
+        rec = real(*args, **kwargs)
+        started.append(rec)
+        return rec
+
+    launch.launch = recording
+    try:
+        yield
+    finally:
+        launch.launch = real
+        for rec in started:
+            launch.stop(rec)
+        deadline = time.monotonic() + 60
+        while any(launch.running(r) for r in started) and time.monotonic() < deadline:
+            time.sleep(0.2)

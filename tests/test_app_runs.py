@@ -1,11 +1,10 @@
-"""The run pages through AppTest: Train (a real tiny run started from the page, its live fragment,
-Stop, failures, two sessions, a reload), Learned eigenvalues, Predictions and Rerun, with no run and
-with a tiny run made by the core. The jobs and registries behind them are tested directly."""
+"""The run pages through AppTest: Train (a real tiny `complexndm train` process started from the page,
+its live fragment, Stop, failures, two sessions, a reload), Learned eigenvalues, Predictions and
+Rerun, with no run and with a tiny run made by the core. The watches and registries behind them are
+tested directly."""
 import os
 import socket
 import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
@@ -16,12 +15,13 @@ from streamlit.testing.v1 import AppTest
 
 from complexndm_core import runs
 from complexndm_core.common import files
-from complexndm_core.data.frames import KAGGLE_COLS, TARGET_COLS, DataError
+from complexndm_core.data.frames import KAGGLE_COLS, TARGET_COLS
 from complexndm_core.model.config import Config
 from complexndm_core.model.recurrence import MODES
 from complexndm_core.readouts.experiment import data_info_for, prepare_data
 from complexndm_core.training.loop import train
-from explorer import jobs
+from complexndm_core.training.presets import TRAIN_PRESETS
+from explorer import jobs, launch, train_form as tf
 
 ROOT = Path(__file__).resolve().parent.parent
 APP = str(ROOT / "explorer" / "app.py")
@@ -78,7 +78,7 @@ def _texts(at: AppTest) -> str:
 
 def _start_tiny(at: AppTest, **fields) -> str:
     """Pick the Tiny preset, change ``fields`` (cfg_<name>: value), press Start; the new run's id."""
-    at.selectbox(key="train_preset").set_value(jobs.TINY_PRESET).run()
+    at.selectbox(key="train_preset").set_value(TRAIN_PRESETS["tiny"].label).run()
     for name, value in fields.items():
         at.number_input(key=f"cfg_{name}").set_value(value)
     at.button(key="train_start").click().run()
@@ -95,12 +95,20 @@ def _wait_done(at: AppTest, timeout_s: float = WAIT_S) -> list[str]:
     while True:
         text = _texts(at)
         seen.append(text)
-        if any(w in text for w in ("Training finished", "The run failed", "Stopped (")):
+        if any(w in text for w in ("Training finished", "The run failed", "Stopped by")):
             return seen
         assert time.monotonic() < deadline, f"the run did not end within {timeout_s} s:\n{text}"
         time.sleep(0.5)
         at.run()
         _healthy(at)
+
+
+def _wait_process(root: Path, run_id: str, timeout_s: float = WAIT_S) -> None:
+    """Wait until the process of ``run_id`` has ended (its anatomy written, its folder released)."""
+    rec, deadline = launch.read_launch(run_id, root), time.monotonic() + timeout_s
+    while launch.running(rec):
+        assert time.monotonic() < deadline, f"the process of {run_id} did not end within {timeout_s} s"
+        time.sleep(0.2)
 
 
 def _csv(rows: list[list]) -> bytes:
@@ -304,16 +312,16 @@ def test_train_form_has_every_config_field_at_table_iv(empty_runs):
     assert not any(e.label == "Other" for e in at.expander)                 # every field has its section
     for f in dataclasses.fields(Config):
         assert (f"cfg_{f.name}" in keys) == (f.name != "edits"), f.name        # edits: set by model surgery
-    assert at.selectbox(key="train_preset").value == jobs.DEFAULT_PRESET == jobs.LEARN_PRESET
+    assert at.selectbox(key="train_preset").value == tf.DEFAULT_PRESET == TRAIN_PRESETS["learn"].label
     assert at.number_input(key="cfg_batch_size").value == 2 and at.number_input(key="cfg_epochs").value == 5
-    assert any("plan: 24,065 steps = 5 epochs x 4,813 steps of batch 2" in c.value for c in at.caption), \
+    assert any("plan: 24,065 steps = 5 epochs x 4,813 steps of batch 2" in c.value.lower() for c in at.caption), \
         [c.value for c in at.caption]
-    at.selectbox(key="train_preset").set_value(jobs.TABLE_IV_PRESET).run()
+    at.selectbox(key="train_preset").set_value(TRAIN_PRESETS["table-iv"].label).run()
     assert at.number_input(key="cfg_batch_size").value == 1024 and at.number_input(key="cfg_epochs").value == 300
     assert at.number_input(key="cfg_max_phase").value == pytest.approx(0.1)
     assert at.text_input(key="cfg_test_profiles").value == "65, 72"
     assert len(at.selectbox(key="cfg_mode").options) == len(MODES) and at.selectbox(key="cfg_mode").value == "auto"
-    at.selectbox(key="train_preset").set_value(jobs.QUICK_PRESET).run()
+    at.selectbox(key="train_preset").set_value(TRAIN_PRESETS["quick"].label).run()
     assert at.number_input(key="cfg_batch_size").value == 2 and at.number_input(key="cfg_estimation_length").value == 64
     assert any("Device:" in m.value and ("CPU" in m.value or "NVIDIA" in m.value) for m in at.markdown)
 
@@ -321,18 +329,22 @@ def test_train_form_has_every_config_field_at_table_iv(empty_runs):
 def test_train_page_trains_a_tiny_run_to_finished(empty_runs):
     at = _app("train.py")
     run_id = _start_tiny(at)
+    rec = launch.read_launch(run_id, empty_runs)
+    assert rec.argv[:4] == [*launch.CLI, "train"] and os.getsid(rec.pid) == rec.pid != os.getsid(0)
     seen = _wait_done(at)
     assert any("Epoch" in s and "step" in s for s in seen), seen[-1]          # the fragment reported progress
     assert "Training finished: test RMSE" in seen[-1]
     assert "Skill " in seen[-1] and "against persistence" in seen[-1] and "linear model" in seen[-1]
+    _wait_process(empty_runs, run_id)
     run = runs.Run(empty_runs / run_id)
     compiling = [s for s in seen if "JIT-compiling the training step" in s and 'class="cndm-spin"' in s]
     assert compiling or run.summary()["compile_s"] < 1.0                     # the compile showed its spinner
     assert f"`{run_id}`" in seen[-1] and "**finished**" in seen[-1]
-    run = runs.Run(empty_runs / run_id)
     assert run.status()["state"] == "finished" and run.summary()["steps"] == 4
+    assert run.status()["pid"] == rec.pid                         # the CLI's writer wrote it, not the app
     assert run.config().n_state == 8 and run.file("best.npz").exists()
-    assert runs.lock_owner(run.path) is None                          # the job released its claim
+    assert runs.lock_owner(run.path) is None                          # the process released its claim
+    at.run()
     assert {c.key for c in at.get("plotly_chart")} >= {"train_curves", "train_eigs"}
     curves = _chart(at, "train_curves")
     assert {"total loss", "inference loss L_inf", "smoothness term L_smth", "learning rate",
@@ -363,7 +375,7 @@ def test_two_sessions_train_at_once_without_touching_each_other(empty_runs):
     assert runs.Run(empty_runs / id_a).status()["state"] == runs.Run(empty_runs / id_b).status()["state"] == "finished"
 
 
-def test_stop_ends_the_run_cleanly_and_keeps_the_checkpoint(empty_runs):
+def test_stop_sends_the_process_sigterm_and_it_keeps_the_checkpoint(empty_runs):
     at = _app("train.py")
     run_id = _start_tiny(at, epochs=5000)
     deadline = time.monotonic() + WAIT_S
@@ -373,11 +385,13 @@ def test_stop_ends_the_run_cleanly_and_keeps_the_checkpoint(empty_runs):
         at.run()
     at.button(key="train_stop").click().run()
     final = _wait_done(at)[-1]
-    assert "Stopped (stopped by the user)" in final
+    assert "Stopped by SIGTERM at step" in final and "last.npz" in final, final
+    _wait_process(empty_runs, run_id)
     run = runs.Run(empty_runs / run_id)
     assert run.status()["state"] == "stopped" and run.file("last.npz").exists()
     assert run.summary()["stopped"] is True and run.summary()["steps"] < 5000 * 4
     run.params("last")                                       # a loadable checkpoint
+    at.run()
     assert at.button(key="train_start").proto.disabled is False
 
 
@@ -387,13 +401,12 @@ def test_bad_upload_names_the_cause_before_anything_starts(empty_runs):
     at.file_uploader(key="train_upload").set_value(("bad.csv", b"a,b,c\n1,2,3\n", "text/csv")).run()
     _healthy(at)
     assert at.error and "'bad.csv' lacks the required column(s)" in at.error[0].value and "'u_q'" in at.error[0].value
-    at.button(key="train_start").click().run()
-    _healthy(at)
+    assert at.button(key="train_start").disabled
     assert "train_run" not in at.session_state
     assert not empty_runs.exists() or not any(empty_runs.iterdir())
 
 
-def test_uploaded_csv_is_saved_in_the_run_and_bad_values_fail_with_one_line(empty_runs):
+def test_an_upload_with_bad_values_fails_with_the_clis_one_line(empty_runs):
     at = _app("train.py")
     at.radio(key="train_source").set_value("Upload a CSV").run()
     row = [1.0] * (len(KAGGLE_COLS) - 1) + [58]
@@ -403,9 +416,8 @@ def test_uploaded_csv_is_saved_in_the_run_and_bad_values_fail_with_one_line(empt
     run_id = _start_tiny(at)
     final = _wait_done(at)[-1]
     assert "The run failed: Bad values: column 'u_q' has 1 non-numeric value(s)" in final, final
-    folder = empty_runs / run_id
-    assert (folder / jobs.UPLOAD_NAME).read_bytes() == body
-    assert runs.Run(folder).status()["state"] == "failed"
+    assert jobs.upload_path(run_id, empty_runs).read_bytes() == body
+    assert not (empty_runs / run_id).exists()                  # the CLI leaves no empty run folder behind
 
 
 def test_csv_path_that_does_not_exist_is_refused(empty_runs, tmp_path):
@@ -424,21 +436,79 @@ def test_nan_loss_shows_its_one_line_cause(empty_runs):
     assert runs.Run(empty_runs / run_id).status()["state"] == "failed"
 
 
-def test_invalid_setting_is_named_and_starts_nothing(empty_runs):
+def test_an_invalid_setting_is_named_as_it_is_typed_and_a_fixed_one_clears_it(empty_runs):
+    """The form checks its values on every change: the field is named in words, the plan of the last
+    valid values stays, Start waits, and fixing the field clears the error at once."""
     at = _app("train.py")
-    at.selectbox(key="train_preset").set_value(jobs.TINY_PRESET).run()
-    at.number_input(key="cfg_r_min").set_value(1.0)
-    at.button(key="train_start").click().run()
+    at.selectbox(key="train_preset").set_value(TRAIN_PRESETS["tiny"].label).run()
+    plan = next(c.value for c in at.caption if c.value.startswith("Plan: "))
+    at.number_input(key="cfg_n_state").set_value(7).run()
     _healthy(at)
-    assert at.error and "Invalid setting: r_min/r_max must satisfy" in at.error[0].value
+    assert [e.value for e in at.error] == ["Invalid setting: Hidden states, `n_state`, must be even and positive "
+                                           "(got 7)"]
+    stale = [c.value for c in at.caption if c.value.startswith("The last valid settings' plan")]
+    assert len(stale) == 1 and stale[0].split(";")[0] == "The last valid settings' plan" + plan[4:].split(";")[0]
+    assert at.button(key="train_start").disabled
+    at.number_input(key="cfg_n_state").set_value(8).run()
+    assert not at.error and any(c.value == plan for c in at.caption) and not at.button(key="train_start").disabled
+    assert "the values of the preset 'Tiny (test, seconds)'" in plan
+    for name, value, words in (("batch_size", 0, "Batch size (windows), `batch_size`, must be a positive integer"),
+                               ("epochs", 0, "Epochs, `epochs`, must be a positive integer")):
+        at.number_input(key=f"cfg_{name}").set_value(value).run()
+        assert at.error and at.error[0].value.startswith(f"Invalid setting: {words}"), [e.value for e in at.error]
+        at.number_input(key=f"cfg_{name}").set_value(1).run()
+        assert not at.error
+    at.number_input(key="cfg_r_min").set_value(1.0).run()
+    assert at.error and "`r_min/r_max`, must satisfy" in at.error[0].value
     at.number_input(key="cfg_r_min").set_value(0.9)
-    at.text_input(key="cfg_val_profiles").set_value("58, abc")
+    at.text_input(key="cfg_val_profiles").set_value("58, abc").run()
+    assert at.error and "`val_profiles`, must be comma-separated integer profile ids" in at.error[0].value
+    assert at.button(key="train_start").disabled
+    assert "train_run" not in at.session_state and not empty_runs.exists()
+
+
+def test_the_plan_and_its_duration_follow_the_form_before_start(empty_runs):
+    at = _app("train.py")
+    at.selectbox(key="train_preset").set_value(TRAIN_PRESETS["tiny"].label).run()
+    assert any(c.value.startswith("Plan: 4 steps = 1 epochs x 4 steps of batch 64") for c in at.caption)
+    at.number_input(key="cfg_epochs").set_value(3).run()
+    assert any(c.value.startswith("Plan: 12 steps = 3 epochs x 4 steps of batch 64") for c in at.caption)
+    assert any(c.value.startswith("Expected duration") for c in at.caption)
+    assert "train_run" not in at.session_state and not empty_runs.exists()       # nothing started
+
+
+def test_the_page_never_parses_source_on_a_rerun(empty_runs, monkeypatch):
+    """The field help is read once, at import, without ``inspect``: a rerun parses no Python source of
+    the project (``inspect.getsource`` of a class runs ``ast.parse``, which CPython 3.11 lets fail with
+    ``SystemError`` when another thread compiles at the same time)."""
+    import inspect
+
+    _app("train.py")                                      # the form's modules are imported
+
+    def broken(*args, **kwargs):
+        raise SystemError("AST constructor recursion depth mismatch (before=48, after=49)")
+
+    monkeypatch.setattr(inspect, "getsource", broken)
+    monkeypatch.setattr(inspect, "findsource", broken)
+    at = _app("train.py")
+    at.selectbox(key="train_preset").set_value(TRAIN_PRESETS["quick"].label).run()
+    _healthy(at)
+    assert at.number_input(key="cfg_n_state").proto.help.startswith("`n_state`: complex hidden states")
+
+
+def test_a_reload_mid_training_shows_the_running_preset_fields_and_device_line(empty_runs):
+    at = _app("train.py")
+    at.selectbox(key="train_preset").set_value(TRAIN_PRESETS["quick"].label).run()
     at.button(key="train_start").click().run()
-    assert at.error and "val_profiles must be comma-separated integer profile ids" in at.error[0].value
-    assert "train_run" not in at.session_state
+    run_id = at.session_state["train_run"]
+    again = _app("train.py", query={"run": run_id})               # a reload: a new session, the URL
+    assert again.selectbox(key="train_preset").value == TRAIN_PRESETS["quick"].label
+    assert again.selectbox(key="train_preset").disabled and again.number_input(key="cfg_estimation_length").value == 64
+    assert any("Device:" in m.value and "(L = 64)" in m.value for m in again.markdown), [m.value for m in again.markdown]
+    assert again.number_input(key="cfg_epochs").value == 3 and again.number_input(key="cfg_epochs").disabled
 
 
-# --------------------------------------------------------------------------- jobs without Streamlit
+# --------------------------------------------------------------------------- the run folder, read as it is written
 
 def test_snapshot_from_a_run_folder(with_run):
     snap = jobs.snapshot_from_run(with_run)
@@ -446,6 +516,7 @@ def test_snapshot_from_a_run_folder(with_run):
     assert snap.step == 4 and snap.total_steps == 4 and snap.fraction == 1.0
     assert len(snap.steps["loss"]) == 4 and len(snap.val["val_rmse_K"]) == 1
     assert snap.eig_init.shape == (TINY.n_state,) and snap.eig_trail.shape == (3, TINY.n_state)
+    assert snap.config == TINY
     assert jobs.snapshot_from_run(with_run.parent / "nope") is None
 
 
@@ -484,66 +555,64 @@ def test_save_upload_is_atomic(tmp_path):
     assert sorted(p.name for p in (tmp_path / "r").iterdir()) == ["data.csv"]
 
 
-def test_job_reports_thinned_progress_and_a_registry_refuses_a_second_job(tmp_path):
-    def fake_train(config, dataset, *, run_dir, callbacks, progress, data_info):
-        (cb,) = callbacks
-        cb.on_phase("compiling", {"total_steps": 1000, "steps_per_epoch": 1000, "batch_size": 8, "mode": "serial",
-                                  "device": {"name": "CPU", "platform": "cpu"}})
-        cb.on_phase("training", {"total_steps": 1000})
-        for s in range(1, 1001):
-            cb.on_step({"step": s, "epoch": 1, "loss": 1.0 / s, "l_inf": 0.5 / s, "l_smth": 0.1, "lr": 1e-3})
-        cb.on_epoch({"epoch": 1, "step": 1000, "val_rmse_K": 3.0})
-        files.write_json(Path(run_dir) / "status.json", {"state": "finished", "message": "finished"})
+@pytest.mark.parametrize("config", [TINY, Config(), Config(max_phase=0.3 * np.pi, scale_fu_init=True, r_min=0.5,
+                                                             test_profiles=(65,), mode="fused", peak_lr=3.5e-3)])
+def test_the_train_command_trains_exactly_the_forms_config(config, tmp_path):
+    """Start runs `complexndm train --recipe paper` with the fields that differ from Config(): the
+    CLI's flags give back the config, bit for bit, and the data."""
+    from complexndm_core.cli import build_parser
+    from complexndm_core.cli.flags import config_from_args
 
+    argv = jobs.train_argv(tmp_path / "r", config, data_info_for("synthetic", 3, 12.5))
+    assert argv[:4] == [*launch.CLI, "train"]
+    args = build_parser().parse_args(argv[3:])
+    assert config_from_args(args) == config and args.recipe == "paper" and args.out == str(tmp_path / "r")
+    assert (args.data, args.bench_seed, args.bench_hours) == ("synthetic", 3, 12.5)
+    with pytest.raises(ValueError, match="no flag"):
+        jobs.train_argv(tmp_path / "r", config.replace(edits=("remove 1",)), data_info_for("synthetic"))
+
+
+def test_a_watch_reads_only_what_was_appended_and_thins_it(tmp_path):
+    folder = tmp_path / "r"
+    folder.mkdir()
+    files.write_json(folder / "status.json", {"state": "running", "message": "training", "pid": os.getpid(),
+                                             "total_steps": 1000, "mode": "serial", "step": 500})
+    write = lambda a, b: [files.append_jsonl(folder / "metrics.jsonl", {"kind": "step", "step": s, "epoch": 1,
+                                                                         "loss": 1.0 / s, "lr": 1e-3})
+                          for s in range(a, b)]
+    write(1, 501)
+    watch = jobs.RunWatch(folder)
+    snap = watch.snapshot(max_points=100)
+    assert snap.state == "training" and snap.step == 500 and snap.info["mode"] == "serial"
+    with open(folder / "metrics.jsonl", "a") as f:
+        f.write('{"kind": "step", "step": 501, "ep')           # a writer caught mid-line
+    assert watch.snapshot(max_points=100).step == 500
+    with open(folder / "metrics.jsonl", "a") as f:
+        f.write('och": 1, "loss": 0.002, "lr": 0.001}\n')
+    write(502, 1001)
+    files.append_jsonl(folder / "metrics.jsonl", {"kind": "epoch", "step": 1000, "epoch": 1, "val_rmse_K": 3.0})
+    snap = watch.snapshot(max_points=100)
+    assert snap.step == 1000 and len(snap.steps["step"]) == 100
+    assert snap.steps["step"][0] == 1 and snap.steps["step"][-1] == 1000 and list(snap.val["val_rmse_K"]) == [3.0]
+    assert watch._series.steps["step"] == [float(s) for s in range(1, 1001)]      # each record read once
+    (folder / "metrics.jsonl").unlink()                       # a new run in the folder starts its files afresh
+    write(1, 3)
+    assert watch.snapshot().step == 2 and len(watch.snapshot().steps["step"]) == 2
+
+
+def test_a_run_that_fails_before_its_folder_exists_says_why(tmp_path, monkeypatch):
+    monkeypatch.setenv(jobs.RUNS_ENV, str(tmp_path))
     reg = jobs.JobRegistry()
-    job = reg.start(tmp_path / "r1", TINY, {"source": "synthetic"}, prepare=lambda c, i: None, train_fn=fake_train)
-    with pytest.raises(ValueError, match="already has a job"):
-        reg.start(tmp_path / "r1", TINY, {"source": "synthetic"})
-    assert job.join(30)
-    snap = reg.snapshot(tmp_path / "r1", max_points=100)
-    assert snap.state == "finished" and snap.step == 1000 and snap.info["mode"] == "serial"
-    assert len(snap.steps["step"]) == 100 and snap.steps["step"][0] == 1 and snap.steps["step"][-1] == 1000
-    assert list(snap.val["val_rmse_K"]) == [3.0]
-
-
-CLAIM = """
-import sys
-from complexndm_core import runs
-try:
-    runs.claim_run(sys.argv[1])
-except runs.RunFolderError as e:
-    sys.exit(str(e))
-"""
-
-
-def test_a_job_holds_its_folders_claim_until_it_ends(tmp_path):
-    gate = threading.Event()
-
-    def held(config, info):
-        gate.wait(WAIT_S)
-        raise DataError("no data today")
-
-    folder = runs.claim_run(tmp_path / "r")                      # as the Train and grid pages claim
-    job = jobs.TrainJob(folder, TINY, {"source": "synthetic"}, prepare=held).start()
-    other = subprocess.run([sys.executable, "-c", CLAIM, str(folder)], capture_output=True, text=True, timeout=120)
-    assert other.returncode == 1
-    assert other.stderr.strip() == f"run folder {folder} is in use by process {os.getpid()} (its run.lock)"
-    assert runs.lock_owner(folder) == os.getpid()
-    gate.set()
-    assert job.join(30) and job.snapshot().message == "no data today"
-    assert runs.lock_owner(folder) is None                       # released when the job ended
-    assert sorted(p.name for p in folder.iterdir()) == ["status.json"]
-
-
-def test_a_crashing_job_becomes_a_one_line_failure(tmp_path):
-    def boom(config, info):
-        raise RuntimeError("first line\nsecond line")
-
-    job = jobs.TrainJob(tmp_path / "r", TINY, {"source": "synthetic"}, prepare=boom).start()
-    assert job.join(30)
-    snap = job.snapshot()
-    assert snap.state == "failed" and snap.message == "RuntimeError: first line"
-    assert runs.Run(tmp_path / "r").status()["state"] == "failed"
+    rec = reg.start(tmp_path / "r", TINY, data_info_for(str(tmp_path / "missing.csv")))
+    with pytest.raises(ValueError, match="already exists"):
+        reg.start(tmp_path / "r", TINY, data_info_for("synthetic"))
+    deadline = time.monotonic() + WAIT_S
+    while launch.running(rec):
+        assert time.monotonic() < deadline
+        time.sleep(0.2)
+    snap = reg.snapshot(tmp_path / "r")
+    assert snap.state == "failed" and "missing.csv" in snap.message and "does not exist" in snap.message
+    assert "\n" not in snap.message and not snap.live
 
 
 def test_viewer_registry_keeps_the_latest_and_stops_the_oldest(monkeypatch):
@@ -565,14 +634,12 @@ def test_viewer_registry_keeps_the_latest_and_stops_the_oldest(monkeypatch):
     assert sorted(stopped) == ["A", "B", "C"]
 
 
-def test_the_form_does_not_submit_on_enter_and_shows_the_running_seed(empty_runs):
-    from streamlit.testing.v1.element_tree import Block
-
+def test_the_running_form_shows_the_running_seed_and_is_free_again_after(empty_runs):
     at = _app("train.py")
-    forms = [b for b in at.main if isinstance(b, Block) and b.type == "form"]
-    assert len(forms) == 1 and forms[0].proto.form.enter_to_submit is False      # Enter in a field starts nothing
     run_id = _start_tiny(at, seed=1, epochs=3)
+    at.run()
     assert at.number_input(key="cfg_seed").value == 1 and at.number_input(key="cfg_seed").disabled
     _wait_done(at)
     assert runs.Run(empty_runs / run_id).config().seed == 1
+    at.run()
     assert at.number_input(key="cfg_seed").value == 1 and not at.number_input(key="cfg_seed").disabled

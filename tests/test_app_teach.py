@@ -2,6 +2,7 @@
 the grid job and the comparison helpers behind them, and the charts' slide-size export setting."""
 import json
 import math
+import os
 import time
 from pathlib import Path
 
@@ -16,7 +17,10 @@ from complexndm_core.model.config import Config
 from complexndm_core.readouts.experiment import data_info_for, prepare_data
 from complexndm_core.speed.figure import speed_figure, time_ticks
 from complexndm_core.training.loop import train
-from explorer import compare, grid_jobs, jobs, runs_ui, state
+from complexndm_core.training.presets import TRAIN_PRESETS
+from complexndm_core.sweeps import grid as sgrid
+from complexndm_core.sweeps.run import chunk_sizes
+from explorer import compare, grid_jobs, jobs, launch, runs_ui, state
 from explorer.figures.common import chart_config
 from explorer.figures.paper import cell_text
 
@@ -50,26 +54,44 @@ def test_differing_fields_names_exactly_the_fields_that_differ():
 
 
 def test_grid_cells_items_chunks_and_estimate():
-    cells = grid_jobs.grid_cells([0.1, 1.0], [(0.9, 1.0)], [0.0, 0.1])
+    cells = sgrid.grid_cells([0.1, 1.0], [(0.9, 1.0)], [0.0, 0.1])
     assert len(cells) == 4 and {c.smooth_q for c in cells} == {0.0, 0.1}
-    items = grid_jobs.grid_items(Config(), cells, [0, 1, 2], "prior")
+    items = sgrid.grid_items(Config(), cells, [0, 1, 2], "prior")
     assert [lab["seed"] for _, lab in items] == [0] * 4 + [1] * 4 + [2] * 4      # seed-major, as the sweep
     cfg, lab = items[-1]
     assert (cfg.seed, cfg.r_min, cfg.r_max, cfg.smooth_q) == (2, 0.9, 1.0, 0.1)
     assert cfg.max_phase == pytest.approx(math.pi) and lab["name"] == "prior-s2-p1-r0.9-1-q0.1"
     with pytest.raises(ValueError, match="ring"):
-        grid_jobs.grid_cells([0.1], [], [0.1])
-    with pytest.raises(ValueError, match="seed"):
-        grid_jobs.grid_items(Config(), cells, [], "learn")
-    # chunks as the many-models benchmark says: up to sweeps.TABLE2.chunk a step, as even as possible
-    assert grid_jobs.chunk_sizes(18) == [18] and grid_jobs.chunk_sizes(96) == [32, 32, 32]
-    assert grid_jobs.chunk_sizes(40) == [20, 20] and sum(grid_jobs.chunk_sizes(33)) == 33
-    assert grid_jobs.planned_chunks(6, 3, 2, 100) == [(18, 100), (18, 100)]
+        sgrid.grid_cells([0.1], [], [0.1])
+    with pytest.raises(ValueError, match="seeds must be a positive integer"):
+        sgrid.GridSpec(seeds=0)
+    with pytest.raises(ValueError, match="regime must be one of"):
+        sgrid.GridSpec(regimes=("frozen",))
+    # the sweep's chunks: up to its chunk a step, as even as possible (the grid asks for sweeps.TABLE2.chunk)
+    assert chunk_sizes(18, 32) == [18] and chunk_sizes(96, 32) == [32, 32, 32]
+    assert chunk_sizes(40, 32) == [20, 20] and sum(chunk_sizes(33, 32)) == 33
+    spec = sgrid.GRID_PRESETS["class"]
+    assert len(spec.cells()) == 6 and spec.n_models == 36 and spec.chunks() == [("prior", 18), ("learn", 18)]
+    assert grid_jobs.planned_chunks(spec, 100) == [(18, 100), (18, 100)]
     # a reference chunk of 9 models: 90 s of training over 100 steps, 30 s more (compiling, evaluation)
     ref = {"chunks": [{"models": 9, "steps": 100, "train_s": 90.0, "wall_s": 120.0}]}
     assert grid_jobs.estimate_s([(4, 50)], ref) == pytest.approx(30.0 + 45.0)          # smaller: same cost a step
     assert grid_jobs.estimate_s([(18, 100), (9, 100)], ref) == pytest.approx(30 + 180 + 30 + 90)
     assert grid_jobs.estimate_s([(4, 50)], None) is None
+
+
+def test_the_grid_command_is_the_spec_and_back():
+    """The page's grid is exactly `complexndm grid` with the spec's values as flags."""
+    from complexndm_core.cli import build_parser
+    from complexndm_core.cli.grid import grid_spec
+
+    spec = sgrid.GridSpec(phases_pi=(0.1, 1.0), rings=((0.0, 0.5),), qs=(0.0, 0.1), seeds=2, regimes=("learn",),
+                          budget="tiny")
+    argv = grid_jobs.grid_argv(Path("/runs/g"), spec, data_info_for("synthetic", 3, 12.0))
+    assert argv[:4] == [*launch.CLI, "grid"]
+    args = build_parser().parse_args(argv[3:])
+    assert grid_spec(args) == spec and (args.out, args.bench_seed, args.bench_hours) == ("/runs/g", 3, 12.0)
+    assert grid_spec(build_parser().parse_args(["grid"])) == sgrid.GRID_PRESETS["class"]       # the default
 
 
 def test_the_grids_counts_come_from_its_models():
@@ -78,7 +100,7 @@ def test_the_grids_counts_come_from_its_models():
                "persistence_ratio": r, "regime": regime, "failed_step": None}
               for regime, ratios in (("prior", (0.2, 0.5, 1.3)), ("learn", (0.1, 0.2, 0.3)))
               for s, r in enumerate(ratios)]
-    g = grid_jobs.regime_grids(models)
+    g = sgrid.regime_grids(models)
     assert list(g) == ["prior", "learn"]
     assert g["prior"]["grids"]["0.1"]["beat"][0][3] == 2 and g["learn"]["grids"]["0.1"]["beat"][0][3] == 3
     assert g["prior"]["grids"]["0.1"]["n"][0][3] == 3
@@ -86,15 +108,22 @@ def test_the_grids_counts_come_from_its_models():
     assert text[0][3] == "2.00 ± 1.00<br>2/3 beat" and text[1][3] == "–"
 
 
-def test_compare_takes_at_most_eight_and_names_the_rest():
-    models = [{"seed": s, "phase_pi": p, "r_min": lo, "r_max": 1.0, "smooth_q": 0.1, "regime": r}
-              for s in range(3) for r in ("prior", "learn") for p in (0.1, 0.5, 1.0) for lo in (0.0, 0.9)]
+def test_compare_takes_at_most_eight_the_same_cells_of_both_regimes_spread_over_the_grid():
+    models = [{"seed": s, "phase_pi": p, "r_min": lo, "r_max": hi, "smooth_q": 0.1, "regime": r}
+              for s in range(3) for r in ("prior", "learn") for p in (0.1, 0.5, 1.0) for lo, hi in ((0.0, 0.5), (0.9, 1.0))]
     picked, left = grid_jobs.compare_pick(models, "g", compare.MAX_RUNS)
     assert len(picked) == compare.MAX_RUNS and len(left) == len(models) - compare.MAX_RUNS
     assert all(p.startswith("g/") for p in picked) and set(p[2:] for p in picked).isdisjoint(left)
-    assert picked[0] == "g/learn-s0-p0.1-r0-1-q0.1"                # seed 0 first, both regimes
-    assert grid_jobs.compare_pick(models[:3], "g", 8) == ([f"g/{sweeps.model_name(m)}" for m in sorted(
-        models[:3], key=lambda m: (m["seed"], m["regime"], m["phase_pi"], m["r_min"]))], [])
+    regimes = [p[2:].split("-")[0] for p in picked]
+    assert regimes == ["prior", "learn"] * 4                           # side by side, 4 of each
+    cells = [p[2:].split("-", 1)[1] for p in picked]
+    assert cells[0::2] == cells[1::2]                                 # the same cell in both regimes
+    assert all(c.startswith("s0-") for c in cells)                    # the first seed
+    assert {c.split("-")[1] for c in cells} == {"p0.1", "p0.5", "p1"}     # spread over every phase
+    assert {c.split("-")[2] for c in cells} == {"r0", "r0.9"}             # and both rings
+    small = models[:3]                                                # room for all of them: all, in order
+    assert grid_jobs.compare_pick(small, "g", 8) == ([f"g/{sweeps.model_name(m)}" for m in sorted(
+        small, key=lambda m: (m["seed"], m["phase_pi"], m["r_min"]))], [])
 
 
 def test_every_chart_exports_png_or_svg_at_slide_size():
@@ -111,30 +140,39 @@ def test_every_chart_exports_png_or_svg_at_slide_size():
     assert json.loads(chart.proto.config)["toImageButtonOptions"] == {**opts, "format": "svg"}
 
 
-# --------------------------------------------------------------------------- the grid job
+# --------------------------------------------------------------------------- the grid process
 
-@pytest.fixture(scope="module")
-def tiny_data():
-    base = sweeps.data_config("tiny")
-    return base, prepare_data(base, data_info_for("synthetic"))
+def _wait(cond, what: str, timeout_s: float = WAIT_S) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < deadline, f"{what} within {timeout_s} s"
+        time.sleep(0.5)
 
 
-def test_a_two_regime_grid_job_stops_cleanly_and_keeps_its_finished_chunk(tmp_path, tiny_data):
-    base, data = tiny_data
-    cells = grid_jobs.grid_cells([0.1], [(0.9, 1.0)], [0.1])
-    job = grid_jobs.GridJob(tmp_path / "g", base, cells, [0, 1], data_info_for("synthetic"), budget="tiny",
-                            regimes=("prior", "learn"), dataset=data).start()
-    t0 = time.monotonic()
-    while job.snapshot().chunk < 1 and job.is_alive() and time.monotonic() - t0 < WAIT_S:
-        time.sleep(0.2)
-    job.stop()
-    assert job.join(WAIT_S)
-    snap = job.snapshot()
-    assert snap.state == "stopped" and snap.chunk == 1 and snap.n_chunks == 2 and len(snap.models) == 2
+def test_a_two_regime_grid_stops_cleanly_and_keeps_its_finished_chunk(tmp_path, monkeypatch):
+    """`complexndm grid` started as the page starts it, stopped (SIGTERM) once its first chunk is on disk."""
+    monkeypatch.setenv(jobs.RUNS_ENV, str(tmp_path))
+    spec = sgrid.GridSpec(phases_pi=(0.1,), rings=((0.9, 1.0),), qs=(0.1,), seeds=2, budget="tiny")
+    reg = grid_jobs.GridRegistry()
+    rec = reg.start(tmp_path / "g", spec, data_info_for("synthetic"))
+    assert os.getsid(rec.pid) == rec.pid != os.getsid(0)          # a session of its own: the server's end spares it
+    with pytest.raises(ValueError, match="already exists"):
+        reg.start(tmp_path / "g", spec, data_info_for("synthetic"))
+    _wait(lambda: (reg.snapshot(tmp_path / "g") or grid_jobs.GridSnapshot("", "", "", 0, 0, 0, 0, 0)).chunk >= 1,
+          "the first chunk finished")
+    live = reg.snapshot(tmp_path / "g")
+    assert live.live and not live.done and live.n_chunks == 2 and live.spec == spec
+    assert [p["state"] for p in grid_jobs.past_grids(tmp_path)] == [live.state]      # not "stopped" while it runs
+    assert reg.stop(tmp_path / "g")
+    _wait(lambda: not launch.running(rec), "the grid's process ended")
+    snap = reg.snapshot(tmp_path / "g")
+    assert snap.state == "stopped" and snap.chunk == 1 and len(snap.models) == 2 and not snap.live
     res = json.loads((tmp_path / "g" / "results.json").read_text())
-    assert res["kind"] == "grid" and res["regimes"] == ["prior", "learn"]
+    assert res["kind"] == "grid" and res["regimes"] == ["prior", "learn"] and sgrid.GridSpec.from_dict(res["spec"]) == spec
     assert [(m["regime"], m["seed"]) for m in res["models"]] == [("prior", 0), ("prior", 1)]
-    assert json.loads((tmp_path / "g" / "status.json").read_text())["state"] == "stopped"
+    status = json.loads((tmp_path / "g" / "status.json").read_text())
+    assert status["state"] == "stopped" and status["pid"] == rec.pid          # the CLI's one writer wrote it
+    assert runs.lock_owner(tmp_path / "g") is None and not (tmp_path / "g" / sgrid.CHUNK_FILE).exists()
     # the finished models are run folders like any other, in the trainer's summary schema
     run = runs.Run(tmp_path / "g" / "prior-s0-p0.1-r0.9-1-q0.1")
     assert run.config().max_phase == pytest.approx(0.1 * math.pi)
@@ -149,8 +187,18 @@ def test_a_two_regime_grid_job_stops_cleanly_and_keeps_its_finished_chunk(tmp_pa
     assert sorted(compare.candidates(tmp_path)) == ["g/prior-s0-p0.1-r0.9-1-q0.1", "g/prior-s1-p0.1-r0.9-1-q0.1"]
     snap2 = grid_jobs.snapshot_from_folder(tmp_path / "g")
     assert snap2.state == "stopped" and len(snap2.models) == 2 and snap2.planned == ["prior", "learn"]
-    assert [p["name"] for p in grid_jobs.past_grids(tmp_path)] == ["g"]
+    assert [(p["name"], p["state"]) for p in grid_jobs.past_grids(tmp_path)] == [("g", "stopped")]
     assert sweeps.find_results([tmp_path], "table2") == []          # a grid's regime sweep is part of the grid
+
+
+def test_a_grid_that_fails_says_why_in_one_line(tmp_path, monkeypatch):
+    monkeypatch.setenv(jobs.RUNS_ENV, str(tmp_path))
+    reg = grid_jobs.GridRegistry()
+    rec = reg.start(tmp_path / "g", sgrid.GridSpec(budget="tiny", seeds=1), data_info_for(str(tmp_path / "no.csv")))
+    _wait(lambda: not launch.running(rec), "the grid's process ended")
+    snap = reg.snapshot(tmp_path / "g")
+    assert snap.state == "failed" and "no.csv" in snap.message and "\n" not in snap.message
+    assert not (tmp_path / "g").exists()                             # no empty folder left behind
 
 
 # --------------------------------------------------------------------------- the pages
@@ -171,6 +219,17 @@ def test_grid_page_trains_both_regimes_then_reopens_and_compares(tmp_path, monke
     assert "**4 models**" in " ".join(m.value for m in at.markdown)
     at.button(key="grid_start").click().run()
     _healthy(at)
+    # leave the page and come back while it trains: the selector, the form and the status read the running grid
+    at.switch_page("../pages/home.py").run()
+    at.switch_page("../pages/grid.py").run()
+    _healthy(at)
+    grid = tmp_path / at.session_state["grid_folder"]
+    past = at.selectbox(key="grid_past")
+    label = past.options[past.index]
+    assert at.selectbox(key="grid_past").value == grid.name and "stopped" not in label and "finished" not in label
+    assert at.multiselect(key="grid_phases").value == [0.1] and at.multiselect(key="grid_phases").disabled
+    assert at.number_input(key="grid_seeds").value == 2 and at.selectbox(key="grid_budget").value == "tiny"
+    assert "**4 models**" in " ".join(m.value for m in at.markdown)
     t0 = time.monotonic()
     while time.monotonic() - t0 < WAIT_S:
         time.sleep(2)
@@ -179,23 +238,22 @@ def test_grid_page_trains_both_regimes_then_reopens_and_compares(tmp_path, monke
         if at.button(key="grid_start").disabled is False and at.get("progress"):
             break
     text = at.get("progress")[0].proto.text
-    assert text.startswith("finished"), text
-    grids = list(tmp_path.glob("grid-*"))
-    assert len(grids) == 1 and runs.lock_owner(grids[0]) is None     # claimed by the page, released by the job
+    assert text.startswith("Finished: 4 models trained") and "finished:" not in text.lower()[9:], text
+    _wait(lambda: runs.lock_owner(grid) is None, "the grid's process released its folder")
     heat = _chart(at, "grid_heatmap_0_1")
     assert [t["name"] for t in heat["data"]] == ["prior regime (2 seeds)", "learn regime (2 seeds)"]
-    for t in heat["data"]:
+    for t in heat["data"]:                           # only the trained cell: no empty rows or columns
         z = np.asarray(t["z"], dtype=float)
-        assert np.isfinite(z[0, 3]) and np.isnan(z[1:]).all() and np.isnan(z[0, :3]).all()
-        assert t["text"][0][3].endswith("/2 beat")
+        assert z.shape == (1, 1) and np.isfinite(z).all() and t["x"] == ["[0.9, 1]"] and t["y"] == ["Φ = 0.1π"]
+        assert t["text"][0][0].endswith("/2 beat")
     assert [t["name"] for t in _chart(at, "grid_drift")["data"]] == ["prior regime", "learn regime"]
     # a reload: a new session lists the past grid and reopens it, heatmaps and all
     again = _app("grid.py")
-    assert again.selectbox(key="grid_past").value == grids[0].name
+    assert again.selectbox(key="grid_past").value == grid.name
     assert [t["name"] for t in _chart(again, "grid_heatmap_0_1")["data"]] == ["prior regime (2 seeds)",
                                                                                "learn regime (2 seeds)"]
     paper = _app("paper.py")
-    assert paper.selectbox(key="paper_grid").value == grids[0].name
+    assert paper.selectbox(key="paper_grid").value == grid.name
     assert len(_chart(paper, "paper_grid_0_1")["data"]) == 2
     at.button(key="grid_compare").click().run()
     _healthy(at)
@@ -289,14 +347,14 @@ def test_train_preset_label_follows_the_fields(tmp_path, monkeypatch):
 
     monkeypatch.setenv(jobs.RUNS_ENV, str(tmp_path))
     at = _app("train.py")
-    assert at.selectbox(key=tf.PRESET_KEY).value == jobs.DEFAULT_PRESET
-    at.selectbox(key=tf.PRESET_KEY).set_value(jobs.QUICK_PRESET).run()
-    assert at.session_state["cfg_epochs"] == jobs.PRESETS[jobs.QUICK_PRESET].fields["epochs"]
+    assert at.selectbox(key=tf.PRESET_KEY).value == tf.DEFAULT_PRESET
+    at.selectbox(key=tf.PRESET_KEY).set_value(TRAIN_PRESETS["quick"].label).run()
+    assert at.session_state["cfg_epochs"] == TRAIN_PRESETS["quick"].fields["epochs"]
     at.switch_page("../pages/phase.py").run()                      # leave the page and come back
     at.switch_page("../pages/train.py").run()
     _healthy(at)
-    assert at.selectbox(key=tf.PRESET_KEY).value == jobs.QUICK_PRESET
-    assert at.session_state["cfg_epochs"] == jobs.PRESETS[jobs.QUICK_PRESET].fields["epochs"]
+    assert at.selectbox(key=tf.PRESET_KEY).value == TRAIN_PRESETS["quick"].label
+    assert at.session_state["cfg_epochs"] == TRAIN_PRESETS["quick"].fields["epochs"]
     at.session_state["cfg_epochs"] = 7                               # a field no preset holds
     at.run()
     assert at.selectbox(key=tf.PRESET_KEY).value == tf.CUSTOM
@@ -311,10 +369,10 @@ def test_a_start_pressed_before_the_form_took_a_preset_starts_nothing_and_loads_
 
     monkeypatch.setenv(jobs.RUNS_ENV, str(tmp_path))
     at = _app("train.py")
-    learn, tiny = tf.preset_values(jobs.LEARN_PRESET), tf.preset_values(jobs.TINY_PRESET)
+    learn, tiny = tf.preset_values(TRAIN_PRESETS["learn"].label), tf.preset_values(TRAIN_PRESETS["tiny"].label)
     stale = {k: v for k, v in learn.items() if tiny[k] != v}
     assert stale                                                    # the two presets differ somewhere
-    at.selectbox(key=tf.PRESET_KEY).set_value(jobs.TINY_PRESET).run()
+    at.selectbox(key=tf.PRESET_KEY).set_value(TRAIN_PRESETS["tiny"].label).run()
     for k, v in stale.items():                                      # the fields the browser still showed
         widget = next(w for kind in ("number_input", "selectbox", "toggle", "text_input")
                       for w in getattr(at, kind) if w.key == k)
@@ -324,7 +382,7 @@ def test_a_start_pressed_before_the_form_took_a_preset_starts_nothing_and_loads_
     assert "train_run" not in at.session_state and not list(tmp_path.iterdir())     # nothing started
     assert any("before the form had taken the preset" in w.value for w in at.warning)
     assert all(at.session_state[k] == tiny[k] for k in stale)       # the fields hold the chosen preset
-    assert at.selectbox(key=tf.PRESET_KEY).value == jobs.TINY_PRESET
+    assert at.selectbox(key=tf.PRESET_KEY).value == TRAIN_PRESETS["tiny"].label
     at.button(key="train_start").click().run()                      # pressed again: the Tiny run starts
     _healthy(at)
     assert "train_run" in at.session_state, [e.value for e in at.error]
@@ -333,7 +391,7 @@ def test_a_start_pressed_before_the_form_took_a_preset_starts_nothing_and_loads_
         assert time.monotonic() < deadline, "the started run wrote no config.json"
         time.sleep(0.2)
     started = json.loads(written.read_text())
-    assert started["n_state"] == jobs.PRESETS[jobs.TINY_PRESET].fields["n_state"]
+    assert started["n_state"] == TRAIN_PRESETS["tiny"].fields["n_state"]
 
 
 def test_train_expected_duration_of_table_iv_is_its_plan_times_the_speed_benchmark(tmp_path, monkeypatch):
@@ -349,7 +407,7 @@ def test_train_expected_duration_of_table_iv_is_its_plan_times_the_speed_benchma
     (tmp_path / "results" / "bench" / "bench.json").write_text(json.dumps(
         {"kind": "bench", "batch_size": 1024, "model": {"n_state": Config().n_state}, "results": [result]}))
     at = _app("train.py")
-    at.selectbox(key=tf.PRESET_KEY).set_value(jobs.TABLE_IV_PRESET).run()
+    at.selectbox(key=tf.PRESET_KEY).set_value(TRAIN_PRESETS["table-iv"].label).run()
     _healthy(at)
     # Table IV on the 20 h bench: 9,626 windows, 9 steps of batch 1024 an epoch, 300 epochs (not 200,000 windows)
     shown = [c.value for c in at.caption if c.value.startswith("Expected duration")]

@@ -2,6 +2,7 @@
 and to a viewer on 127.0.0.1 is read back, and the validation window's states and RMSE at each logged
 step are the model's over that window with that step's parameters."""
 import subprocess
+import time
 import urllib.parse
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from complexndm_core.model.network import apply_model
 from complexndm_core.readouts.experiment import prepare_data
 from complexndm_core.rerun import live as rl, serve as rs
 from complexndm_core.training.loop import Callback, train
-from explorer import jobs
+from explorer import jobs, launch
 
 ROOT = Path(__file__).resolve().parent.parent
 BENCH12 = {"source": "synthetic", "bench_seed": 0, "bench_hours": 12.0}
@@ -149,22 +150,30 @@ def test_a_bad_rerun_target_exits_2_with_one_line(tmp_path, capsys, target, mess
     assert len(err) == 1 and message in err[0] and "Traceback" not in "\n".join(err), err
 
 
-def test_a_train_job_with_rerun_serves_the_live_recording_on_loopback(tmp_path):
+def test_a_run_started_with_rerun_sends_to_the_apps_relay_on_loopback(tmp_path):
+    """The Train page's "Live in Rerun": the app serves a relay with its web viewer, and the
+    `complexndm train --rerun URL` process it starts sends the training there."""
     _loopback_port_or_skip()
-    job = jobs.TrainJob(tmp_path / "run", TINY, BENCH12, rerun=True).start()
-    assert job.join(timeout=300)
-    snap = job.snapshot()
-    assert snap.state == "finished", snap.message
+    viewers = jobs.ViewerRegistry(limit=1)
+    grpc, url = viewers.relay("train|run")
     try:
-        page = urllib.parse.urlsplit(snap.rerun_url)
-        grpc = urllib.parse.parse_qs(page.query)["url"][0]
+        page = urllib.parse.urlsplit(url)
         assert page.hostname == "127.0.0.1" and urllib.parse.urlsplit(grpc).hostname == "127.0.0.1"
-        ents = _pull(grpc, tmp_path / "pulled.rrd")                  # the gRPC server holds the recording: pull it
+        assert viewers.relay("train|run") == (grpc, url)                     # one relay per run, kept
+        rec = jobs.JobRegistry().start(tmp_path / "run", TINY, BENCH12, rerun=grpc, viewer_url=url)
+        assert rec.argv[rec.argv.index("--rerun") + 1] == grpc
+        deadline = time.monotonic() + 300
+        while launch.running(rec):
+            assert time.monotonic() < deadline, "the run did not end"
+            time.sleep(0.5)
+        ents = _pull(grpc, tmp_path / "pulled.rrd")                  # the relay holds the recording: pull it
+        snap = jobs.snapshot_from_run(tmp_path / "run")
+        assert snap.rerun_url == url
     finally:
-        rs.stop_serving(job._rec)
+        viewers.stop_all()
     s, _ = series(ents, "train/window/rmse_K", timeline="train_step")
     np.testing.assert_array_equal(s, [0, 2, 4])
-    assert _refused("127.0.0.1", page.port)              # the web viewer ended with the stream
+    assert _refused("127.0.0.1", page.port)              # the web viewer ended with the relay
 
 
 def test_the_train_page_has_the_live_rerun_switch():

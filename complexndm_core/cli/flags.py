@@ -143,3 +143,26 @@ def add_process_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--dist-timeout", type=bounded_int(1), default=DIST_TIMEOUT_S, metavar="S",
                    help=f"seconds to wait for every process to join, and after which a silent process counts as "
                         f"lost (default: {DIST_TIMEOUT_S})")
+
+
+def config_flags(config) -> list[str]:
+    """The flags that give ``config`` on top of ``Config()``'s values (``complexndm train --recipe
+    paper`` then trains exactly ``config``): one per field that differs, in field order.
+    ``ValueError`` for a field no flag sets (the data's, or model surgery's) that differs."""
+    from complexndm_core.model.config import NOT_TRAINING
+
+    defaults, out = type(config)(), []
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if value == getattr(defaults, f.name):
+            continue
+        if f.name in DATA_FIELDS + NOT_TRAINING:
+            raise ValueError(f"{f.name} has no flag: it is set by the data or by model surgery")
+        flag = flag_name(f.name)
+        if isinstance(value, bool):
+            out.append(flag if value else "--no-" + flag[2:])
+        elif isinstance(value, tuple):
+            out += [flag, *map(str, value)]
+        else:
+            out += [flag, repr(value) if isinstance(value, float) else str(value)]
+    return out

@@ -92,6 +92,47 @@ def read_jsonl(path) -> list[dict]:
     return out
 
 
+class JsonlTail:
+    """Reads an append-only JSON-lines file a little at a time: each :meth:`read` returns the records
+    appended since the last one, never an incomplete last line (a writer caught mid-line)."""
+
+    def __init__(self, path):
+        self.path, self._pos, self._ino, self._lines = Path(path), 0, None, 0
+
+    def read(self) -> tuple[list[dict], bool]:
+        """``(records, restarted)``: the complete records appended since the last read; ``restarted``
+        when the file is new, was replaced or truncated (the records then start from its first line,
+        and the caller drops what it kept). A missing file has no records. A line that is not a JSON
+        object raises ``CheckpointError``."""
+        try:
+            st = os.stat(self.path)
+        except FileNotFoundError:
+            restarted = self._ino is not None
+            self._pos, self._ino, self._lines = 0, None, 0
+            return [], restarted
+        restarted = st.st_ino != self._ino or st.st_size < self._pos
+        if restarted:
+            self._pos, self._ino, self._lines = 0, st.st_ino, 0
+        if st.st_size <= self._pos:
+            return [], restarted
+        with open(self.path, "rb") as f:
+            f.seek(self._pos)
+            data = f.read(st.st_size - self._pos)
+        end = data.rfind(b"\n") + 1
+        out = []
+        for line in data[:end].decode("utf-8", errors="replace").splitlines():
+            self._lines += 1
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                raise CheckpointError(f"{self.path} line {self._lines} is not valid JSON") from None
+            if not isinstance(rec, dict):
+                raise CheckpointError(f"{self.path} line {self._lines} is not a JSON object")
+            out.append(rec)
+        self._pos += end
+        return out, restarted
+
+
 def flatten_params(params) -> dict[str, np.ndarray]:
     """``{"f0/hidden/0/w": array, ...}`` for a nested dict/list pytree of arrays."""
     flat = {}

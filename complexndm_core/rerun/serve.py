@@ -147,6 +147,37 @@ def start_web_viewer(grpc_url: str, *, web_port: int | None = None, timeout_s: f
     return proc, f"{page}?url={urllib.parse.quote(grpc_url, safe='')}"
 
 
+def start_relay(*, grpc_port: int | None = None, web_port: int | None = None, server_memory_limit: str = "512MiB",
+                timeout_s: float = 20.0) -> tuple[subprocess.Popen, str, str]:
+    """A Rerun relay with the web viewer, both on 127.0.0.1 (``rerun --serve-web --bind 127.0.0.1``
+    without a recording): a process of another program (``complexndm train --rerun URL``) sends to
+    the relay's gRPC URL, and the page shows what it sent, late viewers included (up to
+    ``server_memory_limit``). Returns ``(process, grpc_url, page_url)``; ``RuntimeError`` when it
+    does not answer. The caller ends the process (:func:`stop_process`)."""
+    grpc_port, port = grpc_port or free_port(), web_port or free_port()
+    proc = subprocess.Popen([str(viewer_binary()), "--serve-web", "--bind", LOOPBACK, "--port", str(grpc_port),
+                             "--web-viewer-port", str(port), "--server-memory-limit", server_memory_limit],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    grpc_url, page = f"rerun+http://{LOOPBACK}:{grpc_port}/proxy", f"http://{LOOPBACK}:{port}/"
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if proc.poll() is not None:
+            raise RuntimeError(f"the Rerun relay exited with code {proc.returncode} (are ports {grpc_port} and "
+                               f"{port} taken?)")
+        try:
+            socket.create_connection((LOOPBACK, grpc_port), timeout=0.5).close()
+            with urllib.request.urlopen(page, timeout=1.0) as r:
+                if r.status == 200:
+                    break
+        except (urllib.error.URLError, OSError):
+            pass
+        if time.monotonic() > deadline:
+            stop_process(proc)
+            raise RuntimeError(f"the Rerun relay did not answer on {page} within {timeout_s:g} s")
+        time.sleep(0.05)
+    return proc, grpc_url, f"{page}?url={urllib.parse.quote(grpc_url, safe='')}"
+
+
 def serve_stream(rec: rr.RecordingStream, *, blueprint: rrb.Blueprint | None = None, grpc_port: int | None = None,
                  web_port: int | None = None, server_memory_limit: str = "512MiB", web_viewer: bool = True) -> str:
     """Attach a gRPC server on 127.0.0.1 to ``rec`` and (``web_viewer``) the web viewer on 127.0.0.1.
