@@ -103,26 +103,41 @@ def browser_runs() -> Path:
     return RUNS
 
 
-@pytest.fixture(scope="session")
-def app_server(browser_runs):
-    """``streamlit run explorer/app.py`` on a free 127.0.0.1 port, its runs folder :func:`browser_runs`;
-    yields its base URL."""
-    OUTPUT.mkdir(parents=True, exist_ok=True)
-    port = _free_port()
-    log = OUTPUT / "streamlit.log"
+def serve_app(runs: Path, log: Path, port: int | None = None) -> tuple[subprocess.Popen, str]:
+    """``streamlit run explorer/app.py`` on ``port`` (a free one by default) of 127.0.0.1, its runs
+    folder ``runs``, its output in ``log``; returns the process and the base URL once it answers."""
+    port = port or _free_port()
     cmd = [sys.executable, "-m", "streamlit", "run", str(APP), "--server.headless", "true",
            "--server.address", "127.0.0.1", "--server.port", str(port),
            "--browser.gatherUsageStats", "false", "--server.fileWatcherType", "none",
            "--server.runOnSave", "false"]
-    env = {**os.environ, "COMPLEXNDM_RUNS_DIR": str(browser_runs)}
+    env = {**os.environ, "COMPLEXNDM_RUNS_DIR": str(runs)}
     with open(log, "w") as out:
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, env=env)
     url = f"http://127.0.0.1:{port}"
     try:
         _wait_healthy(url, proc, log)
+    except BaseException:
+        stop_process(proc, timeout=15)
+        raise
+    return proc, url
+
+
+@pytest.fixture(scope="session")
+def app_server(browser_runs):
+    """``streamlit run explorer/app.py`` on a free 127.0.0.1 port, its runs folder :func:`browser_runs`;
+    yields its base URL."""
+    OUTPUT.mkdir(parents=True, exist_ok=True)
+    from explorer import launch
+
+    proc, url = serve_app(browser_runs, OUTPUT / "streamlit.log")
+    try:
         yield url
     finally:
         stop_process(proc, timeout=15)
+        for kind in ("train", "grid"):                 # what the tests started through the app ends with them
+            for rec in launch.launches(kind, browser_runs):
+                launch.stop(rec)
 
 
 @pytest.fixture(scope="session")
@@ -268,3 +283,61 @@ def click_point(page, selector: str, trace_name: str, index: int) -> None:
 def selectbox_value(page, key: str) -> str:
     """The shown value of the selectbox with ``key``."""
     return page.locator(f".st-key-{key} input").first.input_value()
+
+
+_OVERLAPS_JS = """([chart, a, b]) => {
+    const root = document.querySelector(chart);
+    const boxes = sel => Array.from(root.querySelectorAll(sel)).map(e => e.getBoundingClientRect())
+        .filter(r => r.width > 0 && r.height > 0);
+    const hit = (p, q) => p.left < q.right && q.left < p.right && p.top < q.bottom && q.top < p.bottom;
+    const out = [];
+    for (const p of boxes(a)) for (const q of boxes(b)) if (hit(p, q)) out.push([p.toJSON(), q.toJSON()]);
+    return out;
+}"""
+
+
+def overlaps(page, chart: str, a: str, b: str) -> list:
+    """The pairs of boxes of the elements ``a`` and ``b`` (CSS selectors) inside the chart under ``chart``
+    that overlap on the screen, e.g. the legend and an axis title (empty when none do)."""
+    return page.evaluate(_OVERLAPS_JS, [chart, a, b])
+
+
+_STALE_WATCH_JS = """sel => {
+    const w = window.__cndmStale = window.__cndmStale || {};
+    w[sel] = 0;
+    w.runs = 0;
+    const el = document.querySelector(sel), app = document.querySelector('[data-testid="stApp"]');
+    new MutationObserver(() => { if (el.getAttribute('data-stale') === 'true') w[sel] += 1; })
+        .observe(el, {attributes: true, attributeFilter: ['data-stale']});
+    new MutationObserver(() => { if (app.getAttribute('data-test-script-state') === 'running') w.runs += 1; })
+        .observe(app, {attributes: true, attributeFilter: ['data-test-script-state']});
+}"""
+
+
+def watch_stale(page, selector: str) -> None:
+    """Count from now on how often the element under ``selector`` is marked stale (Streamlit fades a
+    stale element while a rerun that takes long redraws it), and how many whole-page script runs
+    began; read them with :func:`stale_count`."""
+    page.evaluate(_STALE_WATCH_JS, selector)
+
+
+def stale_count(page, selector: str) -> tuple[int, int]:
+    """``(times the element went stale, whole-page script runs)`` since :func:`watch_stale`."""
+    return tuple(page.evaluate("sel => [window.__cndmStale[sel], window.__cndmStale.runs]", selector))
+
+
+X_TITLES = ", ".join(f".x{i if i > 1 else ''}title" for i in range(1, 9))     # Plotly's x-axis titles
+X_TICKS = ".xtick text"                                                        # their tick labels
+
+_OUTSIDE_JS = """([chart, sel]) => {
+    const root = document.querySelector(chart);
+    const svg = root.querySelector('.main-svg').getBoundingClientRect();
+    return Array.from(root.querySelectorAll(sel)).map(e => e.getBoundingClientRect())
+        .filter(r => r.width > 0 && (r.top < svg.top - 0.5 || r.bottom > svg.bottom + 0.5 || r.left < svg.left - 0.5
+                                     || r.right > svg.right + 0.5)).map(r => r.toJSON());
+}"""
+
+
+def outside(page, chart: str, sel: str) -> list:
+    """Boxes of the elements ``sel`` in the chart under ``chart`` that stick out of the chart (cut off)."""
+    return page.evaluate(_OUTSIDE_JS, [chart, sel])

@@ -4,7 +4,8 @@ on the two seeded runs and a tiny grid started and stopped (before the Train tes
 import time
 from pathlib import Path
 
-from browser import PAGES, assert_healthy, screenshot, trace_points, visit, wait_chart, wait_idle, wait_trace_points
+from browser import (PAGES, X_TICKS, X_TITLES, assert_healthy, outside, overlaps, screenshot, trace_points, visit,
+                     wait_chart, wait_idle, wait_trace_points)
 
 
 def test_every_page_renders(browser_page):
@@ -57,6 +58,9 @@ def test_compare_two_seeded_runs_names_exactly_the_differing_fields(browser_page
     fields = sorted(table.nth(i).locator("td, th").first.inner_text().strip() for i in range(table.count()))
     assert fields == ["seed", "smooth_q"]
     assert trace_points(page, ".st-key-compare_eigs", "learned λ") == 8        # 8 states, conjugates included
+    assert not overlaps(page, ".st-key-compare_eigs", "g.annotation", f"{X_TITLES}, {X_TICKS}")   # titles clear
+    assert not outside(page, ".st-key-compare_eigs", "g.annotation")                             # and whole
+    assert not overlaps(page, ".st-key-compare_curves", "g.legend", X_TITLES)
     assert_healthy(page)
     screenshot(page, "compare two seeded runs")
 
@@ -82,20 +86,96 @@ def test_start_a_tiny_grid_see_a_cell_fill_in_and_stop_it_then_both_regimes_side
     choose(page, "Budget", "tiny")
     page.get_by_role("button", name="Start grid").click()
     wait_chart(page, ".st-key-grid_live")                  # the first chunk trains: stop it while both remain
-    page.locator(".st-key-grid_stop button").click()      # not the header's Stop of a running script
+    assert not overlaps(page, ".st-key-grid_live", "g.legend", X_TITLES)     # the legend clears the axis titles
+    wait_idle(page)
+    page.locator(".st-key-grid_stop button").first.click()      # not the header's Stop of a running script
     wait_text(page, "stopped by the user", timeout_ms=120_000)
     wait_idle(page)
     assert_healthy(page)
     screenshot(page, "train a grid stopped")
     page.get_by_role("button", name="Start grid").click()
-    wait_text(page, "finished: 36 models", timeout_ms=300_000)
+    wait_text(page, "Finished: 36 models trained", timeout_ms=300_000)
+    page.wait_for_function("() => { const gd = document.querySelector('.st-key-grid_heatmap_0_1 .js-plotly-plot');"
+                           " return gd && gd._fullData && gd._fullData.length === 2; }")      # the page's redraw
     wait_idle(page)
     wait_chart(page, ".st-key-grid_drift")
     names = page.evaluate("() => document.querySelector('.st-key-grid_heatmap_0_1 .js-plotly-plot')"
                           "._fullData.map(t => t.name)")
     assert names == ["prior regime (3 seeds)", "learn regime (3 seeds)"]
+    columns = page.evaluate("() => document.querySelector('.st-key-grid_heatmap_0_1 .js-plotly-plot')"
+                            "._fullData[0].x")
+    assert columns == ["[0, 0.5]", "[0.9, 1]"]                  # the rings it trained, no empty columns
     assert_healthy(page)
     screenshot(page, "train a grid both regimes")
+    grid = page.locator('[data-testid="stHeading"]').filter(has_text="Grid grid-").inner_text().split()[-1]
+    # Compare runs: 8 of the 36, both regimes side by side, two rows of planes whose titles clear the axes
+    page.get_by_role("button", name="Open 8 of its 36 models on Compare runs").click()
+    wait_chart(page, ".st-key-compare_eigs")
+    wait_idle(page)
+    chips = page.locator(".st-key-compare_runs").inner_text()
+    assert chips.count("prior-") == chips.count("learn-") == 4
+    assert not overlaps(page, ".st-key-compare_eigs", "g.annotation", f"{X_TITLES}, {X_TICKS}")
+    assert not outside(page, ".st-key-compare_eigs", "g.annotation")
+    assert_healthy(page)
+    screenshot(page, "compare eight of a grid")
+    _the_heatmaps_never_fade_while_a_grid_trains(page, grid)
+
+
+def _the_heatmaps_never_fade_while_a_grid_trains(page, finished: str) -> None:
+    """A grid in progress, watched live: its chunk's curves redraw every second while its heatmaps, of
+    the chunks that landed, are never marked stale (faded). The grid is the finished one's results with
+    a chunk still training, owned by a process that waits (so the page keeps it live), its chunk.jsonl
+    growing as a trainer's would."""
+    import json
+    import shutil
+    import subprocess
+    import sys
+
+    from browser import RUNS, choose, stale_count, watch_stale
+    from complexndm_core.common import files
+    from complexndm_core.sweeps import grid as sgrid
+    from explorer import launch
+
+    name = "grid-zz-live"
+    folder, argv = RUNS / name, [sys.executable, "-c", "import time; time.sleep(120)"]
+    folder.mkdir()
+    res = json.loads((RUNS / finished / "results.json").read_text())
+    files.write_json(folder / "results.json", {**res, "models": res["models"][:18], "chunks": res["chunks"][:1]})
+    owner = subprocess.Popen(argv)
+    try:
+        files.write_json(folder / "status.json", {"state": "running", "message": "learn regime: chunk 2 of 2",
+                                                 "phase": "training", "pid": owner.pid, "chunk": 1, "n_chunks": 2})
+        labels = [m["name"] for m in res["models"][18:]]
+        files.write_json(launch.jobs_dir(RUNS) / f"{name}.json", {
+            "name": name, "kind": "grid", "folder": str(folder), "argv": argv, "pid": owner.pid,
+            "started": time.time(), "log": str(launch.jobs_dir(RUNS) / f"{name}.log"),
+            "extra": {"spec": res["spec"], "data": res["data"]}})
+        chunk = folder / sgrid.CHUNK_FILE
+        files.append_jsonl(chunk, {"kind": "chunk", "regime": "learn", "chunk": 1, "labels": labels,
+                                   "total_steps": 10_000})
+        step = lambda s: files.append_jsonl(chunk, {"kind": "step", "step": s, "loss": [1.0 / s] * len(labels)})
+        step(1)
+        visit(page, "Train a grid")
+        choose(page, "Open a past grid", f"{name} · 18 models · prior, learn · training")
+        wait_chart(page, ".st-key-grid_live")
+        wait_chart(page, ".st-key-grid_drift")
+        wait_idle(page)
+        watch_stale(page, ".st-key-grid_drift")
+        for s in range(2, 12):                                   # five seconds of live updates
+            step(s)
+            page.wait_for_timeout(500)
+        page.wait_for_function(f"() => ({_POINTS_OF_FIRST})() >= 8", timeout=30_000)   # the live curves moved
+        assert stale_count(page, ".st-key-grid_drift")[0] == 0                           # the heatmaps did not
+        assert_healthy(page)
+    finally:
+        owner.kill()
+        owner.wait()
+        shutil.rmtree(folder, ignore_errors=True)                # the other tests see no such grid
+        (launch.jobs_dir(RUNS) / f"{name}.json").unlink(missing_ok=True)
+
+
+_POINTS_OF_FIRST = """() => { const gd = document.querySelector('.st-key-grid_live .js-plotly-plot');
+    return gd && gd._fullData && gd._fullData[0].x ? gd._fullData[0].x.length : 0; }"""
 
 
 def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
@@ -110,11 +190,31 @@ def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
     choose(page, "Preset", "Tiny (test, seconds)")
     from playwright.sync_api import expect
     expect(page.get_by_label("Hidden states", exact=True)).to_have_value("8", timeout=60_000)   # the form took it
+    wait_text(page, "Plan: 4 steps = 1 epochs x 4 steps of batch 64")
+    # the plan follows a field as it is typed, before Start; a value that is not valid is named
+    epochs = page.get_by_label("Epochs", exact=True)
+    epochs.fill("2")
+    epochs.press("Tab")
+    wait_text(page, "Plan: 8 steps = 2 epochs x 4 steps of batch 64")
+    batch = page.get_by_label("Batch size (windows)", exact=True)
+    batch.fill("0")
+    batch.press("Tab")
+    wait_text(page, "Invalid setting: Batch size (windows), batch_size, must be a positive integer (got 0)")
+    expect(page.get_by_role("button", name="Start training")).to_be_disabled()
+    batch.fill("64")
+    batch.press("Tab")
+    wait_idle(page)
+    expect(page.get_by_role("button", name="Start training")).to_be_enabled()
+    assert "Invalid setting" not in page.locator('[data-testid="stMain"]').inner_text()
+    epochs.fill("1")
+    epochs.press("Tab")
+    wait_idle(page)
     page.get_by_role("button", name="Start training").click()
     wait_text(page, "Epoch ", timeout_ms=90_000)                  # the live fragment reports progress
     wait_text(page, "Training finished", timeout_ms=120_000)
     wait_chart(page, ".st-key-train_curves")
     wait_idle(page)
+    assert not overlaps(page, ".st-key-train_curves", "g.legend", X_TITLES)     # the legend clears the axis titles
     run_id = parse_qs(urlsplit(page.url).query)["run"][0]          # a reload would find the run
     assert run_id != "seeded-tiny" and run_id in page.locator('[data-testid="stMain"]').inner_text()
     assert_healthy(page)
@@ -241,3 +341,102 @@ def test_model_surgery_removes_a_mode_draws_the_ablation_curve_and_saves_a_run(b
     wait_idle(page)
     assert_healthy(page)
     screenshot(page, "model surgery")
+
+
+def _start_long_tiny(page, preset: bool = True) -> str:
+    """On the Train page: the Tiny preset (or with ``preset`` false, the form as it is) at 3,000
+    epochs, started; the run's id once the live panel reports it."""
+    from browser import choose, wait_text
+    from playwright.sync_api import expect
+
+    if preset:
+        choose(page, "Preset", "Tiny (test, seconds)")
+        expect(page.get_by_label("Hidden states", exact=True)).to_have_value("8", timeout=60_000)
+        epochs = page.get_by_label("Epochs", exact=True)
+        epochs.fill("3000")
+        epochs.press("Tab")
+    wait_text(page, "Plan: 12,000 steps")
+    run = "() => new URLSearchParams(location.search).get('run')"
+    before = page.evaluate(run)
+    page.get_by_role("button", name="Start training").click()
+    page.wait_for_function(f"prev => ({run})() && ({run})() !== prev", arg=before, timeout=120_000)
+    run_id = page.evaluate(run)
+    wait_text(page, f"Run {run_id}", timeout_ms=120_000)
+    wait_text(page, "Epoch ", timeout_ms=120_000)
+    wait_idle(page)
+    return run_id
+
+
+def test_start_stop_and_restart_runs_while_paging(browser_page):
+    """Runs started, left for other pages, found again, stopped and started again: no page shows a
+    traceback on the way, and Stop ends the process with its checkpoint."""
+    from browser import wait_text
+
+    page = browser_page
+    visit(page, "Train")
+    first = _start_long_tiny(page)
+    for title in ("Learned eigenvalues", "Home", "Compare runs", "Train"):
+        visit(page, title)
+        assert_healthy(page)
+    wait_text(page, first)                                            # the session's run, found again
+    wait_text(page, "step ")
+    page.locator(".st-key-train_stop button").first.click()
+    wait_text(page, "Stopped by SIGTERM at step", timeout_ms=120_000)
+    wait_idle(page)
+    assert_healthy(page)
+    second = _start_long_tiny(page, preset=False)                      # started again at once, as it was
+    assert second != first
+    visit(page, "Predictions")
+    visit(page, "Train")
+    wait_text(page, second)
+    page.locator(".st-key-train_stop button").first.click()
+    wait_text(page, "Stopped by SIGTERM at step", timeout_ms=120_000)
+    wait_idle(page)
+    assert_healthy(page)
+
+
+def test_a_run_survives_a_restart_of_the_app_server(chromium, tmp_path):
+    """The training process is not the server's: the server ends, the run goes on, and a new server
+    finds it live from its folder and can stop it."""
+    from browser import RENDER_TIMEOUT_MS, VIEWPORT, serve_app, wait_text
+    from complexndm_core import runs
+    from complexndm_core.rerun.serve import stop_process
+    from explorer import launch
+
+    root, rec = tmp_path / "runs", None
+    server, url = serve_app(root, tmp_path / "first.log")
+    context = chromium.new_context(viewport=VIEWPORT)
+    context.set_default_timeout(RENDER_TIMEOUT_MS)
+    page = context.new_page()
+    try:
+        page.goto(url, wait_until="domcontentloaded")
+        page.wait_for_selector('[data-testid="stSidebarNav"]', state="visible")
+        wait_idle(page)
+        visit(page, "Train")
+        run_id = _start_long_tiny(page)
+        rec = launch.read_launch(run_id, root)
+        step = lambda: max([r["step"] for r in runs.Run(root / run_id).metrics() if r["kind"] == "step"] or [0])
+        deadline = time.monotonic() + 120
+        while step() == 0:                                              # compiled, training
+            assert time.monotonic() < deadline, "the run did not start training"
+            time.sleep(0.5)
+        stop_process(server, timeout=15)                                # the server ends (as Ctrl-C would)
+        before = step()
+        time.sleep(3)
+        assert launch.running(rec) and step() > before                  # the run trains on
+        server, url = serve_app(root, tmp_path / "second.log")
+        page.goto(f"{url}/train?run={run_id}", wait_until="domcontentloaded")
+        wait_text(page, f"{run_id}")
+        wait_text(page, "training")
+        shown = lambda: int(page.locator('[data-testid="stProgress"]').inner_text().split("step ")[1].split("/")[0])
+        first_seen = shown()
+        page.wait_for_timeout(3000)
+        assert shown() > first_seen                                     # live, read from the run folder
+        page.locator(".st-key-train_stop button").first.click()
+        wait_text(page, "Stopped by SIGTERM at step", timeout_ms=120_000)
+        assert_healthy(page)
+    finally:
+        context.close()
+        stop_process(server, timeout=15)
+        if rec is not None:
+            launch.stop(rec)

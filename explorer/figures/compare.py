@@ -36,15 +36,21 @@ def compare_curves(records, *, height: int = 360) -> go.Figure:
     return fig
 
 
+ROW_GAP_PX = 90      # between rows of planes: the x tick labels and "Re" of a row, then the next row's titles
+
+
 def compare_eigen_figure(records, *, cols: int = 4, height: int = 300) -> go.Figure:
     """Small multiples of the complex plane, one per run, on the same axes (fitted to every run's
     initial and learned eigenvalues): each run's initial ring and wedge, initial eigenvalues (open)
-    and learned ones (filled)."""
+    and learned ones (filled). Rows are :data:`ROW_GAP_PX` apart, so a title never sits on the axis
+    above it."""
     k = len(records)
     cols = min(cols, k)
     n_rows = math.ceil(k / cols)
+    total = height * n_rows + 110
+    plot_h = total - 50 - 100
     fig = make_subplots(rows=n_rows, cols=cols, subplot_titles=[short_name(r.name) for r in records],
-                        horizontal_spacing=0.05, vertical_spacing=0.15 / n_rows)
+                        horizontal_spacing=0.05, vertical_spacing=min(0.5, ROW_GAP_PX / plot_h) if n_rows > 1 else 0.0)
     for c, rec in enumerate(records, start=1):
         at = {"row": (c - 1) // cols + 1, "col": (c - 1) % cols + 1}
         cfg = rec.config
@@ -64,9 +70,9 @@ def compare_eigen_figure(records, *, cols: int = 4, height: int = 300) -> go.Fig
         fig.layout[f"yaxis{sfx}"].update(range=yr, title="Im" if (i - 1) % cols == 0 else None,
                                         scaleanchor=f"x{sfx}", scaleratio=1)
     hide_unused_axes(fig, k, n_rows * cols)
-    total = height * n_rows + 100
-    fig.update_layout(height=total, margin={"l": 40, "r": 10, "t": 40, "b": 100}, uirevision="compare-eigs",
-                      legend={"orientation": "h", "yanchor": "top", "y": -55 / (total - 140)})  # below "Re"
+    fig.update_annotations(font_size=13)
+    fig.update_layout(height=total, margin={"l": 40, "r": 10, "t": 50, "b": 100}, uirevision="compare-eigs",
+                      legend={"orientation": "h", "yanchor": "top", "y": -55 / plot_h})  # below "Re"
     return fig
 
 

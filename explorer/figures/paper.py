@@ -133,3 +133,15 @@ def kde_figure(q_summary: dict | None, paper: dict, *, height: int = 380) -> go.
     fig.update_layout(height=height, margin={"t": 60, "l": 60, "r": 20, "b": 50},
                       legend={"orientation": "h", "y": -0.25}, uirevision="fig9")
     return fig
+
+
+def keep_cells(fig: go.Figure, phases_pi, rings) -> go.Figure:
+    """``fig``'s Table II heatmaps with only the rows of ``phases_pi`` and the columns of ``rings``
+    (a grid that trained some cells leaves the others out rather than showing them empty)."""
+    rows = [i for i, p in enumerate(PHASES_PI) if p in set(phases_pi)]
+    cols = [j for j, r in enumerate(RINGS) if tuple(r) in {tuple(x) for x in rings}]
+    for tr in fig.data:
+        if isinstance(tr, go.Heatmap) and tr.z is not None and len(tr.z) == len(PHASES_PI):
+            pick = lambda m: None if m is None else [[m[i][j] for j in cols] for i in rows]
+            tr.update(z=pick(tr.z), text=pick(tr.text), x=[X_LABELS[j] for j in cols], y=[Y_LABELS[i] for i in rows])
+    return fig

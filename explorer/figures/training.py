@@ -40,9 +40,11 @@ def training_curves(steps: dict, val: dict, *, height: int = 400, uirevision: st
     fig.update_xaxes(title_text="training step", row=1, col=1)
     fig.update_xaxes(title_text="training step", row=1, col=2)
     fig.update_xaxes(title_text="epoch", row=1, col=3, rangemode="tozero")
-    # the top margin keeps the subplot titles below Plotly's toolbar, which sits in the top right corner
-    fig.update_layout(height=height, margin={"l": 50, "r": 10, "t": 80, "b": 40}, uirevision=uirevision,
-                      legend={"orientation": "h", "y": -0.25})
+    # the top margin keeps the subplot titles below Plotly's toolbar, which sits in the top right corner;
+    # the legend hangs below the x-axis titles (its top 60 px under the plot), the bottom margin holds both
+    plot_h = height - 80 - 110
+    fig.update_layout(height=height, margin={"l": 50, "r": 10, "t": 80, "b": 110}, uirevision=uirevision,
+                      legend={"orientation": "h", "yanchor": "top", "y": -60 / plot_h})
     return fig
 
 
@@ -94,7 +96,7 @@ def loss_curves_figure(models: list[dict], *, title: str = "training loss", heig
 
 
 def grid_live_curves(loss_step: np.ndarray | None, loss: np.ndarray | None, val: np.ndarray | None,
-                     labels: Sequence[str], *, height: int = 340) -> go.Figure:
+                     labels: Sequence[str], *, height: int = 420) -> go.Figure:
     """The chunk in progress, one colour per model: total loss per step ``loss (S, K)`` at
     ``loss_step (S,)`` (log scale) and validation RMSE (K) per epoch ``val (E, K)``."""
     fig = make_subplots(rows=1, cols=2, horizontal_spacing=0.08,
@@ -115,6 +117,8 @@ def grid_live_curves(loss_step: np.ndarray | None, loss: np.ndarray | None, val:
     fig.update_yaxes(type="log", exponentformat="power", row=1, col=1)
     fig.update_xaxes(title_text="epoch", rangemode="tozero", row=1, col=2)
     fig.update_yaxes(title_text="K", rangemode="tozero", row=1, col=2)
-    fig.update_layout(height=height, margin={"l": 50, "r": 10, "t": 60, "b": 40}, uirevision="grid-live",
-                      legend={"orientation": "h", "y": -0.22})
+    # one legend entry per model, right of the plots (scrolling when there are many), clear of the axis titles
+    fig.update_layout(height=height, margin={"l": 50, "r": 10, "t": 60, "b": 50}, uirevision="grid-live",
+                      legend={"orientation": "v", "x": 1.02, "xanchor": "left", "y": 1, "yanchor": "top",
+                              "font": {"size": 11}})
     return fig
