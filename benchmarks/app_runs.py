@@ -1,0 +1,242 @@
+"""Runs started from the explorer, measured as a user meets them in Chromium (the server and page helpers
+of ``tests/browser.py``):
+
+    flock /tmp/cpu.lock .venv/bin/python benchmarks/app_runs.py steps --pairs 2 --epochs 1
+    flock /tmp/cpu.lock .venv/bin/python benchmarks/app_runs.py quick
+    flock /tmp/cpu.lock .venv/bin/python benchmarks/app_runs.py grid
+    .venv/bin/python benchmarks/app_runs.py starts --n 20
+
+``steps``: one app server; ``pairs`` times in turn, the Quick preset at ``epochs`` epochs started from the
+Train page and watched there to the end (the live panel redrawing every second), the same started and
+left for the Home page (unwatched), and the same command the app ran (its launch record's), run from a
+shell. Each run's speed is its summary's steps over its training seconds. Prints every run, then the
+median ratios watched / unwatched and app / CLI.
+
+``quick``: a fresh runs folder (nothing measured yet); the Quick preset's expected duration as the Train
+page shows it before Start, against the seconds from Start to "Training finished" on the page.
+
+``starts``: ``n`` runs in a row from the Train page (the Tiny preset at 3,000 epochs), each started,
+left for another page and found again, stopped; every page checked for an exception or a traceback.
+Prints how many pages showed one (the target is none in 20 starts on a loaded machine).
+
+``grid``: a fresh runs folder; the class preset's expected time as the Train a grid page shows it
+(``grid_jobs.estimate_s``), against the seconds from Start grid to "Finished: 36 models trained".
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests"))
+
+import browser  # noqa: E402  (tests/browser.py: the server and the page helpers)
+
+from complexndm_core import runs  # noqa: E402
+from complexndm_core.training.presets import TRAIN_PRESETS  # noqa: E402
+from explorer import launch  # noqa: E402
+
+QUICK = TRAIN_PRESETS["quick"].label
+WAIT_MS = 3_600_000
+
+
+def seconds(text: str) -> float | None:
+    """``'3 min 11 s' -> 191``, ``'42 s' -> 42`` (``recipe.duration``'s words), ``None`` otherwise."""
+    m = re.fullmatch(r"(?:(\d+) min )?(\d+) s", text.strip())
+    return None if m is None else 60 * int(m.group(1) or 0) + int(m.group(2))
+
+
+def open_app(chromium, url: str):
+    context = chromium.new_context(viewport=browser.VIEWPORT)
+    context.set_default_timeout(browser.RENDER_TIMEOUT_MS)
+    page = context.new_page()
+    page.goto(url, wait_until="domcontentloaded")
+    page.wait_for_selector('[data-testid="stSidebarNav"]', state="visible")
+    browser.wait_idle(page)
+    return context, page
+
+
+def start_quick(page, epochs: int | None) -> tuple[str, float | None, float]:
+    """The Train page, the Quick preset (at ``epochs`` epochs when given), Start: ``(run id, the expected
+    seconds the page showed, when Start was pressed)``."""
+    browser.visit(page, "Train")
+    browser.choose(page, "Preset", QUICK)
+    if epochs is not None:
+        box = page.get_by_label("Epochs", exact=True)
+        box.fill(str(epochs))
+        box.press("Tab")
+        browser.wait_text(page, f"= {epochs} epochs x")
+    browser.wait_idle(page)
+    text = page.locator('[data-testid="stMain"]').inner_text()
+    m = re.search(r"Expected duration: about (.+?):", text)
+    expected = seconds(m.group(1)) if m else None
+    page.get_by_role("button", name="Start training").click()
+    t0 = time.monotonic()
+    page.wait_for_function("() => new URLSearchParams(location.search).get('run')", timeout=120_000)
+    run_id = page.evaluate("() => new URLSearchParams(location.search).get('run')")
+    return run_id, expected, t0
+
+
+def wait_finished(root: Path, run_id: str) -> dict:
+    """The run's summary once its process has ended."""
+    rec = launch.read_launch(run_id, root)
+    while launch.running(rec):
+        time.sleep(0.5)
+    return runs.Run(root / run_id).summary() or {}
+
+
+def speed(summary: dict) -> float:
+    return summary["steps"] / summary["train_s"]
+
+
+def cli_run(root: Path, app_run: str) -> dict:
+    """The app's command for ``app_run`` (its launch record's), run from a shell into a new folder."""
+    argv = list(launch.read_launch(app_run, root).argv)
+    out = root / runs.new_run_name("cli-")
+    argv[argv.index("--out") + 1] = str(out)
+    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return runs.Run(out).summary()
+
+
+def steps(chromium, url: str, root: Path, pairs: int, epochs: int) -> None:
+    rows = {"watched": [], "unwatched": [], "cli": []}
+    context, page = open_app(chromium, url)
+    try:
+        for pair in range(pairs):
+            run_id, _, _ = start_quick(page, epochs)
+            browser.wait_text(page, "Training finished", timeout_ms=WAIT_MS)     # on the page all along
+            watched = wait_finished(root, run_id)
+            run_id, _, _ = start_quick(page, epochs)
+            browser.visit(page, "Home")                                           # left while it trains
+            unwatched = wait_finished(root, run_id)
+            cli = cli_run(root, run_id)
+            for name, s in (("watched", watched), ("unwatched", unwatched), ("cli", cli)):
+                rows[name].append(speed(s))
+                print(json.dumps({"pair": pair, "run": name, "steps": s["steps"], "train_s": round(s["train_s"], 2),
+                                  "steps_per_s": round(speed(s), 2), "compile_cache": s.get("compile_cache")}),
+                      flush=True)
+    finally:
+        context.close()
+    ratio = lambda a, b: statistics.median(x / y for x, y in zip(rows[a], rows[b]))
+    print(f"watched / unwatched steps/s: {ratio('watched', 'unwatched'):.3f} (median of {pairs} pairs)")
+    print(f"app (unwatched) / CLI steps/s: {ratio('unwatched', 'cli'):.3f}; app (watched) / CLI: "
+          f"{ratio('watched', 'cli'):.3f}")
+
+
+def quick(chromium, url: str, root: Path) -> None:
+    context, page = open_app(chromium, url)
+    try:
+        run_id, expected, t0 = start_quick(page, None)
+        browser.wait_text(page, "Training finished", timeout_ms=WAIT_MS)
+        wall = time.monotonic() - t0
+        summary = wait_finished(root, run_id)
+    finally:
+        context.close()
+    print(json.dumps({"preset": "quick", "expected_s": expected, "wall_s": round(wall, 1),
+                      "ratio": None if not expected else round(wall / expected, 3), "steps": summary.get("steps"),
+                      "compile_s": summary.get("compile_s"), "compile_cache": summary.get("compile_cache")}))
+
+
+def broken(page) -> bool:
+    """Whether the page shows an exception or a traceback."""
+    try:
+        browser.assert_healthy(page)
+    except AssertionError:
+        return True
+    return False
+
+
+def starts(chromium, url: str, n: int) -> None:
+    context, page = open_app(chromium, url)
+    bad, pages = 0, ("Learned eigenvalues", "Home", "Compare runs")
+    try:
+        browser.visit(page, "Train")
+        browser.choose(page, "Preset", TRAIN_PRESETS["tiny"].label)
+        for i in range(n):
+            browser.visit(page, "Train")
+            box = page.get_by_label("Epochs", exact=True)
+            box.fill("3000")
+            box.press("Tab")
+            browser.wait_text(page, "Plan: 12,000 steps")
+            page.get_by_role("button", name="Start training").click()
+            browser.wait_text(page, "Epoch ", timeout_ms=300_000)
+            bad += broken(page)
+            browser.visit(page, pages[i % len(pages)])
+            bad += broken(page)
+            browser.visit(page, "Train")
+            browser.wait_text(page, "step ")
+            bad += broken(page)
+            page.locator(".st-key-train_stop button").first.click()
+            browser.wait_text(page, "Stopped by SIGTERM at step", timeout_ms=300_000)
+            browser.wait_idle(page)
+            bad += broken(page)
+            print(json.dumps({"start": i + 1, "pages_with_an_error": bad}), flush=True)
+    finally:
+        context.close()
+    print(f"{n} starts, {4 * n} pages checked: {bad} showed an exception or a traceback")
+
+
+def grid(chromium, url: str, root: Path) -> None:
+    context, page = open_app(chromium, url)
+    try:
+        browser.visit(page, "Train a grid")
+        page.get_by_role("button", name="Class preset").click()
+        browser.wait_idle(page)
+        browser.wait_text(page, "36 models")
+        m = re.search(r"expected time with compiling: (.+?) \(", page.locator('[data-testid="stMain"]').inner_text())
+        expected = seconds(m.group(1)) if m else None
+        page.get_by_role("button", name="Start grid").click()
+        t0 = time.monotonic()
+        browser.wait_text(page, "Finished: 36 models trained", timeout_ms=WAIT_MS)
+        wall = time.monotonic() - t0
+    finally:
+        context.close()
+    (folder,) = [p for p in root.glob("grid-*") if p.is_dir()]
+    res = json.loads((folder / "results.json").read_text())
+    print(json.dumps({"grid": "class", "expected_s": expected, "wall_s": round(wall, 1),
+                      "ratio": None if not expected else round(wall / expected, 3),
+                      "chunks": [{k: round(c[k], 1) if isinstance(c[k], float) else c[k]
+                                  for k in ("regime", "models", "steps", "compile_s", "train_s", "wall_s")}
+                                 for c in res["chunks"]]}))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", choices=("steps", "quick", "grid", "starts"))
+    ap.add_argument("--n", type=int, default=20, help="starts: runs started in a row")
+    ap.add_argument("--pairs", type=int, default=2, help="steps: (watched, unwatched, CLI) triples")
+    ap.add_argument("--epochs", type=int, default=1, help="steps: the Quick preset's epochs")
+    ap.add_argument("--runs", type=Path, default=None, help="the runs folder (default: a fresh temporary one)")
+    args = ap.parse_args()
+    root = args.runs or Path(tempfile.mkdtemp(prefix="app-runs-")) / "runs"
+    if args.what != "steps" and root.exists():
+        shutil.rmtree(root)
+    root.mkdir(parents=True, exist_ok=True)
+    from playwright.sync_api import sync_playwright
+
+    server, url = browser.serve_app(root, root.parent / "streamlit.log")
+    pw = sync_playwright().start()
+    chromium = pw.chromium.launch(executable_path=browser.CHROMIUM, headless=True, args=browser.CHROMIUM_ARGS)
+    try:
+        {"steps": lambda: steps(chromium, url, root, args.pairs, args.epochs),
+         "quick": lambda: quick(chromium, url, root), "grid": lambda: grid(chromium, url, root),
+         "starts": lambda: starts(chromium, url, args.n)}[args.what]()
+    finally:
+        chromium.close()
+        pw.stop()
+        browser.stop_process(server, timeout=15)
+        for kind in ("train", "grid"):
+            for rec in launch.launches(kind, root):
+                launch.stop(rec)
+
+
+if __name__ == "__main__":
+    main()
