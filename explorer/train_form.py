@@ -19,8 +19,9 @@ from complexndm_core.model.config import LOSS_WEIGHTS, NOT_TRAINING, START_MODES
 from complexndm_core.model.recurrence import MODES, resolve_mode
 from complexndm_core.readouts.experiment import data_info_for
 from complexndm_core.training import recipe
+from complexndm_core.training.estimate import Estimate, estimate
 from complexndm_core.training.presets import DEFAULT_TRAIN_PRESET, TRAIN_PRESETS
-from explorer import bench_jobs, compute, estimates, jobs, runs_ui, state
+from explorer import bench_jobs, compute, jobs, runs_ui, state
 
 HELP = field_help()               # read once, at import: never beside a thread that compiles
 PRESETS = {p.label: name for name, p in TRAIN_PRESETS.items()}     # the selector's labels -> preset names
@@ -299,12 +300,13 @@ def mode_caption() -> str:
     return f"mode **{mode}** runs as **{concrete}** here (L = {L})" if mode == "auto" else f"mode **{mode}**"
 
 
-def form_estimate(check: FormCheck, runs_root) -> estimates.Estimate | None:
-    """The expected duration of the plan (:mod:`explorer.estimates`); ``None`` for a CSV."""
+def form_estimate(check: FormCheck, runs_root) -> Estimate | None:
+    """The expected duration of the plan (the core's ``training.estimate``); ``None`` for a CSV."""
     if check.plan is None:
         return None
-    return estimates.estimate(check.plan.config, check.plan.total_steps, check.info["source"], runs_root,
-                              bench_jobs.bench_results(), cache_on=bool(jax.config.jax_compilation_cache_dir))
+    return estimate(check.plan.config, check.plan.total_steps, check.info["source"], runs_root,
+                    bench_jobs.bench_results(), cache_on=bool(jax.config.jax_compilation_cache_dir),
+                    data_info=check.info)
 
 
 def duration_caption(check: FormCheck, runs_root) -> None:

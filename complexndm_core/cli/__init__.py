@@ -1,4 +1,6 @@
-"""The ``complexndm`` command line: train, evaluate, synth, diagnose, rerun, whatif, bench, sweep, grid and app.
+"""The complexndm command line: train, evaluate, diagnose, sweep, export, app, ...
+
+The commands: train, evaluate, synth, diagnose, rerun, whatif, bench, sweep, grid, export and app.
 
 Every error a user can cause (bad flags, bad data, a corrupt run, a busy run folder) ends with exit
 code 2 and one line on stderr; a run whose loss turns NaN, or an evaluation that gives non-finite
@@ -16,7 +18,7 @@ import os
 import signal
 import sys
 
-from complexndm_core.cli import app, experiments, grid, readouts, train
+from complexndm_core.cli import app, experiments, export, grid, readouts, train
 from complexndm_core.cli.flags import Parser
 from complexndm_core.cli.signals import Interrupted, Signals
 
@@ -35,6 +37,7 @@ def build_parser() -> Parser:
     readouts.add_parsers(sub)
     experiments.add_parsers(sub)
     grid.add_parsers(sub)
+    export.add_parsers(sub)
     app.add_parsers(sub)
     for command in sub.choices.values():
         command.add_argument("--no-compile-cache", action="store_true",

@@ -21,15 +21,15 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from complexndm_core import runs
 from complexndm_core.common import files
 from complexndm_core.common.text import one_line
 from complexndm_core.readouts.experiment import prepare_data
-from complexndm_core.runs.writer import RunFolder
+from complexndm_core.runs.writer import write_status
 from complexndm_core.sweeps.drift import drift_claim, drift_grid
 from complexndm_core.sweeps.kinds import TABLE2, budget_config, check_regime, data_config
 from complexndm_core.sweeps.paper import PHASES_PI, RINGS
@@ -149,13 +149,12 @@ class _Grid:
 
     def __init__(self, folder: Path, spec: GridSpec, res: dict):
         self.folder, self.spec, self.res = folder, spec, res
-        self.writer = RunFolder(runs.Run(folder))
         self.message, self.head, self.t0 = "starting", {}, time.monotonic()
         self.n_chunks = len(spec.chunks())
 
     def status(self, state: str, message: str, **extra) -> None:
-        self.writer.status(state, message, chunk=len(self.res["chunks"]), n_chunks=self.n_chunks,
-                           done=len(self.res["models"]), total=self.res["n_models"], **extra)
+        write_status(self.folder, state, message, pid=os.getpid(), chunk=len(self.res["chunks"]),
+                     n_chunks=self.n_chunks, done=len(self.res["models"]), total=self.res["n_models"], **extra)
 
     def write(self, state: str, message: str, **extra) -> None:
         self.res["wall_s"] = time.monotonic() - self.t0

@@ -16,7 +16,7 @@ from complexndm_core.data import baselines, horizon
 from complexndm_core.model.config import Config
 from complexndm_core.model.network import init_params
 from complexndm_core.readouts.experiment import prepare_data
-from complexndm_core.runs.writer import RunFolder, run_summary
+from complexndm_core.runs.writer import RunFolder, run_summary, write_status
 from complexndm_core.sweeps.drift import eigen_params, ring_drift
 from complexndm_core.sweeps.kinds import summarise, sweep_kind
 from complexndm_core.training.loop import Callback, stack_trees, train_many
@@ -189,8 +189,7 @@ def _write_sweep(out: Path, name: str, res: dict, total: int, wall_s: float, sta
     res.update(summarise(name, res["models"]) if res["models"] else {})
     res["wall_s"] = wall_s
     files.write_json(out / "results.json", res)
-    files.write_json(out / "status.json", {"state": state, "message": message, "done": len(res["models"]),
-                                          "total": total, "time": time.time()})
+    write_status(out, state, message, done=len(res["models"]), total=total)
 
 
 def _chunk_row(models: int, seen: _ChunkInfo, wall: float, steps: int) -> dict:
