@@ -1,8 +1,9 @@
-"""The Streamlit app: its entry, background jobs, cached core calls, state.
+"""The Streamlit app: its entry, the runs it starts, cached core calls, state.
 
 Its figures (``figures/``, one module per subject), tables and column configs (tables), cached core
-calls (compute), session-state helpers (state) and the jobs that train in the background. The entry is
-``explorer/app.py``; the pages live in ``pages/``.
+calls (compute), session-state helpers (state), and the runs it starts as processes of the command
+line and reads back from their folders (launch, jobs, grid_jobs). The entry is ``explorer/app.py``;
+the pages live in ``pages/``.
 
 :func:`shipped` finds the folders the app ships beside its code: the page scripts and the committed
 results. A checkout keeps them at the top level (``pages/``, ``results/``, beside ``explorer/``); an
