@@ -1,4 +1,6 @@
-"""The paper's experiments, each as many models trained together (:func:`complexndm_core.training.train_many`).
+"""The paper's experiments (Table II, Fig. 9), many models trained together.
+
+Each experiment trains its models together (:func:`complexndm_core.training.train_many`):
 
 * ``table2``: Table II, the initial eigenvalue ring: max phase ``Phi`` in (0.1 pi, 0.5 pi, pi) by
   magnitude range ``[r_min, r_max]`` in ([0, 0.5], [0, 1], [0.5, 1], [0.9, 1]), test RMSE (K) mean
@@ -23,14 +25,12 @@ step times), rewritten after each chunk of models so a long sweep can be watched
 from complexndm_core.sweeps.claims import p_text
 from complexndm_core.sweeps.drift import drift_claim, drift_grid, regime_contrast, regimes_lesson, ring_drift
 from complexndm_core.sweeps.kinds import (
-                                          BUDGETS,
                                           DEFAULT_CHUNKS,
                                           DEFAULT_SEEDS,
                                           KINDS,
                                           PRIOR_EIGEN_LR_SCALE,
                                           REGIME_HELP,
                                           REGIMES,
-                                          SWEEP_RULE,
                                           SWEEPS,
                                           TABLE2,
                                           SweepKind,
@@ -45,6 +45,7 @@ from complexndm_core.sweeps.kinds import (
                                           sweep_kind,
                                           table2_configs,
 )
+from complexndm_core.training.presets import BUDGETS, SWEEP_RULE
 from complexndm_core.sweeps.paper import PAPER_TABLE2, PHASE_CLAIMS, PHASES_PI, RING_CLAIMS, RINGS
 from complexndm_core.sweeps.results import find_results, format_summary, newest_by_regime
 from complexndm_core.sweeps.run import SCHEMA, model_name, model_record, run_sweep, thin_curve, write_model_run
