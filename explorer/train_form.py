@@ -287,17 +287,20 @@ def plan_caption(check: FormCheck) -> str:
 
 
 def mode_caption() -> str:
-    """Which mode the form's mode becomes here, for its estimation length."""
+    """Which mode the form's mode becomes here, for its estimation length and batch."""
     try:
         L = int(st.session_state.get(key("estimation_length"), Config().estimation_length))
+        B = int(st.session_state.get(key("batch_size"), Config().batch_size))
     except (TypeError, ValueError):
-        L = Config().estimation_length
+        L, B = Config().estimation_length, Config().batch_size
     mode = st.session_state.get(key("mode"), "auto")
     try:
-        concrete = resolve_mode(mode, L)
+        concrete = resolve_mode(mode, L, B)
     except ValueError:
         return ""
-    return f"mode **{mode}** runs as **{concrete}** here (L = {L})" if mode == "auto" else f"mode **{mode}**"
+    if mode != "auto":
+        return f"mode **{mode}**"
+    return f"mode **{mode}** runs as **{concrete}** here (L = {L}, batch {B})"
 
 
 def form_estimate(check: FormCheck, runs_root) -> Estimate | None:
