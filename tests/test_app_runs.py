@@ -504,7 +504,7 @@ def test_a_reload_mid_training_shows_the_running_preset_fields_and_device_line(e
     again = _app("train.py", query={"run": run_id})               # a reload: a new session, the URL
     assert again.selectbox(key="train_preset").value == TRAIN_PRESETS["quick"].label
     assert again.selectbox(key="train_preset").disabled and again.number_input(key="cfg_estimation_length").value == 64
-    assert any("Device:" in m.value and "(L = 64)" in m.value for m in again.markdown), [m.value for m in again.markdown]
+    assert any("Device:" in m.value and "(L = 64," in m.value for m in again.markdown), [m.value for m in again.markdown]
     assert again.number_input(key="cfg_epochs").value == 3 and again.number_input(key="cfg_epochs").disabled
 
 
