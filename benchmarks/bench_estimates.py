@@ -25,7 +25,8 @@ from complexndm_core.readouts.experiment import data_info_for, frame_from_info, 
 from complexndm_core.model.config import Config  # noqa: E402
 from complexndm_core.training import recipe  # noqa: E402
 from complexndm_core.training.presets import TRAIN_PRESETS  # noqa: E402
-from explorer import bench_jobs, estimates, jobs, launch  # noqa: E402
+from complexndm_core.training.estimate import estimate  # noqa: E402
+from explorer import bench_jobs, jobs, launch  # noqa: E402
 
 NAMES = {"quick": "quick", "learn": "learn", "table4": "table-iv"}
 root = runs.runs_root()
@@ -36,8 +37,8 @@ for arg in sys.argv[1:]:
     preset = TRAIN_PRESETS[NAMES[arg]]
     cfg = preset.plan(count(Config().replace(**preset.fields))).config
     steps = recipe.plan(cfg, count(cfg), "paper").total_steps
-    est = estimates.estimate(cfg, steps, "synthetic", root, bench_jobs.bench_results(),
-                             cache_on=bool(jax.config.jax_compilation_cache_dir))
+    est = estimate(cfg, steps, "synthetic", root, bench_jobs.bench_results(),
+                   cache_on=bool(jax.config.jax_compilation_cache_dir), data_info=info)
     folder = root / runs.new_run_name(arg + "-")
     t0 = time.monotonic()
     rec = jobs.JobRegistry().start(folder, cfg, info)
