@@ -1,5 +1,8 @@
-"""The model: one typed ``Config``, the eigenvalue ring (eq. 5), the diagonal recurrence, the losses (eq. 9), the
-network (eq. 8) and Table III's metrics."""
+"""The model (eq. 8): its config, eigenvalues, recurrence, losses and metrics.
+
+One typed ``Config`` (``config``, the paper's Table IV as defaults), the eigenvalue ring (eq. 5, ``eigen``), the
+diagonal recurrence in each mode (``recurrence``, with ``mode_table.json``), the losses (eq. 9, ``losses``), the
+network (eq. 8, ``network``: ``f0``, ``fu``, ``C`` and the exact start) and Table III's metrics (``metrics``)."""
 from complexndm_core.model.config import Config, field_help
 from complexndm_core.model.eigen import check_ring, eigenvalues, init_eigen_params, unique_eigenvalues
 from complexndm_core.model.losses import inference_loss, smooth_l1, smoothness_loss, total_loss
