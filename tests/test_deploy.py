@@ -207,11 +207,12 @@ def test_cli_export_of_a_run_without_its_checkpoint_is_one_sentence_and_exit_2(t
     assert not (tmp_path / "out" / export.MODEL_FILE).exists()
 
 
-def test_cli_export_without_the_extra_names_it_in_one_line(tiny, tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(export, "_installed", lambda name: name != "onnxruntime")
-    assert main(["export", str(tiny), "--format", "onnx", "--out", str(tmp_path / "out")]) == 2
+@pytest.mark.parametrize("fmt, package", [("onnx", "onnxruntime"), ("stablehlo", "flatbuffers")])
+def test_cli_export_without_the_extra_names_it_in_one_line(tiny, tmp_path, capsys, monkeypatch, fmt, package):
+    monkeypatch.setattr(export, "_installed", lambda name: name != package)
+    assert main(["export", str(tiny), "--format", fmt, "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "onnxruntime" in err[0] and "complexndm-explorer[export]" in err[0]
+    assert len(err) == 1 and package in err[0] and "complexndm-explorer[export]" in err[0]
 
 
 def test_cli_export_whose_files_differ_exits_1_naming_the_profile_and_step(tiny, tmp_path, capsys, monkeypatch):

@@ -38,14 +38,15 @@ from complexndm_core.readouts.experiment import cached_frame, load_run
 from complexndm_core.readouts.whatif import UNITS
 from complexndm_core.runs.folder import Run, data_cache_dir
 
-# Imports inside functions: onnx and onnxruntime come with the ``export`` extra, which a StableHLO
-# export and the rest of the library do without (:func:`need_extra` names it).
+# Imports inside functions: onnx and onnxruntime come with the ``export`` extra, which the rest of the
+# library does without (:func:`need_extra` names it); so does flatbuffers, which ``jax.export`` needs
+# to serialize a StableHLO program.
 
 FORMATS = ("onnx", "stablehlo")
 MODEL_FILE = "model.json"
 EXTRA = "export"
 ONNX_OPSET = 17                    # onnxruntime 1.13 (2022) and later run it
-ONNX_PACKAGES = ("onnx", "onnxruntime")
+PACKAGES = {"onnx": ("onnx", "onnxruntime"), "stablehlo": ("flatbuffers",)}
 NAMES = {"start": (("y_past",), ("state",)), "update": (("state", "features"), ("new_state", "temperatures"))}
 
 
@@ -57,11 +58,10 @@ def need_extra(fmt: str) -> None:
     """``ExportError`` in one line naming the extra to install when ``fmt`` needs packages that are missing."""
     if fmt not in FORMATS:
         raise ExportError(f"The format must be one of {', '.join(FORMATS)} (got {fmt!r}).")
-    if fmt == "stablehlo":
-        return
-    missing = [name for name in ONNX_PACKAGES if not _installed(name)]
+    missing = [name for name in PACKAGES[fmt] if not _installed(name)]
     if missing:
-        raise ExportError(f"An ONNX export needs {', '.join(missing)}: pip install 'complexndm-explorer[{EXTRA}]' "
+        label = "An ONNX" if fmt == "onnx" else "A StableHLO"
+        raise ExportError(f"{label} export needs {', '.join(missing)}: pip install 'complexndm-explorer[{EXTRA}]' "
                           f"(make install does it).")
 
 
@@ -192,7 +192,7 @@ def windowed_celsius(loaded, profile_id: int) -> np.ndarray:
 
 
 def _versions(fmt: str) -> dict:
-    names = ("jax", "jaxlib") + (ONNX_PACKAGES if fmt == "onnx" else ())
+    names = ("jax", "jaxlib") + PACKAGES[fmt]
     return {n: metadata.version(n) for n in names if _installed(n)}
 
 
