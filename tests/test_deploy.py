@@ -73,6 +73,24 @@ def test_the_observer_equals_the_windowed_model_over_whole_test_profiles(loaded,
     assert tails >= 1                          # the end-aligned window was exercised
 
 
+def test_the_observer_carries_f0s_linear_path_and_the_steady_form(loaded):
+    """A model with ``f0_linear`` and ``steady_fu`` (their parameters set by hand): the observer's
+    estimates are the windowed model's, within 1e-4 K."""
+    config = loaded.config.replace(f0_linear=True, steady_fu=True)
+    rng = np.random.default_rng(0)
+    n_past = config.prediction_length * config.n_targets
+    params = {**loaded.params, "f0": {**loaded.params["f0"], "lin": {
+        k: rng.normal(0.0, 0.05, (n_past, config.n_state)).astype(np.float32) for k in ("w_re", "w_im")}},
+        "fu": {**loaded.params["fu"], "steady": np.zeros((0,), np.float32)}}
+    obs = Observer.from_model(observer_model(params, config, loaded.scales))
+    frame = _profile_frame(loaded, 65)
+    ref, _ = _windowed_c(params, config, loaded, frame)
+    got = replay(obs, recording(frame, 65)).estimates
+    assert np.nanmax(np.abs(got - ref)) <= WINDOWED_K
+    plain, _ = _windowed_c(loaded.params, loaded.config, loaded, frame)
+    assert np.nanmax(np.abs(plain - ref)) > 0.1                   # the two options changed the estimates
+
+
 def test_removed_modes_leave_the_state_and_the_estimates_of_the_others(loaded):
     edited = apply_edits(loaded.params, ["remove 1", "scale 2 0"])       # mode 2 reaches no output either
     model = observer_model(edited, loaded.config, loaded.scales)

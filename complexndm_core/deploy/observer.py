@@ -30,7 +30,7 @@ import numpy as np
 from complexndm_core.data.frames import INPUT_COLS, MEASURED_COLS, TARGET_COLS, input_features, validate_scales
 from complexndm_core.model.config import Config
 from complexndm_core.model.eigen import eigenvalues
-from complexndm_core.model.network import complex_dense, exact_start, mlp_features, readout_pairs, start_gain
+from complexndm_core.model.network import exact_start, mlp_pairs, readout_pairs, start_gain, steady_terms
 from complexndm_core.model.recurrence import step_pairs
 
 
@@ -89,8 +89,11 @@ def observer_model(params: dict, config: Config, scales: Mapping[str, float]) ->
 
     def out_cols(enc):
         o = enc["out"]
-        return {**enc, "out": {"w_re": np.asarray(o["w_re"])[:, kept], "w_im": np.asarray(o["w_im"])[:, kept],
+        cols = {**enc, "out": {"w_re": np.asarray(o["w_re"])[:, kept], "w_im": np.asarray(o["w_im"])[:, kept],
                                "b_re": np.asarray(o["b_re"])[kept], "b_im": np.asarray(o["b_im"])[kept]}}
+        if "lin" in enc:                          # Config.f0_linear: the path's columns are the states'
+            cols["lin"] = {k: np.asarray(v)[:, kept] for k, v in enc["lin"].items()}
+        return cols
 
     cut = {"f0": out_cols(params["f0"]), "fu": out_cols(params["fu"]),
            "C": {"w_re": c[0][kept], "w_im": c[1][kept]}}
@@ -122,13 +125,15 @@ def observer_programs(model: ObserverModel) -> tuple[Callable, Callable]:
 
     def start(y_past):
         y = (y_past / y_scale[None, :]).reshape((1, -1))                       # (1, P*4) time-major
-        x0r, x0i = complex_dense(p["f0"]["out"], mlp_features(p["f0"], y))
+        x0r, x0i = mlp_pairs(p["f0"], y)
         x0r, x0i, offset = exact_start(p, y, x0r, x0i, rule, gain)
         offset = jnp.zeros((1, n_y), jnp.float32) if offset is None else offset
         return jnp.concatenate([x0r[0], x0i[0], offset[0]])
 
     def update(state, features):
-        ur, ui = complex_dense(p["fu"]["out"], mlp_features(p["fu"], (features / u_scale).reshape((1, -1))))
+        ur, ui = mlp_pairs(p["fu"], (features / u_scale).reshape((1, -1)))
+        if "steady" in p["fu"]:                   # Config.steady_fu: (1 - lambda) fu(u_t)
+            ur, ui = steady_terms(lr, li, ur, ui)
         xr, xi = step_pairs(lr, li, state[:k], state[k:2 * k], ur[0], ui[0])
         offset = state[2 * k:]
         y = readout_pairs(p, xr, xi) + offset
