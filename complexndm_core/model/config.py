@@ -2,13 +2,16 @@
 
 Every default is the paper's (Table IV and section IV-C), so ``Config()`` is the
 paper's model and training setup. Fields that are not in the paper (``scale_fu_init``,
-``exact_start``, ``loss_weights``, ``eigen_lr_scale``, the short epochs) are off by default.
+``exact_start``, ``f0_linear``, ``loss_weights``, ``eigen_lr_scale``, the short epochs) are off by default.
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import re
 from dataclasses import dataclass
+from pathlib import Path
 
 from complexndm_core.model.eigen import valid_max_phase
 from complexndm_core.model.recurrence import MODES
@@ -36,6 +39,8 @@ class Config:
     max_phase: float = 0.1 * math.pi  # phase upper bound Phi, radians
     scale_fu_init: bool = False       # scale fu's output-layer init by sqrt(1-|lambda|^2) per state (faster start; forward unchanged)
     exact_start: str = "off"          # start: off (eq. 8) | project (x_0 moved so Re(C x_0) = y_0) | offset (y_t = y_0 + Re(C (x_t - x_0)))
+    steady_fu: bool = False           # fu feeds each mode (1 - lambda) fu(u): fu(u) is its steady state, lambda its speed (not in the paper)
+    f0_linear: bool = False           # f0 gains a linear path: x_0 = f0(y_past) + y_past W, W complex, starting at 0 (not in the paper)
     # --- loss (section III-D) ---
     smooth_q: float = 0.1             # Q, weight of the smoothness term; 0 switches it off
     loss_weights: str = "equal"       # per-target loss weights: equal (the paper) | persistence (1 / persistence MSE on the training windows) | persistence_sqrt (1 / its RMSE)
@@ -92,7 +97,8 @@ class Config:
                f"short_epochs > 0", self.short_length)
         _check(isinstance(self.num_samples, int) and self.num_samples >= 0, "num_samples", "must be >= 0",
                self.num_samples)
-        _check(isinstance(self.scale_fu_init, bool), "scale_fu_init", "must be true or false", self.scale_fu_init)
+        for name in ("scale_fu_init", "f0_linear", "steady_fu"):
+            _check(isinstance(getattr(self, name), bool), name, "must be true or false", getattr(self, name))
         _check(math.isfinite(self.sample_period_s) and self.sample_period_s > 0, "sample_period_s",
                "must be a finite number > 0", self.sample_period_s)
         _check(isinstance(self.seed, int) and not isinstance(self.seed, bool) and 0 <= self.seed < SEED_LIMIT,
@@ -148,13 +154,12 @@ def _check(ok: bool, name: str, rule: str, value) -> None:
         raise ValueError(f"{name} {rule} (got {value!r})")
 
 
+@functools.cache
 def field_help() -> dict[str, str]:
-    """One-line description of every config field, from the comments above (for --help and the app)."""
-    import inspect
-    import re
-
-    src = inspect.getsource(Config)
-    out = {}
-    for m in re.finditer(r"^\s+(\w+): [^=]+= [^#\n]+#\s*(.+)$", src, re.M):
-        out[m.group(1)] = m.group(2).strip()
-    return out
+    """One-line description of every config field, from the comments of :class:`Config` (for --help
+    and the app). Read once per process from this module's text with a regular expression: no
+    ``inspect`` or ``ast``, whose parser is not safe to run beside another thread that compiles."""
+    text = Path(__file__).read_text(encoding="utf-8")
+    body = text[text.index("class Config:"):text.index("    def __post_init__")]
+    return {m.group(1): m.group(2).strip()
+            for m in re.finditer(r"^\s+(\w+): [^=]+= [^#\n]+#\s*(.+)$", body, re.M)}
