@@ -215,7 +215,7 @@ def test_one_function_writes_status_json():
 MAX_MODULE_LINES, MAX_FUNCTION_LINES = 500, 60
 # Today's longer modules and functions, each being split by the engineer who owns it. The list only shrinks:
 # an entry that is no longer too long fails the test until it is removed.
-LONG = {"complexndm_core/readouts/whatif.py", "explorer/figures/phase.py:spiral_figure"}
+LONG: set[str] = set()
 
 
 def test_no_module_over_500_lines_and_no_function_over_60():

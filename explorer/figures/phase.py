@@ -42,7 +42,6 @@ def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: floa
     """
     k = len(panels)
     length = panels[0][1].shape[0] - 1
-    n = panels[0][1].shape[1]
     cols = min(k, max_cols)
     n_rows = math.ceil(k / cols)
     extents = [max(1.1, 1.05 * float(np.nanmax(np.abs(p[1])))) for p in panels]
@@ -54,24 +53,7 @@ def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: floa
         phi = None if max_phases is None else max_phases[c - 1]
         at = {"row": (c - 1) // cols + 1, "col": (c - 1) % cols + 1}
         add_plane_guides(fig, r_min=r_min, r_max=r_max, max_phase=phi, legend=False, **at)
-        for i in range(n):
-            fig.add_trace(go.Scatter(
-                x=states[:, i].real, y=states[:, i].imag, mode="lines+markers", opacity=0.35,
-                line={"color": COLORS[i % len(COLORS)], "width": 1}, marker={"size": 3},
-                name=f"state {i}", showlegend=False,
-                hovertemplate=f"state {i}, t = %{{pointNumber}}<br>x = %{{x:.3f}} %{{y:+.3f}}i<br>"
-                              + eigen_hover_text(eig, i) + "<extra></extra>"), **at)
-        tail_x, tail_y = _tails(states, 0, trail)
-        fig.add_trace(go.Scatter(x=tail_x, y=tail_y, mode="lines", line={"color": "black", "width": 2},
-                                 hoverinfo="skip", showlegend=False, name="tail"), **at)
-        animated.append(len(fig.data) - 1)
-        fig.add_trace(go.Scatter(
-            x=states[0].real, y=states[0].imag, mode="markers", name="x_t", showlegend=False,
-            marker={"size": 10, "color": [COLORS[i % len(COLORS)] for i in range(n)],
-                    "line": {"width": 1.5, "color": "black"}},
-            customdata=np.concatenate([np.abs(states[0])[:, None], eigen_customdata(eig)], axis=-1),
-            hovertemplate="|x_t| = %{customdata[0]:.3f}<br>" + eigen_hover(1) + "<extra>x_t</extra>"), **at)
-        animated.append(len(fig.data) - 1)
+        animated += _add_spiral_panel(fig, states, eig, trail, at)
 
     fig.frames = _spiral_frames(panels, animated, length, trail)
 
@@ -88,6 +70,29 @@ def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: floa
     square_axes(fig, extents, cols)
     hide_unused_axes(fig, k, n_rows * cols)
     return fig
+
+
+def _add_spiral_panel(fig: go.Figure, states: np.ndarray, eig, trail: int, at: dict) -> list[int]:
+    """One panel's traces at ``at`` (row, col): each whole trajectory faintly, the tail and the heads
+    x_0; returns the indices of the tail and head traces, which the frames move."""
+    n = states.shape[1]
+    for i in range(n):
+        fig.add_trace(go.Scatter(
+            x=states[:, i].real, y=states[:, i].imag, mode="lines+markers", opacity=0.35,
+            line={"color": COLORS[i % len(COLORS)], "width": 1}, marker={"size": 3},
+            name=f"state {i}", showlegend=False,
+            hovertemplate=f"state {i}, t = %{{pointNumber}}<br>x = %{{x:.3f}} %{{y:+.3f}}i<br>"
+                          + eigen_hover_text(eig, i) + "<extra></extra>"), **at)
+    tail_x, tail_y = _tails(states, 0, trail)
+    fig.add_trace(go.Scatter(x=tail_x, y=tail_y, mode="lines", line={"color": "black", "width": 2},
+                             hoverinfo="skip", showlegend=False, name="tail"), **at)
+    fig.add_trace(go.Scatter(
+        x=states[0].real, y=states[0].imag, mode="markers", name="x_t", showlegend=False,
+        marker={"size": 10, "color": [COLORS[i % len(COLORS)] for i in range(n)],
+                "line": {"width": 1.5, "color": "black"}},
+        customdata=np.concatenate([np.abs(states[0])[:, None], eigen_customdata(eig)], axis=-1),
+        hovertemplate="|x_t| = %{customdata[0]:.3f}<br>" + eigen_hover(1) + "<extra>x_t</extra>"), **at)
+    return [len(fig.data) - 2, len(fig.data) - 1]
 
 
 def _spiral_frames(panels, animated: list[int], length: int, trail: int) -> list[go.Frame]:
