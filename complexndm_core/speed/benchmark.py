@@ -59,6 +59,7 @@ from complexndm_core.speed.reference import bench_reference, reference_losses, r
 from complexndm_core.speed.report import (  # noqa: F401
     BENCH_MODES,
     best_mode_table,
+    coverage,
     doubling_summary,
     format_table,
     multi_row_label,
@@ -240,23 +241,27 @@ def time_multi_step(config: Config, k: int, *, repeats: int = 10, key: jax.Array
 # --------------------------------------------------------------------------- a whole run
 
 def _estimate_case_s(done: list[dict], case: Case, repeats: int) -> float:
-    """Seconds a case will take, scaled linearly in ``L`` from the longest finished case of the same
-    mode (compile is taken as it was); 0 when there is nothing to go by (the first case always runs)."""
-    same = [r for r in done if r["mode"] == case.mode and "step_ms" in r]
-    if not same:
+    """Seconds a case will take, its compiles included: scaled linearly in ``L`` from the longest
+    finished case of the same mode (compile taken as it was); before a mode has run, from the longest
+    finished case of any mode with the slowest compile measured so far; 0 when nothing has run (the
+    first case always runs)."""
+    timed = [r for r in done if "step_ms" in r]
+    same = [r for r in timed if r["mode"] == case.mode]
+    if not timed:
         return 0.0
-    ref = max(same, key=lambda r: r["length"])
+    ref = max(same or timed, key=lambda r: r["length"])
     scale = case.length / ref["length"] * case.batch_size / ref["batch_size"]
     per_call = ref["step_ms"] / 1e3 * scale * ref.get("steps_per_call", 1)
     fwd = ref.get("forward_ms", 0.0) / 1e3 * scale
-    compile_s = ref["compile_s"] + ref.get("forward_compile_s", 0.0)
+    compile_s = (ref["compile_s"] + ref.get("forward_compile_s", 0.0)) if same else \
+        max(r["compile_s"] + r.get("forward_compile_s", 0.0) for r in timed)
     return compile_s + (WARMUP + 1 + repeats) * per_call + (repeats + 1) * fwd
 
 
 def case_order(lengths, modes, batch_size: int, repeats: int) -> list[Case]:
     """The cases in the order they run: every ``(length, mode)`` in ascending length, at each length
     the mode ``auto`` picks there first (so a budget that allows little still times the mode training
-    uses, and the shortest length in every mode, which a budget never skips)."""
+    uses: the first case always runs)."""
     lengths = sorted(set(int(x) for x in lengths))
     return [Case(length, m, batch_size, repeats) for length in lengths
             for m in sorted(modes, key=lambda m: m != resolve_mode("auto", length, batch_size))]
@@ -279,26 +284,31 @@ def _check(lengths, modes, batch_size, repeats, budget_s) -> int:
 
 
 def _run_cases(cases: list[Case], budget: Budget, key, matmul, forward, base, say) -> tuple[list, list]:
-    """Every case that fits the budget (the shortest length always), each length's modes timed
-    alternately (:func:`bench_cases`): ``(results, skipped)``. ``say`` hears ``[i/n] L=... mode: ...``
+    """Every case that fits the budget, compiles included, each length's modes timed alternately
+    (:func:`bench_cases`): ``(results, skipped)``. Under a budget the first case runs alone, whatever
+    it costs, so that the others are estimated from it. ``say`` hears ``[i/n] L=... mode: ...``
     before and after each case."""
     results, skipped = [], []
-    shortest, number = cases[0].length, {c: i + 1 for i, c in enumerate(cases)}
+    number = {c: i + 1 for i, c in enumerate(cases)}
     tag = lambda c: f"[{number[c]}/{len(cases)}] L={c.length} {c.mode}"
-    for length in sorted({c.length for c in cases}):
+    groups = [[c for c in cases if c.length == length] for length in sorted({c.length for c in cases})]
+    if budget.seconds is not None and cases:
+        groups = [[cases[0]], groups[0][1:]] + groups[1:]
+    for group in groups:
         fits = []
-        for case in (c for c in cases if c.length == length):
+        for case in group:
             est = _estimate_case_s(results, case, case.repeats) + sum(_estimate_case_s(results, c, c.repeats)
                                                                       for c in fits)
-            if length != shortest and not budget.allows(est):
-                skipped.append({"length": case.length, "mode": case.mode,
-                                "reason": f"estimated {est:.0f} s would overrun the {budget.seconds:g} s budget"})
+            if results and not budget.allows(est):
+                skipped.append({"length": case.length, "mode": case.mode, "estimate_s": est,
+                                "reason": f"estimated {est:.0f} s, compiles included, would overrun the "
+                                          f"{budget.seconds:g} s budget"})
                 say(f"{tag(case)}: skipped (budget)")
             else:
                 fits.append(case)
         for case in fits:
-            say(f"{tag(case)}: compiling and timing (this length's modes alternately)")
-        recs = bench_cases(fits, key=jax.random.fold_in(key, length), matmul=matmul, forward=forward,
+            say(f"{tag(case)}: compiling and timing" + (" (this length's modes alternately)" if len(fits) > 1 else ""))
+        recs = bench_cases(fits, key=jax.random.fold_in(key, fits[0].length), matmul=matmul, forward=forward,
                            base=base) if fits else []
         for case, rec in zip(fits, recs):
             rec["auto_picks"] = resolve_mode("auto", rec["length"], rec["batch_size"])
@@ -330,9 +340,9 @@ def run_bench(lengths=LENGTHS, modes=BENCH_MODES, *, batch_size: int = 1024, rep
     results JSON object.
 
     With ``budget_s``, repeats default to :data:`BUDGET_REPEATS` and a case whose estimated time
-    (from the cases already run, compile included, linear in ``L``) would overrun the budget is
-    skipped and listed under ``skipped``; the shortest length runs in every mode whatever its
-    estimate. The budget counts from ``started`` (a ``time.perf_counter()`` value, e.g. the process
+    (from the cases already run, compiles included, linear in ``L``) would overrun the budget is
+    skipped and listed under ``skipped`` with its estimate; only the first case runs whatever it
+    costs. The budget counts from ``started`` (a ``time.perf_counter()`` value, e.g. the process
     start; default now). ``progress(message)`` is called before each case. ``base`` replaces Table
     IV's ``Config()`` as the model (e.g. a tiny one for tests). With ``reference``, the shortest
     length's ``auto`` step is also timed against the straightforward port (under ``"reference"``);
@@ -367,7 +377,8 @@ def _extras(out: dict, budget: Budget, key, reps: int, base, say, *, reference, 
             say(message)
             out[name] = run()
         else:
-            out["skipped"].append({name: what, "reason": f"estimated {est:.0f} s would overrun the budget"})
+            out["skipped"].append({name: what, "estimate_s": est,
+                                   "reason": f"estimated {est:.0f} s, compiles included, would overrun the budget"})
 
     if reference and results:
         extra("reference", short, _estimate_reference_s(results, short, reps),

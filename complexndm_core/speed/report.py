@@ -127,6 +127,23 @@ def doubling_summary(doubling: dict, arrow: str = "->", times: str = " x") -> st
         f"{p['length']} {arrow} {p['doubled']}: {p['ratio']:.2f}{times}" for p in doubling["pairs"])
 
 
+def coverage(results: dict) -> str:
+    """What a benchmark measured and what it left out, in words: the cases timed, the wall time
+    against the budget, and each case or comparison the budget skipped with its estimate."""
+    done = [f"L = {r['length']} {r['mode']}" for r in results.get("results", [])]
+    budget, wall = results.get("budget_s"), results.get("wall_s")
+    text = f"Measured {len(done)} case{'s' if len(done) != 1 else ''} ({', '.join(done) or 'none'})"
+    if wall is not None:
+        text += f" in {wall:.0f} s" + (f" against a {budget:g} s budget, compiles included; the first case "
+                                       "runs whatever it costs" if budget is not None else "")
+    left = []
+    for sk in results.get("skipped", []):
+        what = (f"L = {sk['length']} {sk['mode']}" if "length" in sk and "mode" in sk
+                else next(f"the {k} comparison" for k in sk if k not in ("reason", "estimate_s")))
+        left.append(what + (f" (estimated {sk['estimate_s']:.0f} s)" if "estimate_s" in sk else ""))
+    return text + (". Left out: " + ", ".join(left) + "." if left else ". Nothing was left out.")
+
+
 def format_table(results: dict) -> str:
     """Plain-text table: one row per length, step ms per mode, forward ms, compile s, memory MB, FLOP fraction."""
     modes = results.get("modes") or BENCH_MODES
@@ -147,8 +164,7 @@ def format_table(results: dict) -> str:
     mm = results.get("matmul")
     if mm:
         lines.append(f"matmul {mm['n']}x{mm['n']} float32: {mm['gflops']:.1f} GFLOP/s")
-    for s in results.get("skipped", []):
-        lines.append(f"skipped: {s}")
+    lines.append(coverage(results))
     ref = results.get("reference")
     if ref:
         lines.append(f"reference port (L={ref['length']}, batch {ref['batch_size']}, timed alternately): "

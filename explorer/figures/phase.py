@@ -29,7 +29,9 @@ def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: floa
                   frame_ms: int = 120, height: int = 480, max_cols: int = 3) -> go.Figure:
     """Trajectories in the complex plane, one panel per setting, with a time slider and Play.
 
-    At most ``max_cols`` panels a row (``height`` a row), every panel on the same axes.
+    At most ``max_cols`` panels a row (``height`` a row), each panel on its own square axes, fitted to
+    its trajectories (a unit step settles far out at a small phase and near ½ at Φ = π), the extent
+    under its title.
 
     Args:
       panels: ``(title, states, eig)``: complex ``(L+1, N)`` states of N eigenvalues described by
@@ -40,36 +42,61 @@ def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: floa
     """
     k = len(panels)
     length = panels[0][1].shape[0] - 1
-    n = panels[0][1].shape[1]
     cols = min(k, max_cols)
     n_rows = math.ceil(k / cols)
-    fig = make_subplots(rows=n_rows, cols=cols, subplot_titles=[p[0] for p in panels], horizontal_spacing=0.06,
+    extents = [max(1.1, 1.05 * float(np.nanmax(np.abs(p[1])))) for p in panels]
+    fig = make_subplots(rows=n_rows, cols=cols, horizontal_spacing=0.06,
+                        subplot_titles=[f"{p[0]}<br><sup>axes ±{e:.3g}</sup>" for p, e in zip(panels, extents)],
                         vertical_spacing=row_spacing(ROW_GAP_PX, height * n_rows - 50, n_rows))
-    extent = max(max(1.1, 1.05 * float(np.nanmax(np.abs(p[1])))) for p in panels)   # one for all panels
     animated = []   # indices of the tail and head traces of every panel: what the frames update
     for c, (_, states, eig) in enumerate(panels, start=1):
         phi = None if max_phases is None else max_phases[c - 1]
         at = {"row": (c - 1) // cols + 1, "col": (c - 1) % cols + 1}
         add_plane_guides(fig, r_min=r_min, r_max=r_max, max_phase=phi, legend=False, **at)
-        for i in range(n):
-            fig.add_trace(go.Scatter(
-                x=states[:, i].real, y=states[:, i].imag, mode="lines+markers", opacity=0.35,
-                line={"color": COLORS[i % len(COLORS)], "width": 1}, marker={"size": 3},
-                name=f"state {i}", showlegend=False,
-                hovertemplate=f"state {i}, t = %{{pointNumber}}<br>x = %{{x:.3f}} %{{y:+.3f}}i<br>"
-                              + eigen_hover_text(eig, i) + "<extra></extra>"), **at)
-        tail_x, tail_y = _tails(states, 0, trail)
-        fig.add_trace(go.Scatter(x=tail_x, y=tail_y, mode="lines", line={"color": "black", "width": 2},
-                                 hoverinfo="skip", showlegend=False, name="tail"), **at)
-        animated.append(len(fig.data) - 1)
-        fig.add_trace(go.Scatter(
-            x=states[0].real, y=states[0].imag, mode="markers", name="x_t", showlegend=False,
-            marker={"size": 10, "color": [COLORS[i % len(COLORS)] for i in range(n)],
-                    "line": {"width": 1.5, "color": "black"}},
-            customdata=np.concatenate([np.abs(states[0])[:, None], eigen_customdata(eig)], axis=-1),
-            hovertemplate="|x_t| = %{customdata[0]:.3f}<br>" + eigen_hover(1) + "<extra>x_t</extra>"), **at)
-        animated.append(len(fig.data) - 1)
+        animated += _add_spiral_panel(fig, states, eig, trail, at)
 
+    fig.frames = _spiral_frames(panels, animated, length, trail)
+
+    anim = {"mode": "immediate", "frame": {"duration": 0, "redraw": False}, "transition": {"duration": 0}}
+    fig.update_layout(
+        height=height * n_rows, margin={"l": 40, "r": 10, "t": 60, "b": 10}, uirevision="spirals",
+        updatemenus=play_buttons(frame_ms, y=-0.08 / n_rows),
+        sliders=[{"active": 0, "x": 0.16, "len": 0.84, "y": -0.08 / n_rows, "yanchor": "top", "pad": {"t": 0},
+                  "currentvalue": {"prefix": "t = ", "visible": True, "xanchor": "left",
+                                   "font": {"color": "#444", "size": 13}},
+                  "font": {"color": "rgba(0,0,0,0)"}, "ticklen": 2,
+                  "steps": [{"label": str(t), "method": "animate", "args": [[str(t)], anim]}
+                            for t in range(length + 1)]}])
+    square_axes(fig, extents, cols)
+    hide_unused_axes(fig, k, n_rows * cols)
+    return fig
+
+
+def _add_spiral_panel(fig: go.Figure, states: np.ndarray, eig, trail: int, at: dict) -> list[int]:
+    """One panel's traces at ``at`` (row, col): each whole trajectory faintly, the tail and the heads
+    x_0; returns the indices of the tail and head traces, which the frames move."""
+    n = states.shape[1]
+    for i in range(n):
+        fig.add_trace(go.Scatter(
+            x=states[:, i].real, y=states[:, i].imag, mode="lines+markers", opacity=0.35,
+            line={"color": COLORS[i % len(COLORS)], "width": 1}, marker={"size": 3},
+            name=f"state {i}", showlegend=False,
+            hovertemplate=f"state {i}, t = %{{pointNumber}}<br>x = %{{x:.3f}} %{{y:+.3f}}i<br>"
+                          + eigen_hover_text(eig, i) + "<extra></extra>"), **at)
+    tail_x, tail_y = _tails(states, 0, trail)
+    fig.add_trace(go.Scatter(x=tail_x, y=tail_y, mode="lines", line={"color": "black", "width": 2},
+                             hoverinfo="skip", showlegend=False, name="tail"), **at)
+    fig.add_trace(go.Scatter(
+        x=states[0].real, y=states[0].imag, mode="markers", name="x_t", showlegend=False,
+        marker={"size": 10, "color": [COLORS[i % len(COLORS)] for i in range(n)],
+                "line": {"width": 1.5, "color": "black"}},
+        customdata=np.concatenate([np.abs(states[0])[:, None], eigen_customdata(eig)], axis=-1),
+        hovertemplate="|x_t| = %{customdata[0]:.3f}<br>" + eigen_hover(1) + "<extra>x_t</extra>"), **at)
+    return [len(fig.data) - 2, len(fig.data) - 1]
+
+
+def _spiral_frames(panels, animated: list[int], length: int, trail: int) -> list[go.Frame]:
+    """One frame per step ``t = 0..length``: every panel's tail and heads (the traces ``animated``)."""
     frames = []
     for t in range(length + 1):
         data = []
@@ -79,21 +106,7 @@ def spiral_figure(panels: Sequence[tuple[str, np.ndarray, dict]], *, r_min: floa
             cd = np.concatenate([np.abs(states[t])[:, None], eigen_customdata(eig)], axis=-1)
             data.append(go.Scatter(x=states[t].real, y=states[t].imag, customdata=cd))
         frames.append(go.Frame(data=data, traces=animated, name=str(t)))
-    fig.frames = frames
-
-    anim = {"mode": "immediate", "frame": {"duration": 0, "redraw": False}, "transition": {"duration": 0}}
-    fig.update_layout(
-        height=height * n_rows, margin={"l": 40, "r": 10, "t": 40, "b": 10}, uirevision="spirals",
-        updatemenus=play_buttons(frame_ms, y=-0.08 / n_rows),
-        sliders=[{"active": 0, "x": 0.16, "len": 0.84, "y": -0.08 / n_rows, "yanchor": "top", "pad": {"t": 0},
-                  "currentvalue": {"prefix": "t = ", "visible": True, "xanchor": "left",
-                                   "font": {"color": "#444", "size": 13}},
-                  "font": {"color": "rgba(0,0,0,0)"}, "ticklen": 2,
-                  "steps": [{"label": str(t), "method": "animate", "args": [[str(t)], anim]}
-                            for t in range(length + 1)]}])
-    square_axes(fig, [extent] * k, cols)
-    hide_unused_axes(fig, k, n_rows * cols)
-    return fig
+    return frames
 
 
 def _tails(states: np.ndarray, t: int, trail: int) -> tuple[np.ndarray, np.ndarray]:
