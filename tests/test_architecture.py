@@ -213,9 +213,6 @@ def test_one_function_writes_status_json():
 
 
 MAX_MODULE_LINES, MAX_FUNCTION_LINES = 500, 60
-# Today's longer modules and functions, each being split by the engineer who owns it. The list only shrinks:
-# an entry that is no longer too long fails the test until it is removed.
-LONG: set[str] = set()
 
 
 def test_no_module_over_500_lines_and_no_function_over_60():
@@ -229,6 +226,4 @@ def test_no_module_over_500_lines_and_no_function_over_60():
                 if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
                     if node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES:
                         long[f"{name}:{node.name}"] = node.end_lineno - node.lineno + 1
-    new = {k: v for k, v in long.items() if k not in LONG}
-    assert not new, f"over {MAX_MODULE_LINES} lines a module or {MAX_FUNCTION_LINES} a function: {new}"
-    assert not LONG - set(long), f"short enough now, remove from LONG: {sorted(LONG - set(long))}"
+    assert not long, f"over {MAX_MODULE_LINES} lines a module or {MAX_FUNCTION_LINES} a function: {long}"
