@@ -37,7 +37,7 @@ UPLOAD_KEY = "train_upload"
 # Sections of the form, in Config's order; a field missing here lands in "Other" (so none is lost).
 GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("Structure (Table IV)", ("n_state", "prediction_length", "estimation_length", "hidden_size", "hidden_layers",
-                              "n_inputs", "n_targets", "exact_start")),
+                              "n_inputs", "n_targets", "exact_start", "steady_fu", "f0_linear")),
     ("Eigenvalue prior (III-B/C)", ("r_min", "r_max", "max_phase", "scale_fu_init")),
     ("Loss (III-D)", ("smooth_q", "loss_weights")),
     ("Optimisation (IV-C)", ("batch_size", "epochs", "init_lr", "peak_lr", "end_lr", "warmup_frac", "weight_decay",
@@ -63,7 +63,8 @@ LABELS = {
     "sample_period_s": "Raw sample period (s)", "val_profiles": "Validation profiles (ids)",
     "test_profiles": "Test profiles (ids)", "seed": "Seed", "mode": "Recurrence mode",
     "snapshot_every": "Eigenvalue snapshot every (steps)",
-    "exact_start": "Exact start (not in the paper)", "loss_weights": "Per-target loss weights (not in the paper)",
+    "exact_start": "Exact start (not in the paper)", "steady_fu": "fu sets each mode's steady state (not in the paper)",
+    "f0_linear": "f0 with a linear path from the past (not in the paper)", "loss_weights": "Per-target loss weights (not in the paper)",
 }
 CHOICES = {"exact_start": START_MODES, "loss_weights": LOSS_WEIGHTS}   # string fields shown as a choice
 MODE_TEXT = {"auto": "auto (the fastest mode on this device)", "parallel": "parallel (associative scan)",

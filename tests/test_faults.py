@@ -586,3 +586,17 @@ def test_app_served_beyond_loopback_unasked_shows_one_message_and_nothing_else(m
     assert at.error[0].value == (f"This explorer is served on {where}, not 127.0.0.1, and nobody asked for that, "
                                  "so it shows nothing here. Start it with `complexndm app` to serve it on "
                                  "127.0.0.1, or with `complexndm app --host ADDR` to serve it on ADDR on purpose.")
+
+
+def test_a_tailed_log_names_the_same_bad_line_on_every_read(tmp_path):
+    """A reader that tails metrics.jsonl (the live page, rerun after rerun) counts lines across
+    appends, and a bad line is named by its own number however often it is read."""
+    path = tmp_path / "metrics.jsonl"
+    path.write_text('{"kind": "step", "step": 1}\n{"kind": "step", "step": 2}\n')
+    tail = files.JsonlTail(path)
+    assert [r["step"] for r in tail.read()[0]] == [1, 2]
+    with path.open("a") as f:
+        f.write('{"kind": "step", "step": 3}\n[4]\n{"kind": "step"}\n')
+    for _ in range(3):
+        with pytest.raises(files.CheckpointError, match="line 4 is not a JSON object"):
+            tail.read()

@@ -121,16 +121,15 @@ class JsonlTail:
             data = f.read(st.st_size - self._pos)
         end = data.rfind(b"\n") + 1
         out = []
-        for line in data[:end].decode("utf-8", errors="replace").splitlines():
-            self._lines += 1
+        for n, line in enumerate(data[:end].decode("utf-8", errors="replace").splitlines(), start=self._lines + 1):
             try:
                 rec = json.loads(line)
             except json.JSONDecodeError:
-                raise CheckpointError(f"{self.path} line {self._lines} is not valid JSON") from None
+                raise CheckpointError(f"{self.path} line {n} is not valid JSON") from None
             if not isinstance(rec, dict):
-                raise CheckpointError(f"{self.path} line {self._lines} is not a JSON object")
+                raise CheckpointError(f"{self.path} line {n} is not a JSON object")
             out.append(rec)
-        self._pos += end
+        self._pos, self._lines = self._pos + end, self._lines + len(out)
         return out, restarted
 
 
