@@ -134,9 +134,10 @@ def is_writer() -> bool:
     return jax.process_index() == 0
 
 
-def agree_max(value: int) -> int:
+def agree_max(value: int, what: str = "whether to stop") -> int:
     """The largest of every process's ``value`` (a collective: every process calls it at the same
-    point); ``value`` itself in a one-process run. A lost process raises :class:`ProcessLost`."""
+    point); ``value`` itself in a one-process run. A lost process raises :class:`ProcessLost`, its
+    sentence naming ``what`` the processes were agreeing on."""
     if not multi_process():
         return int(value)
     from jax.experimental import multihost_utils
@@ -144,7 +145,12 @@ def agree_max(value: int) -> int:
     try:
         return int(np.max(multihost_utils.process_allgather(np.asarray(value, np.int32))))
     except Exception as e:
-        raise lost(e, "while the processes agreed whether to stop") from e
+        raise lost(e, f"while the processes agreed {what}") from e
+
+
+def agree_min(value: int, what: str) -> int:
+    """The smallest of every process's ``value``: :func:`agree_max` of its negation."""
+    return -agree_max(-int(value), what)
 
 
 def lost(error: BaseException, where: str) -> BaseException:

@@ -67,7 +67,7 @@ from complexndm_core.model.network import count_params
 from complexndm_core.runs.writer import RunFolder, run_summary
 from complexndm_core.training import program
 from complexndm_core.training.callbacks import Callback, OneModel, emit
-from complexndm_core.training.distributed import ProcessLost, lost
+from complexndm_core.training.distributed import ProcessLost, agree_min, lost
 from complexndm_core.training.sharding import place, to_host
 from complexndm_core.training.stacked import (  # noqa: F401  (the loop's API: train_many's inputs and outputs)
     PER_MODEL_FIELDS,
@@ -206,8 +206,9 @@ class _Loop:
             n = min(self.n, plan.steps_per_epoch - done, every - self.prog.step % every)
             t0 = time.perf_counter()
             records = self.call(starts, done, n, epoch)
-            if self.fixed is None:
-                self.n = program.steps_per_call((time.perf_counter() - t0) / n, self.n, plan.max_steps)
+            if self.fixed is None:      # each process times its own calls; all run the same ones
+                self.n = agree_min(program.steps_per_call((time.perf_counter() - t0) / n, self.n, plan.max_steps),
+                                   "on the steps of the next call")
             done += n
             emit(self.callbacks, "on_steps", records)
             self.bar.update(len(records))
