@@ -31,8 +31,10 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
                  "--disable-component-update", "--no-first-run", "--disable-sync",
                  "--disable-dev-shm-usage"]
 REQUIRE = os.environ.get("COMPLEXNDM_REQUIRE_BROWSER") == "1"
-START_TIMEOUT_S = 90        # streamlit start, on a slow 2-core machine
-RENDER_TIMEOUT_MS = 60_000  # first render of a page's main chart (JAX compiles on first use)
+# Waits end as soon as their state comes and at once when the app shows an exception (:func:`wait_for`);
+# the bounds are for a machine 3x slower than a 2-core development one.
+START_TIMEOUT_S = 270       # streamlit start
+RENDER_TIMEOUT_MS = 180_000  # first render of a page's main chart (JAX compiles on first use)
 
 # Every page of the explorer: (title in the sidebar navigation, CSS selector of its main chart or
 # None). A chart selector names the st.plotly_chart key: ``.st-key-<key>``.
@@ -85,22 +87,17 @@ def _wait_healthy(url: str, proc: subprocess.Popen, log: Path) -> None:
 
 
 @pytest.fixture(scope="session")
-def browser_runs() -> Path:
+def browser_runs(tmp_path_factory, tiny_bench_run) -> Path:
     """The app server's runs folder, emptied and holding two tiny runs trained by the core (so the run
-    pages and Compare runs have something to show before a test trains its own); the second differs
-    from the first in ``seed`` and ``smooth_q`` only."""
-    from complexndm_core.model.config import Config
-    from complexndm_core.readouts.experiment import data_info_for, prepare_data
-    from complexndm_core.training.loop import train
+    pages and Compare runs have something to show before a test trains its own): the suite's shared
+    tiny run, and one that differs from it in ``seed`` and ``smooth_q`` only."""
+    from shared_runs import TINY, session_folder, tiny_bench_copy, trained_once
 
     shutil.rmtree(RUNS, ignore_errors=True)
     RUNS.mkdir(parents=True)
-    cfg = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
-                 snapshot_every=2, mode="serial")
-    info = data_info_for("synthetic", 0, 12.0)
-    data = prepare_data(cfg, info)
-    train(cfg.replace(seed=1, smooth_q=0.0), data, run_dir=RUNS / "seeded-tiny-b", progress=False, data_info=info)
-    train(cfg, data, run_dir=RUNS / "seeded-tiny", progress=False, data_info=info)
+    other = trained_once(TINY.replace(seed=1, smooth_q=0.0), session_folder(tmp_path_factory), "tiny-seed1-q0")
+    tiny_bench_copy(other, RUNS / "seeded-tiny-b")
+    tiny_bench_copy(tiny_bench_run, RUNS / "seeded-tiny")
     return RUNS
 
 
@@ -179,10 +176,40 @@ def browser_page(chromium, app_server):
 
 # --------------------------------------------------------------------------- helpers for tests
 
+_EXCEPTION = '[data-testid="stException"]'
+
+
+def wait_for(page, condition: str, arg=None, timeout_ms: int = RENDER_TIMEOUT_MS, what: str = "") -> None:
+    """Wait until the JavaScript function ``condition`` of ``arg`` is truthy. Fails at once with the
+    app's exception when the page shows one, and on the timeout with what the page shows."""
+    probe = f"a => document.querySelector({_EXCEPTION!r}) ? 'exception' : (({condition})(a) ? 'ok' : false)"
+    try:
+        state = page.wait_for_function(probe, arg=arg, timeout=timeout_ms).json_value()
+    except Exception as err:         # playwright's TimeoutError: say what was awaited and what is there
+        if "Timeout" not in type(err).__name__:
+            raise
+        raise AssertionError(f"{what or condition} did not come within {timeout_ms / 1000:.0f} s; the page "
+                             f"shows: {_main_text(page)[-1500:]}") from None
+    if state == "exception":
+        raise AssertionError(f"the app shows an exception while waiting for {what or condition}: "
+                             f"{page.locator(_EXCEPTION).first.inner_text()[:2000]}")
+
+
+def _main_text(page) -> str:
+    try:
+        return page.locator('[data-testid="stMain"]').inner_text(timeout=5_000)
+    except Exception:                # the page is gone or never drew its main area
+        return "(nothing readable)"
+
+
+def wait_selector(page, selector: str, timeout_ms: int = RENDER_TIMEOUT_MS) -> None:
+    """Wait until an element matches ``selector`` (fails at once on an exception, see :func:`wait_for`)."""
+    wait_for(page, "s => document.querySelector(s) !== null", selector, timeout_ms, f"an element {selector}")
+
+
 def wait_idle(page, timeout_ms: int = RENDER_TIMEOUT_MS) -> None:
     """Wait until the script run is over: the app container stops being marked stale/running."""
-    page.wait_for_selector('[data-testid="stApp"][data-test-script-state="notRunning"]',
-                           state="attached", timeout=timeout_ms)
+    wait_selector(page, '[data-testid="stApp"][data-test-script-state="notRunning"]', timeout_ms)
     page.wait_for_timeout(300)
 
 
@@ -190,14 +217,13 @@ def visit(page, title: str) -> None:
     """Open a page through the sidebar navigation and wait for its script run to finish."""
     link = page.locator(f'[data-testid="stSidebarNavLink"]:has(span[label="{title}"])')
     link.click()
-    page.wait_for_selector(f'[data-testid="stSidebarNavLink"][aria-current="page"]:has(span[label="{title}"])',
-                           timeout=RENDER_TIMEOUT_MS)
+    wait_selector(page, f'[data-testid="stSidebarNavLink"][aria-current="page"]:has(span[label="{title}"])')
     wait_idle(page)
 
 
 def wait_chart(page, selector: str) -> None:
     """Wait until the Plotly chart under ``selector`` has drawn its SVG."""
-    page.wait_for_selector(f"{selector} .js-plotly-plot .main-svg", state="visible", timeout=RENDER_TIMEOUT_MS)
+    wait_selector(page, f"{selector} .js-plotly-plot .main-svg")
 
 
 def assert_healthy(page) -> None:
@@ -235,8 +261,8 @@ def trace_points(page, selector: str, trace_name: str) -> int:
 
 def wait_trace_points(page, selector: str, trace_name: str, n: int, timeout_ms: int = RENDER_TIMEOUT_MS) -> None:
     """Wait until the named trace of the chart under ``selector`` has ``n`` points."""
-    page.wait_for_function(f"args => ({_TRACE_POINTS_JS})(args) === {int(n)}", arg=[selector, trace_name],
-                           timeout=timeout_ms)
+    wait_for(page, f"args => ({_TRACE_POINTS_JS})(args) === {int(n)}", [selector, trace_name], timeout_ms,
+             f"{n} points of {trace_name!r} in {selector}")
 
 
 def choose(page, label: str, option: str) -> None:
@@ -254,8 +280,8 @@ def toggle(page, label: str) -> None:
 
 def wait_text(page, text: str, timeout_ms: int = RENDER_TIMEOUT_MS) -> None:
     """Wait until the main area shows ``text``."""
-    page.wait_for_function("t => document.querySelector('[data-testid=\"stMain\"]').innerText.includes(t)",
-                           arg=text, timeout=timeout_ms)
+    wait_for(page, "t => document.querySelector('[data-testid=\"stMain\"]').innerText.includes(t)", text,
+             timeout_ms, f"the text {text!r}")
 
 
 _PIXELS_JS = """([sel, name]) => {

@@ -8,6 +8,10 @@ CACHE = Path(__file__).resolve().parent.parent / "test-output" / "jax-cache"
 for name, value in (("JAX_COMPILATION_CACHE_DIR", str(CACHE)), ("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0"),
                     ("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")):
     os.environ.setdefault(name, value)
+# The suite's programs are tiny, so XLA's backend optimisation (LLVM's) costs more compile time than it
+# saves at run time: the suite and every process it starts compile at level 0 (the same arithmetic, no
+# fast-math either way; float rounding can differ in the last bits). A user's own XLA_FLAGS are kept.
+os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
 # What the tests' CLI and app processes make goes to test-output/, never the user's runs folder
 # (a test of the runs-folder rule sets its own).
 os.environ["COMPLEXNDM_RUNS_DIR"] = str(CACHE.parent / "runs")
@@ -35,6 +39,9 @@ def x64():
 
 # Real-browser fixtures (tests/browser.py): app_server (and its runs folder browser_runs), chromium, browser_page.
 from browser import app_server, browser_page, browser_runs, chromium  # noqa: E402,F401
+
+# The tiny run trained once for the session and shared by every worker (tests/shared_runs.py).
+from shared_runs import tiny_bench_run  # noqa: E402,F401
 
 # The slowest files first, so that under ``-n 2 --dist loadfile`` (``make test``) neither worker is
 # left with a long file at the end while the other idles.

@@ -9,19 +9,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 from apptest_helpers import array as _array, chart as _chart, healthy as _healthy
+from shared_runs import TINY, tiny_bench_copy
 from streamlit.testing.v1 import AppTest
 
 from complexndm_core.data.baselines import persistence_split
 from complexndm_core.data.frames import TARGET_COLS, Split
-from complexndm_core.model.config import Config
 from complexndm_core.readouts import anatomy
 from complexndm_core.readouts.anatomy import LINEAR, MODEL, PERSISTENCE, WindowSet
-from complexndm_core.readouts.experiment import data_info_for, evaluate_run, prepare_data
-from complexndm_core.training.loop import train
+from complexndm_core.readouts.experiment import data_info_for, evaluate_run
 
 ROOT = Path(__file__).resolve().parent.parent
-TINY = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
-              snapshot_every=2, mode="serial")
 
 
 def _windows(n=40, L=16, seed=0, n_train=500) -> WindowSet:
@@ -124,11 +121,8 @@ def test_growth_slopes_and_drift_sentences():
 
 
 @pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("anatomy_runs")
-    info = data_info_for("synthetic", 0, 12.0)
-    train(TINY, prepare_data(TINY, info), run_dir=root / "tiny", progress=False, data_info=info)
-    return root / "tiny"
+def tiny_run(tmp_path_factory, tiny_bench_run) -> Path:
+    return tiny_bench_copy(tiny_bench_run, tmp_path_factory.mktemp("anatomy_runs") / "tiny")
 
 
 def test_whole_window_numbers_are_the_evaluations(tiny_run):

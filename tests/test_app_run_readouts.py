@@ -8,28 +8,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 from apptest_helpers import array as _array, chart as _chart, healthy as _healthy, trace as _trace
+from shared_runs import TINY, tiny_bench_copy
 from streamlit.testing.v1 import AppTest
 
 from complexndm_core import runs
 from complexndm_core.common import files
-from complexndm_core.model.config import Config
-from complexndm_core.readouts.experiment import data_info_for, prepare_data
-from complexndm_core.training.loop import train
 from explorer import jobs
 
 APP = str(Path(__file__).resolve().parent.parent / "explorer" / "app.py")
 TIMEOUT = 120
-TINY = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
-              snapshot_every=2, mode="serial")
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory) -> Path:
-    """One tiny real run, trained once for the module by the core (copied by the tests that change it)."""
-    root = tmp_path_factory.mktemp("trained")
-    info = data_info_for("synthetic", 0, 12.0)
-    train(TINY, prepare_data(TINY, info), run_dir=root / "tiny", progress=False, data_info=info)
-    return root / "tiny"
+def trained(tmp_path_factory, tiny_bench_run) -> Path:
+    """One tiny real run, trained once for the suite by the core (copied by the tests that change it)."""
+    return tiny_bench_copy(tiny_bench_run, tmp_path_factory.mktemp("trained") / "tiny")
 
 
 @pytest.fixture

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from apptest_helpers import array as _array, chart as _chart, healthy as _healthy, trace as _trace
+from shared_runs import TINY, tiny_bench_copy
 from streamlit.testing.v1 import AppTest
 
 from complexndm_core import runs
@@ -18,8 +19,7 @@ from complexndm_core.common import files
 from complexndm_core.data.frames import KAGGLE_COLS, TARGET_COLS
 from complexndm_core.model.config import Config
 from complexndm_core.model.recurrence import MODES
-from complexndm_core.readouts.experiment import data_info_for, prepare_data
-from complexndm_core.training.loop import train
+from complexndm_core.readouts.experiment import data_info_for
 from complexndm_core.training.presets import TRAIN_PRESETS
 from explorer import jobs, launch, train_form as tf
 
@@ -27,20 +27,15 @@ ROOT = Path(__file__).resolve().parent.parent
 APP = str(ROOT / "explorer" / "app.py")
 TIMEOUT = 120
 RUN_PAGES = ("train.py", "eigen.py", "predictions.py", "errors.py", "surgery.py", "rerun.py")
-TINY = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
-              snapshot_every=2, mode="serial")
 WAIT_S = 150                     # bound on a tiny run started from the page (2 shared cores)
 
 
 # --------------------------------------------------------------------------- fixtures and helpers
 
 @pytest.fixture(scope="module")
-def tiny_runs(tmp_path_factory) -> Path:
-    """A runs folder holding one tiny real run, trained once for the module by the core."""
-    root = tmp_path_factory.mktemp("runs_with_one")
-    info = data_info_for("synthetic", 0, 12.0)
-    train(TINY, prepare_data(TINY, info), run_dir=root / "tiny", progress=False, data_info=info)
-    return root
+def tiny_runs(tmp_path_factory, tiny_bench_run) -> Path:
+    """A runs folder holding one tiny real run, trained once for the suite by the core."""
+    return tiny_bench_copy(tiny_bench_run, tmp_path_factory.mktemp("runs_with_one") / "tiny").parent
 
 
 @pytest.fixture

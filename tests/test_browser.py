@@ -5,7 +5,7 @@ import time
 from pathlib import Path
 
 from browser import (PAGES, X_TICKS, X_TITLES, assert_healthy, outside, overlaps, screenshot, trace_points, visit,
-                     wait_chart, wait_idle, wait_trace_points)
+                     wait_chart, wait_for, wait_idle, wait_selector, wait_trace_points)
 
 
 def test_every_page_renders(browser_page):
@@ -53,7 +53,7 @@ def test_compare_two_seeded_runs_names_exactly_the_differing_fields(browser_page
     assert "seeded-tiny ·" in chips and "seeded-tiny-b ·" in chips
     wait_text(page, "Configuration fields that differ")
     table = page.locator('[data-testid="stTable"] tbody tr')
-    table.first.wait_for(state="visible", timeout=60_000)   # the heading can arrive before its table
+    table.first.wait_for(state="visible", timeout=180_000)   # the heading can arrive before its table
     wait_idle(page)
     fields = sorted(table.nth(i).locator("td, th").first.inner_text().strip() for i in range(table.count()))
     assert fields == ["seed", "smooth_q"]
@@ -67,7 +67,7 @@ def test_compare_two_seeded_runs_names_exactly_the_differing_fields(browser_page
     # the toolbar's camera saves a slide-size PNG (3200 x 1800: 1600 x 900 at scale 2)
     chart = page.locator(".st-key-compare_curves .js-plotly-plot")
     chart.hover()
-    with page.expect_download(timeout=60_000) as info:
+    with page.expect_download(timeout=180_000) as info:
         page.locator('.st-key-compare_curves .modebar-btn[data-title^="Download plot"]').click()
     path = info.value.path()
     head = Path(path).read_bytes()[:24]
@@ -89,14 +89,14 @@ def test_start_a_tiny_grid_see_a_cell_fill_in_and_stop_it_then_both_regimes_side
     assert not overlaps(page, ".st-key-grid_live", "g.legend", X_TITLES)     # the legend clears the axis titles
     wait_idle(page)
     page.locator(".st-key-grid_stop button").first.click()      # not the header's Stop of a running script
-    wait_text(page, "stopped by the user", timeout_ms=120_000)
+    wait_text(page, "stopped by the user", timeout_ms=360_000)
     wait_idle(page)
     assert_healthy(page)
     screenshot(page, "train a grid stopped")
     page.get_by_role("button", name="Start grid").click()
-    wait_text(page, "Finished: 36 models trained", timeout_ms=300_000)
-    page.wait_for_function("() => { const gd = document.querySelector('.st-key-grid_heatmap_0_1 .js-plotly-plot');"
-                           " return gd && gd._fullData && gd._fullData.length === 2; }")      # the page's redraw
+    wait_text(page, "Finished: 36 models trained", timeout_ms=900_000)
+    wait_for(page, "() => { const gd = document.querySelector('.st-key-grid_heatmap_0_1 .js-plotly-plot');"
+                   " return gd && gd._fullData && gd._fullData.length === 2; }")      # the page's redraw
     wait_idle(page)
     wait_chart(page, ".st-key-grid_drift")
     names = page.evaluate("() => document.querySelector('.st-key-grid_heatmap_0_1 .js-plotly-plot')"
@@ -164,7 +164,7 @@ def _the_heatmaps_never_fade_while_a_grid_trains(page, finished: str) -> None:
         for s in range(2, 12):                                   # five seconds of live updates
             step(s)
             page.wait_for_timeout(500)
-        page.wait_for_function(f"() => ({_POINTS_OF_FIRST})() >= 8", timeout=30_000)   # the live curves moved
+        wait_for(page, f"() => ({_POINTS_OF_FIRST})() >= 8", timeout_ms=90_000)   # the live curves moved
         assert stale_count(page, ".st-key-grid_drift")[0] == 0                           # the heatmaps did not
         assert_healthy(page)
     finally:
@@ -189,7 +189,7 @@ def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
     visit(page, "Train")
     choose(page, "Preset", "Tiny (test, seconds)")
     from playwright.sync_api import expect
-    expect(page.get_by_label("Hidden states", exact=True)).to_have_value("8", timeout=60_000)   # the form took it
+    expect(page.get_by_label("Hidden states", exact=True)).to_have_value("8", timeout=180_000)   # the form took it
     wait_text(page, "Plan: 4 steps = 1 epochs x 4 steps of batch 64")
     # the plan follows a field as it is typed, before Start; a value that is not valid is named
     epochs = page.get_by_label("Epochs", exact=True)
@@ -210,8 +210,8 @@ def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
     epochs.press("Tab")
     wait_idle(page)
     page.get_by_role("button", name="Start training").click()
-    wait_text(page, "Epoch ", timeout_ms=90_000)                  # the live fragment reports progress
-    wait_text(page, "Training finished", timeout_ms=120_000)
+    wait_text(page, "Epoch ", timeout_ms=270_000)                  # the live fragment reports progress
+    wait_text(page, "Training finished", timeout_ms=360_000)
     wait_chart(page, ".st-key-train_curves")
     wait_idle(page)
     assert not overlaps(page, ".st-key-train_curves", "g.legend", X_TITLES)     # the legend clears the axis titles
@@ -233,9 +233,8 @@ def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
     apart = [min(math.dist(p, q) for j, q in enumerate(px) if j != i) for i, p in enumerate(px)]
     target = max((i for i in range(n) if not before.startswith(f"λ{i}:")), key=lambda i: apart[i])
     click_point(page, chart, "learned λ", target)
-    page.wait_for_function(
-        "t => document.querySelector('.st-key-eig_selected input').value.startsWith(t)", arg=f"λ{target}:",
-        timeout=30_000)
+    wait_for(page, "t => document.querySelector('.st-key-eig_selected input').value.startsWith(t)", f"λ{target}:",
+             timeout_ms=90_000)
     wait_idle(page)
     wait_trace_points(page, chart, f"selected: λ{target}", 2)
     assert_healthy(page)
@@ -250,7 +249,7 @@ def test_train_a_tiny_run_and_open_it_on_every_run_page(browser_page):
     visit(page, "Rerun")
     assert selectbox_value(page, "rr_run").startswith(run_id)
     toggle(page, "Show the embedded viewer")
-    frame = page.wait_for_selector('iframe[src^="http://127.0.0.1:"]', timeout=60_000)
+    frame = page.wait_for_selector('iframe[src^="http://127.0.0.1:"]', timeout=180_000)
     assert "rerun%2Bhttp%3A%2F%2F127.0.0.1" in frame.get_attribute("src")
     page.wait_for_timeout(5000)                                    # let the viewer draw what it can
     assert_healthy(page)
@@ -279,7 +278,7 @@ def test_what_if_draws_the_example_cycle_with_its_limit_and_the_bench(browser_pa
     start = time.perf_counter()
     box.fill("41.0")
     box.press("Enter")
-    page.wait_for_function("""() => {
+    wait_for(page, """() => {
         const gd = document.querySelector('.st-key-wi_chart .js-plotly-plot');
         const tr = gd && gd._fullData ? gd._fullData.find(t => t.name === 'persistence') : null;
         return tr && Math.abs(tr.y[0] - 41.0) < 1e-6;
@@ -315,7 +314,7 @@ def test_where_it_errs_opens_a_worst_window_and_its_hidden_states_in_rerun(brows
     text = page.locator('[data-testid="stMain"]').inner_text()
     profile = int(text.split("of profile ")[1].split(",")[0])
     page.get_by_role("button", name="Its hidden states in Rerun").click()
-    page.wait_for_selector('[data-testid="stSidebarNavLink"][aria-current="page"]:has(span[label="Rerun"])')
+    wait_selector(page, '[data-testid="stSidebarNavLink"][aria-current="page"]:has(span[label="Rerun"])')
     wait_idle(page)
     assert selectbox_value(page, "rr_profile").startswith(str(profile))
     assert_healthy(page)
@@ -358,7 +357,7 @@ def _start_long_tiny(page, preset: bool = True) -> str:
 
     if preset:
         choose(page, "Preset", "Tiny (test, seconds)")
-        expect(page.get_by_label("Hidden states", exact=True)).to_have_value("8", timeout=60_000)
+        expect(page.get_by_label("Hidden states", exact=True)).to_have_value("8", timeout=180_000)
         epochs = page.get_by_label("Epochs", exact=True)
         epochs.fill("3000")
         epochs.press("Tab")
@@ -366,10 +365,10 @@ def _start_long_tiny(page, preset: bool = True) -> str:
     run = "() => new URLSearchParams(location.search).get('run')"
     before = page.evaluate(run)
     page.get_by_role("button", name="Start training").click()
-    page.wait_for_function(f"prev => ({run})() && ({run})() !== prev", arg=before, timeout=120_000)
+    wait_for(page, f"prev => ({run})() && ({run})() !== prev", before, timeout_ms=360_000)
     run_id = page.evaluate(run)
-    wait_text(page, f"Run {run_id}", timeout_ms=120_000)
-    wait_text(page, "Epoch ", timeout_ms=120_000)
+    wait_text(page, f"Run {run_id}", timeout_ms=360_000)
+    wait_text(page, "Epoch ", timeout_ms=360_000)
     wait_idle(page)
     return run_id
 
@@ -388,7 +387,7 @@ def test_start_stop_and_restart_runs_while_paging(browser_page):
     wait_text(page, first)                                            # the session's run, found again
     wait_text(page, "step ")
     page.locator(".st-key-train_stop button").first.click()
-    wait_text(page, "Stopped by SIGTERM at step", timeout_ms=120_000)
+    wait_text(page, "Stopped by SIGTERM at step", timeout_ms=360_000)
     wait_idle(page)
     assert_healthy(page)
     second = _start_long_tiny(page, preset=False)                      # started again at once, as it was
@@ -397,7 +396,7 @@ def test_start_stop_and_restart_runs_while_paging(browser_page):
     visit(page, "Train")
     wait_text(page, second)
     page.locator(".st-key-train_stop button").first.click()
-    wait_text(page, "Stopped by SIGTERM at step", timeout_ms=120_000)
+    wait_text(page, "Stopped by SIGTERM at step", timeout_ms=360_000)
     wait_idle(page)
     assert_healthy(page)
 
@@ -440,7 +439,7 @@ def test_a_run_survives_a_restart_of_the_app_server(chromium, tmp_path):
         page.wait_for_timeout(3000)
         assert shown() > first_seen                                     # live, read from the run folder
         page.locator(".st-key-train_stop button").first.click()
-        wait_text(page, "Stopped by SIGTERM at step", timeout_ms=120_000)
+        wait_text(page, "Stopped by SIGTERM at step", timeout_ms=360_000)
         assert_healthy(page)
     finally:
         context.close()
@@ -466,18 +465,18 @@ def test_deploy_exports_a_run_replays_a_profile_through_the_file_and_downloads_i
     page = browser_page
     visit(page, "Deploy")
     page.get_by_role("button", name="Export the best parameters as onnx").click()
-    wait_text(page, "Exported and verified", timeout_ms=180_000)
+    wait_text(page, "Exported and verified", timeout_ms=540_000)
     wait_idle(page)
     assert "Largest difference" in page.locator('[data-testid="stMain"]').inner_text()
     page.get_by_role("button", name="Replay").click()
     chart = ".st-key-deploy_replay_chart"
     wait_chart(page, chart)
-    wait_text(page, "; done.", timeout_ms=120_000)
+    wait_text(page, "; done.", timeout_ms=360_000)
     wait_idle(page)
     assert page.evaluate(_FINITE_Y_JS, [chart, "estimated"]) > 1000     # 3,592 estimated steps, thinned to 2,000
     assert_healthy(page)
     screenshot(page, "deploy replay")
-    with page.expect_download(timeout=60_000) as info:
+    with page.expect_download(timeout=180_000) as info:
         page.get_by_role("button", name="Download the export (.zip)").click()
     names = zipfile.ZipFile(info.value.path()).namelist()
     assert sorted(Path(n).name for n in names) == ["model.json", "start.onnx", "update.onnx"]

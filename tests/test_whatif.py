@@ -10,11 +10,11 @@ import numpy as np
 import pandas as pd
 import pytest
 from apptest_helpers import array, chart
+from shared_runs import TINY, tiny_bench_copy
 from streamlit.testing.v1 import AppTest
 
 from complexndm_core.data import baselines, bench
 from complexndm_core.data.frames import KAGGLE_COLS, TARGET_COLS, profile_arrays
-from complexndm_core.model.config import Config
 from complexndm_core.readouts import cycles as cy, ensemble as en, whatif as wi
 from complexndm_core.readouts.diagnostics import estimate_profile
 from complexndm_core.readouts.experiment import data_info_for, load_run, prepare_data
@@ -23,17 +23,12 @@ from complexndm_core.training.loop import train
 from explorer import compute, jobs
 
 ROOT = Path(__file__).resolve().parent.parent
-TINY = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
-              snapshot_every=2, mode="serial")
 
 
 @pytest.fixture(scope="module")
-def bench_run(tmp_path_factory) -> Path:
-    """A tiny run trained on the bench (12 h), once for the module."""
-    out = tmp_path_factory.mktemp("whatif") / "tiny"
-    info = data_info_for("synthetic", 0, 12.0)
-    train(TINY, prepare_data(TINY, info), run_dir=out, progress=False, data_info=info)
-    return out
+def bench_run(tmp_path_factory, tiny_bench_run) -> Path:
+    """A tiny run trained on the bench (12 h), once for the suite."""
+    return tiny_bench_copy(tiny_bench_run, tmp_path_factory.mktemp("whatif") / "tiny")
 
 
 @pytest.fixture(scope="module")
