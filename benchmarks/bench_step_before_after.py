@@ -15,6 +15,7 @@ steps (``step.make_steps``, ``program.steps_per_call`` steps a call), timed per 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import io
 import statistics
@@ -55,7 +56,12 @@ def before_call(ref: str, config, mode: str, data):
     o_step = importlib.import_module(f"{OLD}.training.step")
     o_loop = importlib.import_module(f"{OLD}.training.loop")
     o_shard = importlib.import_module(f"{OLD}.training.sharding")
-    o_config = importlib.import_module(f"{OLD}.model.config").Config(**config.to_dict())
+    old_config = importlib.import_module(f"{OLD}.model.config").Config
+    known = {f.name for f in dataclasses.fields(old_config)}
+    newer = {k: v for k, v in config.to_dict().items() if k not in known}
+    if any(v != getattr(type(config)(), k) for k, v in newer.items()):
+        raise SystemExit(f"{ref} has no {', '.join(newer)}: time a config that leaves them at their defaults")
+    o_config = old_config(**{k: v for k, v in config.to_dict().items() if k in known})
     opt = o_step.make_optimizer(o_config, 1000)
     mesh, split = o_shard.multi_mesh(1, config.batch_size)
     put = lambda t: o_shard.place(t, mesh, split)

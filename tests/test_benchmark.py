@@ -199,3 +199,21 @@ def test_auto_is_not_a_bench_mode(capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["bench", "--modes", "auto"])
     assert e.value.code == 2
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_a_timed_training_call_reports_its_parts(k):
+    """``bench --calls`` times one model's train (k = 1) or a chunk's train_many (k = 2): its parts add
+    up to the call, and its steps are the plan's."""
+    from complexndm_core.readouts.experiment import data_info_for, prepare_data
+    from complexndm_core.speed.calls import time_training_call
+    from complexndm_core.training.step import epoch_plan
+
+    cfg = Config(epochs=1, batch_size=64, num_samples=256, estimation_length=16, n_state=8, hidden_size=8,
+                 snapshot_every=2, mode="serial")
+    data = prepare_data(cfg, data_info_for("synthetic", 0, 12.0))
+    r = time_training_call("tiny", [cfg.replace(seed=s) for s in range(k)], data, load_s=1.5)
+    assert r["models"] == k and r["steps"] == epoch_plan(data.train.num_windows, 64, 1)[2] > 0
+    assert r["wall_s"] == pytest.approx(r["compile_s"] + r["train_s"] + r["evaluate_s"])
+    assert min(r["compile_s"], r["train_s"], r["evaluate_s"]) > 0 and r["load_s"] == 1.5
+    assert r["mode"] == "serial" and np.isfinite(r["test_rmse_K"])

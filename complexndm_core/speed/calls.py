@@ -6,6 +6,7 @@ from __future__ import annotations
 import time
 
 from complexndm_core.data.frames import Dataset
+from complexndm_core.training.callbacks import Callback
 from complexndm_core.training.loop import train, train_many
 
 
@@ -33,7 +34,7 @@ def time_training_call(name: str, configs: list, dataset: Dataset, *, load_s: fl
             "load_s": load_s, "mode": info.get("mode"), "test_rmse_K": sum(rmse) / len(rmse)}
 
 
-class _Seen:
+class _Seen(Callback):
     """What the loop says of a call: its info after compiling, and its end."""
 
     def __init__(self):
