@@ -105,3 +105,26 @@ def test_a_fresh_runs_folder_takes_the_step_compile_load_and_evaluation_from_the
     assert est.load.seconds == pytest.approx(10.0) and est.evaluate.seconds == 3.0
     assert est.total_s == pytest.approx(1875 * est.step_ms.seconds / 1000 + 14.0 + 10.0 + 3.0)
     assert "Expected duration: about" in est.describe()
+
+
+def test_the_tables_steps_carry_the_trainers_share_measured_on_its_run(tmp_path, monkeypatch):
+    """The table's run (the README example in the trainer) took 1.5x the table's bare step of its own
+    plan: a fresh runs folder's estimate scales the table's step by that, and says so."""
+    from complexndm_core.model import recurrence
+    from complexndm_core.training import estimate as core
+
+    entry = lambda n, b, ms: {"length": n, "batch": b, "mode": "serial", "step_ms": {"serial": ms},
+                              "compile_s": {"serial": 1.0}}
+    table = {(64, 16): entry(64, 16, 2.0), (16, 16): entry(16, 16, 0.8)}
+    monkeypatch.setattr(recurrence, "mode_table", lambda: {"cpu": table})
+    shape = SHAPE.replace(mode="auto")
+    monkeypatch.setattr(core, "table_rows", lambda: {"cpu": {}})          # no run measured: the bare step
+    bare = core.table_steps(shape, 1875)[0].seconds
+    measured = {"load_s_per_hour": 0.5, "evaluate_s": 3.0, "steps": 1875, "step_ms": 1.5 * bare,
+                "config": shape.to_dict()}
+    monkeypatch.setattr(core, "table_rows", lambda: {"cpu": {"run": measured}})
+    assert core.trainer_ratio() == pytest.approx(1.5)
+    est = estimates.estimate(shape, 1875, "synthetic", tmp_path / "none", [], cache_on=True)
+    assert est.step_ms.seconds == pytest.approx(1.5 * bare) and "x 1.50 for the trainer" in est.step_ms.source
+    monkeypatch.setattr(core, "table_rows", lambda: {"cpu": {"run": {**measured, "config": "not a config"}}})
+    assert core.trainer_ratio() == 1.0

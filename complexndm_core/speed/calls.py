@@ -15,7 +15,7 @@ def time_training_call(name: str, configs: list, dataset: Dataset, *, load_s: fl
     ``loop.train_many``) and time the call: ``{"name", "models", "batch_size", "estimation_length",
     "steps", "wall_s"`` (the call), ``"compile_s", "lower_s", "compile_cache", "train_s", "step_ms",
     "evaluate_s"`` (the rest of the call: the test metrics and baselines), ``"load_s"`` (as given),
-    ``"mode", "test_rmse_K"`` (the mean over the models)}``."""
+    ``"mode", "test_rmse_K"`` (the mean over the models), ``"config"`` (the first model's)}``."""
     seen = _Seen()
     t0 = time.perf_counter()
     if len(configs) == 1:
@@ -31,7 +31,8 @@ def time_training_call(name: str, configs: list, dataset: Dataset, *, load_s: fl
             "compile_s": info.get("compile_s"), "lower_s": info.get("lower_s"),
             "compile_cache": info.get("compile_cache"), "train_s": train_s,
             "step_ms": 1e3 * train_s / max(steps, 1), "evaluate_s": wall - train_s - (info.get("compile_s") or 0.0),
-            "load_s": load_s, "mode": info.get("mode"), "test_rmse_K": sum(rmse) / len(rmse)}
+            "load_s": load_s, "mode": info.get("mode"), "test_rmse_K": sum(rmse) / len(rmse),
+            "config": configs[0].to_dict()}
 
 
 class _Seen(Callback):

@@ -126,7 +126,32 @@ def _table_step(config: Config, length: int, platform: str | None = None) -> tup
 def table_steps(config: Config, steps: int, platform: str | None = None) -> tuple[Part, Part] | None:
     """``(ms a step, cold compile)`` of a one-model run of ``config`` taking ``steps`` steps, from the
     measured table: the short epochs' steps at ``short_length`` and the rest at the estimation
-    length, averaged over the steps; the compile of both programs. ``None`` without entries."""
+    length, averaged over the steps, times the trainer's own share (:func:`trainer_ratio`); the
+    compile of both programs. ``None`` without entries."""
+    bare = _bare_steps(config, steps, platform)
+    if bare is None:
+        return None
+    ms, compile_s, where = bare
+    ratio = trainer_ratio(platform)
+    step_where = where if ratio == 1.0 else f"{where}, x {ratio:.2f} for the trainer's records ({TABLE}'s run)"
+    return Part(ms * ratio, step_where), Part(compile_s, where + ", a cold compile")
+
+
+def trainer_ratio(platform: str | None = None) -> float:
+    """A step in the trainer's whole run (the table's ``run``: its records, callbacks and host reads)
+    over the table's bare step of the same plan; 1 where the table has no such run."""
+    run = _table_row(platform).get("run") or {}
+    if not (run.get("step_ms") and run.get("steps") and isinstance(run.get("config"), dict)):
+        return 1.0
+    try:
+        bare = _bare_steps(Config.from_dict(run["config"]), int(run["steps"]), platform)
+    except (TypeError, ValueError):
+        return 1.0
+    return float(run["step_ms"]) / bare[0] if bare and bare[0] > 0 else 1.0
+
+
+def _bare_steps(config: Config, steps: int, platform: str | None) -> tuple[float, float, str] | None:
+    """``(ms a step, cold compile s, where)`` from the table's entries alone (see :func:`table_steps`)."""
     whole = _table_step(config, config.estimation_length, platform)
     if whole is None:
         return None
@@ -135,8 +160,7 @@ def table_steps(config: Config, steps: int, platform: str | None = None) -> tupl
     ms = (whole[0] * (steps - short_steps) + (short[0] * short_steps if short else 0.0)) / max(steps, 1)
     compile_s = whole[1] + (short[1] if short else 0.0)
     e = whole[2]
-    where = f"{TABLE} at L = {e['length']}, batch {e['batch']}"
-    return Part(ms, where), Part(compile_s, where + ", a cold compile")
+    return ms, compile_s, f"{TABLE} at L = {e['length']}, batch {e['batch']}"
 
 
 def _bench_step(config: Config, mode: str, bench: list) -> tuple[Part, Part] | None:
