@@ -466,8 +466,8 @@ def test_deploy_exports_a_run_replays_a_profile_through_the_file_and_downloads_i
     visit(page, "Deploy")
     page.get_by_role("button", name="Export the best parameters as onnx").click()
     wait_text(page, "Exported and verified", timeout_ms=540_000)
+    wait_text(page, "Largest difference")                  # the metrics come with the rerun after it
     wait_idle(page)
-    assert "Largest difference" in page.locator('[data-testid="stMain"]').inner_text()
     page.get_by_role("button", name="Replay").click()
     chart = ".st-key-deploy_replay_chart"
     wait_chart(page, chart)
