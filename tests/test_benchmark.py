@@ -217,3 +217,16 @@ def test_a_timed_training_call_reports_its_parts(k):
     assert r["wall_s"] == pytest.approx(r["compile_s"] + r["train_s"] + r["evaluate_s"])
     assert min(r["compile_s"], r["train_s"], r["evaluate_s"]) > 0 and r["load_s"] == 1.5
     assert r["mode"] == "serial" and np.isfinite(r["test_rmse_K"])
+
+
+def test_the_measured_run_merges_into_the_mode_table_and_keeps_its_entries(tmp_path):
+    """``bench --calls readme --write-table``'s row: the README call's loading, evaluation, steps and
+    config join the platform's row; the measured entries stay."""
+    path = tmp_path / "mode_table.json"
+    entry = {"length": 128, "batch": 2, "mode": "serial", "step_ms": {"serial": 0.3}}
+    path.write_text(json.dumps({"cpu": {"entries": [entry], "measured_on": {"jax": "x"}}}))
+    run = {"what": "the README example", "start_s": 2.0, "evaluate_s": 3.0, "load_s_per_hour": 0.1,
+           "steps": 100, "step_ms": 0.4, "config": Config().to_dict()}
+    bm.write_mode_table(bm.run_defaults(run, "cpu"), path)
+    row = json.loads(path.read_text())["cpu"]
+    assert row["run"] == run and row["entries"] == [entry] and row["measured_on"] == {"jax": "x"}

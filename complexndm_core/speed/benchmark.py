@@ -63,6 +63,7 @@ from complexndm_core.speed.report import (  # noqa: F401
     doubling_summary,
     format_table,
     multi_row_label,
+    run_defaults,
     step_table,
     targets_report,
     write_mode_table,

@@ -175,10 +175,11 @@ def _rolled_back(params, rollback: dict) -> dict:
     return params
 
 
-def learning_rates(schedule, first: int, n: int) -> list[float]:
-    """The schedule's learning rates of steps ``first .. first + n - 1`` (counted from 0), as floats."""
+def learning_rates(schedule, steps: int) -> np.ndarray:
+    """The schedule's float32 learning rates of steps ``0 .. steps - 1``, evaluated once for a fit
+    (one evaluation a call would trace and compile the schedule anew for every call's length)."""
     with jax.numpy_dtype_promotion("standard"):
-        return np.asarray(schedule(jnp.arange(first, first + n)), np.float32).tolist()
+        return np.asarray(schedule(jnp.arange(max(steps, 1))), np.float32)
 
 
 # --------------------------------------------------------------------------- the loop
@@ -190,6 +191,8 @@ class _Loop:
     def __init__(self, plan, built, st, prog, callbacks, bar, steps_per_call: int | None):
         self.plan, self.built, self.st, self.prog, self.callbacks, self.bar = plan, built, st, prog, callbacks, bar
         self.fixed, self.n = steps_per_call, min(steps_per_call or 1, plan.max_steps)
+        self.rates = {True: learning_rates(built.short_schedule, plan.short_steps),      # short: the short epochs'
+                      False: learning_rates(built.schedule, plan.total_steps - plan.short_steps)}
         self.rollback: dict[int, dict] = {}    # model -> its parameters before the step before its non-finite loss
 
     def snapshot(self, params, step: int, epoch: int) -> None:
@@ -228,10 +231,11 @@ class _Loop:
         model has failed."""
         plan, built, prog = self.plan, self.built, self.prog
         short = prog.step < plan.short_steps              # a call never crosses an epoch's end
-        fn, schedule = (built.short_fn, built.short_schedule) if short else (built.step_fn, built.schedule)
+        fn = built.short_fn if short else built.step_fn
         newly = [k for k in range(len(prog.ok)) if prog.failed[k] is None]
         out = program.run_call(fn, self.st, starts, first, n)
-        lrs = learning_rates(schedule, prog.step if short else prog.step - plan.short_steps, n)
+        at = prog.step if short else prog.step - plan.short_steps
+        lrs = self.rates[short][at:at + n].tolist()
         rows = {k: out[k][:n].tolist() for k in STEP_OUTPUTS}        # once a call, not once a step
         records = []
         for i in range(n):
