@@ -128,3 +128,21 @@ def test_the_tables_steps_carry_the_trainers_share_measured_on_its_run(tmp_path,
     assert est.step_ms.seconds == pytest.approx(1.5 * bare) and "x 1.50 for the trainer" in est.step_ms.source
     monkeypatch.setattr(core, "table_rows", lambda: {"cpu": {"run": {**measured, "config": "not a config"}}})
     assert core.trainer_ratio() == 1.0
+
+
+def test_a_fresh_folder_takes_the_cold_compile_of_the_tables_whole_run(tmp_path, monkeypatch):
+    """A whole run compiles its steps, short steps and estimators: where the table's run compiled cold,
+    its compile stands for a fresh folder's; a run that hit the cache leaves the entries' compiles."""
+    from complexndm_core.model import recurrence
+    from complexndm_core.training import estimate as core
+
+    entry = lambda n, b, ms: {"length": n, "batch": b, "mode": "serial", "step_ms": {"serial": ms},
+                              "compile_s": {"serial": 1.0}}
+    monkeypatch.setattr(recurrence, "mode_table", lambda: {"cpu": {(64, 16): entry(64, 16, 2.0),
+                                                                  (16, 16): entry(16, 16, 0.8)}})
+    shape = SHAPE.replace(mode="auto")
+    run = {"what": "the README example", "compile_s": 12.5, "compile_cache": "miss"}
+    monkeypatch.setattr(core, "table_rows", lambda: {"cpu": {"run": run}})
+    assert core.table_steps(shape, 1875)[1].seconds == 12.5
+    monkeypatch.setattr(core, "table_rows", lambda: {"cpu": {"run": {**run, "compile_cache": "hit"}}})
+    assert core.table_steps(shape, 1875)[1].seconds == 2.0              # the two step programs' entries

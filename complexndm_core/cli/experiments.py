@@ -178,7 +178,8 @@ def _bench_calls(args, out: str, say) -> int:
         table_path = Path(args.table_path) if args.table_path else TABLE_FILE
         run = {"what": "the README example", "start_s": start_s, "evaluate_s": readme["evaluate_s"],
                "load_s_per_hour": readme["load_s"] / info["bench_hours"], "steps": readme["steps"],
-               "step_ms": readme["step_ms"], "config": readme["config"]}
+               "step_ms": readme["step_ms"], "config": readme["config"], "compile_s": readme["compile_s"],
+               "compile_cache": readme["compile_cache"]}
         bm.write_mode_table(bm.run_defaults(run), table_path)
         print(f"mode table: {table_path}")
     print(f"wrote {Path(out) / 'calls.json'}")

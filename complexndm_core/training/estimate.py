@@ -127,13 +127,17 @@ def table_steps(config: Config, steps: int, platform: str | None = None) -> tupl
     """``(ms a step, cold compile)`` of a one-model run of ``config`` taking ``steps`` steps, from the
     measured table: the short epochs' steps at ``short_length`` and the rest at the estimation
     length, averaged over the steps, times the trainer's own share (:func:`trainer_ratio`); the
-    compile of both programs. ``None`` without entries."""
+    cold compile of every program of the table's measured run (its steps, short steps and
+    estimators) where it compiled cold, else of the two step programs. ``None`` without entries."""
     bare = _bare_steps(config, steps, platform)
     if bare is None:
         return None
     ms, compile_s, where = bare
     ratio = trainer_ratio(platform)
     step_where = where if ratio == 1.0 else f"{where}, x {ratio:.2f} for the trainer's records ({TABLE}'s run)"
+    run = _table_row(platform).get("run") or {}
+    if run.get("compile_cache") == "miss" and run.get("compile_s"):    # every program of a whole run, cold
+        return Part(ms * ratio, step_where), Part(float(run["compile_s"]), f"{TABLE}, {run.get('what')}, cold")
     return Part(ms * ratio, step_where), Part(compile_s, where + ", a cold compile")
 
 
