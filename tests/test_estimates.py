@@ -75,8 +75,8 @@ def test_before_any_warm_compile_the_tracing_and_lowering_is_the_warm_estimate(t
     _run(tmp_path, "cold", shape, compile_s=8.0, cache="miss", step_ms=4.0, lower_s=0.9, wall_s=8.0 + 4.0 + 3.0)
     est = estimates.estimate(shape, 1875, "synthetic", tmp_path, [], cache_on=True)
     assert est.warm and est.compile.seconds == 0.9 and "tracing and lowering of run cold" in est.compile.source
-    # its 3 s evaluation compiled cold too: a hit pays the same share of it as of the step's compile
-    assert est.evaluate.seconds == pytest.approx(3.0 * 0.9 / 8.0) and "lowering share" in est.evaluate.source
+    # its 3 s evaluation is mostly the evaluation's arithmetic: a warm run takes it as measured
+    assert est.evaluate.seconds == pytest.approx(3.0) and est.evaluate.source == "run cold"
     _run(tmp_path, "warm", OTHER.replace(mode="fused"), compile_s=1.0, cache="hit", wall_s=1.0 + 10.0 + 0.5)
     est = estimates.estimate(shape, 1875, "synthetic", tmp_path, [], cache_on=True)
     assert est.evaluate.seconds == pytest.approx(0.5) and est.evaluate.source == "run warm"   # a warm evaluation

@@ -136,7 +136,7 @@ def table_steps(config: Config, steps: int, platform: str | None = None) -> tupl
     ratio = trainer_ratio(platform)
     step_where = where if ratio == 1.0 else f"{where}, x {ratio:.2f} for the trainer's records ({TABLE}'s run)"
     run = _table_row(platform).get("run") or {}
-    if run.get("compile_cache") == "miss" and run.get("compile_s"):    # every program of a whole run, cold
+    if run.get("compile_cache") in ("miss", "off") and run.get("compile_s"):   # every program of a whole run, cold
         return Part(ms * ratio, step_where), Part(float(run["compile_s"]), f"{TABLE}, {run.get('what')}, cold")
     return Part(ms * ratio, step_where), Part(compile_s, where + ", a cold compile")
 
@@ -209,15 +209,11 @@ def _load_and_evaluate(data_source: str, done: list, warm: bool) -> tuple[Part |
     on_data = [(r, s) for r, c, s in done if _source(r) == data_source]
     load = next((Part(float(info["load_s"]) + float(info.get("start_s") or 0.0), name(r)) for r, s in on_data
                  if isinstance(info := _data(r), dict) and info.get("load_s") is not None), None)
-    # the evaluation compiles its estimator too: from a run that compiled as this one will (warm or cold)
+    # from a run that compiled as this one will (warm or cold), else any: the evaluation's own
+    # arithmetic (the test estimates, both baselines) is most of it, whether its program was cached or not
     timed = [(r, s) for r, s in on_data if not s.get("stopped") and s.get("wall_s") and s.get("train_s")]
     alike = [(r, s) for r, s in timed if (s.get("compile_cache") == "hit") == warm]
     evaluate = next((Part(_evaluation_s(s), name(r)) for r, s in alike or timed), None)
-    if evaluate is not None and warm and not alike:   # only cold evaluations measured: a hit pays its lowering share
-        r, s = timed[0]
-        if s.get("lower_s") is not None and s.get("compile_s"):
-            share = min(1.0, float(s["lower_s"]) / float(s["compile_s"]))
-            evaluate = Part(evaluate.seconds * share, f"{name(r)}, a cold evaluation x its lowering share {share:.2f}")
     return load, evaluate
 
 
