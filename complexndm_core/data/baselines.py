@@ -143,6 +143,11 @@ class LinearModel:
                    decays=tuple(float(s) for s in d["decays"]), window_terms=bool(d["window_terms"]))
 
 
+def y0_rows(starts, P: int) -> np.ndarray:
+    """The row of each window's y_0, the last of its ``P`` past steps: ``(B,)`` from ``(B,)`` starts."""
+    return np.asarray(starts, np.int64) + P - 1
+
+
 def linear_features(e_all: np.ndarray, y_all: np.ndarray, starts: np.ndarray, prediction_length: int,
                     estimation_length: int, decays=DECAYS, window_terms: bool = True) -> np.ndarray:
     """Features of every step of every window: ``(B, L, n_features)`` float64.
@@ -158,7 +163,7 @@ def linear_features(e_all: np.ndarray, y_all: np.ndarray, starts: np.ndarray, pr
     ones = np.ones(rows.shape + (1,))
     if not window_terms:
         return np.concatenate([e_t, ones], axis=-1)
-    t0 = starts + P - 1                                                 # the row of y_0
+    t0 = y0_rows(starts, P)
     e0 = np.broadcast_to(e_all[t0][:, None, :], e_t.shape)
     y0 = np.asarray(y_all, np.float64)[t0][:, None, :]                  # (B, 1, n_targets)
     k = np.arange(1, L + 1, dtype=np.float64)[None, :, None]
@@ -192,7 +197,7 @@ def normal_equations(e_all: np.ndarray, y_all: np.ndarray, starts: np.ndarray, p
     y = y_all[rows]                                                     # (B, L, n_targets)
     m, nt = e_all.shape[1], y_all.shape[1]
     if window_terms:
-        t0 = starts + P - 1                                             # the row of y_0
+        t0 = y0_rows(starts, P)
         y0 = y_all[t0]                                                  # (B, n_targets)
         k = np.arange(1, L + 1, dtype=np.float64)
         decay = np.exp(-k[:, None] / np.asarray(decays, np.float64)[None, :])        # (L, n_decays)
