@@ -202,9 +202,14 @@ def _main_text(page) -> str:
         return "(nothing readable)"
 
 
-def wait_selector(page, selector: str, timeout_ms: int = RENDER_TIMEOUT_MS) -> None:
-    """Wait until an element matches ``selector`` (fails at once on an exception, see :func:`wait_for`)."""
-    wait_for(page, "s => document.querySelector(s) !== null", selector, timeout_ms, f"an element {selector}")
+def wait_selector(page, selector: str, timeout_ms: int = RENDER_TIMEOUT_MS, visible: bool = False) -> None:
+    """Wait until an element matches ``selector`` and, with ``visible``, is laid out on the page (fails
+    at once on an exception, see :func:`wait_for`)."""
+    if visible:
+        condition = "s => { const e = document.querySelector(s); return e !== null && e.getClientRects().length > 0; }"
+    else:
+        condition = "s => document.querySelector(s) !== null"
+    wait_for(page, condition, selector, timeout_ms, f"{'a visible' if visible else 'an'} element {selector}")
 
 
 def wait_idle(page, timeout_ms: int = RENDER_TIMEOUT_MS) -> None:
@@ -223,7 +228,7 @@ def visit(page, title: str) -> None:
 
 def wait_chart(page, selector: str) -> None:
     """Wait until the Plotly chart under ``selector`` has drawn its SVG."""
-    wait_selector(page, f"{selector} .js-plotly-plot .main-svg")
+    wait_selector(page, f"{selector} .js-plotly-plot .main-svg", visible=True)
 
 
 def assert_healthy(page) -> None:

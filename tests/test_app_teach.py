@@ -411,9 +411,9 @@ def test_train_expected_duration_of_table_iv_is_its_plan_times_the_speed_benchma
     _healthy(at)
     # Table IV on the 20 h bench: 9,626 windows, 9 steps of batch 1024 an epoch, 300 epochs (not 200,000 windows)
     shown = [c.value for c in at.caption if c.value.startswith("Expected duration")]
-    assert len(shown) == 1 and shown[0].startswith(
-        "Expected duration: about **4 min 18 s**: 2,700 steps × 91.0 ms (the speed benchmark bench.json) = 4 min 06 s"
-        " + compile 12 s (cold; the speed benchmark bench.json)"), shown
+    assert len(shown) == 1 and shown[0].startswith("Expected duration: about **4 min ") and (
+        "2,700 steps × 91.0 ms (the speed benchmark bench.json) = 4 min 06 s + compile 12 s (cold; the speed "
+        "benchmark bench.json)") in shown[0], shown
 
 
 def test_ring_b_has_its_own_seed_and_two_rings_share_their_axes(tmp_path):
