@@ -16,6 +16,7 @@ takes a snapshot, so ``max_steps`` is at most ``snapshot_every``.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -178,17 +179,33 @@ class Programs:
     predict_test: object = None        # ... and over the test windows
 
 
-def _cache_entries() -> int | None:
-    """Files in JAX's persistent compilation cache (``None`` when it is off): a compile that adds
-    none loaded its programs from the cache (``compile_cache`` "hit" in a run's summary), one that
-    adds some compiled them ("miss")."""
-    folder = jax.config.jax_compilation_cache_dir
-    if not folder:
-        return None
+_REQUESTS, _HITS = "/jax/compilation_cache/compile_requests_use_cache", "/jax/compilation_cache/cache_hits"
+
+
+@contextlib.contextmanager
+def _cache_events():
+    """Counts of this process's requests to JAX's persistent compilation cache and of its hits while
+    the block runs (JAX's monitoring events): every program loaded from the cache is a ``"hit"`` in
+    a run's summary, any compiled afresh a ``"miss"``. Another process writing the same cache
+    folder meanwhile changes neither count."""
+    seen = {_REQUESTS: 0, _HITS: 0}
+
+    def listen(event: str, **kwargs) -> None:
+        if event in seen:
+            seen[event] += 1
+
+    jax.monitoring.register_event_listener(listen)
     try:
-        return sum(1 for _ in os.scandir(folder))
-    except OSError:
-        return 0
+        yield seen
+    finally:
+        jax.monitoring.unregister_event_listener(listen)
+
+
+def _cache_state(seen: dict) -> str:
+    """``"off"`` without a cache folder, else ``"hit"`` when every request was served, else ``"miss"``."""
+    if not jax.config.jax_compilation_cache_dir:
+        return "off"
+    return "hit" if seen[_HITS] >= seen[_REQUESTS] else "miss"
 
 
 def _predict(plan: FitPlan, split, params):
@@ -207,7 +224,7 @@ def compile_programs(plan: FitPlan, optimizer, schedule, st: Placed, info: dict 
     and with ``dataset`` its estimates over the validation and test windows, all compiled at once
     (XLA compiles without the GIL, one program a core); ``info`` (when given) gains the compile
     times and whether JAX's persistent cache served them."""
-    config, cached = plan.config, _cache_entries()
+    config = plan.config
     shape = (plan.steps_per_epoch, plan.batch) if plan.order == "shared" else \
         (plan.steps_per_epoch, len(plan.configs), plan.batch)
     args = (st.carry, st.u_all, st.y_all, place_epoch(plan, np.zeros(shape, np.int32)), np.int32(0), np.int32(1),
@@ -225,13 +242,13 @@ def compile_programs(plan: FitPlan, optimizer, schedule, st: Placed, info: dict 
     if dataset is not None:
         lowered += [_predict(plan, dataset.val, st.params), _predict(plan, dataset.test, st.params)]
     lower_s = time.perf_counter() - t0
-    with ThreadPoolExecutor(min(len(lowered), os.cpu_count() or 1)) as pool:
+    with _cache_events() as seen, ThreadPoolExecutor(min(len(lowered), os.cpu_count() or 1)) as pool:
         compiled = list(pool.map(lambda lo: lo.compile(), lowered))
     steps, predicts = compiled[:n_steps], compiled[n_steps:] or [None, None]
     built = Programs(steps[0], schedule, steps[-1], short_schedule, time.perf_counter() - t0, lower_s, *predicts)
     if info is not None:
         info["compile_s"], info["lower_s"] = built.compile_s, built.lower_s
-        info["compile_cache"] = "off" if cached is None else "miss" if _cache_entries() != cached else "hit"
+        info["compile_cache"] = _cache_state(seen)
     return built
 
 
