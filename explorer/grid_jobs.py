@@ -214,16 +214,19 @@ def _grid_state(folder: Path, rec: launch.Launch | None, res: dict) -> tuple[str
         if rec is not None and launch.running(rec):
             return ("loading", "loading the data", {}) if folder.is_dir() else \
                 ("starting", "starting the grid's process", {})
-        why = launch.last_error(rec) if rec else None
-        if rec is not None and launch.stop_asked(rec) and not why:
-            return "stopped", "stopped before the grid started", {}
-        return "failed", why or "the grid's process ended before it wrote its folder", {}
+        ended, why = launch.outcome(rec) if rec is not None else ("failed", None)
+        return ended, why or ("stopped before the grid started" if ended == "stopped"
+                              else "the grid's process ended before it wrote its folder"), {}
     status = run.status()              # a "running" grid whose process is gone reads "interrupted"
     state, message = status["state"], status.get("message", "")
     if state == "running":
         return str(status.get("phase") or "training"), message, status
-    if state == "interrupted" and rec is not None and launch.last_error(rec):
-        return "failed", launch.last_error(rec), status
+    if state == "interrupted" and rec is not None and not launch.running(rec):
+        ended, why = launch.outcome(rec)
+        if ended == "stopped":
+            return "stopped", message, status
+        if why:
+            return "failed", why, status
     if state == "interrupted":
         message = f"the grid's process ended before it finished (killed?); {len(res.get('models', []))} models kept"
     return state, message, status

@@ -245,15 +245,19 @@ def _state(run: runs.Run, rec: launch.Launch | None) -> tuple[str, str, dict]:
                 ("starting", "starting the training process", {})
         if rec is None:
             return "unknown", "no status file", {}
-        why = launch.last_error(rec)
-        return (("stopped", "stopped before the run started", {}) if launch.stop_asked(rec) and not why
-                else ("failed", why or "the training process ended before it wrote its run folder", {}))
+        ended, why = launch.outcome(rec)
+        return ended, why or ("stopped before the run started" if ended == "stopped"
+                              else "the training process ended before it wrote its run folder"), {}
     status = run.status()                 # a "running" run whose process is gone reads "interrupted"
     state, message = status["state"], status.get("message", "")
     if state == "running":
         return (message if message in PHASES else "loading"), _phase_text(message, status), status
-    if state == "interrupted" and rec is not None and launch.last_error(rec):
-        return "failed", launch.last_error(rec), status           # the CLI said why in its last line
+    if state == "interrupted" and rec is not None and not alive:
+        ended, why = launch.outcome(rec)
+        if ended == "stopped":                                    # Stop, before the first step
+            return "stopped", message, status
+        if why:
+            return "failed", why, status                          # the CLI said why in its last line
     return state, message, status
 
 

@@ -27,6 +27,8 @@ JOBS = ".jobs"                    # the folder of launch records, in the runs fo
 CLI = [sys.executable, "-m", "complexndm_core.cli"]   # `complexndm`, with the server's Python
 STOP_LINE = "received: stopping"  # the CLI's line when a signal reached it (cli.signals)
 ERROR_PREFIX = "complexndm: "     # the CLI's one line for an error it ends with
+AGAIN_LINE = "again: exiting now"           # its line when a second signal ends it at once
+SIGNAL_LINES = ("interrupted by ", "stopped by ")   # its last line when a signal ended it (cli.signals)
 
 
 def jobs_dir(root: Path | None = None) -> Path:
@@ -97,14 +99,20 @@ def running(rec: Launch) -> bool:
 
 
 def stop(rec: Launch) -> bool:
-    """Ask the process of ``rec`` to stop (SIGTERM); ``False`` when it no longer runs."""
+    """Ask the process of ``rec`` to stop (SIGTERM), and record that it was asked (:func:`stop_asked`);
+    ``False`` when it no longer runs."""
     if not running(rec):
         return False
+    _stop_file(rec).touch()
     try:
         os.kill(rec.pid, signal.SIGTERM)
     except ProcessLookupError:
         return False
     return True
+
+
+def _stop_file(rec: Launch) -> Path:
+    return Path(rec.log).with_suffix(".stop")
 
 
 def log_tail(rec: Launch, size: int = 8192) -> str:
@@ -118,18 +126,32 @@ def log_tail(rec: Launch, size: int = 8192) -> str:
         return ""
 
 
-def last_error(rec: Launch) -> str | None:
-    """The CLI's last error line (``complexndm: error: ...``, its prefix dropped), or ``None``."""
+def _last_line(rec: Launch) -> str | None:
+    """The CLI's last line of its own (``complexndm: ...``, its prefix dropped) but the signal notes."""
     for line in reversed(log_tail(rec).splitlines()):
-        if line.startswith(ERROR_PREFIX) and STOP_LINE not in line:
-            text = line[len(ERROR_PREFIX):]
-            return text[len("error: "):] if text.startswith("error: ") else text
+        if line.startswith(ERROR_PREFIX) and STOP_LINE not in line and AGAIN_LINE not in line:
+            return line[len(ERROR_PREFIX):]
     return None
 
 
+def last_error(rec: Launch) -> str | None:
+    """The CLI's last error line (``complexndm: error: ...``, its prefix dropped), or ``None``."""
+    text = _last_line(rec)
+    return text[len("error: "):] if text is not None and text.startswith("error: ") else text
+
+
 def stop_asked(rec: Launch) -> bool:
-    """Whether the process said it received a stop signal."""
-    return STOP_LINE in log_tail(rec)
+    """Whether a stop was asked (:func:`stop`) or the process said it received a stop signal."""
+    return _stop_file(rec).exists() or STOP_LINE in log_tail(rec)
+
+
+def outcome(rec: Launch) -> tuple[str, str | None]:
+    """How the ended process of ``rec`` ended: ``("stopped", line)`` when a stop signal ended it (a stop
+    was asked, and its last line is the interruption or there is none), else ``("failed", line)``;
+    ``line`` is its last line (:func:`last_error`), ``None`` when it printed none."""
+    text = _last_line(rec)
+    signal_ended = text is None or text.startswith(SIGNAL_LINES)
+    return ("stopped" if stop_asked(rec) and signal_ended else "failed"), last_error(rec)
 
 
 def launches(kind: str, root: Path | None = None) -> list[Launch]:

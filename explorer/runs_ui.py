@@ -121,7 +121,8 @@ def _on_pick(key: str) -> None:
 
 
 def pick_run(key: str, *, label: str = "Run", container=None) -> runs.Run | None:
-    """A selectbox over the runs folder (newest first) that follows and sets the current run.
+    """A selectbox over the runs folder (newest first) that follows and sets the current run, which
+    is at first :func:`default_run`.
 
     Shows an info box and returns ``None`` when the folder holds no run. When a file of the picked
     run is malformed (``runs.Run.check``), shows the error under the picker and stops the script.
@@ -134,7 +135,7 @@ def pick_run(key: str, *, label: str = "Run", container=None) -> runs.Run | None
     by_name = {r.path.name: r for r in found}
     want = url_run() or st.session_state.get(CURRENT_KEY)
     if want not in by_name:
-        want = st.session_state.get(key) if st.session_state.get(key) in by_name else found[0].path.name
+        want = st.session_state.get(key) if st.session_state.get(key) in by_name else default_run(found).path.name
     st.session_state[key] = want
     set_current(want)
     where.selectbox(label, list(by_name), key=key, format_func=lambda n: run_label(by_name[n]),
@@ -147,6 +148,12 @@ def pick_run(key: str, *, label: str = "Run", container=None) -> runs.Run | None
         _cannot_read(err)
     show_edited(run, where)
     return run
+
+
+def default_run(found: list[runs.Run]) -> runs.Run:
+    """The run a session opens on: the newest with a best checkpoint (a trained run), else the newest
+    (``found`` is newest first)."""
+    return next((r for r in found if r.file("best.npz").exists()), found[0])
 
 
 def _cannot_read(err: Exception) -> None:

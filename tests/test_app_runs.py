@@ -390,6 +390,50 @@ def test_stop_sends_the_process_sigterm_and_it_keeps_the_checkpoint(empty_runs):
     assert at.button(key="train_start").proto.disabled is False
 
 
+@pytest.mark.parametrize("when", ["at once", "compiling"])
+def test_stop_before_the_first_step_reads_as_stopped_not_failed(empty_runs, when):
+    """Stop pressed before training began (at once, or while the step compiles) ends the run as
+    stopped, saying where the signal came, never as a failure."""
+    reg = jobs.JobRegistry()
+    folder = empty_runs / "early"
+    rec = reg.start(folder, TINY, data_info_for("synthetic"))
+    deadline = time.monotonic() + WAIT_S
+    while when == "compiling" and not (folder / "status.json").exists() or \
+            when == "compiling" and runs.Run(folder).status().get("message") != "compiling":
+        assert time.monotonic() < deadline and launch.running(rec), launch.log_tail(rec)
+        time.sleep(0.02)
+    assert reg.stop(folder)
+    assert reg.snapshot(folder).stop_requested                     # at once, before the process says so
+    while launch.running(rec):
+        assert time.monotonic() < deadline
+        time.sleep(0.2)
+    snap = reg.snapshot(folder)
+    assert snap.state == "stopped" and snap.done, (snap.state, snap.message, launch.log_tail(rec))
+    if when == "compiling":
+        assert snap.message.startswith("interrupted by SIGTERM while compiling, before the first training step")
+        assert "no trained parameters were saved" in snap.message and not (folder / "last.npz").exists()
+
+
+def test_a_session_opens_on_the_newest_trained_run(tiny_runs, tmp_path, monkeypatch):
+    """A newer run with no best checkpoint yet (one still compiling, or stopped before its first step)
+    is listed, but a new session opens on the newest trained run."""
+    root = tmp_path / "runs"
+    tiny_bench_copy(tiny_runs / "tiny", root / "a-trained")
+    young = root / "b-untrained"
+    young.mkdir()
+    (young / "init.npz").write_bytes((tiny_runs / "tiny" / "init.npz").read_bytes())
+    for name in ("config.json", "data.json"):
+        (young / name).write_bytes((tiny_runs / "tiny" / name).read_bytes())
+    files.write_json(young / "status.json", {"state": "interrupted", "message": "interrupted by SIGTERM",
+                                            "time": time.time() + 60})
+    os.utime(young / "config.json", (time.time() + 60,) * 2)
+    monkeypatch.setenv(jobs.RUNS_ENV, str(root))
+    assert [r.path.name for r in runs.list_runs(root)][0] == "b-untrained"        # the newest
+    at = _app("eigen.py")
+    assert at.selectbox(key="eig_run").value == "a-trained"
+    assert at.query_params["run"] == "a-trained"
+
+
 def test_bad_upload_names_the_cause_before_anything_starts(empty_runs):
     at = _app("train.py")
     at.radio(key="train_source").set_value("Upload a CSV").run()

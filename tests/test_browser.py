@@ -373,6 +373,12 @@ def _start_long_tiny(page, preset: bool = True) -> str:
     return run_id
 
 
+def _wait_training(page) -> None:
+    """Wait until the live panel counts a training step (``step 1/`` or later), past the compile."""
+    wait_for(page, "() => /step [1-9]/.test(document.querySelector('[data-testid=\"stMain\"]').innerText)",
+             timeout_ms=360_000, what="a training step")
+
+
 def test_start_stop_and_restart_runs_while_paging(browser_page):
     """Runs started, left for other pages, found again, stopped and started again: no page shows a
     traceback on the way, and Stop ends the process with its checkpoint."""
@@ -385,7 +391,7 @@ def test_start_stop_and_restart_runs_while_paging(browser_page):
         visit(page, title)
         assert_healthy(page)
     wait_text(page, first)                                            # the session's run, found again
-    wait_text(page, "step ")
+    _wait_training(page)
     page.locator(".st-key-train_stop button").first.click()
     wait_text(page, "Stopped by SIGTERM at step", timeout_ms=360_000)
     wait_idle(page)
@@ -395,6 +401,7 @@ def test_start_stop_and_restart_runs_while_paging(browser_page):
     visit(page, "Predictions")
     visit(page, "Train")
     wait_text(page, second)
+    _wait_training(page)
     page.locator(".st-key-train_stop button").first.click()
     wait_text(page, "Stopped by SIGTERM at step", timeout_ms=360_000)
     wait_idle(page)
