@@ -158,21 +158,14 @@ def starts(chromium, url: str, n: int) -> None:
     context, page = open_app(chromium, url)
     bad, pages = 0, ("Learned eigenvalues", "Home", "Compare runs")
     try:
-        browser.visit(page, "Train")
-        browser.choose(page, "Preset", TRAIN_PRESETS["tiny"].label)
         for i in range(n):
             browser.visit(page, "Train")
-            box = page.get_by_label("Epochs", exact=True)
-            box.fill("3000")
-            box.press("Tab")
-            browser.wait_text(page, "Plan: 12,000 steps")
-            page.get_by_role("button", name="Start training").click()
-            browser.wait_text(page, "Epoch ", timeout_ms=300_000)
+            browser.start_long_tiny(page, preset=i == 0)        # the steps of the browser test
             bad += broken(page)
             browser.visit(page, pages[i % len(pages)])
             bad += broken(page)
             browser.visit(page, "Train")
-            browser.wait_text(page, "step ")
+            browser.wait_training(page)
             bad += broken(page)
             page.locator(".st-key-train_stop button").first.click()
             browser.wait_text(page, "Stopped by SIGTERM at step", timeout_ms=300_000)

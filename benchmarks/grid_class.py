@@ -1,7 +1,7 @@
-"""Time the Train a grid page's class preset end to end, as the page runs it
-(``explorer.grid_jobs.CLASS_PRESET``: Table II's three phases on the rings [0.9, 1] and [0, 0.5],
-Q = 0.1, 3 seeds, in both regimes, prior then learn, budget default), one background job
-(``explorer.grid_jobs.GridJob``), the bench simulated first.
+"""Time the Train a grid page's class preset end to end, as the page runs it: the command of
+``explorer.grid_jobs.grid_argv`` for ``sweeps.grid.GRID_PRESETS["class"]`` (Table II's three phases on
+the rings [0.9, 1] and [0, 0.5], Q = 0.1, 3 seeds, both regimes, budget default), a process of its
+own, the bench simulated first, from a fresh compilation cache unless ``--warm``.
 
     .venv/bin/python benchmarks/grid_class.py --out /tmp/grid-class \
         --record results/bench/grid-class.json
@@ -15,13 +15,16 @@ import argparse
 import datetime
 import os
 import shlex
+import shutil
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
-from complexndm_core import runs, sweeps
 from complexndm_core.common import files
-from complexndm_core.readouts.experiment import data_info_for, prepare_data
+from complexndm_core.readouts.experiment import data_info_for
+from complexndm_core.sweeps.grid import GRID_PRESETS
 from complexndm_core.training.sharding import device_info
 from explorer import grid_jobs
 
@@ -41,21 +44,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="/tmp/grid-class", help="grid folder (replaced)")
     ap.add_argument("--record", type=Path, help="write the measurement here (results/bench/grid-class.json)")
+    ap.add_argument("--warm", action="store_true", help="use the compilation cache the CLI would (beside the runs folder)")
     args = ap.parse_args()
-    preset = grid_jobs.CLASS_PRESET
+    folder = Path(args.out)
+    shutil.rmtree(folder, ignore_errors=True)
+    argv = grid_jobs.grid_argv(folder, GRID_PRESETS["class"], data_info_for("synthetic"))
+    env = dict(os.environ)
+    if not args.warm:
+        env["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="grid-class-cache-")
     t0 = time.perf_counter()
-    info = data_info_for("synthetic")
-    base = sweeps.data_config(preset["budget"])
-    dataset = prepare_data(base, info)
-    cells = grid_jobs.grid_cells(preset["phases_pi"], preset["rings"], preset["qs"])
-    folder = runs.claim_run(Path(args.out), overwrite=True)
-    job = grid_jobs.GridJob(folder, base, cells, range(preset["seeds"]), info, budget=preset["budget"],
-                            regimes=preset["regimes"], dataset=dataset).start()
-    job.join()
+    done = subprocess.run(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     wall = time.perf_counter() - t0
+    if done.returncode:
+        sys.exit(f"the grid failed ({done.returncode}): {done.stderr.strip().splitlines()[-1:]}")
     res = files.read_json(folder / "results.json")
-    print(f"{job.snapshot().state}: {len(res['models'])} models, wall {wall:.0f} s with the data "
-          f"(job {res['wall_s']:.0f} s)")
+    print(f"{len(res['models'])} models, wall {wall:.0f} s from the process start (grid {res['wall_s']:.0f} s)")
     for c in res["chunks"]:
         print(f"  {c['regime']}: {c['models']} models x {c['steps']} steps: compile {c['compile_s']:.1f} s, "
               f"training {c['train_s']:.1f} s ({1e3 * c['train_s'] / c['steps']:.1f} ms a step), wall {c['wall_s']:.1f} s")
@@ -63,7 +66,7 @@ def main() -> None:
         print(f"  {m['regime']} seed {m['seed']} {m['phase_pi']:g}π [{m['r_min']:g}, {m['r_max']:g}]: "
               f"{m['test_rmse_K']:.2f} K ({m['persistence_ratio']:.2f}x persistence), "
               f"{100 * m['drift']['in_wedge']:.0f} % in the wedge")
-    if args.record and job.snapshot().state == "finished":
+    if args.record:
         dev = device_info()
         files.write_json(args.record, {
             "kind": grid_jobs.CLASS_RECORD_KIND,

@@ -373,3 +373,34 @@ _OUTSIDE_JS = """([chart, sel]) => {
 def outside(page, chart: str, sel: str) -> list:
     """Boxes of the elements ``sel`` in the chart under ``chart`` that stick out of the chart (cut off)."""
     return page.evaluate(_OUTSIDE_JS, [chart, sel])
+
+
+# --------------------------------------------------------------------------- the Train page
+
+def start_long_tiny(page, preset: bool = True) -> str:
+    """On the Train page: the Tiny preset (or with ``preset`` false, the form as it is) at 3,000
+    epochs, started; the run's id once the live panel reports it."""
+    from playwright.sync_api import expect
+
+    if preset:
+        choose(page, "Preset", "Tiny (test, seconds)")
+        expect(page.get_by_label("Hidden states", exact=True)).to_have_value("8", timeout=180_000)
+        epochs = page.get_by_label("Epochs", exact=True)
+        epochs.fill("3000")
+        epochs.press("Tab")
+    wait_text(page, "Plan: 12,000 steps")
+    run = "() => new URLSearchParams(location.search).get('run')"
+    before = page.evaluate(run)
+    page.get_by_role("button", name="Start training").click()
+    wait_for(page, f"prev => ({run})() && ({run})() !== prev", before, timeout_ms=360_000)
+    run_id = page.evaluate(run)
+    wait_text(page, f"Run {run_id}", timeout_ms=360_000)
+    wait_text(page, "Epoch ", timeout_ms=360_000)
+    wait_idle(page)
+    return run_id
+
+
+def wait_training(page) -> None:
+    """Wait until the live panel counts a training step (``step 1/`` or later), past the compile."""
+    wait_for(page, "() => /step [1-9]/.test(document.querySelector('[data-testid=\"stMain\"]').innerText)",
+             timeout_ms=360_000, what="a training step")

@@ -1,4 +1,5 @@
 import os
+import signal
 from pathlib import Path
 
 # One XLA compilation cache for the session and every CLI or app process it starts (they inherit the
@@ -15,6 +16,11 @@ os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
 # What the tests' CLI and app processes make goes to test-output/, never the user's runs folder
 # (a test of the runs-folder rule sets its own).
 os.environ["COMPLEXNDM_RUNS_DIR"] = str(CACHE.parent / "runs")
+# A suite started as a background job of a non-interactive shell (`make test &`) inherits SIGINT
+# ignored, and so would every process it starts, which the CLI then leaves ignored (as Python does):
+# the tests of SIGINT need it delivered. A Python handler here makes each child start with the default.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -6,23 +6,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from random_data import random_split
 from streamlit.testing.v1 import AppTest
 
 from complexndm_core import sweeps
-from complexndm_core.data.frames import Dataset, Split
+from complexndm_core.data.frames import Dataset
 from complexndm_core.model.config import Config
 from complexndm_core.speed import benchmark as bm
 from explorer import bench_jobs
 
 PAGES = Path(__file__).resolve().parent.parent / "pages"
 TIMEOUT = 120
-
-
-def _split(rng, t: int, p: int, l: int, stride: int) -> Split:
-    u = rng.uniform(size=(t, 10)).astype(np.float32)
-    y = rng.uniform(0.3, 0.9, size=(t, 4)).astype(np.float32)
-    starts = np.arange(0, t - p - l + 1, stride, dtype=np.int64)
-    return Split(u, y, starts, np.zeros_like(starts), {0: (0, t)})
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +28,7 @@ def results_root(tmp_path_factory):
                                   multi_ks=(1, 2)), root / "bench")
     base = sweeps.budget_config("tiny", estimation_length=8, prediction_length=4)
     rng = np.random.default_rng(0)
-    ds = Dataset(_split(rng, 120, 4, 8, 1), _split(rng, 60, 4, 8, 8), _split(rng, 60, 4, 8, 8), {}, 4, 8, ())
+    ds = Dataset(random_split(rng, 120, 4, 8, 1, (0.3, 0.9)), random_split(rng, 60, 4, 8, 8, (0.3, 0.9)), random_split(rng, 60, 4, 8, 8, (0.3, 0.9)), {}, 4, 8, ())
     info = {"source": "synthetic", "bench_seed": 0, "bench_hours": 0.0}
     for regime in sweeps.REGIMES:
         sweeps.run_sweep("table2", base.replace(**sweeps.REGIMES[regime]), [0, 1], info,

@@ -4,8 +4,24 @@ on the two seeded runs and a tiny grid started and stopped (before the Train tes
 import time
 from pathlib import Path
 
-from browser import (PAGES, X_TICKS, X_TITLES, assert_healthy, outside, overlaps, screenshot, trace_points, visit,
-                     wait_chart, wait_for, wait_idle, wait_selector, wait_trace_points)
+from browser import (
+    PAGES,
+    X_TICKS,
+    X_TITLES,
+    assert_healthy,
+    outside,
+    overlaps,
+    screenshot,
+    start_long_tiny,
+    trace_points,
+    visit,
+    wait_chart,
+    wait_for,
+    wait_idle,
+    wait_selector,
+    wait_trace_points,
+    wait_training,
+)
 
 
 def test_every_page_renders(browser_page):
@@ -132,6 +148,7 @@ def _the_heatmaps_never_fade_while_a_grid_trains(page, finished: str) -> None:
     import sys
 
     from browser import RUNS, choose, stale_count, watch_stale
+
     from complexndm_core.common import files
     from complexndm_core.sweeps import grid as sgrid
     from explorer import launch
@@ -349,36 +366,6 @@ def test_model_surgery_removes_a_mode_draws_the_ablation_curve_and_saves_a_run(b
     assert_healthy(page)
 
 
-def _start_long_tiny(page, preset: bool = True) -> str:
-    """On the Train page: the Tiny preset (or with ``preset`` false, the form as it is) at 3,000
-    epochs, started; the run's id once the live panel reports it."""
-    from browser import choose, wait_text
-    from playwright.sync_api import expect
-
-    if preset:
-        choose(page, "Preset", "Tiny (test, seconds)")
-        expect(page.get_by_label("Hidden states", exact=True)).to_have_value("8", timeout=180_000)
-        epochs = page.get_by_label("Epochs", exact=True)
-        epochs.fill("3000")
-        epochs.press("Tab")
-    wait_text(page, "Plan: 12,000 steps")
-    run = "() => new URLSearchParams(location.search).get('run')"
-    before = page.evaluate(run)
-    page.get_by_role("button", name="Start training").click()
-    wait_for(page, f"prev => ({run})() && ({run})() !== prev", before, timeout_ms=360_000)
-    run_id = page.evaluate(run)
-    wait_text(page, f"Run {run_id}", timeout_ms=360_000)
-    wait_text(page, "Epoch ", timeout_ms=360_000)
-    wait_idle(page)
-    return run_id
-
-
-def _wait_training(page) -> None:
-    """Wait until the live panel counts a training step (``step 1/`` or later), past the compile."""
-    wait_for(page, "() => /step [1-9]/.test(document.querySelector('[data-testid=\"stMain\"]').innerText)",
-             timeout_ms=360_000, what="a training step")
-
-
 def test_start_stop_and_restart_runs_while_paging(browser_page):
     """Runs started, left for other pages, found again, stopped and started again: no page shows a
     traceback on the way, and Stop ends the process with its checkpoint."""
@@ -386,22 +373,22 @@ def test_start_stop_and_restart_runs_while_paging(browser_page):
 
     page = browser_page
     visit(page, "Train")
-    first = _start_long_tiny(page)
+    first = start_long_tiny(page)
     for title in ("Learned eigenvalues", "Home", "Compare runs", "Train"):
         visit(page, title)
         assert_healthy(page)
     wait_text(page, first)                                            # the session's run, found again
-    _wait_training(page)
+    wait_training(page)
     page.locator(".st-key-train_stop button").first.click()
     wait_text(page, "Stopped by SIGTERM at step", timeout_ms=360_000)
     wait_idle(page)
     assert_healthy(page)
-    second = _start_long_tiny(page, preset=False)                      # started again at once, as it was
+    second = start_long_tiny(page, preset=False)                      # started again at once, as it was
     assert second != first
     visit(page, "Predictions")
     visit(page, "Train")
     wait_text(page, second)
-    _wait_training(page)
+    wait_training(page)
     page.locator(".st-key-train_stop button").first.click()
     wait_text(page, "Stopped by SIGTERM at step", timeout_ms=360_000)
     wait_idle(page)
@@ -412,6 +399,7 @@ def test_a_run_survives_a_restart_of_the_app_server(chromium, tmp_path):
     """The training process is not the server's: the server ends, the run goes on, and a new server
     finds it live from its folder and can stop it."""
     from browser import RENDER_TIMEOUT_MS, VIEWPORT, serve_app, wait_text
+
     from complexndm_core import runs
     from complexndm_core.rerun.serve import stop_process
     from explorer import launch
@@ -426,7 +414,7 @@ def test_a_run_survives_a_restart_of_the_app_server(chromium, tmp_path):
         page.wait_for_selector('[data-testid="stSidebarNav"]', state="visible")
         wait_idle(page)
         visit(page, "Train")
-        run_id = _start_long_tiny(page)
+        run_id = start_long_tiny(page)
         rec = launch.read_launch(run_id, root)
         step = lambda: max([r["step"] for r in runs.Run(root / run_id).metrics() if r["kind"] == "step"] or [0])
         deadline = time.monotonic() + 120

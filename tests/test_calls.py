@@ -6,8 +6,9 @@ import json
 import jax
 import numpy as np
 import pytest
+from random_data import random_split
 
-from complexndm_core.data.frames import Dataset, Split
+from complexndm_core.data.frames import Dataset
 from complexndm_core.model.config import Config
 from complexndm_core.training import program
 from complexndm_core.training.loop import Callback, train, train_many
@@ -18,18 +19,11 @@ CFG = Config(n_state=4, hidden_size=8, prediction_length=P, estimation_length=L,
              exact_start="offset", loss_weights="persistence_sqrt", eigen_lr_scale=10.0)
 
 
-def _split(rng, n_windows: int) -> Split:
-    t = n_windows * (P + L)
-    u = rng.uniform(size=(t, 10)).astype(np.float32)
-    y = rng.uniform(size=(t, 4)).astype(np.float32)
-    starts = np.arange(0, t - P - L + 1, P + L, dtype=np.int64)
-    return Split(u, y, starts, np.zeros_like(starts), {0: (0, t)})
-
-
 @pytest.fixture(scope="module")
 def dataset() -> Dataset:
     rng = np.random.default_rng(0)
-    return Dataset(_split(rng, 40 * B), _split(rng, 8), _split(rng, 8), {}, P, L, ())
+    split = lambda n: random_split(rng, n * (P + L), P, L, P + L)      # windows that do not overlap
+    return Dataset(split(40 * B), split(8), split(8), {}, P, L, ())
 
 
 class Calls(Callback):

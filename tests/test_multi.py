@@ -5,9 +5,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from random_data import random_split
 
 from complexndm_core import training as multi
-from complexndm_core.data.frames import Dataset, Split
+from complexndm_core.data.frames import Dataset
 from complexndm_core.model.config import Config
 from complexndm_core.model.network import init_params
 from complexndm_core.speed import benchmark as bm
@@ -19,17 +20,10 @@ TINY = Config(n_state=4, hidden_size=8, prediction_length=P, estimation_length=L
               peak_lr=3e-3, num_samples=0, mode="fused")
 
 
-def _split(rng, t: int, stride: int) -> Split:
-    u = rng.uniform(size=(t, 10)).astype(np.float32)
-    y = rng.uniform(size=(t, 4)).astype(np.float32)
-    starts = np.arange(0, t - P - L + 1, stride, dtype=np.int64)
-    return Split(u, y, starts, np.zeros_like(starts), {0: (0, t)})
-
-
 @pytest.fixture(scope="module")
 def dataset() -> Dataset:
     rng = np.random.default_rng(0)
-    return Dataset(_split(rng, 300, 1), _split(rng, 80, L), _split(rng, 80, L), {}, P, L, ())
+    return Dataset(random_split(rng, 300, P, L, 1), random_split(rng, 80, P, L, L), random_split(rng, 80, P, L, L), {}, P, L, ())
 
 
 class Losses(train.Callback):

@@ -25,7 +25,7 @@ from complexndm_core.training.loop import Callback, train
 # test_the_rerun_api_the_recordings_use_is_there and every test that reads an .rrd back; none is skipped.
 REQUIRED_API = {
     "rerun": ("RecordingStream", "TimeColumn", "Scalars", "SeriesLines", "Points2D", "LineStrips2D",
-              "TextDocument", "MediaType", "Radius", "GrpcServerSink"),
+              "TextDocument", "MediaType", "Radius"),
     "rerun.blueprint": ("Blueprint", "Container", "Horizontal", "Vertical", "Tabs", "Spatial2DView",
                         "TimeSeriesView", "TextDocumentView", "TimePanel", "PlotLegend", "VisibleTimeRange",
                         "TimeRangeBoundary"),
@@ -42,6 +42,8 @@ def test_the_rerun_api_the_recordings_use_is_there():
             missing.append(f"{module} ({e})")
             continue
         missing += [f"{module}.{n}" for n in names if not hasattr(mod, n)]
+    if not any(hasattr(importlib.import_module("rerun"), n) for n in ("RelayServerSink", "GrpcServerSink")):
+        missing.append("rerun.RelayServerSink (rerun.GrpcServerSink before 0.47)")
     assert not missing, "the Rerun SDK lacks: " + ", ".join(missing)
 
 

@@ -5,10 +5,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from random_data import random_split
 
-from complexndm_core.data.frames import Dataset, Split
+from complexndm_core.data.frames import Dataset
 from complexndm_core.model.config import Config
-from complexndm_core.model.network import init_params
 from complexndm_core.runs.folder import Run
 from complexndm_core.training.loop import Callback, TrainingError, train
 from complexndm_core.training.stacked import init_many, smooth_qs
@@ -19,19 +19,11 @@ TINY = Config(n_state=4, hidden_size=8, prediction_length=P, estimation_length=L
               peak_lr=3e-3, num_samples=0, mode="fused", snapshot_every=1)
 
 
-def _split(rng, n_windows: int) -> Split:
-    """Windows that do not overlap: window ``i`` covers rows ``i (P + L)`` to ``(i + 1) (P + L) - 1``."""
-    t = n_windows * (P + L)
-    u = rng.uniform(size=(t, 10)).astype(np.float32)
-    y = rng.uniform(size=(t, 4)).astype(np.float32)
-    starts = np.arange(0, t - P - L + 1, P + L, dtype=np.int64)
-    return Split(u, y, starts, np.zeros_like(starts), {0: (0, t)})
-
-
 @pytest.fixture(scope="module")
 def dataset() -> Dataset:
     rng = np.random.default_rng(0)
-    return Dataset(_split(rng, 4 * B), _split(rng, 8), _split(rng, 8), {}, P, L, ())
+    split = lambda n: random_split(rng, n * (P + L), P, L, P + L)      # windows that do not overlap
+    return Dataset(split(4 * B), split(8), split(8), {}, P, L, ())
 
 
 def _leaves(tree):

@@ -4,7 +4,7 @@ server with the web viewer on 127.0.0.1 for an iframe (:func:`serve_recording`),
 and ports they use. ``content`` is any object with a ``name``, a ``blueprint()`` and ``log(rec)``
 (:mod:`rerun_content`). The sink is attached before anything is logged.
 
-Loopback only: the SDK's gRPC server is a ``rr.GrpcServerSink(bind_ip="127.0.0.1")``. The SDK's
+Loopback only: the SDK's gRPC server is a ``rr.RelayServerSink(bind_ip="127.0.0.1")``. The SDK's
 ``serve_web_viewer`` (0.41) has no bind address and listens on every interface, so the web viewer is served by
 the ``rerun`` binary shipped in the same wheel, ``rerun --serve-web --bind 127.0.0.1`` given the gRPC
 URL (it then hosts the viewer's files only, no second server). That process lives as long as the
@@ -122,6 +122,28 @@ def stop_process(proc: subprocess.Popen, timeout: float = 2.0) -> None:
 _SERVED: "weakref.WeakKeyDictionary[rr.RecordingStream, weakref.finalize]" = weakref.WeakKeyDictionary()
 
 
+def _wait_answers(proc: subprocess.Popen, page: str, grpc_port: int | None, timeout_s: float, what: str,
+                  hint: str) -> None:
+    """Wait until ``page`` answers 200 (and ``grpc_port``, when given, accepts a connection); on the
+    process's exit or after ``timeout_s`` (the process then stopped), ``RuntimeError`` naming ``what``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if proc.poll() is not None:
+            raise RuntimeError(f"{what} exited with code {proc.returncode} ({hint})")
+        try:
+            if grpc_port is not None:
+                socket.create_connection((LOOPBACK, grpc_port), timeout=0.5).close()
+            with urllib.request.urlopen(page, timeout=1.0) as r:
+                if r.status == 200:
+                    return
+        except (urllib.error.URLError, OSError):
+            pass
+        if time.monotonic() > deadline:
+            stop_process(proc)
+            raise RuntimeError(f"{what} did not answer on {page} within {timeout_s:g} s")
+        time.sleep(0.05)
+
+
 def start_web_viewer(grpc_url: str, *, web_port: int | None = None, timeout_s: float = 20.0) -> tuple[subprocess.Popen, str]:
     """Serve the bundled web viewer on 127.0.0.1 (``rerun --serve-web --bind 127.0.0.1``), pointed at
     ``grpc_url``. Returns the process and the page URL; raises ``RuntimeError`` if it does not answer."""
@@ -130,20 +152,7 @@ def start_web_viewer(grpc_url: str, *, web_port: int | None = None, timeout_s: f
                              str(port), grpc_url], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     page = f"http://{LOOPBACK}:{port}/"
-    deadline = time.monotonic() + timeout_s
-    while True:
-        if proc.poll() is not None:
-            raise RuntimeError(f"the Rerun web viewer exited with code {proc.returncode} (is port {port} taken?)")
-        try:
-            with urllib.request.urlopen(page, timeout=1.0) as r:
-                if r.status == 200:
-                    break
-        except (urllib.error.URLError, OSError):
-            pass
-        if time.monotonic() > deadline:
-            stop_process(proc)
-            raise RuntimeError(f"the Rerun web viewer did not answer on {page} within {timeout_s:g} s")
-        time.sleep(0.05)
+    _wait_answers(proc, page, None, timeout_s, "the Rerun web viewer", f"is port {port} taken?")
     return proc, f"{page}?url={urllib.parse.quote(grpc_url, safe='')}"
 
 
@@ -159,22 +168,7 @@ def start_relay(*, grpc_port: int | None = None, web_port: int | None = None, se
                              "--web-viewer-port", str(port), "--server-memory-limit", server_memory_limit],
                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     grpc_url, page = f"rerun+http://{LOOPBACK}:{grpc_port}/proxy", f"http://{LOOPBACK}:{port}/"
-    deadline = time.monotonic() + timeout_s
-    while True:
-        if proc.poll() is not None:
-            raise RuntimeError(f"the Rerun relay exited with code {proc.returncode} (are ports {grpc_port} and "
-                               f"{port} taken?)")
-        try:
-            socket.create_connection((LOOPBACK, grpc_port), timeout=0.5).close()
-            with urllib.request.urlopen(page, timeout=1.0) as r:
-                if r.status == 200:
-                    break
-        except (urllib.error.URLError, OSError):
-            pass
-        if time.monotonic() > deadline:
-            stop_process(proc)
-            raise RuntimeError(f"the Rerun relay did not answer on {page} within {timeout_s:g} s")
-        time.sleep(0.05)
+    _wait_answers(proc, page, grpc_port, timeout_s, "the Rerun relay", f"are ports {grpc_port} and {port} taken?")
     return proc, grpc_url, f"{page}?url={urllib.parse.quote(grpc_url, safe='')}"
 
 
@@ -192,7 +186,8 @@ def serve_stream(rec: rr.RecordingStream, *, blueprint: rrb.Blueprint | None = N
             s.bind((LOOPBACK, port))
     except OSError as e:
         raise OSError(f"port {port} on {LOOPBACK} is not free for the Rerun gRPC server ({e.strerror or e})") from None
-    sink = rr.GrpcServerSink(bind_ip=LOOPBACK, port=port, server_memory_limit=server_memory_limit)
+    sink_class = getattr(rr, "RelayServerSink", None) or rr.GrpcServerSink     # its name before rerun-sdk 0.47
+    sink = sink_class(bind_ip=LOOPBACK, port=port, server_memory_limit=server_memory_limit)
     rec.set_sinks(sink, default_blueprint=blueprint)
     grpc_url = f"rerun+http://{LOOPBACK}:{port}/proxy"
     deadline = time.monotonic() + 10.0
