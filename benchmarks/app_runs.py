@@ -1,16 +1,17 @@
 """Runs started from the explorer, measured as a user meets them in Chromium (the server and page helpers
 of ``tests/browser.py``):
 
-    flock /tmp/cpu.lock .venv/bin/python benchmarks/app_runs.py steps --pairs 2 --epochs 1
+    flock /tmp/cpu.lock .venv/bin/python benchmarks/app_runs.py steps --pairs 2 --epochs 2
     flock /tmp/cpu.lock .venv/bin/python benchmarks/app_runs.py quick
     flock /tmp/cpu.lock .venv/bin/python benchmarks/app_runs.py grid
     .venv/bin/python benchmarks/app_runs.py starts --n 20
 
 ``steps``: one app server; ``pairs`` times in turn, the Quick preset at ``epochs`` epochs started from the
-Train page and watched there to the end (the live panel redrawing every second), the same started and
-left for the Home page (unwatched), and the same command the app ran (its launch record's), run from a
-shell. Each run's speed is its summary's steps over its training seconds. Prints every run, then the
-median ratios watched / unwatched and app / CLI.
+Train page and watched there to the end (its live status redrawn every 2 s, its charts every 6 s), the
+same started and left for the Home page (unwatched), and the same command the app ran (its launch
+record's), run from a shell. Each run's speed is its summary's steps over its training seconds, beside
+the CPU seconds the server and Chromium used meanwhile. Prints every run, then the median ratios
+watched / unwatched and app / CLI (docs/app-runs.md).
 
 ``quick``: a fresh runs folder (nothing measured yet); the Quick preset's expected duration as the Train
 page shows it before Start, against the seconds from Start to "Training finished" on the page.
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import shutil
 import statistics
@@ -78,11 +80,13 @@ def start_quick(page, epochs: int | None) -> tuple[str, float | None, float]:
     text = page.locator('[data-testid="stMain"]').inner_text()
     m = re.search(r"Expected duration: about (.+?):", text)
     expected = seconds(m.group(1)) if m else None
+    run = "() => new URLSearchParams(location.search).get('run')"
+    before = page.evaluate(run)
     page.get_by_role("button", name="Start training").click()
     t0 = time.monotonic()
-    page.wait_for_function("() => new URLSearchParams(location.search).get('run')", timeout=120_000)
-    run_id = page.evaluate("() => new URLSearchParams(location.search).get('run')")
-    return run_id, expected, t0
+    browser.wait_for(page, f"prev => ({run})() && ({run})() !== prev", before, timeout_ms=360_000,
+                     what="the new run's id in the URL")
+    return page.evaluate(run), expected, t0
 
 
 def wait_finished(root: Path, run_id: str) -> dict:
@@ -102,27 +106,61 @@ def cli_run(root: Path, app_run: str) -> dict:
     argv = list(launch.read_launch(app_run, root).argv)
     out = root / runs.new_run_name("cli-")
     argv[argv.index("--out") + 1] = str(out)
-    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    env = {**os.environ, "COMPLEXNDM_RUNS_DIR": str(root)}          # the app's runs folder, so its compile cache
+    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     return runs.Run(out).summary()
 
 
-def steps(chromium, url: str, root: Path, pairs: int, epochs: int) -> None:
+def cpu_s(pid: int) -> float:
+    """CPU seconds (user and system, every thread) that process ``pid`` has used; 0 once it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def browser_pids() -> list[int]:
+    """The Chromium processes (the browser and its renderers)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and "chrom" in (d / "comm").read_text():
+                out.append(int(d.name))
+        except OSError:
+            pass
+    return out
+
+
+def watch_cost(server_pid: int):
+    """A function that returns the CPU seconds the app server and Chromium used since this call."""
+    start = {p: cpu_s(p) for p in [server_pid, *browser_pids()]}
+    def since() -> dict:
+        now = {p: cpu_s(p) for p in [server_pid, *browser_pids()]}
+        used = {p: now[p] - start.get(p, 0.0) for p in now}
+        return {"server_cpu_s": round(used.pop(server_pid), 2), "browser_cpu_s": round(sum(used.values()), 2)}
+    return since
+
+
+def steps(chromium, url: str, root: Path, pairs: int, epochs: int, server_pid: int) -> None:
     rows = {"watched": [], "unwatched": [], "cli": []}
     context, page = open_app(chromium, url)
     try:
         for pair in range(pairs):
             run_id, _, _ = start_quick(page, epochs)
+            cost = watch_cost(server_pid)
             browser.wait_text(page, "Training finished", timeout_ms=WAIT_MS)     # on the page all along
-            watched = wait_finished(root, run_id)
+            watched = {**wait_finished(root, run_id), **cost()}
             run_id, _, _ = start_quick(page, epochs)
+            cost = watch_cost(server_pid)
             browser.visit(page, "Home")                                           # left while it trains
-            unwatched = wait_finished(root, run_id)
+            unwatched = {**wait_finished(root, run_id), **cost()}
             cli = cli_run(root, run_id)
             for name, s in (("watched", watched), ("unwatched", unwatched), ("cli", cli)):
                 rows[name].append(speed(s))
                 print(json.dumps({"pair": pair, "run": name, "steps": s["steps"], "train_s": round(s["train_s"], 2),
-                                  "steps_per_s": round(speed(s), 2), "compile_cache": s.get("compile_cache")}),
-                      flush=True)
+                                  "steps_per_s": round(speed(s), 2), "compile_cache": s.get("compile_cache"),
+                                  **{k: s[k] for k in ("server_cpu_s", "browser_cpu_s") if k in s}}), flush=True)
     finally:
         context.close()
     ratio = lambda a, b: statistics.median(x / y for x, y in zip(rows[a], rows[b]))
@@ -206,7 +244,7 @@ def main() -> None:
     ap.add_argument("what", choices=("steps", "quick", "grid", "starts"))
     ap.add_argument("--n", type=int, default=20, help="starts: runs started in a row")
     ap.add_argument("--pairs", type=int, default=2, help="steps: (watched, unwatched, CLI) triples")
-    ap.add_argument("--epochs", type=int, default=1, help="steps: the Quick preset's epochs")
+    ap.add_argument("--epochs", type=int, default=2, help="steps: the Quick preset's epochs (at least 2: its first is a short-window one)")
     ap.add_argument("--runs", type=Path, default=None, help="the runs folder (default: a fresh temporary one)")
     args = ap.parse_args()
     root = args.runs or Path(tempfile.mkdtemp(prefix="app-runs-")) / "runs"
@@ -219,7 +257,7 @@ def main() -> None:
     pw = sync_playwright().start()
     chromium = pw.chromium.launch(executable_path=browser.CHROMIUM, headless=True, args=browser.CHROMIUM_ARGS)
     try:
-        {"steps": lambda: steps(chromium, url, root, args.pairs, args.epochs),
+        {"steps": lambda: steps(chromium, url, root, args.pairs, args.epochs, server.pid),
          "quick": lambda: quick(chromium, url, root), "grid": lambda: grid(chromium, url, root),
          "starts": lambda: starts(chromium, url, args.n)}[args.what]()
     finally:

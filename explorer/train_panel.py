@@ -1,7 +1,9 @@
 """The Train page's progress panel, drawn from the run folder (``jobs.RunWatch``'s snapshot).
 
-``panel`` runs inside the page's ``st.fragment(run_every=1.0)`` while the run's process is live, and
-once more (without the timer) when it has ended."""
+While the run's process is live, ``panel`` (the status, the progress and the latest numbers) runs in
+a fragment of the page redrawn every :data:`STATUS_EVERY_S` and ``charts`` in one redrawn every
+:data:`CHARTS_EVERY_S`; both once more (without a timer) when it has ended. Every redraw costs the
+browser CPU that a run on the same cores loses (docs/app-runs.md), hence the intervals."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -11,6 +13,9 @@ import streamlit as st
 from complexndm_core.readouts import report
 from explorer import jobs, runs_ui, state
 from explorer.figures.training import live_eigen_figure, training_curves
+
+STATUS_EVERY_S = 2.0              # the live status's redraw interval (s)
+CHARTS_EVERY_S = 6.0              # the live charts' (s)
 
 
 def clock(seconds: float | None) -> str:
@@ -79,13 +84,25 @@ def _status(snap: jobs.JobSnapshot) -> None:
                    + (" " + skill_text(s) if "baselines" in s else ""), icon=":material/check_circle:")
 
 
-def _charts(snap: jobs.JobSnapshot, folder: Path) -> None:
+def _metrics(snap: jobs.JobSnapshot) -> None:
     steps, val = snap.steps, snap.val
     m = st.columns(4)
     m[0].metric("Loss", f"{steps['loss'][-1]:.4g}" if len(steps["loss"]) else "–")
     m[1].metric("Validation RMSE", f"{val['val_rmse_K'][-1]:.3f} K" if len(val["val_rmse_K"]) else "–")
     m[2].metric("Elapsed", clock(snap.elapsed_s if not snap.done else (snap.summary or {}).get("wall_s")))
     m[3].metric("Learning rate", f"{steps['lr'][-1]:.2e}" if len(steps["lr"]) else "–")
+
+
+def _has_records(snap: jobs.JobSnapshot) -> bool:
+    return bool(len(snap.steps.get("step", [])) or len(snap.val.get("epoch", [])))
+
+
+def charts(folder: Path) -> None:
+    """The loss curves and the eigenvalues' paths of the run in ``folder``, once it has records."""
+    snap = runs_ui.run_snapshot(folder)
+    if snap is None or not _has_records(snap):
+        return
+    steps, val = snap.steps, snap.val
     left, right = st.columns([3, 2])
     with left:
         st.plotly_chart(training_curves(steps, val), key="train_curves", config=state.chart_config())
@@ -96,7 +113,8 @@ def _charts(snap: jobs.JobSnapshot, folder: Path) -> None:
 
 
 def panel(registry: jobs.JobRegistry, folder: Path, live: bool) -> None:
-    """Status, progress bar with epoch, step and ETA, loss curves and the eigenvalues of the run in ``folder``."""
+    """Status, progress bar with epoch, step and ETA and the latest numbers of the run in ``folder``;
+    with ``live`` false, its :func:`charts` too (a live page draws them in a fragment of their own)."""
     snap = runs_ui.run_snapshot(folder)
     if snap is None:
         if not folder.is_dir():
@@ -122,7 +140,9 @@ def panel(registry: jobs.JobRegistry, folder: Path, live: bool) -> None:
         if snap.state == "training":
             text += f" · ETA {clock(snap.eta_s)}"
         st.progress(snap.fraction, text=text)
-    if len(snap.steps.get("step", [])) or len(snap.val.get("epoch", [])):
-        _charts(snap, folder)
+    if _has_records(snap):
+        _metrics(snap)
+    if not live:
+        charts(folder)
     if snap.done and snap.state != "failed":
         links(snap.run_id)

@@ -7,7 +7,7 @@ from complexndm_core.readouts.experiment import data_info_for, prepare_data
 from complexndm_core.sweeps.grid import GRID_PRESETS, GridSpec, grid_cells
 from complexndm_core.training import recipe
 from complexndm_core.training.presets import BUDGETS, DEFAULT_BUDGET
-from explorer import bench_jobs, compare, grid_jobs, runs_ui, state
+from explorer import bench_jobs, compare, grid_jobs, runs_ui, state, train_panel
 from explorer.figures.paper import drift_heatmaps, keep_cells, regime_heatmaps
 from explorer.figures.training import grid_live_curves
 
@@ -186,7 +186,7 @@ def results(s: grid_jobs.GridSnapshot) -> None:
             st.switch_page(page)
 
 
-@st.fragment(run_every=1.0)
+@st.fragment(run_every=train_panel.STATUS_EVERY_S)
 def live(chunks_drawn: int) -> None:
     s = registry.snapshot(folder)
     if s is not None:

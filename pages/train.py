@@ -69,9 +69,14 @@ elif start and not running:
         st.rerun()
 
 
-@st.fragment(run_every=1.0)
+@st.fragment(run_every=train_panel.STATUS_EVERY_S)
 def live_panel(folder) -> None:
     train_panel.panel(registry, folder, live=True)
+
+
+@st.fragment(run_every=train_panel.CHARTS_EVERY_S)
+def live_charts(folder) -> None:
+    train_panel.charts(folder)
 
 
 @st.fragment
@@ -82,7 +87,11 @@ def still_panel(folder) -> None:
 with progress_area:
     if run_dir is not None:
         st.subheader("This session's run")
-        (live_panel if running else still_panel)(run_dir)
+        if running:
+            live_panel(run_dir)
+            live_charts(run_dir)
+        else:
+            still_panel(run_dir)
         if snap is not None and snap.rerun_url:
             with st.expander("Live Rerun viewer", expanded=True):
                 st.iframe(snap.rerun_url, height=700)

@@ -270,10 +270,24 @@ def wait_trace_points(page, selector: str, trace_name: str, n: int, timeout_ms: 
              f"{n} points of {trace_name!r} in {selector}")
 
 
-def choose(page, label: str, option: str) -> None:
-    """Pick ``option`` in the selectbox labelled ``label`` and wait for the rerun."""
-    page.locator('[data-testid="stSelectbox"]').filter(has_text=label).first.click()
-    page.get_by_role("option", name=option).click()
+def choose(page, label: str, option: str, tries: int = 5) -> None:
+    """Pick ``option`` in the selectbox labelled ``label`` and wait for the rerun. A click that lands
+    while the page redraws (a live fragment above it) only focuses the box, so it is clicked again
+    until its list opens."""
+    box = page.locator('[data-testid="stSelectbox"]').filter(has_text=label).first
+    item = page.get_by_role("option", name=option)
+    for _ in range(tries - 1):
+        box.click()
+        try:
+            item.wait_for(state="visible", timeout=3_000)
+            break
+        except Exception as err:             # playwright's TimeoutError: the list did not open
+            if "Timeout" not in type(err).__name__:
+                raise
+            page.keyboard.press("Escape")
+    else:
+        box.click()
+    item.click()
     wait_idle(page)
 
 

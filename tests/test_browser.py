@@ -138,7 +138,7 @@ def test_start_a_tiny_grid_see_a_cell_fill_in_and_stop_it_then_both_regimes_side
 
 
 def _the_heatmaps_never_fade_while_a_grid_trains(page, finished: str) -> None:
-    """A grid in progress, watched live: its chunk's curves redraw every second while its heatmaps, of
+    """A grid in progress, watched live: its chunk's curves redraw every few seconds while its heatmaps, of
     the chunks that landed, are never marked stale (faded). The grid is the finished one's results with
     a chunk still training, owned by a process that waits (so the page keeps it live), its chunk.jsonl
     growing as a trainer's would."""

@@ -16,8 +16,11 @@ from complexndm_core.common.hosts import HOST_ENV, MAX_UPLOAD_MB, is_loopback
 
 # The explorer's server options (as .streamlit/config.toml, which Streamlit reads only from the current
 # folder): `complexndm app` passes them as flags, so they hold wherever it starts.
+# runner.postScriptGC off: Streamlit's full collection after every script run took about 0.2-0.4 s
+# of the server's CPU each time, and a live Train page reruns its fragments every second, so that
+# watching a run took CPU from the run itself (docs/app-runs.md). Python's own collector still runs.
 APP_OPTIONS = {"server.address": "127.0.0.1", "server.maxUploadSize": MAX_UPLOAD_MB,
-               "browser.gatherUsageStats": False, "client.toolbarMode": "viewer"}
+               "browser.gatherUsageStats": False, "client.toolbarMode": "viewer", "runner.postScriptGC": False}
 
 
 def add_parsers(sub) -> None:
