@@ -191,3 +191,23 @@ def test_a_compile_cache_the_user_chose_wins():
     own = jax.config.jax_compilation_cache_dir           # the suite's (conftest), as a user's own setting
     assert own and use_compile_cache() == own and jax.config.jax_compilation_cache_dir == own
     assert use_compile_cache(enabled=False) == own       # the user's choice wins over the flag too
+
+
+def test_a_cache_threshold_the_user_chose_wins(tmp_path):
+    """Below the threshold nothing is cached: ``CACHE_MIN_COMPILE_S`` unless the user set one."""
+    import os
+
+    from complexndm_core import runs
+    from complexndm_core.training.sharding import CACHE_MIN_COMPILE_S
+
+    code = ("import jax; from complexndm_core.training.sharding import use_compile_cache; use_compile_cache(); "
+            "print(jax.config.jax_persistent_cache_min_compile_time_secs)")
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env[runs.RUNS_ENV] = str(tmp_path / "runs")
+    for threshold, expected in (("0", 0.0), (None, CACHE_MIN_COMPILE_S)):
+        env.pop("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", None)
+        if threshold is not None:
+            env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = threshold
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+        assert r.returncode == 0, r.stderr
+        assert float(r.stdout.strip()) == expected, (threshold, r.stdout)

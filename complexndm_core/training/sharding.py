@@ -78,6 +78,8 @@ def use_compile_cache(enabled: bool = True) -> str | None:
     Only an entry point calls this (the CLI, the app), before JAX's first compilation. A folder the
     user chose (``JAX_COMPILATION_CACHE_DIR`` or ``jax_compilation_cache_dir``) is kept as it is;
     ``enabled=False`` or ``$COMPLEXNDM_NO_COMPILE_CACHE`` turns the cache off, one the user set aside.
+    Programs that compile in under :data:`CACHE_MIN_COMPILE_S` are not cached, unless
+    ``$JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` sets another threshold.
     """
     own = jax.config.jax_compilation_cache_dir or os.environ.get("JAX_COMPILATION_CACHE_DIR")
     if own:
@@ -86,7 +88,8 @@ def use_compile_cache(enabled: bool = True) -> str | None:
         return None
     folder = str(compile_cache_dir())
     jax.config.update("jax_compilation_cache_dir", folder)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_S)
+    if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:     # the user's threshold wins
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_S)
     return folder
 
 
