@@ -115,6 +115,18 @@ def test_best_mode_table_picks_the_fastest_per_platform_length_and_batch():
     assert bm.targets_report(cpu)["best_over_parallel_L2048"] == pytest.approx(1.0)
 
 
+def test_a_step_within_five_percent_is_a_tie_the_shorter_compile_takes():
+    """The L = 128, batch 2 case as measured: parallel 1.4 % faster, compiling 2.3x longer."""
+    from complexndm_core.speed.report import pick_mode
+
+    entry = {"step_ms": {"fused": 1.7726, "parallel": 0.3553, "serial": 0.3604},
+             "compile_s": {"fused": 4.48, "parallel": 6.58, "serial": 2.89}}
+    assert pick_mode(entry) == "serial"
+    faster = {**entry, "step_ms": {**entry["step_ms"], "parallel": 0.3604 / 1.06}}      # 6 % faster: no tie
+    assert pick_mode(faster) == "parallel"
+    assert pick_mode({"step_ms": {"serial": 1.0, "parallel": 1.01}}) == "serial"     # no compiles: the step
+
+
 def test_writing_the_mode_table_replaces_its_own_entries_and_keeps_the_rest(tmp_path):
     path = tmp_path / "table.json"
     old = {"gpu": {"entries": [{"length": 128, "batch": 1024, "mode": "parallel", "step_ms": {"parallel": 13.0}}]},

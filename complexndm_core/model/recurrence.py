@@ -48,8 +48,9 @@ def table_rows() -> dict:
 @functools.lru_cache(maxsize=1)
 def mode_table() -> dict:
     """``{platform: {(length, batch): entry}}`` measured by the benchmark (empty when absent or
-    unreadable); each entry ``{"length", "batch", "mode"`` (the fastest), ``"step_ms": {mode: ms}}``
-    and, where measured, ``"compile_s"`` and ``"lower_s"`` per mode."""
+    unreadable); each entry ``{"length", "batch", "mode"`` (the fastest, ties by the compile:
+    ``speed.report.pick_mode``), ``"step_ms": {mode: ms}}`` and, where measured, ``"compile_s"`` and
+    ``"lower_s"`` per mode."""
     try:
         return {plat: {(int(e["length"]), int(e["batch"])): e for e in row.get("entries", [])
                        if e.get("mode") in CONCRETE_MODES} for plat, row in table_rows().items()}
@@ -85,7 +86,7 @@ def mode_choice(mode: str, length: int | None = None, batch: int | None = None,
         return default, f"auto: {default}, the default on {platform} (no measured step time in mode_table.json)"
     times = ", ".join(f"{m} {ms:.3g}" for m, ms in sorted(entry.get("step_ms", {}).items(), key=lambda t: t[1]))
     return entry["mode"], (f"auto: {entry['mode']}, the fastest measured on {platform} at L = {entry['length']}, "
-                           f"batch {entry['batch']} (ms a step: {times})")
+                           f"batch {entry['batch']} (ms a step: {times}; within 5 %, the shortest compile)")
 
 
 def resolve_mode(mode: str, length: int | None = None, batch: int | None = None, platform: str | None = None) -> str:

@@ -28,11 +28,23 @@ def _entries(obj: dict) -> dict[tuple[int, int], dict]:
     return by
 
 
+STEP_TIE = 1.05       # steps within 5 % of the fastest are a tie: the cold compile decides
+
+
+def pick_mode(entry: dict) -> str:
+    """The mode of one measured length and batch (``{"step_ms": {mode: ms}, "compile_s": {mode: s}}``):
+    of the modes whose step is within :data:`STEP_TIE` of the fastest (a difference the machine's
+    noise makes), the one with the shortest cold compile, then the fastest step."""
+    steps, compiles = entry["step_ms"], entry.get("compile_s", {})
+    near = [m for m in steps if steps[m] <= STEP_TIE * min(steps.values())]
+    return min(near, key=lambda m: (compiles.get(m, math.inf), steps[m]))
+
+
 def best_mode_table(results: dict | list) -> dict:
     """``{platform: {"measured_on": {...}, "entries": [entry, ...]}}`` from one or more results
     objects (or their ``results`` lists), one entry per measured length and batch: ``{"length",
-    "batch", "mode"`` (the smallest median step time), ``"step_ms", "compile_s", "lower_s"`` (per
-    mode)}``; later results objects override earlier ones for the same platform, length and batch.
+    "batch", "mode"`` (:func:`pick_mode`: the fastest median step, ties by the compile),
+    ``"step_ms", "compile_s", "lower_s"`` (per mode)}``; later results objects override earlier ones for the same platform, length and batch.
     This is what ``complexndm bench --write-table`` merges into
     ``complexndm_core/model/mode_table.json``, where ``recurrence.mode_choice`` reads it."""
     objs = results if isinstance(results, list) else [results]
@@ -45,8 +57,7 @@ def best_mode_table(results: dict | list) -> dict:
         row["measured_on"] = {"device": dev.get("name"), "host": dev.get("host"), "devices": dev.get("count"),
                               "matmul_gflops": (obj.get("matmul") or {}).get("gflops"), "jax": obj.get("jax_version")}
         keep = [e for e in row["entries"] if (e["length"], e["batch"]) not in by]
-        new = [{"length": length, "batch": batch, "mode": min(e["step_ms"], key=e["step_ms"].get), **e}
-               for (length, batch), e in by.items()]
+        new = [{"length": length, "batch": batch, "mode": pick_mode(e), **e} for (length, batch), e in by.items()]
         row["entries"] = sorted(keep + new, key=lambda e: (e["length"], e["batch"]))
     return table
 
