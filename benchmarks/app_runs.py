@@ -21,7 +21,8 @@ left for another page and found again, stopped; every page checked for an except
 Prints how many pages showed one (the target is none in 20 starts on a loaded machine).
 
 ``grid``: a fresh runs folder; the class preset's expected time as the Train a grid page shows it
-(``grid_jobs.estimate_s``), against the seconds from Start grid to "Finished: 36 models trained".
+(``grid_jobs.estimate_s``), against the seconds from Start grid to "Finished: 36 models trained" with
+the page watched; then the same command (the launch record's) from a shell, timed.
 """
 from __future__ import annotations
 
@@ -78,8 +79,9 @@ def start_quick(page, epochs: int | None) -> tuple[str, float | None, float]:
         browser.wait_text(page, f"= {epochs} epochs x")
     browser.wait_idle(page)
     text = page.locator('[data-testid="stMain"]').inner_text()
-    m = re.search(r"Expected duration: about (.+?):", text)
+    m = re.search(r"Expected duration: about (.+?):(.*)", text)
     expected = seconds(m.group(1)) if m else None
+    print(json.dumps({"estimate": m.group(0) if m else None}), flush=True)
     run = "() => new URLSearchParams(location.search).get('run')"
     before = page.evaluate(run)
     page.get_by_role("button", name="Start training").click()
@@ -178,7 +180,10 @@ def quick(chromium, url: str, root: Path) -> None:
         summary = wait_finished(root, run_id)
     finally:
         context.close()
+    rec = launch.read_launch(run_id, root)
+    ended = (root / run_id / "summary.json").stat().st_mtime - rec.started     # the process's start to its summary
     print(json.dumps({"preset": "quick", "expected_s": expected, "wall_s": round(wall, 1),
+                      "process_s": round(ended, 1), "train_call_s": round(summary.get("wall_s", 0), 1),
                       "ratio": None if not expected else round(wall / expected, 3), "steps": summary.get("steps"),
                       "compile_s": summary.get("compile_s"), "compile_cache": summary.get("compile_cache")}))
 
@@ -231,12 +236,21 @@ def grid(chromium, url: str, root: Path) -> None:
     finally:
         context.close()
     (folder,) = [p for p in root.glob("grid-*") if p.is_dir()]
-    res = json.loads((folder / "results.json").read_text())
-    print(json.dumps({"grid": "class", "expected_s": expected, "wall_s": round(wall, 1),
-                      "ratio": None if not expected else round(wall / expected, 3),
-                      "chunks": [{k: round(c[k], 1) if isinstance(c[k], float) else c[k]
-                                  for k in ("regime", "models", "steps", "compile_s", "train_s", "wall_s")}
-                                 for c in res["chunks"]]}))
+    chunks = lambda f: [{k: round(c[k], 1) if isinstance(c[k], float) else c[k]
+                         for k in ("regime", "models", "steps", "compile_s", "train_s", "wall_s")}
+                        for c in json.loads((f / "results.json").read_text())["chunks"]]
+    print(json.dumps({"grid": "class", "run": "app, watched", "expected_s": expected, "wall_s": round(wall, 1),
+                      "ratio": None if not expected else round(wall / expected, 3), "chunks": chunks(folder)}),
+          flush=True)
+    argv = list(launch.read_launch(folder.name, root).argv)           # the same command from a shell
+    out = root / f"cli-{folder.name}"
+    argv[argv.index("--out") + 1] = str(out)
+    t0 = time.monotonic()
+    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                   env={**os.environ, "COMPLEXNDM_RUNS_DIR": str(root)})
+    cli = time.monotonic() - t0
+    print(json.dumps({"grid": "class", "run": "cli", "wall_s": round(cli, 1), "app_over_cli": round(wall / cli, 3),
+                      "chunks": chunks(out)}))
 
 
 def main() -> None:

@@ -139,7 +139,7 @@ if start and not running:
 
 
 def progress(s: grid_jobs.GridSnapshot) -> None:
-    """The progress bar and, while a chunk trains, its models' curves (the fragment's part)."""
+    """The progress bar (the live status's part)."""
     done = s.chunk / max(s.n_chunks, 1)
     part = s.step / s.total_steps / max(s.n_chunks, 1) if s.total_steps and not s.done else 0.0
     head = f"{s.state[:1].upper()}{s.state[1:]}: {s.message}" if s.done else f"{s.message} · {s.state}"
@@ -147,6 +147,10 @@ def progress(s: grid_jobs.GridSnapshot) -> None:
         head += " · stopping after the current step"
     tail = "" if s.done else f" · {len(s.models)} models finished"
     st.progress(min(1.0, done + part), text=f"{head}{tail} · {s.elapsed_s / 60:.1f} min")
+
+
+def curves(s: grid_jobs.GridSnapshot) -> None:
+    """While a chunk trains, its models' curves (the live charts' part)."""
     if not s.done and s.labels:
         st.plotly_chart(grid_live_curves(s.loss_step, s.loss, s.val, s.labels), key="grid_live",
                         config=state.chart_config())
@@ -195,11 +199,20 @@ def live(chunks_drawn: int) -> None:
         st.rerun()                       # a chunk finished (or the grid ended): the heatmaps redraw
 
 
+@st.fragment(run_every=train_panel.CHARTS_EVERY_S)
+def live_curves() -> None:
+    s = registry.snapshot(folder)
+    if s is not None:
+        curves(s)
+
+
 if folder is not None and snap is not None:
     st.subheader(f"Grid {folder_name}")
     if running:
         live(snap.chunk)
+        live_curves()
     else:
         progress(snap)
+        curves(snap)
     if snap.regimes:
         results(snap)
