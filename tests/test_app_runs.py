@@ -516,6 +516,16 @@ def test_the_plan_and_its_duration_follow_the_form_before_start(empty_runs):
     assert "train_run" not in at.session_state and not empty_runs.exists()       # nothing started
 
 
+@pytest.mark.parametrize("preset", ["quick", "learn"])
+def test_a_fresh_runs_folder_shows_a_total_for_the_preset_from_the_shipped_table(empty_runs, preset):
+    """Nothing measured here yet: the estimate's every part comes from ``mode_table.json``."""
+    at = _app("train.py")
+    at.selectbox(key="train_preset").set_value(TRAIN_PRESETS[preset].label).run()
+    (line,) = [c.value for c in at.caption if c.value.startswith("Expected duration")]
+    assert line.startswith("Expected duration: about **") and "not measured" not in line, line
+    assert line.count("mode_table.json") >= 3, line            # the step, the compile, loading and evaluation
+
+
 def test_the_page_never_parses_source_on_a_rerun(empty_runs, monkeypatch):
     """The field help is read once, at import, without ``inspect``: a rerun parses no Python source of
     the project (``inspect.getsource`` of a class runs ``ast.parse``, which CPython 3.11 lets fail with

@@ -65,8 +65,9 @@ def test_compare_two_seeded_runs_names_exactly_the_differing_fields(browser_page
     page = browser_page
     visit(page, "Compare runs")                # before any test trains a run: the two seeded runs open
     wait_chart(page, ".st-key-compare_eigs")
-    chips = page.locator(".st-key-compare_runs").inner_text()
-    assert "seeded-tiny ·" in chips and "seeded-tiny-b ·" in chips
+    wait_for(page, """() => { const t = document.querySelector('.st-key-compare_runs')?.innerText || '';
+                              return t.includes('seeded-tiny ·') && t.includes('seeded-tiny-b ·'); }""",
+             what="both seeded runs among the picked runs")
     wait_text(page, "Configuration fields that differ")
     table = page.locator('[data-testid="stTable"] tbody tr')
     table.first.wait_for(state="visible", timeout=180_000)   # the heading can arrive before its table
