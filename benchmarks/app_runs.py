@@ -21,7 +21,8 @@ left for another page and found again, stopped; every page checked for an except
 Prints how many pages showed one (the target is none in 20 starts on a loaded machine).
 
 ``grid``: a fresh runs folder; the class preset's expected time as the Train a grid page shows it
-(``grid_jobs.estimate_s``), against the seconds from Start grid to "Finished: 36 models trained" with
+once it has timed the step on this machine (``grid_jobs.estimate_s``, scaled by
+``grid_timing.speed_factor``), against the seconds from Start grid to "Finished: 36 models trained" with
 the page watched; then the same command (the launch record's) from a shell, timed.
 """
 from __future__ import annotations
@@ -227,8 +228,11 @@ def grid(chromium, url: str, root: Path) -> None:
         page.get_by_role("button", name="Class preset").click()
         browser.wait_idle(page)
         browser.wait_text(page, "36 models")
-        m = re.search(r"expected time with compiling: (.+?) \(", page.locator('[data-testid="stMain"]').inner_text())
+        browser.wait_text(page, "a step of 18 models takes", timeout_ms=WAIT_MS)     # timed on this machine now
+        text = page.locator('[data-testid="stMain"]').inner_text()
+        m = re.search(r"expected time with compiling: (.+?) \(", text)
         expected = seconds(m.group(1)) if m else None
+        factor = re.search(r"scaled by ([0-9.]+)", text)
         page.get_by_role("button", name="Start grid").click()
         t0 = time.monotonic()
         browser.wait_text(page, "Finished: 36 models trained", timeout_ms=WAIT_MS)
@@ -239,7 +243,8 @@ def grid(chromium, url: str, root: Path) -> None:
     chunks = lambda f: [{k: round(c[k], 1) if isinstance(c[k], float) else c[k]
                          for k in ("regime", "models", "steps", "compile_s", "train_s", "wall_s")}
                         for c in json.loads((f / "results.json").read_text())["chunks"]]
-    print(json.dumps({"grid": "class", "run": "app, watched", "expected_s": expected, "wall_s": round(wall, 1),
+    print(json.dumps({"grid": "class", "run": "app, watched", "expected_s": expected,
+                      "speed_factor": float(factor.group(1)) if factor else None, "wall_s": round(wall, 1),
                       "ratio": None if not expected else round(wall / expected, 3), "chunks": chunks(folder)}),
           flush=True)
     argv = list(launch.read_launch(folder.name, root).argv)           # the same command from a shell

@@ -7,7 +7,8 @@ when it changes (the finished models, each regime's Table II grids, the chunks' 
 appended to ``chunk.jsonl`` (each model's loss in the chunk in progress) into a :class:`GridSnapshot`.
 Stop sends the process SIGTERM: the chunk in progress ends at its next step and is dropped, the
 finished chunks stay. The estimate of a grid's time comes from a finished grid's chunks or the class
-preset's committed measurement (:func:`estimate_s`).
+preset's committed measurement (:func:`estimate_s`), scaled to the machine's speed now by the step
+timed before Start (``explorer.grid_timing``).
 """
 from __future__ import annotations
 
@@ -36,7 +37,7 @@ CLASS_RECORD_KIND = "grid-class"
 def class_record(results: Path) -> dict | None:
     """The class preset's committed measurement (``<results>/bench/grid-class.json``, written by
     ``benchmarks/grid_class.py``): ``{"kind", "date", "command", "device", "chunks", "wall_s",
-    "regimes", "persistence_rmse_K"}``, or ``None`` when it is missing or unreadable."""
+    "step_timing", "regimes", "persistence_rmse_K"}``, or ``None`` when it is missing or unreadable."""
     try:
         rec = files.read_json(Path(results) / CLASS_RECORD)
     except (OSError, ValueError):          # files.CheckpointError is a ValueError
@@ -57,12 +58,14 @@ def class_record_text(rec: dict) -> str:
     return text + f" Command: `{rec['command']}`."
 
 
-def estimate_s(chunks: list[tuple[int, int]], reference: dict | None) -> float | None:
+def estimate_s(chunks: list[tuple[int, int]], reference: dict | None, factor: float | None = None) -> float | None:
     """Expected wall time of ``chunks`` ``[(models, steps)]`` from a finished grid's chunks
     (``reference["chunks"]``: ``models``, ``steps``, ``train_s``, ``wall_s``): per chunk, the reference
     chunks of the nearest size, averaged: their fixed time (``wall_s - train_s``: compiling, validation, test, files) plus
     ``steps`` at its seconds a step, scaled up by ``models / reference models`` where the chunk is
-    larger (a smaller chunk costs about as much a step on a CPU). ``None`` without a reference."""
+    larger (a smaller chunk costs about as much a step on a CPU); the whole times ``factor``, the
+    machine's speed now against the reference's (``grid_timing.speed_factor``), where given. ``None``
+    without a reference."""
     ref = [c for c in (reference or {}).get("chunks", []) if c.get("train_s") and c.get("steps") and c.get("models")]
     if not ref:
         return None
@@ -73,7 +76,7 @@ def estimate_s(chunks: list[tuple[int, int]], reference: dict | None) -> float |
         fixed = float(np.mean([c["wall_s"] - c["train_s"] for c in near]))
         step_s = float(np.mean([c["train_s"] / c["steps"] for c in near]))
         total += fixed + steps * step_s * max(1.0, models / size)
-    return total
+    return total * (factor or 1.0)
 
 
 def planned_chunks(spec: sgrid.GridSpec, steps: int) -> list[tuple[int, int]]:
@@ -83,9 +86,18 @@ def planned_chunks(spec: sgrid.GridSpec, steps: int) -> list[tuple[int, int]]:
 
 def grid_argv(folder: Path, spec: sgrid.GridSpec, data_info: dict) -> list[str]:
     """``complexndm grid`` writing ``folder`` with the grid ``spec`` on the data of ``data_info``."""
+    return _grid_command(["--out", str(folder), "--no-progress"], spec, data_info)
+
+
+def step_timing_argv(path: Path, spec: sgrid.GridSpec, data_info: dict) -> list[str]:
+    """``complexndm grid --time-step path``: the first chunk's step of ``spec``, timed on this machine."""
+    return _grid_command(["--time-step", str(path)], spec, data_info)
+
+
+def _grid_command(flags: list[str], spec: sgrid.GridSpec, data_info: dict) -> list[str]:
     if spec.changes:
         raise ValueError("the app's grids set no config fields of their own")
-    argv = [*launch.CLI, "grid", "--out", str(folder), "--no-progress",
+    argv = [*launch.CLI, "grid", *flags,
             "--phases", *map(repr, spec.phases_pi), "--rings", *(f"{lo!r}:{hi!r}" for lo, hi in spec.rings),
             "--qs", *map(repr, spec.qs), "--seeds", str(spec.seeds), "--regimes", *spec.regimes,
             "--budget", spec.budget]
@@ -261,7 +273,8 @@ def _mtime(folder: Path) -> float:
 
 def reference_timing(root: Path, budget: str) -> dict | None:
     """The newest grid of ``budget`` under ``root`` with a finished chunk: ``{"chunks": [...],
-    "wall_s", "folder"}`` (for :func:`estimate_s`), or ``None``."""
+    "wall_s", "folder", "step_timing"}`` (for :func:`estimate_s`; the step timed before the app
+    started it, from its launch record, or ``None``), or ``None``."""
     for p in sweeps.find_results([root], KIND):
         try:
             res = files.read_json(p)
@@ -269,7 +282,9 @@ def reference_timing(root: Path, budget: str) -> dict | None:
             continue
         chunks = [c for c in res.get("chunks") or [] if c.get("train_s") and c.get("steps")]
         if res.get("budget") == budget and chunks:
-            return {"chunks": chunks, "wall_s": float(sum(c["wall_s"] for c in chunks)), "folder": p.parent.name}
+            rec = launch.read_launch(p.parent.name, p.parent.parent)
+            return {"chunks": chunks, "wall_s": float(sum(c["wall_s"] for c in chunks)), "folder": p.parent.name,
+                    "step_timing": rec.extra.get("step_timing") if rec else None}
     return None
 
 
@@ -311,13 +326,14 @@ class GridRegistry:
                 self._watches.popitem(last=False)
             return self._watches[key]
 
-    def start(self, folder: Path, spec: sgrid.GridSpec, data_info: dict) -> launch.Launch:
-        """Start ``complexndm grid`` on a new folder; ``ValueError`` when it exists already."""
+    def start(self, folder: Path, spec: sgrid.GridSpec, data_info: dict, step_timing: dict | None = None) -> launch.Launch:
+        """Start ``complexndm grid`` on a new folder, keeping the step timed before it (a later
+        estimate's reference); ``ValueError`` when it exists already."""
         folder = Path(folder)
         if folder.exists() or launch.read_launch(folder.name, folder.parent) is not None:
             raise ValueError(f"grid {folder.name} already exists")
         return launch.launch(folder, "grid", grid_argv(folder, spec, data_info),
-                             extra={"spec": spec.to_dict(), "data": dict(data_info)})
+                             extra={"spec": spec.to_dict(), "data": dict(data_info), "step_timing": step_timing})
 
     def snapshot(self, folder) -> GridSnapshot | None:
         return self.watch(folder).snapshot()

@@ -7,7 +7,7 @@ from complexndm_core.readouts.experiment import data_info_for, prepare_data
 from complexndm_core.sweeps.grid import GRID_PRESETS, GridSpec, grid_cells
 from complexndm_core.training import recipe
 from complexndm_core.training.presets import BUDGETS, DEFAULT_BUDGET
-from explorer import bench_jobs, compare, grid_jobs, runs_ui, state, train_panel
+from explorer import bench_jobs, compare, grid_jobs, grid_timing, runs_ui, state, train_panel
 from explorer.figures.paper import drift_heatmaps, keep_cells, regime_heatmaps
 from explorer.figures.training import grid_live_curves
 
@@ -32,6 +32,12 @@ st.markdown(
 def grid_registry() -> grid_jobs.GridRegistry:
     """The watched grids, shared by every session of this server process."""
     return grid_jobs.GridRegistry()
+
+
+@st.cache_resource(show_spinner=False)
+def step_timings() -> grid_timing.StepTimings:
+    """The step timings this server started, shared by every session."""
+    return grid_timing.StepTimings()
 
 
 @st.cache_resource(max_entries=2, show_spinner="Simulating the bench…")
@@ -106,17 +112,40 @@ spec = GridSpec(phases_pi=phases, rings=rings, qs=qs, seeds=int(seeds), regimes=
 n_windows = _n_windows(budget)
 plan = sweeps.budget_plan(budget, n_windows, spec.regimes[0])
 chunks = grid_jobs.planned_chunks(spec, plan.total_steps)
-reference = grid_jobs.reference_timing(runs_ui.runs_dir(), budget)
 class_rec = grid_jobs.class_record(bench_jobs.results_dir())
+reference = grid_jobs.reference_timing(runs_ui.runs_dir(), budget)
 measured = reference or (class_rec if budget == "default" else None)
-eta = grid_jobs.estimate_s(chunks, measured)
-est = recipe.duration(eta) if eta else "unknown until one grid has finished here"
-source = (f"from grid {reference['folder']} on this machine" if reference else
-          f"from the class preset measured {class_rec['date']} (below)" if measured else "")
-st.markdown(f"**{spec.n_models} models** ({len(spec.cells())} cells × {spec.seeds} seeds × "
-            f"{len(spec.regimes)} regime{'s' if len(spec.regimes) > 1 else ''}, in {len(chunks)} chunks of "
-            f"{', '.join(str(k) for k, _ in chunks)}), **{plan.total_steps:,} steps each**; expected time with "
-            f"compiling: **{est}**" + (f" ({source})" if source else "") + ".")
+timing_file = grid_timing.timing_path(runs_ui.runs_dir(), spec)
+timing_argv = grid_jobs.step_timing_argv(timing_file, spec, data_info_for("synthetic"))
+# the step is timed (started here when none is fresh) before Start when there is an estimate to scale
+# and no grid trains (it would slow the grid)
+timing_state = step_timings().get(timing_file, timing_argv)[1] if measured and not running else ""
+
+
+def _plan_line(timed: str) -> dict | None:
+    """The grid's size and its expected time, from the newest grid of this budget here (else the class
+    preset's record), scaled by the step timed on this machine now. Drawn in a fragment that polls
+    while the step is timed (``timed``: the state the page was drawn in). Returns the timing."""
+    timing, how = step_timings().get(timing_file, timing_argv) if measured and not running else (None, "")
+    if how != timed:
+        st.rerun()                         # the timing came or failed: draw the page again, without polling
+    then = measured.get("step_timing") if measured else None
+    eta = grid_jobs.estimate_s(chunks, measured, grid_timing.speed_factor(timing, then))
+    est = recipe.duration(eta) if eta else "unknown until one grid has finished here"
+    source = (f"from grid {reference['folder']} on this machine" if reference else
+              f"from the class preset measured {class_rec['date']} (below)" if measured else "")
+    scaled = grid_timing.timing_text(timing, then)
+    source += (f"; {scaled}" if scaled else "; timing a step on this machine first…" if how == "timing" else
+               f"; not scaled to this machine's speed now: {how.removeprefix('failed: ')}" if how.startswith("failed")
+               else "")
+    st.markdown(f"**{spec.n_models} models** ({len(spec.cells())} cells × {spec.seeds} seeds × "
+                f"{len(spec.regimes)} regime{'s' if len(spec.regimes) > 1 else ''}, in {len(chunks)} chunks of "
+                f"{', '.join(str(k) for k, _ in chunks)}), **{plan.total_steps:,} steps each**; expected time with "
+                f"compiling: **{est}**" + (f" ({source})" if source else "") + ".")
+    return timing
+
+
+step_timing = st.fragment(_plan_line, run_every=2.0 if timing_state == "timing" else None)(timing_state)
 st.caption(f"Budget **{budget}**, {BUDGETS[budget].describe(n_windows)}; the eigenvalues' rate set by the regime.")
 if class_rec:
     st.caption(grid_jobs.class_record_text(class_rec))
@@ -129,7 +158,7 @@ b2.button("Stop", icon=":material/stop:", disabled=not running or snap.stop_requ
 if start and not running:
     name = runs.new_run_name("grid-")
     try:
-        registry.start(runs_ui.runs_dir() / name, spec, data_info_for("synthetic"))
+        registry.start(runs_ui.runs_dir() / name, spec, data_info_for("synthetic"), step_timing)
     except (ValueError, OSError) as err:
         st.error(str(err), icon=":material/error:")
     else:

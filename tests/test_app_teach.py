@@ -3,6 +3,8 @@ the grid job and the comparison helpers behind them, and the charts' slide-size 
 import json
 import math
 import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -16,11 +18,12 @@ from complexndm_core.common import files
 from complexndm_core.model.config import Config
 from complexndm_core.readouts.experiment import data_info_for, prepare_data
 from complexndm_core.speed.figure import speed_figure, time_ticks
+from complexndm_core.training import recipe
 from complexndm_core.training.loop import train
 from complexndm_core.training.presets import TRAIN_PRESETS
 from complexndm_core.sweeps import grid as sgrid
 from complexndm_core.sweeps.run import chunk_sizes
-from explorer import compare, grid_jobs, jobs, launch, runs_ui, state
+from explorer import bench_jobs, compare, grid_jobs, grid_timing, jobs, launch, runs_ui, state
 from explorer.figures.common import chart_config
 from explorer.figures.paper import cell_text
 
@@ -332,7 +335,6 @@ def test_time_ticks_carry_their_unit():
 
 
 def test_quick_benchmark_results_go_to_the_runs_folder_and_join_the_picker(tmp_path, monkeypatch):
-    from explorer import bench_jobs
 
     out = bench_jobs.quick_folder(tmp_path)
     assert out.parent == tmp_path and out.name.startswith("bench-quick-")
@@ -451,7 +453,7 @@ def test_reference_timing_is_the_newest_grid_of_the_budget(tmp_path):
         (tmp_path / name).mkdir()
         files.write_json(tmp_path / name / "results.json", {"kind": "grid", "budget": budget, "chunks": [chunk]})
     ref = grid_jobs.reference_timing(tmp_path, "tiny")
-    assert ref == {"chunks": [chunk], "wall_s": 30.0, "folder": "a"}
+    assert ref == {"chunks": [chunk], "wall_s": 30.0, "folder": "a", "step_timing": None}
     assert grid_jobs.reference_timing(tmp_path, "paper") is None
 
 
@@ -476,3 +478,114 @@ def test_the_class_preset_measurement_is_read_from_its_record(tmp_path):
     assert "prior 18 models 121 s, learn 18 models 109 s" in text
     assert "prior: 12 of 18 models beat persistence (0.70-7.20 K against 6.14 K)" in text
     assert "`python benchmarks/grid_class.py --record x`" in text
+
+
+# --------------------------------------------------------------------------- the step timed before Start
+
+def _timing(models: int, step_ms: float, age_s: float = 0.0) -> dict:
+    return {"kind": grid_timing.KIND, "models": models, "step_ms": step_ms, "time": time.time() - age_s}
+
+
+def test_the_speed_factor_compares_the_step_now_with_the_references():
+    then = _timing(18, 10.0)
+    assert grid_timing.speed_factor(_timing(18, 20.0), then) == pytest.approx(2.0)     # twice as slow now
+    assert grid_timing.speed_factor(_timing(36, 20.0), then) == pytest.approx(1.0)     # twice the models
+    assert grid_timing.speed_factor(_timing(9, 10.0), then) == pytest.approx(1.0)      # fewer: as many ms
+    assert grid_timing.speed_factor(None, then) is None and grid_timing.speed_factor(then, None) is None
+    ref = {"chunks": [{"models": 18, "steps": 100, "train_s": 10.0, "wall_s": 15.0}]}
+    assert grid_jobs.estimate_s([(18, 100)], ref, 2.0) == pytest.approx(2 * grid_jobs.estimate_s([(18, 100)], ref))
+    assert "scaled by 2.00" in grid_timing.timing_text(_timing(18, 20.0), then)
+
+
+def test_a_timing_is_read_only_while_fresh_and_of_its_kind(tmp_path):
+    path = tmp_path / "t.json"
+    assert grid_timing.read_timing(path) is None                                     # none
+    files.write_json(path, _timing(4, 3.0, age_s=grid_timing.FRESH_S + 5))
+    assert grid_timing.read_timing(path) is None                                     # stale
+    files.write_json(path, {**_timing(4, 3.0), "kind": "bench"})
+    assert grid_timing.read_timing(path) is None                                     # another kind
+    files.write_json(path, _timing(4, 3.0))
+    assert grid_timing.read_timing(path)["step_ms"] == 3.0
+
+
+
+def _child(code: str) -> list[str]:
+    return [sys.executable, "-c", "import json, sys, time\n" + code]
+
+
+def test_step_timings_run_one_at_a_time_and_name_a_failure(tmp_path):
+    timings, a, b = grid_timing.StepTimings(), tmp_path / "a.json", tmp_path / "b.json"
+    write = lambda path: _child(f"time.sleep(1.0); json.dump({{'kind': 'grid-step', 'models': 2, 'step_ms': 5.0, "
+                                f"'time': time.time()}}, open({str(path)!r}, 'w'))")
+    assert timings.get(a, write(a)) == (None, "timing")
+    assert timings.get(b, write(b)) == (None, "timing") and not b.with_suffix(".log").exists()   # waits for a
+    _wait(lambda: timings.get(a, write(a))[1] == "ready", "a's timing", timeout_s=60)
+    assert timings.get(a, write(a))[0]["step_ms"] == 5.0
+    assert timings.get(b, write(b)) == (None, "timing") and b.with_suffix(".log").exists()       # now b starts
+    _wait(lambda: timings.get(b, write(b))[1] == "ready", "b's timing", timeout_s=60)
+    bad, quiet = tmp_path / "bad.json", tmp_path / "quiet.json"
+    fail = _child("print('complexndm: error: the bench has no profiles'); sys.exit(2)")
+    assert timings.get(bad, fail) == (None, "timing")
+    _wait(lambda: timings.get(bad, fail)[1] != "timing", "the failed timing", timeout_s=60)
+    assert timings.get(bad, fail) == (None, "failed: complexndm: error: the bench has no profiles")   # not again
+    assert timings.get(quiet, _child("pass")) == (None, "timing")
+    _wait(lambda: timings.get(quiet, _child("pass"))[1] != "timing", "the quiet timing", timeout_s=60)
+    assert timings.get(quiet, _child("pass")) == (None, "failed: it ended without writing a timing")
+
+TIMED_GRID = ("--phases", "1", "--rings", "0.9:1", "--qs", "0.1", "--seeds", "2", "--regimes", "prior",
+              "--budget", "tiny")
+
+
+def test_grid_time_step_times_the_first_chunks_step_and_trains_nothing(tmp_path):
+    """`complexndm grid --time-step` compiles the first chunk's step and times it as the trainer calls it."""
+    out = tmp_path / "step.json"
+    r = subprocess.run([sys.executable, "-m", "complexndm_core.cli", "grid", *TIMED_GRID, "--time-step", str(out)],
+                       capture_output=True, text=True, env={**os.environ, jobs.RUNS_ENV: str(tmp_path / "runs")},
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    t = grid_timing.read_timing(out)
+    assert t["models"] == 2 and t["budget"] == "tiny" and t["regime"] == "prior"
+    assert len(t["step_ms_all"]) >= 5 and t["step_ms"] == pytest.approx(float(np.median(t["step_ms_all"])))
+    assert t["steps_per_call"] >= 1
+    assert "2 models of the tiny budget (prior)" in r.stdout
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").glob("grid-*"))   # nothing trained
+
+
+def test_the_grid_page_times_the_step_then_scales_its_estimate(tmp_path, monkeypatch):
+    """With a finished grid of the budget here and no fresh timing, the page starts the timing process,
+    says so, and once its file is written shows the estimate scaled by the step now over the reference's."""
+    monkeypatch.setenv(jobs.RUNS_ENV, str(tmp_path))
+    monkeypatch.setenv(bench_jobs.RESULTS_ENV, str(tmp_path / "results"))   # no class record: no other timing
+    (tmp_path / "grid-a").mkdir()
+    chunk = {"models": 3, "steps": 100, "train_s": 10.0, "wall_s": 14.0}
+    files.write_json(tmp_path / "grid-a" / "results.json", {"kind": "grid", "budget": "tiny", "chunks": [chunk]})
+    # the grid's launch record keeps the step timed before it started: 1 ms a step
+    files.write_json(launch.jobs_dir(tmp_path) / "grid-a.json",
+                     {"name": "grid-a", "kind": "grid", "folder": str(tmp_path / "grid-a"), "argv": ["x"], "pid": 1,
+                      "started": 0.0, "log": str(launch.jobs_dir(tmp_path) / "grid-a.log"),
+                      "extra": {"step_timing": _timing(3, 1.0)}})
+    at = _app("grid.py")
+    at.selectbox(key="grid_budget").set_value("tiny").run()
+    at.multiselect(key="grid_phases").set_value([1.0]).run()
+    at.multiselect(key="grid_rings").set_value([(0.9, 1.0)]).run()
+    at.multiselect(key="grid_qs").set_value([0.1]).run()
+    at.radio(key="grid_regime").set_value("prior").run()
+    _healthy(at)
+    plan = lambda: next(m.value for m in at.markdown if "expected time" in m.value)
+    assert "**3 models**" in plan() and "from grid grid-a on this machine" in plan()
+    spec = sgrid.GridSpec(phases_pi=[1.0], rings=[(0.9, 1.0)], qs=[0.1], seeds=3, regimes=["prior"], budget="tiny")
+    path = grid_timing.timing_path(tmp_path, spec)
+    assert "timing a step on this machine first" in plan()
+    deadline = time.monotonic() + WAIT_S
+    while "scaled by" not in plan():                  # the page polls (a fragment) until the file is written
+        assert time.monotonic() < deadline, f"the step timed within {WAIT_S} s"
+        time.sleep(1)
+        at.run()
+        _healthy(at)
+    timing = grid_timing.read_timing(path)
+    factor = timing["step_ms"] / 1.0
+    assert f"scaled by {factor:.2f}" in plan()
+    steps = sweeps.budget_plan("tiny", int(prepare_data(sweeps.data_config("tiny"), data_info_for("synthetic"))
+                                             .train.num_windows), "prior").total_steps
+    expected = factor * (14.0 - 10.0 + steps * 10.0 / 100)       # the chunk's fixed time and its steps, scaled
+    assert f"**{recipe.duration(expected)}**" in plan()

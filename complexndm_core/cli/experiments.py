@@ -264,3 +264,42 @@ def cmd_sweep(args, signals: Signals) -> int:
           f"epochs: {base.epochs}  batch: {base.batch_size}  L: {base.estimation_length}")
     print(sweeps.format_summary(res))
     return 0
+
+
+STEP_TIMINGS = 5        # --time-step times at least this many calls after the trainer's warm-up,
+STEP_TIMING_S = 2.0     # and calls for about this long, so that a moment's load elsewhere moves the median little
+
+
+def time_grid_step(spec, info: dict, path: Path) -> int:
+    """``complexndm grid --time-step FILE``: the first chunk's step (the first regime's models, on the
+    grid's own windows), compiled and timed as the trainer calls it (``speed.trainer``; the program is
+    the grid's, so the grid then finds it in the compilation cache), written to ``FILE``: ``{"kind":
+    "grid-step", "budget", "regime", "models", "step_ms"`` (the median over at least
+    :data:`STEP_TIMINGS` calls, about :data:`STEP_TIMING_S` seconds), ``"step_ms_all",
+    "steps_per_call", "compile_s", "wall_s", "time"`` (``time.time()`` at the end), ``"device"}``."""
+    import statistics
+    import time
+
+    import jax
+
+    from complexndm_core.common.files import write_json
+    from complexndm_core.readouts.experiment import prepare_data
+    from complexndm_core.speed.trainer import time_trainer, trainer_call
+    from complexndm_core.sweeps.grid import regime_chunks
+    from complexndm_core.sweeps.kinds import data_config
+    from complexndm_core.training.sharding import device_info
+
+    t0 = time.perf_counter()
+    regime = spec.regimes[0]
+    dataset = prepare_data(data_config(spec.budget, **spec.changes), info)
+    base, items, size = regime_chunks(spec, int(dataset.train.num_windows), regime)
+    ready = trainer_call(base, key=jax.random.key(base.seed), configs=[c for c, _ in items[:size]], dataset=dataset)
+    first = time_trainer(ready, 1)[0]
+    ms = [first] + time_trainer(ready, max(STEP_TIMINGS, math.ceil(STEP_TIMING_S * 1e3 / (first * ready.n))) - 1)
+    write_json(path, {"kind": "grid-step", "budget": spec.budget, "regime": regime, "models": size,
+                      "step_ms": statistics.median(ms), "step_ms_all": ms, "steps_per_call": ready.n,
+                      "compile_s": ready.compile_s, "wall_s": time.perf_counter() - t0, "time": time.time(),
+                      "device": device_info()})
+    print(f"{size} models of the {spec.budget} budget ({regime}): {statistics.median(ms):.2f} ms a step "
+          f"({ready.n} a call), compiled in {ready.compile_s:.1f} s; wrote {path}")
+    return 0

@@ -55,6 +55,10 @@ def add_parsers(sub) -> None:
     g.add_argument("--bench-seed", type=SEED, default=0, help="seed of the bench's drive cycles (default: 0)")
     g.add_argument("--out", default=None, help="the grid's folder, new or empty (default: grid-<time> in the runs folder)")
     g.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    g.add_argument("--time-step", type=Path, default=None, metavar="FILE",
+                   help="train nothing: compile the first chunk's step on the grid's windows (the grid then "
+                        "compiles it from the cache), time it on this machine and write FILE (JSON), from "
+                        "which the grid page scales its estimate")
     add_config_flags(g)
     g.set_defaults(func=cmd_grid)
 
@@ -80,6 +84,9 @@ def cmd_grid(args, signals: Signals) -> int:
     from complexndm_core.sweeps.grid import run_grid
 
     spec = grid_spec(args)
+    if args.time_step is not None:
+        from complexndm_core.cli.experiments import time_grid_step
+        return time_grid_step(spec, data_info_for(args.data, args.bench_seed, args.bench_hours), args.time_step)
     out = Path(args.out) if args.out else runs.runs_root() / runs.new_run_name("grid-")
     created = not out.exists()
     runs.claim_run(out)

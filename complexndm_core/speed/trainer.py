@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import jax
 import numpy as np
 
+from complexndm_core.data.frames import Dataset
 from complexndm_core.model.config import Config
 from complexndm_core.speed.measure import WARMUP, random_dataset
 from complexndm_core.training import program
@@ -37,13 +38,16 @@ class TrainerCall:
 
 
 def trainer_call(config: Config, k: int = 1, *, key: jax.Array, order: str = "per_model",
-                 batching: str = "auto") -> TrainerCall:
-    """The call the trainer runs for ``k`` copies of ``config`` (seeds ``seed, seed + 1, ...``) on
-    random windows (``measure.random_dataset``, enough for ``snapshot_every`` steps an epoch),
-    compiled, warmed up and sized: :attr:`TrainerCall.n` is what ``program.steps_per_call`` gives in
-    a long run at the step time of a :data:`PROBE_STEPS`-step call."""
-    configs = [config.replace(seed=config.seed + i) for i in range(k)]
-    dataset = random_dataset(key, config, config.batch_size * config.snapshot_every)
+                 batching: str = "auto", configs: list | None = None, dataset: Dataset | None = None) -> TrainerCall:
+    """The call the trainer runs for ``k`` copies of ``config`` (seeds ``seed, seed + 1, ...``), or for
+    ``configs`` where given, on ``dataset`` (default: random windows, ``measure.random_dataset``,
+    enough for ``snapshot_every`` steps an epoch), compiled, warmed up and sized:
+    :attr:`TrainerCall.n` is what ``program.steps_per_call`` gives in a long run at the step time of a
+    :data:`PROBE_STEPS`-step call."""
+    configs = [config.replace(seed=config.seed + i) for i in range(k)] if configs is None else list(configs)
+    k = len(configs)
+    if dataset is None:
+        dataset = random_dataset(key, config, config.batch_size * config.snapshot_every)
     plan = program.fit_plan(configs, dataset, order, [jax.random.fold_in(key, i) for i in range(k)], batching)
     placed, optimizer, schedule, info = program.start(plan, dataset)
     programs = program.compile_programs(plan, optimizer, schedule, placed, info)

@@ -28,6 +28,7 @@ from pathlib import Path
 
 from complexndm_core.common import files
 from complexndm_core.common.text import one_line
+from complexndm_core.model.config import Config
 from complexndm_core.readouts.experiment import prepare_data
 from complexndm_core.runs.writer import write_status
 from complexndm_core.sweeps.drift import drift_claim, drift_grid
@@ -204,6 +205,15 @@ class _Live(Callback):
                                                            "val_rmse_K": [float(v) for v in record["val_rmse_K"]]})
 
 
+def regime_chunks(spec: GridSpec, n_windows: int, regime: str) -> tuple[Config, list[tuple], int]:
+    """``(base, items, size)`` of ``regime``'s sweep of ``spec`` for ``n_windows`` training windows:
+    its configuration, every ``(config, labels)`` it trains (:func:`grid_items`) and the models of its
+    first (and largest) chunk."""
+    base = budget_config(spec.budget, n_windows, regime=regime, **spec.changes)
+    items = grid_items(base, spec.cells(), range(spec.seeds), regime)
+    return base, items, chunk_sizes(len(items), TABLE2.chunk)[0]
+
+
 def run_grid(folder, spec: GridSpec, info: dict, *, dataset=None, should_stop=None, progress: bool = False) -> dict:
     """Train the grid ``spec`` into ``folder`` (see the module docstring) on the data of ``info``
     (:func:`experiment.data_info_for`'s record; ``dataset`` skips building it), one sweep per regime in
@@ -238,9 +248,7 @@ def run_grid(folder, spec: GridSpec, info: dict, *, dataset=None, should_stop=No
 def _run_regime(grid: _Grid, regime: str, n_windows: int, info: dict, dataset, should_stop, progress: bool) -> None:
     """One regime's sweep of the grid: its plan for ``n_windows`` training windows, its models in chunks."""
     spec = grid.spec
-    base = budget_config(spec.budget, n_windows, regime=regime, **spec.changes)
-    items = grid_items(base, spec.cells(), range(spec.seeds), regime)
-    size = chunk_sizes(len(items), TABLE2.chunk)[0]
+    base, items, size = regime_chunks(spec, n_windows, regime)
     grid.next_chunk(regime, items[:size])
     run_sweep("table2", base, list(range(spec.seeds)), info, out=grid.folder / regime, chunk=size, progress=progress,
               budget=spec.budget, regime=regime, dataset=dataset, should_stop=should_stop, items=items,
