@@ -21,7 +21,7 @@ left for another page and found again, stopped; every page checked for an except
 Prints how many pages showed one (the target is none in 20 starts on a loaded machine).
 
 ``grid``: a fresh runs folder; the class preset's expected time as the Train a grid page shows it
-once it has timed the step on this machine (``grid_jobs.estimate_s``, scaled by
+once Time the step has timed the step on this machine (``grid_jobs.estimate_s``, scaled by
 ``grid_timing.speed_factor``), against the seconds from Start grid to "Finished: 36 models trained" with
 the page watched; then the same command (the launch record's) from a shell, timed.
 """
@@ -228,6 +228,7 @@ def grid(chromium, url: str, root: Path) -> None:
         page.get_by_role("button", name="Class preset").click()
         browser.wait_idle(page)
         browser.wait_text(page, "36 models")
+        page.get_by_role("button", name="Time the step").click()
         browser.wait_text(page, "a step of 18 models takes", timeout_ms=WAIT_MS)     # timed on this machine now
         text = page.locator('[data-testid="stMain"]').inner_text()
         m = re.search(r"expected time with compiling: (.+?) \(", text)

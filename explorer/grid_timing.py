@@ -6,7 +6,8 @@ A machine shared with others can run the same step at half the speed an hour lat
 time measured once (the class preset's committed record, or a grid finished in this runs folder)
 says little about the next one by itself. Each reference keeps the step timed just before it ran;
 the estimate multiplies the reference's time by the step timed now over that one
-(:func:`speed_factor`). A timing is reused for :data:`FRESH_S` seconds.
+(:func:`speed_factor`). The page times the step when the user asks (it takes both cores for about
+15 s, which would slow a run training meanwhile); a timing is reused for :data:`FRESH_S` seconds.
 """
 from __future__ import annotations
 
@@ -73,12 +74,14 @@ class StepTimings:
         self._failed: dict[str, tuple[float, str]] = {}
         self._lock = threading.Lock()
 
-    def get(self, path: Path, argv: list[str]) -> tuple[dict | None, str]:
+    def get(self, path: Path, argv: list[str] | None = None, again: bool = False) -> tuple[dict | None, str]:
         """``(timing, state)``: the fresh timing in ``path`` and ``"ready"``; else ``None`` and
         ``"failed: <the process's last line>"`` for :data:`FRESH_S` after its process failed (or
-        ended without writing it), or ``"timing"``: while its process runs, while another timing
-        runs (one at a time, so that two never slow each other), or from the process of ``argv``
-        (which writes ``path``) started now."""
+        ended without writing it), ``"timing"`` while its process runs, or, with none of these, ``""``
+        without ``argv``; with ``argv`` (the command that writes ``path``), ``"timing"``: while another
+        timing runs (one at a time, so that two never slow each other; this one starts on a later
+        call), or from its process started now. ``again`` (with ``argv``) starts a new timing over a
+        fresh or failed one."""
         path = Path(path)
         key = str(path)
         with self._lock:
@@ -91,14 +94,18 @@ class StepTimings:
                 if timing is None:
                     self._failed[key] = (time.time(), _last_line(path.with_suffix(".log")) if proc.returncode
                                          else "it ended without writing a timing")
-            if timing is not None:
+            if timing is not None and not (again and argv):
                 return timing, "ready"
             failed = self._failed.get(key)
-            if failed and time.time() - failed[0] < FRESH_S:
+            if failed and time.time() - failed[0] < FRESH_S and not (again and argv):
                 return None, f"failed: {failed[1]}"
+            if argv is None:
+                return None, ""
             if any(p.poll() is None for p in self._procs.values()):
                 return None, "timing"
             path.parent.mkdir(parents=True, exist_ok=True)
+            self._failed.pop(key, None)
+            path.unlink(missing_ok=True)
             with open(path.with_suffix(".log"), "wb") as log:
                 self._procs[key] = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log,
                                                     stderr=subprocess.STDOUT, start_new_session=True,

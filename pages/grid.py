@@ -117,16 +117,16 @@ reference = grid_jobs.reference_timing(runs_ui.runs_dir(), budget)
 measured = reference or (class_rec if budget == "default" else None)
 timing_file = grid_timing.timing_path(runs_ui.runs_dir(), spec)
 timing_argv = grid_jobs.step_timing_argv(timing_file, spec, data_info_for("synthetic"))
-# the step is timed (started here when none is fresh) before Start when there is an estimate to scale
-# and no grid trains (it would slow the grid)
-timing_state = step_timings().get(timing_file, timing_argv)[1] if measured and not running else ""
+# the step's timing (Time the step) scales an estimate; none is taken while a grid trains (it would slow it)
+timeable = bool(measured) and not running
+timing_state = step_timings().get(timing_file)[1] if timeable else ""
 
 
 def _plan_line(timed: str) -> dict | None:
     """The grid's size and its expected time, from the newest grid of this budget here (else the class
-    preset's record), scaled by the step timed on this machine now. Drawn in a fragment that polls
-    while the step is timed (``timed``: the state the page was drawn in). Returns the timing."""
-    timing, how = step_timings().get(timing_file, timing_argv) if measured and not running else (None, "")
+    preset's record), scaled by the step timed on this machine in the last minutes. Drawn in a fragment
+    that polls while the step is timed (``timed``: the state the page was drawn in). Returns the timing."""
+    timing, how = step_timings().get(timing_file) if timeable else (None, "")
     if how != timed:
         st.rerun()                         # the timing came or failed: draw the page again, without polling
     then = measured.get("step_timing") if measured else None
@@ -135,9 +135,9 @@ def _plan_line(timed: str) -> dict | None:
     source = (f"from grid {reference['folder']} on this machine" if reference else
               f"from the class preset measured {class_rec['date']} (below)" if measured else "")
     scaled = grid_timing.timing_text(timing, then)
-    source += (f"; {scaled}" if scaled else "; timing a step on this machine first…" if how == "timing" else
+    source += (f"; {scaled}" if scaled else "; timing a step on this machine…" if how == "timing" else
                f"; not scaled to this machine's speed now: {how.removeprefix('failed: ')}" if how.startswith("failed")
-               else "")
+               else "; not scaled to this machine's speed now: **Time the step** to scale it" if timeable else "")
     st.markdown(f"**{spec.n_models} models** ({len(spec.cells())} cells × {spec.seeds} seeds × "
                 f"{len(spec.regimes)} regime{'s' if len(spec.regimes) > 1 else ''}, in {len(chunks)} chunks of "
                 f"{', '.join(str(k) for k, _ in chunks)}), **{plan.total_steps:,} steps each**; expected time with "
@@ -150,11 +150,17 @@ st.caption(f"Budget **{budget}**, {BUDGETS[budget].describe(n_windows)}; the eig
 if class_rec:
     st.caption(grid_jobs.class_record_text(class_rec))
 
-b1, b2, _ = st.columns([1, 1, 4])
+b1, b2, b3, _ = st.columns([1, 1, 1.4, 2.6])
 start = b1.button("Start grid", type="primary", icon=":material/play_arrow:", disabled=running, key="grid_start")
 b2.button("Stop", icon=":material/stop:", disabled=not running or snap.stop_requested, key="grid_stop",
           on_click=registry.stop, args=(folder,), help="The chunk in progress ends at its next step and is dropped; "
                                                        "the finished chunks stay.")
+if timeable:
+    b3.button("Time the step" if timing_state != "ready" else "Time it again", icon=":material/timer:",
+              key="grid_time", disabled=timing_state == "timing", on_click=step_timings().get,
+              args=(timing_file, timing_argv, True),
+              help="Compile the first chunk and time its step on this machine (about 15 s of both cores, so it would "
+                   "slow a run training meanwhile), to scale the estimate to the machine's speed now; kept 10 minutes.")
 if start and not running:
     name = runs.new_run_name("grid-")
     try:

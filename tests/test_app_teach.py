@@ -531,6 +531,9 @@ def test_step_timings_run_one_at_a_time_and_name_a_failure(tmp_path):
     assert timings.get(quiet, _child("pass")) == (None, "timing")
     _wait(lambda: timings.get(quiet, _child("pass"))[1] != "timing", "the quiet timing", timeout_s=60)
     assert timings.get(quiet, _child("pass")) == (None, "failed: it ended without writing a timing")
+    assert timings.get(a) == (timings.get(a)[0], "ready") and timings.get(tmp_path / "none.json") == (None, "")
+    assert timings.get(a, write(a), again=True) == (None, "timing")         # asked again: a new timing
+    _wait(lambda: timings.get(a)[1] == "ready", "a's second timing", timeout_s=60)
 
 TIMED_GRID = ("--phases", "1", "--rings", "0.9:1", "--qs", "0.1", "--seeds", "2", "--regimes", "prior",
               "--budget", "tiny")
@@ -552,8 +555,8 @@ def test_grid_time_step_times_the_first_chunks_step_and_trains_nothing(tmp_path)
 
 
 def test_the_grid_page_times_the_step_then_scales_its_estimate(tmp_path, monkeypatch):
-    """With a finished grid of the budget here and no fresh timing, the page starts the timing process,
-    says so, and once its file is written shows the estimate scaled by the step now over the reference's."""
+    """With a finished grid of the budget here, Time the step starts the timing process; the page says
+    so, and once its file is written shows the estimate scaled by the step now over the reference's."""
     monkeypatch.setenv(jobs.RUNS_ENV, str(tmp_path))
     monkeypatch.setenv(bench_jobs.RESULTS_ENV, str(tmp_path / "results"))   # no class record: no other timing
     (tmp_path / "grid-a").mkdir()
@@ -575,7 +578,10 @@ def test_the_grid_page_times_the_step_then_scales_its_estimate(tmp_path, monkeyp
     assert "**3 models**" in plan() and "from grid grid-a on this machine" in plan()
     spec = sgrid.GridSpec(phases_pi=[1.0], rings=[(0.9, 1.0)], qs=[0.1], seeds=3, regimes=["prior"], budget="tiny")
     path = grid_timing.timing_path(tmp_path, spec)
-    assert "timing a step on this machine first" in plan()
+    assert "**Time the step** to scale it" in plan()          # nothing is timed until asked
+    assert not path.parent.exists()
+    at.button(key="grid_time").click().run()
+    assert "timing a step on this machine…" in plan() and at.button(key="grid_time").disabled
     deadline = time.monotonic() + WAIT_S
     while "scaled by" not in plan():                  # the page polls (a fragment) until the file is written
         assert time.monotonic() < deadline, f"the step timed within {WAIT_S} s"

@@ -321,11 +321,17 @@ def test_where_it_errs_opens_a_worst_window_and_its_hidden_states_in_rerun(brows
     assert "complexNDM (" in page.locator('[data-testid="stMain"]').inner_text()     # the verdicts
     # pick the third worst window in the table (a glide-data-grid canvas: click its row)
     grid = page.locator(".st-key-err_worst")
-    grid.scroll_into_view_if_needed()
-    box = grid.bounding_box()
-    page.mouse.click(box["x"] + 12, box["y"] + 35 * 3 + 18)         # the row-selection column of row 3
-    wait_idle(page)
-    wait_text(page, "Click a row above to pick another")
+    for attempt in range(4):     # a click on the canvas while the page still redraws selects nothing: again
+        grid.scroll_into_view_if_needed()
+        box = grid.bounding_box()
+        page.mouse.click(box["x"] + 12, box["y"] + 35 * 3 + 18)     # the row-selection column of row 3
+        wait_idle(page)
+        try:
+            wait_text(page, "Click a row above to pick another", timeout_ms=30_000 if attempt < 3 else 180_000)
+            break
+        except AssertionError as err:
+            if attempt == 3 or "did not come within" not in str(err):      # an app exception fails at once
+                raise
     wait_chart(page, ".st-key-err_window_fig")
     assert_healthy(page)
     screenshot(page, "where it errs")
