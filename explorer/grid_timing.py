@@ -18,6 +18,7 @@ from pathlib import Path
 
 from complexndm_core.common import files
 from complexndm_core.sweeps import grid as sgrid
+from explorer import launch
 
 FOLDER = ".step-timings"          # the timings, in the runs folder
 FRESH_S = 600.0                   # a timing older than this is taken again
@@ -76,7 +77,7 @@ class StepTimings:
 
     def get(self, path: Path, argv: list[str] | None = None, again: bool = False) -> tuple[dict | None, str]:
         """``(timing, state)``: the fresh timing in ``path`` and ``"ready"``; else ``None`` and
-        ``"failed: <the process's last line>"`` for :data:`FRESH_S` after its process failed (or
+        ``"failed: <the CLI's error line>"`` for :data:`FRESH_S` after its process failed (or
         ended without writing it), ``"timing"`` while its process runs, or, with none of these, ``""``
         without ``argv``; with ``argv`` (the command that writes ``path``), ``"timing"``: while another
         timing runs (one at a time, so that two never slow each other; this one starts on a later
@@ -92,8 +93,9 @@ class StepTimings:
             if proc is not None:
                 del self._procs[key]
                 if timing is None:
-                    self._failed[key] = (time.time(), _last_line(path.with_suffix(".log")) if proc.returncode
-                                         else "it ended without writing a timing")
+                    self._failed[key] = (time.time(), (launch.log_error(path.with_suffix(".log"))
+                                                       or f"it exited with code {proc.returncode}")
+                                         if proc.returncode else "it ended without writing a timing")
             if timing is not None and not (again and argv):
                 return timing, "ready"
             failed = self._failed.get(key)
@@ -106,16 +108,6 @@ class StepTimings:
             path.parent.mkdir(parents=True, exist_ok=True)
             self._failed.pop(key, None)
             path.unlink(missing_ok=True)
-            with open(path.with_suffix(".log"), "wb") as log:
-                self._procs[key] = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log,
-                                                    stderr=subprocess.STDOUT, start_new_session=True,
-                                                    close_fds=True)
+            self._procs[key] = launch.spawn(argv, path.with_suffix(".log"))
             return None, "timing"
 
-
-def _last_line(log: Path) -> str:
-    try:
-        lines = [s for s in log.read_text(errors="replace").splitlines() if s.strip()]
-    except OSError:
-        return "no log"
-    return lines[-1].strip() if lines else "no output"

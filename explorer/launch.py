@@ -62,17 +62,22 @@ def _reap(proc: subprocess.Popen) -> None:
     proc.wait()            # so that an ended child is never a zombie that reads as alive
 
 
+def spawn(argv: list[str], log: Path, cwd: Path | None = None) -> subprocess.Popen:
+    """Start ``argv`` detached: in its own session, stdin closed, stdout and stderr to ``log``."""
+    with open(log, "wb") as out:
+        return subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                                start_new_session=True, close_fds=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                                cwd=cwd)
+
+
 def launch(folder: Path, kind: str, argv: list[str], *, extra: dict | None = None) -> Launch:
     """Start ``argv``, the command that writes ``folder`` (a folder of the runs folder), detached: in
     its own session, stdin closed, stdout and stderr to ``<name>.log``. Writes its record and returns it."""
     folder = Path(folder)
     name, where = folder.name, jobs_dir(folder.parent)
     where.mkdir(parents=True, exist_ok=True)
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     log = where / f"{name}.log"
-    with open(log, "wb") as out:
-        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                                start_new_session=True, close_fds=True, env=env, cwd=where)
+    proc = spawn(argv, log, cwd=where)
     threading.Thread(target=_reap, args=(proc,), name=f"reap-{name}", daemon=True).start()
     rec = Launch(name=name, kind=kind, folder=str(folder), argv=list(argv), pid=proc.pid, started=time.time(),
                  log=str(log), extra=dict(extra or {}))
@@ -115,10 +120,9 @@ def _stop_file(rec: Launch) -> Path:
     return Path(rec.log).with_suffix(".stop")
 
 
-def log_tail(rec: Launch, size: int = 8192) -> str:
-    """The last ``size`` bytes of the process's output (empty when there is none)."""
+def _tail(log: Path | str, size: int = 8192) -> str:
     try:
-        with open(rec.log, "rb") as f:
+        with open(log, "rb") as f:
             f.seek(0, os.SEEK_END)
             f.seek(max(0, f.tell() - size))
             return f.read().decode("utf-8", errors="replace")
@@ -126,18 +130,34 @@ def log_tail(rec: Launch, size: int = 8192) -> str:
         return ""
 
 
-def _last_line(rec: Launch) -> str | None:
-    """The CLI's last line of its own (``complexndm: ...``, its prefix dropped) but the signal notes."""
-    for line in reversed(log_tail(rec).splitlines()):
+def log_tail(rec: Launch, size: int = 8192) -> str:
+    """The last ``size`` bytes of the process's output (empty when there is none)."""
+    return _tail(rec.log, size)
+
+
+def _cli_line(log: Path | str) -> str | None:
+    """The CLI's last line of its own in ``log`` (``complexndm: ...``, its prefix dropped) but the
+    signal notes."""
+    for line in reversed(_tail(log).splitlines()):
         if line.startswith(ERROR_PREFIX) and STOP_LINE not in line and AGAIN_LINE not in line:
             return line[len(ERROR_PREFIX):]
     return None
 
 
-def last_error(rec: Launch) -> str | None:
-    """The CLI's last error line (``complexndm: error: ...``, its prefix dropped), or ``None``."""
-    text = _last_line(rec)
+def _last_line(rec: Launch) -> str | None:
+    return _cli_line(rec.log)
+
+
+def log_error(log: Path | str) -> str | None:
+    """The CLI's last error line in the output ``log`` (``complexndm: error: ...``, its prefix
+    dropped), or ``None``."""
+    text = _cli_line(log)
     return text[len("error: "):] if text is not None and text.startswith("error: ") else text
+
+
+def last_error(rec: Launch) -> str | None:
+    """The CLI's last error line of the process of ``rec`` (:func:`log_error`), or ``None``."""
+    return log_error(rec.log)
 
 
 def stop_asked(rec: Launch) -> bool:

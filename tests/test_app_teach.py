@@ -527,7 +527,7 @@ def test_step_timings_run_one_at_a_time_and_name_a_failure(tmp_path):
     fail = _child("print('complexndm: error: the bench has no profiles'); sys.exit(2)")
     assert timings.get(bad, fail) == (None, "timing")
     _wait(lambda: timings.get(bad, fail)[1] != "timing", "the failed timing", timeout_s=60)
-    assert timings.get(bad, fail) == (None, "failed: complexndm: error: the bench has no profiles")   # not again
+    assert timings.get(bad, fail) == (None, "failed: the bench has no profiles")   # not started again
     assert timings.get(quiet, _child("pass")) == (None, "timing")
     _wait(lambda: timings.get(quiet, _child("pass"))[1] != "timing", "the quiet timing", timeout_s=60)
     assert timings.get(quiet, _child("pass")) == (None, "failed: it ended without writing a timing")
